@@ -1,0 +1,29 @@
+//! slcf-core: a `no_std`, heap-free engine for SLCF-Net-style semantic scene completion.
+//!
+//! Everything here writes into caller-provided slices and reports wrong sizes as typed errors;
+//! nothing allocates and nothing reachable from input panics. See `DESIGN.md` (shared) for the
+//! conventions. Layering, bottom up:
+//!
+//! - [`config`]: the network configuration and its layer list (the contract for all crates);
+//! - geometry: [`grid`], [`bits`], [`pose`], [`camera`], [`fov`], [`sparse_depth`], [`warp`];
+//! - labels: [`classes`];
+//! - numerics: [`kernels`] (reference + optimized), [`depth_prior`], [`gdp`];
+//! - the engine: [`model`] (file format), [`plan`] (arena), [`graph`] (the recurrent network).
+#![cfg_attr(not(any(test, feature = "std")), no_std)]
+#![deny(missing_docs)]
+
+pub mod bits;
+pub mod camera;
+pub mod classes;
+pub mod config;
+pub mod depth_prior;
+pub mod fov;
+pub mod gdp;
+pub mod graph;
+pub mod grid;
+pub mod kernels;
+pub mod model;
+pub mod plan;
+pub mod pose;
+pub mod sparse_depth;
+pub mod warp;
