@@ -8,6 +8,7 @@
 //! - geometry: [`grid`], [`bits`], [`pose`], [`camera`], [`fov`], [`sparse_depth`], [`warp`];
 //! - labels: [`classes`];
 //! - numerics: [`kernels`] (reference + optimized), [`depth_prior`], [`gdp`];
+//! - evaluation: [`metrics`] (confusion matrices, IoU/mIoU, consistency);
 //! - the engine: [`model`] (file format), [`plan`] (arena), [`graph`] (the recurrent network).
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
 #![deny(missing_docs)]
@@ -22,6 +23,7 @@ pub mod gdp;
 pub mod graph;
 pub mod grid;
 pub mod kernels;
+pub mod metrics;
 pub mod model;
 pub mod plan;
 pub mod pose;

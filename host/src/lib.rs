@@ -7,4 +7,6 @@
 pub mod cli;
 pub mod gt;
 pub mod kitti;
+pub mod pictures;
+pub mod report;
 pub mod voxelize;
