@@ -1,1 +1,251 @@
-//! (module under construction: warp)
+//! The inter-frame warp map (docs/contracts.md): nearest-voxel pull of the previous frame's
+//! hidden state into the current grid.
+//!
+//! For every voxel of the current grid at 1:k, its centre ([`Grid::centre`], f32) is moved by
+//! `cur_to_prev = T_velo(t-1)^-1 * T_velo(t)` ([`crate::pose::cur_to_prev`]) into the previous
+//! frame's LiDAR coordinates, and floored into the previous grid with the voxelizer arithmetic
+//! ([`Grid::index_of`]). The map holds that flat index, or [`OUTSIDE`].
+//!
+//! Arithmetic (bit-exact across targets): the f64 transform is rounded once to a 3x4 f32
+//! matrix `M` ([`WarpXform::new`]); each moved coordinate is `((m0 * x + m1 * y) + m2 * z) + m3`
+//! in f32, plain multiplies and adds in that order, no FMA.
+
+use crate::grid::Grid;
+use crate::pose::Rigid;
+
+/// Warp-map value of a current voxel whose centre falls outside the previous grid.
+pub const OUTSIDE: u32 = u32::MAX;
+
+/// Errors of the warp map.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WarpError {
+    /// The output does not hold one entry per voxel of the grid.
+    BadLen {
+        /// Required length (voxels of the grid).
+        expected: usize,
+        /// Length given.
+        got: usize,
+    },
+    /// A matrix element is NaN or infinite (row-major index 0..12).
+    NonFinite {
+        /// Row-major index of the offending element.
+        index: usize,
+    },
+}
+
+/// The current-to-previous transform in its f32 3x4 form, bound to a grid, so the engine can
+/// map single voxels on the fly with exactly the arithmetic of [`warp_map`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WarpXform {
+    grid: Grid,
+    m: [[f32; 4]; 3],
+}
+
+impl WarpXform {
+    /// Rounds `cur_to_prev` (f64) to f32 once, for `grid` (the same grid and scale in both
+    /// frames).
+    pub fn new(grid: &Grid, cur_to_prev: &Rigid) -> WarpXform {
+        let a = cur_to_prev.matrix();
+        let m = core::array::from_fn(|r| core::array::from_fn(|c| a[r][c] as f32));
+        WarpXform { grid: *grid, m }
+    }
+
+    /// From a stored f32 3x4 matrix (e.g. computed on the host); rejects non-finite elements.
+    pub fn from_matrix(grid: &Grid, m: &[[f32; 4]; 3]) -> Result<WarpXform, WarpError> {
+        if let Some(index) = m.iter().flatten().position(|v| !v.is_finite()) {
+            return Err(WarpError::NonFinite { index });
+        }
+        Ok(WarpXform { grid: *grid, m: *m })
+    }
+
+    /// The f32 3x4 matrix.
+    pub const fn matrix(&self) -> [[f32; 4]; 3] {
+        self.m
+    }
+
+    /// The grid the transform maps within.
+    pub const fn grid(&self) -> Grid {
+        self.grid
+    }
+
+    /// Moves a point (metres, current frame) into the previous frame, f32 in the documented order.
+    pub fn apply(&self, p: [f32; 3]) -> [f32; 3] {
+        let row = |r: &[f32; 4]| r[0] * p[0] + r[1] * p[1] + r[2] * p[2] + r[3];
+        [row(&self.m[0]), row(&self.m[1]), row(&self.m[2])]
+    }
+
+    /// Previous-grid flat index of current voxel (ix, iy, iz), or `None` when the voxel is out
+    /// of range or its moved centre falls outside the previous grid.
+    pub fn map_voxel(&self, ix: usize, iy: usize, iz: usize) -> Option<usize> {
+        self.grid.flat(ix, iy, iz)?;
+        let q = self.apply(self.grid.centre(ix, iy, iz));
+        self.grid.flat_of(q)
+    }
+
+    /// Like [`WarpXform::map_voxel`] from a current flat index.
+    pub fn map_flat(&self, flat: usize) -> Option<usize> {
+        let [x, y, z] = self.grid.coords(flat)?;
+        self.map_voxel(x, y, z)
+    }
+}
+
+/// Writes the warp map of `grid` (`grid.len()` entries, flat order: previous-grid flat index
+/// or [`OUTSIDE`]) and returns the number of current voxels that land inside.
+pub fn warp_map(grid: &Grid, cur_to_prev: &Rigid, out: &mut [u32]) -> Result<usize, WarpError> {
+    warp_map_xform(&WarpXform::new(grid, cur_to_prev), out)
+}
+
+/// [`warp_map`] from a prepared [`WarpXform`].
+pub fn warp_map_xform(x: &WarpXform, out: &mut [u32]) -> Result<usize, WarpError> {
+    let n = x.grid.len();
+    if out.len() != n {
+        return Err(WarpError::BadLen {
+            expected: n,
+            got: out.len(),
+        });
+    }
+    let [dx, dy, dz] = x.grid.dims();
+    let mut cells = out.iter_mut();
+    let mut inside = 0usize;
+    for ix in 0..dx {
+        for iy in 0..dy {
+            for iz in 0..dz {
+                let Some(o) = cells.next() else {
+                    return Ok(inside);
+                };
+                *o = match x.map_voxel(ix, iy, iz).and_then(|f| u32::try_from(f).ok()) {
+                    Some(f) => {
+                        inside += 1;
+                        f
+                    }
+                    None => OUTSIDE,
+                };
+            }
+        }
+    }
+    Ok(inside)
+}
+
+#[cfg(test)]
+// Tests fail by panicking; unwrap on known-good fixtures is the point there.
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::*;
+    use crate::pose::{cur_to_prev, velo_pose};
+
+    #[test]
+    fn identity_warp_is_identity_map() {
+        let g = Grid::new(4).unwrap();
+        let mut out = vec![0u32; g.len()];
+        let n = warp_map(&g, &Rigid::identity(), &mut out).unwrap();
+        assert_eq!(n, g.len());
+        assert!(out.iter().enumerate().all(|(i, &v)| v as usize == i));
+    }
+
+    #[test]
+    fn one_voxel_translation_shifts_every_index_by_one() {
+        for &k in &[2usize, 4, 8] {
+            let g = Grid::new(k).unwrap();
+            let s = g.voxel_m() as f64;
+            let [dx, dy, dz] = g.dims();
+            // The ego moved 1 voxel forward: a current voxel x was at x + 1 in the previous grid.
+            let t = Rigid::translation([s, 0.0, 0.0]);
+            let mut out = vec![0u32; g.len()];
+            let n = warp_map(&g, &t, &mut out).unwrap();
+            assert_eq!(n, (dx - 1) * dy * dz, "k={k}");
+            for (f, &got) in out.iter().enumerate() {
+                let [x, y, z] = g.coords(f).unwrap();
+                let want = g.flat(x + 1, y, z).map_or(OUTSIDE, |v| v as u32);
+                assert_eq!(got, want, "k={k} {x} {y} {z}");
+            }
+            // One voxel to the right (-y) and one down (-z).
+            let t = Rigid::translation([0.0, -s, -s]);
+            let n = warp_map(&g, &t, &mut out).unwrap();
+            assert_eq!(n, dx * (dy - 1) * (dz - 1));
+            for (f, &got) in out.iter().enumerate() {
+                let [x, y, z] = g.coords(f).unwrap();
+                let want = match (y.checked_sub(1), z.checked_sub(1)) {
+                    (Some(y1), Some(z1)) => g.flat(x, y1, z1).unwrap() as u32,
+                    _ => OUTSIDE,
+                };
+                assert_eq!(got, want);
+            }
+        }
+    }
+
+    #[test]
+    fn map_voxel_matches_map_and_bad_len() {
+        let g = Grid::new(8).unwrap();
+        // A small yaw plus forward motion, through the velo-pose path.
+        let a: f64 = 0.05;
+        let pose1 = Rigid::from_3x4(&[
+            a.cos(),
+            0.0,
+            a.sin(),
+            0.3,
+            0.0,
+            1.0,
+            0.0,
+            0.0,
+            -a.sin(),
+            0.0,
+            a.cos(),
+            1.2,
+        ])
+        .unwrap();
+        let tr = Rigid::from_3x4(&[0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+            .unwrap();
+        let c2p = cur_to_prev(&velo_pose(&Rigid::identity(), &tr), &velo_pose(&pose1, &tr));
+        let x = WarpXform::new(&g, &c2p);
+        let mut out = vec![0u32; g.len()];
+        let n = warp_map_xform(&x, &mut out).unwrap();
+        assert!(n > g.len() * 9 / 10 && n < g.len(), "{n}");
+        for (f, &got) in out.iter().enumerate() {
+            assert_eq!(x.map_flat(f).map_or(OUTSIDE, |v| v as u32), got);
+        }
+        assert_eq!(x.map_voxel(32, 0, 0), None);
+        assert_eq!(
+            warp_map(&g, &c2p, &mut out[..5]),
+            Err(WarpError::BadLen {
+                expected: g.len(),
+                got: 5
+            })
+        );
+        let mut m = x.matrix();
+        m[1][2] = f32::NAN;
+        assert_eq!(
+            WarpXform::from_matrix(&g, &m),
+            Err(WarpError::NonFinite { index: 6 })
+        );
+    }
+
+    /// REFERENCE.md, sequence 09: frame 1 -> 0 motion 0.282 m, and 0.9898 of frame 1's 1:2
+    /// voxels land inside frame 0's grid.
+    #[test]
+    fn real_seq09_warp_coverage() {
+        let root = std::path::Path::new("/work/shared/kitti-mini/dataset/sequences/09");
+        let (Ok(calib), Ok(poses)) = (
+            std::fs::read_to_string(root.join("calib.txt")),
+            std::fs::read_to_string(root.join("poses.txt")),
+        ) else {
+            eprintln!("skipping: {} not present", root.display());
+            return;
+        };
+        let nums =
+            |l: &str| -> Vec<f64> { l.split_whitespace().map(|s| s.parse().unwrap()).collect() };
+        let tr_line = calib.lines().find(|l| l.starts_with("Tr:")).unwrap();
+        let tr = Rigid::from_slice(&nums(&tr_line[3..])).unwrap();
+        let mut lines = poses.lines();
+        let p0 = Rigid::from_slice(&nums(lines.next().unwrap())).unwrap();
+        let p1 = Rigid::from_slice(&nums(lines.next().unwrap())).unwrap();
+        let c2p = cur_to_prev(&velo_pose(&p0, &tr), &velo_pose(&p1, &tr));
+        let motion = c2p.translation_norm();
+        assert!((motion - 0.282).abs() < 0.0005, "{motion}");
+        let g = Grid::new(2).unwrap();
+        let mut out = vec![0u32; g.len()];
+        let n = warp_map(&g, &c2p, &mut out).unwrap();
+        let frac = n as f64 / g.len() as f64;
+        eprintln!("seq 09 frame 1 -> 0: motion {motion:.4} m, 1:2 inside fraction {frac:.5}");
+        assert!((frac - 0.9898).abs() < 0.0005, "{frac}");
+    }
+}

@@ -5,8 +5,15 @@
 #![deny(missing_docs)]
 
 pub mod cli;
+pub mod frames;
 pub mod gt;
 pub mod kitti;
+pub mod model_io;
 pub mod pictures;
+pub mod quantize;
 pub mod report;
+pub mod synth;
+/// Training with burn, the float reference and `.slcf` export (`train` feature, default on).
+#[cfg(feature = "train-wip")]
+pub mod train;
 pub mod voxelize;

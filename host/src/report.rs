@@ -1,1 +1,84 @@
-//! (module under construction: report)
+//! The accuracy-versus-quantization report of `slcf eval` / `slcf demo`: its data model and
+//! its writers.
+//!
+//! - [`model`]: [`Report`] (serde) with one [`PrecisionReport`] per precision (f32, f16, int8,
+//!   the float reference): aggregate and per-frame scores in the camera FoV and on the full
+//!   grid, temporal consistency, agreement with f32, per-layer SQNR, time per frame; and
+//!   [`PrecisionAccumulator`], which builds a `PrecisionReport` frame by frame;
+//! - writers: `report.json` ([`Report::write_json`]), `report.md` ([`markdown`], the paper's
+//!   Table I layout) and the terminal table ([`terminal`]); [`Report::write_all`] does all three;
+//! - [`submission`]: predictions in the SemanticKITTI submission layout
+//!   (`DIR/PRECISION/sequences/SS/predictions/NNNNNN.label`, uint16 raw ids, 1:1 grid), which
+//!   the official `semantic-kitti-api` evaluator scores.
+//!
+//! Every output names its ground-truth kind ([`GtKind`]): "official" (`voxels/*.label`) or
+//! "accumulated-GT" (built from labelled scans, sparser; never to be read as official).
+//! Scores are stored as fractions 0..=1 (as the official `scores.txt`) and shown in percent.
+
+pub mod markdown;
+pub mod model;
+pub mod submission;
+pub mod terminal;
+
+pub use model::{
+    AgreementReport, ConsistencyReport, FrameReport, GtKind, LayerSqnr, PrecisionAccumulator, PrecisionReport,
+    Report, Scores,
+};
+pub use submission::{submission_path, write_submission};
+
+use std::path::PathBuf;
+
+/// Errors of the report writers and the submission writer, naming the file or the field.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    /// Creating a folder, or creating, writing or reading a file failed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file or folder.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// `report.json` could not be encoded or parsed.
+    #[error("{path}: JSON: {source}")]
+    Json {
+        /// The file.
+        path: PathBuf,
+        /// The serde_json error (with line and column when parsing).
+        source: serde_json::Error,
+    },
+    /// A name that becomes part of a path is not allowed (e.g. a precision name with '/').
+    #[error("{what} {value:?}: {why}")]
+    BadName {
+        /// Which name.
+        what: &'static str,
+        /// The value given.
+        value: String,
+        /// What is allowed.
+        why: &'static str,
+    },
+    /// A predicted label is not a class 0..20 (cannot be written as a raw id).
+    #[error("prediction label {label} at voxel {index} is not a class 0..20")]
+    BadLabel {
+        /// Flat voxel index.
+        index: usize,
+        /// The label found.
+        label: u8,
+    },
+    /// A label volume does not match its grid, or the scale is not a SemanticKITTI scale.
+    #[error("{what}: {why}")]
+    BadVolume {
+        /// Which volume.
+        what: &'static str,
+        /// Why.
+        why: String,
+    },
+    /// Scoring a frame failed (sizes or labels; see the metrics error).
+    #[error("frame {frame}: {source}")]
+    Metrics {
+        /// The frame id.
+        frame: String,
+        /// The metrics error.
+        source: slcf_core::metrics::MetricsError,
+    },
+}

@@ -1,1 +1,516 @@
-//! (module under construction: kernels)
+//! Compute kernels of the engine: one interface, a scalar reference, optimized versions later.
+//!
+//! The design follows tract-linalg: every operation the graph needs is a method of the
+//! [`Kernels`] trait. [`Reference`] implements all of them with the generic scalar kernels of
+//! [`reference_f32`] and [`reference_i8`] (the trait's default methods). An optimized
+//! implementation (issue 7) overrides only the methods and shapes it accelerates, falls back to
+//! the reference for everything else, and is tested against the reference (bit for bit on the
+//! int8 path). [`select`] returns the best implementation available on the build target.
+//!
+//! Conventions shared by every kernel (see `docs/contracts.md`):
+//!
+//! - activations are channel-major planes: volumes `[c][x][y][z]` (z fastest), images
+//!   `[c][row][col]`; a 2D conv is the 3D loop nest with a trivial leading axis;
+//! - weights are `[cout][cin][k...]`, bias `[cout]`;
+//! - padding is zero in the real domain (for int8: the input zero point);
+//! - every kernel writes into caller slices, checks all lengths once up front and returns a
+//!   [`KernelError`] on a mismatch; after the checks nothing can panic and nothing allocates;
+//! - int8 requantization is integer-only, gemmlowp/TFLite style ([`requant`]); the shift
+//!   convention everywhere in this crate is a **right** shift (positive = right), which is what
+//!   the model file stores as `L.s` (TFLite's `shift` is the negation of ours).
+
+mod direct;
+pub mod reference_f32;
+pub mod reference_i8;
+pub mod requant;
+pub mod shapes;
+#[cfg(test)]
+mod testutil;
+pub mod upsample;
+
+use crate::config::Dims3;
+pub use requant::AddQuant;
+pub use shapes::{Conv2dShape, Conv3dShape, FusionShape, PointwiseShape};
+
+/// Largest kernel size along one axis the kernels accept (the network uses 1 and 3).
+///
+/// Bounded so that the per-axis tap tables live on the stack.
+pub const MAX_K: usize = 7;
+
+/// Largest number of taps per output (`cin * k^dims`, or `ca + cb` for the fusion conv) of an
+/// int8 kernel: `MAX_I8_TAPS * 128 * 255 < 2^30`, so the i32 accumulator cannot overflow.
+pub const MAX_I8_TAPS: usize = 1 << 15;
+
+/// Gather-map entry meaning "outside the source volume": the gathered value is a real zero.
+///
+/// Equal to the warp map's `OUTSIDE` of `docs/contracts.md`.
+pub const OUTSIDE: u32 = u32::MAX;
+
+/// Length of the stack accumulator rows of the reference kernels (elements along the fastest
+/// axis processed at once).
+pub(crate) const CHUNK: usize = 64;
+
+/// Which caller slice a [`KernelError::Len`] is about.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Buffer {
+    /// The (first) input activation.
+    Input,
+    /// The second input of the fusion conv or of an add.
+    SecondInput,
+    /// The output activation (or the in-place accumulator of an add).
+    Output,
+    /// Conv weights.
+    Weights,
+    /// Conv bias.
+    Bias,
+    /// Per-channel requantization multipliers.
+    Multipliers,
+    /// Per-channel requantization shifts.
+    Shifts,
+    /// The gather (warp) map.
+    GatherMap,
+    /// The u8 label output of an argmax.
+    Labels,
+    /// The logits output of a class conv.
+    Logits,
+}
+
+/// Errors of the kernels: a shape that cannot be computed or a slice of the wrong size.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum KernelError {
+    /// A dimension, channel count, kernel size, stride or dilation is zero, the output would be
+    /// empty, or a size overflows `usize`.
+    BadShape,
+    /// Kernel size above [`MAX_K`].
+    KernelTooLarge,
+    /// A [`crate::config::ConvSpec`] of the wrong dimensionality for the shape type.
+    WrongDims {
+        /// Dimensionality of the shape type (2 or 3).
+        expected: u8,
+        /// `ConvSpec::dims`.
+        got: u8,
+    },
+    /// A caller slice has the wrong length (in elements).
+    Len {
+        /// Which slice.
+        buffer: Buffer,
+        /// Required length.
+        expected: usize,
+        /// Length passed.
+        got: usize,
+    },
+    /// An int8 zero point outside `-128..=127`.
+    BadZeroPoint,
+    /// A negative quantized multiplier, or a real multiplier that is negative, not finite or
+    /// at least 2^31 (cannot be represented as Q31 with a shift in `-31..=31`).
+    BadMultiplier,
+    /// A requantization shift outside `-31..=31`.
+    BadShift,
+    /// A gather-map entry that is neither a source voxel nor [`OUTSIDE`].
+    GatherIndex {
+        /// Output voxel (flat index) whose map entry is bad.
+        voxel: usize,
+    },
+    /// An int8 conv with more than [`MAX_I8_TAPS`] taps per output.
+    TooManyTaps,
+    /// More than 256 classes (labels are u8).
+    TooManyClasses,
+    /// A voxel range that is empty-reversed or exceeds the volume.
+    BadRange,
+}
+
+/// Checks one slice length.
+pub(crate) fn check_len(buffer: Buffer, expected: usize, got: usize) -> Result<(), KernelError> {
+    if expected == got {
+        Ok(())
+    } else {
+        Err(KernelError::Len {
+            buffer,
+            expected,
+            got,
+        })
+    }
+}
+
+/// Parameters of an f32 conv: weights `[cout][cin][k...]`, bias `[cout]`, ReLU epilogue.
+#[derive(Clone, Copy, Debug)]
+pub struct ConvF32<'a> {
+    /// Weights `[cout][cin][k...]` (`[cout][ca + cb]` for the fusion conv).
+    pub weights: &'a [f32],
+    /// Bias, one per output channel.
+    pub bias: &'a [f32],
+    /// Apply `max(0, x)` to the output.
+    pub relu: bool,
+}
+
+/// Parameters of an int8 conv (DESIGN.md section 5).
+///
+/// Real-valued model: `y = s_out * (q_y - zp_out)`, `x = s_in * (q_x - zp_in)`,
+/// `w = s_w[c] * q_w` (symmetric per output channel), `b = s_in * s_w[c] * bias[c]`. The kernel
+/// computes `acc = bias[c] + sum w * (x - zp_in)` in i32 over the valid taps, then
+/// `q_y = clamp(mbqm(acc, mult[c], shift[c]) + zp_out)` with
+/// `mult[c] * 2^(-31 - shift[c]) ~= s_in * s_w[c] / s_out` (see [`requant`]).
+#[derive(Clone, Copy, Debug)]
+pub struct ConvI8<'a> {
+    /// Weights `[cout][cin][k...]` (`[cout][ca + cb]` for the fusion conv), zero point 0.
+    pub weights: &'a [i8],
+    /// Bias in units of `s_in * s_w[c]`, one per output channel.
+    pub bias: &'a [i32],
+    /// Q31 multipliers (`>= 0`), one per output channel.
+    pub mult: &'a [i32],
+    /// Right shifts in `-31..=31` (negative = left), one per output channel.
+    pub shift: &'a [i32],
+    /// Input zero point (`-128..=127`).
+    pub zp_in: i32,
+    /// Output zero point (`-128..=127`).
+    pub zp_out: i32,
+    /// ReLU, applied as a lower clamp at `zp_out`.
+    pub relu: bool,
+}
+
+/// The second input of the concat-by-fusion 1x1x1 conv (the hidden state).
+///
+/// Channel `j` of this input meets weight column `ca + j`.
+#[derive(Clone, Copy, Debug)]
+pub enum FusionInput<'a, T> {
+    /// A dense `[cb][voxels]` tensor on the output grid.
+    Dense(&'a [T]),
+    /// `b[j][v] = src[j][map[v]]`, or a real zero where `map[v] == OUTSIDE`; `src` is
+    /// `[cb][voxels]` on the output grid (the previous hidden state), `map` has one entry per
+    /// output voxel. This is how the warped hidden state enters without being materialized.
+    Gather {
+        /// Source tensor `[cb][src_voxels]`.
+        src: &'a [T],
+        /// One source voxel index per output voxel, or [`OUTSIDE`].
+        map: &'a [u32],
+    },
+    /// `b[j][v] = values[j]` for every voxel: the learned per-channel initial state.
+    Broadcast(&'a [T]),
+}
+
+/// One interface to every kernel of the engine, in f32 and int8.
+///
+/// The default methods are the scalar reference kernels; an optimized implementation overrides
+/// what it accelerates. Errors are those of the reference functions named in each method.
+pub trait Kernels: Sync {
+    /// Human-readable name of the implementation (for reports).
+    fn name(&self) -> &'static str;
+
+    /// 2D conv with fused bias + optional ReLU ([`reference_f32::conv2d`]).
+    fn conv2d_f32(
+        &self,
+        shape: &Conv2dShape,
+        input: &[f32],
+        p: &ConvF32<'_>,
+        out: &mut [f32],
+    ) -> Result<(), KernelError> {
+        reference_f32::conv2d(shape, input, p, out)
+    }
+
+    /// 3D conv with fused bias + optional ReLU ([`reference_f32::conv3d`]).
+    fn conv3d_f32(
+        &self,
+        shape: &Conv3dShape,
+        input: &[f32],
+        p: &ConvF32<'_>,
+        out: &mut [f32],
+    ) -> Result<(), KernelError> {
+        reference_f32::conv3d(shape, input, p, out)
+    }
+
+    /// Concat-by-fusion 1x1x1 conv ([`reference_f32::fusion1x1`]).
+    fn fusion1x1_f32(
+        &self,
+        shape: &FusionShape,
+        a: &[f32],
+        b: FusionInput<'_, f32>,
+        p: &ConvF32<'_>,
+        out: &mut [f32],
+    ) -> Result<(), KernelError> {
+        reference_f32::fusion1x1(shape, a, b, p, out)
+    }
+
+    /// `acc += up2(src)` in place ([`reference_f32::add_upsampled`]).
+    fn add_upsampled_f32(
+        &self,
+        channels: usize,
+        fine: Dims3,
+        acc: &mut [f32],
+        src: &[f32],
+    ) -> Result<(), KernelError> {
+        reference_f32::add_upsampled(channels, fine, acc, src)
+    }
+
+    /// Class 1x1x1 conv + argmax per voxel ([`reference_f32::class_argmax`]).
+    fn class_argmax_f32(
+        &self,
+        shape: &PointwiseShape,
+        input: &[f32],
+        p: &ConvF32<'_>,
+        labels: &mut [u8],
+    ) -> Result<(), KernelError> {
+        reference_f32::class_argmax(shape, input, p, labels)
+    }
+
+    /// 2D int8 conv ([`reference_i8::conv2d`]).
+    fn conv2d_i8(
+        &self,
+        shape: &Conv2dShape,
+        input: &[i8],
+        p: &ConvI8<'_>,
+        out: &mut [i8],
+    ) -> Result<(), KernelError> {
+        reference_i8::conv2d(shape, input, p, out)
+    }
+
+    /// 3D int8 conv ([`reference_i8::conv3d`]).
+    fn conv3d_i8(
+        &self,
+        shape: &Conv3dShape,
+        input: &[i8],
+        p: &ConvI8<'_>,
+        out: &mut [i8],
+    ) -> Result<(), KernelError> {
+        reference_i8::conv3d(shape, input, p, out)
+    }
+
+    /// int8 concat-by-fusion 1x1x1 conv ([`reference_i8::fusion1x1`]).
+    fn fusion1x1_i8(
+        &self,
+        shape: &FusionShape,
+        a: &[i8],
+        b: FusionInput<'_, i8>,
+        p: &ConvI8<'_>,
+        out: &mut [i8],
+    ) -> Result<(), KernelError> {
+        reference_i8::fusion1x1(shape, a, b, p, out)
+    }
+
+    /// int8 `acc = acc + up2(src)` in place, TFLite Add style ([`reference_i8::add_upsampled`]).
+    fn add_upsampled_i8(
+        &self,
+        channels: usize,
+        fine: Dims3,
+        acc: &mut [i8],
+        src: &[i8],
+        q: &AddQuant,
+    ) -> Result<(), KernelError> {
+        reference_i8::add_upsampled(channels, fine, acc, src, q)
+    }
+
+    /// int8 class 1x1x1 conv + argmax per voxel ([`reference_i8::class_argmax`]).
+    fn class_argmax_i8(
+        &self,
+        shape: &PointwiseShape,
+        input: &[i8],
+        p: &ConvI8<'_>,
+        labels: &mut [u8],
+    ) -> Result<(), KernelError> {
+        reference_i8::class_argmax(shape, input, p, labels)
+    }
+}
+
+/// The scalar reference implementation: every method is the trait default.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Reference;
+
+impl Kernels for Reference {
+    fn name(&self) -> &'static str {
+        "reference"
+    }
+}
+
+/// The reference kernels as a static, for callers that want a `&'static dyn Kernels`.
+pub static REFERENCE: Reference = Reference;
+
+/// The best kernel implementation for the build target.
+///
+/// Selection is static (by `cfg(target_feature)`, no runtime detection: the core is `no_std`).
+/// For now this is always [`Reference`].
+pub fn select() -> &'static dyn Kernels {
+    &REFERENCE
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::testutil::{thread_cpu_seconds, Rng};
+    use super::*;
+    use crate::config::{Config, Dims2, LayerId, LAYERS, SLCF_S};
+
+    #[test]
+    fn select_returns_a_working_implementation() {
+        let k = select();
+        assert_eq!(k.name(), "reference");
+        let shape = Conv3dShape::new(1, 1, Dims3 { x: 2, y: 2, z: 2 }, 1, 1, 0, 1).unwrap();
+        let input = [1.0f32, -2.0, 3.0, -4.0, 5.0, -6.0, 7.0, -8.0];
+        let mut out = [0.0f32; 8];
+        let p = ConvF32 {
+            weights: &[2.0],
+            bias: &[0.5],
+            relu: true,
+        };
+        k.conv3d_f32(&shape, &input, &p, &mut out).unwrap();
+        assert_eq!(out, [2.5, 0.0, 6.5, 0.0, 10.5, 0.0, 14.5, 0.0]);
+        let mut short = [0.0f32; 7];
+        assert_eq!(
+            k.conv3d_f32(&shape, &input, &p, &mut short),
+            Err(KernelError::Len {
+                buffer: Buffer::Output,
+                expected: 8,
+                got: 7
+            })
+        );
+    }
+
+    /// Input size of a layer of the configuration.
+    fn layer_input(cfg: &Config, id: LayerId) -> Result<Dims2, Dims3> {
+        match id {
+            LayerId::C0 => Ok(cfg.image()),
+            LayerId::C1 => Ok(cfg.enc_dims(0)),
+            LayerId::C2 | LayerId::Lat1 => Ok(cfg.enc_dims(1)),
+            LayerId::C3 | LayerId::Lat2 => Ok(cfg.enc_dims(2)),
+            LayerId::Lat3 => Ok(cfg.enc_dims(3)),
+            LayerId::E1 | LayerId::D1 | LayerId::F1 | LayerId::Hd | LayerId::Cls => {
+                Err(cfg.grid(0))
+            }
+            LayerId::E2 | LayerId::D2 | LayerId::F2 | LayerId::U2 => Err(cfg.grid(1)),
+            LayerId::E3 | LayerId::U3 => Err(cfg.grid(2)),
+        }
+    }
+
+    /// Rough single-thread CPU time of every conv of one SLCF-S frame through [`select`], in
+    /// f32 and int8 (random weights). `cargo test --release -p slcf-core speed_slcf_s --
+    /// --ignored --nocapture`.
+    #[test]
+    #[ignore]
+    fn speed_slcf_s_frame_convs() {
+        let k = select();
+        let cfg = SLCF_S;
+        let mut r = Rng::new(99);
+        let (mut t_f, mut t_i) = (0.0, 0.0);
+        for id in LAYERS {
+            let spec = cfg.conv(id);
+            let (in_len, out_len) = match layer_input(&cfg, id) {
+                Ok(d) => {
+                    let s = Conv2dShape::from_spec(&spec, d).unwrap();
+                    (s.input_len(), s.output_len())
+                }
+                Err(d) => {
+                    let s = Conv3dShape::from_spec(&spec, d).unwrap();
+                    (s.input_len(), s.output_len())
+                }
+            };
+            let mut xf = vec![0.0f32; in_len];
+            r.fill_f32(&mut xf);
+            let mut xi = vec![0i8; in_len];
+            r.fill_i8(&mut xi, -128, 127);
+            let mut wf = vec![0.0f32; spec.weight_len()];
+            r.fill_f32(&mut wf);
+            let mut wi = vec![0i8; spec.weight_len()];
+            r.fill_i8(&mut wi, -127, 127);
+            let bf = vec![0.1f32; spec.cout];
+            let (bi, mi, si) = (
+                vec![5i32; spec.cout],
+                vec![1 << 30; spec.cout],
+                vec![9; spec.cout],
+            );
+            let pf = ConvF32 {
+                weights: &wf,
+                bias: &bf,
+                relu: spec.relu,
+            };
+            let pi = ConvI8 {
+                weights: &wi,
+                bias: &bi,
+                mult: &mi,
+                shift: &si,
+                zp_in: -3,
+                zp_out: 2,
+                relu: spec.relu,
+            };
+            let mut of = vec![0.0f32; out_len];
+            let mut oi = vec![0i8; out_len];
+            let mut labels = vec![0u8; out_len / spec.cout.max(1)];
+            let vox = in_len / spec.cin;
+            let mut run = |f32_path: bool| {
+                let c0 = thread_cpu_seconds().unwrap_or(0.0);
+                match (layer_input(&cfg, id), id, f32_path) {
+                    (_, LayerId::Cls, true) => {
+                        let s = PointwiseShape::new(spec.cin, spec.cout, vox).unwrap();
+                        k.class_argmax_f32(&s, &xf, &pf, &mut labels).unwrap();
+                    }
+                    (_, LayerId::Cls, false) => {
+                        let s = PointwiseShape::new(spec.cin, spec.cout, vox).unwrap();
+                        k.class_argmax_i8(&s, &xi, &pi, &mut labels).unwrap();
+                    }
+                    (_, LayerId::F1 | LayerId::F2, true) => {
+                        let (h, rest) = xf.split_at(xf.len() / 2);
+                        let s =
+                            FusionShape::new(spec.cin / 2, spec.cin / 2, spec.cout, vox).unwrap();
+                        k.fusion1x1_f32(&s, h, FusionInput::Dense(rest), &pf, &mut of)
+                            .unwrap();
+                    }
+                    (_, LayerId::F1 | LayerId::F2, false) => {
+                        let (h, rest) = xi.split_at(xi.len() / 2);
+                        let s =
+                            FusionShape::new(spec.cin / 2, spec.cin / 2, spec.cout, vox).unwrap();
+                        k.fusion1x1_i8(&s, h, FusionInput::Dense(rest), &pi, &mut oi)
+                            .unwrap();
+                    }
+                    (Ok(d), _, true) => k
+                        .conv2d_f32(
+                            &Conv2dShape::from_spec(&spec, d).unwrap(),
+                            &xf,
+                            &pf,
+                            &mut of,
+                        )
+                        .unwrap(),
+                    (Ok(d), _, false) => k
+                        .conv2d_i8(
+                            &Conv2dShape::from_spec(&spec, d).unwrap(),
+                            &xi,
+                            &pi,
+                            &mut oi,
+                        )
+                        .unwrap(),
+                    (Err(d), _, true) => k
+                        .conv3d_f32(
+                            &Conv3dShape::from_spec(&spec, d).unwrap(),
+                            &xf,
+                            &pf,
+                            &mut of,
+                        )
+                        .unwrap(),
+                    (Err(d), _, false) => k
+                        .conv3d_i8(
+                            &Conv3dShape::from_spec(&spec, d).unwrap(),
+                            &xi,
+                            &pi,
+                            &mut oi,
+                        )
+                        .unwrap(),
+                }
+                thread_cpu_seconds().unwrap_or(0.0) - c0
+            };
+            let (tf, ti) = (run(true), run(false));
+            t_f += tf;
+            t_i += ti;
+            let mmac = cfg.layer_macs(id) as f64 / 1e6;
+            println!(
+                "{:>5}: {mmac:7.1} MMAC  f32 {:7.1} ms  i8 {:7.1} ms",
+                id.name(),
+                tf * 1e3,
+                ti * 1e3
+            );
+        }
+        let g = cfg.frame_macs() as f64 / 1e9;
+        println!(
+            "frame: {g:.2} GMAC  f32 {:.0} ms ({:.2} GMAC/s)  i8 {:.0} ms ({:.2} GMAC/s)",
+            t_f * 1e3,
+            g / t_f,
+            t_i * 1e3,
+            g / t_i
+        );
+    }
+}

@@ -1,0 +1,975 @@
+//! Scalar f32 reference kernels: the core's float path and the yardstick of every optimized
+//! f32 kernel.
+//!
+//! Arithmetic: each product `w * x` is rounded to f32 and added to an f32 accumulator that
+//! starts at the bias, in the order input channel, then kernel taps (slowest axis first); no
+//! fused multiply-add. Outputs equal a float64 evaluation within
+//! `(taps + 2) * f32::EPSILON * sum |terms|`. ReLU is `max(0, x)` (NaN becomes 0).
+
+use core::ops::Range;
+
+use super::direct::{self, check_fusion, sub_mut, Mac};
+use super::shapes::{Conv2dShape, Conv3dShape, FusionShape, Geom, PointwiseShape};
+use super::upsample::{check_up, for_each_up_pair};
+use super::{check_len, Buffer, ConvF32, FusionInput, KernelError, CHUNK};
+use crate::config::Dims3;
+
+/// The f32 arithmetic of the generic loop nests.
+struct F32Mac<'a> {
+    bias: &'a [f32],
+    relu: bool,
+}
+
+impl Mac for F32Mac<'_> {
+    type In = f32;
+    type W = f32;
+    type Acc = f32;
+    type Out = f32;
+
+    #[inline(always)]
+    fn init(&self, co: usize) -> f32 {
+        self.bias.get(co).copied().unwrap_or(0.0)
+    }
+
+    #[inline(always)]
+    fn axpy(&self, acc: &mut [f32], x: &[f32], stride: usize, w: f32) {
+        if stride == 1 {
+            for (a, &v) in acc.iter_mut().zip(x) {
+                *a += w * v;
+            }
+        } else {
+            for (a, &v) in acc.iter_mut().zip(x.iter().step_by(stride)) {
+                *a += w * v;
+            }
+        }
+    }
+
+    #[inline(always)]
+    fn gather_axpy(&self, acc: &mut [f32], src: &[f32], map: &[u32], w: f32) {
+        for (a, &i) in acc.iter_mut().zip(map) {
+            *a += w * src.get(i as usize).copied().unwrap_or(0.0);
+        }
+    }
+
+    #[inline(always)]
+    fn axpy_const(&self, acc: &mut [f32], x: f32, w: f32) {
+        let p = w * x;
+        for a in acc {
+            *a += p;
+        }
+    }
+
+    #[inline(always)]
+    fn store(&self, _co: usize, out: &mut [f32], acc: &[f32]) {
+        if self.relu {
+            for (o, &a) in out.iter_mut().zip(acc) {
+                *o = a.max(0.0);
+            }
+        } else {
+            for (o, &a) in out.iter_mut().zip(acc) {
+                *o = a;
+            }
+        }
+    }
+}
+
+fn check_conv(g: &Geom, input: &[f32], p: &ConvF32<'_>, out: &[f32]) -> Result<(), KernelError> {
+    check_len(Buffer::Input, g.cin * g.in_vox(), input.len())?;
+    check_len(Buffer::Weights, g.cout * g.cin * g.kk(), p.weights.len())?;
+    check_len(Buffer::Bias, g.cout, p.bias.len())?;
+    check_len(Buffer::Output, g.cout * g.out_vox(), out.len())
+}
+
+fn conv(g: &Geom, input: &[f32], p: &ConvF32<'_>, out: &mut [f32]) -> Result<(), KernelError> {
+    check_conv(g, input, p, out)?;
+    direct::conv(
+        &F32Mac {
+            bias: p.bias,
+            relu: p.relu,
+        },
+        g,
+        input,
+        p.weights,
+        out,
+    );
+    Ok(())
+}
+
+/// 3D conv over `[cin][x][y][z]` into `[cout][x'][y'][z']` with weights `[cout][cin][kx][ky][kz]`,
+/// zero padding, fused bias and optional ReLU. A 1x1x1 stride-1 unpadded conv takes the
+/// per-voxel fast path (same arithmetic, same bits).
+///
+/// Errors: [`KernelError::Len`] for any slice of the wrong length.
+pub fn conv3d(
+    shape: &Conv3dShape,
+    input: &[f32],
+    p: &ConvF32<'_>,
+    out: &mut [f32],
+) -> Result<(), KernelError> {
+    conv(shape.geom(), input, p, out)
+}
+
+/// 2D conv over `[cin][row][col]` into `[cout][row'][col']` with weights `[cout][cin][kh][kw]`;
+/// otherwise as [`conv3d`].
+pub fn conv2d(
+    shape: &Conv2dShape,
+    input: &[f32],
+    p: &ConvF32<'_>,
+    out: &mut [f32],
+) -> Result<(), KernelError> {
+    conv(shape.geom(), input, p, out)
+}
+
+/// Concat-by-fusion 1x1x1 conv: `out = act(W [a; b] + bias)` without materializing the
+/// concatenation; `a` is `[ca][voxels]`, `b` a [`FusionInput`] (dense, gathered through the
+/// warp map with [`super::OUTSIDE`] as zero, or a per-channel broadcast), weights
+/// `[cout][ca + cb]`. A `Gather` source is `[cb][voxels]` (the previous hidden state on the
+/// same grid). Bit-identical to [`conv3d`] 1x1x1 over the materialized concatenation.
+///
+/// Errors: [`KernelError::Len`]; [`KernelError::GatherIndex`] for a map entry `>= voxels`
+/// other than `OUTSIDE`.
+pub fn fusion1x1(
+    shape: &FusionShape,
+    a: &[f32],
+    b: FusionInput<'_, f32>,
+    p: &ConvF32<'_>,
+    out: &mut [f32],
+) -> Result<(), KernelError> {
+    check_fusion(shape, a.len(), &b, p.weights.len(), out.len())?;
+    check_len(Buffer::Bias, shape.cout(), p.bias.len())?;
+    direct::fusion(
+        &F32Mac {
+            bias: p.bias,
+            relu: p.relu,
+        },
+        shape,
+        a,
+        b,
+        p.weights,
+        out,
+    );
+    Ok(())
+}
+
+/// In-place fused upsample + add: `acc[c][x][y][z] += src[c][x/2][y/2][z/2]`, `acc` of size
+/// `fine`, `src` of size [`super::upsample::coarse_dims`]`(fine)`; no intermediate buffer.
+///
+/// Errors: [`KernelError::Len`] (`Output` for `acc`, `SecondInput` for `src`),
+/// [`KernelError::BadShape`] for an empty or overflowing size.
+pub fn add_upsampled(
+    channels: usize,
+    fine: Dims3,
+    acc: &mut [f32],
+    src: &[f32],
+) -> Result<(), KernelError> {
+    check_up(
+        channels,
+        fine,
+        (Buffer::Output, acc.len()),
+        (Buffer::SecondInput, src.len()),
+    )?;
+    for_each_up_pair(fine, acc, src, |a, s| *a += s);
+    Ok(())
+}
+
+fn check_class(shape: &PointwiseShape, input: &[f32], p: &ConvF32<'_>) -> Result<(), KernelError> {
+    if shape.cout() > 256 {
+        return Err(KernelError::TooManyClasses);
+    }
+    check_len(Buffer::Input, shape.cin() * shape.voxels(), input.len())?;
+    check_len(Buffer::Weights, shape.cout() * shape.cin(), p.weights.len())?;
+    check_len(Buffer::Bias, shape.cout(), p.bias.len())
+}
+
+/// Class 1x1x1 conv fused with the per-voxel argmax: `labels[v] = argmax_c logit[c][v]`, the
+/// logits (`[classes][cin]` weights, bias, ReLU if `p.relu`) never stored. Ties go to the
+/// smallest class index (a later class must be strictly greater); a NaN logit never wins
+/// against an earlier class.
+///
+/// Errors: [`KernelError::TooManyClasses`] above 256 classes, [`KernelError::Len`].
+pub fn class_argmax(
+    shape: &PointwiseShape,
+    input: &[f32],
+    p: &ConvF32<'_>,
+    labels: &mut [u8],
+) -> Result<(), KernelError> {
+    check_class(shape, input, p)?;
+    let (cin, vox) = (shape.cin(), shape.voxels());
+    check_len(Buffer::Labels, vox, labels.len())?;
+    let m = F32Mac {
+        bias: p.bias,
+        relu: p.relu,
+    };
+    let mut acc = [0.0f32; CHUNK];
+    let mut best = [0.0f32; CHUNK];
+    let mut arg = [0u8; CHUNK];
+    for (v0, lab) in (0..vox).step_by(CHUNK).zip(labels.chunks_mut(CHUNK)) {
+        let n = lab.len();
+        let (acc, best, arg) = (&mut acc[..n], &mut best[..n], &mut arg[..n]);
+        for (co, w_co) in p.weights.chunks_exact(cin).enumerate() {
+            direct::pointwise_chunk(&m, co, v0, vox, input, w_co, acc);
+            if p.relu {
+                acc.iter_mut().for_each(|a| *a = a.max(0.0));
+            }
+            if co == 0 {
+                best.copy_from_slice(acc);
+                arg.fill(0);
+            } else {
+                for ((b, l), &a) in best.iter_mut().zip(arg.iter_mut()).zip(acc.iter()) {
+                    if a > *b {
+                        *b = a;
+                        *l = co as u8;
+                    }
+                }
+            }
+        }
+        lab.copy_from_slice(arg);
+    }
+    Ok(())
+}
+
+/// The logits of the class conv for the voxels `range`, written `[class][v - range.start]`
+/// into `logits` (for tests and debugging; same arithmetic as [`class_argmax`]).
+///
+/// Errors: [`KernelError::BadRange`] if `range` is reversed or exceeds the voxels,
+/// [`KernelError::Len`] unless `logits.len() == classes * range.len()`.
+pub fn class_logits(
+    shape: &PointwiseShape,
+    input: &[f32],
+    p: &ConvF32<'_>,
+    range: Range<usize>,
+    logits: &mut [f32],
+) -> Result<(), KernelError> {
+    check_class(shape, input, p)?;
+    let (cin, vox) = (shape.cin(), shape.voxels());
+    if range.start > range.end || range.end > vox {
+        return Err(KernelError::BadRange);
+    }
+    let len = range.end - range.start;
+    check_len(Buffer::Logits, shape.cout() * len, logits.len())?;
+    let m = F32Mac {
+        bias: p.bias,
+        relu: p.relu,
+    };
+    let mut acc = [0.0f32; CHUNK];
+    for (co, w_co) in p.weights.chunks_exact(cin).enumerate() {
+        for v0 in range.clone().step_by(CHUNK) {
+            let n = CHUNK.min(range.end - v0);
+            let acc = &mut acc[..n];
+            direct::pointwise_chunk(&m, co, v0, vox, input, w_co, acc);
+            m.store(co, sub_mut(logits, co * len + (v0 - range.start), n), acc);
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::super::testutil::{report_speed, Rng};
+    use super::super::OUTSIDE;
+    use super::*;
+    use crate::config::Dims2;
+
+    /// Output size by counting window positions (independent of `conv_out`).
+    fn out_size(n: usize, k: usize, s: usize, p: usize, d: usize) -> usize {
+        (0..)
+            .take_while(|o| o * s + d * (k - 1) < n + 2 * p)
+            .count()
+    }
+
+    struct Naive {
+        out: Vec<f64>,
+        abs: Vec<f64>,
+        taps: usize,
+    }
+
+    impl Naive {
+        fn check(&self, got: &[f32], relu: bool, what: &str) {
+            assert_eq!(got.len(), self.out.len(), "{what}");
+            for (i, ((&g, &r), &a)) in got.iter().zip(&self.out).zip(&self.abs).enumerate() {
+                let r = if relu { r.max(0.0) } else { r };
+                let tol = (self.taps + 2) as f64 * f32::EPSILON as f64 * a;
+                assert!(
+                    (g as f64 - r).abs() <= tol,
+                    "{what} at {i}: {g} vs {r} (tol {tol})"
+                );
+            }
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn naive_conv3d(
+        cin: usize,
+        cout: usize,
+        n: [usize; 3],
+        k: usize,
+        s: usize,
+        p: usize,
+        d: usize,
+        x: &[f32],
+        w: &[f32],
+        b: &[f32],
+    ) -> Naive {
+        let o: Vec<usize> = n.iter().map(|&n| out_size(n, k, s, p, d)).collect();
+        let mut out = vec![0.0; cout * o[0] * o[1] * o[2]];
+        let mut abs = vec![0.0; out.len()];
+        let at = |i: usize, t: usize, m: usize| -> Option<usize> {
+            let c = (i * s + t * d) as isize - p as isize;
+            (c >= 0 && (c as usize) < m).then_some(c as usize)
+        };
+        for co in 0..cout {
+            for ox in 0..o[0] {
+                for oy in 0..o[1] {
+                    for oz in 0..o[2] {
+                        let mut sum = b[co] as f64;
+                        let mut sa = sum.abs();
+                        for ci in 0..cin {
+                            for kx in 0..k {
+                                for ky in 0..k {
+                                    for kz in 0..k {
+                                        let (Some(ix), Some(iy), Some(iz)) =
+                                            (at(ox, kx, n[0]), at(oy, ky, n[1]), at(oz, kz, n[2]))
+                                        else {
+                                            continue;
+                                        };
+                                        let xv = x[((ci * n[0] + ix) * n[1] + iy) * n[2] + iz];
+                                        let wv = w[(((co * cin + ci) * k + kx) * k + ky) * k + kz];
+                                        sum += xv as f64 * wv as f64;
+                                        sa += (xv as f64 * wv as f64).abs();
+                                    }
+                                }
+                            }
+                        }
+                        let i = ((co * o[0] + ox) * o[1] + oy) * o[2] + oz;
+                        out[i] = sum;
+                        abs[i] = sa;
+                    }
+                }
+            }
+        }
+        Naive {
+            out,
+            abs,
+            taps: cin * k * k * k + 1,
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn naive_conv2d(
+        cin: usize,
+        cout: usize,
+        (h, wd): (usize, usize),
+        k: usize,
+        s: usize,
+        p: usize,
+        d: usize,
+        x: &[f32],
+        w: &[f32],
+        b: &[f32],
+    ) -> Naive {
+        let (oh, ow) = (out_size(h, k, s, p, d), out_size(wd, k, s, p, d));
+        let mut out = vec![0.0; cout * oh * ow];
+        let mut abs = vec![0.0; out.len()];
+        for co in 0..cout {
+            for r in 0..oh {
+                for c in 0..ow {
+                    let mut sum = b[co] as f64;
+                    let mut sa = sum.abs();
+                    for ci in 0..cin {
+                        for kr in 0..k {
+                            for kc in 0..k {
+                                let ir = (r * s + kr * d) as isize - p as isize;
+                                let ic = (c * s + kc * d) as isize - p as isize;
+                                if ir < 0 || ic < 0 || ir as usize >= h || ic as usize >= wd {
+                                    continue;
+                                }
+                                let xv = x[(ci * h + ir as usize) * wd + ic as usize] as f64;
+                                let wv = w[((co * cin + ci) * k + kr) * k + kc] as f64;
+                                sum += xv * wv;
+                                sa += (xv * wv).abs();
+                            }
+                        }
+                    }
+                    out[(co * oh + r) * ow + c] = sum;
+                    abs[(co * oh + r) * ow + c] = sa;
+                }
+            }
+        }
+        Naive {
+            out,
+            abs,
+            taps: cin * k * k + 1,
+        }
+    }
+
+    fn rand_vec(r: &mut Rng, n: usize) -> Vec<f32> {
+        let mut v = vec![0.0; n];
+        r.fill_f32(&mut v);
+        v
+    }
+
+    #[test]
+    fn conv3d_matches_naive_on_random_shapes() {
+        let mut r = Rng::new(10);
+        let mut tested = 0;
+        for case in 0..400 {
+            let (cin, cout) = (r.usize_in(1, 9), r.usize_in(1, 9));
+            let mut n = [r.usize_in(1, 9), r.usize_in(1, 9), r.usize_in(1, 9)];
+            if case % 25 == 0 {
+                n[2] = r.usize_in(120, 300); // rows longer than the accumulator chunk
+            }
+            let (k, s, p, d) = (
+                r.pick(&[1, 2, 3]),
+                r.pick(&[1, 2]),
+                r.pick(&[0, 1, 2]),
+                r.pick(&[1, 2]),
+            );
+            let relu = r.below(2) == 0;
+            let dims = Dims3 {
+                x: n[0],
+                y: n[1],
+                z: n[2],
+            };
+            let shape = match Conv3dShape::new(cin, cout, dims, k, s, p, d) {
+                Ok(sh) => sh,
+                Err(e) => {
+                    assert_eq!(e, KernelError::BadShape);
+                    assert!(n.iter().any(|&n| out_size(n, k, s, p, d) == 0));
+                    continue;
+                }
+            };
+            let x = rand_vec(&mut r, shape.input_len());
+            let w = rand_vec(&mut r, shape.weight_len());
+            let b = rand_vec(&mut r, cout);
+            let mut out = vec![f32::NAN; shape.output_len()];
+            conv3d(
+                &shape,
+                &x,
+                &ConvF32 {
+                    weights: &w,
+                    bias: &b,
+                    relu,
+                },
+                &mut out,
+            )
+            .unwrap();
+            let naive = naive_conv3d(cin, cout, n, k, s, p, d, &x, &w, &b);
+            naive.check(&out, relu, &format!("case {case} {shape:?}"));
+            tested += 1;
+        }
+        assert!(tested > 250, "{tested}");
+    }
+
+    #[test]
+    fn conv2d_matches_naive_on_random_shapes() {
+        let mut r = Rng::new(11);
+        let mut tested = 0;
+        for case in 0..400 {
+            let (cin, cout) = (r.usize_in(1, 9), r.usize_in(1, 9));
+            let h = r.usize_in(1, 17);
+            let wd = if case % 10 == 0 {
+                r.usize_in(129, 400)
+            } else {
+                r.usize_in(1, 17)
+            };
+            let (k, s, p, d) = (
+                r.pick(&[1, 2, 3]),
+                r.pick(&[1, 2]),
+                r.pick(&[0, 1, 2]),
+                r.pick(&[1, 2]),
+            );
+            let relu = r.below(2) == 0;
+            let shape = match Conv2dShape::new(cin, cout, Dims2 { h, w: wd }, k, s, p, d) {
+                Ok(sh) => sh,
+                Err(e) => {
+                    assert_eq!(e, KernelError::BadShape);
+                    assert!(out_size(h, k, s, p, d) == 0 || out_size(wd, k, s, p, d) == 0);
+                    continue;
+                }
+            };
+            let x = rand_vec(&mut r, shape.input_len());
+            let w = rand_vec(&mut r, shape.weight_len());
+            let b = rand_vec(&mut r, cout);
+            let mut out = vec![f32::NAN; shape.output_len()];
+            conv2d(
+                &shape,
+                &x,
+                &ConvF32 {
+                    weights: &w,
+                    bias: &b,
+                    relu,
+                },
+                &mut out,
+            )
+            .unwrap();
+            let naive = naive_conv2d(cin, cout, (h, wd), k, s, p, d, &x, &w, &b);
+            naive.check(&out, relu, &format!("case {case} {shape:?}"));
+            tested += 1;
+        }
+        assert!(tested > 300, "{tested}");
+    }
+
+    #[test]
+    fn pointwise_fast_path_is_bit_identical_to_the_generic_nest() {
+        let mut r = Rng::new(12);
+        for _ in 0..50 {
+            let (cin, cout) = (r.usize_in(1, 9), r.usize_in(1, 9));
+            let dims = Dims3 {
+                x: r.usize_in(1, 6),
+                y: r.usize_in(1, 6),
+                z: r.usize_in(1, 200),
+            };
+            let shape = Conv3dShape::new(cin, cout, dims, 1, 1, 0, 1).unwrap();
+            assert!(shape.geom().is_pointwise());
+            let x = rand_vec(&mut r, shape.input_len());
+            let w = rand_vec(&mut r, shape.weight_len());
+            let b = rand_vec(&mut r, cout);
+            let m = F32Mac {
+                bias: &b,
+                relu: true,
+            };
+            let mut fast = vec![0.0; shape.output_len()];
+            let mut slow = vec![1.0; shape.output_len()];
+            direct::conv(&m, shape.geom(), &x, &w, &mut fast);
+            direct::conv_generic(&m, shape.geom(), &x, &w, &mut slow);
+            assert_eq!(fast, slow);
+        }
+    }
+
+    #[test]
+    fn fusion_matches_naive_for_dense_gathered_and_broadcast_inputs() {
+        let mut r = Rng::new(13);
+        for case in 0..60 {
+            let (ca, cb, cout) = (r.usize_in(1, 9), r.usize_in(1, 9), r.usize_in(1, 9));
+            let vox = if case % 5 == 0 {
+                r.usize_in(129, 700)
+            } else {
+                r.usize_in(1, 100)
+            };
+            let shape = FusionShape::new(ca, cb, cout, vox).unwrap();
+            let a = rand_vec(&mut r, ca * vox);
+            let src = rand_vec(&mut r, cb * vox);
+            let bc = rand_vec(&mut r, cb);
+            let map: Vec<u32> = (0..vox)
+                .map(|_| {
+                    if r.below(4) == 0 {
+                        OUTSIDE
+                    } else {
+                        r.below(vox as u64) as u32
+                    }
+                })
+                .collect();
+            let w = rand_vec(&mut r, shape.weight_len());
+            let bias = rand_vec(&mut r, cout);
+            let relu = case % 2 == 0;
+            let p = ConvF32 {
+                weights: &w,
+                bias: &bias,
+                relu,
+            };
+            // The three variants of b, materialized.
+            let gathered: Vec<f32> = (0..cb * vox)
+                .map(|i| {
+                    let (j, v) = (i / vox, i % vox);
+                    if map[v] == OUTSIDE {
+                        0.0
+                    } else {
+                        src[j * vox + map[v] as usize]
+                    }
+                })
+                .collect();
+            let broadcast: Vec<f32> = (0..cb * vox).map(|i| bc[i / vox]).collect();
+            let variants = [
+                (FusionInput::Dense(&src[..]), &src),
+                (
+                    FusionInput::Gather {
+                        src: &src,
+                        map: &map,
+                    },
+                    &gathered,
+                ),
+                (FusionInput::Broadcast(&bc[..]), &broadcast),
+            ];
+            for (b, dense_b) in variants {
+                let mut out = vec![f32::NAN; cout * vox];
+                fusion1x1(&shape, &a, b, &p, &mut out).unwrap();
+                // Naive: plain loops, f64.
+                let mut naive = Naive {
+                    out: vec![0.0; cout * vox],
+                    abs: vec![0.0; cout * vox],
+                    taps: ca + cb + 1,
+                };
+                for co in 0..cout {
+                    for v in 0..vox {
+                        let mut s = bias[co] as f64;
+                        let mut sa = s.abs();
+                        for i in 0..ca + cb {
+                            let x = if i < ca {
+                                a[i * vox + v]
+                            } else {
+                                dense_b[(i - ca) * vox + v]
+                            };
+                            let t = w[co * (ca + cb) + i] as f64 * x as f64;
+                            s += t;
+                            sa += t.abs();
+                        }
+                        naive.out[co * vox + v] = s;
+                        naive.abs[co * vox + v] = sa;
+                    }
+                }
+                naive.check(&out, relu, &format!("case {case} {b:?}"));
+                // Bit-identical to the 1x1x1 conv over the materialized concatenation.
+                let cat: Vec<f32> = a.iter().chain(dense_b.iter()).copied().collect();
+                let s3 = Conv3dShape::new(ca + cb, cout, Dims3 { x: 1, y: 1, z: vox }, 1, 1, 0, 1)
+                    .unwrap();
+                let mut want = vec![0.0; cout * vox];
+                conv3d(&s3, &cat, &p, &mut want).unwrap();
+                assert_eq!(out, want, "case {case}");
+            }
+        }
+    }
+
+    #[test]
+    fn fusion_rejects_bad_inputs() {
+        let shape = FusionShape::new(2, 3, 4, 10).unwrap();
+        let (a, src, w, b) = ([0.0f32; 20], [0.0f32; 30], [0.0f32; 20], [0.0f32; 4]);
+        let mut out = [0.0f32; 40];
+        let p = ConvF32 {
+            weights: &w,
+            bias: &b,
+            relu: false,
+        };
+        let mut map = [0u32; 10];
+        map[7] = 10;
+        assert_eq!(
+            fusion1x1(
+                &shape,
+                &a,
+                FusionInput::Gather {
+                    src: &src,
+                    map: &map
+                },
+                &p,
+                &mut out
+            ),
+            Err(KernelError::GatherIndex { voxel: 7 })
+        );
+        map[7] = OUTSIDE;
+        assert!(fusion1x1(
+            &shape,
+            &a,
+            FusionInput::Gather {
+                src: &src,
+                map: &map
+            },
+            &p,
+            &mut out
+        )
+        .is_ok());
+        assert_eq!(
+            fusion1x1(
+                &shape,
+                &a,
+                FusionInput::Gather {
+                    src: &src,
+                    map: &map[..9]
+                },
+                &p,
+                &mut out
+            ),
+            Err(KernelError::Len {
+                buffer: Buffer::GatherMap,
+                expected: 10,
+                got: 9
+            })
+        );
+        assert_eq!(
+            fusion1x1(&shape, &a, FusionInput::Broadcast(&src[..2]), &p, &mut out),
+            Err(KernelError::Len {
+                buffer: Buffer::SecondInput,
+                expected: 3,
+                got: 2
+            })
+        );
+        assert_eq!(
+            fusion1x1(&shape, &a, FusionInput::Dense(&src[..29]), &p, &mut out),
+            Err(KernelError::Len {
+                buffer: Buffer::SecondInput,
+                expected: 30,
+                got: 29
+            })
+        );
+        assert_eq!(
+            fusion1x1(&shape, &a[..19], FusionInput::Dense(&src), &p, &mut out),
+            Err(KernelError::Len {
+                buffer: Buffer::Input,
+                expected: 20,
+                got: 19
+            })
+        );
+        let p2 = ConvF32 {
+            weights: &w[..19],
+            bias: &b,
+            relu: false,
+        };
+        assert_eq!(
+            fusion1x1(&shape, &a, FusionInput::Dense(&src), &p2, &mut out),
+            Err(KernelError::Len {
+                buffer: Buffer::Weights,
+                expected: 20,
+                got: 19
+            })
+        );
+        let p3 = ConvF32 {
+            weights: &w,
+            bias: &b[..3],
+            relu: false,
+        };
+        assert_eq!(
+            fusion1x1(&shape, &a, FusionInput::Dense(&src), &p3, &mut out),
+            Err(KernelError::Len {
+                buffer: Buffer::Bias,
+                expected: 4,
+                got: 3
+            })
+        );
+    }
+
+    #[test]
+    fn conv_rejects_wrong_lengths() {
+        let shape = Conv3dShape::new(2, 3, Dims3 { x: 4, y: 4, z: 4 }, 3, 2, 1, 1).unwrap();
+        let (x, w, b) = (vec![0.0f32; 128], vec![0.0f32; 162], vec![0.0f32; 3]);
+        let mut out = vec![0.0f32; 24];
+        let p = ConvF32 {
+            weights: &w,
+            bias: &b,
+            relu: false,
+        };
+        assert!(conv3d(&shape, &x, &p, &mut out).is_ok());
+        let e = |buffer, expected, got| {
+            Err(KernelError::Len {
+                buffer,
+                expected,
+                got,
+            })
+        };
+        assert_eq!(
+            conv3d(&shape, &x[..127], &p, &mut out),
+            e(Buffer::Input, 128, 127)
+        );
+        assert_eq!(
+            conv3d(&shape, &x, &p, &mut out[..23]),
+            e(Buffer::Output, 24, 23)
+        );
+        let p2 = ConvF32 {
+            weights: &w[..161],
+            ..p
+        };
+        assert_eq!(
+            conv3d(&shape, &x, &p2, &mut out),
+            e(Buffer::Weights, 162, 161)
+        );
+        let p3 = ConvF32 { bias: &b[..2], ..p };
+        assert_eq!(conv3d(&shape, &x, &p3, &mut out), e(Buffer::Bias, 3, 2));
+        let s2 = Conv2dShape::new(2, 3, Dims2 { h: 5, w: 6 }, 3, 1, 1, 1).unwrap();
+        assert_eq!(
+            conv2d(&s2, &x[..60], &p, &mut out),
+            e(Buffer::Weights, 54, 162)
+        );
+    }
+
+    #[test]
+    fn add_upsampled_matches_naive() {
+        let mut r = Rng::new(14);
+        for (fx, fy, fz) in [(1, 1, 1), (2, 2, 2), (5, 3, 7), (8, 6, 4), (4, 4, 300)] {
+            let fine = Dims3 {
+                x: fx,
+                y: fy,
+                z: fz,
+            };
+            let c = super::super::upsample::coarse_dims(fine);
+            let ch = 3;
+            let mut acc = rand_vec(&mut r, ch * fine.len());
+            let src = rand_vec(&mut r, ch * c.len());
+            let before = acc.clone();
+            add_upsampled(ch, fine, &mut acc, &src).unwrap();
+            for k in 0..ch {
+                for x in 0..fx {
+                    for y in 0..fy {
+                        for z in 0..fz {
+                            let i = ((k * fx + x) * fy + y) * fz + z;
+                            let j = ((k * c.x + x / 2) * c.y + y / 2) * c.z + z / 2;
+                            assert_eq!(acc[i], before[i] + src[j]);
+                        }
+                    }
+                }
+            }
+            assert_eq!(
+                add_upsampled(ch, fine, &mut acc, &src[1..]),
+                Err(KernelError::Len {
+                    buffer: Buffer::SecondInput,
+                    expected: src.len(),
+                    got: src.len() - 1
+                })
+            );
+        }
+    }
+
+    #[test]
+    fn class_argmax_matches_logits_and_naive() {
+        let mut r = Rng::new(15);
+        for case in 0..40 {
+            let (cin, classes) = (r.usize_in(1, 9), r.usize_in(2, 25));
+            let vox = r.usize_in(1, 600);
+            let shape = PointwiseShape::new(cin, classes, vox).unwrap();
+            let x = rand_vec(&mut r, cin * vox);
+            let mut w = rand_vec(&mut r, classes * cin);
+            let mut b = rand_vec(&mut r, classes);
+            // Two duplicated classes: exact ties, the smaller index must win.
+            let (lo, hi) = (r.usize_in(0, classes - 2), classes - 1);
+            let row: Vec<f32> = w[lo * cin..(lo + 1) * cin].to_vec();
+            w[hi * cin..].copy_from_slice(&row);
+            b[hi] = b[lo];
+            let relu = case % 3 == 0;
+            let p = ConvF32 {
+                weights: &w,
+                bias: &b,
+                relu,
+            };
+            let mut labels = vec![255u8; vox];
+            class_argmax(&shape, &x, &p, &mut labels).unwrap();
+            let mut logits = vec![0.0f32; classes * vox];
+            class_logits(&shape, &x, &p, 0..vox, &mut logits).unwrap();
+            for v in 0..vox {
+                // First maximum of the stored logits (same arithmetic): exact agreement.
+                let mut best = 0;
+                for c in 1..classes {
+                    if logits[c * vox + v] > logits[best * vox + v] {
+                        best = c;
+                    }
+                }
+                assert_eq!(labels[v] as usize, best, "case {case} voxel {v}");
+                assert_ne!(labels[v] as usize, hi);
+                // Against float64: the winner is within the float tolerance of the true max.
+                let f = |c: usize| {
+                    let s = b[c] as f64
+                        + (0..cin)
+                            .map(|i| w[c * cin + i] as f64 * x[i * vox + v] as f64)
+                            .sum::<f64>();
+                    if relu {
+                        s.max(0.0)
+                    } else {
+                        s
+                    }
+                };
+                let max = (0..classes).map(f).fold(f64::MIN, f64::max);
+                let abs = (0..classes)
+                    .map(|c| {
+                        b[c].abs() as f64
+                            + (0..cin)
+                                .map(|i| (w[c * cin + i] * x[i * vox + v]).abs() as f64)
+                                .sum::<f64>()
+                    })
+                    .fold(0.0, f64::max);
+                let tol = 2.0 * (cin + 3) as f64 * f32::EPSILON as f64 * abs;
+                assert!(max - f(best) <= tol, "case {case} voxel {v}");
+            }
+            // A sub-range of the logits.
+            let (s, e) = (vox / 3, vox - vox / 4);
+            let mut part = vec![0.0f32; classes * (e - s)];
+            class_logits(&shape, &x, &p, s..e, &mut part).unwrap();
+            for c in 0..classes {
+                assert_eq!(
+                    &part[c * (e - s)..(c + 1) * (e - s)],
+                    &logits[c * vox + s..c * vox + e]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn class_kernels_reject_bad_arguments() {
+        let shape = PointwiseShape::new(2, 3, 10).unwrap();
+        let (x, w, b) = ([0.0f32; 20], [0.0f32; 6], [0.0f32; 3]);
+        let p = ConvF32 {
+            weights: &w,
+            bias: &b,
+            relu: false,
+        };
+        let mut labels = [0u8; 10];
+        assert_eq!(
+            class_argmax(&shape, &x, &p, &mut labels[..9]),
+            Err(KernelError::Len {
+                buffer: Buffer::Labels,
+                expected: 10,
+                got: 9
+            })
+        );
+        let mut lg = [0.0f32; 30];
+        assert_eq!(
+            class_logits(&shape, &x, &p, 5..11, &mut lg[..18]),
+            Err(KernelError::BadRange)
+        );
+        #[allow(clippy::reversed_empty_ranges)]
+        let rev = 6..5;
+        assert_eq!(
+            class_logits(&shape, &x, &p, rev, &mut lg[..0]),
+            Err(KernelError::BadRange)
+        );
+        assert_eq!(
+            class_logits(&shape, &x, &p, 2..5, &mut lg[..8]),
+            Err(KernelError::Len {
+                buffer: Buffer::Logits,
+                expected: 9,
+                got: 8
+            })
+        );
+        let big = PointwiseShape::new(1, 257, 1).unwrap();
+        let (w, b) = (vec![0.0f32; 257], vec![0.0f32; 257]);
+        let p = ConvF32 {
+            weights: &w,
+            bias: &b,
+            relu: false,
+        };
+        assert_eq!(
+            class_argmax(&big, &x[..1], &p, &mut labels[..1]),
+            Err(KernelError::TooManyClasses)
+        );
+    }
+
+    /// Rough single-thread speed of the reference f32 conv3d 8->8 3^3 at 128x128x16 (SLCF-S
+    /// e1/hd). `cargo test --release -p slcf-core speed_f32 -- --ignored --nocapture`.
+    #[test]
+    #[ignore]
+    fn speed_f32_conv3d_8x8_l1() {
+        let mut r = Rng::new(16);
+        let shape = Conv3dShape::new(
+            8,
+            8,
+            Dims3 {
+                x: 128,
+                y: 128,
+                z: 16,
+            },
+            3,
+            1,
+            1,
+            1,
+        )
+        .unwrap();
+        let x = rand_vec(&mut r, shape.input_len());
+        let w = rand_vec(&mut r, shape.weight_len());
+        let b = rand_vec(&mut r, 8);
+        let mut out = vec![0.0; shape.output_len()];
+        let p = ConvF32 {
+            weights: &w,
+            bias: &b,
+            relu: true,
+        };
+        let macs = (shape.output_len() * shape.weights_per_out()) as f64;
+        report_speed("f32 conv3d 8->8 3^3 128x128x16", macs, 3, || {
+            conv3d(&shape, &x, &p, &mut out).unwrap();
+        });
+    }
+}

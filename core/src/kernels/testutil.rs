@@ -1,0 +1,121 @@
+//! Test helpers: a seeded PRNG and exact (i128) references of the requantization primitives,
+//! written independently of the implementations in `requant`.
+
+/// SplitMix64: small, seeded, identical on every platform.
+pub struct Rng(u64);
+
+impl Rng {
+    pub fn new(seed: u64) -> Self {
+        Rng(seed ^ 0x9E37_79B9_7F4A_7C15)
+    }
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    /// Uniform in `0..n` (n > 0).
+    pub fn below(&mut self, n: u64) -> u64 {
+        self.next_u64() % n
+    }
+    /// Uniform in `lo..=hi`.
+    pub fn usize_in(&mut self, lo: usize, hi: usize) -> usize {
+        lo + self.below((hi - lo + 1) as u64) as usize
+    }
+    /// Uniform in `lo..=hi`.
+    pub fn i32_in(&mut self, lo: i32, hi: i32) -> i32 {
+        (lo as i64 + self.below((hi as i64 - lo as i64 + 1) as u64) as i64) as i32
+    }
+    /// Any i32, with extra weight on the extremes.
+    pub fn i32_any(&mut self) -> i32 {
+        match self.below(16) {
+            0 => i32::MIN,
+            1 => i32::MAX,
+            _ => self.next_u64() as i32,
+        }
+    }
+    /// Uniform in `[lo, hi)`.
+    pub fn f64_in(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * ((self.next_u64() >> 11) as f64 / (1u64 << 53) as f64)
+    }
+    /// Uniform f32 in `[-1, 1)`.
+    pub fn f32_sym(&mut self) -> f32 {
+        self.f64_in(-1.0, 1.0) as f32
+    }
+    /// Any element from a slice.
+    pub fn pick<T: Copy>(&mut self, xs: &[T]) -> T {
+        xs[self.below(xs.len() as u64) as usize]
+    }
+    /// Fills with uniform f32 in `[-1, 1)`.
+    pub fn fill_f32(&mut self, xs: &mut [f32]) {
+        xs.iter_mut().for_each(|x| *x = self.f32_sym());
+    }
+    /// Fills with uniform i8 in `lo..=hi`.
+    pub fn fill_i8(&mut self, xs: &mut [i8], lo: i8, hi: i8) {
+        xs.iter_mut()
+            .for_each(|x| *x = self.i32_in(lo as i32, hi as i32) as i8);
+    }
+}
+
+/// `floor(a * b / 2^31 + 1/2)` saturated: gemmlowp's high multiply (ties towards +inf).
+pub fn srdhm_exact(a: i32, b: i32) -> i32 {
+    let p = a as i128 * b as i128;
+    (p + (1i128 << 30))
+        .div_euclid(1i128 << 31)
+        .clamp(i32::MIN as i128, i32::MAX as i128) as i32
+}
+
+/// `x / 2^e` rounded half away from zero (`e < 0`: no shift).
+pub fn rdbpot_exact(x: i32, e: i32) -> i32 {
+    let e = e.max(0) as u32;
+    let n = 1i128 << e;
+    let ax = (x as i128).abs();
+    let q = (2 * ax + n) / (2 * n);
+    (if x < 0 { -q } else { q }) as i32
+}
+
+/// The requantization composed from the exact pieces (right shift `s`, negative = left).
+pub fn mbqm_exact(x: i32, m: i32, s: i32) -> i32 {
+    if s >= 0 {
+        rdbpot_exact(srdhm_exact(x, m), s)
+    } else {
+        let shifted = ((x as i128) << (-s) as u32).clamp(i32::MIN as i128, i32::MAX as i128);
+        srdhm_exact(shifted as i32, m)
+    }
+}
+
+/// Requantize to int8 with the exact pieces: `clamp(mbqm + zp, lo, 127)`.
+pub fn requant_exact(acc: i64, m: i32, s: i32, zp: i32, relu: bool) -> i8 {
+    let acc = acc.clamp(i32::MIN as i64, i32::MAX as i64) as i32;
+    let lo = if relu { zp } else { -128 };
+    (mbqm_exact(acc, m, s) as i64 + zp as i64).clamp(lo as i64, 127) as i8
+}
+
+/// CPU time of the calling thread in seconds (Linux `schedstat`; wall time elsewhere is not
+/// comparable on a shared machine), or `None` if unavailable.
+pub fn thread_cpu_seconds() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    let ns: u64 = s.split_whitespace().next()?.parse().ok()?;
+    Some(ns as f64 * 1e-9)
+}
+
+/// Runs `f` `reps` times and prints wall and thread-CPU time per run and GMAC/s (on CPU time).
+pub fn report_speed(what: &str, macs: f64, reps: usize, mut f: impl FnMut()) {
+    f();
+    let (t, c) = (std::time::Instant::now(), thread_cpu_seconds());
+    for _ in 0..reps {
+        f();
+    }
+    let wall = t.elapsed().as_secs_f64() / reps as f64;
+    let cpu = c
+        .zip(thread_cpu_seconds())
+        .map(|(a, b)| (b - a) / reps as f64)
+        .unwrap_or(wall);
+    println!(
+        "{what}: {:.1} ms CPU ({:.1} ms wall), {:.2} GMAC/s",
+        cpu * 1e3,
+        wall * 1e3,
+        macs / cpu / 1e9
+    );
+}

@@ -1,0 +1,147 @@
+//! `slcf train`: train SLCF-S on SemanticKITTI sequences with burn, validate, checkpoint, export.
+use std::path::PathBuf;
+
+use clap::ValueEnum;
+
+use crate::train::{train, TrainOptions};
+
+/// Learned initial hidden state variant.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum InitArg {
+    /// One learned value per channel (broadcast over the grid).
+    PerChannel,
+    /// One learned value per channel and voxel.
+    Full,
+}
+
+/// Arguments of `slcf train`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// SemanticKITTI root (holding dataset/sequences/).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Training sequences, comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "00,02,03,05,07")]
+    pub train: Vec<String>,
+    /// Validation sequences, comma separated (empty: none).
+    #[arg(long, value_delimiter = ',', default_value = "09")]
+    pub val: Vec<String>,
+    /// Number of training steps (one pair of consecutive frames each).
+    #[arg(long, default_value_t = 20)]
+    pub steps: u64,
+    /// AdamW learning rate.
+    #[arg(long, default_value_t = 1e-4)]
+    pub lr: f64,
+    /// AdamW weight decay.
+    #[arg(long, default_value_t = 1e-4)]
+    pub weight_decay: f64,
+    /// Step decay: multiply the learning rate by --lr-decay every this many steps (0 = never).
+    #[arg(long, default_value_t = 0)]
+    pub lr_decay_every: u64,
+    /// Step-decay factor.
+    #[arg(long, default_value_t = 0.1)]
+    pub lr_decay: f64,
+    /// GDP Gaussian width in metres (default: the configuration's 3.2 m).
+    #[arg(long)]
+    pub sigma: Option<f32>,
+    /// Weight of the inter-frame consistency loss (0 = off).
+    #[arg(long, default_value_t = 0.0)]
+    pub consistency: f32,
+    /// Validate and checkpoint every N steps (0 = only at the end).
+    #[arg(long, default_value_t = 100)]
+    pub val_every: u64,
+    /// Run directory (log.jsonl, curve.png, ckpt/, model.f32.slcf, model.f16.slcf).
+    #[arg(long, default_value = "target/slcf-train")]
+    pub out: PathBuf,
+    /// Resume from <out>/ckpt if present.
+    #[arg(long)]
+    pub resume: bool,
+    /// Seed (initialisation, pair order, augmentation).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Train on the GPU (needs a build with the `gpu` feature and a CUDA GPU).
+    #[arg(long)]
+    pub gpu: bool,
+    /// Use only the first N frames of every sequence.
+    #[arg(long)]
+    pub max_frames: Option<usize>,
+    /// Cache directory of prepared frames.
+    #[arg(long, default_value = "target/slcf-cache")]
+    pub cache: PathBuf,
+    /// Learned initial state variant.
+    #[arg(long, value_enum, default_value_t = InitArg::PerChannel)]
+    pub init: InitArg,
+    /// Colour-jitter amplitude (0 = off).
+    #[arg(long, default_value_t = 0.2)]
+    pub jitter: f32,
+    /// Disable the random horizontal flip.
+    #[arg(long)]
+    pub no_flip: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Also copy the exported f32 model to this path.
+    #[arg(long)]
+    pub export: Option<PathBuf>,
+}
+
+/// Runs `slcf train`.
+pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
+    let mut o = TrainOptions::new(a.data, a.out, a.steps);
+    o.train = a.train.into_iter().filter(|s| !s.is_empty()).collect();
+    o.val = a.val.into_iter().filter(|s| !s.is_empty()).collect();
+    o.lr = a.lr;
+    o.weight_decay = a.weight_decay;
+    o.lr_decay_every = a.lr_decay_every;
+    o.lr_decay = a.lr_decay;
+    o.sigma = a.sigma;
+    o.consistency = a.consistency;
+    o.val_every = a.val_every;
+    o.resume = a.resume;
+    o.seed = a.seed;
+    o.gpu = a.gpu;
+    o.max_frames = a.max_frames;
+    o.cache = a.cache;
+    o.init = match a.init {
+        InitArg::PerChannel => slcf_core::config::InitState::PerChannel,
+        InitArg::Full => slcf_core::config::InitState::Full,
+    };
+    o.jitter = a.jitter;
+    o.flip = !a.no_flip;
+    o.quiet = a.quiet;
+    let s = train(&o)?;
+    let first = s.losses.first().map(|p| p.1).unwrap_or(f64::NAN);
+    let last = s.losses.last().map(|p| p.1).unwrap_or(f64::NAN);
+    println!(
+        "trained {} steps: loss {first:.4} -> {last:.4}; {:.2} s/step, {:.1} GFLOP/step ({:.1} GFLOP/s, burn 0.22.1 flex)",
+        s.losses.len(),
+        s.secs_per_step,
+        s.gflop_per_step,
+        if s.secs_per_step > 0.0 { s.gflop_per_step / s.secs_per_step } else { 0.0 }
+    );
+    for (name, fov, full) in &s.baselines {
+        println!(
+            "baseline {name}: FoV IoU {:.2} mIoU {:.2} | full IoU {:.2} mIoU {:.2}",
+            100.0 * fov.iou,
+            100.0 * fov.miou,
+            100.0 * full.iou,
+            100.0 * full.miou
+        );
+    }
+    if let Some(v) = s.val.last() {
+        println!(
+            "model after step {}: FoV IoU {:.2} mIoU {:.2} | full IoU {:.2} mIoU {:.2} (accumulated-GT)",
+            v.step,
+            100.0 * v.fov.iou,
+            100.0 * v.fov.miou,
+            100.0 * v.full.iou,
+            100.0 * v.full.miou
+        );
+    }
+    println!("model: {}", s.model.display());
+    if let Some(p) = a.export {
+        std::fs::copy(&s.model, &p).map_err(|e| format!("{}: {e}", p.display()))?;
+        println!("copied to {}", p.display());
+    }
+    Ok(())
+}

@@ -1,0 +1,146 @@
+//! `image_2/NNNNNN.png`: 8-bit RGB camera images, and the network crop of DESIGN.md section 3.
+use std::fs::File;
+use std::io::BufReader;
+use std::path::{Path, PathBuf};
+
+use super::{KittiError, Result};
+
+/// An interleaved 8-bit RGB image (HWC, row-major, `3 * width * height` bytes).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct RgbImage {
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// Interleaved RGB bytes, row by row.
+    pub rgb: Vec<u8>,
+    /// The file it came from (empty for an image built in memory); named in errors.
+    pub path: PathBuf,
+}
+
+/// Reads a PNG that must be 8-bit RGB (no alpha, not grey, not palette, not 16-bit).
+///
+/// Any other format is [`KittiError::PngFormat`]; a corrupt file is [`KittiError::Png`].
+pub fn read_png(path: &Path) -> Result<RgbImage> {
+    let file = File::open(path).map_err(|source| KittiError::Io { path: path.into(), source })?;
+    let mut dec = png::Decoder::new(BufReader::new(file));
+    dec.set_transformations(png::Transformations::IDENTITY);
+    let png_err = |source| KittiError::Png { path: path.into(), source };
+    let mut reader = dec.read_info().map_err(png_err)?;
+    let (color, depth) = {
+        let info = reader.info();
+        (info.color_type, info.bit_depth)
+    };
+    if color != png::ColorType::Rgb || depth != png::BitDepth::Eight {
+        return Err(KittiError::PngFormat {
+            path: path.into(),
+            color: format!("{color:?}"),
+            bits: depth as u8,
+        });
+    }
+    let mut buf = vec![0u8; reader.output_buffer_size()];
+    let out = reader.next_frame(&mut buf).map_err(png_err)?;
+    let (width, height) = (out.width as usize, out.height as usize);
+    buf.truncate(out.buffer_size());
+    // With the identity transformation an 8-bit RGB frame is exactly 3 bytes a pixel, no padding.
+    if buf.len() != width * height * 3 {
+        return Err(KittiError::PngFormat { path: path.into(), color: format!("{color:?}"), bits: 8 });
+    }
+    Ok(RgbImage { width, height, rgb: buf, path: path.into() })
+}
+
+impl RgbImage {
+    /// The top-left `w` x `h` crop (KITTI images vary slightly in size: 1241x376, 1226x370, ...).
+    pub fn crop_top_left(&self, w: usize, h: usize) -> Result<RgbImage> {
+        if w > self.width || h > self.height || self.rgb.len() != 3 * self.width * self.height {
+            return Err(KittiError::ImageTooSmall {
+                path: self.path.clone(),
+                width: self.width,
+                height: self.height,
+                crop_w: w,
+                crop_h: h,
+            });
+        }
+        let mut rgb = Vec::with_capacity(3 * w * h);
+        for row in self.rgb.chunks_exact(3 * self.width).take(h) {
+            rgb.extend_from_slice(row.get(..3 * w).unwrap_or_default());
+        }
+        Ok(RgbImage { width: w, height: h, rgb, path: self.path.clone() })
+    }
+
+    /// Box-downsamples by `div` (1: a copy; 2: each output pixel is the rounded mean
+    /// `(a + b + c + d + 2) / 4` of a 2x2 block). The size must be divisible by `div`.
+    pub fn downsample(&self, div: u8) -> Result<RgbImage> {
+        let bad = || KittiError::BadDownsample {
+            path: self.path.clone(),
+            width: self.width,
+            height: self.height,
+            div,
+        };
+        match div {
+            1 => Ok(self.clone()),
+            2 if self.width % 2 == 0
+                && self.height % 2 == 0
+                && self.rgb.len() == 3 * self.width * self.height =>
+            {
+                let (w, h) = (self.width / 2, self.height / 2);
+                let stride = 3 * self.width;
+                let mut rgb = Vec::with_capacity(3 * w * h);
+                for r in 0..h {
+                    for c in 0..w {
+                        for ch in 0..3 {
+                            let at = |rr: usize, cc: usize| {
+                                u16::from(self.rgb.get(rr * stride + 3 * cc + ch).copied().unwrap_or(0))
+                            };
+                            let s = at(2 * r, 2 * c)
+                                + at(2 * r, 2 * c + 1)
+                                + at(2 * r + 1, 2 * c)
+                                + at(2 * r + 1, 2 * c + 1);
+                            rgb.push(((s + 2) / 4) as u8);
+                        }
+                    }
+                }
+                Ok(RgbImage { width: w, height: h, rgb, path: self.path.clone() })
+            }
+            _ => Err(bad()),
+        }
+    }
+
+    /// The network input of `docs/contracts.md`: the top-left 1220x370 crop, box-downsampled by
+    /// `img_div` (1 or 2).
+    pub fn network_input(&self, img_div: u8) -> Result<RgbImage> {
+        self.crop_top_left(slcf_core::config::CROP_W, slcf_core::config::CROP_H)?
+            .downsample(img_div)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn img(w: usize, h: usize) -> RgbImage {
+        let rgb = (0..w * h * 3).map(|i| (i % 251) as u8).collect();
+        RgbImage { width: w, height: h, rgb, path: PathBuf::new() }
+    }
+
+    #[test]
+    fn crop_keeps_top_left() {
+        let i = img(5, 4);
+        let c = i.crop_top_left(2, 3).unwrap();
+        assert_eq!((c.width, c.height, c.rgb.len()), (2, 3, 18));
+        assert_eq!(&c.rgb[0..6], &i.rgb[0..6]);
+        assert_eq!(&c.rgb[6..12], &i.rgb[15..21]);
+        assert!(matches!(i.crop_top_left(6, 1), Err(KittiError::ImageTooSmall { .. })));
+    }
+
+    #[test]
+    fn downsample_by_two_rounds_the_mean() {
+        let mut i = img(2, 2);
+        i.rgb = vec![0, 1, 2, 1, 1, 2, 1, 2, 2, 1, 2, 3];
+        let d = i.downsample(2).unwrap();
+        // (0+1+1+1+2)/4 = 3/4 -> (3+2)/4 = 1; (1+1+2+2+2)/4 -> 6 -> 2; (2+2+2+3+2)/4 -> 2
+        assert_eq!(d.rgb, vec![1, 2, 2]);
+        assert!(matches!(img(3, 2).downsample(2), Err(KittiError::BadDownsample { .. })));
+        assert!(matches!(i.downsample(3), Err(KittiError::BadDownsample { .. })));
+    }
+}

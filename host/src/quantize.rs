@@ -1,0 +1,370 @@
+//! Post-training static quantization of a float `.slcf` model to int8 (DESIGN.md section 5).
+//!
+//! 1. **Calibration**: the core's f32 engine runs the calibration frames *in sequence order*
+//!    (hidden state carried, so h1/h2 are calibrated as they are used); a [`Probe`] records,
+//!    per activation tensor, min, max and a strided sample of values.
+//! 2. **Ranges**: [`Estimator::MinMax`] or [`Estimator::Percentile`] (two-sided, on the
+//!    sample); every range is widened to contain 0 so that real zero is exact (padding, ReLU,
+//!    "outside" in the warp). Shared-scale groups of `docs/contracts.md`: the three laterals
+//!    (`ActId::Lat`, one probe entry each) and the add outputs with h1/h2 (the engine reports
+//!    both under `ActId::H1`/`ActId::H2`) are collected into one entry each.
+//! 3. **Parameters**: activations asymmetric per tensor (`scale = (hi - lo) / 255`,
+//!    `zp = round(-128 - lo / scale)`), weights symmetric per output channel
+//!    (`s_w = max|w| / 127`), bias `round(b / (s_in s_w))` in i32, requantization multipliers
+//!    `s_in s_w / s_out` as Q31 + shift, the two adds as TFLite Add, the GDP multiplier and
+//!    Gaussian table; the image input is fixed at scale 1/128, zero point 0.
+//!
+//! Everything float happens here, on the host; the int8 file carries only integers for the
+//! target's arithmetic (scales stay in the header for host-side dequantization).
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use slcf_core::config::{Config, LayerId, Precision, LAYERS};
+use slcf_core::gdp::{self, lut as gdp_lut};
+use slcf_core::graph::{ActView, Engine, EngineError, Probe};
+use slcf_core::kernels::requant::{quantize_multiplier, AddQuant};
+use slcf_core::model::quant::{ActId, ActQuant, AddParams, GdpParams, QuantParams, ACTS};
+use slcf_core::model::tensor::TensorId;
+use slcf_core::model::ModelFile;
+use slcf_core::plan::arena_len;
+
+use crate::frames::{FrameError, SequenceInputs};
+use crate::kitti::{Dataset, KittiError};
+use crate::model_io::{ModelIoError, ModelWriter, TensorData};
+
+/// How an activation's range is estimated from the calibration values.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Estimator {
+    /// The observed minimum and maximum.
+    MinMax,
+    /// The given two-sided percentile (e.g. 99.99: the 0.01 % and 99.99 % quantiles).
+    Percentile(f64),
+}
+
+/// Errors of quantization.
+#[derive(Debug, thiserror::Error)]
+pub enum QuantizeError {
+    /// Reading or writing a model file.
+    #[error(transparent)]
+    Model(#[from] ModelIoError),
+    /// Reading the dataset.
+    #[error(transparent)]
+    Kitti(#[from] KittiError),
+    /// Preparing a frame.
+    #[error(transparent)]
+    Frame(#[from] FrameError),
+    /// The input model is not a float (f32) model.
+    #[error("{path}: is a {found:?} model; quantize needs an f32 model")]
+    NotFloat {
+        /// The model file.
+        path: String,
+        /// Its precision.
+        found: Precision,
+    },
+    /// The engine failed on a calibration frame.
+    #[error("calibration sequence {seq} frame {frame}: {err:?}")]
+    Engine {
+        /// Sequence.
+        seq: String,
+        /// Frame.
+        frame: u32,
+        /// Engine error.
+        err: EngineError,
+    },
+    /// No calibration frame was run.
+    #[error("no calibration frames (sequences {0:?})")]
+    NoFrames(Vec<String>),
+    /// An activation never reported a value (a bug in the probe wiring).
+    #[error("activation `{0}` was never observed during calibration")]
+    Unobserved(&'static str),
+    /// A derived parameter is out of range (e.g. a multiplier >= 2^31).
+    #[error("quantizing {what}: {detail}")]
+    Param {
+        /// Which tensor or parameter.
+        what: String,
+        /// Why.
+        detail: String,
+    },
+}
+
+/// Calibration statistics of one activation tensor.
+#[derive(Clone, Debug, Default)]
+pub struct ActStats {
+    /// Smallest value seen.
+    pub min: f32,
+    /// Largest value seen.
+    pub max: f32,
+    /// Values seen.
+    pub count: u64,
+    /// A strided sample of the values (for percentiles).
+    pub sample: Vec<f32>,
+}
+
+/// Collects [`ActStats`] from the f32 engine.
+#[derive(Default)]
+pub struct Collector {
+    /// Statistics per activation.
+    pub stats: BTreeMap<u8, ActStats>,
+    /// Keep one value in `stride` per tensor (bounded memory).
+    pub stride: usize,
+}
+
+impl Probe for Collector {
+    fn act(&mut self, id: ActId, view: ActView<'_>) {
+        let ActView::F32(v) = view else { return };
+        let stride = self.stride.max(1);
+        let s = self.stats.entry(id as u8).or_insert_with(|| ActStats {
+            min: f32::INFINITY,
+            max: f32::NEG_INFINITY,
+            ..Default::default()
+        });
+        for &x in v {
+            if x < s.min {
+                s.min = x;
+            }
+            if x > s.max {
+                s.max = x;
+            }
+        }
+        s.count += v.len() as u64;
+        s.sample.extend(v.iter().step_by(stride).copied());
+    }
+}
+
+/// Real range `[lo, hi]` (containing 0) of an activation under an estimator.
+pub fn act_range(s: &ActStats, est: Estimator) -> (f32, f32) {
+    let (lo, hi) = match est {
+        Estimator::MinMax => (s.min, s.max),
+        Estimator::Percentile(p) => {
+            let mut v = s.sample.clone();
+            v.sort_by(f32::total_cmp);
+            if v.is_empty() {
+                (s.min, s.max)
+            } else {
+                let q = |f: f64| v[((f * (v.len() - 1) as f64).round() as usize).min(v.len() - 1)];
+                let tail = (100.0 - p.clamp(50.0, 100.0)) / 100.0;
+                // A bound that is exactly 0 (ReLU) stays 0.
+                let lo = if s.min >= 0.0 { 0.0 } else { q(tail) };
+                (lo, q(1.0 - tail))
+            }
+        }
+    };
+    (lo.min(0.0), hi.max(0.0))
+}
+
+/// Asymmetric per-tensor int8 parameters for a real range containing 0.
+pub fn act_quant(lo: f32, hi: f32) -> ActQuant {
+    let span = (hi - lo).max(1e-8);
+    let scale = span / 255.0;
+    let zp = (-128.0 - lo / scale).round().clamp(-128.0, 127.0) as i32;
+    ActQuant { scale, zero_point: zp }
+}
+
+/// Runs calibration: every frame of each sequence in `seqs` (up to `frames` per sequence, in
+/// order, hidden state carried) through the f32 engine of `model`.
+pub fn calibrate(
+    model: &ModelFile<'_>,
+    data: &Dataset,
+    seqs: &[String],
+    frames: Option<usize>,
+    mut progress: impl FnMut(&str, u32),
+) -> Result<Collector, QuantizeError> {
+    let cfg = *model.config();
+    let mut arena = vec![0u8; arena_len(&cfg)];
+    let mut col = Collector { stride: 97, ..Default::default() };
+    let mut ran = 0usize;
+    for name in seqs {
+        let seq = SequenceInputs::open(data, name)?;
+        let mut eng = Engine::new(model, &mut arena, &seq.camera)
+            .map_err(|err| QuantizeError::Engine { seq: name.clone(), frame: 0, err })?;
+        let take = frames.unwrap_or(usize::MAX);
+        for (i, &f) in seq.frames.iter().take(take).enumerate() {
+            let fd = seq.load(&cfg, f)?;
+            eng.step_probed(&fd.inputs(i == 0), &mut col)
+                .map_err(|err| QuantizeError::Engine { seq: name.clone(), frame: f, err })?;
+            progress(name, f);
+            ran += 1;
+        }
+    }
+    if ran == 0 {
+        return Err(QuantizeError::NoFrames(seqs.to_vec()));
+    }
+    Ok(col)
+}
+
+/// The activation feeding and the activation produced by each layer (int8 scales).
+pub const fn layer_acts(l: LayerId) -> (ActId, ActId) {
+    match l {
+        LayerId::C0 => (ActId::Img, ActId::C0),
+        LayerId::C1 => (ActId::C0, ActId::C1),
+        LayerId::C2 => (ActId::C1, ActId::C2),
+        LayerId::C3 => (ActId::C2, ActId::C3),
+        LayerId::Lat1 => (ActId::C1, ActId::Lat),
+        LayerId::Lat2 => (ActId::C2, ActId::Lat),
+        LayerId::Lat3 => (ActId::C3, ActId::Lat),
+        LayerId::E1 => (ActId::Gdp, ActId::E1),
+        LayerId::D1 => (ActId::E1, ActId::D1),
+        LayerId::E2 => (ActId::D1, ActId::E2),
+        LayerId::D2 => (ActId::E2, ActId::D2),
+        LayerId::E3 => (ActId::D2, ActId::E3),
+        LayerId::U3 => (ActId::E3, ActId::U3),
+        LayerId::F2 => (ActId::H2, ActId::H2),
+        LayerId::U2 => (ActId::H2, ActId::U2),
+        LayerId::F1 => (ActId::H1, ActId::H1),
+        LayerId::Hd => (ActId::H1, ActId::Hd),
+        LayerId::Cls => (ActId::Hd, ActId::Logits),
+    }
+}
+
+fn param_err(what: impl Into<String>, detail: impl std::fmt::Debug) -> QuantizeError {
+    QuantizeError::Param { what: what.into(), detail: format!("{detail:?}") }
+}
+
+/// Builds the int8 model file from a float model and calibration statistics.
+pub fn quantize_model(
+    model: &ModelFile<'_>,
+    col: &Collector,
+    est: Estimator,
+) -> Result<Vec<u8>, QuantizeError> {
+    let fcfg = *model.config();
+    let mut act = [ActQuant::IMAGE; ACTS.len()];
+    for id in ACTS {
+        if id == ActId::Img || id == ActId::Logits {
+            continue;
+        }
+        let s = col.stats.get(&(id as u8)).ok_or(QuantizeError::Unobserved(id.name()))?;
+        let (lo, hi) = act_range(s, est);
+        act[id.index()] = act_quant(lo, hi);
+    }
+    let cfg = Config { precision: Precision::Int8, ..fcfg };
+    // The class logits are never stored: the int8 argmax compares `acc * mult` keys, for which
+    // any output scale works. Pick the largest per-channel `s_in * s_w` so multipliers are <= 1.
+    {
+        let spec = cfg.conv(LayerId::Cls);
+        let w = model.weights_f32(LayerId::Cls);
+        let per = spec.weights_per_out();
+        let max_w = w.chunks(per.max(1)).fold(0f32, |m, c| m.max(c.iter().fold(0f32, |a, &x| a.max(x.abs()))));
+        let s_w = if max_w > 0.0 { max_w / 127.0 } else { 1.0 };
+        act[ActId::Logits.index()] = ActQuant { scale: act[ActId::Hd.index()].scale * s_w, zero_point: 0 };
+    }
+
+    // Adds: a = fused tensor (E2 / E1 before the add), b = the upsampled branch, out = H group.
+    let add = |a: ActId, b: ActId, o: ActId| -> Result<AddParams, QuantizeError> {
+        let (qa, qb, qo) = (act[a.index()], act[b.index()], act[o.index()]);
+        let p = AddQuant::from_scales(
+            f64::from(qa.scale),
+            qa.zero_point,
+            f64::from(qb.scale),
+            qb.zero_point,
+            f64::from(qo.scale),
+            qo.zero_point,
+        )
+        .map_err(|e| param_err(format!("add into {}", o.name()), e))?;
+        Ok(AddParams {
+            left_shift: slcf_core::kernels::requant::ADD_LEFT_SHIFT,
+            a_mult: p.mult_a,
+            a_shift: p.shift_a,
+            b_mult: p.mult_b,
+            b_shift: p.shift_b,
+            out_mult: p.mult_out,
+            out_shift: p.shift_out,
+        })
+    };
+    let add2 = add(ActId::E2, ActId::U3, ActId::H2)?;
+    let add1 = add(ActId::E1, ActId::U2, ActId::H1)?;
+    let (gm, gs) = gdp::multiplier_for(act[ActId::Lat.index()].scale, act[ActId::Gdp.index()].scale)
+        .map_err(|e| param_err("gdp multiplier", e))?;
+    let gdp_params = GdpParams {
+        lut_shift: gdp_lut::LUT_SHIFT as u8,
+        no_prior_q15: (f64::from(cfg.no_prior_weight) * 32767.0).round() as u16,
+        mult: gm,
+        shift: gs,
+    };
+    let quant = QuantParams { act, add2, add1, gdp: gdp_params };
+
+    // Per layer tensors.
+    struct LayerQ {
+        w: Vec<i8>,
+        b: Vec<i32>,
+        m: Vec<i32>,
+        s: Vec<i32>,
+    }
+    let mut layers: Vec<(LayerId, LayerQ)> = Vec::new();
+    for l in LAYERS {
+        let spec = cfg.conv(l);
+        let w = model.weights_f32(l);
+        let b = model.bias_f32(l);
+        let per = spec.weights_per_out();
+        let (a_in, a_out) = layer_acts(l);
+        let s_in = f64::from(act[a_in.index()].scale);
+        let s_out = f64::from(act[a_out.index()].scale);
+        let mut lq = LayerQ { w: Vec::new(), b: Vec::new(), m: Vec::new(), s: Vec::new() };
+        for c in 0..spec.cout {
+            let wc = &w[c * per..(c + 1) * per];
+            let maxabs = wc.iter().fold(0f32, |m, &x| m.max(x.abs()));
+            let s_w = if maxabs > 0.0 { f64::from(maxabs) / 127.0 } else { 1.0 };
+            lq.w.extend(wc.iter().map(|&x| (f64::from(x) / s_w).round().clamp(-127.0, 127.0) as i8));
+            let bq = (f64::from(b[c]) / (s_in * s_w)).round();
+            lq.b.push(bq.clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32);
+            let (m, s) = quantize_multiplier(s_in * s_w / s_out)
+                .map_err(|e| param_err(format!("{} channel {c}", l.name()), e))?;
+            lq.m.push(m);
+            lq.s.push(s);
+        }
+        layers.push((l, lq));
+    }
+    // Initial states, at the h1 / h2 scales.
+    let init_q = |level: usize, id: ActId| -> Vec<i8> {
+        let q = act[id.index()];
+        model
+            .init_f32(level)
+            .iter()
+            .map(|&x| ((x / q.scale).round() + q.zero_point as f32).clamp(-128.0, 127.0) as i8)
+            .collect()
+    };
+    let h1 = init_q(0, ActId::H1);
+    let h2 = init_q(1, ActId::H2);
+    let mut lut = vec![0u16; gdp_lut::lut_len(cfg.sigma_m).map_err(|e| param_err("gdp lut", e))?];
+    gdp_lut::build_lut(cfg.sigma_m, cfg.no_prior_weight, &mut lut)
+        .map_err(|e| param_err("gdp lut", e))?;
+
+    let mut w = ModelWriter::new(cfg, Some(quant));
+    for (l, lq) in &layers {
+        w.add(TensorId::Weight(*l), TensorData::I8(&lq.w));
+        w.add(TensorId::Bias(*l), TensorData::I32(&lq.b));
+        w.add(TensorId::Mult(*l), TensorData::I32(&lq.m));
+        w.add(TensorId::Shift(*l), TensorData::I32(&lq.s));
+    }
+    w.add(TensorId::H1Init, TensorData::I8(&h1));
+    w.add(TensorId::H2Init, TensorData::I8(&h2));
+    w.add(TensorId::GdpLut, TensorData::U16(&lut));
+    w.finish().map_err(|e| param_err("model file", e))
+}
+
+/// `slcf quantize` end to end: load, check, calibrate, quantize, write.
+pub fn quantize_file(
+    model_path: &Path,
+    data: &Dataset,
+    seqs: &[String],
+    frames: Option<usize>,
+    est: Estimator,
+    out: &Path,
+    progress: impl FnMut(&str, u32),
+) -> Result<QuantParams, QuantizeError> {
+    let bytes = crate::model_io::load_aligned(model_path)?;
+    let model = ModelFile::parse(bytes.as_bytes()).map_err(|e| ModelIoError::parse(model_path, e))?;
+    if model.precision() != Precision::F32 {
+        return Err(QuantizeError::NotFloat {
+            path: model_path.display().to_string(),
+            found: model.precision(),
+        });
+    }
+    let col = calibrate(&model, data, seqs, frames, progress)?;
+    let file = quantize_model(&model, &col, est)?;
+    std::fs::write(out, &file)
+        .map_err(|source| ModelIoError::Io { path: out.to_path_buf(), source })?;
+    let check = crate::model_io::AlignedModelBytes::from_slice(&file);
+    let m = ModelFile::parse(check.as_bytes()).map_err(|e| ModelIoError::parse(out, e))?;
+    m.quant().copied().ok_or_else(|| param_err("model file", "no quantization parameters"))
+}

@@ -1,0 +1,66 @@
+//! Training of SLCF networks with burn, the float reference, and export to `.slcf`.
+//!
+//! - [`net`]: the network as a burn module (layer names and layouts of `slcf_core::config`);
+//! - [`frame`]: prepared frames (cached on disk) and their conversion to tensors, augmentation;
+//! - [`prepare`]: building prepared frames from a SemanticKITTI root (crop, sparse depth, depth
+//!   prior, voxel-pixel table, ground truth at L1 and 1:1), warp maps of consecutive frames;
+//! - [`loss`]: weighted cross-entropy with ignore 255, MonoScene's sem/geo scal losses, the
+//!   inter-frame consistency loss;
+//! - [`eval`]: IoU / mIoU in the FoV and on the full grid;
+//! - [`run`]: the training loop (two consecutive frames per step, backprop through both,
+//!   AdamW with step decay, validation, exact-resume checkpoints, run log, curve);
+//! - [`reference`]: the float reference forward on a sequence;
+//! - [`export`]: `.slcf` f32 / f16 files, and loading them back into burn;
+//! - [`plot`]: the loss / mIoU curve PNG.
+//!
+//! Backend: burn 0.22.1's pure-Rust `flex` CPU backend (with autodiff for training); with the
+//! `gpu` cargo feature, `--gpu` selects burn's CUDA backend instead.
+
+pub mod error;
+pub mod eval;
+pub mod export;
+pub mod frame;
+pub mod ground_truth;
+pub mod loss;
+pub mod net;
+pub mod plot;
+pub mod prepare;
+pub mod reference;
+pub mod run;
+
+pub use error::TrainError;
+pub use net::SlcfNet;
+pub use run::{train, TrainOptions, TrainSummary};
+
+use burn::tensor::Device;
+
+/// The device training and the reference run on: burn's flex CPU backend, or with `gpu` a CUDA
+/// device. Without the `gpu` feature, or without a usable GPU, `gpu = true` is a clear error.
+pub fn device(gpu: bool) -> Result<Device, TrainError> {
+    if !gpu {
+        return Ok(Device::flex());
+    }
+    gpu_device()
+}
+
+#[cfg(feature = "gpu")]
+fn gpu_device() -> Result<Device, TrainError> {
+    // CUDA initialisation panics inside burn when no driver/GPU is present: probe it first.
+    let has_gpu = std::path::Path::new("/dev/nvidia0").exists()
+        || std::path::Path::new("/proc/driver/nvidia/version").exists();
+    if !has_gpu {
+        return Err(TrainError::NoGpu("no NVIDIA GPU found (/dev/nvidia0 is absent)".into()));
+    }
+    match std::panic::catch_unwind(|| Device::cuda(0)) {
+        Ok(d) => Ok(d),
+        Err(_) => Err(TrainError::NoGpu("the CUDA backend could not open device 0".into())),
+    }
+}
+
+#[cfg(not(feature = "gpu"))]
+fn gpu_device() -> Result<Device, TrainError> {
+    Err(TrainError::NoGpu(
+        "this build has no GPU backend; rebuild with `cargo build --release -p slcf-host --features gpu` on a machine with CUDA"
+            .into(),
+    ))
+}

@@ -1,0 +1,383 @@
+//! A prepared frame: everything the trainer needs from one SemanticKITTI frame, computed once
+//! from the dataset (crop, sparse depth, depth prior, voxel-pixel table, ground truth) and cached
+//! on disk, plus its conversion to burn tensors (with augmentation).
+//!
+//! The GDP weight is not cached: the cache keeps the voxel depth and the depth prior at each
+//! voxel's pixel, so that `--sigma` can change without rebuilding. With the horizontal flip
+//! (MonoScene's augmentation) the image is mirrored and each voxel reads the mirrored pixel
+//! column; the prior at that mirrored pixel of the mirrored prior is the original value, so the
+//! weight is unchanged and the volume and targets stay as they are.
+
+use std::io::{Read, Write};
+use std::path::Path;
+
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use rand::Rng;
+use slcf_core::config::Config;
+
+use super::error::TrainError;
+use super::net::FrameTensors;
+
+/// Pixel index of a voxel outside the FoV (the contract's `NO_PIXEL`).
+pub const NO_PIXEL: u32 = u32::MAX;
+/// Warp index of a voxel whose source lies outside the previous grid (the contract's `OUTSIDE`).
+pub const OUTSIDE: u32 = u32::MAX;
+
+const MAGIC: &[u8; 8] = b"SLCFTRF2";
+
+/// One frame, prepared for training and evaluation.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PreparedFrame {
+    /// Sequence name ("00").
+    pub seq: String,
+    /// Frame number.
+    pub frame: u32,
+    /// Network input image: RGB u8, interleaved HWC, `img_w x img_h` (the crop / img_div).
+    pub image: Vec<u8>,
+    /// Image width in pixels.
+    pub img_w: u32,
+    /// Image height in pixels.
+    pub img_h: u32,
+    /// Voxel-to-pixel table of L1 (image-space pixel index or [`NO_PIXEL`]).
+    pub vox_pix: Vec<u32>,
+    /// Depth of each L1 voxel centre (1/256 m; 0 outside the FoV).
+    pub vox_depth: Vec<u16>,
+    /// Dense depth prior at each L1 voxel's pixel (1/256 m; 0 = no prior there).
+    pub vox_prior: Vec<u16>,
+    /// Ground truth at L1 (0..classes, 255 unknown).
+    pub labels_l1: Vec<u8>,
+    /// Ground truth at 1:1 (256x256x32, 0..classes, 255 unknown), for evaluation.
+    pub labels_full: Vec<u8>,
+    /// Single-scan occupancy at 1:1 (1 byte per voxel, 0/1): the baseline's prediction.
+    pub scan_occ: Vec<u8>,
+    /// FoV mask at 1:1 (1 byte per voxel, 0/1).
+    pub fov_full: Vec<u8>,
+    /// LiDAR-frame pose `T_velo` of this frame, row-major 4x4.
+    pub t_velo: [f64; 16],
+}
+
+fn put<W: Write>(w: &mut W, bytes: &[u8]) -> std::io::Result<()> {
+    w.write_all(&(bytes.len() as u64).to_le_bytes())?;
+    w.write_all(bytes)
+}
+
+fn get<R: Read>(r: &mut R) -> std::io::Result<Vec<u8>> {
+    let mut n = [0u8; 8];
+    r.read_exact(&mut n)?;
+    let n = u64::from_le_bytes(n) as usize;
+    if n > 1 << 30 {
+        return Err(std::io::Error::new(std::io::ErrorKind::InvalidData, "array too long"));
+    }
+    let mut v = vec![0u8; n];
+    r.read_exact(&mut v)?;
+    Ok(v)
+}
+
+fn u32s(v: &[u32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+fn u16s(v: &[u16]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+fn to_u32s(b: &[u8]) -> Vec<u32> {
+    b.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+}
+fn to_u16s(b: &[u8]) -> Vec<u16> {
+    b.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]])).collect()
+}
+
+impl PreparedFrame {
+    /// Writes the frame to a cache file (a private little-endian format, versioned by magic).
+    pub fn save(&self, path: &Path) -> Result<(), TrainError> {
+        let io = |source| TrainError::Io { path: path.to_path_buf(), source };
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).map_err(io)?;
+        }
+        let tmp = path.with_extension("tmp");
+        let mut w = std::io::BufWriter::new(std::fs::File::create(&tmp).map_err(io)?);
+        let mut go = || -> std::io::Result<()> {
+            w.write_all(MAGIC)?;
+            put(&mut w, self.seq.as_bytes())?;
+            w.write_all(&self.frame.to_le_bytes())?;
+            w.write_all(&self.img_w.to_le_bytes())?;
+            w.write_all(&self.img_h.to_le_bytes())?;
+            put(&mut w, &self.image)?;
+            put(&mut w, &u32s(&self.vox_pix))?;
+            put(&mut w, &u16s(&self.vox_depth))?;
+            put(&mut w, &u16s(&self.vox_prior))?;
+            put(&mut w, &self.labels_l1)?;
+            put(&mut w, &self.labels_full)?;
+            put(&mut w, &self.scan_occ)?;
+            put(&mut w, &self.fov_full)?;
+            for v in self.t_velo {
+                w.write_all(&v.to_le_bytes())?;
+            }
+            w.flush()
+        };
+        go().map_err(io)?;
+        drop(w);
+        std::fs::rename(&tmp, path).map_err(io)
+    }
+
+    /// Reads a cache file written by [`save`](Self::save); `None` when it is absent or stale.
+    pub fn load(path: &Path) -> Option<PreparedFrame> {
+        let f = std::fs::File::open(path).ok()?;
+        let mut r = std::io::BufReader::new(f);
+        let mut go = || -> std::io::Result<PreparedFrame> {
+            let mut m = [0u8; 8];
+            r.read_exact(&mut m)?;
+            if &m != MAGIC {
+                return Err(std::io::Error::new(std::io::ErrorKind::InvalidData, "magic"));
+            }
+            let seq = String::from_utf8_lossy(&get(&mut r)?).into_owned();
+            let mut b4 = [0u8; 4];
+            r.read_exact(&mut b4)?;
+            let frame = u32::from_le_bytes(b4);
+            r.read_exact(&mut b4)?;
+            let img_w = u32::from_le_bytes(b4);
+            r.read_exact(&mut b4)?;
+            let img_h = u32::from_le_bytes(b4);
+            let image = get(&mut r)?;
+            let vox_pix = to_u32s(&get(&mut r)?);
+            let vox_depth = to_u16s(&get(&mut r)?);
+            let vox_prior = to_u16s(&get(&mut r)?);
+            let labels_l1 = get(&mut r)?;
+            let labels_full = get(&mut r)?;
+            let scan_occ = get(&mut r)?;
+            let fov_full = get(&mut r)?;
+            let mut t_velo = [0f64; 16];
+            for v in t_velo.iter_mut() {
+                let mut b8 = [0u8; 8];
+                r.read_exact(&mut b8)?;
+                *v = f64::from_le_bytes(b8);
+            }
+            Ok(PreparedFrame {
+                seq,
+                frame,
+                image,
+                img_w,
+                img_h,
+                vox_pix,
+                vox_depth,
+                vox_prior,
+                labels_l1,
+                labels_full,
+                scan_occ,
+                fov_full,
+                t_velo,
+            })
+        };
+        go().ok()
+    }
+
+    /// Checks every array length against `cfg` (a stale or foreign cache file is rebuilt).
+    pub fn fits(&self, cfg: &Config) -> bool {
+        let img = cfg.image();
+        let l1 = cfg.grid(0).len();
+        let full = 256 * 256 * 32;
+        self.img_w as usize == img.w
+            && self.img_h as usize == img.h
+            && self.image.len() == img.len() * 3
+            && self.vox_pix.len() == l1
+            && self.vox_depth.len() == l1
+            && self.vox_prior.len() == l1
+            && self.labels_l1.len() == l1
+            && self.labels_full.len() == full
+            && self.scan_occ.len() == full
+            && self.fov_full.len() == full
+    }
+}
+
+/// Augmentation of one frame (drawn per training step).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Augment {
+    /// Mirror the image horizontally (and the pixel columns of the voxel-pixel table).
+    pub flip: bool,
+    /// Brightness factor (1 = none).
+    pub brightness: f32,
+    /// Contrast factor around the mean grey (1 = none).
+    pub contrast: f32,
+    /// Saturation factor around each pixel's grey (1 = none).
+    pub saturation: f32,
+}
+
+impl Augment {
+    /// No augmentation (evaluation, the float reference).
+    pub const NONE: Augment = Augment { flip: false, brightness: 1.0, contrast: 1.0, saturation: 1.0 };
+
+    /// Draws a flip with probability 1/2 and colour jitter factors in `1 +- jitter`.
+    pub fn random<R: Rng>(rng: &mut R, jitter: f32) -> Augment {
+        let mut f = || if jitter > 0.0 { rng.gen_range(1.0 - jitter..1.0 + jitter) } else { 1.0 };
+        let brightness = f();
+        let contrast = f();
+        let saturation = f();
+        Augment { flip: rng.gen_bool(0.5), brightness, contrast, saturation }
+    }
+}
+
+/// The GDP weight of every L1 voxel (`slcf_core::gdp::weight_f32`, the engine's formula):
+/// `exp(-(z - d)^2 / (2 sigma^2))` with `z` the voxel depth and `d` the prior at its pixel
+/// (metres), `no_prior_weight` where there is no prior, 0 outside the FoV.
+pub fn gdp_weights(cfg: &Config, f: &PreparedFrame) -> Vec<f32> {
+    f.vox_pix
+        .iter()
+        .zip(f.vox_depth.iter().zip(&f.vox_prior))
+        .map(|(&p, (&z, &d))| if p == NO_PIXEL { 0.0 } else { slcf_core::gdp::weight_f32(cfg, z, d) })
+        .collect()
+}
+
+/// The network input `(rgb - 128) / 128` as `[3][h][w]` with the augmentation applied.
+pub fn image_planes(f: &PreparedFrame, aug: &Augment) -> Vec<f32> {
+    let (w, h) = (f.img_w as usize, f.img_h as usize);
+    let n = w * h;
+    let jitter = aug.brightness != 1.0 || aug.contrast != 1.0 || aug.saturation != 1.0;
+    let mean = if jitter {
+        f.image.iter().map(|&v| v as f32).sum::<f32>() / (3 * n).max(1) as f32
+    } else {
+        0.0
+    };
+    let mut out = vec![0f32; 3 * n];
+    for r in 0..h {
+        for c in 0..w {
+            let src = r * w + if aug.flip { w - 1 - c } else { c };
+            let px = &f.image[3 * src..3 * src + 3];
+            let mut rgb = [px[0] as f32, px[1] as f32, px[2] as f32];
+            if jitter {
+                let grey = 0.299 * rgb[0] + 0.587 * rgb[1] + 0.114 * rgb[2];
+                for v in rgb.iter_mut() {
+                    let s = grey + (*v - grey) * aug.saturation;
+                    let k = mean + (s - mean) * aug.contrast;
+                    *v = (k * aug.brightness).clamp(0.0, 255.0).round();
+                }
+            }
+            for (ch, v) in rgb.iter().enumerate() {
+                out[ch * n + r * w + c] = (v - 128.0) / 128.0;
+            }
+        }
+    }
+    out
+}
+
+/// Flat lateral-map index of each L1 voxel at lateral scale `s` (stride `4 << s`):
+/// `min(row / stride, h - 1) * w + min(col / stride, w - 1)`, where `col` is mirrored under the flip; 0 outside
+/// the FoV (the GDP weight is 0 there).
+pub fn lateral_index(cfg: &Config, f: &PreparedFrame, s: usize, flip: bool) -> Vec<i64> {
+    let w = f.img_w as usize;
+    let stride = Config::lateral_stride(s);
+    let ld = cfg.lateral_dims(s);
+    f.vox_pix
+        .iter()
+        .map(|&p| {
+            if p == NO_PIXEL {
+                0
+            } else {
+                let p = p as usize;
+                let (r, mut c) = (p / w, p % w);
+                if flip {
+                    c = w - 1 - c;
+                }
+                // The core's GDP clamps to the map (never needed for the 1220x370 crop).
+                ((r / stride).min(ld.h - 1) * ld.w + (c / stride).min(ld.w - 1)) as i64
+            }
+        })
+        .collect()
+}
+
+/// Converts a warp map to a gather index (OUTSIDE -> 0) and its 0/1 mask.
+pub fn warp_tensors(map: &[u32], device: &Device) -> (Tensor<1, Int>, Tensor<2>) {
+    let n = map.len();
+    let idx: Vec<i64> = map.iter().map(|&i| if i == OUTSIDE { 0 } else { i as i64 }).collect();
+    let mask: Vec<f32> = map.iter().map(|&i| if i == OUTSIDE { 0.0 } else { 1.0 }).collect();
+    (
+        Tensor::from_data(TensorData::new(idx, [n]), device),
+        Tensor::from_data(TensorData::new(mask, [1, n]), device),
+    )
+}
+
+/// Builds the network's input tensors of one frame.
+///
+/// `warps` are the L1 and L2 warp maps from the previous frame (`None` on a first frame).
+pub fn frame_tensors(
+    cfg: &Config,
+    f: &PreparedFrame,
+    aug: &Augment,
+    warps: Option<(&[u32], &[u32])>,
+    device: &Device,
+) -> FrameTensors {
+    let img = cfg.image();
+    let planes = image_planes(f, aug);
+    let image = Tensor::from_data(TensorData::new(planes, [1, 3, img.h, img.w]), device);
+    let l1 = f.vox_pix.len();
+    let li = |s| {
+        Tensor::<1, Int>::from_data(TensorData::new(lateral_index(cfg, f, s, aug.flip), [l1]), device)
+    };
+    let w = gdp_weights(cfg, f);
+    let gdp_weight = Tensor::from_data(TensorData::new(w, [1, l1]), device);
+    let (warp1, warp2) = match warps {
+        Some((w1, w2)) => (Some(warp_tensors(w1, device)), Some(warp_tensors(w2, device))),
+        None => (None, None),
+    };
+    FrameTensors { image, lat_index: [li(0), li(1), li(2)], gdp_weight, warp1, warp2 }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use slcf_core::config::SLCF_S;
+
+    fn frame(pix: Vec<u32>) -> PreparedFrame {
+        let n = pix.len();
+        PreparedFrame {
+            seq: "00".into(),
+            frame: 3,
+            image: (0..1220 * 370 * 3).map(|i| (i % 251) as u8).collect(),
+            img_w: 1220,
+            img_h: 370,
+            vox_pix: pix,
+            vox_depth: vec![256 * 10; n],
+            vox_prior: vec![256 * 10, 0, 256 * 13, 256 * 10],
+            labels_l1: vec![],
+            labels_full: vec![],
+            scan_occ: vec![],
+            fov_full: vec![],
+            t_velo: [0.0; 16],
+        }
+    }
+
+    #[test]
+    fn lateral_index_and_flip_mirror_columns() {
+        let f = frame(vec![0, 1219, 5 * 1220 + 17, NO_PIXEL]);
+        let s4 = lateral_index(&SLCF_S, &f, 0, false);
+        assert_eq!(s4, vec![0, 304, 305 + 4, 0]);
+        let flipped = lateral_index(&SLCF_S, &f, 0, true);
+        assert_eq!(flipped, vec![304, 0, 305 + (1219 - 17) / 4, 0]);
+        let s16 = lateral_index(&SLCF_S, &f, 2, false);
+        assert_eq!(s16[1], 76);
+    }
+
+    #[test]
+    fn gdp_weight_is_gaussian_of_depth_gap() {
+        let f = frame(vec![0, 1, 2, NO_PIXEL]);
+        let mut cfg = SLCF_S;
+        cfg.sigma_m = 3.0;
+        let w = gdp_weights(&cfg, &f);
+        assert_eq!(w[0], 1.0);
+        assert_eq!(w[1], 1.0); // no prior: the configured weight
+        assert!((w[2] - (-9.0f32 / 18.0).exp()).abs() < 1e-6);
+        assert_eq!(w[3], 0.0); // outside the FoV
+    }
+
+    #[test]
+    fn cache_round_trip_and_flip_of_image() {
+        let f = frame(vec![0, 1, 2, NO_PIXEL]);
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a/b.bin");
+        f.save(&p).unwrap();
+        assert_eq!(PreparedFrame::load(&p).unwrap(), f);
+        let a = image_planes(&f, &Augment::NONE);
+        let b = image_planes(&f, &Augment { flip: true, ..Augment::NONE });
+        assert_eq!(a[0], b[1219]);
+        assert_eq!(a[1220 * 370 + 7], b[1220 * 370 + 1212]);
+        assert_eq!(a[0], (f.image[0] as f32 - 128.0) / 128.0);
+    }
+}

@@ -1,0 +1,151 @@
+//! The training losses, written with masks (no boolean indexing) so that they differentiate
+//! through burn's autodiff:
+//!
+//! - class-weighted cross-entropy with ignore label 255 ([`weighted_ce`]); burn's own
+//!   cross-entropy indexes the label before masking, so 255 is replaced by 0 on the host and the
+//!   voxel is removed by a 0 weight;
+//! - MonoScene's scene-class affinity losses [`sem_scal`] and [`geo_scal`] (Cao & de Charette,
+//!   CVPR 2022), `BCE(x, 1) = -ln x` of precision, recall and specificity;
+//! - the inter-frame consistency loss ([`consistency`]): cross-entropy of the current frame's
+//!   logits against the warped previous prediction, in the overlap.
+//!
+//! All functions take logits `[C, L]` (one frame, voxels flattened) and host-prepared target
+//! tensors ([`Targets`]).
+
+use burn::tensor::activation::{log_softmax, softmax};
+use burn::tensor::{Device, Int, Tensor, TensorData};
+
+/// Smallest probability fed to `-ln` (PyTorch's BCE clamps the log at -100; this is gentler).
+const EPS: f32 = 1e-6;
+
+/// Per-frame target tensors at L1, built once on the host from the u8 labels.
+#[derive(Clone, Debug)]
+pub struct Targets {
+    /// Labels with 255 replaced by 0, `[1, L]`.
+    pub label: Tensor<2, Int>,
+    /// Per-voxel CE weight: `class_weight[label]`, 0 where the label is 255, `[1, L]`.
+    pub ce_weight: Tensor<2>,
+    /// 1 where the label is known (not 255), `[1, L]`.
+    pub known: Tensor<2>,
+    /// One-hot of the known labels `[C, L]` (all-zero columns where 255).
+    pub onehot: Tensor<2>,
+    /// Classes present in this frame (1/0), `[C]` as host floats.
+    pub present: Vec<f32>,
+    /// Voxels per class in this frame, `[C]` as host floats.
+    pub class_count: Vec<f32>,
+    /// Known voxels in this frame.
+    pub known_count: f32,
+}
+
+impl Targets {
+    /// Builds the targets of one frame from its L1 labels (0..C or 255) and the class weights.
+    pub fn new(labels: &[u8], class_weight: &[f32], device: &Device) -> Targets {
+        let c = class_weight.len();
+        let l = labels.len();
+        let mut lab = Vec::with_capacity(l);
+        let mut w = Vec::with_capacity(l);
+        let mut known = Vec::with_capacity(l);
+        let mut onehot = vec![0f32; c * l];
+        let mut count = vec![0f32; c];
+        for (i, &y) in labels.iter().enumerate() {
+            let k = y as usize;
+            if k < c {
+                lab.push(k as i64);
+                w.push(class_weight[k]);
+                known.push(1f32);
+                onehot[k * l + i] = 1.0;
+                count[k] += 1.0;
+            } else {
+                lab.push(0);
+                w.push(0.0);
+                known.push(0.0);
+            }
+        }
+        let known_count = count.iter().sum();
+        Targets {
+            label: Tensor::from_data(TensorData::new(lab, [1, l]), device),
+            ce_weight: Tensor::from_data(TensorData::new(w, [1, l]), device),
+            known: Tensor::from_data(TensorData::new(known, [1, l]), device),
+            onehot: Tensor::from_data(TensorData::new(onehot, [c, l]), device),
+            present: count.iter().map(|&n| if n > 0.0 { 1.0 } else { 0.0 }).collect(),
+            class_count: count,
+            known_count,
+        }
+    }
+}
+
+/// Class-weighted mean cross-entropy over known voxels (PyTorch's `weight=`, `ignore_index=255`
+/// convention: `sum w_i * nll_i / sum w_i`). `logits`: `[C, L]`.
+pub fn weighted_ce(logits: Tensor<2>, t: &Targets) -> Tensor<1> {
+    let logp = log_softmax(logits, 0);
+    let picked = logp.gather(0, t.label.clone()); // [1, L]
+    let num = picked.mul(t.ce_weight.clone()).sum().neg();
+    let den = t.ce_weight.clone().sum().clamp_min(EPS);
+    num.div(den)
+}
+
+fn neg_ln(x: Tensor<1>) -> Tensor<1> {
+    x.clamp(EPS, 1.0).log().neg()
+}
+
+/// MonoScene's `sem_scal_loss`: for each class present in the target, BCE of the soft
+/// precision, recall and specificity against 1, averaged over the present classes.
+pub fn sem_scal(logits: Tensor<2>, t: &Targets) -> Tensor<1> {
+    let device = logits.device();
+    let [c, _] = logits.dims();
+    let p = softmax(logits, 0).mul(t.known.clone()); // [C, L], 0 on unknown voxels
+    let nom = p.clone().mul(t.onehot.clone()).sum_dim(1).reshape([c]); // sum p*t
+    let sum_p = p.clone().sum_dim(1).reshape([c]);
+    let cnt = Tensor::<1>::from_data(TensorData::new(t.class_count.clone(), [c]), &device);
+    let neg_cnt: Vec<f32> = t.class_count.iter().map(|&n| t.known_count - n).collect();
+    let neg_cnt_t = Tensor::<1>::from_data(TensorData::new(neg_cnt.clone(), [c]), &device);
+    // sum (1 - p) (1 - t) over known voxels = known - sum p - sum t + sum p t
+    let spec_num = neg_cnt_t.clone() - sum_p.clone() + nom.clone();
+    let precision = nom.clone().div(sum_p.clamp_min(EPS));
+    let recall = nom.div(cnt.clamp_min(1.0));
+    let specificity = spec_num.div(neg_cnt_t.clamp_min(1.0));
+    let present = Tensor::<1>::from_data(TensorData::new(t.present.clone(), [c]), &device);
+    let has_neg: Vec<f32> = neg_cnt.iter().map(|&n| if n > 0.0 { 1.0 } else { 0.0 }).collect();
+    let has_neg = Tensor::<1>::from_data(TensorData::new(has_neg, [c]), &device);
+    let per_class = neg_ln(precision) + neg_ln(recall) + neg_ln(specificity).mul(has_neg);
+    let n_present: f32 = t.present.iter().sum();
+    per_class.mul(present).sum().div_scalar(n_present.max(1.0))
+}
+
+/// MonoScene's `geo_scal_loss`: BCE of the soft precision, recall and specificity of
+/// "non-empty" (class != 0) against 1, over known voxels.
+pub fn geo_scal(logits: Tensor<2>, t: &Targets) -> Tensor<1> {
+    let [c, l] = logits.dims();
+    let p = softmax(logits, 0);
+    let empty = p.narrow(0, 0, 1).mul(t.known.clone()); // [1, L]
+    let nonempty = t.known.clone() - empty.clone(); // (1 - p0) on known voxels
+    let tgt_nonempty = t.known.clone() - t.onehot.clone().narrow(0, 0, 1); // 1 where label in 1..C
+    let n_nonempty = t.known_count - t.class_count.first().copied().unwrap_or(0.0);
+    let n_empty = t.known_count - n_nonempty;
+    let _ = (c, l);
+    let inter = nonempty.clone().mul(tgt_nonempty.clone()).sum();
+    let precision = inter.clone().div(nonempty.sum().clamp_min(EPS));
+    let recall = inter.div_scalar(n_nonempty.max(1.0));
+    let tgt_empty = t.known.clone() - tgt_nonempty;
+    let spec = empty.mul(tgt_empty).sum().div_scalar(n_empty.max(1.0));
+    neg_ln(precision) + neg_ln(recall) + neg_ln(spec)
+}
+
+/// Inter-frame consistency: mean cross-entropy of `logits` `[C, L]` against `pseudo` (the
+/// previous frame's argmax warped into this frame, `[1, L]`), over the voxels where
+/// `overlap` `[1, L]` is 1. The target carries no gradient.
+pub fn consistency(logits: Tensor<2>, pseudo: Tensor<2, Int>, overlap: Tensor<2>) -> Tensor<1> {
+    let logp = log_softmax(logits, 0);
+    let picked = logp.gather(0, pseudo);
+    let den = overlap.clone().sum().clamp_min(1.0);
+    picked.mul(overlap).sum().neg().div(den)
+}
+
+/// MonoScene's class weights from voxel counts: `1 / ln(count + 0.001)`; classes never seen get
+/// weight 0 (they never appear as a target, so the value is unused).
+pub fn class_weights(counts: &[u64]) -> Vec<f32> {
+    counts
+        .iter()
+        .map(|&n| if n < 2 { 0.0 } else { (1.0 / ((n as f64) + 0.001).ln()) as f32 })
+        .collect()
+}

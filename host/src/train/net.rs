@@ -1,0 +1,360 @@
+//! SLCF-S (and any [`Config`]) as a burn module: the float reference of the core's graph.
+//!
+//! Layer names, shapes and weight layouts follow `slcf_core::config` exactly: every conv is a
+//! `weight [cout][cin][k..]` plus `bias [cout]`, volumes are burn tensors `[1, C, X, Y, Z]` (the
+//! core's `[c][x][y][z]`, z fastest), images `[1, C, rows, cols]`. In `f2`/`f1` the fused tensor
+//! `up(u) + e` is concatenated first and the warped hidden state second.
+//!
+//! GDP and the warp are gathers with index tensors prepared on the host ([`FrameTensors`]):
+//! the GDP weight `w(v)` comes from the depth prior and carries no gradient; warp indices that
+//! fall outside the previous grid gather index 0 and are multiplied by a 0/1 mask.
+
+use burn::module::{Module, Param};
+use burn::nn::Initializer;
+use burn::tensor::activation::relu;
+use burn::tensor::module::{conv2d, conv3d};
+use burn::tensor::ops::ConvOptions;
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use slcf_core::config::{Config, ConvSpec, InitState, LayerId, LAYERS};
+
+/// One 2D conv (`c0..c3`, `lat1..lat3`) with its shape from the configuration.
+#[derive(Module, Debug)]
+pub struct Conv2 {
+    /// Weights `[cout, cin, kh, kw]`.
+    pub weight: Param<Tensor<4>>,
+    /// Bias `[cout]`.
+    pub bias: Param<Tensor<1>>,
+    /// Stride, padding, dilation (same along both axes).
+    pub geom: [usize; 3],
+    /// ReLU epilogue.
+    pub relu: bool,
+}
+
+/// One 3D conv (`e1 .. cls`) with its shape from the configuration.
+#[derive(Module, Debug)]
+pub struct Conv3 {
+    /// Weights `[cout, cin, kx, ky, kz]`.
+    pub weight: Param<Tensor<5>>,
+    /// Bias `[cout]`.
+    pub bias: Param<Tensor<1>>,
+    /// Stride, padding, dilation (same along the three axes).
+    pub geom: [usize; 3],
+    /// ReLU epilogue.
+    pub relu: bool,
+}
+
+fn init_weight<const D: usize>(spec: &ConvSpec, shape: [usize; D], device: &Device) -> Param<Tensor<D>> {
+    let fan_in = spec.weights_per_out();
+    let fan_out = spec.weight_len() / spec.cin.max(1);
+    // He initialisation (gain sqrt 2) for ReLU layers: there is no normalisation in SLCF-S, so
+    // the activations must keep their scale through ~13 layers. Linear layers use gain 1.
+    let gain = if spec.relu { core::f64::consts::SQRT_2 } else { 1.0 };
+    Initializer::KaimingNormal { gain, fan_out_only: false }.init_with(
+        shape,
+        Some(fan_in),
+        Some(fan_out),
+        device,
+    )
+}
+
+impl Conv2 {
+    fn new(spec: &ConvSpec, device: &Device) -> Self {
+        let w = init_weight(spec, [spec.cout, spec.cin, spec.k, spec.k], device);
+        Conv2 {
+            weight: w,
+            bias: Param::from_tensor(Tensor::zeros([spec.cout], device)),
+            geom: [spec.stride, spec.pad, spec.dil],
+            relu: spec.relu,
+        }
+    }
+
+    /// Applies the conv (and ReLU when configured) to `[1, cin, h, w]`.
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let [s, p, d] = self.geom;
+        let y = conv2d(x, self.weight.val(), Some(self.bias.val()), ConvOptions::new([s; 2], [p; 2], [d; 2], 1));
+        if self.relu {
+            relu(y)
+        } else {
+            y
+        }
+    }
+}
+
+impl Conv3 {
+    fn new(spec: &ConvSpec, device: &Device) -> Self {
+        let w = init_weight(spec, [spec.cout, spec.cin, spec.k, spec.k, spec.k], device);
+        Conv3 {
+            weight: w,
+            bias: Param::from_tensor(Tensor::zeros([spec.cout], device)),
+            geom: [spec.stride, spec.pad, spec.dil],
+            relu: spec.relu,
+        }
+    }
+
+    /// Applies the conv (and ReLU when configured) to `[1, cin, x, y, z]`.
+    pub fn forward(&self, x: Tensor<5>) -> Tensor<5> {
+        let [s, p, d] = self.geom;
+        let y = conv3d(x, self.weight.val(), Some(self.bias.val()), ConvOptions::new([s; 3], [p; 3], [d; 3], 1));
+        if self.relu {
+            relu(y)
+        } else {
+            y
+        }
+    }
+}
+
+/// The network: 2D encoder, laterals, 3D U-Net with two recurrent fusions, head, classifier.
+#[derive(Module, Debug)]
+pub struct SlcfNet {
+    /// Image encoder conv 0 (stride 2).
+    pub c0: Conv2,
+    /// Image encoder conv 1 (stride 4 features).
+    pub c1: Conv2,
+    /// Image encoder conv 2 (stride 8).
+    pub c2: Conv2,
+    /// Image encoder conv 3 (stride 16).
+    pub c3: Conv2,
+    /// Lateral 1x1 on c1.
+    pub lat1: Conv2,
+    /// Lateral 1x1 on c2.
+    pub lat2: Conv2,
+    /// Lateral 1x1 on c3.
+    pub lat3: Conv2,
+    /// 3D encoder at L1.
+    pub e1: Conv3,
+    /// L1 -> L2.
+    pub d1: Conv3,
+    /// 3D encoder at L2.
+    pub e2: Conv3,
+    /// L2 -> L3.
+    pub d2: Conv3,
+    /// Dilated conv at L3.
+    pub e3: Conv3,
+    /// L3 conv before the x2 upsample.
+    pub u3: Conv3,
+    /// Fusion at L2 (new h2).
+    pub f2: Conv3,
+    /// L2 conv before the x2 upsample.
+    pub u2: Conv3,
+    /// Fusion at L1 (new h1).
+    pub f1: Conv3,
+    /// Head at L1.
+    pub hd: Conv3,
+    /// Class 1x1.
+    pub cls: Conv3,
+    /// Learned initial h1: `[ch0]` (per channel) or `[ch0, L1]` (full).
+    pub h1_init: Param<Tensor<2>>,
+    /// Learned initial h2: `[ch1]` or `[ch1, L2]`.
+    pub h2_init: Param<Tensor<2>>,
+}
+
+/// Host-prepared, per-frame input tensors of the network.
+#[derive(Clone, Debug)]
+pub struct FrameTensors {
+    /// `(rgb - 128) / 128`, `[1, 3, rows, cols]`.
+    pub image: Tensor<4>,
+    /// Flat index into lateral `s`'s `h*w` map for every L1 voxel (0 outside the FoV).
+    pub lat_index: [Tensor<1, Int>; 3],
+    /// GDP weight per L1 voxel `[1, L1]` (0 outside the FoV); no gradient.
+    pub gdp_weight: Tensor<2>,
+    /// Warp of h1 (`[L1]` previous-voxel index, 0 where outside) and its 0/1 mask `[1, L1]`;
+    /// `None` on the first frame of a sequence (learned initial state).
+    pub warp1: Option<(Tensor<1, Int>, Tensor<2>)>,
+    /// Warp of h2 (`[L2]`, mask `[1, L2]`).
+    pub warp2: Option<(Tensor<1, Int>, Tensor<2>)>,
+}
+
+/// Output of one frame: logits at L1 and the new hidden states.
+#[derive(Clone, Debug)]
+pub struct FrameOutput {
+    /// Class logits `[1, classes, X1, Y1, Z1]`.
+    pub logits: Tensor<5>,
+    /// New h1 `[1, ch0, X1, Y1, Z1]`.
+    pub h1: Tensor<5>,
+    /// New h2 `[1, ch1, X2, Y2, Z2]`.
+    pub h2: Tensor<5>,
+}
+
+/// Nearest-neighbour x2 upsampling of `[1, C, X, Y, Z]` (reshape + expand; burn has no 3D
+/// interpolate).
+pub fn up2(x: Tensor<5>) -> Tensor<5> {
+    let [n, c, a, b, d] = x.dims();
+    x.reshape([n * c * a, 1, b, 1, d, 1])
+        .expand([n * c * a, 2, b, 2, d, 2])
+        .reshape([n, c, a, 2, b, 2, d, 2])
+        .reshape([n, c, 2 * a, 2 * b, 2 * d])
+}
+
+impl SlcfNet {
+    /// A freshly initialised network for `cfg` on `device`.
+    pub fn new(cfg: &Config, device: &Device) -> Self {
+        let c2 = |id: LayerId| Conv2::new(&cfg.conv(id), device);
+        let c3 = |id: LayerId| Conv3::new(&cfg.conv(id), device);
+        let init = |level: usize| {
+            let c = cfg.ch[level] as usize;
+            let n = cfg.init_len(level) / c;
+            Param::from_tensor(Tensor::zeros([c, n], device))
+        };
+        SlcfNet {
+            c0: c2(LayerId::C0),
+            c1: c2(LayerId::C1),
+            c2: c2(LayerId::C2),
+            c3: c2(LayerId::C3),
+            lat1: c2(LayerId::Lat1),
+            lat2: c2(LayerId::Lat2),
+            lat3: c2(LayerId::Lat3),
+            e1: c3(LayerId::E1),
+            d1: c3(LayerId::D1),
+            e2: c3(LayerId::E2),
+            d2: c3(LayerId::D2),
+            e3: c3(LayerId::E3),
+            u3: c3(LayerId::U3),
+            f2: c3(LayerId::F2),
+            u2: c3(LayerId::U2),
+            f1: c3(LayerId::F1),
+            hd: c3(LayerId::Hd),
+            cls: c3(LayerId::Cls),
+            h1_init: init(0),
+            h2_init: init(1),
+        }
+    }
+
+    /// Sets the classifier bias (e.g. to log class priors, so that training starts from the
+    /// class distribution instead of uniform logits).
+    pub fn with_cls_bias(mut self, bias: &[f32], device: &Device) -> Self {
+        let t = Tensor::<1>::from_data(TensorData::new(bias.to_vec(), [bias.len()]), device);
+        self.cls.bias = Param::from_tensor(t);
+        self
+    }
+
+    /// The learned initial state of level 0 (h1) or 1 (h2), broadcast to `[1, c, X, Y, Z]`.
+    fn initial(&self, p: &Param<Tensor<2>>, dims: [usize; 3]) -> Tensor<5> {
+        let v = p.val();
+        let [c, n] = v.dims();
+        if n == 1 {
+            v.reshape([1, c, 1, 1, 1]).expand([1, c, dims[0], dims[1], dims[2]])
+        } else {
+            v.reshape([1, c, dims[0], dims[1], dims[2]])
+        }
+    }
+
+    /// Gathers the previous hidden state `[1, c, X, Y, Z]` through a warp map.
+    fn warp(h: Tensor<5>, idx: &Tensor<1, Int>, mask: &Tensor<2>) -> Tensor<5> {
+        let [n, c, a, b, d] = h.dims();
+        h.reshape([c, a * b * d]).select(1, idx.clone()).mul(mask.clone()).reshape([n, c, a, b, d])
+    }
+
+    /// Runs one frame. `prev` is the previous frame's `(h1, h2)`, or `None` for the first frame
+    /// of a sequence (then the learned initial state is used instead of the warp).
+    pub fn forward(&self, cfg: &Config, f: &FrameTensors, prev: Option<(Tensor<5>, Tensor<5>)>) -> FrameOutput {
+        let g1 = cfg.grid(0);
+        let g2 = cfg.grid(1);
+        let x0 = self.c0.forward(f.image.clone());
+        let x1 = self.c1.forward(x0);
+        let x2 = self.c2.forward(x1.clone());
+        let x3 = self.c3.forward(x2.clone());
+        let lats = [self.lat1.forward(x1), self.lat2.forward(x2), self.lat3.forward(x3)];
+        let mut g: Option<Tensor<2>> = None;
+        for (lat, idx) in lats.into_iter().zip(f.lat_index.iter()) {
+            let [_, c, h, w] = lat.dims();
+            let v = lat.reshape([c, h * w]).select(1, idx.clone());
+            g = Some(match g {
+                None => v,
+                Some(acc) => acc + v,
+            });
+        }
+        let lat = cfg.lat as usize;
+        let g = match g {
+            Some(g) => g.mul(f.gdp_weight.clone()),
+            None => Tensor::zeros([lat, g1.len()], &f.image.device()),
+        };
+        let g = g.reshape([1, lat, g1.x, g1.y, g1.z]);
+        let e1 = self.e1.forward(g);
+        let d1 = self.d1.forward(e1.clone());
+        let e2 = self.e2.forward(d1);
+        let d2 = self.d2.forward(e2.clone());
+        let e3 = self.e3.forward(d2);
+        let u3 = self.u3.forward(e3);
+        let s2 = up2(u3) + e2;
+        let (h1p, h2p) = match (prev, &f.warp1, &f.warp2) {
+            (Some((h1, h2)), Some((i1, m1)), Some((i2, m2))) => {
+                (Self::warp(h1, i1, m1), Self::warp(h2, i2, m2))
+            }
+            _ => (
+                self.initial(&self.h1_init, [g1.x, g1.y, g1.z]),
+                self.initial(&self.h2_init, [g2.x, g2.y, g2.z]),
+            ),
+        };
+        let h2 = self.f2.forward(Tensor::cat(vec![s2, h2p], 1));
+        let u2 = self.u2.forward(h2.clone());
+        let s1 = up2(u2) + e1;
+        let h1 = self.f1.forward(Tensor::cat(vec![s1, h1p], 1));
+        let hd = self.hd.forward(h1.clone());
+        let logits = self.cls.forward(hd);
+        FrameOutput { logits, h1, h2 }
+    }
+
+    /// Every weight tensor in the core's naming: `("e1.w", shape, values)`, `("e1.b", ..)`, ...
+    /// then `h1.init`, `h2.init`, in [`LAYERS`] order (what the model file stores).
+    pub fn named_tensors(&self) -> Vec<(String, Vec<usize>, Vec<f32>)> {
+        let mut out = Vec::new();
+        for id in LAYERS {
+            let (w, b) = self.layer_tensors(id);
+            out.push((format!("{}.w", id.name()), w.0, w.1));
+            out.push((format!("{}.b", id.name()), b.0, b.1));
+        }
+        for (name, p) in [("h1.init", &self.h1_init), ("h2.init", &self.h2_init)] {
+            let v = p.val();
+            let dims = v.dims().to_vec();
+            out.push((name.to_string(), dims, tensor_vec(v.into_data())));
+        }
+        out
+    }
+
+    #[allow(clippy::type_complexity)]
+    fn layer_tensors(&self, id: LayerId) -> ((Vec<usize>, Vec<f32>), (Vec<usize>, Vec<f32>)) {
+        let two = |c: &Conv2| {
+            let w = c.weight.val();
+            let b = c.bias.val();
+            ((w.dims().to_vec(), tensor_vec(w.into_data())), (b.dims().to_vec(), tensor_vec(b.into_data())))
+        };
+        let three = |c: &Conv3| {
+            let w = c.weight.val();
+            let b = c.bias.val();
+            ((w.dims().to_vec(), tensor_vec(w.into_data())), (b.dims().to_vec(), tensor_vec(b.into_data())))
+        };
+        match id {
+            LayerId::C0 => two(&self.c0),
+            LayerId::C1 => two(&self.c1),
+            LayerId::C2 => two(&self.c2),
+            LayerId::C3 => two(&self.c3),
+            LayerId::Lat1 => two(&self.lat1),
+            LayerId::Lat2 => two(&self.lat2),
+            LayerId::Lat3 => two(&self.lat3),
+            LayerId::E1 => three(&self.e1),
+            LayerId::D1 => three(&self.d1),
+            LayerId::E2 => three(&self.e2),
+            LayerId::D2 => three(&self.d2),
+            LayerId::E3 => three(&self.e3),
+            LayerId::U3 => three(&self.u3),
+            LayerId::F2 => three(&self.f2),
+            LayerId::U2 => three(&self.u2),
+            LayerId::F1 => three(&self.f1),
+            LayerId::Hd => three(&self.hd),
+            LayerId::Cls => three(&self.cls),
+        }
+    }
+}
+
+/// Initial-state length check used when a configuration is built for training.
+pub fn init_is_per_channel(cfg: &Config) -> bool {
+    cfg.init == InitState::PerChannel
+}
+
+/// The values of a float tensor as `Vec<f32>` (converting the dtype when needed).
+pub fn tensor_vec(d: TensorData) -> Vec<f32> {
+    match d.to_vec::<f32>() {
+        Ok(v) => v,
+        Err(_) => d.convert::<f32>().to_vec::<f32>().unwrap_or_default(),
+    }
+}

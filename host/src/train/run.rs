@@ -1,0 +1,470 @@
+//! The training loop of `slcf train`.
+//!
+//! One step = one pair of consecutive frames `(t-1, t)` of a training sequence: frame `t-1`
+//! starts from the learned initial hidden state, frame `t` from the warped hidden states of
+//! `t-1`; the loss of both frames is back-propagated through both (backprop through time).
+//! Loss per frame = class-weighted CE (ignore 255) + sem_scal + geo_scal (MonoScene, weights 1);
+//! the step loss is the mean over the two frames plus `consistency * CE(frame t, warped argmax
+//! of frame t-1)` in the overlap. AdamW, learning rate multiplied by `lr_decay` every
+//! `lr_decay_every` steps.
+//!
+//! Determinism and exact resume: the pair order and the augmentation of step `s` come from an
+//! RNG seeded with `(seed, s)`, so a checkpoint only needs the model, the optimizer state, the
+//! step and the seed (stored in `state.json`); resuming reproduces the uninterrupted run.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
+use burn::store::ModuleRecord;
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::rngs::StdRng;
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+use slcf_core::config::{Config, InitState, SLCF_S};
+
+use super::error::TrainError;
+use super::eval::{EvalAcc, Scores};
+use super::frame::{frame_tensors, Augment, PreparedFrame};
+use super::loss::{class_weights, consistency, geo_scal, sem_scal, weighted_ce, Targets};
+use super::net::{tensor_vec, SlcfNet};
+use super::prepare::{load_sequences, warp_maps, Prepared};
+
+/// Options of one training run (the `slcf train` flags).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TrainOptions {
+    /// SemanticKITTI root (the directory holding `dataset/sequences`).
+    pub data: PathBuf,
+    /// Training sequences.
+    pub train: Vec<String>,
+    /// Validation sequences (may be empty).
+    pub val: Vec<String>,
+    /// Total number of steps.
+    pub steps: u64,
+    /// AdamW learning rate.
+    pub lr: f64,
+    /// AdamW (decoupled) weight decay.
+    pub weight_decay: f64,
+    /// Multiply the learning rate by `lr_decay` every `lr_decay_every` steps (0 = never).
+    pub lr_decay_every: u64,
+    /// Step-decay factor.
+    pub lr_decay: f64,
+    /// GDP Gaussian width in metres (the configuration's value when `None`).
+    pub sigma: Option<f32>,
+    /// Weight of the inter-frame consistency loss (0 = off).
+    pub consistency: f32,
+    /// Validate (and checkpoint) every this many steps (0 = only at the end).
+    pub val_every: u64,
+    /// Run directory: `log.jsonl`, `curve.png`, `ckpt/`, the exported model.
+    pub out: PathBuf,
+    /// Resume from `out/ckpt` when it exists.
+    pub resume: bool,
+    /// Seed of the initialisation, the pair order and the augmentation.
+    pub seed: u64,
+    /// Run on the GPU backend.
+    pub gpu: bool,
+    /// Use at most this many frames per sequence (the first ones; `None` = all).
+    pub max_frames: Option<usize>,
+    /// Cache directory for prepared frames.
+    pub cache: PathBuf,
+    /// Learned initial state variant.
+    pub init: InitState,
+    /// Colour-jitter amplitude (brightness, contrast, saturation factors in `1 +- jitter`).
+    pub jitter: f32,
+    /// Random horizontal flip.
+    pub flip: bool,
+    /// No progress bar (logs only).
+    pub quiet: bool,
+}
+
+impl TrainOptions {
+    /// Defaults for `data`, `out`: SLCF-S, lr 1e-4, weight decay 1e-4, decay x0.1 at 2/3 of
+    /// the steps, no consistency loss, validation every 100 steps, per-channel initial state.
+    pub fn new(data: PathBuf, out: PathBuf, steps: u64) -> Self {
+        TrainOptions {
+            data,
+            train: vec![],
+            val: vec![],
+            steps,
+            lr: 1e-4,
+            weight_decay: 1e-4,
+            lr_decay_every: 0,
+            lr_decay: 0.1,
+            sigma: None,
+            consistency: 0.0,
+            val_every: 100,
+            cache: PathBuf::from("target/slcf-cache"),
+            out,
+            resume: false,
+            seed: 1,
+            gpu: false,
+            max_frames: None,
+            init: InitState::PerChannel,
+            jitter: 0.2,
+            flip: true,
+            quiet: false,
+        }
+    }
+
+    /// The network configuration these options train: SLCF-S with `sigma` and `init` applied,
+    /// f32 precision.
+    pub fn config(&self) -> Config {
+        let mut cfg = SLCF_S;
+        if let Some(s) = self.sigma {
+            cfg.sigma_m = s;
+        }
+        cfg.init = self.init;
+        cfg.precision = slcf_core::config::Precision::F32;
+        cfg
+    }
+
+    fn validate(&self) -> Result<(), TrainError> {
+        let bad = |arg, why: &str| Err(TrainError::BadArg { arg, why: why.into() });
+        if self.train.is_empty() {
+            return bad("--train", "at least one training sequence is needed");
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return bad("--lr", "must be a positive number");
+        }
+        if !(self.weight_decay.is_finite() && self.weight_decay >= 0.0) {
+            return bad("--weight-decay", "must be >= 0");
+        }
+        if !(self.consistency.is_finite() && self.consistency >= 0.0) {
+            return bad("--consistency", "must be >= 0");
+        }
+        if !(self.jitter.is_finite() && (0.0..1.0).contains(&self.jitter)) {
+            return bad("--jitter", "must be in 0..1");
+        }
+        if matches!(self.max_frames, Some(n) if n < 2) {
+            return bad("--max-frames", "must be at least 2 (a pair of consecutive frames)");
+        }
+        self.config().validate().map_err(TrainError::Config)
+    }
+}
+
+/// One validation record.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ValRecord {
+    /// Step after which it was measured.
+    pub step: u64,
+    /// In the camera FoV.
+    pub fov: Scores,
+    /// On the full grid.
+    pub full: Scores,
+}
+
+/// The result of a run.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TrainSummary {
+    /// `(step, loss)` of every step of this process (and of the resumed history).
+    pub losses: Vec<(u64, f64)>,
+    /// Validation records.
+    pub val: Vec<ValRecord>,
+    /// Baselines on the validation frames: `(name, fov, full)`.
+    pub baselines: Vec<(String, Scores, Scores)>,
+    /// Mean wall seconds per training step of this process.
+    pub secs_per_step: f64,
+    /// Conv GFLOP per training step (2 frames, forward + backward = 3x forward, 2 flop/MAC).
+    pub gflop_per_step: f64,
+    /// The exported f32 model.
+    pub model: PathBuf,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct CkptState {
+    step: u64,
+    seed: u64,
+    config: Config,
+    class_weight: Vec<f32>,
+    losses: Vec<(u64, f64)>,
+    val: Vec<ValRecord>,
+}
+
+/// Learning rate at `step` under step decay.
+pub fn lr_at(o: &TrainOptions, step: u64) -> f64 {
+    if o.lr_decay_every == 0 {
+        o.lr
+    } else {
+        o.lr * o.lr_decay.powi((step / o.lr_decay_every) as i32)
+    }
+}
+
+fn step_rng(seed: u64, step: u64) -> StdRng {
+    StdRng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ step.wrapping_add(1).wrapping_mul(0xD1B5_4A32_D192_ED69))
+}
+
+/// The pair (index into the pair list) trained at `step`: a fresh permutation every epoch.
+fn pair_at(seed: u64, step: u64, n: usize) -> usize {
+    let epoch = step / n as u64;
+    let mut perm: Vec<usize> = (0..n).collect();
+    let mut rng = StdRng::seed_from_u64(seed ^ 0x5EED_0000 ^ epoch.wrapping_mul(0x2545_F491_4F6C_DD1D));
+    perm.shuffle(&mut rng);
+    perm[(step % n as u64) as usize]
+}
+
+fn logits2(out: &Tensor<5>) -> Tensor<2> {
+    let [_, c, x, y, z] = out.dims();
+    out.clone().reshape([c, x * y * z])
+}
+
+fn frame_loss(logits: Tensor<2>, t: &Targets) -> Tensor<1> {
+    weighted_ce(logits.clone(), t) + sem_scal(logits.clone(), t) + geo_scal(logits, t)
+}
+
+/// The labels of one frame's logits `[1, C, X, Y, Z]`: argmax over classes, flat `[c][x][y][z]`
+/// order, as u8.
+pub fn argmax_labels(logits: &Tensor<5>) -> Vec<u8> {
+    let [_, c, x, y, z] = logits.dims();
+    let a = logits.clone().reshape([c, x * y * z]).argmax(0).reshape([x * y * z]);
+    let d = a.into_data();
+    match d.to_vec::<i64>() {
+        Ok(v) => v.into_iter().map(|i| i as u8).collect(),
+        Err(_) => d.convert::<i64>().to_vec::<i64>().unwrap_or_default().into_iter().map(|i| i as u8).collect(),
+    }
+}
+
+/// Runs the network (no gradient) over the frames of one sequence in order, feeding the hidden
+/// states through the warp; calls `each(frame_index, logits)` per frame.
+pub fn run_sequence(
+    net: &SlcfNet,
+    cfg: &Config,
+    frames: &[PreparedFrame],
+    device: &Device,
+    mut each: impl FnMut(usize, &Tensor<5>),
+) {
+    let mut prev: Option<(Tensor<5>, Tensor<5>)> = None;
+    for (i, f) in frames.iter().enumerate() {
+        let maps = if i > 0 && prev.is_some() { Some(warp_maps(cfg, &frames[i - 1], f)) } else { None };
+        let ft = frame_tensors(cfg, f, &Augment::NONE, maps.as_ref().map(|(a, b)| (a.as_slice(), b.as_slice())), device);
+        let out = net.forward(cfg, &ft, prev.take());
+        each(i, &out.logits);
+        prev = Some((out.h1, out.h2));
+    }
+}
+
+/// Upsamples L1 labels to 1:1 (nearest) for evaluation.
+pub fn to_full(cfg: &Config, l1: &[u8]) -> Vec<u8> {
+    let g = cfg.grid(0);
+    let s = cfg.grid_scale(0);
+    let mut out = vec![0u8; 256 * 256 * 32];
+    for x in 0..256 {
+        for y in 0..256 {
+            for z in 0..32 {
+                let src = ((x / s) * g.y + y / s) * g.z + z / s;
+                out[(x * 256 + y) * 32 + z] = l1.get(src).copied().unwrap_or(0);
+            }
+        }
+    }
+    out
+}
+
+/// Evaluates `net` on the validation sequences (1:1, accumulated-GT) in the FoV and full grid.
+pub fn validate(net: &SlcfNet, cfg: &Config, val: &[Vec<PreparedFrame>], device: &Device) -> (Scores, Scores) {
+    let mut acc = EvalAcc::default();
+    for seq in val {
+        run_sequence(net, cfg, seq, device, |i, logits| {
+            let pred = to_full(cfg, &argmax_labels(logits));
+            acc.add(&pred, &seq[i].labels_full, &seq[i].fov_full);
+        });
+    }
+    (acc.fov.scores(), acc.full.scores())
+}
+
+/// The three trivial baselines on the validation frames: all-empty, the single scan's
+/// occupancy (geometry only, occupied voxels labelled with the most frequent training class so
+/// that the IoU is the occupancy's; its mIoU is that of the third baseline), and the same
+/// occupancy labelled with the most frequent training class.
+pub fn baselines(val: &[Vec<PreparedFrame>], top_class: u8) -> Vec<(String, Scores, Scores)> {
+    let mut empty = EvalAcc::default();
+    let mut occ = EvalAcc::default();
+    for f in val.iter().flatten() {
+        let zeros = vec![0u8; f.labels_full.len()];
+        empty.add(&zeros, &f.labels_full, &f.fov_full);
+        let p: Vec<u8> = f.scan_occ.iter().map(|&o| if o != 0 { top_class } else { 0 }).collect();
+        occ.add(&p, &f.labels_full, &f.fov_full);
+    }
+    vec![
+        ("all-empty".into(), empty.fov.scores(), empty.full.scores()),
+        (format!("single-scan occupancy labelled {top_class}"), occ.fov.scores(), occ.full.scores()),
+    ]
+}
+
+fn write_log(path: &Path, v: &serde_json::Value) -> Result<(), TrainError> {
+    let io = |source| TrainError::Io { path: path.to_path_buf(), source };
+    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path).map_err(io)?;
+    writeln!(f, "{v}").map_err(io)
+}
+
+fn save_ckpt(dir: &Path, net: &SlcfNet, optim: &ModuleOptimizer, st: &CkptState) -> Result<(), TrainError> {
+    let bad = |why: String| TrainError::Checkpoint { path: dir.to_path_buf(), why };
+    let tmp = dir.with_extension("tmp");
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp).map_err(|source| TrainError::Io { path: tmp.clone(), source })?;
+    net.clone().save_file(tmp.join("model.bpk")).map_err(|e| bad(e.to_string()))?;
+    optim.save(tmp.join("optim.bpk")).map_err(|e| bad(e.to_string()))?;
+    let js = serde_json::to_vec_pretty(st).map_err(|e| bad(e.to_string()))?;
+    std::fs::write(tmp.join("state.json"), js).map_err(|source| TrainError::Io { path: tmp.join("state.json"), source })?;
+    let _ = std::fs::remove_dir_all(dir);
+    std::fs::rename(&tmp, dir).map_err(|source| TrainError::Io { path: dir.to_path_buf(), source })
+}
+
+fn load_ckpt(dir: &Path, net: SlcfNet, optim: ModuleOptimizer) -> Result<(SlcfNet, ModuleOptimizer, CkptState), TrainError> {
+    let bad = |why: String| TrainError::Checkpoint { path: dir.to_path_buf(), why };
+    let js = std::fs::read(dir.join("state.json")).map_err(|source| TrainError::Io { path: dir.join("state.json"), source })?;
+    let st: CkptState = serde_json::from_slice(&js).map_err(|e| bad(e.to_string()))?;
+    let rec = ModuleRecord::load(dir.join("model.bpk")).map_err(|e| bad(e.to_string()))?;
+    let net = net.try_load_record(rec).map_err(|e| bad(e.to_string()))?;
+    let optim = optim.load(dir.join("optim.bpk")).map_err(|e| bad(e.to_string()))?;
+    Ok((net, optim, st))
+}
+
+/// Trains a network with `o`; returns the loss history, validation records and timing, and
+/// writes `out/log.jsonl`, `out/curve.png`, `out/ckpt/`, `out/model.f32.slcf` and
+/// `out/model.f16.slcf`.
+pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
+    o.validate()?;
+    let device = super::device(o.gpu)?;
+    let ad = device.clone().autodiff();
+    let cfg = o.config();
+    std::fs::create_dir_all(&o.out).map_err(|source| TrainError::Io { path: o.out.clone(), source })?;
+
+    let Prepared { train: train_seqs, val: val_seqs } = load_sequences(o, &cfg)?;
+    let mut pairs = Vec::new();
+    for (si, seq) in train_seqs.iter().enumerate() {
+        for i in 1..seq.len() {
+            if seq[i].frame == seq[i - 1].frame + 1 {
+                pairs.push((si, i));
+            }
+        }
+    }
+    if pairs.is_empty() {
+        return Err(TrainError::NoPairs { seqs: o.train.join(",") });
+    }
+    let mut counts = vec![0u64; cfg.classes as usize];
+    for f in train_seqs.iter().flatten() {
+        for &y in &f.labels_l1 {
+            if let Some(c) = counts.get_mut(y as usize) {
+                *c += 1;
+            }
+        }
+    }
+    let top_class = (1..counts.len()).max_by_key(|&c| counts[c]).unwrap_or(1) as u8;
+    let class_weight = class_weights(&counts);
+    let total: u64 = counts.iter().sum::<u64>().max(1);
+    let prior: Vec<f32> = counts.iter().map(|&n| ((n.max(1) as f64) / total as f64).ln() as f32).collect();
+
+    let mut net = SlcfNet::new(&cfg, &ad).with_cls_bias(&prior, &ad);
+    let mut optim = AdamWConfig::new().with_weight_decay(o.weight_decay as f32).with_epsilon(1e-8).init();
+    let ckpt = o.out.join("ckpt");
+    let log = o.out.join("log.jsonl");
+    let mut st = CkptState { step: 0, seed: o.seed, config: cfg, class_weight: class_weight.clone(), losses: vec![], val: vec![] };
+    if o.resume && ckpt.join("state.json").exists() {
+        let (n, op, s) = load_ckpt(&ckpt, net, optim)?;
+        if s.config != cfg {
+            return Err(TrainError::Checkpoint { path: ckpt, why: "it was trained with another configuration".into() });
+        }
+        net = n;
+        optim = op;
+        st = s;
+    } else {
+        let _ = std::fs::remove_file(&log);
+    }
+    let class_weight = st.class_weight.clone();
+
+    let base = baselines(&val_seqs, top_class);
+    for (name, fov, full) in &base {
+        write_log(&log, &serde_json::json!({"baseline": name, "fov": fov, "full": full}))?;
+    }
+    let gflop_per_step = 2.0 * 3.0 * 2.0 * cfg.frame_macs() as f64 / 1e9;
+    let bar = if o.quiet { ProgressBar::hidden() } else { ProgressBar::new(o.steps) };
+    bar.set_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} [{elapsed_precise}<{eta_precise}] {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar.set_position(st.step);
+    let started = Instant::now();
+    let first_step = st.step;
+    let mut do_val = |net: &SlcfNet, st: &mut CkptState, optim: &ModuleOptimizer| -> Result<(), TrainError> {
+        if !val_seqs.is_empty() {
+            let plain = net.valid();
+            let (fov, full) = validate(&plain, &cfg, &val_seqs, &device);
+            bar.println(format!(
+                "step {}: val FoV IoU {:.2} mIoU {:.2} | full IoU {:.2} mIoU {:.2}",
+                st.step,
+                100.0 * fov.iou,
+                100.0 * fov.miou,
+                100.0 * full.iou,
+                100.0 * full.miou
+            ));
+            write_log(&log, &serde_json::json!({"step": st.step, "val_fov": fov, "val_full": full}))?;
+            st.val.push(ValRecord { step: st.step, fov, full });
+        }
+        save_ckpt(&ckpt, net, optim, st)?;
+        let v: Vec<(u64, f64, f64)> = st.val.iter().map(|r| (r.step, r.fov.iou, r.fov.miou)).collect();
+        super::plot::draw(&o.out.join("curve.png"), &st.losses, &v)
+    };
+    while st.step < o.steps {
+        let t0 = Instant::now();
+        let step = st.step;
+        let (si, i) = pairs[pair_at(o.seed, step, pairs.len())];
+        let mut rng = step_rng(o.seed, step);
+        let aug = if o.flip || o.jitter > 0.0 {
+            let mut a = Augment::random(&mut rng, o.jitter);
+            a.flip &= o.flip;
+            a
+        } else {
+            Augment::NONE
+        };
+        let (fa, fb) = (&train_seqs[si][i - 1], &train_seqs[si][i]);
+        let (w1, w2) = warp_maps(&cfg, fa, fb);
+        let ta = frame_tensors(&cfg, fa, &aug, None, &ad);
+        let tb = frame_tensors(&cfg, fb, &aug, Some((&w1, &w2)), &ad);
+        let ga = Targets::new(&fa.labels_l1, &class_weight, &ad);
+        let gb = Targets::new(&fb.labels_l1, &class_weight, &ad);
+        let oa = net.forward(&cfg, &ta, None);
+        let ob = net.forward(&cfg, &tb, Some((oa.h1.clone(), oa.h2.clone())));
+        let la = logits2(&oa.logits);
+        let lb = logits2(&ob.logits);
+        let mut loss = (frame_loss(la.clone(), &ga) + frame_loss(lb.clone(), &gb)).div_scalar(2.0);
+        if o.consistency > 0.0 {
+            let prev = argmax_labels(&oa.logits.clone().detach());
+            let l = w1.len();
+            let pseudo: Vec<i64> = w1.iter().map(|&j| if j == u32::MAX { 0 } else { prev[j as usize] as i64 }).collect();
+            let overlap: Vec<f32> = w1.iter().map(|&j| if j == u32::MAX { 0.0 } else { 1.0 }).collect();
+            let pseudo = Tensor::<2, Int>::from_data(TensorData::new(pseudo, [1, l]), &ad);
+            let overlap = Tensor::<2>::from_data(TensorData::new(overlap, [1, l]), &ad);
+            loss = loss + consistency(lb, pseudo, overlap).mul_scalar(o.consistency);
+        }
+        let value = tensor_vec(loss.clone().into_data()).first().copied().unwrap_or(f32::NAN) as f64;
+        if !value.is_finite() {
+            return Err(TrainError::BadArg { arg: "--lr", why: format!("the loss diverged (non-finite at step {step}); lower the learning rate") });
+        }
+        let grads = GradientsParams::from_grads(loss.backward(), &net);
+        net = optim.step(lr_at(o, step), net, grads);
+        st.step += 1;
+        st.losses.push((st.step, value));
+        let dt = t0.elapsed().as_secs_f64();
+        write_log(&log, &serde_json::json!({"step": st.step, "loss": value, "lr": lr_at(o, step), "secs": dt, "pair": [fb.seq, fb.frame]}))?;
+        bar.set_position(st.step);
+        bar.set_message(format!("loss {value:.4} | {dt:.2} s/step | {:.1} GFLOP/s", gflop_per_step / dt));
+        if o.val_every > 0 && st.step % o.val_every == 0 && st.step < o.steps {
+            do_val(&net, &mut st, &optim)?;
+        }
+    }
+    do_val(&net, &mut st, &optim)?;
+    bar.finish();
+    let done = st.step - first_step;
+    let secs_per_step = if done > 0 { started.elapsed().as_secs_f64() / done as f64 } else { 0.0 };
+    let plain = net.valid();
+    let model = o.out.join("model.f32.slcf");
+    super::export::export(&plain, &cfg, slcf_core::config::Precision::F32, &model)?;
+    super::export::export(&plain, &cfg, slcf_core::config::Precision::F16, &o.out.join("model.f16.slcf"))?;
+    let summary = TrainSummary { losses: st.losses.clone(), val: st.val.clone(), baselines: base, secs_per_step, gflop_per_step, model };
+    let js = serde_json::to_vec_pretty(&summary).map_err(|e| TrainError::Checkpoint { path: o.out.clone(), why: e.to_string() })?;
+    std::fs::write(o.out.join("summary.json"), js).map_err(|source| TrainError::Io { path: o.out.join("summary.json"), source })?;
+    Ok(summary)
+}

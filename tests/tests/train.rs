@@ -1,0 +1,116 @@
+//! `slcf train` on real kitti-mini frames: the loss falls over 5 steps on 2 frames, a checkpoint
+//! resumes exactly, and bad input is a clear, typed error (no panic).
+
+use std::path::{Path, PathBuf};
+
+use slcf_host::train::{train, TrainError, TrainOptions};
+
+fn cache() -> PathBuf {
+    PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("slcf-cache")
+}
+
+fn opts(root: &Path, out: &Path, steps: u64) -> TrainOptions {
+    let mut o = TrainOptions::new(root.to_path_buf(), out.to_path_buf(), steps);
+    o.train = vec!["00".into()];
+    o.val = vec![];
+    o.max_frames = Some(2);
+    o.cache = cache();
+    o.quiet = true;
+    o.val_every = 0;
+    o
+}
+
+#[test]
+fn five_steps_on_two_frames_lower_the_loss() {
+    let Some(root) = slcf_tests::kitti_root() else { return };
+    let out = tempfile::tempdir().unwrap();
+    let mut o = opts(&root, out.path(), 5);
+    o.flip = false;
+    o.jitter = 0.0;
+    let s = train(&o).unwrap();
+    let l: Vec<f64> = s.losses.iter().map(|p| p.1).collect();
+    assert_eq!(l.len(), 5);
+    assert!(l.iter().all(|v| v.is_finite()), "{l:?}");
+    assert!(l[4] < l[0], "loss did not decrease: {l:?}");
+    assert!(out.path().join("model.f32.slcf").is_file());
+    assert!(out.path().join("model.f16.slcf").is_file());
+    assert!(out.path().join("curve.png").is_file());
+    let log = std::fs::read_to_string(out.path().join("log.jsonl")).unwrap();
+    assert_eq!(log.lines().filter(|x| x.contains("\"loss\"")).count(), 5);
+}
+
+#[test]
+fn resume_reproduces_the_uninterrupted_run() {
+    let Some(root) = slcf_tests::kitti_root() else { return };
+    let a = tempfile::tempdir().unwrap();
+    let straight = train(&opts(&root, a.path(), 3)).unwrap();
+    let b = tempfile::tempdir().unwrap();
+    train(&opts(&root, b.path(), 2)).unwrap();
+    let mut o = opts(&root, b.path(), 3);
+    o.resume = true;
+    let resumed = train(&o).unwrap();
+    assert_eq!(resumed.losses.len(), 3);
+    assert_eq!(straight.losses[..2], resumed.losses[..2]);
+    assert_eq!(straight.losses[2], resumed.losses[2], "step 3 after resume differs");
+}
+
+#[test]
+fn root_without_sequences_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let e = train(&opts(dir.path(), &dir.path().join("out"), 1)).unwrap_err();
+    assert!(matches!(e, TrainError::NoSequences { .. }), "{e}");
+    assert!(e.to_string().contains("no SemanticKITTI sequences"), "{e}");
+}
+
+/// A copy of the first two frames of kitti-mini sequence 00 (calib, images, scans, labels,
+/// poses) in a temporary root; `skip` names files to leave out.
+fn mini_copy(root: &Path, skip: &[&str]) -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    let src = root.join("dataset/sequences/00");
+    let dst = dir.path().join("dataset/sequences/00");
+    for sub in ["image_2", "velodyne", "labels"] {
+        std::fs::create_dir_all(dst.join(sub)).unwrap();
+    }
+    let mut files = vec!["calib.txt".to_string(), "poses.txt".into(), "times.txt".into()];
+    for f in ["000000", "000001"] {
+        files.push(format!("image_2/{f}.png"));
+        files.push(format!("velodyne/{f}.bin"));
+        files.push(format!("labels/{f}.label"));
+    }
+    for f in files.iter().filter(|f| !skip.contains(&f.as_str())) {
+        std::fs::copy(src.join(f), dst.join(f)).unwrap();
+    }
+    dir
+}
+
+#[test]
+fn sequence_without_poses_is_a_clear_error() {
+    let Some(root) = slcf_tests::kitti_root() else { return };
+    let d = mini_copy(&root, &["poses.txt"]);
+    let e = train(&opts(d.path(), &d.path().join("out"), 1)).unwrap_err();
+    assert!(matches!(e, TrainError::Kitti(_)), "{e}");
+    assert!(e.to_string().contains("poses.txt"), "{e}");
+}
+
+#[test]
+fn frame_without_labels_is_a_clear_error() {
+    let Some(root) = slcf_tests::kitti_root() else { return };
+    let d = mini_copy(&root, &["labels/000001.label"]);
+    let mut o = opts(d.path(), &d.path().join("out"), 1);
+    o.cache = d.path().join("cache");
+    let e = train(&o).unwrap_err();
+    assert!(matches!(e, TrainError::MissingLabels { frame: 1, .. }), "{e}");
+    assert!(e.to_string().contains("000001.label"), "{e}");
+}
+
+#[test]
+fn gpu_without_gpu_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut o = opts(dir.path(), &dir.path().join("out"), 1);
+    o.gpu = true;
+    let e = train(&o).unwrap_err();
+    assert!(matches!(e, TrainError::NoGpu(_)), "{e}");
+    assert!(e.to_string().contains("--gpu"), "{e}");
+    let e = slcf_host::train::device(true).unwrap_err();
+    assert!(e.to_string().contains("GPU"), "{e}");
+}
