@@ -353,9 +353,10 @@ impl Config {
         if !(2..=255).contains(&self.classes) {
             return Err(ConfigError::BadClasses);
         }
-        if !(self.sigma_m.is_finite() && self.sigma_m > 0.0)
-            || !(self.no_prior_weight.is_finite() && (0.0..=1.0).contains(&self.no_prior_weight))
-        {
+        let sigma_ok = self.sigma_m.is_finite() && self.sigma_m > 0.0;
+        let weight_ok =
+            self.no_prior_weight.is_finite() && (0.0..=1.0).contains(&self.no_prior_weight);
+        if !sigma_ok || !weight_ok {
             return Err(ConfigError::BadGdp);
         }
         Ok(())

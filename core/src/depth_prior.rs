@@ -12,23 +12,32 @@
 //!
 //! 1. **invert**: `v = 65535 - d` for `d > 0` (depths are clamped to 65534), 0 stays "empty";
 //!    in inverted space a max filter lets the *nearest* return win, which is what occlusion
-//!    needs, and 0 is the neutral element;
-//! 2. **dilate** with a diamond (the LiDAR rows are a few pixels apart);
-//! 3. **close** (dilate then erode, square) to fill small holes without growing the covered
-//!    area;
-//! 4. **fill** still-empty pixels with a square dilation;
+//!    needs (the LiDAR sits above the camera: far returns leak between near ones), and 0 is the
+//!    neutral element;
+//! 2. **dilate** with a small diamond (default radius 1);
+//! 3. **close** (dilate then erode, default 9x9) to fill the gaps between LiDAR rows (a few
+//!    pixels apart) and columns without growing the covered area;
+//! 4. **fill** still-empty pixels with a square dilation (default 7x7);
 //! 5. **extend** every column's topmost value up to row 0 (the LiDAR sees nothing above about
 //!    +2 degrees: sky, tree tops and facades take the value of the highest return below them);
-//! 6. **large fill** of still-empty pixels with a large square dilation;
-//! 7. **median** 5x5 over valid pixels (removes dilation artefacts at depth edges);
-//! 8. **blur** 5x5 binomial over valid pixels (normalised by the weights used);
-//! 9. **invert back**.
+//! 6. **large fill** of still-empty pixels with a large square dilation (default 31x31);
+//! 7. **re-insert** the measured LiDAR values (a measured pixel is never overruled by a
+//!    dilated neighbour);
+//! 8. optional **median** 5x5 over valid pixels (removes dilation artefacts at depth edges);
+//! 9. optional **blur** 5x5 binomial over valid pixels (normalised by the weights used);
+//! 10. **invert back**.
 //!
-//! Kernel sizes and switches are in [`Params`]; the defaults were tuned on kitti-mini (held-out
-//! LiDAR pixels, see `tests/tests/depth_prior_real.rs`).
+//! Kernel sizes and switches are in [`Params`]. The defaults were tuned on kitti-mini by the
+//! error at held-out LiDAR pixels (`tests/tests/depth_prior_real.rs`; 24 frames of the six
+//! sequences, pixels within 40 m): MAE 0.332 m, 94.8 % within 1 m at the full crop; with the
+//! smaller kernels of [`Params::for_image_width`], 0.346 m at half and 0.330 m at quarter
+//! resolution. The median and the blur
+//! of IP-Basic made that error slightly worse here (MAE 0.336 m and 0.374 m) and cost most of
+//! the run time, so they are off by default; GDP's Gaussian (sigma 3.2 m) does not need a
+//! smoother prior.
 //!
 //! Memory: the output plane and one scratch plane of the same size (`Depth` and `DepthTmp` of
-//! the arena); no other buffer, a few hundred bytes of stack.
+//! the arena); no other buffer, under 2 KiB of stack.
 //!
 //! # Relative depth ([`fit_relative`], [`apply_relative`])
 //!
@@ -57,7 +66,7 @@ pub struct Params {
     /// Half-size of the large empty-pixel fill; 0 skips it.
     pub large_fill_r: u8,
     /// Re-insert the LiDAR values after the morphology (a measured pixel is never replaced by a
-    /// dilated neighbour before the smoothing).
+    /// dilated neighbour).
     pub keep_input: bool,
     /// Apply the 5x5 median.
     pub median: bool,
@@ -78,6 +87,24 @@ impl Default for Params {
             keep_input: true,
             median: false,
             blur: false,
+        }
+    }
+}
+
+impl Params {
+    /// The tuned setting for an image-space width: the full 1220-pixel crop ([`Params::default`]),
+    /// the half crop (610, `img_div = 2`: no diamond, 5x7 closing, 5x5 fill, 17x17 large fill)
+    /// or the quarter crop (305, `img_div = 4`: 3x5 closing, 3x3 fill, 9x9 large fill). The
+    /// LiDAR pattern is denser in pixels at lower resolution, so the kernels shrink with it.
+    /// Widths in between take the nearer setting.
+    pub fn for_image_width(w: usize) -> Params {
+        let full = Params::default();
+        if w >= 915 {
+            full
+        } else if w >= 458 {
+            Params { diamond_r: 0, close_rx: 2, close_ry: 3, fill_r: 2, large_fill_r: 8, ..full }
+        } else {
+            Params { diamond_r: 0, close_rx: 1, close_ry: 2, fill_r: 1, large_fill_r: 4, ..full }
         }
     }
 }
@@ -156,10 +183,10 @@ fn invert(d: u16) -> u16 {
 }
 
 /// Dense depth (1/256 m) from the sparse LiDAR depth `sparse` (1/256 m, 0 = none) of a
-/// `w x h` image, written to `out`; `scratch` is clobbered. [`complete_with`] with the default
-/// [`Params`]; see the module docs for the steps.
+/// `w x h` image, written to `out`; `scratch` is clobbered. [`complete_with`] with the tuned
+/// setting for the width, [`Params::for_image_width`]; see the module docs for the steps.
 pub fn complete(sparse: &[u16], w: usize, h: usize, out: &mut [u16], scratch: &mut [u16]) -> Result<Stats, DepthError> {
-    complete_with(&Params::default(), sparse, w, h, out, scratch)
+    complete_with(&Params::for_image_width(w), sparse, w, h, out, scratch)
 }
 
 /// [`complete`] with explicit [`Params`].
@@ -324,6 +351,32 @@ mod tests {
         assert_eq!(st, Stats { input_valid: 0, output_valid: 0 });
         let sparse: Vec<u16> = (0..w * h).map(|i| if i % 7 == 0 { (i as u16).wrapping_mul(977) } else { 0 }).collect();
         assert_eq!(run(&sparse, w, h), run(&sparse, w, h));
+    }
+
+    #[test]
+    fn every_step_keeps_a_two_depth_scene_and_is_deterministic() {
+        // Wall at 30 m, box at 5 m; each optional step on its own and all together keep the box
+        // near and the wall far away from the edge.
+        let (w, h) = (60, 40);
+        let mut sparse = vec![0u16; w * h];
+        for y in (1..h).step_by(3) {
+            for x in (0..w).step_by(2) {
+                sparse[y * w + x] = if (20..30).contains(&x) { 5 * 256 } else { 30 * 256 };
+            }
+        }
+        let all = Params { median: true, blur: true, ..Params::default() };
+        for p in [Params::default(), Params { median: true, ..Params::default() }, Params { blur: true, ..Params::default() }, all] {
+            let mut out = vec![0; w * h];
+            let mut scratch = vec![0; w * h];
+            complete_with(&p, &sparse, w, h, &mut out, &mut scratch).unwrap();
+            let again = out.clone();
+            complete_with(&p, &sparse, w, h, &mut out, &mut scratch).unwrap();
+            assert_eq!(out, again, "{p:?}");
+            for y in 5..h - 5 {
+                assert_eq!(out[y * w + 25], 5 * 256, "{p:?} box row {y}");
+                assert_eq!(out[y * w + 10], 30 * 256, "{p:?} wall row {y}");
+            }
+        }
     }
 
     #[test]

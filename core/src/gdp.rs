@@ -20,14 +20,12 @@
 //! (integer only: Q0.15 weight from the [`lut`] table, requantized with a Q31 multiplier).
 
 pub mod lut;
-mod requant;
 
 pub use lut::{build_lut, check_lut, lut_len, weight_q15, LUT_SHIFT, Q15_ONE};
 
 use crate::config::Config;
-
-/// Voxel-to-pixel table entry of a voxel outside the camera FoV (docs/contracts.md).
-pub const NO_PIXEL: u32 = u32::MAX;
+pub use crate::fov::NO_PIXEL;
+use crate::kernels::requant::{check_multiplier, check_zero_point, multiply_by_quantized_multiplier, quantize_multiplier};
 
 /// Depth units per metre (1/256 m, docs/contracts.md).
 const UNITS_PER_M: f32 = 256.0;
@@ -50,7 +48,8 @@ pub enum GdpError {
     },
     /// The lookup table is not a Q0.15 Gaussian (see [`check_lut`]).
     BadLutContent,
-    /// A zero point outside `-128..=127` or a multiplier/shift outside their ranges.
+    /// A zero point outside `-128..=127`, a multiplier/shift outside their ranges, or a scale
+    /// that is not finite and positive.
     BadQuant,
     /// A lateral map (`scale` 0..3) does not have `lat * lateral_dims(scale)` elements.
     BadLateral {
@@ -94,7 +93,13 @@ pub enum GdpError {
 /// The three laterals share one `(scale, zero point)` (docs/contracts.md). With `S_lat`,
 /// `S_out` the real scales, the output is
 /// `q_out = out_zp + round(sum_s (q_s - lat_zp) * w_q15 * M)`, `M = S_lat / (32767 * S_out)`,
-/// `M = multiplier * 2^-31 * 2^-shift` (see [`multiplier_for`]), saturated to int8.
+/// `M = multiplier * 2^-31 * 2^-shift` (see [`multiplier_for`]), saturated to int8; the
+/// rounding is gemmlowp's, as in every conv epilogue ([`crate::kernels::requant`]).
+///
+/// In the model file: `lut` is the tensor `gdp.lut`, `multiplier`/`shift` are
+/// `GdpParams::{mult, shift}`, the zero points those of the `lat` and `gdp` activations. The
+/// table is indexed with [`LUT_SHIFT`] (the file's `GdpParams::lut_shift` must equal it) and
+/// its last entry is the no-prior weight (`GdpParams::no_prior_q15` holds the same value).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct GdpQuant<'a> {
     /// `gdp.lut`: the Q0.15 weight table (format in [`lut`]).
@@ -103,9 +108,9 @@ pub struct GdpQuant<'a> {
     pub lat_zp: i32,
     /// Zero point of the GDP output (the quantized value of 0, written outside the FoV).
     pub out_zp: i32,
-    /// Q31 multiplier in `2^30..2^31` (or 0 for a zero output).
+    /// Q31 multiplier (`>= 0`).
     pub multiplier: i32,
-    /// Right shift applied after the Q31 multiply, `0..=31`.
+    /// Right shift after the Q31 multiply, `-31..=31` (negative = left shift before it).
     pub shift: i32,
 }
 
@@ -113,25 +118,22 @@ impl GdpQuant<'_> {
     /// Checks every field (run once when the model file is opened).
     pub fn validate(&self) -> Result<(), GdpError> {
         check_lut(self.lut)?;
-        let zp = -128..=127;
-        let m_ok = self.multiplier == 0 || (1 << 30..=i32::MAX).contains(&self.multiplier);
-        if !zp.contains(&self.lat_zp) || !zp.contains(&self.out_zp) || !m_ok || !(0..=31).contains(&self.shift) {
-            return Err(GdpError::BadQuant);
-        }
-        Ok(())
+        check_zero_point(self.lat_zp).map_err(|_| GdpError::BadQuant)?;
+        check_zero_point(self.out_zp).map_err(|_| GdpError::BadQuant)?;
+        check_multiplier(self.multiplier, self.shift).map_err(|_| GdpError::BadQuant)
     }
 }
 
 /// The `(multiplier, shift)` of [`GdpQuant`] for real lateral and output scales (host side,
 /// at quantization time): `M = lat_scale / (32767 * out_scale)` as `multiplier * 2^-(31+shift)`
-/// with the multiplier rounded to nearest in `2^30..2^31`.
+/// ([`crate::kernels::requant::quantize_multiplier`]).
 pub fn multiplier_for(lat_scale: f32, out_scale: f32) -> Result<(i32, i32), GdpError> {
     let ok = |s: f32| s.is_finite() && s > 0.0;
     if !ok(lat_scale) || !ok(out_scale) {
         return Err(GdpError::BadQuant);
     }
     let m = f64::from(lat_scale) / (f64::from(Q15_ONE) * f64::from(out_scale));
-    requant::quantize_multiplier(m).ok_or(GdpError::BadQuant)
+    quantize_multiplier(m).map_err(|_| GdpError::BadQuant)
 }
 
 /// Sizes shared by both implementations, validated up front.
@@ -175,7 +177,7 @@ impl Shapes {
     #[inline]
     fn offsets(&self, p: usize) -> [usize; 3] {
         let (row, col) = (p / self.img_w, p % self.img_w);
-        self.lat.map(|(h, w, s)| (row / s).min(h - 1) * w + (col / s).min(w - 1))
+        self.lat.map(|(h, w, s)| (row / s).min(h.saturating_sub(1)) * w + (col / s).min(w.saturating_sub(1)))
     }
 }
 
@@ -274,7 +276,7 @@ pub fn gdp_int8(
                     acc += i32::from(lat[s].get(ch * planes[s] + off[s]).copied().unwrap_or(0)) - q.lat_zp;
                 }
                 // |acc| <= 765, wq <= 32767: the product fits i32 (< 2^25).
-                let y = requant::multiply_by_quantized_multiplier(acc * wq, q.multiplier, q.shift) + q.out_zp;
+                let y = multiply_by_quantized_multiplier(acc * wq, q.multiplier, q.shift).saturating_add(q.out_zp);
                 if let Some(o) = out.get_mut(ch * n + v) {
                     *o = y.clamp(-128, 127) as i8;
                 }
@@ -455,7 +457,7 @@ mod tests {
         for q in [
             GdpQuant { lat_zp: 128, ..ok },
             GdpQuant { out_zp: -129, ..ok },
-            GdpQuant { multiplier: 5, ..ok },
+            GdpQuant { multiplier: -5, ..ok },
             GdpQuant { shift: 32, ..ok },
             GdpQuant { lut: &t[..1], ..ok },
         ] {
@@ -463,5 +465,8 @@ mod tests {
         }
         assert_eq!(multiplier_for(0.0, 1.0), Err(GdpError::BadQuant));
         assert_eq!(multiplier_for(1.0, f32::INFINITY), Err(GdpError::BadQuant));
+        let (m, sh) = multiplier_for(0.05, 0.1).unwrap();
+        let back = m as f64 * 2f64.powi(-31 - sh);
+        assert!((back / (0.5 / 32767.0) - 1.0).abs() < 1e-9, "{back}");
     }
 }

@@ -87,14 +87,31 @@ pub enum MetricsError {
 impl core::fmt::Display for MetricsError {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match self {
-            MetricsError::BadLen { input, expected, got } => {
-                write!(f, "{input:?} has {got} entries, expected {expected} (one per voxel)")
+            MetricsError::BadLen {
+                input,
+                expected,
+                got,
+            } => {
+                write!(
+                    f,
+                    "{input:?} has {got} entries, expected {expected} (one per voxel)"
+                )
             }
-            MetricsError::BadLabel { input, index, label } => {
-                write!(f, "{input:?} has label {label} at voxel {index}, not a class 0..20")
+            MetricsError::BadLabel {
+                input,
+                index,
+                label,
+            } => {
+                write!(
+                    f,
+                    "{input:?} has label {label} at voxel {index}, not a class 0..20"
+                )
             }
             MetricsError::BadWarp { index, target } => {
-                write!(f, "warp map entry {target} at voxel {index} is outside the previous volume")
+                write!(
+                    f,
+                    "warp map entry {target} at voxel {index} is outside the previous volume"
+                )
             }
         }
     }

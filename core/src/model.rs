@@ -60,7 +60,10 @@ pub use tensor::{
 };
 
 // The file is little-endian and parsed in place; every supported target is little-endian.
-const _: () = assert!(cfg!(target_endian = "little"), "the model file is parsed in place (LE)");
+const _: () = assert!(
+    cfg!(target_endian = "little"),
+    "the model file is parsed in place (LE)"
+);
 
 /// The four bytes every model file starts with.
 pub const MAGIC: [u8; 4] = *b"SLCF";
@@ -98,11 +101,14 @@ pub struct Header {
     pub tensors: TensorTable,
 }
 
-/// Storage wrapper that aligns its content to 16 bytes, for model files embedded in firmware:
+/// Storage wrapper that aligns its content to 16 bytes, for model files embedded in firmware
+/// (`static MODEL: &Aligned16<[u8]> = &Aligned16(*include_bytes!("m.slcf"));`):
 ///
-/// ```ignore
-/// static MODEL: &Aligned16<[u8]> = &Aligned16(*include_bytes!("slcf-t.int8.slcf"));
-/// let model = ModelFile::parse(&MODEL.0)?;
+/// ```
+/// use slcf_core::model::{Aligned16, ModelError, ModelFile};
+/// static MODEL: &Aligned16<[u8]> = &Aligned16([0u8; 40]);
+/// assert_eq!(MODEL.0.as_ptr() as usize % 16, 0);
+/// assert_eq!(ModelFile::parse(&MODEL.0).err(), Some(ModelError::BadMagic));
 /// ```
 #[repr(C, align(16))]
 pub struct Aligned16<B: ?Sized>(pub B);
@@ -120,7 +126,12 @@ struct Span {
 }
 
 impl Span {
-    const NONE: Span = Span { present: false, dtype: Dtype::U16, offset: 0, len: 0 };
+    const NONE: Span = Span {
+        present: false,
+        dtype: Dtype::U16,
+        offset: 0,
+        len: 0,
+    };
 }
 
 /// A parsed, validated model file borrowing the caller's bytes (flash on a target).
@@ -149,7 +160,10 @@ fn le_u32(b: &[u8], at: usize) -> u32 {
 
 fn need(bytes: &[u8], needed: usize) -> Result<(), ModelError> {
     if bytes.len() < needed {
-        Err(ModelError::Truncated { needed, got: bytes.len() })
+        Err(ModelError::Truncated {
+            needed,
+            got: bytes.len(),
+        })
     } else {
         Ok(())
     }
@@ -180,11 +194,17 @@ impl<'a> ModelFile<'a> {
         let file_len = file_len32 as usize;
         let data_start = align16(PRELUDE_LEN + header_len.min(MAX_HEADER_LEN));
         if header_len > MAX_HEADER_LEN || file_len < data_start + CRC_LEN {
-            return Err(ModelError::BadLayout { header_len: header_len32, file_len: file_len32 });
+            return Err(ModelError::BadLayout {
+                header_len: header_len32,
+                file_len: file_len32,
+            });
         }
         need(bytes, file_len)?;
         if bytes.len() > file_len {
-            return Err(ModelError::TrailingBytes { expected: file_len, got: bytes.len() });
+            return Err(ModelError::TrailingBytes {
+                expected: file_len,
+                got: bytes.len(),
+            });
         }
         let crc_at = file_len - CRC_LEN;
         let stored = le_u32(bytes, crc_at);
@@ -192,9 +212,11 @@ impl<'a> ModelFile<'a> {
         if stored != computed {
             return Err(ModelError::CrcMismatch { stored, computed });
         }
-        let hbytes = bytes.get(PRELUDE_LEN..PRELUDE_LEN + header_len).unwrap_or(&[]);
+        let hbytes = bytes
+            .get(PRELUDE_LEN..PRELUDE_LEN + header_len)
+            .unwrap_or(&[]);
         let header = match postcard::take_from_bytes::<Header>(hbytes) {
-            Ok((h, rest)) if rest.is_empty() => h,
+            Ok((h, [])) => h,
             _ => return Err(ModelError::HeaderDecode),
         };
         let cfg = header.config;
@@ -206,7 +228,11 @@ impl<'a> ModelFile<'a> {
             (_, None) => {}
         }
         let spans = check_tensors(bytes, &header, data_start, crc_at)?;
-        let file = ModelFile { bytes, header, spans };
+        let file = ModelFile {
+            bytes,
+            header,
+            spans,
+        };
         if cfg.precision == Precision::Int8 {
             file.check_channel_quant()?;
         }
@@ -261,7 +287,9 @@ impl<'a> ModelFile<'a> {
     pub fn tensor_bytes(&self, id: TensorId) -> &'a [u8] {
         match self.spans.get(id.slot()) {
             Some(s) if s.present => {
-                let end = s.offset.saturating_add(s.len.saturating_mul(s.dtype.size()));
+                let end = s
+                    .offset
+                    .saturating_add(s.len.saturating_mul(s.dtype.size()));
                 self.bytes.get(s.offset..end).unwrap_or(&[])
             }
             _ => &[],
@@ -360,28 +388,46 @@ fn check_tensors(
         let Some(expected_dtype) = tensor.dtype_in(cfg.precision) else {
             return Err(ModelError::UnexpectedTensor { tensor });
         };
-        let slot = spans.get_mut(tensor.slot()).ok_or(ModelError::UnexpectedTensor { tensor })?;
+        let slot = spans
+            .get_mut(tensor.slot())
+            .ok_or(ModelError::UnexpectedTensor { tensor })?;
         if slot.present {
             return Err(ModelError::DuplicateTensor { tensor });
         }
         if e.dtype != expected_dtype {
-            return Err(ModelError::WrongDtype { tensor, expected: expected_dtype, found: e.dtype });
+            return Err(ModelError::WrongDtype {
+                tensor,
+                expected: expected_dtype,
+                found: e.dtype,
+            });
         }
         let len = e.len as usize;
         match tensor.expected_len(cfg) {
             Some(expected) if expected != len => {
-                return Err(ModelError::ShapeMismatch { tensor, expected, found: len });
+                return Err(ModelError::ShapeMismatch {
+                    tensor,
+                    expected,
+                    found: len,
+                });
             }
             None if len == 0 => {
-                return Err(ModelError::ShapeMismatch { tensor, expected: 1, found: 0 });
+                return Err(ModelError::ShapeMismatch {
+                    tensor,
+                    expected: 1,
+                    found: 0,
+                });
             }
             None if len > MAX_LUT_LEN => {
-                return Err(ModelError::ShapeMismatch { tensor, expected: MAX_LUT_LEN, found: len });
+                return Err(ModelError::ShapeMismatch {
+                    tensor,
+                    expected: MAX_LUT_LEN,
+                    found: len,
+                });
             }
             _ => {}
         }
         let offset = e.offset as usize;
-        if offset % TENSOR_ALIGN != 0 {
+        if offset & (TENSOR_ALIGN - 1) != 0 {
             return Err(ModelError::Misaligned { tensor });
         }
         let end = len
@@ -391,16 +437,27 @@ fn check_tensors(
         if offset < data_start || end > data_end {
             return Err(ModelError::TensorOutOfBounds { tensor });
         }
-        let data = bytes.get(offset..end).ok_or(ModelError::TensorOutOfBounds { tensor })?;
-        if (data.as_ptr() as usize) % e.dtype.align() != 0 {
+        let data = bytes
+            .get(offset..end)
+            .ok_or(ModelError::TensorOutOfBounds { tensor })?;
+        // Alignments are powers of two.
+        if (data.as_ptr() as usize) & (e.dtype.align() - 1) != 0 {
             return Err(ModelError::Misaligned { tensor });
         }
-        *slot = Span { present: true, dtype: e.dtype, offset, len };
+        *slot = Span {
+            present: true,
+            dtype: e.dtype,
+            offset,
+            len,
+        };
     }
     for (i, a) in entries.iter().enumerate() {
         for b in entries.iter().skip(i + 1) {
             let (sa, sb) = (span_of(&spans, a.id), span_of(&spans, b.id));
-            let (ea, eb) = (sa.offset + sa.len * sa.dtype.size(), sb.offset + sb.len * sb.dtype.size());
+            let (ea, eb) = (
+                sa.offset + sa.len * sa.dtype.size(),
+                sb.offset + sb.len * sb.dtype.size(),
+            );
             if sa.offset < eb && sb.offset < ea {
                 return Err(ModelError::Overlap { a: a.id, b: b.id });
             }
@@ -442,7 +499,10 @@ mod tests {
 
     #[test]
     fn f32_round_trip() {
-        let cfg = Config { precision: Precision::F32, ..SLCF_T };
+        let cfg = Config {
+            precision: Precision::F32,
+            ..SLCF_T
+        };
         let bytes = AlignedBytes::from_slice(&float_file(cfg));
         let m = ModelFile::parse(&bytes).unwrap();
         assert_eq!(m.config(), &cfg);
@@ -465,11 +525,17 @@ mod tests {
 
     #[test]
     fn odd_offset_is_misaligned() {
-        let cfg = Config { precision: Precision::F32, ..SLCF_T };
+        let cfg = Config {
+            precision: Precision::F32,
+            ..SLCF_T
+        };
         let f = float_file(cfg);
         let mut v = std::vec![0u8; 1];
         v.extend_from_slice(&f);
         let a = AlignedBytes::from_slice(&v);
-        assert!(matches!(ModelFile::parse(&a[1..]), Err(ModelError::Misaligned { .. })));
+        assert!(matches!(
+            ModelFile::parse(&a[1..]),
+            Err(ModelError::Misaligned { .. })
+        ));
     }
 }

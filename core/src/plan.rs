@@ -416,7 +416,9 @@ pub enum PlanError {
 impl core::fmt::Display for PlanError {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match self {
-            PlanError::BadConfig => f.write_str("configuration has an invalid grid scale or image divisor"),
+            PlanError::BadConfig => {
+                f.write_str("configuration has an invalid grid scale or image divisor")
+            }
             PlanError::TooLarge => f.write_str("arena does not fit in the address space"),
             PlanError::ArenaTooSmall { needed, got } => {
                 write!(f, "arena too small: needs {needed} bytes, got {got}")
@@ -479,17 +481,32 @@ impl Plan {
     /// Computes the plan (greedy by size; see the module documentation). Never panics; an
     /// unusable configuration gives a plan with [`Plan::error`] set.
     pub const fn new(cfg: &Config) -> Plan {
-        let mut bufs = [BufPlan { id: BufId::H1a, offset: 0, size: 0, first: Step::Prep, last: Step::Prep };
-            NUM_BUFS];
+        let mut bufs = [BufPlan {
+            id: BufId::H1a,
+            offset: 0,
+            size: 0,
+            first: Step::Prep,
+            last: Step::Prep,
+        }; NUM_BUFS];
         let mut i = 0;
         while i < NUM_BUFS {
             let id = BUFS[i];
             let (first, last) = id.lifetime();
-            bufs[i] = BufPlan { id, offset: 0, size: id.size(cfg), first, last };
+            bufs[i] = BufPlan {
+                id,
+                offset: 0,
+                size: id.size(cfg),
+                first,
+                last,
+            };
             i += 1;
         }
         if !shape_ok(cfg) {
-            return Plan { bufs, used: 0, error: Some(PlanError::BadConfig) };
+            return Plan {
+                bufs,
+                used: 0,
+                error: Some(PlanError::BadConfig),
+            };
         }
         // Placement order: size descending, ties by id (insertion sort, const-friendly).
         let mut order = [0usize; NUM_BUFS];
@@ -567,9 +584,17 @@ impl Plan {
         }
         let used = round_up(used, ARENA_ALIGN);
         if overflow || used.checked_add(ARENA_ALIGN).is_none() {
-            return Plan { bufs, used, error: Some(PlanError::TooLarge) };
+            return Plan {
+                bufs,
+                used,
+                error: Some(PlanError::TooLarge),
+            };
         }
-        Plan { bufs, used, error: None }
+        Plan {
+            bufs,
+            used,
+            error: None,
+        }
     }
 
     /// The plan, or why it cannot be used.
@@ -651,7 +676,10 @@ pub fn align_arena<'a>(plan: &Plan, arena: &'a mut [u8]) -> Result<&'a mut [u8],
         return Err(e);
     }
     let got = arena.len();
-    let too_small = PlanError::ArenaTooSmall { needed: plan.arena_len(), got };
+    let too_small = PlanError::ArenaTooSmall {
+        needed: plan.arena_len(),
+        got,
+    };
     let pad = (ARENA_ALIGN - (arena.as_ptr() as usize) % ARENA_ALIGN) % ARENA_ALIGN;
     let end = pad.checked_add(plan.used).ok_or(too_small)?;
     if got < plan.arena_len() {
@@ -671,7 +699,10 @@ mod tests {
     const T_PLAN: Plan = Plan::new(&SLCF_T);
 
     fn cfg(base: Config, p: Precision) -> Config {
-        Config { precision: p, ..base }
+        Config {
+            precision: p,
+            ..base
+        }
     }
 
     fn check_no_conflicts(p: &Plan) {
@@ -736,7 +767,10 @@ mod tests {
         c.img_div = 3;
         assert_eq!(arena_len(&c), usize::MAX);
         let mut buf = [0u8; 128];
-        assert_eq!(align_arena(&Plan::new(&c), &mut buf), Err(PlanError::BadConfig));
+        assert_eq!(
+            align_arena(&Plan::new(&c), &mut buf),
+            Err(PlanError::BadConfig)
+        );
     }
 
     #[test]
@@ -751,7 +785,10 @@ mod tests {
         let short = p.arena_len() - 1;
         assert_eq!(
             align_arena(&p, &mut v[..short]),
-            Err(PlanError::ArenaTooSmall { needed: p.arena_len(), got: short })
+            Err(PlanError::ArenaTooSmall {
+                needed: p.arena_len(),
+                got: short
+            })
         );
     }
 }

@@ -197,11 +197,9 @@ impl<'a, I: Inference> App<'a, I> {
                 return self.reject(tx, Some(h.frame), ErrorKind::Unsupported, 0);
             }
         }
-        if h.seq_start {
-            self.inf.reset();
-        }
         let input = FrameInput {
             frame: h.frame,
+            seq_start: h.seq_start,
             image_rgb: &*self.bufs.image,
             sparse_depth: &*self.bufs.depth,
             pose: &h.pose,

@@ -8,6 +8,8 @@ use crate::wire::{Calib, Mat34};
 pub struct FrameInput<'a> {
     /// Frame number inside the sequence.
     pub frame: u32,
+    /// First frame of a sequence: start from the learned initial state.
+    pub seq_start: bool,
     /// RGB u8, interleaved HWC, at image-space resolution (`img_w * img_h * 3` bytes).
     pub image_rgb: &'a [u8],
     /// Sparse depth, u16 in 1/256 m per image-space pixel (0 = no depth).
@@ -40,9 +42,8 @@ pub trait Inference {
     fn arena_len(&self) -> usize;
     /// Bytes of the model it runs (0 for a fake).
     fn model_len(&self) -> usize;
-    /// Starts a new sequence: the next step uses the learned initial hidden state.
-    fn reset(&mut self);
-    /// Runs one frame and returns its labels at L1 and the arena high-water mark.
+    /// Runs one frame (resetting the recurrent state first when `input.seq_start`) and returns
+    /// its labels at L1 and the arena high-water mark.
     fn step(&mut self, input: &FrameInput<'_>) -> Result<StepOut<'_>, Self::Error>;
     /// A stable numeric code for an error (sent in `ErrorMsg::detail`).
     fn error_code(err: &Self::Error) -> u32;
@@ -100,10 +101,10 @@ impl Inference for FakeInference<'_> {
     fn model_len(&self) -> usize {
         0
     }
-    fn reset(&mut self) {
-        self.state.fill(0);
-    }
     fn step(&mut self, input: &FrameInput<'_>) -> Result<StepOut<'_>, FakeError> {
+        if input.seq_start {
+            self.state.fill(0);
+        }
         let img = input.image_rgb;
         let dep = input.sparse_depth;
         if img.is_empty() || dep.is_empty() {
@@ -145,3 +146,6 @@ impl Inference for FakeInference<'_> {
         }
     }
 }
+
+mod engine;
+pub use engine::{EngineInference, EngineFwError};

@@ -1,28 +1,34 @@
-//! Statically reserved memory regions handed out once as `&'static mut` slices.
+//! Statically reserved memory regions handed out as `&'static mut` slices.
 //!
-//! The firmware's big buffers (arena, image, depth, points, model) are `static` regions placed
-//! by the linker script (`.bss` or a dedicated section). [`Region::take`] gives the one mutable
-//! borrow of a region; a second call returns `None`, so no two `&mut` can alias.
+//! The firmware's big buffers (arena, model, image, depth, points) are `static` regions placed
+//! by the linker script in `.bss` or in a `NOLOAD` section (external PSRAM on the M7). A region
+//! is exactly its bytes (rounded up to its alignment), so the ELF symbol size of the arena is
+//! what the budget test compares with `plan::arena_len`. The bytes start uninitialized (no
+//! startup code has to clear them) and [`Region::take`] zeroes them before handing them out.
 
 use core::cell::UnsafeCell;
-use core::sync::atomic::{AtomicBool, Ordering};
+use core::mem::MaybeUninit;
 
-/// `N` bytes of static memory, aligned to 64 bytes (the arena plan's alignment).
-#[repr(C, align(64))]
-pub struct Region<const N: usize> {
-    bytes: UnsafeCell<[u8; N]>,
-    taken: AtomicBool,
+/// 16-byte alignment marker (the model file's tensor alignment; enough for u16/f32 views).
+#[derive(Clone, Copy, Debug)]
+#[repr(C, align(16))]
+pub struct Align16;
+
+/// `N` bytes of static memory aligned like `A` (`u8`: no alignment, exact size `N`).
+#[repr(C)]
+pub struct Region<const N: usize, A = Align16> {
+    _align: [A; 0],
+    bytes: UnsafeCell<MaybeUninit<[u8; N]>>,
 }
 
-// SAFETY: the bytes are only reachable through the single `&mut` returned by `take`, which the
-// `taken` flag hands out at most once; the flag itself is atomic.
-unsafe impl<const N: usize> Sync for Region<N> {}
+// SAFETY: the bytes are only reachable through the `&mut` returned by `take`, whose contract
+// allows a single call per region.
+unsafe impl<const N: usize, A> Sync for Region<N, A> {}
 
-impl<const N: usize> Region<N> {
-    /// A zero-initialized region (lands in `.bss`, or in the section given by
-    /// `#[link_section]`).
+impl<const N: usize, A> Region<N, A> {
+    /// An uninitialized region (lands in `.bss`, or in the `#[link_section]` given).
     pub const fn new() -> Self {
-        Self { bytes: UnsafeCell::new([0; N]), taken: AtomicBool::new(false) }
+        Self { _align: [], bytes: UnsafeCell::new(MaybeUninit::uninit()) }
     }
 
     /// Bytes of the region.
@@ -35,20 +41,24 @@ impl<const N: usize> Region<N> {
         N == 0
     }
 
-    /// The region as a mutable slice, filled with `fill`; `None` after the first call.
-    pub fn take(&'static self, fill: u8) -> Option<&'static mut [u8]> {
-        if self.taken.swap(true, Ordering::AcqRel) {
-            return None;
+    /// The region as a mutable slice, zeroed.
+    ///
+    /// # Safety
+    /// Call at most once per region over the whole program (the firmware's `main` takes each
+    /// region once at boot), so that no two `&mut` to the bytes exist.
+    pub unsafe fn take(&'static self) -> &'static mut [u8] {
+        let p = self.bytes.get().cast::<u8>();
+        // SAFETY: the caller guarantees this is the only reference ever created to the bytes;
+        // the pointer comes from a live static, valid for N bytes; they are initialized here
+        // before the slice is made.
+        unsafe {
+            p.write_bytes(0, N);
+            core::slice::from_raw_parts_mut(p, N)
         }
-        // SAFETY: `taken` was false, so this is the only reference ever created to the bytes;
-        // the pointer comes from a live static and is valid and aligned for `[u8; N]`.
-        let bytes = unsafe { &mut *self.bytes.get() };
-        bytes.fill(fill);
-        Some(&mut bytes[..])
     }
 }
 
-impl<const N: usize> Default for Region<N> {
+impl<const N: usize, A> Default for Region<N, A> {
     fn default() -> Self {
         Self::new()
     }
@@ -59,13 +69,17 @@ mod tests {
     use super::*;
 
     static R: Region<100> = Region::new();
+    static B: Region<101, u8> = Region::new();
 
     #[test]
-    fn taken_once() {
-        let a = R.take(7).unwrap();
+    fn sizes_and_alignment() {
+        // SAFETY: taken once in this test only.
+        let a = unsafe { R.take() };
         assert_eq!(a.len(), 100);
-        assert!(a.iter().all(|&b| b == 7));
-        assert_eq!(a.as_ptr() as usize % 64, 0);
-        assert!(R.take(0).is_none());
+        assert!(a.iter().all(|&b| b == 0));
+        assert_eq!(a.as_ptr() as usize % 16, 0);
+        assert_eq!(core::mem::size_of::<Region<100>>(), 112);
+        assert_eq!(core::mem::size_of::<Region<101, u8>>(), 101);
+        assert_eq!(B.len(), 101);
     }
 }

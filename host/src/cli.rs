@@ -19,11 +19,21 @@ pub enum Command {
     Budget(budget::Args),
     /// Quantize a float model to int8 on calibration frames (post-training, static).
     Quantize(quantize::Args),
+    /// Evaluate f32, f16 and int8 side by side on a sequence: report, predictions, pictures.
+    Eval(eval::Args),
+    /// The whole chain on the real excerpt shipped in data/demo/ (no arguments needed).
+    Demo(demo::Args),
+    /// Voxelize one scan into the official packed `.bin` occupancy (bit for bit).
+    Voxelize(voxelize::Args),
+    /// Build the accumulated ground truth of a frame: `.label` (raw ids) + `.invalid`.
+    Gt(gt::Args),
+    /// Run the firmware in QEMU (Cortex-A53 / Cortex-M7) on real frames; compare with the host.
+    FwRun(fw_run::Args),
     /// Train SLCF-S with burn on SemanticKITTI sequences; validate, checkpoint, export `.slcf`.
-    #[cfg(feature = "train-wip")]
+    #[cfg(feature = "train")]
     Train(train::Args),
     /// Run the float reference (burn forward) of a float `.slcf` model on a sequence.
-    #[cfg(feature = "train-wip")]
+    #[cfg(feature = "train")]
     Reference(reference::Args),
 }
 
@@ -33,17 +43,27 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Info(a) => info::run(a),
         Command::Budget(a) => budget::run(a),
         Command::Quantize(a) => quantize::run(a),
-        #[cfg(feature = "train-wip")]
+        Command::Eval(a) => eval::run(a),
+        Command::Demo(a) => demo::run(a),
+        Command::Voxelize(a) => voxelize::run(a),
+        Command::Gt(a) => gt::run(a),
+        Command::FwRun(a) => fw_run::run(a),
+        #[cfg(feature = "train")]
         Command::Train(a) => train::run(a),
-        #[cfg(feature = "train-wip")]
+        #[cfg(feature = "train")]
         Command::Reference(a) => reference::run(a),
     }
 }
 
 pub mod budget;
+pub mod demo;
+pub mod eval;
+pub mod fw_run;
+pub mod gt;
 pub mod info;
 pub mod quantize;
-#[cfg(feature = "train-wip")]
+pub mod voxelize;
+#[cfg(feature = "train")]
 pub mod reference;
-#[cfg(feature = "train-wip")]
+#[cfg(feature = "train")]
 pub mod train;

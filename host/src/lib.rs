@@ -5,7 +5,10 @@
 #![deny(missing_docs)]
 
 pub mod cli;
+pub mod demo;
+pub mod eval;
 pub mod frames;
+pub mod fw;
 pub mod gt;
 pub mod kitti;
 pub mod model_io;
@@ -14,6 +17,6 @@ pub mod quantize;
 pub mod report;
 pub mod synth;
 /// Training with burn, the float reference and `.slcf` export (`train` feature, default on).
-#[cfg(feature = "train-wip")]
+#[cfg(feature = "train")]
 pub mod train;
 pub mod voxelize;

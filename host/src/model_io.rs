@@ -51,14 +51,19 @@ pub enum ModelIoError {
 impl ModelIoError {
     /// Wraps a parse error of the file at `path`.
     pub fn parse(path: &Path, source: ModelError) -> Self {
-        ModelIoError::Parse { path: path.to_path_buf(), source }
+        ModelIoError::Parse {
+            path: path.to_path_buf(),
+            source,
+        }
     }
 }
 
 /// Reads a file into 16-aligned storage (without parsing it).
 pub fn load_aligned(path: &Path) -> Result<AlignedModelBytes, ModelIoError> {
-    let raw = std::fs::read(path)
-        .map_err(|source| ModelIoError::Io { path: path.to_path_buf(), source })?;
+    let raw = std::fs::read(path).map_err(|source| ModelIoError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
     Ok(AlignedBytes::from_slice(&raw))
 }
 
@@ -72,10 +77,14 @@ pub fn load_checked(path: &Path) -> Result<AlignedModelBytes, ModelIoError> {
 
 /// Finishes `writer` (validated) and writes the file.
 pub fn save(path: &Path, writer: &ModelWriter) -> Result<(), ModelIoError> {
-    let bytes = writer
-        .finish()
-        .map_err(|source| ModelIoError::Write { path: path.to_path_buf(), source })?;
-    std::fs::write(path, bytes).map_err(|source| ModelIoError::Io { path: path.to_path_buf(), source })
+    let bytes = writer.finish().map_err(|source| ModelIoError::Write {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    std::fs::write(path, bytes).map_err(|source| ModelIoError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 #[cfg(test)]
@@ -95,10 +104,19 @@ mod tests {
     fn invalid_writer_names_the_path_and_writes_nothing() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("empty.slcf");
-        let w = ModelWriter::new(Config { precision: Precision::F32, ..SLCF_T }, None);
+        let w = ModelWriter::new(
+            Config {
+                precision: Precision::F32,
+                ..SLCF_T
+            },
+            None,
+        );
         let e = save(&p, &w).unwrap_err();
         assert!(matches!(e, ModelIoError::Write { .. }));
-        assert!(e.to_string().contains("empty.slcf") && e.to_string().contains("missing"), "{e}");
+        assert!(
+            e.to_string().contains("empty.slcf") && e.to_string().contains("missing"),
+            "{e}"
+        );
         assert!(!p.exists());
     }
 
@@ -108,7 +126,16 @@ mod tests {
         let p = dir.path().join("bad.slcf");
         std::fs::write(&p, b"SLCX....").unwrap();
         let e = load_checked(&p).unwrap_err();
-        assert!(matches!(e, ModelIoError::Parse { source: ModelError::BadMagic, .. }), "{e}");
+        assert!(
+            matches!(
+                e,
+                ModelIoError::Parse {
+                    source: ModelError::BadMagic,
+                    ..
+                }
+            ),
+            "{e}"
+        );
         assert!(e.to_string().contains("bad.slcf"));
     }
 }

@@ -11,6 +11,19 @@
 //!
 //! Orientation of every bird's-eye view: looking down, x (forward) points up the image and
 //! y (left) points left, so the LiDAR sits at the bottom centre.
+//!
+//! ```
+//! use slcf_host::pictures::{bird_eye_view, column_mask_pixels, ColumnMask, Volume};
+//!
+//! let labels = vec![0u8; 16 * 16 * 2]; // a 1:16 volume
+//! let pix = vec![u32::MAX; labels.len()]; // voxel-to-pixel table: nothing in the FoV
+//! let cols = column_mask_pixels(&pix, [16, 16, 2])?;
+//! let fov = ColumnMask::new(&cols, [16, 16])?;
+//! let bev = bird_eye_view(&Volume::at_scale(&labels, 16)?, Some(&fov), 16)?;
+//! assert_eq!((bev.width(), bev.height()), (256, 256));
+//! // bev.save_png(path)?;
+//! # Ok::<(), slcf_host::pictures::PictureError>(())
+//! ```
 
 mod bev;
 mod canvas;
@@ -18,9 +31,12 @@ mod chart;
 mod overlay;
 mod panel;
 
-pub use bev::{bird_eye_view, column_mask, column_mask_pixels, Column, ColumnMask, Volume, EMPTY_RGB, FOV_SHADE, UNKNOWN_RGB};
+pub use bev::{
+    bird_eye_view, column_mask, column_mask_pixels, Column, ColumnMask, Volume, EMPTY_RGB,
+    FOV_SHADE, UNKNOWN_RGB,
+};
 pub use canvas::{mix_rgb, scale_rgb, Canvas, Rgb, BLACK, GLYPH, MAX_SIDE, WHITE};
-pub use chart::{sqnr_chart, training_curves, Series};
+pub use chart::{sqnr_chart, training_curves, Series, SQNR_BAR_RGB};
 pub use overlay::{depth_color, depth_overlay, OverlayOptions};
 pub use panel::{panel, PanelInput, PanelStats, DIFF_RGB};
 

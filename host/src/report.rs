@@ -14,6 +14,23 @@
 //! Every output names its ground-truth kind ([`GtKind`]): "official" (`voxels/*.label`) or
 //! "accumulated-GT" (built from labelled scans, sparser; never to be read as official).
 //! Scores are stored as fractions 0..=1 (as the official `scores.txt`) and shown in percent.
+//!
+//! Wiring, per precision (`fov` is the voxel-to-pixel table of the scored grid, or any mask):
+//!
+//! ```
+//! use slcf_core::metrics::Mask;
+//! use slcf_host::report::{markdown, GtKind, PrecisionAccumulator, Report};
+//!
+//! let (pred, gt) = (vec![9u8, 0, 1], vec![9u8, 0, 255]);
+//! let fov = vec![true, true, false];
+//! let mut int8 = PrecisionAccumulator::new("int8");
+//! int8.add_frame("000000", &pred, &gt, Mask::Include(&fov), &[], Some(41.0))?;
+//! let mut report = Report::new("09", "slcf-s.int8.slcf", GtKind::Accumulated, 1);
+//! report.precisions.push(int8.finish(Vec::new()));
+//! assert!(markdown::to_markdown(&report).contains("accumulated-GT"));
+//! // report.write_all(out_dir)? writes report.json + report.md and returns the terminal table.
+//! # Ok::<(), slcf_host::report::ReportError>(())
+//! ```
 
 pub mod markdown;
 pub mod model;
@@ -21,8 +38,8 @@ pub mod submission;
 pub mod terminal;
 
 pub use model::{
-    AgreementReport, ConsistencyReport, FrameReport, GtKind, LayerSqnr, PrecisionAccumulator, PrecisionReport,
-    Report, Scores,
+    AgreementReport, ConsistencyReport, FrameReport, GtKind, LayerSqnr, PrecisionAccumulator,
+    PrecisionReport, Report, Scores,
 };
 pub use submission::{submission_path, write_submission};
 

@@ -305,3 +305,57 @@ mod tests {
         ));
     }
 }
+#[cfg(test)]
+mod scratch_conventions {
+    use super::*;
+    use crate::kitti::Dataset;
+    #[test]
+    #[ignore]
+    fn scratch_variants() {
+        let ds = Dataset::open(std::path::Path::new("/work/shared/kitti-mini")).unwrap();
+        let g = Grid::full();
+        let variants: [(&str, fn(&[f32; 4]) -> bool); 6] = [
+            ("official", |p| filter_point(p).is_ok()),
+            ("2d range", |p| { let r = (p[0]*p[0]+p[1]*p[1]).sqrt(); r >= 2.5 && r <= 70.0 && !(p[0] < 3.0 && p[0] > -2.0 && p[1].abs() < 2.0) }),
+            ("no min range", |p| !(p[0] < 3.0 && p[0] > -2.0 && p[1].abs() < 2.0)),
+            ("no ego box", |p| { let r = (p[0]*p[0]+p[1]*p[1]+p[2]*p[2]).sqrt(); r >= 2.5 && r <= 70.0 }),
+            ("ego inclusive", |p| { let r = (p[0]*p[0]+p[1]*p[1]+p[2]*p[2]).sqrt(); r >= 2.5 && r <= 70.0 && !(p[0] <= 3.0 && p[0] >= -2.0 && p[1].abs() <= 2.0) }),
+            ("nothing", |_| true),
+        ];
+        for (vn, keep) in variants {
+            for rule in ["majority", "any-nonzero", "all"] {
+                let mut total = 0u32;
+                for seq in ds.sequences() {
+                    for f in [0u32, 5] {
+                        let scan = seq.scan(f).unwrap();
+                        let labels = seq.labels(f, scan.len()).unwrap().unwrap();
+                        let real = unpack(&seq.voxel_packed(f, crate::kitti::VoxelKind::Bin).unwrap().unwrap()).unwrap();
+                        let mut keys = Vec::new();
+                        for (p, &l) in scan.points.iter().zip(&labels) {
+                            if !is_finite_point(p) || !keep(p) { continue; }
+                            if let Some(fl) = g.flat_of([p[0], p[1], p[2]]) { keys.push((fl, semantic(l))); }
+                        }
+                        let mut set = vec![0u8; FULL_LEN];
+                        match rule {
+                            "all" => for (fl, _) in &keys { set[*fl] = 1; },
+                            "any-nonzero" => for (fl, l) in &keys { if *l != 0 { set[*fl] = 1; } },
+                            _ => {
+                                let mut v = Votes::new();
+                                let sc = Scan { points: scan.points.iter().zip(&labels).filter(|(p, _)| is_finite_point(p) && keep(p)).map(|(p, _)| *p).collect() };
+                                let lb: Vec<u32> = scan.points.iter().zip(&labels).filter(|(p, _)| is_finite_point(p) && keep(p)).map(|(_, l)| *l).collect();
+                                // bypass filter: add directly
+                                let mut keys2: Vec<u64> = Vec::new();
+                                for (p, l) in sc.points.iter().zip(&lb) { if let Some(fl) = g.flat_of([p[0], p[1], p[2]]) { keys2.push(((fl as u64) << 16) | semantic(*l) as u64); } }
+                                v.keys = keys2;
+                                let r = v.resolve();
+                                for i in 0..FULL_LEN { set[i] = (r.majority[i] != 0) as u8; }
+                            }
+                        }
+                        total += set.iter().zip(&real).filter(|(a, b)| a != b).count() as u32;
+                    }
+                }
+                eprintln!("{vn:>14} {rule:>12}: {total} voxels differ over 12 frames");
+            }
+        }
+    }
+}

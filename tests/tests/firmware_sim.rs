@@ -75,11 +75,9 @@ fn reference(frames: &[&Frame]) -> Vec<Vec<u8>> {
     let mut inf = FakeInference::new(&mut state, &mut labels, W, H, CLASSES);
     let mut out = Vec::new();
     for f in frames {
-        if f.h.seq_start {
-            inf.reset();
-        }
         let input = FrameInput {
             frame: f.h.frame,
+            seq_start: f.h.seq_start,
             image_rgb: &f.image,
             sparse_depth: &f.depth,
             pose: &f.h.pose,

@@ -1,5 +1,6 @@
 //! `slcf train` on real kitti-mini frames: the loss falls over 5 steps on 2 frames, a checkpoint
 //! resumes exactly, and bad input is a clear, typed error (no panic).
+#![cfg(feature = "train")]
 
 use std::path::{Path, PathBuf};
 

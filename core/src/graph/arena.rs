@@ -37,6 +37,9 @@ pub fn carve<'b, const N: usize>(
         if r.start > r.end || r.end > buf.len() {
             return Err(ArenaError::OutOfBounds);
         }
+        if r.is_empty() {
+            continue; // an empty view overlaps nothing
+        }
         if r.start < end {
             return Err(ArenaError::Overlap);
         }
@@ -47,6 +50,12 @@ pub fn carve<'b, const N: usize>(
     let mut base = 0usize;
     for &i in &order {
         let r = ranges.get(i).ok_or(ArenaError::OutOfBounds)?;
+        if r.is_empty() {
+            if let Some(slot) = out.get_mut(i) {
+                *slot = Some(&mut []);
+            }
+            continue;
+        }
         let (_, tail) = core::mem::take(&mut rest).split_at_mut(r.start - base);
         let (mine, tail) = tail.split_at_mut(r.end - r.start);
         if let Some(slot) = out.get_mut(i) {
@@ -71,6 +80,9 @@ pub fn carve<'b, const N: usize>(
 
 /// Views bytes as f32 (4-byte aligned, length a multiple of 4).
 pub fn as_f32(b: &mut [u8]) -> Result<&mut [f32], ArenaError> {
+    if b.is_empty() {
+        return Ok(&mut []);
+    }
     bytemuck::try_cast_slice_mut(b).map_err(|_| ArenaError::Misaligned)
 }
 
@@ -81,11 +93,17 @@ pub fn as_i8(b: &mut [u8]) -> &mut [i8] {
 
 /// Views bytes as u16 (2-byte aligned).
 pub fn as_u16(b: &mut [u8]) -> Result<&mut [u16], ArenaError> {
+    if b.is_empty() {
+        return Ok(&mut []);
+    }
     bytemuck::try_cast_slice_mut(b).map_err(|_| ArenaError::Misaligned)
 }
 
 /// Views bytes as u32 (4-byte aligned).
 pub fn as_u32(b: &mut [u8]) -> Result<&mut [u32], ArenaError> {
+    if b.is_empty() {
+        return Ok(&mut []);
+    }
     bytemuck::try_cast_slice_mut(b).map_err(|_| ArenaError::Misaligned)
 }
 
@@ -116,5 +134,8 @@ mod tests {
         let mut b = [0u8; 32];
         assert_eq!(carve(&mut b, [0..8, 4..12]).err(), Some(ArenaError::Overlap));
         assert_eq!(carve(&mut b, [0..8, 30..40]).err(), Some(ArenaError::OutOfBounds));
+        // Empty views never overlap, wherever they start.
+        let [x, e] = carve(&mut b, [0..8, 4..4]).unwrap();
+        assert_eq!((x.len(), e.len()), (8, 0));
     }
 }

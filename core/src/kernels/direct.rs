@@ -36,6 +36,14 @@ pub(crate) trait Mac {
     fn store(&self, co: usize, out: &mut [Self::Out], acc: &[Self::Acc]);
 }
 
+/// `n`, or 1 if `n` is 0. Every size passed to `chunks*`, `step_by` or a division is at least 1
+/// by the shape invariants; `nz` makes that visible to the compiler, which then drops the
+/// zero checks (and their panic paths) from the binary.
+#[inline(always)]
+pub(crate) fn nz(n: usize) -> usize {
+    n.max(1)
+}
+
 /// `s[start..start + len]`, or an empty slice if out of range (never, after validation).
 #[inline(always)]
 pub(crate) fn sub<T>(s: &[T], start: usize, len: usize) -> &[T] {
@@ -95,15 +103,15 @@ pub(crate) fn conv_generic<M: Mac>(
                 let n = CHUNK.min(a2.n_out - z0);
                 let z1 = z0 + n;
                 let blocks = weights
-                    .chunks(COB * per_out)
-                    .zip(out.chunks_mut(COB * out_vox));
+                    .chunks(nz(COB * per_out))
+                    .zip(out.chunks_mut(nz(COB * out_vox)));
                 for (blk, (w_blk, out_blk)) in blocks.enumerate() {
-                    let nco = w_blk.len() / per_out;
+                    let nco = w_blk.len() / nz(per_out);
                     let acc = acc.get_mut(..nco).unwrap_or(&mut []);
                     for (j, a) in acc.iter_mut().enumerate() {
                         a.fill(m.init(blk * COB + j));
                     }
-                    for (ci, in_c) in input.chunks_exact(in_vox).enumerate() {
+                    for (ci, in_c) in input.chunks_exact(nz(in_vox)).enumerate() {
                         for &(k0, i0) in v0 {
                             for &(k1, i1) in v1 {
                                 let row = sub(in_c, (i0 * a1.n_in + i1) * row_len, row_len);
@@ -116,7 +124,7 @@ pub(crate) fn conv_generic<M: Mac>(
                                     }
                                     let start = t.start + (lo - t.lo) * a2.stride;
                                     let x = row.get(start..).unwrap_or(&[]);
-                                    let w_co = w_blk.iter().skip(w_tap + k2).step_by(per_out);
+                                    let w_co = w_blk.iter().skip(w_tap + k2).step_by(nz(per_out));
                                     for (a, &w) in acc.iter_mut().zip(w_co) {
                                         let a = a.get_mut(lo - z0..hi - z0).unwrap_or(&mut []);
                                         m.axpy(a, x, a2.stride, w);
@@ -127,7 +135,7 @@ pub(crate) fn conv_generic<M: Mac>(
                     }
                     for (j, (a, out_c)) in acc
                         .iter()
-                        .zip(out_blk.chunks_exact_mut(out_vox))
+                        .zip(out_blk.chunks_exact_mut(nz(out_vox)))
                         .enumerate()
                     {
                         let a = a.get(..n).unwrap_or(&[]);
@@ -153,8 +161,8 @@ pub(crate) fn pointwise<M: Mac>(
     while v0 < vox {
         let n = CHUNK.min(vox - v0);
         for (co, (w_co, out_c)) in weights
-            .chunks_exact(cin)
-            .zip(out.chunks_exact_mut(vox))
+            .chunks_exact(nz(cin))
+            .zip(out.chunks_exact_mut(nz(vox)))
             .enumerate()
         {
             let acc = acc.get_mut(..n).unwrap_or(&mut []);
@@ -177,7 +185,7 @@ pub(crate) fn pointwise_chunk<M: Mac>(
     acc: &mut [M::Acc],
 ) {
     acc.fill(m.init(co));
-    for (&w, in_c) in w_co.iter().zip(input.chunks_exact(vox)) {
+    for (&w, in_c) in w_co.iter().zip(input.chunks_exact(nz(vox))) {
         m.axpy(acc, sub(in_c, v0, acc.len()), 1, w);
     }
 }
@@ -198,8 +206,8 @@ pub(crate) fn fusion<M: Mac>(
     while v0 < vox {
         let n = CHUNK.min(vox - v0);
         for (co, (w_co, out_c)) in weights
-            .chunks_exact(ca + cb)
-            .zip(out.chunks_exact_mut(vox))
+            .chunks_exact(nz(ca + cb))
+            .zip(out.chunks_exact_mut(nz(vox)))
             .enumerate()
         {
             let acc = acc.get_mut(..n).unwrap_or(&mut []);
@@ -207,13 +215,13 @@ pub(crate) fn fusion<M: Mac>(
             pointwise_chunk(m, co, v0, vox, a, w_a, acc);
             match b {
                 FusionInput::Dense(bt) => {
-                    for (&w, b_c) in w_b.iter().zip(bt.chunks_exact(vox)) {
+                    for (&w, b_c) in w_b.iter().zip(bt.chunks_exact(nz(vox))) {
                         m.axpy(acc, sub(b_c, v0, n), 1, w);
                     }
                 }
                 FusionInput::Gather { src, map } => {
                     let map = sub(map, v0, n);
-                    for (&w, s_c) in w_b.iter().zip(src.chunks_exact(vox)) {
+                    for (&w, s_c) in w_b.iter().zip(src.chunks_exact(nz(vox))) {
                         m.gather_axpy(acc, s_c, map, w);
                     }
                 }

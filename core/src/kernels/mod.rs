@@ -27,6 +27,8 @@ pub mod shapes;
 #[cfg(test)]
 mod testutil;
 pub mod upsample;
+#[cfg(target_arch = "x86_64")]
+pub mod x86;
 
 use crate::config::Dims3;
 pub use requant::AddQuant;
@@ -325,10 +327,18 @@ pub static REFERENCE: Reference = Reference;
 
 /// The best kernel implementation for the build target.
 ///
-/// Selection is static (by `cfg(target_feature)`, no runtime detection: the core is `no_std`).
-/// For now this is always [`Reference`].
+/// On x86-64 the CPU is probed once at run time (`cpuid`, no `std` needed) and the AVX-512
+/// VNNI or AVX2 kernels of [`x86`] are returned when available; elsewhere (and on x86-64
+/// CPUs without AVX2) this is [`Reference`]. Every implementation gives the same int8 bits.
 pub fn select() -> &'static dyn Kernels {
-    &REFERENCE
+    #[cfg(target_arch = "x86_64")]
+    {
+        x86::best()
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        &REFERENCE
+    }
 }
 
 #[cfg(test)]
@@ -341,6 +351,9 @@ mod tests {
     #[test]
     fn select_returns_a_working_implementation() {
         let k = select();
+        #[cfg(target_arch = "x86_64")]
+        assert_eq!(k.name(), x86::best().name());
+        #[cfg(not(target_arch = "x86_64"))]
         assert_eq!(k.name(), "reference");
         let shape = Conv3dShape::new(1, 1, Dims3 { x: 2, y: 2, z: 2 }, 1, 1, 0, 1).unwrap();
         let input = [1.0f32, -2.0, 3.0, -4.0, 5.0, -6.0, 7.0, -8.0];

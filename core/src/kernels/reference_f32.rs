@@ -8,7 +8,7 @@
 
 use core::ops::Range;
 
-use super::direct::{self, check_fusion, sub_mut, Mac};
+use super::direct::{self, check_fusion, nz, sub_mut, Mac};
 use super::shapes::{Conv2dShape, Conv3dShape, FusionShape, Geom, PointwiseShape};
 use super::upsample::{check_up, for_each_up_pair};
 use super::{check_len, Buffer, ConvF32, FusionInput, KernelError, CHUNK};
@@ -38,7 +38,7 @@ impl Mac for F32Mac<'_> {
                 *a += w * v;
             }
         } else {
-            for (a, &v) in acc.iter_mut().zip(x.iter().step_by(stride)) {
+            for (a, &v) in acc.iter_mut().zip(x.iter().step_by(nz(stride))) {
                 *a += w * v;
             }
         }
@@ -206,7 +206,7 @@ pub fn class_argmax(
     for (v0, lab) in (0..vox).step_by(CHUNK).zip(labels.chunks_mut(CHUNK)) {
         let n = lab.len();
         let (acc, best, arg) = (&mut acc[..n], &mut best[..n], &mut arg[..n]);
-        for (co, w_co) in p.weights.chunks_exact(cin).enumerate() {
+        for (co, w_co) in p.weights.chunks_exact(nz(cin)).enumerate() {
             direct::pointwise_chunk(&m, co, v0, vox, input, w_co, acc);
             if p.relu {
                 acc.iter_mut().for_each(|a| *a = a.max(0.0));
@@ -252,7 +252,7 @@ pub fn class_logits(
         relu: p.relu,
     };
     let mut acc = [0.0f32; CHUNK];
-    for (co, w_co) in p.weights.chunks_exact(cin).enumerate() {
+    for (co, w_co) in p.weights.chunks_exact(nz(cin)).enumerate() {
         for v0 in range.clone().step_by(CHUNK) {
             let n = CHUNK.min(range.end - v0);
             let acc = &mut acc[..n];

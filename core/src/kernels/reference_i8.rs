@@ -17,7 +17,7 @@
 
 use core::ops::Range;
 
-use super::direct::{self, check_fusion, sub_mut, Mac};
+use super::direct::{self, check_fusion, nz, sub_mut, Mac};
 use super::requant::{check_multiplier, check_zero_point, requantize_i8, AddQuant};
 use super::shapes::{Conv2dShape, Conv3dShape, FusionShape, Geom, PointwiseShape};
 use super::upsample::{check_up, for_each_up_pair};
@@ -72,7 +72,7 @@ impl Mac for I8Mac<'_> {
                 *a += (w * (v as i16 - zp)) as i32;
             }
         } else {
-            for (a, &v) in acc.iter_mut().zip(x.iter().step_by(stride)) {
+            for (a, &v) in acc.iter_mut().zip(x.iter().step_by(nz(stride))) {
                 *a += (w * (v as i16 - zp)) as i32;
             }
         }
@@ -273,7 +273,7 @@ fn argmax_uniform(shape: &PointwiseShape, input: &[i8], p: &ConvI8<'_>, labels: 
     for (v0, lab) in (0..vox).step_by(CHUNK).zip(labels.chunks_mut(CHUNK)) {
         let n = lab.len();
         let (acc, best, arg) = (&mut acc[..n], &mut best[..n], &mut arg[..n]);
-        for (co, w_co) in p.weights.chunks_exact(cin).enumerate() {
+        for (co, w_co) in p.weights.chunks_exact(nz(cin)).enumerate() {
             class_acc(&m, co, v0, vox, input, w_co, acc);
             if co == 0 {
                 best.copy_from_slice(acc);
@@ -304,7 +304,7 @@ fn argmax_keys(shape: &PointwiseShape, input: &[i8], p: &ConvI8<'_>, labels: &mu
         let (acc, best, arg) = (&mut acc[..n], &mut best[..n], &mut arg[..n]);
         for (co, ((w_co, &mult), &shift)) in p
             .weights
-            .chunks_exact(cin)
+            .chunks_exact(nz(cin))
             .zip(p.mult)
             .zip(p.shift)
             .enumerate()
@@ -352,7 +352,7 @@ pub fn class_logits(
     let len = range.end - range.start;
     check_len(Buffer::Logits, shape.cout() * len, logits.len())?;
     let m = I8Mac::new(p);
-    for (co, w_co) in p.weights.chunks_exact(cin).enumerate() {
+    for (co, w_co) in p.weights.chunks_exact(nz(cin)).enumerate() {
         for v0 in range.clone().step_by(CHUNK) {
             let n = CHUNK.min(range.end - v0);
             let dst = sub_mut(logits, co * len + (v0 - range.start), n);

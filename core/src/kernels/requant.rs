@@ -110,12 +110,13 @@ pub fn check_multiplier(mult: i32, shift: i32) -> Result<(), KernelError> {
 
 /// Requantizes an i32 accumulator to int8: `clamp(mbqm(acc) + zp_out, lo, 127)`.
 ///
-/// `lo` is -128, or `zp_out` for a ReLU (the real zero).
+/// `lo` is -128, or `zp_out` for a ReLU (the real zero); `lo <= 127`.
 #[inline(always)]
 pub fn requantize_i8(acc: i32, mult: i32, shift: i32, zp_out: i32, lo: i32) -> i8 {
     multiply_by_quantized_multiplier(acc, mult, shift)
         .saturating_add(zp_out)
-        .clamp(lo, 127) as i8
+        .max(lo)
+        .min(127) as i8 // not `clamp`: no `lo <= 127` assertion (a panic path) in the binary
 }
 
 /// Integer parameters of an int8 add `out = a + b` with three different (scale, zero point)

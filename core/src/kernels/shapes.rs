@@ -162,13 +162,13 @@ impl TapTable {
             let lo = if off >= a.pad {
                 0
             } else {
-                (a.pad - off).div_ceil(a.stride)
+                (a.pad - off).div_ceil(a.stride.max(1))
             };
             let end = a.n_in + a.pad; // need o * stride + off < end
             let hi = if end <= off {
                 0
             } else {
-                (end - off).div_ceil(a.stride).min(a.n_out)
+                (end - off).div_ceil(a.stride.max(1)).min(a.n_out)
             };
             let lo = lo.min(hi);
             let start = if lo < hi {

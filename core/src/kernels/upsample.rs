@@ -4,7 +4,7 @@
 //! The fine grid of size `fine` maps voxel `(x, y, z)` to coarse voxel `(x/2, y/2, z/2)`; the
 //! coarse grid is [`coarse_dims`]`(fine)` = `ceil(fine / 2)` per axis, so odd fine sizes work.
 
-use super::direct::sub;
+use super::direct::{nz, sub};
 use super::{check_len, Buffer, KernelError};
 use crate::config::Dims3;
 
@@ -54,12 +54,12 @@ pub(crate) fn for_each_up_pair<A, S: Copy>(
         return;
     }
     for (a_c, s_c) in acc
-        .chunks_exact_mut(fine_vox)
-        .zip(src.chunks_exact(coarse_vox))
+        .chunks_exact_mut(nz(fine_vox))
+        .zip(src.chunks_exact(nz(coarse_vox)))
     {
-        for (x, a_x) in a_c.chunks_exact_mut(fine.y * fine.z).enumerate() {
+        for (x, a_x) in a_c.chunks_exact_mut(nz(fine.y * fine.z)).enumerate() {
             let s_x = sub(s_c, (x / 2) * c.y * c.z, c.y * c.z);
-            for (y, a_row) in a_x.chunks_exact_mut(fine.z).enumerate() {
+            for (y, a_row) in a_x.chunks_exact_mut(nz(fine.z)).enumerate() {
                 let s_row = sub(s_x, (y / 2) * c.z, c.z);
                 for (pair, &s) in a_row.chunks_mut(2).zip(s_row) {
                     for a in pair {
@@ -92,12 +92,12 @@ pub fn upsample2x_3d<T: Copy>(
     let c = coarse_dims(fine);
     let (fine_vox, coarse_vox) = (fine.len(), c.len());
     for (o_c, i_c) in out
-        .chunks_exact_mut(fine_vox)
-        .zip(input.chunks_exact(coarse_vox))
+        .chunks_exact_mut(nz(fine_vox))
+        .zip(input.chunks_exact(nz(coarse_vox)))
     {
-        for (x, o_x) in o_c.chunks_exact_mut(fine.y * fine.z).enumerate() {
+        for (x, o_x) in o_c.chunks_exact_mut(nz(fine.y * fine.z)).enumerate() {
             let i_x = sub(i_c, (x / 2) * c.y * c.z, c.y * c.z);
-            for (y, o_row) in o_x.chunks_exact_mut(fine.z).enumerate() {
+            for (y, o_row) in o_x.chunks_exact_mut(nz(fine.z)).enumerate() {
                 let i_row = sub(i_x, (y / 2) * c.z, c.z);
                 for (pair, &v) in o_row.chunks_mut(2).zip(i_row) {
                     pair.fill(v);

@@ -31,7 +31,11 @@ impl Agreement {
     pub fn from_confusion(cm: &ConfusionMatrix) -> Agreement {
         let mut class_voxels = [0u64; CLASSES];
         let mut class_agree = [0u64; CLASSES];
-        for (c, (v, a)) in class_voxels.iter_mut().zip(class_agree.iter_mut()).enumerate() {
+        for (c, (v, a)) in class_voxels
+            .iter_mut()
+            .zip(class_agree.iter_mut())
+            .enumerate()
+        {
             *a = cm.tp(c);
             *v = cm.tp(c).saturating_add(cm.fn_(c));
         }
@@ -40,7 +44,14 @@ impl Agreement {
         let agree = sum(&class_agree);
         let occupied = sum(class_voxels.get(1..).unwrap_or(&[]));
         let occupied_agree = sum(class_agree.get(1..).unwrap_or(&[]));
-        Agreement { voxels, agree, occupied, occupied_agree, class_voxels, class_agree }
+        Agreement {
+            voxels,
+            agree,
+            occupied,
+            occupied_agree,
+            class_voxels,
+            class_agree,
+        }
     }
 
     /// Fraction of voxels with equal labels (0..=1), `None` when nothing was compared.
@@ -55,7 +66,10 @@ impl Agreement {
 
     /// Fraction of reference-class-`c` voxels with the same class, `None` when there are none.
     pub fn class_fraction(&self, c: usize) -> Option<f64> {
-        ratio(self.class_agree.get(c).copied()?, self.class_voxels.get(c).copied()?)
+        ratio(
+            self.class_agree.get(c).copied()?,
+            self.class_voxels.get(c).copied()?,
+        )
     }
 }
 
@@ -91,7 +105,8 @@ mod tests {
         // Restricted to a mask (a FoV): voxels 2..=4 only.
         let fov = [false, false, true, true, true, false, false, false];
         let mut cm = ConfusionMatrix::new();
-        cm.accumulate(&int8, &reference, &[Mask::Include(&fov)]).unwrap();
+        cm.accumulate(&int8, &reference, &[Mask::Include(&fov)])
+            .unwrap();
         let f = Agreement::from_confusion(&cm);
         assert_eq!(f.fraction(), Some(2.0 / 3.0));
     }

@@ -36,7 +36,11 @@ impl Mask<'_> {
         if expected == got {
             Ok(())
         } else {
-            Err(MetricsError::BadLen { input: Input::Mask(which), expected, got })
+            Err(MetricsError::BadLen {
+                input: Input::Mask(which),
+                expected,
+                got,
+            })
         }
     }
 
@@ -87,7 +91,9 @@ impl Default for ConfusionMatrix {
 impl ConfusionMatrix {
     /// An all-zero matrix.
     pub const fn new() -> Self {
-        ConfusionMatrix { counts: [[0; CLASSES]; CLASSES] }
+        ConfusionMatrix {
+            counts: [[0; CLASSES]; CLASSES],
+        }
     }
 
     /// A matrix from explicit counts `counts[pred][gt]` (tests, deserialized reports).
@@ -102,7 +108,11 @@ impl ConfusionMatrix {
 
     /// Voxels predicted `pred` whose ground truth is `gt` (0 for a class out of range).
     pub fn get(&self, pred: usize, gt: usize) -> u64 {
-        self.counts.get(pred).and_then(|r| r.get(gt)).copied().unwrap_or(0)
+        self.counts
+            .get(pred)
+            .and_then(|r| r.get(gt))
+            .copied()
+            .unwrap_or(0)
     }
 
     /// Adds one voxel (pred, gt). A ground truth of [`IGNORE`] is skipped (returns `Ok(false)`);
@@ -111,9 +121,18 @@ impl ConfusionMatrix {
         if gt == IGNORE {
             return Ok(false);
         }
-        let bad = |input, label| MetricsError::BadLabel { input, index: 0, label };
-        let row = self.counts.get_mut(pred as usize).ok_or(bad(Input::Prediction, pred))?;
-        let cell = row.get_mut(gt as usize).ok_or(bad(Input::GroundTruth, gt))?;
+        let bad = |input, label| MetricsError::BadLabel {
+            input,
+            index: 0,
+            label,
+        };
+        let row = self
+            .counts
+            .get_mut(pred as usize)
+            .ok_or(bad(Input::Prediction, pred))?;
+        let cell = row
+            .get_mut(gt as usize)
+            .ok_or(bad(Input::GroundTruth, gt))?;
         *cell = cell.saturating_add(1);
         Ok(true)
     }
@@ -134,7 +153,11 @@ impl ConfusionMatrix {
     ) -> Result<u64, MetricsError> {
         let n = pred.len();
         if gt.len() != n {
-            return Err(MetricsError::BadLen { input: Input::GroundTruth, expected: n, got: gt.len() });
+            return Err(MetricsError::BadLen {
+                input: Input::GroundTruth,
+                expected: n,
+                got: gt.len(),
+            });
         }
         check_masks(masks, n)?;
         let mut local = *self;
@@ -161,7 +184,10 @@ impl ConfusionMatrix {
 
     /// Total counted voxels.
     pub fn total(&self) -> u64 {
-        self.counts.iter().flatten().fold(0u64, |a, &c| a.saturating_add(c))
+        self.counts
+            .iter()
+            .flatten()
+            .fold(0u64, |a, &c| a.saturating_add(c))
     }
 
     /// True positives of class `c`: `counts[c][c]`.
@@ -171,13 +197,18 @@ impl ConfusionMatrix {
 
     /// False positives of class `c`: predicted `c`, ground truth another class (row sum - tp).
     pub fn fp(&self, c: usize) -> u64 {
-        let row = self.counts.get(c).map_or(0, |r| r.iter().fold(0u64, |a, &v| a.saturating_add(v)));
+        let row = self
+            .counts
+            .get(c)
+            .map_or(0, |r| r.iter().fold(0u64, |a, &v| a.saturating_add(v)));
         row.saturating_sub(self.tp(c))
     }
 
     /// False negatives of class `c`: ground truth `c`, predicted another class (column sum - tp).
     pub fn fn_(&self, c: usize) -> u64 {
-        let col = self.counts.iter().fold(0u64, |a, r| a.saturating_add(r.get(c).copied().unwrap_or(0)));
+        let col = self.counts.iter().fold(0u64, |a, r| {
+            a.saturating_add(r.get(c).copied().unwrap_or(0))
+        });
         col.saturating_sub(self.tp(c))
     }
 
@@ -190,7 +221,11 @@ impl ConfusionMatrix {
 /// Puts the voxel index into a label error raised by [`ConfusionMatrix::add`].
 pub(crate) fn with_index(e: MetricsError, i: usize) -> MetricsError {
     match e {
-        MetricsError::BadLabel { input, label, .. } => MetricsError::BadLabel { input, index: i, label },
+        MetricsError::BadLabel { input, label, .. } => MetricsError::BadLabel {
+            input,
+            index: i,
+            label,
+        },
         other => other,
     }
 }
@@ -226,7 +261,9 @@ mod tests {
         let pred = [1u8; 10];
         let gt = [1u8; 10];
         let fov = [true, true, true, false, false, true, true, true, true, true];
-        let invalid = [false, true, false, false, false, false, false, false, false, true];
+        let invalid = [
+            false, true, false, false, false, false, false, false, false, true,
+        ];
         // Same invalid set bit-packed MSB first: voxels 1 and 9.
         let bits = [0b0100_0000u8, 0b0100_0000];
         let mut a = ConfusionMatrix::new();
@@ -241,7 +278,11 @@ mod tests {
         let m = u32::MAX;
         let pix = [0, 7, 9, m, m, 1, 2, 3, 4, 5];
         let mut c = ConfusionMatrix::new();
-        let n = c.accumulate(&pred, &gt, &[Mask::IncludePixels(&pix), Mask::ExcludeBits(&bits)]);
+        let n = c.accumulate(
+            &pred,
+            &gt,
+            &[Mask::IncludePixels(&pix), Mask::ExcludeBits(&bits)],
+        );
         assert_eq!(n, Ok(6));
         assert_eq!(a, c);
     }
@@ -253,23 +294,47 @@ mod tests {
         let before = cm;
         assert_eq!(
             cm.accumulate(&[0, 1], &[0], &[]),
-            Err(MetricsError::BadLen { input: Input::GroundTruth, expected: 2, got: 1 })
+            Err(MetricsError::BadLen {
+                input: Input::GroundTruth,
+                expected: 2,
+                got: 1
+            })
         );
         assert_eq!(
             cm.accumulate(&[0, 1], &[0, 1], &[Mask::Exclude(&[false])]),
-            Err(MetricsError::BadLen { input: Input::Mask(0), expected: 2, got: 1 })
+            Err(MetricsError::BadLen {
+                input: Input::Mask(0),
+                expected: 2,
+                got: 1
+            })
         );
         assert_eq!(
-            cm.accumulate(&[0; 9], &[0; 9], &[Mask::Include(&[true; 9]), Mask::ExcludeBits(&[0])]),
-            Err(MetricsError::BadLen { input: Input::Mask(1), expected: 2, got: 1 })
+            cm.accumulate(
+                &[0; 9],
+                &[0; 9],
+                &[Mask::Include(&[true; 9]), Mask::ExcludeBits(&[0])]
+            ),
+            Err(MetricsError::BadLen {
+                input: Input::Mask(1),
+                expected: 2,
+                got: 1
+            })
         );
         assert_eq!(
             cm.accumulate(&[0, 20], &[0, 1], &[]),
-            Err(MetricsError::BadLabel { input: Input::Prediction, index: 1, label: 20 })
+            Err(MetricsError::BadLabel {
+                input: Input::Prediction,
+                index: 1,
+                label: 20
+            })
         );
         assert_eq!(
             cm.accumulate(&[0, 1, 1], &[0, 1, 77], &[]),
-            Err(MetricsError::BadLabel { input: Input::GroundTruth, index: 2, label: 77 })
+            Err(MetricsError::BadLabel {
+                input: Input::GroundTruth,
+                index: 2,
+                label: 77
+            })
         );
         assert_eq!(cm, before);
         // A bad prediction under an ignored ground truth is not looked at, as in the official code.
@@ -296,7 +361,10 @@ mod tests {
         let mut cm = ConfusionMatrix::new();
         assert_eq!(cm.accumulate(&[], &[], &[]), Ok(0));
         assert_eq!(cm.accumulate(&[1, 2, 3], &[255, 255, 255], &[]), Ok(0));
-        assert_eq!(cm.accumulate(&[1, 2, 3], &[1, 2, 3], &[Mask::Include(&[false; 3])]), Ok(0));
+        assert_eq!(
+            cm.accumulate(&[1, 2, 3], &[1, 2, 3], &[Mask::Include(&[false; 3])]),
+            Ok(0)
+        );
         assert_eq!(cm, ConfusionMatrix::new());
     }
 }

@@ -33,7 +33,11 @@ pub fn accumulate_consistency(
 ) -> Result<u64, MetricsError> {
     let n = current.len();
     if warp.len() != n {
-        return Err(MetricsError::BadLen { input: Input::Warp, expected: n, got: warp.len() });
+        return Err(MetricsError::BadLen {
+            input: Input::Warp,
+            expected: n,
+            got: warp.len(),
+        });
     }
     check_masks(masks, n)?;
     let mut local = *cm;
@@ -42,15 +46,24 @@ pub fn accumulate_consistency(
         if w == OUTSIDE {
             continue;
         }
-        let prev = *previous.get(w as usize).ok_or(MetricsError::BadWarp { index: i, target: w })?;
+        let prev = *previous.get(w as usize).ok_or(MetricsError::BadWarp {
+            index: i,
+            target: w,
+        })?;
         if prev == IGNORE || !admitted(masks, i) {
             continue;
         }
         // A bad previous label is reported at its index in `previous`.
         local.add(p, prev).map_err(|e| match with_index(e, i) {
-            MetricsError::BadLabel { input: Input::GroundTruth, label, .. } => {
-                MetricsError::BadLabel { input: Input::Previous, index: w as usize, label }
-            }
+            MetricsError::BadLabel {
+                input: Input::GroundTruth,
+                label,
+                ..
+            } => MetricsError::BadLabel {
+                input: Input::Previous,
+                index: w as usize,
+                label,
+            },
             other => other,
         })?;
         counted = counted.saturating_add(1);
@@ -64,15 +77,25 @@ pub fn accumulate_consistency(
 /// loss target). Errors: `out` not one entry per warp entry, or a warp entry out of range.
 pub fn warp_labels(previous: &[u8], warp: &[u32], out: &mut [u8]) -> Result<(), MetricsError> {
     if out.len() != warp.len() {
-        return Err(MetricsError::BadLen { input: Input::Prediction, expected: warp.len(), got: out.len() });
+        return Err(MetricsError::BadLen {
+            input: Input::Prediction,
+            expected: warp.len(),
+            got: out.len(),
+        });
     }
-    if let Some((index, &target)) =
-        warp.iter().enumerate().find(|(_, &w)| w != OUTSIDE && w as usize >= previous.len())
+    if let Some((index, &target)) = warp
+        .iter()
+        .enumerate()
+        .find(|(_, &w)| w != OUTSIDE && w as usize >= previous.len())
     {
         return Err(MetricsError::BadWarp { index, target });
     }
     for (o, &w) in out.iter_mut().zip(warp.iter()) {
-        *o = if w == OUTSIDE { IGNORE } else { previous.get(w as usize).copied().unwrap_or(IGNORE) };
+        *o = if w == OUTSIDE {
+            IGNORE
+        } else {
+            previous.get(w as usize).copied().unwrap_or(IGNORE)
+        };
     }
     Ok(())
 }
@@ -88,7 +111,10 @@ mod tests {
         let current = [9u8, 9, 1, 1, 0];
         let warp = [1, 2, 3, OUTSIDE, OUTSIDE];
         let mut cm = ConfusionMatrix::new();
-        assert_eq!(accumulate_consistency(&mut cm, &current, &previous, &warp, &[]), Ok(3));
+        assert_eq!(
+            accumulate_consistency(&mut cm, &current, &previous, &warp, &[]),
+            Ok(3)
+        );
         // Pairs (pred_t, prev): (9,9), (9,9), (1,1): perfect agreement on the overlap.
         assert_eq!(cm.get(9, 9), 2);
         assert_eq!(cm.get(1, 1), 1);
@@ -112,27 +138,54 @@ mod tests {
         let current = [1u8, 2];
         let mut cm = ConfusionMatrix::new();
         let fov = [false, true];
-        assert_eq!(accumulate_consistency(&mut cm, &current, &previous, &[0, 1], &[Mask::Include(&fov)]), Ok(1));
+        assert_eq!(
+            accumulate_consistency(
+                &mut cm,
+                &current,
+                &previous,
+                &[0, 1],
+                &[Mask::Include(&fov)]
+            ),
+            Ok(1)
+        );
         let before = cm;
         assert_eq!(
             accumulate_consistency(&mut cm, &current, &previous, &[0], &[]),
-            Err(MetricsError::BadLen { input: Input::Warp, expected: 2, got: 1 })
+            Err(MetricsError::BadLen {
+                input: Input::Warp,
+                expected: 2,
+                got: 1
+            })
         );
         assert_eq!(
             accumulate_consistency(&mut cm, &current, &previous, &[0, 2], &[]),
-            Err(MetricsError::BadWarp { index: 1, target: 2 })
+            Err(MetricsError::BadWarp {
+                index: 1,
+                target: 2
+            })
         );
         assert_eq!(
             accumulate_consistency(&mut cm, &current, &[1, 30], &[0, 1], &[]),
-            Err(MetricsError::BadLabel { input: Input::Previous, index: 1, label: 30 })
+            Err(MetricsError::BadLabel {
+                input: Input::Previous,
+                index: 1,
+                label: 30
+            })
         );
         assert_eq!(
             accumulate_consistency(&mut cm, &[1, 21], &previous, &[0, 1], &[]),
-            Err(MetricsError::BadLabel { input: Input::Prediction, index: 1, label: 21 })
+            Err(MetricsError::BadLabel {
+                input: Input::Prediction,
+                index: 1,
+                label: 21
+            })
         );
         assert_eq!(cm, before);
         // No overlap at all: nothing counted.
-        assert_eq!(accumulate_consistency(&mut cm, &current, &previous, &[OUTSIDE, OUTSIDE], &[]), Ok(0));
+        assert_eq!(
+            accumulate_consistency(&mut cm, &current, &previous, &[OUTSIDE, OUTSIDE], &[]),
+            Ok(0)
+        );
     }
 
     #[test]
@@ -140,7 +193,13 @@ mod tests {
         let mut out = [0u8; 3];
         warp_labels(&[5, 6], &[1, OUTSIDE, 0], &mut out).unwrap();
         assert_eq!(out, [6, IGNORE, 5]);
-        assert_eq!(warp_labels(&[5], &[1, 0, 0], &mut out), Err(MetricsError::BadWarp { index: 0, target: 1 }));
+        assert_eq!(
+            warp_labels(&[5], &[1, 0, 0], &mut out),
+            Err(MetricsError::BadWarp {
+                index: 0,
+                target: 1
+            })
+        );
         assert!(warp_labels(&[5], &[0], &mut out).is_err());
     }
 }

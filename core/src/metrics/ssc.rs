@@ -73,7 +73,11 @@ impl SscMetrics {
         let precision = occ_tp as f64 / (pred_occ as f64 + PR_EPS);
         let recall = occ_tp as f64 / (gt_occ as f64 + PR_EPS);
         let denom = total.saturating_sub(empty_tp);
-        let iou = if denom == 0 { 0.0 } else { occ_tp as f64 / denom as f64 };
+        let iou = if denom == 0 {
+            0.0
+        } else {
+            occ_tp as f64 / denom as f64
+        };
 
         let mut class_iou = [0.0f64; CLASSES];
         let mut present = 0u32;
@@ -94,9 +98,21 @@ impl SscMetrics {
             }
         }
         let miou = numpy_mean(class_iou.get(1..).unwrap_or(&[]));
-        let miou_present =
-            if n_present == 0 { 0.0 } else { numpy_mean(present_vals.get(..n_present).unwrap_or(&[])) };
-        SscMetrics { iou, precision, recall, class_iou, miou, miou_present, present, evaluated: total }
+        let miou_present = if n_present == 0 {
+            0.0
+        } else {
+            numpy_mean(present_vals.get(..n_present).unwrap_or(&[]))
+        };
+        SscMetrics {
+            iou,
+            precision,
+            recall,
+            class_iou,
+            miou,
+            miou_present,
+            present,
+            evaluated: total,
+        }
     }
 
     /// True when class `c` occurs in the prediction or the ground truth of the evaluated voxels.
@@ -174,7 +190,15 @@ mod tests {
     fn hand_computed_scores() {
         // conf[pred][gt]: empty/empty 10, road/road 6, road/empty 2 (FP), empty/road 1 (FN),
         // car/car 3, car/road 1, sidewalk/empty 1.
-        let cm = cm_from(&[(0, 0, 10), (9, 9, 6), (9, 0, 2), (0, 9, 1), (1, 1, 3), (1, 9, 1), (11, 0, 1)]);
+        let cm = cm_from(&[
+            (0, 0, 10),
+            (9, 9, 6),
+            (9, 0, 2),
+            (0, 9, 1),
+            (1, 1, 3),
+            (1, 9, 1),
+            (11, 0, 1),
+        ]);
         let m = cm.ssc();
         // Occupied: tp = 6 + 3 + 1 = 10; predicted occupied = 6+2+3+1+1 = 13; gt occupied = 6+1+3+1 = 11.
         assert_eq!(m.precision, 10.0 / (13.0 + PR_EPS));
@@ -213,7 +237,10 @@ mod tests {
     #[test]
     fn empty_matrix_is_all_zero_and_finite() {
         let m = ConfusionMatrix::new().ssc();
-        assert_eq!((m.iou, m.precision, m.recall, m.miou, m.miou_present), (0.0, 0.0, 0.0, 0.0, 0.0));
+        assert_eq!(
+            (m.iou, m.precision, m.recall, m.miou, m.miou_present),
+            (0.0, 0.0, 0.0, 0.0, 0.0)
+        );
         assert_eq!(m.present, 0);
         // Everything empty: completion IoU is 0/0 in the official script; 0 here.
         let m = cm_from(&[(0, 0, 7)]).ssc();
@@ -224,8 +251,9 @@ mod tests {
 
     #[test]
     fn numpy_pairwise_order() {
-        // For n >= 8 the order differs from a running sum; values chosen so the two differ.
-        let a: [f64; 19] = core::array::from_fn(|i| 0.1 * (i as f64 + 1.0) + 1e-3 / (i as f64 + 3.0));
+        // For n >= 8 the order differs from a running sum; these values tell the two apart.
+        let a: [f64; 19] =
+            core::array::from_fn(|i| 0.1 * (i as f64 + 1.0) + 1e-3 / (i as f64 + 3.0));
         let mut r = [0.0f64; 8];
         r.copy_from_slice(&a[..8]);
         for j in 0..8 {
@@ -236,6 +264,9 @@ mod tests {
         s += a[17];
         s += a[18];
         assert_eq!(numpy_mean(&a), s / 19.0);
+        // `np.mean` of this array as printed by NumPy 2.4.6; a running sum gives 1.00011291361604.
+        assert_eq!(numpy_mean(&a), 1.0001129136160403);
+        assert_ne!(a.iter().sum::<f64>() / 19.0, numpy_mean(&a));
         assert_eq!(numpy_mean(&[1.0, 2.0]), 1.5);
         assert_eq!(numpy_mean(&[]), 0.0);
         // Above 128 values: split at a multiple of 8 and recurse; equal to the sum of halves.

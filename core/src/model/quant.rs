@@ -130,7 +130,10 @@ pub struct ActQuant {
 
 impl ActQuant {
     /// The fixed quantization of the input image: scale 1/128, zero point 0.
-    pub const IMAGE: ActQuant = ActQuant { scale: 1.0 / 128.0, zero_point: 0 };
+    pub const IMAGE: ActQuant = ActQuant {
+        scale: 1.0 / 128.0,
+        zero_point: 0,
+    };
 }
 
 /// Integer parameters of an int8 element-wise add `out = a + up(b)` (TFLite `ADD` style).
@@ -305,7 +308,12 @@ impl QuantParams {
             act: [a; NUM_ACTS],
             add2: add,
             add1: add,
-            gdp: GdpParams { lut_shift: 4, no_prior_q15: 32768, mult: 1 << 30, shift: 14 },
+            gdp: GdpParams {
+                lut_shift: 4,
+                no_prior_q15: 32768,
+                mult: 1 << 30,
+                shift: 14,
+            },
         }
     }
 }

@@ -220,8 +220,12 @@ pub struct TensorEntry {
 
 impl TensorEntry {
     /// Placeholder for unused table capacity.
-    const EMPTY: TensorEntry =
-        TensorEntry { id: TensorId::GdpLut, dtype: Dtype::U16, len: 0, offset: 0 };
+    const EMPTY: TensorEntry = TensorEntry {
+        id: TensorId::GdpLut,
+        dtype: Dtype::U16,
+        len: 0,
+        offset: 0,
+    };
 }
 
 /// The tensor table: up to [`MAX_TENSORS`] entries in a fixed array (no heap), serialized as a
@@ -241,7 +245,10 @@ impl Default for TensorTable {
 impl TensorTable {
     /// An empty table.
     pub const fn new() -> Self {
-        TensorTable { entries: [TensorEntry::EMPTY; MAX_TENSORS], len: 0 }
+        TensorTable {
+            entries: [TensorEntry::EMPTY; MAX_TENSORS],
+            len: 0,
+        }
     }
 
     /// Appends an entry; `Err(entry)` when the table is full.
@@ -259,6 +266,11 @@ impl TensorTable {
     /// The entries in table order.
     pub fn as_slice(&self) -> &[TensorEntry] {
         self.entries.get(..self.len).unwrap_or(&[])
+    }
+
+    /// The entries in table order, mutable (for tools and tests that rewrite a table).
+    pub fn as_mut_slice(&mut self) -> &mut [TensorEntry] {
+        self.entries.get_mut(..self.len).unwrap_or(&mut [])
     }
 
     /// Number of entries.

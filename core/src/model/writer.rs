@@ -19,8 +19,8 @@ use std::fmt;
 use std::vec::Vec;
 
 use super::{
-    align16, Dtype, Header, ModelError, ModelFile, QuantParams, TensorEntry, TensorId,
-    TensorTable, CRC, CRC_LEN, FORMAT_VERSION, MAGIC, MAX_HEADER_LEN, PRELUDE_LEN,
+    align16, Dtype, Header, ModelError, ModelFile, QuantParams, TensorEntry, TensorId, TensorTable,
+    CRC, CRC_LEN, FORMAT_VERSION, MAGIC, MAX_HEADER_LEN, PRELUDE_LEN,
 };
 use crate::config::Config;
 
@@ -116,13 +116,18 @@ pub struct ModelWriter {
 impl ModelWriter {
     /// A writer for `config`; `quant` must be `Some` exactly when `config.precision` is int8.
     pub fn new(config: Config, quant: Option<QuantParams>) -> Self {
-        ModelWriter { config, quant, tensors: Vec::new() }
+        ModelWriter {
+            config,
+            quant,
+            tensors: Vec::new(),
+        }
     }
 
     /// Appends a tensor (copied). Adding the same id twice writes it twice (the parser rejects
     /// the file with [`ModelError::DuplicateTensor`]).
     pub fn add(&mut self, id: TensorId, data: TensorData<'_>) -> &mut Self {
-        self.tensors.push((id, data.dtype(), data.len(), data.to_le_bytes()));
+        self.tensors
+            .push((id, data.dtype(), data.len(), data.to_le_bytes()));
         self
     }
 
@@ -137,18 +142,28 @@ impl ModelWriter {
     /// Serializes the file without validating its content against the configuration (the
     /// layout, lengths and CRC are still correct). For tests of the parser's error paths.
     pub fn finish_unvalidated(&self) -> Result<Vec<u8>, WriteError> {
+        self.finish_tampered(|_| {})
+    }
+
+    /// Test hook: like [`ModelWriter::finish_unvalidated`], but `edit` may change the header
+    /// (tensor offsets, lengths, dtypes, configuration) after the layout is fixed. The data is
+    /// still written at the unedited offsets, so the file's tensor table can be made to lie
+    /// (overlaps, out-of-bounds or misaligned offsets); lengths and the CRC stay consistent.
+    pub fn finish_tampered(&self, edit: impl Fn(&mut Header)) -> Result<Vec<u8>, WriteError> {
         let mut hbuf = vec![0u8; MAX_HEADER_LEN];
         // Offsets depend on the header length, which depends on the offsets (varints): iterate
         // from a guess until the data start is stable (offsets only grow, so this converges).
         let mut data_start = align16(PRELUDE_LEN);
         for _ in 0..16 {
-            let (header, end) = self.header_at(data_start)?;
+            let (layout, end) = self.header_at(data_start)?;
+            let mut header = layout;
+            edit(&mut header);
             let hlen = postcard::to_slice(&header, &mut hbuf)
                 .map_err(|_| WriteError::HeaderTooLarge)?
                 .len();
             let needed = align16(PRELUDE_LEN + hlen);
             if needed <= data_start {
-                return self.assemble(&hbuf[..hlen], &header, data_start, end);
+                return self.assemble(&hbuf[..hlen], &layout, data_start, end);
             }
             data_start = needed;
         }
@@ -163,17 +178,29 @@ impl ModelWriter {
             let offset = u32::try_from(at).map_err(|_| WriteError::FileTooLarge)?;
             let len = u32::try_from(*len).map_err(|_| WriteError::FileTooLarge)?;
             table
-                .push(TensorEntry { id: *id, dtype: *dtype, len, offset })
+                .push(TensorEntry {
+                    id: *id,
+                    dtype: *dtype,
+                    len,
+                    offset,
+                })
                 .map_err(|_| WriteError::TooManyTensors)?;
             at += bytes.len();
         }
-        Ok((Header { config: self.config, quant: self.quant, tensors: table }, at))
+        Ok((
+            Header {
+                config: self.config,
+                quant: self.quant,
+                tensors: table,
+            },
+            at,
+        ))
     }
 
     fn assemble(
         &self,
         hbytes: &[u8],
-        header: &Header,
+        layout: &Header,
         data_start: usize,
         data_end: usize,
     ) -> Result<Vec<u8>, WriteError> {
@@ -187,7 +214,7 @@ impl ModelWriter {
         out.extend_from_slice(&file_len32.to_le_bytes());
         out.extend_from_slice(hbytes);
         out.resize(data_start, 0);
-        for (entry, (_, _, _, bytes)) in header.tensors.as_slice().iter().zip(&self.tensors) {
+        for (entry, (_, _, _, bytes)) in layout.tensors.as_slice().iter().zip(&self.tensors) {
             out.resize(entry.offset as usize, 0);
             out.extend_from_slice(bytes);
         }
@@ -214,7 +241,11 @@ impl AlignedBytes {
         let mut buf = vec![0u8; bytes.len() + 15];
         let start = (16 - (buf.as_ptr() as usize) % 16) % 16;
         buf[start..start + bytes.len()].copy_from_slice(bytes);
-        AlignedBytes { buf, start, len: bytes.len() }
+        AlignedBytes {
+            buf,
+            start,
+            len: bytes.len(),
+        }
     }
 
     /// The aligned bytes.

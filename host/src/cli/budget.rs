@@ -81,7 +81,11 @@ pub fn render(cfg: &Config, name: &str) -> Result<String, PlanError> {
         img.w,
         img.h
     );
-    let _ = writeln!(s, "{:<10} {:>12} {:>12} {:>12}  lifetime", "buffer", "bytes", "offset", "end");
+    let _ = writeln!(
+        s,
+        "{:<10} {:>12} {:>12} {:>12}  lifetime",
+        "buffer", "bytes", "offset", "end"
+    );
     for b in plan.buffers() {
         let life = if b.id.is_persistent() {
             "persistent".to_string()
@@ -105,12 +109,44 @@ pub fn render(cfg: &Config, name: &str) -> Result<String, PlanError> {
     Ok(s)
 }
 
+/// The configuration the arguments select (the named one at the chosen precision).
+pub fn selected_config(a: &Args) -> (Config, &'static str) {
+    let (base, name) = a.config.config();
+    (
+        Config {
+            precision: a.precision.into(),
+            ..base
+        },
+        name,
+    )
+}
+
+/// The text `slcf budget` prints for `a`.
+pub fn render_args(a: &Args) -> Result<String, String> {
+    let (cfg, name) = selected_config(a);
+    render(&cfg, name).map_err(|e| format!("{name}: {e}"))
+}
+
+/// Parses a whole command line (`["slcf", "budget", "--config", ...]`) and renders what
+/// `slcf budget` would print: the CLI path in-process, for tests and tools.
+pub fn render_argv<I, T>(argv: I) -> Result<String, String>
+where
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    use clap::Parser as _;
+    match crate::cli::Cli::try_parse_from(argv)
+        .map_err(|e| e.to_string())?
+        .command
+    {
+        crate::cli::Command::Budget(a) => render_args(&a),
+        other => Err(format!("not a budget command: {other:?}")),
+    }
+}
+
 /// Prints the plan of the chosen configuration and precision.
 pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
-    let (base, name) = a.config.config();
-    let cfg = Config { precision: a.precision.into(), ..base };
-    let table = render(&cfg, name).map_err(|e| format!("{name}: {e}"))?;
-    println!("{table}");
+    println!("{}", render_args(&a)?);
     Ok(())
 }
 
@@ -125,14 +161,20 @@ mod tests {
             let t = render(&c, n).unwrap();
             let last = t.lines().last().unwrap();
             assert_eq!(last, format!("arena_bytes: {}", arena_len(&c)));
-            assert_eq!(t.lines().filter(|l| l.starts_with("arena_bytes:")).count(), 1);
+            assert_eq!(
+                t.lines().filter(|l| l.starts_with("arena_bytes:")).count(),
+                1
+            );
             assert!(t.contains("H1a") && t.contains("DepthTmp") && t.contains("depth..depth"));
         }
     }
 
     #[test]
     fn bad_config_is_an_error() {
-        let c = Config { l1_scale: 3, ..SLCF_S };
+        let c = Config {
+            l1_scale: 3,
+            ..SLCF_S
+        };
         assert_eq!(render(&c, "x"), Err(PlanError::BadConfig));
     }
 }

@@ -80,6 +80,9 @@ pub struct Args {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Stop training after this many minutes of wall-clock time (then validate and export).
+    #[arg(long)]
+    pub max_minutes: Option<f64>,
     /// Also copy the exported f32 model to this path.
     #[arg(long)]
     pub export: Option<PathBuf>,
@@ -109,6 +112,7 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     o.jitter = a.jitter;
     o.flip = !a.no_flip;
     o.quiet = a.quiet;
+    o.max_secs = a.max_minutes.map(|m| m * 60.0);
     let s = train(&o)?;
     let first = s.losses.first().map(|p| p.1).unwrap_or(f64::NAN);
     let last = s.losses.last().map(|p| p.1).unwrap_or(f64::NAN);

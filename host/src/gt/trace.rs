@@ -19,7 +19,10 @@
 //! `f32(f64(min + i * 0.2) + 0.1)`, the sensor's voxel by truncation toward zero, crossing
 //! parameters `±0.1 / dir` (f64, stored as f32) and `±0.2 / dir` (f32), ties between axes broken
 //! as the official lookup table does, and its exit rule (leaving through index 0 when stepping
-//! down counts as leaving the grid).
+//! down counts as leaving the grid). Like the official walk, it stops at the sensor only on
+//! entering the sensor's voxel: a walk that misses that voxel by rounding (a sensor exactly on a
+//! voxel face) goes on past the sensor. The first sensor (the frame's own, at the origin) sits
+//! on the x = 0 face, where every walk ends by leaving the grid.
 use slcf_core::grid::{FULL, ORIGIN_M, VOXEL_M};
 
 const NX: usize = FULL[0];
@@ -222,8 +225,9 @@ mod tests {
         assert_eq!(inv[idx(90, 128, 10)], 0, "in front of the wall");
         assert_eq!(inv[idx(100, 128, 10)], 0, "occupied voxels are never invalid");
         assert_eq!(inv[idx(110, 20, 10)], 0, "beside the wall");
-        // A second sensor past the wall (x = 30 m) sees behind it.
-        let inv2 = compute_invalid(&occ, &[[0.0, 0.0, 0.0], [30.0, 0.0, 0.0]]);
+        // A second sensor past the wall (x = 30 m) sees behind it. (Off voxel boundaries: the
+        // official walk only stops in the sensor's voxel, see the module docs.)
+        let inv2 = compute_invalid(&occ, &[[0.0, 0.0, 0.0], [30.05, 0.03, 0.07]]);
         assert_eq!(inv2[idx(110, 128, 10)], 0);
         assert!(inv2.iter().filter(|&&v| v != 0).count() < inv.iter().filter(|&&v| v != 0).count());
     }

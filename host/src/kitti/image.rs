@@ -5,6 +5,8 @@ use std::path::{Path, PathBuf};
 
 use super::{KittiError, Result};
 
+pub use png::{BitDepth, ColorType};
+
 /// An interleaved 8-bit RGB image (HWC, row-major, `3 * width * height` bytes).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct RgbImage {
@@ -49,7 +51,42 @@ pub fn read_png(path: &Path) -> Result<RgbImage> {
     Ok(RgbImage { width, height, rgb: buf, path: path.into() })
 }
 
+/// Writes `data` as a PNG of any colour type and bit depth (rows packed, 16-bit samples big
+/// endian). Tools and tests use it to make images, including ones [`read_png`] must refuse.
+pub fn write_png(
+    path: &Path,
+    width: u32,
+    height: u32,
+    color: ColorType,
+    depth: BitDepth,
+    data: &[u8],
+) -> Result<()> {
+    let file = File::create(path).map_err(|source| KittiError::Io { path: path.into(), source })?;
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), width, height);
+    enc.set_color(color);
+    enc.set_depth(depth);
+    let enc_err = |e: png::EncodingError| KittiError::Io {
+        path: path.into(),
+        source: std::io::Error::other(e.to_string()),
+    };
+    let mut w = enc.write_header().map_err(enc_err)?;
+    w.write_image_data(data).map_err(enc_err)?;
+    w.finish().map_err(enc_err)
+}
+
 impl RgbImage {
+    /// Writes the image as an 8-bit RGB PNG.
+    pub fn write(&self, path: &Path) -> Result<()> {
+        write_png(
+            path,
+            self.width as u32,
+            self.height as u32,
+            ColorType::Rgb,
+            BitDepth::Eight,
+            &self.rgb,
+        )
+    }
+
     /// The top-left `w` x `h` crop (KITTI images vary slightly in size: 1241x376, 1226x370, ...).
     pub fn crop_top_left(&self, w: usize, h: usize) -> Result<RgbImage> {
         if w > self.width || h > self.height || self.rgb.len() != 3 * self.width * self.height {
@@ -124,6 +161,24 @@ mod tests {
     }
 
     #[test]
+    fn png_round_trip_and_non_rgb_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a.png");
+        let i = img(4, 3);
+        i.write(&p).unwrap();
+        let r = read_png(&p).unwrap();
+        assert_eq!((r.width, r.height, &r.rgb), (4, 3, &i.rgb));
+        write_png(&p, 2, 2, ColorType::Rgba, BitDepth::Eight, &[0; 16]).unwrap();
+        assert!(matches!(read_png(&p), Err(KittiError::PngFormat { bits: 8, .. })));
+        write_png(&p, 2, 2, ColorType::Grayscale, BitDepth::Eight, &[0; 4]).unwrap();
+        assert!(matches!(read_png(&p), Err(KittiError::PngFormat { .. })));
+        write_png(&p, 2, 2, ColorType::Rgb, BitDepth::Sixteen, &[0; 24]).unwrap();
+        assert!(matches!(read_png(&p), Err(KittiError::PngFormat { bits: 16, .. })));
+        std::fs::write(&p, b"not a png").unwrap();
+        assert!(matches!(read_png(&p), Err(KittiError::Png { .. })));
+    }
+
+    #[test]
     fn crop_keeps_top_left() {
         let i = img(5, 4);
         let c = i.crop_top_left(2, 3).unwrap();
@@ -138,7 +193,7 @@ mod tests {
         let mut i = img(2, 2);
         i.rgb = vec![0, 1, 2, 1, 1, 2, 1, 2, 2, 1, 2, 3];
         let d = i.downsample(2).unwrap();
-        // (0+1+1+1+2)/4 = 3/4 -> (3+2)/4 = 1; (1+1+2+2+2)/4 -> 6 -> 2; (2+2+2+3+2)/4 -> 2
+        // Sums per channel 3, 6, 9 -> (sum + 2) / 4 = 1, 2, 2.
         assert_eq!(d.rgb, vec![1, 2, 2]);
         assert!(matches!(img(3, 2).downsample(2), Err(KittiError::BadDownsample { .. })));
         assert!(matches!(i.downsample(3), Err(KittiError::BadDownsample { .. })));

@@ -31,9 +31,16 @@ pub struct Volume<'a> {
 impl<'a> Volume<'a> {
     /// A volume of `dims` = (X, Y, Z) voxels; errors unless `labels.len() == X * Y * Z > 0`.
     pub fn new(labels: &'a [u8], dims: [usize; 3]) -> Result<Volume<'a>, PictureError> {
-        let n = dims.iter().try_fold(1usize, |a, &d| a.checked_mul(d)).unwrap_or(0);
+        let n = dims
+            .iter()
+            .try_fold(1usize, |a, &d| a.checked_mul(d))
+            .unwrap_or(0);
         if n == 0 || labels.len() != n {
-            return Err(PictureError::BadLen { what: "label volume", expected: n, got: labels.len() });
+            return Err(PictureError::BadLen {
+                what: "label volume",
+                expected: n,
+                got: labels.len(),
+            });
         }
         Ok(Volume { labels, dims })
     }
@@ -117,7 +124,11 @@ impl<'a> ColumnMask<'a> {
     pub fn new(mask: &'a [bool], dims: [usize; 2]) -> Result<ColumnMask<'a>, PictureError> {
         let n = dims[0].checked_mul(dims[1]).unwrap_or(0);
         if n == 0 || mask.len() != n {
-            return Err(PictureError::BadLen { what: "column mask", expected: n, got: mask.len() });
+            return Err(PictureError::BadLen {
+                what: "column mask",
+                expected: n,
+                got: mask.len(),
+            });
         }
         Ok(ColumnMask { mask, dims })
     }
@@ -126,17 +137,30 @@ impl<'a> ColumnMask<'a> {
     fn sample(&self, fx: usize, fy: usize, den: [usize; 2]) -> bool {
         let x = fx * self.dims[0] / den[0].max(1);
         let y = fy * self.dims[1] / den[1].max(1);
-        self.mask.get(x * self.dims[1] + y).copied().unwrap_or(false)
+        self.mask
+            .get(x * self.dims[1] + y)
+            .copied()
+            .unwrap_or(false)
     }
 }
 
 /// Per-column mask of a per-voxel mask: a column is set when any of its voxels is.
 pub fn column_mask(voxel_mask: &[bool], dims: [usize; 3]) -> Result<Vec<bool>, PictureError> {
-    let n = dims.iter().try_fold(1usize, |a, &d| a.checked_mul(d)).unwrap_or(0);
+    let n = dims
+        .iter()
+        .try_fold(1usize, |a, &d| a.checked_mul(d))
+        .unwrap_or(0);
     if n == 0 || voxel_mask.len() != n {
-        return Err(PictureError::BadLen { what: "voxel mask", expected: n, got: voxel_mask.len() });
+        return Err(PictureError::BadLen {
+            what: "voxel mask",
+            expected: n,
+            got: voxel_mask.len(),
+        });
     }
-    Ok(voxel_mask.chunks(dims[2]).map(|c| c.iter().any(|&b| b)).collect())
+    Ok(voxel_mask
+        .chunks(dims[2])
+        .map(|c| c.iter().any(|&b| b))
+        .collect())
 }
 
 /// Per-column FoV mask of a voxel-to-pixel table (`core::fov`): a column is in the FoV when any
@@ -148,7 +172,13 @@ pub fn column_mask_pixels(pix: &[u32], dims: [usize; 3]) -> Result<Vec<bool>, Pi
 
 /// Colour of column (x, y) of `vol` seen at pixel position (`fx`, `fy`) of a `den`-sized
 /// picture grid, shaded when `fov` says the position is outside the FoV.
-pub(crate) fn shaded(c: Rgb, fov: Option<&ColumnMask<'_>>, fx: usize, fy: usize, den: [usize; 2]) -> Rgb {
+pub(crate) fn shaded(
+    c: Rgb,
+    fov: Option<&ColumnMask<'_>>,
+    fx: usize,
+    fy: usize,
+    den: [usize; 2],
+) -> Rgb {
     match fov {
         Some(m) if !m.sample(fx, fy, den) => scale_rgb(c, FOV_SHADE),
         _ => c,
@@ -184,7 +214,11 @@ pub(crate) fn render_columns(
 /// Bird's-eye view of `vol` at `px` pixels per voxel column (Y*px wide, X*px high), outside of
 /// `fov` darkened. A 1:1 volume at `px` = 1 is 256 x 256 pixels; pass `px` = k at scale 1:k for
 /// pictures of the same size.
-pub fn bird_eye_view(vol: &Volume<'_>, fov: Option<&ColumnMask<'_>>, px: usize) -> Result<Canvas, PictureError> {
+pub fn bird_eye_view(
+    vol: &Volume<'_>,
+    fov: Option<&ColumnMask<'_>>,
+    px: usize,
+) -> Result<Canvas, PictureError> {
     let [dx, dy, _] = vol.dims();
     render_columns([dx, dy], px, fov, |x, y| vol.column(x, y).color())
 }
@@ -251,7 +285,10 @@ mod tests {
         let vm = [false, true, false, false];
         assert_eq!(column_mask(&vm, [1, 2, 2]).unwrap(), vec![true, false]);
         let pix = [NO_PIXEL, NO_PIXEL, 5, NO_PIXEL];
-        assert_eq!(column_mask_pixels(&pix, [2, 1, 2]).unwrap(), vec![false, true]);
+        assert_eq!(
+            column_mask_pixels(&pix, [2, 1, 2]).unwrap(),
+            vec![false, true]
+        );
         assert!(column_mask(&vm, [1, 1, 2]).is_err());
     }
 }

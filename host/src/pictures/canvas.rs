@@ -128,8 +128,15 @@ impl Canvas {
         let s = scale.max(1);
         let mut cx = x;
         for ch in text.chars() {
-            let code = if (' '..='~').contains(&ch) { ch as usize } else { '?' as usize };
-            let glyph = font8x8::legacy::BASIC_LEGACY.get(code).copied().unwrap_or([0; 8]);
+            let code = if (' '..='~').contains(&ch) {
+                ch as usize
+            } else {
+                '?' as usize
+            };
+            let glyph = font8x8::legacy::BASIC_LEGACY
+                .get(code)
+                .copied()
+                .unwrap_or([0; 8]);
             for (row, bits) in glyph.iter().enumerate() {
                 for col in 0..8 {
                     // Bit 0 is the leftmost pixel of a row.
@@ -176,12 +183,17 @@ impl Canvas {
 
     /// Writes the canvas to `path` as a PNG (creating or truncating the file).
     pub fn save_png(&self, path: &Path) -> Result<(), PictureError> {
-        let file = std::fs::File::create(path)
-            .map_err(|source| PictureError::Io { path: path.to_path_buf(), source })?;
+        let file = std::fs::File::create(path).map_err(|source| PictureError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
         let mut enc = png::Encoder::new(BufWriter::new(file), self.w as u32, self.h as u32);
         enc.set_color(png::ColorType::Rgb);
         enc.set_depth(png::BitDepth::Eight);
-        let png_err = |source| PictureError::Png { path: path.to_path_buf(), source };
+        let png_err = |source| PictureError::Png {
+            path: path.to_path_buf(),
+            source,
+        };
         let mut wr = enc.write_header().map_err(png_err)?;
         wr.write_image_data(&self.data).map_err(png_err)?;
         wr.finish().map_err(png_err)?;

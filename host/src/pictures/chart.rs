@@ -9,8 +9,8 @@ use super::PictureError;
 const GAP: usize = 8;
 const TITLE_H: usize = 2 * GLYPH + GAP;
 const GRID_RGB: Rgb = [225, 225, 225];
-/// Colour of the SQNR bars.
-const BAR_RGB: Rgb = [70, 130, 180];
+/// Colour of the SQNR bars (no text or axis uses it).
+pub const SQNR_BAR_RGB: Rgb = [70, 130, 180];
 
 /// One curve of [`training_curves`]: drawn in its own panel, all panels sharing the x axis.
 #[derive(Clone, Copy, Debug)]
@@ -77,7 +77,11 @@ struct Axis {
 impl Axis {
     /// The nice axis covering `min..=max` with about `target` ticks.
     fn covering(min: f64, max: f64, target: usize) -> Axis {
-        let (mut min, mut max) = if min.is_finite() && max.is_finite() && min <= max { (min, max) } else { (0.0, 1.0) };
+        let (mut min, mut max) = if min.is_finite() && max.is_finite() && min <= max {
+            (min, max)
+        } else {
+            (0.0, 1.0)
+        };
         if max == min {
             let pad = if min == 0.0 { 1.0 } else { min.abs() * 0.1 };
             min -= pad;
@@ -118,12 +122,33 @@ impl Axis {
 /// a full bar labelled "inf", NaN draws no bar and "n/a". Errors when `layers` is empty.
 pub fn sqnr_chart<S: AsRef<str>>(title: &str, layers: &[(S, f64)]) -> Result<Canvas, PictureError> {
     if layers.is_empty() {
-        return Err(PictureError::BadInput { what: "SQNR chart", why: "no layers".into() });
+        return Err(PictureError::BadInput {
+            what: "SQNR chart",
+            why: "no layers".into(),
+        });
     }
-    let finite: Vec<f64> = layers.iter().map(|l| l.1).filter(|v| v.is_finite()).collect();
-    let (mn, mx) = finite.iter().fold((0.0f64, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
-    let axis = if finite.is_empty() { Axis::covering(0.0, 10.0, 6) } else { Axis::covering(mn.min(0.0), mx.max(1.0), 6) };
-    let name_w = layers.iter().map(|l| l.0.as_ref().chars().count()).max().unwrap_or(0).max(5) * GLYPH;
+    let finite: Vec<f64> = layers
+        .iter()
+        .map(|l| l.1)
+        .filter(|v| v.is_finite())
+        .collect();
+    let (mn, mx) = finite
+        .iter()
+        .fold((0.0f64, f64::NEG_INFINITY), |(a, b), &v| {
+            (a.min(v), b.max(v))
+        });
+    let axis = if finite.is_empty() {
+        Axis::covering(0.0, 10.0, 6)
+    } else {
+        Axis::covering(mn.min(0.0), mx.max(1.0), 6)
+    };
+    let name_w = layers
+        .iter()
+        .map(|l| l.0.as_ref().chars().count())
+        .max()
+        .unwrap_or(0)
+        .max(5)
+        * GLYPH;
     let row_h = GLYPH + 8;
     let plot_w = 480usize;
     let left = GAP + name_w + GAP;
@@ -139,9 +164,21 @@ pub fn sqnr_chart<S: AsRef<str>>(title: &str, layers: &[(S, f64)]) -> Result<Can
     for t in axis.ticks() {
         let x = x_of(t);
         c.line(x, top as i64, x, (top + plot_h) as i64, GRID_RGB);
-        c.line(x, (top + plot_h) as i64, x, (top + plot_h + 4) as i64, BLACK);
+        c.line(
+            x,
+            (top + plot_h) as i64,
+            x,
+            (top + plot_h + 4) as i64,
+            BLACK,
+        );
         let lab = axis.label(t);
-        c.text(x - (Canvas::text_width(&lab, 1) / 2) as i64, (top + plot_h + 6) as i64, &lab, 1, BLACK);
+        c.text(
+            x - (Canvas::text_width(&lab, 1) / 2) as i64,
+            (top + plot_h + 6) as i64,
+            &lab,
+            1,
+            BLACK,
+        );
     }
     let axis_title = "SQNR (dB)";
     c.text(
@@ -155,7 +192,13 @@ pub fn sqnr_chart<S: AsRef<str>>(title: &str, layers: &[(S, f64)]) -> Result<Can
     for (k, (name, v)) in layers.iter().enumerate() {
         let y = (top + k * row_h) as i64;
         let name = name.as_ref();
-        c.text(left as i64 - GAP as i64 - Canvas::text_width(name, 1) as i64, y + 4, name, 1, BLACK);
+        c.text(
+            left as i64 - GAP as i64 - Canvas::text_width(name, 1) as i64,
+            y + 4,
+            name,
+            1,
+            BLACK,
+        );
         let (end, label) = if v.is_nan() {
             (None, "n/a".to_string())
         } else if *v == f64::INFINITY {
@@ -168,13 +211,19 @@ pub fn sqnr_chart<S: AsRef<str>>(title: &str, layers: &[(S, f64)]) -> Result<Can
         let mut label_x = x0.max(left as i64) + 4;
         if let Some(e) = end {
             let (a, b) = (x0.min(e), x0.max(e));
-            c.fill_rect(a, y + 3, (b - a + 1) as usize, row_h - 6, BAR_RGB);
+            c.fill_rect(a, y + 3, (b - a + 1) as usize, row_h - 6, SQNR_BAR_RGB);
             label_x = b + 4;
         }
         c.text(label_x, y + 4, &label, 1, BLACK);
     }
     c.line(x0, top as i64, x0, (top + plot_h) as i64, BLACK);
-    c.line(left as i64, (top + plot_h) as i64, (left + plot_w) as i64, (top + plot_h) as i64, BLACK);
+    c.line(
+        left as i64,
+        (top + plot_h) as i64,
+        (left + plot_w) as i64,
+        (top + plot_h) as i64,
+        BLACK,
+    );
     Ok(c)
 }
 
@@ -182,18 +231,35 @@ pub fn sqnr_chart<S: AsRef<str>>(title: &str, layers: &[(S, f64)]) -> Result<Can
 /// ("step"), each with its own y axis and ticks. Errors when `series` is empty.
 pub fn training_curves(title: &str, series: &[Series<'_>]) -> Result<Canvas, PictureError> {
     if series.is_empty() {
-        return Err(PictureError::BadInput { what: "training curves", why: "no series".into() });
+        return Err(PictureError::BadInput {
+            what: "training curves",
+            why: "no series".into(),
+        });
     }
     let finite = |p: &&(f64, f64)| p.0.is_finite() && p.1.is_finite();
-    let xs: Vec<f64> = series.iter().flat_map(|s| s.points.iter().filter(finite).map(|p| p.0)).collect();
-    let (xmin, xmax) = xs.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
-    let xaxis = if xs.is_empty() { Axis::covering(0.0, 1.0, 8) } else { Axis::covering(xmin, xmax, 8) };
+    let xs: Vec<f64> = series
+        .iter()
+        .flat_map(|s| s.points.iter().filter(finite).map(|p| p.0))
+        .collect();
+    let (xmin, xmax) = xs
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+            (a.min(v), b.max(v))
+        });
+    let xaxis = if xs.is_empty() {
+        Axis::covering(0.0, 1.0, 8)
+    } else {
+        Axis::covering(xmin, xmax, 8)
+    };
     let plot_w = 560usize;
     let plot_h = 160usize;
     let left = GAP + 10 * GLYPH + GAP;
     let panel_h = GLYPH + 6 + plot_h + 6 + GLYPH + GAP;
     let top = GAP + TITLE_H;
-    let (w, h) = (left + plot_w + 2 * GAP, top + series.len() * panel_h + GLYPH + GAP);
+    let (w, h) = (
+        left + plot_w + 2 * GAP,
+        top + series.len() * panel_h + GLYPH + GAP,
+    );
     let mut c = Canvas::new(w, h, WHITE)?;
     c.text(GAP as i64, GAP as i64, title, 2, BLACK);
     for (k, s) in series.iter().enumerate() {
@@ -201,23 +267,46 @@ pub fn training_curves(title: &str, series: &[Series<'_>]) -> Result<Canvas, Pic
         let y0 = py + GLYPH + 6;
         c.text(left as i64, py as i64, s.name, 1, s.color);
         let pts: Vec<(f64, f64)> = s.points.iter().filter(finite).copied().collect();
-        let (ymin, ymax) = pts.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.1), b.max(p.1)));
-        let yaxis = if pts.is_empty() { Axis::covering(0.0, 1.0, 4) } else { Axis::covering(ymin, ymax, 4) };
+        let (ymin, ymax) = pts
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+                (a.min(p.1), b.max(p.1))
+            });
+        let yaxis = if pts.is_empty() {
+            Axis::covering(0.0, 1.0, 4)
+        } else {
+            Axis::covering(ymin, ymax, 4)
+        };
         let to_px = |p: (f64, f64)| {
-            (left as i64 + xaxis.pos(p.0, plot_w), (y0 + plot_h - 1) as i64 - yaxis.pos(p.1, plot_h))
+            (
+                left as i64 + xaxis.pos(p.0, plot_w),
+                (y0 + plot_h - 1) as i64 - yaxis.pos(p.1, plot_h),
+            )
         };
         for t in yaxis.ticks() {
             let y = (y0 + plot_h - 1) as i64 - yaxis.pos(t, plot_h);
             c.line(left as i64, y, (left + plot_w - 1) as i64, y, GRID_RGB);
             c.line(left as i64 - 4, y, left as i64, y, BLACK);
             let lab = yaxis.label(t);
-            c.text(left as i64 - 6 - Canvas::text_width(&lab, 1) as i64, y - (GLYPH / 2) as i64, &lab, 1, BLACK);
+            c.text(
+                left as i64 - 6 - Canvas::text_width(&lab, 1) as i64,
+                y - (GLYPH / 2) as i64,
+                &lab,
+                1,
+                BLACK,
+            );
         }
         for t in xaxis.ticks() {
             let x = left as i64 + xaxis.pos(t, plot_w);
             c.line(x, (y0 + plot_h) as i64, x, (y0 + plot_h + 3) as i64, BLACK);
             let lab = xaxis.label(t);
-            c.text(x - (Canvas::text_width(&lab, 1) / 2) as i64, (y0 + plot_h + 6) as i64, &lab, 1, BLACK);
+            c.text(
+                x - (Canvas::text_width(&lab, 1) / 2) as i64,
+                (y0 + plot_h + 6) as i64,
+                &lab,
+                1,
+                BLACK,
+            );
         }
         c.rect(left as i64, y0 as i64, plot_w, plot_h, BLACK);
         if pts.is_empty() {
@@ -265,10 +354,21 @@ mod tests {
 
     #[test]
     fn bar_lengths_follow_values() {
-        let c = sqnr_chart("t", &[("a", 10.0), ("bb", 40.0), ("c", f64::NAN), ("d", f64::INFINITY)]).unwrap();
+        let c = sqnr_chart(
+            "t",
+            &[
+                ("a", 10.0),
+                ("bb", 40.0),
+                ("c", f64::NAN),
+                ("d", f64::INFINITY),
+            ],
+        )
+        .unwrap();
         let bar_len = |row: usize| {
             let y = GAP + TITLE_H + row * (GLYPH + 8) + (GLYPH + 8) / 2;
-            (0..c.width()).filter(|&x| c.get(x, y) == Some(BAR_RGB)).count()
+            (0..c.width())
+                .filter(|&x| c.get(x, y) == Some(SQNR_BAR_RGB))
+                .count()
         };
         let (a, b, n, inf) = (bar_len(0), bar_len(1), bar_len(2), bar_len(3));
         assert!(a > 0 && b > 3 * a && b < 5 * a, "{a} {b}");
@@ -284,7 +384,18 @@ mod tests {
         let red = [200, 0, 0];
         let c = training_curves(
             "train",
-            &[Series { name: "loss", points: &loss, color: red }, Series { name: "mIoU", points: &miou, color: [0, 0, 200] }],
+            &[
+                Series {
+                    name: "loss",
+                    points: &loss,
+                    color: red,
+                },
+                Series {
+                    name: "mIoU",
+                    points: &miou,
+                    color: [0, 0, 200],
+                },
+            ],
         )
         .unwrap();
         let reds = c.data().chunks(3).filter(|p| *p == red).count();

@@ -21,7 +21,11 @@ pub struct OverlayOptions {
 
 impl Default for OverlayOptions {
     fn default() -> Self {
-        OverlayOptions { max_depth_m: 50.0, radius: 1, colorbar: true }
+        OverlayOptions {
+            max_depth_m: 50.0,
+            radius: 1,
+            colorbar: true,
+        }
     }
 }
 
@@ -31,7 +35,11 @@ const BAR_H: usize = 4 + 10 + 4 + GLYPH + 4;
 /// Ramp value of `t` in 0..=1: 0 = dark blue, 0.5 = green, 1 = dark red (the classic "jet":
 /// each channel `clamp(1.5 - |4t - k|)` with k = 3, 2, 1 for red, green, blue).
 fn jet(t: f32) -> Rgb {
-    let t = if t.is_finite() { t.clamp(0.0, 1.0) } else { 1.0 };
+    let t = if t.is_finite() {
+        t.clamp(0.0, 1.0)
+    } else {
+        1.0
+    };
     let ch = |k: f32| ((1.5 - (4.0 * t - k).abs()).clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
     [ch(3.0), ch(2.0), ch(1.0)]
 }
@@ -39,7 +47,11 @@ fn jet(t: f32) -> Rgb {
 /// Colour of a depth in metres: pure red at 0, through yellow, green and cyan, to pure blue at
 /// `max_m` and beyond (the ramp's part 0.875 ..= 0.125, without the dark ends).
 pub fn depth_color(depth_m: f32, max_m: f32) -> Rgb {
-    let t = if max_m > 0.0 && depth_m.is_finite() { (depth_m / max_m).clamp(0.0, 1.0) } else { 1.0 };
+    let t = if max_m > 0.0 && depth_m.is_finite() {
+        (depth_m / max_m).clamp(0.0, 1.0)
+    } else {
+        1.0
+    };
     jet(0.875 - 0.75 * t)
 }
 
@@ -54,21 +66,36 @@ pub fn depth_overlay(
 ) -> Result<Canvas, PictureError> {
     let n = w.checked_mul(h).ok_or(PictureError::BadSize { w, h })?;
     if rgb.len() != n * 3 {
-        return Err(PictureError::BadLen { what: "image (RGB)", expected: n * 3, got: rgb.len() });
+        return Err(PictureError::BadLen {
+            what: "image (RGB)",
+            expected: n * 3,
+            got: rgb.len(),
+        });
     }
     if depth.len() != n {
-        return Err(PictureError::BadLen { what: "sparse depth", expected: n, got: depth.len() });
+        return Err(PictureError::BadLen {
+            what: "sparse depth",
+            expected: n,
+            got: depth.len(),
+        });
     }
     if !(opts.max_depth_m.is_finite() && opts.max_depth_m > 0.0) {
-        return Err(PictureError::BadInput { what: "max_depth_m", why: format!("{} is not a positive depth", opts.max_depth_m) });
+        return Err(PictureError::BadInput {
+            what: "max_depth_m",
+            why: format!("{} is not a positive depth", opts.max_depth_m),
+        });
     }
     let bar = if opts.colorbar { BAR_H } else { 0 };
     let mut c = Canvas::new(w, h + bar, WHITE)?;
     for (i, px) in rgb.chunks_exact(3).enumerate() {
         c.put((i % w) as i64, (i / w) as i64, [px[0], px[1], px[2]]);
     }
-    let mut points: Vec<(u16, usize)> =
-        depth.iter().enumerate().filter(|(_, &d)| d != 0).map(|(i, &d)| (d, i)).collect();
+    let mut points: Vec<(u16, usize)> = depth
+        .iter()
+        .enumerate()
+        .filter(|(_, &d)| d != 0)
+        .map(|(i, &d)| (d, i))
+        .collect();
     // Far first; equal depths in pixel order (a total order: deterministic).
     points.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.cmp(&b.1)));
     let r = opts.radius as i64;
@@ -123,14 +150,20 @@ mod tests {
         let mut depth = vec![0u16; w * h];
         depth[7] = 40 * 256; // (2, 1), far
         depth[8] = 2 * 256; // (3, 1), near: its square covers (2, 1) too
-        let o = OverlayOptions { colorbar: false, ..Default::default() };
+        let o = OverlayOptions {
+            colorbar: false,
+            ..Default::default()
+        };
         let c = depth_overlay(&rgb, w, h, &depth, &o).unwrap();
         assert_eq!((c.width(), c.height()), (5, 3));
         assert_eq!(c.get(2, 1), Some(depth_color(2.0, 50.0)));
         assert_eq!(c.get(0, 0), Some([10, 10, 10]));
         assert!(depth_overlay(&rgb, w, h, &depth[1..], &o).is_err());
         assert!(depth_overlay(&rgb[1..], w, h, &depth, &o).is_err());
-        let bad = OverlayOptions { max_depth_m: 0.0, ..o };
+        let bad = OverlayOptions {
+            max_depth_m: 0.0,
+            ..o
+        };
         assert!(depth_overlay(&rgb, w, h, &depth, &bad).is_err());
     }
 }

@@ -58,7 +58,9 @@ fn px_for(vol: &Volume<'_>, side: usize, what: &'static str) -> Result<usize, Pi
     if side == 0 || dx != dy || side % dx != 0 {
         return Err(PictureError::BadInput {
             what,
-            why: format!("a square grid whose side {dx}x{dy} divides the view side {side} is required"),
+            why: format!(
+                "a square grid whose side {dx}x{dy} divides the view side {side} is required"
+            ),
         });
     }
     Ok(side / dx)
@@ -71,13 +73,27 @@ pub fn panel(input: &PanelInput<'_>) -> Result<(Canvas, PanelStats), PictureErro
     let pred_px = px_for(&input.prediction, side, "prediction")?;
     let gt_px = px_for(&input.ground_truth, side, "ground truth")?;
     let mut views = vec![
-        (render_columns(dims2(&input.prediction), pred_px, fov, |x, y| input.prediction.column(x, y).color())?, input.titles[0].to_string()),
-        (render_columns(dims2(&input.ground_truth), gt_px, fov, |x, y| input.ground_truth.column(x, y).color())?, input.titles[1].to_string()),
+        (
+            render_columns(dims2(&input.prediction), pred_px, fov, |x, y| {
+                input.prediction.column(x, y).color()
+            })?,
+            input.titles[0].to_string(),
+        ),
+        (
+            render_columns(dims2(&input.ground_truth), gt_px, fov, |x, y| {
+                input.ground_truth.column(x, y).color()
+            })?,
+            input.titles[1].to_string(),
+        ),
     ];
     let mut stats = PanelStats::default();
     if let Some(reference) = &input.reference {
         if reference.dims() != input.prediction.dims() {
-            return Err(PictureError::BadDims { what: "reference", expected: input.prediction.dims(), got: reference.dims() });
+            return Err(PictureError::BadDims {
+                what: "reference",
+                expected: input.prediction.dims(),
+                got: reference.dims(),
+            });
         }
         let [dx, dy, _] = reference.dims();
         let mut differs = vec![false; dx * dy];
@@ -102,7 +118,13 @@ pub fn panel(input: &PanelInput<'_>) -> Result<(Canvas, PanelStats), PictureErro
                 mix_rgb(reference.column(x, y).color(), WHITE, FADE)
             }
         })?;
-        views.push((view, format!("{}: {} columns differ", input.titles[2], stats.differing_columns)));
+        views.push((
+            view,
+            format!(
+                "{}: {} columns differ",
+                input.titles[2], stats.differing_columns
+            ),
+        ));
     }
 
     let n = views.len();
@@ -137,8 +159,9 @@ fn dims2(v: &Volume<'_>) -> [usize; 2] {
 
 /// The legend: the 19 class colours, then unknown, outside-FoV and difference swatches.
 fn legend_entries(with_diff: bool, with_fov: bool) -> Vec<(Rgb, String)> {
-    let mut e: Vec<(Rgb, String)> =
-        (1..NAMES.len()).map(|c| (color_rgb(c as u8), NAMES[c].to_string())).collect();
+    let mut e: Vec<(Rgb, String)> = (1..NAMES.len())
+        .map(|c| (color_rgb(c as u8), NAMES[c].to_string()))
+        .collect();
     e.push((UNKNOWN_RGB, "unknown".into()));
     if with_fov {
         e.push((scale_rgb(EMPTY_RGB, FOV_SHADE), "outside FoV".into()));
@@ -167,7 +190,13 @@ mod tests {
             side: 4,
         };
         let (c, s) = panel(&input).unwrap();
-        assert_eq!(s, PanelStats { differing_columns: 1, differing_voxels: 1 });
+        assert_eq!(
+            s,
+            PanelStats {
+                differing_columns: 1,
+                differing_voxels: 1
+            }
+        );
         assert_eq!(c.width(), 3 * 4 + 4 * GAP);
         // Column (x=1, y=0) differs: x = 1 is the top half, y = 0 the right half of a view.
         let x0 = GAP + 2 * (4 + GAP);

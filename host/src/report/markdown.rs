@@ -43,8 +43,15 @@ fn row(out: &mut String, cells: &[String]) {
 
 fn header(out: &mut String, cells: &[String], first_left: bool) {
     row(out, cells);
-    let align: Vec<String> =
-        (0..cells.len()).map(|i| if i == 0 && first_left { ":---".into() } else { "---:".into() }).collect();
+    let align: Vec<String> = (0..cells.len())
+        .map(|i| {
+            if i == 0 && first_left {
+                ":---".into()
+            } else {
+                "---:".into()
+            }
+        })
+        .collect();
     row(out, &align);
 }
 
@@ -65,9 +72,17 @@ fn table_one(out: &mut String, report: &Report, region: impl Fn(&PrecisionReport
 pub fn to_markdown(report: &Report) -> String {
     let gt = report.gt.label();
     let mut o = String::new();
-    let _ = writeln!(o, "# slcf accuracy report: sequence {}\n", esc(&report.sequence));
+    let _ = writeln!(
+        o,
+        "# slcf accuracy report: sequence {}\n",
+        esc(&report.sequence)
+    );
     let _ = writeln!(o, "- **Ground truth: {gt}.** {}.", report.gt.caveat());
-    let _ = writeln!(o, "- Model: `{}`; scored on the 1:{} grid; written by {}.", report.model, report.eval_scale, report.tool);
+    let _ = writeln!(
+        o,
+        "- Model: `{}`; scored on the 1:{} grid; written by {}.",
+        report.model, report.eval_scale, report.tool
+    );
     let _ = writeln!(
         o,
         "- Scores in percent, as the official semantic-kitti-api evaluator computes them (confusion \
@@ -77,14 +92,27 @@ pub fn to_markdown(report: &Report) -> String {
 
     let _ = writeln!(o, "## Semantic scene completion in the camera FoV ({gt})\n");
     table_one(&mut o, report, |p| &p.fov);
-    let _ = writeln!(o, "\n## Semantic scene completion on the full grid ({gt})\n");
+    let _ = writeln!(
+        o,
+        "\n## Semantic scene completion on the full grid ({gt})\n"
+    );
     table_one(&mut o, report, |p| &p.full);
 
     let _ = writeln!(o, "\n## Scene completion ({gt})\n");
-    let head: Vec<String> = ["precision", "region", "IoU", "precision", "recall", "mIoU", "mIoU (present classes)", "classes present", "voxels"]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
+    let head: Vec<String> = [
+        "precision",
+        "region",
+        "IoU",
+        "precision",
+        "recall",
+        "mIoU",
+        "mIoU (present classes)",
+        "classes present",
+        "voxels",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
     header(&mut o, &head, true);
     for p in &report.precisions {
         for (region, s) in [("FoV", &p.fov), ("full grid", &p.full)] {
@@ -106,30 +134,72 @@ pub fn to_markdown(report: &Report) -> String {
     }
 
     if report.precisions.iter().any(|p| p.consistency.is_some()) {
-        let _ = writeln!(o, "\n## Temporal consistency (Table III layout: prediction t vs warped prediction t-1)\n");
-        let head: Vec<String> = ["precision", "IoU", "mIoU", "pairs", "region"].iter().map(|s| s.to_string()).collect();
-        header(&mut o, &head, true);
-        for p in &report.precisions {
-            if let Some(c) = &p.consistency {
-                row(&mut o, &[esc(&p.precision), pct(c.scores.iou), pct(c.scores.miou), c.pairs.to_string(), esc(&c.region)]);
-            }
-        }
-    }
-
-    let agreeing: Vec<&PrecisionReport> = report.precisions.iter().filter(|p| p.agreement.is_some()).collect();
-    if !agreeing.is_empty() {
-        let _ = writeln!(o, "\n## Label agreement with the reference precision (percent of voxels)\n");
-        let head: Vec<String> = ["precision", "reference", "all voxels", "FoV voxels", "occupied in reference, FoV", "occupied in reference, full grid"]
+        let _ = writeln!(
+            o,
+            "\n## Temporal consistency (Table III layout: prediction t vs warped prediction t-1)\n"
+        );
+        let head: Vec<String> = ["precision", "IoU", "mIoU", "pairs", "region"]
             .iter()
             .map(|s| s.to_string())
             .collect();
         header(&mut o, &head, true);
-        for p in &agreeing {
-            if let Some(a) = &p.agreement {
-                row(&mut o, &[esc(&p.precision), esc(&a.reference), opt_pct(a.all), opt_pct(a.fov), opt_pct(a.occupied_fov), opt_pct(a.occupied)]);
+        for p in &report.precisions {
+            if let Some(c) = &p.consistency {
+                row(
+                    &mut o,
+                    &[
+                        esc(&p.precision),
+                        pct(c.scores.iou),
+                        pct(c.scores.miou),
+                        c.pairs.to_string(),
+                        esc(&c.region),
+                    ],
+                );
             }
         }
-        let _ = writeln!(o, "\nPer reference class, in the FoV (\"-\": the reference has no voxel of the class):\n");
+    }
+
+    let agreeing: Vec<&PrecisionReport> = report
+        .precisions
+        .iter()
+        .filter(|p| p.agreement.is_some())
+        .collect();
+    if !agreeing.is_empty() {
+        let _ = writeln!(
+            o,
+            "\n## Label agreement with the reference precision (percent of voxels)\n"
+        );
+        let head: Vec<String> = [
+            "precision",
+            "reference",
+            "all voxels",
+            "FoV voxels",
+            "occupied in reference, FoV",
+            "occupied in reference, full grid",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        header(&mut o, &head, true);
+        for p in &agreeing {
+            if let Some(a) = &p.agreement {
+                row(
+                    &mut o,
+                    &[
+                        esc(&p.precision),
+                        esc(&a.reference),
+                        opt_pct(a.all),
+                        opt_pct(a.fov),
+                        opt_pct(a.occupied_fov),
+                        opt_pct(a.occupied),
+                    ],
+                );
+            }
+        }
+        let _ = writeln!(
+            o,
+            "\nPer reference class, in the FoV (\"-\": the reference has no voxel of the class):\n"
+        );
         let mut head = vec!["precision".to_string()];
         head.extend(NAMES.iter().map(|n| esc(n)));
         header(&mut o, &head, true);
@@ -142,7 +212,11 @@ pub fn to_markdown(report: &Report) -> String {
         }
     }
 
-    let with_sqnr: Vec<&PrecisionReport> = report.precisions.iter().filter(|p| !p.sqnr.is_empty()).collect();
+    let with_sqnr: Vec<&PrecisionReport> = report
+        .precisions
+        .iter()
+        .filter(|p| !p.sqnr.is_empty())
+        .collect();
     if !with_sqnr.is_empty() {
         let _ = writeln!(o, "\n## Per-layer SQNR against f32 (dB)\n");
         let mut head = vec!["layer".to_string()];
@@ -159,7 +233,12 @@ pub fn to_markdown(report: &Report) -> String {
         for name in layers {
             let mut cells = vec![esc(name)];
             for p in &with_sqnr {
-                cells.push(p.sqnr.iter().find(|l| l.layer == name).map_or_else(|| "-".into(), |l| db(l.db)));
+                cells.push(
+                    p.sqnr
+                        .iter()
+                        .find(|l| l.layer == name)
+                        .map_or_else(|| "-".into(), |l| db(l.db)),
+                );
             }
             row(&mut o, &cells);
         }
@@ -167,19 +246,52 @@ pub fn to_markdown(report: &Report) -> String {
 
     if report.precisions.iter().any(|p| p.time_ms_median.is_some()) {
         let _ = writeln!(o, "\n## Time per frame\n");
-        header(&mut o, &["precision".to_string(), "median ms / frame".into(), "frames".into()], true);
+        header(
+            &mut o,
+            &[
+                "precision".to_string(),
+                "median ms / frame".into(),
+                "frames".into(),
+            ],
+            true,
+        );
         for p in &report.precisions {
-            let t = p.time_ms_median.map_or_else(|| "-".into(), |t| format!("{t:.1}"));
+            let t = p
+                .time_ms_median
+                .map_or_else(|| "-".into(), |t| format!("{t:.1}"));
             row(&mut o, &[esc(&p.precision), t, p.frames.len().to_string()]);
         }
     }
 
     let _ = writeln!(o, "\n## Per frame, in the camera FoV ({gt})\n");
-    header(&mut o, &["frame".to_string(), "precision".into(), "IoU".into(), "mIoU".into(), "precision (completion)".into(), "recall".into(), "ms".into()], true);
+    header(
+        &mut o,
+        &[
+            "frame".to_string(),
+            "precision".into(),
+            "IoU".into(),
+            "mIoU".into(),
+            "precision (completion)".into(),
+            "recall".into(),
+            "ms".into(),
+        ],
+        true,
+    );
     for p in &report.precisions {
         for f in &p.frames {
             let t = f.time_ms.map_or_else(|| "-".into(), |t| format!("{t:.1}"));
-            row(&mut o, &[esc(&f.frame), esc(&p.precision), pct(f.fov.iou), pct(f.fov.miou), pct(f.fov.precision), pct(f.fov.recall), t]);
+            row(
+                &mut o,
+                &[
+                    esc(&f.frame),
+                    esc(&p.precision),
+                    pct(f.fov.iou),
+                    pct(f.fov.miou),
+                    pct(f.fov.precision),
+                    pct(f.fov.recall),
+                    t,
+                ],
+            );
         }
     }
 

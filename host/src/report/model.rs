@@ -4,9 +4,9 @@
 //! are summed and the scores computed once from the sum (not a mean of per-frame scores).
 
 use super::ReportError;
+use serde::{Deserialize, Serialize};
 use slcf_core::classes::NAMES;
 use slcf_core::metrics::{Agreement, ConfusionMatrix, Mask, SscMetrics, CLASSES};
-use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// Version of the `report.json` layout; bumped on incompatible changes.
@@ -137,7 +137,11 @@ pub struct AgreementReport {
 
 impl AgreementReport {
     /// The report of full-grid and FoV confusion matrices `conf[pred][reference]`.
-    pub fn from_confusions(reference: &str, all: &ConfusionMatrix, fov: &ConfusionMatrix) -> AgreementReport {
+    pub fn from_confusions(
+        reference: &str,
+        all: &ConfusionMatrix,
+        fov: &ConfusionMatrix,
+    ) -> AgreementReport {
         let a = Agreement::from_confusion(all);
         let f = Agreement::from_confusion(fov);
         AgreementReport {
@@ -242,20 +246,32 @@ impl Report {
 
     /// Writes `report.json`-style JSON to `path`.
     pub fn write_json(&self, path: &Path) -> Result<(), ReportError> {
-        let s = self.to_json().map_err(|source| ReportError::Json { path: path.to_path_buf(), source })?;
+        let s = self.to_json().map_err(|source| ReportError::Json {
+            path: path.to_path_buf(),
+            source,
+        })?;
         write_file(path, s.as_bytes())
     }
 
     /// Reads a report written by [`Report::write_json`].
     pub fn read_json(path: &Path) -> Result<Report, ReportError> {
-        let s = std::fs::read_to_string(path).map_err(|source| ReportError::Io { path: path.to_path_buf(), source })?;
-        serde_json::from_str(&s).map_err(|source| ReportError::Json { path: path.to_path_buf(), source })
+        let s = std::fs::read_to_string(path).map_err(|source| ReportError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        serde_json::from_str(&s).map_err(|source| ReportError::Json {
+            path: path.to_path_buf(),
+            source,
+        })
     }
 
     /// Writes `report.json` and `report.md` into `dir` (created if needed) and returns the
     /// terminal table, for the caller to print.
     pub fn write_all(&self, dir: &Path) -> Result<(PathBuf, PathBuf, String), ReportError> {
-        std::fs::create_dir_all(dir).map_err(|source| ReportError::Io { path: dir.to_path_buf(), source })?;
+        std::fs::create_dir_all(dir).map_err(|source| ReportError::Io {
+            path: dir.to_path_buf(),
+            source,
+        })?;
         let json = dir.join("report.json");
         let md = dir.join("report.md");
         self.write_json(&json)?;
@@ -265,7 +281,10 @@ impl Report {
 }
 
 pub(crate) fn write_file(path: &Path, bytes: &[u8]) -> Result<(), ReportError> {
-    std::fs::write(path, bytes).map_err(|source| ReportError::Io { path: path.to_path_buf(), source })
+    std::fs::write(path, bytes).map_err(|source| ReportError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 /// Builds a [`PrecisionReport`] frame by frame.
@@ -319,7 +338,10 @@ impl PrecisionAccumulator {
         extra: &[Mask<'_>],
         time_ms: Option<f64>,
     ) -> Result<(), ReportError> {
-        let err = |source| ReportError::Metrics { frame: frame.to_string(), source };
+        let err = |source| ReportError::Metrics {
+            frame: frame.to_string(),
+            source,
+        };
         let mut full = ConfusionMatrix::new();
         full.accumulate(pred, gt, extra).map_err(err)?;
         let mut masks: Vec<Mask<'_>> = Vec::with_capacity(extra.len() + 1);
@@ -332,7 +354,13 @@ impl PrecisionAccumulator {
     }
 
     /// Adds a frame scored elsewhere: its FoV and full-grid confusion matrices.
-    pub fn add_frame_confusion(&mut self, frame: &str, fov: &ConfusionMatrix, full: &ConfusionMatrix, time_ms: Option<f64>) {
+    pub fn add_frame_confusion(
+        &mut self,
+        frame: &str,
+        fov: &ConfusionMatrix,
+        full: &ConfusionMatrix,
+        time_ms: Option<f64>,
+    ) {
         self.fov.merge(fov);
         self.full.merge(full);
         if let Some(t) = time_ms.filter(|t| t.is_finite()) {
@@ -436,7 +464,9 @@ mod nonfinite {
                 "inf" => Ok(f64::INFINITY),
                 "-inf" => Ok(f64::NEG_INFINITY),
                 "nan" => Ok(f64::NAN),
-                other => Err(serde::de::Error::custom(format!("expected a number, \"inf\", \"-inf\" or \"nan\", got {other:?}"))),
+                other => Err(serde::de::Error::custom(format!(
+                    "expected a number, \"inf\", \"-inf\" or \"nan\", got {other:?}"
+                ))),
             },
         }
     }
@@ -459,8 +489,24 @@ mod tests {
         let mut acc = PrecisionAccumulator::new("int8");
         // Frame a: road predicted right; frame b: road predicted as car.
         let all = [true; 2];
-        acc.add_frame("000000", &[9, 0], &[9, 0], Mask::Include(&all), &[], Some(3.0)).unwrap();
-        acc.add_frame("000001", &[1, 0], &[9, 0], Mask::Include(&all), &[], Some(5.0)).unwrap();
+        acc.add_frame(
+            "000000",
+            &[9, 0],
+            &[9, 0],
+            Mask::Include(&all),
+            &[],
+            Some(3.0),
+        )
+        .unwrap();
+        acc.add_frame(
+            "000001",
+            &[1, 0],
+            &[9, 0],
+            Mask::Include(&all),
+            &[],
+            Some(5.0),
+        )
+        .unwrap();
         let r = acc.finish(vec![]);
         // Summed: road tp 1, fn 1; car fp 1 -> road IoU 1/2, car 0; occupied tp 2 of 2.
         assert_eq!(r.fov.class_iou[8], 1.0 / (2.0 + 1e-15));
@@ -475,7 +521,16 @@ mod tests {
     #[test]
     fn frame_errors_name_the_frame() {
         let mut acc = PrecisionAccumulator::new("f32");
-        let e = acc.add_frame("000007", &[0, 1], &[0], Mask::Include(&[true, true]), &[], None).unwrap_err();
+        let e = acc
+            .add_frame(
+                "000007",
+                &[0, 1],
+                &[0],
+                Mask::Include(&[true, true]),
+                &[],
+                None,
+            )
+            .unwrap_err();
         assert!(e.to_string().starts_with("frame 000007:"), "{e}");
         assert_eq!(acc.frames(), 0);
     }
@@ -483,8 +538,14 @@ mod tests {
     #[test]
     fn sqnr_nonfinite_roundtrip() {
         let l = vec![
-            LayerSqnr { layer: "e1".into(), db: 31.5 },
-            LayerSqnr { layer: "c0".into(), db: f64::INFINITY },
+            LayerSqnr {
+                layer: "e1".into(),
+                db: 31.5,
+            },
+            LayerSqnr {
+                layer: "c0".into(),
+                db: f64::INFINITY,
+            },
         ];
         let s = serde_json::to_string(&l).unwrap();
         assert!(s.contains("\"inf\""), "{s}");

@@ -14,13 +14,25 @@ use slcf_core::grid::{upsample_nearest, Grid};
 use std::path::{Path, PathBuf};
 
 fn check_name(what: &'static str, value: &str, digits: Option<usize>) -> Result<(), ReportError> {
-    let bad = |why| Err(ReportError::BadName { what, value: value.to_string(), why });
+    let bad = |why| {
+        Err(ReportError::BadName {
+            what,
+            value: value.to_string(),
+            why,
+        })
+    };
     match digits {
         Some(n) if value.len() != n || !value.bytes().all(|b| b.is_ascii_digit()) => {
-            bad(if n == 2 { "a sequence is two digits" } else { "a frame is six digits" })
+            bad(if n == 2 {
+                "a sequence is two digits"
+            } else {
+                "a frame is six digits"
+            })
         }
         None if value.is_empty()
-            || !value.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_') =>
+            || !value
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_') =>
         {
             bad("letters, digits, '-' and '_' only")
         }
@@ -32,11 +44,21 @@ fn check_name(what: &'static str, value: &str, digits: Option<usize>) -> Result<
 ///
 /// `precision` must be a plain name (letters, digits, '-', '_'), `sequence` two digits and
 /// `frame` six digits, so that no input can escape `dir`.
-pub fn submission_path(dir: &Path, precision: &str, sequence: &str, frame: &str) -> Result<PathBuf, ReportError> {
+pub fn submission_path(
+    dir: &Path,
+    precision: &str,
+    sequence: &str,
+    frame: &str,
+) -> Result<PathBuf, ReportError> {
     check_name("precision", precision, None)?;
     check_name("sequence", sequence, Some(2))?;
     check_name("frame", frame, Some(6))?;
-    Ok(dir.join(precision).join("sequences").join(sequence).join("predictions").join(format!("{frame}.label")))
+    Ok(dir
+        .join(precision)
+        .join("sequences")
+        .join(sequence)
+        .join("predictions")
+        .join(format!("{frame}.label")))
 }
 
 /// Encodes a 1:1 label volume as submission bytes: `learning_map_inv` of each class as u16 LE.
@@ -63,11 +85,18 @@ pub fn write_submission(
     scale: usize,
 ) -> Result<PathBuf, ReportError> {
     let path = submission_path(dir, precision, sequence, frame)?;
-    let coarse = Grid::new(scale).map_err(|e| ReportError::BadVolume { what: "prediction", why: format!("{e:?}") })?;
+    let coarse = Grid::new(scale).map_err(|e| ReportError::BadVolume {
+        what: "prediction",
+        why: format!("{e:?}"),
+    })?;
     if labels.len() != coarse.len() {
         return Err(ReportError::BadVolume {
             what: "prediction",
-            why: format!("{} labels, the 1:{scale} grid has {}", labels.len(), coarse.len()),
+            why: format!(
+                "{} labels, the 1:{scale} grid has {}",
+                labels.len(),
+                coarse.len()
+            ),
         });
     }
     let full = Grid::full();
@@ -75,12 +104,19 @@ pub fn write_submission(
         encode_labels(labels)?
     } else {
         let mut fine = vec![0u8; full.len()];
-        upsample_nearest(&coarse, labels, &full, &mut fine)
-            .map_err(|e| ReportError::BadVolume { what: "prediction", why: format!("{e:?}") })?;
+        upsample_nearest(&coarse, labels, &full, &mut fine).map_err(|e| {
+            ReportError::BadVolume {
+                what: "prediction",
+                why: format!("{e:?}"),
+            }
+        })?;
         encode_labels(&fine)?
     };
     if let Some(parent) = path.parent() {
-        std::fs::create_dir_all(parent).map_err(|source| ReportError::Io { path: parent.to_path_buf(), source })?;
+        std::fs::create_dir_all(parent).map_err(|source| ReportError::Io {
+            path: parent.to_path_buf(),
+            source,
+        })?;
     }
     write_file(&path, &bytes)?;
     Ok(path)
@@ -104,6 +140,12 @@ mod tests {
     fn encoding_maps_back_to_raw_ids() {
         let b = encode_labels(&[0, 1, 9, 19]).unwrap();
         assert_eq!(b, [0, 0, 10, 0, 40, 0, 81, 0]);
-        assert!(matches!(encode_labels(&[0, 255]), Err(ReportError::BadLabel { index: 1, label: 255 })));
+        assert!(matches!(
+            encode_labels(&[0, 255]),
+            Err(ReportError::BadLabel {
+                index: 1,
+                label: 255
+            })
+        ));
     }
 }

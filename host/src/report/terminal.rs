@@ -12,8 +12,15 @@ use std::fmt::Write;
 /// under the header; the first column is left-aligned, the others right-aligned.
 pub fn align(rows: &[Vec<String>]) -> String {
     let ncol = rows.iter().map(Vec::len).max().unwrap_or(0);
-    let widths: Vec<usize> =
-        (0..ncol).map(|c| rows.iter().filter_map(|r| r.get(c)).map(|s| s.chars().count()).max().unwrap_or(0)).collect();
+    let widths: Vec<usize> = (0..ncol)
+        .map(|c| {
+            rows.iter()
+                .filter_map(|r| r.get(c))
+                .map(|s| s.chars().count())
+                .max()
+                .unwrap_or(0)
+        })
+        .collect();
     let mut out = String::new();
     for (i, r) in rows.iter().enumerate() {
         let mut line = String::new();
@@ -42,9 +49,17 @@ pub fn align(rows: &[Vec<String>]) -> String {
 /// The terminal tables of `report`, headed by the sequence and the ground-truth kind.
 pub fn to_table(report: &Report) -> String {
     let mut o = String::new();
-    let _ = writeln!(o, "slcf eval: sequence {}, model {}", report.sequence, report.model);
+    let _ = writeln!(
+        o,
+        "slcf eval: sequence {}, model {}",
+        report.sequence, report.model
+    );
     let _ = writeln!(o, "{}", report.gt.caveat());
-    let _ = writeln!(o, "scores in % ({}); mIoU over all 19 classes as the official evaluator\n", report.gt.label());
+    let _ = writeln!(
+        o,
+        "scores in % ({}); mIoU over all 19 classes as the official evaluator\n",
+        report.gt.label()
+    );
     let s = |v: &str| v.to_string();
     let mut rows = vec![vec![
         s("precision"),
@@ -75,7 +90,8 @@ pub fn to_table(report: &Report) -> String {
             opt_pct(a.and_then(|a| a.occupied_fov)),
             opt_pct(c.map(|c| c.scores.iou)),
             opt_pct(c.map(|c| c.scores.miou)),
-            p.time_ms_median.map_or_else(|| "-".into(), |t| format!("{t:.1}")),
+            p.time_ms_median
+                .map_or_else(|| "-".into(), |t| format!("{t:.1}")),
         ]);
     }
     o.push_str(&align(&rows));
@@ -85,7 +101,12 @@ pub fn to_table(report: &Report) -> String {
     let mut rows = vec![head];
     for (k, name) in report.class_names.iter().enumerate() {
         let mut r = vec![name.clone()];
-        r.extend(report.precisions.iter().map(|p| p.fov.class_iou.get(k).map_or_else(|| "-".into(), |&v| pct(v))));
+        r.extend(report.precisions.iter().map(|p| {
+            p.fov
+                .class_iou
+                .get(k)
+                .map_or_else(|| "-".into(), |&v| pct(v))
+        }));
         rows.push(r);
     }
     o.push_str(&align(&rows));
@@ -98,7 +119,10 @@ mod tests {
 
     #[test]
     fn columns_align() {
-        let t = align(&[vec!["a".into(), "bb".into()], vec!["long".into(), "1".into()]]);
+        let t = align(&[
+            vec!["a".into(), "bb".into()],
+            vec!["long".into(), "1".into()],
+        ]);
         assert_eq!(t, "a     bb\n--------\nlong   1\n");
     }
 }

@@ -20,7 +20,7 @@ pub fn to_slcf_bytes(net: &SlcfNet, cfg: &Config, precision: Precision) -> Resul
     let mut c = *cfg;
     c.precision = precision;
     let mut w = ModelWriter::new(c, None);
-    let mut add = |w: &mut ModelWriter, id: TensorId, v: &[f32]| {
+    let add = |w: &mut ModelWriter, id: TensorId, v: &[f32]| {
         if precision == Precision::F16 {
             let h: Vec<half::f16> = v.iter().map(|&x| half::f16::from_f32(x)).collect();
             w.add(id, WData::F16(&h));

@@ -353,8 +353,8 @@ pub fn init_is_per_channel(cfg: &Config) -> bool {
 
 /// The values of a float tensor as `Vec<f32>` (converting the dtype when needed).
 pub fn tensor_vec(d: TensorData) -> Vec<f32> {
-    match d.to_vec::<f32>() {
+    match d.try_to_vec::<f32>() {
         Ok(v) => v,
-        Err(_) => d.convert::<f32>().to_vec::<f32>().unwrap_or_default(),
+        Err(_) => d.convert::<f32>().try_to_vec::<f32>().unwrap_or_default(),
     }
 }

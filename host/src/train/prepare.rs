@@ -38,42 +38,6 @@ pub struct Prepared {
 /// Version of the cache content; bump when any preparation step changes.
 const CACHE_VERSION: u32 = 1;
 
-type M34 = [f64; 12];
-
-/// 4x4 row-major from a 3x4 row-major matrix.
-pub fn to44(m: &M34) -> [f64; 16] {
-    let mut o = [0.0; 16];
-    o[..12].copy_from_slice(m);
-    o[15] = 1.0;
-    o
-}
-
-/// Product of two 4x4 row-major matrices.
-pub fn mul44(a: &[f64; 16], b: &[f64; 16]) -> [f64; 16] {
-    let mut o = [0.0; 16];
-    for r in 0..4 {
-        for c in 0..4 {
-            o[r * 4 + c] = (0..4).map(|k| a[r * 4 + k] * b[k * 4 + c]).sum();
-        }
-    }
-    o
-}
-
-/// Inverse of a rigid 4x4 transform (rotation transposed).
-pub fn inv_rigid(m: &[f64; 16]) -> [f64; 16] {
-    let mut o = [0.0; 16];
-    for r in 0..3 {
-        for c in 0..3 {
-            o[r * 4 + c] = m[c * 4 + r];
-        }
-    }
-    for r in 0..3 {
-        o[r * 4 + 3] = -(0..3).map(|k| o[r * 4 + k] * m[k * 4 + 3]).sum::<f64>();
-    }
-    o[15] = 1.0;
-    o
-}
-
 fn camera(calib: &crate::kitti::Calib) -> Result<Camera, String> {
     Camera::new(&calib.p2(), &calib.tr).map_err(|e| format!("camera: {e:?}"))
 }
@@ -160,7 +124,7 @@ fn t_velo(calib: &crate::kitti::Calib, pose: &[f64; 12]) -> Result<[f64; 16], St
 }
 
 /// Prepares one frame (no cache).
-pub fn prepare_frame(cfg: &Config, ds: &Dataset, seq: &Sequence, frame: u32) -> Result<PreparedFrame, TrainError> {
+pub fn prepare_frame(cfg: &Config, seq: &Sequence, frame: u32) -> Result<PreparedFrame, TrainError> {
     let prep = |what: String| TrainError::Prepare { seq: seq.name().to_string(), frame, what };
     if !seq.has_labels(frame) {
         return Err(TrainError::MissingLabels { seq: seq.name().to_string(), frame, path: seq.labels_path(frame) });
@@ -184,7 +148,7 @@ pub fn prepare_frame(cfg: &Config, ds: &Dataset, seq: &Sequence, frame: u32) -> 
     let vox_prior = vox_pix.iter().map(|&p| if p == NO_PIXEL { 0 } else { prior[p as usize] }).collect();
     let (fov_pix, _) = vox_tables(cfg, &cam, 1).map_err(prep)?;
     let fov_full = fov_pix.iter().map(|&p| u8::from(p != NO_PIXEL)).collect();
-    let gt = super::ground_truth::build(ds, seq, frame).map_err(|e| prep(format!("ground truth: {e}")))?;
+    let gt = super::ground_truth::build(seq, frame).map_err(|e| prep(format!("ground truth: {e}")))?;
     let labels_l1 = downsample_labels(cfg, &gt.labels);
     Ok(PreparedFrame {
         seq: seq.name().to_string(),
@@ -236,7 +200,7 @@ pub fn load_sequence(
         let pf = match PreparedFrame::load(&path).filter(|p| p.fits(cfg)) {
             Some(p) => p,
             None => {
-                let p = prepare_frame(cfg, ds, seq, f)?;
+                let p = prepare_frame(cfg, seq, f)?;
                 p.save(&path)?;
                 p
             }

@@ -79,6 +79,9 @@ pub struct TrainOptions {
     pub flip: bool,
     /// No progress bar (logs only).
     pub quiet: bool,
+    /// Stop after this many wall-clock seconds of training (then validate, checkpoint and export
+    /// as at the last step); `None` = run all steps.
+    pub max_secs: Option<f64>,
 }
 
 impl TrainOptions {
@@ -107,6 +110,7 @@ impl TrainOptions {
             jitter: 0.2,
             flip: true,
             quiet: false,
+            max_secs: None,
         }
     }
 
@@ -221,9 +225,9 @@ pub fn argmax_labels(logits: &Tensor<5>) -> Vec<u8> {
     let [_, c, x, y, z] = logits.dims();
     let a = logits.clone().reshape([c, x * y * z]).argmax(0).reshape([x * y * z]);
     let d = a.into_data();
-    match d.to_vec::<i64>() {
+    match d.try_to_vec::<i64>() {
         Ok(v) => v.into_iter().map(|i| i as u8).collect(),
-        Err(_) => d.convert::<i64>().to_vec::<i64>().unwrap_or_default().into_iter().map(|i| i as u8).collect(),
+        Err(_) => d.convert::<i64>().try_to_vec::<i64>().unwrap_or_default().into_iter().map(|i| i as u8).collect(),
     }
 }
 
@@ -357,6 +361,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     let total: u64 = counts.iter().sum::<u64>().max(1);
     let prior: Vec<f32> = counts.iter().map(|&n| ((n.max(1) as f64) / total as f64).ln() as f32).collect();
 
+    ad.seed(o.seed);
     let mut net = SlcfNet::new(&cfg, &ad).with_cls_bias(&prior, &ad);
     let mut optim = AdamWConfig::new().with_weight_decay(o.weight_decay as f32).with_epsilon(1e-8).init();
     let ckpt = o.out.join("ckpt");
@@ -388,7 +393,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     bar.set_position(st.step);
     let started = Instant::now();
     let first_step = st.step;
-    let mut do_val = |net: &SlcfNet, st: &mut CkptState, optim: &ModuleOptimizer| -> Result<(), TrainError> {
+    let do_val = |net: &SlcfNet, st: &mut CkptState, optim: &ModuleOptimizer| -> Result<(), TrainError> {
         if !val_seqs.is_empty() {
             let plain = net.valid();
             let (fov, full) = validate(&plain, &cfg, &val_seqs, &device);
@@ -404,6 +409,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             st.val.push(ValRecord { step: st.step, fov, full });
         }
         save_ckpt(&ckpt, net, optim, st)?;
+        super::export::export(&net.valid(), &cfg, slcf_core::config::Precision::F32, &o.out.join("model.f32.slcf"))?;
         let v: Vec<(u64, f64, f64)> = st.val.iter().map(|r| (r.step, r.fov.iou, r.fov.miou)).collect();
         super::plot::draw(&o.out.join("curve.png"), &st.losses, &v)
     };
@@ -440,11 +446,14 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             loss = loss + consistency(lb, pseudo, overlap).mul_scalar(o.consistency);
         }
         let value = tensor_vec(loss.clone().into_data()).first().copied().unwrap_or(f32::NAN) as f64;
-        if !value.is_finite() {
-            return Err(TrainError::BadArg { arg: "--lr", why: format!("the loss diverged (non-finite at step {step}); lower the learning rate") });
+        if value.is_finite() {
+            let grads = GradientsParams::from_grads(loss.backward(), &net);
+            net = optim.step(lr_at(o, step), net, grads);
+        } else {
+            // A non-finite loss would poison the weights and the optimizer state: skip the
+            // update (it is in the log as a non-finite loss).
+            bar.println(format!("step {}: non-finite loss, update skipped", step + 1));
         }
-        let grads = GradientsParams::from_grads(loss.backward(), &net);
-        net = optim.step(lr_at(o, step), net, grads);
         st.step += 1;
         st.losses.push((st.step, value));
         let dt = t0.elapsed().as_secs_f64();
@@ -453,6 +462,10 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         bar.set_message(format!("loss {value:.4} | {dt:.2} s/step | {:.1} GFLOP/s", gflop_per_step / dt));
         if o.val_every > 0 && st.step % o.val_every == 0 && st.step < o.steps {
             do_val(&net, &mut st, &optim)?;
+        }
+        if o.max_secs.is_some_and(|m| started.elapsed().as_secs_f64() >= m) {
+            bar.println(format!("time budget reached after step {}", st.step));
+            break;
         }
     }
     do_val(&net, &mut st, &optim)?;

@@ -1,0 +1,269 @@
+//! x86-64 SIMD int8 kernels: AVX-512 VNNI and AVX2, selected at run time.
+//!
+//! [`X86Kernels`] implements [`Kernels`]: it overrides the int8 conv (2D and 3D), the fusion
+//! conv, the class conv + argmax and the upsample-add, and keeps the scalar reference for the
+//! f32 path (an FMA kernel would change the rounding of the documented f32 reference) and for
+//! every shape or parameter set it does not accelerate. Each int8 method runs exactly the
+//! argument checks of its reference twin first (same errors, same order), then the optimized
+//! kernel; the optimized result is bit-identical to the reference (tests in `x86/tests.rs`
+//! and `tests/tests/kernels_bitexact.rs`).
+//!
+//! The features are detected once with `cpuid`/`xgetbv` ([`detect`]); an [`X86Kernels`] of a
+//! level exists only when the CPU supports it ([`avx512_vnni`], [`avx2`]), which is what makes
+//! the `#[target_feature]` calls inside sound.
+//!
+//! How the convs work (details in `x86/plan.rs`): the input is staged, one x slice at a time,
+//! into a stack tile of 32-bit words holding 4 (VNNI: u8 `x + 128`) or 2 (AVX2: i16
+//! `x - zp`) input channels of a voxel, with the padding written out as the zero point and
+//! strides removed by a polyphase split; every output vector is then a sum of
+//! `vpdpbusd`/`vpmaddwd` of consecutive tile words times broadcast packed weights, for blocks
+//! of 8 output channels held in registers, followed by a vectorized gemmlowp requantization.
+//! No buffer is taken from the arena: the tile (96 KiB) and the packed weights (32 KiB) live
+//! on the stack.
+
+mod avx2;
+mod common;
+pub mod detect;
+mod plan;
+#[cfg(test)]
+mod tests;
+mod vnni;
+
+use super::direct::check_fusion;
+use super::requant::AddQuant;
+use super::shapes::{Conv2dShape, Conv3dShape, FusionShape, Geom, PointwiseShape};
+use super::upsample::check_up;
+use super::{
+    check_len, reference_i8, Buffer, ConvI8, FusionInput, KernelError, Kernels, REFERENCE,
+};
+use crate::config::Dims3;
+use common::{check_conv, check_params, Channels};
+
+/// Instruction-set level of an [`X86Kernels`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Level {
+    /// AVX2 (`vpmaddwd` on 8 lanes of i16 pairs).
+    Avx2,
+    /// AVX-512 F/BW/VL with VNNI (`vpdpbusd` on 16 lanes of u8 x s8 quads).
+    Avx512Vnni,
+}
+
+/// The x86-64 SIMD kernels of one [`Level`]; only obtainable when the CPU supports it.
+#[derive(Debug)]
+pub struct X86Kernels {
+    level: Level,
+}
+
+static AVX2_KERNELS: X86Kernels = X86Kernels { level: Level::Avx2 };
+static VNNI_KERNELS: X86Kernels = X86Kernels {
+    level: Level::Avx512Vnni,
+};
+
+/// The AVX-512 VNNI kernels, if this CPU (and OS) supports AVX-512 F/BW/VL and VNNI.
+pub fn avx512_vnni() -> Option<&'static X86Kernels> {
+    detect::has(detect::AVX512 | detect::AVX512_VNNI).then_some(&VNNI_KERNELS)
+}
+
+/// The AVX2 kernels, if this CPU (and OS) supports AVX2.
+pub fn avx2() -> Option<&'static X86Kernels> {
+    detect::has(detect::AVX2).then_some(&AVX2_KERNELS)
+}
+
+/// The fastest implementation this CPU supports (AVX-512 VNNI, AVX2, or the reference).
+pub fn best() -> &'static dyn Kernels {
+    if let Some(k) = avx512_vnni() {
+        k
+    } else if let Some(k) = avx2() {
+        k
+    } else {
+        &REFERENCE
+    }
+}
+
+impl X86Kernels {
+    /// The instruction-set level.
+    pub fn level(&self) -> Level {
+        self.level
+    }
+
+    /// True when the level's features are present (always, by construction; re-checked
+    /// before every SIMD call as defense in depth: it is one relaxed atomic load).
+    fn usable(&self) -> bool {
+        match self.level {
+            Level::Avx2 => detect::has(detect::AVX2),
+            Level::Avx512Vnni => detect::has(detect::AVX512 | detect::AVX512_VNNI),
+        }
+    }
+
+    /// Checked conv: `Ok(true)` when the SIMD kernel ran, `Ok(false)` when `reference` (the
+    /// reference kernel of the same shape) did.
+    pub(crate) fn conv_i8(
+        &self,
+        g: &Geom,
+        input: &[i8],
+        p: &ConvI8<'_>,
+        out: &mut [i8],
+        reference: impl FnOnce(&mut [i8]) -> Result<(), KernelError>,
+    ) -> Result<bool, KernelError> {
+        check_conv(g, input, p, out)?;
+        let done = self.usable()
+            && match self.level {
+                Level::Avx512Vnni => vnni::conv(g, input, p, out),
+                Level::Avx2 => avx2::conv(g, input, p, out),
+            };
+        if !done {
+            reference(out)?;
+        }
+        Ok(done)
+    }
+
+    /// Checked fusion conv: `Ok(true)` when the SIMD kernel ran.
+    pub(crate) fn fusion_i8(
+        &self,
+        shape: &FusionShape,
+        a: &[i8],
+        b: FusionInput<'_, i8>,
+        p: &ConvI8<'_>,
+        out: &mut [i8],
+    ) -> Result<bool, KernelError> {
+        check_fusion(shape, a.len(), &b, p.weights.len(), out.len())?;
+        check_params(p, shape.cout(), shape.ca() + shape.cb())?;
+        let ch = Channels {
+            a,
+            ca: shape.ca(),
+            b: Some(b),
+            cb: shape.cb(),
+            voxels: shape.voxels(),
+        };
+        let done = self.usable()
+            && match self.level {
+                Level::Avx512Vnni => vnni::pointwise(&ch, shape.cout(), p, out),
+                Level::Avx2 => avx2::pointwise(&ch, shape.cout(), p, out),
+            };
+        if !done {
+            reference_i8::fusion1x1(shape, a, b, p, out)?;
+        }
+        Ok(done)
+    }
+
+    /// Checked class conv + argmax: `Ok(true)` when the SIMD kernel ran.
+    pub(crate) fn class_i8(
+        &self,
+        shape: &PointwiseShape,
+        input: &[i8],
+        p: &ConvI8<'_>,
+        labels: &mut [u8],
+    ) -> Result<bool, KernelError> {
+        if shape.cout() > 256 {
+            return Err(KernelError::TooManyClasses);
+        }
+        check_len(Buffer::Input, shape.cin() * shape.voxels(), input.len())?;
+        check_len(Buffer::Weights, shape.cout() * shape.cin(), p.weights.len())?;
+        check_params(p, shape.cout(), shape.cin())?;
+        check_len(Buffer::Labels, shape.voxels(), labels.len())?;
+        let (cin, cls, vox) = (shape.cin(), shape.cout(), shape.voxels());
+        let done = self.usable()
+            && match self.level {
+                Level::Avx512Vnni => vnni::class_argmax(input, cin, cls, vox, p, labels),
+                Level::Avx2 => avx2::class_argmax(input, cin, cls, vox, p, labels),
+            };
+        if !done {
+            reference_i8::class_argmax(shape, input, p, labels)?;
+        }
+        Ok(done)
+    }
+
+    /// Checked upsample-add: `Ok(true)` when the SIMD kernel ran.
+    pub(crate) fn add_i8(
+        &self,
+        channels: usize,
+        fine: Dims3,
+        acc: &mut [i8],
+        src: &[i8],
+        q: &AddQuant,
+    ) -> Result<bool, KernelError> {
+        check_up(
+            channels,
+            fine,
+            (Buffer::Output, acc.len()),
+            (Buffer::SecondInput, src.len()),
+        )?;
+        q.validate()?;
+        let done = self.usable()
+            && match self.level {
+                Level::Avx512Vnni => vnni::add_upsampled(channels, fine, acc, src, q),
+                Level::Avx2 => avx2::add_upsampled(channels, fine, acc, src, q),
+            };
+        if !done {
+            reference_i8::add_upsampled(channels, fine, acc, src, q)?;
+        }
+        Ok(done)
+    }
+}
+
+impl Kernels for X86Kernels {
+    fn name(&self) -> &'static str {
+        match self.level {
+            Level::Avx2 => "x86-avx2",
+            Level::Avx512Vnni => "x86-avx512vnni",
+        }
+    }
+
+    fn conv2d_i8(
+        &self,
+        shape: &Conv2dShape,
+        input: &[i8],
+        p: &ConvI8<'_>,
+        out: &mut [i8],
+    ) -> Result<(), KernelError> {
+        self.conv_i8(shape.geom(), input, p, out, |o| {
+            reference_i8::conv2d(shape, input, p, o)
+        })
+        .map(|_| ())
+    }
+
+    fn conv3d_i8(
+        &self,
+        shape: &Conv3dShape,
+        input: &[i8],
+        p: &ConvI8<'_>,
+        out: &mut [i8],
+    ) -> Result<(), KernelError> {
+        self.conv_i8(shape.geom(), input, p, out, |o| {
+            reference_i8::conv3d(shape, input, p, o)
+        })
+        .map(|_| ())
+    }
+
+    fn fusion1x1_i8(
+        &self,
+        shape: &FusionShape,
+        a: &[i8],
+        b: FusionInput<'_, i8>,
+        p: &ConvI8<'_>,
+        out: &mut [i8],
+    ) -> Result<(), KernelError> {
+        self.fusion_i8(shape, a, b, p, out).map(|_| ())
+    }
+
+    fn add_upsampled_i8(
+        &self,
+        channels: usize,
+        fine: Dims3,
+        acc: &mut [i8],
+        src: &[i8],
+        q: &AddQuant,
+    ) -> Result<(), KernelError> {
+        self.add_i8(channels, fine, acc, src, q).map(|_| ())
+    }
+
+    fn class_argmax_i8(
+        &self,
+        shape: &PointwiseShape,
+        input: &[i8],
+        p: &ConvI8<'_>,
+        labels: &mut [u8],
+    ) -> Result<(), KernelError> {
+        self.class_i8(shape, input, p, labels).map(|_| ())
+    }
+}

@@ -1,0 +1,314 @@
+//! `fw-a53`: the slcf firmware for a Cortex-A53 (QEMU `virt`), running SLCF-S.
+//!
+//! ```text
+//! cargo build -p slcf-firmware --bin fw-a53 --features a53 --target aarch64-unknown-none --release
+//! qemu-system-aarch64 -M virt -cpu cortex-a53 -m 512M -nographic -nic none \
+//!   -semihosting-config enable=on,target=native -icount shift=0 -kernel fw-a53
+//! ```
+//!
+//! Boot (`_start`, below): core 0 only; drop from EL3 or EL2 to EL1 if entered there; FP/SIMD
+//! on (`CPACR_EL1.FPEN`, the target's code uses NEON registers); stack; exception vectors;
+//! `.bss` zeroed; the stack painted for the high-water probe; an identity-mapped MMU (RAM
+//! normal write-back cacheable, the low 1 GiB of peripherals device memory) with caches on;
+//! then `fw_main`. Files and the exit status go through semihosting
+//! (`slcf_firmware::platform::session`). Timing: the PMU cycle counter, which QEMU advances by
+//! one per instruction under `-icount shift=0` (cross-checked against the 32-bit
+//! `INST_RETIRED` event counter). The busy pin is GPIO 0 of the board's PL061.
+#![cfg_attr(target_os = "none", no_std)]
+#![cfg_attr(target_os = "none", no_main)]
+
+#[cfg(not(target_os = "none"))]
+fn main() {
+    eprintln!("fw-a53 is firmware: build it with --target aarch64-unknown-none");
+    std::process::exit(2);
+}
+
+#[cfg(target_os = "none")]
+mod fw {
+    use core::convert::Infallible;
+    use slcf_core::config::{Config, SLCF_S};
+    use slcf_core::plan::arena_len;
+    use slcf_firmware::clock::Monotonic;
+    use slcf_firmware::platform::semihosting;
+    use slcf_firmware::platform::session::{self, Parts, EXIT_EXCEPTION};
+    use slcf_firmware::platform::stack::PaintedStack;
+    use slcf_firmware::region::Region;
+    use slcf_firmware::rx::FrameBuffers;
+    use slcf_firmware::wire::TickUnit;
+
+    /// The configuration this firmware runs.
+    const CFG: Config = SLCF_S;
+    const PIXELS: usize = CFG.image().len();
+    /// Largest LiDAR scan accepted (an HDL-64E scan has about 120k points).
+    const MAX_POINTS: usize = 131_072;
+    /// Model region: SLCF-S int8 with full learned initial states is about 2.7 MB.
+    const MODEL_MAX: usize = 4 << 20;
+
+    /// The inference arena: exactly `plan::arena_len(SLCF-S)` bytes (budget test).
+    #[no_mangle]
+    static SLCF_ARENA: Region<{ arena_len(&CFG) }, u8> = Region::new();
+    #[no_mangle]
+    static SLCF_MODEL: Region<MODEL_MAX> = Region::new();
+    #[no_mangle]
+    static SLCF_IMAGE: Region<{ PIXELS * 3 }> = Region::new();
+    #[no_mangle]
+    static SLCF_DEPTH: Region<{ PIXELS * 2 }> = Region::new();
+    #[no_mangle]
+    static SLCF_POINTS: Region<{ MAX_POINTS * 16 }> = Region::new();
+
+    core::arch::global_asm!(
+        r#"
+        .section .text.boot, "ax"
+        .global _start
+    _start:
+        mrs     x0, mpidr_el1
+        and     x0, x0, #0xff
+        cbnz    x0, 9f
+        mrs     x0, CurrentEL
+        lsr     x0, x0, #2
+        cmp     x0, #3
+        b.eq    3f
+        cmp     x0, #2
+        b.eq    2f
+        b       1f
+    3:  // EL3 -> EL1: EL1 is AArch64 and non-secure.
+        mov     x0, #(1 << 10) | (1 << 0)
+        msr     scr_el3, x0
+        mov     x0, #0x3c5
+        msr     spsr_el3, x0
+        adr     x0, 1f
+        msr     elr_el3, x0
+        eret
+    2:  // EL2 -> EL1: EL1 is AArch64, may use the counters.
+        mov     x0, #(1 << 31)
+        msr     hcr_el2, x0
+        mov     x0, #3
+        msr     cnthctl_el2, x0
+        msr     cntvoff_el2, xzr
+        mov     x0, #0x3c5
+        msr     spsr_el2, x0
+        adr     x0, 1f
+        msr     elr_el2, x0
+        eret
+    1:  // EL1.
+        mov     x0, #(3 << 20)
+        msr     cpacr_el1, x0
+        isb
+        ldr     x0, =__stack_top
+        mov     sp, x0
+        ldr     x0, =__vectors
+        msr     vbar_el1, x0
+        ldr     x0, =__bss_start
+        ldr     x1, =__bss_end
+    4:  cmp     x0, x1
+        b.hs    5f
+        stp     xzr, xzr, [x0], #16
+        b       4b
+    5:  ldr     x0, =__stack_bottom
+        ldr     x1, =__stack_top
+        ldr     x2, =0xCCCCCCCCCCCCCCCC
+    6:  cmp     x0, x1
+        b.hs    7f
+        stp     x2, x2, [x0], #16
+        b       6b
+    7:  // MMU: MAIR attr0 = device nGnRnE, attr1 = normal write-back RW-allocate.
+        mov     x0, #0xff00
+        msr     mair_el1, x0
+        // TCR: T0SZ = 25 (39-bit VA, level-1 start), inner/outer WB WA, inner shareable,
+        // 4 KiB granule, TTBR1 walks disabled, 32-bit PA.
+        ldr     x0, =(25 | (1 << 8) | (1 << 10) | (3 << 12) | (1 << 23))
+        msr     tcr_el1, x0
+        ldr     x0, =__pagetable
+        msr     ttbr0_el1, x0
+        dsb     sy
+        tlbi    vmalle1
+        dsb     sy
+        isb
+        mrs     x0, sctlr_el1
+        orr     x0, x0, #(1 << 0)
+        orr     x0, x0, #(1 << 2)
+        orr     x0, x0, #(1 << 12)
+        msr     sctlr_el1, x0
+        isb
+        bl      fw_main
+    9:  wfe
+        b       9b
+
+        .section .data.pagetable, "aw"
+        .balign 4096
+    __pagetable:
+        // 1 GiB blocks: 0x0000_0000 device (AttrIndx 0, AF, PXN|UXN), 0x4000_0000 normal
+        // (AttrIndx 1, AF, inner shareable); the rest unmapped.
+        .quad 0x0000000000000000 | (1 << 10) | (3 << 53) | 1
+        .quad 0x0000000040000000 | (1 << 10) | (3 << 8) | (1 << 2) | 1
+        .fill 510, 8, 0
+
+        .section .text.vectors, "ax"
+        .balign 2048
+    __vectors:
+        .irp i, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15
+        .balign 128
+        mov     x0, #\i
+        b       __exception
+        .endr
+    __exception:
+        mrs     x1, esr_el1
+        mrs     x2, elr_el1
+        mrs     x3, far_el1
+        bl      fw_exception
+        b       9b
+        "#
+    );
+
+    /// Any CPU exception: report on the semihosting console and exit non-zero.
+    #[no_mangle]
+    extern "C" fn fw_exception(kind: u64, esr: u64, elr: u64, far: u64) -> ! {
+        defmt::error!("exception {=u64}: esr {=u64:#x} elr {=u64:#x} far {=u64:#x}", kind, esr, elr, far);
+        slcf_firmware::platform::logger::flush();
+        semihosting::write0(c"fw-a53: CPU exception\n");
+        semihosting::exit(EXIT_EXCEPTION)
+    }
+
+    /// PMU counters: cycle counter (64 bit) and event counter 0 = INST_RETIRED (32 bit).
+    struct Pmu;
+
+    impl Pmu {
+        fn start() -> Self {
+            // SAFETY: PMU system registers, accessible at EL1; enabling counters has no effect
+            // on memory.
+            unsafe {
+                core::arch::asm!(
+                    "msr pmevtyper0_el0, {ev}",
+                    "msr pmccfiltr_el0, xzr",
+                    "msr pmcntenset_el0, {en}",
+                    "msr pmcr_el0, {cr}",
+                    "isb",
+                    ev = in(reg) 0x08u64,
+                    en = in(reg) (1u64 << 31) | 1,
+                    cr = in(reg) 0b111u64,
+                    options(nostack)
+                );
+            }
+            Pmu
+        }
+        fn instructions_lo32(&self) -> u32 {
+            let v: u64;
+            // SAFETY: reads a PMU counter.
+            unsafe { core::arch::asm!("isb", "mrs {}, pmevcntr0_el0", out(reg) v, options(nostack)) };
+            v as u32
+        }
+    }
+
+    impl Monotonic for Pmu {
+        fn now(&mut self) -> u64 {
+            let v: u64;
+            // SAFETY: reads the PMU cycle counter.
+            unsafe { core::arch::asm!("isb", "mrs {}, pmccntr_el0", out(reg) v, options(nostack)) };
+            v
+        }
+        fn unit(&self) -> TickUnit {
+            TickUnit::Cycles
+        }
+    }
+
+    /// Busy-wait delay on the generic timer (CNTVCT_EL0 at CNTFRQ_EL0).
+    struct TimerDelay;
+
+    impl embedded_hal::delay::DelayNs for TimerDelay {
+        fn delay_ns(&mut self, ns: u32) {
+            let (freq, start): (u64, u64);
+            // SAFETY: reads the generic timer registers.
+            unsafe {
+                core::arch::asm!("mrs {}, cntfrq_el0", "isb", "mrs {}, cntvct_el0", out(reg) freq, out(reg) start, options(nostack));
+            }
+            let ticks = u64::from(ns) * freq / 1_000_000_000;
+            loop {
+                let now: u64;
+                // SAFETY: reads the virtual counter.
+                unsafe { core::arch::asm!("isb", "mrs {}, cntvct_el0", out(reg) now, options(nostack)) };
+                if now.wrapping_sub(start) >= ticks {
+                    break;
+                }
+            }
+        }
+    }
+
+    /// GPIO pin `bit` of the PL061 at 0x0903_0000 (QEMU virt) as the busy output.
+    struct Pl061Pin {
+        bit: u32,
+    }
+
+    const PL061: usize = 0x0903_0000;
+
+    impl Pl061Pin {
+        fn new(bit: u32) -> Self {
+            let dir = (PL061 + 0x400) as *mut u32;
+            // SAFETY: PL061 GPIODIR register of the virt board (device memory, mapped).
+            unsafe { dir.write_volatile(dir.read_volatile() | (1 << bit)) };
+            Pl061Pin { bit }
+        }
+        fn set(&mut self, high: bool) {
+            // The data register is addressed through a mask in address bits [9:2].
+            let reg = (PL061 + ((1usize << self.bit) << 2)) as *mut u32;
+            // SAFETY: masked PL061 GPIODATA write, touches only this pin.
+            unsafe { reg.write_volatile(if high { 1 << self.bit } else { 0 }) };
+        }
+    }
+
+    impl embedded_hal::digital::ErrorType for Pl061Pin {
+        type Error = Infallible;
+    }
+
+    impl embedded_hal::digital::OutputPin for Pl061Pin {
+        fn set_low(&mut self) -> Result<(), Infallible> {
+            self.set(false);
+            Ok(())
+        }
+        fn set_high(&mut self) -> Result<(), Infallible> {
+            self.set(true);
+            Ok(())
+        }
+    }
+
+    extern "C" {
+        static __stack_bottom: u8;
+        static __stack_top: u8;
+    }
+
+    #[no_mangle]
+    extern "C" fn fw_main() -> ! {
+        let pmu = Pmu::start();
+        let i0 = pmu.instructions_lo32();
+        // SAFETY: fw_main runs once; each region is taken exactly once here.
+        let (arena, model, image, depth, points) = unsafe {
+            (SLCF_ARENA.take(), SLCF_MODEL.take(), SLCF_IMAGE.take(), SLCF_DEPTH.take(), SLCF_POINTS.take())
+        };
+        let (Ok(depth), Ok(points)) =
+            (bytemuck::try_cast_slice_mut::<u8, u16>(depth), bytemuck::try_cast_slice_mut::<u8, f32>(points))
+        else {
+            semihosting::exit(session::EXIT_IO)
+        };
+        // SAFETY: linker-script symbols delimiting the stack region, painted by `_start`.
+        let stack = unsafe {
+            PaintedStack::new(
+                core::ptr::addr_of!(__stack_bottom) as usize,
+                core::ptr::addr_of!(__stack_top) as usize,
+            )
+        };
+        let parts = Parts {
+            cfg: CFG,
+            model,
+            arena,
+            bufs: FrameBuffers { image, depth, points },
+            busy: Pl061Pin::new(0),
+            delay: TimerDelay,
+            clock: Pmu,
+            stack,
+        };
+        let code = session::run(parts);
+        let i1 = pmu.instructions_lo32();
+        defmt::println!("exit {=u32}: {=u32} instructions (mod 2^32) since boot", code, i1.wrapping_sub(i0));
+        slcf_firmware::platform::logger::flush();
+        semihosting::exit(code)
+    }
+}

@@ -1,0 +1,137 @@
+//! [`Inference`] for the real `slcf-core` engine.
+//!
+//! The engine needs the camera at construction, and the camera comes with the first frame, so
+//! the engine is built lazily on the first `seq_start` frame; a new calibration (only allowed
+//! with `seq_start`, see [`crate::app`]) rebuilds the FoV tables with `set_camera`. The frame's
+//! camera-0 pose becomes the engine's LiDAR-frame pose by `T_velo = Tr^-1 * Pose * Tr`.
+
+use super::{FrameInput, Inference, StepOut};
+use crate::wire::Calib;
+use slcf_core::camera::{Camera, CameraError};
+use slcf_core::graph::{Engine, EngineError, FrameInputs};
+use slcf_core::model::ModelFile;
+use slcf_core::pose::{velo_pose, PoseError, Rigid};
+
+/// Errors of [`EngineInference`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum EngineFwError {
+    /// The engine rejected its construction or a step.
+    Engine(EngineError),
+    /// The calibration does not make a camera (validated before; kept for completeness).
+    Camera(CameraError),
+    /// The pose or `Tr` is not rigid (validated before; kept for completeness).
+    Pose(PoseError),
+    /// The first frame did not start a sequence.
+    NotStarted,
+    /// An earlier construction failed; the arena is gone.
+    Failed,
+}
+
+enum Slot<'m, 'a> {
+    Arena(&'a mut [u8]),
+    Running(Engine<'m, 'a>, Calib),
+    Failed,
+}
+
+/// The engine behind the frame loop.
+pub struct EngineInference<'m, 'a> {
+    model: &'m ModelFile<'m>,
+    slot: Slot<'m, 'a>,
+    arena_len: usize,
+}
+
+impl<'m, 'a> EngineInference<'m, 'a> {
+    /// An inference over a parsed model and an arena of at least `plan::arena_len` bytes
+    /// (checked by the engine at the first frame).
+    pub fn new(model: &'m ModelFile<'m>, arena: &'a mut [u8]) -> Self {
+        let arena_len = arena.len();
+        Self { model, slot: Slot::Arena(arena), arena_len }
+    }
+
+    /// The engine, once the first frame has built it.
+    pub fn engine(&self) -> Option<&Engine<'m, 'a>> {
+        match &self.slot {
+            Slot::Running(e, _) => Some(e),
+            _ => None,
+        }
+    }
+}
+
+impl Inference for EngineInference<'_, '_> {
+    type Error = EngineFwError;
+
+    fn image_dims(&self) -> (u16, u16) {
+        let d = self.model.config().image();
+        (u16::try_from(d.w).unwrap_or(0), u16::try_from(d.h).unwrap_or(0))
+    }
+    fn label_len(&self) -> usize {
+        self.model.config().grid(0).len()
+    }
+    fn arena_len(&self) -> usize {
+        self.arena_len
+    }
+    fn model_len(&self) -> usize {
+        self.model.as_bytes().len()
+    }
+    fn step(&mut self, input: &FrameInput<'_>) -> Result<StepOut<'_>, EngineFwError> {
+        let cam = Camera::new(&input.calib.p2, &input.calib.tr).map_err(EngineFwError::Camera)?;
+        let tr = Rigid::from_3x4(&input.calib.tr).map_err(EngineFwError::Pose)?;
+        let pose = Rigid::from_3x4(input.pose).map_err(EngineFwError::Pose)?;
+        let slot = core::mem::replace(&mut self.slot, Slot::Failed);
+        let (mut engine, calib) = match slot {
+            Slot::Arena(arena) if input.seq_start => {
+                (Engine::new(self.model, arena, &cam).map_err(EngineFwError::Engine)?, *input.calib)
+            }
+            Slot::Arena(arena) => {
+                self.slot = Slot::Arena(arena);
+                return Err(EngineFwError::NotStarted);
+            }
+            Slot::Running(mut e, c) => {
+                if input.seq_start && c != *input.calib {
+                    e.set_camera(&cam).map_err(EngineFwError::Engine)?;
+                }
+                (e, *input.calib)
+            }
+            Slot::Failed => return Err(EngineFwError::Failed),
+        };
+        let inputs = FrameInputs {
+            image: input.image_rgb,
+            sparse_depth: input.sparse_depth,
+            pose: velo_pose(&pose, &tr),
+            seq_start: input.seq_start,
+        };
+        let r = engine.step(&inputs).map(|_| ());
+        let used = engine.plan().used_len();
+        self.slot = Slot::Running(engine, calib);
+        r.map_err(EngineFwError::Engine)?;
+        match &self.slot {
+            Slot::Running(e, _) => Ok(StepOut { labels: e.labels(), arena_high_water: used }),
+            _ => Err(EngineFwError::Failed),
+        }
+    }
+    fn error_code(err: &EngineFwError) -> u32 {
+        match err {
+            EngineFwError::NotStarted => 1,
+            EngineFwError::Failed => 2,
+            EngineFwError::Camera(_) => 3,
+            EngineFwError::Pose(_) => 4,
+            EngineFwError::Engine(e) => {
+                100 + match e {
+                    EngineError::ArenaTooSmall { .. } => 1,
+                    EngineError::Config(_) => 2,
+                    EngineError::MissingQuant => 3,
+                    EngineError::ImageLen { .. } => 4,
+                    EngineError::DepthLen { .. } => 5,
+                    EngineError::OutputLen { .. } => 6,
+                    EngineError::Arena(_) => 7,
+                    EngineError::Kernel(..) => 8,
+                    EngineError::Depth(_) => 9,
+                    EngineError::Gdp(_) => 10,
+                    EngineError::Fov(_) => 11,
+                    EngineError::Warp(_) => 12,
+                    EngineError::Grid(_) => 13,
+                }
+            }
+        }
+    }
+}
