@@ -292,7 +292,16 @@ const fn spec(
     dil: usize,
     relu: bool,
 ) -> ConvSpec {
-    ConvSpec { dims, cin: cin as usize, cout: cout as usize, k, stride, pad, dil, relu }
+    ConvSpec {
+        dims,
+        cin: cin as usize,
+        cout: cout as usize,
+        k,
+        stride,
+        pad,
+        dil,
+        relu,
+    }
 }
 
 /// Shape and hyper-parameters of one conv layer.
@@ -364,7 +373,10 @@ impl Config {
 
     /// Network input image size (the crop divided by `img_div`).
     pub const fn image(&self) -> Dims2 {
-        Dims2 { h: CROP_H / self.img_div as usize, w: CROP_W / self.img_div as usize }
+        Dims2 {
+            h: CROP_H / self.img_div as usize,
+            w: CROP_W / self.img_div as usize,
+        }
     }
 
     /// Output size of encoder conv `i` (0..4): four stride-2 3x3 convs with padding 1.
@@ -372,7 +384,10 @@ impl Config {
         let mut d = self.image();
         let mut j = 0;
         while j <= i {
-            d = Dims2 { h: conv_out(d.h, 3, 2, 1, 1), w: conv_out(d.w, 3, 2, 1, 1) };
+            d = Dims2 {
+                h: conv_out(d.h, 3, 2, 1, 1),
+                w: conv_out(d.w, 3, 2, 1, 1),
+            };
             j += 1;
         }
         d
@@ -391,7 +406,11 @@ impl Config {
     /// Grid level `level` (0 = L1, 1 = L2, 2 = L3) dimensions.
     pub const fn grid(&self, level: usize) -> Dims3 {
         let k = (self.l1_scale as usize) << level;
-        Dims3 { x: 256 / k, y: 256 / k, z: 32 / k }
+        Dims3 {
+            x: 256 / k,
+            y: 256 / k,
+            z: 32 / k,
+        }
     }
 
     /// Scale 1:k of grid level `level` relative to the 256x256x32 grid.
@@ -485,7 +504,14 @@ mod tests {
     fn slcf_s_matches_design_table() {
         let c = SLCF_S;
         c.validate().unwrap();
-        assert_eq!(c.grid(0), Dims3 { x: 128, y: 128, z: 16 });
+        assert_eq!(
+            c.grid(0),
+            Dims3 {
+                x: 128,
+                y: 128,
+                z: 16
+            }
+        );
         assert_eq!(c.grid(1), Dims3 { x: 64, y: 64, z: 8 });
         assert_eq!(c.grid(2), Dims3 { x: 32, y: 32, z: 4 });
         assert_eq!(c.enc_dims(0), Dims2 { h: 185, w: 610 });

@@ -102,9 +102,23 @@ impl Params {
         if w >= 915 {
             full
         } else if w >= 458 {
-            Params { diamond_r: 0, close_rx: 2, close_ry: 3, fill_r: 2, large_fill_r: 8, ..full }
+            Params {
+                diamond_r: 0,
+                close_rx: 2,
+                close_ry: 3,
+                fill_r: 2,
+                large_fill_r: 8,
+                ..full
+            }
         } else {
-            Params { diamond_r: 0, close_rx: 1, close_ry: 2, fill_r: 1, large_fill_r: 4, ..full }
+            Params {
+                diamond_r: 0,
+                close_rx: 1,
+                close_ry: 2,
+                fill_r: 1,
+                large_fill_r: 4,
+                ..full
+            }
         }
     }
 }
@@ -185,7 +199,13 @@ fn invert(d: u16) -> u16 {
 /// Dense depth (1/256 m) from the sparse LiDAR depth `sparse` (1/256 m, 0 = none) of a
 /// `w x h` image, written to `out`; `scratch` is clobbered. [`complete_with`] with the tuned
 /// setting for the width, [`Params::for_image_width`]; see the module docs for the steps.
-pub fn complete(sparse: &[u16], w: usize, h: usize, out: &mut [u16], scratch: &mut [u16]) -> Result<Stats, DepthError> {
+pub fn complete(
+    sparse: &[u16],
+    w: usize,
+    h: usize,
+    out: &mut [u16],
+    scratch: &mut [u16],
+) -> Result<Stats, DepthError> {
     complete_with(&Params::for_image_width(w), sparse, w, h, out, scratch)
 }
 
@@ -206,13 +226,22 @@ pub fn complete_with(
         return Err(DepthError::TooLarge { pixels: len });
     }
     if sparse.len() != len {
-        return Err(DepthError::BadInput { expected: len, got: sparse.len() });
+        return Err(DepthError::BadInput {
+            expected: len,
+            got: sparse.len(),
+        });
     }
     if out.len() != len {
-        return Err(DepthError::BadOutput { expected: len, got: out.len() });
+        return Err(DepthError::BadOutput {
+            expected: len,
+            got: out.len(),
+        });
     }
     if scratch.len() != len {
-        return Err(DepthError::BadScratch { expected: len, got: scratch.len() });
+        return Err(DepthError::BadScratch {
+            expected: len,
+            got: scratch.len(),
+        });
     }
     // The working plane alternates between `out` and `scratch`; `s` holds it between steps.
     let (o, s) = (out, scratch);
@@ -259,7 +288,10 @@ pub fn complete_with(
         *ov = invert(v);
         output_valid += u32::from(v != 0);
     }
-    Ok(Stats { input_valid, output_valid })
+    Ok(Stats {
+        input_valid,
+        output_valid,
+    })
 }
 
 /// Copies every column's topmost non-empty value into the empty pixels above it.
@@ -267,7 +299,9 @@ fn extend_top(img: &mut [u16], w: usize) {
     for x in 0..w {
         let top = img.iter().skip(x).step_by(w).position(|&v| v != 0);
         let Some(top) = top else { continue };
-        let Some(&v) = img.get(top * w + x) else { continue };
+        let Some(&v) = img.get(top * w + x) else {
+            continue;
+        };
         for p in img.iter_mut().skip(x).step_by(w).take(top) {
             *p = v;
         }
@@ -306,7 +340,10 @@ mod tests {
         let (out, st) = run(&sparse, w, h);
         assert!(out.iter().all(|&d| d == 2560), "{out:?}");
         assert_eq!(st.output_valid as usize, w * h);
-        assert_eq!(st.input_valid, sparse.iter().filter(|&&d| d != 0).count() as u32);
+        assert_eq!(
+            st.input_valid,
+            sparse.iter().filter(|&&d| d != 0).count() as u32
+        );
     }
 
     #[test]
@@ -317,7 +354,11 @@ mod tests {
         let mut sparse = vec![0u16; w * h];
         for y in (1..h).step_by(3) {
             for x in (0..w).step_by(2) {
-                sparse[y * w + x] = if (20..30).contains(&x) { 5 * 256 } else { 30 * 256 };
+                sparse[y * w + x] = if (20..30).contains(&x) {
+                    5 * 256
+                } else {
+                    30 * 256
+                };
             }
         }
         let (out, _) = run(&sparse, w, h);
@@ -348,8 +389,22 @@ mod tests {
         let (w, h) = (33, 17);
         let (out, st) = run(&vec![0; w * h], w, h);
         assert!(out.iter().all(|&d| d == 0));
-        assert_eq!(st, Stats { input_valid: 0, output_valid: 0 });
-        let sparse: Vec<u16> = (0..w * h).map(|i| if i % 7 == 0 { (i as u16).wrapping_mul(977) } else { 0 }).collect();
+        assert_eq!(
+            st,
+            Stats {
+                input_valid: 0,
+                output_valid: 0
+            }
+        );
+        let sparse: Vec<u16> = (0..w * h)
+            .map(|i| {
+                if i % 7 == 0 {
+                    (i as u16).wrapping_mul(977)
+                } else {
+                    0
+                }
+            })
+            .collect();
         assert_eq!(run(&sparse, w, h), run(&sparse, w, h));
     }
 
@@ -361,11 +416,30 @@ mod tests {
         let mut sparse = vec![0u16; w * h];
         for y in (1..h).step_by(3) {
             for x in (0..w).step_by(2) {
-                sparse[y * w + x] = if (20..30).contains(&x) { 5 * 256 } else { 30 * 256 };
+                sparse[y * w + x] = if (20..30).contains(&x) {
+                    5 * 256
+                } else {
+                    30 * 256
+                };
             }
         }
-        let all = Params { median: true, blur: true, ..Params::default() };
-        for p in [Params::default(), Params { median: true, ..Params::default() }, Params { blur: true, ..Params::default() }, all] {
+        let all = Params {
+            median: true,
+            blur: true,
+            ..Params::default()
+        };
+        for p in [
+            Params::default(),
+            Params {
+                median: true,
+                ..Params::default()
+            },
+            Params {
+                blur: true,
+                ..Params::default()
+            },
+            all,
+        ] {
             let mut out = vec![0; w * h];
             let mut scratch = vec![0; w * h];
             complete_with(&p, &sparse, w, h, &mut out, &mut scratch).unwrap();
@@ -384,11 +458,38 @@ mod tests {
         let mut a = vec![0u16; 12];
         let mut b = vec![0u16; 12];
         let s = vec![0u16; 12];
-        assert_eq!(complete(&s, 0, 12, &mut a, &mut b), Err(DepthError::BadDims));
-        assert_eq!(complete(&s, 4, 4, &mut a, &mut b), Err(DepthError::BadInput { expected: 16, got: 12 }));
-        assert_eq!(complete(&s, 4, 3, &mut a[..11], &mut b), Err(DepthError::BadOutput { expected: 12, got: 11 }));
-        assert_eq!(complete(&s, 4, 3, &mut a, &mut b[..2]), Err(DepthError::BadScratch { expected: 12, got: 2 }));
-        assert_eq!(complete(&s, usize::MAX, 2, &mut a, &mut b), Err(DepthError::BadDims));
-        assert_eq!(complete(&s, 1 << 12, 1 << 12, &mut a, &mut b), Err(DepthError::TooLarge { pixels: 1 << 24 }));
+        assert_eq!(
+            complete(&s, 0, 12, &mut a, &mut b),
+            Err(DepthError::BadDims)
+        );
+        assert_eq!(
+            complete(&s, 4, 4, &mut a, &mut b),
+            Err(DepthError::BadInput {
+                expected: 16,
+                got: 12
+            })
+        );
+        assert_eq!(
+            complete(&s, 4, 3, &mut a[..11], &mut b),
+            Err(DepthError::BadOutput {
+                expected: 12,
+                got: 11
+            })
+        );
+        assert_eq!(
+            complete(&s, 4, 3, &mut a, &mut b[..2]),
+            Err(DepthError::BadScratch {
+                expected: 12,
+                got: 2
+            })
+        );
+        assert_eq!(
+            complete(&s, usize::MAX, 2, &mut a, &mut b),
+            Err(DepthError::BadDims)
+        );
+        assert_eq!(
+            complete(&s, 1 << 12, 1 << 12, &mut a, &mut b),
+            Err(DepthError::TooLarge { pixels: 1 << 24 })
+        );
     }
 }

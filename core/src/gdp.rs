@@ -25,7 +25,9 @@ pub use lut::{build_lut, check_lut, lut_len, weight_q15, LUT_SHIFT, Q15_ONE};
 
 use crate::config::Config;
 pub use crate::fov::NO_PIXEL;
-use crate::kernels::requant::{check_multiplier, check_zero_point, multiply_by_quantized_multiplier, quantize_multiplier};
+use crate::kernels::requant::{
+    check_multiplier, check_zero_point, multiply_by_quantized_multiplier, quantize_multiplier,
+};
 
 /// Depth units per metre (1/256 m, docs/contracts.md).
 const UNITS_PER_M: f32 = 256.0;
@@ -146,7 +148,14 @@ struct Shapes {
 }
 
 impl Shapes {
-    fn check(cfg: &Config, lat_lens: [usize; 3], depth: usize, pix: usize, vd: usize, out: usize) -> Result<Shapes, GdpError> {
+    fn check(
+        cfg: &Config,
+        lat_lens: [usize; 3],
+        depth: usize,
+        pix: usize,
+        vd: usize,
+        out: usize,
+    ) -> Result<Shapes, GdpError> {
         cfg.validate().map_err(|_| GdpError::BadConfig)?;
         let c = usize::from(cfg.lat);
         let img = cfg.image();
@@ -155,29 +164,50 @@ impl Shapes {
         for (s, (l, &got)) in lat.iter_mut().zip(lat_lens.iter()).enumerate() {
             let d = cfg.lateral_dims(s);
             if got != c * d.len() {
-                return Err(GdpError::BadLateral { scale: s, expected: c * d.len(), got });
+                return Err(GdpError::BadLateral {
+                    scale: s,
+                    expected: c * d.len(),
+                    got,
+                });
             }
             *l = (d.h, d.w, Config::lateral_stride(s));
         }
         if depth != img.len() {
-            return Err(GdpError::BadDepth { expected: img.len(), got: depth });
+            return Err(GdpError::BadDepth {
+                expected: img.len(),
+                got: depth,
+            });
         }
         for got in [pix, vd] {
             if got != n_vox {
-                return Err(GdpError::BadTable { expected: n_vox, got });
+                return Err(GdpError::BadTable {
+                    expected: n_vox,
+                    got,
+                });
             }
         }
         if out != c * n_vox {
-            return Err(GdpError::BadOutput { expected: c * n_vox, got: out });
+            return Err(GdpError::BadOutput {
+                expected: c * n_vox,
+                got: out,
+            });
         }
-        Ok(Shapes { c, n_vox, img_w: img.w, img_len: img.len(), lat })
+        Ok(Shapes {
+            c,
+            n_vox,
+            img_w: img.w,
+            img_len: img.len(),
+            lat,
+        })
     }
 
     /// Offsets of pixel `p` inside one channel plane of each lateral map.
     #[inline]
     fn offsets(&self, p: usize) -> [usize; 3] {
         let (row, col) = (p / self.img_w, p % self.img_w);
-        self.lat.map(|(h, w, s)| (row / s).min(h.saturating_sub(1)) * w + (col / s).min(w.saturating_sub(1)))
+        self.lat.map(|(h, w, s)| {
+            (row / s).min(h.saturating_sub(1)) * w + (col / s).min(w.saturating_sub(1))
+        })
     }
 }
 
@@ -224,7 +254,14 @@ pub fn gdp_f32(
     vox_depth: &[u16],
     out: &mut [f32],
 ) -> Result<(), GdpError> {
-    let sh = Shapes::check(cfg, lat.map(<[f32]>::len), depth.len(), vox_pix.len(), vox_depth.len(), out.len())?;
+    let sh = Shapes::check(
+        cfg,
+        lat.map(<[f32]>::len),
+        depth.len(),
+        vox_pix.len(),
+        vox_depth.len(),
+        out.len(),
+    )?;
     let planes = [0, 1, 2].map(|s| lat[s].len() / sh.c);
     let (c, n) = (sh.c, sh.n_vox);
     // Only the rare bad pixel index can fail below; clear first so a failure leaves no stale data.
@@ -233,7 +270,11 @@ pub fn gdp_f32(
         &sh,
         vox_pix,
         |v, p, off| {
-            let w = weight_f32(cfg, vox_depth.get(v).copied().unwrap_or(0), depth.get(p).copied().unwrap_or(0));
+            let w = weight_f32(
+                cfg,
+                vox_depth.get(v).copied().unwrap_or(0),
+                depth.get(p).copied().unwrap_or(0),
+            );
             for ch in 0..c {
                 let mut sum = 0.0f32;
                 for s in 0..3 {
@@ -260,7 +301,14 @@ pub fn gdp_int8(
     out: &mut [i8],
 ) -> Result<(), GdpError> {
     q.validate()?;
-    let sh = Shapes::check(cfg, lat.map(<[i8]>::len), depth.len(), vox_pix.len(), vox_depth.len(), out.len())?;
+    let sh = Shapes::check(
+        cfg,
+        lat.map(<[i8]>::len),
+        depth.len(),
+        vox_pix.len(),
+        vox_depth.len(),
+        out.len(),
+    )?;
     let planes = [0, 1, 2].map(|s| lat[s].len() / sh.c);
     let (c, n) = (sh.c, sh.n_vox);
     let zp_out = q.out_zp as i8; // validated to -128..=127
@@ -269,14 +317,20 @@ pub fn gdp_int8(
         &sh,
         vox_pix,
         |v, p, off| {
-            let wq = i32::from(weight_q15(q.lut, vox_depth.get(v).copied().unwrap_or(0), depth.get(p).copied().unwrap_or(0)));
+            let wq = i32::from(weight_q15(
+                q.lut,
+                vox_depth.get(v).copied().unwrap_or(0),
+                depth.get(p).copied().unwrap_or(0),
+            ));
             for ch in 0..c {
                 let mut acc = 0i32;
                 for s in 0..3 {
-                    acc += i32::from(lat[s].get(ch * planes[s] + off[s]).copied().unwrap_or(0)) - q.lat_zp;
+                    acc += i32::from(lat[s].get(ch * planes[s] + off[s]).copied().unwrap_or(0))
+                        - q.lat_zp;
                 }
                 // |acc| <= 765, wq <= 32767: the product fits i32 (< 2^25).
-                let y = multiply_by_quantized_multiplier(acc * wq, q.multiplier, q.shift).saturating_add(q.out_zp);
+                let y = multiply_by_quantized_multiplier(acc * wq, q.multiplier, q.shift)
+                    .saturating_add(q.out_zp);
                 if let Some(o) = out.get_mut(ch * n + v) {
                     *o = y.clamp(-128, 127) as i8;
                 }
@@ -306,17 +360,57 @@ mod tests {
         let c = cfg.lat as usize;
         let lat = [0, 1, 2].map(|s| {
             let d = cfg.lateral_dims(s);
-            (0..c * d.len()).map(|i| lat_value(s, i / d.len(), i % d.len())).collect::<Vec<_>>()
+            (0..c * d.len())
+                .map(|i| lat_value(s, i / d.len(), i % d.len()))
+                .collect::<Vec<_>>()
         });
-        let depth: Vec<u16> = (0..img.len()).map(|p| if p % 11 == 0 { 0 } else { 1000 + (p % 5000) as u16 }).collect();
-        let pix: Vec<u32> = (0..n).map(|v| if v % 3 == 0 { NO_PIXEL } else { ((v * 7919) % img.len()) as u32 }).collect();
-        let vd: Vec<u16> = (0..n).map(|v| if v % 3 == 0 { 0 } else { 500 + (v % 6000) as u16 }).collect();
-        World { cfg, lat, depth, pix, vd }
+        let depth: Vec<u16> = (0..img.len())
+            .map(|p| {
+                if p % 11 == 0 {
+                    0
+                } else {
+                    1000 + (p % 5000) as u16
+                }
+            })
+            .collect();
+        let pix: Vec<u32> = (0..n)
+            .map(|v| {
+                if v % 3 == 0 {
+                    NO_PIXEL
+                } else {
+                    ((v * 7919) % img.len()) as u32
+                }
+            })
+            .collect();
+        let vd: Vec<u16> = (0..n)
+            .map(|v| {
+                if v % 3 == 0 {
+                    0
+                } else {
+                    500 + (v % 6000) as u16
+                }
+            })
+            .collect();
+        World {
+            cfg,
+            lat,
+            depth,
+            pix,
+            vd,
+        }
     }
 
     fn run_f32(w: &World) -> Vec<f32> {
         let mut out = vec![f32::NAN; w.cfg.lat as usize * w.pix.len()];
-        gdp_f32(&w.cfg, [&w.lat[0], &w.lat[1], &w.lat[2]], &w.depth, &w.pix, &w.vd, &mut out).unwrap();
+        gdp_f32(
+            &w.cfg,
+            [&w.lat[0], &w.lat[1], &w.lat[2]],
+            &w.depth,
+            &w.pix,
+            &w.vd,
+            &mut out,
+        )
+        .unwrap();
         out
     }
 
@@ -348,7 +442,10 @@ mod tests {
         let one_sigma = weight_f32(&cfg, 2560 + 819, 2560) as f64;
         let want = (-(819.0f64 / 256.0).powi(2) / (2.0 * 3.2f64 * 3.2)).exp();
         assert!((one_sigma - want).abs() < 1e-6, "{one_sigma} vs {want}");
-        assert_eq!(weight_f32(&cfg, 2560 - 819, 2560), weight_f32(&cfg, 2560 + 819, 2560));
+        assert_eq!(
+            weight_f32(&cfg, 2560 - 819, 2560),
+            weight_f32(&cfg, 2560 + 819, 2560)
+        );
     }
 
     #[test]
@@ -370,32 +467,67 @@ mod tests {
                     let d = dims[t];
                     for (i, x) in l.iter_mut().enumerate() {
                         let j = i % d.len();
-                        *x = if t == s { ((j / d.w) * 1000 + j % d.w) as f32 } else { 0.0 };
+                        *x = if t == s {
+                            ((j / d.w) * 1000 + j % d.w) as f32
+                        } else {
+                            0.0
+                        };
                     }
                 }
                 let out = run_f32(&w);
                 let st = Config::lateral_stride(s);
                 let (r, c) = ((row / st).min(dims[s].h - 1), (col / st).min(dims[s].w - 1));
-                assert_eq!(out[v], (r * 1000 + c) as f32, "pixel ({row},{col}) scale {s}");
+                assert_eq!(
+                    out[v],
+                    (r * 1000 + c) as f32,
+                    "pixel ({row},{col}) scale {s}"
+                );
                 assert_eq!(out[n + v], (r * 1000 + c) as f32, "channel 1");
             }
         }
     }
 
-    fn quantized(w: &World, lat_scale: f32, lat_zp: i32, out_scale: f32, out_zp: i32) -> (Vec<i8>, Vec<f32>) {
+    fn quantized(
+        w: &World,
+        lat_scale: f32,
+        lat_zp: i32,
+        out_scale: f32,
+        out_zp: i32,
+    ) -> (Vec<i8>, Vec<f32>) {
         let lut_v = {
             let mut t = vec![0; lut_len(w.cfg.sigma_m).unwrap()];
             build_lut(w.cfg.sigma_m, w.cfg.no_prior_weight, &mut t).unwrap();
             t
         };
         let (multiplier, shift) = multiplier_for(lat_scale, out_scale).unwrap();
-        let q = GdpQuant { lut: &lut_v, lat_zp, out_zp, multiplier, shift };
+        let q = GdpQuant {
+            lut: &lut_v,
+            lat_zp,
+            out_zp,
+            multiplier,
+            shift,
+        };
         let lq = [0, 1, 2].map(|s| {
-            w.lat[s].iter().map(|&x| ((x / lat_scale).round() as i32 + lat_zp).clamp(-128, 127) as i8).collect::<Vec<_>>()
+            w.lat[s]
+                .iter()
+                .map(|&x| ((x / lat_scale).round() as i32 + lat_zp).clamp(-128, 127) as i8)
+                .collect::<Vec<_>>()
         });
         let mut out = vec![0i8; w.cfg.lat as usize * w.pix.len()];
-        gdp_int8(&w.cfg, &q, [&lq[0], &lq[1], &lq[2]], &w.depth, &w.pix, &w.vd, &mut out).unwrap();
-        let deq = out.iter().map(|&v| (v as i32 - out_zp) as f32 * out_scale).collect();
+        gdp_int8(
+            &w.cfg,
+            &q,
+            [&lq[0], &lq[1], &lq[2]],
+            &w.depth,
+            &w.pix,
+            &w.vd,
+            &mut out,
+        )
+        .unwrap();
+        let deq = out
+            .iter()
+            .map(|&v| (v as i32 - out_zp) as f32 * out_scale)
+            .collect();
         (out, deq)
     }
 
@@ -403,10 +535,15 @@ mod tests {
     fn int8_matches_f32_on_a_synthetic_world() {
         // Laterals on the int8 grid exactly, so only the LUT and output rounding differ.
         let (ls, zp) = (0.05f32, 3);
-        let mut w = world(SLCF_T, |s, c, i| ((((i * 31 + c * 7 + s * 13) % 255) as i32 - 127 - zp) as f32) * ls);
+        let mut w = world(SLCF_T, |s, c, i| {
+            ((((i * 31 + c * 7 + s * 13) % 255) as i32 - 127 - zp) as f32) * ls
+        });
         for l in w.lat.iter_mut() {
             for x in l.iter_mut() {
-                *x = ((*x / ls).round().clamp(-128.0 - zp as f32, 127.0 - zp as f32)) * ls;
+                *x = ((*x / ls)
+                    .round()
+                    .clamp(-128.0 - zp as f32, 127.0 - zp as f32))
+                    * ls;
             }
         }
         let f = run_f32(&w);
@@ -422,7 +559,12 @@ mod tests {
             sig += (f[i] as f64).powi(2);
             err += ((f[i] - deq[i]) as f64).powi(2);
             // Output rounding (half a step) plus the LUT's weight error (< 0.4 % of 3 * 128 steps).
-            assert!((f[i] - deq[i]).abs() <= 0.5 * os + 0.004 * 3.0 * 128.0 * ls + 1e-4, "{i}: {} vs {}", f[i], deq[i]);
+            assert!(
+                (f[i] - deq[i]).abs() <= 0.5 * os + 0.004 * 3.0 * 128.0 * ls + 1e-4,
+                "{i}: {} vs {}",
+                f[i],
+                deq[i]
+            );
         }
         let sqnr = 10.0 * (sig / err).log10();
         assert!(sqnr > 35.0, "{sqnr}");
@@ -437,27 +579,61 @@ mod tests {
         let mut out = vec![0f32; c * n];
         let short = &w.lat[1][1..];
         assert!(matches!(
-            gdp_f32(&w.cfg, [lat[0], short, lat[2]], &w.depth, &w.pix, &w.vd, &mut out),
+            gdp_f32(
+                &w.cfg,
+                [lat[0], short, lat[2]],
+                &w.depth,
+                &w.pix,
+                &w.vd,
+                &mut out
+            ),
             Err(GdpError::BadLateral { scale: 1, .. })
         ));
-        assert!(matches!(gdp_f32(&w.cfg, lat, &w.depth[1..], &w.pix, &w.vd, &mut out), Err(GdpError::BadDepth { .. })));
-        assert!(matches!(gdp_f32(&w.cfg, lat, &w.depth, &w.pix[1..], &w.vd, &mut out), Err(GdpError::BadTable { .. })));
-        assert!(matches!(gdp_f32(&w.cfg, lat, &w.depth, &w.pix, &w.vd[1..], &mut out), Err(GdpError::BadTable { .. })));
-        assert!(matches!(gdp_f32(&w.cfg, lat, &w.depth, &w.pix, &w.vd, &mut out[1..]), Err(GdpError::BadOutput { .. })));
+        assert!(matches!(
+            gdp_f32(&w.cfg, lat, &w.depth[1..], &w.pix, &w.vd, &mut out),
+            Err(GdpError::BadDepth { .. })
+        ));
+        assert!(matches!(
+            gdp_f32(&w.cfg, lat, &w.depth, &w.pix[1..], &w.vd, &mut out),
+            Err(GdpError::BadTable { .. })
+        ));
+        assert!(matches!(
+            gdp_f32(&w.cfg, lat, &w.depth, &w.pix, &w.vd[1..], &mut out),
+            Err(GdpError::BadTable { .. })
+        ));
+        assert!(matches!(
+            gdp_f32(&w.cfg, lat, &w.depth, &w.pix, &w.vd, &mut out[1..]),
+            Err(GdpError::BadOutput { .. })
+        ));
         let mut pix = w.pix.clone();
         pix[5] = w.depth.len() as u32;
-        assert_eq!(gdp_f32(&w.cfg, lat, &w.depth, &pix, &w.vd, &mut out), Err(GdpError::PixelOutOfRange { voxel: 5 }));
+        assert_eq!(
+            gdp_f32(&w.cfg, lat, &w.depth, &pix, &w.vd, &mut out),
+            Err(GdpError::PixelOutOfRange { voxel: 5 })
+        );
         let mut bad = w.cfg;
         bad.sigma_m = -1.0;
-        assert_eq!(gdp_f32(&bad, lat, &w.depth, &w.pix, &w.vd, &mut out), Err(GdpError::BadConfig));
+        assert_eq!(
+            gdp_f32(&bad, lat, &w.depth, &w.pix, &w.vd, &mut out),
+            Err(GdpError::BadConfig)
+        );
         let mut t = vec![0; lut_len(3.2).unwrap()];
         build_lut(3.2, 1.0, &mut t).unwrap();
-        let ok = GdpQuant { lut: &t, lat_zp: 0, out_zp: 0, multiplier: 1 << 30, shift: 10 };
+        let ok = GdpQuant {
+            lut: &t,
+            lat_zp: 0,
+            out_zp: 0,
+            multiplier: 1 << 30,
+            shift: 10,
+        };
         ok.validate().unwrap();
         for q in [
             GdpQuant { lat_zp: 128, ..ok },
             GdpQuant { out_zp: -129, ..ok },
-            GdpQuant { multiplier: -5, ..ok },
+            GdpQuant {
+                multiplier: -5,
+                ..ok
+            },
             GdpQuant { shift: 32, ..ok },
             GdpQuant { lut: &t[..1], ..ok },
         ] {

@@ -84,7 +84,10 @@ impl SequenceInputs {
     pub fn open(data: &Dataset, name: &str) -> Result<Self, FrameError> {
         let seq = data.sequence(name)?.clone();
         let calib = seq.calib()?;
-        let geo = |what: String| FrameError::Geometry { seq: name.to_string(), what };
+        let geo = |what: String| FrameError::Geometry {
+            seq: name.to_string(),
+            what,
+        };
         let tr = Rigid::from_3x4(&calib.tr).map_err(|e| geo(format!("Tr: {e:?}")))?;
         let camera =
             Camera::from_rigid(&calib.p2(), &tr).map_err(|e| geo(format!("P2/Tr: {e:?}")))?;
@@ -127,11 +130,12 @@ impl SequenceInputs {
         let scan = self.seq.scan(frame)?;
         let flat: Vec<f32> = scan.points.iter().flatten().copied().collect();
         let mut sparse = vec![0u16; cfg.image().len()];
-        let stats = sparse_depth::project_scan(&self.camera, &flat, cfg.img_div as usize, &mut sparse)
-            .map_err(|e| FrameError::Geometry {
-                seq: self.name.clone(),
-                what: format!("frame {frame}: sparse depth: {e:?}"),
-            })?;
+        let stats =
+            sparse_depth::project_scan(&self.camera, &flat, cfg.img_div as usize, &mut sparse)
+                .map_err(|e| FrameError::Geometry {
+                    seq: self.name.clone(),
+                    what: format!("frame {frame}: sparse depth: {e:?}"),
+                })?;
         Ok(FrameData {
             frame,
             image: img.rgb,

@@ -223,3 +223,29 @@ pub fn class_histogram(classes: &[u8]) -> [usize; 21] {
     }
     h
 }
+#[cfg(test)]
+mod scratch {
+    use super::*;
+    use crate::kitti::Dataset;
+    #[test]
+    #[ignore]
+    fn scratch_gt() {
+        let ds = Dataset::open(Path::new("/work/shared/kitti-mini")).unwrap();
+        for s in ["00", "07"] {
+            let seq = ds.sequence(s).unwrap();
+            let t = std::time::Instant::now();
+            let gt = build(seq, 0, &GtOptions::default(), &mut |_| {}).unwrap();
+            let tb = t.elapsed();
+            let real = gt.real_invalid.clone().unwrap();
+            let mine = gt.computed_invalid();
+            let tt = t.elapsed();
+            let inside = gt.occupied.iter().zip(&real).filter(|(&o, &i)| o != 0 && i != 0).count();
+            let agree = real.iter().zip(&mine).filter(|(a, b)| a == b).count() as f64 / real.len() as f64;
+            let rv = real.iter().filter(|&&r| r == 0).count();
+            let bv = real.iter().zip(&mine).filter(|(&r, &m)| r == 0 && m == 0).count();
+            let h = class_histogram(&gt.classes());
+            eprintln!("{s}: build {:?} trace {:?} inside {inside} agree {agree:.4} valid {:.4} mine {} real {} labelled {} hist {:?} sensors {:?}",
+                tb, tt - tb, bv as f64 / rv as f64, mine.iter().filter(|&&v| v != 0).count(), real.iter().filter(|&&v| v != 0).count(), h[1..20].iter().sum::<usize>(), h, gt.sensors);
+        }
+    }
+}

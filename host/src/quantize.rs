@@ -158,7 +158,10 @@ pub fn act_quant(lo: f32, hi: f32) -> ActQuant {
     let span = (hi - lo).max(1e-8);
     let scale = span / 255.0;
     let zp = (-128.0 - lo / scale).round().clamp(-128.0, 127.0) as i32;
-    ActQuant { scale, zero_point: zp }
+    ActQuant {
+        scale,
+        zero_point: zp,
+    }
 }
 
 /// Runs calibration: every frame of each sequence in `seqs` (up to `frames` per sequence, in
@@ -172,17 +175,28 @@ pub fn calibrate(
 ) -> Result<Collector, QuantizeError> {
     let cfg = *model.config();
     let mut arena = vec![0u8; arena_len(&cfg)];
-    let mut col = Collector { stride: 97, ..Default::default() };
+    let mut col = Collector {
+        stride: 97,
+        ..Default::default()
+    };
     let mut ran = 0usize;
     for name in seqs {
         let seq = SequenceInputs::open(data, name)?;
-        let mut eng = Engine::new(model, &mut arena, &seq.camera)
-            .map_err(|err| QuantizeError::Engine { seq: name.clone(), frame: 0, err })?;
+        let mut eng =
+            Engine::new(model, &mut arena, &seq.camera).map_err(|err| QuantizeError::Engine {
+                seq: name.clone(),
+                frame: 0,
+                err,
+            })?;
         let take = frames.unwrap_or(usize::MAX);
         for (i, &f) in seq.frames.iter().take(take).enumerate() {
             let fd = seq.load(&cfg, f)?;
             eng.step_probed(&fd.inputs(i == 0), &mut col)
-                .map_err(|err| QuantizeError::Engine { seq: name.clone(), frame: f, err })?;
+                .map_err(|err| QuantizeError::Engine {
+                    seq: name.clone(),
+                    frame: f,
+                    err,
+                })?;
             progress(name, f);
             ran += 1;
         }
@@ -218,7 +232,10 @@ pub const fn layer_acts(l: LayerId) -> (ActId, ActId) {
 }
 
 fn param_err(what: impl Into<String>, detail: impl std::fmt::Debug) -> QuantizeError {
-    QuantizeError::Param { what: what.into(), detail: format!("{detail:?}") }
+    QuantizeError::Param {
+        what: what.into(),
+        detail: format!("{detail:?}"),
+    }
 }
 
 /// Builds the int8 model file from a float model and calibration statistics.
@@ -233,20 +250,31 @@ pub fn quantize_model(
         if id == ActId::Img || id == ActId::Logits {
             continue;
         }
-        let s = col.stats.get(&(id as u8)).ok_or(QuantizeError::Unobserved(id.name()))?;
+        let s = col
+            .stats
+            .get(&(id as u8))
+            .ok_or(QuantizeError::Unobserved(id.name()))?;
         let (lo, hi) = act_range(s, est);
         act[id.index()] = act_quant(lo, hi);
     }
-    let cfg = Config { precision: Precision::Int8, ..fcfg };
+    let cfg = Config {
+        precision: Precision::Int8,
+        ..fcfg
+    };
     // The class logits are never stored: the int8 argmax compares `acc * mult` keys, for which
     // any output scale works. Pick the largest per-channel `s_in * s_w` so multipliers are <= 1.
     {
         let spec = cfg.conv(LayerId::Cls);
         let w = model.weights_f32(LayerId::Cls);
         let per = spec.weights_per_out();
-        let max_w = w.chunks(per.max(1)).fold(0f32, |m, c| m.max(c.iter().fold(0f32, |a, &x| a.max(x.abs()))));
+        let max_w = w.chunks(per.max(1)).fold(0f32, |m, c| {
+            m.max(c.iter().fold(0f32, |a, &x| a.max(x.abs())))
+        });
         let s_w = if max_w > 0.0 { max_w / 127.0 } else { 1.0 };
-        act[ActId::Logits.index()] = ActQuant { scale: act[ActId::Hd.index()].scale * s_w, zero_point: 0 };
+        act[ActId::Logits.index()] = ActQuant {
+            scale: act[ActId::Hd.index()].scale * s_w,
+            zero_point: 0,
+        };
     }
 
     // Adds: a = fused tensor (E2 / E1 before the add), b = the upsampled branch, out = H group.
@@ -273,15 +301,21 @@ pub fn quantize_model(
     };
     let add2 = add(ActId::E2, ActId::U3, ActId::H2)?;
     let add1 = add(ActId::E1, ActId::U2, ActId::H1)?;
-    let (gm, gs) = gdp::multiplier_for(act[ActId::Lat.index()].scale, act[ActId::Gdp.index()].scale)
-        .map_err(|e| param_err("gdp multiplier", e))?;
+    let (gm, gs) =
+        gdp::multiplier_for(act[ActId::Lat.index()].scale, act[ActId::Gdp.index()].scale)
+            .map_err(|e| param_err("gdp multiplier", e))?;
     let gdp_params = GdpParams {
         lut_shift: gdp_lut::LUT_SHIFT as u8,
         no_prior_q15: (f64::from(cfg.no_prior_weight) * 32767.0).round() as u16,
         mult: gm,
         shift: gs,
     };
-    let quant = QuantParams { act, add2, add1, gdp: gdp_params };
+    let quant = QuantParams {
+        act,
+        add2,
+        add1,
+        gdp: gdp_params,
+    };
 
     // Per layer tensors.
     struct LayerQ {
@@ -299,12 +333,24 @@ pub fn quantize_model(
         let (a_in, a_out) = layer_acts(l);
         let s_in = f64::from(act[a_in.index()].scale);
         let s_out = f64::from(act[a_out.index()].scale);
-        let mut lq = LayerQ { w: Vec::new(), b: Vec::new(), m: Vec::new(), s: Vec::new() };
+        let mut lq = LayerQ {
+            w: Vec::new(),
+            b: Vec::new(),
+            m: Vec::new(),
+            s: Vec::new(),
+        };
         for c in 0..spec.cout {
             let wc = &w[c * per..(c + 1) * per];
             let maxabs = wc.iter().fold(0f32, |m, &x| m.max(x.abs()));
-            let s_w = if maxabs > 0.0 { f64::from(maxabs) / 127.0 } else { 1.0 };
-            lq.w.extend(wc.iter().map(|&x| (f64::from(x) / s_w).round().clamp(-127.0, 127.0) as i8));
+            let s_w = if maxabs > 0.0 {
+                f64::from(maxabs) / 127.0
+            } else {
+                1.0
+            };
+            lq.w.extend(
+                wc.iter()
+                    .map(|&x| (f64::from(x) / s_w).round().clamp(-127.0, 127.0) as i8),
+            );
             let bq = (f64::from(b[c]) / (s_in * s_w)).round();
             lq.b.push(bq.clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32);
             let (m, s) = quantize_multiplier(s_in * s_w / s_out)
@@ -353,7 +399,8 @@ pub fn quantize_file(
     progress: impl FnMut(&str, u32),
 ) -> Result<QuantParams, QuantizeError> {
     let bytes = crate::model_io::load_aligned(model_path)?;
-    let model = ModelFile::parse(bytes.as_bytes()).map_err(|e| ModelIoError::parse(model_path, e))?;
+    let model =
+        ModelFile::parse(bytes.as_bytes()).map_err(|e| ModelIoError::parse(model_path, e))?;
     if model.precision() != Precision::F32 {
         return Err(QuantizeError::NotFloat {
             path: model_path.display().to_string(),
@@ -362,9 +409,13 @@ pub fn quantize_file(
     }
     let col = calibrate(&model, data, seqs, frames, progress)?;
     let file = quantize_model(&model, &col, est)?;
-    std::fs::write(out, &file)
-        .map_err(|source| ModelIoError::Io { path: out.to_path_buf(), source })?;
+    std::fs::write(out, &file).map_err(|source| ModelIoError::Io {
+        path: out.to_path_buf(),
+        source,
+    })?;
     let check = crate::model_io::AlignedModelBytes::from_slice(&file);
     let m = ModelFile::parse(check.as_bytes()).map_err(|e| ModelIoError::parse(out, e))?;
-    m.quant().copied().ok_or_else(|| param_err("model file", "no quantization parameters"))
+    m.quant()
+        .copied()
+        .ok_or_else(|| param_err("model file", "no quantization parameters"))
 }

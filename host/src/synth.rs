@@ -9,7 +9,10 @@ use crate::model_io::{ModelWriter, TensorData, WriteError};
 /// A float (f32) model of `cfg` with He-normal-ish uniform weights, small biases and initial
 /// states, from a fixed seed.
 pub fn random_f32_model(cfg: &Config, seed: u64) -> Result<Vec<u8>, WriteError> {
-    let cfg = Config { precision: Precision::F32, ..*cfg };
+    let cfg = Config {
+        precision: Precision::F32,
+        ..*cfg
+    };
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
     let mut tensors: Vec<(TensorId, Vec<f32>)> = Vec::new();
     for l in LAYERS {
@@ -22,7 +25,9 @@ pub fn random_f32_model(cfg: &Config, seed: u64) -> Result<Vec<u8>, WriteError> 
         tensors.push((TensorId::Bias(l), b));
     }
     for (level, id) in [(0, TensorId::H1Init), (1, TensorId::H2Init)] {
-        let v: Vec<f32> = (0..cfg.init_len(level)).map(|_| rng.gen_range(0.0..0.5)).collect();
+        let v: Vec<f32> = (0..cfg.init_len(level))
+            .map(|_| rng.gen_range(0.0..0.5))
+            .collect();
         tensors.push((id, v));
     }
     let mut w = ModelWriter::new(cfg, None);

@@ -49,11 +49,15 @@ fn gpu_device() -> Result<Device, TrainError> {
     let has_gpu = std::path::Path::new("/dev/nvidia0").exists()
         || std::path::Path::new("/proc/driver/nvidia/version").exists();
     if !has_gpu {
-        return Err(TrainError::NoGpu("no NVIDIA GPU found (/dev/nvidia0 is absent)".into()));
+        return Err(TrainError::NoGpu(
+            "no NVIDIA GPU found (/dev/nvidia0 is absent)".into(),
+        ));
     }
     match std::panic::catch_unwind(|| Device::cuda(0)) {
         Ok(d) => Ok(d),
-        Err(_) => Err(TrainError::NoGpu("the CUDA backend could not open device 0".into())),
+        Err(_) => Err(TrainError::NoGpu(
+            "the CUDA backend could not open device 0".into(),
+        )),
     }
 }
 

@@ -15,7 +15,10 @@ pub fn kitti_root() -> Option<PathBuf> {
     if p.join("dataset/sequences").is_dir() {
         return Some(p);
     }
-    let why = format!("kitti-mini not found at {} (set SLCF_KITTI_ROOT)", p.display());
+    let why = format!(
+        "kitti-mini not found at {} (set SLCF_KITTI_ROOT)",
+        p.display()
+    );
     if std::env::var("CI").as_deref() == Ok("true") {
         panic!("{why}; CI=true requires it");
     }

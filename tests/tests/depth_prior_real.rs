@@ -24,7 +24,9 @@ impl SplitMix {
 
 #[test]
 fn completion_predicts_held_out_lidar_depth() {
-    let Some(root) = slcf_tests::kitti_root() else { return };
+    let Some(root) = slcf_tests::kitti_root() else {
+        return;
+    };
     let data = Dataset::open(&root).unwrap();
     let img = SLCF_S.image();
     for (name, frame, seed) in [("00", 0u32, 1u64), ("09", 0, 2)] {
@@ -33,7 +35,13 @@ fn completion_predicts_held_out_lidar_depth() {
         let cam = Camera::new(&calib.p2(), &calib.tr).unwrap();
         let scan = seq.scan(frame).unwrap();
         let mut sparse = vec![0u16; img.len()];
-        project_scan(&cam, scan.points.as_flattened(), usize::from(SLCF_S.img_div), &mut sparse).unwrap();
+        project_scan(
+            &cam,
+            scan.points.as_flattened(),
+            usize::from(SLCF_S.img_div),
+            &mut sparse,
+        )
+        .unwrap();
 
         let mut rng = SplitMix(seed);
         let mut input = sparse.clone();
@@ -45,7 +53,11 @@ fn completion_predicts_held_out_lidar_depth() {
             }
         }
         let lidar = sparse.iter().filter(|&&d| d != 0).count();
-        assert!(lidar > 10_000 && held.len() > lidar / 12, "{name}/{frame}: {lidar} LiDAR pixels, {} held out", held.len());
+        assert!(
+            lidar > 10_000 && held.len() > lidar / 12,
+            "{name}/{frame}: {lidar} LiDAR pixels, {} held out",
+            held.len()
+        );
 
         let mut out = vec![0u16; img.len()];
         let mut scratch = vec![0u16; img.len()];
@@ -60,7 +72,10 @@ fn completion_predicts_held_out_lidar_depth() {
             if truth > 40.0 {
                 continue;
             }
-            assert_ne!(out[i], 0, "{name}/{frame}: held-out pixel {i} left without depth");
+            assert_ne!(
+                out[i], 0,
+                "{name}/{frame}: held-out pixel {i} left without depth"
+            );
             let e = (f64::from(out[i]) / 256.0 - truth).abs();
             abs += e;
             within += usize::from(e <= 1.0);
@@ -76,7 +91,15 @@ fn completion_predicts_held_out_lidar_depth() {
             100.0 * dense
         );
         assert!(mae <= 0.8, "{name}/{frame}: MAE {mae:.3} m > 0.8 m");
-        assert!(frac >= 0.85, "{name}/{frame}: only {:.1}% within 1 m", 100.0 * frac);
-        assert!(dense >= 0.99, "{name}/{frame}: only {:.2}% of the pixels have depth", 100.0 * dense);
+        assert!(
+            frac >= 0.85,
+            "{name}/{frame}: only {:.1}% within 1 m",
+            100.0 * frac
+        );
+        assert!(
+            dense >= 0.99,
+            "{name}/{frame}: only {:.2}% of the pixels have depth",
+            100.0 * dense
+        );
     }
 }

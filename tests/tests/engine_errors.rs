@@ -12,12 +12,32 @@ use slcf_host::synth::random_f32_model;
 fn camera() -> Camera {
     // KITTI 04-10 P2 and Tr (rounded); any valid projection will do here.
     let p2 = [
-        707.0912, 0.0, 601.8873, 46.88783, 0.0, 707.0912, 183.1104, 0.1178601, 0.0, 0.0, 1.0,
+        707.0912,
+        0.0,
+        601.8873,
+        46.88783,
+        0.0,
+        707.0912,
+        183.1104,
+        0.1178601,
+        0.0,
+        0.0,
+        1.0,
         0.006203894,
     ];
     let tr = [
-        -0.001857739, -0.9999659, -0.008039975, -0.004784029, -0.006481465, 0.008051860,
-        -0.9999466, -0.07337429, 0.9999773, -0.001805528, -0.006496203, -0.3339968,
+        -0.001857739,
+        -0.9999659,
+        -0.008039975,
+        -0.004784029,
+        -0.006481465,
+        0.008051860,
+        -0.9999466,
+        -0.07337429,
+        0.9999773,
+        -0.001805528,
+        -0.006496203,
+        -0.3339968,
     ];
     Camera::new(&p2, &tr).unwrap()
 }
@@ -50,21 +70,45 @@ fn wrong_input_sizes_are_errors_and_keep_the_state() {
     let mut eng = Engine::new(&model, &mut arena, &camera()).unwrap();
     let img = vec![100u8; 3 * cfg.image().len()];
     let depth = vec![0u16; cfg.image().len()];
-    let good = FrameInputs { image: &img, sparse_depth: &depth, pose: Rigid::identity(), seq_start: true };
+    let good = FrameInputs {
+        image: &img,
+        sparse_depth: &depth,
+        pose: Rigid::identity(),
+        seq_start: true,
+    };
     eng.step(&good).unwrap();
     let h = eng.hidden_bytes(0).to_vec();
-    let bad_img = FrameInputs { image: &img[1..], ..good };
+    let bad_img = FrameInputs {
+        image: &img[1..],
+        ..good
+    };
     assert_eq!(
         eng.step(&bad_img).err(),
-        Some(EngineError::ImageLen { expected: img.len(), got: img.len() - 1 })
+        Some(EngineError::ImageLen {
+            expected: img.len(),
+            got: img.len() - 1
+        })
     );
-    let bad_depth = FrameInputs { sparse_depth: &depth[..10], ..good };
+    let bad_depth = FrameInputs {
+        sparse_depth: &depth[..10],
+        ..good
+    };
     assert_eq!(
         eng.step(&bad_depth).err(),
-        Some(EngineError::DepthLen { expected: depth.len(), got: 10 })
+        Some(EngineError::DepthLen {
+            expected: depth.len(),
+            got: 10
+        })
     );
-    assert_eq!(eng.hidden_bytes(0), &h[..], "a rejected frame changed the hidden state");
+    assert_eq!(
+        eng.hidden_bytes(0),
+        &h[..],
+        "a rejected frame changed the hidden state"
+    );
     assert_eq!(eng.frames(), 1);
     let mut wrong = vec![0u8; 5];
-    assert!(matches!(eng.labels_full(&mut wrong), Err(EngineError::OutputLen { .. })));
+    assert!(matches!(
+        eng.labels_full(&mut wrong),
+        Err(EngineError::OutputLen { .. })
+    ));
 }

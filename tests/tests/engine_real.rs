@@ -20,13 +20,18 @@ fn parse(bytes: &AlignedModelBytes) -> ModelFile<'_> {
 
 #[test]
 fn f32_and_int8_run_two_real_frames_with_state_carried() {
-    let Some(root) = slcf_tests::kitti_root() else { return };
+    let Some(root) = slcf_tests::kitti_root() else {
+        return;
+    };
     let data = Dataset::open(&root).unwrap();
     let seq = SequenceInputs::open(&data, "09").unwrap();
     let f32_bytes = AlignedModelBytes::from_slice(&random_f32_model(&SLCF_S, 7).unwrap());
     let model = parse(&f32_bytes);
     let cfg = *model.config();
-    let frames: Vec<_> = [0u32, 1].iter().map(|&f| seq.load(&cfg, f).unwrap()).collect();
+    let frames: Vec<_> = [0u32, 1]
+        .iter()
+        .map(|&f| seq.load(&cfg, f).unwrap())
+        .collect();
 
     let mut arena = vec![0u8; arena_len(&cfg)];
     let mut eng = Engine::new(&model, &mut arena, &seq.camera).unwrap();
@@ -39,7 +44,11 @@ fn f32_and_int8_run_two_real_frames_with_state_carried() {
     let h1_carried = eng.hidden_bytes(0).to_vec();
     eng.reset();
     eng.step(&frames[1].inputs(true)).unwrap();
-    assert_ne!(eng.hidden_bytes(0), &h1_carried[..], "hidden state was not carried");
+    assert_ne!(
+        eng.hidden_bytes(0),
+        &h1_carried[..],
+        "hidden state was not carried"
+    );
     assert_ne!(h1_first, h1_carried);
     drop(eng);
 
@@ -51,7 +60,10 @@ fn f32_and_int8_run_two_real_frames_with_state_carried() {
     let qm = parse(&q_bytes);
     assert_eq!(qm.precision(), Precision::Int8);
     let mut arena8 = vec![0u8; arena_len(qm.config())];
-    assert!(arena8.len() < arena.len() / 3, "int8 arena should be ~4x smaller");
+    assert!(
+        arena8.len() < arena.len() / 3,
+        "int8 arena should be ~4x smaller"
+    );
     let mut e8 = Engine::new(&qm, &mut arena8, &seq.camera).unwrap();
     let q0 = e8.step(&frames[0].inputs(true)).unwrap().to_vec();
     let q1 = e8.step(&frames[1].inputs(false)).unwrap().to_vec();
@@ -93,11 +105,16 @@ fn passthrough_model(cfg: &Config) -> Vec<u8> {
 
 #[test]
 fn warp_moves_hidden_state_with_the_poses() {
-    let Some(root) = slcf_tests::kitti_root() else { return };
+    let Some(root) = slcf_tests::kitti_root() else {
+        return;
+    };
     let data = Dataset::open(&root).unwrap();
     // Sequence 02 moves 1.5 m between frames 0 and 1 (REFERENCE.md): several L1 voxels.
     let seq = SequenceInputs::open(&data, "02").unwrap();
-    let cfg = Config { precision: Precision::F32, ..SLCF_T };
+    let cfg = Config {
+        precision: Precision::F32,
+        ..SLCF_T
+    };
     let bytes = AlignedModelBytes::from_slice(&passthrough_model(&cfg));
     let model = parse(&bytes);
     let f0 = seq.load(&cfg, 0).unwrap();
@@ -140,11 +157,16 @@ fn warp_moves_hidden_state_with_the_poses() {
     let (mut checked, mut near) = (0usize, 0usize);
     for p in scan.points.iter().step_by(37) {
         let p0 = [p[0], p[1], p[2]];
-        let (Some(i0), Some(i1)) = (grid.index_of(p0), grid.index_of(to_cur.transform_point_f32(p0))) else {
+        let (Some(i0), Some(i1)) = (
+            grid.index_of(p0),
+            grid.index_of(to_cur.transform_point_f32(p0)),
+        ) else {
             continue;
         };
         let v1 = grid.flat(i1[0], i1[1], i1[2]).unwrap();
-        let Some(src) = grid.coords(map[v1] as usize) else { continue };
+        let Some(src) = grid.coords(map[v1] as usize) else {
+            continue;
+        };
         checked += 1;
         if (0..3).all(|k| src[k].abs_diff(i0[k]) <= 1) {
             near += 1;

@@ -49,31 +49,78 @@ fn check(cfg: &Config, cam: &Camera, points: &[f32]) {
     let c = usize::from(cfg.lat);
     let mut rng = SplitMix(42);
     let lat_q: Vec<Vec<i8>> = (0..3)
-        .map(|s| (0..c * cfg.lateral_dims(s).len()).map(|_| (rng.next() >> 56) as u8 as i8).collect())
+        .map(|s| {
+            (0..c * cfg.lateral_dims(s).len())
+                .map(|_| (rng.next() >> 56) as u8 as i8)
+                .collect()
+        })
         .collect();
-    let lat_f: Vec<Vec<f32>> =
-        lat_q.iter().map(|l| l.iter().map(|&q| (i32::from(q) - lat_zp) as f32 * lat_scale).collect()).collect();
+    let lat_f: Vec<Vec<f32>> = lat_q
+        .iter()
+        .map(|l| {
+            l.iter()
+                .map(|&q| (i32::from(q) - lat_zp) as f32 * lat_scale)
+                .collect()
+        })
+        .collect();
 
     let mut out_f = vec![f32::NAN; c * n];
-    gdp::gdp_f32(cfg, [&lat_f[0], &lat_f[1], &lat_f[2]], &prior, &pix, &vd, &mut out_f).unwrap();
+    gdp::gdp_f32(
+        cfg,
+        [&lat_f[0], &lat_f[1], &lat_f[2]],
+        &prior,
+        &pix,
+        &vd,
+        &mut out_f,
+    )
+    .unwrap();
 
     // Output quantization as a calibration would pick it: min/max of the float output.
-    let (lo, hi) = out_f.iter().fold((0f32, 0f32), |(a, b), &x| (a.min(x), b.max(x)));
+    let (lo, hi) = out_f
+        .iter()
+        .fold((0f32, 0f32), |(a, b), &x| (a.min(x), b.max(x)));
     let out_scale = (hi - lo) / 255.0;
     let out_zp = ((-128.0 - lo / out_scale).round() as i32).clamp(-128, 127);
     let mut lut = vec![0u16; gdp::lut_len(cfg.sigma_m).unwrap()];
     gdp::build_lut(cfg.sigma_m, cfg.no_prior_weight, &mut lut).unwrap();
     let (multiplier, shift) = gdp::multiplier_for(lat_scale, out_scale).unwrap();
-    let q = GdpQuant { lut: &lut, lat_zp, out_zp, multiplier, shift };
+    let q = GdpQuant {
+        lut: &lut,
+        lat_zp,
+        out_zp,
+        multiplier,
+        shift,
+    };
     let mut out_q = vec![0i8; c * n];
-    gdp::gdp_int8(cfg, &q, [&lat_q[0], &lat_q[1], &lat_q[2]], &prior, &pix, &vd, &mut out_q).unwrap();
+    gdp::gdp_int8(
+        cfg,
+        &q,
+        [&lat_q[0], &lat_q[1], &lat_q[2]],
+        &prior,
+        &pix,
+        &vd,
+        &mut out_q,
+    )
+    .unwrap();
 
     let (mut sig, mut noise) = (0f64, 0f64);
     for (i, (&f, &qv)) in out_f.iter().zip(&out_q).enumerate() {
         let deq = (i32::from(qv) - out_zp) as f32 * out_scale;
         if pix[i % n] == NO_PIXEL {
-            assert_eq!(f.to_bits(), 0, "{name}: f32 output of outside voxel {} channel {}", i % n, i / n);
-            assert_eq!(i32::from(qv), out_zp, "{name}: int8 output of outside voxel {} channel {}", i % n, i / n);
+            assert_eq!(
+                f.to_bits(),
+                0,
+                "{name}: f32 output of outside voxel {} channel {}",
+                i % n,
+                i / n
+            );
+            assert_eq!(
+                i32::from(qv),
+                out_zp,
+                "{name}: int8 output of outside voxel {} channel {}",
+                i % n,
+                i / n
+            );
             assert_eq!(deq, 0.0);
         }
         sig += f64::from(f) * f64::from(f);
@@ -89,7 +136,9 @@ fn check(cfg: &Config, cam: &Camera, points: &[f32]) {
 
 #[test]
 fn int8_gdp_matches_f32_on_a_real_frame() {
-    let Some(root) = slcf_tests::kitti_root() else { return };
+    let Some(root) = slcf_tests::kitti_root() else {
+        return;
+    };
     let data = Dataset::open(&root).unwrap();
     let seq = data.sequence("00").unwrap();
     let calib = seq.calib().unwrap();

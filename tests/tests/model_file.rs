@@ -158,7 +158,7 @@ fn check_round_trip(cfg: Config, seed: u64) {
                 assert!(m.weights_i8(l).is_empty() && m.mult(l).is_empty());
             }
             (Owned::F16(w), Owned::F32(b)) => {
-                assert_eq!(m.weights_f16(l), &w[..]);
+                assert_eq!(bits16(m.weights_f16(l)), bits16(w));
                 assert_eq!(bits32(m.bias_f32(l)), bits32(b));
                 assert!(m.weights_f32(l).is_empty());
             }
@@ -193,6 +193,10 @@ fn check_round_trip(cfg: Config, seed: u64) {
 }
 
 fn bits32(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|x| x.to_bits()).collect()
+}
+
+fn bits16(v: &[half::f16]) -> Vec<u16> {
     v.iter().map(|x| x.to_bits()).collect()
 }
 
@@ -251,7 +255,8 @@ fn layout(bytes: &[u8]) -> Layout {
 
 #[test]
 fn truncation_at_every_boundary_is_typed() {
-    for cfg in [f32_t(), int8_t()] {
+    let mut padding_cut = false;
+    for cfg in [f32_t(), int8_t(), Config { precision: Precision::F16, ..SLCF_T }] {
         let f = valid(cfg);
         let l = layout(&f);
         assert_eq!(l.file_len, f.len());
@@ -289,6 +294,7 @@ fn truncation_at_every_boundary_is_typed() {
         if l.data_start > PRELUDE_LEN + l.header_len + 1 {
             let inside_pad = PRELUDE_LEN + l.header_len + 1;
             cuts.push((inside_pad, full(inside_pad)));
+            padding_cut = true;
         }
         for &(_, off, n) in &l.tensors {
             cuts.push((off, full(off)));
@@ -300,6 +306,7 @@ fn truncation_at_every_boundary_is_typed() {
             assert_eq!(parse(&f[..cut]), Err(want), "cut at {cut} of {}", f.len());
         }
     }
+    assert!(padding_cut, "no file with a header padding of 2+ bytes: pick other configs");
 }
 
 #[test]

@@ -53,7 +53,9 @@ fn watched<R>(f: impl FnOnce() -> R) -> (R, usize) {
 
 #[test]
 fn five_frames_allocate_nothing() {
-    let Some(root) = slcf_tests::kitti_root() else { return };
+    let Some(root) = slcf_tests::kitti_root() else {
+        return;
+    };
     let data = Dataset::open(&root).unwrap();
     let seq = SequenceInputs::open(&data, "09").unwrap();
     let f32b = AlignedModelBytes::from_slice(&random_f32_model(&SLCF_T, 11).unwrap());

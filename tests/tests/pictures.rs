@@ -136,11 +136,11 @@ fn panel_shows_prediction_truth_and_differences() {
     let (c, stats) = panel(&input).unwrap();
     assert_eq!((stats.differing_columns, stats.differing_voxels), (1, 1));
     let img = save_and_read(&c, &dir.path().join("panel.png"));
-    // Layout: 8 px gaps, 16 px title strip, three 64 px views; legend below.
+    // Layout: 8 px gaps, a 24 px title strip (two lines), three 64 px views; legend below.
     assert_eq!(img.width, 3 * 64 + 4 * 8);
-    assert!(img.height > 8 + 16 + 64 + 8, "{}", img.height);
+    assert!(img.height > 8 + 24 + 64 + 8, "{}", img.height);
     let view_x = |k: usize| 8 + k * (64 + 8);
-    let top = 8 + 16;
+    let top = 8 + 24;
     let at = |k: usize, x: usize, y: usize| {
         let (cx, cy) = centre(x, y, 4);
         px(&img, view_x(k) + cx, top + cy)

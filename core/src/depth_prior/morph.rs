@@ -40,7 +40,13 @@ pub(super) fn min_op(a: u16, b: u16) -> u16 {
 }
 
 /// Horizontal pass: `dst[y][x] = op over |dx| <= r of src[y][x + dx]`.
-pub(super) fn rows<F: Fn(u16, u16) -> u16 + Copy>(src: &[u16], dst: &mut [u16], w: usize, r: usize, op: F) {
+pub(super) fn rows<F: Fn(u16, u16) -> u16 + Copy>(
+    src: &[u16],
+    dst: &mut [u16],
+    w: usize,
+    r: usize,
+    op: F,
+) {
     for (s, d) in src.chunks_exact(w).zip(dst.chunks_exact_mut(w)) {
         d.copy_from_slice(s);
         for k in 1..=r.min(w.saturating_sub(1)) {
@@ -50,7 +56,13 @@ pub(super) fn rows<F: Fn(u16, u16) -> u16 + Copy>(src: &[u16], dst: &mut [u16], 
 }
 
 /// Vertical pass: `dst[y][x] = op over |dy| <= r of src[y + dy][x]`.
-pub(super) fn cols<F: Fn(u16, u16) -> u16 + Copy>(src: &[u16], dst: &mut [u16], w: usize, r: usize, op: F) {
+pub(super) fn cols<F: Fn(u16, u16) -> u16 + Copy>(
+    src: &[u16],
+    dst: &mut [u16],
+    w: usize,
+    r: usize,
+    op: F,
+) {
     let h = src.len() / w.max(1);
     for (y, d) in dst.chunks_exact_mut(w).enumerate() {
         let lo = y.saturating_sub(r);
@@ -69,7 +81,14 @@ pub(super) fn cols<F: Fn(u16, u16) -> u16 + Copy>(src: &[u16], dst: &mut [u16], 
 
 /// Rectangle `(2rx+1)` wide, `(2ry+1)` high: filter `src -> src` through `tmp` (rows into
 /// `tmp`, columns back).
-pub(super) fn rect<F: Fn(u16, u16) -> u16 + Copy>(src: &mut [u16], tmp: &mut [u16], w: usize, rx: usize, ry: usize, op: F) {
+pub(super) fn rect<F: Fn(u16, u16) -> u16 + Copy>(
+    src: &mut [u16],
+    tmp: &mut [u16],
+    w: usize,
+    rx: usize,
+    ry: usize,
+    op: F,
+) {
     rows(src, tmp, w, rx, op);
     cols(tmp, src, w, ry, op);
 }
@@ -121,7 +140,15 @@ mod tests {
 
     /// Naive reference: op over the window `|dx| <= rx, |dy| <= ry` (or the diamond of radius
     /// `rx`).
-    fn naive(src: &[u16], w: usize, rx: usize, ry: usize, diamond: bool, op: fn(u16, u16) -> u16, init: u16) -> Vec<u16> {
+    fn naive(
+        src: &[u16],
+        w: usize,
+        rx: usize,
+        ry: usize,
+        diamond: bool,
+        op: fn(u16, u16) -> u16,
+        init: u16,
+    ) -> Vec<u16> {
         let h = src.len() / w;
         let mut out = vec![0; src.len()];
         for y in 0..h as isize {
@@ -147,25 +174,52 @@ mod tests {
     fn random_plane(w: usize, h: usize, seed: u64, density: u32) -> Vec<u16> {
         use rand::{Rng, SeedableRng};
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
-        (0..w * h).map(|_| if rng.gen_range(0..100) < density { rng.gen_range(1..=u16::MAX) } else { 0 }).collect()
+        (0..w * h)
+            .map(|_| {
+                if rng.gen_range(0..100) < density {
+                    rng.gen_range(1..=u16::MAX)
+                } else {
+                    0
+                }
+            })
+            .collect()
     }
 
     #[test]
     fn square_and_diamond_match_naive() {
-        for &(w, h, r) in &[(1, 1, 1), (7, 5, 1), (13, 9, 2), (5, 17, 3), (3, 3, 7), (31, 20, 15)] {
+        for &(w, h, r) in &[
+            (1, 1, 1),
+            (7, 5, 1),
+            (13, 9, 2),
+            (5, 17, 3),
+            (3, 3, 7),
+            (31, 20, 15),
+        ] {
             let src = random_plane(w, h, (w * 100 + h * 10 + r) as u64, 30);
             for rx in [0, 1, r] {
                 let mut a = src.clone();
                 let mut tmp = vec![0; w * h];
                 rect(&mut a, &mut tmp, w, rx, r, max_op);
-                assert_eq!(a, naive(&src, w, rx, r, false, max_op, 0), "max {w}x{h} r{rx},{r}");
+                assert_eq!(
+                    a,
+                    naive(&src, w, rx, r, false, max_op, 0),
+                    "max {w}x{h} r{rx},{r}"
+                );
                 let mut a = src.clone();
                 rect(&mut a, &mut tmp, w, r, rx, min_op);
-                assert_eq!(a, naive(&src, w, r, rx, false, min_op, u16::MAX), "min {w}x{h} r{r},{rx}");
+                assert_eq!(
+                    a,
+                    naive(&src, w, r, rx, false, min_op, u16::MAX),
+                    "min {w}x{h} r{r},{rx}"
+                );
             }
             let mut d = vec![7; w * h];
             diamond_max(&src, &mut d, w, r);
-            assert_eq!(d, naive(&src, w, r, r, true, max_op, 0), "diamond {w}x{h} r{r}");
+            assert_eq!(
+                d,
+                naive(&src, w, r, r, true, max_op, 0),
+                "diamond {w}x{h} r{r}"
+            );
         }
     }
 

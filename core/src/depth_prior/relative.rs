@@ -32,7 +32,11 @@ pub struct FitParams {
 impl Default for FitParams {
     /// Three rounds, threshold 3 robust sigmas (`3 * 1.4826 * MAD`), at least 16 points.
     fn default() -> Self {
-        FitParams { iterations: 3, k_mad_q8: 1139, min_points: 16 }
+        FitParams {
+            iterations: 3,
+            k_mad_q8: 1139,
+            min_points: 16,
+        }
     }
 }
 
@@ -54,9 +58,17 @@ fn div_round(a: i128, b: i128) -> Option<i128> {
     if b == 0 {
         return None;
     }
-    let (a, b) = if b < 0 { (a.checked_neg()?, b.checked_neg()?) } else { (a, b) };
+    let (a, b) = if b < 0 {
+        (a.checked_neg()?, b.checked_neg()?)
+    } else {
+        (a, b)
+    };
     let half = b / 2;
-    Some(if a >= 0 { (a + half) / b } else { -((half - a) / b) })
+    Some(if a >= 0 {
+        (a + half) / b
+    } else {
+        -((half - a) / b)
+    })
 }
 
 /// Metric inverse depth in Q16 per metre of a depth `d` in 1/256 m (`d > 0`).
@@ -118,7 +130,12 @@ impl Sums {
         // shift = (sy - scale * sx) / n, computed in Q32 then rounded to Q16-per-metre units.
         let t = (sy << 32).checked_sub(i128::from(scale).checked_mul(sx)?)?;
         let shift = i64::try_from(div_round(t, n << 32)?).ok()?;
-        Some(ScaleShift { scale_q32: scale, shift_q16: shift, inliers, points })
+        Some(ScaleShift {
+            scale_q32: scale,
+            shift_q16: shift,
+            inliers,
+            points,
+        })
     }
 }
 
@@ -129,7 +146,11 @@ fn select_kth(len: usize, k: u32, value: impl Fn(usize) -> Option<u32>) -> Optio
     let mut k = k;
     for pass in 0..4u32 {
         let shift = 24 - 8 * pass;
-        let hi_mask = if pass == 0 { 0 } else { u32::MAX << (shift + 8) };
+        let hi_mask = if pass == 0 {
+            0
+        } else {
+            u32::MAX << (shift + 8)
+        };
         let mut hist = [0u32; 256];
         for v in (0..len).filter_map(&value) {
             if v & hi_mask == prefix {
@@ -163,16 +184,28 @@ fn residual(fit: &ScaleShift, rel: u16, d: u16) -> i32 {
 /// inverse-depth space: least squares on every LiDAR pixel, then `params.iterations` rounds of
 /// "reject residuals beyond `k` MADs of the median, refit on the rest" (each round judges every
 /// LiDAR pixel against the previous fit, so a wrongly rejected pixel can come back).
-pub fn fit_relative(rel: &[u16], sparse: &[u16], w: usize, h: usize, params: &FitParams) -> Result<ScaleShift, DepthError> {
+pub fn fit_relative(
+    rel: &[u16],
+    sparse: &[u16],
+    w: usize,
+    h: usize,
+    params: &FitParams,
+) -> Result<ScaleShift, DepthError> {
     let len = check_len(w, h)?;
     if len > MAX_PIXELS {
         return Err(DepthError::TooLarge { pixels: len });
     }
     if rel.len() != len {
-        return Err(DepthError::BadInput { expected: len, got: rel.len() });
+        return Err(DepthError::BadInput {
+            expected: len,
+            got: rel.len(),
+        });
     }
     if sparse.len() != len {
-        return Err(DepthError::BadInput { expected: len, got: sparse.len() });
+        return Err(DepthError::BadInput {
+            expected: len,
+            got: sparse.len(),
+        });
     }
     let min = params.min_points.max(2);
     let pairs = || rel.iter().zip(sparse.iter()).filter(|(_, &d)| d != 0);
@@ -182,7 +215,10 @@ pub fn fit_relative(rel: &[u16], sparse: &[u16], w: usize, h: usize, params: &Fi
     }
     let points = u32::try_from(sums.n).unwrap_or(u32::MAX);
     if points < min {
-        return Err(DepthError::TooFewPoints { got: points, need: min });
+        return Err(DepthError::TooFewPoints {
+            got: points,
+            need: min,
+        });
     }
     let mut fit = sums.solve(points, points).ok_or(DepthError::Degenerate)?;
     for _ in 0..params.iterations {
@@ -191,10 +227,18 @@ pub fn fit_relative(rel: &[u16], sparse: &[u16], w: usize, h: usize, params: &Fi
             (d != 0).then(|| residual(&fit, *rel.get(i).unwrap_or(&0), d))
         };
         // Median of the signed residuals via the order-preserving offset-binary map.
-        let med_u = select_kth(len, (points - 1) / 2, |i| res(i).map(|r| (r as u32) ^ 0x8000_0000))
-            .ok_or(DepthError::Degenerate)?;
+        let med_u = select_kth(len, (points - 1) / 2, |i| {
+            res(i).map(|r| (r as u32) ^ 0x8000_0000)
+        })
+        .ok_or(DepthError::Degenerate)?;
         let med = (med_u ^ 0x8000_0000) as i32;
-        let dev = |i: usize| res(i).map(|r| (i64::from(r) - i64::from(med)).unsigned_abs().min(u64::from(u32::MAX)) as u32);
+        let dev = |i: usize| {
+            res(i).map(|r| {
+                (i64::from(r) - i64::from(med))
+                    .unsigned_abs()
+                    .min(u64::from(u32::MAX)) as u32
+            })
+        };
         let mad = select_kth(len, (points - 1) / 2, dev).ok_or(DepthError::Degenerate)?;
         let thr = ((u64::from(params.k_mad_q8) * u64::from(mad) + 128) >> 8).max(1);
         let mut s = Sums::default();
@@ -207,7 +251,9 @@ pub fn fit_relative(rel: &[u16], sparse: &[u16], w: usize, h: usize, params: &Fi
         if inliers < min {
             break;
         }
-        let Some(next) = s.solve(inliers, points) else { break };
+        let Some(next) = s.solve(inliers, points) else {
+            break;
+        };
         let done = next == fit;
         fit = next;
         if done {
@@ -220,7 +266,10 @@ pub fn fit_relative(rel: &[u16], sparse: &[u16], w: usize, h: usize, params: &Fi
 /// Metric depth (1/256 m) of every pixel of `rel` under `fit` (see [`ScaleShift::depth`]).
 pub fn apply_relative(fit: &ScaleShift, rel: &[u16], out: &mut [u16]) -> Result<(), DepthError> {
     if out.len() != rel.len() {
-        return Err(DepthError::BadOutput { expected: rel.len(), got: out.len() });
+        return Err(DepthError::BadOutput {
+            expected: rel.len(),
+            got: out.len(),
+        });
     }
     for (o, &x) in out.iter_mut().zip(rel.iter()) {
         *o = fit.depth(x);
@@ -236,14 +285,27 @@ mod tests {
     #[test]
     fn select_kth_matches_sorting() {
         let mut rng = rand::rngs::StdRng::seed_from_u64(3);
-        let vals: Vec<Option<u32>> =
-            (0..997).map(|_| if rng.gen_bool(0.7) { Some(rng.gen::<u32>() >> rng.gen_range(0..32)) } else { None }).collect();
+        let vals: Vec<Option<u32>> = (0..997)
+            .map(|_| {
+                if rng.gen_bool(0.7) {
+                    Some(rng.gen::<u32>() >> rng.gen_range(0..32))
+                } else {
+                    None
+                }
+            })
+            .collect();
         let mut sorted: Vec<u32> = vals.iter().flatten().copied().collect();
         sorted.sort_unstable();
         for k in [0, 1, sorted.len() / 2, sorted.len() - 1] {
-            assert_eq!(select_kth(vals.len(), k as u32, |i| vals[i]), Some(sorted[k]));
+            assert_eq!(
+                select_kth(vals.len(), k as u32, |i| vals[i]),
+                Some(sorted[k])
+            );
         }
-        assert_eq!(select_kth(vals.len(), sorted.len() as u32, |i| vals[i]), None);
+        assert_eq!(
+            select_kth(vals.len(), sorted.len() as u32, |i| vals[i]),
+            None
+        );
     }
 
     #[test]
@@ -267,16 +329,29 @@ mod tests {
             let dm = 3.0 + 60.0 * (i % w) as f64 / w as f64 + 5.0 * (i / w) as f64 / h as f64;
             rel[i] = (a / dm + b).round() as u16;
             if rng.gen_bool(0.3) {
-                sparse[i] = if rng.gen_bool(0.2) { rng.gen_range(200..20000) } else { (dm * 256.0).round() as u16 };
+                sparse[i] = if rng.gen_bool(0.2) {
+                    rng.gen_range(200..20000)
+                } else {
+                    (dm * 256.0).round() as u16
+                };
             }
         }
         let fit = fit_relative(&rel, &sparse, w, h, &FitParams::default()).unwrap();
         // y = (rel - b) / a in 1/m, Q16: scale = 2^16 / a, shift = -b * 2^16 / a.
         let scale = fit.scale_q32 as f64 / 2f64.powi(32);
         let shift = fit.shift_q16 as f64;
-        assert!((scale - 65536.0 / a).abs() < 0.01 * 65536.0 / a, "scale {scale}");
-        assert!((shift + b * 65536.0 / a).abs() < 0.01 * b * 65536.0 / a, "shift {shift}");
-        assert!(fit.inliers < fit.points && fit.inliers as f64 > 0.7 * fit.points as f64, "{fit:?}");
+        assert!(
+            (scale - 65536.0 / a).abs() < 0.01 * 65536.0 / a,
+            "scale {scale}"
+        );
+        assert!(
+            (shift + b * 65536.0 / a).abs() < 0.01 * b * 65536.0 / a,
+            "shift {shift}"
+        );
+        assert!(
+            fit.inliers < fit.points && fit.inliers as f64 > 0.7 * fit.points as f64,
+            "{fit:?}"
+        );
         let mut out = vec![0u16; w * h];
         apply_relative(&fit, &rel, &mut out).unwrap();
         for i in 0..w * h {
@@ -292,28 +367,55 @@ mod tests {
     fn degenerate_and_bad_sizes_are_errors() {
         let rel = vec![100u16; 30];
         let sparse = vec![1000u16; 30];
-        assert_eq!(fit_relative(&rel, &sparse, 6, 5, &FitParams::default()), Err(DepthError::Degenerate));
+        assert_eq!(
+            fit_relative(&rel, &sparse, 6, 5, &FitParams::default()),
+            Err(DepthError::Degenerate)
+        );
         assert_eq!(
             fit_relative(&rel, &sparse[..29], 6, 5, &FitParams::default()),
-            Err(DepthError::BadInput { expected: 30, got: 29 })
+            Err(DepthError::BadInput {
+                expected: 30,
+                got: 29
+            })
         );
         let few = vec![0u16; 30];
         assert_eq!(
             fit_relative(&rel, &few, 6, 5, &FitParams::default()),
             Err(DepthError::TooFewPoints { got: 0, need: 16 })
         );
-        let fit = ScaleShift { scale_q32: 1 << 32, shift_q16: 0, inliers: 0, points: 0 };
-        assert_eq!(apply_relative(&fit, &rel, &mut [0; 3]), Err(DepthError::BadOutput { expected: 30, got: 3 }));
+        let fit = ScaleShift {
+            scale_q32: 1 << 32,
+            shift_q16: 0,
+            inliers: 0,
+            points: 0,
+        };
+        assert_eq!(
+            apply_relative(&fit, &rel, &mut [0; 3]),
+            Err(DepthError::BadOutput {
+                expected: 30,
+                got: 3
+            })
+        );
     }
 
     #[test]
     fn non_positive_inverse_depth_gives_no_depth() {
-        let fit = ScaleShift { scale_q32: 1 << 32, shift_q16: -1000, inliers: 0, points: 0 };
+        let fit = ScaleShift {
+            scale_q32: 1 << 32,
+            shift_q16: -1000,
+            inliers: 0,
+            points: 0,
+        };
         assert_eq!(fit.depth(1000), 0);
         assert_eq!(fit.depth(999), 0);
         // y = 65535 - 1000 = 64535 (Q16 per metre) -> 2^24 / 64535 = 259.97 -> 260 units.
         assert_eq!(fit.depth(65535), 260);
-        let near = ScaleShift { scale_q32: 0, shift_q16: 1 << 30, inliers: 0, points: 0 };
+        let near = ScaleShift {
+            scale_q32: 0,
+            shift_q16: 1 << 30,
+            inliers: 0,
+            points: 0,
+        };
         assert_eq!(near.depth(0), 1);
     }
 }

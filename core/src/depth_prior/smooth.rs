@@ -83,7 +83,9 @@ pub(super) fn median5(src: &[u16], dst: &mut [u16], w: usize) {
             let x0 = c * LANES;
             let mut v = [[0u16; LANES]; WIN];
             for (k, vk) in v.iter_mut().enumerate() {
-                let Some(Some(row)) = rows.get(k / (2 * R + 1)) else { continue };
+                let Some(Some(row)) = rows.get(k / (2 * R + 1)) else {
+                    continue;
+                };
                 let dx = k % (2 * R + 1);
                 // vk[l] = row[x0 + l + dx - R] where that column exists, else 0.
                 let interior = (x0 + dx).checked_sub(R).and_then(|a| row.get(a..a + LANES));
@@ -107,7 +109,9 @@ pub(super) fn median5(src: &[u16], dst: &mut [u16], w: usize) {
             for &(a, b) in NETWORK.iter() {
                 // a < b by construction: split so both wires can be borrowed mutably.
                 let (left, right) = v.split_at_mut(usize::from(b));
-                let (Some(va), Some(vb)) = (left.get_mut(usize::from(a)), right.first_mut()) else { continue };
+                let (Some(va), Some(vb)) = (left.get_mut(usize::from(a)), right.first_mut()) else {
+                    continue;
+                };
                 for (p, q) in va.iter_mut().zip(vb.iter_mut()) {
                     let (x, y) = (*p, *q);
                     *p = x.min(y);
@@ -202,7 +206,9 @@ mod tests {
             let mut wire = [0u64; WIN];
             for (i, x) in wire.iter_mut().enumerate() {
                 *x = if i < 6 {
-                    (0..64u64).filter(|t| (t >> i) & 1 == 1).fold(0, |m, t| m | 1 << t)
+                    (0..64u64)
+                        .filter(|t| (t >> i) & 1 == 1)
+                        .fold(0, |m, t| m | 1 << t)
                 } else if (batch >> (i - 6)) & 1 == 1 {
                     u64::MAX
                 } else {
@@ -225,8 +231,15 @@ mod tests {
         let mut rng = rand::rngs::StdRng::seed_from_u64(2);
         for &(w, h) in &[(1, 1), (3, 2), (31, 7), (32, 5), (33, 9), (70, 13), (5, 40)] {
             for density in [10, 60, 100] {
-                let src: Vec<u16> =
-                    (0..w * h).map(|_| if rng.gen_range(0..100) < density { rng.gen_range(1..=u16::MAX) } else { 0 }).collect();
+                let src: Vec<u16> = (0..w * h)
+                    .map(|_| {
+                        if rng.gen_range(0..100) < density {
+                            rng.gen_range(1..=u16::MAX)
+                        } else {
+                            0
+                        }
+                    })
+                    .collect();
                 let mut a = vec![1u16; w * h];
                 let mut b = vec![2u16; w * h];
                 median5(&src, &mut a, w);
@@ -246,13 +259,18 @@ mod tests {
         median5(&src, &mut dst, w);
         assert_eq!(dst[2 * w + 3], 1000);
         assert_eq!(dst[4 * w + 1], 0);
-        assert!(dst.iter().enumerate().all(|(i, &v)| v == if i == 4 * w + 1 { 0 } else { 1000 }));
+        assert!(dst
+            .iter()
+            .enumerate()
+            .all(|(i, &v)| v == if i == 4 * w + 1 { 0 } else { 1000 }));
     }
 
     #[test]
     fn median_of_a_ramp_is_the_centre() {
         let (w, h) = (9, 9);
-        let src: Vec<u16> = (0..w * h).map(|i| 100 + (i % w) as u16 * 10 + (i / w) as u16).collect();
+        let src: Vec<u16> = (0..w * h)
+            .map(|i| 100 + (i % w) as u16 * 10 + (i / w) as u16)
+            .collect();
         let mut dst = vec![0u16; w * h];
         median5(&src, &mut dst, w);
         // Interior: a separable linear ramp is symmetric in the window, the median is the centre.

@@ -65,7 +65,10 @@ fn check_sigma(sigma_m: f32) -> Result<f64, GdpError> {
 pub fn lut_len(sigma_m: f32) -> Result<usize, GdpError> {
     let s = check_sigma(sigma_m)?;
     // The rounded Gaussian is non-increasing in i: the first 0 ends the table.
-    (1..MAX_LUT_LEN).find(|&i| entry(i, s) == 0).map(|n| n + 1).ok_or(GdpError::BadSigma)
+    (1..MAX_LUT_LEN)
+        .find(|&i| entry(i, s) == 0)
+        .map(|n| n + 1)
+        .ok_or(GdpError::BadSigma)
 }
 
 /// Writes the table for `sigma_m` (metres) and `no_prior_weight` (0..=1) into `out`, which must
@@ -76,7 +79,10 @@ pub fn build_lut(sigma_m: f32, no_prior_weight: f32, out: &mut [u16]) -> Result<
         return Err(GdpError::BadNoPriorWeight);
     }
     if out.len() != n {
-        return Err(GdpError::BadLut { expected: n, got: out.len() });
+        return Err(GdpError::BadLut {
+            expected: n,
+            got: out.len(),
+        });
     }
     let s = check_sigma(sigma_m)?;
     let (gauss, last) = out.split_at_mut(n - 1);
@@ -92,7 +98,10 @@ pub fn build_lut(sigma_m: f32, no_prior_weight: f32, out: &mut [u16]) -> Result<
 /// Checks the structure of a stored table: at least one Gaussian entry, starting at
 /// [`Q15_ONE`], non-increasing, every value in `0..=32767`. Run once when a model file is opened.
 pub fn check_lut(lut: &[u16]) -> Result<(), GdpError> {
-    let bad = GdpError::BadLut { expected: 2, got: lut.len() };
+    let bad = GdpError::BadLut {
+        expected: 2,
+        got: lut.len(),
+    };
     if lut.len() < 2 || lut.len() > MAX_LUT_LEN {
         return Err(bad);
     }
@@ -178,10 +187,22 @@ mod tests {
         assert_eq!(lut_len(f32::NAN), Err(GdpError::BadSigma));
         assert_eq!(lut_len(1e6), Err(GdpError::BadSigma));
         let mut t = vec![0; 10];
-        assert_eq!(build_lut(3.2, 1.0, &mut t), Err(GdpError::BadLut { expected: 484, got: 10 }));
+        assert_eq!(
+            build_lut(3.2, 1.0, &mut t),
+            Err(GdpError::BadLut {
+                expected: 484,
+                got: 10
+            })
+        );
         let mut t = vec![0; 484];
         assert_eq!(build_lut(3.2, 1.5, &mut t), Err(GdpError::BadNoPriorWeight));
-        assert_eq!(check_lut(&[32767]), Err(GdpError::BadLut { expected: 2, got: 1 }));
+        assert_eq!(
+            check_lut(&[32767]),
+            Err(GdpError::BadLut {
+                expected: 2,
+                got: 1
+            })
+        );
         assert_eq!(check_lut(&[32767, 5, 6, 0]), Err(GdpError::BadLutContent));
         assert_eq!(check_lut(&[30000, 5, 0]), Err(GdpError::BadLutContent));
         assert_eq!(check_lut(&[32767, 40000]), Err(GdpError::BadLutContent));

@@ -132,8 +132,14 @@ mod tests {
     #[test]
     fn carve_rejects_overlap_and_out_of_bounds() {
         let mut b = [0u8; 32];
-        assert_eq!(carve(&mut b, [0..8, 4..12]).err(), Some(ArenaError::Overlap));
-        assert_eq!(carve(&mut b, [0..8, 30..40]).err(), Some(ArenaError::OutOfBounds));
+        assert_eq!(
+            carve(&mut b, [0..8, 4..12]).err(),
+            Some(ArenaError::Overlap)
+        );
+        assert_eq!(
+            carve(&mut b, [0..8, 30..40]).err(),
+            Some(ArenaError::OutOfBounds)
+        );
         // Empty views never overlap, wherever they start.
         let [x, e] = carve(&mut b, [0..8, 4..4]).unwrap();
         assert_eq!((x.len(), e.len()), (8, 0));

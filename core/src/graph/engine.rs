@@ -23,8 +23,8 @@ use crate::kernels::{
     self, Conv2dShape, Conv3dShape, ConvF32, ConvI8, FusionInput, FusionShape, KernelError,
     Kernels, PointwiseShape,
 };
-use crate::model::{ActId, QuantParams};
 use crate::model::ModelFile;
+use crate::model::{ActId, QuantParams};
 use crate::plan::{arena_len, BufId, Plan};
 use crate::pose::{cur_to_prev, Rigid};
 use crate::warp::{self, WarpError, WarpXform};
@@ -180,7 +180,10 @@ impl<'m, 'a> Engine<'m, 'a> {
         }
         let needed = arena_len(&cfg);
         if arena.len() < needed {
-            return Err(EngineError::ArenaTooSmall { needed, got: arena.len() });
+            return Err(EngineError::ArenaTooSmall {
+                needed,
+                got: arena.len(),
+            });
         }
         let arena = arena::align64(arena);
         let mut e = Engine {
@@ -206,8 +209,13 @@ impl<'m, 'a> Engine<'m, 'a> {
     /// Rebuilds the FoV tables for a new calibration and resets the recurrent state.
     pub fn set_camera(&mut self, camera: &Camera) -> Result<(), EngineError> {
         let grid = Grid::new(self.cfg.grid_scale(0)).map_err(EngineError::Grid)?;
-        let [pix, dep] =
-            carve(self.arena, [self.plan.range(BufId::VoxPix), self.plan.range(BufId::VoxDepth)])?;
+        let [pix, dep] = carve(
+            self.arena,
+            [
+                self.plan.range(BufId::VoxPix),
+                self.plan.range(BufId::VoxDepth),
+            ],
+        )?;
         self.fov_voxels = fov::voxel_pixel_table(
             camera,
             &grid,
@@ -264,10 +272,16 @@ impl<'m, 'a> Engine<'m, 'a> {
     ) -> Result<&[u8], EngineError> {
         let img = self.cfg.image();
         if inp.image.len() != 3 * img.len() {
-            return Err(EngineError::ImageLen { expected: 3 * img.len(), got: inp.image.len() });
+            return Err(EngineError::ImageLen {
+                expected: 3 * img.len(),
+                got: inp.image.len(),
+            });
         }
         if inp.sparse_depth.len() != img.len() {
-            return Err(EngineError::DepthLen { expected: img.len(), got: inp.sparse_depth.len() });
+            return Err(EngineError::DepthLen {
+                expected: img.len(),
+                got: inp.sparse_depth.len(),
+            });
         }
         if inp.seq_start {
             self.reset();
@@ -289,16 +303,25 @@ impl<'m, 'a> Engine<'m, 'a> {
 
     /// The labels of the last frame (L1, flat order); zeros before the first frame.
     pub fn labels(&self) -> &[u8] {
-        self.arena.get(self.plan.range(BufId::Labels)).unwrap_or(&[])
+        self.arena
+            .get(self.plan.range(BufId::Labels))
+            .unwrap_or(&[])
     }
 
     /// Upsamples the last labels to the 1:1 grid (nearest), into `out` (`256*256*32`).
     pub fn labels_full(&self, out: &mut [u8]) -> Result<(), EngineError> {
         let g = self.cfg.grid(0);
         let k = self.cfg.grid_scale(0);
-        let full = Dims3 { x: g.x * k, y: g.y * k, z: g.z * k };
+        let full = Dims3 {
+            x: g.x * k,
+            y: g.y * k,
+            z: g.z * k,
+        };
         if out.len() != full.len() {
-            return Err(EngineError::OutputLen { expected: full.len(), got: out.len() });
+            return Err(EngineError::OutputLen {
+                expected: full.len(),
+                got: out.len(),
+            });
         }
         let src = self.labels();
         for (i, o) in out.iter_mut().enumerate() {
@@ -330,16 +353,32 @@ impl<'m, 'a> Engine<'m, 'a> {
         let n = self.cfg.grid(0).len();
         let spec = self.cfg.conv(LayerId::Cls);
         if out.len() != spec.cout * n {
-            return Err(EngineError::OutputLen { expected: spec.cout * n, got: out.len() });
+            return Err(EngineError::OutputLen {
+                expected: spec.cout * n,
+                got: out.len(),
+            });
         }
-        let [hd, ws] = carve(self.arena, [self.plan.range(BufId::Hd), self.plan.range(BufId::WScratch)])?;
+        let [hd, ws] = carve(
+            self.arena,
+            [self.plan.range(BufId::Hd), self.plan.range(BufId::WScratch)],
+        )?;
         let hd = as_f32(hd)?;
         let ws = as_f32(ws)?;
         let (w, b) = float_params(self.model, self.cfg.precision, LayerId::Cls, ws);
         let e = |k| EngineError::Kernel(LayerOrStage::Layer(LayerId::Cls), k);
         let shape = PointwiseShape::new(spec.cin, spec.cout, n).map_err(e)?;
-        kernels::reference_f32::class_logits(&shape, hd, &ConvF32 { weights: w, bias: b, relu: false }, 0..n, out)
-            .map_err(e)
+        kernels::reference_f32::class_logits(
+            &shape,
+            hd,
+            &ConvF32 {
+                weights: w,
+                bias: b,
+                relu: false,
+            },
+            0..n,
+            out,
+        )
+        .map_err(e)
     }
 
     fn h_ids(&self) -> (BufId, BufId, BufId, BufId) {
@@ -391,9 +430,27 @@ impl<'m, 'a> Engine<'m, 'a> {
         // 2D encoder and laterals.
         let convs2d = [
             (LayerId::C0, BufId::Img, BufId::C0, img, Some(ActId::C0)),
-            (LayerId::C1, BufId::C0, BufId::C1, cfg.enc_dims(0), Some(ActId::C1)),
-            (LayerId::C2, BufId::C1, BufId::C2, cfg.enc_dims(1), Some(ActId::C2)),
-            (LayerId::C3, BufId::C2, BufId::C3, cfg.enc_dims(2), Some(ActId::C3)),
+            (
+                LayerId::C1,
+                BufId::C0,
+                BufId::C1,
+                cfg.enc_dims(0),
+                Some(ActId::C1),
+            ),
+            (
+                LayerId::C2,
+                BufId::C1,
+                BufId::C2,
+                cfg.enc_dims(1),
+                Some(ActId::C2),
+            ),
+            (
+                LayerId::C3,
+                BufId::C2,
+                BufId::C3,
+                cfg.enc_dims(2),
+                Some(ActId::C3),
+            ),
             (LayerId::Lat1, BufId::C1, BufId::Lat1, cfg.enc_dims(1), None),
             (LayerId::Lat2, BufId::C2, BufId::Lat2, cfg.enc_dims(2), None),
             (LayerId::Lat3, BufId::C3, BufId::Lat3, cfg.enc_dims(3), None),
@@ -402,11 +459,23 @@ impl<'m, 'a> Engine<'m, 'a> {
             let spec = cfg.conv(layer);
             let e = move |x| EngineError::Kernel(LayerOrStage::Layer(layer), x);
             let shape = Conv2dShape::from_spec(&spec, in_dims).map_err(e)?;
-            let [a, b, ws] = carve(self.arena, [self.r(src), self.r(dst), self.r(BufId::WScratch)])?;
+            let [a, b, ws] = carve(
+                self.arena,
+                [self.r(src), self.r(dst), self.r(BufId::WScratch)],
+            )?;
             let (w, bias) = float_params(model, cfg.precision, layer, as_f32(ws)?);
             let out = as_f32(b)?;
-            k.conv2d_f32(&shape, as_f32(a)?, &ConvF32 { weights: w, bias, relu: spec.relu }, out)
-                .map_err(e)?;
+            k.conv2d_f32(
+                &shape,
+                as_f32(a)?,
+                &ConvF32 {
+                    weights: w,
+                    bias,
+                    relu: spec.relu,
+                },
+                out,
+            )
+            .map_err(e)?;
             round(out);
             if let Some(id) = act {
                 probe.act(id, ActView::F32(out));
@@ -432,7 +501,8 @@ impl<'m, 'a> Engine<'m, 'a> {
                 probe.act(ActId::Lat, ActView::F32(v));
             }
             let g = as_f32(g)?;
-            gdp::gdp_f32(&cfg, lat, as_u16(d)?, as_u32(vp)?, as_u16(vd)?, g).map_err(EngineError::Gdp)?;
+            gdp::gdp_f32(&cfg, lat, as_u16(d)?, as_u32(vp)?, as_u16(vd)?, g)
+                .map_err(EngineError::Gdp)?;
             round(g);
             probe.act(ActId::Gdp, ActView::F32(g));
         }
@@ -451,24 +521,71 @@ impl<'m, 'a> Engine<'m, 'a> {
         }
         let (h1p, h1n, h2p, h2n) = self.h_ids();
         // add2: E2 += up(U3); fusion f2 -> new h2.
-        self.add_f32(LayerOrStage::Add2, cfg.ch[1] as usize, l[1], BufId::E2, BufId::U3)?;
+        self.add_f32(
+            LayerOrStage::Add2,
+            cfg.ch[1] as usize,
+            l[1],
+            BufId::E2,
+            BufId::U3,
+        )?;
         self.report_f32(BufId::E2, ActId::H2, probe);
-        self.fusion_f32(LayerId::F2, 1, BufId::E2, h2p, h2n, BufId::W2, warp, ActId::H2, probe)?;
+        self.fusion_f32(
+            LayerId::F2,
+            1,
+            BufId::E2,
+            h2p,
+            h2n,
+            BufId::W2,
+            warp,
+            ActId::H2,
+            probe,
+        )?;
         // u2 on new h2, add1: E1 += up(U2); fusion f1 -> new h1.
         self.conv3d_f32(LayerId::U2, h2n, BufId::U2, l[1], ActId::U2, probe)?;
-        self.add_f32(LayerOrStage::Add1, cfg.ch[0] as usize, l[0], BufId::E1, BufId::U2)?;
+        self.add_f32(
+            LayerOrStage::Add1,
+            cfg.ch[0] as usize,
+            l[0],
+            BufId::E1,
+            BufId::U2,
+        )?;
         self.report_f32(BufId::E1, ActId::H1, probe);
-        self.fusion_f32(LayerId::F1, 0, BufId::E1, h1p, h1n, BufId::W1, warp, ActId::H1, probe)?;
+        self.fusion_f32(
+            LayerId::F1,
+            0,
+            BufId::E1,
+            h1p,
+            h1n,
+            BufId::W1,
+            warp,
+            ActId::H1,
+            probe,
+        )?;
         // head and classes.
         self.conv3d_f32(LayerId::Hd, h1n, BufId::Hd, l[0], ActId::Hd, probe)?;
         let spec = cfg.conv(LayerId::Cls);
         let e = |x| EngineError::Kernel(LayerOrStage::Layer(LayerId::Cls), x);
         let shape = PointwiseShape::new(spec.cin, spec.cout, l[0].len()).map_err(e)?;
-        let [hd, lab, ws] =
-            carve(self.arena, [self.r(BufId::Hd), self.r(BufId::Labels), self.r(BufId::WScratch)])?;
+        let [hd, lab, ws] = carve(
+            self.arena,
+            [
+                self.r(BufId::Hd),
+                self.r(BufId::Labels),
+                self.r(BufId::WScratch),
+            ],
+        )?;
         let (w, b) = float_params(model, cfg.precision, LayerId::Cls, as_f32(ws)?);
-        k.class_argmax_f32(&shape, as_f32(hd)?, &ConvF32 { weights: w, bias: b, relu: false }, lab)
-            .map_err(e)
+        k.class_argmax_f32(
+            &shape,
+            as_f32(hd)?,
+            &ConvF32 {
+                weights: w,
+                bias: b,
+                relu: false,
+            },
+            lab,
+        )
+        .map_err(e)
     }
 
     /// Reports a float buffer to the probe (the add outputs share the h1/h2 quantization).
@@ -500,11 +617,23 @@ impl<'m, 'a> Engine<'m, 'a> {
         let spec = self.cfg.conv(layer);
         let e = move |x| EngineError::Kernel(LayerOrStage::Layer(layer), x);
         let shape = Conv3dShape::from_spec(&spec, in_dims).map_err(e)?;
-        let [a, b, ws] = carve(self.arena, [self.r(src), self.r(dst), self.r(BufId::WScratch)])?;
+        let [a, b, ws] = carve(
+            self.arena,
+            [self.r(src), self.r(dst), self.r(BufId::WScratch)],
+        )?;
         let (w, bias) = float_params(self.model, self.cfg.precision, layer, as_f32(ws)?);
         let out = as_f32(b)?;
         self.kernels
-            .conv3d_f32(&shape, as_f32(a)?, &ConvF32 { weights: w, bias, relu: spec.relu }, out)
+            .conv3d_f32(
+                &shape,
+                as_f32(a)?,
+                &ConvF32 {
+                    weights: w,
+                    bias,
+                    relu: spec.relu,
+                },
+                out,
+            )
             .map_err(e)?;
         if self.cfg.precision == Precision::F16 {
             out.iter_mut().for_each(|x| *x = round_f16(*x));
@@ -552,7 +681,13 @@ impl<'m, 'a> Engine<'m, 'a> {
         let shape = FusionShape::new(c, c, c, n).map_err(e)?;
         let [a, hp, hn, wm, ws] = carve(
             self.arena,
-            [self.r(fused), self.r(h_prev), self.r(h_new), self.r(wmap), self.r(BufId::WScratch)],
+            [
+                self.r(fused),
+                self.r(h_prev),
+                self.r(h_new),
+                self.r(wmap),
+                self.r(BufId::WScratch),
+            ],
         )?;
         let wm = as_u32(wm)?;
         let hp = as_f32(hp)?;
@@ -561,7 +696,10 @@ impl<'m, 'a> Engine<'m, 'a> {
             Some(t) => {
                 let grid = Grid::new(cfg.grid_scale(level)).map_err(EngineError::Grid)?;
                 warp::warp_map_xform(&WarpXform::new(&grid, t), wm).map_err(EngineError::Warp)?;
-                FusionInput::Gather { src: &*hp, map: &*wm }
+                FusionInput::Gather {
+                    src: &*hp,
+                    map: &*wm,
+                }
             }
             None if init.len() == c => FusionInput::Broadcast(init),
             None => FusionInput::Dense(init),
@@ -569,7 +707,17 @@ impl<'m, 'a> Engine<'m, 'a> {
         let (w, bias) = float_params(self.model, cfg.precision, layer, as_f32(ws)?);
         let out = as_f32(hn)?;
         self.kernels
-            .fusion1x1_f32(&shape, as_f32(a)?, b, &ConvF32 { weights: w, bias, relu: true }, out)
+            .fusion1x1_f32(
+                &shape,
+                as_f32(a)?,
+                b,
+                &ConvF32 {
+                    weights: w,
+                    bias,
+                    relu: true,
+                },
+                out,
+            )
             .map_err(e)?;
         if cfg.precision == Precision::F16 {
             out.iter_mut().for_each(|x| *x = round_f16(*x));
@@ -592,7 +740,14 @@ impl<'m, 'a> Engine<'m, 'a> {
         let img = cfg.image();
         let act_view = |id: ActId, v: &[i8], probe: &mut dyn Probe| {
             let a = q.act[id.index()];
-            probe.act(id, ActView::I8 { q: v, scale: a.scale, zero_point: a.zero_point });
+            probe.act(
+                id,
+                ActView::I8 {
+                    q: v,
+                    scale: a.scale,
+                    zero_point: a.zero_point,
+                },
+            );
         };
         {
             let [dst] = carve(self.arena, [self.r(BufId::Img)])?;
@@ -609,13 +764,62 @@ impl<'m, 'a> Engine<'m, 'a> {
         }
         self.depth_prior(inp)?;
         let convs2d = [
-            (LayerId::C0, BufId::Img, BufId::C0, img, ActId::Img, ActId::C0),
-            (LayerId::C1, BufId::C0, BufId::C1, cfg.enc_dims(0), ActId::C0, ActId::C1),
-            (LayerId::C2, BufId::C1, BufId::C2, cfg.enc_dims(1), ActId::C1, ActId::C2),
-            (LayerId::C3, BufId::C2, BufId::C3, cfg.enc_dims(2), ActId::C2, ActId::C3),
-            (LayerId::Lat1, BufId::C1, BufId::Lat1, cfg.enc_dims(1), ActId::C1, ActId::Lat),
-            (LayerId::Lat2, BufId::C2, BufId::Lat2, cfg.enc_dims(2), ActId::C2, ActId::Lat),
-            (LayerId::Lat3, BufId::C3, BufId::Lat3, cfg.enc_dims(3), ActId::C3, ActId::Lat),
+            (
+                LayerId::C0,
+                BufId::Img,
+                BufId::C0,
+                img,
+                ActId::Img,
+                ActId::C0,
+            ),
+            (
+                LayerId::C1,
+                BufId::C0,
+                BufId::C1,
+                cfg.enc_dims(0),
+                ActId::C0,
+                ActId::C1,
+            ),
+            (
+                LayerId::C2,
+                BufId::C1,
+                BufId::C2,
+                cfg.enc_dims(1),
+                ActId::C1,
+                ActId::C2,
+            ),
+            (
+                LayerId::C3,
+                BufId::C2,
+                BufId::C3,
+                cfg.enc_dims(2),
+                ActId::C2,
+                ActId::C3,
+            ),
+            (
+                LayerId::Lat1,
+                BufId::C1,
+                BufId::Lat1,
+                cfg.enc_dims(1),
+                ActId::C1,
+                ActId::Lat,
+            ),
+            (
+                LayerId::Lat2,
+                BufId::C2,
+                BufId::Lat2,
+                cfg.enc_dims(2),
+                ActId::C2,
+                ActId::Lat,
+            ),
+            (
+                LayerId::Lat3,
+                BufId::C3,
+                BufId::Lat3,
+                cfg.enc_dims(3),
+                ActId::C3,
+                ActId::Lat,
+            ),
         ];
         for (layer, src, dst, in_dims, a_in, a_out) in convs2d {
             let spec = cfg.conv(layer);
@@ -660,12 +864,54 @@ impl<'m, 'a> Engine<'m, 'a> {
         }
         let l = [cfg.grid(0), cfg.grid(1), cfg.grid(2)];
         let convs3d = [
-            (LayerId::E1, BufId::G, BufId::E1, l[0], ActId::Gdp, ActId::E1),
-            (LayerId::D1, BufId::E1, BufId::D1, l[0], ActId::E1, ActId::D1),
-            (LayerId::E2, BufId::D1, BufId::E2, l[1], ActId::D1, ActId::E2),
-            (LayerId::D2, BufId::E2, BufId::D2, l[1], ActId::E2, ActId::D2),
-            (LayerId::E3, BufId::D2, BufId::E3, l[2], ActId::D2, ActId::E3),
-            (LayerId::U3, BufId::E3, BufId::U3, l[2], ActId::E3, ActId::U3),
+            (
+                LayerId::E1,
+                BufId::G,
+                BufId::E1,
+                l[0],
+                ActId::Gdp,
+                ActId::E1,
+            ),
+            (
+                LayerId::D1,
+                BufId::E1,
+                BufId::D1,
+                l[0],
+                ActId::E1,
+                ActId::D1,
+            ),
+            (
+                LayerId::E2,
+                BufId::D1,
+                BufId::E2,
+                l[1],
+                ActId::D1,
+                ActId::E2,
+            ),
+            (
+                LayerId::D2,
+                BufId::E2,
+                BufId::D2,
+                l[1],
+                ActId::E2,
+                ActId::D2,
+            ),
+            (
+                LayerId::E3,
+                BufId::D2,
+                BufId::E3,
+                l[2],
+                ActId::D2,
+                ActId::E3,
+            ),
+            (
+                LayerId::U3,
+                BufId::E3,
+                BufId::U3,
+                l[2],
+                ActId::E3,
+                ActId::U3,
+            ),
         ];
         for (layer, src, dst, dims, a_in, a_out) in convs3d {
             self.conv3d_i8(layer, src, dst, dims, &q, a_in, a_out)?;
@@ -673,16 +919,70 @@ impl<'m, 'a> Engine<'m, 'a> {
             act_view(a_out, bytemuck::cast_slice(v), probe);
         }
         let (h1p, h1n, h2p, h2n) = self.h_ids();
-        self.add_i8(LayerOrStage::Add2, &q, 1, BufId::E2, ActId::E2, BufId::U3, ActId::U3, ActId::H2)?;
-        self.fusion_i8(LayerId::F2, 1, &q, BufId::E2, h2p, h2n, BufId::W2, warp, ActId::H2)?;
-        act_view(ActId::H2, bytemuck::cast_slice(self.arena.get(self.r(h2n)).unwrap_or(&[])), probe);
+        self.add_i8(
+            LayerOrStage::Add2,
+            &q,
+            1,
+            BufId::E2,
+            ActId::E2,
+            BufId::U3,
+            ActId::U3,
+            ActId::H2,
+        )?;
+        self.fusion_i8(
+            LayerId::F2,
+            1,
+            &q,
+            BufId::E2,
+            h2p,
+            h2n,
+            BufId::W2,
+            warp,
+            ActId::H2,
+        )?;
+        act_view(
+            ActId::H2,
+            bytemuck::cast_slice(self.arena.get(self.r(h2n)).unwrap_or(&[])),
+            probe,
+        );
         self.conv3d_i8(LayerId::U2, h2n, BufId::U2, l[1], &q, ActId::H2, ActId::U2)?;
-        act_view(ActId::U2, bytemuck::cast_slice(self.arena.get(self.r(BufId::U2)).unwrap_or(&[])), probe);
-        self.add_i8(LayerOrStage::Add1, &q, 0, BufId::E1, ActId::E1, BufId::U2, ActId::U2, ActId::H1)?;
-        self.fusion_i8(LayerId::F1, 0, &q, BufId::E1, h1p, h1n, BufId::W1, warp, ActId::H1)?;
-        act_view(ActId::H1, bytemuck::cast_slice(self.arena.get(self.r(h1n)).unwrap_or(&[])), probe);
+        act_view(
+            ActId::U2,
+            bytemuck::cast_slice(self.arena.get(self.r(BufId::U2)).unwrap_or(&[])),
+            probe,
+        );
+        self.add_i8(
+            LayerOrStage::Add1,
+            &q,
+            0,
+            BufId::E1,
+            ActId::E1,
+            BufId::U2,
+            ActId::U2,
+            ActId::H1,
+        )?;
+        self.fusion_i8(
+            LayerId::F1,
+            0,
+            &q,
+            BufId::E1,
+            h1p,
+            h1n,
+            BufId::W1,
+            warp,
+            ActId::H1,
+        )?;
+        act_view(
+            ActId::H1,
+            bytemuck::cast_slice(self.arena.get(self.r(h1n)).unwrap_or(&[])),
+            probe,
+        );
         self.conv3d_i8(LayerId::Hd, h1n, BufId::Hd, l[0], &q, ActId::H1, ActId::Hd)?;
-        act_view(ActId::Hd, bytemuck::cast_slice(self.arena.get(self.r(BufId::Hd)).unwrap_or(&[])), probe);
+        act_view(
+            ActId::Hd,
+            bytemuck::cast_slice(self.arena.get(self.r(BufId::Hd)).unwrap_or(&[])),
+            probe,
+        );
         let spec = cfg.conv(LayerId::Cls);
         let e = |x| EngineError::Kernel(LayerOrStage::Layer(LayerId::Cls), x);
         let shape = PointwiseShape::new(spec.cin, spec.cout, l[0].len()).map_err(e)?;
@@ -691,7 +991,14 @@ impl<'m, 'a> Engine<'m, 'a> {
         k.class_argmax_i8(&shape, as_i8(hd), &p, lab).map_err(e)
     }
 
-    fn conv_i8(&self, layer: LayerId, q: &QuantParams, a_in: ActId, a_out: ActId, relu: bool) -> ConvI8<'m> {
+    fn conv_i8(
+        &self,
+        layer: LayerId,
+        q: &QuantParams,
+        a_in: ActId,
+        a_out: ActId,
+        relu: bool,
+    ) -> ConvI8<'m> {
         ConvI8 {
             weights: self.model.weights_i8(layer),
             bias: self.model.bias_i32(layer),
@@ -719,7 +1026,9 @@ impl<'m, 'a> Engine<'m, 'a> {
         let shape = Conv3dShape::from_spec(&spec, in_dims).map_err(e)?;
         let p = self.conv_i8(layer, q, a_in, a_out, spec.relu);
         let [a, b] = carve(self.arena, [self.r(src), self.r(dst)])?;
-        self.kernels.conv3d_i8(&shape, as_i8(a), &p, as_i8(b)).map_err(e)
+        self.kernels
+            .conv3d_i8(&shape, as_i8(a), &p, as_i8(b))
+            .map_err(e)
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -776,8 +1085,10 @@ impl<'m, 'a> Engine<'m, 'a> {
         let e = move |x| EngineError::Kernel(LayerOrStage::Layer(layer), x);
         let shape = FusionShape::new(c, c, c, n).map_err(e)?;
         let p = self.conv_i8(layer, q, act, act, true);
-        let [a, hp, hn, wm] =
-            carve(self.arena, [self.r(fused), self.r(h_prev), self.r(h_new), self.r(wmap)])?;
+        let [a, hp, hn, wm] = carve(
+            self.arena,
+            [self.r(fused), self.r(h_prev), self.r(h_new), self.r(wmap)],
+        )?;
         let wm = as_u32(wm)?;
         let hp = as_i8(hp);
         let init = self.model.init_i8(level);
@@ -785,12 +1096,17 @@ impl<'m, 'a> Engine<'m, 'a> {
             Some(t) => {
                 let grid = Grid::new(cfg.grid_scale(level)).map_err(EngineError::Grid)?;
                 warp::warp_map_xform(&WarpXform::new(&grid, t), wm).map_err(EngineError::Warp)?;
-                FusionInput::Gather { src: &*hp, map: &*wm }
+                FusionInput::Gather {
+                    src: &*hp,
+                    map: &*wm,
+                }
             }
             None if init.len() == c => FusionInput::Broadcast(init),
             None => FusionInput::Dense(init),
         };
-        self.kernels.fusion1x1_i8(&shape, as_i8(a), b, &p, as_i8(hn)).map_err(e)
+        self.kernels
+            .fusion1x1_i8(&shape, as_i8(a), b, &p, as_i8(hn))
+            .map_err(e)
     }
 }
 

@@ -20,6 +20,8 @@
 //!   the model file stores as `L.s` (TFLite's `shift` is the negation of ours).
 
 mod direct;
+#[cfg(any(target_arch = "aarch64", test))]
+pub mod neon;
 pub mod reference_f32;
 pub mod reference_i8;
 pub mod requant;
@@ -328,14 +330,19 @@ pub static REFERENCE: Reference = Reference;
 /// The best kernel implementation for the build target.
 ///
 /// On x86-64 the CPU is probed once at run time (`cpuid`, no `std` needed) and the AVX-512
-/// VNNI or AVX2 kernels of [`x86`] are returned when available; elsewhere (and on x86-64
-/// CPUs without AVX2) this is [`Reference`]. Every implementation gives the same int8 bits.
+/// VNNI or AVX2 kernels of `x86` are returned when available; on aarch64 the NEON kernels of
+/// `neon`; elsewhere (and on x86-64 CPUs without AVX2) [`Reference`]. Every implementation
+/// gives the same int8 bits.
 pub fn select() -> &'static dyn Kernels {
     #[cfg(target_arch = "x86_64")]
     {
         x86::best()
     }
-    #[cfg(not(target_arch = "x86_64"))]
+    #[cfg(target_arch = "aarch64")]
+    {
+        neon::best()
+    }
+    #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
     {
         &REFERENCE
     }
@@ -353,7 +360,9 @@ mod tests {
         let k = select();
         #[cfg(target_arch = "x86_64")]
         assert_eq!(k.name(), x86::best().name());
-        #[cfg(not(target_arch = "x86_64"))]
+        #[cfg(target_arch = "aarch64")]
+        assert_eq!(k.name(), "neon");
+        #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
         assert_eq!(k.name(), "reference");
         let shape = Conv3dShape::new(1, 1, Dims3 { x: 2, y: 2, z: 2 }, 1, 1, 0, 1).unwrap();
         let input = [1.0f32, -2.0, 3.0, -4.0, 5.0, -6.0, 7.0, -8.0];

@@ -35,13 +35,17 @@ pub fn parse_estimator(s: &str) -> Result<Estimator, String> {
         return Ok(Estimator::MinMax);
     }
     if let Some(p) = s.strip_prefix("percentile:") {
-        let v: f64 = p.parse().map_err(|_| format!("--estimator: `{p}` is not a number"))?;
+        let v: f64 = p
+            .parse()
+            .map_err(|_| format!("--estimator: `{p}` is not a number"))?;
         if !(50.0..=100.0).contains(&v) {
             return Err(format!("--estimator: percentile {v} must be in 50..=100"));
         }
         return Ok(Estimator::Percentile(v));
     }
-    Err(format!("--estimator: `{s}` is neither `minmax` nor `percentile:P`"))
+    Err(format!(
+        "--estimator: `{s}` is neither `minmax` nor `percentile:P`"
+    ))
 }
 
 /// Runs calibration and writes the int8 model.
@@ -63,7 +67,12 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     println!("calibrated on {n} frames of {:?} ({:?})", a.calib, est);
     for id in slcf_core::model::quant::ACTS {
         let p = q.act[id.index()];
-        println!("  {:<7} scale {:.6e}  zero point {:>4}", id.name(), p.scale, p.zero_point);
+        println!(
+            "  {:<7} scale {:.6e}  zero point {:>4}",
+            id.name(),
+            p.scale,
+            p.zero_point
+        );
     }
     println!("wrote {}", a.out.display());
     Ok(())

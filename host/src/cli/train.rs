@@ -80,6 +80,10 @@ pub struct Args {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// After training, fit an offset of the empty-class bias that maximizes the completion IoU
+    /// on the training frames (post-hoc calibration of the occupancy threshold).
+    #[arg(long)]
+    pub calibrate_empty: bool,
     /// Stop training after this many minutes of wall-clock time (then validate and export).
     #[arg(long)]
     pub max_minutes: Option<f64>,
@@ -113,6 +117,7 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     o.flip = !a.no_flip;
     o.quiet = a.quiet;
     o.max_secs = a.max_minutes.map(|m| m * 60.0);
+    o.calibrate_empty = a.calibrate_empty;
     let s = train(&o)?;
     let first = s.losses.first().map(|p| p.1).unwrap_or(f64::NAN);
     let last = s.losses.last().map(|p| p.1).unwrap_or(f64::NAN);

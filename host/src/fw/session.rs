@@ -238,7 +238,7 @@ pub fn run(o: &Options) -> Result<Report, FwError> {
     }
     let frames_path = workdir.join("frames.bin");
     std::fs::write(&frames_path, &stream).map_err(io(&frames_path))?;
-    if let Some((p, _)) = &o.model {
+    if let Some(p) = &o.model {
         let dst = workdir.join("model.slcf");
         std::fs::copy(p, &dst).map_err(io(&dst))?;
     }

@@ -9,7 +9,7 @@
 
 use super::canvas::{scale_rgb, Canvas, Rgb, WHITE};
 use super::PictureError;
-use slcf_core::classes::{color_rgb, IGNORE};
+use slcf_core::classes::color_rgb;
 use slcf_core::config::NUM_CLASSES;
 use slcf_core::fov::NO_PIXEL;
 use slcf_core::grid::Grid;
@@ -223,11 +223,6 @@ pub fn bird_eye_view(
     render_columns([dx, dy], px, fov, |x, y| vol.column(x, y).color())
 }
 
-/// True when `l` is an unknown label in a picture (255 or any other id outside the classes).
-pub(crate) fn is_unknown(l: u8) -> bool {
-    l == IGNORE || l as usize >= NUM_CLASSES
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -246,7 +241,6 @@ mod tests {
         assert_eq!(v.column(5, 0), Column::Empty);
         assert!(Volume::new(&labels, [1, 4, 2]).is_err());
         assert!(Volume::at_scale(&labels, 3).is_err());
-        assert!(is_unknown(20) && is_unknown(255) && !is_unknown(19));
     }
 
     #[test]

@@ -17,8 +17,8 @@ pub const DIFF_RGB: Rgb = BLACK;
 const FADE: u16 = 190;
 /// Space around and between the views, in pixels.
 const GAP: usize = 8;
-/// Height of the title strip above each view.
-const TITLE_H: usize = GLYPH + 8;
+/// Height of the title strip above each view: two lines of text.
+const TITLE_H: usize = 2 * (GLYPH + 2) + 4;
 /// Legend swatch side and row height.
 const SWATCH: usize = 10;
 const LEGEND_ROW: usize = 14;
@@ -136,9 +136,9 @@ pub fn panel(input: &PanelInput<'_>) -> Result<(Canvas, PanelStats), PictureErro
     let mut c = Canvas::new(w, h, WHITE)?;
     for (i, (view, title)) in views.iter().enumerate() {
         let x0 = (GAP + i * (side + GAP)) as i64;
-        let max_chars = side / GLYPH;
-        let shown: String = title.chars().take(max_chars).collect();
-        c.text(x0, GAP as i64, &shown, 1, BLACK);
+        for (k, line) in wrap(title, side / GLYPH, 2).iter().enumerate() {
+            c.text(x0, (GAP + k * (GLYPH + 2)) as i64, line, 1, BLACK);
+        }
         c.blit(view, x0, (GAP + TITLE_H) as i64);
     }
     let ly = GAP + TITLE_H + side + GAP;
@@ -150,6 +150,37 @@ pub fn panel(input: &PanelInput<'_>) -> Result<(Canvas, PanelStats), PictureErro
         c.text(x + (SWATCH + 4) as i64, y + 1, name, 1, BLACK);
     }
     Ok((c, stats))
+}
+
+/// Splits `text` into at most `lines` lines of at most `width` characters, at spaces where
+/// possible; what does not fit is cut.
+fn wrap(text: &str, width: usize, lines: usize) -> Vec<String> {
+    let width = width.max(1);
+    let mut out: Vec<String> = Vec::new();
+    let mut cur = String::new();
+    for word in text.split(' ') {
+        let need = if cur.is_empty() {
+            word.chars().count()
+        } else {
+            cur.chars().count() + 1 + word.chars().count()
+        };
+        if need <= width {
+            if !cur.is_empty() {
+                cur.push(' ');
+            }
+            cur.push_str(word);
+            continue;
+        }
+        if !cur.is_empty() {
+            out.push(std::mem::take(&mut cur));
+        }
+        cur = word.chars().take(width).collect();
+    }
+    if !cur.is_empty() {
+        out.push(cur);
+    }
+    out.truncate(lines);
+    out
 }
 
 fn dims2(v: &Volume<'_>) -> [usize; 2] {
@@ -175,6 +206,16 @@ fn legend_entries(with_diff: bool, with_fov: bool) -> Vec<(Rgb, String)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn titles_wrap_at_spaces() {
+        assert_eq!(
+            wrap("int8 vs f32: 12 columns differ", 16, 2),
+            vec!["int8 vs f32: 12", "columns differ"]
+        );
+        assert_eq!(wrap("abcdefghij", 4, 2), vec!["abcd"]);
+        assert_eq!(wrap("a b c d e f", 3, 2), vec!["a b", "c d"]);
+    }
 
     #[test]
     fn diff_counts_and_layout() {

@@ -33,7 +33,9 @@ pub fn to_slcf_bytes(net: &SlcfNet, cfg: &Config, precision: Precision) -> Resul
             "h1.init" => TensorId::H1Init,
             "h2.init" => TensorId::H2Init,
             n => {
-                let (layer, role) = n.rsplit_once('.').ok_or_else(|| format!("bad tensor name {n}"))?;
+                let (layer, role) = n
+                    .rsplit_once('.')
+                    .ok_or_else(|| format!("bad tensor name {n}"))?;
                 let l = LAYERS
                     .iter()
                     .copied()
@@ -56,19 +58,38 @@ pub fn to_slcf_bytes(net: &SlcfNet, cfg: &Config, precision: Precision) -> Resul
 }
 
 /// Writes the network to `path` as a `.slcf` file of `precision`.
-pub fn export(net: &SlcfNet, cfg: &Config, precision: Precision, path: &Path) -> Result<(), TrainError> {
-    let bytes = to_slcf_bytes(net, cfg, precision)
-        .map_err(|why| TrainError::Model { path: path.to_path_buf(), why })?;
+pub fn export(
+    net: &SlcfNet,
+    cfg: &Config,
+    precision: Precision,
+    path: &Path,
+) -> Result<(), TrainError> {
+    let bytes = to_slcf_bytes(net, cfg, precision).map_err(|why| TrainError::Model {
+        path: path.to_path_buf(),
+        why,
+    })?;
     if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).map_err(|source| TrainError::Io { path: dir.to_path_buf(), source })?;
+        std::fs::create_dir_all(dir).map_err(|source| TrainError::Io {
+            path: dir.to_path_buf(),
+            source,
+        })?;
     }
-    std::fs::write(path, bytes).map_err(|source| TrainError::Io { path: path.to_path_buf(), source })
+    std::fs::write(path, bytes).map_err(|source| TrainError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 /// Reads a float (`F32` or `F16`) `.slcf` file into a burn network; returns it and its config.
 pub fn load_slcf(path: &Path, device: &Device) -> Result<(SlcfNet, Config), TrainError> {
-    let bad = |why: String| TrainError::Model { path: path.to_path_buf(), why };
-    let raw = std::fs::read(path).map_err(|source| TrainError::Io { path: path.to_path_buf(), source })?;
+    let bad = |why: String| TrainError::Model {
+        path: path.to_path_buf(),
+        why,
+    };
+    let raw = std::fs::read(path).map_err(|source| TrainError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
     let bytes = AlignedBytes::from_slice(&raw);
     let file = ModelFile::parse(bytes.as_bytes()).map_err(|e| bad(format!("{e:?}")))?;
     let cfg = *file.config();
@@ -80,7 +101,9 @@ pub fn load_slcf(path: &Path, device: &Device) -> Result<(SlcfNet, Config), Trai
         (w, file.bias_f32(l).to_vec())
     };
     if cfg.precision == Precision::Int8 {
-        return Err(bad("an int8 file cannot be loaded into the float reference".into()));
+        return Err(bad(
+            "an int8 file cannot be loaded into the float reference".into(),
+        ));
     }
     let mut net = SlcfNet::new(&cfg, device);
     macro_rules! set {
@@ -96,8 +119,10 @@ pub fn load_slcf(path: &Path, device: &Device) -> Result<(SlcfNet, Config), Trai
             if w.len() != spec.weight_len() || b.len() != spec.cout {
                 return Err(bad(format!("layer {} has the wrong length", $id.name())));
             }
-            net.$field.weight = Param::from_tensor(Tensor::from_data(TensorData::new(w, dims), device));
-            net.$field.bias = Param::from_tensor(Tensor::from_data(TensorData::new(b, [spec.cout]), device));
+            net.$field.weight =
+                Param::from_tensor(Tensor::from_data(TensorData::new(w, dims), device));
+            net.$field.bias =
+                Param::from_tensor(Tensor::from_data(TensorData::new(b, [spec.cout]), device));
         }};
     }
     set!(c0, LayerId::C0, 4);
@@ -122,7 +147,12 @@ pub fn load_slcf(path: &Path, device: &Device) -> Result<(SlcfNet, Config), Trai
         let v: Vec<f32> = file.init_f32(level).to_vec();
         let c = cfg.ch[level] as usize;
         if v.len() != cfg.init_len(level) {
-            return Err(bad(format!("h{}.init has {} values, expected {}", level + 1, v.len(), cfg.init_len(level))));
+            return Err(bad(format!(
+                "h{}.init has {} values, expected {}",
+                level + 1,
+                v.len(),
+                cfg.init_len(level)
+            )));
         }
         let n = v.len() / c;
         let p = Param::from_tensor(Tensor::from_data(TensorData::new(v, [c, n]), device));

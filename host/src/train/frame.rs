@@ -66,7 +66,10 @@ fn get<R: Read>(r: &mut R) -> std::io::Result<Vec<u8>> {
     r.read_exact(&mut n)?;
     let n = u64::from_le_bytes(n) as usize;
     if n > 1 << 30 {
-        return Err(std::io::Error::new(std::io::ErrorKind::InvalidData, "array too long"));
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            "array too long",
+        ));
     }
     let mut v = vec![0u8; n];
     r.read_exact(&mut v)?;
@@ -80,16 +83,23 @@ fn u16s(v: &[u16]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
 }
 fn to_u32s(b: &[u8]) -> Vec<u32> {
-    b.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+    b.chunks_exact(4)
+        .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect()
 }
 fn to_u16s(b: &[u8]) -> Vec<u16> {
-    b.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]])).collect()
+    b.chunks_exact(2)
+        .map(|c| u16::from_le_bytes([c[0], c[1]]))
+        .collect()
 }
 
 impl PreparedFrame {
     /// Writes the frame to a cache file (a private little-endian format, versioned by magic).
     pub fn save(&self, path: &Path) -> Result<(), TrainError> {
-        let io = |source| TrainError::Io { path: path.to_path_buf(), source };
+        let io = |source| TrainError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
         if let Some(dir) = path.parent() {
             std::fs::create_dir_all(dir).map_err(io)?;
         }
@@ -127,7 +137,10 @@ impl PreparedFrame {
             let mut m = [0u8; 8];
             r.read_exact(&mut m)?;
             if &m != MAGIC {
-                return Err(std::io::Error::new(std::io::ErrorKind::InvalidData, "magic"));
+                return Err(std::io::Error::new(
+                    std::io::ErrorKind::InvalidData,
+                    "magic",
+                ));
             }
             let seq = String::from_utf8_lossy(&get(&mut r)?).into_owned();
             let mut b4 = [0u8; 4];
@@ -203,15 +216,31 @@ pub struct Augment {
 
 impl Augment {
     /// No augmentation (evaluation, the float reference).
-    pub const NONE: Augment = Augment { flip: false, brightness: 1.0, contrast: 1.0, saturation: 1.0 };
+    pub const NONE: Augment = Augment {
+        flip: false,
+        brightness: 1.0,
+        contrast: 1.0,
+        saturation: 1.0,
+    };
 
     /// Draws a flip with probability 1/2 and colour jitter factors in `1 +- jitter`.
     pub fn random<R: Rng>(rng: &mut R, jitter: f32) -> Augment {
-        let mut f = || if jitter > 0.0 { rng.gen_range(1.0 - jitter..1.0 + jitter) } else { 1.0 };
+        let mut f = || {
+            if jitter > 0.0 {
+                rng.gen_range(1.0 - jitter..1.0 + jitter)
+            } else {
+                1.0
+            }
+        };
         let brightness = f();
         let contrast = f();
         let saturation = f();
-        Augment { flip: rng.gen_bool(0.5), brightness, contrast, saturation }
+        Augment {
+            flip: rng.gen_bool(0.5),
+            brightness,
+            contrast,
+            saturation,
+        }
     }
 }
 
@@ -222,7 +251,13 @@ pub fn gdp_weights(cfg: &Config, f: &PreparedFrame) -> Vec<f32> {
     f.vox_pix
         .iter()
         .zip(f.vox_depth.iter().zip(&f.vox_prior))
-        .map(|(&p, (&z, &d))| if p == NO_PIXEL { 0.0 } else { slcf_core::gdp::weight_f32(cfg, z, d) })
+        .map(|(&p, (&z, &d))| {
+            if p == NO_PIXEL {
+                0.0
+            } else {
+                slcf_core::gdp::weight_f32(cfg, z, d)
+            }
+        })
         .collect()
 }
 
@@ -286,8 +321,14 @@ pub fn lateral_index(cfg: &Config, f: &PreparedFrame, s: usize, flip: bool) -> V
 /// Converts a warp map to a gather index (OUTSIDE -> 0) and its 0/1 mask.
 pub fn warp_tensors(map: &[u32], device: &Device) -> (Tensor<1, Int>, Tensor<2>) {
     let n = map.len();
-    let idx: Vec<i64> = map.iter().map(|&i| if i == OUTSIDE { 0 } else { i as i64 }).collect();
-    let mask: Vec<f32> = map.iter().map(|&i| if i == OUTSIDE { 0.0 } else { 1.0 }).collect();
+    let idx: Vec<i64> = map
+        .iter()
+        .map(|&i| if i == OUTSIDE { 0 } else { i as i64 })
+        .collect();
+    let mask: Vec<f32> = map
+        .iter()
+        .map(|&i| if i == OUTSIDE { 0.0 } else { 1.0 })
+        .collect();
     (
         Tensor::from_data(TensorData::new(idx, [n]), device),
         Tensor::from_data(TensorData::new(mask, [1, n]), device),
@@ -309,15 +350,27 @@ pub fn frame_tensors(
     let image = Tensor::from_data(TensorData::new(planes, [1, 3, img.h, img.w]), device);
     let l1 = f.vox_pix.len();
     let li = |s| {
-        Tensor::<1, Int>::from_data(TensorData::new(lateral_index(cfg, f, s, aug.flip), [l1]), device)
+        Tensor::<1, Int>::from_data(
+            TensorData::new(lateral_index(cfg, f, s, aug.flip), [l1]),
+            device,
+        )
     };
     let w = gdp_weights(cfg, f);
     let gdp_weight = Tensor::from_data(TensorData::new(w, [1, l1]), device);
     let (warp1, warp2) = match warps {
-        Some((w1, w2)) => (Some(warp_tensors(w1, device)), Some(warp_tensors(w2, device))),
+        Some((w1, w2)) => (
+            Some(warp_tensors(w1, device)),
+            Some(warp_tensors(w2, device)),
+        ),
         None => (None, None),
     };
-    FrameTensors { image, lat_index: [li(0), li(1), li(2)], gdp_weight, warp1, warp2 }
+    FrameTensors {
+        image,
+        lat_index: [li(0), li(1), li(2)],
+        gdp_weight,
+        warp1,
+        warp2,
+    }
 }
 
 #[cfg(test)]
@@ -375,7 +428,13 @@ mod tests {
         f.save(&p).unwrap();
         assert_eq!(PreparedFrame::load(&p).unwrap(), f);
         let a = image_planes(&f, &Augment::NONE);
-        let b = image_planes(&f, &Augment { flip: true, ..Augment::NONE });
+        let b = image_planes(
+            &f,
+            &Augment {
+                flip: true,
+                ..Augment::NONE
+            },
+        );
         assert_eq!(a[0], b[1219]);
         assert_eq!(a[1220 * 370 + 7], b[1220 * 370 + 1212]);
         assert_eq!(a[0], (f.image[0] as f32 - 128.0) / 128.0);

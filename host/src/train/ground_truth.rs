@@ -23,5 +23,8 @@ pub fn build(seq: &Sequence, frame: u32) -> Result<FrameGt, String> {
     let scan = seq.scan(frame).map_err(|e| e.to_string())?;
     let (packed, _) = voxelize_scan(&scan, None).map_err(|e| e.to_string())?;
     let scan_occupancy = unpack(&packed).map_err(|e| e.to_string())?;
-    Ok(FrameGt { labels, scan_occupancy })
+    Ok(FrameGt {
+        labels,
+        scan_occupancy,
+    })
 }

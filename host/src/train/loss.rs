@@ -67,7 +67,10 @@ impl Targets {
             ce_weight: Tensor::from_data(TensorData::new(w, [1, l]), device),
             known: Tensor::from_data(TensorData::new(known, [1, l]), device),
             onehot: Tensor::from_data(TensorData::new(onehot, [c, l]), device),
-            present: count.iter().map(|&n| if n > 0.0 { 1.0 } else { 0.0 }).collect(),
+            present: count
+                .iter()
+                .map(|&n| if n > 0.0 { 1.0 } else { 0.0 })
+                .collect(),
             class_count: count,
             known_count,
         }
@@ -105,7 +108,10 @@ pub fn sem_scal(logits: Tensor<2>, t: &Targets) -> Tensor<1> {
     let recall = nom.div(cnt.clamp_min(1.0));
     let specificity = spec_num.div(neg_cnt_t.clamp_min(1.0));
     let present = Tensor::<1>::from_data(TensorData::new(t.present.clone(), [c]), &device);
-    let has_neg: Vec<f32> = neg_cnt.iter().map(|&n| if n > 0.0 { 1.0 } else { 0.0 }).collect();
+    let has_neg: Vec<f32> = neg_cnt
+        .iter()
+        .map(|&n| if n > 0.0 { 1.0 } else { 0.0 })
+        .collect();
     let has_neg = Tensor::<1>::from_data(TensorData::new(has_neg, [c]), &device);
     let per_class = neg_ln(precision) + neg_ln(recall) + neg_ln(specificity).mul(has_neg);
     let n_present: f32 = t.present.iter().sum();
@@ -115,14 +121,12 @@ pub fn sem_scal(logits: Tensor<2>, t: &Targets) -> Tensor<1> {
 /// MonoScene's `geo_scal_loss`: BCE of the soft precision, recall and specificity of
 /// "non-empty" (class != 0) against 1, over known voxels.
 pub fn geo_scal(logits: Tensor<2>, t: &Targets) -> Tensor<1> {
-    let [c, l] = logits.dims();
     let p = softmax(logits, 0);
     let empty = p.narrow(0, 0, 1).mul(t.known.clone()); // [1, L]
     let nonempty = t.known.clone() - empty.clone(); // (1 - p0) on known voxels
     let tgt_nonempty = t.known.clone() - t.onehot.clone().narrow(0, 0, 1); // 1 where label in 1..C
     let n_nonempty = t.known_count - t.class_count.first().copied().unwrap_or(0.0);
     let n_empty = t.known_count - n_nonempty;
-    let _ = (c, l);
     let inter = nonempty.clone().mul(tgt_nonempty.clone()).sum();
     let precision = inter.clone().div(nonempty.sum().clamp_min(EPS));
     let recall = inter.div_scalar(n_nonempty.max(1.0));
@@ -146,6 +150,12 @@ pub fn consistency(logits: Tensor<2>, pseudo: Tensor<2, Int>, overlap: Tensor<2>
 pub fn class_weights(counts: &[u64]) -> Vec<f32> {
     counts
         .iter()
-        .map(|&n| if n < 2 { 0.0 } else { (1.0 / ((n as f64) + 0.001).ln()) as f32 })
+        .map(|&n| {
+            if n < 2 {
+                0.0
+            } else {
+                (1.0 / ((n as f64) + 0.001).ln()) as f32
+            }
+        })
         .collect()
 }

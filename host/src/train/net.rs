@@ -10,12 +10,13 @@
 //! fall outside the previous grid gather index 0 and are multiplied by a 0/1 mask.
 
 use burn::module::{Module, Param};
-use burn::nn::Initializer;
 use burn::tensor::activation::relu;
 use burn::tensor::module::{conv2d, conv3d};
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Device, Int, Tensor, TensorData};
-use slcf_core::config::{Config, ConvSpec, InitState, LayerId, LAYERS};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use slcf_core::config::{Config, ConvSpec, LayerId, LAYERS};
 
 /// One 2D conv (`c0..c3`, `lat1..lat3`) with its shape from the configuration.
 #[derive(Module, Debug)]
@@ -43,23 +44,32 @@ pub struct Conv3 {
     pub relu: bool,
 }
 
-fn init_weight<const D: usize>(spec: &ConvSpec, shape: [usize; D], device: &Device) -> Param<Tensor<D>> {
-    let fan_in = spec.weights_per_out();
-    let fan_out = spec.weight_len() / spec.cin.max(1);
-    // He initialisation (gain sqrt 2) for ReLU layers: there is no normalisation in SLCF-S, so
-    // the activations must keep their scale through ~13 layers. Linear layers use gain 1.
+/// He-normal weights (gain sqrt 2 for ReLU layers, 1 for linear ones: there is no normalisation
+/// in SLCF-S, so activations must keep their scale through ~13 layers), drawn from `rng`
+/// (Box-Muller) rather than burn's global RNG, so that a seed gives the same network whatever
+/// else runs in the process.
+fn init_weight<const D: usize>(spec: &ConvSpec, shape: [usize; D], rng: &mut StdRng, device: &Device) -> Param<Tensor<D>> {
+    let fan_in = spec.weights_per_out().max(1) as f64;
     let gain = if spec.relu { core::f64::consts::SQRT_2 } else { 1.0 };
-    Initializer::KaimingNormal { gain, fan_out_only: false }.init_with(
-        shape,
-        Some(fan_in),
-        Some(fan_out),
-        device,
-    )
+    let std = gain / fan_in.sqrt();
+    let n: usize = shape.iter().product();
+    let mut v = Vec::with_capacity(n);
+    while v.len() < n {
+        let u1: f64 = rng.gen_range(f64::MIN_POSITIVE..1.0);
+        let u2: f64 = rng.gen_range(0.0..1.0);
+        let r = (-2.0 * u1.ln()).sqrt();
+        let t = 2.0 * core::f64::consts::PI * u2;
+        v.push((std * r * t.cos()) as f32);
+        if v.len() < n {
+            v.push((std * r * t.sin()) as f32);
+        }
+    }
+    Param::from_tensor(Tensor::from_data(TensorData::new(v, shape), device))
 }
 
 impl Conv2 {
-    fn new(spec: &ConvSpec, device: &Device) -> Self {
-        let w = init_weight(spec, [spec.cout, spec.cin, spec.k, spec.k], device);
+    fn new(spec: &ConvSpec, rng: &mut StdRng, device: &Device) -> Self {
+        let w = init_weight(spec, [spec.cout, spec.cin, spec.k, spec.k], rng, device);
         Conv2 {
             weight: w,
             bias: Param::from_tensor(Tensor::zeros([spec.cout], device)),
@@ -71,7 +81,12 @@ impl Conv2 {
     /// Applies the conv (and ReLU when configured) to `[1, cin, h, w]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let [s, p, d] = self.geom;
-        let y = conv2d(x, self.weight.val(), Some(self.bias.val()), ConvOptions::new([s; 2], [p; 2], [d; 2], 1));
+        let y = conv2d(
+            x,
+            self.weight.val(),
+            Some(self.bias.val()),
+            ConvOptions::new([s; 2], [p; 2], [d; 2], 1),
+        );
         if self.relu {
             relu(y)
         } else {
@@ -81,8 +96,8 @@ impl Conv2 {
 }
 
 impl Conv3 {
-    fn new(spec: &ConvSpec, device: &Device) -> Self {
-        let w = init_weight(spec, [spec.cout, spec.cin, spec.k, spec.k, spec.k], device);
+    fn new(spec: &ConvSpec, rng: &mut StdRng, device: &Device) -> Self {
+        let w = init_weight(spec, [spec.cout, spec.cin, spec.k, spec.k, spec.k], rng, device);
         Conv3 {
             weight: w,
             bias: Param::from_tensor(Tensor::zeros([spec.cout], device)),
@@ -94,7 +109,12 @@ impl Conv3 {
     /// Applies the conv (and ReLU when configured) to `[1, cin, x, y, z]`.
     pub fn forward(&self, x: Tensor<5>) -> Tensor<5> {
         let [s, p, d] = self.geom;
-        let y = conv3d(x, self.weight.val(), Some(self.bias.val()), ConvOptions::new([s; 3], [p; 3], [d; 3], 1));
+        let y = conv3d(
+            x,
+            self.weight.val(),
+            Some(self.bias.val()),
+            ConvOptions::new([s; 3], [p; 3], [d; 3], 1),
+        );
         if self.relu {
             relu(y)
         } else {
@@ -186,34 +206,42 @@ pub fn up2(x: Tensor<5>) -> Tensor<5> {
 }
 
 impl SlcfNet {
-    /// A freshly initialised network for `cfg` on `device`.
+    /// A freshly initialised network for `cfg` on `device` (seed 0).
     pub fn new(cfg: &Config, device: &Device) -> Self {
-        let c2 = |id: LayerId| Conv2::new(&cfg.conv(id), device);
-        let c3 = |id: LayerId| Conv3::new(&cfg.conv(id), device);
+        Self::new_seeded(cfg, device, 0)
+    }
+
+    /// A freshly initialised network, weights drawn from an RNG seeded with `seed` (layers in
+    /// [`LAYERS`] order); biases and initial states start at 0.
+    pub fn new_seeded(cfg: &Config, device: &Device, seed: u64) -> Self {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let rng = &mut rng;
+        let c2 = |id: LayerId, rng: &mut StdRng| Conv2::new(&cfg.conv(id), rng, device);
+        let c3 = |id: LayerId, rng: &mut StdRng| Conv3::new(&cfg.conv(id), rng, device);
         let init = |level: usize| {
             let c = cfg.ch[level] as usize;
             let n = cfg.init_len(level) / c;
             Param::from_tensor(Tensor::zeros([c, n], device))
         };
         SlcfNet {
-            c0: c2(LayerId::C0),
-            c1: c2(LayerId::C1),
-            c2: c2(LayerId::C2),
-            c3: c2(LayerId::C3),
-            lat1: c2(LayerId::Lat1),
-            lat2: c2(LayerId::Lat2),
-            lat3: c2(LayerId::Lat3),
-            e1: c3(LayerId::E1),
-            d1: c3(LayerId::D1),
-            e2: c3(LayerId::E2),
-            d2: c3(LayerId::D2),
-            e3: c3(LayerId::E3),
-            u3: c3(LayerId::U3),
-            f2: c3(LayerId::F2),
-            u2: c3(LayerId::U2),
-            f1: c3(LayerId::F1),
-            hd: c3(LayerId::Hd),
-            cls: c3(LayerId::Cls),
+            c0: c2(LayerId::C0, rng),
+            c1: c2(LayerId::C1, rng),
+            c2: c2(LayerId::C2, rng),
+            c3: c2(LayerId::C3, rng),
+            lat1: c2(LayerId::Lat1, rng),
+            lat2: c2(LayerId::Lat2, rng),
+            lat3: c2(LayerId::Lat3, rng),
+            e1: c3(LayerId::E1, rng),
+            d1: c3(LayerId::D1, rng),
+            e2: c3(LayerId::E2, rng),
+            d2: c3(LayerId::D2, rng),
+            e3: c3(LayerId::E3, rng),
+            u3: c3(LayerId::U3, rng),
+            f2: c3(LayerId::F2, rng),
+            u2: c3(LayerId::U2, rng),
+            f1: c3(LayerId::F1, rng),
+            hd: c3(LayerId::Hd, rng),
+            cls: c3(LayerId::Cls, rng),
             h1_init: init(0),
             h2_init: init(1),
         }
@@ -232,7 +260,8 @@ impl SlcfNet {
         let v = p.val();
         let [c, n] = v.dims();
         if n == 1 {
-            v.reshape([1, c, 1, 1, 1]).expand([1, c, dims[0], dims[1], dims[2]])
+            v.reshape([1, c, 1, 1, 1])
+                .expand([1, c, dims[0], dims[1], dims[2]])
         } else {
             v.reshape([1, c, dims[0], dims[1], dims[2]])
         }
@@ -241,19 +270,31 @@ impl SlcfNet {
     /// Gathers the previous hidden state `[1, c, X, Y, Z]` through a warp map.
     fn warp(h: Tensor<5>, idx: &Tensor<1, Int>, mask: &Tensor<2>) -> Tensor<5> {
         let [n, c, a, b, d] = h.dims();
-        h.reshape([c, a * b * d]).select(1, idx.clone()).mul(mask.clone()).reshape([n, c, a, b, d])
+        h.reshape([c, a * b * d])
+            .select(1, idx.clone())
+            .mul(mask.clone())
+            .reshape([n, c, a, b, d])
     }
 
     /// Runs one frame. `prev` is the previous frame's `(h1, h2)`, or `None` for the first frame
     /// of a sequence (then the learned initial state is used instead of the warp).
-    pub fn forward(&self, cfg: &Config, f: &FrameTensors, prev: Option<(Tensor<5>, Tensor<5>)>) -> FrameOutput {
+    pub fn forward(
+        &self,
+        cfg: &Config,
+        f: &FrameTensors,
+        prev: Option<(Tensor<5>, Tensor<5>)>,
+    ) -> FrameOutput {
         let g1 = cfg.grid(0);
         let g2 = cfg.grid(1);
         let x0 = self.c0.forward(f.image.clone());
         let x1 = self.c1.forward(x0);
         let x2 = self.c2.forward(x1.clone());
         let x3 = self.c3.forward(x2.clone());
-        let lats = [self.lat1.forward(x1), self.lat2.forward(x2), self.lat3.forward(x3)];
+        let lats = [
+            self.lat1.forward(x1),
+            self.lat2.forward(x2),
+            self.lat3.forward(x3),
+        ];
         let mut g: Option<Tensor<2>> = None;
         for (lat, idx) in lats.into_iter().zip(f.lat_index.iter()) {
             let [_, c, h, w] = lat.dims();
@@ -316,12 +357,18 @@ impl SlcfNet {
         let two = |c: &Conv2| {
             let w = c.weight.val();
             let b = c.bias.val();
-            ((w.dims().to_vec(), tensor_vec(w.into_data())), (b.dims().to_vec(), tensor_vec(b.into_data())))
+            (
+                (w.dims().to_vec(), tensor_vec(w.into_data())),
+                (b.dims().to_vec(), tensor_vec(b.into_data())),
+            )
         };
         let three = |c: &Conv3| {
             let w = c.weight.val();
             let b = c.bias.val();
-            ((w.dims().to_vec(), tensor_vec(w.into_data())), (b.dims().to_vec(), tensor_vec(b.into_data())))
+            (
+                (w.dims().to_vec(), tensor_vec(w.into_data())),
+                (b.dims().to_vec(), tensor_vec(b.into_data())),
+            )
         };
         match id {
             LayerId::C0 => two(&self.c0),
@@ -344,11 +391,6 @@ impl SlcfNet {
             LayerId::Cls => three(&self.cls),
         }
     }
-}
-
-/// Initial-state length check used when a configuration is built for training.
-pub fn init_is_per_channel(cfg: &Config) -> bool {
-    cfg.init == InitState::PerChannel
 }
 
 /// The values of a float tensor as `Vec<f32>` (converting the dtype when needed).

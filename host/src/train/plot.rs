@@ -16,7 +16,9 @@ struct Canvas {
 
 impl Canvas {
     fn new() -> Self {
-        Canvas { px: vec![255u8; W * H * 3] }
+        Canvas {
+            px: vec![255u8; W * H * 3],
+        }
     }
     fn set(&mut self, x: i64, y: i64, c: [u8; 3]) {
         if x >= 0 && y >= 0 && (x as usize) < W && (y as usize) < H {
@@ -61,7 +63,13 @@ impl Canvas {
 /// Draws the curve of `loss` (step, value) and `val` (step, IoU, mIoU) into `path`.
 pub fn draw(path: &Path, loss: &[(u64, f64)], val: &[(u64, f64, f64)]) -> Result<(), TrainError> {
     let mut cv = Canvas::new();
-    let last = loss.iter().map(|p| p.0).chain(val.iter().map(|p| p.0)).max().unwrap_or(1).max(1);
+    let last = loss
+        .iter()
+        .map(|p| p.0)
+        .chain(val.iter().map(|p| p.0))
+        .max()
+        .unwrap_or(1)
+        .max(1);
     let (l, r) = (50i64, (W - 20) as i64);
     let panels = [(20i64, 280i64), (320i64, 580i64)];
     let xs = |s: u64| l + ((r - l) as f64 * s as f64 / last as f64).round() as i64;
@@ -74,7 +82,12 @@ pub fn draw(path: &Path, loss: &[(u64, f64)], val: &[(u64, f64, f64)]) -> Result
             cv.line((l + 1, y), (r, y), [235, 235, 235]);
         }
     }
-    let lmax = loss.iter().map(|p| p.1).filter(|v| v.is_finite()).fold(0.0f64, f64::max).max(1e-9);
+    let lmax = loss
+        .iter()
+        .map(|p| p.1)
+        .filter(|v| v.is_finite())
+        .fold(0.0f64, f64::max)
+        .max(1e-9);
     let (t, b) = panels[0];
     let ys = |v: f64| b - ((b - t) as f64 * (v / lmax).clamp(0.0, 1.0)).round() as i64;
     let raw: Vec<(i64, i64)> = loss.iter().map(|&(s, v)| (xs(s), ys(v))).collect();
@@ -99,12 +112,19 @@ pub fn draw(path: &Path, loss: &[(u64, f64)], val: &[(u64, f64, f64)]) -> Result
             cv.set(p.0, p.1 + d, [0, 0, 0]);
         }
     }
-    let err = |why: String| TrainError::Png { path: path.to_path_buf(), why };
-    let f = std::fs::File::create(path).map_err(|source| TrainError::Io { path: path.to_path_buf(), source })?;
+    let err = |why: String| TrainError::Png {
+        path: path.to_path_buf(),
+        why,
+    };
+    let f = std::fs::File::create(path).map_err(|source| TrainError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
     let mut enc = png::Encoder::new(std::io::BufWriter::new(f), W as u32, H as u32);
     enc.set_color(png::ColorType::Rgb);
     enc.set_depth(png::BitDepth::Eight);
     let mut wr = enc.write_header().map_err(|e| err(e.to_string()))?;
-    wr.write_image_data(&cv.px).map_err(|e| err(e.to_string()))?;
+    wr.write_image_data(&cv.px)
+        .map_err(|e| err(e.to_string()))?;
     wr.finish().map_err(|e| err(e.to_string()))
 }

@@ -19,8 +19,8 @@ use slcf_core::config::Config;
 use slcf_core::fov::voxel_pixel_table;
 use slcf_core::grid::Grid;
 use slcf_core::pose::{cur_to_prev, velo_pose, Rigid};
-use slcf_core::warp::warp_map;
 use slcf_core::sparse_depth::project_scan;
+use slcf_core::warp::warp_map;
 
 use super::error::TrainError;
 use super::frame::{PreparedFrame, NO_PIXEL, OUTSIDE};
@@ -48,7 +48,8 @@ fn vox_tables(cfg: &Config, cam: &Camera, scale: usize) -> Result<(Vec<u32>, Vec
     let grid = Grid::new(scale).map_err(|e| format!("grid: {e:?}"))?;
     let mut pix = vec![0u32; grid.len()];
     let mut dep = vec![0u16; grid.len()];
-    voxel_pixel_table(cam, &grid, cfg.img_div as usize, &mut pix, &mut dep).map_err(|e| format!("fov: {e:?}"))?;
+    voxel_pixel_table(cam, &grid, cfg.img_div as usize, &mut pix, &mut dep)
+        .map_err(|e| format!("fov: {e:?}"))?;
     Ok((pix, dep))
 }
 
@@ -56,7 +57,8 @@ fn vox_tables(cfg: &Config, cam: &Camera, scale: usize) -> Result<(Vec<u32>, Vec
 fn sparse_depth(cfg: &Config, cam: &Camera, scan: &crate::kitti::Scan) -> Result<Vec<u16>, String> {
     let pts: Vec<f32> = scan.points.iter().flatten().copied().collect();
     let mut out = vec![0u16; cfg.image().len()];
-    project_scan(cam, &pts, cfg.img_div as usize, &mut out).map_err(|e| format!("sparse depth: {e:?}"))?;
+    project_scan(cam, &pts, cfg.img_div as usize, &mut out)
+        .map_err(|e| format!("sparse depth: {e:?}"))?;
     Ok(out)
 }
 
@@ -83,13 +85,13 @@ pub fn downsample_labels(cfg: &Config, full: &[u8]) -> Vec<u8> {
                 if hist[0] + hist[255] == n {
                     *o = if hist[0] > hist[255] { 0 } else { 255 };
                 } else {
-                    let mut best = 1usize;
-                    for c in 1..classes {
-                        if hist[c] > hist[best] {
-                            best = c;
+                    let mut best = (1usize, 0u32);
+                    for (c, &n) in hist.iter().enumerate().take(classes).skip(1) {
+                        if n > best.1 {
+                            best = (c, n);
                         }
                     }
-                    *o = best as u8;
+                    *o = best.0 as u8;
                 }
             }
         }
@@ -98,16 +100,16 @@ pub fn downsample_labels(cfg: &Config, full: &[u8]) -> Vec<u8> {
 }
 
 fn cache_path(data: &Path, cache: &Path, cfg: &Config, seq: &str, frame: u32) -> PathBuf {
-    let key = format!(
-        "v{CACHE_VERSION}-div{}-l1s{}",
-        cfg.img_div, cfg.l1_scale
-    );
+    let key = format!("v{CACHE_VERSION}-div{}-l1s{}", cfg.img_div, cfg.l1_scale);
     let root = std::fs::canonicalize(data).unwrap_or_else(|_| data.to_path_buf());
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for b in root.to_string_lossy().bytes() {
         h = (h ^ b as u64).wrapping_mul(0x100_0000_01b3);
     }
-    cache.join(format!("{key}-{h:016x}")).join(seq).join(format!("{frame:06}.bin"))
+    cache
+        .join(format!("{key}-{h:016x}"))
+        .join(seq)
+        .join(format!("{frame:06}.bin"))
 }
 
 /// The LiDAR-frame pose `T_velo = Tr^-1 * Pose * Tr` of a frame (`slcf_core::pose::velo_pose`),
@@ -124,10 +126,22 @@ fn t_velo(calib: &crate::kitti::Calib, pose: &[f64; 12]) -> Result<[f64; 16], St
 }
 
 /// Prepares one frame (no cache).
-pub fn prepare_frame(cfg: &Config, seq: &Sequence, frame: u32) -> Result<PreparedFrame, TrainError> {
-    let prep = |what: String| TrainError::Prepare { seq: seq.name().to_string(), frame, what };
+pub fn prepare_frame(
+    cfg: &Config,
+    seq: &Sequence,
+    frame: u32,
+) -> Result<PreparedFrame, TrainError> {
+    let prep = |what: String| TrainError::Prepare {
+        seq: seq.name().to_string(),
+        frame,
+        what,
+    };
     if !seq.has_labels(frame) {
-        return Err(TrainError::MissingLabels { seq: seq.name().to_string(), frame, path: seq.labels_path(frame) });
+        return Err(TrainError::MissingLabels {
+            seq: seq.name().to_string(),
+            frame,
+            path: seq.labels_path(frame),
+        });
     }
     let calib = seq.calib()?;
     let poses = seq.poses()?;
@@ -136,7 +150,10 @@ pub fn prepare_frame(cfg: &Config, seq: &Sequence, frame: u32) -> Result<Prepare
     let img = seq.image(frame)?.network_input(cfg.img_div)?;
     let dims = cfg.image();
     if img.width != dims.w || img.height != dims.h {
-        return Err(prep(format!("network image is {}x{}, expected {}x{}", img.width, img.height, dims.w, dims.h)));
+        return Err(prep(format!(
+            "network image is {}x{}, expected {}x{}",
+            img.width, img.height, dims.w, dims.h
+        )));
     }
     let scan = seq.scan(frame)?;
     let sparse = sparse_depth(cfg, &cam, &scan).map_err(prep)?;
@@ -145,10 +162,14 @@ pub fn prepare_frame(cfg: &Config, seq: &Sequence, frame: u32) -> Result<Prepare
     slcf_core::depth_prior::complete(&sparse, dims.w, dims.h, &mut prior, &mut scratch)
         .map_err(|e| prep(format!("depth prior: {e:?}")))?;
     let (vox_pix, vox_depth) = vox_tables(cfg, &cam, cfg.grid_scale(0)).map_err(prep)?;
-    let vox_prior = vox_pix.iter().map(|&p| if p == NO_PIXEL { 0 } else { prior[p as usize] }).collect();
+    let vox_prior = vox_pix
+        .iter()
+        .map(|&p| if p == NO_PIXEL { 0 } else { prior[p as usize] })
+        .collect();
     let (fov_pix, _) = vox_tables(cfg, &cam, 1).map_err(prep)?;
     let fov_full = fov_pix.iter().map(|&p| u8::from(p != NO_PIXEL)).collect();
-    let gt = super::ground_truth::build(seq, frame).map_err(|e| prep(format!("ground truth: {e}")))?;
+    let gt =
+        super::ground_truth::build(seq, frame).map_err(|e| prep(format!("ground truth: {e}")))?;
     let labels_l1 = downsample_labels(cfg, &gt.labels);
     Ok(PreparedFrame {
         seq: seq.name().to_string(),
@@ -170,7 +191,9 @@ pub fn prepare_frame(cfg: &Config, seq: &Sequence, frame: u32) -> Result<Prepare
 /// Opens a dataset root, mapping "no sequences" to [`TrainError::NoSequences`].
 pub fn open_dataset(root: &Path) -> Result<Dataset, TrainError> {
     Dataset::open(root).map_err(|e| match e {
-        crate::kitti::KittiError::NoSequences { .. } => TrainError::NoSequences { root: root.to_path_buf() },
+        crate::kitti::KittiError::NoSequences { .. } => TrainError::NoSequences {
+            root: root.to_path_buf(),
+        },
         e => e.into(),
     })
 }
@@ -184,9 +207,10 @@ pub fn load_sequence(
     max_frames: Option<usize>,
     cache: &Path,
 ) -> Result<Vec<PreparedFrame>, TrainError> {
-    let seq = ds
-        .sequence(name)
-        .map_err(|_| TrainError::MissingSequence { root: ds.root().to_path_buf(), seq: name.to_string() })?;
+    let seq = ds.sequence(name).map_err(|_| TrainError::MissingSequence {
+        root: ds.root().to_path_buf(),
+        seq: name.to_string(),
+    })?;
     // Fail early and clearly on a sequence without poses or calibration.
     seq.calib()?;
     seq.poses()?;
@@ -214,9 +238,15 @@ pub fn load_sequence(
 pub fn load_sequences(o: &TrainOptions, cfg: &Config) -> Result<Prepared, TrainError> {
     let ds = open_dataset(&o.data)?;
     let load = |names: &[String]| -> Result<Vec<Vec<PreparedFrame>>, TrainError> {
-        names.iter().map(|n| load_sequence(cfg, &ds, n, o.max_frames, &o.cache)).collect()
+        names
+            .iter()
+            .map(|n| load_sequence(cfg, &ds, n, o.max_frames, &o.cache))
+            .collect()
     };
-    Ok(Prepared { train: load(&o.train)?, val: load(&o.val)? })
+    Ok(Prepared {
+        train: load(&o.train)?,
+        val: load(&o.val)?,
+    })
 }
 
 /// Warp maps L1 and L2 from frame `prev` to frame `cur` (`slcf_core::warp::warp_map` with

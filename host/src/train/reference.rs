@@ -32,12 +32,27 @@ pub struct RefFrame {
 }
 
 /// Runs `net` over `frames` in order and returns the logits and hidden states of every frame.
-pub fn reference_frames(net: &SlcfNet, cfg: &Config, frames: &[PreparedFrame], device: &Device) -> Vec<RefFrame> {
+pub fn reference_frames(
+    net: &SlcfNet,
+    cfg: &Config,
+    frames: &[PreparedFrame],
+    device: &Device,
+) -> Vec<RefFrame> {
     let mut out = Vec::new();
     let mut prev = None;
     for (i, f) in frames.iter().enumerate() {
-        let maps = if i > 0 { Some(warp_maps(cfg, &frames[i - 1], f)) } else { None };
-        let ft = frame_tensors(cfg, f, &Augment::NONE, maps.as_ref().map(|(a, b)| (a.as_slice(), b.as_slice())), device);
+        let maps = if i > 0 {
+            Some(warp_maps(cfg, &frames[i - 1], f))
+        } else {
+            None
+        };
+        let ft = frame_tensors(
+            cfg,
+            f,
+            &Augment::NONE,
+            maps.as_ref().map(|(a, b)| (a.as_slice(), b.as_slice())),
+            device,
+        );
         let o = net.forward(cfg, &ft, prev.take());
         out.push(RefFrame {
             logits: tensor_vec(o.logits.to_data()),
@@ -77,7 +92,13 @@ pub struct ReferenceRun {
 }
 
 /// Loads a float model and runs it over a sequence (CPU backend).
-pub fn reference(model: &Path, data: &Path, seq: &str, max_frames: Option<usize>, cache: &Path) -> Result<ReferenceRun, TrainError> {
+pub fn reference(
+    model: &Path,
+    data: &Path,
+    seq: &str,
+    max_frames: Option<usize>,
+    cache: &Path,
+) -> Result<ReferenceRun, TrainError> {
     let device = Device::flex();
     let (net, cfg) = load_slcf(model, &device)?;
     let ds = open_dataset(data)?;
@@ -92,8 +113,18 @@ pub fn reference(model: &Path, data: &Path, seq: &str, max_frames: Option<usize>
                 *h += 1;
             }
         }
-        stats.push(FrameStats { frame: f.frame, voxels: r.labels.len(), occupied: r.labels.len() - hist[0], histogram: hist });
+        stats.push(FrameStats {
+            frame: f.frame,
+            voxels: r.labels.len(),
+            occupied: r.labels.len() - hist[0],
+            histogram: hist,
+        });
         acc.add(&to_full(&cfg, &r.labels), &f.labels_full, &f.fov_full);
     }
-    Ok(ReferenceRun { seq: seq.to_string(), frames: stats, fov: acc.fov.scores(), full: acc.full.scores() })
+    Ok(ReferenceRun {
+        seq: seq.to_string(),
+        frames: stats,
+        fov: acc.fov.scores(),
+        full: acc.full.scores(),
+    })
 }

@@ -79,6 +79,9 @@ pub struct TrainOptions {
     pub flip: bool,
     /// No progress bar (logs only).
     pub quiet: bool,
+    /// After training, fit one offset added to the empty class's bias (`cls.b[0]`) that
+    /// maximizes the completion IoU on the training frames (see [`calibrate_empty_bias`]).
+    pub calibrate_empty: bool,
     /// Stop after this many wall-clock seconds of training (then validate, checkpoint and export
     /// as at the last step); `None` = run all steps.
     pub max_secs: Option<f64>,
@@ -111,6 +114,7 @@ impl TrainOptions {
             flip: true,
             quiet: false,
             max_secs: None,
+            calibrate_empty: false,
         }
     }
 
@@ -127,7 +131,12 @@ impl TrainOptions {
     }
 
     fn validate(&self) -> Result<(), TrainError> {
-        let bad = |arg, why: &str| Err(TrainError::BadArg { arg, why: why.into() });
+        let bad = |arg, why: &str| {
+            Err(TrainError::BadArg {
+                arg,
+                why: why.into(),
+            })
+        };
         if self.train.is_empty() {
             return bad("--train", "at least one training sequence is needed");
         }
@@ -144,7 +153,10 @@ impl TrainOptions {
             return bad("--jitter", "must be in 0..1");
         }
         if matches!(self.max_frames, Some(n) if n < 2) {
-            return bad("--max-frames", "must be at least 2 (a pair of consecutive frames)");
+            return bad(
+                "--max-frames",
+                "must be at least 2 (a pair of consecutive frames)",
+            );
         }
         self.config().validate().map_err(TrainError::Config)
     }
@@ -186,6 +198,9 @@ struct CkptState {
     class_weight: Vec<f32>,
     losses: Vec<(u64, f64)>,
     val: Vec<ValRecord>,
+    /// Offset applied to `cls.b[0]` by the calibration (None when not run).
+    #[serde(default)]
+    step_calibrated: Option<f32>,
 }
 
 /// Learning rate at `step` under step decay.
@@ -198,14 +213,18 @@ pub fn lr_at(o: &TrainOptions, step: u64) -> f64 {
 }
 
 fn step_rng(seed: u64, step: u64) -> StdRng {
-    StdRng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ step.wrapping_add(1).wrapping_mul(0xD1B5_4A32_D192_ED69))
+    StdRng::seed_from_u64(
+        seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            ^ step.wrapping_add(1).wrapping_mul(0xD1B5_4A32_D192_ED69),
+    )
 }
 
 /// The pair (index into the pair list) trained at `step`: a fresh permutation every epoch.
 fn pair_at(seed: u64, step: u64, n: usize) -> usize {
     let epoch = step / n as u64;
     let mut perm: Vec<usize> = (0..n).collect();
-    let mut rng = StdRng::seed_from_u64(seed ^ 0x5EED_0000 ^ epoch.wrapping_mul(0x2545_F491_4F6C_DD1D));
+    let mut rng =
+        StdRng::seed_from_u64(seed ^ 0x5EED_0000 ^ epoch.wrapping_mul(0x2545_F491_4F6C_DD1D));
     perm.shuffle(&mut rng);
     perm[(step % n as u64) as usize]
 }
@@ -223,11 +242,21 @@ fn frame_loss(logits: Tensor<2>, t: &Targets) -> Tensor<1> {
 /// order, as u8.
 pub fn argmax_labels(logits: &Tensor<5>) -> Vec<u8> {
     let [_, c, x, y, z] = logits.dims();
-    let a = logits.clone().reshape([c, x * y * z]).argmax(0).reshape([x * y * z]);
+    let a = logits
+        .clone()
+        .reshape([c, x * y * z])
+        .argmax(0)
+        .reshape([x * y * z]);
     let d = a.into_data();
     match d.try_to_vec::<i64>() {
         Ok(v) => v.into_iter().map(|i| i as u8).collect(),
-        Err(_) => d.convert::<i64>().try_to_vec::<i64>().unwrap_or_default().into_iter().map(|i| i as u8).collect(),
+        Err(_) => d
+            .convert::<i64>()
+            .try_to_vec::<i64>()
+            .unwrap_or_default()
+            .into_iter()
+            .map(|i| i as u8)
+            .collect(),
     }
 }
 
@@ -242,8 +271,18 @@ pub fn run_sequence(
 ) {
     let mut prev: Option<(Tensor<5>, Tensor<5>)> = None;
     for (i, f) in frames.iter().enumerate() {
-        let maps = if i > 0 && prev.is_some() { Some(warp_maps(cfg, &frames[i - 1], f)) } else { None };
-        let ft = frame_tensors(cfg, f, &Augment::NONE, maps.as_ref().map(|(a, b)| (a.as_slice(), b.as_slice())), device);
+        let maps = if i > 0 && prev.is_some() {
+            Some(warp_maps(cfg, &frames[i - 1], f))
+        } else {
+            None
+        };
+        let ft = frame_tensors(
+            cfg,
+            f,
+            &Augment::NONE,
+            maps.as_ref().map(|(a, b)| (a.as_slice(), b.as_slice())),
+            device,
+        );
         let out = net.forward(cfg, &ft, prev.take());
         each(i, &out.logits);
         prev = Some((out.h1, out.h2));
@@ -267,7 +306,12 @@ pub fn to_full(cfg: &Config, l1: &[u8]) -> Vec<u8> {
 }
 
 /// Evaluates `net` on the validation sequences (1:1, accumulated-GT) in the FoV and full grid.
-pub fn validate(net: &SlcfNet, cfg: &Config, val: &[Vec<PreparedFrame>], device: &Device) -> (Scores, Scores) {
+pub fn validate(
+    net: &SlcfNet,
+    cfg: &Config,
+    val: &[Vec<PreparedFrame>],
+    device: &Device,
+) -> (Scores, Scores) {
     let mut acc = EvalAcc::default();
     for seq in val {
         run_sequence(net, cfg, seq, device, |i, logits| {
@@ -288,41 +332,131 @@ pub fn baselines(val: &[Vec<PreparedFrame>], top_class: u8) -> Vec<(String, Scor
     for f in val.iter().flatten() {
         let zeros = vec![0u8; f.labels_full.len()];
         empty.add(&zeros, &f.labels_full, &f.fov_full);
-        let p: Vec<u8> = f.scan_occ.iter().map(|&o| if o != 0 { top_class } else { 0 }).collect();
+        let p: Vec<u8> = f
+            .scan_occ
+            .iter()
+            .map(|&o| if o != 0 { top_class } else { 0 })
+            .collect();
         occ.add(&p, &f.labels_full, &f.fov_full);
     }
     vec![
         ("all-empty".into(), empty.fov.scores(), empty.full.scores()),
-        (format!("single-scan occupancy labelled {top_class}"), occ.fov.scores(), occ.full.scores()),
+        (
+            format!("single-scan occupancy labelled {top_class}"),
+            occ.fov.scores(),
+            occ.full.scores(),
+        ),
     ]
 }
 
+/// Post-hoc calibration of the empty/occupied decision: runs `net` over the training sequences
+/// (no augmentation), and returns the offset `b` added to the empty logit (i.e. to `cls.b[0]`)
+/// that maximizes the completion IoU over their known L1 voxels, searched on a grid of
+/// -8..=8 in steps of 0.25. Only training frames are used (the validation sequence stays
+/// held out). A voxel is predicted occupied when `max_{c>0} logit_c > logit_0 + b`.
+pub fn calibrate_empty_bias(net: &SlcfNet, cfg: &Config, train: &[Vec<PreparedFrame>], device: &Device) -> f32 {
+    let offsets: Vec<f32> = (-32..=32).map(|i| i as f32 * 0.25).collect();
+    // (tp, fp, fn) per offset.
+    let mut acc = vec![[0u64; 3]; offsets.len()];
+    for seq in train {
+        run_sequence(net, cfg, seq, device, |i, logits| {
+            let [_, c, x, y, z] = logits.dims();
+            let l = x * y * z;
+            let v = tensor_vec(logits.to_data());
+            for (vox, &gt) in seq[i].labels_l1.iter().enumerate().take(l) {
+                if gt == 255 {
+                    continue;
+                }
+                let e = v[vox];
+                let best = (1..c).map(|k| v[k * l + vox]).fold(f32::NEG_INFINITY, f32::max);
+                let margin = best - e; // occupied iff margin > b
+                for (o, a) in offsets.iter().zip(acc.iter_mut()) {
+                    match (margin > *o, gt != 0) {
+                        (true, true) => a[0] += 1,
+                        (true, false) => a[1] += 1,
+                        (false, true) => a[2] += 1,
+                        _ => {}
+                    }
+                }
+            }
+        });
+    }
+    let iou = |a: &[u64; 3]| a[0] as f64 / (a[0] + a[1] + a[2]).max(1) as f64;
+    let mut best = (0.0f32, -1.0f64);
+    for (o, a) in offsets.iter().zip(&acc) {
+        if iou(a) > best.1 {
+            best = (*o, iou(a));
+        }
+    }
+    best.0
+}
+
 fn write_log(path: &Path, v: &serde_json::Value) -> Result<(), TrainError> {
-    let io = |source| TrainError::Io { path: path.to_path_buf(), source };
-    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path).map_err(io)?;
+    let io = |source| TrainError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .map_err(io)?;
     writeln!(f, "{v}").map_err(io)
 }
 
-fn save_ckpt(dir: &Path, net: &SlcfNet, optim: &ModuleOptimizer, st: &CkptState) -> Result<(), TrainError> {
-    let bad = |why: String| TrainError::Checkpoint { path: dir.to_path_buf(), why };
+fn save_ckpt(
+    dir: &Path,
+    net: &SlcfNet,
+    optim: &ModuleOptimizer,
+    st: &CkptState,
+) -> Result<(), TrainError> {
+    let bad = |why: String| TrainError::Checkpoint {
+        path: dir.to_path_buf(),
+        why,
+    };
     let tmp = dir.with_extension("tmp");
     let _ = std::fs::remove_dir_all(&tmp);
-    std::fs::create_dir_all(&tmp).map_err(|source| TrainError::Io { path: tmp.clone(), source })?;
-    net.clone().save_file(tmp.join("model.bpk")).map_err(|e| bad(e.to_string()))?;
-    optim.save(tmp.join("optim.bpk")).map_err(|e| bad(e.to_string()))?;
+    std::fs::create_dir_all(&tmp).map_err(|source| TrainError::Io {
+        path: tmp.clone(),
+        source,
+    })?;
+    net.clone()
+        .save_file(tmp.join("model.bpk"))
+        .map_err(|e| bad(e.to_string()))?;
+    optim
+        .save(tmp.join("optim.bpk"))
+        .map_err(|e| bad(e.to_string()))?;
     let js = serde_json::to_vec_pretty(st).map_err(|e| bad(e.to_string()))?;
-    std::fs::write(tmp.join("state.json"), js).map_err(|source| TrainError::Io { path: tmp.join("state.json"), source })?;
+    std::fs::write(tmp.join("state.json"), js).map_err(|source| TrainError::Io {
+        path: tmp.join("state.json"),
+        source,
+    })?;
     let _ = std::fs::remove_dir_all(dir);
-    std::fs::rename(&tmp, dir).map_err(|source| TrainError::Io { path: dir.to_path_buf(), source })
+    std::fs::rename(&tmp, dir).map_err(|source| TrainError::Io {
+        path: dir.to_path_buf(),
+        source,
+    })
 }
 
-fn load_ckpt(dir: &Path, net: SlcfNet, optim: ModuleOptimizer) -> Result<(SlcfNet, ModuleOptimizer, CkptState), TrainError> {
-    let bad = |why: String| TrainError::Checkpoint { path: dir.to_path_buf(), why };
-    let js = std::fs::read(dir.join("state.json")).map_err(|source| TrainError::Io { path: dir.join("state.json"), source })?;
+fn load_ckpt(
+    dir: &Path,
+    net: SlcfNet,
+    optim: ModuleOptimizer,
+) -> Result<(SlcfNet, ModuleOptimizer, CkptState), TrainError> {
+    let bad = |why: String| TrainError::Checkpoint {
+        path: dir.to_path_buf(),
+        why,
+    };
+    let js = std::fs::read(dir.join("state.json")).map_err(|source| TrainError::Io {
+        path: dir.join("state.json"),
+        source,
+    })?;
     let st: CkptState = serde_json::from_slice(&js).map_err(|e| bad(e.to_string()))?;
     let rec = ModuleRecord::load(dir.join("model.bpk")).map_err(|e| bad(e.to_string()))?;
     let net = net.try_load_record(rec).map_err(|e| bad(e.to_string()))?;
-    let optim = optim.load(dir.join("optim.bpk")).map_err(|e| bad(e.to_string()))?;
+    let optim = optim
+        .load(dir.join("optim.bpk"))
+        .map_err(|e| bad(e.to_string()))?;
     Ok((net, optim, st))
 }
 
@@ -334,9 +468,15 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     let device = super::device(o.gpu)?;
     let ad = device.clone().autodiff();
     let cfg = o.config();
-    std::fs::create_dir_all(&o.out).map_err(|source| TrainError::Io { path: o.out.clone(), source })?;
+    std::fs::create_dir_all(&o.out).map_err(|source| TrainError::Io {
+        path: o.out.clone(),
+        source,
+    })?;
 
-    let Prepared { train: train_seqs, val: val_seqs } = load_sequences(o, &cfg)?;
+    let Prepared {
+        train: train_seqs,
+        val: val_seqs,
+    } = load_sequences(o, &cfg)?;
     let mut pairs = Vec::new();
     for (si, seq) in train_seqs.iter().enumerate() {
         for i in 1..seq.len() {
@@ -346,7 +486,9 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         }
     }
     if pairs.is_empty() {
-        return Err(TrainError::NoPairs { seqs: o.train.join(",") });
+        return Err(TrainError::NoPairs {
+            seqs: o.train.join(","),
+        });
     }
     let mut counts = vec![0u64; cfg.classes as usize];
     for f in train_seqs.iter().flatten() {
@@ -359,18 +501,34 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     let top_class = (1..counts.len()).max_by_key(|&c| counts[c]).unwrap_or(1) as u8;
     let class_weight = class_weights(&counts);
     let total: u64 = counts.iter().sum::<u64>().max(1);
-    let prior: Vec<f32> = counts.iter().map(|&n| ((n.max(1) as f64) / total as f64).ln() as f32).collect();
+    let prior: Vec<f32> = counts
+        .iter()
+        .map(|&n| ((n.max(1) as f64) / total as f64).ln() as f32)
+        .collect();
 
-    ad.seed(o.seed);
-    let mut net = SlcfNet::new(&cfg, &ad).with_cls_bias(&prior, &ad);
-    let mut optim = AdamWConfig::new().with_weight_decay(o.weight_decay as f32).with_epsilon(1e-8).init();
+    let mut net = SlcfNet::new_seeded(&cfg, &ad, o.seed).with_cls_bias(&prior, &ad);
+    let mut optim = AdamWConfig::new()
+        .with_weight_decay(o.weight_decay as f32)
+        .with_epsilon(1e-8)
+        .init();
     let ckpt = o.out.join("ckpt");
     let log = o.out.join("log.jsonl");
-    let mut st = CkptState { step: 0, seed: o.seed, config: cfg, class_weight: class_weight.clone(), losses: vec![], val: vec![] };
+    let mut st = CkptState {
+        step: 0,
+        seed: o.seed,
+        config: cfg,
+        class_weight: class_weight.clone(),
+        losses: vec![],
+        val: vec![],
+        step_calibrated: None,
+    };
     if o.resume && ckpt.join("state.json").exists() {
         let (n, op, s) = load_ckpt(&ckpt, net, optim)?;
         if s.config != cfg {
-            return Err(TrainError::Checkpoint { path: ckpt, why: "it was trained with another configuration".into() });
+            return Err(TrainError::Checkpoint {
+                path: ckpt,
+                why: "it was trained with another configuration".into(),
+            });
         }
         net = n;
         optim = op;
@@ -382,37 +540,63 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
 
     let base = baselines(&val_seqs, top_class);
     for (name, fov, full) in &base {
-        write_log(&log, &serde_json::json!({"baseline": name, "fov": fov, "full": full}))?;
+        write_log(
+            &log,
+            &serde_json::json!({"baseline": name, "fov": fov, "full": full}),
+        )?;
     }
     let gflop_per_step = 2.0 * 3.0 * 2.0 * cfg.frame_macs() as f64 / 1e9;
-    let bar = if o.quiet { ProgressBar::hidden() } else { ProgressBar::new(o.steps) };
+    let bar = if o.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(o.steps)
+    };
     bar.set_style(
-        ProgressStyle::with_template("{bar:30} {pos}/{len} [{elapsed_precise}<{eta_precise}] {msg}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        ProgressStyle::with_template(
+            "{bar:30} {pos}/{len} [{elapsed_precise}<{eta_precise}] {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     bar.set_position(st.step);
     let started = Instant::now();
     let first_step = st.step;
-    let do_val = |net: &SlcfNet, st: &mut CkptState, optim: &ModuleOptimizer| -> Result<(), TrainError> {
-        if !val_seqs.is_empty() {
-            let plain = net.valid();
-            let (fov, full) = validate(&plain, &cfg, &val_seqs, &device);
-            bar.println(format!(
-                "step {}: val FoV IoU {:.2} mIoU {:.2} | full IoU {:.2} mIoU {:.2}",
-                st.step,
-                100.0 * fov.iou,
-                100.0 * fov.miou,
-                100.0 * full.iou,
-                100.0 * full.miou
-            ));
-            write_log(&log, &serde_json::json!({"step": st.step, "val_fov": fov, "val_full": full}))?;
-            st.val.push(ValRecord { step: st.step, fov, full });
-        }
-        save_ckpt(&ckpt, net, optim, st)?;
-        super::export::export(&net.valid(), &cfg, slcf_core::config::Precision::F32, &o.out.join("model.f32.slcf"))?;
-        let v: Vec<(u64, f64, f64)> = st.val.iter().map(|r| (r.step, r.fov.iou, r.fov.miou)).collect();
-        super::plot::draw(&o.out.join("curve.png"), &st.losses, &v)
-    };
+    let do_val =
+        |net: &SlcfNet, st: &mut CkptState, optim: &ModuleOptimizer| -> Result<(), TrainError> {
+            if !val_seqs.is_empty() {
+                let plain = net.valid();
+                let (fov, full) = validate(&plain, &cfg, &val_seqs, &device);
+                bar.println(format!(
+                    "step {}: val FoV IoU {:.2} mIoU {:.2} | full IoU {:.2} mIoU {:.2}",
+                    st.step,
+                    100.0 * fov.iou,
+                    100.0 * fov.miou,
+                    100.0 * full.iou,
+                    100.0 * full.miou
+                ));
+                write_log(
+                    &log,
+                    &serde_json::json!({"step": st.step, "val_fov": fov, "val_full": full}),
+                )?;
+                st.val.push(ValRecord {
+                    step: st.step,
+                    fov,
+                    full,
+                });
+            }
+            save_ckpt(&ckpt, net, optim, st)?;
+            super::export::export(
+                &net.valid(),
+                &cfg,
+                slcf_core::config::Precision::F32,
+                &o.out.join("model.f32.slcf"),
+            )?;
+            let v: Vec<(u64, f64, f64)> = st
+                .val
+                .iter()
+                .map(|r| (r.step, r.fov.iou, r.fov.miou))
+                .collect();
+            super::plot::draw(&o.out.join("curve.png"), &st.losses, &v)
+        };
     while st.step < o.steps {
         let t0 = Instant::now();
         let step = st.step;
@@ -439,45 +623,105 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         if o.consistency > 0.0 {
             let prev = argmax_labels(&oa.logits.clone().detach());
             let l = w1.len();
-            let pseudo: Vec<i64> = w1.iter().map(|&j| if j == u32::MAX { 0 } else { prev[j as usize] as i64 }).collect();
-            let overlap: Vec<f32> = w1.iter().map(|&j| if j == u32::MAX { 0.0 } else { 1.0 }).collect();
+            let pseudo: Vec<i64> = w1
+                .iter()
+                .map(|&j| {
+                    if j == u32::MAX {
+                        0
+                    } else {
+                        prev[j as usize] as i64
+                    }
+                })
+                .collect();
+            let overlap: Vec<f32> = w1
+                .iter()
+                .map(|&j| if j == u32::MAX { 0.0 } else { 1.0 })
+                .collect();
             let pseudo = Tensor::<2, Int>::from_data(TensorData::new(pseudo, [1, l]), &ad);
             let overlap = Tensor::<2>::from_data(TensorData::new(overlap, [1, l]), &ad);
             loss = loss + consistency(lb, pseudo, overlap).mul_scalar(o.consistency);
         }
-        let value = tensor_vec(loss.clone().into_data()).first().copied().unwrap_or(f32::NAN) as f64;
+        let value = tensor_vec(loss.clone().into_data())
+            .first()
+            .copied()
+            .unwrap_or(f32::NAN) as f64;
         if value.is_finite() {
             let grads = GradientsParams::from_grads(loss.backward(), &net);
             net = optim.step(lr_at(o, step), net, grads);
         } else {
             // A non-finite loss would poison the weights and the optimizer state: skip the
             // update (it is in the log as a non-finite loss).
-            bar.println(format!("step {}: non-finite loss, update skipped", step + 1));
+            bar.println(format!(
+                "step {}: non-finite loss, update skipped",
+                step + 1
+            ));
         }
         st.step += 1;
         st.losses.push((st.step, value));
         let dt = t0.elapsed().as_secs_f64();
-        write_log(&log, &serde_json::json!({"step": st.step, "loss": value, "lr": lr_at(o, step), "secs": dt, "pair": [fb.seq, fb.frame]}))?;
+        write_log(
+            &log,
+            &serde_json::json!({"step": st.step, "loss": value, "lr": lr_at(o, step), "secs": dt, "pair": [fb.seq, fb.frame]}),
+        )?;
         bar.set_position(st.step);
-        bar.set_message(format!("loss {value:.4} | {dt:.2} s/step | {:.1} GFLOP/s", gflop_per_step / dt));
+        bar.set_message(format!(
+            "loss {value:.4} | {dt:.2} s/step | {:.1} GFLOP/s",
+            gflop_per_step / dt
+        ));
         if o.val_every > 0 && st.step % o.val_every == 0 && st.step < o.steps {
             do_val(&net, &mut st, &optim)?;
         }
-        if o.max_secs.is_some_and(|m| started.elapsed().as_secs_f64() >= m) {
+        if o.max_secs
+            .is_some_and(|m| started.elapsed().as_secs_f64() >= m)
+        {
             bar.println(format!("time budget reached after step {}", st.step));
             break;
         }
     }
     do_val(&net, &mut st, &optim)?;
+    if o.calibrate_empty {
+        let b = calibrate_empty_bias(&net.valid(), &cfg, &train_seqs, &device);
+        let mut bias = tensor_vec(net.cls.bias.val().into_data());
+        if let Some(b0) = bias.first_mut() {
+            *b0 += b;
+        }
+        net = net.with_cls_bias(&bias, &ad);
+        bar.println(format!("calibrated the empty-class bias by {b:+.2} on the training frames"));
+        write_log(&log, &serde_json::json!({"step": st.step, "calibrate_empty": b}))?;
+        st.step_calibrated = Some(b);
+        do_val(&net, &mut st, &optim)?;
+    }
     bar.finish();
     let done = st.step - first_step;
-    let secs_per_step = if done > 0 { started.elapsed().as_secs_f64() / done as f64 } else { 0.0 };
+    let secs_per_step = if done > 0 {
+        started.elapsed().as_secs_f64() / done as f64
+    } else {
+        0.0
+    };
     let plain = net.valid();
     let model = o.out.join("model.f32.slcf");
     super::export::export(&plain, &cfg, slcf_core::config::Precision::F32, &model)?;
-    super::export::export(&plain, &cfg, slcf_core::config::Precision::F16, &o.out.join("model.f16.slcf"))?;
-    let summary = TrainSummary { losses: st.losses.clone(), val: st.val.clone(), baselines: base, secs_per_step, gflop_per_step, model };
-    let js = serde_json::to_vec_pretty(&summary).map_err(|e| TrainError::Checkpoint { path: o.out.clone(), why: e.to_string() })?;
-    std::fs::write(o.out.join("summary.json"), js).map_err(|source| TrainError::Io { path: o.out.join("summary.json"), source })?;
+    super::export::export(
+        &plain,
+        &cfg,
+        slcf_core::config::Precision::F16,
+        &o.out.join("model.f16.slcf"),
+    )?;
+    let summary = TrainSummary {
+        losses: st.losses.clone(),
+        val: st.val.clone(),
+        baselines: base,
+        secs_per_step,
+        gflop_per_step,
+        model,
+    };
+    let js = serde_json::to_vec_pretty(&summary).map_err(|e| TrainError::Checkpoint {
+        path: o.out.clone(),
+        why: e.to_string(),
+    })?;
+    std::fs::write(o.out.join("summary.json"), js).map_err(|source| TrainError::Io {
+        path: o.out.join("summary.json"),
+        source,
+    })?;
     Ok(summary)
 }

@@ -11,7 +11,7 @@
 
 use core::arch::x86_64::*;
 
-use super::common::{fill_row, lower_clamp, Chan, Channels, Requant};
+use super::common::{fill_row, lower_clamp, Chan, Channels, Requant, Runs};
 use super::plan::{
     bias_fold_ok, pack_weights, ChannelConsts, RowPacking, TilePlan, MAX_COUT, MAX_SLOTS, NB,
     TILE_WORDS, WPK_WORDS,
@@ -28,6 +28,7 @@ const L: usize = 8;
 const PW_CHUNK: usize = 128;
 /// Words of the per-voxel staging buffer (64 KiB + slack): up to 128 channels.
 const PW_WORDS: usize = 64 * PW_CHUNK + 2 * L;
+const _: () = assert!(PW_CHUNK <= super::common::MAX_RUNS);
 
 /// The i16-pair word of two weights.
 fn word_i16(ws: &[i8; 4]) -> u32 {
@@ -245,6 +246,30 @@ fn interleave_i16(rows: [Option<&[i8]>; 2], first: usize, step: usize, dst: &mut
             j += 8;
         }
     }
+    if step == 1 || step == 2 {
+        while j + 4 <= n && first + step * j + 4 * step <= min_len {
+            let mut c = [_mm_setzero_si128(); 2];
+            for (cv, r) in c.iter_mut().zip(rows.iter()) {
+                if let Some(s) = r {
+                    // SAFETY: `first + step * j + 4 * step <= s.len()` (loop condition);
+                    // unaligned 4- or 8-byte reads.
+                    let bytes = unsafe {
+                        let p = s.as_ptr().add(first + step * j);
+                        if step == 1 {
+                            _mm_cvtsi32_si128(p.cast::<i32>().read_unaligned())
+                        } else {
+                            let a = _mm_and_si128(_mm_loadl_epi64(p.cast()), _mm_set1_epi16(0xff));
+                            _mm_packus_epi16(a, a)
+                        }
+                    };
+                    *cv = _mm_sub_epi16(_mm_cvtepi8_epi16(bytes), zpv);
+                }
+            }
+            // SAFETY: `j + 4 <= dst.len()`.
+            unsafe { _mm_storeu_si128(dst.as_mut_ptr().add(j).cast(), _mm_unpacklo_epi16(c[0], c[1])) };
+            j += 4;
+        }
+    }
     for (jj, w) in dst.iter_mut().enumerate().skip(j) {
         let col = first + jj * step;
         let v = |r: Option<&[i8]>| {
@@ -443,12 +468,23 @@ fn conv_tiles<const LEFT: bool>(
 #[target_feature(enable = "avx2")]
 fn stage_voxels(ch: &Channels<'_>, groups: usize, v0: usize, n: usize, pw: &mut [u32], zp: i8) {
     let mut tmp = [[0i8; PW_CHUNK]; 2];
+    let mut runs = Runs::new();
+    let mut scanned = false;
     for g in 0..groups {
         let mut rows: [Option<&[i8]>; 2] = [None; 2];
         for (t, (r, tb)) in rows.iter_mut().zip(tmp.iter_mut()).enumerate() {
             *r = match ch.chan(g * 2 + t) {
                 Chan::Dense(s) => s.get(v0..),
                 Chan::None => None,
+                Chan::Gather(src, map) => {
+                    if !scanned {
+                        runs.scan(map.get(v0..v0 + n).unwrap_or(&[]));
+                        scanned = true;
+                    }
+                    let t = tb.get_mut(..n).unwrap_or(&mut []);
+                    runs.fill(src, zp, t);
+                    Some(&*t)
+                }
                 other => {
                     let t = tb.get_mut(..n).unwrap_or(&mut []);
                     fill_row(other, v0, zp, t);
@@ -733,6 +769,28 @@ pub(crate) fn add_upsampled(
     true
 }
 
+/// The constants of an int8 add.
+struct AddConsts {
+    a: Requant,
+    b: Requant,
+    out: Requant,
+    zp_a: i32,
+    zp_b: i32,
+}
+
+/// The add of 8 lanes: `a` bytes and the coarse values already spread to the fine lanes.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn add8<const LEFT: bool>(av: __m128i, s32: __m256i, k: &AddConsts) -> __m256i {
+    let a32 = _mm256_slli_epi32::<ADD_LEFT_SHIFT>(_mm256_sub_epi32(
+        _mm256_cvtepi8_epi32(av),
+        _mm256_set1_epi32(k.zp_a),
+    ));
+    let b32 = _mm256_slli_epi32::<ADD_LEFT_SHIFT>(_mm256_sub_epi32(s32, _mm256_set1_epi32(k.zp_b)));
+    let sum = _mm256_add_epi32(mbqm8::<LEFT>(a32, &k.a), mbqm8::<LEFT>(b32, &k.b));
+    requant8::<LEFT>(sum, &k.out)
+}
+
 #[target_feature(enable = "avx2")]
 fn add_rows<const LEFT: bool>(
     channels: usize,
@@ -742,32 +800,60 @@ fn add_rows<const LEFT: bool>(
     q: &AddQuant,
 ) {
     let c = coarse_dims(fine);
-    let ra = Requant::new(q.mult_a, q.shift_a, 0, 0);
-    let rb = Requant::new(q.mult_b, q.shift_b, 0, 0);
-    let ro = Requant::new(q.mult_out, q.shift_out, q.zp_out, -128);
-    let (zpa, zpb) = (_mm256_set1_epi32(q.zp_a), _mm256_set1_epi32(q.zp_b));
+    let k = AddConsts {
+        a: Requant::new(q.mult_a, q.shift_a, 0, 0),
+        b: Requant::new(q.mult_b, q.shift_b, 0, 0),
+        out: Requant::new(q.mult_out, q.shift_out, q.zp_out, -128),
+        zp_a: q.zp_a,
+        zp_b: q.zp_b,
+    };
     let dup = _mm256_setr_epi32(0, 0, 1, 1, 2, 2, 3, 3);
+    // Whole vectors of `rv` fine rows (see `vnni::add_rows`).
+    let (fz, cz) = (fine.z, c.z);
+    let rv = if fz % 2 == 0 && L % fz == 0 && (L / fz == 1 || (L / fz) % 2 == 0) {
+        L / fz
+    } else {
+        0
+    };
+    let mut idx = [0i32; 8];
+    if rv > 0 {
+        for (j, v) in idx.iter_mut().enumerate() {
+            *v = (((j / fz) / 2) * cz + (j % fz) / 2) as i32;
+        }
+    }
+    // SAFETY: `idx` is 32 bytes.
+    let idxv = unsafe { _mm256_loadu_si256(idx.as_ptr().cast()) };
+    let nc_vec = (rv / 2).max(1) * cz;
     for ch in 0..channels {
         for x in 0..fine.x {
-            for y in 0..fine.y {
-                let a_off = ((ch * fine.x + x) * fine.y + y) * fine.z;
-                let s_off = ((ch * c.x + x / 2) * c.y + y / 2) * c.z;
-                let (Some(a_row), Some(s_row)) = (
-                    acc.get_mut(a_off..a_off + fine.z),
-                    src.get(s_off..s_off + c.z),
-                ) else {
+            let pa = (ch * fine.x + x) * fine.y * fz;
+            let ps = (ch * c.x + x / 2) * c.y * cz;
+            let mut y = 0;
+            if rv > 0 {
+                while y + rv <= fine.y && pa + y * fz + L <= acc.len() {
+                    let (off, soff) = (pa + y * fz, ps + (y / 2) * cz);
+                    let av = load_bytes(acc, off, L);
+                    let sv = load_bytes(src, soff, nc_vec);
+                    let s32 = _mm256_permutevar8x32_epi32(_mm256_cvtepi8_epi32(sv), idxv);
+                    store_bytes(add8::<LEFT>(av, s32, &k), acc, off, L);
+                    y += rv;
+                }
+            }
+            for y in y..fine.y {
+                let a_off = pa + y * fz;
+                let s_off = ps + (y / 2) * cz;
+                let (Some(a_row), Some(s_row)) =
+                    (acc.get_mut(a_off..a_off + fz), src.get(s_off..s_off + cz))
+                else {
                     continue;
                 };
                 let mut z = 0;
-                while z < fine.z {
-                    let n = L.min(fine.z - z);
+                while z < fz {
+                    let n = L.min(fz - z);
                     let av = load_bytes(a_row, z, n);
                     let sv = load_bytes(s_row, z / 2, n.div_ceil(2));
-                    let a32 = _mm256_slli_epi32::<ADD_LEFT_SHIFT>(_mm256_sub_epi32(_mm256_cvtepi8_epi32(av), zpa));
                     let s32 = _mm256_permutevar8x32_epi32(_mm256_cvtepi8_epi32(sv), dup);
-                    let b32 = _mm256_slli_epi32::<ADD_LEFT_SHIFT>(_mm256_sub_epi32(s32, zpb));
-                    let sum = _mm256_add_epi32(mbqm8::<LEFT>(a32, &ra), mbqm8::<LEFT>(b32, &rb));
-                    store_bytes(requant8::<LEFT>(sum, &ro), a_row, z, n);
+                    store_bytes(add8::<LEFT>(av, s32, &k), a_row, z, n);
                     z += n;
                 }
             }

@@ -156,14 +156,9 @@ pub(crate) fn fill_row(ch: Chan<'_>, v0: usize, zp: i8, row: &mut [i8]) {
             }
         }
         Chan::Gather(src, map) => {
-            let map = map.get(v0..v0 + row.len()).unwrap_or(&[]);
-            for (r, &i) in row.iter_mut().zip(map) {
-                *r = if i == OUTSIDE {
-                    zp
-                } else {
-                    src.get(i as usize).copied().unwrap_or(zp)
-                };
-            }
+            let mut runs = Runs::new();
+            runs.scan(map.get(v0..v0 + row.len()).unwrap_or(&[]));
+            runs.fill(src, zp, row);
         }
         Chan::Const(x) => row.fill(x),
         Chan::None => row.fill(zp),
@@ -176,5 +171,80 @@ pub(crate) fn lower_clamp(p: &ConvI8<'_>) -> i32 {
         p.zp_out
     } else {
         -128
+    }
+}
+
+/// Most runs of a gather-map chunk.
+pub(crate) const MAX_RUNS: usize = 128;
+
+/// A gather-map chunk as runs of consecutive source voxels (or of [`OUTSIDE`]): a warp maps
+/// rows of voxels to rows, so one scan of the map serves every channel with slice copies.
+#[derive(Clone, Debug)]
+pub(crate) struct Runs {
+    /// `(first output voxel, length, first source voxel or OUTSIDE)`.
+    runs: [(u32, u32, u32); MAX_RUNS],
+    n: usize,
+    /// Voxels covered.
+    len: usize,
+}
+
+impl Runs {
+    /// No runs.
+    pub fn new() -> Self {
+        Runs {
+            runs: [(0, 0, 0); MAX_RUNS],
+            n: 0,
+            len: 0,
+        }
+    }
+
+    /// Splits `map` (at most [`MAX_RUNS`] entries) into runs.
+    pub fn scan(&mut self, map: &[u32]) {
+        self.n = 0;
+        self.len = map.len().min(MAX_RUNS);
+        let mut v = 0;
+        while v < self.len {
+            let first = map.get(v).copied().unwrap_or(OUTSIDE);
+            let mut len = 1;
+            while v + len < self.len {
+                let expect = if first == OUTSIDE {
+                    OUTSIDE
+                } else {
+                    first.wrapping_add(len as u32)
+                };
+                if map.get(v + len) != Some(&expect) {
+                    break;
+                }
+                len += 1;
+            }
+            if let Some(r) = self.runs.get_mut(self.n) {
+                *r = (v as u32, len as u32, first);
+                self.n += 1;
+            }
+            v += len;
+        }
+    }
+
+    /// `row[v] = src[map[v]]` (or `zp` for OUTSIDE / out of range) from the scanned runs.
+    pub fn fill(&self, src: &[i8], zp: i8, row: &mut [i8]) {
+        for &(start, len, first) in self.runs.get(..self.n).unwrap_or(&[]) {
+            let (start, len) = (start as usize, len as usize);
+            let Some(dst) = row.get_mut(start..start + len) else {
+                continue;
+            };
+            let s = first as usize;
+            match src.get(s..s.saturating_add(len)) {
+                Some(from) if first != OUTSIDE => dst.copy_from_slice(from),
+                _ => {
+                    for (k, d) in dst.iter_mut().enumerate() {
+                        *d = if first == OUTSIDE {
+                            zp
+                        } else {
+                            src.get(s + k).copied().unwrap_or(zp)
+                        };
+                    }
+                }
+            }
+        }
     }
 }

@@ -542,3 +542,56 @@ fn extreme_biases_fall_back_and_stay_exact() {
         }
     }
 }
+
+/// Share of the input staging in the VNNI conv time at the SLCF-S 3D layer shapes (the time a
+/// channel-blocked activation layout would save). `cargo test --release -p slcf-core
+/// staging_share -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn staging_share_of_vnni_conv_time() {
+    let Some(k) = avx512_vnni() else {
+        return;
+    };
+    let cfg = SLCF_S;
+    let mut r = Rng::new(708);
+    for id in [LayerId::E1, LayerId::D1, LayerId::E2, LayerId::U2, LayerId::E3, LayerId::C0, LayerId::C1] {
+        let spec = cfg.conv(id);
+        let mut q = Params::random(&mut r, spec.cout, spec.weights_per_out(), false);
+        for (m, s) in q.mult.iter_mut().zip(q.shift.iter_mut()) {
+            (*m, *s) = quantize_multiplier(2f64.powf(-10.0)).unwrap();
+        }
+        let (g, x, out_len) = match layer_input(&cfg, id) {
+            Ok(d) => {
+                let s = Conv2dShape::from_spec(&spec, d).unwrap();
+                (*s.geom(), rand_i8(&mut r, s.input_len()), s.output_len())
+            }
+            Err(d) => {
+                let s = Conv3dShape::from_spec(&spec, d).unwrap();
+                (*s.geom(), rand_i8(&mut r, s.input_len()), s.output_len())
+            }
+        };
+        let mut out = vec![0i8; out_len];
+        let time = |f: &mut dyn FnMut()| {
+            f();
+            let t0 = super::super::testutil::thread_cpu_seconds().unwrap_or(0.0);
+            for _ in 0..5 {
+                f();
+            }
+            (super::super::testutil::thread_cpu_seconds().unwrap_or(0.0) - t0) / 5.0
+        };
+        let total = time(&mut || {
+            k.conv_i8(&g, &x, &q.conv(), &mut out, |_| Ok(())).unwrap();
+        });
+        let stage = time(&mut || {
+            super::vnni::stage_only(&g, &x, q.zp_in as i8).unwrap();
+        });
+        println!(
+            "{:>4}: conv {:7.3} ms, staging {:6.3} ms ({:4.1}%), {:6.1} GMAC/s",
+            id.name(),
+            total * 1e3,
+            stage * 1e3,
+            100.0 * stage / total,
+            cfg.layer_macs(id) as f64 / total / 1e9
+        );
+    }
+}

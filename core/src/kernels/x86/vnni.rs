@@ -13,7 +13,7 @@
 
 use core::arch::x86_64::*;
 
-use super::common::{lower_clamp, Chan, Channels, Requant};
+use super::common::{fill_row, lower_clamp, Chan, Channels, Requant, Runs};
 use super::plan::{
     bias_fold_ok, pack_weights, ChannelConsts, RowPacking, TilePlan, MAX_COUT, MAX_SLOTS, NB,
     TILE_WORDS, WPK_WORDS,
@@ -30,6 +30,7 @@ const L: usize = 16;
 const PW_CHUNK: usize = 128;
 /// Words of the per-voxel staging buffer (32 KiB + slack).
 const PW_WORDS: usize = 64 * PW_CHUNK + 2 * L;
+const _: () = assert!(PW_CHUNK <= super::common::MAX_RUNS);
 
 /// The u8 word of four weights (little-endian bytes).
 fn word_u8(ws: &[i8; 4]) -> u32 {
@@ -235,13 +236,21 @@ fn interleave_u8(rows: [Option<&[i8]>; 4], first: usize, step: usize, dst: &mut 
             j += 16;
         }
     }
-    if step == 1 {
-        while j + 8 <= n && first + j + 8 <= min_len {
+    if step == 1 || step == 2 {
+        while j + 8 <= n && first + step * j + 8 * step <= min_len {
             let mut c = [zpv; 4];
             for (cv, r) in c.iter_mut().zip(rows.iter()) {
                 if let Some(s) = r {
-                    // SAFETY: `first + j + 8 <= s.len()`.
-                    *cv = unsafe { _mm_loadl_epi64(s.as_ptr().add(first + j).cast()) };
+                    // SAFETY: `first + step * j + 8 * step <= s.len()` (loop condition).
+                    *cv = unsafe {
+                        let p = s.as_ptr().add(first + step * j);
+                        if step == 1 {
+                            _mm_loadl_epi64(p.cast())
+                        } else {
+                            let a = _mm_and_si128(_mm_loadu_si128(p.cast()), _mm_set1_epi16(0xff));
+                            _mm_packus_epi16(a, a)
+                        }
+                    };
                 }
             }
             let t0 = _mm_unpacklo_epi8(c[0], c[1]);
@@ -258,13 +267,21 @@ fn interleave_u8(rows: [Option<&[i8]>; 4], first: usize, step: usize, dst: &mut 
             }
             j += 8;
         }
-        while j + 4 <= n && first + j + 4 <= min_len {
+        while j + 4 <= n && first + step * j + 4 * step <= min_len {
             let mut c = [zpv; 4];
             for (cv, r) in c.iter_mut().zip(rows.iter()) {
                 if let Some(s) = r {
-                    // SAFETY: `first + j + 4 <= s.len()`; unaligned 4-byte read.
-                    let v = unsafe { s.as_ptr().add(first + j).cast::<i32>().read_unaligned() };
-                    *cv = _mm_cvtsi32_si128(v);
+                    // SAFETY: `first + step * j + 4 * step <= s.len()` (loop condition);
+                    // unaligned 4- or 8-byte reads.
+                    *cv = unsafe {
+                        let p = s.as_ptr().add(first + step * j);
+                        if step == 1 {
+                            _mm_cvtsi32_si128(p.cast::<i32>().read_unaligned())
+                        } else {
+                            let a = _mm_and_si128(_mm_loadl_epi64(p.cast()), _mm_set1_epi16(0xff));
+                            _mm_packus_epi16(a, a)
+                        }
+                    };
                 }
             }
             let t0 = _mm_unpacklo_epi8(c[0], c[1]);
@@ -509,10 +526,43 @@ fn conv_tiles<const LEFT: bool>(
     }
 }
 
+/// Test support: only the staging of a whole conv (as `conv_tiles` stages it), to measure the
+/// share of the staging in the conv time (what a channel-blocked activation layout would
+/// save).
+#[cfg(test)]
+pub(super) fn stage_only(g: &Geom, input: &[i8], zp: i8) -> Option<()> {
+    let plan = TilePlan::new(g, L, 4, RowPacking::Permute)?;
+    let mut tile = [0u32; TILE_WORDS];
+    let sw = plan.slot_words;
+    let (no0, no1) = (plan.ax[0].n_out, plan.ax[1].n_out);
+    let mut y0 = 0;
+    while y0 < no1 {
+        let rows = plan.ty.min(no1 - y0);
+        let mut slot_ix = [usize::MAX; MAX_SLOTS];
+        for o0 in 0..no0 {
+            let mut xt = [(0usize, 0usize); MAX_K];
+            let nx = plan.x_taps(o0, &mut xt);
+            for &(_, ix) in xt.iter().take(nx) {
+                let slot = ix % plan.nslots;
+                if slot_ix[slot] != ix {
+                    // SAFETY: test-only; the tests run it only where AVX-512 is present.
+                    unsafe { stage_slice(&plan, input, ix, y0, &mut tile[slot * sw..(slot + 1) * sw], zp) };
+                    slot_ix[slot] = ix;
+                }
+            }
+        }
+        y0 += rows;
+    }
+    core::hint::black_box(&tile);
+    Some(())
+}
+
 /// Stages voxels `v0..v0 + n` of every channel group into `pw` (`[group][chunk]` words).
 #[target_feature(enable = "avx512f,avx512bw,avx512vl")]
 fn stage_voxels(ch: &Channels<'_>, groups: usize, v0: usize, n: usize, pw: &mut [u32], zp: i8) {
     let mut tmp = [[0i8; PW_CHUNK]; 4];
+    let mut runs = Runs::new();
+    let mut scanned = false;
     for g in 0..groups {
         let mut kinds = [Chan::None; 4];
         for (t, k) in kinds.iter_mut().enumerate() {
@@ -523,9 +573,18 @@ fn stage_voxels(ch: &Channels<'_>, groups: usize, v0: usize, n: usize, pw: &mut 
             *r = match *k {
                 Chan::Dense(s) => s.get(v0..),
                 Chan::None => None,
+                Chan::Gather(src, map) => {
+                    if !scanned {
+                        runs.scan(map.get(v0..v0 + n).unwrap_or(&[]));
+                        scanned = true;
+                    }
+                    let t = tb.get_mut(..n).unwrap_or(&mut []);
+                    runs.fill(src, zp, t);
+                    Some(&*t)
+                }
                 other => {
                     let t = tb.get_mut(..n).unwrap_or(&mut []);
-                    super::common::fill_row(other, v0, zp, t);
+                    fill_row(other, v0, zp, t);
                     Some(&*t)
                 }
             };
@@ -839,6 +898,31 @@ pub(crate) fn add_upsampled(
     true
 }
 
+/// The add of 16 lanes: `a` bytes and the coarse values already spread to the fine lanes.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl")]
+fn add16<const LEFT: bool>(av: __m128i, s32: __m512i, k: &AddConsts) -> __m512i {
+    let a32 = _mm512_slli_epi32::<{ ADD_LEFT_SHIFT as u32 }>(_mm512_sub_epi32(
+        _mm512_cvtepi8_epi32(av),
+        _mm512_set1_epi32(k.zp_a),
+    ));
+    let b32 = _mm512_slli_epi32::<{ ADD_LEFT_SHIFT as u32 }>(_mm512_sub_epi32(
+        s32,
+        _mm512_set1_epi32(k.zp_b),
+    ));
+    let sum = _mm512_add_epi32(mbqm16::<LEFT>(a32, &k.a), mbqm16::<LEFT>(b32, &k.b));
+    requant16::<LEFT>(sum, &k.out)
+}
+
+/// The constants of an int8 add.
+struct AddConsts {
+    a: Requant,
+    b: Requant,
+    out: Requant,
+    zp_a: i32,
+    zp_b: i32,
+}
+
 #[target_feature(enable = "avx512f,avx512bw,avx512vl")]
 fn add_rows<const LEFT: bool>(
     channels: usize,
@@ -848,25 +932,66 @@ fn add_rows<const LEFT: bool>(
     q: &AddQuant,
 ) {
     let c = coarse_dims(fine);
-    let ra = Requant::new(q.mult_a, q.shift_a, 0, 0);
-    let rb = Requant::new(q.mult_b, q.shift_b, 0, 0);
-    let ro = Requant::new(q.mult_out, q.shift_out, q.zp_out, -128);
-    let (zpa, zpb) = (_mm512_set1_epi32(q.zp_a), _mm512_set1_epi32(q.zp_b));
+    let k = AddConsts {
+        a: Requant::new(q.mult_a, q.shift_a, 0, 0),
+        b: Requant::new(q.mult_b, q.shift_b, 0, 0),
+        out: Requant::new(q.mult_out, q.shift_out, q.zp_out, -128),
+        zp_a: q.zp_a,
+        zp_b: q.zp_b,
+    };
     let dup = _mm512_set_epi32(7, 7, 6, 6, 5, 5, 4, 4, 3, 3, 2, 2, 1, 1, 0, 0);
+    // Whole vectors of `rv` fine rows (pairs of rows share a coarse row): lane j is fine
+    // (row j / z, column j % z) and reads coarse (row (j / z) / 2, column (j % z) / 2).
+    let (fz, cz) = (fine.z, c.z);
+    let rv = if fz % 2 == 0 && L % fz == 0 && (L / fz == 1 || (L / fz) % 2 == 0) {
+        L / fz
+    } else {
+        0
+    };
+    let mut idx = [0u32; 16];
+    if rv > 0 {
+        for (j, v) in idx.iter_mut().enumerate() {
+            *v = (((j / fz) / 2) * cz + (j % fz) / 2) as u32;
+        }
+    }
+    // SAFETY: `idx` is 64 bytes.
+    let idxv = unsafe { _mm512_loadu_si512(idx.as_ptr().cast()) };
+    let nc_vec = (rv / 2).max(1) * cz;
     for ch in 0..channels {
         for x in 0..fine.x {
-            for y in 0..fine.y {
-                let a_off = ((ch * fine.x + x) * fine.y + y) * fine.z;
-                let s_off = ((ch * c.x + x / 2) * c.y + y / 2) * c.z;
-                let (Some(a_row), Some(s_row)) = (
-                    acc.get_mut(a_off..a_off + fine.z),
-                    src.get(s_off..s_off + c.z),
-                ) else {
+            let pa = (ch * fine.x + x) * fine.y * fz;
+            let ps = (ch * c.x + x / 2) * c.y * cz;
+            let mut y = 0;
+            if rv > 0 {
+                while y + rv <= fine.y {
+                    let (off, soff) = (pa + y * fz, ps + (y / 2) * cz);
+                    if off + L > acc.len() || soff + nc_vec > src.len() || nc_vec > L {
+                        break;
+                    }
+                    // SAFETY: `off + 16 <= acc.len()` and `soff + nc_vec <= src.len()`
+                    // (checked above); the coarse load is masked to `nc_vec` bytes.
+                    let (av, sv) = unsafe {
+                        (
+                            _mm_loadu_si128(acc.as_ptr().add(off).cast()),
+                            _mm_maskz_loadu_epi8(lane_mask(nc_vec), src.as_ptr().add(soff)),
+                        )
+                    };
+                    let s32 = _mm512_permutexvar_epi32(idxv, _mm512_cvtepi8_epi32(sv));
+                    store_bytes(add16::<LEFT>(av, s32, &k), acc, off, L);
+                    y += rv;
+                }
+            }
+            for y in y..fine.y {
+                let a_off = pa + y * fz;
+                let s_off = ps + (y / 2) * cz;
+                let (Some(a_row), Some(s_row)) =
+                    (acc.get_mut(a_off..a_off + fz), src.get(s_off..s_off + cz))
+                else {
                     continue;
                 };
                 let mut z = 0;
-                while z < fine.z {
-                    let n = L.min(fine.z - z);
+                while z < fz {
+                    let n = L.min(fz - z);
                     let nc = n.div_ceil(2);
                     // SAFETY: the masked loads read exactly the first `n` (`nc`) bytes at
                     // `z` (`z / 2`), inside the rows: `z + n <= fine.z` and
@@ -877,15 +1002,8 @@ fn add_rows<const LEFT: bool>(
                             _mm_maskz_loadu_epi8(lane_mask(nc), s_row.as_ptr().add(z / 2)),
                         )
                     };
-                    let a32 = _mm512_slli_epi32::<{ ADD_LEFT_SHIFT as u32 }>(_mm512_sub_epi32(
-                        _mm512_cvtepi8_epi32(av),
-                        zpa,
-                    ));
                     let s32 = _mm512_permutexvar_epi32(dup, _mm512_cvtepi8_epi32(sv));
-                    let b32 = _mm512_slli_epi32::<{ ADD_LEFT_SHIFT as u32 }>(_mm512_sub_epi32(s32, zpb));
-                    let sum = _mm512_add_epi32(mbqm16::<LEFT>(a32, &ra), mbqm16::<LEFT>(b32, &rb));
-                    let r = requant16::<LEFT>(sum, &ro);
-                    store_bytes(r, a_row, z, n);
+                    store_bytes(add16::<LEFT>(av, s32, &k), a_row, z, n);
                     z += n;
                 }
             }

@@ -1,10 +1,61 @@
 //! `slcf train` on real kitti-mini frames: the loss falls over 5 steps on 2 frames, a checkpoint
 //! resumes exactly, and bad input is a clear, typed error (no panic).
+//!
+//! These live in `slcf-host` (not `slcf-tests`, which builds the host without the `train`
+//! feature to keep burn out of its build).
+#![cfg(feature = "train")]
 #![cfg(feature = "train")]
 
 use std::path::{Path, PathBuf};
 
 use slcf_host::train::{train, TrainError, TrainOptions};
+
+/// The kitti-mini root (`$SLCF_KITTI_ROOT`, else `../../shared/kitti-mini` beside the
+/// workspace), or `None` after printing why (the test then skips; `CI=true` makes it fail).
+fn kitti_root() -> Option<PathBuf> {
+    let p = match std::env::var_os("SLCF_KITTI_ROOT") {
+        Some(p) => PathBuf::from(p),
+        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/kitti-mini"),
+    };
+    if p.join("dataset/sequences").is_dir() {
+        return Some(p);
+    }
+    let why = format!(
+        "kitti-mini not found at {} (set SLCF_KITTI_ROOT)",
+        p.display()
+    );
+    assert!(
+        std::env::var("CI").as_deref() != Ok("true"),
+        "{why}; CI=true requires it"
+    );
+    eprintln!("skipping: {why}");
+    None
+}
+
+/// A fresh directory under the target's temporary folder, removed on drop (no `tempfile`:
+/// the host's dev-dependencies would change burn's feature set and force a rebuild of it).
+struct Tmp(PathBuf);
+
+impl Tmp {
+    fn new() -> Tmp {
+        use std::sync::atomic::{AtomicU32, Ordering};
+        static N: AtomicU32 = AtomicU32::new(0);
+        let p = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
+            .join(format!("train-test-{}-{}", std::process::id(), N.fetch_add(1, Ordering::SeqCst)));
+        let _ = std::fs::remove_dir_all(&p);
+        std::fs::create_dir_all(&p).unwrap();
+        Tmp(p)
+    }
+    fn path(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for Tmp {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
 
 fn cache() -> PathBuf {
     PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("slcf-cache")
@@ -23,8 +74,8 @@ fn opts(root: &Path, out: &Path, steps: u64) -> TrainOptions {
 
 #[test]
 fn five_steps_on_two_frames_lower_the_loss() {
-    let Some(root) = slcf_tests::kitti_root() else { return };
-    let out = tempfile::tempdir().unwrap();
+    let Some(root) = kitti_root() else { return };
+    let out = Tmp::new();
     let mut o = opts(&root, out.path(), 5);
     o.flip = false;
     o.jitter = 0.0;
@@ -42,22 +93,25 @@ fn five_steps_on_two_frames_lower_the_loss() {
 
 #[test]
 fn resume_reproduces_the_uninterrupted_run() {
-    let Some(root) = slcf_tests::kitti_root() else { return };
-    let a = tempfile::tempdir().unwrap();
+    let Some(root) = kitti_root() else { return };
+    let a = Tmp::new();
     let straight = train(&opts(&root, a.path(), 3)).unwrap();
-    let b = tempfile::tempdir().unwrap();
+    let b = Tmp::new();
     train(&opts(&root, b.path(), 2)).unwrap();
     let mut o = opts(&root, b.path(), 3);
     o.resume = true;
     let resumed = train(&o).unwrap();
     assert_eq!(resumed.losses.len(), 3);
     assert_eq!(straight.losses[..2], resumed.losses[..2]);
-    assert_eq!(straight.losses[2], resumed.losses[2], "step 3 after resume differs");
+    assert_eq!(
+        straight.losses[2], resumed.losses[2],
+        "step 3 after resume differs"
+    );
 }
 
 #[test]
 fn root_without_sequences_is_a_clear_error() {
-    let dir = tempfile::tempdir().unwrap();
+    let dir = Tmp::new();
     let e = train(&opts(dir.path(), &dir.path().join("out"), 1)).unwrap_err();
     assert!(matches!(e, TrainError::NoSequences { .. }), "{e}");
     assert!(e.to_string().contains("no SemanticKITTI sequences"), "{e}");
@@ -65,14 +119,18 @@ fn root_without_sequences_is_a_clear_error() {
 
 /// A copy of the first two frames of kitti-mini sequence 00 (calib, images, scans, labels,
 /// poses) in a temporary root; `skip` names files to leave out.
-fn mini_copy(root: &Path, skip: &[&str]) -> tempfile::TempDir {
-    let dir = tempfile::tempdir().unwrap();
+fn mini_copy(root: &Path, skip: &[&str]) -> Tmp {
+    let dir = Tmp::new();
     let src = root.join("dataset/sequences/00");
     let dst = dir.path().join("dataset/sequences/00");
     for sub in ["image_2", "velodyne", "labels"] {
         std::fs::create_dir_all(dst.join(sub)).unwrap();
     }
-    let mut files = vec!["calib.txt".to_string(), "poses.txt".into(), "times.txt".into()];
+    let mut files = vec![
+        "calib.txt".to_string(),
+        "poses.txt".into(),
+        "times.txt".into(),
+    ];
     for f in ["000000", "000001"] {
         files.push(format!("image_2/{f}.png"));
         files.push(format!("velodyne/{f}.bin"));
@@ -86,7 +144,7 @@ fn mini_copy(root: &Path, skip: &[&str]) -> tempfile::TempDir {
 
 #[test]
 fn sequence_without_poses_is_a_clear_error() {
-    let Some(root) = slcf_tests::kitti_root() else { return };
+    let Some(root) = kitti_root() else { return };
     let d = mini_copy(&root, &["poses.txt"]);
     let e = train(&opts(d.path(), &d.path().join("out"), 1)).unwrap_err();
     assert!(matches!(e, TrainError::Kitti(_)), "{e}");
@@ -95,18 +153,21 @@ fn sequence_without_poses_is_a_clear_error() {
 
 #[test]
 fn frame_without_labels_is_a_clear_error() {
-    let Some(root) = slcf_tests::kitti_root() else { return };
+    let Some(root) = kitti_root() else { return };
     let d = mini_copy(&root, &["labels/000001.label"]);
     let mut o = opts(d.path(), &d.path().join("out"), 1);
     o.cache = d.path().join("cache");
     let e = train(&o).unwrap_err();
-    assert!(matches!(e, TrainError::MissingLabels { frame: 1, .. }), "{e}");
+    assert!(
+        matches!(e, TrainError::MissingLabels { frame: 1, .. }),
+        "{e}"
+    );
     assert!(e.to_string().contains("000001.label"), "{e}");
 }
 
 #[test]
 fn gpu_without_gpu_is_a_clear_error() {
-    let dir = tempfile::tempdir().unwrap();
+    let dir = Tmp::new();
     let mut o = opts(dir.path(), &dir.path().join("out"), 1);
     o.gpu = true;
     let e = train(&o).unwrap_err();

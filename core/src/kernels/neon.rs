@@ -1,0 +1,355 @@
+//! aarch64 NEON int8 conv kernels (2D and 3D), bit-exact with the scalar reference.
+//!
+//! The kernel vectorizes over 8 consecutive outputs along the fastest axis (z, or image
+//! columns) and holds a block of 8 output channels in 16 accumulator registers. For every
+//! input channel and valid tap it loads the 8 input values the outputs read (a gather only at
+//! the row borders, where padding taps read the zero point), widens `x - zp_in` to i16
+//! (`vsubl_s8`, exact) and multiply-accumulates it by one lane of a vector of 8 packed i16
+//! weights (`vmlal_laneq_s16`, i32 accumulators). Taps along x and y that fall in the padding
+//! are skipped: they contribute `w (zp - zp) = 0`. The accumulator starts at the bias, which
+//! is exact whenever `|bias| + 255 sum |w|` fits i32 (else the reference runs). The
+//! requantization is gemmlowp's NEON sequence ([`lanes`]), bit-identical to
+//! `requant::requantize_i8`.
+//!
+//! The vector operations are in [`lanes`]: NEON intrinsics on aarch64, a lane-by-lane
+//! emulation elsewhere, so the algorithm here is tested against the reference on the
+//! development host; the intrinsics themselves are checked on the target (QEMU firmware run).
+//! The dot-product extension (`sdot`) is not used yet.
+//!
+//! The firmware can call [`conv3d_i8`] / [`conv2d_i8`] directly, or use [`NeonKernels`]
+//! through `kernels::select()`.
+
+// The flavor-independent argument checks and requantization constants are shared with the
+// x86 kernels (same file, so both report exactly the reference's errors).
+#[allow(dead_code)]
+#[path = "x86/common.rs"]
+mod common;
+pub mod lanes;
+
+use super::shapes::{Conv2dShape, Conv3dShape, Geom, TapTable};
+use super::{reference_i8, ConvI8, KernelError, Kernels, MAX_K};
+use common::{check_conv, lower_clamp};
+pub(crate) use common::Requant;
+
+/// Most packed weight vectors of one block of 8 output channels (`cin * k^dims`).
+const MAX_TAPS: usize = 1024;
+/// Output channels per block.
+const NB: usize = 8;
+
+/// The NEON kernels: int8 convs accelerated, everything else the reference.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct NeonKernels;
+
+/// The NEON kernels as a static.
+pub static NEON: NeonKernels = NeonKernels;
+
+/// The best implementation on this target: the NEON kernels.
+pub fn best() -> &'static dyn Kernels {
+    &NEON
+}
+
+/// int8 3D conv, bit-identical to [`reference_i8::conv3d`] (same errors).
+pub fn conv3d_i8(
+    shape: &Conv3dShape,
+    input: &[i8],
+    p: &ConvI8<'_>,
+    out: &mut [i8],
+) -> Result<(), KernelError> {
+    check_conv(shape.geom(), input, p, out)?;
+    if conv(shape.geom(), input, p, out) {
+        Ok(())
+    } else {
+        reference_i8::conv3d(shape, input, p, out)
+    }
+}
+
+/// int8 2D conv, bit-identical to [`reference_i8::conv2d`] (same errors).
+pub fn conv2d_i8(
+    shape: &Conv2dShape,
+    input: &[i8],
+    p: &ConvI8<'_>,
+    out: &mut [i8],
+) -> Result<(), KernelError> {
+    check_conv(shape.geom(), input, p, out)?;
+    if conv(shape.geom(), input, p, out) {
+        Ok(())
+    } else {
+        reference_i8::conv2d(shape, input, p, out)
+    }
+}
+
+impl Kernels for NeonKernels {
+    fn name(&self) -> &'static str {
+        "neon"
+    }
+
+    fn conv2d_i8(
+        &self,
+        shape: &Conv2dShape,
+        input: &[i8],
+        p: &ConvI8<'_>,
+        out: &mut [i8],
+    ) -> Result<(), KernelError> {
+        conv2d_i8(shape, input, p, out)
+    }
+
+    fn conv3d_i8(
+        &self,
+        shape: &Conv3dShape,
+        input: &[i8],
+        p: &ConvI8<'_>,
+        out: &mut [i8],
+    ) -> Result<(), KernelError> {
+        conv3d_i8(shape, input, p, out)
+    }
+}
+
+/// Packs the weights of output channels `c0..c0 + 8` as `[ci][tap]` vectors of 8 i16 (0 for
+/// missing channels). Returns the vectors used.
+fn pack_block(
+    weights: &[i8],
+    per_out: usize,
+    c0: usize,
+    cout: usize,
+    wpk: &mut [[i16; NB]; MAX_TAPS],
+) -> usize {
+    for (t, v) in wpk.iter_mut().enumerate().take(per_out) {
+        for (c, w) in v.iter_mut().enumerate() {
+            let co = c0 + c;
+            *w = if co < cout {
+                weights
+                    .get(co * per_out + t)
+                    .map_or(0, |&x| i16::from(x))
+            } else {
+                0
+            };
+        }
+    }
+    per_out
+}
+
+/// The conv over a checked geometry; `false` (nothing written) when not accelerated.
+pub(crate) fn conv(g: &Geom, input: &[i8], p: &ConvI8<'_>, out: &mut [i8]) -> bool {
+    let per_out = g.cin * g.kk();
+    if per_out > MAX_TAPS {
+        return false;
+    }
+    let fold_ok = p.weights.chunks_exact(per_out.max(1)).zip(p.bias).all(|(w, &b)| {
+        let s: i64 = w.iter().map(|&x| i64::from(x).abs()).sum();
+        i64::from(b).abs() + 255 * s <= i64::from(i32::MAX)
+    });
+    if !fold_ok {
+        return false;
+    }
+    let [a0, a1, a2] = g.ax;
+    let (t0, t1) = (TapTable::new(&a0), TapTable::new(&a1));
+    let (n0, n1, n2) = (a0.n_in, a1.n_in, a2.n_in);
+    let (no0, no1, no2) = (a0.n_out, a1.n_out, a2.n_out);
+    let (k1n, k2n) = (a1.k, a2.k);
+    let kk = g.kk();
+    let chan_len = no0 * no1 * no2;
+    let zp = p.zp_in as i8;
+    let lo = lower_clamp(p);
+    let mut wpk = [[0i16; NB]; MAX_TAPS];
+    let mut v0 = [(0usize, 0usize); MAX_K];
+    let mut v1 = [(0usize, 0usize); MAX_K];
+    for c0 in (0..g.cout).step_by(NB) {
+        pack_block(p.weights, per_out, c0, g.cout, &mut wpk);
+        let ncout = NB.min(g.cout - c0);
+        let mut rq = [Requant::default(); NB];
+        let mut bias = [0i32; NB];
+        for c in 0..ncout {
+            let co = c0 + c;
+            let (m, s) = (
+                p.mult.get(co).copied().unwrap_or(0),
+                p.shift.get(co).copied().unwrap_or(0),
+            );
+            rq[c] = Requant::new(m, s, p.zp_out, lo);
+            bias[c] = p.bias.get(co).copied().unwrap_or(0);
+        }
+        for o0 in 0..no0 {
+            let nv0 = t0.valid_at(o0, &mut v0);
+            for o1 in 0..no1 {
+                let nv1 = t1.valid_at(o1, &mut v1);
+                let obase = (o0 * no1 + o1) * no2;
+                let mut z0 = 0;
+                while z0 < no2 {
+                    let n = NB.min(no2 - z0);
+                    let mut acc_lo = [lanes::splat(0); NB];
+                    let mut acc_hi = [lanes::splat(0); NB];
+                    for c in 0..NB {
+                        acc_lo[c] = lanes::splat(bias[c]);
+                        acc_hi[c] = lanes::splat(bias[c]);
+                    }
+                    for ci in 0..g.cin {
+                        for &(k0, ix) in v0.iter().take(nv0) {
+                            for &(k1, iy) in v1.iter().take(nv1) {
+                                let start = ((ci * n0 + ix) * n1 + iy) * n2;
+                                let row = input.get(start..start + n2).unwrap_or(&[]);
+                                let wbase = ci * kk + (k0 * k1n + k1) * k2n;
+                                for k2 in 0..k2n {
+                                    let bytes = gather(row, z0, k2, &a2, zp);
+                                    let x = lanes::x_from(&bytes, zp);
+                                    let w = lanes::w_from(&wpk[(wbase + k2) % MAX_TAPS]);
+                                    mla8(&mut acc_lo, &mut acc_hi, x, w);
+                                }
+                            }
+                        }
+                    }
+                    for c in 0..ncout {
+                        let b = lanes::narrow(
+                            lanes::requant(acc_lo[c], &rq[c]),
+                            lanes::requant(acc_hi[c], &rq[c]),
+                        );
+                        let off = (c0 + c) * chan_len + obase + z0;
+                        if let Some(dst) = out.get_mut(off..off + n) {
+                            dst.copy_from_slice(b.get(..n).unwrap_or(&[]));
+                        }
+                    }
+                    z0 += n;
+                }
+            }
+        }
+    }
+    true
+}
+
+/// `acc[c] += x * w[c]` for the 8 channels of a block.
+#[inline(always)]
+fn mla8(lo: &mut [lanes::A; NB], hi: &mut [lanes::A; NB], x: lanes::X, w: lanes::X) {
+    let ([l0, l1, l2, l3, l4, l5, l6, l7], [h0, h1, h2, h3, h4, h5, h6, h7]) = (lo, hi);
+    lanes::mla_lane::<0>(l0, h0, x, w);
+    lanes::mla_lane::<1>(l1, h1, x, w);
+    lanes::mla_lane::<2>(l2, h2, x, w);
+    lanes::mla_lane::<3>(l3, h3, x, w);
+    lanes::mla_lane::<4>(l4, h4, x, w);
+    lanes::mla_lane::<5>(l5, h5, x, w);
+    lanes::mla_lane::<6>(l6, h6, x, w);
+    lanes::mla_lane::<7>(l7, h7, x, w);
+}
+
+/// The 8 input values read by outputs `z0..z0 + 8` at tap `k2` of axis `a` (the zero point
+/// where the tap is in the padding or the output beyond the row).
+#[inline(always)]
+fn gather(row: &[i8], z0: usize, k2: usize, a: &super::shapes::Axis, zp: i8) -> [i8; 8] {
+    let off = k2 * a.dil;
+    // Padded column of output z0: z0 * stride + off; input column = that - pad.
+    let first = z0 * a.stride + off;
+    if a.stride == 1 && first >= a.pad {
+        if let Some(s) = row.get(first - a.pad..first - a.pad + 8) {
+            let mut b = [0i8; 8];
+            b.copy_from_slice(s);
+            return b;
+        }
+    }
+    let mut b = [zp; 8];
+    for (j, v) in b.iter_mut().enumerate() {
+        let pc = (z0 + j) * a.stride + off;
+        if pc >= a.pad {
+            if let Some(&x) = row.get(pc - a.pad) {
+                *v = x;
+            }
+        }
+    }
+    b
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::super::requant::quantize_multiplier;
+    use super::super::testutil::Rng;
+    use super::*;
+    use crate::config::{Dims2, Dims3};
+
+    fn params(r: &mut Rng, cout: usize, per_out: usize) -> (Vec<i8>, Vec<i32>, Vec<i32>, Vec<i32>) {
+        let mut w = vec![0i8; cout * per_out];
+        r.fill_i8(&mut w, -128, 127);
+        let bias = (0..cout).map(|_| r.i32_in(-1 << 20, 1 << 20)).collect();
+        let (mut m, mut s) = (vec![], vec![]);
+        for _ in 0..cout {
+            let (mm, ss) = match r.below(6) {
+                0 => (r.i32_in(0, i32::MAX), r.i32_in(-31, 31)),
+                1 => quantize_multiplier(2f64.powf(r.f64_in(0.0, 20.0))).unwrap(),
+                _ => quantize_multiplier(2f64.powf(r.f64_in(-18.0, -4.0))).unwrap(),
+            };
+            m.push(mm);
+            s.push(ss);
+        }
+        (w, bias, m, s)
+    }
+
+    #[test]
+    fn neon_conv_algorithm_matches_reference() {
+        let mut r = Rng::new(0x5EED);
+        let mut n = 0;
+        while n < 150 {
+            let (cin, cout) = (r.usize_in(1, 20), r.usize_in(1, 20));
+            let (k, s, pad, d) = (r.pick(&[1, 3, 3]), r.pick(&[1, 1, 2, 3]), r.usize_in(0, 2), r.pick(&[1, 2]));
+            let two_d = r.below(3) == 0;
+            let (w, bias, mult, shift) = params(&mut r, cout, cin * k * k * if two_d { 1 } else { k });
+            let zps = [-128, 127, r.i32_in(-128, 127)];
+            let p = ConvI8 {
+                weights: &w,
+                bias: &bias,
+                mult: &mult,
+                shift: &shift,
+                zp_in: r.pick(&zps),
+                zp_out: r.pick(&zps),
+                relu: r.below(2) == 0,
+            };
+            if two_d {
+                let Ok(sh) = Conv2dShape::new(cin, cout, Dims2 { h: r.usize_in(1, 9), w: r.usize_in(1, 40) }, k, s, pad, d) else {
+                    continue;
+                };
+                let mut x = vec![0i8; sh.input_len()];
+                r.fill_i8(&mut x, -128, 127);
+                let (mut want, mut got) = (vec![0i8; sh.output_len()], vec![0x55i8; sh.output_len()]);
+                reference_i8::conv2d(&sh, &x, &p, &mut want).unwrap();
+                assert!(conv(sh.geom(), &x, &p, &mut got));
+                assert_eq!(got, want, "{sh:?}");
+            } else {
+                let dims = Dims3 { x: r.usize_in(1, 5), y: r.usize_in(1, 7), z: r.usize_in(1, 30) };
+                let Ok(sh) = Conv3dShape::new(cin, cout, dims, k, s, pad, d) else {
+                    continue;
+                };
+                let mut x = vec![0i8; sh.input_len()];
+                r.fill_i8(&mut x, -128, 127);
+                let (mut want, mut got) = (vec![0i8; sh.output_len()], vec![0x55i8; sh.output_len()]);
+                reference_i8::conv3d(&sh, &x, &p, &mut want).unwrap();
+                assert!(conv(sh.geom(), &x, &p, &mut got));
+                assert_eq!(got, want, "{sh:?}");
+                let mut via = vec![0i8; sh.output_len()];
+                NEON.conv3d_i8(&sh, &x, &p, &mut via).unwrap();
+                assert_eq!(via, want);
+            }
+            n += 1;
+        }
+    }
+
+    #[test]
+    fn neon_conv_errors_are_the_reference_errors() {
+        let sh = Conv3dShape::new(2, 2, Dims3 { x: 3, y: 3, z: 3 }, 3, 1, 1, 1).unwrap();
+        let x = vec![0i8; 54];
+        let w = vec![1i8; 108];
+        let ok = ConvI8 {
+            weights: &w,
+            bias: &[0, 0],
+            mult: &[1 << 30, 1 << 30],
+            shift: &[3, 3],
+            zp_in: 0,
+            zp_out: 0,
+            relu: true,
+        };
+        for p in [ConvI8 { zp_in: 128, ..ok }, ConvI8 { shift: &[3, 32], ..ok }, ConvI8 { bias: &[0], ..ok }] {
+            let (mut a, mut b) = (vec![0i8; 54], vec![0i8; 54]);
+            assert_eq!(conv3d_i8(&sh, &x, &p, &mut a), reference_i8::conv3d(&sh, &x, &p, &mut b));
+        }
+        // A saturating bias falls back to the reference.
+        let p = ConvI8 { bias: &[i32::MAX, i32::MIN], ..ok };
+        let (mut a, mut b) = (vec![0i8; 54], vec![0i8; 54]);
+        conv3d_i8(&sh, &x, &p, &mut a).unwrap();
+        reference_i8::conv3d(&sh, &x, &p, &mut b).unwrap();
+        assert_eq!(a, b);
+    }
+}

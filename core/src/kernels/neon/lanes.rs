@@ -1,0 +1,160 @@
+//! The vector operations of the NEON kernels, in two implementations with the same names and
+//! semantics: NEON intrinsics on aarch64, and a portable lane-by-lane emulation used to test
+//! the kernels' algorithm bit for bit on any host (`cfg(test)` on other architectures).
+//!
+//! `X` is 8 lanes of i16 (activations minus the zero point), `W` 8 lanes of i16 (one weight
+//! per output channel of a block), `A` 4 lanes of i32 (accumulators).
+//!
+//! The requantization follows gemmlowp's NEON code: `vqshlq_s32` (saturating left shift),
+//! `vqrdmulhq_s32` (exactly `saturating_rounding_doubling_high_mul`), and the rounding
+//! right shift as `vrshlq_s32(x + fixup, -e)` with `fixup = -1` for negative `x` (ties away
+//! from zero, as `rounding_divide_by_pot`).
+
+#[cfg(target_arch = "aarch64")]
+mod imp {
+    use core::arch::aarch64::*;
+
+    use super::super::Requant;
+
+    /// 8 lanes of i16.
+    pub type X = int16x8_t;
+    /// 4 lanes of i32.
+    pub type A = int32x4_t;
+
+    /// `x[j] = bytes[j] - zp` (exact in i16).
+    #[inline(always)]
+    pub fn x_from(bytes: &[i8; 8], zp: i8) -> X {
+        // SAFETY: `bytes` is 8 readable bytes; NEON is part of the aarch64 target.
+        unsafe { vsubl_s8(vld1_s8(bytes.as_ptr()), vdup_n_s8(zp)) }
+    }
+
+    /// Loads 8 i16 weights.
+    #[inline(always)]
+    pub fn w_from(w: &[i16; 8]) -> X {
+        // SAFETY: `w` is 16 readable bytes.
+        unsafe { vld1q_s16(w.as_ptr()) }
+    }
+
+    /// All lanes `v`.
+    #[inline(always)]
+    pub fn splat(v: i32) -> A {
+        // SAFETY: register-only NEON operation.
+        unsafe { vdupq_n_s32(v) }
+    }
+
+    /// `(lo, hi) += x * w[C]` (widening multiply-accumulate by lane `C`).
+    #[inline(always)]
+    pub fn mla_lane<const C: i32>(lo: &mut A, hi: &mut A, x: X, w: X) {
+        // SAFETY: register-only NEON operations; `C` is in 0..8 (callers use literals).
+        unsafe {
+            *lo = vmlal_laneq_s16::<C>(*lo, vget_low_s16(x), w);
+            *hi = vmlal_high_laneq_s16::<C>(*hi, x, w);
+        }
+    }
+
+    /// Requantizes 4 accumulators (see the module doc) to i32 lanes in `[lo, 127]`.
+    #[inline(always)]
+    pub fn requant(x: A, r: &Requant) -> A {
+        // SAFETY: register-only NEON operations.
+        unsafe {
+            let x = vqshlq_s32(x, vdupq_n_s32(r.left));
+            let x = vqrdmulhq_s32(x, vdupq_n_s32(r.mult));
+            let shift = vdupq_n_s32(-r.right);
+            let fixup = vshrq_n_s32::<31>(vandq_s32(x, shift));
+            let x = vrshlq_s32(vqaddq_s32(x, fixup), shift);
+            let x = vminq_s32(vmaxq_s32(x, vdupq_n_s32(r.lo_mz)), vdupq_n_s32(r.hi_mz));
+            vaddq_s32(x, vdupq_n_s32(r.zp))
+        }
+    }
+
+    /// The 8 values of `(lo, hi)` (in -128..=127) as bytes.
+    #[inline(always)]
+    pub fn narrow(lo: A, hi: A) -> [i8; 8] {
+        let mut out = [0i8; 8];
+        // SAFETY: `out` is 8 writable bytes; the lanes are in i8 range (saturating narrows
+        // are exact).
+        unsafe {
+            let h = vcombine_s16(vqmovn_s32(lo), vqmovn_s32(hi));
+            vst1_s8(out.as_mut_ptr(), vqmovn_s16(h));
+        }
+        out
+    }
+}
+
+#[cfg(not(target_arch = "aarch64"))]
+mod imp {
+    use super::super::Requant;
+
+    /// 8 lanes of i16.
+    pub type X = [i16; 8];
+    /// 4 lanes of i32.
+    pub type A = [i32; 4];
+
+    /// `x[j] = bytes[j] - zp`.
+    #[inline(always)]
+    pub fn x_from(bytes: &[i8; 8], zp: i8) -> X {
+        bytes.map(|b| i16::from(b) - i16::from(zp))
+    }
+
+    /// Loads 8 i16 weights.
+    #[inline(always)]
+    pub fn w_from(w: &[i16; 8]) -> X {
+        *w
+    }
+
+    /// All lanes `v`.
+    #[inline(always)]
+    pub fn splat(v: i32) -> A {
+        [v; 4]
+    }
+
+    /// `(lo, hi) += x * w[C]`.
+    #[inline(always)]
+    pub fn mla_lane<const C: i32>(lo: &mut A, hi: &mut A, x: X, w: X) {
+        let wc = i32::from(w[C as usize]);
+        for j in 0..4 {
+            lo[j] = lo[j].wrapping_add(i32::from(x[j]) * wc);
+            hi[j] = hi[j].wrapping_add(i32::from(x[j + 4]) * wc);
+        }
+    }
+
+    /// `vqrdmulhq_s32`: `sat((2 a b + 2^31) >> 32)`.
+    fn qrdmulh(a: i32, b: i32) -> i32 {
+        ((2 * i64::from(a) * i64::from(b) + (1 << 31)) >> 32).clamp(i32::MIN.into(), i32::MAX.into())
+            as i32
+    }
+
+    /// `vrshlq_s32` by `-e` (`e` in 0..=31): `(x + 2^(e-1)) >> e` without overflow.
+    fn rshr(x: i32, e: i32) -> i32 {
+        if e == 0 {
+            x
+        } else {
+            ((i64::from(x) + (1i64 << (e - 1))) >> e) as i32
+        }
+    }
+
+    /// As the NEON implementation, lane by lane.
+    #[inline(always)]
+    pub fn requant(x: A, r: &Requant) -> A {
+        x.map(|v| {
+            let v = (i64::from(v) << r.left).clamp(i32::MIN.into(), i32::MAX.into()) as i32;
+            let v = qrdmulh(v, r.mult);
+            let fixup = (v & -r.right) >> 31;
+            let v = rshr(v.saturating_add(fixup), r.right);
+            v.max(r.lo_mz).min(r.hi_mz) + r.zp
+        })
+    }
+
+    /// The 8 values of `(lo, hi)` as bytes.
+    #[inline(always)]
+    pub fn narrow(lo: A, hi: A) -> [i8; 8] {
+        let mut out = [0i8; 8];
+        for j in 0..4 {
+            out[j] = lo[j].clamp(-128, 127) as i8;
+            out[j + 4] = hi[j].clamp(-128, 127) as i8;
+        }
+        out
+    }
+}
+
+pub use imp::*;

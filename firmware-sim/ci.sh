@@ -1,0 +1,58 @@
+#!/usr/bin/env bash
+# Firmware CI: installs what the emulator tests need on a fresh machine, builds both firmware
+# ELFs, and runs the firmware tests (host simulator, memory budgets, QEMU A53 + M7).
+#
+#   firmware-sim/ci.sh            # install (when missing), build, test
+#   firmware-sim/ci.sh --no-install
+#
+# Installs, each only when missing: Debian's qemu-system-arm (qemu-system-arm and
+# qemu-system-aarch64), the rustup targets aarch64-unknown-none and thumbv7em-none-eabihf, and
+# defmt-print pinned to DEFMT_PRINT_VERSION (decodes the firmware's defmt log).
+# Runs with CI=true by default, so a missing emulator or dataset fails instead of skipping.
+set -euo pipefail
+
+DEFMT_PRINT_VERSION=1.2.0
+TARGETS=(aarch64-unknown-none thumbv7em-none-eabihf)
+
+cd "$(dirname "$0")/.."
+export CI="${CI:-true}"
+
+log() { printf '\n== %s\n' "$*"; }
+
+if [[ "${1:-}" != "--no-install" ]]; then
+  if ! command -v qemu-system-aarch64 >/dev/null || ! command -v qemu-system-arm >/dev/null; then
+    log "installing qemu-system-arm"
+    SUDO=""
+    if [[ "$(id -u)" != 0 ]]; then SUDO=sudo; fi
+    $SUDO apt-get update
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y --no-install-recommends qemu-system-arm
+  fi
+  installed="$(rustup target list --installed)"
+  for t in "${TARGETS[@]}"; do
+    if ! grep -qx "$t" <<<"$installed"; then
+      log "rustup target add $t"
+      rustup target add "$t"
+    fi
+  done
+  if ! defmt-print --version 2>/dev/null | grep -q "$DEFMT_PRINT_VERSION"; then
+    log "cargo install defmt-print $DEFMT_PRINT_VERSION"
+    cargo install defmt-print --locked --version "$DEFMT_PRINT_VERSION"
+  fi
+fi
+export PATH="$HOME/.cargo/bin:$PATH"
+
+log "tool versions"
+qemu-system-aarch64 --version | head -1
+qemu-system-arm --version | head -1
+defmt-print --version || echo "defmt-print missing (logs will not be decoded)"
+
+log "building the firmware ELFs"
+cargo build -p slcf-firmware --bin fw-a53 --features a53 --target aarch64-unknown-none --release
+cargo build -p slcf-firmware --bin fw-m7 --features m7 --target thumbv7em-none-eabihf --release
+
+log "firmware unit tests (host simulator build)"
+cargo test -p slcf-firmware --features std
+
+log "host simulator, memory budgets, QEMU Cortex-A53 / Cortex-M7"
+# One test at a time: the emulator runs are CPU-bound. --nocapture shows the instruction counts.
+cargo test -p slcf-tests --test firmware_sim --test elf_budget --test firmware_qemu -- --test-threads=1 --nocapture
