@@ -717,12 +717,21 @@ mod tests {
         }
     }
 
+    // The budgets, checked at compile time.
+    const _: () = assert!(S_ARENA <= 12 << 20, "SLCF-S int8 arena above 12 MiB");
+    const _: () = assert!(T_ARENA <= 3 << 19, "SLCF-T int8 arena above 1.5 MiB");
+
     #[test]
     fn const_context_and_bounds() {
-        assert_eq!(S_ARENA, Plan::new(&SLCF_S).arena_len());
-        assert!(S_ARENA <= 12 << 20, "{S_ARENA}");
-        assert!(T_ARENA <= 3 << 19, "{T_ARENA}");
-        assert_eq!(T_PLAN.arena_len(), T_ARENA);
+        let (s, t) = (
+            Plan::new(&SLCF_S).arena_len(),
+            Plan::new(&SLCF_T).arena_len(),
+        );
+        assert_eq!(S_ARENA, s);
+        assert_eq!(T_PLAN.arena_len(), t);
+        assert_eq!(T_ARENA, t);
+        assert!(s <= 12 << 20, "{s}");
+        assert!(t <= 3 << 19, "{t}");
     }
 
     #[test]

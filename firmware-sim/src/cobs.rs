@@ -251,7 +251,7 @@ mod tests {
                 .map(|_| {
                     x = x.wrapping_mul(1103515245).wrapping_add(12345);
                     // zeros ~1/8 of the time, and runs without zeros
-                    if (x >> 16) % 8 == 0 { 0 } else { (x >> 8) as u8 | 1 }
+                    if (x >> 16).is_multiple_of(8) { 0 } else { (x >> 8) as u8 | 1 }
                 })
                 .collect();
             msgs.push(m);

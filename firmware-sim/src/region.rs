@@ -46,6 +46,8 @@ impl<const N: usize, A> Region<N, A> {
     /// # Safety
     /// Call at most once per region over the whole program (the firmware's `main` takes each
     /// region once at boot), so that no two `&mut` to the bytes exist.
+    // Interior mutability through the UnsafeCell; the single-call contract makes it unique.
+    #[allow(clippy::mut_from_ref)]
     pub unsafe fn take(&'static self) -> &'static mut [u8] {
         let p = self.bytes.get().cast::<u8>();
         // SAFETY: the caller guarantees this is the only reference ever created to the bytes;

@@ -36,6 +36,8 @@ pub struct Rejected {
 }
 
 /// What [`Receiver::next`] got.
+// Headers are moved by value on purpose (no heap); 312 bytes once per frame.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Received {
     /// A complete frame with a good CRC; its payload is in the buffers. Fields other than

@@ -102,6 +102,8 @@ impl FrameHeader {
 }
 
 /// A message from the host to the firmware.
+// Headers are moved by value on purpose (no heap); 312 bytes once per frame.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Request {
     /// One frame; the payload follows the header.

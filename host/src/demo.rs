@@ -4,7 +4,8 @@
 //! kitti-mini sequence 09, see `data/demo/README.md`), the shipped model
 //! `models/slcf-s.f32.slcf`, and `models/slcf-s.int8.slcf` when it exists (otherwise the f32
 //! model is quantized on the excerpt itself, which the output says: calibrating on the frames
-//! that are then evaluated flatters int8). Every precision is evaluated ([`crate::eval`]), the
+//! that are then evaluated flatters int8). Every precision is evaluated ([`crate::eval`]), plus
+//! the float reference of the training framework when the build has the `train` feature; the
 //! pictures are drawn and the report lands in `target/slcf-demo/`.
 //!
 //! Shipped paths are looked up relative to the working directory first, then relative to the
@@ -85,6 +86,9 @@ pub struct DemoOptions {
     pub int8: Option<PathBuf>,
     /// Output folder.
     pub out: PathBuf,
+    /// Add the float reference column (burn's forward pass); default: when the build has the
+    /// `train` feature.
+    pub reference: bool,
 }
 
 /// `rel` under the working directory when it exists there, else under the workspace the crate
@@ -110,6 +114,7 @@ impl DemoOptions {
             model: shipped_path(DEMO_MODEL),
             int8: int8.is_file().then_some(int8),
             out: PathBuf::from(DEMO_OUT),
+            reference: cfg!(feature = "train"),
         }
     }
 }
@@ -137,6 +142,7 @@ pub fn run_demo(opts: &DemoOptions, progress: &mut dyn FnMut(Progress<'_>)) -> R
     let mut e = EvalOptions::new(&opts.data, DEMO_SEQ, &opts.model, &opts.out);
     e.precisions = EvalPrecision::ALL.to_vec();
     e.int8 = opts.int8.clone();
+    e.reference = opts.reference;
     let int8_note = match &opts.int8 {
         Some(p) => format!("int8: {}", p.display()),
         None => {

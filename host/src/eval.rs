@@ -22,6 +22,8 @@
 pub mod figures;
 pub mod models;
 pub mod probe;
+#[cfg(feature = "train")]
+pub mod reference;
 pub mod truth;
 
 pub use models::{config_differences, f16_model, load_float, load_int8};
@@ -33,7 +35,7 @@ use std::time::Instant;
 use slcf_core::config::Precision;
 use slcf_core::fov::{self, NO_PIXEL};
 use slcf_core::graph::{Engine, EngineError};
-use slcf_core::grid::{Grid, FULL, FULL_LEN};
+use slcf_core::grid::{upsample_nearest, Grid, FULL, FULL_LEN};
 use slcf_core::metrics::{accumulate_consistency, ConfusionMatrix, Mask, MetricsError};
 use slcf_core::model::ModelFile;
 use slcf_core::plan::arena_len;
@@ -48,7 +50,9 @@ use crate::model_io::{AlignedModelBytes, ModelIoError};
 use crate::pictures::{column_mask_pixels, PictureError};
 use crate::quantize::{calibrate, quantize_model, Estimator, QuantizeError};
 use crate::report::model::median;
-use crate::report::{write_submission, GtKind, PrecisionAccumulator, PrecisionReport, Report, ReportError};
+use crate::report::{
+    write_submission, GtKind, LayerSqnr, PrecisionAccumulator, PrecisionReport, Report, ReportError,
+};
 
 /// The calibration sequences used when `--calib` is not given: the training sequences of
 /// kitti-mini / SemanticKITTI that are present under the dataset root.
@@ -57,8 +61,11 @@ pub const DEFAULT_CALIB: [&str; 5] = ["00", "02", "03", "05", "07"];
 /// Where the temporal consistency is measured (stored in the report).
 pub const CONSISTENCY_REGION: &str = "overlap of consecutive frames, inside the camera FoV of both";
 
-/// The reference precision of agreement and SQNR.
-pub const REFERENCE: &str = "f32";
+/// The precision every other is compared with (agreement, SQNR, difference pictures).
+pub const BASE: &str = "f32";
+
+/// The column name of the training framework's float forward pass (`train` feature).
+pub const FLOAT_REFERENCE: &str = "reference";
 
 /// A precision `slcf eval` can run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
@@ -232,6 +239,15 @@ pub enum EvalError {
         /// Values of the other precision.
         other: usize,
     },
+    /// The float reference (burn forward) failed.
+    #[error("float reference (burn): {0}")]
+    Reference(String),
+    /// The float reference was asked for in a build without the `train` feature.
+    #[error(
+        "the float reference column needs the training framework: rebuild with the `train` \
+         feature (on by default: `cargo build --release -p slcf-host`)"
+    )]
+    NoReference,
     /// Converting a model failed.
     #[error("{what}: {why}")]
     Convert {
@@ -270,6 +286,9 @@ pub struct EvalOptions {
     pub pictures: bool,
     /// Notes appended to the report's notes (e.g. the demo's caveats).
     pub extra_notes: Vec<String>,
+    /// Add the float reference (the training framework's forward pass) as a column
+    /// ([`FLOAT_REFERENCE`]); needs the `train` feature.
+    pub reference: bool,
 }
 
 impl EvalOptions {
@@ -288,6 +307,7 @@ impl EvalOptions {
             out: out.to_path_buf(),
             pictures: true,
             extra_notes: Vec::new(),
+            reference: false,
         }
     }
 }
@@ -351,16 +371,87 @@ pub struct EvalOutcome {
     pub int8: Option<Int8Source>,
 }
 
-/// One precision's engine and everything accumulated for it.
+/// One column of the report (a precision, or the float reference) and what is accumulated
+/// for it frame by frame.
+struct Column {
+    name: &'static str,
+    acc: PrecisionAccumulator,
+    /// This frame's labels at 1:1.
+    labels: Vec<u8>,
+    /// The previous frame's labels at 1:1.
+    prev: Vec<u8>,
+    /// Inference time per frame, ms.
+    times: Vec<f64>,
+}
+
+/// What scoring a frame needs besides a column's labels.
+struct FrameCtx<'c> {
+    stem: &'c str,
+    seq: &'c str,
+    truth: Option<&'c truth::FrameTruth>,
+    fov: &'c [u32],
+    /// The consistency warp (1:1) from the previous frame; `None` on the first frame.
+    warp: Option<&'c [u32]>,
+    out: &'c Path,
+}
+
+impl Column {
+    fn new(name: &'static str) -> Column {
+        Column {
+            name,
+            acc: PrecisionAccumulator::new(name),
+            labels: vec![0u8; FULL_LEN],
+            prev: vec![0u8; FULL_LEN],
+            times: Vec::new(),
+        }
+    }
+
+    /// Scores this frame's labels: ground truth, consistency with the previous frame,
+    /// agreement with `f32` (the core f32 labels; `None` for f32 itself); writes the
+    /// submission file.
+    fn score(&mut self, c: &FrameCtx<'_>, f32: Option<&[u8]>) -> Result<(), EvalError> {
+        let merr = |what: &'static str, source: MetricsError| EvalError::Metrics { what, frame: c.stem.to_string(), source };
+        let fov = Mask::IncludePixels(c.fov);
+        if let Some(reference) = f32 {
+            let mut all = ConfusionMatrix::new();
+            all.accumulate(&self.labels, reference, &[]).map_err(|e| merr("agreement", e))?;
+            let mut in_fov = ConfusionMatrix::new();
+            in_fov.accumulate(&self.labels, reference, &[fov]).map_err(|e| merr("agreement", e))?;
+            self.acc.add_agreement(BASE, &all, &in_fov);
+        }
+        if let Some(t) = c.truth {
+            self.acc.add_frame(c.stem, &self.labels, &t.classes, fov, &[], self.times.last().copied())?;
+        }
+        if let Some(w) = c.warp {
+            let mut cm = ConfusionMatrix::new();
+            accumulate_consistency(&mut cm, &self.labels, &self.prev, w, &[fov])
+                .map_err(|e| merr("consistency", e))?;
+            self.acc.add_consistency(&cm, CONSISTENCY_REGION);
+        }
+        write_submission(c.out, self.name, c.seq, c.stem, &self.labels, 1)?;
+        Ok(())
+    }
+
+    /// This frame becomes the previous one.
+    fn advance(&mut self) {
+        std::mem::swap(&mut self.labels, &mut self.prev);
+    }
+
+    /// The finished report, with the median time over every frame run.
+    fn finish(self, sqnr: Vec<LayerSqnr>) -> PrecisionReport {
+        let mut pr = self.acc.finish(sqnr);
+        pr.time_ms_median = median(&self.times);
+        pr
+    }
+}
+
+/// One precision's engine, its column and its activations.
 struct Runner<'m, 'a> {
     prec: EvalPrecision,
     engine: Engine<'m, 'a>,
     capture: Capture,
     sqnr: SqnrAccumulator,
-    acc: PrecisionAccumulator,
-    labels: Vec<u8>,
-    prev: Vec<u8>,
-    times: Vec<f64>,
+    col: Column,
 }
 
 /// The precisions to run, f32 first, without repeats.
@@ -421,6 +512,27 @@ fn consistency_warp(seq: &SequenceInputs, prev: &Rigid, cur: &Rigid, fov: &[u32]
         }
     }
     Ok(())
+}
+
+#[cfg(feature = "train")]
+fn float_reference(model: &Path, cfg: &slcf_core::config::Config, seq: &SequenceInputs) -> Result<reference::Reference, EvalError> {
+    reference::Reference::new(model, cfg, &seq.camera)
+}
+
+#[cfg(not(feature = "train"))]
+fn float_reference(_: &Path, _: &slcf_core::config::Config, _: &SequenceInputs) -> Result<NoFloatReference, EvalError> {
+    Err(EvalError::NoReference)
+}
+
+/// Stands in for `reference::Reference` in builds without the `train` feature (never built).
+#[cfg(not(feature = "train"))]
+enum NoFloatReference {}
+
+#[cfg(not(feature = "train"))]
+impl NoFloatReference {
+    fn step(&mut self, _: &crate::frames::FrameData, _: bool) -> Result<Vec<u8>, EvalError> {
+        match *self {}
+    }
 }
 
 /// Parses model bytes made in memory (a failure is a bug of the conversion, reported).
@@ -488,12 +600,15 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn FnMut(Progress<'_>)) -> R
             engine,
             capture: Capture::new(compare),
             sqnr: SqnrAccumulator::default(),
-            acc: PrecisionAccumulator::new(prec.name()),
-            labels: vec![0u8; FULL_LEN],
-            prev: vec![0u8; FULL_LEN],
-            times: Vec::new(),
+            col: Column::new(prec.name()),
         });
     }
+    let mut reference = match opts.reference {
+        true => Some((float_reference(&opts.model, &cfg, &seq)?, Column::new(FLOAT_REFERENCE))),
+        false => None,
+    };
+    let l1_grid = Grid::new(cfg.grid_scale(0))
+        .map_err(|e| EvalError::Geometry { seq: seq.name.clone(), what: format!("L1 grid: {e:?}") })?;
 
     let fov = fov_full(&seq, cfg.img_div as usize)?;
     let fov_cols = column_mask_pixels(&fov, FULL)?;
@@ -519,22 +634,20 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn FnMut(Progress<'_>)) -> R
         let fd = seq.load(&cfg, f)?;
         let inputs = fd.inputs(i == 0);
         for r in runners.iter_mut() {
+            let eerr = |err| EvalError::Engine { precision: r.prec.name(), seq: seq.name.clone(), frame: stem.clone(), err };
             r.capture.begin();
             let t0 = Instant::now();
-            r.engine.step_probed(&inputs, &mut r.capture).map_err(|err| EvalError::Engine {
-                precision: r.prec.name(),
-                seq: seq.name.clone(),
-                frame: stem.clone(),
-                err,
-            })?;
+            r.engine.step_probed(&inputs, &mut r.capture).map_err(eerr)?;
             let dt = t0.elapsed().saturating_sub(r.capture.spent);
-            r.times.push(dt.as_secs_f64() * 1e3);
-            r.engine.labels_full(&mut r.labels).map_err(|err| EvalError::Engine {
-                precision: r.prec.name(),
-                seq: seq.name.clone(),
-                frame: stem.clone(),
-                err,
-            })?;
+            r.col.times.push(dt.as_secs_f64() * 1e3);
+            r.engine.labels_full(&mut r.col.labels).map_err(eerr)?;
+        }
+        if let Some((net, col)) = reference.as_mut() {
+            let t0 = Instant::now();
+            let l1 = net.step(&fd, i == 0)?;
+            col.times.push(t0.elapsed().as_secs_f64() * 1e3);
+            upsample_nearest(&l1_grid, &l1, &Grid::full(), &mut col.labels)
+                .map_err(|e| EvalError::Reference(format!("frame {stem}: labels to 1:1: {e:?}")))?;
         }
         let truth = truth::load(seq.sequence(), f, gt_kind)?;
         if let Some(t) = &truth {
@@ -549,8 +662,16 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn FnMut(Progress<'_>)) -> R
         if let Some(prev) = &prev_pose {
             consistency_warp(&seq, prev, &fd.pose, &fov, &mut warp_buf)?;
         }
-        let metrics_err = |what: &'static str, source: MetricsError| EvalError::Metrics { what, frame: stem.clone(), source };
+        let ctx = FrameCtx {
+            stem: &stem,
+            seq: &seq.name,
+            truth: truth.as_ref(),
+            fov: &fov,
+            warp: prev_pose.is_some().then_some(warp_buf.as_slice()),
+            out: &opts.out,
+        };
         let Some((first, rest)) = runners.split_first_mut() else { break };
+        first.col.score(&ctx, None)?;
         for r in rest.iter_mut() {
             r.sqnr.add(&first.capture, &r.capture).map_err(|m| EvalError::Activation {
                 precision: r.prec.name(),
@@ -558,50 +679,32 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn FnMut(Progress<'_>)) -> R
                 reference: m.reference,
                 other: m.other,
             })?;
-            let mut all = ConfusionMatrix::new();
-            all.accumulate(&r.labels, &first.labels, &[]).map_err(|e| metrics_err("agreement", e))?;
-            let mut in_fov = ConfusionMatrix::new();
-            in_fov
-                .accumulate(&r.labels, &first.labels, &[Mask::IncludePixels(&fov)])
-                .map_err(|e| metrics_err("agreement", e))?;
-            r.acc.add_agreement(REFERENCE, &all, &in_fov);
+            r.col.score(&ctx, Some(&first.col.labels))?;
         }
-        for r in std::iter::once(&mut *first).chain(rest.iter_mut()) {
-            let ms = r.times.last().copied();
-            if let Some(t) = &truth {
-                r.acc.add_frame(&stem, &r.labels, &t.classes, Mask::IncludePixels(&fov), &[], ms)?;
-            }
-            if prev_pose.is_some() {
-                let mut cm = ConfusionMatrix::new();
-                accumulate_consistency(&mut cm, &r.labels, &r.prev, &warp_buf, &[Mask::IncludePixels(&fov)])
-                    .map_err(|e| metrics_err("consistency", e))?;
-                r.acc.add_consistency(&cm, CONSISTENCY_REGION);
-            }
-            write_submission(&opts.out, r.prec.name(), &seq.name, &stem, &r.labels, 1)?;
-            predictions += 1;
+        if let Some((_, col)) = reference.as_mut() {
+            col.score(&ctx, Some(&first.col.labels))?;
         }
+        predictions += runners.len() + usize::from(reference.is_some());
         if opts.pictures {
             let gt = truth.as_ref().map(|t| t.classes.as_slice());
-            let reference = first.labels.as_slice();
-            let p = pic_dir.join(format!("{stem}_f32.png"));
-            pictures.push(figures::frame_panel(&p, "f32", reference, gt, gt_kind.label(), None, &fov_cols)?);
-            for r in rest.iter() {
-                let p = pic_dir.join(format!("{stem}_{}.png", r.prec.name()));
-                pictures.push(figures::frame_panel(
-                    &p,
-                    r.prec.name(),
-                    &r.labels,
-                    gt,
-                    gt_kind.label(),
-                    Some(reference),
-                    &fov_cols,
-                )?);
+            let f32_labels = runners.first().map(|r| r.col.labels.as_slice()).unwrap_or(&[]);
+            let mut cols: Vec<&Column> = runners.iter().map(|r| &r.col).collect();
+            if let Some((_, col)) = reference.as_ref() {
+                cols.push(col);
+            }
+            for col in cols {
+                let p = pic_dir.join(format!("{stem}_{}.png", col.name));
+                let against = (col.name != BASE).then_some(f32_labels);
+                pictures.push(figures::frame_panel(&p, col.name, &col.labels, gt, gt_kind.label(), against, &fov_cols)?);
             }
             let p = pic_dir.join(format!("{stem}_input.png"));
             pictures.push(figures::input_overlay(&p, &fd, img.w, img.h)?);
         }
         for r in runners.iter_mut() {
-            std::mem::swap(&mut r.labels, &mut r.prev);
+            r.col.advance();
+        }
+        if let Some((_, col)) = reference.as_mut() {
+            col.advance();
         }
         prev_pose = Some(fd.pose);
         progress(Progress::Frame { done: i + 1, frame: f });
@@ -616,13 +719,14 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn FnMut(Progress<'_>)) -> R
             let title = format!("per-layer SQNR, {} vs f32 (dB), sequence {}", r.prec.name(), seq.name);
             pictures.push(figures::sqnr_chart(&p, &title, &sqnr)?);
         }
-        let mut pr = r.acc.finish(sqnr);
-        pr.time_ms_median = median(&r.times);
-        reports.push(pr);
+        reports.push(r.col.finish(sqnr));
+    }
+    if let Some((_, col)) = reference {
+        reports.push(col.finish(Vec::new()));
     }
     let mut report = Report::new(&seq.name, &opts.model.display().to_string(), gt_kind, 1);
     report.precisions = reports;
-    report.notes = notes(gt_kind, &frames, &scored, &invalid_real, &invalid_computed, &scans, int8_source.as_ref(), &precisions);
+    report.notes = notes(gt_kind, &frames, &scored, &invalid_real, &invalid_computed, &scans, int8_source.as_ref(), &precisions, opts.reference);
     report.notes.extend(opts.extra_notes.iter().cloned());
     let (json, markdown, table) = report.write_all(&opts.out)?;
     Ok(EvalOutcome { report, json, markdown, table, pictures, predictions, int8: int8_source })
@@ -645,6 +749,7 @@ fn notes(
     scans: &[usize],
     int8: Option<&Int8Source>,
     precisions: &[EvalPrecision],
+    reference: bool,
 ) -> Vec<String> {
     let mut n = Vec::new();
     n.push(format!("Frames run in order: {} ({}).", frames.len(), list(frames)));
@@ -688,6 +793,10 @@ fn notes(
         None => {}
     }
     n.push("Time per frame: median wall time of Engine::step on this machine (single thread), activation-probe time excluded.".into());
-    n.push("The float reference of the training framework (burn) is not included in this report.".into());
+    if !reference {
+        n.push("The float reference of the training framework (burn) is not included in this report (`--reference` adds it).".into());
+    } else {
+        n.push(format!("{FLOAT_REFERENCE}: the training framework's (burn, CPU) float forward pass of the f32 model on the same inputs, its own recurrent state; its agreement with f32 checks the core engine's graph; its time is burn's."));
+    }
     n
 }

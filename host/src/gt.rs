@@ -249,3 +249,61 @@ mod scratch {
         }
     }
 }
+#[cfg(test)]
+mod scratch2 {
+    use super::*;
+    use crate::kitti::Dataset;
+    #[test]
+    #[ignore]
+    fn scratch_occluded() {
+        let ds = Dataset::open(Path::new("/work/shared/kitti-mini")).unwrap();
+        for s in ["00", "07"] {
+            let seq = ds.sequence(s).unwrap();
+            let real = unpack(&seq.voxel_packed(0, VoxelKind::Occluded).unwrap().unwrap()).unwrap();
+            let bin = unpack(&seq.voxel_packed(0, VoxelKind::Bin).unwrap().unwrap()).unwrap();
+            let (all, _) = crate::voxelize::voxelize_frame(seq, 0, false).unwrap();
+            let all = unpack(&all).unwrap();
+            let gt = build(seq, 0, &GtOptions::default(), &mut |_| {}).unwrap();
+            for (name, occ) in [("bin", &bin), ("all points", &all), ("accum", &gt.occupied)] {
+                let mut vis = vec![0u8; FULL_LEN];
+                trace::mark_visible(occ, [0.0, 0.0, 0.0], &mut vis);
+                let mine: Vec<u8> = occ.iter().zip(&vis).map(|(&o, &v)| u8::from(o != 0 || v == 0)).collect();
+                let diff = mine.iter().zip(&real).filter(|(a, b)| a != b).count();
+                let m1 = mine.iter().zip(&real).filter(|(&a, &b)| a == 1 && b == 0).count();
+                eprintln!("{s} {name}: occluded mine {} real {} diff {diff} (mine-only {m1})", mine.iter().filter(|&&v| v!=0).count(), real.iter().filter(|&&v| v!=0).count());
+            }
+        }
+    }
+}
+#[cfg(test)]
+mod scratch3 {
+    use super::*;
+    use crate::kitti::Dataset;
+    #[test]
+    #[ignore]
+    fn scratch_pose_sensors() {
+        let ds = Dataset::open(Path::new("/work/shared/kitti-mini")).unwrap();
+        for (s, f) in [("00", 0u32), ("07", 0), ("02", 5)] {
+            let seq = ds.sequence(s).unwrap();
+            let gt = build(seq, f, &GtOptions::default(), &mut |_| {}).unwrap();
+            let real = gt.real_invalid.clone().unwrap();
+            let tr = Rigid::from_3x4(&seq.calib().unwrap().tr).unwrap();
+            let poses = seq.poses().unwrap();
+            let inv_n = velo_pose(&Rigid::from_3x4(&poses[f as usize]).unwrap(), &tr).inverse();
+            for horizon in [9usize, 20, 40, 70] {
+                let sensors: Vec<[f32; 3]> = (f as usize..=(f as usize + horizon).min(poses.len() - 1)).map(|j| {
+                    let t = inv_n.mul(&velo_pose(&Rigid::from_3x4(&poses[j]).unwrap(), &tr)).t();
+                    [t[0] as f32, t[1] as f32, t[2] as f32]
+                }).collect();
+                let t0 = std::time::Instant::now();
+                let mine = trace::compute_invalid(&gt.occupied, &sensors);
+                let agree = real.iter().zip(&mine).filter(|(a, b)| a == b).count() as f64 / real.len() as f64;
+                let rv = real.iter().filter(|&&r| r == 0).count();
+                let bv = real.iter().zip(&mine).filter(|(&r, &m)| r == 0 && m == 0).count();
+                let ri = real.iter().zip(&mine).filter(|(&r, &m)| r == 1 && m == 1).count();
+                eprintln!("{s}/{f} pose-sensors {}: agree {agree:.4} valid-of-real-valid {:.4} invalid-of-real-invalid {:.4} mine {} real {} last sensor {:?} {:?}",
+                    sensors.len(), bv as f64 / rv as f64, ri as f64 / (real.len() - rv) as f64, mine.iter().filter(|&&v| v != 0).count(), real.len() - rv, sensors.last(), t0.elapsed());
+            }
+        }
+    }
+}

@@ -40,8 +40,11 @@ impl Tmp {
     fn new() -> Tmp {
         use std::sync::atomic::{AtomicU32, Ordering};
         static N: AtomicU32 = AtomicU32::new(0);
-        let p = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
-            .join(format!("train-test-{}-{}", std::process::id(), N.fetch_add(1, Ordering::SeqCst)));
+        let p = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!(
+            "train-test-{}-{}",
+            std::process::id(),
+            N.fetch_add(1, Ordering::SeqCst)
+        ));
         let _ = std::fs::remove_dir_all(&p);
         std::fs::create_dir_all(&p).unwrap();
         Tmp(p)

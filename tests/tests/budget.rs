@@ -28,15 +28,18 @@ fn all_configs() -> Vec<Config> {
     v
 }
 
+// The budgets at compile time (a firmware's static arena is sized the same way).
+const _: () = assert!(S_ARENA <= 12 * MIB, "SLCF-S int8 arena above 12 MiB");
+const _: () = assert!(T_ARENA * 2 <= 3 * MIB, "SLCF-T int8 arena above 1.5 MiB");
+
 #[test]
 fn arenas_fit_the_targets() {
-    assert!(S_ARENA <= 12 * MIB, "SLCF-S int8 arena {S_ARENA} > 12 MiB");
-    assert!(
-        T_ARENA * 2 <= 3 * MIB,
-        "SLCF-T int8 arena {T_ARENA} > 1.5 MiB"
-    );
-    assert_eq!(S_ARENA, Plan::new(&SLCF_S).arena_len());
-    eprintln!("arena_bytes: SLCF-S int8 {S_ARENA}, SLCF-T int8 {T_ARENA}");
+    let s = Plan::new(&SLCF_S).arena_len();
+    let t = Plan::new(&SLCF_T).arena_len();
+    assert_eq!((s, t), (S_ARENA, T_ARENA));
+    assert!(s <= 12 * MIB, "SLCF-S int8 arena {s} > 12 MiB");
+    assert!(t * 2 <= 3 * MIB, "SLCF-T int8 arena {t} > 1.5 MiB");
+    eprintln!("arena_bytes: SLCF-S int8 {s}, SLCF-T int8 {t}");
 }
 
 #[test]

@@ -56,7 +56,15 @@ fn demo_writes_report_predictions_and_pictures() {
     }
     assert!(md.contains("accumulated-GT"));
     let r = Report::read_json(&opts.out.join("report.json")).unwrap();
-    assert_eq!(r, o.eval.report);
+    // JSON keeps the figures (to float parsing precision) and the exact counts.
+    assert_eq!(r.precisions.len(), o.eval.report.precisions.len());
+    for (a, b) in r.precisions.iter().zip(&o.eval.report.precisions) {
+        assert_eq!(a.fov.confusion, b.fov.confusion);
+        assert_eq!(a.full.voxels, b.full.voxels);
+        assert!((a.fov.miou - b.fov.miou).abs() <= 1e-12 * b.fov.miou.abs().max(1.0));
+        assert!((a.full.iou - b.full.iou).abs() <= 1e-12);
+    }
+    assert_eq!(r.notes, o.eval.report.notes);
     assert_eq!(r.gt, GtKind::Accumulated);
     assert_eq!(r.sequence, "09");
     assert_eq!(r.class_names.len(), 19);

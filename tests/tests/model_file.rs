@@ -256,7 +256,14 @@ fn layout(bytes: &[u8]) -> Layout {
 #[test]
 fn truncation_at_every_boundary_is_typed() {
     let mut padding_cut = false;
-    for cfg in [f32_t(), int8_t(), Config { precision: Precision::F16, ..SLCF_T }] {
+    for cfg in [
+        f32_t(),
+        int8_t(),
+        Config {
+            precision: Precision::F16,
+            ..SLCF_T
+        },
+    ] {
         let f = valid(cfg);
         let l = layout(&f);
         assert_eq!(l.file_len, f.len());
@@ -306,7 +313,10 @@ fn truncation_at_every_boundary_is_typed() {
             assert_eq!(parse(&f[..cut]), Err(want), "cut at {cut} of {}", f.len());
         }
     }
-    assert!(padding_cut, "no file with a header padding of 2+ bytes: pick other configs");
+    assert!(
+        padding_cut,
+        "no file with a header padding of 2+ bytes: pick other configs"
+    );
 }
 
 #[test]

@@ -354,9 +354,9 @@ mod tests {
         );
         let mut out = vec![0u16; w * h];
         apply_relative(&fit, &rel, &mut out).unwrap();
-        for i in 0..w * h {
+        for (i, &o) in out.iter().enumerate() {
             let dm = 3.0 + 60.0 * (i % w) as f64 / w as f64 + 5.0 * (i / w) as f64 / h as f64;
-            let got = out[i] as f64 / 256.0;
+            let got = o as f64 / 256.0;
             // Rounding of rel (0.5 / a per metre) and of the Q16 inverse depth, plus the fit.
             let tol = 0.002 * dm + dm * dm * (0.5 / a + 1.0 / 65536.0) + 0.01;
             assert!((got - dm).abs() < tol, "pixel {i}: {got} vs {dm}");

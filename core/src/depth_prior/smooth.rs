@@ -64,6 +64,9 @@ const fn batcher<const M: usize>() -> ([(u8, u8); M], usize) {
 /// Number of comparators of the pruned network.
 const NET_LEN: usize = batcher::<0>().1;
 
+// Pruning must have removed the comparators of the 7 unused wires (Batcher-32 has 191).
+const _: () = assert!(NET_LEN < 191);
+
 /// The sorting network of the 25 window values.
 const NETWORK: [(u8, u8); NET_LEN] = batcher::<NET_LEN>().0;
 
@@ -222,7 +225,6 @@ mod tests {
             }
             assert!(wire.windows(2).all(|p| p[0] & !p[1] == 0), "batch {batch}");
         }
-        assert!(NET_LEN < 191, "{NET_LEN}");
     }
 
     #[test]

@@ -24,7 +24,7 @@
 #[allow(dead_code)]
 #[path = "x86/common.rs"]
 mod common;
-pub mod lanes;
+mod lanes;
 
 use super::shapes::{Conv2dShape, Conv3dShape, Geom, TapTable};
 use super::{reference_i8, ConvI8, KernelError, Kernels, MAX_K};

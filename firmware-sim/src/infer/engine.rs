@@ -27,6 +27,8 @@ pub enum EngineFwError {
     Failed,
 }
 
+// The engine is held by value (no heap to box it in); there is one `Slot` per firmware.
+#[allow(clippy::large_enum_variant)]
 enum Slot<'m, 'a> {
     Arena(&'a mut [u8]),
     Running(Engine<'m, 'a>, Calib),

@@ -20,6 +20,9 @@ pub struct Args {
     /// Output folder.
     #[arg(long, default_value = crate::demo::DEMO_OUT)]
     pub out: PathBuf,
+    /// Leave out the float reference column (burn's forward pass; on when built with `train`).
+    #[arg(long)]
+    pub no_reference: bool,
     /// Maintainers: rebuild the excerpt from this kitti-mini root into --data (default data/demo)
     /// instead of running the demo.
     #[arg(long, value_name = "KITTI_ROOT")]
@@ -54,6 +57,9 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
         opts.data = shipped_path(DEMO_DATA);
     }
     opts.out = a.out;
+    if a.no_reference {
+        opts.reference = false;
+    }
     println!(
         "slcf demo: sequence {DEMO_SEQ} of {} with {}",
         opts.data.display(),

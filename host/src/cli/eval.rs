@@ -42,6 +42,10 @@ pub struct Args {
     /// Skip the pictures.
     #[arg(long)]
     pub no_pictures: bool,
+    /// Add the float reference (burn's forward pass of --model) as a column, with its
+    /// agreement with the core f32 engine (needs the `train` feature).
+    #[arg(long)]
+    pub reference: bool,
 }
 
 /// A progress bar over the frames (and a spinner while calibrating), on stderr.
@@ -97,6 +101,7 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     opts.precisions = a.precision.iter().map(|s| EvalPrecision::parse(s)).collect::<Result<_, _>>()?;
     opts.frames = a.frames;
     opts.pictures = !a.no_pictures;
+    opts.reference = a.reference;
     let (bar, mut handler) = progress_bar();
     let r = evaluate(&opts, &mut handler);
     bar.finish_and_clear();

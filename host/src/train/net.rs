@@ -48,9 +48,18 @@ pub struct Conv3 {
 /// in SLCF-S, so activations must keep their scale through ~13 layers), drawn from `rng`
 /// (Box-Muller) rather than burn's global RNG, so that a seed gives the same network whatever
 /// else runs in the process.
-fn init_weight<const D: usize>(spec: &ConvSpec, shape: [usize; D], rng: &mut StdRng, device: &Device) -> Param<Tensor<D>> {
+fn init_weight<const D: usize>(
+    spec: &ConvSpec,
+    shape: [usize; D],
+    rng: &mut StdRng,
+    device: &Device,
+) -> Param<Tensor<D>> {
     let fan_in = spec.weights_per_out().max(1) as f64;
-    let gain = if spec.relu { core::f64::consts::SQRT_2 } else { 1.0 };
+    let gain = if spec.relu {
+        core::f64::consts::SQRT_2
+    } else {
+        1.0
+    };
     let std = gain / fan_in.sqrt();
     let n: usize = shape.iter().product();
     let mut v = Vec::with_capacity(n);
@@ -97,7 +106,12 @@ impl Conv2 {
 
 impl Conv3 {
     fn new(spec: &ConvSpec, rng: &mut StdRng, device: &Device) -> Self {
-        let w = init_weight(spec, [spec.cout, spec.cin, spec.k, spec.k, spec.k], rng, device);
+        let w = init_weight(
+            spec,
+            [spec.cout, spec.cin, spec.k, spec.k, spec.k],
+            rng,
+            device,
+        );
         Conv3 {
             weight: w,
             bias: Param::from_tensor(Tensor::zeros([spec.cout], device)),

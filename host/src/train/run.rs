@@ -205,10 +205,9 @@ struct CkptState {
 
 /// Learning rate at `step` under step decay.
 pub fn lr_at(o: &TrainOptions, step: u64) -> f64 {
-    if o.lr_decay_every == 0 {
-        o.lr
-    } else {
-        o.lr * o.lr_decay.powi((step / o.lr_decay_every) as i32)
+    match step.checked_div(o.lr_decay_every) {
+        Some(k) => o.lr * o.lr_decay.powi(k.min(i32::MAX as u64) as i32),
+        None => o.lr,
     }
 }
 
@@ -354,7 +353,12 @@ pub fn baselines(val: &[Vec<PreparedFrame>], top_class: u8) -> Vec<(String, Scor
 /// that maximizes the completion IoU over their known L1 voxels, searched on a grid of
 /// -8..=8 in steps of 0.25. Only training frames are used (the validation sequence stays
 /// held out). A voxel is predicted occupied when `max_{c>0} logit_c > logit_0 + b`.
-pub fn calibrate_empty_bias(net: &SlcfNet, cfg: &Config, train: &[Vec<PreparedFrame>], device: &Device) -> f32 {
+pub fn calibrate_empty_bias(
+    net: &SlcfNet,
+    cfg: &Config,
+    train: &[Vec<PreparedFrame>],
+    device: &Device,
+) -> f32 {
     let offsets: Vec<f32> = (-32..=32).map(|i| i as f32 * 0.25).collect();
     // (tp, fp, fn) per offset.
     let mut acc = vec![[0u64; 3]; offsets.len()];
@@ -368,7 +372,9 @@ pub fn calibrate_empty_bias(net: &SlcfNet, cfg: &Config, train: &[Vec<PreparedFr
                     continue;
                 }
                 let e = v[vox];
-                let best = (1..c).map(|k| v[k * l + vox]).fold(f32::NEG_INFINITY, f32::max);
+                let best = (1..c)
+                    .map(|k| v[k * l + vox])
+                    .fold(f32::NEG_INFINITY, f32::max);
                 let margin = best - e; // occupied iff margin > b
                 for (o, a) in offsets.iter().zip(acc.iter_mut()) {
                     match (margin > *o, gt != 0) {
@@ -668,7 +674,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             "loss {value:.4} | {dt:.2} s/step | {:.1} GFLOP/s",
             gflop_per_step / dt
         ));
-        if o.val_every > 0 && st.step % o.val_every == 0 && st.step < o.steps {
+        if o.val_every > 0 && st.step.is_multiple_of(o.val_every) && st.step < o.steps {
             do_val(&net, &mut st, &optim)?;
         }
         if o.max_secs
@@ -686,8 +692,13 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             *b0 += b;
         }
         net = net.with_cls_bias(&bias, &ad);
-        bar.println(format!("calibrated the empty-class bias by {b:+.2} on the training frames"));
-        write_log(&log, &serde_json::json!({"step": st.step, "calibrate_empty": b}))?;
+        bar.println(format!(
+            "calibrated the empty-class bias by {b:+.2} on the training frames"
+        ));
+        write_log(
+            &log,
+            &serde_json::json!({"step": st.step, "calibrate_empty": b}),
+        )?;
         st.step_calibrated = Some(b);
         do_val(&net, &mut st, &optim)?;
     }
