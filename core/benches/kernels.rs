@@ -57,7 +57,9 @@ impl ValueFormatter for NsFormatter {
         values: &mut [f64],
     ) -> &'static str {
         let per = match *throughput {
-            Throughput::Elements(n) | Throughput::Bytes(n) | Throughput::BytesDecimal(n) => n as f64,
+            Throughput::Elements(n) | Throughput::Bytes(n) | Throughput::BytesDecimal(n) => {
+                n as f64
+            }
         };
         // values are ns per iteration: elements per second = per / (ns * 1e-9).
         let _ = typical;
@@ -145,7 +147,9 @@ struct I8Params {
 impl I8Params {
     fn new(r: &mut Rng, cout: usize, per_out: usize) -> Self {
         let w = r.i8s(cout * per_out);
-        let bias = (0..cout).map(|_| (r.next() % 20001) as i32 - 10000).collect();
+        let bias = (0..cout)
+            .map(|_| (r.next() % 20001) as i32 - 10000)
+            .collect();
         let (mut mult, mut shift) = (vec![], vec![]);
         for c in 0..cout {
             let (m, s) = quantize_multiplier(2f64.powf(-10.0 - (c % 5) as f64 * 0.3)).unwrap();
@@ -325,7 +329,9 @@ fn bench_layers<M: Measurement>(c: &mut Criterion<M>) {
         let mut g = c.benchmark_group(format!("f32/{}", id.name()));
         configure(&mut g);
         g.throughput(Throughput::Elements(macs));
-        g.bench_function("reference", |b| b.iter(|| layer.run(&cfg, &REFERENCE, false)));
+        g.bench_function("reference", |b| {
+            b.iter(|| layer.run(&cfg, &REFERENCE, false))
+        });
         g.finish();
     }
 }
@@ -356,7 +362,10 @@ fn bench_adds<M: Measurement>(c: &mut Criterion<M>) {
 fn bench_frame<M: Measurement>(c: &mut Criterion<M>) {
     let cfg = SLCF_S;
     let mut r = Rng(9);
-    let mut layers: Vec<Layer> = LAYERS.iter().map(|&id| Layer::new(&cfg, id, &mut r)).collect();
+    let mut layers: Vec<Layer> = LAYERS
+        .iter()
+        .map(|&id| Layer::new(&cfg, id, &mut r))
+        .collect();
     let mut g = c.benchmark_group("i8/frame-convs");
     configure(&mut g);
     g.throughput(Throughput::Elements(cfg.frame_macs()));

@@ -116,22 +116,27 @@ pub struct Aligned16<B: ?Sized>(pub B);
 #[cfg(any(test, feature = "std"))]
 pub use writer::AlignedBytes;
 
-/// Validated location of one tensor.
+/// Validated location of one tensor: bytes `start..end` of the file (u32: files are < 4 GiB;
+/// 12 bytes per slot keeps a parsed file small on a microcontroller's stack).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 struct Span {
     present: bool,
     dtype: Dtype,
-    offset: usize,
-    len: usize,
+    start: u32,
+    end: u32,
 }
 
 impl Span {
     const NONE: Span = Span {
         present: false,
         dtype: Dtype::U16,
-        offset: 0,
-        len: 0,
+        start: 0,
+        end: 0,
     };
+
+    fn range(&self) -> core::ops::Range<usize> {
+        self.start as usize..self.end as usize
+    }
 }
 
 /// A parsed, validated model file borrowing the caller's bytes (flash on a target).
@@ -286,12 +291,7 @@ impl<'a> ModelFile<'a> {
     /// The raw little-endian bytes of a tensor; empty when the file does not carry it.
     pub fn tensor_bytes(&self, id: TensorId) -> &'a [u8] {
         match self.spans.get(id.slot()) {
-            Some(s) if s.present => {
-                let end = s
-                    .offset
-                    .saturating_add(s.len.saturating_mul(s.dtype.size()));
-                self.bytes.get(s.offset..end).unwrap_or(&[])
-            }
+            Some(s) if s.present => self.bytes.get(s.range()).unwrap_or(&[]),
             _ => &[],
         }
     }
@@ -444,21 +444,18 @@ fn check_tensors(
         if (data.as_ptr() as usize) & (e.dtype.align() - 1) != 0 {
             return Err(ModelError::Misaligned { tensor });
         }
+        // Both fit in u32: `end <= data_end < file_len`, which is a u32.
         *slot = Span {
             present: true,
             dtype: e.dtype,
-            offset,
-            len,
+            start: e.offset,
+            end: u32::try_from(end).map_err(|_| ModelError::TensorOutOfBounds { tensor })?,
         };
     }
     for (i, a) in entries.iter().enumerate() {
         for b in entries.iter().skip(i + 1) {
             let (sa, sb) = (span_of(&spans, a.id), span_of(&spans, b.id));
-            let (ea, eb) = (
-                sa.offset + sa.len * sa.dtype.size(),
-                sb.offset + sb.len * sb.dtype.size(),
-            );
-            if sa.offset < eb && sb.offset < ea {
+            if sa.start < sb.end && sb.start < sa.end {
                 return Err(ModelError::Overlap { a: a.id, b: b.id });
             }
         }

@@ -13,15 +13,16 @@ use crate::infer::{FrameInput, Inference};
 use crate::rx::{FrameBuffers, Received, Receiver};
 use crate::tx::Sender;
 use crate::wire::{
-    Answer, ByeMsg, Calib, DepthKind, ErrorKind, ErrorMsg, FrameHeader, ReadyMsg, ResultMsg, VERSION,
+    Answer, ByeMsg, Calib, DepthKind, ErrorKind, ErrorMsg, FrameHeader, ReadyMsg, ResultMsg,
+    VERSION,
 };
 use embedded_hal::delay::DelayNs;
+use embedded_hal::digital::OutputPin;
+use embedded_io::{Read, Write};
 use slcf_core::camera::{Camera, CameraError};
 use slcf_core::config::CROP_W;
 use slcf_core::pose::{PoseError, Rigid};
 use slcf_core::sparse_depth::project_scan;
-use embedded_hal::digital::OutputPin;
-use embedded_io::{Read, Write};
 
 /// Bytes of link read buffering of the frame loop.
 pub const RX_BUF: usize = 4096;
@@ -108,7 +109,12 @@ impl<'a, I: Inference> App<'a, I> {
             cfg,
             last: None,
             calib: None,
-            summary: Summary { frames_ok: 0, frames_rejected: 0, stopped: false, stack_high_water: 0 },
+            summary: Summary {
+                frames_ok: 0,
+                frames_rejected: 0,
+                stopped: false,
+                stack_high_water: 0,
+            },
         }
     }
 
@@ -121,7 +127,8 @@ impl<'a, I: Inference> App<'a, I> {
     /// The pose and `Tr` go through the core's own constructors ([`Rigid::from_3x4`],
     /// [`Camera::new`]), so the firmware accepts exactly what the engine can use.
     fn validate(&self, h: &FrameHeader) -> Result<Camera, (ErrorKind, u32)> {
-        Rigid::from_3x4(&h.pose).map_err(|e| geometry_error(matches!(e, PoseError::NonFinite { .. })))?;
+        Rigid::from_3x4(&h.pose)
+            .map_err(|e| geometry_error(matches!(e, PoseError::NonFinite { .. })))?;
         let cam = Camera::new(&h.calib.p2, &h.calib.tr).map_err(|e| {
             geometry_error(matches!(
                 e,
@@ -134,7 +141,9 @@ impl<'a, I: Inference> App<'a, I> {
         if h.seq_start {
             return Ok(cam);
         }
-        let Some(last) = self.last else { return Err((ErrorKind::NoSequence, 0)) };
+        let Some(last) = self.last else {
+            return Err((ErrorKind::NoSequence, 0));
+        };
         let expected = last.wrapping_add(1);
         if h.frame != expected {
             return Err((ErrorKind::OutOfOrder, expected));
@@ -154,7 +163,12 @@ impl<'a, I: Inference> App<'a, I> {
     ) -> Result<(), Fatal> {
         self.summary.frames_rejected = self.summary.frames_rejected.saturating_add(1);
         fw_warn!("frame {}: rejected {} detail {=u32}", frame, kind, detail);
-        tx.send(&Answer::Error(ErrorMsg { frame, kind, detail })).map_err(|_| Fatal::TxLink)
+        tx.send(&Answer::Error(ErrorMsg {
+            frame,
+            kind,
+            detail,
+        }))
+        .map_err(|_| Fatal::TxLink)
     }
 
     /// Sends the boot message.
@@ -192,7 +206,11 @@ impl<'a, I: Inference> App<'a, I> {
         stack: &mut S,
     ) -> Result<(), Fatal> {
         if let DepthKind::Points { n } = h.depth {
-            let pts = self.bufs.points.get(..(n as usize).saturating_mul(4)).unwrap_or(&[]);
+            let pts = self
+                .bufs
+                .points
+                .get(..(n as usize).saturating_mul(4))
+                .unwrap_or(&[]);
             if project_scan(cam, pts, self.img_div, self.bufs.depth).is_err() {
                 return self.reject(tx, Some(h.frame), ErrorKind::Unsupported, 0);
             }
@@ -212,14 +230,21 @@ impl<'a, I: Inference> App<'a, I> {
         busy.set_low().map_err(|_| Fatal::Pin)?;
         let ticks = t1.wrapping_sub(t0);
         let (labels, arena_hw) = match out {
-            Ok(o) => (o.labels, u32::try_from(o.arena_high_water).unwrap_or(u32::MAX)),
+            Ok(o) => (
+                o.labels,
+                u32::try_from(o.arena_high_water).unwrap_or(u32::MAX),
+            ),
             Err(e) => {
                 let code = I::error_code(&e);
                 self.last = None;
                 self.calib = None;
                 self.summary.frames_rejected = self.summary.frames_rejected.saturating_add(1);
                 fw_warn!("frame {=u32}: inference error {=u32}", h.frame, code);
-                let msg = ErrorMsg { frame: Some(h.frame), kind: ErrorKind::Inference, detail: code };
+                let msg = ErrorMsg {
+                    frame: Some(h.frame),
+                    kind: ErrorKind::Inference,
+                    detail: code,
+                };
                 return tx.send(&Answer::Error(msg)).map_err(|_| Fatal::TxLink);
             }
         };
@@ -251,7 +276,10 @@ impl<'a, I: Inference> App<'a, I> {
 
     /// Serves requests until `Stop` or the end of input, then sends [`Answer::Bye`]. Only a
     /// failing link or pin ends it early.
-    pub fn run<R, W, P, D, C, S>(&mut self, board: &mut Board<R, W, P, D, C, S>) -> Result<Summary, Fatal>
+    pub fn run<R, W, P, D, C, S>(
+        &mut self,
+        board: &mut Board<R, W, P, D, C, S>,
+    ) -> Result<Summary, Fatal>
     where
         R: Read,
         W: Write,
@@ -266,7 +294,9 @@ impl<'a, I: Inference> App<'a, I> {
         self.ready(&mut tx)?;
         let (img_w, img_h) = self.inf.image_dims();
         loop {
-            let got = rx.next(&mut self.bufs, img_w, img_h).map_err(|_| Fatal::RxLink)?;
+            let got = rx
+                .next(&mut self.bufs, img_w, img_h)
+                .map_err(|_| Fatal::RxLink)?;
             match got {
                 Received::Closed => break,
                 Received::Stop => {
@@ -276,7 +306,14 @@ impl<'a, I: Inference> App<'a, I> {
                 Received::Rejected(r) => self.reject(&mut tx, r.frame, r.kind, r.detail)?,
                 Received::Frame(h) => match self.validate(&h) {
                     Err((kind, detail)) => self.reject(&mut tx, Some(h.frame), kind, detail)?,
-                    Ok(cam) => self.infer(&h, &cam, &mut tx, &mut board.busy, &mut board.clock, &mut board.stack)?,
+                    Ok(cam) => self.infer(
+                        &h,
+                        &cam,
+                        &mut tx,
+                        &mut board.busy,
+                        &mut board.clock,
+                        &mut board.stack,
+                    )?,
                 },
             }
             if self.cfg.min_idle_ns > 0 {

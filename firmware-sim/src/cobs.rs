@@ -92,7 +92,10 @@ impl<R: Read, const RAW: usize> Decoder<R, RAW> {
                 self.refill()?;
                 let avail = self.len - self.pos;
                 let take = usize::from(self.remaining).min(avail).min(out.len() - n);
-                let src = self.raw.get(self.pos..self.pos + take).ok_or(DecodeError::Eof)?;
+                let src = self
+                    .raw
+                    .get(self.pos..self.pos + take)
+                    .ok_or(DecodeError::Eof)?;
                 if let Some(z) = src.iter().position(|&b| b == 0) {
                     // The delimiter came early: the frame ends here, malformed.
                     self.pos += z + 1;
@@ -154,7 +157,11 @@ pub struct Encoder<W> {
 impl<W: Write> Encoder<W> {
     /// Wraps a link.
     pub fn new(inner: W) -> Self {
-        Self { inner, block: [0; 254], n: 0 }
+        Self {
+            inner,
+            block: [0; 254],
+            n: 0,
+        }
     }
 
     /// The wrapped link.
@@ -251,7 +258,11 @@ mod tests {
                 .map(|_| {
                     x = x.wrapping_mul(1103515245).wrapping_add(12345);
                     // zeros ~1/8 of the time, and runs without zeros
-                    if (x >> 16).is_multiple_of(8) { 0 } else { (x >> 8) as u8 | 1 }
+                    if (x >> 16).is_multiple_of(8) {
+                        0
+                    } else {
+                        (x >> 8) as u8 | 1
+                    }
                 })
                 .collect();
             msgs.push(m);

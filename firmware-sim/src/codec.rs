@@ -116,12 +116,23 @@ pub enum CodecError {
 impl fmt::Display for CodecError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            CodecError::Cobs { index, offset } => write!(f, "answer {index} at byte {offset}: bad COBS"),
-            CodecError::Truncated { index, offset } => write!(f, "answer {index} at byte {offset}: truncated"),
-            CodecError::Crc { index, offset } => write!(f, "answer {index} at byte {offset}: CRC mismatch"),
-            CodecError::Header { index, offset } => write!(f, "answer {index} at byte {offset}: bad header"),
+            CodecError::Cobs { index, offset } => {
+                write!(f, "answer {index} at byte {offset}: bad COBS")
+            }
+            CodecError::Truncated { index, offset } => {
+                write!(f, "answer {index} at byte {offset}: truncated")
+            }
+            CodecError::Crc { index, offset } => {
+                write!(f, "answer {index} at byte {offset}: CRC mismatch")
+            }
+            CodecError::Header { index, offset } => {
+                write!(f, "answer {index} at byte {offset}: bad header")
+            }
             CodecError::Labels { index, frame } => {
-                write!(f, "answer {index} (frame {frame}): labels do not decode or fail their CRC")
+                write!(
+                    f,
+                    "answer {index} (frame {frame}): labels do not decode or fail their CRC"
+                )
             }
         }
     }
@@ -135,7 +146,11 @@ pub fn decode_answers(stream: &[u8]) -> Result<Vec<Decoded>, CodecError> {
     let mut offset = 0usize;
     let mut rest = stream;
     while !rest.is_empty() {
-        let end = rest.iter().position(|&b| b == 0).map(|z| z + 1).unwrap_or(rest.len());
+        let end = rest
+            .iter()
+            .position(|&b| b == 0)
+            .map(|z| z + 1)
+            .unwrap_or(rest.len());
         let (raw, tail) = rest.split_at(end);
         let index = out.len();
         let mut dec: Decoder<&[u8], 4096> = Decoder::new(raw);
@@ -169,7 +184,8 @@ fn decode_one(b: &[u8], index: usize, offset: usize) -> Result<Decoded, CodecErr
     let hlen = usize::from(u16::from_le_bytes([body[0], body[1]]));
     let hdr = body.get(2..2 + hlen).ok_or(trunc.clone())?;
     let payload = body.get(2 + hlen..).ok_or(trunc.clone())?;
-    let ans: Answer = postcard::from_bytes(hdr).map_err(|_| CodecError::Header { index, offset })?;
+    let ans: Answer =
+        postcard::from_bytes(hdr).map_err(|_| CodecError::Header { index, offset })?;
     let need = match ans {
         Answer::Result(m) => m.rle_len as usize,
         _ => 0,
@@ -182,7 +198,10 @@ fn decode_one(b: &[u8], index: usize, offset: usize) -> Result<Decoded, CodecErr
         Answer::Error(m) => Decoded::Error(m),
         Answer::Bye(m) => Decoded::Bye(m),
         Answer::Result(msg) => {
-            let bad = CodecError::Labels { index, frame: msg.frame };
+            let bad = CodecError::Labels {
+                index,
+                frame: msg.frame,
+            };
             let mut labels = vec![0u8; msg.n_labels as usize];
             rle::decode_into(payload, &mut labels).map_err(|_| bad.clone())?;
             if CRC32.checksum(&labels) != msg.labels_crc {

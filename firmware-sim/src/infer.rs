@@ -82,7 +82,14 @@ impl<'a> FakeInference<'a> {
         img_h: u16,
         classes: u8,
     ) -> Self {
-        Self { state, labels, img_w, img_h, classes: classes.max(1), used: 0 }
+        Self {
+            state,
+            labels,
+            img_w,
+            img_h,
+            classes: classes.max(1),
+            used: 0,
+        }
     }
 }
 
@@ -126,9 +133,18 @@ impl Inference for FakeInference<'_> {
         }
         h0 ^= sum;
         let n = self.label_len();
-        for (i, (s, l)) in self.state.iter_mut().zip(self.labels.iter_mut()).take(n).enumerate() {
+        for (i, (s, l)) in self
+            .state
+            .iter_mut()
+            .zip(self.labels.iter_mut())
+            .take(n)
+            .enumerate()
+        {
             let px = img.get(i.wrapping_mul(7) % img.len()).copied().unwrap_or(0);
-            let d = dep.get(i.wrapping_mul(13) % dep.len()).copied().unwrap_or(0);
+            let d = dep
+                .get(i.wrapping_mul(13) % dep.len())
+                .copied()
+                .unwrap_or(0);
             let mut h = h0 ^ (i as u32).wrapping_mul(0x85EB_CA6B);
             h ^= u32::from(*s) << 8 | u32::from(px) << 16 | u32::from(d);
             h = h.wrapping_mul(0xC2B2_AE35);
@@ -138,7 +154,10 @@ impl Inference for FakeInference<'_> {
             *s = v;
         }
         self.used = self.arena_len();
-        Ok(StepOut { labels: self.labels.get(..n).unwrap_or(&[]), arena_high_water: self.used })
+        Ok(StepOut {
+            labels: self.labels.get(..n).unwrap_or(&[]),
+            arena_high_water: self.used,
+        })
     }
     fn error_code(err: &FakeError) -> u32 {
         match err {
@@ -148,4 +167,4 @@ impl Inference for FakeInference<'_> {
 }
 
 mod engine;
-pub use engine::{EngineInference, EngineFwError};
+pub use engine::{EngineFwError, EngineInference};

@@ -28,7 +28,10 @@ unsafe impl<const N: usize, A> Sync for Region<N, A> {}
 impl<const N: usize, A> Region<N, A> {
     /// An uninitialized region (lands in `.bss`, or in the `#[link_section]` given).
     pub const fn new() -> Self {
-        Self { _align: [], bytes: UnsafeCell::new(MaybeUninit::uninit()) }
+        Self {
+            _align: [],
+            bytes: UnsafeCell::new(MaybeUninit::uninit()),
+        }
     }
 
     /// Bytes of the region.

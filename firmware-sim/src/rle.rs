@@ -42,7 +42,9 @@ fn varint(mut v: u32, out: &mut [u8; 5]) -> usize {
 /// Calls `f(value, run_len)` for every maximal run of `labels`.
 fn for_each_run<E>(labels: &[u8], mut f: impl FnMut(u8, u32) -> Result<(), E>) -> Result<(), E> {
     let mut it = labels.iter().copied();
-    let Some(mut cur) = it.next() else { return Ok(()) };
+    let Some(mut cur) = it.next() else {
+        return Ok(());
+    };
     let mut run: u32 = 1;
     for v in it {
         if v == cur && run < u32::MAX {
@@ -149,7 +151,13 @@ mod tests {
         assert_eq!(decode_into(&e, &mut short), Err(RleError::TooLong));
         let mut long = vec![0u8; labels.len() + 1];
         assert_eq!(decode_into(&e, &mut long), Err(RleError::TooShort));
-        assert_eq!(decode_into(&[1, 0x80], &mut [0u8; 4]), Err(RleError::BadVarint));
-        assert_eq!(decode_into(&[1, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 1], &mut [0u8; 4]), Err(RleError::BadVarint));
+        assert_eq!(
+            decode_into(&[1, 0x80], &mut [0u8; 4]),
+            Err(RleError::BadVarint)
+        );
+        assert_eq!(
+            decode_into(&[1, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 1], &mut [0u8; 4]),
+            Err(RleError::BadVarint)
+        );
     }
 }

@@ -9,8 +9,7 @@
 
 use crate::cobs::{DecodeError, Decoder};
 use crate::wire::{
-    DepthKind, ErrorKind, FrameHeader, Request, CRC32, CRC_LEN, LEN_PREFIX, MAX_HEADER_LEN,
-    VERSION,
+    DepthKind, ErrorKind, FrameHeader, Request, CRC32, CRC_LEN, LEN_PREFIX, MAX_HEADER_LEN, VERSION,
 };
 use embedded_io::Read;
 
@@ -71,17 +70,28 @@ enum Fail {
 }
 
 fn rej(frame: Option<u32>, kind: ErrorKind, detail: u32) -> Fail {
-    Fail::Reject(Rejected { frame, kind, detail })
+    Fail::Reject(Rejected {
+        frame,
+        kind,
+        detail,
+    })
 }
 
 impl<R: Read, const RAW: usize> Receiver<R, RAW> {
     /// Wraps a link.
     pub fn new(link: R) -> Self {
-        Self { dec: Decoder::new(link) }
+        Self {
+            dec: Decoder::new(link),
+        }
     }
 
     /// Reads exactly `out.len()` decoded bytes of the current frame and feeds them to `crc`.
-    fn read_exact(&mut self, out: &mut [u8], crc: &mut Digest, frame: Option<u32>) -> Result<(), Fail> {
+    fn read_exact(
+        &mut self,
+        out: &mut [u8],
+        crc: &mut Digest,
+        frame: Option<u32>,
+    ) -> Result<(), Fail> {
         let n = self.dec.read_decoded(out).map_err(|e| map_dec(e, frame))?;
         if n < out.len() {
             return Err(rej(frame, ErrorKind::Truncated, 0));
@@ -93,7 +103,10 @@ impl<R: Read, const RAW: usize> Receiver<R, RAW> {
     /// Reads the CRC and the delimiter that must follow it.
     fn finish(&mut self, crc: Digest, frame: Option<u32>) -> Result<(), Fail> {
         let mut c = [0u8; CRC_LEN];
-        let n = self.dec.read_decoded(&mut c).map_err(|e| map_dec(e, frame))?;
+        let n = self
+            .dec
+            .read_decoded(&mut c)
+            .map_err(|e| map_dec(e, frame))?;
         if n < CRC_LEN {
             return Err(rej(frame, ErrorKind::Truncated, 0));
         }
@@ -101,7 +114,12 @@ impl<R: Read, const RAW: usize> Receiver<R, RAW> {
             return Err(rej(frame, ErrorKind::Crc, 0));
         }
         let mut extra = [0u8; 1];
-        if self.dec.read_decoded(&mut extra).map_err(|e| map_dec(e, frame))? != 0 {
+        if self
+            .dec
+            .read_decoded(&mut extra)
+            .map_err(|e| map_dec(e, frame))?
+            != 0
+        {
             return Err(rej(frame, ErrorKind::Overlong, 0));
         }
         Ok(())
@@ -141,7 +159,12 @@ impl<R: Read, const RAW: usize> Receiver<R, RAW> {
 
     /// Receives the next request into `bufs`. Empty frames (bare delimiters, used to resync)
     /// are skipped. Only a failing link is an error; every broken frame is `Rejected`.
-    pub fn next(&mut self, bufs: &mut FrameBuffers<'_>, img_w: u16, img_h: u16) -> Result<Received, LinkFailed> {
+    pub fn next(
+        &mut self,
+        bufs: &mut FrameBuffers<'_>,
+        img_w: u16,
+        img_h: u16,
+    ) -> Result<Received, LinkFailed> {
         loop {
             self.dec.begin_frame();
             let mut lp = [0u8; LEN_PREFIX];
@@ -150,7 +173,11 @@ impl<R: Read, const RAW: usize> Receiver<R, RAW> {
                 Err(DecodeError::Eof) => return Ok(Received::Closed),
                 Err(DecodeError::Link(_)) => return Err(LinkFailed),
                 Err(DecodeError::Cobs) => {
-                    return Ok(Received::Rejected(Rejected { frame: None, kind: ErrorKind::Cobs, detail: 0 }))
+                    return Ok(Received::Rejected(Rejected {
+                        frame: None,
+                        kind: ErrorKind::Cobs,
+                        detail: 0,
+                    }))
                 }
             };
             if got == 0 && self.dec.ended() {
@@ -188,16 +215,26 @@ impl<R: Read, const RAW: usize> Receiver<R, RAW> {
         crc.update(&lp);
         let hlen = usize::from(u16::from_le_bytes(lp));
         if hlen == 0 || hlen > MAX_HEADER_LEN {
-            let why = Rejected { frame: None, kind: ErrorKind::HeaderLen, detail: 0 };
+            let why = Rejected {
+                frame: None,
+                kind: ErrorKind::HeaderLen,
+                detail: 0,
+            };
             return Err(self.drain_checked(crc, why));
         }
         let mut header = [0u8; MAX_HEADER_LEN];
-        let hbuf = header.get_mut(..hlen).ok_or(rej(None, ErrorKind::HeaderLen, 0))?;
+        let hbuf = header
+            .get_mut(..hlen)
+            .ok_or(rej(None, ErrorKind::HeaderLen, 0))?;
         self.read_exact(hbuf, &mut crc, None)?;
         let req = match postcard::from_bytes::<Request>(hbuf) {
             Ok(r) => r,
             Err(_) => {
-                let why = Rejected { frame: None, kind: ErrorKind::Header, detail: 0 };
+                let why = Rejected {
+                    frame: None,
+                    kind: ErrorKind::Header,
+                    detail: 0,
+                };
                 return Err(self.drain_checked(crc, why));
             }
         };
@@ -212,17 +249,27 @@ impl<R: Read, const RAW: usize> Receiver<R, RAW> {
         // Sizes first: nothing is stored unless it fits exactly.
         if h.img_w != img_w || h.img_h != img_h || h.image_bytes() != bufs.image.len() {
             let detail = u32::from(img_w) << 16 | u32::from(img_h);
-            let why = Rejected { frame: f, kind: ErrorKind::ImageSize, detail };
+            let why = Rejected {
+                frame: f,
+                kind: ErrorKind::ImageSize,
+                detail,
+            };
             return Err(self.drain_checked(crc, why));
         }
         let cap = match h.depth {
             DepthKind::Sparse => bufs.depth.len(),
             DepthKind::Points { .. } => bufs.points.len(),
         };
-        let need = h.depth_values().filter(|&n| n <= cap && (h.depth != DepthKind::Sparse || n == cap));
+        let need = h
+            .depth_values()
+            .filter(|&n| n <= cap && (h.depth != DepthKind::Sparse || n == cap));
         let Some(need) = need else {
             let detail = u32::try_from(cap).unwrap_or(u32::MAX);
-            let why = Rejected { frame: f, kind: ErrorKind::DepthSize, detail };
+            let why = Rejected {
+                frame: f,
+                kind: ErrorKind::DepthSize,
+                detail,
+            };
             return Err(self.drain_checked(crc, why));
         };
         let depth_bytes: &mut [u8] = match h.depth {
@@ -233,14 +280,18 @@ impl<R: Read, const RAW: usize> Receiver<R, RAW> {
             DepthKind::Sparse => 2,
             DepthKind::Points { .. } => 4,
         };
-        let dbuf = depth_bytes.get_mut(..need * elem).ok_or(rej(f, ErrorKind::DepthSize, 0))?;
+        let dbuf = depth_bytes
+            .get_mut(..need * elem)
+            .ok_or(rej(f, ErrorKind::DepthSize, 0))?;
         self.read_exact(bufs.image, &mut crc, f)?;
         self.read_exact(dbuf, &mut crc, f)?;
         self.finish(crc, f)?;
         // Little-endian on the wire: fix the byte order on a big-endian target.
         if cfg!(target_endian = "big") {
             bufs.depth.iter_mut().for_each(|d| *d = u16::from_le(*d));
-            bufs.points.iter_mut().for_each(|p| *p = f32::from_bits(u32::from_le(p.to_bits())));
+            bufs.points
+                .iter_mut()
+                .for_each(|p| *p = f32::from_bits(u32::from_le(p.to_bits())));
         }
         if h.version != VERSION {
             return Err(rej(f, ErrorKind::Version, u32::from(h.version)));

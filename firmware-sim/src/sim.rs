@@ -21,7 +21,11 @@ pub struct SimRx {
 impl SimRx {
     /// A link that delivers `data`, then end of input.
     pub fn new(data: Vec<u8>, chunk: usize) -> Self {
-        Self { data, pos: 0, chunk: chunk.max(1) }
+        Self {
+            data,
+            pos: 0,
+            chunk: chunk.max(1),
+        }
     }
 }
 
@@ -111,7 +115,9 @@ pub struct SimClock {
 
 impl Default for SimClock {
     fn default() -> Self {
-        Self { start: Instant::now() }
+        Self {
+            start: Instant::now(),
+        }
     }
 }
 
@@ -138,12 +144,20 @@ impl SimBuffers {
     /// Buffers for `w x h` images and up to `max_points` points.
     pub fn new(w: u16, h: u16, max_points: usize) -> Self {
         let px = usize::from(w) * usize::from(h);
-        Self { image: vec![0; px * 3], depth: vec![0; px], points: vec![0.0; max_points * 4] }
+        Self {
+            image: vec![0; px * 3],
+            depth: vec![0; px],
+            points: vec![0.0; max_points * 4],
+        }
     }
 
     /// The buffers as the frame loop takes them.
     pub fn as_frame_buffers(&mut self) -> FrameBuffers<'_> {
-        FrameBuffers { image: &mut self.image, depth: &mut self.depth, points: &mut self.points }
+        FrameBuffers {
+            image: &mut self.image,
+            depth: &mut self.depth,
+            points: &mut self.points,
+        }
     }
 }
 
@@ -164,7 +178,13 @@ pub struct SimRun {
 
 /// Runs the firmware loop over `input` (a stream of COBS frames) with `inf`, delivering at
 /// most `chunk` bytes per link read.
-pub fn run<I: Inference>(inf: I, input: Vec<u8>, chunk: usize, max_points: usize, cfg: LoopConfig) -> SimRun {
+pub fn run<I: Inference>(
+    inf: I,
+    input: Vec<u8>,
+    chunk: usize,
+    max_points: usize,
+    cfg: LoopConfig,
+) -> SimRun {
     let (w, h) = inf.image_dims();
     let mut bufs = SimBuffers::new(w, h, max_points);
     let mut app = App::new(inf, bufs.as_frame_buffers(), cfg);
@@ -179,5 +199,11 @@ pub fn run<I: Inference>(inf: I, input: Vec<u8>, chunk: usize, max_points: usize
     let summary = app.run(&mut board);
     let raw = std::mem::take(&mut board.tx.data);
     let answers = decode_answers(&raw);
-    SimRun { summary, raw, answers, pin: board.busy, delay_ns: board.delay.total_ns }
+    SimRun {
+        summary,
+        raw,
+        answers,
+        pin: board.busy,
+        delay_ns: board.delay.total_ns,
+    }
 }

@@ -23,7 +23,9 @@ pub struct Sender<W> {
 impl<W: Write> Sender<W> {
     /// Wraps a link.
     pub fn new(link: W) -> Self {
-        Self { enc: Encoder::new(link) }
+        Self {
+            enc: Encoder::new(link),
+        }
     }
 
     /// The wrapped link.
@@ -37,16 +39,22 @@ impl<W: Write> Sender<W> {
         payload: impl FnOnce(&mut Encoder<W>, &mut crc::Digest<'static, u32>) -> Result<(), W::Error>,
     ) -> Result<(), SendError<W::Error>> {
         let mut hbuf = [0u8; MAX_HEADER_LEN];
-        let hlen = postcard::to_slice(answer, &mut hbuf).map_err(|_| SendError::Header)?.len();
+        let hlen = postcard::to_slice(answer, &mut hbuf)
+            .map_err(|_| SendError::Header)?
+            .len();
         let hdr = hbuf.get(..hlen).ok_or(SendError::Header)?;
-        let lp = u16::try_from(hlen).map_err(|_| SendError::Header)?.to_le_bytes();
+        let lp = u16::try_from(hlen)
+            .map_err(|_| SendError::Header)?
+            .to_le_bytes();
         let mut crc = CRC32.digest();
         crc.update(&lp);
         crc.update(hdr);
         self.enc.write(&lp).map_err(SendError::Link)?;
         self.enc.write(hdr).map_err(SendError::Link)?;
         payload(&mut self.enc, &mut crc).map_err(SendError::Link)?;
-        self.enc.write(&crc.finalize().to_le_bytes()).map_err(SendError::Link)?;
+        self.enc
+            .write(&crc.finalize().to_le_bytes())
+            .map_err(SendError::Link)?;
         self.enc.finish().map_err(SendError::Link)
     }
 
@@ -56,7 +64,11 @@ impl<W: Write> Sender<W> {
     }
 
     /// Sends a result with its labels; fills in `n_labels`, `rle_len` and `labels_crc`.
-    pub fn send_result(&mut self, mut msg: ResultMsg, labels: &[u8]) -> Result<(), SendError<W::Error>> {
+    pub fn send_result(
+        &mut self,
+        mut msg: ResultMsg,
+        labels: &[u8],
+    ) -> Result<(), SendError<W::Error>> {
         msg.n_labels = u32::try_from(labels.len()).map_err(|_| SendError::Header)?;
         msg.rle_len = u32::try_from(rle::encoded_len(labels)).map_err(|_| SendError::Header)?;
         msg.labels_crc = CRC32.checksum(labels);

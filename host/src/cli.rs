@@ -62,8 +62,8 @@ pub mod fw_run;
 pub mod gt;
 pub mod info;
 pub mod quantize;
-pub mod voxelize;
 #[cfg(feature = "train")]
 pub mod reference;
 #[cfg(feature = "train")]
 pub mod train;
+pub mod voxelize;

@@ -131,13 +131,20 @@ pub struct DemoOutcome {
 }
 
 /// Runs the demo: every precision on every frame of the excerpt, pictures included.
-pub fn run_demo(opts: &DemoOptions, progress: &mut dyn FnMut(Progress<'_>)) -> Result<DemoOutcome, DemoError> {
+pub fn run_demo(
+    opts: &DemoOptions,
+    progress: &mut dyn FnMut(Progress<'_>),
+) -> Result<DemoOutcome, DemoError> {
     let t0 = Instant::now();
     if !opts.model.is_file() {
-        return Err(DemoError::MissingModel { path: opts.model.clone() });
+        return Err(DemoError::MissingModel {
+            path: opts.model.clone(),
+        });
     }
     if !opts.data.join("dataset").join("sequences").is_dir() {
-        return Err(DemoError::MissingData { path: opts.data.clone() });
+        return Err(DemoError::MissingData {
+            path: opts.data.clone(),
+        });
     }
     let mut e = EvalOptions::new(&opts.data, DEMO_SEQ, &opts.model, &opts.out);
     e.precisions = EvalPrecision::ALL.to_vec();
@@ -155,5 +162,9 @@ pub fn run_demo(opts: &DemoOptions, progress: &mut dyn FnMut(Progress<'_>)) -> R
     };
     e.extra_notes.push(format!("slcf demo: {int8_note}."));
     let eval = evaluate(&e, progress)?;
-    Ok(DemoOutcome { eval, int8_note, seconds: t0.elapsed().as_secs_f64() })
+    Ok(DemoOutcome {
+        eval,
+        int8_note,
+        seconds: t0.elapsed().as_secs_f64(),
+    })
 }

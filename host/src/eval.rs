@@ -80,7 +80,8 @@ pub enum EvalPrecision {
 
 impl EvalPrecision {
     /// All precisions, in the order they run and are reported.
-    pub const ALL: [EvalPrecision; 3] = [EvalPrecision::F32, EvalPrecision::F16, EvalPrecision::Int8];
+    pub const ALL: [EvalPrecision; 3] =
+        [EvalPrecision::F32, EvalPrecision::F16, EvalPrecision::Int8];
 
     /// The name used on the command line, in the report and in paths ("f32", "f16", "int8").
     pub const fn name(self) -> &'static str {
@@ -410,17 +411,31 @@ impl Column {
     /// agreement with `f32` (the core f32 labels; `None` for f32 itself); writes the
     /// submission file.
     fn score(&mut self, c: &FrameCtx<'_>, f32: Option<&[u8]>) -> Result<(), EvalError> {
-        let merr = |what: &'static str, source: MetricsError| EvalError::Metrics { what, frame: c.stem.to_string(), source };
+        let merr = |what: &'static str, source: MetricsError| EvalError::Metrics {
+            what,
+            frame: c.stem.to_string(),
+            source,
+        };
         let fov = Mask::IncludePixels(c.fov);
         if let Some(reference) = f32 {
             let mut all = ConfusionMatrix::new();
-            all.accumulate(&self.labels, reference, &[]).map_err(|e| merr("agreement", e))?;
+            all.accumulate(&self.labels, reference, &[])
+                .map_err(|e| merr("agreement", e))?;
             let mut in_fov = ConfusionMatrix::new();
-            in_fov.accumulate(&self.labels, reference, &[fov]).map_err(|e| merr("agreement", e))?;
+            in_fov
+                .accumulate(&self.labels, reference, &[fov])
+                .map_err(|e| merr("agreement", e))?;
             self.acc.add_agreement(BASE, &all, &in_fov);
         }
         if let Some(t) = c.truth {
-            self.acc.add_frame(c.stem, &self.labels, &t.classes, fov, &[], self.times.last().copied())?;
+            self.acc.add_frame(
+                c.stem,
+                &self.labels,
+                &t.classes,
+                fov,
+                &[],
+                self.times.last().copied(),
+            )?;
         }
         if let Some(w) = c.warp {
             let mut cm = ConfusionMatrix::new();
@@ -470,10 +485,17 @@ fn int8_model(
     progress: &mut dyn FnMut(Progress<'_>),
 ) -> Result<(AlignedModelBytes, Int8Source), EvalError> {
     if let Some(p) = &opts.int8 {
-        return Ok((load_int8(p, model.config(), &opts.model)?, Int8Source::File(p.clone())));
+        return Ok((
+            load_int8(p, model.config(), &opts.model)?,
+            Int8Source::File(p.clone()),
+        ));
     }
     let seqs: Vec<String> = if opts.calib.is_empty() {
-        DEFAULT_CALIB.iter().filter(|s| data.sequence(s).is_ok()).map(|s| s.to_string()).collect()
+        DEFAULT_CALIB
+            .iter()
+            .filter(|s| data.sequence(s).is_ok())
+            .map(|s| s.to_string())
+            .collect()
     } else {
         opts.calib.clone()
     };
@@ -486,26 +508,50 @@ fn int8_model(
     let mut done = 0usize;
     let col = calibrate(model, data, &seqs, opts.calib_frames, |s, f| {
         done += 1;
-        progress(Progress::Calibrating { seq: s, frame: f, done });
+        progress(Progress::Calibrating {
+            seq: s,
+            frame: f,
+            done,
+        });
     })?;
     let bytes = quantize_model(model, &col, opts.estimator)?;
-    Ok((AlignedModelBytes::from_slice(&bytes), Int8Source::Quantized { sequences: seqs, frames: done }))
+    Ok((
+        AlignedModelBytes::from_slice(&bytes),
+        Int8Source::Quantized {
+            sequences: seqs,
+            frames: done,
+        },
+    ))
 }
 
 /// The 1:1 FoV table of the sequence's camera (image-space pixel or `NO_PIXEL` per voxel).
 fn fov_full(seq: &SequenceInputs, img_div: usize) -> Result<Vec<u32>, EvalError> {
     let mut pix = vec![NO_PIXEL; FULL_LEN];
     let mut depth = vec![0u16; FULL_LEN];
-    fov::voxel_pixel_table(&seq.camera, &Grid::full(), img_div, &mut pix, &mut depth)
-        .map_err(|e| EvalError::Geometry { seq: seq.name.clone(), what: format!("FoV table: {e:?}") })?;
+    fov::voxel_pixel_table(&seq.camera, &Grid::full(), img_div, &mut pix, &mut depth).map_err(
+        |e| EvalError::Geometry {
+            seq: seq.name.clone(),
+            what: format!("FoV table: {e:?}"),
+        },
+    )?;
     Ok(pix)
 }
 
 /// The consistency warp at 1:1 from frame t-1 (`prev`) to frame t (`cur`): previous-grid voxel
 /// per current voxel, `OUTSIDE` where it leaves the previous grid or the previous FoV.
-fn consistency_warp(seq: &SequenceInputs, prev: &Rigid, cur: &Rigid, fov: &[u32], out: &mut [u32]) -> Result<(), EvalError> {
-    warp::warp_map(&Grid::full(), &cur_to_prev(prev, cur), out)
-        .map_err(|e| EvalError::Geometry { seq: seq.name.clone(), what: format!("warp map: {e:?}") })?;
+fn consistency_warp(
+    seq: &SequenceInputs,
+    prev: &Rigid,
+    cur: &Rigid,
+    fov: &[u32],
+    out: &mut [u32],
+) -> Result<(), EvalError> {
+    warp::warp_map(&Grid::full(), &cur_to_prev(prev, cur), out).map_err(|e| {
+        EvalError::Geometry {
+            seq: seq.name.clone(),
+            what: format!("warp map: {e:?}"),
+        }
+    })?;
     for w in out.iter_mut() {
         if *w != OUTSIDE && fov.get(*w as usize).is_none_or(|&p| p == NO_PIXEL) {
             *w = OUTSIDE;
@@ -515,12 +561,20 @@ fn consistency_warp(seq: &SequenceInputs, prev: &Rigid, cur: &Rigid, fov: &[u32]
 }
 
 #[cfg(feature = "train")]
-fn float_reference(model: &Path, cfg: &slcf_core::config::Config, seq: &SequenceInputs) -> Result<reference::Reference, EvalError> {
+fn float_reference(
+    model: &Path,
+    cfg: &slcf_core::config::Config,
+    seq: &SequenceInputs,
+) -> Result<reference::Reference, EvalError> {
     reference::Reference::new(model, cfg, &seq.camera)
 }
 
 #[cfg(not(feature = "train"))]
-fn float_reference(_: &Path, _: &slcf_core::config::Config, _: &SequenceInputs) -> Result<NoFloatReference, EvalError> {
+fn float_reference(
+    _: &Path,
+    _: &slcf_core::config::Config,
+    _: &SequenceInputs,
+) -> Result<NoFloatReference, EvalError> {
     Err(EvalError::NoReference)
 }
 
@@ -536,14 +590,25 @@ impl NoFloatReference {
 }
 
 /// Parses model bytes made in memory (a failure is a bug of the conversion, reported).
-fn parse_opt<'b>(b: &'b Option<AlignedModelBytes>, what: &'static str) -> Result<Option<ModelFile<'b>>, EvalError> {
+fn parse_opt<'b>(
+    b: &'b Option<AlignedModelBytes>,
+    what: &'static str,
+) -> Result<Option<ModelFile<'b>>, EvalError> {
     b.as_ref()
-        .map(|b| ModelFile::parse(b.as_bytes()).map_err(|e| EvalError::Convert { what, why: format!("{e:?}") }))
+        .map(|b| {
+            ModelFile::parse(b.as_bytes()).map_err(|e| EvalError::Convert {
+                what,
+                why: format!("{e:?}"),
+            })
+        })
         .transpose()
 }
 
 /// Runs the evaluation of `opts`, writes everything under `opts.out` and returns the report.
-pub fn evaluate(opts: &EvalOptions, progress: &mut dyn FnMut(Progress<'_>)) -> Result<EvalOutcome, EvalError> {
+pub fn evaluate(
+    opts: &EvalOptions,
+    progress: &mut dyn FnMut(Progress<'_>),
+) -> Result<EvalOutcome, EvalError> {
     let data = Dataset::open(&opts.data)?;
     let seq = SequenceInputs::open(&data, &opts.seq)?;
     let mut frames = seq.frames.clone();
@@ -555,13 +620,18 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn FnMut(Progress<'_>)) -> R
         }
     }
     if frames.len() < 2 {
-        return Err(EvalError::TooFewFrames { seq: seq.name.clone(), frames: frames.len(), limit });
+        return Err(EvalError::TooFewFrames {
+            seq: seq.name.clone(),
+            frames: frames.len(),
+            limit,
+        });
     }
     let precisions = precision_list(&opts.precisions);
 
     // Models: f32 as given, f16 converted, int8 from file or quantized.
     let f32_bytes = load_float(&opts.model)?;
-    let f32_model = ModelFile::parse(f32_bytes.as_bytes()).map_err(|e| ModelIoError::parse(&opts.model, e))?;
+    let f32_model =
+        ModelFile::parse(f32_bytes.as_bytes()).map_err(|e| ModelIoError::parse(&opts.model, e))?;
     let cfg = *f32_model.config();
     let f16_bytes = match precisions.contains(&EvalPrecision::F16) {
         true => Some(AlignedModelBytes::from_slice(&f16_model(&f32_model)?)),
@@ -585,7 +655,10 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn FnMut(Progress<'_>)) -> R
     }
 
     // Engines, one arena each.
-    let mut arenas: Vec<Vec<u8>> = files.iter().map(|(_, m)| vec![0u8; arena_len(m.config())]).collect();
+    let mut arenas: Vec<Vec<u8>> = files
+        .iter()
+        .map(|(_, m)| vec![0u8; arena_len(m.config())])
+        .collect();
     let compare = files.len() > 1;
     let mut runners: Vec<Runner<'_, '_>> = Vec::new();
     for ((prec, m), arena) in files.iter().zip(arenas.iter_mut()) {
@@ -604,19 +677,26 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn FnMut(Progress<'_>)) -> R
         });
     }
     let mut reference = match opts.reference {
-        true => Some((float_reference(&opts.model, &cfg, &seq)?, Column::new(FLOAT_REFERENCE))),
+        true => Some((
+            float_reference(&opts.model, &cfg, &seq)?,
+            Column::new(FLOAT_REFERENCE),
+        )),
         false => None,
     };
-    let l1_grid = Grid::new(cfg.grid_scale(0))
-        .map_err(|e| EvalError::Geometry { seq: seq.name.clone(), what: format!("L1 grid: {e:?}") })?;
+    let l1_grid = Grid::new(cfg.grid_scale(0)).map_err(|e| EvalError::Geometry {
+        seq: seq.name.clone(),
+        what: format!("L1 grid: {e:?}"),
+    })?;
 
     let fov = fov_full(&seq, cfg.img_div as usize)?;
     let fov_cols = column_mask_pixels(&fov, FULL)?;
     let gt_kind = truth::kind_for(seq.sequence(), &frames);
     let pic_dir = opts.out.join("pictures");
     if opts.pictures {
-        std::fs::create_dir_all(&pic_dir)
-            .map_err(|source| ReportError::Io { path: pic_dir.clone(), source })?;
+        std::fs::create_dir_all(&pic_dir).map_err(|source| ReportError::Io {
+            path: pic_dir.clone(),
+            source,
+        })?;
     }
     let mut pictures = Vec::new();
     let mut predictions = 0usize;
@@ -628,16 +708,25 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn FnMut(Progress<'_>)) -> R
     let mut scans = Vec::new();
     let img = cfg.image();
 
-    progress(Progress::Start { total: frames.len() });
+    progress(Progress::Start {
+        total: frames.len(),
+    });
     for (i, &f) in frames.iter().enumerate() {
         let stem = frame_stem(f);
         let fd = seq.load(&cfg, f)?;
         let inputs = fd.inputs(i == 0);
         for r in runners.iter_mut() {
-            let eerr = |err| EvalError::Engine { precision: r.prec.name(), seq: seq.name.clone(), frame: stem.clone(), err };
+            let eerr = |err| EvalError::Engine {
+                precision: r.prec.name(),
+                seq: seq.name.clone(),
+                frame: stem.clone(),
+                err,
+            };
             r.capture.begin();
             let t0 = Instant::now();
-            r.engine.step_probed(&inputs, &mut r.capture).map_err(eerr)?;
+            r.engine
+                .step_probed(&inputs, &mut r.capture)
+                .map_err(eerr)?;
             let dt = t0.elapsed().saturating_sub(r.capture.spent);
             r.col.times.push(dt.as_secs_f64() * 1e3);
             r.engine.labels_full(&mut r.col.labels).map_err(eerr)?;
@@ -670,15 +759,19 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn FnMut(Progress<'_>)) -> R
             warp: prev_pose.is_some().then_some(warp_buf.as_slice()),
             out: &opts.out,
         };
-        let Some((first, rest)) = runners.split_first_mut() else { break };
+        let Some((first, rest)) = runners.split_first_mut() else {
+            break;
+        };
         first.col.score(&ctx, None)?;
         for r in rest.iter_mut() {
-            r.sqnr.add(&first.capture, &r.capture).map_err(|m| EvalError::Activation {
-                precision: r.prec.name(),
-                act: m.act.name(),
-                reference: m.reference,
-                other: m.other,
-            })?;
+            r.sqnr
+                .add(&first.capture, &r.capture)
+                .map_err(|m| EvalError::Activation {
+                    precision: r.prec.name(),
+                    act: m.act.name(),
+                    reference: m.reference,
+                    other: m.other,
+                })?;
             r.col.score(&ctx, Some(&first.col.labels))?;
         }
         if let Some((_, col)) = reference.as_mut() {
@@ -687,7 +780,10 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn FnMut(Progress<'_>)) -> R
         predictions += runners.len() + usize::from(reference.is_some());
         if opts.pictures {
             let gt = truth.as_ref().map(|t| t.classes.as_slice());
-            let f32_labels = runners.first().map(|r| r.col.labels.as_slice()).unwrap_or(&[]);
+            let f32_labels = runners
+                .first()
+                .map(|r| r.col.labels.as_slice())
+                .unwrap_or(&[]);
             let mut cols: Vec<&Column> = runners.iter().map(|r| &r.col).collect();
             if let Some((_, col)) = reference.as_ref() {
                 cols.push(col);
@@ -695,7 +791,15 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn FnMut(Progress<'_>)) -> R
             for col in cols {
                 let p = pic_dir.join(format!("{stem}_{}.png", col.name));
                 let against = (col.name != BASE).then_some(f32_labels);
-                pictures.push(figures::frame_panel(&p, col.name, &col.labels, gt, gt_kind.label(), against, &fov_cols)?);
+                pictures.push(figures::frame_panel(
+                    &p,
+                    col.name,
+                    &col.labels,
+                    gt,
+                    gt_kind.label(),
+                    against,
+                    &fov_cols,
+                )?);
             }
             let p = pic_dir.join(format!("{stem}_input.png"));
             pictures.push(figures::input_overlay(&p, &fd, img.w, img.h)?);
@@ -707,16 +811,27 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn FnMut(Progress<'_>)) -> R
             col.advance();
         }
         prev_pose = Some(fd.pose);
-        progress(Progress::Frame { done: i + 1, frame: f });
+        progress(Progress::Frame {
+            done: i + 1,
+            frame: f,
+        });
     }
 
     // The report.
     let mut reports: Vec<PrecisionReport> = Vec::new();
     for r in runners {
-        let sqnr = if r.prec == EvalPrecision::F32 { Vec::new() } else { r.sqnr.finish() };
+        let sqnr = if r.prec == EvalPrecision::F32 {
+            Vec::new()
+        } else {
+            r.sqnr.finish()
+        };
         if opts.pictures && !sqnr.is_empty() {
             let p = pic_dir.join(format!("sqnr_{}.png", r.prec.name()));
-            let title = format!("per-layer SQNR, {} vs f32 (dB), sequence {}", r.prec.name(), seq.name);
+            let title = format!(
+                "per-layer SQNR, {} vs f32 (dB), sequence {}",
+                r.prec.name(),
+                seq.name
+            );
             pictures.push(figures::sqnr_chart(&p, &title, &sqnr)?);
         }
         reports.push(r.col.finish(sqnr));
@@ -726,17 +841,39 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn FnMut(Progress<'_>)) -> R
     }
     let mut report = Report::new(&seq.name, &opts.model.display().to_string(), gt_kind, 1);
     report.precisions = reports;
-    report.notes = notes(gt_kind, &frames, &scored, &invalid_real, &invalid_computed, &scans, int8_source.as_ref(), &precisions, opts.reference);
+    report.notes = notes(
+        gt_kind,
+        &frames,
+        &scored,
+        &invalid_real,
+        &invalid_computed,
+        &scans,
+        int8_source.as_ref(),
+        &precisions,
+        opts.reference,
+    );
     report.notes.extend(opts.extra_notes.iter().cloned());
     let (json, markdown, table) = report.write_all(&opts.out)?;
-    Ok(EvalOutcome { report, json, markdown, table, pictures, predictions, int8: int8_source })
+    Ok(EvalOutcome {
+        report,
+        json,
+        markdown,
+        table,
+        pictures,
+        predictions,
+        int8: int8_source,
+    })
 }
 
 fn list(frames: &[u32]) -> String {
     if frames.is_empty() {
         return "none".into();
     }
-    frames.iter().map(|f| frame_stem(*f)).collect::<Vec<_>>().join(", ")
+    frames
+        .iter()
+        .map(|f| frame_stem(*f))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -752,7 +889,11 @@ fn notes(
     reference: bool,
 ) -> Vec<String> {
     let mut n = Vec::new();
-    n.push(format!("Frames run in order: {} ({}).", frames.len(), list(frames)));
+    n.push(format!(
+        "Frames run in order: {} ({}).",
+        frames.len(),
+        list(frames)
+    ));
     match kind {
         GtKind::Official => n.push(format!(
             "Ground truth: official voxels/*.label; frames scored: {} (frames without a .label were run \

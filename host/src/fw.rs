@@ -45,7 +45,9 @@ pub enum FwError {
         source: std::io::Error,
     },
     /// No firmware ELF was found.
-    #[error("firmware ELF for {target} not found (looked at: {searched}); build it with `{build}`")]
+    #[error(
+        "firmware ELF for {target} not found (looked at: {searched}); build it with `{build}`"
+    )]
     ElfNotFound {
         /// The target.
         target: &'static str,

@@ -27,7 +27,7 @@ use slcf_core::pose::{velo_pose, PoseError, Rigid};
 
 use crate::kitti::voxels::{write_packed, write_voxel_labels};
 use crate::kitti::{KittiError, Sequence, VoxelKind};
-use crate::voxelize::{pack, unpack, PointStats, VoxelizeError, Votes};
+use crate::voxelize::{pack, unpack, PointStats, Votes, VoxelizeError};
 
 /// The official generator's horizon: the scans following frame N that are accumulated.
 pub const DEFAULT_HORIZON: u32 = 70;
@@ -75,7 +75,10 @@ pub struct GtOptions {
 
 impl Default for GtOptions {
     fn default() -> Self {
-        GtOptions { horizon: DEFAULT_HORIZON, tr_override: None }
+        GtOptions {
+            horizon: DEFAULT_HORIZON,
+            tr_override: None,
+        }
     }
 }
 
@@ -108,7 +111,11 @@ pub struct GroundTruth {
 }
 
 fn rigid(path: &Path, frame: u32, m: &[f64; 12]) -> Result<Rigid, GtError> {
-    Rigid::from_3x4(m).map_err(|err| GtError::Pose { path: path.into(), frame, err })
+    Rigid::from_3x4(m).map_err(|err| GtError::Pose {
+        path: path.into(),
+        frame,
+        err,
+    })
 }
 
 /// Accumulates the ground truth of `frame` (see the module docs). `on_scan` is called after
@@ -124,7 +131,11 @@ pub fn build(
         seq.scan(frame)?;
     }
     let calib = seq.calib()?;
-    let tr = rigid(&seq.calib_path(), frame, opts.tr_override.as_ref().unwrap_or(&calib.tr))?;
+    let tr = rigid(
+        &seq.calib_path(),
+        frame,
+        opts.tr_override.as_ref().unwrap_or(&calib.tr),
+    )?;
     let poses = seq.poses()?;
     let pose_n = rigid(&seq.poses_path(), frame, &seq.pose_of(&poses, frame)?)?;
     let inv_n = velo_pose(&pose_n, &tr).inverse();
@@ -147,7 +158,11 @@ pub fn build(
         on_scan(j);
     }
     if frames_used.is_empty() {
-        return Err(GtError::NoLabels { seq: seq.name().into(), frame, last });
+        return Err(GtError::NoLabels {
+            seq: seq.name().into(),
+            frame,
+            last,
+        });
     }
     let real_invalid = match seq.voxel_packed(frame, VoxelKind::Invalid)? {
         Some(p) => Some(unpack(&p)?),
@@ -206,7 +221,11 @@ impl GroundTruth {
     pub fn write(&self, label_path: &Path, invalid: &[u8]) -> Result<PathBuf, GtError> {
         write_voxel_labels(label_path, &self.raw)?;
         let inv_path = label_path.with_extension("invalid");
-        let packed = if invalid.len() == FULL_LEN { pack(invalid)? } else { Vec::new() };
+        let packed = if invalid.len() == FULL_LEN {
+            pack(invalid)?
+        } else {
+            Vec::new()
+        };
         write_packed(&inv_path, &packed)?;
         Ok(inv_path)
     }
@@ -216,7 +235,11 @@ impl GroundTruth {
 pub fn class_histogram(classes: &[u8]) -> [usize; 21] {
     let mut h = [0usize; 21];
     for &c in classes {
-        let i = if c == IGNORE { 20 } else { usize::from(c).min(20) };
+        let i = if c == IGNORE {
+            20
+        } else {
+            usize::from(c).min(20)
+        };
         if let Some(v) = h.get_mut(i) {
             *v += 1;
         }
@@ -239,10 +262,20 @@ mod scratch {
             let real = gt.real_invalid.clone().unwrap();
             let mine = gt.computed_invalid();
             let tt = t.elapsed();
-            let inside = gt.occupied.iter().zip(&real).filter(|(&o, &i)| o != 0 && i != 0).count();
-            let agree = real.iter().zip(&mine).filter(|(a, b)| a == b).count() as f64 / real.len() as f64;
+            let inside = gt
+                .occupied
+                .iter()
+                .zip(&real)
+                .filter(|(&o, &i)| o != 0 && i != 0)
+                .count();
+            let agree =
+                real.iter().zip(&mine).filter(|(a, b)| a == b).count() as f64 / real.len() as f64;
             let rv = real.iter().filter(|&&r| r == 0).count();
-            let bv = real.iter().zip(&mine).filter(|(&r, &m)| r == 0 && m == 0).count();
+            let bv = real
+                .iter()
+                .zip(&mine)
+                .filter(|(&r, &m)| r == 0 && m == 0)
+                .count();
             let h = class_histogram(&gt.classes());
             eprintln!("{s}: build {:?} trace {:?} inside {inside} agree {agree:.4} valid {:.4} mine {} real {} labelled {} hist {:?} sensors {:?}",
                 tb, tt - tb, bv as f64 / rv as f64, mine.iter().filter(|&&v| v != 0).count(), real.iter().filter(|&&v| v != 0).count(), h[1..20].iter().sum::<usize>(), h, gt.sensors);
@@ -267,10 +300,22 @@ mod scratch2 {
             for (name, occ) in [("bin", &bin), ("all points", &all), ("accum", &gt.occupied)] {
                 let mut vis = vec![0u8; FULL_LEN];
                 trace::mark_visible(occ, [0.0, 0.0, 0.0], &mut vis);
-                let mine: Vec<u8> = occ.iter().zip(&vis).map(|(&o, &v)| u8::from(o != 0 || v == 0)).collect();
+                let mine: Vec<u8> = occ
+                    .iter()
+                    .zip(&vis)
+                    .map(|(&o, &v)| u8::from(o != 0 || v == 0))
+                    .collect();
                 let diff = mine.iter().zip(&real).filter(|(a, b)| a != b).count();
-                let m1 = mine.iter().zip(&real).filter(|(&a, &b)| a == 1 && b == 0).count();
-                eprintln!("{s} {name}: occluded mine {} real {} diff {diff} (mine-only {m1})", mine.iter().filter(|&&v| v!=0).count(), real.iter().filter(|&&v| v!=0).count());
+                let m1 = mine
+                    .iter()
+                    .zip(&real)
+                    .filter(|(&a, &b)| a == 1 && b == 0)
+                    .count();
+                eprintln!(
+                    "{s} {name}: occluded mine {} real {} diff {diff} (mine-only {m1})",
+                    mine.iter().filter(|&&v| v != 0).count(),
+                    real.iter().filter(|&&v| v != 0).count()
+                );
             }
         }
     }
@@ -291,16 +336,30 @@ mod scratch3 {
             let poses = seq.poses().unwrap();
             let inv_n = velo_pose(&Rigid::from_3x4(&poses[f as usize]).unwrap(), &tr).inverse();
             for horizon in [9usize, 20, 40, 70] {
-                let sensors: Vec<[f32; 3]> = (f as usize..=(f as usize + horizon).min(poses.len() - 1)).map(|j| {
-                    let t = inv_n.mul(&velo_pose(&Rigid::from_3x4(&poses[j]).unwrap(), &tr)).t();
-                    [t[0] as f32, t[1] as f32, t[2] as f32]
-                }).collect();
+                let sensors: Vec<[f32; 3]> = (f as usize
+                    ..=(f as usize + horizon).min(poses.len() - 1))
+                    .map(|j| {
+                        let t = inv_n
+                            .mul(&velo_pose(&Rigid::from_3x4(&poses[j]).unwrap(), &tr))
+                            .t();
+                        [t[0] as f32, t[1] as f32, t[2] as f32]
+                    })
+                    .collect();
                 let t0 = std::time::Instant::now();
                 let mine = trace::compute_invalid(&gt.occupied, &sensors);
-                let agree = real.iter().zip(&mine).filter(|(a, b)| a == b).count() as f64 / real.len() as f64;
+                let agree = real.iter().zip(&mine).filter(|(a, b)| a == b).count() as f64
+                    / real.len() as f64;
                 let rv = real.iter().filter(|&&r| r == 0).count();
-                let bv = real.iter().zip(&mine).filter(|(&r, &m)| r == 0 && m == 0).count();
-                let ri = real.iter().zip(&mine).filter(|(&r, &m)| r == 1 && m == 1).count();
+                let bv = real
+                    .iter()
+                    .zip(&mine)
+                    .filter(|(&r, &m)| r == 0 && m == 0)
+                    .count();
+                let ri = real
+                    .iter()
+                    .zip(&mine)
+                    .filter(|(&r, &m)| r == 1 && m == 1)
+                    .count();
                 eprintln!("{s}/{f} pose-sensors {}: agree {agree:.4} valid-of-real-valid {:.4} invalid-of-real-invalid {:.4} mine {} real {} last sensor {:?} {:?}",
                     sensors.len(), bv as f64 / rv as f64, ri as f64 / (real.len() - rv) as f64, mine.iter().filter(|&&v| v != 0).count(), real.len() - rv, sensors.last(), t0.elapsed());
             }

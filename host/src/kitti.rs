@@ -30,23 +30,24 @@ pub type Result<T> = std::result::Result<T, KittiError>;
 
 /// Reads a whole file, mapping the I/O error to [`KittiError::Io`] with the path.
 pub(crate) fn read_bytes(path: &std::path::Path) -> Result<Vec<u8>> {
-    std::fs::read(path).map_err(|source| KittiError::Io { path: path.to_path_buf(), source })
+    std::fs::read(path).map_err(|source| KittiError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 /// Reads a whole text file, mapping the I/O error to [`KittiError::Io`] with the path.
 pub(crate) fn read_text(path: &std::path::Path) -> Result<String> {
-    std::fs::read_to_string(path)
-        .map_err(|source| KittiError::Io { path: path.to_path_buf(), source })
+    std::fs::read_to_string(path).map_err(|source| KittiError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 /// Parses the whitespace-separated numbers of one text line as f64.
 ///
 /// `line` is 1-based and only used in the error.
-pub(crate) fn parse_numbers(
-    path: &std::path::Path,
-    line: usize,
-    text: &str,
-) -> Result<Vec<f64>> {
+pub(crate) fn parse_numbers(path: &std::path::Path, line: usize, text: &str) -> Result<Vec<f64>> {
     text.split_whitespace()
         .map(|tok| {
             tok.parse::<f64>().map_err(|_| KittiError::BadNumber {

@@ -138,11 +138,17 @@ impl Votes {
     ) -> Result<PointStats, VoxelizeError> {
         if let Some(l) = labels {
             if l.len() != scan.len() {
-                return Err(VoxelizeError::LabelCount { labels: l.len(), points: scan.len() });
+                return Err(VoxelizeError::LabelCount {
+                    labels: l.len(),
+                    points: scan.len(),
+                });
             }
         }
         let grid = Grid::full();
-        let mut st = PointStats { points: scan.len(), ..PointStats::default() };
+        let mut st = PointStats {
+            points: scan.len(),
+            ..PointStats::default()
+        };
         self.keys.reserve(scan.len());
         for (i, p) in scan.points.iter().enumerate() {
             match filter_point(p) {
@@ -209,7 +215,11 @@ impl Votes {
                 *o = 1;
             }
         }
-        Resolved { majority, occupied, stats: self.stats }
+        Resolved {
+            majority,
+            occupied,
+            stats: self.stats,
+        }
     }
 }
 
@@ -248,7 +258,11 @@ pub fn voxelize_frame(
     use_labels: bool,
 ) -> Result<(Vec<u8>, PointStats), VoxelizeError> {
     let scan = seq.scan(frame)?;
-    let labels = if use_labels { seq.labels(frame, scan.len())? } else { None };
+    let labels = if use_labels {
+        seq.labels(frame, scan.len())?
+    } else {
+        None
+    };
     voxelize_scan(&scan, labels.as_deref())
 }
 
@@ -264,14 +278,32 @@ mod tests {
     fn filter_bounds() {
         assert_eq!(filter_point(&pt(2.5, 0.0, 0.0)), Err(Reject::Ego));
         assert_eq!(filter_point(&pt(3.0, 0.0, 0.0)), Ok(()));
-        assert_eq!(filter_point(&pt(0.0, 2.0, 1.5)), Ok(()), "|y| = 2 is outside the box");
-        assert_eq!(filter_point(&pt(-2.0, 1.5, 0.0)), Ok(()), "x = -2 is outside the box");
-        assert_eq!(filter_point(&pt(0.0, 0.0, 2.5)), Err(Reject::Ego), "range 2.5 is kept");
+        assert_eq!(
+            filter_point(&pt(0.0, 2.0, 1.5)),
+            Ok(()),
+            "|y| = 2 is outside the box"
+        );
+        assert_eq!(
+            filter_point(&pt(-2.0, 1.5, 0.0)),
+            Ok(()),
+            "x = -2 is outside the box"
+        );
+        assert_eq!(
+            filter_point(&pt(0.0, 0.0, 2.5)),
+            Err(Reject::Ego),
+            "range 2.5 is kept"
+        );
         assert_eq!(filter_point(&pt(0.0, 0.0, 2.49)), Err(Reject::Range));
         assert_eq!(filter_point(&pt(70.0, 0.0, 0.0)), Ok(()));
         assert_eq!(filter_point(&pt(70.01, 0.0, 0.0)), Err(Reject::Range));
-        assert_eq!(filter_point(&pt(f32::NAN, 0.0, 0.0)), Err(Reject::NonFinite));
-        assert_eq!(filter_point(&pt(1.0, f32::INFINITY, 0.0)), Err(Reject::NonFinite));
+        assert_eq!(
+            filter_point(&pt(f32::NAN, 0.0, 0.0)),
+            Err(Reject::NonFinite)
+        );
+        assert_eq!(
+            filter_point(&pt(1.0, f32::INFINITY, 0.0)),
+            Err(Reject::NonFinite)
+        );
     }
 
     #[test]
@@ -280,7 +312,9 @@ mod tests {
         // Voxel B (20.05, ...): labels 0, 0, 50 -> 0 -> not set, but occupied.
         let a = pt(10.05, 0.05, 0.05);
         let b = pt(20.05, 0.05, 0.05);
-        let scan = Scan { points: vec![a, a, a, a, b, b, b, pt(f32::NAN, 0.0, 0.0)] };
+        let scan = Scan {
+            points: vec![a, a, a, a, b, b, b, pt(f32::NAN, 0.0, 0.0)],
+        };
         let labels = [40u32, 48 | (7 << 16), 48, 40, 0, 0, 50, 40];
         let mut v = Votes::new();
         v.add_scan(&scan, Some(&labels), None).unwrap();
@@ -301,7 +335,10 @@ mod tests {
         assert_eq!(bits::count_ones(&packed, FULL_LEN), Ok(2));
         assert!(matches!(
             voxelize_scan(&scan, Some(&labels[..3])),
-            Err(VoxelizeError::LabelCount { labels: 3, points: 8 })
+            Err(VoxelizeError::LabelCount {
+                labels: 3,
+                points: 8
+            })
         ));
     }
 }

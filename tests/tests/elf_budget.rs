@@ -14,13 +14,19 @@ use slcf_host::fw::qemu::{self, Target};
 fn budgets() -> toml::Table {
     let path = std::env::var_os("SLCF_BUDGETS")
         .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../firmware-sim/budgets.toml"));
+        .unwrap_or_else(|| {
+            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../firmware-sim/budgets.toml")
+        });
     let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    text.parse::<toml::Table>().unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+    text.parse::<toml::Table>()
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
 fn budget(b: &toml::Table, target: &str, key: &str) -> u64 {
-    let v = b.get(target).and_then(|t| t.get(key)).and_then(|v| v.as_integer());
+    let v = b
+        .get(target)
+        .and_then(|t| t.get(key))
+        .and_then(|v| v.as_integer());
     u64::try_from(v.unwrap_or_else(|| panic!("budgets.toml: [{target}] {key} missing"))).unwrap()
 }
 
@@ -72,11 +78,16 @@ fn measure(t: Target, bytes: &[u8]) -> Measured {
             ".stack" => m.stack_section += size,
             ".psram" => m.psram += size,
             ".got" | ".gnu.sgstubs" => assert_eq!(size, 0, "{name} must be empty"),
-            other => panic!("{}: unexpected allocated section {other} ({size} B)", t.bin()),
+            other => panic!(
+                "{}: unexpected allocated section {other} ({size} B)",
+                t.bin()
+            ),
         }
     }
     let sym = |n: &str| f.symbols().find(|s| s.name() == Ok(n));
-    m.arena = sym("SLCF_ARENA").unwrap_or_else(|| panic!("{}: no SLCF_ARENA symbol", t.bin())).size();
+    m.arena = sym("SLCF_ARENA")
+        .unwrap_or_else(|| panic!("{}: no SLCF_ARENA symbol", t.bin()))
+        .size();
     if t == Target::M7 {
         let top = sym("_stack_start").unwrap().address();
         let bottom = sym("_stack_end").unwrap().address();
@@ -90,8 +101,12 @@ fn check(t: Target) {
     let b = budgets();
     let n = t.name();
     let m = measure(t, &bytes);
-    let (code_b, ram_b, stack_b, mem_b) =
-        (budget(&b, n, "code"), budget(&b, n, "ram"), budget(&b, n, "stack"), budget(&b, n, "memory"));
+    let (code_b, ram_b, stack_b, mem_b) = (
+        budget(&b, n, "code"),
+        budget(&b, n, "ram"),
+        budget(&b, n, "stack"),
+        budget(&b, n, "memory"),
+    );
     let arena_plan = slcf_core::plan::arena_len(&t.config()) as u64;
     let (stack, ram) = match t {
         // A53: the linker script reserves exactly the stack budget.
@@ -100,17 +115,41 @@ fn check(t: Target) {
         Target::M7 => (stack_b, m.ram_static + stack_b),
     };
     eprintln!("{n}: code {} B (budget {code_b}), ram {ram} B (budget {ram_b}, board {mem_b}), stack {stack} B (budget {stack_b}), arena {} B (plan {arena_plan})", m.code, m.arena);
-    assert_eq!(m.arena, arena_plan, "{n}: SLCF_ARENA is not plan::arena_len");
-    assert!(m.code <= code_b, "{n}: .text+.rodata = {} B exceeds the code budget {code_b} B", m.code);
-    assert!(ram <= ram_b, "{n}: .data+.bss+stack = {ram} B exceeds the RAM budget {ram_b} B");
-    assert!(ram_b <= mem_b, "{n}: RAM budget {ram_b} B is more than the board has ({mem_b} B)");
+    assert_eq!(
+        m.arena, arena_plan,
+        "{n}: SLCF_ARENA is not plan::arena_len"
+    );
+    assert!(
+        m.code <= code_b,
+        "{n}: .text+.rodata = {} B exceeds the code budget {code_b} B",
+        m.code
+    );
+    assert!(
+        ram <= ram_b,
+        "{n}: .data+.bss+stack = {ram} B exceeds the RAM budget {ram_b} B"
+    );
+    assert!(
+        ram_b <= mem_b,
+        "{n}: RAM budget {ram_b} B is more than the board has ({mem_b} B)"
+    );
     match t {
-        Target::A53 => assert_eq!(stack, stack_b, "{n}: reserved stack differs from the budget"),
+        Target::A53 => assert_eq!(
+            stack, stack_b,
+            "{n}: reserved stack differs from the budget"
+        ),
         Target::M7 => {
-            assert!(m.stack_gap >= stack_b, "{n}: only {} B left for the stack, budget {stack_b} B", m.stack_gap);
+            assert!(
+                m.stack_gap >= stack_b,
+                "{n}: only {} B left for the stack, budget {stack_b} B",
+                m.stack_gap
+            );
             let psram_b = budget(&b, n, "psram");
             eprintln!("{n}: psram {} B (budget {psram_b})", m.psram);
-            assert!(m.psram <= psram_b, "{n}: .psram = {} B exceeds the PSRAM budget {psram_b} B", m.psram);
+            assert!(
+                m.psram <= psram_b,
+                "{n}: .psram = {} B exceeds the PSRAM budget {psram_b} B",
+                m.psram
+            );
         }
     }
 }

@@ -9,7 +9,9 @@ use std::path::{Path, PathBuf};
 
 use slcf_core::classes::NAMES;
 use slcf_core::config::{Config, InitState, Precision, SLCF_S};
-use slcf_host::demo::{make_excerpt, run_demo, shipped_path, DemoOptions, DEMO_DATA, DEMO_MODEL, DEMO_SEQ};
+use slcf_host::demo::{
+    make_excerpt, run_demo, shipped_path, DemoOptions, DEMO_DATA, DEMO_MODEL, DEMO_SEQ,
+};
 use slcf_host::eval::{EvalPrecision, Int8Source};
 use slcf_host::frames::SequenceInputs;
 use slcf_host::gt::{self, GtOptions};
@@ -24,7 +26,11 @@ fn demo_model(dir: &Path) -> PathBuf {
         return shipped;
     }
     eprintln!("{DEMO_MODEL} is absent: running the demo with random weights");
-    let cfg = Config { init: InitState::PerChannel, precision: Precision::F32, ..SLCF_S };
+    let cfg = Config {
+        init: InitState::PerChannel,
+        precision: Precision::F32,
+        ..SLCF_S
+    };
     let p = dir.join("random.f32.slcf");
     std::fs::write(&p, random_f32_model(&cfg, 11).unwrap()).unwrap();
     p
@@ -45,14 +51,27 @@ fn demo_writes_report_predictions_and_pictures() {
     })
     .unwrap();
     assert_eq!(frames_seen, 2);
-    assert!(o.int8_note.contains("quantized on the demo excerpt itself"), "{}", o.int8_note);
-    assert_eq!(o.eval.int8, Some(Int8Source::Quantized { sequences: vec![DEMO_SEQ.into()], frames: 2 }));
+    assert!(
+        o.int8_note.contains("quantized on the demo excerpt itself"),
+        "{}",
+        o.int8_note
+    );
+    assert_eq!(
+        o.eval.int8,
+        Some(Int8Source::Quantized {
+            sequences: vec![DEMO_SEQ.into()],
+            frames: 2
+        })
+    );
 
     // report.md, report.json and the terminal table, each with every class name.
     let md = std::fs::read_to_string(opts.out.join("report.md")).unwrap();
     for name in NAMES.iter().skip(1) {
         assert!(md.contains(name), "report.md lacks class {name}");
-        assert!(o.eval.table.contains(name), "terminal table lacks class {name}");
+        assert!(
+            o.eval.table.contains(name),
+            "terminal table lacks class {name}"
+        );
     }
     assert!(md.contains("accumulated-GT"));
     let r = Report::read_json(&opts.out.join("report.json")).unwrap();
@@ -73,7 +92,11 @@ fn demo_writes_report_predictions_and_pictures() {
     for p in &r.precisions {
         assert_eq!(p.frames.len(), 2, "{}", p.precision);
         assert_eq!(p.fov.class_iou.len(), 19);
-        assert!(p.fov.voxels > 0 && p.full.voxels > p.fov.voxels, "{}", p.precision);
+        assert!(
+            p.fov.voxels > 0 && p.full.voxels > p.fov.voxels,
+            "{}",
+            p.precision
+        );
         let c = p.consistency.as_ref().unwrap();
         assert_eq!(c.pairs, 1);
         assert!(c.scores.voxels > 0);
@@ -89,21 +112,43 @@ fn demo_writes_report_predictions_and_pictures() {
             // The input image is exact in both (f16 does not round it, int8 is rgb - 128).
             assert_eq!(p.sqnr[0].layer, "img");
             assert_eq!(p.sqnr[0].db, f64::INFINITY);
-            assert!(p.sqnr.iter().skip(1).all(|l| l.db.is_finite() && l.db > 0.0), "{:?}", p.sqnr);
+            assert!(
+                p.sqnr
+                    .iter()
+                    .skip(1)
+                    .all(|l| l.db.is_finite() && l.db > 0.0),
+                "{:?}",
+                p.sqnr
+            );
         }
     }
     // f16 is far closer to f32 than int8 on every layer after the input.
     let (f16, int8) = (r.precision("f16").unwrap(), r.precision("int8").unwrap());
     for (a, b) in f16.sqnr.iter().zip(&int8.sqnr).skip(1) {
-        assert!(a.db > b.db, "{}: f16 {} dB, int8 {} dB", a.layer, a.db, b.db);
+        assert!(
+            a.db > b.db,
+            "{}: f16 {} dB, int8 {} dB",
+            a.layer,
+            a.db,
+            b.db
+        );
     }
 
     // Predictions in the submission layout: 1:1 grid, u16 per voxel.
     assert_eq!(o.eval.predictions, 6);
     for prec in EvalPrecision::ALL {
         for f in ["000000", "000001"] {
-            let p = opts.out.join(prec.name()).join("sequences/09/predictions").join(format!("{f}.label"));
-            assert_eq!(std::fs::metadata(&p).unwrap().len(), 2 * 256 * 256 * 32, "{}", p.display());
+            let p = opts
+                .out
+                .join(prec.name())
+                .join("sequences/09/predictions")
+                .join(format!("{f}.label"));
+            assert_eq!(
+                std::fs::metadata(&p).unwrap().len(),
+                2 * 256 * 256 * 32,
+                "{}",
+                p.display()
+            );
         }
     }
     // Pictures: per frame f32 / f16 / int8 panels and the input overlay; two SQNR charts.
@@ -126,7 +171,9 @@ fn demo_writes_report_predictions_and_pictures() {
 /// filtered scans change neither the engine inputs nor the accumulated ground truth.
 #[test]
 fn excerpt_is_reproducible_and_faithful() {
-    let Some(root) = slcf_tests::kitti_root() else { return };
+    let Some(root) = slcf_tests::kitti_root() else {
+        return;
+    };
     let shipped = shipped_path(DEMO_DATA);
     let tmp = tempfile::tempdir().unwrap();
     let st = make_excerpt(&root, DEMO_SEQ, &[0, 1], tmp.path()).unwrap();
@@ -134,22 +181,35 @@ fn excerpt_is_reproducible_and_faithful() {
     for f in &st.files {
         let rel = f.strip_prefix(tmp.path()).unwrap();
         let a = std::fs::read(f).unwrap();
-        let b = std::fs::read(shipped.join(rel)).unwrap_or_else(|e| panic!("{}: {e}", rel.display()));
+        let b =
+            std::fs::read(shipped.join(rel)).unwrap_or_else(|e| panic!("{}: {e}", rel.display()));
         assert!(a == b, "{} differs from the shipped file", rel.display());
     }
 
     let full = Dataset::open(&root).unwrap();
     let small = Dataset::open(&shipped).unwrap();
-    let (fs, ss) = (SequenceInputs::open(&full, "09").unwrap(), SequenceInputs::open(&small, "09").unwrap());
+    let (fs, ss) = (
+        SequenceInputs::open(&full, "09").unwrap(),
+        SequenceInputs::open(&small, "09").unwrap(),
+    );
     assert_eq!(ss.frames, [0, 1]);
-    let cfg = Config { precision: Precision::F32, ..SLCF_S };
+    let cfg = Config {
+        precision: Precision::F32,
+        ..SLCF_S
+    };
     for f in [0u32, 1] {
         let (a, b) = (fs.load(&cfg, f).unwrap(), ss.load(&cfg, f).unwrap());
         assert!(a.image == b.image, "frame {f}: image differs");
-        assert!(a.sparse_depth == b.sparse_depth, "frame {f}: sparse depth differs");
+        assert!(
+            a.sparse_depth == b.sparse_depth,
+            "frame {f}: sparse depth differs"
+        );
         assert_eq!(a.pose.to_3x4(), b.pose.to_3x4());
         // Ground truth from the scans shipped (frames f..=1) is the same from the full scans.
-        let opts = GtOptions { horizon: 1 - f, ..GtOptions::default() };
+        let opts = GtOptions {
+            horizon: 1 - f,
+            ..GtOptions::default()
+        };
         let ga = gt::build(fs.sequence(), f, &opts, &mut |_| {}).unwrap();
         let gb = gt::build(ss.sequence(), f, &GtOptions::default(), &mut |_| {}).unwrap();
         assert_eq!(ga.frames_used, gb.frames_used);
@@ -157,7 +217,10 @@ fn excerpt_is_reproducible_and_faithful() {
         assert!(ga.occupied == gb.occupied, "frame {f}: occupancy differs");
         assert!(ga.classes() == gb.classes(), "frame {f}: classes differ");
     }
-    let bytes: u64 = walk(&shipped).iter().map(|p| std::fs::metadata(p).unwrap().len()).sum();
+    let bytes: u64 = walk(&shipped)
+        .iter()
+        .map(|p| std::fs::metadata(p).unwrap().len())
+        .sum();
     assert!(bytes < 5_000_000, "data/demo holds {bytes} bytes");
 }
 

@@ -49,7 +49,16 @@ fn int8_model(cfg: &Config, name: &str, root: &Path) -> PathBuf {
     std::fs::write(&f32_path, bytes).unwrap();
     let data = Dataset::open(root).unwrap();
     let tmp = dir.join(format!("{name}.int8.slcf.tmp"));
-    quantize_file(&f32_path, &data, &["00".to_string()], Some(2), Estimator::MinMax, &tmp, |_, _| {}).unwrap();
+    quantize_file(
+        &f32_path,
+        &data,
+        &["00".to_string()],
+        Some(2),
+        Estimator::MinMax,
+        &tmp,
+        |_, _| {},
+    )
+    .unwrap();
     std::fs::rename(&tmp, &out).unwrap();
     out
 }
@@ -103,7 +112,11 @@ fn run(t: Target, root: PathBuf, elf: PathBuf, model: Option<PathBuf>, inject_ba
 fn check(r: &Report) {
     assert_eq!(r.frames.len(), 3);
     for f in &r.frames {
-        assert!(f.identical, "frame {}: {} voxels differ (crc fw {:08x} host {:08x})", f.frame, f.differing, f.crc, f.host_crc);
+        assert!(
+            f.identical,
+            "frame {}: {} voxels differ (crc fw {:08x} host {:08x})",
+            f.frame, f.differing, f.crc, f.host_crc
+        );
         assert_eq!(f.crc, f.host_crc);
         assert!(f.instructions > 0);
         assert!(f.stack_high_water > 0);
@@ -119,15 +132,27 @@ fn a53_slcf_s_int8_is_bit_identical_and_rejects_bad_frames() {
     let model = int8_model(&t.config(), "slcf-s", &root);
     let r = run(t, root, elf, Some(model), true);
     check(&r);
-    assert_eq!(r.ready.arena_len as usize, slcf_core::plan::arena_len(&t.config()));
+    assert_eq!(
+        r.ready.arena_len as usize,
+        slcf_core::plan::arena_len(&t.config())
+    );
     let kinds: Vec<ErrorKind> = r.rejected.iter().map(|(k, _)| *k).collect();
     assert_eq!(
         kinds,
-        [ErrorKind::Truncated, ErrorKind::Crc, ErrorKind::ImageSize, ErrorKind::NonFinite, ErrorKind::OutOfOrder]
+        [
+            ErrorKind::Truncated,
+            ErrorKind::Crc,
+            ErrorKind::ImageSize,
+            ErrorKind::NonFinite,
+            ErrorKind::OutOfOrder
+        ]
     );
     assert_eq!(r.bye.frames_rejected, 5);
     // Deterministic: the same input gives the same count on every run (-icount shift=0).
-    assert!(r.frames.iter().all(|f| f.unit == slcf_firmware::wire::TickUnit::Cycles && f.resolution == 1));
+    assert!(r
+        .frames
+        .iter()
+        .all(|f| f.unit == slcf_firmware::wire::TickUnit::Cycles && f.resolution == 1));
 }
 
 #[test]
@@ -137,7 +162,10 @@ fn m7_slcf_t_int8_is_bit_identical() {
     let model = int8_model(&t.config(), "slcf-t", &root);
     let r = run(t, root, elf, Some(model), false);
     check(&r);
-    assert_eq!(r.ready.arena_len as usize, slcf_core::plan::arena_len(&t.config()));
+    assert_eq!(
+        r.ready.arena_len as usize,
+        slcf_core::plan::arena_len(&t.config())
+    );
 }
 
 #[test]

@@ -2,7 +2,9 @@
 //! kind of bad frame gives an error answer, the loop goes on and the recurrent state survives.
 
 use slcf_firmware::app::LoopConfig;
-use slcf_firmware::codec::{cobs_frame, encode_frame, encode_stop, request_bytes, DepthData, Decoded};
+use slcf_firmware::codec::{
+    cobs_frame, encode_frame, encode_stop, request_bytes, Decoded, DepthData,
+};
 use slcf_firmware::infer::{FakeInference, FrameInput, Inference};
 use slcf_firmware::sim;
 use slcf_firmware::wire::{Calib, DepthKind, ErrorKind, FrameHeader, Request, TickUnit, VERSION};
@@ -16,7 +18,18 @@ const CLASSES: u8 = 20;
 /// Sequence 00 calibration (calib.txt of kitti-mini).
 const CALIB: Calib = Calib {
     p2: [
-        718.856, 0.0, 607.1928, 45.38225, 0.0, 718.856, 185.2157, -0.1130887, 0.0, 0.0, 1.0, 0.003779761,
+        718.856,
+        0.0,
+        607.1928,
+        45.38225,
+        0.0,
+        718.856,
+        185.2157,
+        -0.1130887,
+        0.0,
+        0.0,
+        1.0,
+        0.003779761,
     ],
     tr: [
         4.276802385584e-04,
@@ -42,7 +55,20 @@ fn header(frame: u32, seq_start: bool) -> FrameHeader {
         img_w: W,
         img_h: H,
         depth: DepthKind::Sparse,
-        pose: [1.0, 0.0, 0.0, 0.01 * frame as f64, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.8 * frame as f64],
+        pose: [
+            1.0,
+            0.0,
+            0.0,
+            0.01 * frame as f64,
+            0.0,
+            1.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            1.0,
+            0.8 * frame as f64,
+        ],
         calib: CALIB,
     }
 }
@@ -55,9 +81,23 @@ struct Frame {
 
 fn frame(n: u32, seq_start: bool) -> Frame {
     let px = W as usize * H as usize;
-    let image = (0..px * 3).map(|i| (i as u32 * 31 + n * 17) as u8).collect();
-    let depth = (0..px).map(|i| if i % 5 == 0 { (i as u32 * 97 + n * 1000) as u16 } else { 0 }).collect();
-    Frame { h: header(n, seq_start), image, depth }
+    let image = (0..px * 3)
+        .map(|i| (i as u32 * 31 + n * 17) as u8)
+        .collect();
+    let depth = (0..px)
+        .map(|i| {
+            if i % 5 == 0 {
+                (i as u32 * 97 + n * 1000) as u16
+            } else {
+                0
+            }
+        })
+        .collect();
+    Frame {
+        h: header(n, seq_start),
+        image,
+        depth,
+    }
 }
 
 fn enc(f: &Frame) -> Vec<u8> {
@@ -65,7 +105,11 @@ fn enc(f: &Frame) -> Vec<u8> {
 }
 
 fn decoded(f: &Frame) -> Vec<u8> {
-    request_bytes(&Request::Frame(f.h), &f.image, Some(DepthData::Sparse(&f.depth)))
+    request_bytes(
+        &Request::Frame(f.h),
+        &f.image,
+        Some(DepthData::Sparse(&f.depth)),
+    )
 }
 
 /// Labels the fake gives for a sequence of frames run in order from a reset.
@@ -116,11 +160,17 @@ fn bad_frames_between_good_ones_get_errors_and_the_state_survives() {
         want.extend(w);
     };
     // A frame before any sequence start.
-    push(enc(&frame(0, false)), Some(Want::Err(ErrorKind::NoSequence, Some(0))));
+    push(
+        enc(&frame(0, false)),
+        Some(Want::Err(ErrorKind::NoSequence, Some(0))),
+    );
     push(enc(&good[0]), Some(Want::Ok(0)));
     // Truncated: a well-formed frame that ends in the middle of the image.
     let t = decoded(&good[1]);
-    push(cobs_frame(&t[..t.len() / 2]), Some(Want::Err(ErrorKind::Truncated, Some(1))));
+    push(
+        cobs_frame(&t[..t.len() / 2]),
+        Some(Want::Err(ErrorKind::Truncated, Some(1))),
+    );
     // Cut on the link: the COBS bytes end inside a block, then the next delimiter.
     let mut t = enc(&good[1]);
     t.truncate(t.len() / 2);
@@ -141,7 +191,10 @@ fn bad_frames_between_good_ones_get_errors_and_the_state_survives() {
     push(enc(&wide), Some(Want::Err(ErrorKind::ImageSize, Some(3))));
     let mut short_depth = frame(3, false);
     short_depth.depth.pop();
-    push(enc(&short_depth), Some(Want::Err(ErrorKind::Truncated, Some(3))));
+    push(
+        enc(&short_depth),
+        Some(Want::Err(ErrorKind::Truncated, Some(3))),
+    );
     push(enc(&good[3]), Some(Want::Ok(3)));
     // NaN pose, and a non-rigid pose.
     let mut nan = frame(4, false);
@@ -152,8 +205,14 @@ fn bad_frames_between_good_ones_get_errors_and_the_state_survives() {
     push(enc(&skew), Some(Want::Err(ErrorKind::NotRigid, Some(4))));
     push(enc(&good[4]), Some(Want::Ok(4)));
     // Out of order: a skipped frame and a repeated one.
-    push(enc(&frame(6, false)), Some(Want::Err(ErrorKind::OutOfOrder, Some(6))));
-    push(enc(&good[4]), Some(Want::Err(ErrorKind::OutOfOrder, Some(4))));
+    push(
+        enc(&frame(6, false)),
+        Some(Want::Err(ErrorKind::OutOfOrder, Some(6))),
+    );
+    push(
+        enc(&good[4]),
+        Some(Want::Err(ErrorKind::OutOfOrder, Some(4))),
+    );
     // Bad COBS (the delimiter inside a block), a header that is not a request, bytes after the
     // CRC, a new calibration without seq_start, an unknown version.
     push(vec![9, 1, 2, 3, 0], Some(Want::Err(ErrorKind::Cobs, None)));
@@ -163,10 +222,16 @@ fn bad_frames_between_good_ones_get_errors_and_the_state_survives() {
     push(cobs_frame(&junk), Some(Want::Err(ErrorKind::Header, None)));
     let mut over = decoded(&good[5]);
     over.push(7);
-    push(cobs_frame(&over), Some(Want::Err(ErrorKind::Overlong, Some(5))));
+    push(
+        cobs_frame(&over),
+        Some(Want::Err(ErrorKind::Overlong, Some(5))),
+    );
     let mut recal = frame(5, false);
     recal.h.calib.p2[0] = 700.0;
-    push(enc(&recal), Some(Want::Err(ErrorKind::CalibChanged, Some(5))));
+    push(
+        enc(&recal),
+        Some(Want::Err(ErrorKind::CalibChanged, Some(5))),
+    );
     let mut v2 = frame(5, false);
     v2.h.version = VERSION + 1;
     push(enc(&v2), Some(Want::Err(ErrorKind::Version, Some(5))));
@@ -180,8 +245,12 @@ fn bad_frames_between_good_ones_get_errors_and_the_state_survives() {
 
     for chunk in [1usize, 7, 4096] {
         let (answers, r) = run(stream.clone(), chunk);
-        assert!(matches!(answers.first(), Some(Decoded::Ready(m)) if m.img_w == W && m.n_labels == LABELS as u32));
-        let Some(Decoded::Bye(bye)) = answers.last() else { panic!("no bye: {:?}", answers.last()) };
+        assert!(
+            matches!(answers.first(), Some(Decoded::Ready(m)) if m.img_w == W && m.n_labels == LABELS as u32)
+        );
+        let Some(Decoded::Bye(bye)) = answers.last() else {
+            panic!("no bye: {:?}", answers.last())
+        };
         let body = &answers[1..answers.len() - 1];
         assert_eq!(body.len(), want.len(), "chunk {chunk}");
         let mut ok = 0;
@@ -189,7 +258,11 @@ fn bad_frames_between_good_ones_get_errors_and_the_state_survives() {
             match (a, w) {
                 (Decoded::Result { msg, labels }, Want::Ok(n)) => {
                     assert_eq!(msg.frame, *n, "answer {i}");
-                    let expect = if i == body.len() - 1 { &want_labels[0] } else { &want_labels[*n as usize] };
+                    let expect = if i == body.len() - 1 {
+                        &want_labels[0]
+                    } else {
+                        &want_labels[*n as usize]
+                    };
                     assert_eq!(labels, expect, "labels of frame {n} (answer {i})");
                     assert_eq!(msg.tick_unit, TickUnit::Nanoseconds);
                     assert_eq!(msg.arena_high_water, 2 * LABELS as u32);
@@ -230,7 +303,9 @@ fn end_of_input_inside_a_frame_is_truncated_and_the_loop_ends_cleanly() {
 #[test]
 fn lidar_points_are_projected_like_a_sparse_depth_image() {
     // Two points in front of the car; the same frame as points and as the core's projection.
-    let points: Vec<f32> = vec![10.0, 0.5, -0.2, 0.3, 25.0, -3.0, 0.4, 0.1, -5.0, 0.0, 0.0, 0.2];
+    let points: Vec<f32> = vec![
+        10.0, 0.5, -0.2, 0.3, 25.0, -3.0, 0.4, 0.1, -5.0, 0.0, 0.0, 0.2,
+    ];
     // Full SLCF-T-sized image so that image space matches the crop / 2 rule.
     let (w, h) = (610u16, 185u16);
     let px = w as usize * h as usize;
@@ -258,7 +333,8 @@ fn lidar_points_are_projected_like_a_sparse_depth_image() {
     let inf = FakeInference::new(&mut state, &mut labels, w, h, CLASSES);
     let r = sim::run(inf, s1, 4096, 4, LoopConfig::default());
     let a = r.answers.unwrap();
-    let (Decoded::Result { labels: l1, .. }, Decoded::Result { labels: l2, .. }) = (&a[1], &a[2]) else {
+    let (Decoded::Result { labels: l1, .. }, Decoded::Result { labels: l2, .. }) = (&a[1], &a[2])
+    else {
         panic!("{a:?}")
     };
     assert_eq!(l1, l2, "points and their projection give the same labels");

@@ -43,7 +43,10 @@ fn fov_fraction_of_the_04_10_calibration() {
         let f1 = fov_fraction(&cam, &Grid::full());
         let f2 = fov_fraction(&cam, &Grid::new(2).unwrap());
         println!("seq {s}: FoV fraction 1:1 {f1:.4} (REFERENCE {ref11}), 1:2 {f2:.4} (REFERENCE {ref12})");
-        assert!((f1 - ref11).abs() < 0.001 && (f2 - ref12).abs() < 0.001, "seq {s}");
+        assert!(
+            (f1 - ref11).abs() < 0.001 && (f2 - ref12).abs() < 0.001,
+            "seq {s}"
+        );
         if ["05", "07", "09"].contains(&s) {
             assert!((f1 - 0.678).abs() <= 0.005, "seq {s}: {f1}");
         }
@@ -61,7 +64,9 @@ fn road_points_project_into_the_lower_half_of_the_crop() {
         let mut cols = Vec::new();
         let mut in_crop = 0usize;
         for (p, &l) in scan.points.iter().zip(&labels) {
-            let Some(pr) = cam.project([p[0], p[1], p[2]]) else { continue };
+            let Some(pr) = cam.project([p[0], p[1], p[2]]) else {
+                continue;
+            };
             if !(0.0..CROP_W as f32).contains(&pr.u) || !(0.0..CROP_H as f32).contains(&pr.v) {
                 continue;
             }
@@ -81,9 +86,17 @@ fn road_points_project_into_the_lower_half_of_the_crop() {
             rows.len()
         );
         assert!(rows.len() > 1000, "seq {}", seq.name());
-        assert!(med_v > CROP_H as f32 / 2.0, "seq {}: median road row {med_v}", seq.name());
+        assert!(
+            med_v > CROP_H as f32 / 2.0,
+            "seq {}: median road row {med_v}",
+            seq.name()
+        );
         // The road is ahead, not off to one side.
-        assert!((200.0..1020.0).contains(&med_u), "seq {}: median road column {med_u}", seq.name());
+        assert!(
+            (200.0..1020.0).contains(&med_u),
+            "seq {}: median road column {med_u}",
+            seq.name()
+        );
     }
 }
 
@@ -100,7 +113,10 @@ fn warp_map_on_real_consecutive_frames() {
             let mut map = vec![0u32; g.len()];
             let inside = warp_map(&g, &c2p, &mut map).unwrap();
             let frac = inside as f64 / g.len() as f64;
-            let bad = map.iter().filter(|&&m| m != OUTSIDE && m as usize >= g.len()).count();
+            let bad = map
+                .iter()
+                .filter(|&&m| m != OUTSIDE && m as usize >= g.len())
+                .count();
             let counted = map.iter().filter(|&&m| m != OUTSIDE).count();
             println!(
                 "seq {s} frame 1 -> 0 at 1:{k}: motion {motion:.3} m (REFERENCE {ref_motion}), \
@@ -110,9 +126,15 @@ fn warp_map_on_real_consecutive_frames() {
             assert_eq!(counted, inside);
             assert!(frac > 0.9, "seq {s}: {frac}");
             if k == 2 {
-                assert!((frac - ref_inside).abs() < 0.002, "seq {s}: {frac} vs {ref_inside}");
+                assert!(
+                    (frac - ref_inside).abs() < 0.002,
+                    "seq {s}: {frac} vs {ref_inside}"
+                );
             }
         }
-        assert!((motion - ref_motion).abs() < 0.001, "seq {s}: motion {motion}");
+        assert!(
+            (motion - ref_motion).abs() < 0.001,
+            "seq {s}: motion {motion}"
+        );
     }
 }

@@ -130,7 +130,13 @@ fn every_layer_of_both_configurations_is_bit_exact() {
                     let h = r.i8s(c * n);
                     let init = r.i8s(c);
                     let map: Vec<u32> = (0..n)
-                        .map(|v| if v % 50 < 3 { OUTSIDE } else { ((v + 97) % n) as u32 })
+                        .map(|v| {
+                            if v % 50 < 3 {
+                                OUTSIDE
+                            } else {
+                                ((v + 97) % n) as u32
+                            }
+                        })
                         .collect();
                     for b in [
                         FusionInput::Gather { src: &h, map: &map },
@@ -178,7 +184,9 @@ fn every_layer_of_both_configurations_is_bit_exact() {
             let acc = r.i8s(ch * fine.len());
             let src = r.i8s(ch * coarse_dims(fine).len());
             let mut want = acc.clone();
-            REFERENCE.add_upsampled_i8(ch, fine, &mut want, &src, &q).unwrap();
+            REFERENCE
+                .add_upsampled_i8(ch, fine, &mut want, &src, &q)
+                .unwrap();
             for k in implementations() {
                 let mut got = acc.clone();
                 k.add_upsampled_i8(ch, fine, &mut got, &src, &q).unwrap();
@@ -211,7 +219,9 @@ fn random_conv_shapes_are_bit_exact() {
         let q = Params::new(&mut r, cout, shape.weights_per_out());
         let x = r.i8s(shape.input_len());
         let mut want = vec![0i8; shape.output_len()];
-        REFERENCE.conv3d_i8(&shape, &x, &q.conv(), &mut want).unwrap();
+        REFERENCE
+            .conv3d_i8(&shape, &x, &q.conv(), &mut want)
+            .unwrap();
         for k in implementations() {
             let mut got = vec![0x55i8; shape.output_len()];
             k.conv3d_i8(&shape, &x, &q.conv(), &mut got).unwrap();

@@ -14,14 +14,21 @@ const SEQS: [&str; 6] = ["00", "02", "03", "05", "07", "09"];
 
 #[test]
 fn real_dataset_reads_every_file() {
-    let Some(root) = slcf_tests::kitti_root() else { return };
+    let Some(root) = slcf_tests::kitti_root() else {
+        return;
+    };
     let ds = Dataset::open(&root).unwrap();
     let names: Vec<&str> = ds.sequences().iter().map(|s| s.name()).collect();
     for s in SEQS {
         assert!(names.contains(&s), "{names:?}");
     }
     for seq in ds.sequences() {
-        assert_eq!(seq.frames(), &(0..10).collect::<Vec<u32>>()[..], "seq {}", seq.name());
+        assert_eq!(
+            seq.frames(),
+            &(0..10).collect::<Vec<u32>>()[..],
+            "seq {}",
+            seq.name()
+        );
         let calib = seq.calib().unwrap();
         // P2's focal length (~707-721 px) and Tr's rotation (velodyne x -> camera z).
         assert!((700.0..730.0).contains(&calib.p[2][0]), "{:?}", calib.p[2]);
@@ -37,9 +44,17 @@ fn real_dataset_reads_every_file() {
             let labels = seq.labels(f, scan.len()).unwrap().unwrap();
             assert_eq!(labels.len(), scan.len());
             let img = seq.image(f).unwrap();
-            assert!(img.width >= 1220 && img.height >= 370, "{}x{}", img.width, img.height);
+            assert!(
+                img.width >= 1220 && img.height >= 370,
+                "{}x{}",
+                img.width,
+                img.height
+            );
             let net = img.network_input(1).unwrap();
-            assert_eq!((net.width, net.height, net.rgb.len()), (1220, 370, 1220 * 370 * 3));
+            assert_eq!(
+                (net.width, net.height, net.rgb.len()),
+                (1220, 370, 1220 * 370 * 3)
+            );
             let half = img.network_input(2).unwrap();
             assert_eq!((half.width, half.height), (610, 185));
         }
@@ -48,7 +63,11 @@ fn real_dataset_reads_every_file() {
                 let v = seq.voxel_packed(f, k).unwrap().unwrap();
                 assert_eq!(v.len(), PACKED_BYTES);
             }
-            assert_eq!(seq.voxel_labels(f).unwrap(), None, "kitti-mini has no voxel .label");
+            assert_eq!(
+                seq.voxel_labels(f).unwrap(),
+                None,
+                "kitti-mini has no voxel .label"
+            );
         }
         assert_eq!(seq.voxel_packed(1, VoxelKind::Bin).unwrap(), None);
     }
@@ -61,7 +80,9 @@ fn temp_dataset() -> (tempfile::TempDir, PathBuf) {
     for sub in ["velodyne", "labels", "voxels", "image_2"] {
         std::fs::create_dir_all(seq.join(sub)).unwrap();
     }
-    let scan = Scan { points: vec![[10.05, 0.05, 0.05, 0.1], [20.05, 0.05, 0.05, 0.2]] };
+    let scan = Scan {
+        points: vec![[10.05, 0.05, 0.05, 0.1], [20.05, 0.05, 0.05, 0.2]],
+    };
     write_scan(&seq.join("velodyne/000000.bin"), &scan).unwrap();
     write_labels(&seq.join("labels/000000.label"), &[40, 48]).unwrap();
     (dir, seq)
@@ -73,8 +94,21 @@ fn velodyne_length_not_multiple_of_16() {
     let p = seq.join("velodyne/000001.bin");
     std::fs::write(&p, vec![0u8; 16 * 3 + 5]).unwrap();
     let e = read_scan(&p).unwrap_err();
-    assert!(matches!(e, KittiError::ScanLength { len: 53, offset: 48, .. }), "{e}");
-    assert!(e.to_string().contains("000001.bin") && e.to_string().contains("53 bytes"), "{e}");
+    assert!(
+        matches!(
+            e,
+            KittiError::ScanLength {
+                len: 53,
+                offset: 48,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    assert!(
+        e.to_string().contains("000001.bin") && e.to_string().contains("53 bytes"),
+        "{e}"
+    );
     // Through the dataset as well.
     let ds = Dataset::open(dir.path()).unwrap();
     let e = ds.sequence("00").unwrap().scan(1).unwrap_err();
@@ -88,21 +122,51 @@ fn calib_without_tr() {
     let m = "1 0 0 0 0 1 0 0 0 0 1 0";
     std::fs::write(&p, format!("P0: {m}\nP1: {m}\nP2: {m}\nP3: {m}\n")).unwrap();
     let e = Calib::read(&p).unwrap_err();
-    assert!(matches!(e, KittiError::MissingCalibKey { key: "Tr", .. }), "{e}");
+    assert!(
+        matches!(e, KittiError::MissingCalibKey { key: "Tr", .. }),
+        "{e}"
+    );
     assert!(e.to_string().contains("calib.txt"), "{e}");
-    std::fs::write(&p, format!("P0: {m}\nP1: {m}\nP2: {m}\nP3: {m}\nTr: 1 0 0\n")).unwrap();
+    std::fs::write(
+        &p,
+        format!("P0: {m}\nP1: {m}\nP2: {m}\nP3: {m}\nTr: 1 0 0\n"),
+    )
+    .unwrap();
     let e = Calib::read(&p).unwrap_err();
-    assert!(matches!(e, KittiError::CalibCount { line: 5, found: 3, .. }), "{e}");
+    assert!(
+        matches!(
+            e,
+            KittiError::CalibCount {
+                line: 5,
+                found: 3,
+                ..
+            }
+        ),
+        "{e}"
+    );
 }
 
 #[test]
 fn poses_line_with_11_numbers() {
     let (_dir, seq) = temp_dataset();
     let p = seq.join("poses.txt");
-    std::fs::write(&p, "1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 1 0 0 0 0 1\n")
-        .unwrap();
+    std::fs::write(
+        &p,
+        "1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 1 0 0 0 0 1\n",
+    )
+    .unwrap();
     let e = read_poses(&p).unwrap_err();
-    assert!(matches!(e, KittiError::PoseCount { line: 3, found: 11, .. }), "{e}");
+    assert!(
+        matches!(
+            e,
+            KittiError::PoseCount {
+                line: 3,
+                found: 11,
+                ..
+            }
+        ),
+        "{e}"
+    );
     assert!(e.to_string().contains("poses.txt:3"), "{e}");
 }
 
@@ -112,18 +176,30 @@ fn missing_frame_and_missing_root() {
     let ds = Dataset::open(dir.path()).unwrap();
     let seq = ds.sequence("00").unwrap();
     let e = seq.scan(7).unwrap_err();
-    assert!(matches!(e, KittiError::MissingFrame { frame: 7, .. }), "{e}");
+    assert!(
+        matches!(e, KittiError::MissingFrame { frame: 7, .. }),
+        "{e}"
+    );
     assert!(e.to_string().contains("000007.bin"), "{e}");
     assert!(matches!(voxelize_frame(seq, 7, true), Err(_)));
     let empty = tempfile::tempdir().unwrap();
-    assert!(matches!(Dataset::open(empty.path()), Err(KittiError::NoSequences { .. })));
-    assert!(matches!(ds.sequence("08"), Err(KittiError::MissingSequence { .. })));
+    assert!(matches!(
+        Dataset::open(empty.path()),
+        Err(KittiError::NoSequences { .. })
+    ));
+    assert!(matches!(
+        ds.sequence("08"),
+        Err(KittiError::MissingSequence { .. })
+    ));
 }
 
 #[test]
 fn voxel_files_of_wrong_size() {
     let (_dir, seq) = temp_dataset();
-    for (name, len) in [("000000.bin", PACKED_BYTES - 1), ("000000.invalid", PACKED_BYTES + 8)] {
+    for (name, len) in [
+        ("000000.bin", PACKED_BYTES - 1),
+        ("000000.invalid", PACKED_BYTES + 8),
+    ] {
         let p = seq.join("voxels").join(name);
         std::fs::write(&p, vec![0u8; len]).unwrap();
         let e = read_packed(&p).unwrap_err();
@@ -136,7 +212,17 @@ fn voxel_files_of_wrong_size() {
     let p = seq.join("voxels/000000.label");
     std::fs::write(&p, vec![0u8; 100]).unwrap();
     let e = read_voxel_labels(&p).unwrap_err();
-    assert!(matches!(e, KittiError::VoxelSize { len: 100, expected: 4_194_304, .. }), "{e}");
+    assert!(
+        matches!(
+            e,
+            KittiError::VoxelSize {
+                len: 100,
+                expected: 4_194_304,
+                ..
+            }
+        ),
+        "{e}"
+    );
 }
 
 fn png_error(path: &Path) -> KittiError {
@@ -149,16 +235,27 @@ fn png_that_is_not_rgb() {
     let p = seq.join("image_2/000000.png");
     write_png(&p, 4, 2, ColorType::Rgba, BitDepth::Eight, &[7u8; 32]).unwrap();
     let e = png_error(&p);
-    assert!(matches!(e, KittiError::PngFormat { ref color, bits: 8, .. } if color == "Rgba"), "{e}");
+    assert!(
+        matches!(e, KittiError::PngFormat { ref color, bits: 8, .. } if color == "Rgba"),
+        "{e}"
+    );
     assert!(e.to_string().contains("000000.png"), "{e}");
     write_png(&p, 4, 2, ColorType::Grayscale, BitDepth::Eight, &[7u8; 8]).unwrap();
-    assert!(matches!(png_error(&p), KittiError::PngFormat { ref color, .. } if color == "Grayscale"));
+    assert!(
+        matches!(png_error(&p), KittiError::PngFormat { ref color, .. } if color == "Grayscale")
+    );
     write_png(&p, 4, 2, ColorType::Rgb, BitDepth::Sixteen, &[7u8; 48]).unwrap();
-    assert!(matches!(png_error(&p), KittiError::PngFormat { bits: 16, .. }));
+    assert!(matches!(
+        png_error(&p),
+        KittiError::PngFormat { bits: 16, .. }
+    ));
     write_png(&p, 4, 2, ColorType::Rgb, BitDepth::Eight, &[7u8; 24]).unwrap();
     let img = read_png(&p).unwrap();
     assert_eq!((img.width, img.height), (4, 2));
-    assert!(matches!(img.network_input(1), Err(KittiError::ImageTooSmall { .. })));
+    assert!(matches!(
+        img.network_input(1),
+        Err(KittiError::ImageTooSmall { .. })
+    ));
 }
 
 #[test]
@@ -192,5 +289,15 @@ fn label_count_mismatch_is_typed() {
     write_labels(&seq.join("labels/000000.label"), &[40, 48, 50]).unwrap();
     let ds = Dataset::open(dir.path()).unwrap();
     let e = ds.sequence("00").unwrap().labels(0, 2).unwrap_err();
-    assert!(matches!(e, KittiError::LabelCount { labels: 3, points: 2, .. }), "{e}");
+    assert!(
+        matches!(
+            e,
+            KittiError::LabelCount {
+                labels: 3,
+                points: 2,
+                ..
+            }
+        ),
+        "{e}"
+    );
 }

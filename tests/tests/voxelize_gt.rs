@@ -39,7 +39,11 @@ fn voxelize_reproduces_official_bin_on_all_12_frames() {
             // The library call ...
             let real = read_packed(&seq.voxel_path(f, VoxelKind::Bin)).unwrap();
             let (mine, st) = voxelize_frame(seq, f, true).unwrap();
-            let diff: u32 = mine.iter().zip(&real).map(|(a, b)| (a ^ b).count_ones()).sum();
+            let diff: u32 = mine
+                .iter()
+                .zip(&real)
+                .map(|(a, b)| (a ^ b).count_ones())
+                .sum();
             let set: u32 = real.iter().map(|b| b.count_ones()).sum();
             println!("seq {s} frame {f}: {set} voxels set, {diff} bits differ, {st:?}");
             assert_eq!(diff, 0, "seq {s} frame {f}");
@@ -52,9 +56,15 @@ fn voxelize_reproduces_official_bin_on_all_12_frames() {
                 out: out.clone(),
                 no_labels: false,
             };
-            let cli = slcf_host::cli::Cli { command: slcf_host::cli::Command::Voxelize(args) };
+            let cli = slcf_host::cli::Cli {
+                command: slcf_host::cli::Command::Voxelize(args),
+            };
             slcf_host::cli::run(cli).unwrap();
-            assert_eq!(std::fs::read(&out).unwrap(), real, "CLI output, seq {s} frame {f}");
+            assert_eq!(
+                std::fs::read(&out).unwrap(),
+                real,
+                "CLI output, seq {s} frame {f}"
+            );
         }
     }
 }
@@ -66,14 +76,22 @@ fn voxelize_without_labels_sets_more_voxels() {
     let (with, _) = voxelize_frame(seq, 0, true).unwrap();
     let (without, _) = voxelize_frame(seq, 0, false).unwrap();
     let ones = |v: &[u8]| v.iter().map(|b| b.count_ones()).sum::<u32>();
-    println!("seq 00 frame 0: {} voxels with labels, {} without", ones(&with), ones(&without));
+    println!(
+        "seq 00 frame 0: {} voxels with labels, {} without",
+        ones(&with),
+        ones(&without)
+    );
     assert!(ones(&without) > ones(&with));
     // Every voxel set with labels is set without them.
     assert!(with.iter().zip(&without).all(|(a, b)| a & !b == 0));
 }
 
 fn count_inside(gt: &GroundTruth, invalid: &[u8]) -> usize {
-    gt.occupied.iter().zip(invalid).filter(|(&o, &i)| o != 0 && i != 0).count()
+    gt.occupied
+        .iter()
+        .zip(invalid)
+        .filter(|(&o, &i)| o != 0 && i != 0)
+        .count()
 }
 
 fn parse_ref_hist(s: &str) -> Vec<(String, usize)> {
@@ -105,35 +123,63 @@ fn accumulated_voxels_lie_outside_real_invalid_and_histograms_are_plausible() {
             t0.elapsed().as_secs_f64()
         );
         assert_eq!(real_n, ref_invalid, "seq {s}: .invalid count");
-        assert_eq!(inside, 0, "seq {s}: accumulated voxels inside the real .invalid");
+        assert_eq!(
+            inside, 0,
+            "seq {s}: accumulated voxels inside the real .invalid"
+        );
 
         // Histogram of classes 1-19 with the real invalid applied, against REFERENCE.md.
         let hist = class_histogram(&gt.classes());
         let labelled: usize = hist[1..20].iter().sum();
-        let mut mine: Vec<(usize, usize)> = (1..20).map(|c| (c, hist[c])).filter(|x| x.1 > 0).collect();
+        let mut mine: Vec<(usize, usize)> =
+            (1..20).map(|c| (c, hist[c])).filter(|x| x.1 > 0).collect();
         mine.sort_by(|a, b| b.1.cmp(&a.1));
-        let mine_s: Vec<String> =
-            mine.iter().map(|(c, n)| format!("{} {n}", name(*c as u8))).collect();
+        let mine_s: Vec<String> = mine
+            .iter()
+            .map(|(c, n)| format!("{} {n}", name(*c as u8)))
+            .collect();
         println!("  ours      ({labelled} labelled): {}", mine_s.join(", "));
         println!("  REFERENCE ({ref_labelled} labelled): {ref_hist}");
         let road = hist[9];
         let sidewalk = hist[11];
-        assert!(road > 1000 && sidewalk > 1000, "seq {s}: road {road}, sidewalk {sidewalk}");
+        assert!(
+            road > 1000 && sidewalk > 1000,
+            "seq {s}: road {road}, sidewalk {sidewalk}"
+        );
         for (cls, n) in parse_ref_hist(ref_hist) {
             let c = (1..20u8).find(|&c| name(c) == cls).unwrap();
             let ours = hist[c as usize];
             let tol = (n / 50).max(5);
-            assert!(ours.abs_diff(n) <= tol, "seq {s} {cls}: ours {ours}, REFERENCE {n}");
+            assert!(
+                ours.abs_diff(n) <= tol,
+                "seq {s} {cls}: ours {ours}, REFERENCE {n}"
+            );
         }
-        assert!(labelled.abs_diff(ref_labelled) <= ref_labelled / 100, "seq {s}: {labelled}");
+        assert!(
+            labelled.abs_diff(ref_labelled) <= ref_labelled / 100,
+            "seq {s}: {labelled}"
+        );
 
         // A wrong Tr (another drive's, then a perturbed one) puts accumulated voxels inside.
         if s != "03" {
-            let bad = build(seq, 0, &GtOptions { tr_override: Some(wrong_tr), ..GtOptions::default() }, &mut |_| {})
-                .unwrap();
+            let bad = build(
+                seq,
+                0,
+                &GtOptions {
+                    tr_override: Some(wrong_tr),
+                    ..GtOptions::default()
+                },
+                &mut |_| {},
+            )
+            .unwrap();
             let bad_inside = count_inside(&bad, &real);
-            println!("  with seq 03's Tr: {bad_inside} accumulated voxels inside the real .invalid");
-            assert!(bad_inside > 100, "seq {s}: wrong Tr not detected ({bad_inside})");
+            println!(
+                "  with seq 03's Tr: {bad_inside} accumulated voxels inside the real .invalid"
+            );
+            assert!(
+                bad_inside > 100,
+                "seq {s}: wrong Tr not detected ({bad_inside})"
+            );
         }
     }
 }
@@ -154,10 +200,20 @@ fn perturbed_tr_fails_the_invalid_check() {
     }
     let good = build(seq, 0, &GtOptions::default(), &mut |_| {}).unwrap();
     let real = good.real_invalid.clone().unwrap();
-    let bad = build(seq, 0, &GtOptions { tr_override: Some(tr), ..GtOptions::default() }, &mut |_| {})
-        .unwrap();
+    let bad = build(
+        seq,
+        0,
+        &GtOptions {
+            tr_override: Some(tr),
+            ..GtOptions::default()
+        },
+        &mut |_| {},
+    )
+    .unwrap();
     let (g, b) = (count_inside(&good, &real), count_inside(&bad, &real));
-    println!("seq 05 frame 0: inside the real .invalid: {g} with the true Tr, {b} with Tr yawed 1 deg");
+    println!(
+        "seq 05 frame 0: inside the real .invalid: {g} with the true Tr, {b} with Tr yawed 1 deg"
+    );
     assert_eq!(g, 0);
     assert!(b > 100, "{b}");
 }
@@ -177,7 +233,11 @@ fn computed_invalid_agrees_with_real() {
             let n = real.len() as f64;
             let agree = real.iter().zip(&mine).filter(|(a, b)| a == b).count() as f64 / n;
             let real_valid = real.iter().filter(|&&r| r == 0).count();
-            let both_valid = real.iter().zip(&mine).filter(|(&r, &m)| r == 0 && m == 0).count();
+            let both_valid = real
+                .iter()
+                .zip(&mine)
+                .filter(|(&r, &m)| r == 0 && m == 0)
+                .count();
             let mine_n = mine.iter().filter(|&&v| v != 0).count();
             let real_n = real.iter().filter(|&&v| v != 0).count();
             println!(
@@ -188,7 +248,11 @@ fn computed_invalid_agrees_with_real() {
             );
             worst = worst.min(agree);
             // Accumulated occupied voxels are never invalid in the computed mask.
-            assert!(gt.occupied.iter().zip(&mine).all(|(&o, &m)| o == 0 || m == 0));
+            assert!(gt
+                .occupied
+                .iter()
+                .zip(&mine)
+                .all(|(&o, &m)| o == 0 || m == 0));
             assert!(agree >= 0.9, "seq {s} frame {f}: agreement {agree}");
         }
     }
@@ -208,8 +272,14 @@ fn gt_cli_writes_label_and_invalid() {
         horizon: slcf_host::gt::DEFAULT_HORIZON,
         out: out.clone(),
     };
-    slcf_host::cli::run(slcf_host::cli::Cli { command: slcf_host::cli::Command::Gt(args) }).unwrap();
-    println!("slcf gt (frame 3, computed .invalid, scans 3..=9): {:.2} s", t0.elapsed().as_secs_f64());
+    slcf_host::cli::run(slcf_host::cli::Cli {
+        command: slcf_host::cli::Command::Gt(args),
+    })
+    .unwrap();
+    println!(
+        "slcf gt (frame 3, computed .invalid, scans 3..=9): {:.2} s",
+        t0.elapsed().as_secs_f64()
+    );
     let labels = read_voxel_labels(&out).unwrap();
     let inv = read_packed(&out.with_extension("invalid")).unwrap();
     let seq = ds.sequence("00").unwrap();
@@ -217,11 +287,23 @@ fn gt_cli_writes_label_and_invalid() {
     assert_eq!(labels, gt.raw);
     assert_eq!(gt.frames_used, (3..10).collect::<Vec<u32>>());
     assert!(gt.real_invalid.is_none());
-    assert_eq!(inv, slcf_host::voxelize::pack(&gt.computed_invalid()).unwrap());
+    assert_eq!(
+        inv,
+        slcf_host::voxelize::pack(&gt.computed_invalid()).unwrap()
+    );
     // Raw ids as SemanticKITTI writes them: road (40) is present.
     assert!(labels.iter().filter(|&&l| l == 40).count() > 1000);
     // A horizon of 2 uses frames 3..=5 only.
-    let short = build(seq, 3, &GtOptions { horizon: 2, ..GtOptions::default() }, &mut |_| {}).unwrap();
+    let short = build(
+        seq,
+        3,
+        &GtOptions {
+            horizon: 2,
+            ..GtOptions::default()
+        },
+        &mut |_| {},
+    )
+    .unwrap();
     assert_eq!(short.frames_used, vec![3, 4, 5]);
     assert!(short.labelled_voxels() < gt.labelled_voxels());
 }

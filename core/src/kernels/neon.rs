@@ -28,8 +28,8 @@ mod lanes;
 
 use super::shapes::{Conv2dShape, Conv3dShape, Geom, TapTable};
 use super::{reference_i8, ConvI8, KernelError, Kernels, MAX_K};
-use common::{check_conv, lower_clamp};
 pub(crate) use common::Requant;
+use common::{check_conv, lower_clamp};
 
 /// Most packed weight vectors of one block of 8 output channels (`cin * k^dims`).
 const MAX_TAPS: usize = 1024;
@@ -117,9 +117,7 @@ fn pack_block(
         for (c, w) in v.iter_mut().enumerate() {
             let co = c0 + c;
             *w = if co < cout {
-                weights
-                    .get(co * per_out + t)
-                    .map_or(0, |&x| i16::from(x))
+                weights.get(co * per_out + t).map_or(0, |&x| i16::from(x))
             } else {
                 0
             };
@@ -134,10 +132,14 @@ pub(crate) fn conv(g: &Geom, input: &[i8], p: &ConvI8<'_>, out: &mut [i8]) -> bo
     if per_out > MAX_TAPS {
         return false;
     }
-    let fold_ok = p.weights.chunks_exact(per_out.max(1)).zip(p.bias).all(|(w, &b)| {
-        let s: i64 = w.iter().map(|&x| i64::from(x).abs()).sum();
-        i64::from(b).abs() + 255 * s <= i64::from(i32::MAX)
-    });
+    let fold_ok = p
+        .weights
+        .chunks_exact(per_out.max(1))
+        .zip(p.bias)
+        .all(|(w, &b)| {
+            let s: i64 = w.iter().map(|&x| i64::from(x).abs()).sum();
+            i64::from(b).abs() + 255 * s <= i64::from(i32::MAX)
+        });
     if !fold_ok {
         return false;
     }
@@ -285,9 +287,15 @@ mod tests {
         let mut n = 0;
         while n < 150 {
             let (cin, cout) = (r.usize_in(1, 20), r.usize_in(1, 20));
-            let (k, s, pad, d) = (r.pick(&[1, 3, 3]), r.pick(&[1, 1, 2, 3]), r.usize_in(0, 2), r.pick(&[1, 2]));
+            let (k, s, pad, d) = (
+                r.pick(&[1, 3, 3]),
+                r.pick(&[1, 1, 2, 3]),
+                r.usize_in(0, 2),
+                r.pick(&[1, 2]),
+            );
             let two_d = r.below(3) == 0;
-            let (w, bias, mult, shift) = params(&mut r, cout, cin * k * k * if two_d { 1 } else { k });
+            let (w, bias, mult, shift) =
+                params(&mut r, cout, cin * k * k * if two_d { 1 } else { k });
             let zps = [-128, 127, r.i32_in(-128, 127)];
             let p = ConvI8 {
                 weights: &w,
@@ -299,23 +307,40 @@ mod tests {
                 relu: r.below(2) == 0,
             };
             if two_d {
-                let Ok(sh) = Conv2dShape::new(cin, cout, Dims2 { h: r.usize_in(1, 9), w: r.usize_in(1, 40) }, k, s, pad, d) else {
+                let Ok(sh) = Conv2dShape::new(
+                    cin,
+                    cout,
+                    Dims2 {
+                        h: r.usize_in(1, 9),
+                        w: r.usize_in(1, 40),
+                    },
+                    k,
+                    s,
+                    pad,
+                    d,
+                ) else {
                     continue;
                 };
                 let mut x = vec![0i8; sh.input_len()];
                 r.fill_i8(&mut x, -128, 127);
-                let (mut want, mut got) = (vec![0i8; sh.output_len()], vec![0x55i8; sh.output_len()]);
+                let (mut want, mut got) =
+                    (vec![0i8; sh.output_len()], vec![0x55i8; sh.output_len()]);
                 reference_i8::conv2d(&sh, &x, &p, &mut want).unwrap();
                 assert!(conv(sh.geom(), &x, &p, &mut got));
                 assert_eq!(got, want, "{sh:?}");
             } else {
-                let dims = Dims3 { x: r.usize_in(1, 5), y: r.usize_in(1, 7), z: r.usize_in(1, 30) };
+                let dims = Dims3 {
+                    x: r.usize_in(1, 5),
+                    y: r.usize_in(1, 7),
+                    z: r.usize_in(1, 30),
+                };
                 let Ok(sh) = Conv3dShape::new(cin, cout, dims, k, s, pad, d) else {
                     continue;
                 };
                 let mut x = vec![0i8; sh.input_len()];
                 r.fill_i8(&mut x, -128, 127);
-                let (mut want, mut got) = (vec![0i8; sh.output_len()], vec![0x55i8; sh.output_len()]);
+                let (mut want, mut got) =
+                    (vec![0i8; sh.output_len()], vec![0x55i8; sh.output_len()]);
                 reference_i8::conv3d(&sh, &x, &p, &mut want).unwrap();
                 assert!(conv(sh.geom(), &x, &p, &mut got));
                 assert_eq!(got, want, "{sh:?}");
@@ -341,12 +366,25 @@ mod tests {
             zp_out: 0,
             relu: true,
         };
-        for p in [ConvI8 { zp_in: 128, ..ok }, ConvI8 { shift: &[3, 32], ..ok }, ConvI8 { bias: &[0], ..ok }] {
+        for p in [
+            ConvI8 { zp_in: 128, ..ok },
+            ConvI8 {
+                shift: &[3, 32],
+                ..ok
+            },
+            ConvI8 { bias: &[0], ..ok },
+        ] {
             let (mut a, mut b) = (vec![0i8; 54], vec![0i8; 54]);
-            assert_eq!(conv3d_i8(&sh, &x, &p, &mut a), reference_i8::conv3d(&sh, &x, &p, &mut b));
+            assert_eq!(
+                conv3d_i8(&sh, &x, &p, &mut a),
+                reference_i8::conv3d(&sh, &x, &p, &mut b)
+            );
         }
         // A saturating bias falls back to the reference.
-        let p = ConvI8 { bias: &[i32::MAX, i32::MIN], ..ok };
+        let p = ConvI8 {
+            bias: &[i32::MAX, i32::MIN],
+            ..ok
+        };
         let (mut a, mut b) = (vec![0i8; 54], vec![0i8; 54]);
         conv3d_i8(&sh, &x, &p, &mut a).unwrap();
         reference_i8::conv3d(&sh, &x, &p, &mut b).unwrap();

@@ -163,7 +163,13 @@ mod fw {
     /// Any CPU exception: report on the semihosting console and exit non-zero.
     #[no_mangle]
     extern "C" fn fw_exception(kind: u64, esr: u64, elr: u64, far: u64) -> ! {
-        defmt::error!("exception {=u64}: esr {=u64:#x} elr {=u64:#x} far {=u64:#x}", kind, esr, elr, far);
+        defmt::error!(
+            "exception {=u64}: esr {=u64:#x} elr {=u64:#x} far {=u64:#x}",
+            kind,
+            esr,
+            elr,
+            far
+        );
         slcf_firmware::platform::logger::flush();
         semihosting::write0(c"fw-a53: CPU exception\n");
         semihosting::exit(EXIT_EXCEPTION)
@@ -194,7 +200,9 @@ mod fw {
         fn instructions_lo32(&self) -> u32 {
             let v: u64;
             // SAFETY: reads a PMU counter.
-            unsafe { core::arch::asm!("isb", "mrs {}, pmevcntr0_el0", out(reg) v, options(nostack)) };
+            unsafe {
+                core::arch::asm!("isb", "mrs {}, pmevcntr0_el0", out(reg) v, options(nostack))
+            };
             v as u32
         }
     }
@@ -225,7 +233,9 @@ mod fw {
             loop {
                 let now: u64;
                 // SAFETY: reads the virtual counter.
-                unsafe { core::arch::asm!("isb", "mrs {}, cntvct_el0", out(reg) now, options(nostack)) };
+                unsafe {
+                    core::arch::asm!("isb", "mrs {}, cntvct_el0", out(reg) now, options(nostack))
+                };
                 if now.wrapping_sub(start) >= ticks {
                     break;
                 }
@@ -281,11 +291,18 @@ mod fw {
         let i0 = pmu.instructions_lo32();
         // SAFETY: fw_main runs once; each region is taken exactly once here.
         let (arena, model, image, depth, points) = unsafe {
-            (SLCF_ARENA.take(), SLCF_MODEL.take(), SLCF_IMAGE.take(), SLCF_DEPTH.take(), SLCF_POINTS.take())
+            (
+                SLCF_ARENA.take(),
+                SLCF_MODEL.take(),
+                SLCF_IMAGE.take(),
+                SLCF_DEPTH.take(),
+                SLCF_POINTS.take(),
+            )
         };
-        let (Ok(depth), Ok(points)) =
-            (bytemuck::try_cast_slice_mut::<u8, u16>(depth), bytemuck::try_cast_slice_mut::<u8, f32>(points))
-        else {
+        let (Ok(depth), Ok(points)) = (
+            bytemuck::try_cast_slice_mut::<u8, u16>(depth),
+            bytemuck::try_cast_slice_mut::<u8, f32>(points),
+        ) else {
             semihosting::exit(session::EXIT_IO)
         };
         // SAFETY: linker-script symbols delimiting the stack region, painted by `_start`.
@@ -299,7 +316,11 @@ mod fw {
             cfg: CFG,
             model,
             arena,
-            bufs: FrameBuffers { image, depth, points },
+            bufs: FrameBuffers {
+                image,
+                depth,
+                points,
+            },
             busy: Pl061Pin::new(0),
             delay: TimerDelay,
             clock: Pmu,
@@ -307,7 +328,11 @@ mod fw {
         };
         let code = session::run(parts);
         let i1 = pmu.instructions_lo32();
-        defmt::println!("exit {=u32}: {=u32} instructions (mod 2^32) since boot", code, i1.wrapping_sub(i0));
+        defmt::println!(
+            "exit {=u32}: {=u32} instructions (mod 2^32) since boot",
+            code,
+            i1.wrapping_sub(i0)
+        );
         slcf_firmware::platform::logger::flush();
         semihosting::exit(code)
     }

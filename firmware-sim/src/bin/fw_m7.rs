@@ -165,11 +165,18 @@ mod fw {
         let t0 = clock.now();
         // SAFETY: main runs once; each region is taken exactly once here.
         let (arena, model, image, depth, points) = unsafe {
-            (SLCF_ARENA.take(), SLCF_MODEL.take(), SLCF_IMAGE.take(), SLCF_DEPTH.take(), SLCF_POINTS.take())
+            (
+                SLCF_ARENA.take(),
+                SLCF_MODEL.take(),
+                SLCF_IMAGE.take(),
+                SLCF_DEPTH.take(),
+                SLCF_POINTS.take(),
+            )
         };
-        let (Ok(depth), Ok(points)) =
-            (bytemuck::try_cast_slice_mut::<u8, u16>(depth), bytemuck::try_cast_slice_mut::<u8, f32>(points))
-        else {
+        let (Ok(depth), Ok(points)) = (
+            bytemuck::try_cast_slice_mut::<u8, u16>(depth),
+            bytemuck::try_cast_slice_mut::<u8, f32>(points),
+        ) else {
             semihosting::exit(session::EXIT_IO)
         };
         // SAFETY: cortex-m-rt's symbols delimiting the stack, painted by `paint-stack`.
@@ -183,7 +190,11 @@ mod fw {
             cfg: CFG,
             model,
             arena,
-            bufs: FrameBuffers { image, depth, points },
+            bufs: FrameBuffers {
+                image,
+                depth,
+                points,
+            },
             busy: LedPin,
             delay: TimerDelay,
             clock: Timer0,
@@ -191,7 +202,11 @@ mod fw {
         };
         let code = session::run(parts);
         let t1 = clock.now();
-        defmt::println!("exit {=u32}: {=u64} ns since boot", code, t1.wrapping_sub(t0));
+        defmt::println!(
+            "exit {=u32}: {=u64} ns since boot",
+            code,
+            t1.wrapping_sub(t0)
+        );
         slcf_firmware::platform::logger::flush();
         semihosting::exit(code)
     }

@@ -47,7 +47,11 @@ impl<'m, 'a> EngineInference<'m, 'a> {
     /// (checked by the engine at the first frame).
     pub fn new(model: &'m ModelFile<'m>, arena: &'a mut [u8]) -> Self {
         let arena_len = arena.len();
-        Self { model, slot: Slot::Arena(arena), arena_len }
+        Self {
+            model,
+            slot: Slot::Arena(arena),
+            arena_len,
+        }
     }
 
     /// The engine, once the first frame has built it.
@@ -64,7 +68,10 @@ impl Inference for EngineInference<'_, '_> {
 
     fn image_dims(&self) -> (u16, u16) {
         let d = self.model.config().image();
-        (u16::try_from(d.w).unwrap_or(0), u16::try_from(d.h).unwrap_or(0))
+        (
+            u16::try_from(d.w).unwrap_or(0),
+            u16::try_from(d.h).unwrap_or(0),
+        )
     }
     fn label_len(&self) -> usize {
         self.model.config().grid(0).len()
@@ -81,9 +88,10 @@ impl Inference for EngineInference<'_, '_> {
         let pose = Rigid::from_3x4(input.pose).map_err(EngineFwError::Pose)?;
         let slot = core::mem::replace(&mut self.slot, Slot::Failed);
         let (mut engine, calib) = match slot {
-            Slot::Arena(arena) if input.seq_start => {
-                (Engine::new(self.model, arena, &cam).map_err(EngineFwError::Engine)?, *input.calib)
-            }
+            Slot::Arena(arena) if input.seq_start => (
+                Engine::new(self.model, arena, &cam).map_err(EngineFwError::Engine)?,
+                *input.calib,
+            ),
             Slot::Arena(arena) => {
                 self.slot = Slot::Arena(arena);
                 return Err(EngineFwError::NotStarted);
@@ -107,7 +115,10 @@ impl Inference for EngineInference<'_, '_> {
         self.slot = Slot::Running(engine, calib);
         r.map_err(EngineFwError::Engine)?;
         match &self.slot {
-            Slot::Running(e, _) => Ok(StepOut { labels: e.labels(), arena_high_water: used }),
+            Slot::Running(e, _) => Ok(StepOut {
+                labels: e.labels(),
+                arena_high_water: used,
+            }),
             _ => Err(EngineFwError::Failed),
         }
     }

@@ -74,8 +74,17 @@ unsafe impl defmt::Logger for Logger {
         IN_FRAME.store(true, Ordering::Relaxed);
         // SAFETY: TAKEN is held.
         let s = unsafe { &mut *STATE.0.get() };
-        let State { encoder, buf, len, handle } = s;
-        let mut st = Sink { buf, len, handle: *handle };
+        let State {
+            encoder,
+            buf,
+            len,
+            handle,
+        } = s;
+        let mut st = Sink {
+            buf,
+            len,
+            handle: *handle,
+        };
         encoder.start_frame(|b| st.push(b));
     }
 
@@ -87,8 +96,17 @@ unsafe impl defmt::Logger for Logger {
         }
         // SAFETY: TAKEN is held since `acquire`.
         let s = unsafe { &mut *STATE.0.get() };
-        let State { encoder, buf, len, handle } = s;
-        let mut st = Sink { buf, len, handle: *handle };
+        let State {
+            encoder,
+            buf,
+            len,
+            handle,
+        } = s;
+        let mut st = Sink {
+            buf,
+            len,
+            handle: *handle,
+        };
         encoder.end_frame(|b| st.push(b));
         s.flush();
         TAKEN.store(false, Ordering::Release);
@@ -100,8 +118,17 @@ unsafe impl defmt::Logger for Logger {
         }
         // SAFETY: TAKEN is held since `acquire`.
         let s = unsafe { &mut *STATE.0.get() };
-        let State { encoder, buf, len, handle } = s;
-        let mut st = Sink { buf, len, handle: *handle };
+        let State {
+            encoder,
+            buf,
+            len,
+            handle,
+        } = s;
+        let mut st = Sink {
+            buf,
+            len,
+            handle: *handle,
+        };
         encoder.write(bytes, |b| st.push(b));
     }
 }

@@ -60,12 +60,21 @@ fn serve<I: Inference, P: OutputPin, D: DelayNs, C: Monotonic, S: StackProbe>(
     clock: C,
     stack: S,
 ) -> u32 {
-    let (Ok(rx), Ok(tx)) = (File::open(c"frames.bin", Mode::ReadBinary), File::open(c"answers.bin", Mode::WriteBinary))
-    else {
+    let (Ok(rx), Ok(tx)) = (
+        File::open(c"frames.bin", Mode::ReadBinary),
+        File::open(c"answers.bin", Mode::WriteBinary),
+    ) else {
         fw_warn!("cannot open frames.bin / answers.bin");
         return EXIT_IO;
     };
-    let mut board = Board { rx, tx, busy, delay, clock, stack };
+    let mut board = Board {
+        rx,
+        tx,
+        busy,
+        delay,
+        clock,
+        stack,
+    };
     let mut app = App::new(inf, bufs, LoopConfig::default());
     match app.run(&mut board) {
         Ok(_) => EXIT_OK,
@@ -77,8 +86,19 @@ fn serve<I: Inference, P: OutputPin, D: DelayNs, C: Monotonic, S: StackProbe>(
 }
 
 /// Runs a session and returns the exit status.
-pub fn run<P: OutputPin, D: DelayNs, C: Monotonic, S: StackProbe>(parts: Parts<'_, P, D, C, S>) -> u32 {
-    let Parts { cfg, model, arena, bufs, busy, delay, clock, stack } = parts;
+pub fn run<P: OutputPin, D: DelayNs, C: Monotonic, S: StackProbe>(
+    parts: Parts<'_, P, D, C, S>,
+) -> u32 {
+    let Parts {
+        cfg,
+        model,
+        arena,
+        bufs,
+        busy,
+        delay,
+        clock,
+        stack,
+    } = parts;
     // The defmt log goes to a file for the whole run (the handle is never closed).
     #[cfg(feature = "defmt")]
     if let Ok(f) = File::open(c"defmt.bin", Mode::WriteBinary) {
@@ -90,14 +110,19 @@ pub fn run<P: OutputPin, D: DelayNs, C: Monotonic, S: StackProbe>(parts: Parts<'
         Ok(mut f) => match f.read_all(model) {
             Ok(n) => Some(n),
             Err(_) => {
-                fw_warn!("model.slcf does not fit the {=usize} B model region", model.len());
+                fw_warn!(
+                    "model.slcf does not fit the {=usize} B model region",
+                    model.len()
+                );
                 return EXIT_MODEL;
             }
         },
     };
     match model_len {
         Some(n) => {
-            let Some(bytes) = model.get(..n) else { return EXIT_MODEL };
+            let Some(bytes) = model.get(..n) else {
+                return EXIT_MODEL;
+            };
             let parsed = match ModelFile::parse(bytes) {
                 Ok(m) => m,
                 Err(_) => {
@@ -109,7 +134,14 @@ pub fn run<P: OutputPin, D: DelayNs, C: Monotonic, S: StackProbe>(parts: Parts<'
                 fw_warn!("model.slcf has another configuration than this firmware");
                 return EXIT_MODEL;
             }
-            serve(EngineInference::new(&parsed, arena), bufs, busy, delay, clock, stack)
+            serve(
+                EngineInference::new(&parsed, arena),
+                bufs,
+                busy,
+                delay,
+                clock,
+                stack,
+            )
         }
         None => {
             semihosting::write0(c"fw: no model.slcf, running the fake inference\n");
@@ -117,9 +149,19 @@ pub fn run<P: OutputPin, D: DelayNs, C: Monotonic, S: StackProbe>(parts: Parts<'
             let (state, rest) = arena.split_at_mut(n.min(arena.len()));
             let labels = rest.get_mut(..n).unwrap_or(&mut []);
             let d = cfg.image();
-            let (w, h) = (u16::try_from(d.w).unwrap_or(0), u16::try_from(d.h).unwrap_or(0));
+            let (w, h) = (
+                u16::try_from(d.w).unwrap_or(0),
+                u16::try_from(d.h).unwrap_or(0),
+            );
             let classes = u8::try_from(cfg.classes).unwrap_or(u8::MAX);
-            serve(FakeInference::new(state, labels, w, h, classes), bufs, busy, delay, clock, stack)
+            serve(
+                FakeInference::new(state, labels, w, h, classes),
+                bufs,
+                busy,
+                delay,
+                clock,
+                stack,
+            )
         }
     }
 }

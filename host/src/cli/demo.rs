@@ -38,10 +38,19 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
         let dst = a.data.clone().unwrap_or_else(|| PathBuf::from(DEMO_DATA));
         let frames: Vec<u32> = (0..a.excerpt_frames).collect();
         let st = make_excerpt(src, DEMO_SEQ, &frames, &dst)?;
-        for (f, (i, k)) in st.frames.iter().zip(st.points_in.iter().zip(&st.points_kept)) {
+        for (f, (i, k)) in st
+            .frames
+            .iter()
+            .zip(st.points_in.iter().zip(&st.points_kept))
+        {
             println!("frame {f:06}: kept {k} of {i} points");
         }
-        println!("wrote {} files, {} bytes, under {}", st.files.len(), st.bytes, dst.display());
+        println!(
+            "wrote {} files, {} bytes, under {}",
+            st.files.len(),
+            st.bytes,
+            dst.display()
+        );
         return Ok(());
     }
     let mut opts = DemoOptions::shipped();
@@ -71,6 +80,10 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     let o = r?;
     println!("{}", o.int8_note);
     print_outcome(&o.eval, &opts.out);
-    println!("demo finished in {:.1} s; open {}", o.seconds, o.eval.markdown.display());
+    println!(
+        "demo finished in {:.1} s; open {}",
+        o.seconds,
+        o.eval.markdown.display()
+    );
     Ok(())
 }

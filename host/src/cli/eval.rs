@@ -54,7 +54,9 @@ pub fn progress_bar() -> (ProgressBar, impl FnMut(Progress<'_>)) {
     let b = bar.clone();
     let handler = move |p: Progress<'_>| match p {
         Progress::Calibrating { seq, frame, done } => {
-            b.set_message(format!("calibrating int8: seq {seq} frame {frame:06} ({done} frames)"));
+            b.set_message(format!(
+                "calibrating int8: seq {seq} frame {frame:06} ({done} frames)"
+            ));
             b.tick();
         }
         Progress::Start { total } => {
@@ -80,14 +82,25 @@ pub fn print_outcome(o: &EvalOutcome, out: &std::path::Path) {
     match &o.int8 {
         Some(Int8Source::File(p)) => println!("int8 model: {}", p.display()),
         Some(Int8Source::Quantized { sequences, frames }) => {
-            println!("int8 model: quantized on the fly on {} ({frames} frames)", sequences.join(","))
+            println!(
+                "int8 model: quantized on the fly on {} ({frames} frames)",
+                sequences.join(",")
+            )
         }
         None => {}
     }
     println!("report: {} and {}", o.markdown.display(), o.json.display());
-    println!("predictions: {} files under {}/PRECISION/sequences/", o.predictions, out.display());
+    println!(
+        "predictions: {} files under {}/PRECISION/sequences/",
+        o.predictions,
+        out.display()
+    );
     if !o.pictures.is_empty() {
-        println!("pictures: {} files under {}", o.pictures.len(), out.join("pictures").display());
+        println!(
+            "pictures: {} files under {}",
+            o.pictures.len(),
+            out.join("pictures").display()
+        );
     }
 }
 
@@ -98,7 +111,11 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     opts.calib = a.calib;
     opts.calib_frames = a.calib_frames;
     opts.estimator = parse_estimator(&a.estimator)?;
-    opts.precisions = a.precision.iter().map(|s| EvalPrecision::parse(s)).collect::<Result<_, _>>()?;
+    opts.precisions = a
+        .precision
+        .iter()
+        .map(|s| EvalPrecision::parse(s))
+        .collect::<Result<_, _>>()?;
     opts.frames = a.frames;
     opts.pictures = !a.no_pictures;
     opts.reference = a.reference;

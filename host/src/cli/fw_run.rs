@@ -77,9 +77,16 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     println!(
         "target {} ({}), elf {}, model {}",
         r.target.name(),
-        if o.model.is_some() { "int8 engine" } else { "fake inference" },
+        if o.model.is_some() {
+            "int8 engine"
+        } else {
+            "fake inference"
+        },
         r.elf.display(),
-        o.model.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "-".into()),
+        o.model
+            .as_ref()
+            .map(|p| p.display().to_string())
+            .unwrap_or_else(|| "-".into()),
     );
     println!(
         "ready: image {}x{}, {} labels, arena {} B, model {} B; {:.3} GMAC/frame; qemu {:.1} s",
@@ -102,10 +109,18 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
             f.arena_high_water,
             f.crc,
             f.host_crc,
-            if f.identical { "yes".to_string() } else { format!("no ({} voxels differ)", f.differing) }
+            if f.identical {
+                "yes".to_string()
+            } else {
+                format!("no ({} voxels differ)", f.differing)
+            }
         );
     }
-    println!("(instructions: {:?} counter, resolution {}, exact under -icount shift=0)", r.frames.first().map(|f| f.unit), r.frames.first().map(|f| f.resolution).unwrap_or(0));
+    println!(
+        "(instructions: {:?} counter, resolution {}, exact under -icount shift=0)",
+        r.frames.first().map(|f| f.unit),
+        r.frames.first().map(|f| f.resolution).unwrap_or(0)
+    );
     for (k, f) in &r.rejected {
         println!("rejected as expected: {k:?} (frame {f:?})");
     }
@@ -115,8 +130,13 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     );
     match &r.defmt_log {
         Some(log) if a.log => println!("defmt log:\n{log}"),
-        Some(log) => println!("defmt log: {} lines (--log prints them)", log.lines().count()),
-        None => println!("defmt log: not decoded (defmt-print not installed; see firmware-sim/ci.sh)"),
+        Some(log) => println!(
+            "defmt log: {} lines (--log prints them)",
+            log.lines().count()
+        ),
+        None => {
+            println!("defmt log: not decoded (defmt-print not installed; see firmware-sim/ci.sh)")
+        }
     }
     let k = r.identical();
     let n = r.frames.len();

@@ -33,14 +33,21 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     let ds = Dataset::open(&a.data)?;
     let seq = ds.sequence(&a.seq)?;
     let last = a.frame.saturating_add(a.horizon);
-    let n = seq.frames().iter().filter(|&&j| j >= a.frame && j <= last).count();
+    let n = seq
+        .frames()
+        .iter()
+        .filter(|&&j| j >= a.frame && j <= last)
+        .count();
     let bar = ProgressBar::new(n as u64);
     bar.set_style(
         ProgressStyle::with_template("{msg:>12} [{bar:30}] {pos}/{len} scans {elapsed}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     bar.set_message("accumulate");
-    let opts = GtOptions { horizon: a.horizon, tr_override: None };
+    let opts = GtOptions {
+        horizon: a.horizon,
+        tr_override: None,
+    };
     let gt = build(seq, a.frame, &opts, &mut |_| bar.inc(1))?;
     bar.set_position(n as u64);
     bar.finish_and_clear();
@@ -48,7 +55,10 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
         gt.invalid()
     } else {
         let tb = ProgressBar::new_spinner();
-        tb.set_message(format!("tracing visibility from {} sensor positions", gt.sensors.len()));
+        tb.set_message(format!(
+            "tracing visibility from {} sensor positions",
+            gt.sensors.len()
+        ));
         tb.enable_steady_tick(std::time::Duration::from_millis(200));
         let inv = gt.invalid();
         tb.finish_and_clear();

@@ -44,7 +44,10 @@ pub struct ExcerptStats {
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> DemoError + '_ {
-    move |source| DemoError::Io { path: path.to_path_buf(), source }
+    move |source| DemoError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
 }
 
 fn in_box(p: [f64; 3]) -> bool {
@@ -58,43 +61,76 @@ fn in_box(p: [f64; 3]) -> bool {
 /// Writes the excerpt of `frames` of sequence `seq` of the dataset at `src` under
 /// `dst/dataset/sequences/SEQ/`. The frames must be the first ones of the sequence' files
 /// present, consecutive from the first given, so that the cut `poses.txt` lines stay aligned.
-pub fn make_excerpt(src: &Path, seq: &str, frames: &[u32], dst: &Path) -> Result<ExcerptStats, DemoError> {
+pub fn make_excerpt(
+    src: &Path,
+    seq: &str,
+    frames: &[u32],
+    dst: &Path,
+) -> Result<ExcerptStats, DemoError> {
     let data = Dataset::open(src)?;
     let inputs = SequenceInputs::open(&data, seq)?;
     let s = inputs.sequence();
-    let first = frames.first().copied().ok_or(DemoError::Excerpt("no frames asked for".into()))?;
+    let first = frames
+        .first()
+        .copied()
+        .ok_or(DemoError::Excerpt("no frames asked for".into()))?;
     if first != 0 || frames.iter().enumerate().any(|(i, &f)| f as usize != i) {
-        return Err(DemoError::Excerpt(format!("frames {frames:?} must be 0, 1, 2, ... (poses.txt is cut to them)")));
+        return Err(DemoError::Excerpt(format!(
+            "frames {frames:?} must be 0, 1, 2, ... (poses.txt is cut to them)"
+        )));
     }
     let dir = dst.join("dataset").join("sequences").join(s.name());
     for sub in ["image_2", "velodyne", "labels", "voxels"] {
         let d = dir.join(sub);
         std::fs::create_dir_all(&d).map_err(io(&d))?;
     }
-    let mut st = ExcerptStats { frames: frames.to_vec(), ..Default::default() };
+    let mut st = ExcerptStats {
+        frames: frames.to_vec(),
+        ..Default::default()
+    };
     let write = |path: PathBuf, bytes: &[u8], st: &mut ExcerptStats| -> Result<(), DemoError> {
         std::fs::write(&path, bytes).map_err(io(&path))?;
         st.bytes += bytes.len() as u64;
         st.files.push(path);
         Ok(())
     };
-    let read = |p: PathBuf| std::fs::read(&p).map_err(|source| DemoError::Io { path: p.clone(), source });
+    let read = |p: PathBuf| {
+        std::fs::read(&p).map_err(|source| DemoError::Io {
+            path: p.clone(),
+            source,
+        })
+    };
     write(dir.join("calib.txt"), &read(s.calib_path())?, &mut st)?;
     let n = frames.len();
     for name in ["poses.txt", "times.txt"] {
         let text = String::from_utf8_lossy(&read(s.dir().join(name))?).into_owned();
         let lines: Vec<&str> = text.lines().take(n).collect();
         if lines.len() < n {
-            return Err(DemoError::Excerpt(format!("{}: fewer than {n} lines", s.dir().join(name).display())));
+            return Err(DemoError::Excerpt(format!(
+                "{}: fewer than {n} lines",
+                s.dir().join(name).display()
+            )));
         }
-        write(dir.join(name), format!("{}\n", lines.join("\n")).as_bytes(), &mut st)?;
+        write(
+            dir.join(name),
+            format!("{}\n", lines.join("\n")).as_bytes(),
+            &mut st,
+        )?;
     }
-    let poses: Vec<Rigid> = frames.iter().map(|&f| inputs.velo_pose(f)).collect::<Result<_, _>>()?;
+    let poses: Vec<Rigid> = frames
+        .iter()
+        .map(|&f| inputs.velo_pose(f))
+        .collect::<Result<_, _>>()?;
     let inverses: Vec<Rigid> = poses.iter().map(Rigid::inverse).collect();
-    let space = ImageSpace::new(1).map_err(|e| DemoError::Excerpt(format!("image space: {e:?}")))?;
+    let space =
+        ImageSpace::new(1).map_err(|e| DemoError::Excerpt(format!("image space: {e:?}")))?;
     for (j, &f) in frames.iter().enumerate() {
         let stem = frame_stem(f);
-        write(dir.join("image_2").join(format!("{stem}.png")), &read(s.image_path(f))?, &mut st)?;
+        write(
+            dir.join("image_2").join(format!("{stem}.png")),
+            &read(s.image_path(f))?,
+            &mut st,
+        )?;
         let scan = s.scan(f)?;
         let labels = s.labels(f, scan.len())?;
         let to_k: Vec<Rigid> = inverses.iter().map(|inv| inv.mul(&poses[j])).collect();
@@ -105,12 +141,24 @@ pub fn make_excerpt(src: &Path, seq: &str, frames: &[u32], dst: &Path) -> Result
                 if !is_finite_point(p) {
                     return false;
                 }
-                let in_crop = inputs.camera.project([p[0], p[1], p[2]]).and_then(|pr| space.pixel(&pr)).is_some();
+                let in_crop = inputs
+                    .camera
+                    .project([p[0], p[1], p[2]])
+                    .and_then(|pr| space.pixel(&pr))
+                    .is_some();
                 let q = [f64::from(p[0]), f64::from(p[1]), f64::from(p[2])];
                 in_crop || to_k.iter().any(|t| in_box(t.transform_point(q)))
             })
             .collect();
-        let kept = Scan { points: scan.points.iter().zip(&keep).filter(|(_, k)| **k).map(|(p, _)| *p).collect() };
+        let kept = Scan {
+            points: scan
+                .points
+                .iter()
+                .zip(&keep)
+                .filter(|(_, k)| **k)
+                .map(|(p, _)| *p)
+                .collect(),
+        };
         st.points_in.push(scan.len());
         st.points_kept.push(kept.len());
         let vp = dir.join("velodyne").join(format!("{stem}.bin"));
@@ -118,16 +166,30 @@ pub fn make_excerpt(src: &Path, seq: &str, frames: &[u32], dst: &Path) -> Result
         st.bytes += (kept.len() * 16) as u64;
         st.files.push(vp);
         if let Some(l) = labels {
-            let kl: Vec<u32> = l.iter().zip(&keep).filter(|(_, k)| **k).map(|(v, _)| *v).collect();
+            let kl: Vec<u32> = l
+                .iter()
+                .zip(&keep)
+                .filter(|(_, k)| **k)
+                .map(|(v, _)| *v)
+                .collect();
             let lp = dir.join("labels").join(format!("{stem}.label"));
             write_labels(&lp, &kl)?;
             st.bytes += (kl.len() * 4) as u64;
             st.files.push(lp);
         }
-        for kind in [VoxelKind::Bin, VoxelKind::Invalid, VoxelKind::Occluded, VoxelKind::Label] {
+        for kind in [
+            VoxelKind::Bin,
+            VoxelKind::Invalid,
+            VoxelKind::Occluded,
+            VoxelKind::Label,
+        ] {
             let p = s.voxel_path(f, kind);
             if p.is_file() {
-                write(dir.join("voxels").join(format!("{stem}.{}", kind.ext())), &read(p)?, &mut st)?;
+                write(
+                    dir.join("voxels").join(format!("{stem}.{}", kind.ext())),
+                    &read(p)?,
+                    &mut st,
+                )?;
             }
         }
     }

@@ -61,8 +61,19 @@ pub fn frame_panel(
 }
 
 /// Writes the input image of a frame with its sparse depth overlaid (image-space resolution).
-pub fn input_overlay(path: &Path, frame: &FrameData, w: usize, h: usize) -> Result<PathBuf, EvalError> {
-    let c = pictures::depth_overlay(&frame.image, w, h, &frame.sparse_depth, &OverlayOptions::default())?;
+pub fn input_overlay(
+    path: &Path,
+    frame: &FrameData,
+    w: usize,
+    h: usize,
+) -> Result<PathBuf, EvalError> {
+    let c = pictures::depth_overlay(
+        &frame.image,
+        w,
+        h,
+        &frame.sparse_depth,
+        &OverlayOptions::default(),
+    )?;
     c.save_png(path)?;
     Ok(path.to_path_buf())
 }

@@ -18,7 +18,10 @@ pub fn load_float(path: &Path) -> Result<AlignedModelBytes, EvalError> {
     let bytes = load_aligned(path)?;
     let m = ModelFile::parse(bytes.as_bytes()).map_err(|e| ModelIoError::parse(path, e))?;
     if m.precision() != Precision::F32 {
-        return Err(EvalError::NotFloatModel { path: path.to_path_buf(), found: m.precision() });
+        return Err(EvalError::NotFloatModel {
+            path: path.to_path_buf(),
+            found: m.precision(),
+        });
     }
     Ok(bytes)
 }
@@ -33,7 +36,10 @@ pub fn load_int8(
     let bytes = load_aligned(path)?;
     let m = ModelFile::parse(bytes.as_bytes()).map_err(|e| ModelIoError::parse(path, e))?;
     if m.precision() != Precision::Int8 {
-        return Err(EvalError::NotInt8Model { path: path.to_path_buf(), found: m.precision() });
+        return Err(EvalError::NotInt8Model {
+            path: path.to_path_buf(),
+            found: m.precision(),
+        });
     }
     let diff = config_differences(reference, m.config());
     if !diff.is_empty() {
@@ -62,8 +68,16 @@ pub fn config_differences(a: &Config, b: &Config) -> Vec<String> {
     cmp("ch", format!("{:?}", a.ch), format!("{:?}", b.ch));
     cmp("classes", a.classes.to_string(), b.classes.to_string());
     // Bit patterns: the int8 tables were derived from exactly these values.
-    cmp("sigma_m", format!("{:?}", a.sigma_m), format!("{:?}", b.sigma_m));
-    cmp("no_prior_weight", format!("{:?}", a.no_prior_weight), format!("{:?}", b.no_prior_weight));
+    cmp(
+        "sigma_m",
+        format!("{:?}", a.sigma_m),
+        format!("{:?}", b.sigma_m),
+    );
+    cmp(
+        "no_prior_weight",
+        format!("{:?}", a.no_prior_weight),
+        format!("{:?}", b.no_prior_weight),
+    );
     cmp("init", format!("{:?}", a.init), format!("{:?}", b.init));
     d
 }
@@ -72,11 +86,18 @@ pub fn config_differences(a: &Config, b: &Config) -> Vec<String> {
 /// initial states kept in f32 (as `TensorId::dtype_in(Precision::F16)` prescribes), the
 /// configuration's precision set to `F16`. Returns the validated file bytes.
 pub fn f16_model(model: &ModelFile<'_>) -> Result<Vec<u8>, EvalError> {
-    let cfg = Config { precision: Precision::F16, ..*model.config() };
+    let cfg = Config {
+        precision: Precision::F16,
+        ..*model.config()
+    };
     let weights: Vec<(TensorId, Vec<half::f16>)> = LAYERS
         .iter()
         .map(|&l| {
-            let w = model.weights_f32(l).iter().map(|&x| half::f16::from_f32(x)).collect();
+            let w = model
+                .weights_f32(l)
+                .iter()
+                .map(|&x| half::f16::from_f32(x))
+                .collect();
             (TensorId::Weight(l), w)
         })
         .collect();
@@ -89,7 +110,10 @@ pub fn f16_model(model: &ModelFile<'_>) -> Result<Vec<u8>, EvalError> {
     }
     w.add(TensorId::H1Init, TensorData::F32(model.init_f32(0)));
     w.add(TensorId::H2Init, TensorData::F32(model.init_f32(1)));
-    w.finish().map_err(|e| EvalError::Convert { what: "f16 model", why: e.to_string() })
+    w.finish().map_err(|e| EvalError::Convert {
+        what: "f16 model",
+        why: e.to_string(),
+    })
 }
 
 #[cfg(test)]
@@ -119,11 +143,27 @@ mod tests {
 
     #[test]
     fn differences_name_the_fields() {
-        let a = Config { precision: Precision::F32, ..SLCF_T };
-        let b = Config { precision: Precision::Int8, ..SLCF_T };
+        let a = Config {
+            precision: Precision::F32,
+            ..SLCF_T
+        };
+        let b = Config {
+            precision: Precision::Int8,
+            ..SLCF_T
+        };
         assert!(config_differences(&a, &b).is_empty());
-        let c = Config { init: InitState::Full, sigma_m: 2.0, ..b };
+        let c = Config {
+            init: InitState::Full,
+            sigma_m: 2.0,
+            ..b
+        };
         let d = config_differences(&a, &c);
-        assert_eq!(d, vec!["sigma_m: 3.2 vs 2.0".to_string(), "init: PerChannel vs Full".to_string()]);
+        assert_eq!(
+            d,
+            vec![
+                "sigma_m: 3.2 vs 2.0".to_string(),
+                "init: PerChannel vs Full".to_string()
+            ]
+        );
     }
 }

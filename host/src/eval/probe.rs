@@ -19,7 +19,11 @@ use crate::report::LayerSqnr;
 #[derive(Clone, Debug)]
 enum Values {
     F32(Vec<f32>),
-    I8 { q: Vec<i8>, scale: f32, zero_point: i32 },
+    I8 {
+        q: Vec<i8>,
+        scale: f32,
+        zero_point: i32,
+    },
 }
 
 impl Values {
@@ -46,7 +50,10 @@ pub struct Capture {
 impl Capture {
     /// A capture that records (`enabled`) or ignores every activation.
     pub fn new(enabled: bool) -> Capture {
-        Capture { enabled, ..Capture::default() }
+        Capture {
+            enabled,
+            ..Capture::default()
+        }
     }
 
     /// Forgets the previous frame (keeps the buffers) and resets [`Capture::spent`].
@@ -79,7 +86,9 @@ impl Probe for Capture {
         if self.acts.len() <= self.used {
             self.acts.push((id, Values::F32(Vec::new())));
         }
-        let Some(slot) = self.acts.get_mut(self.used) else { return };
+        let Some(slot) = self.acts.get_mut(self.used) else {
+            return;
+        };
         slot.0 = id;
         match (view, &mut slot.1) {
             (ActView::F32(v), Values::F32(dst)) => {
@@ -87,14 +96,36 @@ impl Probe for Capture {
                 dst.extend_from_slice(v);
             }
             (ActView::F32(v), other) => *other = Values::F32(v.to_vec()),
-            (ActView::I8 { q, scale, zero_point }, Values::I8 { q: dst, scale: s, zero_point: z }) => {
+            (
+                ActView::I8 {
+                    q,
+                    scale,
+                    zero_point,
+                },
+                Values::I8 {
+                    q: dst,
+                    scale: s,
+                    zero_point: z,
+                },
+            ) => {
                 dst.clear();
                 dst.extend_from_slice(q);
                 *s = scale;
                 *z = zero_point;
             }
-            (ActView::I8 { q, scale, zero_point }, other) => {
-                *other = Values::I8 { q: q.to_vec(), scale, zero_point }
+            (
+                ActView::I8 {
+                    q,
+                    scale,
+                    zero_point,
+                },
+                other,
+            ) => {
+                *other = Values::I8 {
+                    q: q.to_vec(),
+                    scale,
+                    zero_point,
+                }
             }
         }
         self.used += 1;
@@ -123,7 +154,11 @@ pub struct SqnrAccumulator {
 
 impl Default for SqnrAccumulator {
     fn default() -> Self {
-        SqnrAccumulator { signal: [0.0; NUM_ACTS], noise: [0.0; NUM_ACTS], seen: [false; NUM_ACTS] }
+        SqnrAccumulator {
+            signal: [0.0; NUM_ACTS],
+            noise: [0.0; NUM_ACTS],
+            seen: [false; NUM_ACTS],
+        }
     }
 }
 
@@ -132,18 +167,34 @@ impl SqnrAccumulator {
     /// activation from the last occurrence backwards (module docs).
     pub fn add(&mut self, reference: &Capture, other: &Capture) -> Result<(), SizeMismatch> {
         for id in ACTS {
-            let refs = reference.frame().iter().filter(|(a, _)| *a == id).map(|(_, v)| v).rev();
-            let oths = other.frame().iter().filter(|(a, _)| *a == id).map(|(_, v)| v).rev();
+            let refs = reference
+                .frame()
+                .iter()
+                .filter(|(a, _)| *a == id)
+                .map(|(_, v)| v)
+                .rev();
+            let oths = other
+                .frame()
+                .iter()
+                .filter(|(a, _)| *a == id)
+                .map(|(_, v)| v)
+                .rev();
             for (r, o) in refs.zip(oths) {
                 let Values::F32(sig) = r else { continue };
                 if sig.len() != o.len() {
-                    return Err(SizeMismatch { act: id, reference: sig.len(), other: o.len() });
+                    return Err(SizeMismatch {
+                        act: id,
+                        reference: sig.len(),
+                        other: o.len(),
+                    });
                 }
                 let (s, n) = energies(sig, o);
                 let k = id.index();
-                if let (Some(ss), Some(nn), Some(seen)) =
-                    (self.signal.get_mut(k), self.noise.get_mut(k), self.seen.get_mut(k))
-                {
+                if let (Some(ss), Some(nn), Some(seen)) = (
+                    self.signal.get_mut(k),
+                    self.noise.get_mut(k),
+                    self.seen.get_mut(k),
+                ) {
                     *ss += s;
                     *nn += n;
                     *seen = true;
@@ -162,7 +213,10 @@ impl SqnrAccumulator {
                 let k = id.index();
                 let s = self.signal.get(k).copied().unwrap_or(0.0);
                 let n = self.noise.get(k).copied().unwrap_or(0.0);
-                LayerSqnr { layer: id.name().to_string(), db: sqnr_db(s, n) }
+                LayerSqnr {
+                    layer: id.name().to_string(),
+                    db: sqnr_db(s, n),
+                }
             })
             .collect()
     }
@@ -192,7 +246,11 @@ fn energies(x: &[f32], y: &Values) -> (f64, f64) {
                 n += e * e;
             }
         }
-        Values::I8 { q, scale, zero_point } => {
+        Values::I8 {
+            q,
+            scale,
+            zero_point,
+        } => {
             let sc = f64::from(*scale);
             for (&a, &b) in x.iter().zip(q) {
                 let a = f64::from(a);
@@ -219,9 +277,23 @@ mod tests {
         r.act(ActId::H2, ActView::F32(&[1.0, -1.0]));
         let mut q = Capture::new(true);
         q.begin();
-        q.act(ActId::E2, ActView::I8 { q: &[2, 4], scale: 0.5, zero_point: 0 });
+        q.act(
+            ActId::E2,
+            ActView::I8 {
+                q: &[2, 4],
+                scale: 0.5,
+                zero_point: 0,
+            },
+        );
         // h2 dequantized: 0.5 * (3 - 1) = 1.0, 0.5 * (-1 - 1) = -1.0, plus an error of 0.5.
-        q.act(ActId::H2, ActView::I8 { q: &[3, -2], scale: 0.5, zero_point: 1 });
+        q.act(
+            ActId::H2,
+            ActView::I8 {
+                q: &[3, -2],
+                scale: 0.5,
+                zero_point: 1,
+            },
+        );
         let mut acc = SqnrAccumulator::default();
         acc.add(&r, &q).unwrap();
         let out = acc.finish();
@@ -230,7 +302,11 @@ mod tests {
         assert_eq!(out[0].db, f64::INFINITY);
         assert_eq!(out[1].layer, "h2");
         // signal 2, noise 0.25 -> 10 log10(8).
-        assert!((out[1].db - 10.0 * 8f64.log10()).abs() < 1e-12, "{}", out[1].db);
+        assert!(
+            (out[1].db - 10.0 * 8f64.log10()).abs() < 1e-12,
+            "{}",
+            out[1].db
+        );
     }
 
     #[test]
@@ -245,7 +321,14 @@ mod tests {
         q.begin();
         q.act(ActId::C0, ActView::F32(&[1.0, 2.0]));
         let e = SqnrAccumulator::default().add(&r, &q).unwrap_err();
-        assert_eq!(e, SizeMismatch { act: ActId::C0, reference: 1, other: 2 });
+        assert_eq!(
+            e,
+            SizeMismatch {
+                act: ActId::C0,
+                reference: 1,
+                other: 2
+            }
+        );
         let mut off = Capture::new(false);
         off.begin();
         off.act(ActId::C0, ActView::F32(&[1.0]));

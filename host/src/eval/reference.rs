@@ -42,17 +42,34 @@ impl Reference {
     /// of `camera`.
     pub fn new(model: &Path, cfg: &Config, camera: &Camera) -> Result<Reference, EvalError> {
         let device = crate::train::device(false).map_err(|e| err("device", e))?;
-        let (net, ncfg) = load_slcf(model, &device).map_err(|e| err("loading the model into burn", e))?;
+        let (net, ncfg) =
+            load_slcf(model, &device).map_err(|e| err("loading the model into burn", e))?;
         let diff = config_differences(cfg, &ncfg);
         if !diff.is_empty() {
-            return Err(err("configuration read back by burn differs", diff.join("; ")));
+            return Err(err(
+                "configuration read back by burn differs",
+                diff.join("; "),
+            ));
         }
         let grid = Grid::new(cfg.grid_scale(0)).map_err(|e| err("grid", format!("{e:?}")))?;
         let mut vox_pix = vec![NO_PIXEL; grid.len()];
         let mut vox_depth = vec![0u16; grid.len()];
-        fov::voxel_pixel_table(camera, &grid, cfg.img_div as usize, &mut vox_pix, &mut vox_depth)
-            .map_err(|e| err("L1 tables", format!("{e:?}")))?;
-        Ok(Reference { net, cfg: *cfg, device, vox_pix, vox_depth, prev: None })
+        fov::voxel_pixel_table(
+            camera,
+            &grid,
+            cfg.img_div as usize,
+            &mut vox_pix,
+            &mut vox_depth,
+        )
+        .map_err(|e| err("L1 tables", format!("{e:?}")))?;
+        Ok(Reference {
+            net,
+            cfg: *cfg,
+            device,
+            vox_pix,
+            vox_depth,
+            prev: None,
+        })
     }
 
     /// Runs one frame and returns its labels at L1 (flat order). `seq_start` starts from the
@@ -66,7 +83,13 @@ impl Reference {
         let vox_prior = self
             .vox_pix
             .iter()
-            .map(|&p| if p == NO_PIXEL { 0 } else { prior.get(p as usize).copied().unwrap_or(0) })
+            .map(|&p| {
+                if p == NO_PIXEL {
+                    0
+                } else {
+                    prior.get(p as usize).copied().unwrap_or(0)
+                }
+            })
             .collect();
         let m = fd.pose.matrix();
         let mut t_velo = [0.0; 16];

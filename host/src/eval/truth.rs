@@ -18,7 +18,10 @@ use crate::report::GtKind;
 
 /// Which ground truth a sequence is scored against, decided once over the frames evaluated.
 pub fn kind_for(seq: &Sequence, frames: &[u32]) -> GtKind {
-    if frames.iter().any(|&f| seq.voxel_path(f, VoxelKind::Label).is_file()) {
+    if frames
+        .iter()
+        .any(|&f| seq.voxel_path(f, VoxelKind::Label).is_file())
+    {
         GtKind::Official
     } else {
         GtKind::Accumulated
@@ -42,7 +45,9 @@ pub struct FrameTruth {
 pub fn load(seq: &Sequence, frame: u32, kind: GtKind) -> Result<Option<FrameTruth>, EvalError> {
     match kind {
         GtKind::Official => {
-            let Some(raw) = seq.voxel_labels(frame)? else { return Ok(None) };
+            let Some(raw) = seq.voxel_labels(frame)? else {
+                return Ok(None);
+            };
             let invalid = seq.voxel_packed(frame, VoxelKind::Invalid)?;
             let mut classes: Vec<u8> = raw.iter().map(|&r| voxel_class(r)).collect();
             if let Some(bits_) = &invalid {
@@ -52,7 +57,11 @@ pub fn load(seq: &Sequence, frame: u32, kind: GtKind) -> Result<Option<FrameTrut
                     }
                 }
             }
-            Ok(Some(FrameTruth { classes, invalid: invalid.map(|_| InvalidSource::Real), scans: 0 }))
+            Ok(Some(FrameTruth {
+                classes,
+                invalid: invalid.map(|_| InvalidSource::Real),
+                scans: 0,
+            }))
         }
         GtKind::Accumulated => {
             let g = gt::build(seq, frame, &GtOptions::default(), &mut |_| {})?;
@@ -97,6 +106,9 @@ mod tests {
         let t = load(seq, 0, GtKind::Official).unwrap().unwrap();
         assert_eq!(&t.classes[..4], &[9, IGNORE, IGNORE, 0]);
         assert_eq!(t.invalid, Some(InvalidSource::Real));
-        assert!(load(seq, 1, GtKind::Official).unwrap().is_none(), "frame without .label is not scored");
+        assert!(
+            load(seq, 1, GtKind::Official).unwrap().is_none(),
+            "frame without .label is not scored"
+        );
     }
 }

@@ -67,12 +67,32 @@ impl Target {
     pub fn qemu_args(self) -> &'static [&'static str] {
         match self {
             Target::A53 => &[
-                "-M", "virt", "-cpu", "cortex-a53", "-m", "512M", "-nographic", "-nic", "none",
-                "-semihosting-config", "enable=on,target=native", "-icount", "shift=0",
+                "-M",
+                "virt",
+                "-cpu",
+                "cortex-a53",
+                "-m",
+                "512M",
+                "-nographic",
+                "-nic",
+                "none",
+                "-semihosting-config",
+                "enable=on,target=native",
+                "-icount",
+                "shift=0",
             ],
             Target::M7 => &[
-                "-M", "mps2-an500", "-cpu", "cortex-m7", "-m", "16M", "-nographic",
-                "-semihosting-config", "enable=on,target=native", "-icount", "shift=0",
+                "-M",
+                "mps2-an500",
+                "-cpu",
+                "cortex-m7",
+                "-m",
+                "16M",
+                "-nographic",
+                "-semihosting-config",
+                "enable=on,target=native",
+                "-icount",
+                "shift=0",
             ],
         }
     }
@@ -83,10 +103,21 @@ impl Target {
             Target::A53 => "a53",
             Target::M7 => "m7",
         };
-        ["build", "-p", "slcf-firmware", "--bin", self.bin(), "--features", feature, "--target", self.triple(), "--release"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect()
+        [
+            "build",
+            "-p",
+            "slcf-firmware",
+            "--bin",
+            self.bin(),
+            "--features",
+            feature,
+            "--target",
+            self.triple(),
+            "--release",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
     }
 
     /// Environment variable that may name the ELF explicitly.
@@ -124,11 +155,18 @@ pub fn elf_candidates(t: Target) -> Vec<PathBuf> {
 /// The first existing candidate ELF, or an error listing where it looked.
 pub fn find_elf(t: Target) -> Result<PathBuf, FwError> {
     let c = elf_candidates(t);
-    c.iter().find(|p| p.is_file()).cloned().ok_or_else(|| FwError::ElfNotFound {
-        target: t.name(),
-        searched: c.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "),
-        build: format!("cargo {}", t.build_args().join(" ")),
-    })
+    c.iter()
+        .find(|p| p.is_file())
+        .cloned()
+        .ok_or_else(|| FwError::ElfNotFound {
+            target: t.name(),
+            searched: c
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", "),
+            build: format!("cargo {}", t.build_args().join(" ")),
+        })
 }
 
 /// Builds the firmware with cargo (in the workspace, honouring `$CARGO_TARGET_DIR`).
@@ -139,9 +177,15 @@ pub fn build(t: Target) -> Result<(), FwError> {
         .args(&args)
         .current_dir(workspace_root())
         .status()
-        .map_err(|source| FwError::Io { path: PathBuf::from(&cargo), source })?;
+        .map_err(|source| FwError::Io {
+            path: PathBuf::from(&cargo),
+            source,
+        })?;
     if !status.success() {
-        return Err(FwError::Build { command: format!("cargo {}", args.join(" ")), status: status.to_string() });
+        return Err(FwError::Build {
+            command: format!("cargo {}", args.join(" ")),
+            status: status.to_string(),
+        });
     }
     Ok(())
 }
@@ -180,10 +224,19 @@ fn tail(s: &str, n: usize) -> String {
 /// Runs the firmware `elf` for `t` in `workdir` (its semihosting files are relative to it),
 /// killing it after `timeout`.
 pub fn run(t: Target, elf: &Path, workdir: &Path, timeout: Duration) -> Result<QemuRun, FwError> {
-    let elf = elf.canonicalize().map_err(|source| FwError::Io { path: elf.to_path_buf(), source })?;
+    let elf = elf.canonicalize().map_err(|source| FwError::Io {
+        path: elf.to_path_buf(),
+        source,
+    })?;
     let log = workdir.join("qemu.log");
-    let log_file = std::fs::File::create(&log).map_err(|source| FwError::Io { path: log.clone(), source })?;
-    let log_err = log_file.try_clone().map_err(|source| FwError::Io { path: log.clone(), source })?;
+    let log_file = std::fs::File::create(&log).map_err(|source| FwError::Io {
+        path: log.clone(),
+        source,
+    })?;
+    let log_err = log_file.try_clone().map_err(|source| FwError::Io {
+        path: log.clone(),
+        source,
+    })?;
     let start = Instant::now();
     let mut child = Command::new(t.qemu())
         .args(t.qemu_args())
@@ -194,7 +247,10 @@ pub fn run(t: Target, elf: &Path, workdir: &Path, timeout: Duration) -> Result<Q
         .stdout(log_file)
         .stderr(log_err)
         .spawn()
-        .map_err(|source| FwError::Io { path: PathBuf::from(t.qemu()), source })?;
+        .map_err(|source| FwError::Io {
+            path: PathBuf::from(t.qemu()),
+            source,
+        })?;
     let status = loop {
         match child.try_wait() {
             Ok(Some(s)) => break s,
@@ -202,14 +258,27 @@ pub fn run(t: Target, elf: &Path, workdir: &Path, timeout: Duration) -> Result<Q
                 let _ = child.kill();
                 let _ = child.wait();
                 let out = std::fs::read_to_string(&log).unwrap_or_default();
-                return Err(FwError::Timeout { program: t.qemu().into(), secs: timeout.as_secs(), tail: tail(&out, 400) });
+                return Err(FwError::Timeout {
+                    program: t.qemu().into(),
+                    secs: timeout.as_secs(),
+                    tail: tail(&out, 400),
+                });
             }
             Ok(None) => std::thread::sleep(Duration::from_millis(20)),
-            Err(source) => return Err(FwError::Io { path: PathBuf::from(t.qemu()), source }),
+            Err(source) => {
+                return Err(FwError::Io {
+                    path: PathBuf::from(t.qemu()),
+                    source,
+                })
+            }
         }
     };
     let output = std::fs::read_to_string(&log).unwrap_or_default();
-    Ok(QemuRun { status: status.code(), output, wall_s: start.elapsed().as_secs_f64() })
+    Ok(QemuRun {
+        status: status.code(),
+        output,
+        wall_s: start.elapsed().as_secs_f64(),
+    })
 }
 
 /// Decodes a defmt log with `defmt-print -e ELF` (on `$PATH` or in `~/.cargo/bin`); `None`
@@ -219,12 +288,18 @@ pub fn decode_defmt(elf: &Path, log: &Path) -> Result<Option<String>, FwError> {
     if let Some(h) = std::env::var_os("HOME") {
         cands.push(PathBuf::from(h).join(".cargo/bin/defmt-print"));
     }
-    let input = std::fs::File::open(log).map_err(|source| FwError::Io { path: log.to_path_buf(), source })?;
+    let input = std::fs::File::open(log).map_err(|source| FwError::Io {
+        path: log.to_path_buf(),
+        source,
+    })?;
     for prog in cands {
         let child = Command::new(&prog)
             .arg("-e")
             .arg(elf)
-            .stdin(input.try_clone().map_err(|source| FwError::Io { path: log.to_path_buf(), source })?)
+            .stdin(input.try_clone().map_err(|source| FwError::Io {
+                path: log.to_path_buf(),
+                source,
+            })?)
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn();

@@ -14,7 +14,9 @@ use std::time::Duration;
 use slcf_core::graph::Engine;
 use slcf_core::model::ModelFile;
 use slcf_core::plan::arena_len;
-use slcf_firmware::codec::{cobs_frame, decode_answers, encode_frame, encode_stop, request_bytes, DepthData, Decoded};
+use slcf_firmware::codec::{
+    cobs_frame, decode_answers, encode_frame, encode_stop, request_bytes, Decoded, DepthData,
+};
 use slcf_firmware::infer::{FakeInference, FrameInput, Inference};
 use slcf_firmware::wire::{
     ByeMsg, Calib, DepthKind, ErrorKind, FrameHeader, ReadyMsg, Request, TickUnit, CRC32, VERSION,
@@ -129,7 +131,10 @@ fn bad_variants(h: &FrameHeader, image: &[u8], depth: DepthData<'_>) -> Vec<(Vec
     let mut wide = *h;
     wide.img_w += 1;
     let px = usize::from(wide.img_w) * usize::from(wide.img_h);
-    v.push((encode_frame(&wide, &vec![0; px * 3], DepthData::Sparse(&vec![0; px])), ErrorKind::ImageSize));
+    v.push((
+        encode_frame(&wide, &vec![0; px * 3], DepthData::Sparse(&vec![0; px])),
+        ErrorKind::ImageSize,
+    ));
     let mut nan = *h;
     nan.pose[3] = f64::NAN;
     v.push((encode_frame(&nan, image, depth), ErrorKind::NonFinite));
@@ -140,11 +145,17 @@ fn bad_variants(h: &FrameHeader, image: &[u8], depth: DepthData<'_>) -> Vec<(Vec
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> FwError + '_ {
-    move |source| FwError::Io { path: path.to_path_buf(), source }
+    move |source| FwError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
 }
 
 fn describe(c: &slcf_core::config::Config) -> String {
-    format!("img_div {} l1 1:{} ch {:?} {:?}", c.img_div, c.l1_scale, c.ch, c.precision)
+    format!(
+        "img_div {} l1 1:{} ch {:?} {:?}",
+        c.img_div, c.l1_scale, c.ch, c.precision
+    )
 }
 
 /// Runs a session: builds the requests, runs the firmware, runs the host reference, compares.
@@ -158,7 +169,10 @@ pub fn run(o: &Options) -> Result<Report, FwError> {
     let data = Dataset::open(&o.data)?;
     let seq = SequenceInputs::open(&data, &o.seq)?;
     let kcalib = seq.sequence().calib()?;
-    let calib = Calib { p2: kcalib.p2(), tr: kcalib.tr };
+    let calib = Calib {
+        p2: kcalib.p2(),
+        tr: kcalib.tr,
+    };
     let model_bytes = match &o.model {
         Some(p) => Some((p.clone(), load_aligned(p)?)),
         None => None,
@@ -205,7 +219,9 @@ pub fn run(o: &Options) -> Result<Report, FwError> {
             img_h: img.h as u16,
             depth: match depth {
                 DepthData::Sparse(_) => DepthKind::Sparse,
-                DepthData::Points(p) => DepthKind::Points { n: (p.len() / 4) as u32 },
+                DepthData::Points(p) => DepthKind::Points {
+                    n: (p.len() / 4) as u32,
+                },
             },
             pose,
             calib,
@@ -229,7 +245,10 @@ pub fn run(o: &Options) -> Result<Report, FwError> {
             "slcf-fw-{}-{}-{}",
             t.name(),
             std::process::id(),
-            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0)
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_nanos())
+                .unwrap_or(0)
         )),
     };
     std::fs::create_dir_all(&workdir).map_err(io(&workdir))?;
@@ -248,12 +267,23 @@ pub fn run(o: &Options) -> Result<Report, FwError> {
         return Err(FwError::FirmwareFailed {
             status: format!("{:?}", qr.status),
             workdir,
-            tail: qr.output.chars().rev().take(400).collect::<String>().chars().rev().collect(),
+            tail: qr
+                .output
+                .chars()
+                .rev()
+                .take(400)
+                .collect::<String>()
+                .chars()
+                .rev()
+                .collect(),
         });
     }
     let answers_path = workdir.join("answers.bin");
     let raw = std::fs::read(&answers_path).map_err(io(&answers_path))?;
-    let answers = decode_answers(&raw).map_err(|source| FwError::Decode { path: answers_path.clone(), source })?;
+    let answers = decode_answers(&raw).map_err(|source| FwError::Decode {
+        path: answers_path.clone(),
+        source,
+    })?;
     let defmt_log = qemu::decode_defmt(&elf, &workdir.join("defmt.bin"))?;
 
     // Host reference labels of the good frames.
@@ -264,20 +294,30 @@ pub fn run(o: &Options) -> Result<Report, FwError> {
     let mut it = answers.iter().enumerate();
     let ready = match it.next() {
         Some((_, Decoded::Ready(r))) => *r,
-        other => return Err(proto(0, format!("expected the boot message, got {other:?}"))),
+        other => {
+            return Err(proto(
+                0,
+                format!("expected the boot message, got {other:?}"),
+            ))
+        }
     };
     let mut frames = Vec::new();
     let mut rejected = Vec::new();
     let mut g = 0usize;
     for want in &expect {
-        let (index, a) = it.next().ok_or_else(|| proto(answers.len(), "missing answer".into()))?;
+        let (index, a) = it
+            .next()
+            .ok_or_else(|| proto(answers.len(), "missing answer".into()))?;
         match (want, a) {
             (Some(kind), Decoded::Error(e)) if e.kind == *kind => rejected.push((e.kind, e.frame)),
             (None, Decoded::Result { msg, labels }) => {
                 let (h, _) = &good[g];
                 let host = &host_labels[g];
                 if msg.frame != h.frame {
-                    return Err(proto(index, format!("result for frame {}, expected {}", msg.frame, h.frame)));
+                    return Err(proto(
+                        index,
+                        format!("result for frame {}, expected {}", msg.frame, h.frame),
+                    ));
                 }
                 let differing = if labels.len() == host.len() {
                     labels.iter().zip(host).filter(|(a, b)| a != b).count()
@@ -301,15 +341,28 @@ pub fn run(o: &Options) -> Result<Report, FwError> {
                 });
                 g += 1;
             }
-            (w, a) => return Err(proto(index, format!("expected {}, got {a:?}", match w {
-                Some(k) => format!("error {k:?}"),
-                None => "a result".into(),
-            }))),
+            (w, a) => {
+                return Err(proto(
+                    index,
+                    format!(
+                        "expected {}, got {a:?}",
+                        match w {
+                            Some(k) => format!("error {k:?}"),
+                            None => "a result".into(),
+                        }
+                    ),
+                ))
+            }
         }
     }
     let bye = match it.next() {
         Some((_, Decoded::Bye(b))) => *b,
-        other => return Err(proto(answers.len(), format!("expected the bye message, got {other:?}"))),
+        other => {
+            return Err(proto(
+                answers.len(),
+                format!("expected the bye message, got {other:?}"),
+            ))
+        }
     };
     let keep = o.keep.is_some();
     if !keep {
@@ -342,12 +395,15 @@ fn reference(
         Some(m) => {
             let mut arena = vec![0u8; arena_len(cfg)];
             let first = good.first().map(|(h, _)| h.frame).unwrap_or(0);
-            let mut e = Engine::new(m, &mut arena, &seq.camera)
-                .map_err(|e| FwError::Engine { frame: first, what: format!("{e:?}") })?;
+            let mut e = Engine::new(m, &mut arena, &seq.camera).map_err(|e| FwError::Engine {
+                frame: first,
+                what: format!("{e:?}"),
+            })?;
             for (i, (h, fd)) in good.iter().enumerate() {
-                let l = e
-                    .step(&fd.inputs(i == 0))
-                    .map_err(|e| FwError::Engine { frame: h.frame, what: format!("{e:?}") })?;
+                let l = e.step(&fd.inputs(i == 0)).map_err(|e| FwError::Engine {
+                    frame: h.frame,
+                    what: format!("{e:?}"),
+                })?;
                 out.push(l.to_vec());
             }
         }
@@ -355,7 +411,13 @@ fn reference(
             let n = cfg.grid(0).len();
             let (mut state, mut labels) = (vec![0u8; n], vec![0u8; n]);
             let img = cfg.image();
-            let mut f = FakeInference::new(&mut state, &mut labels, img.w as u16, img.h as u16, cfg.classes as u8);
+            let mut f = FakeInference::new(
+                &mut state,
+                &mut labels,
+                img.w as u16,
+                img.h as u16,
+                cfg.classes as u8,
+            );
             for (h, fd) in good {
                 let inp = FrameInput {
                     frame: h.frame,
@@ -365,7 +427,10 @@ fn reference(
                     pose: &h.pose,
                     calib: &h.calib,
                 };
-                let s = f.step(&inp).map_err(|e| FwError::Engine { frame: h.frame, what: format!("{e:?}") })?;
+                let s = f.step(&inp).map_err(|e| FwError::Engine {
+                    frame: h.frame,
+                    what: format!("{e:?}"),
+                })?;
                 out.push(s.labels.to_vec());
             }
         }

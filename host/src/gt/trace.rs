@@ -29,23 +29,21 @@ const NX: usize = FULL[0];
 const NY: usize = FULL[1];
 const NZ: usize = FULL[2];
 
-/// Result of walking from a voxel towards a sensor.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum Walk {
-    /// Reached the sensor's voxel or left the grid without meeting an occupied voxel.
-    Visible,
-    /// Met an occupied voxel first.
-    Occluded,
-}
-
-/// Per-sensor cache states.
-const UNKNOWN: u8 = 0;
-const SEEN: u8 = 1;
-const HIDDEN: u8 = 2;
+/// Per-sensor cache value of a voxel not resolved yet.
+const UNKNOWN: i32 = -2;
+/// Occlusion value of a voxel seen from the sensor.
+const FREE: i32 = -1;
 
 #[inline]
 fn flat(i: usize, j: usize, k: usize) -> usize {
     (i * NY + j) * NZ + k
+}
+
+/// The official generator's voxel index `i + j * X + k * X * Y` (x fastest), which its
+/// occlusion values hold; only its order matters (see [`compute_invalid_with`]).
+#[inline]
+fn official_index(i: usize, j: usize, k: usize) -> i32 {
+    (i + j * NX + k * NX * NY) as i32
 }
 
 /// Centre of voxel `i` along `axis`, the official way: `f32(f64(min + i * size) + 0.5 * size)`.
@@ -56,19 +54,33 @@ fn centre(axis: usize, i: usize) -> f32 {
 
 struct Tracer<'a> {
     occupied: &'a [u8],
-    cache: Vec<u8>,
+    cache: Vec<i32>,
     traversed: Vec<usize>,
     sensor: [f32; 3],
     sensor_voxel: [i64; 3],
 }
 
-impl Tracer<'_> {
+impl<'a> Tracer<'a> {
+    fn new(occupied: &'a [u8], sensor: [f32; 3]) -> Tracer<'a> {
+        // The sensor's voxel, truncated toward zero like the official `position2voxel`.
+        let sv = |a: usize| ((sensor[a] - ORIGIN_M[a]) / VOXEL_M) as i64;
+        Tracer {
+            occupied,
+            cache: vec![UNKNOWN; occupied.len()],
+            traversed: Vec::with_capacity(NX + NY + NZ),
+            sensor,
+            sensor_voxel: [sv(0), sv(1), sv(2)],
+        }
+    }
+
     fn is_occupied(&self, idx: usize) -> bool {
         self.occupied.get(idx).is_some_and(|&o| o != 0)
     }
 
-    /// Walks from voxel (i, j, k) to the sensor, caching the result for every voxel passed.
-    fn walk(&mut self, i: usize, j: usize, k: usize) -> Walk {
+    /// Walks from voxel (i, j, k) to the sensor: the official index of the first occupied voxel
+    /// met (the start voxel itself when it is occupied), or [`FREE`]. Caches the result for
+    /// every voxel passed.
+    fn walk(&mut self, i: usize, j: usize, k: usize) -> i32 {
         let start = [centre(0, i), centre(1, j), centre(2, k)];
         let half = 0.5 * f64::from(VOXEL_M);
         let size = [NX as i64, NY as i64, NZ as i64];
@@ -96,11 +108,12 @@ impl Tracer<'_> {
         self.traversed.clear();
         let result = loop {
             if pos.iter().zip(size.iter()).any(|(&p, &s)| p < 0 || p >= s) {
-                break Walk::Visible;
+                break FREE;
             }
-            let idx = flat(pos[0] as usize, pos[1] as usize, pos[2] as usize);
+            let (pi, pj, pk) = (pos[0] as usize, pos[1] as usize, pos[2] as usize);
+            let idx = flat(pi, pj, pk);
             if self.is_occupied(idx) {
-                break Walk::Occluded;
+                break official_index(pi, pj, pk);
             }
             self.traversed.push(idx);
             let code = (usize::from(next[0] < next[1]) << 2)
@@ -110,90 +123,193 @@ impl Tracer<'_> {
             pos[a] += step[a];
             next[a] += delta[a];
             if pos[a] == out[a] || pos == self.sensor_voxel {
-                break Walk::Visible;
+                break FREE;
             }
         };
-        let mark = if result == Walk::Visible { SEEN } else { HIDDEN };
         for &t in &self.traversed {
             if let Some(c) = self.cache.get_mut(t) {
-                *c = mark;
+                *c = result;
             }
         }
         result
     }
 
-    /// Resolves voxel (i, j, k) for the current sensor and records it in `visible`.
-    fn visit(&mut self, i: usize, j: usize, k: usize, visible: &mut [u8]) {
+    /// The occlusion value of voxel (i, j, k) for this sensor, from the cache or a walk.
+    fn occluded_by(&mut self, i: usize, j: usize, k: usize) -> i32 {
         let idx = flat(i, j, k);
-        if visible.get(idx).is_some_and(|&v| v != 0) {
-            return;
-        }
-        let state = match self.cache.get(idx).copied().unwrap_or(UNKNOWN) {
-            UNKNOWN => match self.walk(i, j, k) {
-                // An occupied start voxel is "occluded by itself": never visible, never invalid.
-                Walk::Visible => SEEN,
-                Walk::Occluded => HIDDEN,
-            },
-            s => s,
-        };
-        if let Some(c) = self.cache.get_mut(idx) {
-            *c = state;
-        }
-        if state == SEEN && !self.is_occupied(idx) {
-            if let Some(v) = visible.get_mut(idx) {
-                *v = 1;
+        match self.cache.get(idx).copied() {
+            Some(UNKNOWN) | None => {
+                let v = self.walk(i, j, k);
+                if let Some(c) = self.cache.get_mut(idx) {
+                    *c = v;
+                }
+                v
             }
+            Some(v) => v,
         }
     }
 }
 
-/// Marks in `visible` (1:1 grid, flat order, 0/1) every voxel seen from `sensor` (metres, in the
-/// grid's LiDAR frame) through `occupied`; voxels already marked are skipped.
-pub fn mark_visible(occupied: &[u8], sensor: [f32; 3], visible: &mut [u8]) {
-    let n = NX * NY * NZ;
-    if occupied.len() != n || visible.len() != n {
-        return;
-    }
-    // The sensor's voxel, truncated toward zero like the official `position2voxel`.
-    let sv = |a: usize| ((sensor[a] - ORIGIN_M[a]) / VOXEL_M) as i64;
-    let mut t = Tracer {
-        occupied,
-        cache: vec![UNKNOWN; n],
-        traversed: Vec::with_capacity(NX + NY + NZ),
-        sensor,
-        sensor_voxel: [sv(0), sv(1), sv(2)],
+/// One pass over the grid for one sensor in the official shell order: for every voxel not
+/// `skip`ped, `apply(flat, occlusion value)`.
+fn pass(
+    occupied: &[u8],
+    sensor: [f32; 3],
+    skip: impl Fn(usize) -> bool,
+    mut apply: impl FnMut(usize, i32),
+) {
+    let mut t = Tracer::new(occupied, sensor);
+    let mut visit = |t: &mut Tracer, i: usize, j: usize, k: usize| {
+        let idx = flat(i, j, k);
+        if !skip(idx) {
+            let v = t.occluded_by(i, j, k);
+            apply(idx, v);
+        }
     };
     let shells = NX.min(NY.div_ceil(2));
     for o in 0..shells {
         let i = NX - o - 1;
         for j in 0..NY {
             for k in 0..NZ {
-                t.visit(i, j, k, visible);
+                visit(&mut t, i, j, k);
             }
         }
         for j in [o, NY - o - 1] {
             for i in 0..NX - o - 1 {
                 for k in 0..NZ {
-                    t.visit(i, j, k, visible);
+                    visit(&mut t, i, j, k);
                 }
             }
         }
     }
 }
 
-/// The computed `.invalid` of the 1:1 grid (flat order, 1 = invalid): voxels not occupied and
-/// not visible from any of `sensors` (metres, in the grid's LiDAR frame).
-pub fn compute_invalid(occupied: &[u8], sensors: &[[f32; 3]]) -> Vec<u8> {
-    let n = NX * NY * NZ;
-    let mut visible = vec![0u8; n];
-    for &s in sensors {
-        mark_visible(occupied, s, &mut visible);
+/// Occlusion of every voxel seen from one sensor: the official index of the occupied voxel
+/// that hides it (its own index for an occupied voxel), or -1 when it is seen.
+pub fn occlusion(occupied: &[u8], sensor: [f32; 3]) -> Vec<i32> {
+    let mut occl = vec![FREE; occupied.len()];
+    if occupied.len() == NX * NY * NZ {
+        pass(
+            occupied,
+            sensor,
+            |_| false,
+            |idx, v| {
+                if let Some(o) = occl.get_mut(idx) {
+                    *o = v;
+                }
+            },
+        );
     }
-    occupied
-        .iter()
-        .zip(&visible)
-        .map(|(&o, &v)| u8::from(o == 0 && v == 0))
-        .collect()
+    occl
+}
+
+/// The official generator's occlusion fill (`VoxelGrid::insertOcclusionLabels`): a voxel that
+/// is not occupied becomes occupied when, going up its column, the voxels above it are empty and
+/// hidden (`occl >= 0`) up to an occupied voxel (always when the voxel right above is occupied).
+/// Returns the filled occupancy and, per voxel, the flat index whose labels it takes (itself
+/// when unchanged).
+pub fn fill_below(occupied: &[u8], occl: &[i32]) -> (Vec<u8>, Vec<u32>) {
+    let mut filled = occupied.to_vec();
+    let mut source: Vec<u32> = (0..occupied.len() as u32).collect();
+    if occupied.len() != NX * NY * NZ || occl.len() != occupied.len() {
+        return (filled, source);
+    }
+    let occ = |idx: usize| occupied.get(idx).is_some_and(|&o| o != 0);
+    let hidden = |idx: usize| occl.get(idx).is_some_and(|&o| o > FREE);
+    for i in 0..NX {
+        for j in 0..NY {
+            for k in 0..NZ {
+                let idx = flat(i, j, k);
+                if occ(idx) {
+                    continue;
+                }
+                let mut n = k + 1;
+                while n < NZ && hidden(flat(i, j, n)) && !occ(flat(i, j, n)) {
+                    n += 1;
+                }
+                if n < NZ && occ(flat(i, j, n)) {
+                    if let (Some(f), Some(s)) = (filled.get_mut(idx), source.get_mut(idx)) {
+                        *f = 1;
+                        *s = flat(i, j, n) as u32;
+                    }
+                }
+            }
+        }
+    }
+    (filled, source)
+}
+
+/// The computed `.invalid` (1 = invalid) of the 1:1 grid, without the occlusion fill: voxels
+/// not occupied and hidden from every one of `sensors` (metres, grid's LiDAR frame).
+pub fn compute_invalid(occupied: &[u8], sensors: &[[f32; 3]]) -> Vec<u8> {
+    compute_invalid_with(occupied, sensors, false)
+}
+
+/// The computed `.invalid` (1 = invalid), as the official generator does it:
+///
+/// 1. occlusion from `sensors[0]` (the frame's own sensor, the origin) through `occupied`;
+/// 2. with `fill`, the occlusion fill ([`fill_below`]) makes more voxels occupied;
+/// 3. for every further sensor, voxels not yet seen take the minimum of their occlusion value
+///    and the one from that sensor through the (filled) occupancy;
+/// 4. a voxel is invalid when its value is an occluder's index other than its own.
+///
+/// Without the fill this is exactly "not occupied and hidden from every sensor". With it, the
+/// official generator's minimum over voxel indices has a side effect that is reproduced here: a
+/// filled voxel hidden from the origin by a voxel of smaller official index (x fastest, z
+/// slowest: one lower in the column of view) stays invalid.
+pub fn compute_invalid_with(occupied: &[u8], sensors: &[[f32; 3]], fill: bool) -> Vec<u8> {
+    let n = NX * NY * NZ;
+    if occupied.len() != n {
+        return vec![0; occupied.len()];
+    }
+    let Some((&first, rest)) = sensors.split_first() else {
+        // No sensor: nothing is seen; only occupied voxels are valid.
+        return occupied.iter().map(|&o| u8::from(o == 0)).collect();
+    };
+    let occl = occlusion(occupied, first);
+    let mut inv = occl.clone();
+    let filled;
+    let occ: &[u8] = if fill {
+        filled = fill_below(occupied, &occl).0;
+        &filled
+    } else {
+        occupied
+    };
+    for &s in rest {
+        let skip_src = inv.clone();
+        pass(
+            occ,
+            s,
+            |idx| skip_src.get(idx) == Some(&FREE),
+            |idx, v| {
+                if let Some(x) = inv.get_mut(idx) {
+                    *x = (*x).min(v);
+                }
+            },
+        );
+    }
+    let mut out = vec![0u8; n];
+    for i in 0..NX {
+        for j in 0..NY {
+            for k in 0..NZ {
+                let idx = flat(i, j, k);
+                if let (Some(o), Some(&v)) = (out.get_mut(idx), inv.get(idx)) {
+                    *o = u8::from(v > FREE && v != official_index(i, j, k));
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Marks in `visible` (flat order, 0/1) every voxel that is not occupied and is seen from
+/// `sensor` through `occupied` (the frame's own sensor: the `.occluded` complement).
+pub fn mark_visible(occupied: &[u8], sensor: [f32; 3], visible: &mut [u8]) {
+    for (v, &o) in visible.iter_mut().zip(&occlusion(occupied, sensor)) {
+        if o == FREE {
+            *v = 1;
+        }
+    }
 }
 
 #[cfg(test)]
@@ -209,6 +325,8 @@ mod tests {
         let occ = vec![0u8; NX * NY * NZ];
         let inv = compute_invalid(&occ, &[[0.0, 0.0, 0.0]]);
         assert_eq!(inv.iter().filter(|&&v| v != 0).count(), 0);
+        let inv = compute_invalid_with(&occ, &[[0.0, 0.0, 0.0], [10.0, 1.0, 0.5]], true);
+        assert_eq!(inv.iter().filter(|&&v| v != 0).count(), 0);
     }
 
     #[test]
@@ -223,7 +341,11 @@ mod tests {
         let inv = compute_invalid(&occ, &[[0.0, 0.0, 0.0]]);
         assert_eq!(inv[idx(110, 128, 10)], 1, "behind the wall");
         assert_eq!(inv[idx(90, 128, 10)], 0, "in front of the wall");
-        assert_eq!(inv[idx(100, 128, 10)], 0, "occupied voxels are never invalid");
+        assert_eq!(
+            inv[idx(100, 128, 10)],
+            0,
+            "occupied voxels are never invalid"
+        );
         assert_eq!(inv[idx(110, 20, 10)], 0, "beside the wall");
         // A second sensor past the wall (x = 30 m) sees behind it. (Off voxel boundaries: the
         // official walk only stops in the sensor's voxel, see the module docs.)

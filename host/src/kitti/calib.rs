@@ -34,30 +34,42 @@ impl Calib {
                 continue;
             }
             let Some((key, rest)) = raw.split_once(':') else {
-                return Err(KittiError::CalibSyntax { path: path.to_path_buf(), line });
+                return Err(KittiError::CalibSyntax {
+                    path: path.to_path_buf(),
+                    line,
+                });
             };
             let key = key.trim();
             let Some(slot) = KEYS.iter().position(|k| *k == key) else {
                 continue;
             };
             let nums = parse_numbers(path, line, rest)?;
-            let m: [f64; 12] = nums.as_slice().try_into().map_err(|_| KittiError::CalibCount {
-                path: path.to_path_buf(),
-                line,
-                key: key.to_string(),
-                found: nums.len(),
-            })?;
+            let m: [f64; 12] = nums
+                .as_slice()
+                .try_into()
+                .map_err(|_| KittiError::CalibCount {
+                    path: path.to_path_buf(),
+                    line,
+                    key: key.to_string(),
+                    found: nums.len(),
+                })?;
             if let Some(s) = found.get_mut(slot) {
                 *s = Some(m);
             }
         }
         let mut get = |slot: usize| -> Result<[f64; 12]> {
-            found.get_mut(slot).and_then(|s| s.take()).ok_or_else(|| KittiError::MissingCalibKey {
-                path: path.to_path_buf(),
-                key: KEYS.get(slot).copied().unwrap_or("?"),
-            })
+            found
+                .get_mut(slot)
+                .and_then(|s| s.take())
+                .ok_or_else(|| KittiError::MissingCalibKey {
+                    path: path.to_path_buf(),
+                    key: KEYS.get(slot).copied().unwrap_or("?"),
+                })
         };
-        Ok(Calib { p: [get(0)?, get(1)?, get(2)?, get(3)?], tr: get(4)? })
+        Ok(Calib {
+            p: [get(0)?, get(1)?, get(2)?, get(3)?],
+            tr: get(4)?,
+        })
     }
 
     /// `P2`, the projection into the left colour camera (`image_2`).
@@ -85,7 +97,11 @@ mod tests {
 
     #[test]
     fn parses_all_matrices() {
-        let c = Calib::parse(&text(Some("0 -1 0 0.5 0 0 -1 0 1 0 0 -0.25")), Path::new("c")).unwrap();
+        let c = Calib::parse(
+            &text(Some("0 -1 0 0.5 0 0 -1 0 1 0 0 -0.25")),
+            Path::new("c"),
+        )
+        .unwrap();
         assert_eq!(c.tr[3], 0.5);
         assert_eq!(c.tr[11], -0.25);
         assert_eq!(c.p2()[0], 1.0);
@@ -94,7 +110,10 @@ mod tests {
     #[test]
     fn missing_tr_is_an_error() {
         let e = Calib::parse(&text(None), Path::new("calib.txt")).unwrap_err();
-        assert!(matches!(e, KittiError::MissingCalibKey { key: "Tr", .. }), "{e}");
+        assert!(
+            matches!(e, KittiError::MissingCalibKey { key: "Tr", .. }),
+            "{e}"
+        );
         assert!(e.to_string().contains("calib.txt"));
     }
 
@@ -102,7 +121,12 @@ mod tests {
     fn wrong_count_names_the_line() {
         let e = Calib::parse(&text(Some("1 2 3")), Path::new("calib.txt")).unwrap_err();
         match e {
-            KittiError::CalibCount { line, found, ref key, .. } => {
+            KittiError::CalibCount {
+                line,
+                found,
+                ref key,
+                ..
+            } => {
                 assert_eq!((line, found, key.as_str()), (5, 3, "Tr"));
             }
             other => panic!("{other}"),

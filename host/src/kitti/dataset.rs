@@ -29,11 +29,15 @@ impl Dataset {
     /// [`KittiError::NoSequences`].
     pub fn open(root: &Path) -> Result<Dataset> {
         let seq_dir = root.join("dataset").join("sequences");
-        let entries = std::fs::read_dir(&seq_dir)
-            .map_err(|_| KittiError::NoSequences { path: seq_dir.clone() })?;
+        let entries = std::fs::read_dir(&seq_dir).map_err(|_| KittiError::NoSequences {
+            path: seq_dir.clone(),
+        })?;
         let mut sequences = Vec::new();
         for e in entries {
-            let e = e.map_err(|source| KittiError::Io { path: seq_dir.clone(), source })?;
+            let e = e.map_err(|source| KittiError::Io {
+                path: seq_dir.clone(),
+                source,
+            })?;
             let dir = e.path();
             if !dir.is_dir() || !(dir.join("velodyne").is_dir() || dir.join("calib.txt").is_file())
             {
@@ -47,7 +51,10 @@ impl Dataset {
             return Err(KittiError::NoSequences { path: seq_dir });
         }
         sequences.sort_by(|a, b| a.name.cmp(&b.name));
-        Ok(Dataset { root: root.to_path_buf(), sequences })
+        Ok(Dataset {
+            root: root.to_path_buf(),
+            sequences,
+        })
     }
 
     /// The root folder given to [`Dataset::open`].
@@ -80,12 +87,18 @@ fn list_frames(velo: &Path) -> Result<Vec<u32>> {
     };
     let mut frames = Vec::new();
     for e in entries {
-        let e = e.map_err(|source| KittiError::Io { path: velo.into(), source })?;
+        let e = e.map_err(|source| KittiError::Io {
+            path: velo.into(),
+            source,
+        })?;
         let p = e.path();
         if p.extension().and_then(|x| x.to_str()) != Some("bin") {
             continue;
         }
-        if let Some(n) = p.file_stem().and_then(|s| s.to_str()).and_then(|s| s.parse::<u32>().ok())
+        if let Some(n) = p
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .and_then(|s| s.parse::<u32>().ok())
         {
             frames.push(n);
         }
@@ -132,22 +145,30 @@ impl Sequence {
 
     /// `velodyne/NNNNNN.bin` of a frame.
     pub fn scan_path(&self, frame: u32) -> PathBuf {
-        self.dir.join("velodyne").join(format!("{}.bin", frame_stem(frame)))
+        self.dir
+            .join("velodyne")
+            .join(format!("{}.bin", frame_stem(frame)))
     }
 
     /// `labels/NNNNNN.label` of a frame.
     pub fn labels_path(&self, frame: u32) -> PathBuf {
-        self.dir.join("labels").join(format!("{}.label", frame_stem(frame)))
+        self.dir
+            .join("labels")
+            .join(format!("{}.label", frame_stem(frame)))
     }
 
     /// `image_2/NNNNNN.png` of a frame.
     pub fn image_path(&self, frame: u32) -> PathBuf {
-        self.dir.join("image_2").join(format!("{}.png", frame_stem(frame)))
+        self.dir
+            .join("image_2")
+            .join(format!("{}.png", frame_stem(frame)))
     }
 
     /// `voxels/NNNNNN.<kind>` of a frame.
     pub fn voxel_path(&self, frame: u32, kind: VoxelKind) -> PathBuf {
-        self.dir.join("voxels").join(format!("{}.{}", frame_stem(frame), kind.ext()))
+        self.dir
+            .join("voxels")
+            .join(format!("{}.{}", frame_stem(frame), kind.ext()))
     }
 
     /// Reads `calib.txt`.
@@ -163,11 +184,14 @@ impl Sequence {
     /// The pose of one frame from a list read by [`Sequence::poses`], or
     /// [`KittiError::MissingPose`].
     pub fn pose_of(&self, poses: &[[f64; 12]], frame: u32) -> Result<[f64; 12]> {
-        poses.get(frame as usize).copied().ok_or(KittiError::MissingPose {
-            path: self.poses_path(),
-            frame,
-            count: poses.len(),
-        })
+        poses
+            .get(frame as usize)
+            .copied()
+            .ok_or(KittiError::MissingPose {
+                path: self.poses_path(),
+                frame,
+                count: poses.len(),
+            })
     }
 
     /// Reads `times.txt` (seconds).
@@ -241,9 +265,15 @@ mod tests {
     #[test]
     fn root_without_sequences_is_an_error() {
         let dir = tempfile::tempdir().unwrap();
-        assert!(matches!(Dataset::open(dir.path()), Err(KittiError::NoSequences { .. })));
+        assert!(matches!(
+            Dataset::open(dir.path()),
+            Err(KittiError::NoSequences { .. })
+        ));
         std::fs::create_dir_all(dir.path().join("dataset/sequences/junk")).unwrap();
-        assert!(matches!(Dataset::open(dir.path()), Err(KittiError::NoSequences { .. })));
+        assert!(matches!(
+            Dataset::open(dir.path()),
+            Err(KittiError::NoSequences { .. })
+        ));
     }
 
     #[test]
@@ -259,9 +289,15 @@ mod tests {
         assert_eq!(s.frames(), &[1, 3]);
         assert_eq!(s.scan(1).unwrap().len(), 2);
         let e = s.scan(2).unwrap_err();
-        assert!(matches!(e, KittiError::MissingFrame { frame: 2, .. }), "{e}");
+        assert!(
+            matches!(e, KittiError::MissingFrame { frame: 2, .. }),
+            "{e}"
+        );
         assert!(e.to_string().contains("000002.bin"));
-        assert!(matches!(ds.sequence("07"), Err(KittiError::MissingSequence { .. })));
+        assert!(matches!(
+            ds.sequence("07"),
+            Err(KittiError::MissingSequence { .. })
+        ));
         assert_eq!(s.labels(1, 2).unwrap(), None);
     }
 }

@@ -24,10 +24,16 @@ pub struct RgbImage {
 ///
 /// Any other format is [`KittiError::PngFormat`]; a corrupt file is [`KittiError::Png`].
 pub fn read_png(path: &Path) -> Result<RgbImage> {
-    let file = File::open(path).map_err(|source| KittiError::Io { path: path.into(), source })?;
+    let file = File::open(path).map_err(|source| KittiError::Io {
+        path: path.into(),
+        source,
+    })?;
     let mut dec = png::Decoder::new(BufReader::new(file));
     dec.set_transformations(png::Transformations::IDENTITY);
-    let png_err = |source| KittiError::Png { path: path.into(), source };
+    let png_err = |source| KittiError::Png {
+        path: path.into(),
+        source,
+    };
     let mut reader = dec.read_info().map_err(png_err)?;
     let (color, depth) = {
         let info = reader.info();
@@ -46,9 +52,18 @@ pub fn read_png(path: &Path) -> Result<RgbImage> {
     buf.truncate(out.buffer_size());
     // With the identity transformation an 8-bit RGB frame is exactly 3 bytes a pixel, no padding.
     if buf.len() != width * height * 3 {
-        return Err(KittiError::PngFormat { path: path.into(), color: format!("{color:?}"), bits: 8 });
+        return Err(KittiError::PngFormat {
+            path: path.into(),
+            color: format!("{color:?}"),
+            bits: 8,
+        });
     }
-    Ok(RgbImage { width, height, rgb: buf, path: path.into() })
+    Ok(RgbImage {
+        width,
+        height,
+        rgb: buf,
+        path: path.into(),
+    })
 }
 
 /// Writes `data` as a PNG of any colour type and bit depth (rows packed, 16-bit samples big
@@ -61,7 +76,10 @@ pub fn write_png(
     depth: BitDepth,
     data: &[u8],
 ) -> Result<()> {
-    let file = File::create(path).map_err(|source| KittiError::Io { path: path.into(), source })?;
+    let file = File::create(path).map_err(|source| KittiError::Io {
+        path: path.into(),
+        source,
+    })?;
     let mut enc = png::Encoder::new(std::io::BufWriter::new(file), width, height);
     enc.set_color(color);
     enc.set_depth(depth);
@@ -102,7 +120,12 @@ impl RgbImage {
         for row in self.rgb.chunks_exact(3 * self.width).take(h) {
             rgb.extend_from_slice(row.get(..3 * w).unwrap_or_default());
         }
-        Ok(RgbImage { width: w, height: h, rgb, path: self.path.clone() })
+        Ok(RgbImage {
+            width: w,
+            height: h,
+            rgb,
+            path: self.path.clone(),
+        })
     }
 
     /// Box-downsamples by `div` (1: a copy; 2: each output pixel is the rounded mean
@@ -127,7 +150,12 @@ impl RgbImage {
                     for c in 0..w {
                         for ch in 0..3 {
                             let at = |rr: usize, cc: usize| {
-                                u16::from(self.rgb.get(rr * stride + 3 * cc + ch).copied().unwrap_or(0))
+                                u16::from(
+                                    self.rgb
+                                        .get(rr * stride + 3 * cc + ch)
+                                        .copied()
+                                        .unwrap_or(0),
+                                )
                             };
                             let s = at(2 * r, 2 * c)
                                 + at(2 * r, 2 * c + 1)
@@ -137,7 +165,12 @@ impl RgbImage {
                         }
                     }
                 }
-                Ok(RgbImage { width: w, height: h, rgb, path: self.path.clone() })
+                Ok(RgbImage {
+                    width: w,
+                    height: h,
+                    rgb,
+                    path: self.path.clone(),
+                })
             }
             _ => Err(bad()),
         }
@@ -157,7 +190,12 @@ mod tests {
 
     fn img(w: usize, h: usize) -> RgbImage {
         let rgb = (0..w * h * 3).map(|i| (i % 251) as u8).collect();
-        RgbImage { width: w, height: h, rgb, path: PathBuf::new() }
+        RgbImage {
+            width: w,
+            height: h,
+            rgb,
+            path: PathBuf::new(),
+        }
     }
 
     #[test]
@@ -169,11 +207,17 @@ mod tests {
         let r = read_png(&p).unwrap();
         assert_eq!((r.width, r.height, &r.rgb), (4, 3, &i.rgb));
         write_png(&p, 2, 2, ColorType::Rgba, BitDepth::Eight, &[0; 16]).unwrap();
-        assert!(matches!(read_png(&p), Err(KittiError::PngFormat { bits: 8, .. })));
+        assert!(matches!(
+            read_png(&p),
+            Err(KittiError::PngFormat { bits: 8, .. })
+        ));
         write_png(&p, 2, 2, ColorType::Grayscale, BitDepth::Eight, &[0; 4]).unwrap();
         assert!(matches!(read_png(&p), Err(KittiError::PngFormat { .. })));
         write_png(&p, 2, 2, ColorType::Rgb, BitDepth::Sixteen, &[0; 24]).unwrap();
-        assert!(matches!(read_png(&p), Err(KittiError::PngFormat { bits: 16, .. })));
+        assert!(matches!(
+            read_png(&p),
+            Err(KittiError::PngFormat { bits: 16, .. })
+        ));
         std::fs::write(&p, b"not a png").unwrap();
         assert!(matches!(read_png(&p), Err(KittiError::Png { .. })));
     }
@@ -185,7 +229,10 @@ mod tests {
         assert_eq!((c.width, c.height, c.rgb.len()), (2, 3, 18));
         assert_eq!(&c.rgb[0..6], &i.rgb[0..6]);
         assert_eq!(&c.rgb[6..12], &i.rgb[15..21]);
-        assert!(matches!(i.crop_top_left(6, 1), Err(KittiError::ImageTooSmall { .. })));
+        assert!(matches!(
+            i.crop_top_left(6, 1),
+            Err(KittiError::ImageTooSmall { .. })
+        ));
     }
 
     #[test]
@@ -195,7 +242,13 @@ mod tests {
         let d = i.downsample(2).unwrap();
         // Sums per channel 3, 6, 9 -> (sum + 2) / 4 = 1, 2, 2.
         assert_eq!(d.rgb, vec![1, 2, 2]);
-        assert!(matches!(img(3, 2).downsample(2), Err(KittiError::BadDownsample { .. })));
-        assert!(matches!(i.downsample(3), Err(KittiError::BadDownsample { .. })));
+        assert!(matches!(
+            img(3, 2).downsample(2),
+            Err(KittiError::BadDownsample { .. })
+        ));
+        assert!(matches!(
+            i.downsample(3),
+            Err(KittiError::BadDownsample { .. })
+        ));
     }
 }

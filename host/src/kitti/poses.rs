@@ -17,11 +17,14 @@ pub fn parse_poses(text: &str, path: &Path) -> Result<Vec<[f64; 12]>> {
             continue;
         }
         let nums = parse_numbers(path, i + 1, raw)?;
-        let m: [f64; 12] = nums.as_slice().try_into().map_err(|_| KittiError::PoseCount {
-            path: path.to_path_buf(),
-            line: i + 1,
-            found: nums.len(),
-        })?;
+        let m: [f64; 12] = nums
+            .as_slice()
+            .try_into()
+            .map_err(|_| KittiError::PoseCount {
+                path: path.to_path_buf(),
+                line: i + 1,
+                found: nums.len(),
+            })?;
         out.push(m);
     }
     Ok(out)
@@ -71,7 +74,17 @@ mod tests {
     fn pose_line_with_11_numbers_is_an_error() {
         let t = "1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 1 0 0 0 0 1\n";
         let e = parse_poses(t, Path::new("poses.txt")).unwrap_err();
-        assert!(matches!(e, KittiError::PoseCount { line: 2, found: 11, .. }), "{e}");
+        assert!(
+            matches!(
+                e,
+                KittiError::PoseCount {
+                    line: 2,
+                    found: 11,
+                    ..
+                }
+            ),
+            "{e}"
+        );
         assert!(e.to_string().starts_with("poses.txt:2:"));
     }
 
@@ -80,6 +93,13 @@ mod tests {
         let t = parse_times("0.000000e+00\n1.037359e-01\n", Path::new("t")).unwrap();
         assert_eq!(t, vec![0.0, 0.1037359]);
         let e = parse_times("0 1\n", Path::new("t")).unwrap_err();
-        assert!(matches!(e, KittiError::TimeCount { line: 1, found: 2, .. }));
+        assert!(matches!(
+            e,
+            KittiError::TimeCount {
+                line: 1,
+                found: 2,
+                ..
+            }
+        ));
     }
 }

@@ -46,7 +46,11 @@ pub fn read_scan(path: &Path) -> Result<Scan> {
 pub fn parse_scan(bytes: &[u8], path: &Path) -> Result<Scan> {
     let len = bytes.len() as u64;
     if len % 16 != 0 {
-        return Err(KittiError::ScanLength { path: path.into(), len, offset: len - len % 16 });
+        return Err(KittiError::ScanLength {
+            path: path.into(),
+            len,
+            offset: len - len % 16,
+        });
     }
     let f = |b: &[u8]| f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
     let points = bytes
@@ -64,7 +68,10 @@ pub fn write_scan(path: &Path, scan: &Scan) -> Result<()> {
             bytes.extend_from_slice(&v.to_le_bytes());
         }
     }
-    std::fs::write(path, bytes).map_err(|source| KittiError::Io { path: path.into(), source })
+    std::fs::write(path, bytes).map_err(|source| KittiError::Io {
+        path: path.into(),
+        source,
+    })
 }
 
 /// The semantic id of a raw point label: its lower 16 bits (the upper 16 are the instance).
@@ -80,13 +87,23 @@ pub fn read_labels(path: &Path, points: Option<usize>) -> Result<Vec<u32>> {
     let bytes = read_bytes(path)?;
     let len = bytes.len() as u64;
     if len % 4 != 0 {
-        return Err(KittiError::LabelLength { path: path.into(), len, offset: len - len % 4 });
+        return Err(KittiError::LabelLength {
+            path: path.into(),
+            len,
+            offset: len - len % 4,
+        });
     }
-    let labels: Vec<u32> =
-        bytes.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+    let labels: Vec<u32> = bytes
+        .chunks_exact(4)
+        .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect();
     if let Some(n) = points {
         if n != labels.len() {
-            return Err(KittiError::LabelCount { path: path.into(), labels: labels.len(), points: n });
+            return Err(KittiError::LabelCount {
+                path: path.into(),
+                labels: labels.len(),
+                points: n,
+            });
         }
     }
     Ok(labels)
@@ -95,7 +112,10 @@ pub fn read_labels(path: &Path, points: Option<usize>) -> Result<Vec<u32>> {
 /// Writes a point-label file (u32 per point, little endian).
 pub fn write_labels(path: &Path, labels: &[u32]) -> Result<()> {
     let bytes: Vec<u8> = labels.iter().flat_map(|l| l.to_le_bytes()).collect();
-    std::fs::write(path, bytes).map_err(|source| KittiError::Io { path: path.into(), source })
+    std::fs::write(path, bytes).map_err(|source| KittiError::Io {
+        path: path.into(),
+        source,
+    })
 }
 
 #[cfg(test)]
@@ -106,7 +126,13 @@ mod tests {
     fn scan_round_trip_and_nonfinite_count() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("000000.bin");
-        let s = Scan { points: vec![[1.0, 2.0, 3.0, 0.5], [f32::NAN, 0.0, 0.0, 0.0], [0.0, f32::INFINITY, 0.0, 0.0]] };
+        let s = Scan {
+            points: vec![
+                [1.0, 2.0, 3.0, 0.5],
+                [f32::NAN, 0.0, 0.0, 0.0],
+                [0.0, f32::INFINITY, 0.0, 0.0],
+            ],
+        };
         write_scan(&p, &s).unwrap();
         let r = read_scan(&p).unwrap();
         assert_eq!(r.len(), 3);
@@ -117,7 +143,17 @@ mod tests {
     #[test]
     fn scan_length_not_multiple_of_16() {
         let e = parse_scan(&[0u8; 37], Path::new("v.bin")).unwrap_err();
-        assert!(matches!(e, KittiError::ScanLength { len: 37, offset: 32, .. }), "{e}");
+        assert!(
+            matches!(
+                e,
+                KittiError::ScanLength {
+                    len: 37,
+                    offset: 32,
+                    ..
+                }
+            ),
+            "{e}"
+        );
     }
 
     #[test]
@@ -127,8 +163,22 @@ mod tests {
         write_labels(&p, &[0x0001_0028, 10]).unwrap();
         let l = read_labels(&p, Some(2)).unwrap();
         assert_eq!(semantic(l[0]), 40);
-        assert!(matches!(read_labels(&p, Some(3)), Err(KittiError::LabelCount { labels: 2, points: 3, .. })));
+        assert!(matches!(
+            read_labels(&p, Some(3)),
+            Err(KittiError::LabelCount {
+                labels: 2,
+                points: 3,
+                ..
+            })
+        ));
         std::fs::write(&p, [0u8; 7]).unwrap();
-        assert!(matches!(read_labels(&p, None), Err(KittiError::LabelLength { len: 7, offset: 4, .. })));
+        assert!(matches!(
+            read_labels(&p, None),
+            Err(KittiError::LabelLength {
+                len: 7,
+                offset: 4,
+                ..
+            })
+        ));
     }
 }

@@ -39,7 +39,12 @@ impl VoxelKind {
 }
 
 fn size_error(path: &Path, len: usize, expected: usize, kind: &'static str) -> KittiError {
-    KittiError::VoxelSize { path: path.into(), len: len as u64, expected: expected as u64, kind }
+    KittiError::VoxelSize {
+        path: path.into(),
+        len: len as u64,
+        expected: expected as u64,
+        kind,
+    }
 }
 
 fn ext_of(path: &Path) -> &'static str {
@@ -65,7 +70,10 @@ pub fn write_packed(path: &Path, packed: &[u8]) -> Result<()> {
     if packed.len() != PACKED_BYTES {
         return Err(size_error(path, packed.len(), PACKED_BYTES, ext_of(path)));
     }
-    std::fs::write(path, packed).map_err(|source| KittiError::Io { path: path.into(), source })
+    std::fs::write(path, packed).map_err(|source| KittiError::Io {
+        path: path.into(),
+        source,
+    })
 }
 
 /// Reads a `.label` voxel file (u16 little endian); it must be exactly [`LABEL_BYTES`] long.
@@ -74,7 +82,10 @@ pub fn read_voxel_labels(path: &Path) -> Result<Vec<u16>> {
     if bytes.len() != LABEL_BYTES {
         return Err(size_error(path, bytes.len(), LABEL_BYTES, "label"));
     }
-    Ok(bytes.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]])).collect())
+    Ok(bytes
+        .chunks_exact(2)
+        .map(|c| u16::from_le_bytes([c[0], c[1]]))
+        .collect())
 }
 
 /// Writes a `.label` voxel file; `labels` must have exactly [`VOXELS`] entries.
@@ -83,7 +94,10 @@ pub fn write_voxel_labels(path: &Path, labels: &[u16]) -> Result<()> {
         return Err(size_error(path, labels.len() * 2, LABEL_BYTES, "label"));
     }
     let bytes: Vec<u8> = labels.iter().flat_map(|l| l.to_le_bytes()).collect();
-    std::fs::write(path, bytes).map_err(|source| KittiError::Io { path: path.into(), source })
+    std::fs::write(path, bytes).map_err(|source| KittiError::Io {
+        path: path.into(),
+        source,
+    })
 }
 
 #[cfg(test)]
@@ -100,7 +114,17 @@ mod tests {
         assert_eq!(read_packed(&p).unwrap(), v);
         std::fs::write(&p, [0u8; 10]).unwrap();
         let e = read_packed(&p).unwrap_err();
-        assert!(matches!(e, KittiError::VoxelSize { len: 10, kind: "invalid", .. }), "{e}");
+        assert!(
+            matches!(
+                e,
+                KittiError::VoxelSize {
+                    len: 10,
+                    kind: "invalid",
+                    ..
+                }
+            ),
+            "{e}"
+        );
         assert!(write_packed(&p, &[0u8; 3]).is_err());
     }
 
@@ -114,7 +138,10 @@ mod tests {
         write_voxel_labels(&p, &v).unwrap();
         assert_eq!(read_voxel_labels(&p).unwrap(), v);
         std::fs::write(&p, [0u8; 4]).unwrap();
-        assert!(matches!(read_voxel_labels(&p), Err(KittiError::VoxelSize { len: 4, .. })));
+        assert!(matches!(
+            read_voxel_labels(&p),
+            Err(KittiError::VoxelSize { len: 4, .. })
+        ));
         assert!(write_voxel_labels(&p, &v[..5]).is_err());
     }
 }

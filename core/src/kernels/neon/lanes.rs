@@ -120,8 +120,8 @@ mod imp {
 
     /// `vqrdmulhq_s32`: `sat((2 a b + 2^31) >> 32)`.
     fn qrdmulh(a: i32, b: i32) -> i32 {
-        ((2 * i64::from(a) * i64::from(b) + (1 << 31)) >> 32).clamp(i32::MIN.into(), i32::MAX.into())
-            as i32
+        ((2 * i64::from(a) * i64::from(b) + (1 << 31)) >> 32)
+            .clamp(i32::MIN.into(), i32::MAX.into()) as i32
     }
 
     /// `vrshlq_s32` by `-e` (`e` in 0..=31): `(x + 2^(e-1)) >> e` without overflow.

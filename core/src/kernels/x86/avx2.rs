@@ -11,15 +11,15 @@
 
 use core::arch::x86_64::*;
 
+use super::super::requant::{multiply_by_quantized_multiplier, AddQuant, ADD_LEFT_SHIFT};
+use super::super::shapes::Geom;
+use super::super::upsample::coarse_dims;
+use super::super::{ConvI8, MAX_K};
 use super::common::{fill_row, lower_clamp, Chan, Channels, Requant, Runs};
 use super::plan::{
     bias_fold_ok, pack_weights, ChannelConsts, RowPacking, TilePlan, MAX_COUT, MAX_SLOTS, NB,
     TILE_WORDS, WPK_WORDS,
 };
-use super::super::requant::{multiply_by_quantized_multiplier, AddQuant, ADD_LEFT_SHIFT};
-use super::super::shapes::Geom;
-use super::super::upsample::coarse_dims;
-use super::super::{ConvI8, MAX_K};
 use crate::config::Dims3;
 
 /// Lanes of one vector.
@@ -53,10 +53,8 @@ fn mbqm8<const LEFT: bool>(x: __m256i, r: &Requant) -> __m256i {
     // give the arithmetic result.
     let pe = _mm256_add_epi64(_mm256_mul_epi32(x, m), nudge);
     let po = _mm256_add_epi64(_mm256_mul_epi32(_mm256_srli_epi64::<32>(x), m), nudge);
-    let t = _mm256_blend_epi32::<0b1010_1010>(
-        _mm256_srli_epi64::<31>(pe),
-        _mm256_slli_epi64::<1>(po),
-    );
+    let t =
+        _mm256_blend_epi32::<0b1010_1010>(_mm256_srli_epi64::<31>(pe), _mm256_slli_epi64::<1>(po));
     let rem = _mm256_and_si256(t, _mm256_set1_epi32(r.mask));
     let thr = _mm256_add_epi32(_mm256_set1_epi32(r.half), _mm256_srli_epi32::<31>(t));
     let q = _mm256_srav_epi32(t, _mm256_set1_epi32(r.right));
@@ -238,7 +236,10 @@ fn interleave_i16(rows: [Option<&[i8]>; 2], first: usize, step: usize, dst: &mut
                     *cv = _mm_sub_epi16(_mm_cvtepi8_epi16(bytes), zpv);
                 }
             }
-            let d = [_mm_unpacklo_epi16(c[0], c[1]), _mm_unpackhi_epi16(c[0], c[1])];
+            let d = [
+                _mm_unpacklo_epi16(c[0], c[1]),
+                _mm_unpackhi_epi16(c[0], c[1]),
+            ];
             for (q, dv) in d.iter().enumerate() {
                 // SAFETY: `j + 8 <= dst.len()`.
                 unsafe { _mm_storeu_si128(dst.as_mut_ptr().add(j + 4 * q).cast(), *dv) };
@@ -266,7 +267,12 @@ fn interleave_i16(rows: [Option<&[i8]>; 2], first: usize, step: usize, dst: &mut
                 }
             }
             // SAFETY: `j + 4 <= dst.len()`.
-            unsafe { _mm_storeu_si128(dst.as_mut_ptr().add(j).cast(), _mm_unpacklo_epi16(c[0], c[1])) };
+            unsafe {
+                _mm_storeu_si128(
+                    dst.as_mut_ptr().add(j).cast(),
+                    _mm_unpacklo_epi16(c[0], c[1]),
+                )
+            };
             j += 4;
         }
     }
@@ -507,8 +513,17 @@ pub(crate) fn pointwise(ch: &Channels<'_>, cout: usize, p: &ConvI8<'_>, out: &mu
     }
     let mut wpk = [0u32; WPK_WORDS];
     let mut consts = ChannelConsts::new();
-    let Some(used) = pack_weights(cin, 2, 1, 1, cout, p.weights, &mut wpk, &mut consts, word_i16)
-    else {
+    let Some(used) = pack_weights(
+        cin,
+        2,
+        1,
+        1,
+        cout,
+        p.weights,
+        &mut wpk,
+        &mut consts,
+        word_i16,
+    ) else {
         return false;
     };
     if !bias_fold_ok(p.bias, consts.abs_sum.get(..cout).unwrap_or(&[])) {
@@ -585,8 +600,7 @@ pub(crate) fn class_argmax(
     labels: &mut [u8],
 ) -> bool {
     let groups = cin.div_ceil(2);
-    if groups * PW_CHUNK + 2 * L > PW_WORDS || classes > MAX_COUT || classes * groups > WPK_WORDS
-    {
+    if groups * PW_CHUNK + 2 * L > PW_WORDS || classes > MAX_COUT || classes * groups > WPK_WORDS {
         return false;
     }
     let mut wcls = [0u32; WPK_WORDS];
@@ -749,13 +763,17 @@ pub(crate) fn add_upsampled(
     let term = |zp: i32, m: i32, s: i32| {
         (-128..=127)
             .map(|x: i32| {
-                i64::from(multiply_by_quantized_multiplier((x - zp) << ADD_LEFT_SHIFT, m, s)).abs()
+                i64::from(multiply_by_quantized_multiplier(
+                    (x - zp) << ADD_LEFT_SHIFT,
+                    m,
+                    s,
+                ))
+                .abs()
             })
             .max()
             .unwrap_or(0)
     };
-    if term(q.zp_a, q.mult_a, q.shift_a) + term(q.zp_b, q.mult_b, q.shift_b) > i64::from(i32::MAX)
-    {
+    if term(q.zp_a, q.mult_a, q.shift_a) + term(q.zp_b, q.mult_b, q.shift_b) > i64::from(i32::MAX) {
         return false;
     }
     // SAFETY: only called when the CPU has AVX2 (module contract).

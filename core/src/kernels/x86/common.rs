@@ -129,11 +129,15 @@ impl<'a> Channels<'a> {
             return Chan::None;
         }
         match self.b {
-            Some(FusionInput::Dense(t)) => t.get(j * v..(j + 1) * v).map_or(Chan::None, Chan::Dense),
+            Some(FusionInput::Dense(t)) => {
+                t.get(j * v..(j + 1) * v).map_or(Chan::None, Chan::Dense)
+            }
             Some(FusionInput::Gather { src, map }) => src
                 .get(j * v..(j + 1) * v)
                 .map_or(Chan::None, |s| Chan::Gather(s, map)),
-            Some(FusionInput::Broadcast(vals)) => vals.get(j).map_or(Chan::None, |&x| Chan::Const(x)),
+            Some(FusionInput::Broadcast(vals)) => {
+                vals.get(j).map_or(Chan::None, |&x| Chan::Const(x))
+            }
             None => Chan::None,
         }
     }

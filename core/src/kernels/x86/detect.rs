@@ -4,7 +4,7 @@
 //! needs (XCR0: YMM for AVX2, opmask/ZMM for AVX-512), as `std::is_x86_feature_detected!`
 //! does.
 
-use core::arch::x86_64::{CpuidResult, __cpuid_count, _xgetbv};
+use core::arch::x86_64::{__cpuid_count, _xgetbv, CpuidResult};
 use core::sync::atomic::{AtomicU32, Ordering};
 
 /// AVX2 usable.

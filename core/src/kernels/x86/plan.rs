@@ -339,10 +339,7 @@ pub(crate) fn pack_weights(
     let kk = k0n.checked_mul(k12)?;
     let groups = cin.div_ceil(cpd.max(1));
     let nblk = cout.div_ceil(NB);
-    let total = nblk
-        .checked_mul(kk)?
-        .checked_mul(groups)?
-        .checked_mul(NB)?;
+    let total = nblk.checked_mul(kk)?.checked_mul(groups)?.checked_mul(NB)?;
     if total > WPK_WORDS || cout > MAX_COUT || k0n > MAX_K || cpd > 4 {
         return None;
     }
@@ -414,9 +411,25 @@ mod tests {
 
     #[test]
     fn slcf_l1_conv_fits_one_tile() {
-        let s = Conv3dShape::new(8, 8, Dims3 { x: 128, y: 128, z: 16 }, 3, 1, 1, 1).unwrap();
+        let s = Conv3dShape::new(
+            8,
+            8,
+            Dims3 {
+                x: 128,
+                y: 128,
+                z: 16,
+            },
+            3,
+            1,
+            1,
+            1,
+        )
+        .unwrap();
         let p = TilePlan::new(s.geom(), 16, 4, RowPacking::Permute).unwrap();
-        assert_eq!((p.ty, p.ry, p.cz, p.nslots, p.rows_per_unit), (128, 130, 18, 3, 1));
+        assert_eq!(
+            (p.ty, p.ry, p.cz, p.nslots, p.rows_per_unit),
+            (128, 130, 18, 3, 1)
+        );
         let s = Conv3dShape::new(16, 16, Dims3 { x: 64, y: 64, z: 8 }, 3, 1, 1, 1).unwrap();
         let p = TilePlan::new(s.geom(), 16, 4, RowPacking::Permute).unwrap();
         assert_eq!((p.cz, p.rows_per_unit), (10, 2));
@@ -432,7 +445,8 @@ mod tests {
                 for s in 1..=3 {
                     for pad in 0..=2 {
                         for d in 1..=2 {
-                            let Ok(sh) = Conv3dShape::new(1, 1, Dims3 { x: 1, y: 1, z: n }, k, s, pad, d)
+                            let Ok(sh) =
+                                Conv3dShape::new(1, 1, Dims3 { x: 1, y: 1, z: n }, k, s, pad, d)
                             else {
                                 continue;
                             };
@@ -445,7 +459,11 @@ mod tests {
                                 for c in 0..p.cz {
                                     let col = (c * s + pz) as isize - pad as isize;
                                     let valid = col >= 0 && (col as usize) < n;
-                                    assert_eq!(valid, (lo..hi).contains(&c), "n{n} k{k} s{s} p{pad}");
+                                    assert_eq!(
+                                        valid,
+                                        (lo..hi).contains(&c),
+                                        "n{n} k{k} s{s} p{pad}"
+                                    );
                                     if valid {
                                         assert_eq!(col as usize, first + (c - lo) * s);
                                     }

@@ -171,7 +171,11 @@ fn conv3d_matches_reference_on_random_shapes() {
     }
     // Nearly every case must have run SIMD (the wild-bias cases may fall back).
     let n = levels().len();
-    assert!(simd * 10 >= cases * n * 8, "SIMD ran {simd} of {} times", cases * n);
+    assert!(
+        simd * 10 >= cases * n * 8,
+        "SIMD ran {simd} of {} times",
+        cases * n
+    );
 }
 
 #[test]
@@ -395,13 +399,22 @@ fn network_per_voxel_layers_match_reference() {
         let a = rand_i8(&mut r, c * vox);
         let src = rand_i8(&mut r, c * vox);
         let map: Vec<u32> = (0..vox)
-            .map(|v| if v % 97 < 5 { OUTSIDE } else { ((v + 33) % vox) as u32 })
+            .map(|v| {
+                if v % 97 < 5 {
+                    OUTSIDE
+                } else {
+                    ((v + 33) % vox) as u32
+                }
+            })
             .collect();
         let mut q = Params::random(&mut r, c, 2 * c, false);
         for (m, s) in q.mult.iter_mut().zip(q.shift.iter_mut()) {
             (*m, *s) = quantize_multiplier(2f64.powf(r.f64_in(-12.0, -7.0))).unwrap();
         }
-        let b = FusionInput::Gather { src: &src, map: &map };
+        let b = FusionInput::Gather {
+            src: &src,
+            map: &map,
+        };
         let mut want = vec![0i8; c * vox];
         reference_i8::fusion1x1(&shape, &a, b, &q.conv(), &mut want).unwrap();
         let fine = cfg.grid(level);
@@ -455,11 +468,20 @@ fn bad_arguments_give_the_reference_errors() {
     let bad = [
         ConvI8 { zp_in: 128, ..ok },
         ConvI8 { zp_out: -129, ..ok },
-        ConvI8 { shift: &[3, 32], ..ok },
-        ConvI8 { mult: &[-1, 1], ..ok },
+        ConvI8 {
+            shift: &[3, 32],
+            ..ok
+        },
+        ConvI8 {
+            mult: &[-1, 1],
+            ..ok
+        },
         ConvI8 { mult: &[1], ..ok },
         ConvI8 { bias: &[0], ..ok },
-        ConvI8 { weights: &w[1..], ..ok },
+        ConvI8 {
+            weights: &w[1..],
+            ..ok
+        },
     ];
     for k in levels() {
         for p in &bad {
@@ -497,7 +519,10 @@ fn bad_arguments_give_the_reference_errors() {
             k.fusion1x1_i8(
                 &fs,
                 &[0; 8],
-                FusionInput::Gather { src: &src, map: &map },
+                FusionInput::Gather {
+                    src: &src,
+                    map: &map
+                },
                 &fp,
                 &mut [0; 8]
             ),
@@ -554,7 +579,15 @@ fn staging_share_of_vnni_conv_time() {
     };
     let cfg = SLCF_S;
     let mut r = Rng::new(708);
-    for id in [LayerId::E1, LayerId::D1, LayerId::E2, LayerId::U2, LayerId::E3, LayerId::C0, LayerId::C1] {
+    for id in [
+        LayerId::E1,
+        LayerId::D1,
+        LayerId::E2,
+        LayerId::U2,
+        LayerId::E3,
+        LayerId::C0,
+        LayerId::C1,
+    ] {
         let spec = cfg.conv(id);
         let mut q = Params::random(&mut r, spec.cout, spec.weights_per_out(), false);
         for (m, s) in q.mult.iter_mut().zip(q.shift.iter_mut()) {

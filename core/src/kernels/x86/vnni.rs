@@ -13,15 +13,15 @@
 
 use core::arch::x86_64::*;
 
+use super::super::requant::{multiply_by_quantized_multiplier, AddQuant, ADD_LEFT_SHIFT};
+use super::super::shapes::Geom;
+use super::super::upsample::coarse_dims;
+use super::super::{ConvI8, MAX_K};
 use super::common::{fill_row, lower_clamp, Chan, Channels, Requant, Runs};
 use super::plan::{
     bias_fold_ok, pack_weights, ChannelConsts, RowPacking, TilePlan, MAX_COUT, MAX_SLOTS, NB,
     TILE_WORDS, WPK_WORDS,
 };
-use super::super::requant::{multiply_by_quantized_multiplier, AddQuant, ADD_LEFT_SHIFT};
-use super::super::shapes::Geom;
-use super::super::upsample::coarse_dims;
-use super::super::{ConvI8, MAX_K};
 use crate::config::Dims3;
 
 /// Lanes of one vector.
@@ -546,7 +546,16 @@ pub(super) fn stage_only(g: &Geom, input: &[i8], zp: i8) -> Option<()> {
                 let slot = ix % plan.nslots;
                 if slot_ix[slot] != ix {
                     // SAFETY: test-only; the tests run it only where AVX-512 is present.
-                    unsafe { stage_slice(&plan, input, ix, y0, &mut tile[slot * sw..(slot + 1) * sw], zp) };
+                    unsafe {
+                        stage_slice(
+                            &plan,
+                            input,
+                            ix,
+                            y0,
+                            &mut tile[slot * sw..(slot + 1) * sw],
+                            zp,
+                        )
+                    };
                     slot_ix[slot] = ix;
                 }
             }
@@ -605,8 +614,17 @@ pub(crate) fn pointwise(ch: &Channels<'_>, cout: usize, p: &ConvI8<'_>, out: &mu
     }
     let mut wpk = [0u32; WPK_WORDS];
     let mut consts = ChannelConsts::new();
-    let Some(used) = pack_weights(cin, 4, 1, 1, cout, p.weights, &mut wpk, &mut consts, word_u8)
-    else {
+    let Some(used) = pack_weights(
+        cin,
+        4,
+        1,
+        1,
+        cout,
+        p.weights,
+        &mut wpk,
+        &mut consts,
+        word_u8,
+    ) else {
         return false;
     };
     if !bias_fold_ok(p.bias, consts.abs_sum.get(..cout).unwrap_or(&[])) {
@@ -703,8 +721,7 @@ pub(crate) fn class_argmax(
     labels: &mut [u8],
 ) -> bool {
     let groups = cin.div_ceil(4);
-    if groups * PW_CHUNK + 2 * L > PW_WORDS || classes > MAX_COUT || classes * groups > WPK_WORDS
-    {
+    if groups * PW_CHUNK + 2 * L > PW_WORDS || classes > MAX_COUT || classes * groups > WPK_WORDS {
         return false;
     }
     // Weights `[class][group]`.
@@ -748,7 +765,7 @@ pub(crate) fn class_argmax(
             let shift = p.shift.get(co).copied().unwrap_or(0);
             let mult = i128::from(p.mult.get(co).copied().unwrap_or(0));
             let ex = (s_max - shift) as u32; // 0..=62 (validated shifts)
-            // |acc| <= |bias| + 255 sum |w|: the key must fit i64.
+                                             // |acc| <= |bias| + 255 sum |w|: the key must fit i64.
             let a = i128::from(p.bias.get(co).copied().unwrap_or(0)).abs()
                 + 255 * i128::from(abs_sum[co]);
             let bound = (a * mult).checked_shl(ex).unwrap_or(i128::MAX);
