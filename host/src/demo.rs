@@ -150,6 +150,8 @@ pub fn run_demo(
     e.precisions = EvalPrecision::ALL.to_vec();
     e.int8 = opts.int8.clone();
     e.reference = opts.reference;
+    // The demo is about seeing the chain work quickly: engines side by side.
+    e.parallel = true;
     let int8_note = match &opts.int8 {
         Some(p) => format!("int8: {}", p.display()),
         None => {

@@ -34,7 +34,7 @@ use std::time::Instant;
 
 use slcf_core::config::Precision;
 use slcf_core::fov::{self, NO_PIXEL};
-use slcf_core::graph::{Engine, EngineError};
+use slcf_core::graph::{Engine, EngineError, FrameInputs};
 use slcf_core::grid::{upsample_nearest, Grid, FULL, FULL_LEN};
 use slcf_core::metrics::{accumulate_consistency, ConfusionMatrix, Mask, MetricsError};
 use slcf_core::model::ModelFile;
@@ -240,6 +240,9 @@ pub enum EvalError {
         /// Values of the other precision.
         other: usize,
     },
+    /// An engine's worker thread panicked (a bug; reported, not propagated).
+    #[error("an engine thread panicked on {0}")]
+    Worker(String),
     /// The float reference (burn forward) failed.
     #[error("float reference (burn): {0}")]
     Reference(String),
@@ -287,6 +290,9 @@ pub struct EvalOptions {
     pub pictures: bool,
     /// Notes appended to the report's notes (e.g. the demo's caveats).
     pub extra_notes: Vec<String>,
+    /// Step the precisions' engines concurrently, one thread each (faster; the times per frame
+    /// then include the contention of the engines for cores and memory).
+    pub parallel: bool,
     /// Add the float reference (the training framework's forward pass) as a column
     /// ([`FLOAT_REFERENCE`]); needs the `train` feature.
     pub reference: bool,
@@ -309,6 +315,7 @@ impl EvalOptions {
             pictures: true,
             extra_notes: Vec::new(),
             reference: false,
+            parallel: false,
         }
     }
 }
@@ -467,6 +474,28 @@ struct Runner<'m, 'a> {
     capture: Capture,
     sqnr: SqnrAccumulator,
     col: Column,
+}
+
+impl Runner<'_, '_> {
+    /// Steps the engine on one frame (activations captured, time recorded without the capture's
+    /// own time) and brings its labels to 1:1.
+    fn step(&mut self, inputs: &FrameInputs<'_>, seq: &str, stem: &str) -> Result<(), EvalError> {
+        let prec = self.prec.name();
+        let eerr = |err| EvalError::Engine {
+            precision: prec,
+            seq: seq.to_string(),
+            frame: stem.to_string(),
+            err,
+        };
+        self.capture.begin();
+        let t0 = Instant::now();
+        self.engine
+            .step_probed(inputs, &mut self.capture)
+            .map_err(eerr)?;
+        let dt = t0.elapsed().saturating_sub(self.capture.spent);
+        self.col.times.push(dt.as_secs_f64() * 1e3);
+        self.engine.labels_full(&mut self.col.labels).map_err(eerr)
+    }
 }
 
 /// The precisions to run, f32 first, without repeats.
@@ -715,21 +744,25 @@ pub fn evaluate(
         let stem = frame_stem(f);
         let fd = seq.load(&cfg, f)?;
         let inputs = fd.inputs(i == 0);
-        for r in runners.iter_mut() {
-            let eerr = |err| EvalError::Engine {
-                precision: r.prec.name(),
-                seq: seq.name.clone(),
-                frame: stem.clone(),
-                err,
-            };
-            r.capture.begin();
-            let t0 = Instant::now();
-            r.engine
-                .step_probed(&inputs, &mut r.capture)
-                .map_err(eerr)?;
-            let dt = t0.elapsed().saturating_sub(r.capture.spent);
-            r.col.times.push(dt.as_secs_f64() * 1e3);
-            r.engine.labels_full(&mut r.col.labels).map_err(eerr)?;
+        if opts.parallel {
+            let done: Vec<Result<(), EvalError>> = std::thread::scope(|sc| {
+                let handles: Vec<_> = runners
+                    .iter_mut()
+                    .map(|r| sc.spawn(|| r.step(&inputs, &seq.name, &stem)))
+                    .collect();
+                handles
+                    .into_iter()
+                    .map(|h| {
+                        h.join()
+                            .unwrap_or_else(|_| Err(EvalError::Worker(format!("frame {stem}"))))
+                    })
+                    .collect()
+            });
+            done.into_iter().collect::<Result<Vec<()>, _>>()?;
+        } else {
+            for r in runners.iter_mut() {
+                r.step(&inputs, &seq.name, &stem)?;
+            }
         }
         if let Some((net, col)) = reference.as_mut() {
             let t0 = Instant::now();
@@ -851,6 +884,7 @@ pub fn evaluate(
         int8_source.as_ref(),
         &precisions,
         opts.reference,
+        opts.parallel,
     );
     report.notes.extend(opts.extra_notes.iter().cloned());
     let (json, markdown, table) = report.write_all(&opts.out)?;
@@ -887,6 +921,7 @@ fn notes(
     int8: Option<&Int8Source>,
     precisions: &[EvalPrecision],
     reference: bool,
+    parallel: bool,
 ) -> Vec<String> {
     let mut n = Vec::new();
     n.push(format!(
@@ -933,7 +968,15 @@ fn notes(
         )),
         None => {}
     }
-    n.push("Time per frame: median wall time of Engine::step on this machine (single thread), activation-probe time excluded.".into());
+    n.push(format!(
+        "Time per frame: median wall time of Engine::step on this machine, one thread per engine, \
+         activation-probe time excluded; the engines ran {}.",
+        if parallel {
+            "concurrently (each timing includes the contention for cores and memory)"
+        } else {
+            "one after another"
+        }
+    ));
     if !reference {
         n.push("The float reference of the training framework (burn) is not included in this report (`--reference` adds it).".into());
     } else {

@@ -47,7 +47,7 @@ fn completion_predicts_held_out_lidar_depth() {
         let mut input = sparse.clone();
         let mut held = Vec::new();
         for (i, d) in input.iter_mut().enumerate() {
-            if *d != 0 && rng.next() % 10 == 0 {
+            if *d != 0 && rng.next() < u64::MAX / 10 {
                 held.push(i);
                 *d = 0;
             }

@@ -287,10 +287,7 @@ impl<'m, 'a> Engine<'m, 'a> {
             self.reset();
         }
         // The warp from the previous frame, if there is one.
-        let warp = match self.prev_pose {
-            Some(prev) => Some(cur_to_prev(&prev, &inp.pose)),
-            None => None,
-        };
+        let warp = self.prev_pose.map(|prev| cur_to_prev(&prev, &inp.pose));
         match self.cfg.precision {
             Precision::F32 | Precision::F16 => self.run_float(inp, warp.as_ref(), probe)?,
             Precision::Int8 => self.run_int8(inp, warp.as_ref(), probe)?,

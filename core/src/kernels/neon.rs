@@ -160,14 +160,14 @@ pub(crate) fn conv(g: &Geom, input: &[i8], p: &ConvI8<'_>, out: &mut [i8]) -> bo
         let ncout = NB.min(g.cout - c0);
         let mut rq = [Requant::default(); NB];
         let mut bias = [0i32; NB];
-        for c in 0..ncout {
+        for (c, (r, b)) in rq.iter_mut().zip(bias.iter_mut()).enumerate().take(ncout) {
             let co = c0 + c;
             let (m, s) = (
                 p.mult.get(co).copied().unwrap_or(0),
                 p.shift.get(co).copied().unwrap_or(0),
             );
-            rq[c] = Requant::new(m, s, p.zp_out, lo);
-            bias[c] = p.bias.get(co).copied().unwrap_or(0);
+            *r = Requant::new(m, s, p.zp_out, lo);
+            *b = p.bias.get(co).copied().unwrap_or(0);
         }
         for o0 in 0..no0 {
             let nv0 = t0.valid_at(o0, &mut v0);
@@ -177,12 +177,8 @@ pub(crate) fn conv(g: &Geom, input: &[i8], p: &ConvI8<'_>, out: &mut [i8]) -> bo
                 let mut z0 = 0;
                 while z0 < no2 {
                     let n = NB.min(no2 - z0);
-                    let mut acc_lo = [lanes::splat(0); NB];
-                    let mut acc_hi = [lanes::splat(0); NB];
-                    for c in 0..NB {
-                        acc_lo[c] = lanes::splat(bias[c]);
-                        acc_hi[c] = lanes::splat(bias[c]);
-                    }
+                    let mut acc_lo = bias.map(lanes::splat);
+                    let mut acc_hi = bias.map(lanes::splat);
                     for ci in 0..g.cin {
                         for &(k0, ix) in v0.iter().take(nv0) {
                             for &(k1, iy) in v1.iter().take(nv1) {
@@ -198,11 +194,14 @@ pub(crate) fn conv(g: &Geom, input: &[i8], p: &ConvI8<'_>, out: &mut [i8]) -> bo
                             }
                         }
                     }
-                    for c in 0..ncout {
-                        let b = lanes::narrow(
-                            lanes::requant(acc_lo[c], &rq[c]),
-                            lanes::requant(acc_hi[c], &rq[c]),
-                        );
+                    for (c, ((&lo_c, &hi_c), r)) in acc_lo
+                        .iter()
+                        .zip(acc_hi.iter())
+                        .zip(rq.iter())
+                        .enumerate()
+                        .take(ncout)
+                    {
+                        let b = lanes::narrow(lanes::requant(lo_c, r), lanes::requant(hi_c, r));
                         let off = (c0 + c) * chan_len + obase + z0;
                         if let Some(dst) = out.get_mut(off..off + n) {
                             dst.copy_from_slice(b.get(..n).unwrap_or(&[]));

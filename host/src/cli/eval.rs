@@ -42,6 +42,10 @@ pub struct Args {
     /// Skip the pictures.
     #[arg(long)]
     pub no_pictures: bool,
+    /// Step the precisions concurrently, one thread each (faster; timings then include the
+    /// engines' contention).
+    #[arg(long)]
+    pub parallel: bool,
     /// Add the float reference (burn's forward pass of --model) as a column, with its
     /// agreement with the core f32 engine (needs the `train` feature).
     #[arg(long)]
@@ -119,6 +123,7 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     opts.frames = a.frames;
     opts.pictures = !a.no_pictures;
     opts.reference = a.reference;
+    opts.parallel = a.parallel;
     let (bar, mut handler) = progress_bar();
     let r = evaluate(&opts, &mut handler);
     bar.finish_and_clear();

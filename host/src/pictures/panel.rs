@@ -55,7 +55,7 @@ pub struct PanelStats {
 
 fn px_for(vol: &Volume<'_>, side: usize, what: &'static str) -> Result<usize, PictureError> {
     let [dx, dy, _] = vol.dims();
-    if side == 0 || dx != dy || side % dx != 0 {
+    if side == 0 || dx != dy || !side.is_multiple_of(dx) {
         return Err(PictureError::BadInput {
             what,
             why: format!(

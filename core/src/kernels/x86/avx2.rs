@@ -14,7 +14,7 @@ use core::arch::x86_64::*;
 use super::super::requant::{multiply_by_quantized_multiplier, AddQuant, ADD_LEFT_SHIFT};
 use super::super::shapes::Geom;
 use super::super::upsample::coarse_dims;
-use super::super::{ConvI8, MAX_K};
+use super::super::{ConvI8, MAX_K, OUTSIDE};
 use super::common::{fill_row, lower_clamp, Chan, Channels, Requant, Runs};
 use super::plan::{
     bias_fold_ok, pack_weights, ChannelConsts, RowPacking, TilePlan, MAX_COUT, MAX_SLOTS, NB,
@@ -477,6 +477,40 @@ fn stage_voxels(ch: &Channels<'_>, groups: usize, v0: usize, n: usize, pw: &mut 
     let mut runs = Runs::new();
     let mut scanned = false;
     for g in 0..groups {
+        // A group of gathered channels only (the hidden state of a fusion conv): staged run
+        // by run straight from the source rows, with the vector interleave.
+        let gathered = |t: usize| ch.chan(g * 2 + t);
+        let pure = (0..2).all(|t| matches!(gathered(t), Chan::Gather(..) | Chan::None))
+            && (0..2).any(|t| matches!(gathered(t), Chan::Gather(..)));
+        if pure {
+            if !scanned {
+                if let Chan::Gather(_, map) = (0..2)
+                    .map(gathered)
+                    .find(|c| matches!(c, Chan::Gather(..)))
+                    .unwrap_or(Chan::None)
+                {
+                    runs.scan(map.get(v0..v0 + n).unwrap_or(&[]));
+                }
+                scanned = true;
+            }
+            let Some(dst_g) = pw.get_mut(g * PW_CHUNK..g * PW_CHUNK + n) else {
+                continue;
+            };
+            for (start, len, first) in runs.iter() {
+                let mut rows: [Option<&[i8]>; 2] = [None; 2];
+                if first != OUTSIDE {
+                    for (t, r) in rows.iter_mut().enumerate() {
+                        if let Chan::Gather(src, _) = gathered(t) {
+                            *r = src.get(first as usize..);
+                        }
+                    }
+                }
+                if let Some(d) = dst_g.get_mut(start..start + len) {
+                    interleave_i16(rows, 0, 1, d, zp);
+                }
+            }
+            continue;
+        }
         let mut rows: [Option<&[i8]>; 2] = [None; 2];
         for (t, (r, tb)) in rows.iter_mut().zip(tmp.iter_mut()).enumerate() {
             *r = match ch.chan(g * 2 + t) {
@@ -605,11 +639,11 @@ pub(crate) fn class_argmax(
     }
     let mut wcls = [0u32; WPK_WORDS];
     let mut abs_sum = [0i64; MAX_COUT];
-    for co in 0..classes {
+    for (co, a_s) in abs_sum.iter_mut().enumerate().take(classes) {
         let Some(w) = p.weights.get(co * cin..(co + 1) * cin) else {
             return false;
         };
-        abs_sum[co] = w.iter().map(|&x| i64::from(x).abs()).sum();
+        *a_s = w.iter().map(|&x| i64::from(x).abs()).sum();
         for g in 0..groups {
             let ws = [
                 w.get(2 * g).copied().unwrap_or(0),
@@ -634,15 +668,14 @@ pub(crate) fn class_argmax(
     let s_max = p.shift.iter().copied().max().unwrap_or(0);
     let mut e = [0u64; MAX_COUT];
     if !uniform {
-        for co in 0..classes {
+        for (co, (ev, &asum)) in e.iter_mut().zip(abs_sum.iter()).enumerate().take(classes) {
             let ex = (s_max - p.shift.get(co).copied().unwrap_or(0)) as u32;
             let mult = i128::from(p.mult.get(co).copied().unwrap_or(0));
-            let a = i128::from(p.bias.get(co).copied().unwrap_or(0)).abs()
-                + 255 * i128::from(abs_sum[co]);
+            let a = i128::from(p.bias.get(co).copied().unwrap_or(0)).abs() + 255 * i128::from(asum);
             if ex > 62 || (a * mult) >= (1i128 << 62) >> ex {
                 return false;
             }
-            e[co] = u64::from(ex);
+            *ev = u64::from(ex);
         }
     }
     let ch = Channels {
@@ -695,8 +728,15 @@ fn argmax_chunks<const KEYS: bool>(
             let nl = L.min(n - u);
             let (mut best, mut arg) = (zero, zero);
             let (mut best_lo, mut best_hi, mut arg_lo, mut arg_hi) = (zero, zero, zero, zero);
-            for co in 0..classes {
-                let mut acc = _mm256_set1_epi32(p.bias[co]);
+            for (co, ((&bias_c, &mult_c), &e_c)) in p
+                .bias
+                .iter()
+                .zip(p.mult.iter())
+                .zip(e.iter())
+                .enumerate()
+                .take(classes)
+            {
+                let mut acc = _mm256_set1_epi32(bias_c);
                 for g in 0..groups {
                     // SAFETY: `g * PW_CHUNK + u + L <= PW_WORDS` (groups checked by the
                     // caller, `u < PW_CHUNK`) and `co * groups + g < wcls.len()` (above).
@@ -711,8 +751,8 @@ fn argmax_chunks<const KEYS: bool>(
                 }
                 let cv = _mm256_set1_epi32(co as i32);
                 if KEYS {
-                    let m = _mm256_set1_epi64x(i64::from(p.mult[co]));
-                    let sh = _mm256_set1_epi64x(e[co] as i64);
+                    let m = _mm256_set1_epi64x(i64::from(mult_c));
+                    let sh = _mm256_set1_epi64x(e_c as i64);
                     let lo = _mm256_cvtepi32_epi64(_mm256_castsi256_si128(acc));
                     let hi = _mm256_cvtepi32_epi64(_mm256_extracti128_si256::<1>(acc));
                     let klo = _mm256_sllv_epi64(_mm256_mul_epi32(lo, m), sh);

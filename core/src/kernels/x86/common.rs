@@ -229,6 +229,15 @@ impl Runs {
         }
     }
 
+    /// The runs: `(first output voxel, length, first source voxel or OUTSIDE)`.
+    pub fn iter(&self) -> impl Iterator<Item = (usize, usize, u32)> + '_ {
+        self.runs
+            .get(..self.n)
+            .unwrap_or(&[])
+            .iter()
+            .map(|&(s, l, f)| (s as usize, l as usize, f))
+    }
+
     /// `row[v] = src[map[v]]` (or `zp` for OUTSIDE / out of range) from the scanned runs.
     pub fn fill(&self, src: &[i8], zp: i8, row: &mut [i8]) {
         for &(start, len, first) in self.runs.get(..self.n).unwrap_or(&[]) {

@@ -607,10 +607,11 @@ fn staging_share_of_vnni_conv_time() {
         let time = |f: &mut dyn FnMut()| {
             f();
             let t0 = super::super::testutil::thread_cpu_seconds().unwrap_or(0.0);
-            for _ in 0..5 {
+            // schedstat advances in scheduler ticks: time enough runs for many ticks.
+            for _ in 0..60 {
                 f();
             }
-            (super::super::testutil::thread_cpu_seconds().unwrap_or(0.0) - t0) / 5.0
+            (super::super::testutil::thread_cpu_seconds().unwrap_or(0.0) - t0) / 60.0
         };
         let total = time(&mut || {
             k.conv_i8(&g, &x, &q.conv(), &mut out, |_| Ok(())).unwrap();

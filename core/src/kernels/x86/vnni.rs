@@ -16,7 +16,7 @@ use core::arch::x86_64::*;
 use super::super::requant::{multiply_by_quantized_multiplier, AddQuant, ADD_LEFT_SHIFT};
 use super::super::shapes::Geom;
 use super::super::upsample::coarse_dims;
-use super::super::{ConvI8, MAX_K};
+use super::super::{ConvI8, MAX_K, OUTSIDE};
 use super::common::{fill_row, lower_clamp, Chan, Channels, Requant, Runs};
 use super::plan::{
     bias_fold_ok, pack_weights, ChannelConsts, RowPacking, TilePlan, MAX_COUT, MAX_SLOTS, NB,
@@ -573,6 +573,40 @@ fn stage_voxels(ch: &Channels<'_>, groups: usize, v0: usize, n: usize, pw: &mut 
     let mut runs = Runs::new();
     let mut scanned = false;
     for g in 0..groups {
+        // A group of gathered channels only (the hidden state of a fusion conv): staged run
+        // by run straight from the source rows, with the vector interleave.
+        let gathered = |t: usize| ch.chan(g * 4 + t);
+        let pure = (0..4).all(|t| matches!(gathered(t), Chan::Gather(..) | Chan::None))
+            && (0..4).any(|t| matches!(gathered(t), Chan::Gather(..)));
+        if pure {
+            if !scanned {
+                if let Chan::Gather(_, map) = (0..4)
+                    .map(gathered)
+                    .find(|c| matches!(c, Chan::Gather(..)))
+                    .unwrap_or(Chan::None)
+                {
+                    runs.scan(map.get(v0..v0 + n).unwrap_or(&[]));
+                }
+                scanned = true;
+            }
+            let Some(dst_g) = pw.get_mut(g * PW_CHUNK..g * PW_CHUNK + n) else {
+                continue;
+            };
+            for (start, len, first) in runs.iter() {
+                let mut rows: [Option<&[i8]>; 4] = [None; 4];
+                if first != OUTSIDE {
+                    for (t, r) in rows.iter_mut().enumerate() {
+                        if let Chan::Gather(src, _) = gathered(t) {
+                            *r = src.get(first as usize..);
+                        }
+                    }
+                }
+                if let Some(d) = dst_g.get_mut(start..start + len) {
+                    interleave_u8(rows, 0, 1, d, zp);
+                }
+            }
+            continue;
+        }
         let mut kinds = [Chan::None; 4];
         for (t, k) in kinds.iter_mut().enumerate() {
             *k = ch.chan(g * 4 + t);
@@ -728,12 +762,17 @@ pub(crate) fn class_argmax(
     let mut wcls = [0u32; WPK_WORDS];
     let mut abs_sum = [0i64; MAX_COUT];
     let mut sum = [0i64; MAX_COUT];
-    for co in 0..classes {
+    for (co, (a_s, s_s)) in abs_sum
+        .iter_mut()
+        .zip(sum.iter_mut())
+        .enumerate()
+        .take(classes)
+    {
         let Some(w) = p.weights.get(co * cin..(co + 1) * cin) else {
             return false;
         };
-        abs_sum[co] = w.iter().map(|&x| i64::from(x).abs()).sum();
-        sum[co] = w.iter().map(|&x| i64::from(x)).sum();
+        *a_s = w.iter().map(|&x| i64::from(x).abs()).sum();
+        *s_s = w.iter().map(|&x| i64::from(x)).sum();
         for g in 0..groups {
             let mut ws = [0i8; 4];
             for (t, v) in ws.iter_mut().enumerate() {
@@ -749,8 +788,9 @@ pub(crate) fn class_argmax(
     }
     let zpu = i64::from(p.zp_in) + 128;
     let mut init = [0i32; MAX_COUT];
-    for co in 0..classes {
-        init[co] = (i64::from(p.bias.get(co).copied().unwrap_or(0)) - zpu * sum[co]) as i32;
+    for ((v, &s), &b) in init.iter_mut().zip(sum.iter()).zip(p.bias).take(classes) {
+        // In i32 range: |bias| + 255 sum |w| <= i32::MAX (bias_fold_ok).
+        *v = (i64::from(b) - zpu * s) as i32;
     }
     let uniform = match (p.mult.first(), p.shift.first()) {
         (Some(&m0), Some(&s0)) => {
@@ -761,18 +801,17 @@ pub(crate) fn class_argmax(
     let s_max = p.shift.iter().copied().max().unwrap_or(0);
     let mut e = [0u64; MAX_COUT];
     if !uniform {
-        for co in 0..classes {
+        for (co, (ev, &asum)) in e.iter_mut().zip(abs_sum.iter()).enumerate().take(classes) {
             let shift = p.shift.get(co).copied().unwrap_or(0);
             let mult = i128::from(p.mult.get(co).copied().unwrap_or(0));
-            let ex = (s_max - shift) as u32; // 0..=62 (validated shifts)
-                                             // |acc| <= |bias| + 255 sum |w|: the key must fit i64.
-            let a = i128::from(p.bias.get(co).copied().unwrap_or(0)).abs()
-                + 255 * i128::from(abs_sum[co]);
-            let bound = (a * mult).checked_shl(ex).unwrap_or(i128::MAX);
-            if ex > 62 || a * mult > (i128::MAX >> ex) || bound >= 1i128 << 62 {
+            // 0..=62 (validated shifts). |acc| <= |bias| + 255 sum |w| < 2^31, so
+            // |acc * mult| < 2^62; the key must stay below 2^62 after the shift.
+            let ex = (s_max - shift) as u32;
+            let a = i128::from(p.bias.get(co).copied().unwrap_or(0)).abs() + 255 * i128::from(asum);
+            if ex > 62 || a * mult >= (1i128 << 62) >> ex {
                 return false;
             }
-            e[co] = u64::from(ex);
+            *ev = u64::from(ex);
         }
     }
     let init = init.get(..classes).unwrap_or(&[]);
@@ -823,8 +862,10 @@ fn argmax_chunks<const KEYS: bool>(
             let mut best = zero;
             let mut arg = zero;
             let (mut best_lo, mut best_hi, mut arg_lo, mut arg_hi) = (zero, zero, zero, zero);
-            for co in 0..classes {
-                let mut acc = _mm512_set1_epi32(init[co]);
+            for (co, ((&init_c, &mult_c), &e_c)) in
+                init.iter().zip(p.mult.iter()).zip(e.iter()).enumerate()
+            {
+                let mut acc = _mm512_set1_epi32(init_c);
                 for g in 0..groups {
                     // SAFETY: `g * PW_CHUNK + u + L <= groups * PW_CHUNK + L <= PW_WORDS`
                     // (checked by the caller), and `co * groups + g < wcls.len()` (checked
@@ -840,8 +881,8 @@ fn argmax_chunks<const KEYS: bool>(
                 }
                 let cv = _mm512_set1_epi32(co as i32);
                 if KEYS {
-                    let m = _mm512_set1_epi64(i64::from(p.mult[co]));
-                    let sh = _mm512_set1_epi64(e[co] as i64);
+                    let m = _mm512_set1_epi64(i64::from(mult_c));
+                    let sh = _mm512_set1_epi64(e_c as i64);
                     let lo = _mm512_cvtepi32_epi64(_mm512_castsi512_si256(acc));
                     let hi = _mm512_cvtepi32_epi64(_mm512_extracti64x4_epi64::<1>(acc));
                     let klo = _mm512_sllv_epi64(_mm512_mul_epi32(lo, m), sh);
