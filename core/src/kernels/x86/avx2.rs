@@ -293,17 +293,8 @@ fn stage_slice(plan: &TilePlan, input: &[i8], ix: usize, y0: usize, dst: &mut [u
     let (n0, n1, n2) = (a0.n_in, a1.n_in, a2.n_in);
     for g in 0..plan.groups {
         for py in 0..a1.stride {
-            for pz in 0..a2.stride {
-                let (lo, hi, first) = plan.col_range(pz);
-                for ry in 0..plan.ry {
-                    let off = plan.row_offset(g, py, pz, ry);
-                    let Some(row) = dst.get_mut(off..off + plan.cz) else {
-                        continue;
-                    };
-                    let Some(iy) = plan.input_row(y0, py, ry) else {
-                        row.fill(0);
-                        continue;
-                    };
+            for ry in 0..plan.ry {
+                let rows = plan.input_row(y0, py, ry).map(|iy| {
                     let mut rows: [Option<&[i8]>; 2] = [None; 2];
                     for (t, r) in rows.iter_mut().enumerate() {
                         let ci = g * 2 + t;
@@ -311,11 +302,25 @@ fn stage_slice(plan: &TilePlan, input: &[i8], ix: usize, y0: usize, dst: &mut [u
                             *r = input.get(((ci * n0 + ix) * n1 + iy) * n2..);
                         }
                     }
-                    let (head, rest) = row.split_at_mut(lo);
-                    head.fill(0);
-                    let (mid, tail) = rest.split_at_mut(hi - lo);
-                    tail.fill(0);
-                    interleave_i16(rows, first, a2.stride, mid, zp);
+                    rows
+                });
+                for pz in 0..a2.stride {
+                    let off = plan.row_offset(g, py, pz, ry);
+                    let Some(row) = dst.get_mut(off..off + plan.cz) else {
+                        continue;
+                    };
+                    let (lo, hi, first) = plan.col_range(pz);
+                    match (rows, row.get_mut(lo..hi)) {
+                        (Some(rows), Some(mid)) => {
+                            interleave_i16(rows, first, a2.stride, mid, zp);
+                            for (i, w) in row.iter_mut().enumerate() {
+                                if i < lo || i >= hi {
+                                    *w = 0;
+                                }
+                            }
+                        }
+                        _ => row.fill(0),
+                    }
                 }
             }
         }

@@ -309,20 +309,11 @@ fn interleave_u8(rows: [Option<&[i8]>; 4], first: usize, step: usize, dst: &mut 
 fn stage_slice(plan: &TilePlan, input: &[i8], ix: usize, y0: usize, dst: &mut [u32], zp: i8) {
     let [a0, a1, a2] = plan.ax;
     let (n0, n1, n2) = (a0.n_in, a1.n_in, a2.n_in);
-    let pad = u32::from_le_bytes([(zp as u8) ^ 0x80; 4]);
+    let padv = _mm512_set1_epi8(((zp as u8) ^ 0x80) as i8);
     for g in 0..plan.groups {
         for py in 0..a1.stride {
-            for pz in 0..a2.stride {
-                let (lo, hi, first) = plan.col_range(pz);
-                for ry in 0..plan.ry {
-                    let off = plan.row_offset(g, py, pz, ry);
-                    let Some(row) = dst.get_mut(off..off + plan.cz) else {
-                        continue;
-                    };
-                    let Some(iy) = plan.input_row(y0, py, ry) else {
-                        row.fill(pad);
-                        continue;
-                    };
+            for ry in 0..plan.ry {
+                let rows = plan.input_row(y0, py, ry).map(|iy| {
                     let mut rows: [Option<&[i8]>; 4] = [None; 4];
                     for (t, r) in rows.iter_mut().enumerate() {
                         let ci = g * 4 + t;
@@ -330,11 +321,29 @@ fn stage_slice(plan: &TilePlan, input: &[i8], ix: usize, y0: usize, dst: &mut [u
                             *r = input.get(((ci * n0 + ix) * n1 + iy) * n2..);
                         }
                     }
-                    let (head, rest) = row.split_at_mut(lo);
-                    head.fill(pad);
-                    let (mid, tail) = rest.split_at_mut(hi - lo);
-                    tail.fill(pad);
-                    interleave_u8(rows, first, a2.stride, mid, zp);
+                    rows
+                });
+                for pz in 0..a2.stride {
+                    let off = plan.row_offset(g, py, pz, ry);
+                    let Some(row) = dst.get_mut(off..off + plan.cz) else {
+                        continue;
+                    };
+                    // The whole row as padding first (16-word masked stores), then the
+                    // valid columns over it.
+                    let mut w = 0;
+                    while w < row.len() {
+                        let k = (row.len() - w).min(16);
+                        let m: __mmask16 = if k == 16 { 0xFFFF } else { ((1u32 << k) - 1) as u16 };
+                        // SAFETY: the mask covers words `w..w + k`, inside `row`.
+                        unsafe { _mm512_mask_storeu_epi32(row.as_mut_ptr().add(w).cast(), m, padv) };
+                        w += k;
+                    }
+                    if let Some(rows) = rows {
+                        let (lo, hi, first) = plan.col_range(pz);
+                        if let Some(mid) = row.get_mut(lo..hi) {
+                            interleave_u8(rows, first, a2.stride, mid, zp);
+                        }
+                    }
                 }
             }
         }
