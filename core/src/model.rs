@@ -516,6 +516,13 @@ mod tests {
     }
 
     #[test]
+    fn parsed_file_is_small() {
+        // Lives on a microcontroller's stack: keep the parsed form near 2 KiB.
+        let n = core::mem::size_of::<ModelFile<'static>>();
+        assert!(n <= 2560, "{n}");
+    }
+
+    #[test]
     fn crc_is_iso_hdlc() {
         assert_eq!(CRC.checksum(b"123456789"), 0xCBF4_3926);
     }

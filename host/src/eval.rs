@@ -860,11 +860,7 @@ pub fn evaluate(
         };
         if opts.pictures && !sqnr.is_empty() {
             let p = pic_dir.join(format!("sqnr_{}.png", r.prec.name()));
-            let title = format!(
-                "per-layer SQNR, {} vs f32 (dB), sequence {}",
-                r.prec.name(),
-                seq.name
-            );
+            let title = format!("{} vs f32 SQNR (dB)", r.prec.name());
             pictures.push(figures::sqnr_chart(&p, &title, &sqnr)?);
         }
         reports.push(r.col.finish(sqnr));

@@ -109,8 +109,22 @@ fn run(t: Target, root: PathBuf, elf: PathBuf, model: Option<PathBuf>, inject_ba
     r
 }
 
+/// The stack budget of a target (firmware-sim/budgets.toml).
+fn stack_budget(t: Target) -> u32 {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../firmware-sim/budgets.toml");
+    let b: toml::Table = std::fs::read_to_string(&path).unwrap().parse().unwrap();
+    let v = b[t.name()]["stack"].as_integer().unwrap();
+    u32::try_from(v).unwrap()
+}
+
 fn check(r: &Report) {
     assert_eq!(r.frames.len(), 3);
+    let stack = stack_budget(r.target);
+    assert!(
+        r.bye.stack_high_water > 0 && r.bye.stack_high_water <= stack,
+        "stack {} B, budget {stack} B",
+        r.bye.stack_high_water
+    );
     for f in &r.frames {
         assert!(
             f.identical,

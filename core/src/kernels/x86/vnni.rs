@@ -28,6 +28,8 @@ use crate::config::Dims3;
 const L: usize = 16;
 /// Voxels per chunk of the per-voxel kernels.
 const PW_CHUNK: usize = 128;
+/// Longest padded input row of a strided conv (words) the staging splits into phases.
+const MAX_ROW: usize = 4096;
 /// Words of the per-voxel staging buffer (32 KiB + slack).
 const PW_WORDS: usize = 64 * PW_CHUNK + 2 * L;
 const _: () = assert!(PW_CHUNK <= super::common::MAX_RUNS);
@@ -309,39 +311,91 @@ fn interleave_u8(rows: [Option<&[i8]>; 4], first: usize, step: usize, dst: &mut 
 fn stage_slice(plan: &TilePlan, input: &[i8], ix: usize, y0: usize, dst: &mut [u32], zp: i8) {
     let [a0, a1, a2] = plan.ax;
     let (n0, n1, n2) = (a0.n_in, a1.n_in, a2.n_in);
-    let padv = _mm512_set1_epi8(((zp as u8) ^ 0x80) as i8);
+    let (s2, cz) = (a2.stride, plan.cz);
+    let pad = u32::from_le_bytes([(zp as u8) ^ 0x80; 4]);
+    // One padded input row in natural column order (word c = padded column c), split into
+    // the column phases afterwards; `+ 2 * L` words of slack for the 32-word split loads.
+    let width = cz * s2;
+    let mut nat = [pad; MAX_ROW + 2 * L];
+    let direct = s2 == 1;
+    let even = _mm512_set_epi32(30, 28, 26, 24, 22, 20, 18, 16, 14, 12, 10, 8, 6, 4, 2, 0);
+    let odd = _mm512_set_epi32(31, 29, 27, 25, 23, 21, 19, 17, 15, 13, 11, 9, 7, 5, 3, 1);
     for g in 0..plan.groups {
         for py in 0..a1.stride {
             for ry in 0..plan.ry {
-                let rows = plan.input_row(y0, py, ry).map(|iy| {
-                    let mut rows: [Option<&[i8]>; 4] = [None; 4];
-                    for (t, r) in rows.iter_mut().enumerate() {
-                        let ci = g * 4 + t;
-                        if ci < plan.cin {
-                            *r = input.get(((ci * n0 + ix) * n1 + iy) * n2..);
+                let Some(iy) = plan.input_row(y0, py, ry) else {
+                    for pz in 0..s2 {
+                        let off = plan.row_offset(g, py, pz, ry);
+                        if let Some(row) = dst.get_mut(off..off + cz) {
+                            row.fill(pad);
                         }
                     }
-                    rows
-                });
-                for pz in 0..a2.stride {
+                    continue;
+                };
+                let mut rows: [Option<&[i8]>; 4] = [None; 4];
+                for (t, r) in rows.iter_mut().enumerate() {
+                    let ci = g * 4 + t;
+                    if ci < plan.cin {
+                        *r = input.get(((ci * n0 + ix) * n1 + iy) * n2..);
+                    }
+                }
+                // Padded columns `pad .. pad + n2` hold the input; the rest is padding.
+                let p2 = a2.pad.min(width);
+                let valid_end = (p2 + n2).min(width);
+                let row: &mut [u32] = if direct {
+                    let off = plan.row_offset(g, py, 0, ry);
+                    match dst.get_mut(off..off + cz) {
+                        Some(r) => r,
+                        None => continue,
+                    }
+                } else {
+                    match nat.get_mut(..width) {
+                        Some(r) => r,
+                        None => continue,
+                    }
+                };
+                if let Some(h) = row.get_mut(..p2) {
+                    h.fill(pad);
+                }
+                if let Some(t) = row.get_mut(valid_end..) {
+                    t.fill(pad);
+                }
+                if let Some(mid) = row.get_mut(p2..valid_end) {
+                    interleave_u8(rows, 0, 1, mid, zp);
+                }
+                if direct {
+                    continue;
+                }
+                for pz in 0..s2 {
                     let off = plan.row_offset(g, py, pz, ry);
-                    let Some(row) = dst.get_mut(off..off + plan.cz) else {
+                    let Some(prow) = dst.get_mut(off..off + cz) else {
                         continue;
                     };
-                    // The whole row as padding first (16-word masked stores), then the
-                    // valid columns over it.
-                    let mut w = 0;
-                    while w < row.len() {
-                        let k = (row.len() - w).min(16);
-                        let m: __mmask16 = if k == 16 { 0xFFFF } else { ((1u32 << k) - 1) as u16 };
-                        // SAFETY: the mask covers words `w..w + k`, inside `row`.
-                        unsafe { _mm512_mask_storeu_epi32(row.as_mut_ptr().add(w).cast(), m, padv) };
-                        w += k;
-                    }
-                    if let Some(rows) = rows {
-                        let (lo, hi, first) = plan.col_range(pz);
-                        if let Some(mid) = row.get_mut(lo..hi) {
-                            interleave_u8(rows, first, a2.stride, mid, zp);
+                    if s2 == 2 {
+                        let idx = if pz == 0 { even } else { odd };
+                        let mut c = 0;
+                        while c < cz {
+                            let k = (cz - c).min(L);
+                            let m: __mmask16 = if k == L {
+                                0xFFFF
+                            } else {
+                                ((1u32 << k) - 1) as u16
+                            };
+                            // SAFETY: `2 * c + 2 * L <= 2 * cz + 2 * L <= nat.len()` (width =
+                            // 2 cz <= MAX_ROW, checked by `conv`); the masked store writes words
+                            // `c .. c + k` of `prow` (length cz).
+                            unsafe {
+                                let p = nat.as_ptr().add(2 * c);
+                                let a = _mm512_loadu_si512(p.cast());
+                                let b = _mm512_loadu_si512(p.add(L).cast());
+                                let v = _mm512_permutex2var_epi32(a, idx, b);
+                                _mm512_mask_storeu_epi32(prow.as_mut_ptr().add(c).cast(), m, v);
+                            }
+                            c += k;
+                        }
+                    } else {
+                        for (c, w) in prow.iter_mut().enumerate() {
+                            *w = nat.get(c * s2 + pz).copied().unwrap_or(pad);
                         }
                     }
                 }
@@ -390,6 +444,9 @@ pub(crate) fn conv(g: &Geom, input: &[i8], p: &ConvI8<'_>, out: &mut [i8]) -> bo
     let Some(plan) = TilePlan::new(g, L, 4, RowPacking::Permute) else {
         return false;
     };
+    if plan.cz * plan.ax[2].stride > MAX_ROW {
+        return false;
+    }
     let mut wpk = [0u32; WPK_WORDS];
     let mut consts = ChannelConsts::new();
     let [a0, a1, a2] = g.ax;
