@@ -2,8 +2,10 @@
 # Firmware CI: installs what the emulator tests need on a fresh machine, builds both firmware
 # ELFs, and runs the firmware tests (host simulator, memory budgets, QEMU A53 + M7).
 #
-#   firmware-sim/ci.sh            # install (when missing), build, test
-#   firmware-sim/ci.sh --no-install
+#   firmware-sim/ci.sh                         # install (when missing), build, test
+#   firmware-sim/ci.sh --no-install            # build, test
+#   firmware-sim/ci.sh --no-install --no-test  # build only (when the workspace test run
+#                                              # already ran tests/firmware_*.rs, elf_budget.rs)
 #
 # Installs, each only when missing: Debian's qemu-system-arm (qemu-system-arm and
 # qemu-system-aarch64), the rustup targets aarch64-unknown-none and thumbv7em-none-eabihf, and
@@ -16,10 +18,19 @@ TARGETS=(aarch64-unknown-none thumbv7em-none-eabihf)
 
 cd "$(dirname "$0")/.."
 export CI="${CI:-true}"
+INSTALL=1
+TEST=1
+for a in "$@"; do
+  case "$a" in
+    --no-install) INSTALL=0 ;;
+    --no-test) TEST=0 ;;
+    *) echo "usage: $0 [--no-install] [--no-test]" >&2; exit 2 ;;
+  esac
+done
 
 log() { printf '\n== %s\n' "$*"; }
 
-if [[ "${1:-}" != "--no-install" ]]; then
+if [[ $INSTALL == 1 ]]; then
   if ! command -v qemu-system-aarch64 >/dev/null || ! command -v qemu-system-arm >/dev/null; then
     log "installing qemu-system-arm"
     SUDO=""
@@ -49,6 +60,10 @@ defmt-print --version || echo "defmt-print missing (logs will not be decoded)"
 log "building the firmware ELFs"
 cargo build -p slcf-firmware --bin fw-a53 --features a53 --target aarch64-unknown-none --release
 cargo build -p slcf-firmware --bin fw-m7 --features m7 --target thumbv7em-none-eabihf --release
+
+if [[ $TEST == 0 ]]; then
+  exit 0
+fi
 
 log "firmware unit tests (host simulator build)"
 cargo test -p slcf-firmware --features std

@@ -10,6 +10,9 @@
 //! `SLCF_BENCH_WALL=1` for wall time. Sample size 10 and a short measurement time keep a
 //! full run to a few minutes.
 
+// Benchmark harness: a failing setup should stop the run loudly.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::hint::black_box;
 use std::time::Duration;
 

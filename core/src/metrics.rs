@@ -23,7 +23,7 @@ pub mod ssc;
 
 pub use agreement::Agreement;
 pub use confusion::{ConfusionMatrix, Mask};
-pub use consistency::accumulate_consistency;
+pub use consistency::{accumulate_consistency, warp_labels};
 pub use ssc::SscMetrics;
 
 use crate::config::NUM_CLASSES;

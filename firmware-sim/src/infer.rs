@@ -57,7 +57,7 @@ pub enum FakeError {
 }
 
 /// A deterministic stand-in for the network: cheap, but with a recurrent state so that frame
-/// order and `reset` change the output exactly as they would for the engine.
+/// order and `seq_start` change the output exactly as they would for the engine.
 ///
 /// Label `i` of a step is a hash of the state byte `i`, an image byte, a depth value, a
 /// checksum of the whole image and depth, the frame number and the pose translation, modulo

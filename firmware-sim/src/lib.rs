@@ -13,7 +13,7 @@
 //! ([`sim`]) and the host-side codec ([`codec`]); feature `defmt` routes the log macros to
 //! defmt; on `target_os = "none"` the [`platform`] module provides semihosting and the defmt
 //! logger used by the `fw-a53` / `fw-m7` binaries.
-#![cfg_attr(not(feature = "std"), no_std)]
+#![cfg_attr(not(any(test, feature = "std")), no_std)]
 #![deny(missing_docs)]
 
 #[macro_use]

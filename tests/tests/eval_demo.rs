@@ -42,6 +42,7 @@ fn demo_writes_report_predictions_and_pictures() {
     let mut opts = DemoOptions::shipped();
     opts.model = demo_model(tmp.path());
     opts.int8 = None; // quantize on the excerpt: exercises the whole chain
+    opts.reference = false; // the float reference has its own test (feature `train`)
     opts.out = tmp.path().join("out");
     let mut frames_seen = 0;
     let o = run_demo(&opts, &mut |p| {
@@ -235,4 +236,50 @@ fn walk(d: &Path) -> Vec<PathBuf> {
         }
     }
     out
+}
+
+/// The float reference of the training framework (burn's forward pass) as an extra column: on
+/// the same inputs it must label (almost) every voxel as the core f32 engine does.
+#[cfg(feature = "train")]
+#[test]
+fn float_reference_column_agrees_with_core_f32() {
+    use slcf_host::eval::{evaluate, EvalOptions, FLOAT_REFERENCE};
+    let tmp = tempfile::tempdir().unwrap();
+    let model = demo_model(tmp.path());
+    let mut o = EvalOptions::new(
+        &shipped_path(DEMO_DATA),
+        DEMO_SEQ,
+        &model,
+        &tmp.path().join("out"),
+    );
+    o.precisions = vec![EvalPrecision::F32];
+    o.reference = true;
+    o.pictures = false;
+    let out = evaluate(&o, &mut |_| {}).unwrap();
+    let names: Vec<&str> = out
+        .report
+        .precisions
+        .iter()
+        .map(|p| p.precision.as_str())
+        .collect();
+    assert_eq!(names, ["f32", FLOAT_REFERENCE]);
+    let r = out.report.precision(FLOAT_REFERENCE).unwrap();
+    assert_eq!(r.frames.len(), 2);
+    assert!(r.consistency.is_some());
+    let a = r.agreement.as_ref().unwrap();
+    assert_eq!(a.reference, "f32");
+    let (all, occ) = (a.all.unwrap(), a.occupied_fov.unwrap());
+    eprintln!(
+        "reference vs core f32: {:.4} % of all voxels, {:.4} % of occupied FoV voxels",
+        100.0 * all,
+        100.0 * occ
+    );
+    assert!(
+        all >= 0.999 && occ >= 0.995,
+        "all {all}, occupied in the FoV {occ}"
+    );
+    let p = tmp
+        .path()
+        .join("out/reference/sequences/09/predictions/000001.label");
+    assert_eq!(std::fs::metadata(p).unwrap().len(), 2 * 256 * 256 * 32);
 }

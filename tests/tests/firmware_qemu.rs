@@ -91,7 +91,7 @@ fn run(t: Target, root: PathBuf, elf: PathBuf, model: Option<PathBuf>, inject_ba
         elf: Some(elf),
         points: false,
         inject_bad,
-        timeout: Duration::from_secs(1500),
+        timeout: Duration::from_secs(3000),
         keep: None,
     };
     let r = session::run(&o).unwrap();

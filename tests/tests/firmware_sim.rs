@@ -86,7 +86,7 @@ fn frame(n: u32, seq_start: bool) -> Frame {
         .collect();
     let depth = (0..px)
         .map(|i| {
-            if i % 5 == 0 {
+            if i.is_multiple_of(5) {
                 (i as u32 * 97 + n * 1000) as u16
             } else {
                 0

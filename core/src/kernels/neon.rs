@@ -20,10 +20,13 @@
 //! through `kernels::select()`.
 
 // The flavor-independent argument checks and requantization constants are shared with the
-// x86 kernels (same file, so both report exactly the reference's errors).
+// x86 kernels (same code, so both report exactly the reference's errors).
+#[cfg(not(target_arch = "x86_64"))]
 #[allow(dead_code)]
 #[path = "x86/common.rs"]
 mod common;
+#[cfg(target_arch = "x86_64")]
+use super::x86::common;
 mod lanes;
 
 use super::shapes::{Conv2dShape, Conv3dShape, Geom, TapTable};

@@ -18,11 +18,13 @@
 //! strides removed by a polyphase split; every output vector is then a sum of
 //! `vpdpbusd`/`vpmaddwd` of consecutive tile words times broadcast packed weights, for blocks
 //! of 8 output channels held in registers, followed by a vectorized gemmlowp requantization.
-//! No buffer is taken from the arena: the tile (96 KiB) and the packed weights (32 KiB) live
-//! on the stack.
+//! No buffer is taken from the arena: the tile (96 KiB), the packed weights (64 KiB) and a
+//! row buffer (16 KiB) live on the stack, so a conv call needs about 200 KiB of stack (the
+//! default 2 MiB of a spawned Rust thread is plenty; a caller with a small custom stack
+//! should use the reference kernels).
 
 mod avx2;
-mod common;
+pub(super) mod common;
 pub mod detect;
 mod plan;
 #[cfg(test)]

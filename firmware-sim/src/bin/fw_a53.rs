@@ -287,8 +287,8 @@ mod fw {
 
     #[no_mangle]
     extern "C" fn fw_main() -> ! {
-        let pmu = Pmu::start();
-        let i0 = pmu.instructions_lo32();
+        let mut pmu = Pmu::start();
+        let (c0, i0) = (pmu.now(), pmu.instructions_lo32());
         // SAFETY: fw_main runs once; each region is taken exactly once here.
         let (arena, model, image, depth, points) = unsafe {
             (
@@ -327,10 +327,12 @@ mod fw {
             stack,
         };
         let code = session::run(parts);
-        let i1 = pmu.instructions_lo32();
+        let (c1, i1) = (pmu.now(), pmu.instructions_lo32());
+        // Under -icount shift=0 the two agree: cycles mod 2^32 == retired instructions.
         defmt::println!(
-            "exit {=u32}: {=u32} instructions (mod 2^32) since boot",
+            "exit {=u32}: {=u64} cycles, {=u32} instructions (mod 2^32) since boot",
             code,
+            c1.wrapping_sub(c0),
             i1.wrapping_sub(i0)
         );
         slcf_firmware::platform::logger::flush();

@@ -873,7 +873,10 @@ fn add_rows<const LEFT: bool>(
     let dup = _mm256_setr_epi32(0, 0, 1, 1, 2, 2, 3, 3);
     // Whole vectors of `rv` fine rows (see `vnni::add_rows`).
     let (fz, cz) = (fine.z, c.z);
-    let rv = if fz % 2 == 0 && L % fz == 0 && (L / fz == 1 || (L / fz) % 2 == 0) {
+    let rv = if fz.is_multiple_of(2)
+        && L.is_multiple_of(fz)
+        && (L / fz == 1 || (L / fz).is_multiple_of(2))
+    {
         L / fz
     } else {
         0

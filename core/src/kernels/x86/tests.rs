@@ -503,7 +503,7 @@ fn bad_arguments_give_the_reference_errors() {
             })
         );
         assert_eq!(
-            k.conv3d_i8(&shape, &x[1..], &ok, &mut vec![0i8; 54]),
+            k.conv3d_i8(&shape, &x[1..], &ok, &mut [0i8; 54]),
             Err(KernelError::Len {
                 buffer: Buffer::Input,
                 expected: 54,

@@ -563,10 +563,7 @@ fn conv_tiles<const LEFT: bool>(
                 };
                 let obase = (o0 * no1 + y0) * no2;
                 let mut units = plan.units(rows);
-                loop {
-                    let Some((t0, o0u, n0)) = units.next() else {
-                        break;
-                    };
+                while let Some((t0, o0u, n0)) = units.next() {
                     match units.next() {
                         Some((t1, o1u, n1)) => {
                             let (uo, oo, nn) = ([t0, t1], [obase + o0u, obase + o1u], [n0, n1]);
@@ -947,12 +944,15 @@ fn argmax_chunks<const KEYS: bool>(
                 }
                 let cv = _mm512_set1_epi32(co as i32);
                 if KEYS {
+                    // Keys of the even voxels (low dwords) and the odd ones, in 64 bits.
                     let m = _mm512_set1_epi64(i64::from(mult_c));
-                    let sh = _mm512_set1_epi64(e_c as i64);
-                    let lo = _mm512_cvtepi32_epi64(_mm512_castsi512_si256(acc));
-                    let hi = _mm512_cvtepi32_epi64(_mm512_extracti64x4_epi64::<1>(acc));
-                    let klo = _mm512_sllv_epi64(_mm512_mul_epi32(lo, m), sh);
-                    let khi = _mm512_sllv_epi64(_mm512_mul_epi32(hi, m), sh);
+                    let mut klo = _mm512_mul_epi32(acc, m);
+                    let mut khi = _mm512_mul_epi32(_mm512_srli_epi64::<32>(acc), m);
+                    if e_c != 0 {
+                        let sh = _mm512_set1_epi64(e_c as i64);
+                        klo = _mm512_sllv_epi64(klo, sh);
+                        khi = _mm512_sllv_epi64(khi, sh);
+                    }
                     if co == 0 {
                         (best_lo, best_hi) = (klo, khi);
                     } else {
@@ -972,10 +972,9 @@ fn argmax_chunks<const KEYS: bool>(
                 }
             }
             let lab = if KEYS {
-                // The class index is in the low dword of each qword.
-                let lo = _mm512_cvtepi64_epi32(arg_lo);
-                let hi = _mm512_cvtepi64_epi32(arg_hi);
-                _mm512_inserti64x4::<1>(_mm512_castsi256_si512(lo), hi)
+                // Even voxels' classes in the low dwords, odd voxels' in the high dwords.
+                let lo = _mm512_and_si512(arg_lo, _mm512_set1_epi64(0xffff_ffff));
+                _mm512_or_si512(lo, _mm512_slli_epi64::<32>(arg_hi))
             } else {
                 arg
             };
@@ -1067,7 +1066,10 @@ fn add_rows<const LEFT: bool>(
     // Whole vectors of `rv` fine rows (pairs of rows share a coarse row): lane j is fine
     // (row j / z, column j % z) and reads coarse (row (j / z) / 2, column (j % z) / 2).
     let (fz, cz) = (fine.z, c.z);
-    let rv = if fz % 2 == 0 && L % fz == 0 && (L / fz == 1 || (L / fz) % 2 == 0) {
+    let rv = if fz.is_multiple_of(2)
+        && L.is_multiple_of(fz)
+        && (L / fz == 1 || (L / fz).is_multiple_of(2))
+    {
         L / fz
     } else {
         0
