@@ -306,7 +306,7 @@ pub fn quantize_model(
             .map_err(|e| param_err("gdp multiplier", e))?;
     let gdp_params = GdpParams {
         lut_shift: gdp_lut::LUT_SHIFT as u8,
-        no_prior_q15: (f64::from(cfg.no_prior_weight) * 32767.0).round() as u16,
+        no_prior_q15: (f64::from(cfg.no_prior_weight) * f64::from(gdp_lut::Q15_ONE)).round() as u16,
         mult: gm,
         shift: gs,
     };

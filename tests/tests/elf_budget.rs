@@ -163,3 +163,28 @@ fn a53_elf_fits_its_budgets() {
 fn m7_elf_fits_its_budgets() {
     check(Target::M7);
 }
+
+/// The README's "Memory budgets" table quotes budgets.toml exactly (the budgets a user reads are
+/// the ones the test enforces).
+#[test]
+fn readme_quotes_the_budgets() {
+    let readme =
+        std::fs::read_to_string(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../README.md"))
+            .unwrap();
+    let b = budgets();
+    for (target, row_start, keys) in [
+        ("a53", "| Cortex-A53", &["code", "ram", "stack"][..]),
+        ("m7", "| Cortex-M7", &["code", "ram", "stack", "psram"][..]),
+    ] {
+        let row = readme
+            .lines()
+            .find(|l| l.starts_with(row_start))
+            .unwrap_or_else(|| panic!("README has no budget row for {target}"));
+        let numbers: Vec<u64> = row
+            .split('|')
+            .filter_map(|c| c.trim().parse().ok())
+            .collect();
+        let want: Vec<u64> = keys.iter().map(|k| budget(&b, target, k)).collect();
+        assert_eq!(numbers, want, "README row for {target} vs budgets.toml");
+    }
+}

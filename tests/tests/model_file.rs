@@ -91,7 +91,7 @@ fn quant_for(cfg: &Config) -> Option<QuantParams> {
             a.zero_point = i as i32 - 9;
         }
         q.add2.a_shift = 3;
-        q.gdp.lut_shift = 5;
+        q.gdp.no_prior_q15 = 16384;
         q
     })
 }

@@ -168,9 +168,11 @@ pub struct AddParams {
 /// `requant(sum_s (lat_s - zp_lat) * w, mult, shift) + zp_gdp`, clamped to int8.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct GdpParams {
-    /// log2 of the depth units per LUT entry (0..=15).
+    /// log2 of the depth units per LUT entry; must equal [`crate::gdp::LUT_SHIFT`], the shift
+    /// the kernels index the table with.
     pub lut_shift: u8,
-    /// Weight of pixels without a depth prior in Q0.15 (32768 = 1.0; at most 32768).
+    /// Weight of pixels without a depth prior in Q0.15 ([`crate::gdp::Q15_ONE`] = 32767 = 1.0;
+    /// at most that).
     pub no_prior_q15: u16,
     /// Q31 multiplier from the Q0.15-weighted lateral sum to the [`ActId::Gdp`] quantization.
     pub mult: i32,
@@ -276,10 +278,10 @@ impl QuantParams {
         self.add2.validate().map_err(QuantField::Add2)?;
         self.add1.validate().map_err(QuantField::Add1)?;
         let g = &self.gdp;
-        if g.lut_shift > 15 {
+        if u32::from(g.lut_shift) != crate::gdp::LUT_SHIFT {
             return Err(QuantField::Gdp("lut_shift"));
         }
-        if g.no_prior_q15 > 32768 {
+        if g.no_prior_q15 > crate::gdp::Q15_ONE {
             return Err(QuantField::Gdp("no_prior_q15"));
         }
         if !mult_ok(g.mult) {
@@ -309,8 +311,8 @@ impl QuantParams {
             add2: add,
             add1: add,
             gdp: GdpParams {
-                lut_shift: 4,
-                no_prior_q15: 32768,
+                lut_shift: crate::gdp::LUT_SHIFT as u8,
+                no_prior_q15: crate::gdp::Q15_ONE,
                 mult: 1 << 30,
                 shift: 14,
             },
@@ -351,5 +353,12 @@ mod tests {
         let mut q = ok;
         q.gdp.lut_shift = 16;
         assert_eq!(q.validate(), Err(QuantField::Gdp("lut_shift")));
+        // The kernels index the table with LUT_SHIFT: any other value is rejected.
+        let mut q = ok;
+        q.gdp.lut_shift = crate::gdp::LUT_SHIFT as u8 + 1;
+        assert_eq!(q.validate(), Err(QuantField::Gdp("lut_shift")));
+        let mut q = ok;
+        q.gdp.no_prior_q15 = crate::gdp::Q15_ONE + 1;
+        assert_eq!(q.validate(), Err(QuantField::Gdp("no_prior_q15")));
     }
 }

@@ -76,7 +76,7 @@ pub enum TensorId {
     H1Init,
     /// `h2.init`: learned initial state of h2 ([`Config::init_len`]`(1)` values).
     H2Init,
-    /// `gdp.lut`: int8 files only, the GDP Gaussian weight table in Q0.15 (u16, 32768 = 1.0).
+    /// `gdp.lut`: int8 files only, the GDP Gaussian weight table in Q0.15 (u16, 32767 = 1.0, see `gdp::Q15_ONE`).
     GdpLut,
 }
 

@@ -75,6 +75,16 @@ impl Reference {
     /// Runs one frame and returns its labels at L1 (flat order). `seq_start` starts from the
     /// learned initial state.
     pub fn step(&mut self, fd: &FrameData, seq_start: bool) -> Result<Vec<u8>, EvalError> {
+        self.step_logits(fd, seq_start).map(|(labels, _)| labels)
+    }
+
+    /// [`Reference::step`] that also returns the class logits at L1 (`[classes][L1]`, the
+    /// layout of `Engine::logits_f32`), for comparing the core f32 engine with burn.
+    pub fn step_logits(
+        &mut self,
+        fd: &FrameData,
+        seq_start: bool,
+    ) -> Result<(Vec<u8>, Vec<f32>), EvalError> {
         let img = self.cfg.image();
         let mut prior = vec![0u16; img.len()];
         let mut scratch = vec![0u16; img.len()];
@@ -129,7 +139,8 @@ impl Reference {
         );
         let o = self.net.forward(&self.cfg, &ft, state);
         let labels = argmax_labels(&o.logits);
+        let logits = crate::train::net::tensor_vec(o.logits.clone().to_data());
         self.prev = Some((pf, o.h1, o.h2));
-        Ok(labels)
+        Ok((labels, logits))
     }
 }
