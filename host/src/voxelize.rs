@@ -92,7 +92,7 @@ pub fn filter_point(p: &[f32; 4]) -> Result<(), Reject> {
     }
     let (x, y, z) = (p[0], p[1], p[2]);
     let range = (x * x + y * y + z * z).sqrt();
-    if range < MIN_RANGE_M || range > MAX_RANGE_M {
+    if !(MIN_RANGE_M..=MAX_RANGE_M).contains(&range) {
         return Err(Reject::Range);
     }
     if x < 3.0 && x > -2.0 && y.abs() < 2.0 {

@@ -50,7 +50,6 @@ fn f32_and_int8_run_two_real_frames_with_state_carried() {
         "hidden state was not carried"
     );
     assert_ne!(h1_first, h1_carried);
-    drop(eng);
 
     // int8: calibrate on the same sequence, quantize, run the two frames.
     let col = calibrate(&model, &data, &["09".to_string()], Some(3), |_, _| {}).unwrap();

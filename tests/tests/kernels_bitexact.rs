@@ -72,7 +72,7 @@ impl Params {
             shift,
             zp_in: zps[(r.next() % 5) as usize],
             zp_out: zps[(r.next() % 5) as usize],
-            relu: r.next() % 2 == 0,
+            relu: r.next().is_multiple_of(2),
         }
     }
     fn conv(&self) -> ConvI8<'_> {

@@ -181,7 +181,7 @@ fn missing_frame_and_missing_root() {
         "{e}"
     );
     assert!(e.to_string().contains("000007.bin"), "{e}");
-    assert!(matches!(voxelize_frame(seq, 7, true), Err(_)));
+    assert!(voxelize_frame(seq, 7, true).is_err());
     let empty = tempfile::tempdir().unwrap();
     assert!(matches!(
         Dataset::open(empty.path()),

@@ -141,7 +141,7 @@ fn accumulated_voxels_lie_outside_real_invalid_and_histograms_are_plausible() {
         let labelled: usize = hist[1..20].iter().sum();
         let mut mine: Vec<(usize, usize)> =
             (1..20).map(|c| (c, hist[c])).filter(|x| x.1 > 0).collect();
-        mine.sort_by(|a, b| b.1.cmp(&a.1));
+        mine.sort_by_key(|a| std::cmp::Reverse(a.1));
         let mine_s: Vec<String> = mine
             .iter()
             .map(|(c, n)| format!("{} {n}", name(*c as u8)))

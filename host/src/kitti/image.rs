@@ -139,8 +139,8 @@ impl RgbImage {
         };
         match div {
             1 => Ok(self.clone()),
-            2 if self.width % 2 == 0
-                && self.height % 2 == 0
+            2 if self.width.is_multiple_of(2)
+                && self.height.is_multiple_of(2)
                 && self.rgb.len() == 3 * self.width * self.height =>
             {
                 let (w, h) = (self.width / 2, self.height / 2);

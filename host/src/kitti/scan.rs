@@ -45,7 +45,7 @@ pub fn read_scan(path: &Path) -> Result<Scan> {
 /// Decodes the bytes of a velodyne scan (see [`read_scan`]); `path` is only used in errors.
 pub fn parse_scan(bytes: &[u8], path: &Path) -> Result<Scan> {
     let len = bytes.len() as u64;
-    if len % 16 != 0 {
+    if !len.is_multiple_of(16) {
         return Err(KittiError::ScanLength {
             path: path.into(),
             len,
@@ -86,7 +86,7 @@ pub const fn semantic(label: u32) -> u16 {
 pub fn read_labels(path: &Path, points: Option<usize>) -> Result<Vec<u32>> {
     let bytes = read_bytes(path)?;
     let len = bytes.len() as u64;
-    if len % 4 != 0 {
+    if !len.is_multiple_of(4) {
         return Err(KittiError::LabelLength {
             path: path.into(),
             len,
