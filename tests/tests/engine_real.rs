@@ -175,3 +175,61 @@ fn warp_moves_hidden_state_with_the_poses() {
     println!("static points: {near}/{checked} keep their state within one voxel ({frac:.4})");
     assert!(checked > 1000 && frac > 0.99, "{near}/{checked}");
 }
+
+/// Issue 7: the optimized int8 kernels (`kernels::select()`, AVX-512 VNNI / AVX2 / NEON) and the
+/// scalar reference give the same bits for whole real frames: labels and both hidden states,
+/// two consecutive frames with the state carried (random weights quantized on the sequence).
+#[test]
+fn optimized_kernels_equal_reference_on_real_frames() {
+    let Some(root) = slcf_tests::kitti_root() else {
+        return;
+    };
+    let data = Dataset::open(&root).unwrap();
+    let seq = SequenceInputs::open(&data, "09").unwrap();
+    let f32_bytes = AlignedModelBytes::from_slice(&random_f32_model(&SLCF_S, 11).unwrap());
+    let model = parse(&f32_bytes);
+    let col = calibrate(&model, &data, &["09".to_string()], Some(2), |_, _| {}).unwrap();
+    let q_bytes = AlignedModelBytes::from_slice(
+        &quantize_model(&model, &col, Estimator::Percentile(99.99)).unwrap(),
+    );
+    let qm = parse(&q_bytes);
+    let cfg = *qm.config();
+    let frames: Vec<_> = [0u32, 1]
+        .iter()
+        .map(|&f| seq.load(&cfg, f).unwrap())
+        .collect();
+    let run = |k: &'static dyn slcf_core::kernels::Kernels| {
+        let mut arena = vec![0u8; arena_len(&cfg)];
+        let mut e = Engine::new(&qm, &mut arena, &seq.camera).unwrap();
+        e.set_kernels(k);
+        let mut out = Vec::new();
+        for (i, fd) in frames.iter().enumerate() {
+            let labels = e.step(&fd.inputs(i == 0)).unwrap().to_vec();
+            out.push((
+                labels,
+                e.hidden_bytes(0).to_vec(),
+                e.hidden_bytes(1).to_vec(),
+            ));
+        }
+        out
+    };
+    let fast_k = slcf_core::kernels::select();
+    let fast = run(fast_k);
+    let slow = run(&slcf_core::kernels::REFERENCE);
+    for (f, (a, b)) in fast.iter().zip(&slow).enumerate() {
+        assert!(
+            a.0 == b.0,
+            "frame {f}: labels differ ({} vs reference)",
+            fast_k.name()
+        );
+        assert!(a.1 == b.1, "frame {f}: h1 differs");
+        assert!(a.2 == b.2, "frame {f}: h2 differs");
+    }
+    println!(
+        "{} == reference on 2 real frames: {} labels, {} + {} hidden bytes each",
+        fast_k.name(),
+        fast[0].0.len(),
+        fast[0].1.len(),
+        fast[0].2.len()
+    );
+}
