@@ -16,6 +16,7 @@ pub mod pictures;
 pub mod quantize;
 pub mod report;
 pub mod synth;
+pub mod threads;
 /// Training with burn, the float reference and `.slcf` export (`train` feature, default on).
 #[cfg(feature = "train")]
 pub mod train;

@@ -1,6 +1,6 @@
 //! Whole-frame benchmark of the engine on a real KITTI frame (issue 7): SLCF-S int8, one
-//! thread, the optimized kernels (`kernels::select()`) and the scalar reference side by side in
-//! one run, so their ratio is measured under the same machine load; plus the f32 engine.
+//! thread, the optimized kernels (`kernels::select()`), the host's two-thread split
+//! (`slcf_host::threads`) and the scalar reference side by side in one run, so their ratio is measured under the same machine load; plus the f32 engine.
 //!
 //! `cargo bench -p slcf-tests --bench frame`. Needs ../shared/kitti-mini (or
 //! `SLCF_KITTI_ROOT`): the model is the shipped `models/slcf-s.int8.slcf` when present, else the
@@ -101,6 +101,7 @@ fn main() {
         &frames,
         &[
             (kernels::select().name(), kernels::select()),
+            ("two-threads", &slcf_host::threads::TWO_THREADS),
             ("reference", &REFERENCE),
         ],
     );
@@ -114,7 +115,10 @@ fn main() {
         &fm,
         &seq,
         &frames,
-        &[(kernels::select().name(), kernels::select())],
+        &[
+            (kernels::select().name(), kernels::select()),
+            ("two-threads", &slcf_host::threads::TWO_THREADS),
+        ],
     );
     c.final_summary();
 }

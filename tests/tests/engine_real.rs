@@ -216,7 +216,10 @@ fn optimized_kernels_equal_reference_on_real_frames() {
     let fast_k = slcf_core::kernels::select();
     let fast = run(fast_k);
     let slow = run(&slcf_core::kernels::REFERENCE);
-    for (f, (a, b)) in fast.iter().zip(&slow).enumerate() {
+    // The host's two-thread split (issue 7) must give the same bits as well.
+    let two = run(&slcf_host::threads::TWO_THREADS);
+    for (f, ((a, b), t)) in fast.iter().zip(&slow).zip(&two).enumerate() {
+        assert!(t == b, "frame {f}: two-threads differs from the reference");
         assert!(
             a.0 == b.0,
             "frame {f}: labels differ ({} vs reference)",
@@ -226,7 +229,7 @@ fn optimized_kernels_equal_reference_on_real_frames() {
         assert!(a.2 == b.2, "frame {f}: h2 differs");
     }
     println!(
-        "{} == reference on 2 real frames: {} labels, {} + {} hidden bytes each",
+        "{} == two-threads == reference on 2 real frames: {} labels, {} + {} hidden bytes each",
         fast_k.name(),
         fast[0].0.len(),
         fast[0].1.len(),
