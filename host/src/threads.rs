@@ -23,7 +23,7 @@ pub struct TwoThreads;
 pub static TWO_THREADS: TwoThreads = TwoThreads;
 
 /// The first `lo` output channels' share of per-channel parameters, and the rest.
-fn halves<'a, T>(v: &'a [T], lo: usize, per: usize) -> Result<(&'a [T], &'a [T]), KernelError> {
+fn halves<T>(v: &[T], lo: usize, per: usize) -> Result<(&[T], &[T]), KernelError> {
     if v.len() < lo * per {
         // Let the kernel report the length error with the full arguments.
         return Err(KernelError::BadShape);
