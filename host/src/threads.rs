@@ -6,14 +6,21 @@
 //! The core stays single-threaded and `no_std`: the engine calls the `Kernels` trait, and this
 //! host-side implementation decides how to run each call. The split is exact: an output channel
 //! depends only on its own weights, bias and multiplier, so both halves produce exactly the
-//! bits the single-threaded kernel would (tested against it on a real frame). Layers with fewer
-//! than [`MIN_SPLIT_COUT`] output channels, the 1x1x1 fusion, the adds and the class argmax run
-//! on the caller's thread (they are under 5 % of a frame's MACs).
+//! bits the single-threaded kernel would (tested against it on a real frame). Convs with
+//! fewer than [`MIN_SPLIT_COUT`] (f32) or [`MIN_SPLIT_COUT_I8`] (int8) output channels, the
+//! 1x1x1 fusion, the adds and the class argmax run on the caller's thread. For int8 that leaves
+//! the two 8-channel L1 convs (e1, hd: half the frame's MACs) on one thread; splitting them by
+//! voxels instead of channels is the next step.
 
 use slcf_core::kernels::{self, Conv2dShape, Conv3dShape, ConvF32, ConvI8, KernelError, Kernels};
 
-/// Convs with fewer output channels than this are not split.
+/// f32 convs with fewer output channels than this are not split.
 pub const MIN_SPLIT_COUT: usize = 8;
+
+/// int8 convs with fewer output channels than this are not split: the VNNI kernels work on
+/// blocks of 8 output channels, so halves of an 8-channel layer would run at half efficiency
+/// (measured: splitting e1/hd 8 -> 4 + 4 made the whole frame slower than one thread).
+pub const MIN_SPLIT_COUT_I8: usize = 16;
 
 /// Splits convs over two threads; see the module docs.
 #[derive(Clone, Copy, Debug, Default)]
@@ -46,11 +53,11 @@ fn both<P: Send, O: Send>(
 }
 
 macro_rules! split_conv {
-    ($shape:ident, $input:ident, $p:ident, $out:ident, $Shape:ident, $Params:ident, $method:ident, $mk:expr) => {{
+    ($min:expr, $shape:ident, $input:ident, $p:ident, $out:ident, $Shape:ident, $Params:ident, $method:ident, $mk:expr) => {{
         let k = kernels::select();
         let cout = $shape.cout();
         let out_vox = $shape.output_len() / cout.max(1);
-        if cout < MIN_SPLIT_COUT || $out.len() != $shape.output_len() {
+        if cout < $min || $out.len() != $shape.output_len() {
             return k.$method($shape, $input, $p, $out);
         }
         let lo = cout / 2;
@@ -130,7 +137,17 @@ impl Kernels for TwoThreads {
         p: &ConvI8<'_>,
         out: &mut [i8],
     ) -> Result<(), KernelError> {
-        split_conv!(shape, input, p, out, Conv3dShape, ConvI8, conv3d_i8, shape3)
+        split_conv!(
+            MIN_SPLIT_COUT_I8,
+            shape,
+            input,
+            p,
+            out,
+            Conv3dShape,
+            ConvI8,
+            conv3d_i8,
+            shape3
+        )
     }
 
     fn conv2d_i8(
@@ -140,7 +157,17 @@ impl Kernels for TwoThreads {
         p: &ConvI8<'_>,
         out: &mut [i8],
     ) -> Result<(), KernelError> {
-        split_conv!(shape, input, p, out, Conv2dShape, ConvI8, conv2d_i8, shape2)
+        split_conv!(
+            MIN_SPLIT_COUT_I8,
+            shape,
+            input,
+            p,
+            out,
+            Conv2dShape,
+            ConvI8,
+            conv2d_i8,
+            shape2
+        )
     }
 
     fn conv3d_f32(
@@ -151,6 +178,7 @@ impl Kernels for TwoThreads {
         out: &mut [f32],
     ) -> Result<(), KernelError> {
         split_conv!(
+            MIN_SPLIT_COUT,
             shape,
             input,
             p,
@@ -170,6 +198,7 @@ impl Kernels for TwoThreads {
         out: &mut [f32],
     ) -> Result<(), KernelError> {
         split_conv!(
+            MIN_SPLIT_COUT,
             shape,
             input,
             p,
