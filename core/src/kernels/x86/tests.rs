@@ -629,3 +629,50 @@ fn staging_share_of_vnni_conv_time() {
         );
     }
 }
+
+/// The machine's int8 VNNI peak on one core, measured: 24 independent chains of 512-bit
+/// `vpdpbusd` (64 multiply-accumulates each; enough chains to cover its latency on every
+/// port), timed by the thread's CPU time. The reference for "x % of the VNNI peak" in the
+/// speed figures. `cargo test --release -p slcf-core vnni_peak -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn vnni_peak_gmacs() {
+    if avx512_vnni().is_none() {
+        eprintln!("skipping: no AVX-512 VNNI on this CPU");
+        return;
+    }
+    const ITERS: u64 = 20_000_000;
+    const CHAINS: u64 = 24;
+    // SAFETY: AVX-512 VNNI is present (checked above).
+    let run = || unsafe { peak_loop(ITERS) };
+    run();
+    let t0 = super::super::testutil::thread_cpu_seconds().unwrap_or(0.0);
+    let sink = run();
+    let dt = super::super::testutil::thread_cpu_seconds().unwrap_or(0.0) - t0;
+    let macs = (ITERS * CHAINS * 64) as f64;
+    println!(
+        "VNNI peak, one core: {:.1} GMAC/s ({:.0} MACs per ns; sink {sink})",
+        macs / dt / 1e9,
+        macs / dt / 1e9
+    );
+    assert!(dt > 0.0);
+}
+
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+unsafe fn peak_loop(iters: u64) -> i32 {
+    use core::arch::x86_64::*;
+    let a = core::hint::black_box(_mm512_set1_epi8(3));
+    let b = core::hint::black_box(_mm512_set1_epi8(-2));
+    let mut acc = [_mm512_setzero_si512(); 24];
+    for _ in 0..iters {
+        // Independent chains: each accumulator depends only on itself.
+        for r in acc.iter_mut() {
+            *r = _mm512_dpbusd_epi32(*r, a, b);
+        }
+    }
+    let mut s = _mm512_setzero_si512();
+    for r in acc {
+        s = _mm512_add_epi32(s, r);
+    }
+    _mm512_reduce_add_epi32(s)
+}
