@@ -651,8 +651,7 @@ fn vnni_peak_gmacs() {
     let dt = super::super::testutil::thread_cpu_seconds().unwrap_or(0.0) - t0;
     let macs = (ITERS * CHAINS * 64) as f64;
     println!(
-        "VNNI peak, one core: {:.1} GMAC/s ({:.0} MACs per ns; sink {sink})",
-        macs / dt / 1e9,
+        "VNNI peak, one core: {:.1} GMAC/s (sink {sink})",
         macs / dt / 1e9
     );
     assert!(dt > 0.0);
