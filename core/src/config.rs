@@ -343,6 +343,16 @@ impl ConvSpec {
 }
 
 impl Config {
+    /// True when a model of configuration `self` runs on an engine built for `built`: the two
+    /// are equal except, possibly, in the initial-state variant ([`InitState`]), which changes
+    /// only the length of the `init` tensors read from the model file, not the graph or the
+    /// arena plan. Firmware compiled for one configuration accepts models of either variant.
+    pub fn runs_on(&self, built: &Config) -> bool {
+        let mut c = *self;
+        c.init = built.init;
+        c == *built
+    }
+
     /// Checks that the configuration describes a buildable network.
     pub fn validate(&self) -> Result<(), ConfigError> {
         if !matches!(self.l1_scale, 1 | 2 | 4 | 8) {
@@ -499,6 +509,21 @@ impl Config {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn runs_on_ignores_only_the_init_variant() {
+        let per_channel = Config {
+            init: InitState::PerChannel,
+            ..SLCF_S
+        };
+        assert!(per_channel.runs_on(&SLCF_S) && SLCF_S.runs_on(&per_channel));
+        assert!(!SLCF_T.runs_on(&SLCF_S));
+        let f32_s = Config {
+            precision: Precision::F32,
+            ..SLCF_S
+        };
+        assert!(!f32_s.runs_on(&SLCF_S));
+    }
 
     #[test]
     fn slcf_s_matches_design_table() {

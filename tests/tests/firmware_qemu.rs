@@ -143,7 +143,14 @@ fn check(r: &Report) {
 fn a53_slcf_s_int8_is_bit_identical_and_rejects_bad_frames() {
     let t = Target::A53;
     let Some((root, elf)) = setup(t) else { return };
-    let model = int8_model(&t.config(), "slcf-s", &root);
+    // The shipped trained int8 model (per-channel initial state: it must run on firmware built
+    // for SLCF-S, `Config::runs_on`); random weights only where it is absent.
+    let shipped = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/slcf-s.int8.slcf");
+    let model = if shipped.is_file() {
+        shipped
+    } else {
+        int8_model(&t.config(), "slcf-s", &root)
+    };
     let r = run(t, root, elf, Some(model), true);
     check(&r);
     assert_eq!(

@@ -130,7 +130,7 @@ pub fn run<P: OutputPin, D: DelayNs, C: Monotonic, S: StackProbe>(
                     return EXIT_MODEL;
                 }
             };
-            if *parsed.config() != cfg {
+            if !parsed.config().runs_on(&cfg) {
                 fw_warn!("model.slcf has another configuration than this firmware");
                 return EXIT_MODEL;
             }

@@ -153,8 +153,8 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> FwError + '_ {
 
 fn describe(c: &slcf_core::config::Config) -> String {
     format!(
-        "img_div {} l1 1:{} ch {:?} {:?}",
-        c.img_div, c.l1_scale, c.ch, c.precision
+        "img_div {} l1 1:{} ch {:?} {:?} init {:?}",
+        c.img_div, c.l1_scale, c.ch, c.precision, c.init
     )
 }
 
@@ -180,7 +180,7 @@ pub fn run(o: &Options) -> Result<Report, FwError> {
     let model = match &model_bytes {
         Some((p, b)) => {
             let m = ModelFile::parse(b).map_err(|e| crate::model_io::ModelIoError::parse(p, e))?;
-            if *m.config() != cfg {
+            if !m.config().runs_on(&cfg) {
                 return Err(FwError::ModelConfig {
                     path: p.clone(),
                     target: t.name(),
