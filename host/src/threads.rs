@@ -29,100 +29,133 @@ pub struct TwoThreads;
 /// The two-thread kernels as a static (`Engine::set_kernels` takes `&'static dyn Kernels`).
 pub static TWO_THREADS: TwoThreads = TwoThreads;
 
-/// The first `lo` output channels' share of per-channel parameters, and the rest.
-fn halves<T>(v: &[T], lo: usize, per: usize) -> Result<(&[T], &[T]), KernelError> {
-    if v.len() < lo * per {
-        // Let the kernel report the length error with the full arguments.
-        return Err(KernelError::BadShape);
-    }
-    Ok(v.split_at(lo * per))
+/// Parameters that split into the first `lo` output channels' share and the rest.
+trait SplitParams: Sized {
+    /// `None` when a slice is too short (the unsplit kernel then reports the length error).
+    fn halves(&self, lo: usize, weights_per_out: usize) -> Option<(Self, Self)>;
 }
 
-/// Runs `f(lo_params, lo_out)` on a helper thread and `f(hi_params, hi_out)` here.
-fn both<P: Send, O: Send>(
-    lo: (P, O),
-    hi: (P, O),
-    f: impl Fn(P, O) -> Result<(), KernelError> + Sync,
-) -> Result<(), KernelError> {
-    std::thread::scope(|s| {
-        let h = s.spawn(|| f(lo.0, lo.1));
-        let r_hi = f(hi.0, hi.1);
-        let r_lo = h.join().unwrap_or(Err(KernelError::BadShape));
-        r_lo.and(r_hi)
-    })
+/// `v` split after `n` elements, or `None` when it is shorter.
+fn cut<T>(v: &[T], n: usize) -> Option<(&[T], &[T])> {
+    (v.len() >= n).then(|| v.split_at(n))
 }
 
-macro_rules! split_conv {
-    ($min:expr, $shape:ident, $input:ident, $p:ident, $out:ident, $Shape:ident, $Params:ident, $method:ident, $mk:expr) => {{
-        let k = kernels::select();
-        let cout = $shape.cout();
-        let out_vox = $shape.output_len() / cout.max(1);
-        if cout < $min || $out.len() != $shape.output_len() {
-            return k.$method($shape, $input, $p, $out);
-        }
-        let lo = cout / 2;
-        let per_w = $shape.weights_per_out();
-        let (Ok((w0, w1)), Ok((b0, b1))) = (halves($p.weights, lo, per_w), halves($p.bias, lo, 1))
-        else {
-            return k.$method($shape, $input, $p, $out);
+impl SplitParams for ConvI8<'_> {
+    fn halves(&self, lo: usize, per: usize) -> Option<(Self, Self)> {
+        let (w0, w1) = cut(self.weights, lo * per)?;
+        let (b0, b1) = cut(self.bias, lo)?;
+        let (m0, m1) = cut(self.mult, lo)?;
+        let (s0, s1) = cut(self.shift, lo)?;
+        let half = |weights, bias, mult, shift| ConvI8 {
+            weights,
+            bias,
+            mult,
+            shift,
+            ..*self
         };
-        let mk: fn(&$Shape, usize) -> Result<$Shape, KernelError> = $mk;
-        let (s0, s1) = (mk($shape, lo)?, mk($shape, cout - lo)?);
-        let (o0, o1) = $out.split_at_mut(lo * out_vox);
-        let mut p0 = *$p;
-        let mut p1 = *$p;
-        p0.weights = w0;
-        p1.weights = w1;
-        p0.bias = b0;
-        p1.bias = b1;
-        if !split_conv!(@extra $Params, $p, p0, p1, lo) {
-            return k.$method($shape, $input, $p, $out);
-        }
-        both(((s0, p0), o0), ((s1, p1), o1), |(s, p): ($Shape, $Params<'_>), o| {
-            k.$method(&s, $input, &p, o)
-        })
-    }};
-    // Splits the int8 multipliers and shifts too; false when they are too short (the
-    // unsplit kernel then reports the length error).
-    (@extra ConvI8, $p:ident, $p0:ident, $p1:ident, $lo:ident) => {
-        match (halves($p.mult, $lo, 1), halves($p.shift, $lo, 1)) {
-            (Ok((m0, m1)), Ok((h0, h1))) => {
-                $p0.mult = m0;
-                $p1.mult = m1;
-                $p0.shift = h0;
-                $p1.shift = h1;
-                true
-            }
-            _ => false,
-        }
-    };
-    (@extra ConvF32, $p:ident, $p0:ident, $p1:ident, $lo:ident) => {
-        true
-    };
+        Some((half(w0, b0, m0, s0), half(w1, b1, m1, s1)))
+    }
 }
 
-fn shape3(s: &Conv3dShape, cout: usize) -> Result<Conv3dShape, KernelError> {
-    Conv3dShape::new(
-        s.cin(),
-        cout,
-        s.input(),
-        s.k(),
-        s.stride(),
-        s.pad(),
-        s.dil(),
-    )
+impl SplitParams for ConvF32<'_> {
+    fn halves(&self, lo: usize, per: usize) -> Option<(Self, Self)> {
+        let (w0, w1) = cut(self.weights, lo * per)?;
+        let (b0, b1) = cut(self.bias, lo)?;
+        let half = |weights, bias| ConvF32 {
+            weights,
+            bias,
+            ..*self
+        };
+        Some((half(w0, b0), half(w1, b1)))
+    }
 }
 
-fn shape2(s: &Conv2dShape, cout: usize) -> Result<Conv2dShape, KernelError> {
-    Conv2dShape::new(
-        s.cin(),
-        cout,
-        s.input(),
-        s.k(),
-        s.stride(),
-        s.pad(),
-        s.dil(),
-    )
+/// A conv shape that can be rebuilt with another number of output channels.
+trait CoutShape: Sized {
+    fn cout(&self) -> usize;
+    fn output_len(&self) -> usize;
+    fn weights_per_out(&self) -> usize;
+    fn with_cout(&self, cout: usize) -> Result<Self, KernelError>;
+}
+
+impl CoutShape for Conv3dShape {
+    fn cout(&self) -> usize {
+        Conv3dShape::cout(self)
+    }
+    fn output_len(&self) -> usize {
+        Conv3dShape::output_len(self)
+    }
+    fn weights_per_out(&self) -> usize {
+        Conv3dShape::weights_per_out(self)
+    }
+    fn with_cout(&self, cout: usize) -> Result<Self, KernelError> {
+        let s = self;
+        Conv3dShape::new(
+            s.cin(),
+            cout,
+            s.input(),
+            s.k(),
+            s.stride(),
+            s.pad(),
+            s.dil(),
+        )
+    }
+}
+
+impl CoutShape for Conv2dShape {
+    fn cout(&self) -> usize {
+        Conv2dShape::cout(self)
+    }
+    fn output_len(&self) -> usize {
+        Conv2dShape::output_len(self)
+    }
+    fn weights_per_out(&self) -> usize {
+        Conv2dShape::weights_per_out(self)
+    }
+    fn with_cout(&self, cout: usize) -> Result<Self, KernelError> {
+        let s = self;
+        Conv2dShape::new(
+            s.cin(),
+            cout,
+            s.input(),
+            s.k(),
+            s.stride(),
+            s.pad(),
+            s.dil(),
+        )
+    }
+}
+
+/// Runs `run` on the two output-channel halves of a conv, the first on a scoped helper thread
+/// and the second here; unsplit (on this thread) below `min` output channels or when the
+/// arguments do not split (the kernel then reports the error).
+fn split_by_cout<S, P, T>(
+    min: usize,
+    shape: &S,
+    p: &P,
+    out: &mut [T],
+    run: impl Fn(&S, &P, &mut [T]) -> Result<(), KernelError> + Sync,
+) -> Result<(), KernelError>
+where
+    S: CoutShape + Sync,
+    P: SplitParams + Sync,
+    T: Send,
+{
+    let cout = shape.cout();
+    if cout < min || out.len() != shape.output_len() {
+        return run(shape, p, out);
+    }
+    let lo = cout / 2;
+    let Some((p0, p1)) = p.halves(lo, shape.weights_per_out()) else {
+        return run(shape, p, out);
+    };
+    let (s0, s1) = (shape.with_cout(lo)?, shape.with_cout(cout - lo)?);
+    let (o0, o1) = out.split_at_mut(lo * (shape.output_len() / cout));
+    std::thread::scope(|sc| {
+        let h = sc.spawn(|| run(&s0, &p0, o0));
+        let r1 = run(&s1, &p1, o1);
+        h.join().unwrap_or(Err(KernelError::BadShape)).and(r1)
+    })
 }
 
 impl Kernels for TwoThreads {
@@ -137,17 +170,10 @@ impl Kernels for TwoThreads {
         p: &ConvI8<'_>,
         out: &mut [i8],
     ) -> Result<(), KernelError> {
-        split_conv!(
-            MIN_SPLIT_COUT_I8,
-            shape,
-            input,
-            p,
-            out,
-            Conv3dShape,
-            ConvI8,
-            conv3d_i8,
-            shape3
-        )
+        let k = kernels::select();
+        split_by_cout(MIN_SPLIT_COUT_I8, shape, p, out, |s, p, o| {
+            k.conv3d_i8(s, input, p, o)
+        })
     }
 
     fn conv2d_i8(
@@ -157,17 +183,10 @@ impl Kernels for TwoThreads {
         p: &ConvI8<'_>,
         out: &mut [i8],
     ) -> Result<(), KernelError> {
-        split_conv!(
-            MIN_SPLIT_COUT_I8,
-            shape,
-            input,
-            p,
-            out,
-            Conv2dShape,
-            ConvI8,
-            conv2d_i8,
-            shape2
-        )
+        let k = kernels::select();
+        split_by_cout(MIN_SPLIT_COUT_I8, shape, p, out, |s, p, o| {
+            k.conv2d_i8(s, input, p, o)
+        })
     }
 
     fn conv3d_f32(
@@ -177,17 +196,10 @@ impl Kernels for TwoThreads {
         p: &ConvF32<'_>,
         out: &mut [f32],
     ) -> Result<(), KernelError> {
-        split_conv!(
-            MIN_SPLIT_COUT,
-            shape,
-            input,
-            p,
-            out,
-            Conv3dShape,
-            ConvF32,
-            conv3d_f32,
-            shape3
-        )
+        let k = kernels::select();
+        split_by_cout(MIN_SPLIT_COUT, shape, p, out, |s, p, o| {
+            k.conv3d_f32(s, input, p, o)
+        })
     }
 
     fn conv2d_f32(
@@ -197,17 +209,10 @@ impl Kernels for TwoThreads {
         p: &ConvF32<'_>,
         out: &mut [f32],
     ) -> Result<(), KernelError> {
-        split_conv!(
-            MIN_SPLIT_COUT,
-            shape,
-            input,
-            p,
-            out,
-            Conv2dShape,
-            ConvF32,
-            conv2d_f32,
-            shape2
-        )
+        let k = kernels::select();
+        split_by_cout(MIN_SPLIT_COUT, shape, p, out, |s, p, o| {
+            k.conv2d_f32(s, input, p, o)
+        })
     }
 
     fn fusion1x1_i8(
