@@ -6,4 +6,7 @@
 pub mod arena;
 mod engine;
 
-pub use engine::{ActView, Engine, EngineError, FrameInputs, LayerOrStage, NoProbe, Probe};
+pub use engine::{
+    ActView, Engine, EngineError, FrameInputs, LayerOrStage, MotionLimit, NoProbe, Probe,
+    StateStart, ARENA_PAINT,
+};

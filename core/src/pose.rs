@@ -116,6 +116,14 @@ impl Rigid {
         libm::sqrt(x * x + y * y + z * z)
     }
 
+    /// Rotation angle of the rotation part in degrees, `acos((trace(R) - 1) / 2)` in `0..=180`
+    /// (the cosine clamped to `-1..=1` so that rounding never gives NaN).
+    pub fn rotation_deg(&self) -> f64 {
+        let tr = self.m[0][0] + self.m[1][1] + self.m[2][2];
+        let c = ((tr - 1.0) * 0.5).clamp(-1.0, 1.0);
+        libm::acos(c).to_degrees()
+    }
+
     /// Composition `self * rhs`: apply `rhs` first, then `self`.
     pub fn mul(&self, rhs: &Rigid) -> Rigid {
         let mut m = [[0.0f64; 4]; 4];
@@ -195,6 +203,15 @@ pub fn prev_to_cur(prev_velo: &Rigid, cur_velo: &Rigid) -> Rigid {
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn rotation_angle_of_known_rotations() {
+        assert_eq!(Rigid::identity().rotation_deg(), 0.0);
+        let r = synth(30f64.to_radians(), 0.0, [1.0, 2.0, 3.0]);
+        assert!((r.rotation_deg() - 30.0).abs() < 1e-9);
+        let r = synth(0.0, 170f64.to_radians(), [0.0; 3]);
+        assert!((r.rotation_deg() - 170.0).abs() < 1e-9);
+    }
 
     /// A rotation about z by `a` radians then about x by `b`, with translation `t`.
     fn synth(a: f64, b: f64, t: [f64; 3]) -> Rigid {

@@ -229,10 +229,11 @@ impl<'a, I: Inference> App<'a, I> {
         let t1 = clock.now();
         busy.set_low().map_err(|_| Fatal::Pin)?;
         let ticks = t1.wrapping_sub(t0);
-        let (labels, arena_hw) = match out {
+        let (labels, arena_hw, state) = match out {
             Ok(o) => (
                 o.labels,
                 u32::try_from(o.arena_high_water).unwrap_or(u32::MAX),
+                o.state,
             ),
             Err(e) => {
                 let code = I::error_code(&e);
@@ -259,6 +260,7 @@ impl<'a, I: Inference> App<'a, I> {
             tick_resolution: clock.resolution(),
             arena_high_water: arena_hw,
             stack_high_water: stack_hw,
+            state,
         };
         fw_println!(
             "frame {=u32}: {=u64} ticks, arena {=u32} B, stack {=u32} B",

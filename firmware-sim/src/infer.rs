@@ -27,6 +27,8 @@ pub struct StepOut<'a> {
     pub labels: &'a [u8],
     /// Bytes of arena used so far (high-water mark).
     pub arena_high_water: usize,
+    /// Where the frame's hidden state came from.
+    pub state: crate::wire::StateStart,
 }
 
 /// A recurrent semantic-scene-completion network as the frame loop sees it.
@@ -157,6 +159,11 @@ impl Inference for FakeInference<'_> {
         Ok(StepOut {
             labels: self.labels.get(..n).unwrap_or(&[]),
             arena_high_water: self.used,
+            state: if input.seq_start {
+                crate::wire::StateStart::Initial
+            } else {
+                crate::wire::StateStart::Carried
+            },
         })
     }
     fn error_code(err: &FakeError) -> u32 {

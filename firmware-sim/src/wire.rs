@@ -23,7 +23,7 @@
 use serde::{Deserialize, Serialize};
 
 /// Protocol version carried in every frame header and in [`ReadyMsg`].
-pub const VERSION: u8 = 1;
+pub const VERSION: u8 = 2;
 
 /// Largest accepted postcard header, in bytes (a frame header is about 300 bytes).
 pub const MAX_HEADER_LEN: usize = 512;
@@ -163,6 +163,21 @@ pub struct ResultMsg {
     pub arena_high_water: u32,
     /// Bytes of stack used since boot (painted-stack high-water mark; 0 = not measured).
     pub stack_high_water: u32,
+    /// Where this frame's hidden state came from (added in protocol version 2).
+    pub state: StateStart,
+}
+
+/// Where the hidden state of an answered frame came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum StateStart {
+    /// Warped from the previous frame of the sequence.
+    Carried,
+    /// The learned initial state: the frame had `seq_start`.
+    Initial,
+    /// The learned initial state because the pose moved more than the engine's motion limit
+    /// from the previous frame (a localization jump): the sequence goes on from here.
+    PoseJump,
 }
 
 /// Why a frame was rejected.

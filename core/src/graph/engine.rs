@@ -112,6 +112,50 @@ pub struct FrameInputs<'i> {
     pub seq_start: bool,
 }
 
+/// The largest frame-to-frame motion across which the engine carries (warps) its hidden state.
+///
+/// A larger motion between consecutive frames is not a vehicle moving, it is a broken pose
+/// (a localization jump, a frame from another drive): the warped state would put the previous
+/// scene in the wrong place, so the engine starts that frame from the learned initial state
+/// instead, exactly as with `seq_start`, and reports [`StateStart::PoseJump`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MotionLimit {
+    /// Largest translation between consecutive frames, metres.
+    pub max_translation_m: f64,
+    /// Largest rotation between consecutive frames, degrees.
+    pub max_rotation_deg: f64,
+}
+
+impl MotionLimit {
+    /// 10 m and 45 degrees per frame: 360 km/h and 450 deg/s at KITTI's 10 Hz, far beyond a car,
+    /// and 10 m is under a fifth of the 51.2 m volume, so a legitimate warp is never cut.
+    pub const DEFAULT: MotionLimit = MotionLimit {
+        max_translation_m: 10.0,
+        max_rotation_deg: 45.0,
+    };
+
+    /// Whether the relative motion `rel` (previous-to-current) exceeds the limit.
+    pub fn exceeded_by(&self, rel: &Rigid) -> bool {
+        !(rel.translation_norm() <= self.max_translation_m
+            && rel.rotation_deg() <= self.max_rotation_deg)
+    }
+}
+
+/// Where the hidden state of the last frame came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StateStart {
+    /// No frame has run yet.
+    None,
+    /// Warped from the previous frame (the normal case).
+    Carried,
+    /// The learned initial state: the frame had `seq_start`, or no previous frame existed
+    /// (first frame, or after [`Engine::reset`] / [`Engine::set_camera`]).
+    Initial,
+    /// The learned initial state because the motion from the previous frame exceeded the
+    /// [`MotionLimit`].
+    PoseJump,
+}
+
 /// A view of one activation tensor after a layer ran, for probes (calibration, SQNR).
 #[derive(Clone, Copy, Debug)]
 pub enum ActView<'v> {
@@ -156,7 +200,13 @@ pub struct Engine<'m, 'a> {
     prev_pose: Option<Rigid>,
     frames: u64,
     fov_voxels: usize,
+    motion_limit: Option<MotionLimit>,
+    last_start: StateStart,
 }
+
+/// The byte [`Engine::arena_high_water`] looks for: paint the arena with it before
+/// [`Engine::new`] to measure how much of it the engine really writes.
+pub const ARENA_PAINT: u8 = 0xA5;
 
 /// Rounds an f32 to the nearest f16 and back (the f16 storage precision).
 #[inline]
@@ -196,9 +246,35 @@ impl<'m, 'a> Engine<'m, 'a> {
             prev_pose: None,
             frames: 0,
             fov_voxels: 0,
+            motion_limit: Some(MotionLimit::DEFAULT),
+            last_start: StateStart::None,
         };
         e.set_camera(camera)?;
         Ok(e)
+    }
+
+    /// Sets the motion beyond which the hidden state is reset instead of warped (`None`: always
+    /// warp). The default is [`MotionLimit::DEFAULT`].
+    pub fn set_motion_limit(&mut self, limit: Option<MotionLimit>) {
+        self.motion_limit = limit;
+    }
+
+    /// Where the hidden state of the last successful frame came from (a failed step changes
+    /// neither the state nor this).
+    pub fn last_state_start(&self) -> StateStart {
+        self.last_start
+    }
+
+    /// Measured arena high-water in bytes from the start of the 64-byte-aligned arena: one past
+    /// the last byte that differs from [`ARENA_PAINT`]. Meaningful when the caller painted the
+    /// whole arena with `ARENA_PAINT` before [`Engine::new`] (a byte written with the paint value
+    /// itself is not seen, so this can only under-read by the tail of such a run). An O(arena)
+    /// scan, for budgets and soak tests, not for the frame loop.
+    pub fn arena_high_water(&self) -> usize {
+        self.arena
+            .iter()
+            .rposition(|&b| b != ARENA_PAINT)
+            .map_or(0, |i| i + 1)
     }
 
     /// Replaces the kernel implementation (e.g. the scalar reference, to compare bit for bit).
@@ -286,8 +362,19 @@ impl<'m, 'a> Engine<'m, 'a> {
         if inp.seq_start {
             self.reset();
         }
-        // The warp from the previous frame, if there is one.
-        let warp = self.prev_pose.map(|prev| cur_to_prev(&prev, &inp.pose));
+        // The warp from the previous frame, if there is one and the motion is plausible.
+        let mut start = StateStart::Initial;
+        let warp = match self.prev_pose.map(|prev| cur_to_prev(&prev, &inp.pose)) {
+            Some(rel) if self.motion_limit.is_some_and(|l| l.exceeded_by(&rel)) => {
+                start = StateStart::PoseJump;
+                None
+            }
+            Some(rel) => {
+                start = StateStart::Carried;
+                Some(rel)
+            }
+            None => None,
+        };
         match self.cfg.precision {
             Precision::F32 | Precision::F16 => self.run_float(inp, warp.as_ref(), probe)?,
             Precision::Int8 => self.run_int8(inp, warp.as_ref(), probe)?,
@@ -295,6 +382,7 @@ impl<'m, 'a> Engine<'m, 'a> {
         self.prev_is_b = !self.prev_is_b;
         self.prev_pose = Some(inp.pose);
         self.frames += 1;
+        self.last_start = start;
         Ok(self.labels())
     }
 

@@ -6,9 +6,9 @@
 //! camera-0 pose becomes the engine's LiDAR-frame pose by `T_velo = Tr^-1 * Pose * Tr`.
 
 use super::{FrameInput, Inference, StepOut};
-use crate::wire::Calib;
+use crate::wire::{Calib, StateStart};
 use slcf_core::camera::{Camera, CameraError};
-use slcf_core::graph::{Engine, EngineError, FrameInputs};
+use slcf_core::graph::{Engine, EngineError, FrameInputs, StateStart as CoreStart, ARENA_PAINT};
 use slcf_core::model::ModelFile;
 use slcf_core::pose::{velo_pose, PoseError, Rigid};
 
@@ -40,6 +40,8 @@ pub struct EngineInference<'m, 'a> {
     model: &'m ModelFile<'m>,
     slot: Slot<'m, 'a>,
     arena_len: usize,
+    /// Report the painted-arena high-water ([`Engine::arena_high_water`]) instead of the plan's.
+    measure_arena: bool,
 }
 
 impl<'m, 'a> EngineInference<'m, 'a> {
@@ -51,6 +53,18 @@ impl<'m, 'a> EngineInference<'m, 'a> {
             model,
             slot: Slot::Arena(arena),
             arena_len,
+            measure_arena: false,
+        }
+    }
+
+    /// [`EngineInference::new`] over an arena painted with [`ARENA_PAINT`] here, reporting the
+    /// measured high-water (an O(arena) scan per frame: for the simulator and soak tests; the
+    /// targets report the plan's figure, which costs nothing).
+    pub fn new_painted(model: &'m ModelFile<'m>, arena: &'a mut [u8]) -> Self {
+        arena.fill(ARENA_PAINT);
+        Self {
+            measure_arena: true,
+            ..Self::new(model, arena)
         }
     }
 
@@ -111,13 +125,23 @@ impl Inference for EngineInference<'_, '_> {
             seq_start: input.seq_start,
         };
         let r = engine.step(&inputs).map(|_| ());
-        let used = engine.plan().used_len();
+        let used = if self.measure_arena {
+            engine.arena_high_water()
+        } else {
+            engine.plan().used_len()
+        };
+        let state = match engine.last_state_start() {
+            CoreStart::PoseJump => StateStart::PoseJump,
+            CoreStart::Carried => StateStart::Carried,
+            CoreStart::Initial | CoreStart::None => StateStart::Initial,
+        };
         self.slot = Slot::Running(engine, calib);
         r.map_err(EngineFwError::Engine)?;
         match &self.slot {
             Slot::Running(e, _) => Ok(StepOut {
                 labels: e.labels(),
                 arena_high_water: used,
+                state,
             }),
             _ => Err(EngineFwError::Failed),
         }

@@ -87,6 +87,13 @@ pub struct Args {
     /// Stop training after this many minutes of wall-clock time (then validate and export).
     #[arg(long)]
     pub max_minutes: Option<f64>,
+    /// Start from the weights of this float .slcf file (fine-tune / continue a run whose
+    /// checkpoint is gone; fresh optimizer state). Ignored with --resume when a checkpoint exists.
+    #[arg(long)]
+    pub init_from: Option<PathBuf>,
+    /// With --init-from: the step the run starts at (continues the lr schedule and pair order).
+    #[arg(long, default_value_t = 0)]
+    pub start_step: u64,
     /// Also copy the exported f32 model to this path.
     #[arg(long)]
     pub export: Option<PathBuf>,
@@ -118,6 +125,8 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     o.quiet = a.quiet;
     o.max_secs = a.max_minutes.map(|m| m * 60.0);
     o.calibrate_empty = a.calibrate_empty;
+    o.init_from = a.init_from;
+    o.start_step = a.start_step;
     let s = train(&o)?;
     let first = s.losses.first().map(|p| p.1).unwrap_or(f64::NAN);
     let last = s.losses.last().map(|p| p.1).unwrap_or(f64::NAN);

@@ -85,6 +85,13 @@ pub struct TrainOptions {
     /// Stop after this many wall-clock seconds of training (then validate, checkpoint and export
     /// as at the last step); `None` = run all steps.
     pub max_secs: Option<f64>,
+    /// Start from the weights of this float `.slcf` file instead of a random initialisation
+    /// (fine-tuning, or continuing a run whose checkpoint is gone). Ignored when resuming from a
+    /// checkpoint. The optimizer state starts fresh.
+    pub init_from: Option<PathBuf>,
+    /// Step number the run starts at when it starts from `init_from` (the learning-rate schedule
+    /// and the pair order continue from there, as if the earlier run had gone on).
+    pub start_step: u64,
 }
 
 impl TrainOptions {
@@ -115,6 +122,8 @@ impl TrainOptions {
             quiet: false,
             max_secs: None,
             calibrate_empty: false,
+            init_from: None,
+            start_step: 0,
         }
     }
 
@@ -151,6 +160,15 @@ impl TrainOptions {
         }
         if !(self.jitter.is_finite() && (0.0..1.0).contains(&self.jitter)) {
             return bad("--jitter", "must be in 0..1");
+        }
+        if self.start_step > 0 && self.init_from.is_none() {
+            return bad(
+                "--start-step",
+                "needs --init-from (a random start is step 0)",
+            );
+        }
+        if self.start_step >= self.steps && self.init_from.is_some() {
+            return bad("--start-step", "must be below --steps");
         }
         if matches!(self.max_frames, Some(n) if n < 2) {
             return bad(
@@ -541,6 +559,24 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         st = s;
     } else {
         let _ = std::fs::remove_file(&log);
+        if let Some(path) = &o.init_from {
+            let (n, file_cfg) = super::export::load_slcf(path, &ad)?;
+            let mut want = cfg;
+            want.precision = file_cfg.precision;
+            if file_cfg != want {
+                return Err(TrainError::Model {
+                    path: path.clone(),
+                    why: "its configuration differs from the one being trained (--sigma, --init)"
+                        .into(),
+                });
+            }
+            net = n;
+            st.step = o.start_step;
+            write_log(
+                &log,
+                &serde_json::json!({"init_from": path, "start_step": o.start_step}),
+            )?;
+        }
     }
     let class_weight = st.class_weight.clone();
 
