@@ -322,6 +322,12 @@ pub fn gdp_int8(
                 vox_depth.get(v).copied().unwrap_or(0),
                 depth.get(p).copied().unwrap_or(0),
             ));
+            // A zero weight (the voxel is beyond the LUT's range from the prior depth) gives
+            // `acc * 0 = 0`, which requantizes to exactly `out_zp`, the value already there:
+            // skipping it is exact, and it is most of the FoV voxels.
+            if wq == 0 {
+                return;
+            }
             for ch in 0..c {
                 let mut acc = 0i32;
                 for s in 0..3 {
@@ -343,7 +349,16 @@ pub fn gdp_int8(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::{SLCF_S, SLCF_T};
+    use crate::config::{MIRI_TINY, SLCF_S, SLCF_T};
+
+    /// SLCF-T, or under Miri (minutes per SLCF-T world there) the tiny configuration.
+    fn small() -> Config {
+        if cfg!(miri) {
+            MIRI_TINY
+        } else {
+            SLCF_T
+        }
+    }
 
     /// A small world: all voxels look at pixel `p_of(v)` or are outside.
     struct World {
@@ -373,9 +388,11 @@ mod tests {
                 }
             })
             .collect();
+        // Under Miri 1 voxel in 8 sees a pixel (natively 2 in 3): GDP's time goes to those.
+        let outside = |v: usize| if cfg!(miri) { v % 8 != 1 } else { v % 3 == 0 };
         let pix: Vec<u32> = (0..n)
             .map(|v| {
-                if v % 3 == 0 {
+                if outside(v) {
                     NO_PIXEL
                 } else {
                     ((v * 7919) % img.len()) as u32
@@ -384,7 +401,7 @@ mod tests {
             .collect();
         let vd: Vec<u16> = (0..n)
             .map(|v| {
-                if v % 3 == 0 {
+                if outside(v) {
                     0
                 } else {
                     500 + (v % 6000) as u16
@@ -416,7 +433,7 @@ mod tests {
 
     #[test]
     fn constant_lateral_maps_give_three_times_the_weighted_value() {
-        let w = world(SLCF_T, |_, c, _| 0.5 + c as f32);
+        let w = world(small(), |_, c, _| 0.5 + c as f32);
         let out = run_f32(&w);
         let n = w.pix.len();
         for v in 0..n {
@@ -449,6 +466,9 @@ mod tests {
     }
 
     #[test]
+    // Twelve GDP passes over SLCF-S's full image and 1:2 grid (hours interpreted); the same
+    // gather code runs under Miri in the other tests of this module.
+    #[cfg_attr(miri, ignore)]
     fn gather_uses_floor_of_the_pixel_over_the_stride() {
         // Lateral value encodes its own (row, col): check the gathered coordinates.
         let cfg = SLCF_S;
@@ -535,7 +555,7 @@ mod tests {
     fn int8_matches_f32_on_a_synthetic_world() {
         // Laterals on the int8 grid exactly, so only the LUT and output rounding differ.
         let (ls, zp) = (0.05f32, 3);
-        let mut w = world(SLCF_T, |s, c, i| {
+        let mut w = world(small(), |s, c, i| {
             ((((i * 31 + c * 7 + s * 13) % 255) as i32 - 127 - zp) as f32) * ls
         });
         for l in w.lat.iter_mut() {
@@ -572,7 +592,7 @@ mod tests {
 
     #[test]
     fn bad_sizes_and_parameters_are_errors() {
-        let w = world(SLCF_T, |_, _, _| 1.0);
+        let w = world(small(), |_, _, _| 1.0);
         let lat = [&w.lat[0][..], &w.lat[1][..], &w.lat[2][..]];
         let n = w.pix.len();
         let c = w.cfg.lat as usize;

@@ -7,6 +7,6 @@ pub mod arena;
 mod engine;
 
 pub use engine::{
-    ActView, Engine, EngineError, FrameInputs, LayerOrStage, MotionLimit, NoProbe, Probe,
+    ActView, Engine, EngineError, FrameInputs, LayerOrStage, MotionLimit, NoProbe, Probe, Stage,
     StateStart, ARENA_PAINT,
 };

@@ -27,6 +27,8 @@ pub enum Command {
     Voxelize(voxelize::Args),
     /// Build the accumulated ground truth of a frame: `.label` (raw ids) + `.invalid`.
     Gt(gt::Args),
+    /// Per-stage milliseconds of the engine on a real frame (state carried, medians).
+    Bench(bench::Args),
     /// Run the firmware in QEMU (Cortex-A53 / Cortex-M7) on real frames; compare with the host.
     FwRun(fw_run::Args),
     /// Train SLCF-S with burn on SemanticKITTI sequences; validate, checkpoint, export `.slcf`.
@@ -48,6 +50,7 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Voxelize(a) => voxelize::run(a),
         Command::Gt(a) => gt::run(a),
         Command::FwRun(a) => fw_run::run(a),
+        Command::Bench(a) => bench::run(a),
         #[cfg(feature = "train")]
         Command::Train(a) => train::run(a),
         #[cfg(feature = "train")]
@@ -55,6 +58,7 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     }
 }
 
+pub mod bench;
 pub mod budget;
 pub mod demo;
 pub mod eval;

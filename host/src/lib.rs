@@ -4,6 +4,7 @@
 //! and the `slcf` command line ([`cli`]).
 #![deny(missing_docs)]
 
+pub mod bench;
 pub mod cli;
 pub mod demo;
 pub mod eval;

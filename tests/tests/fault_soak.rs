@@ -9,7 +9,9 @@
 //! equal a clean run's (the same good frames run directly through `slcf-core`, starting where
 //! the policy says the state starts), and the painted-arena high-water must not grow.
 //!
-//! `SLCF_SOAK_MESSAGES` sets the number of messages (default 2000).
+//! Two runs of the same soak: 300 messages in the test command (CI), and the full soak of the
+//! issue, 2,000 messages (`cargo test --release -p slcf-tests --test fault_soak -- --ignored
+//! --nocapture`, a few minutes); `SLCF_SOAK_MESSAGES` overrides the count of either.
 
 use std::cell::RefCell;
 use std::collections::{BTreeMap, HashMap};
@@ -192,6 +194,8 @@ struct Host<'r, 'm, 'a> {
     jumped: bool,
     /// A frame that must be resent after a rejected copy.
     resend: bool,
+    /// Faults chosen so far.
+    faults_sent: usize,
     reference: &'r mut Reference<'m, 'a>,
     img_w: u16,
     img_h: u16,
@@ -365,7 +369,9 @@ impl Host<'_, '_, '_> {
         let fault = if self.resend || self.rng.below(10) != 0 {
             Kind::Good
         } else {
-            let k = FAULTS[self.rng.below(FAULTS.len() as u64) as usize];
+            // Round-robin over the classes, so that even a short soak sends every one.
+            let k = FAULTS[self.faults_sent % FAULTS.len()];
+            self.faults_sent += 1;
             match k {
                 // These need a running sequence (and a next frame for out-of-order); a jump
                 // right after a jump could land near the first one, so not twice in a row.
@@ -577,14 +583,24 @@ impl embedded_io::Write for Tx<'_, '_, '_> {
 }
 
 #[test]
-fn fault_soak_on_the_simulator_keeps_labels_and_memory() {
+fn fault_soak_300_messages() {
+    soak(300);
+}
+
+#[test]
+#[ignore = "the full 2,000-message soak takes minutes: run with --ignored"]
+fn fault_soak_2000_messages() {
+    soak(2000);
+}
+
+fn soak(default_messages: usize) {
     let Some(root) = slcf_tests::kitti_root() else {
         return;
     };
     let budget: usize = std::env::var("SLCF_SOAK_MESSAGES")
         .ok()
         .and_then(|v| v.parse().ok())
-        .unwrap_or(2000);
+        .unwrap_or(default_messages);
     let model_path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/slcf-s.int8.slcf");
     let bytes = load_aligned(&model_path).unwrap();
     let model = ModelFile::parse(&bytes).unwrap();
@@ -655,6 +671,7 @@ fn fault_soak_on_the_simulator_keeps_labels_and_memory() {
         segment: None,
         jumped: false,
         resend: false,
+        faults_sent: 0,
         reference: &mut reference,
         img_w: img.w as u16,
         img_h: img.h as u16,
@@ -740,14 +757,14 @@ fn fault_soak_on_the_simulator_keeps_labels_and_memory() {
         h.arena_hw.iter().all(|&v| v <= settled),
         "arena high-water grew after the second frame: {settled} then up to {hw_max}"
     );
-    if budget >= 2000 {
+    if budget >= 300 {
         assert!(
             (0.07..0.13).contains(&(faults as f64 / budget as f64)),
             "fault rate"
         );
         for k in FAULTS {
             assert!(
-                h.by_kind.get(&k).copied().unwrap_or(0) >= 5,
+                h.by_kind.get(&k).copied().unwrap_or(0) >= (budget / 400).max(1),
                 "fault class {k:?} sent only {:?} times",
                 h.by_kind.get(&k)
             );

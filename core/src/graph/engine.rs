@@ -156,6 +156,27 @@ pub enum StateStart {
     PoseJump,
 }
 
+/// A stage of a frame, reported to [`Probe::stage_done`] as it completes, in execution order
+/// (per-stage timing: `slcf bench`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stage {
+    /// Image to the network's layout.
+    Prep,
+    /// Depth completion of the sparse LiDAR depth (the depth prior).
+    DepthPrior,
+    /// A conv layer. `F2`/`F1`: the fusion 1x1x1 with the gather of the warped state; `Cls`: the
+    /// class conv with the fused argmax.
+    Layer(LayerId),
+    /// Gaussian depth projection of the 2D features into the L1 volume.
+    Gdp,
+    /// The upsample-add feeding `f2`.
+    Add2,
+    /// The upsample-add feeding `f1`.
+    Add1,
+    /// The warp map of the hidden state at level 0 (L1) or 1 (L2), when there is a previous frame.
+    WarpMap(u8),
+}
+
 /// A view of one activation tensor after a layer ran, for probes (calibration, SQNR).
 #[derive(Clone, Copy, Debug)]
 pub enum ActView<'v> {
@@ -179,6 +200,9 @@ pub trait Probe {
     /// (they share h2's/h1's quantization) before the new h2/h1 itself. The three laterals are
     /// each reported as `ActId::Lat`.
     fn act(&mut self, id: ActId, view: ActView<'_>);
+
+    /// Called when a [`Stage`] of the frame completes (default: nothing).
+    fn stage_done(&mut self, _stage: Stage) {}
 }
 
 /// A probe that ignores everything.
@@ -511,7 +535,9 @@ impl<'m, 'a> Engine<'m, 'a> {
             }
             probe.act(ActId::Img, ActView::F32(dst));
         }
+        probe.stage_done(Stage::Prep);
         self.depth_prior(inp)?;
+        probe.stage_done(Stage::DepthPrior);
         // 2D encoder and laterals.
         let convs2d = [
             (LayerId::C0, BufId::Img, BufId::C0, img, Some(ActId::C0)),
@@ -565,6 +591,7 @@ impl<'m, 'a> Engine<'m, 'a> {
             if let Some(id) = act {
                 probe.act(id, ActView::F32(out));
             }
+            probe.stage_done(Stage::Layer(layer));
         }
         // GDP.
         {
@@ -590,6 +617,7 @@ impl<'m, 'a> Engine<'m, 'a> {
                 .map_err(EngineError::Gdp)?;
             round(g);
             probe.act(ActId::Gdp, ActView::F32(g));
+            probe.stage_done(Stage::Gdp);
         }
         // 3D encoder.
         let l = [cfg.grid(0), cfg.grid(1), cfg.grid(2)];
@@ -613,6 +641,7 @@ impl<'m, 'a> Engine<'m, 'a> {
             BufId::E2,
             BufId::U3,
         )?;
+        probe.stage_done(Stage::Add2);
         self.report_f32(BufId::E2, ActId::H2, probe);
         self.fusion_f32(
             LayerId::F2,
@@ -634,6 +663,7 @@ impl<'m, 'a> Engine<'m, 'a> {
             BufId::E1,
             BufId::U2,
         )?;
+        probe.stage_done(Stage::Add1);
         self.report_f32(BufId::E1, ActId::H1, probe);
         self.fusion_f32(
             LayerId::F1,
@@ -670,7 +700,9 @@ impl<'m, 'a> Engine<'m, 'a> {
             },
             lab,
         )
-        .map_err(e)
+        .map_err(e)?;
+        probe.stage_done(Stage::Layer(LayerId::Cls));
+        Ok(())
     }
 
     /// Reports a float buffer to the probe (the add outputs share the h1/h2 quantization).
@@ -724,6 +756,7 @@ impl<'m, 'a> Engine<'m, 'a> {
             out.iter_mut().for_each(|x| *x = round_f16(*x));
         }
         probe.act(act, ActView::F32(out));
+        probe.stage_done(Stage::Layer(layer));
         Ok(())
     }
 
@@ -781,6 +814,7 @@ impl<'m, 'a> Engine<'m, 'a> {
             Some(t) => {
                 let grid = Grid::new(cfg.grid_scale(level)).map_err(EngineError::Grid)?;
                 warp::warp_map_xform(&WarpXform::new(&grid, t), wm).map_err(EngineError::Warp)?;
+                probe.stage_done(Stage::WarpMap(level as u8));
                 FusionInput::Gather {
                     src: &*hp,
                     map: &*wm,
@@ -808,6 +842,7 @@ impl<'m, 'a> Engine<'m, 'a> {
             out.iter_mut().for_each(|x| *x = round_f16(*x));
         }
         probe.act(act, ActView::F32(out));
+        probe.stage_done(Stage::Layer(layer));
         Ok(())
     }
 
@@ -847,7 +882,9 @@ impl<'m, 'a> Engine<'m, 'a> {
             }
             act_view(ActId::Img, dst, probe);
         }
+        probe.stage_done(Stage::Prep);
         self.depth_prior(inp)?;
+        probe.stage_done(Stage::DepthPrior);
         let convs2d = [
             (
                 LayerId::C0,
@@ -917,6 +954,7 @@ impl<'m, 'a> Engine<'m, 'a> {
             if a_out != ActId::Lat {
                 act_view(a_out, out, probe);
             }
+            probe.stage_done(Stage::Layer(layer));
         }
         {
             let [l1, l2, l3, d, vp, vd, g] = carve(
@@ -946,6 +984,7 @@ impl<'m, 'a> Engine<'m, 'a> {
             gdp::gdp_int8(&cfg, &gq, lat, as_u16(d)?, as_u32(vp)?, as_u16(vd)?, g)
                 .map_err(EngineError::Gdp)?;
             act_view(ActId::Gdp, g, probe);
+            probe.stage_done(Stage::Gdp);
         }
         let l = [cfg.grid(0), cfg.grid(1), cfg.grid(2)];
         let convs3d = [
@@ -1002,6 +1041,7 @@ impl<'m, 'a> Engine<'m, 'a> {
             self.conv3d_i8(layer, src, dst, dims, &q, a_in, a_out)?;
             let v = self.arena.get(self.r(dst)).unwrap_or(&[]);
             act_view(a_out, bytemuck::cast_slice(v), probe);
+            probe.stage_done(Stage::Layer(layer));
         }
         let (h1p, h1n, h2p, h2n) = self.h_ids();
         self.add_i8(
@@ -1014,6 +1054,7 @@ impl<'m, 'a> Engine<'m, 'a> {
             ActId::U3,
             ActId::H2,
         )?;
+        probe.stage_done(Stage::Add2);
         self.fusion_i8(
             LayerId::F2,
             1,
@@ -1024,6 +1065,7 @@ impl<'m, 'a> Engine<'m, 'a> {
             BufId::W2,
             warp,
             ActId::H2,
+            probe,
         )?;
         act_view(
             ActId::H2,
@@ -1036,6 +1078,7 @@ impl<'m, 'a> Engine<'m, 'a> {
             bytemuck::cast_slice(self.arena.get(self.r(BufId::U2)).unwrap_or(&[])),
             probe,
         );
+        probe.stage_done(Stage::Layer(LayerId::U2));
         self.add_i8(
             LayerOrStage::Add1,
             &q,
@@ -1046,6 +1089,7 @@ impl<'m, 'a> Engine<'m, 'a> {
             ActId::U2,
             ActId::H1,
         )?;
+        probe.stage_done(Stage::Add1);
         self.fusion_i8(
             LayerId::F1,
             0,
@@ -1056,6 +1100,7 @@ impl<'m, 'a> Engine<'m, 'a> {
             BufId::W1,
             warp,
             ActId::H1,
+            probe,
         )?;
         act_view(
             ActId::H1,
@@ -1068,12 +1113,15 @@ impl<'m, 'a> Engine<'m, 'a> {
             bytemuck::cast_slice(self.arena.get(self.r(BufId::Hd)).unwrap_or(&[])),
             probe,
         );
+        probe.stage_done(Stage::Layer(LayerId::Hd));
         let spec = cfg.conv(LayerId::Cls);
         let e = |x| EngineError::Kernel(LayerOrStage::Layer(LayerId::Cls), x);
         let shape = PointwiseShape::new(spec.cin, spec.cout, l[0].len()).map_err(e)?;
         let p = self.conv_i8(LayerId::Cls, &q, ActId::Hd, ActId::Logits, false);
         let [hd, lab] = carve(self.arena, [self.r(BufId::Hd), self.r(BufId::Labels)])?;
-        k.class_argmax_i8(&shape, as_i8(hd), &p, lab).map_err(e)
+        k.class_argmax_i8(&shape, as_i8(hd), &p, lab).map_err(e)?;
+        probe.stage_done(Stage::Layer(LayerId::Cls));
+        Ok(())
     }
 
     fn conv_i8(
@@ -1163,6 +1211,7 @@ impl<'m, 'a> Engine<'m, 'a> {
         wmap: BufId,
         warp: Option<&Rigid>,
         act: ActId,
+        probe: &mut dyn Probe,
     ) -> Result<(), EngineError> {
         let cfg = self.cfg;
         let c = cfg.ch[level] as usize;
@@ -1181,6 +1230,7 @@ impl<'m, 'a> Engine<'m, 'a> {
             Some(t) => {
                 let grid = Grid::new(cfg.grid_scale(level)).map_err(EngineError::Grid)?;
                 warp::warp_map_xform(&WarpXform::new(&grid, t), wm).map_err(EngineError::Warp)?;
+                probe.stage_done(Stage::WarpMap(level as u8));
                 FusionInput::Gather {
                     src: &*hp,
                     map: &*wm,
@@ -1191,7 +1241,9 @@ impl<'m, 'a> Engine<'m, 'a> {
         };
         self.kernels
             .fusion1x1_i8(&shape, as_i8(a), b, &p, as_i8(hn))
-            .map_err(e)
+            .map_err(e)?;
+        probe.stage_done(Stage::Layer(layer));
+        Ok(())
     }
 }
 

@@ -1,0 +1,111 @@
+//! `slcf bench`: per-stage milliseconds of the engine on a real frame.
+use std::path::PathBuf;
+
+use slcf_core::kernels::{self, Kernels, REFERENCE};
+use slcf_core::model::ModelFile;
+
+use crate::bench::{run as bench_run, stage_name};
+use crate::frames::SequenceInputs;
+use crate::kitti::Dataset;
+use crate::model_io::{load_aligned, ModelIoError};
+
+/// Which kernels to time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum KernelsArg {
+    /// The optimized kernels selected for this CPU (one thread).
+    Auto,
+    /// The host's two-thread split of the optimized kernels.
+    TwoThreads,
+    /// The scalar reference kernels (the oracle).
+    Reference,
+}
+
+/// Arguments of `slcf bench`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Model file (any precision).
+    #[arg(long, default_value = "models/slcf-s.int8.slcf")]
+    pub model: PathBuf,
+    /// Dataset root (holding dataset/sequences/).
+    #[arg(long, default_value = "../shared/kitti-mini")]
+    pub data: PathBuf,
+    /// Sequence whose frames 0 and 1 are stepped alternately (state carried).
+    #[arg(long, default_value = "09")]
+    pub seq: String,
+    /// Timed frames (after one warm-up frame).
+    #[arg(long, default_value_t = 20)]
+    pub frames: usize,
+    /// Kernels to time.
+    #[arg(long, value_enum, default_value_t = KernelsArg::Auto)]
+    pub kernels: KernelsArg,
+}
+
+/// Runs `slcf bench`.
+pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
+    if a.frames == 0 {
+        return Err("--frames must be at least 1".into());
+    }
+    let bytes = load_aligned(&a.model)?;
+    let model = ModelFile::parse(&bytes).map_err(|e| ModelIoError::parse(&a.model, e))?;
+    let cfg = *model.config();
+    let data = Dataset::open(&a.data)?;
+    let seq = SequenceInputs::open(&data, &a.seq)?;
+    let frames = match seq.frames.get(..2) {
+        Some(&[f0, f1]) => vec![seq.load(&cfg, f0)?, seq.load(&cfg, f1)?],
+        _ => {
+            return Err(format!(
+                "sequence {} has {} frames; bench needs two consecutive ones",
+                a.seq,
+                seq.frames.len()
+            )
+            .into())
+        }
+    };
+    let k: &'static dyn Kernels = match a.kernels {
+        KernelsArg::Auto => kernels::select(),
+        KernelsArg::TwoThreads => &crate::threads::TWO_THREADS,
+        KernelsArg::Reference => &REFERENCE,
+    };
+    println!(
+        "slcf bench: {} ({:?}, {:.2} GMAC/frame), sequence {} frames {}-{} alternately, {} timed frames, kernels {:?}",
+        a.model.display(),
+        cfg.precision,
+        cfg.frame_macs() as f64 / 1e9,
+        a.seq,
+        frames[0].frame,
+        frames[1].frame,
+        a.frames,
+        a.kernels
+    );
+    let r = bench_run(&model, &seq.camera, &frames, k, a.frames)
+        .map_err(|e| format!("engine on {} sequence {}: {e:?}", a.model.display(), a.seq))?;
+    println!(
+        "{:<14} {:>9} {:>7} {:>9} {:>8}",
+        "stage", "ms", "%", "MMAC", "GMAC/s"
+    );
+    let sum: f64 = r.rows.iter().map(|x| x.ms).sum();
+    for row in &r.rows {
+        let gmacs = if row.macs > 0 && row.ms > 0.0 {
+            format!("{:.1}", row.macs as f64 / row.ms / 1e6)
+        } else {
+            String::new()
+        };
+        println!(
+            "{:<14} {:>9.3} {:>6.1}% {:>9.1} {:>8}",
+            stage_name(row.stage),
+            row.ms,
+            100.0 * row.ms / sum.max(1e-12),
+            row.macs as f64 / 1e6,
+            gmacs
+        );
+    }
+    let conv_ms: f64 = r.rows.iter().filter(|x| x.macs > 0).map(|x| x.ms).sum();
+    println!(
+        "sum of stages {sum:.2} ms (convs {conv_ms:.2} ms, other {:.2} ms); whole frame median {:.2} ms over {} frames ({:.1} GMAC/s)",
+        sum - conv_ms,
+        r.frame_ms,
+        r.frames,
+        cfg.frame_macs() as f64 / r.frame_ms.max(1e-12) / 1e6
+    );
+    Ok(())
+}
