@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# Peer benchmark end to end (not part of CI): venv with pinned onnx/onnxruntime/openvino/numpy,
+# dump of the shipped SLCF-S f32 weights and a real frame (tests/examples/peer_dump.rs), ONNX
+# export, ORT-vs-slcf agreement check, int8 quantization, and the side-by-side timing.
+#
+#   tools/peer-bench/run.sh [bench.py options...]      e.g. --rounds 5 --iters 9
+#
+# Environment: SLCF_KITTI_ROOT (default ../shared/kitti-mini), SLCF_BIN (default
+# target/release/slcf, which must already be built), PYTHON (default python3).
+set -euo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+root="$(cd "$here/../.." && pwd)"
+cd "$root"
+data="${SLCF_KITTI_ROOT:-../shared/kitti-mini}"
+slcf="${SLCF_BIN:-target/release/slcf}"
+out="$here/out"
+
+if [ ! -x "$slcf" ]; then
+    echo "$slcf not found: build the workspace first (cargo build --release --workspace)" >&2
+    exit 1
+fi
+if [ ! -x "$here/.venv/bin/python" ]; then
+    "${PYTHON:-python3}" -m venv "$here/.venv"
+fi
+"$here/.venv/bin/pip" install -q --disable-pip-version-check -r "$here/requirements.txt"
+py="$here/.venv/bin/python"
+
+cargo build --release -p slcf-tests --example peer_dump
+target/release/examples/peer_dump "$out/dump" --data "$data" \
+    --f32 models/slcf-s.f32.slcf --int8 models/slcf-s.int8.slcf
+"$py" "$here/export_onnx.py" "$out/dump" "$out/onnx"
+"$py" "$here/bench.py" --dump "$out/dump" --onnx "$out/onnx" --slcf "$slcf" --data "$data" "$@"
