@@ -63,6 +63,12 @@ impl<R: Read, const RAW: usize> Decoder<R, RAW> {
         self.ended
     }
 
+    /// True once a raw byte of the current frame has been consumed (its first block code):
+    /// an end of input from here on is inside a frame, not between frames.
+    pub fn started(&self) -> bool {
+        self.started
+    }
+
     fn refill(&mut self) -> Result<(), DecodeError<R::Error>> {
         if self.pos < self.len {
             return Ok(());

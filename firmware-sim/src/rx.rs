@@ -170,6 +170,15 @@ impl<R: Read, const RAW: usize> Receiver<R, RAW> {
             let mut lp = [0u8; LEN_PREFIX];
             let got = match self.dec.read_decoded(&mut lp) {
                 Ok(n) => n,
+                // The input ended inside a frame's first bytes (found by `fuzz/`, target
+                // frame_decoder): as truncated as a frame cut later; `Closed` comes next call.
+                Err(DecodeError::Eof) if self.dec.started() => {
+                    return Ok(Received::Rejected(Rejected {
+                        frame: None,
+                        kind: ErrorKind::Truncated,
+                        detail: 0,
+                    }))
+                }
                 Err(DecodeError::Eof) => return Ok(Received::Closed),
                 Err(DecodeError::Link(_)) => return Err(LinkFailed),
                 Err(DecodeError::Cobs) => {
@@ -305,5 +314,53 @@ fn map_dec<E>(e: DecodeError<E>, frame: Option<u32>) -> Fail {
         DecodeError::Link(_) => Fail::Link,
         DecodeError::Eof => Fail::Eof,
         DecodeError::Cobs => rej(frame, ErrorKind::Cobs, 0),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn outcomes<const RAW: usize>(stream: &[u8]) -> Vec<Received> {
+        let (mut image, mut depth, mut points) = ([0u8; 3], [0u16; 1], [0f32; 4]);
+        let mut rx: Receiver<&[u8], RAW> = Receiver::new(stream);
+        let mut out = Vec::new();
+        for _ in 0..stream.len() + 2 {
+            let mut bufs = FrameBuffers {
+                image: &mut image,
+                depth: &mut depth,
+                points: &mut points,
+            };
+            let r = rx.next(&mut bufs, 1, 1).unwrap();
+            out.push(r);
+            if r == Received::Closed {
+                break;
+            }
+        }
+        out
+    }
+
+    const TRUNCATED: Received = Received::Rejected(Rejected {
+        frame: None,
+        kind: ErrorKind::Truncated,
+        detail: 0,
+    });
+
+    /// Regression (fuzz/corpus/frame_decoder/regress-eof-in-first-block): the input ended
+    /// after one block code (`0x40`, promising 63 bytes); the receiver said `Closed` and the
+    /// cut frame went unreported, while a frame cut after its length prefix was `Truncated`.
+    #[test]
+    fn end_of_input_inside_the_length_prefix_is_truncated() {
+        assert_eq!(outcomes::<64>(&[0x40]), [TRUNCATED, Received::Closed]);
+        assert_eq!(outcomes::<1>(&[0x03, 0x11]), [TRUNCATED, Received::Closed]);
+        assert_eq!(outcomes::<64>(&[0x01]), [TRUNCATED, Received::Closed]);
+        // Cut after the prefix: already truncated before the fix.
+        assert_eq!(
+            outcomes::<64>(&[0x04, 1, 2, 3]),
+            [TRUNCATED, Received::Closed]
+        );
+        // Bare delimiters and a clean end are not frames.
+        assert_eq!(outcomes::<64>(&[0, 0]), [Received::Closed]);
+        assert_eq!(outcomes::<64>(&[]), [Received::Closed]);
     }
 }

@@ -140,6 +140,21 @@ pub enum KittiError {
         /// Bits per sample found.
         bits: u8,
     },
+    /// A PNG whose header declares an image larger than
+    /// [`MAX_PNG_BYTES`](super::image::MAX_PNG_BYTES) of RGB (refused before allocating).
+    #[error(
+        "{}: PNG declares {width}x{height} pixels, more than the {} MiB accepted",
+        path.display(),
+        super::image::MAX_PNG_BYTES >> 20
+    )]
+    PngTooLarge {
+        /// The file.
+        path: PathBuf,
+        /// Declared width in pixels.
+        width: u32,
+        /// Declared height in pixels.
+        height: u32,
+    },
     /// An image smaller than the crop asked for.
     #[error("{}: image is {width}x{height}, smaller than the {crop_w}x{crop_h} crop", path.display())]
     ImageTooSmall {

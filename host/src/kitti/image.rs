@@ -20,15 +20,31 @@ pub struct RgbImage {
     pub path: PathBuf,
 }
 
+/// Largest decoded image [`read_png`] accepts, in bytes of RGB (256 MiB, about 9400 x 9400
+/// pixels; a KITTI image is 1.4 MB). A larger declared size is [`KittiError::PngTooLarge`].
+pub const MAX_PNG_BYTES: usize = 256 << 20;
+
 /// Reads a PNG that must be 8-bit RGB (no alpha, not grey, not palette, not 16-bit).
 ///
-/// Any other format is [`KittiError::PngFormat`]; a corrupt file is [`KittiError::Png`].
+/// Any other format is [`KittiError::PngFormat`]; a corrupt file is [`KittiError::Png`]; a
+/// header declaring more than [`MAX_PNG_BYTES`] is [`KittiError::PngTooLarge`].
 pub fn read_png(path: &Path) -> Result<RgbImage> {
     let file = File::open(path).map_err(|source| KittiError::Io {
         path: path.into(),
         source,
     })?;
-    let mut dec = png::Decoder::new(BufReader::new(file));
+    decode_png(BufReader::new(file), path)
+}
+
+/// Decodes the bytes of a PNG file (see [`read_png`], same checks and errors); `path` is only
+/// used in errors and as the image's [`RgbImage::path`]. The byte-slice twin exists for the
+/// fuzz targets (`fuzz/`).
+pub fn parse_png(bytes: &[u8], path: &Path) -> Result<RgbImage> {
+    decode_png(bytes, path)
+}
+
+fn decode_png<R: std::io::Read>(input: R, path: &Path) -> Result<RgbImage> {
+    let mut dec = png::Decoder::new(input);
     dec.set_transformations(png::Transformations::IDENTITY);
     let png_err = |source| KittiError::Png {
         path: path.into(),
@@ -44,6 +60,16 @@ pub fn read_png(path: &Path) -> Result<RgbImage> {
             path: path.into(),
             color: format!("{color:?}"),
             bits: depth as u8,
+        });
+    }
+    // The declared size, before allocating for it: a corrupt header (found by `fuzz/`, target
+    // kitti_binary) claimed 48 x 1.6e9 pixels and the 232 GB allocation aborted the process.
+    let (w, h) = (reader.info().width, reader.info().height);
+    if 3 * u64::from(w) * u64::from(h) > MAX_PNG_BYTES as u64 {
+        return Err(KittiError::PngTooLarge {
+            path: path.into(),
+            width: w,
+            height: h,
         });
     }
     let mut buf = vec![0u8; reader.output_buffer_size()];
@@ -220,6 +246,26 @@ mod tests {
         ));
         std::fs::write(&p, b"not a png").unwrap();
         assert!(matches!(read_png(&p), Err(KittiError::Png { .. })));
+    }
+
+    /// Regression (fuzz/corpus/kitti_binary/regress-png-huge-height): an IHDR of 48 x
+    /// 1_610_612_752 pixels made the reader allocate 232 GB and abort; now a typed error.
+    #[test]
+    fn huge_declared_size_is_an_error_not_an_allocation() {
+        let bytes = include_bytes!("testdata/png-huge-height.png");
+        let e = parse_png(bytes, Path::new("h.png")).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                KittiError::PngTooLarge {
+                    width: 48,
+                    height: 1_610_612_752,
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        assert!(e.to_string().starts_with("h.png: "), "{e}");
     }
 
     #[test]

@@ -85,6 +85,12 @@ pub const fn semantic(label: u32) -> u16 {
 /// different count is [`KittiError::LabelCount`].
 pub fn read_labels(path: &Path, points: Option<usize>) -> Result<Vec<u32>> {
     let bytes = read_bytes(path)?;
+    parse_labels(&bytes, path, points)
+}
+
+/// Decodes the bytes of a point-label file (see [`read_labels`], same checks and errors);
+/// `path` is only used in errors. The byte-slice twin exists for the fuzz targets (`fuzz/`).
+pub fn parse_labels(bytes: &[u8], path: &Path, points: Option<usize>) -> Result<Vec<u32>> {
     let len = bytes.len() as u64;
     if !len.is_multiple_of(4) {
         return Err(KittiError::LabelLength {

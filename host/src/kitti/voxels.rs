@@ -59,6 +59,14 @@ fn ext_of(path: &Path) -> &'static str {
 /// Reads a packed voxel file; it must be exactly [`PACKED_BYTES`] long.
 pub fn read_packed(path: &Path) -> Result<Vec<u8>> {
     let bytes = read_bytes(path)?;
+    parse_packed(&bytes, path)?;
+    Ok(bytes)
+}
+
+/// Checks the bytes of a packed voxel file (see [`read_packed`], same error) and returns them;
+/// `path` is only used in the error (its extension names the kind). The byte-slice twin exists
+/// for the fuzz targets (`fuzz/`).
+pub fn parse_packed<'b>(bytes: &'b [u8], path: &Path) -> Result<&'b [u8]> {
     if bytes.len() != PACKED_BYTES {
         return Err(size_error(path, bytes.len(), PACKED_BYTES, ext_of(path)));
     }
@@ -79,6 +87,12 @@ pub fn write_packed(path: &Path, packed: &[u8]) -> Result<()> {
 /// Reads a `.label` voxel file (u16 little endian); it must be exactly [`LABEL_BYTES`] long.
 pub fn read_voxel_labels(path: &Path) -> Result<Vec<u16>> {
     let bytes = read_bytes(path)?;
+    parse_voxel_labels(&bytes, path)
+}
+
+/// Decodes the bytes of a `.label` voxel file (see [`read_voxel_labels`], same error); `path`
+/// is only used in the error. The byte-slice twin exists for the fuzz targets (`fuzz/`).
+pub fn parse_voxel_labels(bytes: &[u8], path: &Path) -> Result<Vec<u16>> {
     if bytes.len() != LABEL_BYTES {
         return Err(size_error(path, bytes.len(), LABEL_BYTES, "label"));
     }
