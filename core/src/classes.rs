@@ -247,7 +247,10 @@ mod tests {
             (258, 4),
             (259, 5),
         ];
-        for raw in 0..=u16::MAX {
+        // Under Miri (minutes for all 65536 codes): every code up to 300, where all the listed
+        // ones are, then every 257th.
+        let (dense, step) = if cfg!(miri) { (300, 257) } else { (0, 1) };
+        for raw in (0..dense).chain((dense..=u16::MAX).step_by(step)) {
             let want = listed
                 .iter()
                 .find(|(r, _)| *r == raw)

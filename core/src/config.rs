@@ -119,6 +119,22 @@ pub const SLCF_T: Config = Config {
     precision: Precision::Int8,
 };
 
+/// The smallest valid configuration (1:8 grid, quarter-size image, 2 channels, 3 classes), for
+/// tests that Miri interprets (`cfg!(miri)`): SLCF-T's tensors and grids take minutes there.
+#[cfg(test)]
+pub(crate) const MIRI_TINY: Config = Config {
+    img_div: 4,
+    l1_scale: 8,
+    enc: [2, 2, 2, 2],
+    lat: 2,
+    ch: [2, 2, 2],
+    classes: 3,
+    sigma_m: 3.2,
+    no_prior_weight: 1.0,
+    init: InitState::PerChannel,
+    precision: Precision::Int8,
+};
+
 /// Errors of a configuration that cannot describe a valid network.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ConfigError {

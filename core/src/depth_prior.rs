@@ -409,6 +409,10 @@ mod tests {
     }
 
     #[test]
+    // Eight full pipelines over 60x40, four with the 32-lane median (a quarter of an hour
+    // interpreted); under Miri median5/blur5 run in smooth's tests and the default pipeline
+    // in the other tests here.
+    #[cfg_attr(miri, ignore)]
     fn every_step_keeps_a_two_depth_scene_and_is_deterministic() {
         // Wall at 30 m, box at 5 m; each optional step on its own and all together keep the box
         // near and the wall far away from the edge.

@@ -167,7 +167,8 @@ mod tests {
     #[test]
     fn table_matches_per_voxel_and_units() {
         let cam = simple();
-        let g = Grid::new(8).unwrap();
+        // Under Miri the 1:16 grid (512 voxels; 1:8 takes most of a minute there).
+        let g = Grid::new(if cfg!(miri) { 16 } else { 8 }).unwrap();
         let mut pix = vec![0u32; g.len()];
         let mut dep = vec![7u16; g.len()];
         let n = voxel_pixel_table(&cam, &g, 2, &mut pix, &mut dep).unwrap();
@@ -235,6 +236,9 @@ mod tests {
     }
 
     #[test]
+    // Projects all 262144 voxels of the 1:2 grid (hours interpreted); the same projection code
+    // runs under Miri in table_matches_per_voxel_and_units on the 1:8 grid.
+    #[cfg_attr(miri, ignore)]
     fn seq09_fov_fraction_matches_reference() {
         // The constants in camera::tests are sequence 09's calibration.
         let cam = Camera::new(&P2_09, &TR_09).unwrap();
@@ -245,6 +249,8 @@ mod tests {
     }
 
     #[test]
+    // Reads /work/shared (Miri isolates the host) and projects the full 1:1 grid.
+    #[cfg_attr(miri, ignore)]
     fn real_calib_file_fov_fraction() {
         let path = std::path::Path::new("/work/shared/kitti-mini/dataset/sequences/09/calib.txt");
         let Ok(text) = std::fs::read_to_string(path) else {

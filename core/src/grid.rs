@@ -231,11 +231,13 @@ mod tests {
 
     #[test]
     fn flat_coords_centre_round_trip() {
+        // Under Miri a coarser sample of x and y (every z still): 61k voxels take minutes there.
+        let (sx, sy) = if cfg!(miri) { (61, 47) } else { (7, 5) };
         for &k in &[1usize, 2, 4, 8] {
             let g = Grid::new(k).unwrap();
             let [dx, dy, dz] = g.dims();
-            for ix in (0..dx).step_by(7) {
-                for iy in (0..dy).step_by(5) {
+            for ix in (0..dx).step_by(sx) {
+                for iy in (0..dy).step_by(sy) {
                     for iz in 0..dz {
                         let f = g.flat(ix, iy, iz).unwrap();
                         assert_eq!(f, (ix * dy + iy) * dz + iz);

@@ -476,7 +476,7 @@ fn span_of(spans: &[Span; NUM_SLOTS], id: TensorId) -> Span {
 mod tests {
     use super::writer::{ModelWriter, TensorData};
     use super::*;
-    use crate::config::{LAYERS, SLCF_T};
+    use crate::config::{LAYERS, MIRI_TINY, SLCF_T};
 
     fn float_file(cfg: Config) -> std::vec::Vec<u8> {
         let mut w = ModelWriter::new(cfg, None);
@@ -496,9 +496,11 @@ mod tests {
 
     #[test]
     fn f32_round_trip() {
+        // Under Miri, SLCF-T's 0.4 MB file takes minutes to write, CRC and parse.
+        let base = if cfg!(miri) { MIRI_TINY } else { SLCF_T };
         let cfg = Config {
             precision: Precision::F32,
-            ..SLCF_T
+            ..base
         };
         let bytes = AlignedBytes::from_slice(&float_file(cfg));
         let m = ModelFile::parse(&bytes).unwrap();
@@ -529,9 +531,11 @@ mod tests {
 
     #[test]
     fn odd_offset_is_misaligned() {
+        // Under Miri, SLCF-T's 0.4 MB file takes minutes to write, CRC and parse.
+        let base = if cfg!(miri) { MIRI_TINY } else { SLCF_T };
         let cfg = Config {
             precision: Precision::F32,
-            ..SLCF_T
+            ..base
         };
         let f = float_file(cfg);
         let mut v = std::vec![0u8; 1];

@@ -164,7 +164,12 @@ mod tests {
         );
         assert_eq!(out[180 * 1220 + 600], 2560);
         assert_eq!(out[130 * 1220 + 700], 2560);
-        assert_eq!(out.iter().filter(|&&d| d != 0).count(), 2);
+        // Every other pixel is 0, as one slice comparison (a memcmp: counting the 451400
+        // pixels one by one takes minutes under Miri).
+        let mut want = vec![0u16; 1220 * 370];
+        want[180 * 1220 + 600] = 2560;
+        want[130 * 1220 + 700] = 2560;
+        assert!(out[..] == want[..]);
 
         let mut half = [0u16; 610 * 185];
         let st2 = project_scan(&cam, &pts, 2, &mut half).unwrap();

@@ -135,7 +135,8 @@ mod tests {
 
     #[test]
     fn identity_warp_is_identity_map() {
-        let g = Grid::new(4).unwrap();
+        // Under Miri the 1:8 grid (4096 voxels); 1:4 takes minutes there.
+        let g = Grid::new(if cfg!(miri) { 8 } else { 4 }).unwrap();
         let mut out = vec![0u32; g.len()];
         let n = warp_map(&g, &Rigid::identity(), &mut out).unwrap();
         assert_eq!(n, g.len());
@@ -144,7 +145,9 @@ mod tests {
 
     #[test]
     fn one_voxel_translation_shifts_every_index_by_one() {
-        for &k in &[2usize, 4, 8] {
+        // Under Miri only the 1:8 grid (the finer ones take minutes to hours there).
+        let scales: &[usize] = if cfg!(miri) { &[8] } else { &[2, 4, 8] };
+        for &k in scales {
             let g = Grid::new(k).unwrap();
             let s = g.voxel_m() as f64;
             let [dx, dy, dz] = g.dims();
@@ -222,6 +225,8 @@ mod tests {
     /// REFERENCE.md, sequence 09: frame 1 -> 0 motion 0.282 m, and 0.9898 of frame 1's 1:2
     /// voxels land inside frame 0's grid.
     #[test]
+    // Reads /work/shared (Miri isolates the host) and warps the 1:2 grid (hours interpreted).
+    #[cfg_attr(miri, ignore)]
     fn real_seq09_warp_coverage() {
         let root = std::path::Path::new("/work/shared/kitti-mini/dataset/sequences/09");
         let (Ok(calib), Ok(poses)) = (

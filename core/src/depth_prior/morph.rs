@@ -187,14 +187,17 @@ mod tests {
 
     #[test]
     fn square_and_diamond_match_naive() {
-        for &(w, h, r) in &[
+        let sizes = [
             (1, 1, 1),
             (7, 5, 1),
             (13, 9, 2),
             (5, 17, 3),
             (3, 3, 7),
             (31, 20, 15),
-        ] {
+        ];
+        // Under Miri without the last (its naive windows take minutes there); the radius
+        // larger than the plane is still in.
+        for &(w, h, r) in &sizes[..if cfg!(miri) { 5 } else { 6 }] {
             let src = random_plane(w, h, (w * 100 + h * 10 + r) as u64, 30);
             for rx in [0, 1, r] {
                 let mut a = src.clone();

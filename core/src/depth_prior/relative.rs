@@ -285,7 +285,8 @@ mod tests {
     #[test]
     fn select_kth_matches_sorting() {
         let mut rng = rand::rngs::StdRng::seed_from_u64(3);
-        let vals: Vec<Option<u32>> = (0..997)
+        // Under Miri 97 values (997 take more than a minute there).
+        let vals: Vec<Option<u32>> = (0..if cfg!(miri) { 97 } else { 997 })
             .map(|_| {
                 if rng.gen_bool(0.7) {
                     Some(rng.gen::<u32>() >> rng.gen_range(0..32))
@@ -320,7 +321,8 @@ mod tests {
     /// 20% of the LiDAR pixels replaced by gross outliers.
     #[test]
     fn recovers_scale_and_shift_despite_outliers() {
-        let (w, h) = (64, 40);
+        // Under Miri a quarter of the pixels (the robust fit takes minutes on 64x40 there).
+        let (w, h) = if cfg!(miri) { (32, 20) } else { (64, 40) };
         let mut rng = rand::rngs::StdRng::seed_from_u64(11);
         let (a, b) = (150_000.0f64, 300.0f64); // rel = a * (1/m) + b
         let mut rel = vec![0u16; w * h];

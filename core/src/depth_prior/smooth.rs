@@ -202,6 +202,10 @@ mod tests {
     }
 
     #[test]
+    // 2^19 batches through a constant comparator table, pure integer logic on a stack array
+    // (hours interpreted, nothing Miri checks that the native run does not); median5 itself
+    // runs under Miri in the tests below.
+    #[cfg_attr(miri, ignore)]
     fn network_sorts_every_input() {
         // 0-1 principle: a comparator network sorts every input iff it sorts every 0/1 input.
         // All 2^25 0/1 inputs, bit-sliced 64 at a time (min = AND, max = OR).
@@ -231,7 +235,14 @@ mod tests {
     fn median_matches_its_scalar_twin() {
         use rand::{Rng, SeedableRng};
         let mut rng = rand::rngs::StdRng::seed_from_u64(2);
-        for &(w, h) in &[(1, 1), (3, 2), (31, 7), (32, 5), (33, 9), (70, 13), (5, 40)] {
+        // Under Miri three sizes (the 32-lane windows take seconds per row there): one pixel,
+        // narrower than the window, and one full chunk plus a partial one.
+        let sizes: &[(usize, usize)] = if cfg!(miri) {
+            &[(1, 1), (3, 2), (33, 2)]
+        } else {
+            &[(1, 1), (3, 2), (31, 7), (32, 5), (33, 9), (70, 13), (5, 40)]
+        };
+        for &(w, h) in sizes {
             for density in [10, 60, 100] {
                 let src: Vec<u16> = (0..w * h)
                     .map(|_| {

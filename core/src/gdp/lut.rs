@@ -185,7 +185,10 @@ mod tests {
     fn bad_parameters_are_errors() {
         assert_eq!(lut_len(0.0), Err(GdpError::BadSigma));
         assert_eq!(lut_len(f32::NAN), Err(GdpError::BadSigma));
-        assert_eq!(lut_len(1e6), Err(GdpError::BadSigma));
+        // 65535 evaluations of exp before the table is found too long: minutes under Miri.
+        if !cfg!(miri) {
+            assert_eq!(lut_len(1e6), Err(GdpError::BadSigma));
+        }
         let mut t = vec![0; 10];
         assert_eq!(
             build_lut(3.2, 1.0, &mut t),

@@ -262,7 +262,7 @@ fn gather(row: &[i8], z0: usize, k2: usize, a: &super::shapes::Axis, zp: i8) -> 
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::super::requant::quantize_multiplier;
-    use super::super::testutil::Rng;
+    use super::super::testutil::{cases, too_big_for_miri, Rng};
     use super::*;
     use crate::config::{Dims2, Dims3};
 
@@ -287,7 +287,7 @@ mod tests {
     fn neon_conv_algorithm_matches_reference() {
         let mut r = Rng::new(0x5EED);
         let mut n = 0;
-        while n < 150 {
+        while n < cases(150, 12) {
             let (cin, cout) = (r.usize_in(1, 20), r.usize_in(1, 20));
             let (k, s, pad, d) = (
                 r.pick(&[1, 3, 3]),
@@ -323,6 +323,9 @@ mod tests {
                 ) else {
                     continue;
                 };
+                if too_big_for_miri(sh.output_len() * sh.weights_per_out()) {
+                    continue;
+                }
                 let mut x = vec![0i8; sh.input_len()];
                 r.fill_i8(&mut x, -128, 127);
                 let (mut want, mut got) =
@@ -339,6 +342,9 @@ mod tests {
                 let Ok(sh) = Conv3dShape::new(cin, cout, dims, k, s, pad, d) else {
                     continue;
                 };
+                if too_big_for_miri(sh.output_len() * sh.weights_per_out()) {
+                    continue;
+                }
                 let mut x = vec![0i8; sh.input_len()];
                 r.fill_i8(&mut x, -128, 127);
                 let (mut want, mut got) =
@@ -352,6 +358,94 @@ mod tests {
             }
             n += 1;
         }
+    }
+
+    /// The twin of `x86::tests::tiny_edge_shapes_match_reference`: small edge-case shapes (odd
+    /// channel counts and 8 +- 1, dimensions of 1, kernel sizes 1 to 3 with every stride,
+    /// dilation and padding the shape checks accept), bit for bit against the reference. On
+    /// x86 hosts (and under Miri) this runs the lane emulation, on aarch64 the intrinsics.
+    #[test]
+    fn neon_tiny_edge_shapes_match_reference() {
+        let mut r = Rng::new(0x7E57);
+        // Miri interprets every instruction: a smaller sample of the same distribution, without
+        // the cases above its MAC budget.
+        let total = cases(600, 40);
+        const CH: [usize; 10] = [1, 2, 3, 5, 7, 8, 9, 15, 16, 17];
+        let dim = |r: &mut Rng, hi: usize| match r.below(3) {
+            0 => 1,
+            _ => r.usize_in(1, hi),
+        };
+        let (mut tested, mut simd) = (0, 0);
+        for case in 0..total {
+            let (cin, cout) = (r.pick(&CH), r.pick(&CH));
+            let (k, s, pad, d) = (
+                r.usize_in(1, 3),
+                r.usize_in(1, 3),
+                r.usize_in(0, 2),
+                r.usize_in(1, 3),
+            );
+            let two_d = case % 3 == 0;
+            let (w, bias, mult, shift) =
+                params(&mut r, cout, cin * k * k * if two_d { 1 } else { k });
+            let zps = [-128, 127, r.i32_in(-128, 127)];
+            let p = ConvI8 {
+                weights: &w,
+                bias: &bias,
+                mult: &mult,
+                shift: &shift,
+                zp_in: r.pick(&zps),
+                zp_out: r.pick(&zps),
+                relu: r.below(2) == 0,
+            };
+            let (geom, x, want) = if two_d {
+                let dims = Dims2 {
+                    h: dim(&mut r, 6),
+                    w: dim(&mut r, 40),
+                };
+                let Ok(sh) = Conv2dShape::new(cin, cout, dims, k, s, pad, d) else {
+                    continue;
+                };
+                if too_big_for_miri(sh.output_len() * sh.weights_per_out()) {
+                    continue;
+                }
+                let mut x = vec![0i8; sh.input_len()];
+                r.fill_i8(&mut x, -128, 127);
+                let mut want = vec![0i8; sh.output_len()];
+                reference_i8::conv2d(&sh, &x, &p, &mut want).unwrap();
+                let mut via = vec![0x55i8; sh.output_len()];
+                conv2d_i8(&sh, &x, &p, &mut via).unwrap();
+                assert_eq!(via, want, "case {case} {sh:?}");
+                (*sh.geom(), x, want)
+            } else {
+                let dims = Dims3 {
+                    x: dim(&mut r, 4),
+                    y: dim(&mut r, 5),
+                    z: dim(&mut r, 20),
+                };
+                let Ok(sh) = Conv3dShape::new(cin, cout, dims, k, s, pad, d) else {
+                    continue;
+                };
+                if too_big_for_miri(sh.output_len() * sh.weights_per_out()) {
+                    continue;
+                }
+                let mut x = vec![0i8; sh.input_len()];
+                r.fill_i8(&mut x, -128, 127);
+                let mut want = vec![0i8; sh.output_len()];
+                reference_i8::conv3d(&sh, &x, &p, &mut want).unwrap();
+                let mut via = vec![0x55i8; sh.output_len()];
+                conv3d_i8(&sh, &x, &p, &mut via).unwrap();
+                assert_eq!(via, want, "case {case} {sh:?}");
+                (*sh.geom(), x, want)
+            };
+            let mut got = vec![0x55i8; want.len()];
+            if conv(&geom, &x, &p, &mut got) {
+                assert_eq!(got, want, "case {case} {geom:?}");
+                simd += 1;
+            }
+            tested += 1;
+        }
+        assert!(tested >= cases(301, 3), "only {tested} valid shapes");
+        assert!(simd * 10 >= tested * 8, "NEON ran {simd} of {tested}");
     }
 
     #[test]

@@ -266,7 +266,7 @@ pub fn class_logits(
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
-    use super::super::testutil::{report_speed, Rng};
+    use super::super::testutil::{cases, report_speed, too_big_for_miri, Rng};
     use super::super::OUTSIDE;
     use super::*;
     use crate::config::Dims2;
@@ -413,7 +413,7 @@ mod tests {
     fn conv3d_matches_naive_on_random_shapes() {
         let mut r = Rng::new(10);
         let mut tested = 0;
-        for case in 0..400 {
+        for case in 0..cases(400, 24) {
             let (cin, cout) = (r.usize_in(1, 9), r.usize_in(1, 9));
             let mut n = [r.usize_in(1, 9), r.usize_in(1, 9), r.usize_in(1, 9)];
             if case % 25 == 0 {
@@ -439,6 +439,9 @@ mod tests {
                     continue;
                 }
             };
+            if too_big_for_miri(shape.output_len() * shape.weights_per_out()) {
+                continue;
+            }
             let x = rand_vec(&mut r, shape.input_len());
             let w = rand_vec(&mut r, shape.weight_len());
             let b = rand_vec(&mut r, cout);
@@ -458,14 +461,14 @@ mod tests {
             naive.check(&out, relu, &format!("case {case} {shape:?}"));
             tested += 1;
         }
-        assert!(tested > 250, "{tested}");
+        assert!(tested > cases(250, 1), "{tested}");
     }
 
     #[test]
     fn conv2d_matches_naive_on_random_shapes() {
         let mut r = Rng::new(11);
         let mut tested = 0;
-        for case in 0..400 {
+        for case in 0..cases(400, 24) {
             let (cin, cout) = (r.usize_in(1, 9), r.usize_in(1, 9));
             let h = r.usize_in(1, 17);
             let wd = if case % 10 == 0 {
@@ -488,6 +491,9 @@ mod tests {
                     continue;
                 }
             };
+            if too_big_for_miri(shape.output_len() * shape.weights_per_out()) {
+                continue;
+            }
             let x = rand_vec(&mut r, shape.input_len());
             let w = rand_vec(&mut r, shape.weight_len());
             let b = rand_vec(&mut r, cout);
@@ -507,13 +513,13 @@ mod tests {
             naive.check(&out, relu, &format!("case {case} {shape:?}"));
             tested += 1;
         }
-        assert!(tested > 300, "{tested}");
+        assert!(tested > cases(300, 1), "{tested}");
     }
 
     #[test]
     fn pointwise_fast_path_is_bit_identical_to_the_generic_nest() {
         let mut r = Rng::new(12);
-        for _ in 0..50 {
+        for _ in 0..cases(50, 10) {
             let (cin, cout) = (r.usize_in(1, 9), r.usize_in(1, 9));
             let dims = Dims3 {
                 x: r.usize_in(1, 6),
@@ -521,6 +527,9 @@ mod tests {
                 z: r.usize_in(1, 200),
             };
             let shape = Conv3dShape::new(cin, cout, dims, 1, 1, 0, 1).unwrap();
+            if too_big_for_miri(shape.output_len() * cin) {
+                continue;
+            }
             assert!(shape.geom().is_pointwise());
             let x = rand_vec(&mut r, shape.input_len());
             let w = rand_vec(&mut r, shape.weight_len());
@@ -540,7 +549,7 @@ mod tests {
     #[test]
     fn fusion_matches_naive_for_dense_gathered_and_broadcast_inputs() {
         let mut r = Rng::new(13);
-        for case in 0..60 {
+        for case in 0..cases(60, 12) {
             let (ca, cb, cout) = (r.usize_in(1, 9), r.usize_in(1, 9), r.usize_in(1, 9));
             let vox = if case % 5 == 0 {
                 r.usize_in(129, 700)
@@ -548,6 +557,9 @@ mod tests {
                 r.usize_in(1, 100)
             };
             let shape = FusionShape::new(ca, cb, cout, vox).unwrap();
+            if too_big_for_miri(4 * cout * vox * (ca + cb)) {
+                continue;
+            }
             let a = rand_vec(&mut r, ca * vox);
             let src = rand_vec(&mut r, cb * vox);
             let bc = rand_vec(&mut r, cb);
@@ -782,7 +794,9 @@ mod tests {
     #[test]
     fn add_upsampled_matches_naive() {
         let mut r = Rng::new(14);
-        for (fx, fy, fz) in [(1, 1, 1), (2, 2, 2), (5, 3, 7), (8, 6, 4), (4, 4, 300)] {
+        // Under Miri the long-row case is one row (4x4 rows of 300 take a minute there).
+        let long = if cfg!(miri) { (1, 1, 300) } else { (4, 4, 300) };
+        for (fx, fy, fz) in [(1, 1, 1), (2, 2, 2), (5, 3, 7), (8, 6, 4), long] {
             let fine = Dims3 {
                 x: fx,
                 y: fy,
@@ -819,10 +833,13 @@ mod tests {
     #[test]
     fn class_argmax_matches_logits_and_naive() {
         let mut r = Rng::new(15);
-        for case in 0..40 {
+        for case in 0..cases(40, 10) {
             let (cin, classes) = (r.usize_in(1, 9), r.usize_in(2, 25));
             let vox = r.usize_in(1, 600);
             let shape = PointwiseShape::new(cin, classes, vox).unwrap();
+            if too_big_for_miri(3 * classes * vox * cin) {
+                continue;
+            }
             let x = rand_vec(&mut r, cin * vox);
             let mut w = rand_vec(&mut r, classes * cin);
             let mut b = rand_vec(&mut r, classes);

@@ -366,7 +366,9 @@ pub fn class_logits(
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::super::requant::quantize_multiplier;
-    use super::super::testutil::{mbqm_exact, report_speed, requant_exact, Rng};
+    use super::super::testutil::{
+        cases, mbqm_exact, report_speed, requant_exact, too_big_for_miri, Rng,
+    };
     use super::super::OUTSIDE;
     use super::*;
     use crate::config::Dims2;
@@ -494,7 +496,7 @@ mod tests {
     fn conv3d_matches_pure_integer_naive() {
         let mut r = Rng::new(20);
         let mut tested = 0;
-        for case in 0..400 {
+        for case in 0..cases(400, 24) {
             let (cin, cout) = (r.usize_in(1, 9), r.usize_in(1, 9));
             let mut n = [r.usize_in(1, 9), r.usize_in(1, 9), r.usize_in(1, 9)];
             if case % 25 == 0 {
@@ -515,6 +517,9 @@ mod tests {
                 assert!(n.iter().any(|&n| out_size(n, k, s, p, d) == 0));
                 continue;
             };
+            if too_big_for_miri(shape.output_len() * shape.weights_per_out()) {
+                continue;
+            }
             let x = rand_i8(&mut r, shape.input_len());
             let q = Params::random(&mut r, cout, shape.weights_per_out());
             let mut out = vec![0i8; shape.output_len()];
@@ -523,13 +528,13 @@ mod tests {
             assert_eq!(out, want, "case {case} {shape:?}");
             tested += 1;
         }
-        assert!(tested > 250, "{tested}");
+        assert!(tested > cases(250, 1), "{tested}");
     }
 
     #[test]
     fn conv2d_matches_pure_integer_naive() {
         let mut r = Rng::new(21);
-        for case in 0..300 {
+        for case in 0..cases(300, 24) {
             let (cin, cout) = (r.usize_in(1, 9), r.usize_in(1, 9));
             let h = r.usize_in(1, 15);
             let wd = if case % 10 == 0 {
@@ -546,6 +551,9 @@ mod tests {
             let Ok(shape) = Conv2dShape::new(cin, cout, Dims2 { h, w: wd }, k, s, p, d) else {
                 continue;
             };
+            if too_big_for_miri(shape.output_len() * shape.weights_per_out()) {
+                continue;
+            }
             let x = rand_i8(&mut r, shape.input_len());
             let q = Params::random(&mut r, cout, shape.weights_per_out());
             let mut out = vec![0i8; shape.output_len()];
@@ -588,7 +596,7 @@ mod tests {
     #[test]
     fn pointwise_fast_path_is_bit_identical_to_the_generic_nest() {
         let mut r = Rng::new(22);
-        for _ in 0..50 {
+        for _ in 0..cases(50, 10) {
             let (cin, cout) = (r.usize_in(1, 9), r.usize_in(1, 9));
             let dims = Dims3 {
                 x: r.usize_in(1, 6),
@@ -596,6 +604,9 @@ mod tests {
                 z: r.usize_in(1, 200),
             };
             let shape = Conv3dShape::new(cin, cout, dims, 1, 1, 0, 1).unwrap();
+            if too_big_for_miri(shape.output_len() * cin) {
+                continue;
+            }
             let x = rand_i8(&mut r, shape.input_len());
             let q = Params::random(&mut r, cout, cin);
             let m = I8Mac::new(&q.conv());
@@ -615,7 +626,7 @@ mod tests {
     #[test]
     fn dequantized_int8_conv_approximates_the_float_conv() {
         let mut r = Rng::new(23);
-        for case in 0..60 {
+        for case in 0..cases(60, 12) {
             let (cin, cout) = (r.usize_in(1, 9), r.usize_in(1, 9));
             let n = [r.usize_in(2, 8), r.usize_in(2, 8), r.usize_in(2, 8)];
             let (k, s, p, d) = (3, r.pick(&[1, 2]), r.pick(&[1, 2]), r.pick(&[1, 2]));
@@ -635,6 +646,9 @@ mod tests {
                 continue;
             };
             let per = shape.weights_per_out();
+            if too_big_for_miri(shape.output_len() * per) {
+                continue;
+            }
             // Float operands; the input inside the representable range of (s_in, zp_in).
             let (s_in, zp_in) = (r.f64_in(0.002, 0.05), r.i32_in(-60, 60));
             let (x_lo, x_hi) = (
@@ -760,7 +774,7 @@ mod tests {
     #[test]
     fn fusion_matches_naive_for_dense_gathered_and_broadcast_inputs() {
         let mut r = Rng::new(24);
-        for case in 0..60 {
+        for case in 0..cases(60, 12) {
             let (ca, cb, cout) = (r.usize_in(1, 9), r.usize_in(1, 9), r.usize_in(1, 9));
             let vox = if case % 5 == 0 {
                 r.usize_in(129, 700)
@@ -768,6 +782,9 @@ mod tests {
                 r.usize_in(1, 100)
             };
             let shape = FusionShape::new(ca, cb, cout, vox).unwrap();
+            if too_big_for_miri(4 * cout * vox * (ca + cb)) {
+                continue;
+            }
             let a = rand_i8(&mut r, ca * vox);
             let src = rand_i8(&mut r, cb * vox);
             let bc = rand_i8(&mut r, cb);
@@ -834,7 +851,9 @@ mod tests {
     #[test]
     fn add_upsampled_matches_the_exact_tflite_add() {
         let mut r = Rng::new(25);
-        for (fx, fy, fz) in [(1, 1, 1), (2, 2, 2), (5, 3, 7), (8, 6, 4), (4, 4, 300)] {
+        // Under Miri the long-row case is one row (4x4 rows of 300 take a minute there).
+        let long = if cfg!(miri) { (1, 1, 300) } else { (4, 4, 300) };
+        for (fx, fy, fz) in [(1, 1, 1), (2, 2, 2), (5, 3, 7), (8, 6, 4), long] {
             let fine = Dims3 {
                 x: fx,
                 y: fy,
@@ -910,10 +929,13 @@ mod tests {
     #[test]
     fn class_argmax_compares_dequantized_logits_exactly() {
         let mut r = Rng::new(26);
-        for case in 0..80 {
+        for case in 0..cases(80, 12) {
             let (cin, classes) = (r.usize_in(1, 9), r.usize_in(2, 25));
             let vox = r.usize_in(1, 500);
             let shape = PointwiseShape::new(cin, classes, vox).unwrap();
+            if too_big_for_miri(3 * classes * vox * cin) {
+                continue;
+            }
             let x = rand_i8(&mut r, cin * vox);
             let mut q = Params::random(&mut r, classes, cin);
             if case % 4 == 0 {
@@ -1095,7 +1117,9 @@ mod tests {
     fn extreme_operands_saturate_instead_of_overflowing() {
         // Largest accumulator magnitude: w = -128, x - zp = 255 over many taps, plus a bias
         // at i32::MAX: the saturating bias add and the requantization clamp.
-        let cin = 64;
+        // Under Miri 4 input channels (64 take minutes there): the accumulator still saturates
+        // the requantization, whose multiplier is the largest with a 31-bit left shift.
+        let cin = if cfg!(miri) { 4 } else { 64 };
         let shape = Conv3dShape::new(cin, 1, Dims3 { x: 3, y: 3, z: 3 }, 3, 1, 1, 1).unwrap();
         let x = vec![127i8; shape.input_len()];
         let w = vec![-128i8; shape.weight_len()];

@@ -210,7 +210,7 @@ impl AddQuant {
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
-    use super::super::testutil::{mbqm_exact, rdbpot_exact, srdhm_exact, Rng};
+    use super::super::testutil::{cases, mbqm_exact, rdbpot_exact, srdhm_exact, Rng};
     use super::*;
 
     const EDGES: [i32; 16] = [
@@ -264,7 +264,8 @@ mod tests {
             }
         }
         let mut r = Rng::new(1);
-        for _ in 0..200_000 {
+        // Random samples: fewer under Miri (the edge products above are all kept).
+        for _ in 0..cases(200_000, 2_000) {
             let (a, b) = (r.i32_any(), r.i32_any());
             assert_eq!(
                 saturating_rounding_doubling_high_mul(a, b),
@@ -304,7 +305,7 @@ mod tests {
                     }
                 }
             }
-            for _ in 0..5000 {
+            for _ in 0..cases(5000, 50) {
                 let x = r.i32_any() >> r.below(32);
                 assert_eq!(rounding_divide_by_pot(x, e), rdbpot_exact(x, e), "{x} {e}");
             }
@@ -333,7 +334,7 @@ mod tests {
                     );
                 }
             }
-            for _ in 0..3000 {
+            for _ in 0..cases(3000, 30) {
                 let m = (1 << 30) + (r.next_u64() as i32 & 0x3fff_ffff);
                 let x = r.i32_any() >> r.below(32);
                 let got = multiply_by_quantized_multiplier(x, m, shift);

@@ -1,6 +1,26 @@
 //! Test helpers: a seeded PRNG and exact (i128) references of the requantization primitives,
 //! written independently of the implementations in `requant`.
 
+/// `full` natively, `miri` under Miri, which interprets every operation (here about 10^5
+/// times slower than the optimized test build): the case count of a random-shape test.
+pub const fn cases(full: usize, miri: usize) -> usize {
+    if cfg!(miri) {
+        miri
+    } else {
+        full
+    }
+}
+
+/// Most multiply-accumulates of one random case under Miri (a few seconds interpreted).
+pub const MIRI_MACS: usize = 8_000;
+
+/// True under Miri when a case of `macs` multiply-accumulates is over [`MIRI_MACS`]: such a
+/// case is skipped there (natively never), so the interpreted run keeps the small shapes of
+/// the same random stream.
+pub fn too_big_for_miri(macs: usize) -> bool {
+    cfg!(miri) && macs > MIRI_MACS
+}
+
 /// SplitMix64: small, seeded, identical on every platform.
 pub struct Rng(u64);
 

@@ -4,6 +4,7 @@
 //! needs (XCR0: YMM for AVX2, opmask/ZMM for AVX-512), as `std::is_x86_feature_detected!`
 //! does.
 
+#[cfg(not(miri))]
 use core::arch::x86_64::{__cpuid_count, _xgetbv, CpuidResult};
 use core::sync::atomic::{AtomicU32, Ordering};
 
@@ -17,6 +18,7 @@ const DONE: u32 = 1 << 31;
 
 static CACHE: AtomicU32 = AtomicU32::new(0);
 
+#[cfg(not(miri))]
 fn cpuid(leaf: u32, sub: u32) -> CpuidResult {
     // `cpuid` exists on every x86-64 CPU; it only reads identification registers.
     #[allow(unused_unsafe)]
@@ -26,6 +28,7 @@ fn cpuid(leaf: u32, sub: u32) -> CpuidResult {
     }
 }
 
+#[cfg(not(miri))]
 fn probe() -> u32 {
     let max_leaf = cpuid(0, 0).eax;
     if max_leaf < 7 {
@@ -57,6 +60,31 @@ fn probe() -> u32 {
     f
 }
 
+/// Under Miri, which cannot run `cpuid`/`xgetbv` (inline assembly): the features enabled at
+/// compile time (`-C target-feature=+avx2`, ...), which is also what `std`'s
+/// `is_x86_feature_detected!` reports under Miri. This lets Miri interpret the SIMD kernels
+/// whose intrinsics it supports (`tools/miri.sh`).
+#[cfg(miri)]
+fn probe() -> u32 {
+    let mut f = 0;
+    if cfg!(target_feature = "avx2") {
+        f |= AVX2;
+    }
+    if cfg!(all(
+        target_feature = "avx512f",
+        target_feature = "avx512bw",
+        target_feature = "avx512vl"
+    )) && f & AVX2 != 0
+    {
+        f |= AVX512;
+        if cfg!(target_feature = "avx512vnni") {
+            f |= AVX512_VNNI;
+        }
+    }
+    f
+}
+
+#[cfg(not(miri))]
 #[target_feature(enable = "xsave")]
 unsafe fn xcr0() -> u64 {
     _xgetbv(0)

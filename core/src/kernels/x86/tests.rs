@@ -6,7 +6,7 @@
 
 use super::super::requant::{quantize_multiplier, AddQuant};
 use super::super::shapes::{Conv2dShape, Conv3dShape, FusionShape, PointwiseShape};
-use super::super::testutil::Rng;
+use super::super::testutil::{cases, too_big_for_miri, Rng};
 use super::super::{reference_i8, Buffer, ConvI8, FusionInput, KernelError, Kernels, OUTSIDE};
 use super::{avx2, avx512_vnni, X86Kernels};
 use crate::config::{Config, Dims2, Dims3, LayerId, LAYERS, SLCF_S, SLCF_T};
@@ -144,8 +144,8 @@ fn check_conv2d(shape: &Conv2dShape, x: &[i8], q: &Params, what: &str) -> usize 
 #[test]
 fn conv3d_matches_reference_on_random_shapes() {
     let mut r = Rng::new(701);
-    let (mut cases, mut simd) = (0, 0);
-    for case in 0..300 {
+    let (mut tested, mut simd) = (0, 0);
+    for case in 0..cases(300, 24) {
         let (cin, cout) = if case % 10 == 0 {
             (r.usize_in(1, 33), r.usize_in(1, 33))
         } else {
@@ -163,26 +163,30 @@ fn conv3d_matches_reference_on_random_shapes() {
         let Ok(shape) = Conv3dShape::new(cin, cout, dims, k, s, p, d) else {
             continue;
         };
+        if too_big_for_miri(shape.output_len() * shape.weights_per_out()) {
+            continue;
+        }
         let x = rand_i8(&mut r, shape.input_len());
         let q = Params::random(&mut r, cout, shape.weights_per_out(), case % 7 == 0);
         let what = format!("case {case}: {cin}->{cout} {dims:?} k{k} s{s} p{p} d{d}");
         simd += check_conv3d(&shape, &x, &q, &what);
-        cases += 1;
+        tested += 1;
     }
     // Nearly every case must have run SIMD (the wild-bias cases may fall back).
     let n = levels().len();
+    assert!(tested > 0);
     assert!(
-        simd * 10 >= cases * n * 8,
+        simd * 10 >= tested * n * 8,
         "SIMD ran {simd} of {} times",
-        cases * n
+        tested * n
     );
 }
 
 #[test]
 fn conv2d_matches_reference_on_random_shapes() {
     let mut r = Rng::new(702);
-    let (mut cases, mut simd) = (0, 0);
-    for case in 0..200 {
+    let (mut tested, mut simd) = (0, 0);
+    for case in 0..cases(200, 24) {
         let (cin, cout) = (r.usize_in(1, 33), r.usize_in(1, 33));
         let k = r.pick(&[1, 3, 3]);
         let s = r.pick(&[1, 2, 2, 3]);
@@ -195,13 +199,155 @@ fn conv2d_matches_reference_on_random_shapes() {
         let Ok(shape) = Conv2dShape::new(cin, cout, dims, k, s, p, d) else {
             continue;
         };
+        if too_big_for_miri(shape.output_len() * shape.weights_per_out()) {
+            continue;
+        }
         let x = rand_i8(&mut r, shape.input_len());
         let q = Params::random(&mut r, cout, shape.weights_per_out(), false);
         let what = format!("case {case}: {cin}->{cout} {dims:?} k{k} s{s} p{p} d{d}");
         simd += check_conv2d(&shape, &x, &q, &what);
-        cases += 1;
+        tested += 1;
     }
-    assert_eq!(simd, cases * levels().len());
+    assert!(tested > 0);
+    assert_eq!(simd, tested * levels().len());
+}
+
+/// Every optimized kernel on many small edge-case shapes, bit for bit against the reference:
+/// odd channel counts (and 8, 16 +- 1 around the register blocks), dimensions of 1 voxel,
+/// kernel sizes 1 to 3 with every stride, dilation and padding the shape checks accept, and
+/// per-voxel kernels on 1 to 40 voxels (the vector tails). Small enough to run under Miri and
+/// AddressSanitizer (`tools/miri.sh`, `tools/asan.sh`), which catch a tile, weight, row or
+/// tail access out of bounds that the bit-exact comparison alone could miss.
+#[test]
+fn tiny_edge_shapes_match_reference() {
+    let mut r = Rng::new(709);
+    // Miri interprets every instruction: a smaller sample of the same distribution, without
+    // the cases above its MAC budget.
+    let (conv_cases, vox_cases) = (cases(600, 40), cases(160, 12));
+    const CH: [usize; 10] = [1, 2, 3, 5, 7, 8, 9, 15, 16, 17];
+    let dim = |r: &mut Rng, hi: usize| match r.below(3) {
+        0 => 1,
+        _ => r.usize_in(1, hi),
+    };
+    let (mut tested, mut simd) = (0, 0);
+    for case in 0..conv_cases {
+        let (cin, cout) = (r.pick(&CH), r.pick(&CH));
+        let (k, s, p, d) = (
+            r.usize_in(1, 3),
+            r.usize_in(1, 3),
+            r.usize_in(0, 2),
+            r.usize_in(1, 3),
+        );
+        let wild = case % 11 == 0;
+        let what = format!("case {case}: {cin}->{cout} k{k} s{s} p{p} d{d}");
+        if case % 3 == 0 {
+            let dims = Dims2 {
+                h: dim(&mut r, 6),
+                w: dim(&mut r, 40),
+            };
+            let Ok(shape) = Conv2dShape::new(cin, cout, dims, k, s, p, d) else {
+                continue;
+            };
+            if too_big_for_miri(shape.output_len() * shape.weights_per_out()) {
+                continue;
+            }
+            let x = rand_i8(&mut r, shape.input_len());
+            let q = Params::random(&mut r, cout, shape.weights_per_out(), wild);
+            simd += check_conv2d(&shape, &x, &q, &format!("{what} {dims:?}"));
+        } else {
+            let dims = Dims3 {
+                x: dim(&mut r, 4),
+                y: dim(&mut r, 5),
+                z: dim(&mut r, 20),
+            };
+            let Ok(shape) = Conv3dShape::new(cin, cout, dims, k, s, p, d) else {
+                continue;
+            };
+            if too_big_for_miri(shape.output_len() * shape.weights_per_out()) {
+                continue;
+            }
+            let x = rand_i8(&mut r, shape.input_len());
+            let q = Params::random(&mut r, cout, shape.weights_per_out(), wild);
+            simd += check_conv3d(&shape, &x, &q, &format!("{what} {dims:?}"));
+        }
+        tested += 1;
+    }
+    let n = levels().len();
+    assert!(tested >= cases(301, 3), "only {tested} valid shapes");
+    assert!(
+        simd * 10 >= tested * n * 8,
+        "SIMD ran {simd} of {} times",
+        tested * n
+    );
+    for case in 0..vox_cases {
+        let vox = if case % 4 == 0 { 1 } else { r.usize_in(1, 40) };
+        let (ca, cb, cout) = (r.pick(&CH), r.pick(&CH), r.pick(&CH));
+        let shape = FusionShape::new(ca, cb, cout, vox).unwrap();
+        if too_big_for_miri(2 * cout * vox * (ca + cb)) {
+            continue;
+        }
+        let a = rand_i8(&mut r, ca * vox);
+        let src = rand_i8(&mut r, cb * vox);
+        let bc = rand_i8(&mut r, cb);
+        let map: Vec<u32> = (0..vox)
+            .map(|_| match r.below(3) {
+                0 => OUTSIDE,
+                _ => r.below(vox as u64) as u32,
+            })
+            .collect();
+        let q = Params::random(&mut r, cout, ca + cb, false);
+        for b in [
+            FusionInput::Dense(&src[..]),
+            FusionInput::Gather {
+                src: &src,
+                map: &map,
+            },
+            FusionInput::Broadcast(&bc[..]),
+        ] {
+            let mut want = vec![0i8; cout * vox];
+            reference_i8::fusion1x1(&shape, &a, b, &q.conv(), &mut want).unwrap();
+            for k in levels() {
+                let mut got = vec![0x55i8; cout * vox];
+                assert!(k.fusion_i8(&shape, &a, b, &q.conv(), &mut got).unwrap());
+                assert!(got == want, "{} fusion case {case} {b:?}", k.name());
+            }
+        }
+        let classes = r.usize_in(2, 19);
+        let cshape = PointwiseShape::new(ca, classes, vox).unwrap();
+        let cq = Params::random(&mut r, classes, ca, false);
+        let mut want = vec![0u8; vox];
+        reference_i8::class_argmax(&cshape, &a, &cq.conv(), &mut want).unwrap();
+        for k in levels() {
+            let mut got = vec![0xAAu8; vox];
+            k.class_i8(&cshape, &a, &cq.conv(), &mut got).unwrap();
+            assert_eq!(got, want, "{} class case {case}", k.name());
+        }
+        let fine = Dims3 {
+            x: dim(&mut r, 3),
+            y: dim(&mut r, 3),
+            z: dim(&mut r, 19),
+        };
+        let coarse = super::super::upsample::coarse_dims(fine);
+        let ch = r.usize_in(1, 3);
+        let aq = AddQuant::from_scales(
+            r.f64_in(0.005, 0.2),
+            r.i32_in(-128, 127),
+            r.f64_in(0.005, 0.2),
+            r.i32_in(-128, 127),
+            r.f64_in(0.005, 0.3),
+            r.i32_in(-128, 127),
+        )
+        .unwrap();
+        let acc0 = rand_i8(&mut r, ch * fine.len());
+        let usrc = rand_i8(&mut r, ch * coarse.len());
+        let mut want = acc0.clone();
+        reference_i8::add_upsampled(ch, fine, &mut want, &usrc, &aq).unwrap();
+        for k in levels() {
+            let mut got = acc0.clone();
+            assert!(k.add_i8(ch, fine, &mut got, &usrc, &aq).unwrap());
+            assert_eq!(got, want, "{} add case {case} {fine:?}", k.name());
+        }
+    }
 }
 
 /// Input size of a layer of the configuration.
@@ -220,6 +366,9 @@ fn layer_input(cfg: &Config, id: LayerId) -> Result<Dims2, Dims3> {
 
 /// Every conv layer of SLCF-S and SLCF-T, with realistic parameters, on the SIMD path.
 #[test]
+// Full network layers (10^8 MACs; years interpreted): the random and tiny shapes cover the
+// same kernels under Miri.
+#[cfg_attr(miri, ignore)]
 fn every_network_conv_matches_reference_and_runs_simd() {
     let mut r = Rng::new(703);
     for cfg in [SLCF_S, SLCF_T] {
@@ -253,7 +402,7 @@ fn every_network_conv_matches_reference_and_runs_simd() {
 #[test]
 fn fusion_matches_reference_for_all_second_inputs() {
     let mut r = Rng::new(704);
-    for case in 0..120 {
+    for case in 0..cases(120, 12) {
         let (ca, cb, cout) = (r.usize_in(1, 17), r.usize_in(1, 17), r.usize_in(1, 33));
         let vox = if case % 4 == 0 {
             r.usize_in(200, 1500)
@@ -261,6 +410,9 @@ fn fusion_matches_reference_for_all_second_inputs() {
             r.usize_in(1, 150)
         };
         let shape = FusionShape::new(ca, cb, cout, vox).unwrap();
+        if too_big_for_miri(2 * cout * vox * (ca + cb)) {
+            continue;
+        }
         let a = rand_i8(&mut r, ca * vox);
         let src = rand_i8(&mut r, cb * vox);
         let bc = rand_i8(&mut r, cb);
@@ -297,10 +449,13 @@ fn fusion_matches_reference_for_all_second_inputs() {
 #[test]
 fn class_argmax_matches_reference() {
     let mut r = Rng::new(705);
-    for case in 0..150 {
+    for case in 0..cases(150, 12) {
         let (cin, classes) = (r.usize_in(1, 33), r.usize_in(2, 40));
         let vox = r.usize_in(1, 700);
         let shape = PointwiseShape::new(cin, classes, vox).unwrap();
+        if too_big_for_miri(2 * classes * vox * cin) {
+            continue;
+        }
         let x = rand_i8(&mut r, cin * vox);
         let mut q = Params::random(&mut r, classes, cin, false);
         match case % 4 {
@@ -340,7 +495,7 @@ fn class_argmax_matches_reference() {
 #[test]
 fn add_upsampled_matches_reference() {
     let mut r = Rng::new(706);
-    for case in 0..80 {
+    for case in 0..cases(80, 16) {
         let fine = Dims3 {
             x: r.usize_in(1, 6),
             y: r.usize_in(1, 6),
@@ -388,6 +543,9 @@ fn add_upsampled_matches_reference() {
 }
 
 #[test]
+// SLCF-S's full 1:2 and 1:4 grids (hours interpreted): the random and tiny shapes cover the
+// same kernels under Miri.
+#[cfg_attr(miri, ignore)]
 fn network_per_voxel_layers_match_reference() {
     let mut r = Rng::new(707);
     let cfg = SLCF_S;
@@ -544,7 +702,9 @@ fn bad_arguments_give_the_reference_errors() {
 
 #[test]
 fn extreme_biases_fall_back_and_stay_exact() {
-    let cin = 64;
+    // Under Miri 4 input channels (64 take minutes there): the accumulator still saturates
+    // the requantization, whose multiplier is the largest with a 31-bit left shift.
+    let cin = if cfg!(miri) { 4 } else { 64 };
     let shape = Conv3dShape::new(cin, 1, Dims3 { x: 3, y: 3, z: 3 }, 3, 1, 1, 1).unwrap();
     let x = vec![127i8; shape.input_len()];
     let w = vec![-128i8; shape.weight_len()];
