@@ -389,7 +389,13 @@ mod tests {
             })
             .collect();
         // Under Miri 1 voxel in 8 sees a pixel (natively 2 in 3): GDP's time goes to those.
-        let outside = |v: usize| if cfg!(miri) { v % 8 != 1 } else { v % 3 == 0 };
+        let outside = |v: usize| {
+            if cfg!(miri) {
+                v % 8 != 1
+            } else {
+                v.is_multiple_of(3)
+            }
+        };
         let pix: Vec<u32> = (0..n)
             .map(|v| {
                 if outside(v) {
