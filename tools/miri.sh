@@ -4,7 +4,7 @@
 # and the x86 SIMD kernels whose intrinsics Miri implements. See tools/README.md.
 #
 #   tools/miri.sh            # both passes below
-#   tools/miri.sh scalar     # pass 1 only
+#   tools/miri.sh scalar     # pass 1 only (extra args go to libtest: scalar -- kernels::)
 #   tools/miri.sh avx2       # pass 2 only
 #   tools/miri.sh vnni       # probe: AVX-512 VNNI kernels under Miri (not in the default run)
 #
@@ -32,6 +32,9 @@ export MIRIFLAGS=${MIRIFLAGS:-"-Zmiri-strict-provenance"}
 # rounded) implementation instead. This feature is set only here; builds are unchanged.
 FEATURES=(--features libm/force-soft-floats)
 PASS=${1:-all}
+shift || true
+[[ ${1:-} == -- ]] && shift
+EXTRA=("$@")
 LOG=$(mktemp)
 trap 'rm -f "$LOG"' EXIT
 SUMMARY=()
@@ -54,7 +57,8 @@ if [[ $PASS == all || $PASS == scalar ]]; then
     # Pass 1: every slcf-core unit test, default target features (no AVX2: the x86 tests
     # then check the reference and the NEON lane emulation only; detection reads the
     # compile-time features under Miri, see kernels/x86/detect.rs).
-    run scalar nice -n 5 cargo "+$TOOLCHAIN" miri test -p slcf-core --lib "${FEATURES[@]}"
+    run scalar nice -n 5 cargo "+$TOOLCHAIN" miri test -p slcf-core --lib "${FEATURES[@]}" \
+        -- "${EXTRA[@]}"
 fi
 if [[ $PASS == all || $PASS == avx2 ]]; then
     # Pass 2: the AVX2 kernels, interpreted (Miri implements the AVX2 intrinsics they use).
