@@ -3,8 +3,9 @@
 //! sparse-depth patterns, poses that are exact rigid motions, raw 3x4 matrices (through
 //! `Rigid::from_3x4`) or unchecked translations (`Rigid::translation`, which admits NaN,
 //! infinities and huge values), `seq_start` or not, and optionally a fuzzed camera (`P2` scaled
-//! or raw). `Engine::new`/`set_camera`/`step` must return `Ok` or a typed `EngineError`; on
-//! `Ok` the labels must be in range.
+//! or raw), the motion limit on or off. `Engine::new`/`set_camera`/`step` must return `Ok` or a
+//! typed `EngineError`; on `Ok` the labels must be in range, and with the motion limit on a
+//! non-finite motion never carries the hidden state (`StateStart::Carried`).
 //!
 //! Built without AddressSanitizer (`-s none`, see `smoke.sh`): under ASan one SLCF-T step
 //! takes seconds.
@@ -16,7 +17,7 @@ use libfuzzer_sys::arbitrary::{Result, Unstructured};
 use libfuzzer_sys::fuzz_target;
 use slcf_core::camera::Camera;
 use slcf_core::config::{Config, Precision};
-use slcf_core::graph::{Engine, FrameInputs};
+use slcf_core::graph::{Engine, FrameInputs, StateStart};
 use slcf_core::model::ModelFile;
 use slcf_core::plan::arena_len;
 use slcf_core::pose::Rigid;
@@ -185,12 +186,21 @@ fn run(u: &mut Unstructured<'_>, arena: &mut Vec<u8>) -> Result<()> {
     let img = cfg.image().len();
     let mut image = vec![0u8; 3 * img];
     let mut depth = vec![0u16; img];
+    // Without the motion limit, non-finite and huge motions reach the warp itself.
+    let limited = !u.ratio(1, 4)?;
+    if !limited {
+        eng.set_motion_limit(None);
+    }
     let frames = u.int_in_range(1..=3u8)?;
     let mut prev = Rigid::identity();
+    // The pose of the last accepted frame (the warp's reference), if any.
+    let mut last_ok: Option<Rigid> = None;
     for f in 0..frames {
         if f > 0 && u.ratio(1, 8)? {
             if let Some(c) = camera(u)? {
-                let _ = eng.set_camera(&c);
+                if eng.set_camera(&c).is_ok() {
+                    last_ok = None;
+                }
             }
         }
         let p = pose(u, &prev)?;
@@ -203,20 +213,46 @@ fn run(u: &mut Unstructured<'_>, arena: &mut Vec<u8>) -> Result<()> {
             pose: p,
             seq_start: f == 0 || u.ratio(1, 4)?,
         };
+        let finite = |r: &Rigid| r.to_3x4().iter().all(|v| v.is_finite());
+        // A non-finite pose (this frame's or the reference's) must never carry the state
+        // through the warp while the motion limit is on.
+        let must_not_carry = limited
+            && !inp.seq_start
+            && last_ok.is_some_and(|q| !finite(&q) || !finite(&p) || !finite(&q.inverse().mul(&p)));
         let r = eng.step(&inp);
         if verbose() {
             let res = r.as_ref().map(|l| l.len()).map_err(|e| *e);
-            eprintln!("{:?} {:?} frame {f}: {res:?}", cfg.precision, cfg.enc);
+            let fin = finite(&p);
+            eprintln!(
+                "{:?} {:?} frame {f}: {res:?} finite pose {fin} must-not-carry {must_not_carry}",
+                cfg.precision, cfg.enc
+            );
         }
-        match r {
+        let ok = match r {
             Ok(labels) => {
                 assert_eq!(labels.len(), cfg.grid(0).len());
                 if let Some(bad) = labels.iter().find(|&&c| u16::from(c) >= cfg.classes) {
                     panic!("label {bad} out of range (precision {:?})", cfg.precision);
                 }
+                true
             }
             Err(e) => {
                 let _ = format!("{e:?}");
+                false
+            }
+        };
+        if ok {
+            last_ok = Some(p);
+            let st = eng.last_state_start();
+            if verbose() {
+                eprintln!("  state {st:?}");
+            }
+            if must_not_carry {
+                assert_ne!(
+                    st,
+                    StateStart::Carried,
+                    "a non-finite motion carried the state"
+                );
             }
         }
     }

@@ -39,6 +39,7 @@ impl embedded_io::Read for Chunked<'_> {
     }
 }
 
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, PartialEq)]
 enum Want {
     Ref(RefFrame),

@@ -155,6 +155,8 @@ pub fn models() -> &'static Models {
 }
 
 /// What the reference decoder says a request frame is.
+// Moved by value once per frame, like the firmware's `Received`.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug, PartialEq)]
 pub enum RefFrame {
     /// A valid frame for these buffers: the header and the decoded payload (image, then depth
