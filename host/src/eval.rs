@@ -48,7 +48,7 @@ use crate::kitti::dataset::frame_stem;
 use crate::kitti::{Dataset, KittiError};
 use crate::model_io::{AlignedModelBytes, ModelIoError};
 use crate::pictures::{column_mask_pixels, PictureError};
-use crate::quantize::{calibrate, quantize_model, Estimator, QuantizeError};
+use crate::quantize::{calibrate, quantize_model, QuantizeError, Ranges};
 use crate::report::model::median;
 use crate::report::{
     write_submission, GtKind, LayerSqnr, PrecisionAccumulator, PrecisionReport, Report, ReportError,
@@ -278,8 +278,8 @@ pub struct EvalOptions {
     pub calib: Vec<String>,
     /// At most this many calibration frames per sequence (`None`: all).
     pub calib_frames: Option<usize>,
-    /// Range estimator of the quantization on the fly.
-    pub estimator: Estimator,
+    /// Range estimators of the quantization on the fly.
+    pub estimator: Ranges,
     /// Precisions to run (f32 is always added: it is the reference).
     pub precisions: Vec<EvalPrecision>,
     /// Only the first N frames of the sequence.
@@ -308,7 +308,7 @@ impl EvalOptions {
             int8: None,
             calib: Vec::new(),
             calib_frames: None,
-            estimator: Estimator::Percentile(99.99),
+            estimator: Ranges::recommended(),
             precisions: EvalPrecision::ALL.to_vec(),
             frames: None,
             out: out.to_path_buf(),
@@ -543,7 +543,7 @@ fn int8_model(
             done,
         });
     })?;
-    let bytes = quantize_model(model, &col, opts.estimator)?;
+    let bytes = quantize_model(model, &col, opts.estimator.clone())?;
     Ok((
         AlignedModelBytes::from_slice(&bytes),
         Int8Source::Quantized {

@@ -40,6 +40,53 @@ pub enum Estimator {
     MinMax,
     /// The given two-sided percentile (e.g. 99.99: the 0.01 % and 99.99 % quantiles).
     Percentile(f64),
+    /// The clipping range `alpha * [min, max]` (alpha in 0.01..=1 by 0.01) whose int8
+    /// quantize-dequantize has the smallest mean squared error on the calibration sample:
+    /// trades clipping of the rare tail against rounding of the bulk (a numerical search in
+    /// the spirit of Banner et al. 2019, ACIQ, without fitting a distribution).
+    Mse,
+}
+
+/// The range estimator of every activation: a default and per-activation overrides.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Ranges {
+    /// Estimator of every activation without an override.
+    pub default: Estimator,
+    /// `(activation, estimator)` pairs that replace the default.
+    pub overrides: Vec<(ActId, Estimator)>,
+}
+
+impl Ranges {
+    /// What `slcf quantize` uses unless told otherwise: [`Estimator::Mse`] everywhere, except the
+    /// recurrent state h1 (with the `add1` output, one quantization) at percentile 99.95.
+    /// Measured on kitti-mini sequence 09 with the shipped SLCF-S (models/README.md): MSE
+    /// clipping lifts the L3 SQNR by 5-6 dB over percentile 99.99; on h1 the MSE range, like
+    /// min-max, is too wide, and a tighter percentile (99.5) makes the int8 state drift from frame
+    /// to frame, while 99.95 keeps agreement flat over the sequence.
+    pub fn recommended() -> Self {
+        Ranges {
+            default: Estimator::Mse,
+            overrides: vec![(ActId::H1, Estimator::Percentile(99.95))],
+        }
+    }
+
+    /// The estimator of activation `id`.
+    pub fn of(&self, id: ActId) -> Estimator {
+        self.overrides
+            .iter()
+            .rev()
+            .find(|(a, _)| *a == id)
+            .map_or(self.default, |(_, e)| *e)
+    }
+}
+
+impl From<Estimator> for Ranges {
+    fn from(default: Estimator) -> Self {
+        Ranges {
+            default,
+            overrides: Vec::new(),
+        }
+    }
 }
 
 /// Errors of quantization.
@@ -149,8 +196,41 @@ pub fn act_range(s: &ActStats, est: Estimator) -> (f32, f32) {
                 (lo, q(1.0 - tail))
             }
         }
+        Estimator::Mse => mse_range(s),
     };
     (lo.min(0.0), hi.max(0.0))
+}
+
+/// Values of the calibration sample used by the MSE search (a strided subset above this).
+const MSE_SAMPLE: usize = 262_144;
+
+/// [`Estimator::Mse`]: the `alpha * [min, max]` range of least quantization MSE on the sample.
+fn mse_range(s: &ActStats) -> (f32, f32) {
+    let (lo0, hi0) = (s.min.min(0.0), s.max.max(0.0));
+    if s.sample.is_empty() || !(hi0 - lo0).is_finite() || hi0 - lo0 <= 0.0 {
+        return (lo0, hi0);
+    }
+    let step = s.sample.len().div_ceil(MSE_SAMPLE).max(1);
+    let sample: Vec<f32> = s.sample.iter().step_by(step).copied().collect();
+    let mut best = (lo0, hi0, f64::INFINITY);
+    for k in 1..=100u32 {
+        let a = k as f32 / 100.0;
+        let (lo, hi) = (a * lo0, a * hi0);
+        let q = act_quant(lo, hi);
+        let (scale, zp) = (q.scale, q.zero_point as f32);
+        let err: f64 = sample
+            .iter()
+            .map(|&x| {
+                let xq = ((x / scale).round() + zp).clamp(-128.0, 127.0);
+                let d = f64::from((xq - zp) * scale - x);
+                d * d
+            })
+            .sum();
+        if err < best.2 {
+            best = (lo, hi, err);
+        }
+    }
+    (best.0, best.1)
 }
 
 /// Asymmetric per-tensor int8 parameters for a real range containing 0.
@@ -242,7 +322,18 @@ fn param_err(what: impl Into<String>, detail: impl std::fmt::Debug) -> QuantizeE
 pub fn quantize_model(
     model: &ModelFile<'_>,
     col: &Collector,
-    est: Estimator,
+    ranges: impl Into<Ranges>,
+) -> Result<Vec<u8>, QuantizeError> {
+    let ranges = ranges.into();
+    quantize_model_with(model, col, |id, s| act_range(s, ranges.of(id)))
+}
+
+/// [`quantize_model`] with the range of each activation chosen by `range(id, stats)` (real
+/// `[lo, hi]`, widened here to contain 0), for studies beyond [`Ranges`].
+pub fn quantize_model_with(
+    model: &ModelFile<'_>,
+    col: &Collector,
+    range: impl Fn(ActId, &ActStats) -> (f32, f32),
 ) -> Result<Vec<u8>, QuantizeError> {
     let fcfg = *model.config();
     let mut act = [ActQuant::IMAGE; ACTS.len()];
@@ -254,8 +345,8 @@ pub fn quantize_model(
             .stats
             .get(&(id as u8))
             .ok_or(QuantizeError::Unobserved(id.name()))?;
-        let (lo, hi) = act_range(s, est);
-        act[id.index()] = act_quant(lo, hi);
+        let (lo, hi) = range(id, s);
+        act[id.index()] = act_quant(lo.min(0.0), hi.max(0.0));
     }
     let cfg = Config {
         precision: Precision::Int8,
@@ -394,7 +485,7 @@ pub fn quantize_file(
     data: &Dataset,
     seqs: &[String],
     frames: Option<usize>,
-    est: Estimator,
+    ranges: impl Into<Ranges>,
     out: &Path,
     progress: impl FnMut(&str, u32),
 ) -> Result<QuantParams, QuantizeError> {
@@ -408,7 +499,7 @@ pub fn quantize_file(
         });
     }
     let col = calibrate(&model, data, seqs, frames, progress)?;
-    let file = quantize_model(&model, &col, est)?;
+    let file = quantize_model(&model, &col, ranges)?;
     std::fs::write(out, &file).map_err(|source| ModelIoError::Io {
         path: out.to_path_buf(),
         source,
@@ -418,4 +509,87 @@ pub fn quantize_file(
     m.quant()
         .copied()
         .ok_or_else(|| param_err("model file", "no quantization parameters"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Mean squared quantize-dequantize error of `v` under the range `[lo, hi]`.
+    fn qmse(v: &[f32], lo: f32, hi: f32) -> f64 {
+        let q = act_quant(lo, hi);
+        let zp = q.zero_point as f32;
+        v.iter()
+            .map(|&x| {
+                let d = f64::from(((x / q.scale).round() + zp).clamp(-128.0, 127.0) - zp)
+                    * f64::from(q.scale)
+                    - f64::from(x);
+                d * d
+            })
+            .sum::<f64>()
+            / v.len() as f64
+    }
+
+    /// A ReLU-like long-tailed sample: exponential values (mean 1, max about 11.5).
+    fn heavy_tail() -> ActStats {
+        let mut s = ActStats {
+            min: 0.0,
+            max: 0.0,
+            ..Default::default()
+        };
+        let mut x = 1u64;
+        for _ in 0..100_000u32 {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let u = (x >> 40) as f32 / (1u64 << 24) as f32;
+            let v = -(1.0 - u).ln();
+            s.sample.push(v);
+            s.max = s.max.max(v);
+            s.count += 1;
+        }
+        s
+    }
+
+    #[test]
+    fn mse_range_clips_a_long_tail_and_beats_minmax() {
+        let s = heavy_tail();
+        let (lo, hi) = act_range(&s, Estimator::Mse);
+        assert_eq!(lo, 0.0, "a ReLU range keeps 0 as its lower bound");
+        assert!(
+            hi < 0.97 * s.max,
+            "the tail is clipped: hi {hi}, max {}",
+            s.max
+        );
+        let (mlo, mhi) = act_range(&s, Estimator::MinMax);
+        let (e_mse, e_minmax) = (qmse(&s.sample, lo, hi), qmse(&s.sample, mlo, mhi));
+        assert!(
+            e_mse < 0.95 * e_minmax,
+            "mse {e_mse:e} should beat minmax {e_minmax:e} by 5 % on a long tail"
+        );
+    }
+
+    #[test]
+    fn mse_range_of_a_uniform_sample_is_nearly_the_full_range() {
+        let mut s = ActStats {
+            min: -1.0,
+            max: 3.0,
+            ..Default::default()
+        };
+        s.sample = (0..4001).map(|i| -1.0 + i as f32 / 1000.0).collect();
+        let (lo, hi) = act_range(&s, Estimator::Mse);
+        assert!(lo <= 0.0 && hi >= 0.0);
+        assert!((0.97..=1.0).contains(&(hi / 3.0)), "hi {hi}");
+        assert!((0.97..=1.0).contains(&(lo / -1.0)), "lo {lo}");
+    }
+
+    #[test]
+    fn mse_range_without_a_sample_falls_back_to_min_max() {
+        let s = ActStats {
+            min: 0.5,
+            max: 2.0,
+            ..Default::default()
+        };
+        assert_eq!(act_range(&s, Estimator::Mse), (0.0, 2.0));
+    }
 }

@@ -42,20 +42,8 @@ const SEQS: [&str; 6] = ["00", "02", "03", "05", "07", "09"];
 /// injected NaN/inf points).
 const SPARE_POINTS: usize = 4096;
 
-/// splitmix64: a small deterministic generator for the schedule.
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    fn below(&mut self, n: u64) -> u64 {
-        self.next() % n.max(1)
-    }
-}
+// The schedule's generator.
+use slcf_tests::SplitMix64 as Rng;
 
 /// One real frame as the host sends it.
 struct Clip {
@@ -421,7 +409,7 @@ impl Host<'_, '_, '_> {
             }
             Kind::Garbage => {
                 let n = 1 + self.rng.below(3000) as usize;
-                let mut b: Vec<u8> = (0..n).map(|_| (self.rng.next() | 1) as u8).collect();
+                let mut b: Vec<u8> = (0..n).map(|_| (self.rng.next_u64() | 1) as u8).collect();
                 b.push(0);
                 (fault, b, transport(self))
             }

@@ -26,24 +26,7 @@ fn implementations() -> Vec<&'static dyn Kernels> {
     v
 }
 
-/// SplitMix64.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    fn range(&mut self, lo: i64, hi: i64) -> i64 {
-        lo + (self.next() % (hi - lo + 1) as u64) as i64
-    }
-    fn i8s(&mut self, n: usize) -> Vec<i8> {
-        (0..n).map(|_| self.next() as i8).collect()
-    }
-}
+use slcf_tests::SplitMix64 as Rng;
 
 struct Params {
     w: Vec<i8>,
@@ -70,9 +53,9 @@ impl Params {
             bias: (0..cout).map(|_| r.range(-50_000, 50_000) as i32).collect(),
             mult,
             shift,
-            zp_in: zps[(r.next() % 5) as usize],
-            zp_out: zps[(r.next() % 5) as usize],
-            relu: r.next().is_multiple_of(2),
+            zp_in: zps[(r.next_u64() % 5) as usize],
+            zp_out: zps[(r.next_u64() % 5) as usize],
+            relu: r.next_u64().is_multiple_of(2),
         }
     }
     fn conv(&self) -> ConvI8<'_> {
@@ -203,7 +186,7 @@ fn random_conv_shapes_are_bit_exact() {
     while tried < 150 {
         let cin = r.range(1, 33) as usize;
         let cout = r.range(1, 33) as usize;
-        let k = [1, 3, 3][(r.next() % 3) as usize];
+        let k = [1, 3, 3][(r.next_u64() % 3) as usize];
         let s = r.range(1, 3) as usize;
         let pad = r.range(0, 2) as usize;
         let dil = r.range(1, 2) as usize;

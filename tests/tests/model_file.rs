@@ -10,18 +10,8 @@ use slcf_core::model::{
     QuantParams, TensorId, CRC, FORMAT_VERSION, MAX_HEADER_LEN, PRELUDE_LEN,
 };
 
-/// Deterministic pseudo-random bits (SplitMix64).
-struct Bits(u64);
-
-impl Bits {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-}
+// Deterministic pseudo-random bits.
+use slcf_tests::SplitMix64 as Bits;
 
 /// The tensors of a file as owned values, for writing and comparing.
 #[derive(Clone, Debug)]
@@ -49,25 +39,27 @@ impl Owned {
 fn random_tensor(bits: &mut Bits, id: TensorId, dtype: Dtype, len: usize) -> Owned {
     match (id, dtype) {
         (TensorId::Mult(_), _) => {
-            Owned::I32((0..len).map(|_| (bits.next() >> 33) as i32).collect())
+            Owned::I32((0..len).map(|_| (bits.next_u64() >> 33) as i32).collect())
         }
-        (TensorId::Shift(_), _) => {
-            Owned::I32((0..len).map(|_| (bits.next() % 63) as i32 - 31).collect())
-        }
+        (TensorId::Shift(_), _) => Owned::I32(
+            (0..len)
+                .map(|_| (bits.next_u64() % 63) as i32 - 31)
+                .collect(),
+        ),
         // Arbitrary bit patterns (NaNs and infinities included) must survive bit for bit.
         (_, Dtype::F32) => Owned::F32(
             (0..len)
-                .map(|_| f32::from_bits(bits.next() as u32))
+                .map(|_| f32::from_bits(bits.next_u64() as u32))
                 .collect(),
         ),
         (_, Dtype::F16) => Owned::F16(
             (0..len)
-                .map(|_| half::f16::from_bits(bits.next() as u16))
+                .map(|_| half::f16::from_bits(bits.next_u64() as u16))
                 .collect(),
         ),
-        (_, Dtype::I8) => Owned::I8((0..len).map(|_| bits.next() as i8).collect()),
-        (_, Dtype::I32) => Owned::I32((0..len).map(|_| bits.next() as i32).collect()),
-        (_, Dtype::U16) => Owned::U16((0..len).map(|_| bits.next() as u16).collect()),
+        (_, Dtype::I8) => Owned::I8((0..len).map(|_| bits.next_u64() as i8).collect()),
+        (_, Dtype::I32) => Owned::I32((0..len).map(|_| bits.next_u64() as i32).collect()),
+        (_, Dtype::U16) => Owned::U16((0..len).map(|_| bits.next_u64() as u16).collect()),
     }
 }
 

@@ -3,7 +3,7 @@ use std::path::PathBuf;
 
 use indicatif::{ProgressBar, ProgressStyle};
 
-use super::quantize::parse_estimator;
+use super::quantize::{parse_ranges, DEFAULT_RANGES};
 use crate::eval::{evaluate, EvalOptions, EvalOutcome, EvalPrecision, Int8Source, Progress};
 
 /// Arguments of `slcf eval`.
@@ -27,8 +27,8 @@ pub struct Args {
     /// At most this many frames per calibration sequence (default: all).
     #[arg(long)]
     pub calib_frames: Option<usize>,
-    /// Range estimator of the quantization on the fly: `minmax` or `percentile:P`.
-    #[arg(long, default_value = "percentile:99.99")]
+    /// Range estimators of the quantization on the fly (as `slcf quantize --estimator`).
+    #[arg(long, default_value = DEFAULT_RANGES)]
     pub estimator: String,
     /// Precisions, comma separated (f32 always runs: it is the reference).
     #[arg(long, value_delimiter = ',', default_value = "f32,f16,int8")]
@@ -114,7 +114,7 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     opts.int8 = a.int8;
     opts.calib = a.calib;
     opts.calib_frames = a.calib_frames;
-    opts.estimator = parse_estimator(&a.estimator)?;
+    opts.estimator = parse_ranges(&a.estimator)?;
     opts.precisions = a
         .precision
         .iter()

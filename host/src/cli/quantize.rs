@@ -4,7 +4,9 @@ use std::path::PathBuf;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::kitti::Dataset;
-use crate::quantize::{quantize_file, Estimator};
+use slcf_core::model::quant::ACTS;
+
+use crate::quantize::{quantize_file, Estimator, Ranges};
 
 /// Arguments of `slcf quantize`.
 #[derive(clap::Args, Debug)]
@@ -21,18 +23,53 @@ pub struct Args {
     /// At most this many frames per calibration sequence (default: all).
     #[arg(long)]
     pub frames: Option<usize>,
-    /// Range estimator: `minmax` or `percentile:P` (e.g. `percentile:99.99`).
-    #[arg(long, default_value = "percentile:99.99")]
+    /// Range estimators, comma separated: the default one (`minmax`, `percentile:P` e.g.
+    /// `percentile:99.99`, or `mse`: the clipping of least quantize-dequantize error on the
+    /// calibration sample), then `ACT=ESTIMATOR` overrides by activation name (`h1`, `e3`...).
+    #[arg(long, default_value = DEFAULT_RANGES)]
     pub estimator: String,
     /// Output int8 `.slcf` file.
     #[arg(long)]
     pub out: PathBuf,
 }
 
-/// Parses `minmax` / `percentile:P`.
+/// The `--estimator` default: [`Ranges::recommended`].
+pub const DEFAULT_RANGES: &str = "mse,h1=percentile:99.95";
+
+/// Parses `--estimator`: `EST[,ACT=EST]...` (see [`parse_estimator`]).
+pub fn parse_ranges(s: &str) -> Result<Ranges, String> {
+    let mut items = s.split(',').map(str::trim);
+    let first = items.next().unwrap_or_default();
+    let mut r = Ranges::from(parse_estimator(first)?);
+    for it in items {
+        let Some((name, est)) = it.split_once('=') else {
+            return Err(format!(
+                "--estimator: `{it}` is not `ACT=ESTIMATOR` (only the first item has no name)"
+            ));
+        };
+        let id = ACTS
+            .iter()
+            .copied()
+            .find(|a| a.name() == name)
+            .ok_or_else(|| {
+                let names: Vec<&str> = ACTS.iter().map(|a| a.name()).collect();
+                format!(
+                    "--estimator: no activation `{name}` (one of {})",
+                    names.join(", ")
+                )
+            })?;
+        r.overrides.push((id, parse_estimator(est)?));
+    }
+    Ok(r)
+}
+
+/// Parses one estimator: `minmax` / `percentile:P` / `mse`.
 pub fn parse_estimator(s: &str) -> Result<Estimator, String> {
     if s == "minmax" {
         return Ok(Estimator::MinMax);
+    }
+    if s == "mse" {
+        return Ok(Estimator::Mse);
     }
     if let Some(p) = s.strip_prefix("percentile:") {
         let v: f64 = p
@@ -44,13 +81,13 @@ pub fn parse_estimator(s: &str) -> Result<Estimator, String> {
         return Ok(Estimator::Percentile(v));
     }
     Err(format!(
-        "--estimator: `{s}` is neither `minmax` nor `percentile:P`"
+        "--estimator: `{s}` is none of `minmax`, `percentile:P`, `mse`"
     ))
 }
 
 /// Runs calibration and writes the int8 model.
 pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
-    let est = parse_estimator(&a.estimator)?;
+    let est = parse_ranges(&a.estimator)?;
     let data = Dataset::open(&a.data)?;
     let bar = ProgressBar::new_spinner();
     bar.set_style(
@@ -58,13 +95,24 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
             .unwrap_or_else(|_| ProgressStyle::default_spinner()),
     );
     let mut n = 0usize;
-    let q = quantize_file(&a.model, &data, &a.calib, a.frames, est, &a.out, |s, f| {
-        n += 1;
-        bar.set_message(format!("seq {s} frame {f} ({n} frames)"));
-        bar.tick();
-    })?;
+    let q = quantize_file(
+        &a.model,
+        &data,
+        &a.calib,
+        a.frames,
+        est.clone(),
+        &a.out,
+        |s, f| {
+            n += 1;
+            bar.set_message(format!("seq {s} frame {f} ({n} frames)"));
+            bar.tick();
+        },
+    )?;
     bar.finish_and_clear();
-    println!("calibrated on {n} frames of {:?} ({:?})", a.calib, est);
+    println!(
+        "calibrated on {n} frames of {:?} (estimator {})",
+        a.calib, a.estimator
+    );
     for id in slcf_core::model::quant::ACTS {
         let p = q.act[id.index()];
         println!(
@@ -76,4 +124,36 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     }
     println!("wrote {}", a.out.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use slcf_core::model::quant::ActId;
+
+    #[test]
+    fn the_default_ranges_are_the_recommended_ones() {
+        assert_eq!(parse_ranges(DEFAULT_RANGES).unwrap(), Ranges::recommended());
+    }
+
+    #[test]
+    fn overrides_name_activations() {
+        let r = parse_ranges("percentile:99.9, e3=mse,h2=minmax").unwrap();
+        assert_eq!(r.of(ActId::E3), Estimator::Mse);
+        assert_eq!(r.of(ActId::H2), Estimator::MinMax);
+        assert_eq!(r.of(ActId::Hd), Estimator::Percentile(99.9));
+    }
+
+    #[test]
+    fn bad_estimators_are_named() {
+        let e = parse_ranges("mse,h9=minmax").unwrap_err();
+        assert!(e.contains("no activation `h9`") && e.contains("h1"), "{e}");
+        assert!(parse_ranges("mse,minmax")
+            .unwrap_err()
+            .contains("ACT=ESTIMATOR"));
+        assert!(parse_ranges("mse,h1=percentile:20")
+            .unwrap_err()
+            .contains("50..=100"));
+        assert!(parse_ranges("avg").unwrap_err().contains("none of"));
+    }
 }

@@ -1,0 +1,178 @@
+//! Quantization study: calibrates a float model once, then builds the int8 model in memory for
+//! each range-estimator variant and prints its int8-vs-f32 label agreement on a validation
+//! sequence (L1 grid, all voxels and voxels the f32 engine calls occupied) and the SQNR of the
+//! last activations. It ranks variants quickly; the figures of record come from `slcf eval`.
+//!
+//! ```sh
+//! cargo run --release -p slcf-tests --example quant_sweep -- [MODEL] [VAL_SEQ] [VARIANT,...]
+//! ```
+//!
+//! Variants (comma separated): `p99.99` (percentile), `minmax`, `mse`, and `mse+p99.99:h1/hd` style mixes (the
+//! first estimator everywhere, the second on the named activations).
+
+use std::path::PathBuf;
+
+use slcf_core::graph::{ActView, Engine, Probe};
+use slcf_core::model::quant::ActId;
+use slcf_core::model::ModelFile;
+use slcf_core::plan::arena_len;
+use slcf_host::frames::SequenceInputs;
+use slcf_host::kitti::Dataset;
+use slcf_host::model_io::{load_aligned, AlignedModelBytes};
+use slcf_host::quantize::{act_range, calibrate, quantize_model_with, Estimator};
+
+/// Records the f32 activations named in `want`, one Vec per frame.
+#[derive(Default)]
+struct Keep {
+    want: Vec<ActId>,
+    f32: Vec<(ActId, Vec<f32>)>,
+    i8: Vec<(ActId, Vec<i8>)>,
+}
+
+impl Probe for Keep {
+    fn act(&mut self, id: ActId, view: ActView<'_>) {
+        if !self.want.contains(&id) {
+            return;
+        }
+        match view {
+            ActView::F32(v) => self.f32.push((id, v.to_vec())),
+            ActView::I8 { q, .. } => self.i8.push((id, q.to_vec())),
+        }
+    }
+}
+
+fn parse_est(s: &str) -> Estimator {
+    match s {
+        "minmax" => Estimator::MinMax,
+        "mse" => Estimator::Mse,
+        p => Estimator::Percentile(
+            p.trim_start_matches('p')
+                .parse()
+                .unwrap_or_else(|_| panic!("unknown estimator `{p}`")),
+        ),
+    }
+}
+
+/// Any error of the study, printed by `main`.
+type Error = Box<dyn std::error::Error>;
+
+fn main() -> Result<(), Error> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let root = slcf_tests::kitti_root().ok_or("kitti-mini not found")?;
+    let model_path = PathBuf::from(
+        args.first()
+            .map(String::as_str)
+            .unwrap_or("models/slcf-s.f32.slcf"),
+    );
+    let val = args.get(1).map(String::as_str).unwrap_or("09").to_string();
+    let variants: Vec<String> = args
+        .get(2)
+        .map(String::as_str)
+        .unwrap_or("p99.99,mse")
+        .split(',')
+        .map(str::to_string)
+        .collect();
+    let data = Dataset::open(&root)?;
+    let bytes = load_aligned(&model_path)?;
+    let model = ModelFile::parse(bytes.as_bytes()).map_err(|e| format!("{e:?}"))?;
+    let cfg = *model.config();
+    let calib: Vec<String> = ["00", "02", "03", "05", "07"].map(String::from).to_vec();
+    let t = std::time::Instant::now();
+    let col = calibrate(&model, &data, &calib, None, |_, _| {})?;
+    eprintln!("calibrated in {:.0} s", t.elapsed().as_secs_f64());
+
+    let seq = SequenceInputs::open(&data, &val)?;
+    let frames: Vec<_> = seq
+        .frames
+        .iter()
+        .map(|&f| seq.load(&cfg, f))
+        .collect::<Result<_, _>>()?;
+    let watch = [
+        ActId::E2,
+        ActId::D2,
+        ActId::E3,
+        ActId::U3,
+        ActId::U2,
+        ActId::Hd,
+    ];
+    let run = |m: &ModelFile<'_>| -> Result<(Vec<Vec<u8>>, Keep), Error> {
+        let mut arena = vec![0u8; arena_len(m.config())];
+        let mut eng = Engine::new(m, &mut arena, &seq.camera).map_err(|e| format!("{e:?}"))?;
+        let mut keep = Keep {
+            want: watch.to_vec(),
+            ..Default::default()
+        };
+        let mut labels = Vec::new();
+        for (i, fd) in frames.iter().enumerate() {
+            eng.step_probed(&fd.inputs(i == 0), &mut keep)
+                .map_err(|e| format!("{e:?}"))?;
+            labels.push(eng.labels().to_vec());
+        }
+        Ok((labels, keep))
+    };
+    let (ref_labels, ref_keep) = run(&model)?;
+    for v in &variants {
+        let (base, over) = match v.split_once('+') {
+            Some((b, o)) => {
+                let (e, names) = o.split_once(':').ok_or("mix needs `:acts`")?;
+                (
+                    b,
+                    Some((parse_est(e), names.split('/').collect::<Vec<_>>())),
+                )
+            }
+            None => (v.as_str(), None),
+        };
+        let base = parse_est(base);
+        let file = quantize_model_with(&model, &col, |id, s| match &over {
+            Some((e, names)) if names.contains(&id.name()) => act_range(s, *e),
+            _ => act_range(s, base),
+        })?;
+        let qb = AlignedModelBytes::from_slice(&file);
+        let qm = ModelFile::parse(qb.as_bytes()).map_err(|e| format!("{e:?}"))?;
+        let q = *qm.quant().ok_or("no quant params")?;
+        let (labels, keep) = run(&qm)?;
+        let (mut same, mut all, mut occ_same, mut occ) = (0u64, 0u64, 0u64, 0u64);
+        let mut per_frame = String::new();
+        for (a, b) in ref_labels.iter().zip(&labels) {
+            let (o0, s0) = (occ, occ_same);
+            for (&x, &y) in a.iter().zip(b) {
+                all += 1;
+                same += u64::from(x == y);
+                if x != 0 {
+                    occ += 1;
+                    occ_same += u64::from(x == y);
+                }
+            }
+            per_frame += &format!(
+                " {:.1}",
+                100.0 * (occ_same - s0) as f64 / (occ - o0).max(1) as f64
+            );
+        }
+        let mut sq = String::new();
+        for id in watch {
+            let aq = q.act[id.index()];
+            let (mut sig, mut noise) = (0f64, 0f64);
+            let fs = ref_keep.f32.iter().filter(|(i, _)| *i == id);
+            let is = keep.i8.iter().filter(|(i, _)| *i == id);
+            for ((_, f), (_, i)) in fs.zip(is) {
+                for (&x, &y) in f.iter().zip(i) {
+                    let d = f64::from((y as i32 - aq.zero_point) as f32 * aq.scale - x);
+                    sig += f64::from(x) * f64::from(x);
+                    noise += d * d;
+                }
+            }
+            sq += &format!(
+                " {} {:.1}",
+                id.name(),
+                10.0 * (sig / noise.max(1e-30)).log10()
+            );
+        }
+        println!(
+            "{v:<28} all {:.2} % occupied {:.2} % | SQNR dB{sq}",
+            100.0 * same as f64 / all.max(1) as f64,
+            100.0 * occ_same as f64 / occ.max(1) as f64
+        );
+        println!("{:<28} occupied per frame:{per_frame}", "");
+    }
+    Ok(())
+}
