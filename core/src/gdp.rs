@@ -144,7 +144,8 @@ struct Shapes {
     n_vox: usize,
     img_w: usize,
     img_len: usize,
-    lat: [(usize, usize, usize); 3],
+    /// Per lateral map: height, width, log2 of its stride in image pixels.
+    lat: [(usize, usize, u32); 3],
 }
 
 impl Shapes {
@@ -160,7 +161,7 @@ impl Shapes {
         let c = usize::from(cfg.lat);
         let img = cfg.image();
         let n_vox = cfg.grid(0).len();
-        let mut lat = [(0, 0, 0); 3];
+        let mut lat = [(0, 0, 0u32); 3];
         for (s, (l, &got)) in lat.iter_mut().zip(lat_lens.iter()).enumerate() {
             let d = cfg.lateral_dims(s);
             if got != c * d.len() {
@@ -170,7 +171,9 @@ impl Shapes {
                     got,
                 });
             }
-            *l = (d.h, d.w, Config::lateral_stride(s));
+            // Strides are 4 << s: the pixel-to-lateral division is a shift.
+            debug_assert!(Config::lateral_stride(s).is_power_of_two());
+            *l = (d.h, d.w, Config::lateral_stride(s).trailing_zeros());
         }
         if depth != img.len() {
             return Err(GdpError::BadDepth {
@@ -205,8 +208,8 @@ impl Shapes {
     #[inline]
     fn offsets(&self, p: usize) -> [usize; 3] {
         let (row, col) = (p / self.img_w, p % self.img_w);
-        self.lat.map(|(h, w, s)| {
-            (row / s).min(h.saturating_sub(1)) * w + (col / s).min(w.saturating_sub(1))
+        self.lat.map(|(h, w, sh)| {
+            (row >> sh).min(h.saturating_sub(1)) * w + (col >> sh).min(w.saturating_sub(1))
         })
     }
 }
@@ -222,11 +225,12 @@ pub fn weight_f32(cfg: &Config, z_voxel: u16, d_prior: u16) -> f32 {
     libm::expf(-(dz * dz) / (2.0 * cfg.sigma_m * cfg.sigma_m))
 }
 
-/// Shared voxel loop: for every in-FoV voxel, `f(v, pixel, offsets)`; `outside(v)` otherwise.
+/// Shared voxel loop: for every in-FoV voxel, `inside(v, pixel)` (which computes the lateral
+/// offsets with [`Shapes::offsets`] only when it needs them); `outside(v)` otherwise.
 fn for_each_voxel(
     sh: &Shapes,
     vox_pix: &[u32],
-    mut inside: impl FnMut(usize, usize, [usize; 3]),
+    mut inside: impl FnMut(usize, usize),
     mut outside: impl FnMut(usize),
 ) -> Result<(), GdpError> {
     for (v, &p) in vox_pix.iter().enumerate() {
@@ -238,7 +242,7 @@ fn for_each_voxel(
         if p >= sh.img_len {
             return Err(GdpError::PixelOutOfRange { voxel: v });
         }
-        inside(v, p, sh.offsets(p));
+        inside(v, p);
     }
     Ok(())
 }
@@ -269,7 +273,8 @@ pub fn gdp_f32(
     for_each_voxel(
         &sh,
         vox_pix,
-        |v, p, off| {
+        |v, p| {
+            let off = sh.offsets(p);
             let w = weight_f32(
                 cfg,
                 vox_depth.get(v).copied().unwrap_or(0),
@@ -316,7 +321,7 @@ pub fn gdp_int8(
     for_each_voxel(
         &sh,
         vox_pix,
-        |v, p, off| {
+        |v, p| {
             let wq = i32::from(weight_q15(
                 q.lut,
                 vox_depth.get(v).copied().unwrap_or(0),
@@ -328,6 +333,7 @@ pub fn gdp_int8(
             if wq == 0 {
                 return;
             }
+            let off = sh.offsets(p);
             for ch in 0..c {
                 let mut acc = 0i32;
                 for s in 0..3 {

@@ -8,8 +8,6 @@
 //! `floor((p - min) / size)` per axis, every step in f32, with `size = 0.2f32 * k` (exact, as k
 //! is a power of two, so at 1:1 it is the division by `0.2f32` of the official code).
 
-use libm::floorf;
-
 /// Edge of a 1:1 voxel, in metres.
 pub const VOXEL_M: f32 = 0.2;
 /// Min corner of the grid box in the LiDAR frame, in metres (x forward, y left, z up).
@@ -130,12 +128,14 @@ impl Grid {
     pub fn index_of(&self, p: [f32; 3]) -> Option<[usize; 3]> {
         let mut out = [0usize; 3];
         for a in 0..3 {
-            let f = floorf((p[a] - ORIGIN_M[a]) / self.size);
-            // `!(f >= 0)` also rejects NaN.
-            if !(f >= 0.0 && f < self.dims[a] as f32) {
+            let t = (p[a] - ORIGIN_M[a]) / self.size;
+            // floor(t) is in 0..dim exactly when t is in [0, dim) (dim is an integer, exact in
+            // f32; `!(t >= 0)` also rejects NaN), and then floor(t) is t truncated toward
+            // zero: the cast gives the floor without a `floorf` call (the warp map's hot path).
+            if !(t >= 0.0 && t < self.dims[a] as f32) {
                 return None;
             }
-            out[a] = f as usize;
+            out[a] = t as usize;
         }
         Some(out)
     }
@@ -296,6 +296,48 @@ mod tests {
                 Some(o)
             })();
             assert_eq!(g.index_of(p), want, "{p:?}");
+        }
+    }
+
+    #[test]
+    fn index_of_equals_the_floorf_form_at_edges() {
+        use libm::floorf;
+        // The previous implementation, `floorf` then the range check, as the oracle.
+        let oracle = |g: &Grid, p: [f32; 3]| -> Option<[usize; 3]> {
+            let mut o = [0; 3];
+            for a in 0..3 {
+                let f = floorf((p[a] - ORIGIN_M[a]) / g.size);
+                if !(f >= 0.0 && f < g.dims()[a] as f32) {
+                    return None;
+                }
+                o[a] = f as usize;
+            }
+            Some(o)
+        };
+        for scale in [1, 2, 4, 8] {
+            let g = Grid::new(scale).unwrap();
+            let mut vals = vec![f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -0.0, 0.0];
+            for a in 0..3 {
+                for k in [0usize, 1, g.dims()[a] - 1, g.dims()[a], g.dims()[a] + 1] {
+                    let edge = ORIGIN_M[a] + k as f32 * g.size;
+                    let mut v = edge;
+                    for _ in 0..3 {
+                        v = v.next_down();
+                    }
+                    for _ in 0..7 {
+                        vals.push(v);
+                        v = v.next_up();
+                    }
+                }
+            }
+            for &x in &vals {
+                for &y in &vals {
+                    for &z in &vals {
+                        let p = [x, y, z];
+                        assert_eq!(g.index_of(p), oracle(&g, p), "scale {scale} {p:?}");
+                    }
+                }
+            }
         }
     }
 

@@ -53,6 +53,10 @@ fn parse_est(s: &str) -> Estimator {
     }
 }
 
+/// What one pass over the validation sequence returns: labels per frame, the recorded
+/// activations, and (float models) each voxel's f32 top-2 logit margin per frame.
+type Run = (Vec<Vec<u8>>, Keep, Vec<Vec<f32>>);
+
 /// Any error of the study, printed by `main`.
 type Error = Box<dyn std::error::Error>;
 
@@ -95,7 +99,9 @@ fn main() -> Result<(), Error> {
         ActId::U2,
         ActId::Hd,
     ];
-    let run = |m: &ModelFile<'_>| -> Result<(Vec<Vec<u8>>, Keep), Error> {
+    // Labels per frame, the probe, and (float models) the top-2 logit margin of every voxel.
+    let run = |m: &ModelFile<'_>| -> Result<Run, Error> {
+        let mut margins: Vec<Vec<f32>> = Vec::new();
         let mut arena = vec![0u8; arena_len(m.config())];
         let mut eng = Engine::new(m, &mut arena, &seq.camera).map_err(|e| format!("{e:?}"))?;
         let mut keep = Keep {
@@ -107,10 +113,32 @@ fn main() -> Result<(), Error> {
             eng.step_probed(&fd.inputs(i == 0), &mut keep)
                 .map_err(|e| format!("{e:?}"))?;
             labels.push(eng.labels().to_vec());
+            if m.config().precision == slcf_core::config::Precision::F32 {
+                let c = m.config().conv(slcf_core::config::LayerId::Cls).cout;
+                let n = eng.labels().len();
+                let mut lg = vec![0f32; c * n];
+                eng.logits_f32(&mut lg).map_err(|e| format!("{e:?}"))?;
+                margins.push(
+                    (0..n)
+                        .map(|v| {
+                            let (mut a, mut b) = (f32::NEG_INFINITY, f32::NEG_INFINITY);
+                            for k in 0..c {
+                                let x = lg[k * n + v];
+                                if x > a {
+                                    (a, b) = (x, a);
+                                } else if x > b {
+                                    b = x;
+                                }
+                            }
+                            a - b
+                        })
+                        .collect(),
+                );
+            }
         }
-        Ok((labels, keep))
+        Ok((labels, keep, margins))
     };
-    let (ref_labels, ref_keep) = run(&model)?;
+    let (ref_labels, ref_keep, margins) = run(&model)?;
     for v in &variants {
         let (base, over) = match v.split_once('+') {
             Some((b, o)) => {
@@ -130,9 +158,30 @@ fn main() -> Result<(), Error> {
         let qb = AlignedModelBytes::from_slice(&file);
         let qm = ModelFile::parse(qb.as_bytes()).map_err(|e| format!("{e:?}"))?;
         let q = *qm.quant().ok_or("no quant params")?;
-        let (labels, keep) = run(&qm)?;
+        let (labels, keep, _) = run(&qm)?;
         let (mut same, mut all, mut occ_same, mut occ) = (0u64, 0u64, 0u64, 0u64);
         let mut per_frame = String::new();
+        // Occupied (in f32) voxels and their disagreements by f32 top-2 margin.
+        const BINS: [f32; 6] = [0.05, 0.1, 0.25, 0.5, 1.0, f32::INFINITY];
+        let mut bins = [[0u64; 2]; BINS.len()];
+        for ((a, b), mg) in ref_labels.iter().zip(&labels).zip(&margins) {
+            for ((&x, &y), &m) in a.iter().zip(b).zip(mg) {
+                if x != 0 {
+                    let k = BINS.iter().position(|&t| m < t).unwrap_or(BINS.len() - 1);
+                    bins[k][0] += 1;
+                    bins[k][1] += u64::from(x != y);
+                }
+            }
+        }
+        let mut by_margin = String::new();
+        let mut lo = 0.0;
+        for (t, [n, d]) in BINS.iter().zip(bins) {
+            by_margin += &format!(
+                " [{lo}, {t}): {n} vox, {:.1} % differ;",
+                100.0 * d as f64 / n.max(1) as f64
+            );
+            lo = *t;
+        }
         for (a, b) in ref_labels.iter().zip(&labels) {
             let (o0, s0) = (occ, occ_same);
             for (&x, &y) in a.iter().zip(b) {
@@ -173,6 +222,7 @@ fn main() -> Result<(), Error> {
             100.0 * occ_same as f64 / occ.max(1) as f64
         );
         println!("{:<28} occupied per frame:{per_frame}", "");
+        println!("{:<28} occupied by f32 margin:{by_margin}", "");
     }
     Ok(())
 }

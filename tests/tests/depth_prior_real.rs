@@ -9,18 +9,8 @@ use slcf_core::sparse_depth::project_scan;
 use slcf_host::kitti::Dataset;
 use std::time::Instant;
 
-/// SplitMix64: a tiny seeded generator, so the held-out set is the same on every run.
-struct SplitMix(u64);
-
-impl SplitMix {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-}
+// A seeded generator, so the held-out set is the same on every run.
+use slcf_tests::SplitMix64 as SplitMix;
 
 #[test]
 fn completion_predicts_held_out_lidar_depth() {
@@ -47,7 +37,7 @@ fn completion_predicts_held_out_lidar_depth() {
         let mut input = sparse.clone();
         let mut held = Vec::new();
         for (i, d) in input.iter_mut().enumerate() {
-            if *d != 0 && rng.next() < u64::MAX / 10 {
+            if *d != 0 && rng.next_u64() < u64::MAX / 10 {
                 held.push(i);
                 *d = 0;
             }

@@ -12,18 +12,8 @@ use slcf_core::grid::Grid;
 use slcf_core::sparse_depth::project_scan;
 use slcf_host::kitti::Dataset;
 
-/// SplitMix64, for seeded lateral maps.
-struct SplitMix(u64);
-
-impl SplitMix {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-}
+// Seeded lateral maps.
+use slcf_tests::SplitMix64 as SplitMix;
 
 fn check(cfg: &Config, cam: &Camera, points: &[f32]) {
     let name = if cfg.img_div == 1 { "SLCF-S" } else { "SLCF-T" };
@@ -51,7 +41,7 @@ fn check(cfg: &Config, cam: &Camera, points: &[f32]) {
     let lat_q: Vec<Vec<i8>> = (0..3)
         .map(|s| {
             (0..c * cfg.lateral_dims(s).len())
-                .map(|_| (rng.next() >> 56) as u8 as i8)
+                .map(|_| (rng.next_u64() >> 56) as u8 as i8)
                 .collect()
         })
         .collect();
