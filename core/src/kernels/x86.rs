@@ -31,6 +31,7 @@ mod plan;
 mod tests;
 mod vnni;
 
+use super::add_lut;
 use super::direct::check_fusion;
 use super::requant::AddQuant;
 use super::shapes::{Conv2dShape, Conv3dShape, FusionShape, Geom, PointwiseShape};
@@ -191,6 +192,13 @@ impl X86Kernels {
             (Buffer::SecondInput, src.len()),
         )?;
         q.validate()?;
+        if self.usable() && acc.len() >= add_lut::MIN_ELEMENTS {
+            // Large adds (the L1 and L2 adds of SLCF-S): one table lookup per element.
+            let mut lut = [0i8; add_lut::LUT_LEN];
+            add_lut::build(q, &mut lut);
+            add_lut::add_upsampled(fine, acc, src, &lut);
+            return Ok(true);
+        }
         let done = self.usable()
             && match self.level {
                 Level::Avx512Vnni => vnni::add_upsampled(channels, fine, acc, src, q),

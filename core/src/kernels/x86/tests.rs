@@ -493,6 +493,42 @@ fn class_argmax_matches_reference() {
 }
 
 #[test]
+fn large_adds_take_the_table_and_match_reference() {
+    let fine = Dims3 {
+        x: 32,
+        y: 32,
+        z: 32,
+    };
+    let ch = 8;
+    if super::super::testutil::too_big_for_miri(ch * fine.len() * 64) {
+        return;
+    }
+    let mut r = Rng::new(707);
+    let c = super::super::upsample::coarse_dims(fine);
+    assert!(ch * fine.len() >= super::super::add_lut::MIN_ELEMENTS);
+    for case in 0..cases(4, 1) {
+        let q = AddQuant::from_scales(
+            r.f64_in(0.005, 0.2),
+            r.i32_in(-128, 127),
+            r.f64_in(0.005, 0.2),
+            r.i32_in(-128, 127),
+            r.f64_in(0.005, 0.3),
+            r.i32_in(-128, 127),
+        )
+        .unwrap();
+        let acc0 = rand_i8(&mut r, ch * fine.len());
+        let src = rand_i8(&mut r, ch * c.len());
+        let mut want = acc0.clone();
+        reference_i8::add_upsampled(ch, fine, &mut want, &src, &q).unwrap();
+        for k in levels() {
+            let mut got = acc0.clone();
+            assert!(k.add_i8(ch, fine, &mut got, &src, &q).unwrap());
+            assert_eq!(got, want, "{} case {case} {q:?}", k.name());
+        }
+    }
+}
+
+#[test]
 fn add_upsampled_matches_reference() {
     let mut r = Rng::new(706);
     for case in 0..cases(80, 16) {
