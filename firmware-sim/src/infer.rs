@@ -174,4 +174,4 @@ impl Inference for FakeInference<'_> {
 }
 
 mod engine;
-pub use engine::{EngineFwError, EngineInference};
+pub use engine::{EngineFwError, EngineInference, StageClock};

@@ -46,15 +46,7 @@ impl Probe for StageTimer {
 
 /// The name of a stage in tables ("e1", "depth prior", "warp map L1").
 pub fn stage_name(s: Stage) -> String {
-    match s {
-        Stage::Prep => "prep".into(),
-        Stage::DepthPrior => "depth prior".into(),
-        Stage::Layer(l) => l.name().into(),
-        Stage::Gdp => "gdp".into(),
-        Stage::Add2 => "add2".into(),
-        Stage::Add1 => "add1".into(),
-        Stage::WarpMap(level) => format!("warp map L{}", level + 1),
-    }
+    s.name().into()
 }
 
 /// The multiply-accumulates of a stage (its conv's; 0 for the other stages).

@@ -4,9 +4,11 @@
 //! - [`qemu`]: the two emulated boards (Cortex-A53 on `virt` running SLCF-S, Cortex-M7 on
 //!   `mps2-an500` running SLCF-T), finding or building their ELF files, running QEMU with
 //!   `-icount shift=0` (deterministic instruction counts), decoding the defmt log.
+//! - [`profile`]: the per-stage instruction profile from the firmware's log.
 //! - [`session`]: the frame stream ([`slcf_firmware::wire`] messages, optionally with bad
 //!   frames between the good ones), the host reference run, the comparison and its report.
 
+pub mod profile;
 pub mod qemu;
 pub mod session;
 

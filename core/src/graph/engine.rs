@@ -177,6 +177,23 @@ pub enum Stage {
     WarpMap(u8),
 }
 
+impl Stage {
+    /// The name of the stage in tables and logs ("e1", "depth prior", "warp map L1").
+    pub const fn name(self) -> &'static str {
+        match self {
+            Stage::Prep => "prep",
+            Stage::DepthPrior => "depth prior",
+            Stage::Layer(l) => l.name(),
+            Stage::Gdp => "gdp",
+            Stage::Add2 => "add2",
+            Stage::Add1 => "add1",
+            Stage::WarpMap(0) => "warp map L1",
+            Stage::WarpMap(1) => "warp map L2",
+            Stage::WarpMap(_) => "warp map",
+        }
+    }
+}
+
 /// A view of one activation tensor after a layer ran, for probes (calibration, SQNR).
 #[derive(Clone, Copy, Debug)]
 pub enum ActView<'v> {

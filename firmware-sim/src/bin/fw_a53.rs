@@ -219,6 +219,12 @@ mod fw {
         }
     }
 
+    /// The PMU cycle counter as a plain function (the engine's per-stage profile; under
+    /// `-icount shift=0` one cycle per instruction).
+    fn cycles() -> u64 {
+        Pmu.now()
+    }
+
     /// Busy-wait delay on the generic timer (CNTVCT_EL0 at CNTFRQ_EL0).
     struct TimerDelay;
 
@@ -325,6 +331,7 @@ mod fw {
             delay: TimerDelay,
             clock: Pmu,
             stack,
+            stage_clock: Some(cycles),
         };
         let code = session::run(parts);
         let (c1, i1) = (pmu.now(), pmu.instructions_lo32());

@@ -199,6 +199,7 @@ mod fw {
             delay: TimerDelay,
             clock: Timer0,
             stack,
+            stage_clock: None,
         };
         let code = session::run(parts);
         let t1 = clock.now();

@@ -8,7 +8,10 @@
 use super::{FrameInput, Inference, StepOut};
 use crate::wire::{Calib, StateStart};
 use slcf_core::camera::{Camera, CameraError};
-use slcf_core::graph::{Engine, EngineError, FrameInputs, StateStart as CoreStart, ARENA_PAINT};
+use slcf_core::graph::{
+    ActView, Engine, EngineError, FrameInputs, Probe, Stage, StateStart as CoreStart, ARENA_PAINT,
+};
+use slcf_core::model::quant::ActId;
 use slcf_core::model::ModelFile;
 use slcf_core::pose::{velo_pose, PoseError, Rigid};
 
@@ -35,6 +38,27 @@ enum Slot<'m, 'a> {
     Failed,
 }
 
+/// A tick source for per-stage profiling: the target's cycle or instruction counter.
+pub type StageClock = fn() -> u64;
+
+/// Logs the ticks of every stage of a frame as it completes (`stage NAME: N ticks`, one defmt
+/// line each; `slcf fw-run` turns them into a per-stage table).
+struct StageTimer {
+    clock: StageClock,
+    last: u64,
+}
+
+impl Probe for StageTimer {
+    fn act(&mut self, _id: ActId, _view: ActView<'_>) {}
+    fn stage_done(&mut self, stage: Stage) {
+        let now = (self.clock)();
+        let ticks = now.wrapping_sub(self.last);
+        fw_println!("stage {=str}: {=u64} ticks", stage.name(), ticks);
+        // Re-read after logging, so the log line's own cost is not charged to the next stage.
+        self.last = (self.clock)();
+    }
+}
+
 /// The engine behind the frame loop.
 pub struct EngineInference<'m, 'a> {
     model: &'m ModelFile<'m>,
@@ -42,6 +66,8 @@ pub struct EngineInference<'m, 'a> {
     arena_len: usize,
     /// Report the painted-arena high-water ([`Engine::arena_high_water`]) instead of the plan's.
     measure_arena: bool,
+    /// Log per-stage ticks of this clock (see [`EngineInference::with_stage_clock`]).
+    stage_clock: Option<StageClock>,
 }
 
 impl<'m, 'a> EngineInference<'m, 'a> {
@@ -54,6 +80,16 @@ impl<'m, 'a> EngineInference<'m, 'a> {
             slot: Slot::Arena(arena),
             arena_len,
             measure_arena: false,
+            stage_clock: None,
+        }
+    }
+
+    /// Logs the ticks of `clock` spent in every stage of every frame (a profile of the target:
+    /// under QEMU `-icount shift=0` the A53 cycle counter counts instructions).
+    pub fn with_stage_clock(self, clock: StageClock) -> Self {
+        Self {
+            stage_clock: Some(clock),
+            ..self
         }
     }
 
@@ -124,7 +160,16 @@ impl Inference for EngineInference<'_, '_> {
             pose: velo_pose(&pose, &tr),
             seq_start: input.seq_start,
         };
-        let r = engine.step(&inputs).map(|_| ());
+        let r = match self.stage_clock {
+            Some(clock) => {
+                let mut t = StageTimer {
+                    clock,
+                    last: clock(),
+                };
+                engine.step_probed(&inputs, &mut t).map(|_| ())
+            }
+            None => engine.step(&inputs).map(|_| ()),
+        };
         let used = if self.measure_arena {
             engine.arena_high_water()
         } else {

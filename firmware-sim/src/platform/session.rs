@@ -16,7 +16,7 @@
 use super::semihosting::{self, File, Mode};
 use crate::app::{App, Board, LoopConfig};
 use crate::clock::{Monotonic, StackProbe};
-use crate::infer::{EngineInference, FakeInference, Inference};
+use crate::infer::{EngineInference, FakeInference, Inference, StageClock};
 use crate::rx::FrameBuffers;
 use embedded_hal::delay::DelayNs;
 use embedded_hal::digital::OutputPin;
@@ -50,6 +50,9 @@ pub struct Parts<'a, P, D, C, S> {
     pub clock: C,
     /// Stack probe.
     pub stack: S,
+    /// When set, the engine logs the ticks of this counter spent in every stage of every
+    /// frame (`stage NAME: N ticks`): the per-stage profile `slcf fw-run` prints.
+    pub stage_clock: Option<StageClock>,
 }
 
 fn serve<I: Inference, P: OutputPin, D: DelayNs, C: Monotonic, S: StackProbe>(
@@ -98,6 +101,7 @@ pub fn run<P: OutputPin, D: DelayNs, C: Monotonic, S: StackProbe>(
         delay,
         clock,
         stack,
+        stage_clock,
     } = parts;
     // The defmt log goes to a file for the whole run (the handle is never closed).
     #[cfg(feature = "defmt")]
@@ -134,14 +138,12 @@ pub fn run<P: OutputPin, D: DelayNs, C: Monotonic, S: StackProbe>(
                 fw_warn!("model.slcf has another configuration than this firmware");
                 return EXIT_MODEL;
             }
-            serve(
-                EngineInference::new(&parsed, arena),
-                bufs,
-                busy,
-                delay,
-                clock,
-                stack,
-            )
+            let inf = EngineInference::new(&parsed, arena);
+            let inf = match stage_clock {
+                Some(c) => inf.with_stage_clock(c),
+                None => inf,
+            };
+            serve(inf, bufs, busy, delay, clock, stack)
         }
         None => {
             semihosting::write0(c"fw: no model.slcf, running the fake inference\n");

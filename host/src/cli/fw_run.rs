@@ -128,6 +128,9 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
         "bye: {} ok, {} rejected, stack high-water {} B",
         r.bye.frames_ok, r.bye.frames_rejected, r.bye.stack_high_water
     );
+    if let Some(log) = &r.defmt_log {
+        print_profile(&cfg, log);
+    }
     match &r.defmt_log {
         Some(log) if a.log => println!("defmt log:\n{log}"),
         Some(log) => println!(
@@ -145,4 +148,41 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
         return Err(format!("only {k} of {n} frames are bit-identical to the host engine").into());
     }
     Ok(())
+}
+
+/// The per-stage table of the firmware's `stage NAME: N ticks` log lines (medians over frames).
+fn print_profile(cfg: &slcf_core::config::Config, log: &str) {
+    let stages = crate::fw::profile::parse(log);
+    if stages.is_empty() {
+        return;
+    }
+    let total: u64 = stages.iter().map(|s| s.median()).sum();
+    println!("per stage (median over frames; instructions under -icount shift=0):");
+    println!("stage            instructions  share     MMAC  instr/MAC");
+    for s in &stages {
+        let (t, macs) = (s.median(), s.macs(cfg));
+        let per_mac = if macs > 0 {
+            format!("{:>9.3}", t as f64 / macs as f64)
+        } else {
+            format!("{:>9}", "-")
+        };
+        println!(
+            "{:<15}  {:>12}  {:>5.1}%  {:>7.1}  {per_mac}",
+            s.name,
+            t,
+            100.0 * t as f64 / total.max(1) as f64,
+            macs as f64 / 1e6
+        );
+    }
+    let conv: u64 = stages
+        .iter()
+        .filter(|s| s.macs(cfg) > 0)
+        .map(|s| s.median())
+        .sum();
+    println!(
+        "sum {total} (convs {conv}: {:.3} instr/MAC over their {:.3} GMAC; other stages {})",
+        conv as f64 / cfg.frame_macs().max(1) as f64,
+        cfg.frame_macs() as f64 / 1e9,
+        total - conv
+    );
 }
