@@ -317,9 +317,9 @@ mod tests {
         for scale in [1, 2, 4, 8] {
             let g = Grid::new(scale).unwrap();
             let mut vals = vec![f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -0.0, 0.0];
-            for a in 0..3 {
-                for k in [0usize, 1, g.dims()[a] - 1, g.dims()[a], g.dims()[a] + 1] {
-                    let edge = ORIGIN_M[a] + k as f32 * g.size;
+            for (&origin, dim) in ORIGIN_M.iter().zip(g.dims()) {
+                for k in [0usize, 1, dim - 1, dim, dim + 1] {
+                    let edge = origin + k as f32 * g.size;
                     let mut v = edge;
                     for _ in 0..3 {
                         v = v.next_down();
