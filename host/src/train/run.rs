@@ -342,11 +342,25 @@ pub fn validate(
 /// The three trivial baselines on the validation frames: all-empty, the single scan's
 /// occupancy (geometry only, occupied voxels labelled with the most frequent training class so
 /// that the IoU is the occupancy's; its mIoU is that of the third baseline), and the same
-/// occupancy labelled with the most frequent training class.
-pub fn baselines(val: &[Vec<PreparedFrame>], top_class: u8) -> Vec<(String, Scores, Scores)> {
+/// occupancy labelled with the most frequent training class. A fourth line is a reference, not
+/// a baseline: the L1 ground truth itself (unknown as empty) upsampled to 1:1 as the network's
+/// output is, i.e. what a perfect L1 predictor scores against the 1:1 ground truth (the
+/// resolution ceiling of `l1_scale`).
+pub fn baselines(
+    cfg: &Config,
+    val: &[Vec<PreparedFrame>],
+    top_class: u8,
+) -> Vec<(String, Scores, Scores)> {
     let mut empty = EvalAcc::default();
     let mut occ = EvalAcc::default();
+    let mut ceiling = EvalAcc::default();
     for f in val.iter().flatten() {
+        let l1: Vec<u8> = f
+            .labels_l1
+            .iter()
+            .map(|&l| if l == 255 { 0 } else { l })
+            .collect();
+        ceiling.add(&to_full(cfg, &l1), &f.labels_full, &f.fov_full);
         let zeros = vec![0u8; f.labels_full.len()];
         empty.add(&zeros, &f.labels_full, &f.fov_full);
         let p: Vec<u8> = f
@@ -362,6 +376,11 @@ pub fn baselines(val: &[Vec<PreparedFrame>], top_class: u8) -> Vec<(String, Scor
             format!("single-scan occupancy labelled {top_class}"),
             occ.fov.scores(),
             occ.full.scores(),
+        ),
+        (
+            format!("(ceiling) L1 ground truth upsampled x{}", cfg.grid_scale(0)),
+            ceiling.fov.scores(),
+            ceiling.full.scores(),
         ),
     ]
 }
@@ -580,7 +599,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     }
     let class_weight = st.class_weight.clone();
 
-    let base = baselines(&val_seqs, top_class);
+    let base = baselines(&cfg, &val_seqs, top_class);
     for (name, fov, full) in &base {
         write_log(
             &log,
