@@ -327,26 +327,32 @@ fn tiny_edge_shapes_match_reference() {
             y: dim(&mut r, 3),
             z: dim(&mut r, 19),
         };
-        let coarse = super::super::upsample::coarse_dims(fine);
         let ch = r.usize_in(1, 3);
-        let aq = AddQuant::from_scales(
-            r.f64_in(0.005, 0.2),
-            r.i32_in(-128, 127),
-            r.f64_in(0.005, 0.2),
-            r.i32_in(-128, 127),
-            r.f64_in(0.005, 0.3),
-            r.i32_in(-128, 127),
-        )
-        .unwrap();
-        let acc0 = rand_i8(&mut r, ch * fine.len());
-        let usrc = rand_i8(&mut r, ch * coarse.len());
-        let mut want = acc0.clone();
-        reference_i8::add_upsampled(ch, fine, &mut want, &usrc, &aq).unwrap();
-        for k in levels() {
-            let mut got = acc0.clone();
-            assert!(k.add_i8(ch, fine, &mut got, &usrc, &aq).unwrap());
-            assert_eq!(got, want, "{} add case {case} {fine:?}", k.name());
-        }
+        check_random_add(&mut r, ch, fine, case);
+    }
+}
+
+/// A random `AddQuant` from scales and random operands of `ch` channels on `fine`: every x86
+/// level must run its optimized add and match the reference bit for bit.
+fn check_random_add(r: &mut Rng, ch: usize, fine: Dims3, case: usize) {
+    let coarse = super::super::upsample::coarse_dims(fine);
+    let aq = AddQuant::from_scales(
+        r.f64_in(0.005, 0.2),
+        r.i32_in(-128, 127),
+        r.f64_in(0.005, 0.2),
+        r.i32_in(-128, 127),
+        r.f64_in(0.005, 0.3),
+        r.i32_in(-128, 127),
+    )
+    .unwrap();
+    let acc0 = rand_i8(r, ch * fine.len());
+    let usrc = rand_i8(r, ch * coarse.len());
+    let mut want = acc0.clone();
+    reference_i8::add_upsampled(ch, fine, &mut want, &usrc, &aq).unwrap();
+    for k in levels() {
+        let mut got = acc0.clone();
+        assert!(k.add_i8(ch, fine, &mut got, &usrc, &aq).unwrap());
+        assert_eq!(got, want, "{} add case {case} {fine:?} {aq:?}", k.name());
     }
 }
 
@@ -504,27 +510,9 @@ fn large_adds_take_the_table_and_match_reference() {
         return;
     }
     let mut r = Rng::new(707);
-    let c = super::super::upsample::coarse_dims(fine);
     assert!(ch * fine.len() >= super::super::add_lut::MIN_ELEMENTS);
     for case in 0..cases(4, 1) {
-        let q = AddQuant::from_scales(
-            r.f64_in(0.005, 0.2),
-            r.i32_in(-128, 127),
-            r.f64_in(0.005, 0.2),
-            r.i32_in(-128, 127),
-            r.f64_in(0.005, 0.3),
-            r.i32_in(-128, 127),
-        )
-        .unwrap();
-        let acc0 = rand_i8(&mut r, ch * fine.len());
-        let src = rand_i8(&mut r, ch * c.len());
-        let mut want = acc0.clone();
-        reference_i8::add_upsampled(ch, fine, &mut want, &src, &q).unwrap();
-        for k in levels() {
-            let mut got = acc0.clone();
-            assert!(k.add_i8(ch, fine, &mut got, &src, &q).unwrap());
-            assert_eq!(got, want, "{} case {case} {q:?}", k.name());
-        }
+        check_random_add(&mut r, ch, fine, case);
     }
 }
 
