@@ -55,7 +55,7 @@ fn parse_est(s: &str) -> Estimator {
 
 /// What one pass over the validation sequence returns: labels per frame, the recorded
 /// activations, and (float models) each voxel's f32 top-2 logit margin per frame.
-type Run = (Vec<Vec<u8>>, Keep, Vec<Vec<f32>>);
+type Run = (Vec<Vec<u8>>, Keep, Vec<Vec<f32>>, Vec<Vec<f32>>);
 
 /// Any error of the study, printed by `main`.
 type Error = Box<dyn std::error::Error>;
@@ -102,6 +102,7 @@ fn main() -> Result<(), Error> {
     // Labels per frame, the probe, and (float models) the top-2 logit margin of every voxel.
     let run = |m: &ModelFile<'_>| -> Result<Run, Error> {
         let mut margins: Vec<Vec<f32>> = Vec::new();
+        let mut logits: Vec<Vec<f32>> = Vec::new();
         let mut arena = vec![0u8; arena_len(m.config())];
         let mut eng = Engine::new(m, &mut arena, &seq.camera).map_err(|e| format!("{e:?}"))?;
         let mut keep = Keep {
@@ -134,11 +135,12 @@ fn main() -> Result<(), Error> {
                         })
                         .collect(),
                 );
+                logits.push(lg);
             }
         }
-        Ok((labels, keep, margins))
+        Ok((labels, keep, margins, logits))
     };
-    let (ref_labels, ref_keep, margins) = run(&model)?;
+    let (ref_labels, ref_keep, margins, ref_logits) = run(&model)?;
     for v in &variants {
         let (base, over) = match v.split_once('+') {
             Some((b, o)) => {
@@ -158,7 +160,50 @@ fn main() -> Result<(), Error> {
         let qb = AlignedModelBytes::from_slice(&file);
         let qm = ModelFile::parse(qb.as_bytes()).map_err(|e| format!("{e:?}"))?;
         let q = *qm.quant().ok_or("no quant params")?;
-        let (labels, keep, _) = run(&qm)?;
+        let (labels, keep, _, _) = run(&qm)?;
+        // Per-class logit error of int8 (dequantized from hd through cls) against f32, over
+        // the voxels f32 calls occupied: mean (systematic) and standard deviation.
+        {
+            use slcf_core::config::LayerId;
+            let (w, b) = (qm.weights_i8(LayerId::Cls), qm.bias_i32(LayerId::Cls));
+            let (m, sh) = (qm.mult(LayerId::Cls), qm.shift(LayerId::Cls));
+            let s_log = q.act[ActId::Logits.index()].scale as f64;
+            let zp = q.act[ActId::Hd.index()].zero_point;
+            let cls = b.len();
+            let cin = w.len() / cls.max(1);
+            let mut sum = vec![0f64; cls];
+            let mut sq = vec![0f64; cls];
+            let mut n = 0u64;
+            let hds = keep
+                .i8
+                .iter()
+                .filter(|(i, _)| *i == ActId::Hd)
+                .map(|(_, v)| v);
+            for ((hd, lg), lab) in hds.zip(&ref_logits).zip(&ref_labels) {
+                let vox = lab.len();
+                for v in (0..vox).filter(|&v| lab[v] != 0) {
+                    n += 1;
+                    for c in 0..cls {
+                        let mut acc = i64::from(b[c]);
+                        for ci in 0..cin {
+                            acc += i64::from(w[c * cin + ci])
+                                * (i64::from(hd[ci * vox + v]) - i64::from(zp));
+                        }
+                        let real = acc as f64 * m[c] as f64 * (2f64).powi(-31 - sh[c]) * s_log;
+                        let d = real - f64::from(lg[c * vox + v]);
+                        sum[c] += d;
+                        sq[c] += d * d;
+                    }
+                }
+            }
+            let mut line = String::new();
+            for c in 0..cls {
+                let mean = sum[c] / n.max(1) as f64;
+                let sd = (sq[c] / n.max(1) as f64 - mean * mean).max(0.0).sqrt();
+                line += &format!(" {c}:{mean:+.2}/{sd:.2}");
+            }
+            println!("{:<28} logit error mean/sd (occupied):{line}", "");
+        }
         let (mut same, mut all, mut occ_same, mut occ) = (0u64, 0u64, 0u64, 0u64);
         let mut per_frame = String::new();
         // Occupied (in f32) voxels and their disagreements by f32 top-2 margin.
