@@ -130,12 +130,20 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     let s = train(&o)?;
     let first = s.losses.first().map(|p| p.1).unwrap_or(f64::NAN);
     let last = s.losses.last().map(|p| p.1).unwrap_or(f64::NAN);
+    let speed = if s.steps_run > 0 {
+        format!(
+            "{:.2} s/step, {:.1} GFLOP/step ({:.1} GFLOP/s, burn 0.22.1 flex)",
+            s.secs_per_step,
+            s.gflop_per_step,
+            s.gflop_per_step / s.secs_per_step.max(1e-9)
+        )
+    } else {
+        "no step run by this process (calibration/export only)".into()
+    };
     println!(
-        "trained {} steps: loss {first:.4} -> {last:.4}; {:.2} s/step, {:.1} GFLOP/step ({:.1} GFLOP/s, burn 0.22.1 flex)",
+        "trained {} steps in this run ({} in the loss history): loss {first:.4} -> {last:.4}; {speed}",
+        s.steps_run,
         s.losses.len(),
-        s.secs_per_step,
-        s.gflop_per_step,
-        if s.secs_per_step > 0.0 { s.gflop_per_step / s.secs_per_step } else { 0.0 }
     );
     for (name, fov, full) in &s.baselines {
         println!(

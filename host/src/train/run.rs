@@ -200,7 +200,9 @@ pub struct TrainSummary {
     pub val: Vec<ValRecord>,
     /// Baselines on the validation frames: `(name, fov, full)`.
     pub baselines: Vec<(String, Scores, Scores)>,
-    /// Mean wall seconds per training step of this process.
+    /// Training steps this process ran (0 for a resume that only calibrates and exports).
+    pub steps_run: u64,
+    /// Mean wall seconds per training step of this process (0 when `steps_run` is 0).
     pub secs_per_step: f64,
     /// Conv GFLOP per training step (2 frames, forward + backward = 3x forward, 2 flop/MAC).
     pub gflop_per_step: f64,
@@ -777,6 +779,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         losses: st.losses.clone(),
         val: st.val.clone(),
         baselines: base,
+        steps_run: done,
         secs_per_step,
         gflop_per_step,
         model,
