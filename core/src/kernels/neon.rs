@@ -14,7 +14,8 @@
 //! The vector operations are in [`lanes`]: NEON intrinsics on aarch64, a lane-by-lane
 //! emulation elsewhere, so the algorithm here is tested against the reference on the
 //! development host; the intrinsics themselves are checked on the target (QEMU firmware run).
-//! The dot-product extension (`sdot`) is not used yet.
+//! The dot-product extension (`sdot`) is not used yet. The class conv + argmax is in
+//! [`class`] (same multiply-accumulate, the reference's scalar key comparison).
 //!
 //! The firmware can call [`conv3d_i8`] / [`conv2d_i8`] directly, or use [`NeonKernels`]
 //! through `kernels::select()`.
@@ -27,9 +28,10 @@
 mod common;
 #[cfg(target_arch = "x86_64")]
 use super::x86::common;
+mod class;
 mod lanes;
 
-use super::shapes::{Conv2dShape, Conv3dShape, Geom, TapTable};
+use super::shapes::{Conv2dShape, Conv3dShape, Geom, PointwiseShape, TapTable};
 use super::{reference_i8, ConvI8, KernelError, Kernels, MAX_K};
 pub(crate) use common::Requant;
 use common::{check_conv, lower_clamp};
@@ -104,6 +106,16 @@ impl Kernels for NeonKernels {
         out: &mut [i8],
     ) -> Result<(), KernelError> {
         conv3d_i8(shape, input, p, out)
+    }
+
+    fn class_argmax_i8(
+        &self,
+        shape: &PointwiseShape,
+        input: &[i8],
+        p: &ConvI8<'_>,
+        labels: &mut [u8],
+    ) -> Result<(), KernelError> {
+        class::class_argmax(shape, input, p, labels)
     }
 }
 

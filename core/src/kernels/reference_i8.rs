@@ -199,7 +199,11 @@ pub fn add_upsampled(
     Ok(())
 }
 
-fn check_class(shape: &PointwiseShape, input: &[i8], p: &ConvI8<'_>) -> Result<(), KernelError> {
+pub(crate) fn check_class(
+    shape: &PointwiseShape,
+    input: &[i8],
+    p: &ConvI8<'_>,
+) -> Result<(), KernelError> {
     if shape.cout() > 256 {
         return Err(KernelError::TooManyClasses);
     }

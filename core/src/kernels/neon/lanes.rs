@@ -67,6 +67,15 @@ mod imp {
         }
     }
 
+    /// The 4 lanes of `a`.
+    #[inline(always)]
+    pub fn lanes(a: A) -> [i32; 4] {
+        let mut out = [0i32; 4];
+        // SAFETY: `out` is 16 writable bytes.
+        unsafe { vst1q_s32(out.as_mut_ptr(), a) };
+        out
+    }
+
     /// The 8 values of `(lo, hi)` (in -128..=127) as bytes.
     #[inline(always)]
     pub fn narrow(lo: A, hi: A) -> [i8; 8] {
@@ -143,6 +152,12 @@ mod imp {
             let v = rshr(v.saturating_add(fixup), r.right);
             v.max(r.lo_mz).min(r.hi_mz) + r.zp
         })
+    }
+
+    /// The 4 lanes of `a`.
+    #[inline(always)]
+    pub fn lanes(a: A) -> [i32; 4] {
+        a
     }
 
     /// The 8 values of `(lo, hi)` as bytes.

@@ -1,0 +1,226 @@
+//! NEON int8 class conv (1x1x1) + per-voxel argmax, bit-identical to
+//! [`reference_i8::class_argmax`].
+//!
+//! The accumulators `sum w (x - zp)` of 8 consecutive voxels and a block of 8 classes are
+//! built with the conv kernel's widening multiply-accumulate by lane ([`lanes::mla_lane`]),
+//! from 0 (exact: `cin * 255 * 128 < 2^31` for the channel counts accepted here). The rest is
+//! the reference's scalar arithmetic per voxel: the saturating bias add, the optional ReLU,
+//! and the comparison of the dequantization-consistent keys `(acc * mult) << (S - shift)`
+//! (or of the accumulators when every class shares one positive multiplier), ties to the
+//! smallest class.
+
+use super::super::reference_i8::{self, check_class};
+use super::super::{check_len, Buffer, ConvI8, KernelError, PointwiseShape};
+use super::lanes::{self, A, X};
+
+/// Voxels per vector.
+const V: usize = 8;
+/// Classes per block (the 8 lanes of a packed weight vector).
+const NB: usize = 8;
+/// Most input channels the kernel takes (the stack tables' size).
+const MAX_CIN: usize = 64;
+/// Most classes the kernel takes.
+const MAX_CLASSES: usize = 32;
+
+/// `acc[c] += x * w[c]` for the 8 classes of a block (lane `c` of `w`).
+#[inline(always)]
+fn mla8(lo: &mut [A; NB], hi: &mut [A; NB], x: X, w: X) {
+    let [l0, l1, l2, l3, l4, l5, l6, l7] = lo;
+    let [h0, h1, h2, h3, h4, h5, h6, h7] = hi;
+    lanes::mla_lane::<0>(l0, h0, x, w);
+    lanes::mla_lane::<1>(l1, h1, x, w);
+    lanes::mla_lane::<2>(l2, h2, x, w);
+    lanes::mla_lane::<3>(l3, h3, x, w);
+    lanes::mla_lane::<4>(l4, h4, x, w);
+    lanes::mla_lane::<5>(l5, h5, x, w);
+    lanes::mla_lane::<6>(l6, h6, x, w);
+    lanes::mla_lane::<7>(l7, h7, x, w);
+}
+
+/// The class argmax; same results and errors as the reference, which it falls back to for
+/// shapes outside its tables (more than [`MAX_CIN`] inputs or [`MAX_CLASSES`] classes, a voxel
+/// count that is not a multiple of 8).
+pub fn class_argmax(
+    shape: &PointwiseShape,
+    input: &[i8],
+    p: &ConvI8<'_>,
+    labels: &mut [u8],
+) -> Result<(), KernelError> {
+    check_class(shape, input, p)?;
+    check_len(Buffer::Labels, shape.voxels(), labels.len())?;
+    let (cin, cls, vox) = (shape.cin(), shape.cout(), shape.voxels());
+    if cin == 0 || cin > MAX_CIN || cls == 0 || cls > MAX_CLASSES || !vox.is_multiple_of(V) {
+        return reference_i8::class_argmax(shape, input, p, labels);
+    }
+    // Packed weights: block b, input channel ci -> the i16 weights of classes 8b..8b+8.
+    let blocks = cls.div_ceil(NB);
+    let mut wpk = [[[0i16; NB]; MAX_CIN]; MAX_CLASSES / NB];
+    for (co, w_co) in p.weights.chunks_exact(cin).enumerate().take(cls) {
+        for (ci, &w) in w_co.iter().enumerate() {
+            if let Some(slot) = wpk
+                .get_mut(co / NB)
+                .and_then(|b| b.get_mut(ci))
+                .and_then(|v| v.get_mut(co % NB))
+            {
+                *slot = i16::from(w);
+            }
+        }
+    }
+    let uniform = match (p.mult.first(), p.shift.first()) {
+        (Some(&m0), Some(&s0)) => {
+            m0 > 0 && p.mult.iter().all(|&m| m == m0) && p.shift.iter().all(|&s| s == s0)
+        }
+        _ => false,
+    };
+    let s_max = p.shift.iter().copied().max().unwrap_or(0);
+    let zp = p.zp_in as i8; // validated to -128..=127 by check_class
+    let mut acc = [[0i32; V]; MAX_CLASSES];
+    let mut xs = [lanes::x_from(&[0; V], 0); MAX_CIN];
+    for (chunk, lab) in labels.chunks_exact_mut(V).enumerate() {
+        let v0 = chunk * V;
+        for (ci, x) in xs.iter_mut().enumerate().take(cin) {
+            let bytes: [i8; V] = input
+                .get(ci * vox + v0..ci * vox + v0 + V)
+                .and_then(|s| s.try_into().ok())
+                .unwrap_or([zp; V]);
+            *x = lanes::x_from(&bytes, zp);
+        }
+        for (b, wb) in wpk.iter().enumerate().take(blocks) {
+            let mut lo = [lanes::splat(0); NB];
+            let mut hi = [lanes::splat(0); NB];
+            for (x, w) in xs.iter().zip(wb.iter()).take(cin) {
+                mla8(&mut lo, &mut hi, *x, lanes::w_from(w));
+            }
+            for (k, (l, h)) in lo.iter().zip(hi.iter()).enumerate() {
+                if let Some(a) = acc.get_mut(b * NB + k) {
+                    let (l, h) = (lanes::lanes(*l), lanes::lanes(*h));
+                    a[..4].copy_from_slice(&l);
+                    a[4..].copy_from_slice(&h);
+                }
+            }
+        }
+        for (j, out) in lab.iter_mut().enumerate() {
+            let logit = |co: usize| -> i32 {
+                let a = acc[co][j].saturating_add(p.bias.get(co).copied().unwrap_or(0));
+                if p.relu && a < 0 {
+                    0
+                } else {
+                    a
+                }
+            };
+            let mut arg = 0u8;
+            if uniform {
+                let mut best = logit(0);
+                for co in 1..cls {
+                    let a = logit(co);
+                    if a > best {
+                        best = a;
+                        arg = co as u8;
+                    }
+                }
+            } else {
+                // Shifts are validated in -31..=31: e in 0..=62, |key| < 2^124.
+                let key = |co: usize| -> i128 {
+                    let m = p.mult.get(co).copied().unwrap_or(0);
+                    let e = (s_max - p.shift.get(co).copied().unwrap_or(s_max)) as u32;
+                    (logit(co) as i128 * m as i128) << e
+                };
+                let mut best = key(0);
+                for co in 1..cls {
+                    let k = key(co);
+                    if k > best {
+                        best = k;
+                        arg = co as u8;
+                    }
+                }
+            }
+            *out = arg;
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::super::super::testutil::{cases, too_big_for_miri, Rng};
+    use super::*;
+
+    #[test]
+    fn class_argmax_matches_the_reference() {
+        let mut r = Rng::new(909);
+        for case in 0..cases(60, 6) {
+            let cin = r.usize_in(1, 16);
+            let cls = r.usize_in(1, 24);
+            let vox = 8 * r.usize_in(1, 40);
+            if too_big_for_miri(cin * cls * vox) {
+                continue;
+            }
+            let shape = PointwiseShape::new(cin, cls, vox).unwrap();
+            let input: Vec<i8> = (0..cin * vox).map(|_| r.next_u64() as i8).collect();
+            let weights: Vec<i8> = (0..cin * cls).map(|_| r.next_u64() as i8).collect();
+            let bias: Vec<i32> = (0..cls)
+                .map(|_| {
+                    if case % 7 == 0 {
+                        r.i32_any()
+                    } else {
+                        r.i32_in(-40_000, 40_000)
+                    }
+                })
+                .collect();
+            let same = case % 3 == 0;
+            let m0 = r.i32_in(1 << 29, i32::MAX);
+            let s0 = r.i32_in(-2, 12);
+            let mult: Vec<i32> = (0..cls)
+                .map(|_| {
+                    if same {
+                        m0
+                    } else {
+                        r.i32_in(1 << 29, i32::MAX)
+                    }
+                })
+                .collect();
+            let shift: Vec<i32> = (0..cls)
+                .map(|_| if same { s0 } else { r.i32_in(-2, 12) })
+                .collect();
+            let p = ConvI8 {
+                weights: &weights,
+                bias: &bias,
+                mult: &mult,
+                shift: &shift,
+                zp_in: r.i32_in(-128, 127),
+                zp_out: 0,
+                relu: case % 2 == 0,
+            };
+            let mut want = vec![0u8; vox];
+            reference_i8::class_argmax(&shape, &input, &p, &mut want).unwrap();
+            let mut got = vec![0xAA; vox];
+            class_argmax(&shape, &input, &p, &mut got).unwrap();
+            assert_eq!(got, want, "case {case}: cin {cin} cls {cls} vox {vox}");
+        }
+    }
+
+    #[test]
+    fn bad_lengths_give_the_reference_errors() {
+        let shape = PointwiseShape::new(2, 3, 8).unwrap();
+        let (w, b, m, s) = ([1i8; 6], [0i32; 3], [1 << 30; 3], [0i32; 3]);
+        let p = ConvI8 {
+            weights: &w,
+            bias: &b,
+            mult: &m,
+            shift: &s,
+            zp_in: 0,
+            zp_out: 0,
+            relu: false,
+        };
+        for (inp, lab) in [(15usize, 8usize), (16, 7)] {
+            let input = vec![0i8; inp];
+            let mut l1 = vec![0u8; lab];
+            let mut l2 = vec![0u8; lab];
+            assert_eq!(
+                class_argmax(&shape, &input, &p, &mut l1),
+                reference_i8::class_argmax(&shape, &input, &p, &mut l2)
+            );
+        }
+    }
+}
