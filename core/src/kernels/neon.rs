@@ -15,7 +15,8 @@
 //! emulation elsewhere, so the algorithm here is tested against the reference on the
 //! development host; the intrinsics themselves are checked on the target (QEMU firmware run).
 //! The dot-product extension (`sdot`) is not used yet. The class conv + argmax is in
-//! [`class`] (same multiply-accumulate, the reference's scalar key comparison).
+//! [`class`] (same multiply-accumulate, the reference's scalar key comparison), the fusion
+//! 1x1x1 conv of `f1`/`f2` in [`fusion`].
 //!
 //! The firmware can call [`conv3d_i8`] / [`conv2d_i8`] directly, or use [`NeonKernels`]
 //! through `kernels::select()`.
@@ -29,10 +30,11 @@ mod common;
 #[cfg(target_arch = "x86_64")]
 use super::x86::common;
 mod class;
+mod fusion;
 mod lanes;
 
-use super::shapes::{Conv2dShape, Conv3dShape, Geom, PointwiseShape, TapTable};
-use super::{reference_i8, ConvI8, KernelError, Kernels, MAX_K};
+use super::shapes::{Conv2dShape, Conv3dShape, FusionShape, Geom, PointwiseShape, TapTable};
+use super::{reference_i8, ConvI8, FusionInput, KernelError, Kernels, MAX_K};
 pub(crate) use common::Requant;
 use common::{check_conv, lower_clamp};
 
@@ -106,6 +108,17 @@ impl Kernels for NeonKernels {
         out: &mut [i8],
     ) -> Result<(), KernelError> {
         conv3d_i8(shape, input, p, out)
+    }
+
+    fn fusion1x1_i8(
+        &self,
+        shape: &FusionShape,
+        a: &[i8],
+        b: FusionInput<'_, i8>,
+        p: &ConvI8<'_>,
+        out: &mut [i8],
+    ) -> Result<(), KernelError> {
+        fusion::fusion1x1(shape, a, b, p, out)
     }
 
     fn class_argmax_i8(

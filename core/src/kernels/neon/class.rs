@@ -11,31 +11,14 @@
 
 use super::super::reference_i8::{self, check_class};
 use super::super::{check_len, Buffer, ConvI8, KernelError, PointwiseShape};
-use super::lanes::{self, A, X};
+use super::{lanes, mla8, NB};
 
 /// Voxels per vector.
 const V: usize = 8;
-/// Classes per block (the 8 lanes of a packed weight vector).
-const NB: usize = 8;
 /// Most input channels the kernel takes (the stack tables' size).
 const MAX_CIN: usize = 64;
 /// Most classes the kernel takes.
 const MAX_CLASSES: usize = 32;
-
-/// `acc[c] += x * w[c]` for the 8 classes of a block (lane `c` of `w`).
-#[inline(always)]
-fn mla8(lo: &mut [A; NB], hi: &mut [A; NB], x: X, w: X) {
-    let [l0, l1, l2, l3, l4, l5, l6, l7] = lo;
-    let [h0, h1, h2, h3, h4, h5, h6, h7] = hi;
-    lanes::mla_lane::<0>(l0, h0, x, w);
-    lanes::mla_lane::<1>(l1, h1, x, w);
-    lanes::mla_lane::<2>(l2, h2, x, w);
-    lanes::mla_lane::<3>(l3, h3, x, w);
-    lanes::mla_lane::<4>(l4, h4, x, w);
-    lanes::mla_lane::<5>(l5, h5, x, w);
-    lanes::mla_lane::<6>(l6, h6, x, w);
-    lanes::mla_lane::<7>(l7, h7, x, w);
-}
 
 /// The class argmax; same results and errors as the reference, which it falls back to for
 /// shapes outside its tables (more than [`MAX_CIN`] inputs or [`MAX_CLASSES`] classes, a voxel
