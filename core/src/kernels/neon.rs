@@ -154,21 +154,42 @@ fn pack_block(
     per_out
 }
 
+/// True when every output channel's accumulator can start at its bias: `|bias| + 255 sum |w|`
+/// fits i32, so no partial sum saturates (the reference adds the bias last, saturating).
+fn bias_fold_ok(p: &ConvI8<'_>, per_out: usize) -> bool {
+    p.weights
+        .chunks_exact(per_out.max(1))
+        .zip(p.bias)
+        .all(|(w, &b)| {
+            let s: i64 = w.iter().map(|&x| i64::from(x).abs()).sum();
+            i64::from(b).abs() + 255 * s <= i64::from(i32::MAX)
+        })
+}
+
+/// The requantization constants and biases of output channels `c0..c0 + ncout` (a block;
+/// unused lanes stay default / 0).
+fn block_params(p: &ConvI8<'_>, c0: usize, ncout: usize, lo: i32) -> ([Requant; NB], [i32; NB]) {
+    let mut rq = [Requant::default(); NB];
+    let mut bias = [0i32; NB];
+    for (c, (r, b)) in rq.iter_mut().zip(bias.iter_mut()).enumerate().take(ncout) {
+        let co = c0 + c;
+        let (m, s) = (
+            p.mult.get(co).copied().unwrap_or(0),
+            p.shift.get(co).copied().unwrap_or(0),
+        );
+        *r = Requant::new(m, s, p.zp_out, lo);
+        *b = p.bias.get(co).copied().unwrap_or(0);
+    }
+    (rq, bias)
+}
+
 /// The conv over a checked geometry; `false` (nothing written) when not accelerated.
 pub(crate) fn conv(g: &Geom, input: &[i8], p: &ConvI8<'_>, out: &mut [i8]) -> bool {
     let per_out = g.cin * g.kk();
     if per_out > MAX_TAPS {
         return false;
     }
-    let fold_ok = p
-        .weights
-        .chunks_exact(per_out.max(1))
-        .zip(p.bias)
-        .all(|(w, &b)| {
-            let s: i64 = w.iter().map(|&x| i64::from(x).abs()).sum();
-            i64::from(b).abs() + 255 * s <= i64::from(i32::MAX)
-        });
-    if !fold_ok {
+    if !bias_fold_ok(p, per_out) {
         return false;
     }
     let [a0, a1, a2] = g.ax;
@@ -186,17 +207,7 @@ pub(crate) fn conv(g: &Geom, input: &[i8], p: &ConvI8<'_>, out: &mut [i8]) -> bo
     for c0 in (0..g.cout).step_by(NB) {
         pack_block(p.weights, per_out, c0, g.cout, &mut wpk);
         let ncout = NB.min(g.cout - c0);
-        let mut rq = [Requant::default(); NB];
-        let mut bias = [0i32; NB];
-        for (c, (r, b)) in rq.iter_mut().zip(bias.iter_mut()).enumerate().take(ncout) {
-            let co = c0 + c;
-            let (m, s) = (
-                p.mult.get(co).copied().unwrap_or(0),
-                p.shift.get(co).copied().unwrap_or(0),
-            );
-            *r = Requant::new(m, s, p.zp_out, lo);
-            *b = p.bias.get(co).copied().unwrap_or(0);
-        }
+        let (rq, bias) = block_params(p, c0, ncout, lo);
         for o0 in 0..no0 {
             let nv0 = t0.valid_at(o0, &mut v0);
             for o1 in 0..no1 {

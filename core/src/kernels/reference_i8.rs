@@ -253,18 +253,23 @@ pub fn class_argmax(
 ) -> Result<(), KernelError> {
     check_class(shape, input, p)?;
     check_len(Buffer::Labels, shape.voxels(), labels.len())?;
-    let uniform = match (p.mult.first(), p.shift.first()) {
-        (Some(&m0), Some(&s0)) => {
-            m0 > 0 && p.mult.iter().all(|&m| m == m0) && p.shift.iter().all(|&s| s == s0)
-        }
-        _ => false,
-    };
-    if uniform {
+    if uniform_multiplier(p) {
         argmax_uniform(shape, input, p, labels);
     } else {
         argmax_keys(shape, input, p, labels);
     }
     Ok(())
+}
+
+/// True when every class shares one positive `(mult, shift)`: the keys then order like the
+/// accumulators, which the class argmax compares directly.
+pub(crate) fn uniform_multiplier(p: &ConvI8<'_>) -> bool {
+    match (p.mult.first(), p.shift.first()) {
+        (Some(&m0), Some(&s0)) => {
+            m0 > 0 && p.mult.iter().all(|&m| m == m0) && p.shift.iter().all(|&s| s == s0)
+        }
+        _ => false,
+    }
 }
 
 /// Argmax on the accumulators (all classes share one positive multiplier).

@@ -9,7 +9,7 @@
 //! (or of the accumulators when every class shares one positive multiplier), ties to the
 //! smallest class.
 
-use super::super::reference_i8::{self, check_class};
+use super::super::reference_i8::{self, check_class, uniform_multiplier};
 use super::super::{check_len, Buffer, ConvI8, KernelError, PointwiseShape};
 use super::{lanes, mla8, NB};
 
@@ -49,12 +49,7 @@ pub fn class_argmax(
             }
         }
     }
-    let uniform = match (p.mult.first(), p.shift.first()) {
-        (Some(&m0), Some(&s0)) => {
-            m0 > 0 && p.mult.iter().all(|&m| m == m0) && p.shift.iter().all(|&s| s == s0)
-        }
-        _ => false,
-    };
+    let uniform = uniform_multiplier(p);
     let s_max = p.shift.iter().copied().max().unwrap_or(0);
     let zp = p.zp_in as i8; // validated to -128..=127 by check_class
     let mut acc = [[0i32; V]; MAX_CLASSES];

@@ -11,11 +11,11 @@
 use super::super::direct::check_fusion;
 use super::super::{reference_i8, ConvI8, FusionInput, FusionShape, KernelError, OUTSIDE};
 use super::common::{check_params, lower_clamp};
-use super::{lanes, mla8, Requant, NB};
+use super::{bias_fold_ok, block_params, lanes, mla8, pack_block, MAX_TAPS, NB};
 
 /// Voxels per vector.
 const V: usize = 8;
-/// Most input channels (`ca + cb`) the kernel packs.
+/// Most input channels (`ca + cb`) the kernel takes.
 const MAX_CIN: usize = 128;
 
 /// The fusion conv; same results and errors as the reference, which it falls back to outside
@@ -49,38 +49,17 @@ fn run(
     if cin > MAX_CIN || !vox.is_multiple_of(V) {
         return false;
     }
-    let fold_ok = p.weights.chunks_exact(cin).zip(p.bias).all(|(w, &bias)| {
-        let s: i64 = w.iter().map(|&x| i64::from(x).abs()).sum();
-        i64::from(bias).abs() + 255 * s <= i64::from(i32::MAX)
-    });
-    if !fold_ok {
+    if !bias_fold_ok(p, cin) {
         return false;
     }
     let zp = p.zp_in as i8; // validated by check_params
     let lo = lower_clamp(p);
-    let mut wpk = [[0i16; NB]; MAX_CIN];
+    // A 1x1x1 conv packs like a conv with one tap per input channel.
+    let mut wpk = [[0i16; NB]; MAX_TAPS];
     for c0 in (0..cout).step_by(NB) {
         let ncout = NB.min(cout - c0);
-        for (ci, v) in wpk.iter_mut().enumerate().take(cin) {
-            for (c, w) in v.iter_mut().enumerate() {
-                *w = if c < ncout {
-                    i16::from(p.weights.get((c0 + c) * cin + ci).copied().unwrap_or(0))
-                } else {
-                    0
-                };
-            }
-        }
-        let mut rq = [Requant::default(); NB];
-        let mut bias = [0i32; NB];
-        for (c, (r, bi)) in rq.iter_mut().zip(bias.iter_mut()).enumerate().take(ncout) {
-            let co = c0 + c;
-            let (m, s) = (
-                p.mult.get(co).copied().unwrap_or(0),
-                p.shift.get(co).copied().unwrap_or(0),
-            );
-            *r = Requant::new(m, s, p.zp_out, lo);
-            *bi = p.bias.get(co).copied().unwrap_or(0);
-        }
+        pack_block(p.weights, cin, c0, cout, &mut wpk);
+        let (rq, bias) = block_params(p, c0, ncout, lo);
         for v0 in (0..vox).step_by(V) {
             let mut acc_lo = bias.map(lanes::splat);
             let mut acc_hi = bias.map(lanes::splat);

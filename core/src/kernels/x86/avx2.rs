@@ -664,12 +664,7 @@ pub(crate) fn class_argmax(
     if !bias_fold_ok(p.bias, abs_sum.get(..classes).unwrap_or(&[])) {
         return false;
     }
-    let uniform = match (p.mult.first(), p.shift.first()) {
-        (Some(&m0), Some(&s0)) => {
-            m0 > 0 && p.mult.iter().all(|&m| m == m0) && p.shift.iter().all(|&s| s == s0)
-        }
-        _ => false,
-    };
+    let uniform = super::super::reference_i8::uniform_multiplier(p);
     let s_max = p.shift.iter().copied().max().unwrap_or(0);
     let mut e = [0u64; MAX_COUT];
     if !uniform {

@@ -855,12 +855,7 @@ pub(crate) fn class_argmax(
         // In i32 range: |bias| + 255 sum |w| <= i32::MAX (bias_fold_ok).
         *v = (i64::from(b) - zpu * s) as i32;
     }
-    let uniform = match (p.mult.first(), p.shift.first()) {
-        (Some(&m0), Some(&s0)) => {
-            m0 > 0 && p.mult.iter().all(|&m| m == m0) && p.shift.iter().all(|&s| s == s0)
-        }
-        _ => false,
-    };
+    let uniform = super::super::reference_i8::uniform_multiplier(p);
     let s_max = p.shift.iter().copied().max().unwrap_or(0);
     let mut e = [0u64; MAX_COUT];
     if !uniform {
