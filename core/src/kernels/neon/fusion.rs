@@ -90,6 +90,8 @@ fn run(
                 let x = lanes::x_from(&bytes, zp);
                 mla8(&mut acc_lo, &mut acc_hi, x, lanes::w_from(w));
             }
+            // The conv kernel's epilogue, kept inline on purpose: a shared helper taking the
+            // offset as a closure made the A53 frame 9 % slower (2.53 -> 2.77 instr/MAC).
             for (c, ((&lo_c, &hi_c), r)) in acc_lo
                 .iter()
                 .zip(acc_hi.iter())
