@@ -14,45 +14,7 @@ use slcf_firmware::wire::{DepthKind, FrameHeader, Request, CRC32, MAX_HEADER_LEN
 use slcf_host::quantize::{quantize_model, Collector, Estimator};
 use slcf_host::synth::random_f32_model;
 
-/// KITTI odometry 04-10 `P2` (rounded).
-pub const KITTI_P2: [f64; 12] = [
-    707.0912,
-    0.0,
-    601.8873,
-    46.88783,
-    0.0,
-    707.0912,
-    183.1104,
-    0.1178601,
-    0.0,
-    0.0,
-    1.0,
-    0.006203894,
-];
-
-/// KITTI odometry 04-10 `Tr` (velodyne to camera 0, rounded).
-pub const KITTI_TR: [f64; 12] = [
-    -0.001857739,
-    -0.9999659,
-    -0.008039975,
-    -0.004784029,
-    -0.006481465,
-    0.008051860,
-    -0.9999466,
-    -0.07337429,
-    0.9999773,
-    -0.001805528,
-    -0.006496203,
-    -0.3339968,
-];
-
-/// The KITTI camera of [`KITTI_P2`] and [`KITTI_TR`].
-pub fn kitti_camera() -> Camera {
-    match Camera::new(&KITTI_P2, &KITTI_TR) {
-        Ok(c) => c,
-        Err(e) => panic!("the built-in KITTI camera is invalid: {e:?}"),
-    }
-}
+pub use slcf_host::synth::{kitti_camera, KITTI_P2, KITTI_TR};
 
 /// The smallest valid configuration: 2 channels everywhere, L1 at 1:8, image at 1:4 (fast
 /// executions of the engine target; SLCF-T covers the real shapes).

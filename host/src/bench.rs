@@ -44,11 +44,6 @@ impl Probe for StageTimer {
     }
 }
 
-/// The name of a stage in tables ("e1", "depth prior", "warp map L1").
-pub fn stage_name(s: Stage) -> String {
-    s.name().into()
-}
-
 /// The multiply-accumulates of a stage (its conv's; 0 for the other stages).
 pub fn stage_macs(cfg: &Config, s: Stage) -> u64 {
     match s {

@@ -1,6 +1,8 @@
 //! Random-weight models (He-initialised), for tests and benchmarks that need a structurally
 //! valid `.slcf` file before or besides the trained one. Never shipped as a trained model.
+//! Also a fixed KITTI camera ([`kitti_camera`]) for the same uses without a dataset.
 use rand::{Rng, SeedableRng};
+use slcf_core::camera::Camera;
 use slcf_core::config::{Config, Precision, LAYERS};
 use slcf_core::model::TensorId;
 
@@ -35,4 +37,45 @@ pub fn random_f32_model(cfg: &Config, seed: u64) -> Result<Vec<u8>, WriteError> 
         w.add(*id, TensorData::F32(v));
     }
     w.finish()
+}
+
+/// KITTI odometry 04-10 `P2` (rounded).
+pub const KITTI_P2: [f64; 12] = [
+    707.0912,
+    0.0,
+    601.8873,
+    46.88783,
+    0.0,
+    707.0912,
+    183.1104,
+    0.1178601,
+    0.0,
+    0.0,
+    1.0,
+    0.006203894,
+];
+
+/// KITTI odometry 04-10 `Tr` (velodyne to camera 0, rounded).
+pub const KITTI_TR: [f64; 12] = [
+    -0.001857739,
+    -0.9999659,
+    -0.008039975,
+    -0.004784029,
+    -0.006481465,
+    0.008051860,
+    -0.9999466,
+    -0.07337429,
+    0.9999773,
+    -0.001805528,
+    -0.006496203,
+    -0.3339968,
+];
+
+/// The KITTI camera of [`KITTI_P2`] and [`KITTI_TR`]: a valid projection for tests, fuzzing
+/// and benchmarks that need a camera but no dataset.
+pub fn kitti_camera() -> Camera {
+    match Camera::new(&KITTI_P2, &KITTI_TR) {
+        Ok(c) => c,
+        Err(e) => panic!("the built-in KITTI camera is invalid: {e:?}"),
+    }
 }

@@ -7,7 +7,7 @@ use slcf_core::config::LAYERS;
 use slcf_core::graph::Stage;
 use slcf_core::kernels;
 use slcf_core::model::ModelFile;
-use slcf_host::bench::{run, stage_name};
+use slcf_host::bench::run;
 use slcf_host::frames::SequenceInputs;
 use slcf_host::kitti::Dataset;
 use slcf_host::model_io::load_aligned;
@@ -27,7 +27,7 @@ fn every_stage_is_timed_once_in_order() {
     let r = run(&model, &seq.camera, &frames, kernels::select(), 2).unwrap();
     assert_eq!(r.frames, 2);
     let stages: Vec<Stage> = r.rows.iter().map(|x| x.stage).collect();
-    let names: Vec<String> = stages.iter().map(|&s| stage_name(s)).collect();
+    let names: Vec<&str> = stages.iter().map(|s| s.name()).collect();
     assert_eq!(stages.first(), Some(&Stage::Prep), "{names:?}");
     assert_eq!(stages.get(1), Some(&Stage::DepthPrior), "{names:?}");
     assert_eq!(

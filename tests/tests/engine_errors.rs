@@ -10,36 +10,8 @@ use slcf_host::model_io::AlignedModelBytes;
 use slcf_host::synth::random_f32_model;
 
 fn camera() -> Camera {
-    // KITTI 04-10 P2 and Tr (rounded); any valid projection will do here.
-    let p2 = [
-        707.0912,
-        0.0,
-        601.8873,
-        46.88783,
-        0.0,
-        707.0912,
-        183.1104,
-        0.1178601,
-        0.0,
-        0.0,
-        1.0,
-        0.006203894,
-    ];
-    let tr = [
-        -0.001857739,
-        -0.9999659,
-        -0.008039975,
-        -0.004784029,
-        -0.006481465,
-        0.008051860,
-        -0.9999466,
-        -0.07337429,
-        0.9999773,
-        -0.001805528,
-        -0.006496203,
-        -0.3339968,
-    ];
-    Camera::new(&p2, &tr).unwrap()
+    // Any valid projection will do here.
+    slcf_host::synth::kitti_camera()
 }
 
 #[test]

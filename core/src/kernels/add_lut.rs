@@ -36,9 +36,8 @@ pub fn build(q: &AddQuant, lut: &mut [i8; LUT_LEN]) {
     }
     for a in -128i32..=127 {
         let ta = term(a, q.zp_a, q.mult_a, q.shift_a);
-        let row = (usize::from(a as i8 as u8)) << 8;
         for (b, &t) in (-128i32..=127).zip(tb.iter()) {
-            if let Some(o) = lut.get_mut(row | usize::from(b as i8 as u8)) {
+            if let Some(o) = lut.get_mut(index(a as i8, b as i8)) {
                 *o = requantize_i8(
                     ta.saturating_add(t),
                     q.mult_out,

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use slcf_core::kernels::{self, Kernels, REFERENCE};
 use slcf_core::model::ModelFile;
 
-use crate::bench::{run as bench_run, stage_name};
+use crate::bench::run as bench_run;
 use crate::frames::SequenceInputs;
 use crate::kitti::Dataset;
 use crate::model_io::{load_aligned, ModelIoError};
@@ -92,7 +92,7 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
         };
         println!(
             "{:<14} {:>9.3} {:>6.1}% {:>9.1} {:>8}",
-            stage_name(row.stage),
+            row.stage.name(),
             row.ms,
             100.0 * row.ms / sum.max(1e-12),
             row.macs as f64 / 1e6,

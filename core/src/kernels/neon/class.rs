@@ -51,6 +51,14 @@ pub fn class_argmax(
     }
     let uniform = uniform_multiplier(p);
     let s_max = p.shift.iter().copied().max().unwrap_or(0);
+    // Per class: its multiplier and the left shift of its key (shifts are validated in
+    // -31..=31: e in 0..=62, |key| < 2^124).
+    let mut km = [(0i128, 0u32); MAX_CLASSES];
+    for (co, k) in km.iter_mut().enumerate().take(cls) {
+        let m = p.mult.get(co).copied().unwrap_or(0);
+        let e = (s_max - p.shift.get(co).copied().unwrap_or(s_max)) as u32;
+        *k = (i128::from(m), e);
+    }
     let zp = p.zp_in as i8; // validated to -128..=127 by check_class
     let mut acc = [[0i32; V]; MAX_CLASSES];
     let mut xs = [lanes::x_from(&[0; V], 0); MAX_CIN];
@@ -97,11 +105,9 @@ pub fn class_argmax(
                     }
                 }
             } else {
-                // Shifts are validated in -31..=31: e in 0..=62, |key| < 2^124.
                 let key = |co: usize| -> i128 {
-                    let m = p.mult.get(co).copied().unwrap_or(0);
-                    let e = (s_max - p.shift.get(co).copied().unwrap_or(s_max)) as u32;
-                    (logit(co) as i128 * m as i128) << e
+                    let (m, e) = km[co];
+                    (i128::from(logit(co)) * m) << e
                 };
                 let mut best = key(0);
                 for co in 1..cls {
