@@ -72,6 +72,9 @@ pub struct BenchReport {
     pub frame_ms: f64,
     /// Frames timed (after the warm-up).
     pub frames: usize,
+    /// `(computed, total)` output rows of the int8 `e1` conv in the last frame (the FoV
+    /// saving; `(0, 0)` for a float model).
+    pub e1_rows: (usize, usize),
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -84,18 +87,21 @@ fn median(v: &mut [f64]) -> f64 {
 }
 
 /// Steps `frames` alternately (state carried) `reps + 1` times with `kernels` and reports the
-/// per-stage and whole-frame medians of the last `reps` (the first is warm-up).
+/// per-stage and whole-frame medians of the last `reps` (the first is warm-up). `row_skip`
+/// turns the FoV saving of the int8 `e1` conv on or off ([`Engine::set_row_skip`]).
 pub fn run(
     model: &ModelFile<'_>,
     camera: &slcf_core::camera::Camera,
     frames: &[FrameData],
     kernels: &'static dyn Kernels,
     reps: usize,
+    row_skip: bool,
 ) -> Result<BenchReport, EngineError> {
     let cfg = *model.config();
     let mut arena = vec![0u8; arena_len(&cfg)];
     let mut engine = Engine::new(model, &mut arena, camera)?;
     engine.set_kernels(kernels);
+    engine.set_row_skip(row_skip);
     let mut per_stage: Vec<(Stage, Vec<f64>)> = Vec::new();
     let mut whole = Vec::with_capacity(reps);
     for i in 0..=reps {
@@ -132,5 +138,6 @@ pub fn run(
         rows,
         frame_ms: median(&mut whole),
         frames: whole.len(),
+        e1_rows: engine.e1_rows(),
     })
 }

@@ -12,7 +12,9 @@
 //! the two 8-channel L1 convs (e1, hd: half the frame's MACs) on one thread; splitting them by
 //! voxels instead of channels is the next step.
 
-use slcf_core::kernels::{self, Conv2dShape, Conv3dShape, ConvF32, ConvI8, KernelError, Kernels};
+use slcf_core::kernels::{
+    self, Conv2dShape, Conv3dShape, ConvF32, ConvI8, KernelError, Kernels, RowWindow,
+};
 
 /// f32 convs with fewer output channels than this are not split.
 pub const MIN_SPLIT_COUT: usize = 8;
@@ -173,6 +175,21 @@ impl Kernels for TwoThreads {
         let k = kernels::select();
         split_by_cout(MIN_SPLIT_COUT_I8, shape, p, out, |s, p, o| {
             k.conv3d_i8(s, input, p, o)
+        })
+    }
+
+    fn conv3d_i8_rows(
+        &self,
+        shape: &Conv3dShape,
+        input: &[i8],
+        p: &ConvI8<'_>,
+        rows: &RowWindow,
+        out: &mut [i8],
+    ) -> Result<(), KernelError> {
+        // The window is per output row, the same for every output channel: each half uses it.
+        let k = kernels::select();
+        split_by_cout(MIN_SPLIT_COUT_I8, shape, p, out, |s, p, o| {
+            k.conv3d_i8_rows(s, input, p, rows, o)
         })
     }
 

@@ -24,7 +24,7 @@ fn every_stage_is_timed_once_in_order() {
     let data = Dataset::open(&root).unwrap();
     let seq = SequenceInputs::open(&data, "09").unwrap();
     let frames = vec![seq.load(&cfg, 0).unwrap(), seq.load(&cfg, 1).unwrap()];
-    let r = run(&model, &seq.camera, &frames, kernels::select(), 2).unwrap();
+    let r = run(&model, &seq.camera, &frames, kernels::select(), 2, true).unwrap();
     assert_eq!(r.frames, 2);
     let stages: Vec<Stage> = r.rows.iter().map(|x| x.stage).collect();
     let names: Vec<&str> = stages.iter().map(|s| s.name()).collect();
@@ -53,4 +53,8 @@ fn every_stage_is_timed_once_in_order() {
     let macs: u64 = r.rows.iter().map(|x| x.macs).sum();
     assert_eq!(macs, cfg.frame_macs());
     assert!(r.rows.iter().all(|x| x.ms >= 0.0) && r.frame_ms > 0.0);
+    // The FoV saving skips part of e1 on a real frame, and not all of it.
+    let (done, total) = r.e1_rows;
+    assert_eq!(total, 128 * 128);
+    assert!(done > 0 && done < total, "e1 rows {done} of {total}");
 }

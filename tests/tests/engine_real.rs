@@ -236,3 +236,94 @@ fn optimized_kernels_equal_reference_on_real_frames() {
         fast[0].2.len()
     );
 }
+
+/// Records every activation the engine reports (int8 bytes), in order.
+#[derive(Default)]
+struct AllActs(Vec<(slcf_core::model::ActId, Vec<i8>)>);
+
+impl slcf_core::graph::Probe for AllActs {
+    fn act(&mut self, id: slcf_core::model::ActId, view: slcf_core::graph::ActView<'_>) {
+        if let slcf_core::graph::ActView::I8 { q, .. } = view {
+            self.0.push((id, q.to_vec()));
+        }
+    }
+}
+
+/// The FoV saving (issue 7, item 2) is exact: with the shipped int8 model on four consecutive
+/// real frames (state carried), every activation, both hidden states and the labels are
+/// identical with and without the e1 row skip, for the optimized kernels, the scalar
+/// reference and the host's two threads; and the skip does skip rows.
+#[test]
+fn fov_row_skip_changes_no_bit_on_real_frames() {
+    let Some(root) = slcf_tests::kitti_root() else {
+        return;
+    };
+    let path =
+        std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/slcf-s.int8.slcf");
+    let bytes = slcf_host::model_io::load_aligned(&path).unwrap();
+    let model = ModelFile::parse(bytes.as_bytes()).unwrap();
+    let cfg = *model.config();
+    let data = Dataset::open(&root).unwrap();
+    let seq = SequenceInputs::open(&data, "09").unwrap();
+    let frames: Vec<_> = (0u32..4).map(|f| seq.load(&cfg, f).unwrap()).collect();
+    let run = |k: &'static dyn slcf_core::kernels::Kernels, skip: bool| {
+        let mut arena = vec![0u8; arena_len(&cfg)];
+        let mut e = Engine::new(&model, &mut arena, &seq.camera).unwrap();
+        e.set_kernels(k);
+        e.set_row_skip(skip);
+        let mut out = Vec::new();
+        let mut rows = Vec::new();
+        for (i, fd) in frames.iter().enumerate() {
+            let mut acts = AllActs::default();
+            let labels = e
+                .step_probed(&fd.inputs(i == 0), &mut acts)
+                .unwrap()
+                .to_vec();
+            out.push((
+                labels,
+                e.hidden_bytes(0).to_vec(),
+                e.hidden_bytes(1).to_vec(),
+                acts.0,
+            ));
+            rows.push(e.e1_rows());
+        }
+        (out, rows)
+    };
+    let kinds: [&'static dyn slcf_core::kernels::Kernels; 3] = [
+        slcf_core::kernels::select(),
+        &slcf_core::kernels::REFERENCE,
+        &slcf_host::threads::TWO_THREADS,
+    ];
+    for k in kinds {
+        let (full, full_rows) = run(k, false);
+        let (skip, skip_rows) = run(k, true);
+        for (f, (a, b)) in skip.iter().zip(&full).enumerate() {
+            assert_eq!(a.3.len(), b.3.len());
+            for ((ia, va), (ib, vb)) in a.3.iter().zip(&b.3) {
+                assert!(
+                    ia == ib && va == vb,
+                    "{} frame {f}: {ia:?} differs with the skip",
+                    k.name()
+                );
+            }
+            assert!(
+                a.0 == b.0 && a.1 == b.1 && a.2 == b.2,
+                "{} frame {f}",
+                k.name()
+            );
+        }
+        for (f, (&(done, total), &(fd, ft))) in skip_rows.iter().zip(&full_rows).enumerate() {
+            assert_eq!(
+                (fd, ft),
+                (total, total),
+                "without the skip every row is computed"
+            );
+            assert!(done < total, "{} frame {f}: nothing skipped", k.name());
+            println!(
+                "{} frame {f}: e1 computed {done} of {total} rows ({:.1} %), all bits equal",
+                k.name(),
+                100.0 * done as f64 / total as f64
+            );
+        }
+    }
+}

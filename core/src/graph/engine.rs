@@ -21,7 +21,7 @@ use crate::grid::{Grid, GridError};
 use crate::kernels::requant::AddQuant;
 use crate::kernels::{
     self, Conv2dShape, Conv3dShape, ConvF32, ConvI8, FusionInput, FusionShape, KernelError,
-    Kernels, PointwiseShape,
+    Kernels, PointwiseShape, RowWindow,
 };
 use crate::model::ModelFile;
 use crate::model::{ActId, QuantParams};
@@ -243,6 +243,9 @@ pub struct Engine<'m, 'a> {
     fov_voxels: usize,
     motion_limit: Option<MotionLimit>,
     last_start: StateStart,
+    row_skip: bool,
+    /// `(computed, total)` output rows of `e1` in the last int8 frame.
+    e1_rows: (usize, usize),
 }
 
 /// The byte [`Engine::arena_high_water`] looks for: paint the arena with it before
@@ -289,6 +292,8 @@ impl<'m, 'a> Engine<'m, 'a> {
             fov_voxels: 0,
             motion_limit: Some(MotionLimit::DEFAULT),
             last_start: StateStart::None,
+            row_skip: true,
+            e1_rows: (0, 0),
         };
         e.set_camera(camera)?;
         Ok(e)
@@ -316,6 +321,20 @@ impl<'m, 'a> Engine<'m, 'a> {
             .iter()
             .rposition(|&b| b != ARENA_PAINT)
             .map_or(0, |i| i + 1)
+    }
+
+    /// Turns the FoV saving of the int8 `e1` conv on (the default) or off: with it on, the
+    /// rows of `e1` whose receptive field reads only the GDP zero point (outside the camera
+    /// frustum, or far from the depth prior) are not computed but written as their constant
+    /// (`kernels::rows`); the output bits are the same either way.
+    pub fn set_row_skip(&mut self, on: bool) {
+        self.row_skip = on;
+    }
+
+    /// `(computed, total)` output rows (z columns) of the int8 `e1` conv in the last frame:
+    /// how much the FoV saving skipped.
+    pub fn e1_rows(&self) -> (usize, usize) {
+        self.e1_rows
     }
 
     /// Replaces the kernel implementation (e.g. the scalar reference, to compare bit for bit).
@@ -1055,7 +1074,9 @@ impl<'m, 'a> Engine<'m, 'a> {
             ),
         ];
         for (layer, src, dst, dims, a_in, a_out) in convs3d {
-            self.conv3d_i8(layer, src, dst, dims, &q, a_in, a_out)?;
+            // Only e1 reads a volume that is the zero point outside a region (GDP's output).
+            let skip = layer == LayerId::E1;
+            self.conv3d_i8(skip, layer, src, dst, dims, &q, a_in, a_out)?;
             let v = self.arena.get(self.r(dst)).unwrap_or(&[]);
             act_view(a_out, bytemuck::cast_slice(v), probe);
             probe.stage_done(Stage::Layer(layer));
@@ -1089,7 +1110,16 @@ impl<'m, 'a> Engine<'m, 'a> {
             bytemuck::cast_slice(self.arena.get(self.r(h2n)).unwrap_or(&[])),
             probe,
         );
-        self.conv3d_i8(LayerId::U2, h2n, BufId::U2, l[1], &q, ActId::H2, ActId::U2)?;
+        self.conv3d_i8(
+            false,
+            LayerId::U2,
+            h2n,
+            BufId::U2,
+            l[1],
+            &q,
+            ActId::H2,
+            ActId::U2,
+        )?;
         act_view(
             ActId::U2,
             bytemuck::cast_slice(self.arena.get(self.r(BufId::U2)).unwrap_or(&[])),
@@ -1124,7 +1154,16 @@ impl<'m, 'a> Engine<'m, 'a> {
             bytemuck::cast_slice(self.arena.get(self.r(h1n)).unwrap_or(&[])),
             probe,
         );
-        self.conv3d_i8(LayerId::Hd, h1n, BufId::Hd, l[0], &q, ActId::H1, ActId::Hd)?;
+        self.conv3d_i8(
+            false,
+            LayerId::Hd,
+            h1n,
+            BufId::Hd,
+            l[0],
+            &q,
+            ActId::H1,
+            ActId::Hd,
+        )?;
         act_view(
             ActId::Hd,
             bytemuck::cast_slice(self.arena.get(self.r(BufId::Hd)).unwrap_or(&[])),
@@ -1160,9 +1199,13 @@ impl<'m, 'a> Engine<'m, 'a> {
         }
     }
 
+    /// One int8 3D conv from `src` into `dst`. With `skip` (and the FoV saving on, see
+    /// [`Self::set_row_skip`]) the output rows whose receptive field reads only the input zero
+    /// point are written as their constant instead of computed.
     #[allow(clippy::too_many_arguments)]
     fn conv3d_i8(
         &mut self,
+        skip: bool,
         layer: LayerId,
         src: BufId,
         dst: BufId,
@@ -1176,8 +1219,18 @@ impl<'m, 'a> Engine<'m, 'a> {
         let shape = Conv3dShape::from_spec(&spec, in_dims).map_err(e)?;
         let p = self.conv_i8(layer, q, a_in, a_out, spec.relu);
         let [a, b] = carve(self.arena, [self.r(src), self.r(dst)])?;
+        let input = as_i8(a);
+        let rows = if skip && self.row_skip {
+            RowWindow::active(&shape, input, p.zp_in).map_err(e)?
+        } else {
+            RowWindow::all()
+        };
+        if skip {
+            let d = shape.output();
+            self.e1_rows = (rows.computed(d.x, d.y), d.x * d.y);
+        }
         self.kernels
-            .conv3d_i8(&shape, as_i8(a), &p, as_i8(b))
+            .conv3d_i8_rows(&shape, input, &p, &rows, as_i8(b))
             .map_err(e)
     }
 

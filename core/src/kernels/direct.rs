@@ -7,8 +7,12 @@
 //! needs stay in L1 across the output channels. All slices are validated by the callers; the
 //! sub-slicing here uses `get` and degrades to an empty slice instead of panicking.
 
+use super::rows::RowWindow;
 use super::shapes::{FusionShape, Geom, TapTable};
 use super::{check_len, Buffer, FusionInput, KernelError, CHUNK, MAX_K, OUTSIDE};
+
+/// The window of every row (the plain conv).
+pub(crate) static ALL_ROWS: RowWindow = RowWindow::all();
 
 /// Output channels accumulated together by the generic conv loop nest.
 pub(crate) const COB: usize = 8;
@@ -69,7 +73,7 @@ pub(crate) fn conv<M: Mac>(m: &M, g: &Geom, input: &[M::In], weights: &[M::W], o
         pointwise(m, g.cin, g.out_vox(), input, weights, out);
         return;
     }
-    conv_generic(m, g, input, weights, out);
+    conv_generic(m, g, input, weights, &ALL_ROWS, out);
 }
 
 /// The generic direct-conv loop nest (any kernel size, stride, padding, dilation).
@@ -77,11 +81,13 @@ pub(crate) fn conv<M: Mac>(m: &M, g: &Geom, input: &[M::In], weights: &[M::W], o
 /// For each output row chunk (fixed `o0`, `o1`, up to [`CHUNK`] outputs along axis 2) and each
 /// block of up to [`COB`] output channels, every valid input row and tap is located once and
 /// accumulated into all channels of the block, so the bookkeeping is amortized over the block.
+/// Only the output rows of `rows` are written (the others are left as they are).
 pub(crate) fn conv_generic<M: Mac>(
     m: &M,
     g: &Geom,
     input: &[M::In],
     weights: &[M::W],
+    rows: &RowWindow,
     out: &mut [M::Out],
 ) {
     let [a0, a1, a2] = g.ax;
@@ -95,7 +101,8 @@ pub(crate) fn conv_generic<M: Mac>(
     for o0 in 0..a0.n_out {
         let n0 = t0.valid_at(o0, &mut v0);
         let v0 = v0.get(..n0).unwrap_or(&[]);
-        for o1 in 0..a1.n_out {
+        let (y_lo, y_hi) = rows.rows(o0, a1.n_out);
+        for o1 in y_lo..y_hi {
             let n1 = t1.valid_at(o1, &mut v1);
             let v1 = v1.get(..n1).unwrap_or(&[]);
             let row_base = (o0 * a1.n_out + o1) * a2.n_out;

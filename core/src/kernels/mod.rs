@@ -27,6 +27,7 @@ pub mod neon;
 pub mod reference_f32;
 pub mod reference_i8;
 pub mod requant;
+pub mod rows;
 pub mod shapes;
 #[cfg(test)]
 mod testutil;
@@ -36,6 +37,7 @@ pub mod x86;
 
 use crate::config::Dims3;
 pub use requant::AddQuant;
+pub use rows::RowWindow;
 pub use shapes::{Conv2dShape, Conv3dShape, FusionShape, PointwiseShape};
 
 /// Largest kernel size along one axis the kernels accept (the network uses 1 and 3).
@@ -278,6 +280,21 @@ pub trait Kernels: Sync {
         out: &mut [i8],
     ) -> Result<(), KernelError> {
         reference_i8::conv3d(shape, input, p, out)
+    }
+
+    /// 3D int8 conv that computes only the output rows of `rows` and writes the all-zero-point
+    /// value `requant(bias[c])` to the others ([`reference_i8::conv3d_rows`]): bit-identical
+    /// to [`Kernels::conv3d_i8`] when `rows` is [`RowWindow::active`] of this `input` (the
+    /// FoV saving, see [`rows`]).
+    fn conv3d_i8_rows(
+        &self,
+        shape: &Conv3dShape,
+        input: &[i8],
+        p: &ConvI8<'_>,
+        rows: &RowWindow,
+        out: &mut [i8],
+    ) -> Result<(), KernelError> {
+        reference_i8::conv3d_rows(shape, input, p, rows, out)
     }
 
     /// int8 concat-by-fusion 1x1x1 conv ([`reference_i8::fusion1x1`]).

@@ -33,6 +33,8 @@ mod class;
 mod fusion;
 mod lanes;
 
+use super::direct::ALL_ROWS;
+use super::rows::{fill_outside, RowWindow};
 use super::shapes::{Conv2dShape, Conv3dShape, FusionShape, Geom, PointwiseShape, TapTable};
 use super::{reference_i8, ConvI8, FusionInput, KernelError, Kernels, MAX_K};
 pub(crate) use common::Requant;
@@ -67,6 +69,26 @@ pub fn conv3d_i8(
         Ok(())
     } else {
         reference_i8::conv3d(shape, input, p, out)
+    }
+}
+
+/// int8 3D conv of the rows of `rows` only, bit-identical to [`reference_i8::conv3d_rows`]
+/// (same errors; the FoV saving of [`super::rows`]).
+pub fn conv3d_i8_rows(
+    shape: &Conv3dShape,
+    input: &[i8],
+    p: &ConvI8<'_>,
+    rows: &RowWindow,
+    out: &mut [i8],
+) -> Result<(), KernelError> {
+    let g = shape.geom();
+    check_conv(g, input, p, out)?;
+    rows.check(g)?;
+    if conv_rows(g, input, p, rows, out) {
+        fill_outside(g, p, rows, out);
+        Ok(())
+    } else {
+        reference_i8::conv3d_rows(shape, input, p, rows, out)
     }
 }
 
@@ -108,6 +130,17 @@ impl Kernels for NeonKernels {
         out: &mut [i8],
     ) -> Result<(), KernelError> {
         conv3d_i8(shape, input, p, out)
+    }
+
+    fn conv3d_i8_rows(
+        &self,
+        shape: &Conv3dShape,
+        input: &[i8],
+        p: &ConvI8<'_>,
+        rows: &RowWindow,
+        out: &mut [i8],
+    ) -> Result<(), KernelError> {
+        conv3d_i8_rows(shape, input, p, rows, out)
     }
 
     fn fusion1x1_i8(
@@ -185,6 +218,17 @@ fn block_params(p: &ConvI8<'_>, c0: usize, ncout: usize, lo: i32) -> ([Requant; 
 
 /// The conv over a checked geometry; `false` (nothing written) when not accelerated.
 pub(crate) fn conv(g: &Geom, input: &[i8], p: &ConvI8<'_>, out: &mut [i8]) -> bool {
+    conv_rows(g, input, p, &ALL_ROWS, out)
+}
+
+/// [`conv`] computing only the output rows of `rows` (the others are left as they are).
+pub(crate) fn conv_rows(
+    g: &Geom,
+    input: &[i8],
+    p: &ConvI8<'_>,
+    rows: &RowWindow,
+    out: &mut [i8],
+) -> bool {
     let per_out = g.cin * g.kk();
     if per_out > MAX_TAPS {
         return false;
@@ -210,7 +254,8 @@ pub(crate) fn conv(g: &Geom, input: &[i8], p: &ConvI8<'_>, out: &mut [i8]) -> bo
         let (rq, bias) = block_params(p, c0, ncout, lo);
         for o0 in 0..no0 {
             let nv0 = t0.valid_at(o0, &mut v0);
-            for o1 in 0..no1 {
+            let (y_lo, y_hi) = rows.rows(o0, no1);
+            for o1 in y_lo..y_hi {
                 let nv1 = t1.valid_at(o1, &mut v1);
                 let obase = (o0 * no1 + o1) * no2;
                 let mut z0 = 0;
@@ -392,6 +437,52 @@ mod tests {
                 NEON.conv3d_i8(&sh, &x, &p, &mut via).unwrap();
                 assert_eq!(via, want);
             }
+            n += 1;
+        }
+    }
+
+    /// The row-window conv (FoV saving) on sparse inputs equals the full reference conv.
+    #[test]
+    fn neon_row_window_conv_matches_reference() {
+        let mut r = Rng::new(0xF11E);
+        let mut n = 0;
+        while n < cases(150, 12) {
+            let (cin, cout) = (r.usize_in(1, 12), r.usize_in(1, 12));
+            let (k, s, pad, d) = (
+                r.pick(&[1, 3, 3]),
+                r.pick(&[1, 1, 2]),
+                r.usize_in(0, 2),
+                r.pick(&[1, 2]),
+            );
+            let dims = Dims3 {
+                x: r.usize_in(1, 6),
+                y: r.usize_in(1, 9),
+                z: r.usize_in(1, 20),
+            };
+            let Ok(sh) = Conv3dShape::new(cin, cout, dims, k, s, pad, d) else {
+                continue;
+            };
+            if too_big_for_miri(sh.output_len() * sh.weights_per_out()) {
+                continue;
+            }
+            let (w, bias, mult, shift) = params(&mut r, cout, sh.weights_per_out());
+            let zp_in = r.i32_in(-128, 127);
+            let p = ConvI8 {
+                weights: &w,
+                bias: &bias,
+                mult: &mult,
+                shift: &shift,
+                zp_in,
+                zp_out: r.i32_in(-128, 127),
+                relu: r.below(2) == 0,
+            };
+            let x = r.sparse_i8(cin, dims, zp_in as i8, 3);
+            let rows = RowWindow::active(&sh, &x, zp_in).unwrap();
+            let mut want = vec![0i8; sh.output_len()];
+            reference_i8::conv3d(&sh, &x, &p, &mut want).unwrap();
+            let mut got = vec![0x55i8; sh.output_len()];
+            NEON.conv3d_i8_rows(&sh, &x, &p, &rows, &mut got).unwrap();
+            assert_eq!(got, want, "{sh:?}");
             n += 1;
         }
     }

@@ -541,7 +541,7 @@ mod tests {
             let mut fast = vec![0.0; shape.output_len()];
             let mut slow = vec![1.0; shape.output_len()];
             direct::conv(&m, shape.geom(), &x, &w, &mut fast);
-            direct::conv_generic(&m, shape.geom(), &x, &w, &mut slow);
+            direct::conv_generic(&m, shape.geom(), &x, &w, &direct::ALL_ROWS, &mut slow);
             assert_eq!(fast, slow);
         }
     }

@@ -19,6 +19,7 @@ use core::ops::Range;
 
 use super::direct::{self, check_fusion, nz, sub_mut, Mac};
 use super::requant::{check_multiplier, check_zero_point, requantize_i8, AddQuant};
+use super::rows::{fill_outside, RowWindow};
 use super::shapes::{Conv2dShape, Conv3dShape, FusionShape, Geom, PointwiseShape};
 use super::upsample::{check_up, for_each_up_pair};
 use super::{check_len, Buffer, ConvI8, FusionInput, KernelError, CHUNK, MAX_I8_TAPS};
@@ -144,6 +145,34 @@ pub fn conv3d(
     out: &mut [i8],
 ) -> Result<(), KernelError> {
     conv(shape.geom(), input, p, out)
+}
+
+/// [`conv3d`] computing only the output rows of `rows` and writing `requant(bias[c])` to all
+/// others: the same bits as [`conv3d`] when `rows` is [`RowWindow::active`] of this `input`
+/// (see [`super::rows`]). A 1x1x1 unpadded conv ignores the window (it computes every row).
+///
+/// Errors: those of [`conv3d`], then [`KernelError::BadRange`] for a window made for another
+/// output size.
+pub fn conv3d_rows(
+    shape: &Conv3dShape,
+    input: &[i8],
+    p: &ConvI8<'_>,
+    rows: &RowWindow,
+    out: &mut [i8],
+) -> Result<(), KernelError> {
+    let g = shape.geom();
+    check_len(Buffer::Input, g.cin * g.in_vox(), input.len())?;
+    check_len(Buffer::Weights, g.cout * g.cin * g.kk(), p.weights.len())?;
+    check_len(Buffer::Output, g.cout * g.out_vox(), out.len())?;
+    check_params(p, g.cout, g.cin * g.kk())?;
+    rows.check(g)?;
+    if g.is_pointwise() {
+        direct::conv(&I8Mac::new(p), g, input, p.weights, out);
+    } else {
+        direct::conv_generic(&I8Mac::new(p), g, input, p.weights, rows, out);
+        fill_outside(g, p, rows, out);
+    }
+    Ok(())
 }
 
 /// int8 2D conv over `[cin][row][col]`, weights `[cout][cin][kh][kw]`; otherwise as [`conv3d`].
@@ -622,7 +651,7 @@ mod tests {
             let mut fast = vec![0i8; shape.output_len()];
             let mut slow = vec![1i8; shape.output_len()];
             direct::conv(&m, shape.geom(), &x, &q.w, &mut fast);
-            direct::conv_generic(&m, shape.geom(), &x, &q.w, &mut slow);
+            direct::conv_generic(&m, shape.geom(), &x, &q.w, &direct::ALL_ROWS, &mut slow);
             assert_eq!(fast, slow);
         }
     }

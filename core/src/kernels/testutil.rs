@@ -76,6 +76,38 @@ impl Rng {
         xs.iter_mut()
             .for_each(|x| *x = self.i32_in(lo as i32, hi as i32) as i8);
     }
+    /// A `[cin][x][y][z]` volume that is `zp` except in up to `boxes` random boxes of random
+    /// values (one channel each): the input of the row-window (FoV saving) tests.
+    pub fn sparse_i8(
+        &mut self,
+        cin: usize,
+        d: crate::config::Dims3,
+        zp: i8,
+        boxes: usize,
+    ) -> Vec<i8> {
+        let mut x = vec![zp; cin * d.x * d.y * d.z];
+        for _ in 0..self.usize_in(0, boxes) {
+            let lo = [
+                self.usize_in(0, d.x - 1),
+                self.usize_in(0, d.y - 1),
+                self.usize_in(0, d.z - 1),
+            ];
+            let hi = [
+                self.usize_in(lo[0], d.x - 1),
+                self.usize_in(lo[1], d.y - 1),
+                self.usize_in(lo[2], d.z - 1),
+            ];
+            let c = self.usize_in(0, cin - 1);
+            for ix in lo[0]..=hi[0] {
+                for iy in lo[1]..=hi[1] {
+                    for iz in lo[2]..=hi[2] {
+                        x[((c * d.x + ix) * d.y + iy) * d.z + iz] = self.i32_in(-128, 127) as i8;
+                    }
+                }
+            }
+        }
+        x
+    }
 }
 
 /// `floor(a * b / 2^31 + 1/2)` saturated: gemmlowp's high multiply (ties towards +inf).

@@ -32,8 +32,9 @@ mod tests;
 mod vnni;
 
 use super::add_lut;
-use super::direct::check_fusion;
+use super::direct::{check_fusion, ALL_ROWS};
 use super::requant::AddQuant;
+use super::rows::{fill_outside, RowWindow};
 use super::shapes::{Conv2dShape, Conv3dShape, FusionShape, Geom, PointwiseShape};
 use super::upsample::check_up;
 use super::{
@@ -108,14 +109,31 @@ impl X86Kernels {
         out: &mut [i8],
         reference: impl FnOnce(&mut [i8]) -> Result<(), KernelError>,
     ) -> Result<bool, KernelError> {
+        self.conv_i8_rows(g, input, p, &ALL_ROWS, out, reference)
+    }
+
+    /// [`Self::conv_i8`] computing only the rows of `rows` (the SIMD kernels skip the others
+    /// and [`fill_outside`] writes their constant; `reference` must do the same).
+    pub(crate) fn conv_i8_rows(
+        &self,
+        g: &Geom,
+        input: &[i8],
+        p: &ConvI8<'_>,
+        rows: &RowWindow,
+        out: &mut [i8],
+        reference: impl FnOnce(&mut [i8]) -> Result<(), KernelError>,
+    ) -> Result<bool, KernelError> {
         check_conv(g, input, p, out)?;
+        rows.check(g)?;
         let done = self.usable()
             && match self.level {
-                Level::Avx512Vnni => vnni::conv(g, input, p, out),
-                Level::Avx2 => avx2::conv(g, input, p, out),
+                Level::Avx512Vnni => vnni::conv(g, input, p, rows, out),
+                Level::Avx2 => avx2::conv(g, input, p, rows, out),
             };
         if !done {
             reference(out)?;
+        } else if !g.is_pointwise() {
+            fill_outside(g, p, rows, out);
         }
         Ok(done)
     }
@@ -241,6 +259,20 @@ impl Kernels for X86Kernels {
     ) -> Result<(), KernelError> {
         self.conv_i8(shape.geom(), input, p, out, |o| {
             reference_i8::conv3d(shape, input, p, o)
+        })
+        .map(|_| ())
+    }
+
+    fn conv3d_i8_rows(
+        &self,
+        shape: &Conv3dShape,
+        input: &[i8],
+        p: &ConvI8<'_>,
+        rows: &RowWindow,
+        out: &mut [i8],
+    ) -> Result<(), KernelError> {
+        self.conv_i8_rows(shape.geom(), input, p, rows, out, |o| {
+            reference_i8::conv3d_rows(shape, input, p, rows, o)
         })
         .map(|_| ())
     }

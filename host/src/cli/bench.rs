@@ -38,6 +38,9 @@ pub struct Args {
     /// Kernels to time.
     #[arg(long, value_enum, default_value_t = KernelsArg::Auto)]
     pub kernels: KernelsArg,
+    /// Compute every row of the int8 `e1` conv (turns the FoV saving off, for comparison).
+    #[arg(long)]
+    pub no_row_skip: bool,
 }
 
 /// Runs `slcf bench`.
@@ -77,7 +80,7 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
         a.frames,
         a.kernels
     );
-    let r = bench_run(&model, &seq.camera, &frames, k, a.frames)
+    let r = bench_run(&model, &seq.camera, &frames, k, a.frames, !a.no_row_skip)
         .map_err(|e| format!("engine on {} sequence {}: {e:?}", a.model.display(), a.seq))?;
     println!(
         "{:<14} {:>9} {:>7} {:>9} {:>8}",
@@ -107,5 +110,17 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
         r.frames,
         cfg.frame_macs() as f64 / r.frame_ms.max(1e-12) / 1e6
     );
+    let (done, total) = r.e1_rows;
+    if total > 0 {
+        println!(
+            "FoV saving: e1 computed {done} of {total} output rows ({:.1} %){}",
+            100.0 * done as f64 / total as f64,
+            if a.no_row_skip {
+                " (--no-row-skip)"
+            } else {
+                ""
+            }
+        );
+    }
     Ok(())
 }

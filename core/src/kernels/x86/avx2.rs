@@ -12,6 +12,7 @@
 use core::arch::x86_64::*;
 
 use super::super::requant::{multiply_by_quantized_multiplier, AddQuant, ADD_LEFT_SHIFT};
+use super::super::rows::RowWindow;
 use super::super::shapes::Geom;
 use super::super::upsample::coarse_dims;
 use super::super::{ConvI8, MAX_K, OUTSIDE};
@@ -359,7 +360,13 @@ fn block_init(p: &ConvI8<'_>, c0: usize, cout: usize) -> [i32; NB] {
 }
 
 /// int8 2D/3D conv over a checked geometry; `false` (nothing written) when not accelerated.
-pub(crate) fn conv(g: &Geom, input: &[i8], p: &ConvI8<'_>, out: &mut [i8]) -> bool {
+pub(crate) fn conv(
+    g: &Geom,
+    input: &[i8],
+    p: &ConvI8<'_>,
+    rows: &RowWindow,
+    out: &mut [i8],
+) -> bool {
     if g.is_pointwise() {
         let ch = Channels {
             a: input,
@@ -396,20 +403,22 @@ pub(crate) fn conv(g: &Geom, input: &[i8], p: &ConvI8<'_>, out: &mut [i8]) -> bo
     let wpk = wpk.get(..used).unwrap_or(&[]);
     if p.shift.iter().any(|&s| s < 0) {
         // SAFETY: only called when the CPU has AVX2 (module contract).
-        unsafe { conv_tiles::<true>(&plan, g, input, p, wpk, &mut tile, out) }
+        unsafe { conv_tiles::<true>(&plan, g, input, p, rows, wpk, &mut tile, out) }
     } else {
         // SAFETY: as above.
-        unsafe { conv_tiles::<false>(&plan, g, input, p, wpk, &mut tile, out) }
+        unsafe { conv_tiles::<false>(&plan, g, input, p, rows, wpk, &mut tile, out) }
     }
     true
 }
 
+#[allow(clippy::too_many_arguments)]
 #[target_feature(enable = "avx2")]
 fn conv_tiles<const LEFT: bool>(
     plan: &TilePlan,
     g: &Geom,
     input: &[i8],
     p: &ConvI8<'_>,
+    rows: &RowWindow,
     wpk: &[u32],
     tile: &mut [u32; TILE_WORDS],
     out: &mut [i8],
@@ -426,9 +435,12 @@ fn conv_tiles<const LEFT: bool>(
     let mut slot_ix = [usize::MAX; MAX_SLOTS];
     let mut y0 = 0;
     while y0 < no1 {
-        let rows = plan.ty.min(no1 - y0);
+        let n_rows = plan.ty.min(no1 - y0);
         slot_ix.fill(usize::MAX);
         for o0 in 0..no0 {
+            let Some((r_lo, r_hi)) = plan.tile_rows(rows, o0, y0, n_rows) else {
+                continue;
+            };
             let mut xt = [(0usize, 0usize); MAX_K];
             let nx = plan.x_taps(o0, &mut xt);
             let mut taps = [(0usize, 0usize); MAX_K];
@@ -462,7 +474,7 @@ fn conv_tiles<const LEFT: bool>(
                     chan_len,
                 };
                 let obase = (o0 * no1 + y0) * no2;
-                for (toff, ooff, n) in plan.units(rows) {
+                for (toff, ooff, n) in plan.units_in(r_lo, r_hi) {
                     if halves {
                         b.run::<true, LEFT>(toff, obase + ooff, n, out);
                     } else {
@@ -471,7 +483,7 @@ fn conv_tiles<const LEFT: bool>(
                 }
             }
         }
-        y0 += rows;
+        y0 += n_rows;
     }
 }
 

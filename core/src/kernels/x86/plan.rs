@@ -22,6 +22,7 @@
 //! Tile layout (words): `[slot][group][row phase][col phase][row][col]`, a phase plane having
 //! `ry` rows of `cz` words.
 
+use super::super::rows::RowWindow;
 use super::super::shapes::{Axis, Geom};
 use super::super::MAX_K;
 
@@ -237,17 +238,32 @@ impl TilePlan {
         ((g * self.ax[1].stride + py) * self.ax[2].stride + pz) * self.plane + ry * self.cz
     }
 
-    /// The vectors ("units") of an output y-tile of `rows` rows (see [`Units`]).
-    pub fn units(&self, rows: usize) -> Units {
+    /// The vectors ("units", see [`Units`]) of rows `first..end` of an output y-tile (offsets
+    /// relative to the tile's first row).
+    pub fn units_in(&self, first: usize, end: usize) -> Units {
         Units {
-            rows,
+            rows: end,
             no2: self.ax[2].n_out,
             cz: self.cz,
             lanes: self.lanes,
             r: self.rows_per_unit,
-            y: 0,
+            y: first,
             z0: 0,
         }
+    }
+
+    /// The rows of output plane `o0` that `win` asks for inside the y-tile of `n` rows from
+    /// output row `y0`, relative to `y0`; `None` when there are none.
+    pub fn tile_rows(
+        &self,
+        win: &RowWindow,
+        o0: usize,
+        y0: usize,
+        n: usize,
+    ) -> Option<(usize, usize)> {
+        let (lo, hi) = win.rows(o0, self.ax[1].n_out);
+        let (a, b) = (lo.max(y0), hi.min(y0 + n));
+        (a < b).then(|| (a - y0, b - y0))
     }
 
     /// The permute pattern of a multi-row vector: lane `j` reads word `idx[j]` of the

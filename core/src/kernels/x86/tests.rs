@@ -7,7 +7,9 @@
 use super::super::requant::{quantize_multiplier, AddQuant};
 use super::super::shapes::{Conv2dShape, Conv3dShape, FusionShape, PointwiseShape};
 use super::super::testutil::{cases, too_big_for_miri, Rng};
-use super::super::{reference_i8, Buffer, ConvI8, FusionInput, KernelError, Kernels, OUTSIDE};
+use super::super::{
+    reference_i8, Buffer, ConvI8, FusionInput, KernelError, Kernels, RowWindow, OUTSIDE,
+};
 use super::{avx2, avx512_vnni, X86Kernels};
 use crate::config::{Config, Dims2, Dims3, LayerId, LAYERS, SLCF_S, SLCF_T};
 
@@ -357,6 +359,92 @@ fn check_random_add(r: &mut Rng, ch: usize, fine: Dims3, case: usize) {
 }
 
 /// Input size of a layer of the configuration.
+/// The row-window conv (FoV saving) of every level on a sparse input: equal to the full
+/// reference conv; returns how many levels ran SIMD.
+fn check_rows(shape: &Conv3dShape, x: &[i8], q: &Params, what: &str) -> usize {
+    let mut want = vec![0i8; shape.output_len()];
+    reference_i8::conv3d(shape, x, &q.conv(), &mut want).unwrap();
+    let rows = RowWindow::active(shape, x, q.zp_in).unwrap();
+    let mut simd = 0;
+    for k in levels() {
+        let mut got = vec![0x55i8; shape.output_len()];
+        let done = k
+            .conv_i8_rows(shape.geom(), x, &q.conv(), &rows, &mut got, |o| {
+                reference_i8::conv3d_rows(shape, x, &q.conv(), &rows, o)
+            })
+            .unwrap();
+        assert!(got == want, "{} {what} (row window)", k.name());
+        let mut via_trait = vec![0x55i8; shape.output_len()];
+        k.conv3d_i8_rows(shape, x, &q.conv(), &rows, &mut via_trait)
+            .unwrap();
+        assert!(via_trait == want, "{} {what} (row window, trait)", k.name());
+        simd += usize::from(done);
+    }
+    simd
+}
+
+#[test]
+fn row_window_convs_match_the_full_reference() {
+    let mut r = Rng::new(709);
+    let (mut tested, mut simd) = (0, 0);
+    for case in 0..cases(300, 24) {
+        let (cin, cout) = (r.usize_in(1, 12), r.usize_in(1, 12));
+        let (k, s, p, d) = (
+            r.pick(&[1, 3, 3]),
+            r.pick(&[1, 1, 2]),
+            r.usize_in(0, 2),
+            r.pick(&[1, 1, 2]),
+        );
+        let dims = Dims3 {
+            x: r.usize_in(1, 9),
+            y: r.usize_in(1, 13),
+            z: r.usize_in(1, 20),
+        };
+        let Ok(shape) = Conv3dShape::new(cin, cout, dims, k, s, p, d) else {
+            continue;
+        };
+        if too_big_for_miri(shape.output_len() * shape.weights_per_out()) {
+            continue;
+        }
+        let q = Params::random(&mut r, cout, shape.weights_per_out(), false);
+        let x = r.sparse_i8(cin, dims, q.zp_in as i8, 3);
+        let what = format!("case {case}: {cin}->{cout} {dims:?} k{k} s{s} p{p} d{d}");
+        simd += check_rows(&shape, &x, &q, &what);
+        tested += 1;
+    }
+    assert!(tested > 0);
+    assert!(
+        simd * 10 >= tested * levels().len() * 8,
+        "SIMD ran {simd} times"
+    );
+}
+
+/// The row-window conv on every 3D conv shape of SLCF-S and SLCF-T, sparse inputs.
+#[test]
+#[cfg_attr(miri, ignore)]
+fn row_window_network_convs_match_the_full_reference() {
+    let mut r = Rng::new(710);
+    for cfg in [SLCF_S, SLCF_T] {
+        for id in LAYERS {
+            let spec = cfg.conv(id);
+            let Err(d) = layer_input(&cfg, id) else {
+                continue;
+            };
+            if matches!(id, LayerId::F1 | LayerId::F2 | LayerId::Cls) {
+                continue;
+            }
+            let shape = Conv3dShape::from_spec(&spec, d).unwrap();
+            let mut q = Params::random(&mut r, spec.cout, spec.weights_per_out(), false);
+            for (m, s) in q.mult.iter_mut().zip(q.shift.iter_mut()) {
+                (*m, *s) = quantize_multiplier(2f64.powf(r.f64_in(-14.0, -6.0))).unwrap();
+            }
+            let x = r.sparse_i8(spec.cin, d, q.zp_in as i8, 6);
+            let what = format!("{} {}", cfg.l1_scale, id.name());
+            assert_eq!(check_rows(&shape, &x, &q, &what), levels().len(), "{what}");
+        }
+    }
+}
+
 fn layer_input(cfg: &Config, id: LayerId) -> Result<Dims2, Dims3> {
     match id {
         LayerId::C0 => Ok(cfg.image()),

@@ -14,6 +14,7 @@
 use core::arch::x86_64::*;
 
 use super::super::requant::{multiply_by_quantized_multiplier, AddQuant, ADD_LEFT_SHIFT};
+use super::super::rows::RowWindow;
 use super::super::shapes::Geom;
 use super::super::upsample::coarse_dims;
 use super::super::{ConvI8, MAX_K, OUTSIDE};
@@ -430,7 +431,13 @@ fn block_requant(rq: &[Requant; MAX_COUT], c0: usize) -> [Requant; NB] {
 /// int8 2D/3D conv over a checked geometry (the caller ran the reference checks). Returns
 /// `false`, writing nothing, when the shape or parameters are outside what this kernel
 /// accelerates (then the caller runs the reference).
-pub(crate) fn conv(g: &Geom, input: &[i8], p: &ConvI8<'_>, out: &mut [i8]) -> bool {
+pub(crate) fn conv(
+    g: &Geom,
+    input: &[i8],
+    p: &ConvI8<'_>,
+    rows: &RowWindow,
+    out: &mut [i8],
+) -> bool {
     if g.is_pointwise() {
         let ch = Channels {
             a: input,
@@ -470,10 +477,10 @@ pub(crate) fn conv(g: &Geom, input: &[i8], p: &ConvI8<'_>, out: &mut [i8]) -> bo
     let wpk = wpk.get(..used).unwrap_or(&[]);
     if p.shift.iter().any(|&s| s < 0) {
         // SAFETY: only called when the CPU has AVX-512 F/BW/VL + VNNI (module contract).
-        unsafe { conv_tiles::<true>(&plan, g, input, p, wpk, &consts, &mut tile, out) }
+        unsafe { conv_tiles::<true>(&plan, g, input, p, rows, wpk, &consts, &mut tile, out) }
     } else {
         // SAFETY: as above.
-        unsafe { conv_tiles::<false>(&plan, g, input, p, wpk, &consts, &mut tile, out) }
+        unsafe { conv_tiles::<false>(&plan, g, input, p, rows, wpk, &consts, &mut tile, out) }
     }
     true
 }
@@ -485,6 +492,7 @@ fn conv_tiles<const LEFT: bool>(
     g: &Geom,
     input: &[i8],
     p: &ConvI8<'_>,
+    rows: &RowWindow,
     wpk: &[u32],
     consts: &ChannelConsts,
     tile: &mut [u32; TILE_WORDS],
@@ -504,9 +512,12 @@ fn conv_tiles<const LEFT: bool>(
     let mut slot_ix = [usize::MAX; MAX_SLOTS];
     let mut y0 = 0;
     while y0 < no1 {
-        let rows = plan.ty.min(no1 - y0);
+        let n_rows = plan.ty.min(no1 - y0);
         slot_ix.fill(usize::MAX);
         for o0 in 0..no0 {
+            let Some((r_lo, r_hi)) = plan.tile_rows(rows, o0, y0, n_rows) else {
+                continue;
+            };
             let mut xt = [(0usize, 0usize); MAX_K];
             let nx = plan.x_taps(o0, &mut xt);
             let mut taps = [(0usize, 0usize); MAX_K];
@@ -562,7 +573,7 @@ fn conv_tiles<const LEFT: bool>(
                     chan_len,
                 };
                 let obase = (o0 * no1 + y0) * no2;
-                let mut units = plan.units(rows);
+                let mut units = plan.units_in(r_lo, r_hi);
                 while let Some((t0, o0u, n0)) = units.next() {
                     match units.next() {
                         Some((t1, o1u, n1)) => {
@@ -585,7 +596,7 @@ fn conv_tiles<const LEFT: bool>(
                 }
             }
         }
-        y0 += rows;
+        y0 += n_rows;
     }
 }
 
