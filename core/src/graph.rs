@@ -8,5 +8,5 @@ mod engine;
 
 pub use engine::{
     ActView, Engine, EngineError, FrameInputs, LayerOrStage, MotionLimit, NoProbe, Probe, Stage,
-    StateStart, ARENA_PAINT,
+    StateStart, ARENA_PAINT, ENCODER,
 };

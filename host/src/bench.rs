@@ -72,9 +72,9 @@ pub struct BenchReport {
     pub frame_ms: f64,
     /// Frames timed (after the warm-up).
     pub frames: usize,
-    /// `(computed, total)` output rows of the int8 `e1` conv in the last frame (the FoV
-    /// saving; `(0, 0)` for a float model).
-    pub e1_rows: (usize, usize),
+    /// `(layer, computed, total)` output rows of each int8 encoder conv in the last frame
+    /// (the FoV saving; zeros for a float model).
+    pub encoder_rows: [(slcf_core::config::LayerId, usize, usize); slcf_core::graph::ENCODER.len()],
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -88,7 +88,7 @@ fn median(v: &mut [f64]) -> f64 {
 
 /// Steps `frames` alternately (state carried) `reps + 1` times with `kernels` and reports the
 /// per-stage and whole-frame medians of the last `reps` (the first is warm-up). `row_skip`
-/// turns the FoV saving of the int8 `e1` conv on or off ([`Engine::set_row_skip`]).
+/// turns the FoV saving of the int8 encoder convs on or off ([`Engine::set_row_skip`]).
 pub fn run(
     model: &ModelFile<'_>,
     camera: &slcf_core::camera::Camera,
@@ -138,6 +138,6 @@ pub fn run(
         rows,
         frame_ms: median(&mut whole),
         frames: whole.len(),
-        e1_rows: engine.e1_rows(),
+        encoder_rows: engine.encoder_rows(),
     })
 }

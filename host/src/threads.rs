@@ -128,15 +128,15 @@ impl CoutShape for Conv2dShape {
     }
 }
 
-/// Runs `run` on the two output-channel halves of a conv, the first on a scoped helper thread
-/// and the second here; unsplit (on this thread) below `min` output channels or when the
+/// Runs `run(first output channel, shape, params, out)` on the two output-channel halves of a
+/// conv, the first on a scoped helper thread and the second here; unsplit (on this thread) below `min` output channels or when the
 /// arguments do not split (the kernel then reports the error).
 fn split_by_cout<S, P, T>(
     min: usize,
     shape: &S,
     p: &P,
     out: &mut [T],
-    run: impl Fn(&S, &P, &mut [T]) -> Result<(), KernelError> + Sync,
+    run: impl Fn(usize, &S, &P, &mut [T]) -> Result<(), KernelError> + Sync,
 ) -> Result<(), KernelError>
 where
     S: CoutShape + Sync,
@@ -145,17 +145,17 @@ where
 {
     let cout = shape.cout();
     if cout < min || out.len() != shape.output_len() {
-        return run(shape, p, out);
+        return run(0, shape, p, out);
     }
     let lo = cout / 2;
     let Some((p0, p1)) = p.halves(lo, shape.weights_per_out()) else {
-        return run(shape, p, out);
+        return run(0, shape, p, out);
     };
     let (s0, s1) = (shape.with_cout(lo)?, shape.with_cout(cout - lo)?);
     let (o0, o1) = out.split_at_mut(lo * (shape.output_len() / cout));
     std::thread::scope(|sc| {
-        let h = sc.spawn(|| run(&s0, &p0, o0));
-        let r1 = run(&s1, &p1, o1);
+        let h = sc.spawn(|| run(0, &s0, &p0, o0));
+        let r1 = run(lo, &s1, &p1, o1);
         h.join().unwrap_or(Err(KernelError::BadShape)).and(r1)
     })
 }
@@ -173,7 +173,7 @@ impl Kernels for TwoThreads {
         out: &mut [i8],
     ) -> Result<(), KernelError> {
         let k = kernels::select();
-        split_by_cout(MIN_SPLIT_COUT_I8, shape, p, out, |s, p, o| {
+        split_by_cout(MIN_SPLIT_COUT_I8, shape, p, out, |_, s, p, o| {
             k.conv3d_i8(s, input, p, o)
         })
     }
@@ -186,10 +186,12 @@ impl Kernels for TwoThreads {
         rows: &RowWindow,
         out: &mut [i8],
     ) -> Result<(), KernelError> {
-        // The window is per output row, the same for every output channel: each half uses it.
+        // The rows are the same for every output channel; each half takes its channels'
+        // part of the skipped rows' value.
         let k = kernels::select();
-        split_by_cout(MIN_SPLIT_COUT_I8, shape, p, out, |s, p, o| {
-            k.conv3d_i8_rows(s, input, p, rows, o)
+        split_by_cout(MIN_SPLIT_COUT_I8, shape, p, out, |c0, s, p, o| {
+            let part = rows.channels(c0, s.cout()).ok_or(KernelError::BadRange)?;
+            k.conv3d_i8_rows(s, input, p, &part, o)
         })
     }
 
@@ -201,7 +203,7 @@ impl Kernels for TwoThreads {
         out: &mut [i8],
     ) -> Result<(), KernelError> {
         let k = kernels::select();
-        split_by_cout(MIN_SPLIT_COUT_I8, shape, p, out, |s, p, o| {
+        split_by_cout(MIN_SPLIT_COUT_I8, shape, p, out, |_, s, p, o| {
             k.conv2d_i8(s, input, p, o)
         })
     }
@@ -214,7 +216,7 @@ impl Kernels for TwoThreads {
         out: &mut [f32],
     ) -> Result<(), KernelError> {
         let k = kernels::select();
-        split_by_cout(MIN_SPLIT_COUT, shape, p, out, |s, p, o| {
+        split_by_cout(MIN_SPLIT_COUT, shape, p, out, |_, s, p, o| {
             k.conv3d_f32(s, input, p, o)
         })
     }
@@ -227,7 +229,7 @@ impl Kernels for TwoThreads {
         out: &mut [f32],
     ) -> Result<(), KernelError> {
         let k = kernels::select();
-        split_by_cout(MIN_SPLIT_COUT, shape, p, out, |s, p, o| {
+        split_by_cout(MIN_SPLIT_COUT, shape, p, out, |_, s, p, o| {
             k.conv2d_f32(s, input, p, o)
         })
     }

@@ -54,7 +54,7 @@ fn every_stage_is_timed_once_in_order() {
     assert_eq!(macs, cfg.frame_macs());
     assert!(r.rows.iter().all(|x| x.ms >= 0.0) && r.frame_ms > 0.0);
     // The FoV saving skips part of e1 on a real frame, and not all of it.
-    let (done, total) = r.e1_rows;
-    assert_eq!(total, 128 * 128);
+    let (l, done, total) = r.encoder_rows[0];
+    assert_eq!((l, total), (slcf_core::config::LayerId::E1, 128 * 128));
     assert!(done > 0 && done < total, "e1 rows {done} of {total}");
 }

@@ -251,7 +251,7 @@ impl slcf_core::graph::Probe for AllActs {
 
 /// The FoV saving (issue 7, item 2) is exact: with the shipped int8 model on four consecutive
 /// real frames (state carried), every activation, both hidden states and the labels are
-/// identical with and without the e1 row skip, for the optimized kernels, the scalar
+/// identical with and without the encoder row skip, for the optimized kernels, the scalar
 /// reference and the host's two threads; and the skip does skip rows.
 #[test]
 fn fov_row_skip_changes_no_bit_on_real_frames() {
@@ -285,7 +285,7 @@ fn fov_row_skip_changes_no_bit_on_real_frames() {
                 e.hidden_bytes(1).to_vec(),
                 acts.0,
             ));
-            rows.push(e.e1_rows());
+            rows.push(e.encoder_rows());
         }
         (out, rows)
     };
@@ -312,17 +312,27 @@ fn fov_row_skip_changes_no_bit_on_real_frames() {
                 k.name()
             );
         }
-        for (f, (&(done, total), &(fd, ft))) in skip_rows.iter().zip(&full_rows).enumerate() {
-            assert_eq!(
-                (fd, ft),
-                (total, total),
-                "without the skip every row is computed"
+        for (f, (s, n)) in skip_rows.iter().zip(&full_rows).enumerate() {
+            let mut line = Vec::new();
+            for (&(l, done, total), &(_, fd, ft)) in s.iter().zip(n) {
+                assert_eq!(
+                    (fd, ft),
+                    (total, total),
+                    "without the skip every row is computed"
+                );
+                line.push(format!("{} {done}/{total}", l.name()));
+            }
+            // e1 reads GDP's zero point outside the frustum: a good part is skipped.
+            let (_, e1_done, e1_total) = s[0];
+            assert!(
+                e1_done < e1_total * 9 / 10,
+                "{} frame {f}: e1 hardly skipped",
+                k.name()
             );
-            assert!(done < total, "{} frame {f}: nothing skipped", k.name());
             println!(
-                "{} frame {f}: e1 computed {done} of {total} rows ({:.1} %), all bits equal",
+                "{} frame {f}: rows computed {}; all bits equal",
                 k.name(),
-                100.0 * done as f64 / total as f64
+                line.join(", ")
             );
         }
     }

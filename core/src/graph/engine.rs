@@ -20,7 +20,7 @@ use crate::gdp::{self, GdpError, GdpQuant};
 use crate::grid::{Grid, GridError};
 use crate::kernels::requant::AddQuant;
 use crate::kernels::{
-    self, Conv2dShape, Conv3dShape, ConvF32, ConvI8, FusionInput, FusionShape, KernelError,
+    self, Column, Conv2dShape, Conv3dShape, ConvF32, ConvI8, FusionInput, FusionShape, KernelError,
     Kernels, PointwiseShape, RowWindow,
 };
 use crate::model::ModelFile;
@@ -244,9 +244,20 @@ pub struct Engine<'m, 'a> {
     motion_limit: Option<MotionLimit>,
     last_start: StateStart,
     row_skip: bool,
-    /// `(computed, total)` output rows of `e1` in the last int8 frame.
-    e1_rows: (usize, usize),
+    /// `(computed, total)` output rows of each [`ENCODER`] conv in the last int8 frame.
+    encoder_rows: [(usize, usize); ENCODER.len()],
 }
+
+/// The frame-local int8 3D convs, in order, whose skipped rows the FoV saving chains
+/// (`kernels::rows`): each one's inactive input column is the previous one's output column.
+pub const ENCODER: [LayerId; 6] = [
+    LayerId::E1,
+    LayerId::D1,
+    LayerId::E2,
+    LayerId::D2,
+    LayerId::E3,
+    LayerId::U3,
+];
 
 /// The byte [`Engine::arena_high_water`] looks for: paint the arena with it before
 /// [`Engine::new`] to measure how much of it the engine really writes.
@@ -293,7 +304,7 @@ impl<'m, 'a> Engine<'m, 'a> {
             motion_limit: Some(MotionLimit::DEFAULT),
             last_start: StateStart::None,
             row_skip: true,
-            e1_rows: (0, 0),
+            encoder_rows: [(0, 0); ENCODER.len()],
         };
         e.set_camera(camera)?;
         Ok(e)
@@ -323,18 +334,23 @@ impl<'m, 'a> Engine<'m, 'a> {
             .map_or(0, |i| i + 1)
     }
 
-    /// Turns the FoV saving of the int8 `e1` conv on (the default) or off: with it on, the
-    /// rows of `e1` whose receptive field reads only the GDP zero point (outside the camera
-    /// frustum, or far from the depth prior) are not computed but written as their constant
+    /// Turns the FoV saving of the int8 encoder convs ([`ENCODER`]) on (the default) or off:
+    /// with it on, the output rows whose receptive field reads only inactive input (GDP's zero
+    /// point outside the camera frustum or far from the depth prior, and the constant it
+    /// becomes through each conv) are not computed but written as their constant
     /// (`kernels::rows`); the output bits are the same either way.
     pub fn set_row_skip(&mut self, on: bool) {
         self.row_skip = on;
     }
 
-    /// `(computed, total)` output rows (z columns) of the int8 `e1` conv in the last frame:
-    /// how much the FoV saving skipped.
-    pub fn e1_rows(&self) -> (usize, usize) {
-        self.e1_rows
+    /// `(computed, total)` output rows (z columns) of each [`ENCODER`] conv in the last int8
+    /// frame: what the FoV saving skipped (`(0, 0)` before the first int8 frame).
+    pub fn encoder_rows(&self) -> [(LayerId, usize, usize); ENCODER.len()] {
+        let mut r = [(LayerId::E1, 0, 0); ENCODER.len()];
+        for ((o, &l), &(d, t)) in r.iter_mut().zip(&ENCODER).zip(&self.encoder_rows) {
+            *o = (l, d, t);
+        }
+        r
     }
 
     /// Replaces the kernel implementation (e.g. the scalar reference, to compare bit for bit).
@@ -1073,10 +1089,17 @@ impl<'m, 'a> Engine<'m, 'a> {
                 ActId::U3,
             ),
         ];
-        for (layer, src, dst, dims, a_in, a_out) in convs3d {
-            // Only e1 reads a volume that is the zero point outside a region (GDP's output).
-            let skip = layer == LayerId::E1;
-            self.conv3d_i8(skip, layer, src, dst, dims, &q, a_in, a_out)?;
+        // The FoV saving: e1's inactive input columns are GDP's zero point; each encoder
+        // conv's skipped rows are the next one's inactive columns.
+        let gdp_zp = q.act[ActId::Gdp.index()].zero_point as i8;
+        let mut col = if self.row_skip {
+            Column::uniform(cfg.conv(LayerId::E1).cin, l[0].z, gdp_zp)
+        } else {
+            None
+        };
+        for (i, (layer, src, dst, dims, a_in, a_out)) in convs3d.into_iter().enumerate() {
+            let io = (src, dst, dims, a_in, a_out);
+            col = self.conv3d_i8(col.as_ref(), Some(i), layer, io, &q)?;
             let v = self.arena.get(self.r(dst)).unwrap_or(&[]);
             act_view(a_out, bytemuck::cast_slice(v), probe);
             probe.stage_done(Stage::Layer(layer));
@@ -1111,14 +1134,11 @@ impl<'m, 'a> Engine<'m, 'a> {
             probe,
         );
         self.conv3d_i8(
-            false,
+            None,
+            None,
             LayerId::U2,
-            h2n,
-            BufId::U2,
-            l[1],
+            (h2n, BufId::U2, l[1], ActId::H2, ActId::U2),
             &q,
-            ActId::H2,
-            ActId::U2,
         )?;
         act_view(
             ActId::U2,
@@ -1155,14 +1175,11 @@ impl<'m, 'a> Engine<'m, 'a> {
             probe,
         );
         self.conv3d_i8(
-            false,
+            None,
+            None,
             LayerId::Hd,
-            h1n,
-            BufId::Hd,
-            l[0],
+            (h1n, BufId::Hd, l[0], ActId::H1, ActId::Hd),
             &q,
-            ActId::H1,
-            ActId::Hd,
         )?;
         act_view(
             ActId::Hd,
@@ -1199,39 +1216,37 @@ impl<'m, 'a> Engine<'m, 'a> {
         }
     }
 
-    /// One int8 3D conv from `src` into `dst`. With `skip` (and the FoV saving on, see
-    /// [`Self::set_row_skip`]) the output rows whose receptive field reads only the input zero
-    /// point are written as their constant instead of computed.
-    #[allow(clippy::too_many_arguments)]
+    /// One int8 3D conv `io = (src, dst, input dims, input act, output act)`. With `col` (the
+    /// inactive column of the input, see [`Self::set_row_skip`]) the rows that read only such
+    /// columns are written as their constant instead of computed, and the output's inactive
+    /// column is returned for the next conv; `stat` is the slot of
+    /// [`Self::encoder_rows`] to record.
     fn conv3d_i8(
         &mut self,
-        skip: bool,
+        col: Option<&Column>,
+        stat: Option<usize>,
         layer: LayerId,
-        src: BufId,
-        dst: BufId,
-        in_dims: Dims3,
+        (src, dst, in_dims, a_in, a_out): (BufId, BufId, Dims3, ActId, ActId),
         q: &QuantParams,
-        a_in: ActId,
-        a_out: ActId,
-    ) -> Result<(), EngineError> {
+    ) -> Result<Option<Column>, EngineError> {
         let spec = self.cfg.conv(layer);
         let e = move |x| EngineError::Kernel(LayerOrStage::Layer(layer), x);
         let shape = Conv3dShape::from_spec(&spec, in_dims).map_err(e)?;
         let p = self.conv_i8(layer, q, a_in, a_out, spec.relu);
         let [a, b] = carve(self.arena, [self.r(src), self.r(dst)])?;
         let input = as_i8(a);
-        let rows = if skip && self.row_skip {
-            RowWindow::active(&shape, input, p.zp_in).map_err(e)?
-        } else {
-            RowWindow::all()
+        let rows = match col {
+            Some(c) => RowWindow::active(&shape, input, &p, c).map_err(e)?,
+            None => RowWindow::all(),
         };
-        if skip {
-            let d = shape.output();
-            self.e1_rows = (rows.computed(d.x, d.y), d.x * d.y);
+        let d = shape.output();
+        if let Some(slot) = stat.and_then(|i| self.encoder_rows.get_mut(i)) {
+            *slot = (rows.computed(d.x, d.y), d.x * d.y);
         }
         self.kernels
             .conv3d_i8_rows(&shape, input, &p, &rows, as_i8(b))
-            .map_err(e)
+            .map_err(e)?;
+        Ok(rows.output_column().cloned())
     }
 
     #[allow(clippy::too_many_arguments)]

@@ -101,8 +101,8 @@ pub(crate) fn conv_generic<M: Mac>(
     for o0 in 0..a0.n_out {
         let n0 = t0.valid_at(o0, &mut v0);
         let v0 = v0.get(..n0).unwrap_or(&[]);
-        let (y_lo, y_hi) = rows.rows(o0, a1.n_out);
-        for o1 in y_lo..y_hi {
+        let runs = rows.runs(o0, a1.n_out);
+        for o1 in runs.into_iter().flat_map(|(lo, hi)| lo..hi) {
             let n1 = t1.valid_at(o1, &mut v1);
             let v1 = v1.get(..n1).unwrap_or(&[]);
             let row_base = (o0 * a1.n_out + o1) * a2.n_out;

@@ -37,7 +37,7 @@ pub mod x86;
 
 use crate::config::Dims3;
 pub use requant::AddQuant;
-pub use rows::RowWindow;
+pub use rows::{Column, RowWindow};
 pub use shapes::{Conv2dShape, Conv3dShape, FusionShape, PointwiseShape};
 
 /// Largest kernel size along one axis the kernels accept (the network uses 1 and 3).

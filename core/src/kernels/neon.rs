@@ -85,7 +85,7 @@ pub fn conv3d_i8_rows(
     check_conv(g, input, p, out)?;
     rows.check(g)?;
     if conv_rows(g, input, p, rows, out) {
-        fill_outside(g, p, rows, out);
+        fill_outside(g, rows, out);
         Ok(())
     } else {
         reference_i8::conv3d_rows(shape, input, p, rows, out)
@@ -254,8 +254,8 @@ pub(crate) fn conv_rows(
         let (rq, bias) = block_params(p, c0, ncout, lo);
         for o0 in 0..no0 {
             let nv0 = t0.valid_at(o0, &mut v0);
-            let (y_lo, y_hi) = rows.rows(o0, no1);
-            for o1 in y_lo..y_hi {
+            let runs = rows.runs(o0, no1);
+            for o1 in runs.into_iter().flat_map(|(lo, hi)| lo..hi) {
                 let nv1 = t1.valid_at(o1, &mut v1);
                 let obase = (o0 * no1 + o1) * no2;
                 let mut z0 = 0;
@@ -476,8 +476,8 @@ mod tests {
                 zp_out: r.i32_in(-128, 127),
                 relu: r.below(2) == 0,
             };
-            let x = r.sparse_i8(cin, dims, zp_in as i8, 3);
-            let rows = RowWindow::active(&sh, &x, zp_in).unwrap();
+            let (col, x) = r.column_volume(cin, dims, zp_in as i8, 3);
+            let rows = RowWindow::active(&sh, &x, &p, &col).unwrap();
             let mut want = vec![0i8; sh.output_len()];
             reference_i8::conv3d(&sh, &x, &p, &mut want).unwrap();
             let mut got = vec![0x55i8; sh.output_len()];

@@ -170,7 +170,7 @@ pub fn conv3d_rows(
         direct::conv(&I8Mac::new(p), g, input, p.weights, out);
     } else {
         direct::conv_generic(&I8Mac::new(p), g, input, p.weights, rows, out);
-        fill_outside(g, p, rows, out);
+        fill_outside(g, rows, out);
     }
     Ok(())
 }

@@ -185,6 +185,11 @@ impl TapTable {
         }
     }
 
+    /// The stride of the axis.
+    pub fn stride(&self) -> usize {
+        self.stride
+    }
+
     /// The tap ranges, one per kernel tap.
     pub fn taps(&self) -> &[TapRange] {
         self.taps.get(..self.k).unwrap_or(&[])

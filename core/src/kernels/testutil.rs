@@ -108,6 +108,29 @@ impl Rng {
         }
         x
     }
+    /// A random inactive column `[cin][z]` for the row-window tests: the zero point
+    /// everywhere (GDP's case) or random values (a later encoder conv's case), and a volume
+    /// that is that column everywhere except in up to `boxes` random boxes.
+    pub fn column_volume(
+        &mut self,
+        cin: usize,
+        d: crate::config::Dims3,
+        zp: i8,
+        boxes: usize,
+    ) -> (super::rows::Column, Vec<i8>) {
+        let mut vals = vec![zp; cin * d.z];
+        if self.below(2) == 0 {
+            self.fill_i8(&mut vals, -128, 127);
+        }
+        let col = super::rows::Column::from_values(cin, d.z, &vals).expect("small column");
+        let mut x = self.sparse_i8(cin, d, 0, boxes);
+        for (i, v) in x.iter_mut().enumerate() {
+            if *v == 0 {
+                *v = vals[(i / (d.x * d.y * d.z)) * d.z + i % d.z];
+            }
+        }
+        (col, x)
+    }
 }
 
 /// `floor(a * b / 2^31 + 1/2)` saturated: gemmlowp's high multiply (ties towards +inf).

@@ -133,7 +133,7 @@ impl X86Kernels {
         if !done {
             reference(out)?;
         } else if !g.is_pointwise() {
-            fill_outside(g, p, rows, out);
+            fill_outside(g, rows, out);
         }
         Ok(done)
     }

@@ -38,7 +38,7 @@ pub struct Args {
     /// Kernels to time.
     #[arg(long, value_enum, default_value_t = KernelsArg::Auto)]
     pub kernels: KernelsArg,
-    /// Compute every row of the int8 `e1` conv (turns the FoV saving off, for comparison).
+    /// Compute every row of the int8 encoder convs (turns the FoV saving off, for comparison).
     #[arg(long)]
     pub no_row_skip: bool,
 }
@@ -110,11 +110,16 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
         r.frames,
         cfg.frame_macs() as f64 / r.frame_ms.max(1e-12) / 1e6
     );
-    let (done, total) = r.e1_rows;
-    if total > 0 {
+    let rows: Vec<String> = r
+        .encoder_rows
+        .iter()
+        .filter(|&&(_, _, t)| t > 0)
+        .map(|&(l, d, t)| format!("{} {:.1} %", l.name(), 100.0 * d as f64 / t as f64))
+        .collect();
+    if !rows.is_empty() {
         println!(
-            "FoV saving: e1 computed {done} of {total} output rows ({:.1} %){}",
-            100.0 * done as f64 / total as f64,
+            "FoV saving, output rows computed: {}{}",
+            rows.join(", "),
             if a.no_row_skip {
                 " (--no-row-skip)"
             } else {

@@ -438,7 +438,7 @@ fn conv_tiles<const LEFT: bool>(
         let n_rows = plan.ty.min(no1 - y0);
         slot_ix.fill(usize::MAX);
         for o0 in 0..no0 {
-            let Some((r_lo, r_hi)) = plan.tile_rows(rows, o0, y0, n_rows) else {
+            let Some(runs) = plan.tile_runs(rows, o0, y0, n_rows) else {
                 continue;
             };
             let mut xt = [(0usize, 0usize); MAX_K];
@@ -474,7 +474,7 @@ fn conv_tiles<const LEFT: bool>(
                     chan_len,
                 };
                 let obase = (o0 * no1 + y0) * no2;
-                for (toff, ooff, n) in plan.units_in(r_lo, r_hi) {
+                for (toff, ooff, n) in runs.iter().flat_map(|&(a, b)| plan.units_in(a, b)) {
                     if halves {
                         b.run::<true, LEFT>(toff, obase + ooff, n, out);
                     } else {

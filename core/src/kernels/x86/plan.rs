@@ -252,18 +252,25 @@ impl TilePlan {
         }
     }
 
-    /// The rows of output plane `o0` that `win` asks for inside the y-tile of `n` rows from
-    /// output row `y0`, relative to `y0`; `None` when there are none.
-    pub fn tile_rows(
+    /// The runs of rows of output plane `o0` that `win` asks for inside the y-tile of `n` rows
+    /// from output row `y0`, relative to `y0` (empty runs have `lo >= hi`); `None` when there
+    /// are none.
+    pub fn tile_runs(
         &self,
         win: &RowWindow,
         o0: usize,
         y0: usize,
         n: usize,
-    ) -> Option<(usize, usize)> {
-        let (lo, hi) = win.rows(o0, self.ax[1].n_out);
-        let (a, b) = (lo.max(y0), hi.min(y0 + n));
-        (a < b).then(|| (a - y0, b - y0))
+    ) -> Option<[(usize, usize); 3]> {
+        let runs = win.runs(o0, self.ax[1].n_out).map(|(lo, hi)| {
+            let (a, b) = (lo.max(y0), hi.min(y0 + n));
+            if a < b {
+                (a - y0, b - y0)
+            } else {
+                (0, 0)
+            }
+        });
+        runs.iter().any(|&(a, b)| a < b).then_some(runs)
     }
 
     /// The permute pattern of a multi-row vector: lane `j` reads word `idx[j]` of the

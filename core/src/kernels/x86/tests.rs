@@ -8,7 +8,7 @@ use super::super::requant::{quantize_multiplier, AddQuant};
 use super::super::shapes::{Conv2dShape, Conv3dShape, FusionShape, PointwiseShape};
 use super::super::testutil::{cases, too_big_for_miri, Rng};
 use super::super::{
-    reference_i8, Buffer, ConvI8, FusionInput, KernelError, Kernels, RowWindow, OUTSIDE,
+    reference_i8, Buffer, Column, ConvI8, FusionInput, KernelError, Kernels, RowWindow, OUTSIDE,
 };
 use super::{avx2, avx512_vnni, X86Kernels};
 use crate::config::{Config, Dims2, Dims3, LayerId, LAYERS, SLCF_S, SLCF_T};
@@ -361,10 +361,10 @@ fn check_random_add(r: &mut Rng, ch: usize, fine: Dims3, case: usize) {
 /// Input size of a layer of the configuration.
 /// The row-window conv (FoV saving) of every level on a sparse input: equal to the full
 /// reference conv; returns how many levels ran SIMD.
-fn check_rows(shape: &Conv3dShape, x: &[i8], q: &Params, what: &str) -> usize {
+fn check_rows(shape: &Conv3dShape, x: &[i8], col: &Column, q: &Params, what: &str) -> usize {
     let mut want = vec![0i8; shape.output_len()];
     reference_i8::conv3d(shape, x, &q.conv(), &mut want).unwrap();
-    let rows = RowWindow::active(shape, x, q.zp_in).unwrap();
+    let rows = RowWindow::active(shape, x, &q.conv(), col).unwrap();
     let mut simd = 0;
     for k in levels() {
         let mut got = vec![0x55i8; shape.output_len()];
@@ -407,9 +407,9 @@ fn row_window_convs_match_the_full_reference() {
             continue;
         }
         let q = Params::random(&mut r, cout, shape.weights_per_out(), false);
-        let x = r.sparse_i8(cin, dims, q.zp_in as i8, 3);
+        let (col, x) = r.column_volume(cin, dims, q.zp_in as i8, 3);
         let what = format!("case {case}: {cin}->{cout} {dims:?} k{k} s{s} p{p} d{d}");
-        simd += check_rows(&shape, &x, &q, &what);
+        simd += check_rows(&shape, &x, &col, &q, &what);
         tested += 1;
     }
     assert!(tested > 0);
@@ -438,9 +438,13 @@ fn row_window_network_convs_match_the_full_reference() {
             for (m, s) in q.mult.iter_mut().zip(q.shift.iter_mut()) {
                 (*m, *s) = quantize_multiplier(2f64.powf(r.f64_in(-14.0, -6.0))).unwrap();
             }
-            let x = r.sparse_i8(spec.cin, d, q.zp_in as i8, 6);
+            let (col, x) = r.column_volume(spec.cin, d, q.zp_in as i8, 6);
             let what = format!("{} {}", cfg.l1_scale, id.name());
-            assert_eq!(check_rows(&shape, &x, &q, &what), levels().len(), "{what}");
+            assert_eq!(
+                check_rows(&shape, &x, &col, &q, &what),
+                levels().len(),
+                "{what}"
+            );
         }
     }
 }
