@@ -19,7 +19,7 @@
 //!   convention everywhere in this crate is a **right** shift (positive = right), which is what
 //!   the model file stores as `L.s` (TFLite's `shift` is the negation of ours).
 
-#[cfg(any(target_arch = "x86_64", test))]
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64", test))]
 mod add_lut;
 mod direct;
 #[cfg(any(target_arch = "aarch64", test))]

@@ -33,10 +33,14 @@ mod class;
 mod fusion;
 mod lanes;
 
+use super::add_lut;
 use super::direct::ALL_ROWS;
+use super::requant::AddQuant;
 use super::rows::{fill_outside, RowWindow};
 use super::shapes::{Conv2dShape, Conv3dShape, FusionShape, Geom, PointwiseShape, TapTable};
-use super::{reference_i8, ConvI8, FusionInput, KernelError, Kernels, MAX_K};
+use super::upsample::check_up;
+use super::{reference_i8, Buffer, ConvI8, FusionInput, KernelError, Kernels, MAX_K};
+use crate::config::Dims3;
 pub(crate) use common::Requant;
 use common::{check_conv, lower_clamp};
 
@@ -143,6 +147,33 @@ impl Kernels for NeonKernels {
         conv3d_i8_rows(shape, input, p, rows, out)
     }
 
+    fn add_upsampled_i8(
+        &self,
+        channels: usize,
+        fine: Dims3,
+        acc: &mut [i8],
+        src: &[i8],
+        q: &AddQuant,
+    ) -> Result<(), KernelError> {
+        check_up(
+            channels,
+            fine,
+            (Buffer::Output, acc.len()),
+            (Buffer::SecondInput, src.len()),
+        )?;
+        q.validate()?;
+        if acc.len() >= add_lut::MIN_ELEMENTS {
+            // Large adds (the L1 and L2 adds of SLCF-S): one table lookup per element (the
+            // 64 KiB table lives on the stack for the call).
+            let mut lut = [0i8; add_lut::LUT_LEN];
+            add_lut::build(q, &mut lut);
+            add_lut::add_upsampled(fine, acc, src, &lut);
+            Ok(())
+        } else {
+            reference_i8::add_upsampled(channels, fine, acc, src, q)
+        }
+    }
+
     fn fusion1x1_i8(
         &self,
         shape: &FusionShape,
@@ -244,6 +275,7 @@ pub(crate) fn conv_rows(
     let kk = g.kk();
     let chan_len = no0 * no1 * no2;
     let zp = p.zp_in as i8;
+    let zpv = lanes::splat8(zp);
     let lo = lower_clamp(p);
     let mut wpk = [[0i16; NB]; MAX_TAPS];
     let mut v0 = [(0usize, 0usize); MAX_K];
@@ -270,8 +302,7 @@ pub(crate) fn conv_rows(
                                 let row = input.get(start..start + n2).unwrap_or(&[]);
                                 let wbase = ci * kk + (k0 * k1n + k1) * k2n;
                                 for k2 in 0..k2n {
-                                    let bytes = gather(row, z0, k2, &a2, zp);
-                                    let x = lanes::x_from(&bytes, zp);
+                                    let x = lanes::x_sub(load_row(row, z0, k2, &a2, zp), zpv);
                                     let w = lanes::w_from(&wpk[(wbase + k2) % MAX_TAPS]);
                                     mla8(&mut acc_lo, &mut acc_hi, x, w);
                                 }
@@ -315,28 +346,85 @@ fn mla8(lo: &mut [lanes::A; NB], hi: &mut [lanes::A; NB], x: lanes::X, w: lanes:
 
 /// The 8 input values read by outputs `z0..z0 + 8` at tap `k2` of axis `a` (the zero point
 /// where the tap is in the padding or the output beyond the row).
+///
+/// Strides 1 and 2 take vector loads: inside the row one `vld1`/`vld2`; at a row end one load
+/// of the row's first or last 8 (16) bytes and a `vext` that shifts the zero point in. The
+/// per-lane gather remains for other strides and rows shorter than a vector.
 #[inline(always)]
-fn gather(row: &[i8], z0: usize, k2: usize, a: &super::shapes::Axis, zp: i8) -> [i8; 8] {
-    let off = k2 * a.dil;
-    // Padded column of output z0: z0 * stride + off; input column = that - pad.
-    let first = z0 * a.stride + off;
-    if a.stride == 1 && first >= a.pad {
-        if let Some(s) = row.get(first - a.pad..first - a.pad + 8) {
-            let mut b = [0i8; 8];
-            b.copy_from_slice(s);
-            return b;
+fn load_row(row: &[i8], z0: usize, k2: usize, a: &super::shapes::Axis, zp: i8) -> lanes::B {
+    let n = row.len();
+    let zpv = lanes::splat8(zp);
+    // Padded column of output z0: z0 * stride + k2 * dil; input column = that - pad (may be
+    // negative: `first < pad`).
+    let first = z0 * a.stride + k2 * a.dil;
+    let span = 8 * a.stride;
+    if first >= a.pad {
+        let start = first - a.pad;
+        if let Some(b) = row.get(start..start + span) {
+            return match (a.stride, b.try_into(), b.try_into()) {
+                (1, Ok(b8), _) => lanes::ld8(b8),
+                (2, _, Ok(b16)) => lanes::ld8x2(b16).0,
+                _ => gather(row, first, a, zp),
+            };
+        }
+        // The row ends inside the vector: load its last `span` bytes and shift in the zero
+        // point (lanes past the end read it).
+        if start < n && n >= span {
+            let base = n - span;
+            let q = start - base;
+            let v = match (
+                a.stride,
+                row.get(base..).map(|t| (t.try_into(), t.try_into())),
+            ) {
+                (1, Some((Ok(b8), _))) => Some(lanes::ld8(b8)),
+                (2, Some((_, Ok(b16)))) => {
+                    let (even, odd) = lanes::ld8x2(b16);
+                    Some(if q.is_multiple_of(2) { even } else { odd })
+                }
+                _ => None,
+            };
+            if let Some(v) = v {
+                return lanes::ext(v, zpv, q / a.stride);
+            }
+        }
+    } else if n >= span && (1..=2).contains(&a.stride) {
+        // The vector starts in the padding: `m` leading lanes read the zero point, then the
+        // row from its element `e` (0, or 1 for stride 2) on.
+        let before = a.pad - first;
+        let m = before.div_ceil(a.stride);
+        let e = m * a.stride - before;
+        if m < 8 {
+            let v = match (
+                a.stride,
+                row.get(..span).map(|t| (t.try_into(), t.try_into())),
+            ) {
+                (1, Some((Ok(b8), _))) => Some(lanes::ld8(b8)),
+                (2, Some((_, Ok(b16)))) => {
+                    let (even, odd) = lanes::ld8x2(b16);
+                    Some(if e == 0 { even } else { odd })
+                }
+                _ => None,
+            };
+            if let Some(v) = v {
+                return lanes::ext(zpv, v, 8 - m);
+            }
         }
     }
+    gather(row, first, a, zp)
+}
+
+/// The per-lane fallback of [`load_row`]: lane `j` reads padded column `first + j * stride`.
+fn gather(row: &[i8], first: usize, a: &super::shapes::Axis, zp: i8) -> lanes::B {
     let mut b = [zp; 8];
     for (j, v) in b.iter_mut().enumerate() {
-        let pc = (z0 + j) * a.stride + off;
+        let pc = first + j * a.stride;
         if pc >= a.pad {
             if let Some(&x) = row.get(pc - a.pad) {
                 *v = x;
             }
         }
     }
-    b
+    lanes::ld8(&b)
 }
 
 #[cfg(test)]
@@ -439,6 +527,71 @@ mod tests {
             }
             n += 1;
         }
+    }
+
+    /// The edge-aware vector row loads equal the per-lane gather for every row length, output
+    /// chunk, tap, stride, padding and dilation the shapes allow (row ends included).
+    #[test]
+    fn vector_row_loads_equal_the_gather() {
+        let row: Vec<i8> = (0..40).map(|i| i as i8 - 20).collect();
+        let mut n_checked = 0;
+        for n in 1..=40 {
+            let row = &row[..n];
+            for (k, s, pad, d) in [
+                (3, 1, 1, 1),
+                (3, 2, 1, 1),
+                (3, 1, 2, 2),
+                (3, 2, 0, 1),
+                (3, 1, 0, 2),
+            ]
+            .into_iter()
+            .chain((1..=3).flat_map(|s| (0..=2).map(move |p| (3, s, p, 1))))
+            {
+                let Ok(sh) = Conv3dShape::new(1, 1, Dims3 { x: 1, y: 1, z: n }, k, s, pad, d)
+                else {
+                    continue;
+                };
+                let a = sh.geom().ax[2];
+                for z0 in (0..a.n_out).step_by(8) {
+                    for k2 in 0..a.k {
+                        let first = z0 * a.stride + k2 * a.dil;
+                        let want = lanes::lanes8(gather(row, first, &a, 77));
+                        let got = lanes::lanes8(load_row(row, z0, k2, &a, 77));
+                        assert_eq!(got, want, "n {n} k{k} s{s} p{pad} d{d} z0 {z0} k2 {k2}");
+                        n_checked += 1;
+                    }
+                }
+            }
+        }
+        assert!(n_checked > 500);
+    }
+
+    /// The upsample-add: the table path (large adds) and the small-add fallback equal the
+    /// reference.
+    #[test]
+    #[cfg_attr(miri, ignore)] // 2^18 elements and a 2^16-entry table: minutes interpreted
+    fn neon_add_upsampled_matches_reference() {
+        let mut r = Rng::new(0xADD5);
+        for (ch, fine) in [
+            (8, Dims3 { x: 64, y: 64, z: 8 }),
+            (3, Dims3 { x: 4, y: 6, z: 2 }),
+        ] {
+            let q = AddQuant::from_scales(0.05, -3, 0.08, 10, 0.1, -7).unwrap();
+            let mut acc = vec![0i8; ch * fine.len()];
+            r.fill_i8(&mut acc, -128, 127);
+            let coarse = (fine.x / 2) * (fine.y / 2) * (fine.z / 2);
+            let mut src = vec![0i8; ch * coarse];
+            r.fill_i8(&mut src, -128, 127);
+            let mut want = acc.clone();
+            reference_i8::add_upsampled(ch, fine, &mut want, &src, &q).unwrap();
+            NEON.add_upsampled_i8(ch, fine, &mut acc, &src, &q).unwrap();
+            assert_eq!(acc, want, "{ch} x {fine:?}");
+        }
+        let mut bad = vec![0i8; 5];
+        let q = AddQuant::from_scales(0.05, -3, 0.08, 10, 0.1, -7).unwrap();
+        assert!(NEON
+            .add_upsampled_i8(1, Dims3 { x: 2, y: 2, z: 2 }, &mut bad, &[0], &q)
+            .is_err());
     }
 
     /// The row-window conv (FoV saving) on sparse inputs equals the full reference conv.

@@ -3,7 +3,8 @@
 //! the kernels' algorithm bit for bit on any host (`cfg(test)` on other architectures).
 //!
 //! `X` is 8 lanes of i16 (activations minus the zero point), `W` 8 lanes of i16 (one weight
-//! per output channel of a block), `A` 4 lanes of i32 (accumulators).
+//! per output channel of a block), `A` 4 lanes of i32 (accumulators), `B` 8 lanes of i8 (raw
+//! activations, for the edge-aware row loads).
 //!
 //! The requantization follows gemmlowp's NEON code: `vqshlq_s32` (saturating left shift),
 //! `vqrdmulhq_s32` (exactly `saturating_rounding_doubling_high_mul`), and the rounding
@@ -24,15 +25,109 @@ mod imp {
     /// `x[j] = bytes[j] - zp` (exact in i16).
     #[inline(always)]
     pub fn x_from(bytes: &[i8; 8], zp: i8) -> X {
-        // SAFETY: `bytes` is 8 readable bytes; NEON is part of the aarch64 target.
-        unsafe { vsubl_s8(vld1_s8(bytes.as_ptr()), vdup_n_s8(zp)) }
+        // SAFETY: register-only NEON operations.
+        unsafe { vsubl_s8(ld8(bytes), vdup_n_s8(zp)) }
     }
 
-    /// Loads 8 i16 weights.
+    /// Loads 8 i16 weights (one `ld1 .8h`, see [`ld8`]).
     #[inline(always)]
     pub fn w_from(w: &[i16; 8]) -> X {
-        // SAFETY: `w` is 16 readable bytes.
-        unsafe { vld1q_s16(w.as_ptr()) }
+        let v: X;
+        // SAFETY: `w` is 16 readable bytes, 2-byte aligned as `ld1 .8h` needs; the asm only
+        // reads them.
+        unsafe {
+            core::arch::asm!(
+                "ld1 {{{v:v}.8h}}, [{p}]",
+                v = out(vreg) v,
+                p = in(reg) w.as_ptr(),
+                options(pure, readonly, nostack, preserves_flags)
+            );
+        }
+        v
+    }
+
+    /// 8 lanes of i8.
+    pub type B = int8x8_t;
+
+    /// All 8 byte lanes `v`.
+    #[inline(always)]
+    pub fn splat8(v: i8) -> B {
+        // SAFETY: register-only NEON operation.
+        unsafe { vdup_n_s8(v) }
+    }
+
+    /// Loads 8 bytes from any address.
+    ///
+    /// An explicit `ld1 .8b` (byte elements: no alignment requirement, even with alignment
+    /// checking on): `aarch64-unknown-none` compiles with `+strict-align`, under which LLVM
+    /// splits the intrinsics' unaligned vector loads into eight byte loads and shifts.
+    #[inline(always)]
+    pub fn ld8(b: &[i8; 8]) -> B {
+        let v: B;
+        // SAFETY: `b` is 8 readable bytes; the asm only reads them.
+        unsafe {
+            core::arch::asm!(
+                "ld1 {{{v:v}.8b}}, [{p}]",
+                v = out(vreg) v,
+                p = in(reg) b.as_ptr(),
+                options(pure, readonly, nostack, preserves_flags)
+            );
+        }
+        v
+    }
+
+    /// Loads 16 bytes deinterleaved: (even lanes, odd lanes), with one `ld2 .8b` (see
+    /// [`ld8`]; `ld2` needs two consecutive registers, hence the fixed `v30`/`v31`).
+    #[inline(always)]
+    pub fn ld8x2(b: &[i8; 16]) -> (B, B) {
+        let (even, odd): (B, B);
+        // SAFETY: `b` is 16 readable bytes; the asm only reads them and writes v30/v31, which
+        // it declares as outputs.
+        unsafe {
+            core::arch::asm!(
+                "ld2 {{v30.8b, v31.8b}}, [{p}]",
+                p = in(reg) b.as_ptr(),
+                out("v30") even,
+                out("v31") odd,
+                options(pure, readonly, nostack, preserves_flags)
+            );
+        }
+        (even, odd)
+    }
+
+    /// `a[n..8]` followed by `b[0..n]` (`vext`), for `n` in `0..=8`.
+    #[inline(always)]
+    pub fn ext(a: B, b: B, n: usize) -> B {
+        // SAFETY: register-only NEON operations with literal lane counts.
+        unsafe {
+            match n {
+                0 => a,
+                1 => vext_s8::<1>(a, b),
+                2 => vext_s8::<2>(a, b),
+                3 => vext_s8::<3>(a, b),
+                4 => vext_s8::<4>(a, b),
+                5 => vext_s8::<5>(a, b),
+                6 => vext_s8::<6>(a, b),
+                7 => vext_s8::<7>(a, b),
+                _ => b,
+            }
+        }
+    }
+
+    /// `x[j] = b[j] - zp[j]` (exact in i16).
+    #[inline(always)]
+    pub fn x_sub(b: B, zp: B) -> X {
+        // SAFETY: register-only NEON operation.
+        unsafe { vsubl_s8(b, zp) }
+    }
+
+    /// The 8 lanes of `b` (tests).
+    #[cfg(test)]
+    pub fn lanes8(b: B) -> [i8; 8] {
+        let mut out = [0i8; 8];
+        // SAFETY: `out` is 8 writable bytes.
+        unsafe { vst1_s8(out.as_mut_ptr(), b) };
+        out
     }
 
     /// All lanes `v`.
@@ -109,6 +204,49 @@ mod imp {
     #[inline(always)]
     pub fn w_from(w: &[i16; 8]) -> X {
         *w
+    }
+
+    /// 8 lanes of i8.
+    pub type B = [i8; 8];
+
+    /// All 8 byte lanes `v`.
+    #[inline(always)]
+    pub fn splat8(v: i8) -> B {
+        [v; 8]
+    }
+
+    /// Loads 8 bytes.
+    #[inline(always)]
+    pub fn ld8(b: &[i8; 8]) -> B {
+        *b
+    }
+
+    /// Loads 16 bytes deinterleaved: (even lanes, odd lanes).
+    #[inline(always)]
+    pub fn ld8x2(b: &[i8; 16]) -> (B, B) {
+        (
+            core::array::from_fn(|j| b[2 * j]),
+            core::array::from_fn(|j| b[2 * j + 1]),
+        )
+    }
+
+    /// `a[n..8]` followed by `b[0..n]` (`vext`), for `n` in `0..=8`.
+    #[inline(always)]
+    pub fn ext(a: B, b: B, n: usize) -> B {
+        let n = n.min(8);
+        core::array::from_fn(|j| if j + n < 8 { a[j + n] } else { b[j + n - 8] })
+    }
+
+    /// `x[j] = b[j] - zp[j]`.
+    #[inline(always)]
+    pub fn x_sub(b: B, zp: B) -> X {
+        core::array::from_fn(|j| i16::from(b[j]) - i16::from(zp[j]))
+    }
+
+    /// The 8 lanes of `b` (tests).
+    #[cfg(test)]
+    pub fn lanes8(b: B) -> [i8; 8] {
+        b
     }
 
     /// All lanes `v`.
