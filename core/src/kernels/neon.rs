@@ -293,6 +293,12 @@ pub(crate) fn conv_rows(
                 let mut z0 = 0;
                 while z0 < no2 {
                     let n = NB.min(no2 - z0);
+                    // How each z tap loads its 8 lanes: the same for every row of the chunk.
+                    let mut plan_buf = [Load::Zp; MAX_K];
+                    for (k2, pl) in plan_buf.iter_mut().enumerate().take(k2n) {
+                        *pl = Load::plan(n2, z0, k2, &a2);
+                    }
+                    let plans = plan_buf.get(..k2n).unwrap_or(&[]);
                     let mut acc_lo = bias.map(lanes::splat);
                     let mut acc_hi = bias.map(lanes::splat);
                     for ci in 0..g.cin {
@@ -301,10 +307,10 @@ pub(crate) fn conv_rows(
                                 let start = ((ci * n0 + ix) * n1 + iy) * n2;
                                 let row = input.get(start..start + n2).unwrap_or(&[]);
                                 let wbase = ci * kk + (k0 * k1n + k1) * k2n;
-                                for k2 in 0..k2n {
-                                    let x = lanes::x_sub(load_row(row, z0, k2, &a2, zp), zpv);
-                                    let w = lanes::w_from(&wpk[(wbase + k2) % MAX_TAPS]);
-                                    mla8(&mut acc_lo, &mut acc_hi, x, w);
+                                let wrow = wpk.get(wbase..wbase + k2n).unwrap_or(&[]);
+                                for (pl, w) in plans.iter().zip(wrow) {
+                                    let x = lanes::x_sub(pl.load(row, zpv, zp, &a2), zpv);
+                                    mla8(&mut acc_lo, &mut acc_hi, x, lanes::w_from(w));
                                 }
                             }
                         }
@@ -344,76 +350,95 @@ fn mla8(lo: &mut [lanes::A; NB], hi: &mut [lanes::A; NB], x: lanes::X, w: lanes:
     lanes::mla_lane::<7>(l7, h7, x, w);
 }
 
-/// The 8 input values read by outputs `z0..z0 + 8` at tap `k2` of axis `a` (the zero point
-/// where the tap is in the padding or the output beyond the row).
+/// How the 8 input values read by outputs `z0..z0 + 8` at one tap of the fastest axis are
+/// loaded from a row (the zero point where the tap is in the padding or past the row).
 ///
-/// Strides 1 and 2 take vector loads: inside the row one `vld1`/`vld2`; at a row end one load
+/// Strides 1 and 2 take vector loads: inside the row one `ld1`/`ld2`; at a row end one load
 /// of the row's first or last 8 (16) bytes and a `vext` that shifts the zero point in. The
-/// per-lane gather remains for other strides and rows shorter than a vector.
-#[inline(always)]
-fn load_row(row: &[i8], z0: usize, k2: usize, a: &super::shapes::Axis, zp: i8) -> lanes::B {
-    let n = row.len();
-    let zpv = lanes::splat8(zp);
-    // Padded column of output z0: z0 * stride + k2 * dil; input column = that - pad (may be
-    // negative: `first < pad`).
-    let first = z0 * a.stride + k2 * a.dil;
-    let span = 8 * a.stride;
-    if first >= a.pad {
-        let start = first - a.pad;
-        if let Some(b) = row.get(start..start + span) {
-            return match (a.stride, b.try_into(), b.try_into()) {
-                (1, Ok(b8), _) => lanes::ld8(b8),
-                (2, _, Ok(b16)) => lanes::ld8x2(b16).0,
-                _ => gather(row, first, a, zp),
-            };
-        }
-        // The row ends inside the vector: load its last `span` bytes and shift in the zero
-        // point (lanes past the end read it).
-        if start < n && n >= span {
-            let base = n - span;
-            let q = start - base;
-            let v = match (
-                a.stride,
-                row.get(base..).map(|t| (t.try_into(), t.try_into())),
-            ) {
-                (1, Some((Ok(b8), _))) => Some(lanes::ld8(b8)),
-                (2, Some((_, Ok(b16)))) => {
-                    let (even, odd) = lanes::ld8x2(b16);
-                    Some(if q.is_multiple_of(2) { even } else { odd })
+/// per-lane gather remains for other strides and rows shorter than a vector. The plan depends
+/// only on the row length, the chunk and the tap, so the kernel makes it once per chunk.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Load {
+    /// Every lane reads the padding.
+    Zp,
+    /// `stride` 1 or 2, all lanes inside the row from element `start`.
+    Inside { start: usize },
+    /// The first `m` lanes read the padding; then the row from element `e` (0, or 1 for
+    /// stride 2).
+    Left { m: usize, e: usize },
+    /// From element `start = n - span + q` to the row's end, then the padding.
+    Right { q: usize },
+    /// Lane `j` reads padded column `first + j * stride` (any stride, short rows).
+    Gather { first: usize },
+}
+
+impl Load {
+    /// The plan for a row of `n` values, outputs `z0..z0 + 8`, tap `k2` of axis `a`.
+    fn plan(n: usize, z0: usize, k2: usize, a: &super::shapes::Axis) -> Self {
+        // Padded column of output z0; input column = that - pad (negative: `first < pad`).
+        let first = z0 * a.stride + k2 * a.dil;
+        let span = 8 * a.stride;
+        let vector = (1..=2).contains(&a.stride) && n >= span;
+        if first >= a.pad {
+            let start = first - a.pad;
+            if start >= n {
+                Load::Zp
+            } else if vector && start + span <= n {
+                Load::Inside { start }
+            } else if vector {
+                Load::Right {
+                    q: start - (n - span),
                 }
-                _ => None,
-            };
-            if let Some(v) = v {
-                return lanes::ext(v, zpv, q / a.stride);
+            } else {
+                Load::Gather { first }
             }
-        }
-    } else if n >= span && (1..=2).contains(&a.stride) {
-        // The vector starts in the padding: `m` leading lanes read the zero point, then the
-        // row from its element `e` (0, or 1 for stride 2) on.
-        let before = a.pad - first;
-        let m = before.div_ceil(a.stride);
-        let e = m * a.stride - before;
-        if m < 8 {
-            let v = match (
-                a.stride,
-                row.get(..span).map(|t| (t.try_into(), t.try_into())),
-            ) {
-                (1, Some((Ok(b8), _))) => Some(lanes::ld8(b8)),
-                (2, Some((_, Ok(b16)))) => {
-                    let (even, odd) = lanes::ld8x2(b16);
-                    Some(if e == 0 { even } else { odd })
+        } else {
+            let before = a.pad - first;
+            let m = before.div_ceil(a.stride.max(1));
+            if m >= 8 {
+                Load::Zp
+            } else if vector {
+                Load::Left {
+                    m,
+                    e: m * a.stride - before,
                 }
-                _ => None,
-            };
-            if let Some(v) = v {
-                return lanes::ext(zpv, v, 8 - m);
+            } else {
+                Load::Gather { first }
             }
         }
     }
-    gather(row, first, a, zp)
+
+    /// Executes the plan on `row` (`zpv`: the zero point in every lane).
+    #[inline(always)]
+    fn load(self, row: &[i8], zpv: lanes::B, zp: i8, a: &super::shapes::Axis) -> lanes::B {
+        let s2 = a.stride == 2;
+        let pick = |b: &[i8], odd: bool| -> Option<lanes::B> {
+            if s2 {
+                let (even, od) = lanes::ld8x2(b.get(..16)?.try_into().ok()?);
+                Some(if odd { od } else { even })
+            } else {
+                Some(lanes::ld8(b.get(..8)?.try_into().ok()?))
+            }
+        };
+        let v = match self {
+            Load::Zp => Some(zpv),
+            Load::Inside { start } => row.get(start..).and_then(|b| pick(b, false)),
+            Load::Left { m, e } => pick(row, e == 1).map(|v| lanes::ext(zpv, v, 8 - m)),
+            Load::Right { q } => {
+                let span = if s2 { 16 } else { 8 };
+                row.len()
+                    .checked_sub(span)
+                    .and_then(|base| row.get(base..))
+                    .and_then(|b| pick(b, s2 && q % 2 == 1))
+                    .map(|v| lanes::ext(v, zpv, q / a.stride.max(1)))
+            }
+            Load::Gather { first } => Some(gather(row, first, a, zp)),
+        };
+        v.unwrap_or(zpv)
+    }
 }
 
-/// The per-lane fallback of [`load_row`]: lane `j` reads padded column `first + j * stride`.
+/// The per-lane fallback of [`Load`]: lane `j` reads padded column `first + j * stride`.
 fn gather(row: &[i8], first: usize, a: &super::shapes::Axis, zp: i8) -> lanes::B {
     let mut b = [zp; 8];
     for (j, v) in b.iter_mut().enumerate() {
@@ -556,7 +581,12 @@ mod tests {
                     for k2 in 0..a.k {
                         let first = z0 * a.stride + k2 * a.dil;
                         let want = lanes::lanes8(gather(row, first, &a, 77));
-                        let got = lanes::lanes8(load_row(row, z0, k2, &a, 77));
+                        let got = lanes::lanes8(Load::plan(n, z0, k2, &a).load(
+                            row,
+                            lanes::splat8(77),
+                            77,
+                            &a,
+                        ));
                         assert_eq!(got, want, "n {n} k{k} s{s} p{pad} d{d} z0 {z0} k2 {k2}");
                         n_checked += 1;
                     }
