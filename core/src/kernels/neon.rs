@@ -32,6 +32,7 @@ use super::x86::common;
 mod class;
 mod fusion;
 mod lanes;
+mod pairs;
 
 use super::add_lut;
 use super::direct::ALL_ROWS;
@@ -260,6 +261,9 @@ pub(crate) fn conv_rows(
     rows: &RowWindow,
     out: &mut [i8],
 ) -> bool {
+    if pairs::fits(g) {
+        return pairs::conv_pairs(g, input, p, rows, out);
+    }
     let per_out = g.cin * g.kk();
     if per_out > MAX_TAPS {
         return false;

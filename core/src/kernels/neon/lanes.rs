@@ -121,6 +121,32 @@ mod imp {
         unsafe { vsubl_s8(b, zp) }
     }
 
+    /// 16 lanes of i8 (a lookup table of [`tbx`]).
+    pub type T = int8x16_t;
+    /// 8 lanes of u8 (table indices).
+    pub type I = uint8x8_t;
+
+    /// The table `a ++ b`.
+    #[inline(always)]
+    pub fn table(a: B, b: B) -> T {
+        // SAFETY: register-only NEON operation.
+        unsafe { vcombine_s8(a, b) }
+    }
+
+    /// Loads 8 table indices.
+    #[inline(always)]
+    pub fn idx(i: &[u8; 8]) -> I {
+        // SAFETY: `i` is 8 readable bytes (u8 elements need no alignment).
+        unsafe { vld1_u8(i.as_ptr()) }
+    }
+
+    /// Lane `j` is `t[i[j]]` when `i[j] < 16`, else `fill[j]` (`tbx`).
+    #[inline(always)]
+    pub fn tbx(fill: B, t: T, i: I) -> B {
+        // SAFETY: register-only NEON operation.
+        unsafe { vqtbx1_s8(fill, t, i) }
+    }
+
     /// The 8 lanes of `b` (tests).
     #[cfg(test)]
     pub fn lanes8(b: B) -> [i8; 8] {
@@ -241,6 +267,29 @@ mod imp {
     #[inline(always)]
     pub fn x_sub(b: B, zp: B) -> X {
         core::array::from_fn(|j| i16::from(b[j]) - i16::from(zp[j]))
+    }
+
+    /// 16 lanes of i8 (a lookup table of [`tbx`]).
+    pub type T = [i8; 16];
+    /// 8 lanes of u8 (table indices).
+    pub type I = [u8; 8];
+
+    /// The table `a ++ b`.
+    #[inline(always)]
+    pub fn table(a: B, b: B) -> T {
+        core::array::from_fn(|j| if j < 8 { a[j] } else { b[j - 8] })
+    }
+
+    /// Loads 8 table indices.
+    #[inline(always)]
+    pub fn idx(i: &[u8; 8]) -> I {
+        *i
+    }
+
+    /// Lane `j` is `t[i[j]]` when `i[j] < 16`, else `fill[j]`.
+    #[inline(always)]
+    pub fn tbx(fill: B, t: T, i: I) -> B {
+        core::array::from_fn(|j| t.get(usize::from(i[j])).copied().unwrap_or(fill[j]))
     }
 
     /// The 8 lanes of `b` (tests).
