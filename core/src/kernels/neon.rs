@@ -281,6 +281,7 @@ pub(crate) fn conv_rows(
     let zp = p.zp_in as i8;
     let zpv = lanes::splat8(zp);
     let lo = lower_clamp(p);
+    let by_table = n2 <= 16;
     let mut wpk = [[0i16; NB]; MAX_TAPS];
     let mut v0 = [(0usize, 0usize); MAX_K];
     let mut v1 = [(0usize, 0usize); MAX_K];
@@ -303,18 +304,35 @@ pub(crate) fn conv_rows(
                         *pl = Load::plan(n2, z0, k2, &a2);
                     }
                     let plans = plan_buf.get(..k2n).unwrap_or(&[]);
+                    // Rows of at most 16 values: one 16-byte table per row, one `tbx` per tap
+                    // (indices out of the row keep the zero point).
+                    let mut idx_buf = [lanes::idx(&[TBX_NONE; 8]); MAX_K];
+                    if by_table {
+                        for (k2, ix) in idx_buf.iter_mut().enumerate().take(k2n) {
+                            *ix = lanes::idx(&table_indices(n2, z0, k2, &a2));
+                        }
+                    }
+                    let idx = idx_buf.get(..k2n).unwrap_or(&[]);
                     let mut acc_lo = bias.map(lanes::splat);
                     let mut acc_hi = bias.map(lanes::splat);
                     for ci in 0..g.cin {
                         for &(k0, ix) in v0.iter().take(nv0) {
                             for &(k1, iy) in v1.iter().take(nv1) {
                                 let start = ((ci * n0 + ix) * n1 + iy) * n2;
-                                let row = input.get(start..start + n2).unwrap_or(&[]);
                                 let wbase = ci * kk + (k0 * k1n + k1) * k2n;
                                 let wrow = wpk.get(wbase..wbase + k2n).unwrap_or(&[]);
-                                for (pl, w) in plans.iter().zip(wrow) {
-                                    let x = lanes::x_sub(pl.load(row, zpv, zp, &a2), zpv);
-                                    mla8(&mut acc_lo, &mut acc_hi, x, lanes::w_from(w));
+                                if by_table {
+                                    let t = row_table(input, start, n2, zp);
+                                    for (&ix, w) in idx.iter().zip(wrow) {
+                                        let x = lanes::x_sub(lanes::tbx(zpv, t, ix), zpv);
+                                        mla8(&mut acc_lo, &mut acc_hi, x, lanes::w_from(w));
+                                    }
+                                } else {
+                                    let row = input.get(start..start + n2).unwrap_or(&[]);
+                                    for (pl, w) in plans.iter().zip(wrow) {
+                                        let x = lanes::x_sub(pl.load(row, zpv, zp, &a2), zpv);
+                                        mla8(&mut acc_lo, &mut acc_hi, x, lanes::w_from(w));
+                                    }
                                 }
                             }
                         }
@@ -338,6 +356,39 @@ pub(crate) fn conv_rows(
         }
     }
     true
+}
+
+/// Table index that selects nothing (the lane keeps the zero point).
+const TBX_NONE: u8 = 0xFF;
+
+/// For a row of `n` (at most 16) values as a table: lane `j` of outputs `z0..z0 + 8` at tap
+/// `k2` of axis `a` reads table byte `(z0 + j) * stride + k2 * dil - pad`, or nothing (the
+/// zero point) in the padding.
+fn table_indices(n: usize, z0: usize, k2: usize, a: &super::shapes::Axis) -> [u8; 8] {
+    core::array::from_fn(|j| {
+        let pc = (z0 + j) * a.stride + k2 * a.dil;
+        if pc >= a.pad && pc - a.pad < n {
+            (pc - a.pad) as u8
+        } else {
+            TBX_NONE
+        }
+    })
+}
+
+/// The row of `n` (at most 16) values at `start` as a 16-byte table: one load when 16 bytes
+/// are there (the bytes past the row are never indexed), else a zero-point-padded copy.
+#[inline(always)]
+fn row_table(input: &[i8], start: usize, n: usize, zp: i8) -> lanes::T {
+    match input.get(start..start + 16).and_then(|b| b.try_into().ok()) {
+        Some(b) => lanes::ld16(b),
+        None => {
+            let mut b = [zp; 16];
+            if let (Some(src), Some(dst)) = (input.get(start..start + n), b.get_mut(..n)) {
+                dst.copy_from_slice(src);
+            }
+            lanes::ld16(&b)
+        }
+    }
 }
 
 /// `acc[c] += x * w[c]` for the 8 channels of a block.

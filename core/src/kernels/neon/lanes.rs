@@ -133,6 +133,22 @@ mod imp {
         unsafe { vcombine_s8(a, b) }
     }
 
+    /// Loads a 16-byte table from any address (one `ld1 .16b`, see [`ld8`]).
+    #[inline(always)]
+    pub fn ld16(b: &[i8; 16]) -> T {
+        let v: T;
+        // SAFETY: `b` is 16 readable bytes; the asm only reads them.
+        unsafe {
+            core::arch::asm!(
+                "ld1 {{{v:v}.16b}}, [{p}]",
+                v = out(vreg) v,
+                p = in(reg) b.as_ptr(),
+                options(pure, readonly, nostack, preserves_flags)
+            );
+        }
+        v
+    }
+
     /// Loads 8 table indices.
     #[inline(always)]
     pub fn idx(i: &[u8; 8]) -> I {
@@ -278,6 +294,12 @@ mod imp {
     #[inline(always)]
     pub fn table(a: B, b: B) -> T {
         core::array::from_fn(|j| if j < 8 { a[j] } else { b[j - 8] })
+    }
+
+    /// Loads a 16-byte table.
+    #[inline(always)]
+    pub fn ld16(b: &[i8; 16]) -> T {
+        *b
     }
 
     /// Loads 8 table indices.
