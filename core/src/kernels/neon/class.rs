@@ -59,6 +59,22 @@ pub fn class_argmax(
         let e = (s_max - p.shift.get(co).copied().unwrap_or(s_max)) as u32;
         *k = (i128::from(m), e);
     }
+    // The keys fit i64 (one multiply and shift on the target instead of 128-bit arithmetic)
+    // when every class's largest possible key does: |logit| <= |bias| + 255 sum |w|.
+    let keys64 = km
+        .iter()
+        .zip(p.weights.chunks_exact(cin))
+        .zip(p.bias)
+        .take(cls)
+        .all(|((&(m, e), w), &b)| {
+            let bound =
+                i128::from(b).abs() + 255 * w.iter().map(|&x| i128::from(x).abs()).sum::<i128>();
+            e < 63
+                && (bound * m)
+                    .checked_shl(e)
+                    .is_some_and(|k| k >> e == bound * m && k < 1i128 << 62)
+        });
+    let km64 = km.map(|(m, e)| (m as i64, e));
     let zp = p.zp_in as i8; // validated to -128..=127 by check_class
     let mut acc = [[0i32; V]; MAX_CLASSES];
     let mut xs = [lanes::x_from(&[0; V], 0); MAX_CIN];
@@ -101,6 +117,20 @@ pub fn class_argmax(
                     let a = logit(co);
                     if a > best {
                         best = a;
+                        arg = co as u8;
+                    }
+                }
+            } else if keys64 {
+                // Same keys as below, exactly: |key| < 2^62 (checked above).
+                let key = |co: usize| -> i64 {
+                    let (m, e) = km64[co];
+                    (i64::from(logit(co)) * m) << e
+                };
+                let mut best = key(0);
+                for co in 1..cls {
+                    let k = key(co);
+                    if k > best {
+                        best = k;
                         arg = co as u8;
                     }
                 }
