@@ -58,7 +58,10 @@ qemu-system-arm --version | head -1
 defmt-print --version || echo "defmt-print missing (logs will not be decoded)"
 
 log "building the firmware ELFs"
-cargo build -p slcf-firmware --bin fw-a53 --features a53 --target aarch64-unknown-none --release
+# Unaligned loads allowed (the firmware enables the MMU with Normal RAM before any Rust code;
+# see Target::build_args in host/src/fw/qemu.rs): the same build as `slcf fw-run --build`.
+cargo build -p slcf-firmware --bin fw-a53 --features a53 --target aarch64-unknown-none --release \
+  --config 'target.aarch64-unknown-none.rustflags=["-C","target-feature=-strict-align"]'
 cargo build -p slcf-firmware --bin fw-m7 --features m7 --target thumbv7em-none-eabihf --release
 
 if [[ $TEST == 0 ]]; then

@@ -1,7 +1,8 @@
 //! `fw-a53`: the slcf firmware for a Cortex-A53 (QEMU `virt`), running SLCF-S.
 //!
 //! ```text
-//! cargo build -p slcf-firmware --bin fw-a53 --features a53 --target aarch64-unknown-none --release
+//! cargo build -p slcf-firmware --bin fw-a53 --features a53 --target aarch64-unknown-none --release \
+//!   --config 'target.aarch64-unknown-none.rustflags=["-C","target-feature=-strict-align"]'
 //! qemu-system-aarch64 -M virt -cpu cortex-a53 -m 512M -nographic -nic none \
 //!   -semihosting-config enable=on,target=native -icount shift=0 -kernel fw-a53
 //! ```
@@ -9,8 +10,10 @@
 //! Boot (`_start`, below): core 0 only; drop from EL3 or EL2 to EL1 if entered there; FP/SIMD
 //! on (`CPACR_EL1.FPEN`, the target's code uses NEON registers); stack; exception vectors;
 //! `.bss` zeroed; the stack painted for the high-water probe; an identity-mapped MMU (RAM
-//! normal write-back cacheable, the low 1 GiB of peripherals device memory) with caches on;
-//! then `fw_main`. Files and the exit status go through semihosting
+//! normal write-back cacheable, the low 1 GiB of peripherals device memory) with caches on and
+//! alignment checking off; then `fw_main`. No Rust code runs before the MMU is on, which is why
+//! the firmware may be built without the target's default `+strict-align` (the `--config`
+//! above: unaligned vector loads instead of byte loads). Files and the exit status go through semihosting
 //! (`slcf_firmware::platform::session`). Timing: the PMU cycle counter, which QEMU advances by
 //! one per instruction under `-icount shift=0` (cross-checked against the 32-bit
 //! `INST_RETIRED` event counter). The busy pin is GPIO 0 of the board's PL061.
@@ -128,6 +131,7 @@ mod fw {
         orr     x0, x0, #(1 << 0)
         orr     x0, x0, #(1 << 2)
         orr     x0, x0, #(1 << 12)
+        bic     x0, x0, #(1 << 1)       // A = 0: no alignment fault on Normal memory
         msr     sctlr_el1, x0
         isb
         bl      fw_main

@@ -22,6 +22,11 @@ pub enum Target {
     M7,
 }
 
+/// The cargo `--config` of the A53 firmware build: unaligned loads allowed (see
+/// [`Target::build_args`]).
+pub const A53_ALIGN_CONFIG: &str =
+    r#"target.aarch64-unknown-none.rustflags=["-C","target-feature=-strict-align"]"#;
+
 impl Target {
     /// Short name ("a53", "m7").
     pub fn name(self) -> &'static str {
@@ -98,12 +103,20 @@ impl Target {
     }
 
     /// The cargo arguments that build the firmware.
+    ///
+    /// The A53 build turns off `aarch64-unknown-none`'s default `+strict-align`
+    /// ([`A53_ALIGN_CONFIG`]): the firmware runs Rust code only with the MMU on, RAM mapped
+    /// as Normal memory and `SCTLR_EL1.A` clear (`firmware-sim/src/bin/fw_a53.rs`), where
+    /// unaligned loads are legal, and under strict alignment LLVM splits every possibly
+    /// unaligned vector load (the depth completion's morphology, GDP) into single bytes:
+    /// 270 M instead of 44 M instructions for the depth prior of a frame. rustc warns that
+    /// `strict-align` is not a feature it knows; the library builds keep the target default.
     pub fn build_args(self) -> Vec<String> {
         let feature = match self {
             Target::A53 => "a53",
             Target::M7 => "m7",
         };
-        [
+        let mut v: Vec<String> = [
             "build",
             "-p",
             "slcf-firmware",
@@ -117,7 +130,11 @@ impl Target {
         ]
         .iter()
         .map(|s| s.to_string())
-        .collect()
+        .collect();
+        if self == Target::A53 {
+            v.extend(["--config".to_string(), A53_ALIGN_CONFIG.to_string()]);
+        }
+        v
     }
 
     /// Environment variable that may name the ELF explicitly.

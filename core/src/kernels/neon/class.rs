@@ -87,6 +87,72 @@ pub fn class_argmax(
                 .unwrap_or([zp; V]);
             *x = lanes::x_from(&bytes, zp);
         }
+        if uniform || keys64 {
+            // Vectorized argmax over the 8 voxels: keys (or, with one shared multiplier, the
+            // logits) compared lane by lane, classes in increasing order (ties keep the
+            // smaller class, as the reference).
+            let (mut best, mut arg) = ([lanes::splat64(i64::MIN); 4], [lanes::splat64(0); 4]);
+            let (mut best32, mut arg32) = ([lanes::splat(i32::MIN); 2], [lanes::splat(0); 2]);
+            for (b, wb) in wpk.iter().enumerate().take(blocks) {
+                let mut lo = [lanes::splat(0); NB];
+                let mut hi = [lanes::splat(0); NB];
+                for (x, w) in xs.iter().zip(wb.iter()).take(cin) {
+                    mla8(&mut lo, &mut hi, *x, lanes::w_from(w));
+                }
+                for (k, (&l, &h)) in lo.iter().zip(hi.iter()).enumerate() {
+                    let co = b * NB + k;
+                    if co >= cls {
+                        break;
+                    }
+                    let bias = p.bias.get(co).copied().unwrap_or(0);
+                    let halves = [
+                        lanes::bias_relu(l, bias, p.relu),
+                        lanes::bias_relu(h, bias, p.relu),
+                    ];
+                    if uniform {
+                        for ((bv, av), x) in best32.iter_mut().zip(arg32.iter_mut()).zip(halves) {
+                            lanes::max_arg32(bv, av, x, co as i32);
+                        }
+                    } else {
+                        let (m, e) = km64[co];
+                        for (q, x) in halves.into_iter().enumerate() {
+                            let (k0, k1) = lanes::keys(x, m as i32, i64::from(e));
+                            if let (Some(b0), Some(a0)) = (best.get_mut(2 * q), arg.get_mut(2 * q))
+                            {
+                                lanes::max_arg(b0, a0, k0, co as i64);
+                            }
+                            if let (Some(b1), Some(a1)) =
+                                (best.get_mut(2 * q + 1), arg.get_mut(2 * q + 1))
+                            {
+                                lanes::max_arg(b1, a1, k1, co as i64);
+                            }
+                        }
+                    }
+                }
+            }
+            let mut a8 = [0i64; V];
+            if uniform {
+                for (q, a) in arg32.iter().enumerate() {
+                    for (j, &v) in lanes::lanes(*a).iter().enumerate() {
+                        if let Some(d) = a8.get_mut(4 * q + j) {
+                            *d = i64::from(v);
+                        }
+                    }
+                }
+            } else {
+                for (q, a) in arg.iter().enumerate() {
+                    for (j, &v) in lanes::lanes64(*a).iter().enumerate() {
+                        if let Some(d) = a8.get_mut(2 * q + j) {
+                            *d = v;
+                        }
+                    }
+                }
+            }
+            for (o, &a) in lab.iter_mut().zip(&a8) {
+                *o = a as u8;
+            }
+            continue;
+        }
         for (b, wb) in wpk.iter().enumerate().take(blocks) {
             let mut lo = [lanes::splat(0); NB];
             let mut hi = [lanes::splat(0); NB];
@@ -117,20 +183,6 @@ pub fn class_argmax(
                     let a = logit(co);
                     if a > best {
                         best = a;
-                        arg = co as u8;
-                    }
-                }
-            } else if keys64 {
-                // Same keys as below, exactly: |key| < 2^62 (checked above).
-                let key = |co: usize| -> i64 {
-                    let (m, e) = km64[co];
-                    (i64::from(logit(co)) * m) << e
-                };
-                let mut best = key(0);
-                for co in 1..cls {
-                    let k = key(co);
-                    if k > best {
-                        best = k;
                         arg = co as u8;
                     }
                 }

@@ -121,6 +121,74 @@ mod imp {
         unsafe { vsubl_s8(b, zp) }
     }
 
+    /// 2 lanes of i64 (class argmax keys).
+    pub type K = int64x2_t;
+
+    /// `max(a + b, 0)` (saturating add; the max only with `relu`), lane by lane.
+    #[inline(always)]
+    pub fn bias_relu(a: A, b: i32, relu: bool) -> A {
+        // SAFETY: register-only NEON operations.
+        unsafe {
+            let x = vqaddq_s32(a, vdupq_n_s32(b));
+            if relu {
+                vmaxq_s32(x, vdupq_n_s32(0))
+            } else {
+                x
+            }
+        }
+    }
+
+    /// The keys `(a[j] * m) << e` of lanes 0-1 and 2-3 (exact when they fit i64).
+    #[inline(always)]
+    pub fn keys(a: A, m: i32, e: i64) -> (K, K) {
+        // SAFETY: register-only NEON operations.
+        unsafe {
+            let (mv, ev) = (vdup_n_s32(m), vdupq_n_s64(e));
+            (
+                vshlq_s64(vmull_s32(vget_low_s32(a), mv), ev),
+                vshlq_s64(vmull_high_s32(a, vdupq_n_s32(m)), ev),
+            )
+        }
+    }
+
+    /// Where `k > best`: `best = k` and `arg = c` (ties keep the earlier class).
+    #[inline(always)]
+    pub fn max_arg(best: &mut K, arg: &mut K, k: K, c: i64) {
+        // SAFETY: register-only NEON operations.
+        unsafe {
+            let gt = vcgtq_s64(k, *best);
+            *best = vbslq_s64(gt, k, *best);
+            *arg = vbslq_s64(gt, vdupq_n_s64(c), *arg);
+        }
+    }
+
+    /// Where `a > best`: `best = a` and `arg = c` (i32 lanes).
+    #[inline(always)]
+    pub fn max_arg32(best: &mut A, arg: &mut A, a: A, c: i32) {
+        // SAFETY: register-only NEON operations.
+        unsafe {
+            let gt = vcgtq_s32(a, *best);
+            *best = vbslq_s32(gt, a, *best);
+            *arg = vbslq_s32(gt, vdupq_n_s32(c), *arg);
+        }
+    }
+
+    /// All lanes `v` (i64).
+    #[inline(always)]
+    pub fn splat64(v: i64) -> K {
+        // SAFETY: register-only NEON operation.
+        unsafe { vdupq_n_s64(v) }
+    }
+
+    /// The 2 lanes of `k`.
+    #[inline(always)]
+    pub fn lanes64(k: K) -> [i64; 2] {
+        let mut out = [0i64; 2];
+        // SAFETY: `out` is 16 writable bytes.
+        unsafe { vst1q_s64(out.as_mut_ptr(), k) };
+        out
+    }
+
     /// 16 lanes of i8 (a lookup table of [`tbx`]).
     pub type T = int8x16_t;
     /// 8 lanes of u8 (table indices).
@@ -283,6 +351,63 @@ mod imp {
     #[inline(always)]
     pub fn x_sub(b: B, zp: B) -> X {
         core::array::from_fn(|j| i16::from(b[j]) - i16::from(zp[j]))
+    }
+
+    /// 2 lanes of i64 (class argmax keys).
+    pub type K = [i64; 2];
+
+    /// `max(a + b, 0)` (saturating add; the max only with `relu`), lane by lane.
+    #[inline(always)]
+    pub fn bias_relu(a: A, b: i32, relu: bool) -> A {
+        a.map(|x| {
+            let x = x.saturating_add(b);
+            if relu {
+                x.max(0)
+            } else {
+                x
+            }
+        })
+    }
+
+    /// The keys `(a[j] * m) << e` of lanes 0-1 and 2-3 (wrapping like the vector shift).
+    #[inline(always)]
+    pub fn keys(a: A, m: i32, e: i64) -> (K, K) {
+        let k = |x: i32| (i64::from(x) * i64::from(m)).wrapping_shl(e as u32);
+        ([k(a[0]), k(a[1])], [k(a[2]), k(a[3])])
+    }
+
+    /// Where `k > best`: `best = k` and `arg = c` (ties keep the earlier class).
+    #[inline(always)]
+    pub fn max_arg(best: &mut K, arg: &mut K, k: K, c: i64) {
+        for j in 0..2 {
+            if k[j] > best[j] {
+                best[j] = k[j];
+                arg[j] = c;
+            }
+        }
+    }
+
+    /// Where `a > best`: `best = a` and `arg = c` (i32 lanes).
+    #[inline(always)]
+    pub fn max_arg32(best: &mut A, arg: &mut A, a: A, c: i32) {
+        for j in 0..4 {
+            if a[j] > best[j] {
+                best[j] = a[j];
+                arg[j] = c;
+            }
+        }
+    }
+
+    /// All lanes `v` (i64).
+    #[inline(always)]
+    pub fn splat64(v: i64) -> K {
+        [v; 2]
+    }
+
+    /// The 2 lanes of `k`.
+    #[inline(always)]
+    pub fn lanes64(k: K) -> [i64; 2] {
+        k
     }
 
     /// 16 lanes of i8 (a lookup table of [`tbx`]).
