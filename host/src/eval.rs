@@ -48,7 +48,7 @@ use crate::kitti::dataset::frame_stem;
 use crate::kitti::{Dataset, KittiError};
 use crate::model_io::{AlignedModelBytes, ModelIoError};
 use crate::pictures::{column_mask_pixels, PictureError};
-use crate::quantize::{calibrate, quantize_model, QuantizeError, Ranges};
+use crate::quantize::{calibrate_with, quantize_model, QuantizeError, Ranges, Rounding};
 use crate::report::model::median;
 use crate::report::{
     write_submission, GtKind, LayerSqnr, PrecisionAccumulator, PrecisionReport, Report, ReportError,
@@ -280,6 +280,8 @@ pub struct EvalOptions {
     pub calib_frames: Option<usize>,
     /// Range estimators of the quantization on the fly.
     pub estimator: Ranges,
+    /// Weight rounding of the quantization on the fly.
+    pub rounding: Rounding,
     /// Precisions to run (f32 is always added: it is the reference).
     pub precisions: Vec<EvalPrecision>,
     /// Only the first N frames of the sequence.
@@ -309,6 +311,7 @@ impl EvalOptions {
             calib: Vec::new(),
             calib_frames: None,
             estimator: Ranges::recommended(),
+            rounding: Rounding::Optimized,
             precisions: EvalPrecision::ALL.to_vec(),
             frames: None,
             out: out.to_path_buf(),
@@ -535,14 +538,21 @@ fn int8_model(
         });
     }
     let mut done = 0usize;
-    let col = calibrate(model, data, &seqs, opts.calib_frames, |s, f| {
-        done += 1;
-        progress(Progress::Calibrating {
-            seq: s,
-            frame: f,
-            done,
-        });
-    })?;
+    let col = calibrate_with(
+        model,
+        data,
+        &seqs,
+        opts.calib_frames,
+        opts.rounding,
+        |s, f| {
+            done += 1;
+            progress(Progress::Calibrating {
+                seq: s,
+                frame: f,
+                done,
+            });
+        },
+    )?;
     let bytes = quantize_model(model, &col, opts.estimator.clone())?;
     Ok((
         AlignedModelBytes::from_slice(&bytes),

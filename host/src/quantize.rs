@@ -29,6 +29,10 @@ use slcf_core::model::tensor::TensorId;
 use slcf_core::model::ModelFile;
 use slcf_core::plan::arena_len;
 
+pub mod rounding;
+
+pub use rounding::Rounding;
+
 use crate::frames::{FrameError, SequenceInputs};
 use crate::kitti::{Dataset, KittiError};
 use crate::model_io::{ModelIoError, ModelWriter, TensorData};
@@ -155,6 +159,10 @@ pub struct Collector {
     pub stats: BTreeMap<u8, ActStats>,
     /// Keep one value in `stride` per tensor (bounded memory).
     pub stride: usize,
+    /// Input-patch moments for [`Rounding::Optimized`] (collected when present).
+    pub moments: Option<rounding::Moments>,
+    /// The configuration the moments need (set with them).
+    pub cfg: Option<Config>,
 }
 
 impl Probe for Collector {
@@ -176,6 +184,9 @@ impl Probe for Collector {
         }
         s.count += v.len() as u64;
         s.sample.extend(v.iter().step_by(stride).copied());
+        if let (Some(m), Some(cfg)) = (self.moments.as_mut(), self.cfg.as_ref()) {
+            m.observe(cfg, id, v);
+        }
     }
 }
 
@@ -251,12 +262,28 @@ pub fn calibrate(
     data: &Dataset,
     seqs: &[String],
     frames: Option<usize>,
+    progress: impl FnMut(&str, u32),
+) -> Result<Collector, QuantizeError> {
+    calibrate_with(model, data, seqs, frames, Rounding::Nearest, progress)
+}
+
+/// [`calibrate`] that also collects what `rounding` needs: the input-patch moments of every
+/// single-input conv for [`Rounding::Optimized`] (see [`rounding`]; about as long again as the
+/// activation statistics).
+pub fn calibrate_with(
+    model: &ModelFile<'_>,
+    data: &Dataset,
+    seqs: &[String],
+    frames: Option<usize>,
+    rounding: Rounding,
     mut progress: impl FnMut(&str, u32),
 ) -> Result<Collector, QuantizeError> {
     let cfg = *model.config();
     let mut arena = vec![0u8; arena_len(&cfg)];
     let mut col = Collector {
         stride: 97,
+        moments: (rounding == Rounding::Optimized).then(|| rounding::Moments::new(&cfg)),
+        cfg: Some(cfg),
         ..Default::default()
     };
     let mut ran = 0usize;
@@ -283,6 +310,9 @@ pub fn calibrate(
     }
     if ran == 0 {
         return Err(QuantizeError::NoFrames(seqs.to_vec()));
+    }
+    if let Some(m) = col.moments.as_mut() {
+        m.finish();
     }
     Ok(col)
 }
@@ -438,10 +468,13 @@ pub fn quantize_model_with(
             } else {
                 1.0
             };
-            lq.w.extend(
-                wc.iter()
-                    .map(|&x| (f64::from(x) / s_w).round().clamp(-127.0, 127.0) as i8),
-            );
+            match col.moments.as_ref().and_then(|m| m.of(l)) {
+                Some(lm) => lq.w.extend(rounding::optimize_channel(wc, s_w, &lm.c)),
+                None => lq.w.extend(
+                    wc.iter()
+                        .map(|&x| (f64::from(x) / s_w).round().clamp(-127.0, 127.0) as i8),
+                ),
+            }
             let bq = (f64::from(b[c]) / (s_in * s_w)).round();
             lq.b.push(bq.clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32);
             let (m, s) = quantize_multiplier(s_in * s_w / s_out)
@@ -479,13 +512,16 @@ pub fn quantize_model_with(
     w.finish().map_err(|e| param_err("model file", e))
 }
 
-/// `slcf quantize` end to end: load, check, calibrate, quantize, write.
+/// `slcf quantize` end to end: load, check, calibrate (collecting what `rounding` needs),
+/// quantize, write.
+#[allow(clippy::too_many_arguments)]
 pub fn quantize_file(
     model_path: &Path,
     data: &Dataset,
     seqs: &[String],
     frames: Option<usize>,
     ranges: impl Into<Ranges>,
+    rounding: Rounding,
     out: &Path,
     progress: impl FnMut(&str, u32),
 ) -> Result<QuantParams, QuantizeError> {
@@ -498,7 +534,7 @@ pub fn quantize_file(
             found: model.precision(),
         });
     }
-    let col = calibrate(&model, data, seqs, frames, progress)?;
+    let col = calibrate_with(&model, data, seqs, frames, rounding, progress)?;
     let file = quantize_model(&model, &col, ranges)?;
     std::fs::write(out, &file).map_err(|source| ModelIoError::Io {
         path: out.to_path_buf(),

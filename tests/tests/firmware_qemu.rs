@@ -55,6 +55,7 @@ fn int8_model(cfg: &Config, name: &str, root: &Path) -> PathBuf {
         &["00".to_string()],
         Some(2),
         Estimator::MinMax,
+        slcf_host::quantize::Rounding::Nearest,
         &tmp,
         |_, _| {},
     )

@@ -193,6 +193,13 @@ def agreement(labels, ref):
     return 100.0 * float(np.mean(np.asarray(labels).reshape(ref.shape) == ref))
 
 
+def agreement_occupied(labels, ref):
+    """Agreement over the voxels the engine's f32 labels call occupied (class != 0)."""
+    occ = ref != 0
+    same = np.asarray(labels).reshape(ref.shape) == ref
+    return 100.0 * float(np.mean(same[occ])) if occ.any() else float("nan")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--dump", required=True)
@@ -243,15 +250,19 @@ def main():
             runners.append(OrtRunner(args.onnx, p, t, f2d, f3d))
         for p in precs_ov:
             runners.append(OvRunner(core, args.onnx, p, t, f2d, f3d))
-    agree = {}
+    agree, agree_occ = {}, {}
     for r in runners:
-        agree[r.name] = agreement(r.run3d(), ref)
+        lab = r.run3d()
+        agree[r.name] = agreement(lab, ref)
+        agree_occ[r.name] = agreement_occupied(lab, ref)
         r.run2d()
-    print(f"slcf int8 vs slcf f32 labels, frame 1: {agreement(ours_i8, ref):.3f}%")
+    print(f"slcf int8 vs slcf f32 labels, frame 1: {agreement(ours_i8, ref):.3f}% "
+          f"(voxels f32 calls occupied: {agreement_occupied(ours_i8, ref):.2f}%)")
     for r in runners:
         if r.threads == threads[0]:
             extra = f" ({r.int8_convs}/11 3D convs run in int8)" if isinstance(r, OvRunner) and "int8" in r.name else ""
-            print(f"{r.name} vs slcf f32 labels, frame 1: {agree[r.name]:.3f}%{extra}")
+            print(f"{r.name} vs slcf f32 labels, frame 1: {agree[r.name]:.3f}% "
+                  f"(occupied: {agree_occ[r.name]:.2f}%){extra}")
 
     # 3. timing, interleaved rounds. Within a round, per thread count: slcf int8, the int8 peers,
     # the float peers, slcf f32, so that the closest comparisons run seconds apart.

@@ -30,6 +30,9 @@ pub struct Args {
     /// Range estimators of the quantization on the fly (as `slcf quantize --estimator`).
     #[arg(long, default_value = DEFAULT_RANGES)]
     pub estimator: String,
+    /// Weight rounding of the quantization on the fly (as `slcf quantize --rounding`).
+    #[arg(long, value_enum, default_value_t = crate::quantize::Rounding::Optimized)]
+    pub rounding: crate::quantize::Rounding,
     /// Precisions, comma separated (f32 always runs: it is the reference).
     #[arg(long, value_delimiter = ',', default_value = "f32,f16,int8")]
     pub precision: Vec<String>,
@@ -115,6 +118,7 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     opts.calib = a.calib;
     opts.calib_frames = a.calib_frames;
     opts.estimator = parse_ranges(&a.estimator)?;
+    opts.rounding = a.rounding;
     opts.precisions = a
         .precision
         .iter()

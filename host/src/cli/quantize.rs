@@ -6,7 +6,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use crate::kitti::Dataset;
 use slcf_core::model::quant::ACTS;
 
-use crate::quantize::{quantize_file, Estimator, Ranges};
+use crate::quantize::{quantize_file, Estimator, Ranges, Rounding};
 
 /// Arguments of `slcf quantize`.
 #[derive(clap::Args, Debug)]
@@ -28,6 +28,10 @@ pub struct Args {
     /// calibration sample), then `ACT=ESTIMATOR` overrides by activation name (`h1`, `e3`...).
     #[arg(long, default_value = DEFAULT_RANGES)]
     pub estimator: String,
+    /// Weight rounding: `optimized` (least conv output error on the calibration frames; see
+    /// `quantize::rounding`) or `nearest`.
+    #[arg(long, value_enum, default_value_t = Rounding::Optimized)]
+    pub rounding: Rounding,
     /// Output int8 `.slcf` file.
     #[arg(long)]
     pub out: PathBuf,
@@ -101,6 +105,7 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
         &a.calib,
         a.frames,
         est.clone(),
+        a.rounding,
         &a.out,
         |s, f| {
             n += 1;
@@ -110,8 +115,8 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     )?;
     bar.finish_and_clear();
     println!(
-        "calibrated on {n} frames of {:?} (estimator {})",
-        a.calib, a.estimator
+        "calibrated on {n} frames of {:?} (estimator {}, rounding {:?})",
+        a.calib, a.estimator, a.rounding
     );
     for id in slcf_core::model::quant::ACTS {
         let p = q.act[id.index()];
