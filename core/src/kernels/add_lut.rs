@@ -58,6 +58,18 @@ pub fn add_upsampled(fine: Dims3, acc: &mut [i8], src: &[i8], lut: &[i8; LUT_LEN
     });
 }
 
+/// The table add when `acc` has at least [`MIN_ELEMENTS`] elements (the table, 64 KiB, lives
+/// on the stack for the call): `true` when it ran. Lengths and `q` checked by the caller.
+pub fn add_if_large(fine: Dims3, acc: &mut [i8], src: &[i8], q: &AddQuant) -> bool {
+    if acc.len() < MIN_ELEMENTS {
+        return false;
+    }
+    let mut lut = [0i8; LUT_LEN];
+    build(q, &mut lut);
+    add_upsampled(fine, acc, src, &lut);
+    true
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {

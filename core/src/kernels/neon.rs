@@ -163,12 +163,8 @@ impl Kernels for NeonKernels {
             (Buffer::SecondInput, src.len()),
         )?;
         q.validate()?;
-        if acc.len() >= add_lut::MIN_ELEMENTS {
-            // Large adds (the L1 and L2 adds of SLCF-S): one table lookup per element (the
-            // 64 KiB table lives on the stack for the call).
-            let mut lut = [0i8; add_lut::LUT_LEN];
-            add_lut::build(q, &mut lut);
-            add_lut::add_upsampled(fine, acc, src, &lut);
+        // Large adds (the L1 and L2 adds of SLCF-S): one table lookup per element.
+        if add_lut::add_if_large(fine, acc, src, q) {
             Ok(())
         } else {
             reference_i8::add_upsampled(channels, fine, acc, src, q)
@@ -282,6 +278,17 @@ pub(crate) fn conv_rows(
     let zpv = lanes::splat8(zp);
     let lo = lower_clamp(p);
     let by_table = n2 <= 16;
+    // Longer rows (the 2D convs): a 32-byte window of the row per chunk, when every tap of
+    // the chunk's 8 outputs falls inside it (`j * stride + k2 * dil < 32`); table index of
+    // lane j at tap k2 relative to the window's start `z0 * stride - pad`.
+    let w32 = !by_table && 7 * a2.stride + (k2n.max(1) - 1) * a2.dil < 32;
+    let mut w32_buf = [lanes::idx(&[TBX_NONE; 8]); MAX_K];
+    for (k2, ix) in w32_buf.iter_mut().enumerate().take(k2n) {
+        *ix = lanes::idx(&core::array::from_fn(|j| {
+            u8::try_from(j * a2.stride + k2 * a2.dil).unwrap_or(TBX_NONE)
+        }));
+    }
+    let w32_idx = w32_buf.get(..k2n).unwrap_or(&[]);
     let mut wpk = [[0i16; NB]; MAX_TAPS];
     let mut v0 = [(0usize, 0usize); MAX_K];
     let mut v1 = [(0usize, 0usize); MAX_K];
@@ -313,6 +320,10 @@ pub(crate) fn conv_rows(
                         }
                     }
                     let idx = idx_buf.get(..k2n).unwrap_or(&[]);
+                    // The chunk's 32-byte window, when it lies inside the row.
+                    let window = (z0 * a2.stride)
+                        .checked_sub(a2.pad)
+                        .filter(|&b| w32 && b + 32 <= n2);
                     let mut acc_lo = bias.map(lanes::splat);
                     let mut acc_hi = bias.map(lanes::splat);
                     for ci in 0..g.cin {
@@ -325,6 +336,15 @@ pub(crate) fn conv_rows(
                                     let t = row_table(input, start, n2, zp);
                                     for (&ix, w) in idx.iter().zip(wrow) {
                                         let x = lanes::x_sub(lanes::tbx(zpv, t, ix), zpv);
+                                        mla8(&mut acc_lo, &mut acc_hi, x, lanes::w_from(w));
+                                    }
+                                } else if let Some(b) = window {
+                                    let t = input
+                                        .get(start + b..start + b + 32)
+                                        .and_then(|s| s.try_into().ok())
+                                        .map_or_else(|| lanes::ld32(&[zp; 32]), lanes::ld32);
+                                    for (&ix, w) in w32_idx.iter().zip(wrow) {
+                                        let x = lanes::x_sub(lanes::tbx2(zpv, t, ix), zpv);
                                         mla8(&mut acc_lo, &mut acc_hi, x, lanes::w_from(w));
                                     }
                                 } else {
@@ -609,6 +629,50 @@ mod tests {
         }
     }
 
+    /// Long rows (the 2D convs: the 32-byte window path and its row-end fallback), every
+    /// stride, dilation and padding, bit for bit against the reference.
+    #[test]
+    fn neon_long_rows_match_reference() {
+        let mut r = Rng::new(0x1A2B);
+        let mut n = 0;
+        while n < cases(80, 6) {
+            let (cin, cout) = (r.usize_in(1, 9), r.usize_in(1, 12));
+            let (k, s, pad, d) = (
+                r.pick(&[1, 3, 3]),
+                r.usize_in(1, 3),
+                r.usize_in(0, 2),
+                r.pick(&[1, 2]),
+            );
+            let dims = Dims2 {
+                h: r.usize_in(1, 4),
+                w: r.usize_in(17, 120),
+            };
+            let Ok(sh) = Conv2dShape::new(cin, cout, dims, k, s, pad, d) else {
+                continue;
+            };
+            if too_big_for_miri(sh.output_len() * sh.weights_per_out()) {
+                continue;
+            }
+            let (w, bias, mult, shift) = params(&mut r, cout, sh.weights_per_out());
+            let p = ConvI8 {
+                weights: &w,
+                bias: &bias,
+                mult: &mult,
+                shift: &shift,
+                zp_in: r.i32_in(-128, 127),
+                zp_out: r.i32_in(-128, 127),
+                relu: r.below(2) == 0,
+            };
+            let mut x = vec![0i8; sh.input_len()];
+            r.fill_i8(&mut x, -128, 127);
+            let (mut want, mut got) = (vec![0i8; sh.output_len()], vec![0x55i8; sh.output_len()]);
+            reference_i8::conv2d(&sh, &x, &p, &mut want).unwrap();
+            assert!(conv(sh.geom(), &x, &p, &mut got));
+            assert_eq!(got, want, "{sh:?}");
+            n += 1;
+        }
+    }
+
     /// The edge-aware vector row loads equal the per-lane gather for every row length, output
     /// chunk, tap, stride, padding and dilation the shapes allow (row ends included).
     #[test]
@@ -685,24 +749,10 @@ mod tests {
         let mut r = Rng::new(0xF11E);
         let mut n = 0;
         while n < cases(150, 12) {
-            let (cin, cout) = (r.usize_in(1, 12), r.usize_in(1, 12));
-            let (k, s, pad, d) = (
-                r.pick(&[1, 3, 3]),
-                r.pick(&[1, 1, 2]),
-                r.usize_in(0, 2),
-                r.pick(&[1, 2]),
-            );
-            let dims = Dims3 {
-                x: r.usize_in(1, 6),
-                y: r.usize_in(1, 9),
-                z: r.usize_in(1, 20),
-            };
-            let Ok(sh) = Conv3dShape::new(cin, cout, dims, k, s, pad, d) else {
+            let Some((sh, dims)) = r.window_conv(12, Dims3 { x: 6, y: 9, z: 20 }) else {
                 continue;
             };
-            if too_big_for_miri(sh.output_len() * sh.weights_per_out()) {
-                continue;
-            }
+            let (cin, cout) = (sh.geom().cin, sh.geom().cout);
             let (w, bias, mult, shift) = params(&mut r, cout, sh.weights_per_out());
             let zp_in = r.i32_in(-128, 127);
             let p = ConvI8 {

@@ -437,21 +437,10 @@ mod tests {
         let mut r = Rng::new(0xF0F0);
         let mut n = 0;
         while n < cases(400, 20) {
-            let (cin, cout) = (r.usize_in(1, 9), r.usize_in(1, 9));
-            let (k, s, pad, d) = (
-                r.pick(&[1, 3, 3]),
-                r.pick(&[1, 1, 2]),
-                r.usize_in(0, 2),
-                r.pick(&[1, 2]),
-            );
-            let dims = Dims3 {
-                x: r.usize_in(1, 9),
-                y: r.usize_in(1, 12),
-                z: r.usize_in(1, 10),
-            };
-            let Ok(sh) = Conv3dShape::new(cin, cout, dims, k, s, pad, d) else {
+            let Some((sh, dims)) = r.window_conv(9, Dims3 { x: 9, y: 12, z: 10 }) else {
                 continue;
             };
+            let (cin, cout) = (sh.geom().cin, sh.geom().cout);
             let zp = r.i32_in(-128, 127);
             let (col, x) = r.column_volume(cin, dims, zp as i8, 3);
             let q = Owned::random(&mut r, &sh, zp);

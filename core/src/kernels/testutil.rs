@@ -108,6 +108,29 @@ impl Rng {
         }
         x
     }
+    /// A random 3D conv of the row-window tests: `1..=cmax` channels in and out, kernel 1 or
+    /// 3, stride 1 or 2, padding 0 to 2, dilation 1 or 2, input `1..=max` along each axis;
+    /// `None` for a combination without output (or, under Miri, over its MAC budget).
+    pub fn window_conv(
+        &mut self,
+        cmax: usize,
+        max: crate::config::Dims3,
+    ) -> Option<(super::shapes::Conv3dShape, crate::config::Dims3)> {
+        let (cin, cout) = (self.usize_in(1, cmax), self.usize_in(1, cmax));
+        let (k, s, pad, d) = (
+            self.pick(&[1, 3, 3]),
+            self.pick(&[1, 1, 2]),
+            self.usize_in(0, 2),
+            self.pick(&[1, 2]),
+        );
+        let dims = crate::config::Dims3 {
+            x: self.usize_in(1, max.x),
+            y: self.usize_in(1, max.y),
+            z: self.usize_in(1, max.z),
+        };
+        let sh = super::shapes::Conv3dShape::new(cin, cout, dims, k, s, pad, d).ok()?;
+        (!too_big_for_miri(sh.output_len() * sh.weights_per_out())).then_some((sh, dims))
+    }
     /// A random inactive column `[cin][z]` for the row-window tests: the zero point
     /// everywhere (GDP's case) or random values (a later encoder conv's case), and a volume
     /// that is that column everywhere except in up to `boxes` random boxes.

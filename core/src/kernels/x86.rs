@@ -210,11 +210,8 @@ impl X86Kernels {
             (Buffer::SecondInput, src.len()),
         )?;
         q.validate()?;
-        if self.usable() && acc.len() >= add_lut::MIN_ELEMENTS {
-            // Large adds (the L1 and L2 adds of SLCF-S): one table lookup per element.
-            let mut lut = [0i8; add_lut::LUT_LEN];
-            add_lut::build(q, &mut lut);
-            add_lut::add_upsampled(fine, acc, src, &lut);
+        // Large adds (the L1 and L2 adds of SLCF-S): one table lookup per element.
+        if self.usable() && add_lut::add_if_large(fine, acc, src, q) {
             return Ok(true);
         }
         let done = self.usable()

@@ -231,6 +231,27 @@ mod imp {
         unsafe { vqtbx1_s8(fill, t, i) }
     }
 
+    /// 32 lanes of i8 (a two-register lookup table of [`tbx2`]).
+    pub type T2 = int8x16x2_t;
+
+    /// Loads a 32-byte table from any address (two `ld1 .16b`).
+    #[inline(always)]
+    pub fn ld32(b: &[i8; 32]) -> T2 {
+        let (lo, hi) = b.split_at(16);
+        match (lo.try_into(), hi.try_into()) {
+            (Ok(lo), Ok(hi)) => int8x16x2_t(ld16(lo), ld16(hi)),
+            // Unreachable (two halves of 16): a zero table.
+            _ => int8x16x2_t(ld16(&[0; 16]), ld16(&[0; 16])),
+        }
+    }
+
+    /// Lane `j` is `t[i[j]]` when `i[j] < 32`, else `fill[j]` (`tbx` with two table registers).
+    #[inline(always)]
+    pub fn tbx2(fill: B, t: T2, i: I) -> B {
+        // SAFETY: register-only NEON operation.
+        unsafe { vqtbx2_s8(fill, t, i) }
+    }
+
     /// The 8 lanes of `b` (tests).
     #[cfg(test)]
     pub fn lanes8(b: B) -> [i8; 8] {
@@ -436,6 +457,21 @@ mod imp {
     /// Lane `j` is `t[i[j]]` when `i[j] < 16`, else `fill[j]`.
     #[inline(always)]
     pub fn tbx(fill: B, t: T, i: I) -> B {
+        core::array::from_fn(|j| t.get(usize::from(i[j])).copied().unwrap_or(fill[j]))
+    }
+
+    /// 32 lanes of i8 (a two-register lookup table of [`tbx2`]).
+    pub type T2 = [i8; 32];
+
+    /// Loads a 32-byte table.
+    #[inline(always)]
+    pub fn ld32(b: &[i8; 32]) -> T2 {
+        *b
+    }
+
+    /// Lane `j` is `t[i[j]]` when `i[j] < 32`, else `fill[j]`.
+    #[inline(always)]
+    pub fn tbx2(fill: B, t: T2, i: I) -> B {
         core::array::from_fn(|j| t.get(usize::from(i[j])).copied().unwrap_or(fill[j]))
     }
 

@@ -151,8 +151,7 @@ fn row_padded(input: &[i8], plane: usize, r: Option<usize>, n2: usize, zp: i8) -
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::super::super::reference_i8;
-    use super::super::super::shapes::Conv3dShape;
-    use super::super::super::testutil::{cases, too_big_for_miri, Rng};
+    use super::super::super::testutil::{cases, Rng};
     use super::*;
     use crate::config::Dims3;
 
@@ -164,24 +163,13 @@ mod tests {
         let mut r = Rng::new(0x9A1);
         let (mut n, mut ran) = (0, 0);
         while n < cases(400, 20) {
-            let (cin, cout) = (r.usize_in(1, 10), r.usize_in(1, 12));
-            let (k, s, pad, d) = (
-                r.pick(&[1, 3, 3]),
-                r.pick(&[1, 1, 2]),
-                r.usize_in(0, 2),
-                r.pick(&[1, 2]),
-            );
-            let dims = Dims3 {
-                x: r.usize_in(1, 5),
-                y: r.usize_in(1, 9),
-                z: r.usize_in(1, 8),
-            };
-            let Ok(sh) = Conv3dShape::new(cin, cout, dims, k, s, pad, d) else {
+            let Some((sh, dims)) = r.window_conv(12, Dims3 { x: 5, y: 9, z: 8 }) else {
                 continue;
             };
-            if !fits(sh.geom()) || too_big_for_miri(sh.output_len() * sh.weights_per_out()) {
+            if !fits(sh.geom()) {
                 continue;
             }
+            let (cin, cout) = (sh.geom().cin, sh.geom().cout);
             let mut w = vec![0i8; sh.weight_len()];
             r.fill_i8(&mut w, -128, 127);
             let bias: Vec<i32> = (0..cout).map(|_| r.i32_in(-1 << 18, 1 << 18)).collect();

@@ -388,27 +388,13 @@ fn row_window_convs_match_the_full_reference() {
     let mut r = Rng::new(709);
     let (mut tested, mut simd) = (0, 0);
     for case in 0..cases(300, 24) {
-        let (cin, cout) = (r.usize_in(1, 12), r.usize_in(1, 12));
-        let (k, s, p, d) = (
-            r.pick(&[1, 3, 3]),
-            r.pick(&[1, 1, 2]),
-            r.usize_in(0, 2),
-            r.pick(&[1, 1, 2]),
-        );
-        let dims = Dims3 {
-            x: r.usize_in(1, 9),
-            y: r.usize_in(1, 13),
-            z: r.usize_in(1, 20),
-        };
-        let Ok(shape) = Conv3dShape::new(cin, cout, dims, k, s, p, d) else {
+        let Some((shape, dims)) = r.window_conv(12, Dims3 { x: 9, y: 13, z: 20 }) else {
             continue;
         };
-        if too_big_for_miri(shape.output_len() * shape.weights_per_out()) {
-            continue;
-        }
+        let (cin, cout) = (shape.geom().cin, shape.geom().cout);
         let q = Params::random(&mut r, cout, shape.weights_per_out(), false);
         let (col, x) = r.column_volume(cin, dims, q.zp_in as i8, 3);
-        let what = format!("case {case}: {cin}->{cout} {dims:?} k{k} s{s} p{p} d{d}");
+        let what = format!("case {case}: {shape:?}");
         simd += check_rows(&shape, &x, &col, &q, &what);
         tested += 1;
     }
