@@ -72,20 +72,39 @@ fn run(
                 let x = lanes::x_from(&dense(a, ci), zp);
                 mla8(&mut acc_lo, &mut acc_hi, x, lanes::w_from(w));
             }
+            // The warp map of the chunk, read once for every channel; when it is one run of
+            // consecutive source voxels (a rigid motion mostly keeps z columns together), every
+            // channel takes one 8-byte load instead of 8 single ones.
+            let mut ms = [OUTSIDE; V];
+            let mut run = None;
+            if let FusionInput::Gather { map, .. } = b {
+                if let Some(m) = map.get(v0..v0 + V) {
+                    ms.copy_from_slice(m);
+                }
+                let m0 = ms[0];
+                if m0 != OUTSIDE && ms.iter().zip(0u32..).all(|(&m, k)| m == m0.wrapping_add(k)) {
+                    run = Some(m0 as usize);
+                }
+            }
             for (j, w) in wpk.iter().skip(ca).enumerate().take(cb) {
                 let bytes = match b {
                     FusionInput::Dense(t) => dense(t, j),
                     FusionInput::Broadcast(values) => [values.get(j).copied().unwrap_or(zp); V],
-                    FusionInput::Gather { src, map } => {
-                        let mut g = [zp; V];
-                        for (k, x) in g.iter_mut().enumerate() {
-                            let m = map.get(v0 + k).copied().unwrap_or(OUTSIDE);
-                            if m != OUTSIDE {
-                                *x = src.get(j * vox + m as usize).copied().unwrap_or(zp);
+                    FusionInput::Gather { src, .. } => match run
+                        .and_then(|m0| src.get(j * vox + m0..j * vox + m0 + V))
+                        .and_then(|s| s.try_into().ok())
+                    {
+                        Some(g) => g,
+                        None => {
+                            let mut g = [zp; V];
+                            for (x, &m) in g.iter_mut().zip(&ms) {
+                                if m != OUTSIDE {
+                                    *x = src.get(j * vox + m as usize).copied().unwrap_or(zp);
+                                }
                             }
+                            g
                         }
-                        g
-                    }
+                    },
                 };
                 let x = lanes::x_from(&bytes, zp);
                 mla8(&mut acc_lo, &mut acc_hi, x, lanes::w_from(w));
@@ -129,9 +148,18 @@ mod tests {
             let shape = FusionShape::new(ca, cb, cout, vox).unwrap();
             let a: Vec<i8> = (0..ca * vox).map(|_| r.next_u64() as i8).collect();
             let bt: Vec<i8> = (0..cb * vox).map(|_| r.next_u64() as i8).collect();
-            let map: Vec<u32> = (0..vox)
-                .map(|_| {
-                    if r.below(4) == 0 {
+            // Random entries, or (every other case) a shifted identity like a rigid warp's,
+            // with some runs broken, so both the run and the per-lane path are taken.
+            let shift_by = r.below(9) as u32;
+            let map: Vec<u32> = (0..vox as u32)
+                .map(|v| {
+                    if case % 2 == 1 && r.below(10) != 0 {
+                        if v + shift_by < vox as u32 {
+                            v + shift_by
+                        } else {
+                            OUTSIDE
+                        }
+                    } else if r.below(4) == 0 {
                         OUTSIDE
                     } else {
                         r.below(vox as u64) as u32
