@@ -39,8 +39,7 @@ use super::direct::ALL_ROWS;
 use super::requant::AddQuant;
 use super::rows::{fill_outside, RowWindow};
 use super::shapes::{Conv2dShape, Conv3dShape, FusionShape, Geom, PointwiseShape, TapTable};
-use super::upsample::check_up;
-use super::{reference_i8, Buffer, ConvI8, FusionInput, KernelError, Kernels, MAX_K};
+use super::{reference_i8, ConvI8, FusionInput, KernelError, Kernels, MAX_K};
 use crate::config::Dims3;
 pub(crate) use common::Requant;
 use common::{check_conv, lower_clamp};
@@ -156,13 +155,7 @@ impl Kernels for NeonKernels {
         src: &[i8],
         q: &AddQuant,
     ) -> Result<(), KernelError> {
-        check_up(
-            channels,
-            fine,
-            (Buffer::Output, acc.len()),
-            (Buffer::SecondInput, src.len()),
-        )?;
-        q.validate()?;
+        reference_i8::check_add(channels, fine, acc, src, q)?;
         // Large adds (the L1 and L2 adds of SLCF-S): one table lookup per element.
         if add_lut::add_if_large(fine, acc, src, q) {
             Ok(())

@@ -217,15 +217,27 @@ pub fn add_upsampled(
     src: &[i8],
     q: &AddQuant,
 ) -> Result<(), KernelError> {
+    check_add(channels, fine, acc, src, q)?;
+    for_each_up_pair(fine, acc, src, |a, s| *a = q.add(*a, s));
+    Ok(())
+}
+
+/// The argument checks of [`add_upsampled`] (shared by its optimized twins: same errors, same
+/// order).
+pub(crate) fn check_add(
+    channels: usize,
+    fine: Dims3,
+    acc: &[i8],
+    src: &[i8],
+    q: &AddQuant,
+) -> Result<(), KernelError> {
     check_up(
         channels,
         fine,
         (Buffer::Output, acc.len()),
         (Buffer::SecondInput, src.len()),
     )?;
-    q.validate()?;
-    for_each_up_pair(fine, acc, src, |a, s| *a = q.add(*a, s));
-    Ok(())
+    q.validate()
 }
 
 pub(crate) fn check_class(

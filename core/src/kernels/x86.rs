@@ -36,7 +36,6 @@ use super::direct::{check_fusion, ALL_ROWS};
 use super::requant::AddQuant;
 use super::rows::{fill_outside, RowWindow};
 use super::shapes::{Conv2dShape, Conv3dShape, FusionShape, Geom, PointwiseShape};
-use super::upsample::check_up;
 use super::{
     check_len, reference_i8, Buffer, ConvI8, FusionInput, KernelError, Kernels, REFERENCE,
 };
@@ -203,13 +202,7 @@ impl X86Kernels {
         src: &[i8],
         q: &AddQuant,
     ) -> Result<bool, KernelError> {
-        check_up(
-            channels,
-            fine,
-            (Buffer::Output, acc.len()),
-            (Buffer::SecondInput, src.len()),
-        )?;
-        q.validate()?;
+        reference_i8::check_add(channels, fine, acc, src, q)?;
         // Large adds (the L1 and L2 adds of SLCF-S): one table lookup per element.
         if self.usable() && add_lut::add_if_large(fine, acc, src, q) {
             return Ok(true);
