@@ -4,7 +4,6 @@
 
 use std::sync::OnceLock;
 
-use slcf_core::camera::Camera;
 use slcf_core::config::{Config, InitState, Precision, SLCF_T};
 use slcf_core::graph::{Engine, FrameInputs};
 use slcf_core::model::{AlignedBytes, ModelFile};
