@@ -161,8 +161,6 @@ pub struct Collector {
     pub stride: usize,
     /// Input-patch moments for [`Rounding::Optimized`] (collected when present).
     pub moments: Option<rounding::Moments>,
-    /// The configuration the moments need (set with them).
-    pub cfg: Option<Config>,
 }
 
 impl Probe for Collector {
@@ -184,8 +182,8 @@ impl Probe for Collector {
         }
         s.count += v.len() as u64;
         s.sample.extend(v.iter().step_by(stride).copied());
-        if let (Some(m), Some(cfg)) = (self.moments.as_mut(), self.cfg.as_ref()) {
-            m.observe(cfg, id, v);
+        if let Some(m) = self.moments.as_mut() {
+            m.observe(id, v);
         }
     }
 }
@@ -283,7 +281,6 @@ pub fn calibrate_with(
     let mut col = Collector {
         stride: 97,
         moments: (rounding == Rounding::Optimized).then(|| rounding::Moments::new(&cfg)),
-        cfg: Some(cfg),
         ..Default::default()
     };
     let mut ran = 0usize;

@@ -298,12 +298,7 @@ pub(crate) fn conv_rows(
                 let mut z0 = 0;
                 while z0 < no2 {
                     let n = NB.min(no2 - z0);
-                    // How each z tap loads its 8 lanes: the same for every row of the chunk.
-                    let mut plan_buf = [Load::Zp; MAX_K];
-                    for (k2, pl) in plan_buf.iter_mut().enumerate().take(k2n) {
-                        *pl = Load::plan(n2, z0, k2, &a2);
-                    }
-                    let plans = plan_buf.get(..k2n).unwrap_or(&[]);
+
                     // Rows of at most 16 values: one 16-byte table per row, one `tbx` per tap
                     // (indices out of the row keep the zero point).
                     let mut idx_buf = [lanes::idx(&[TBX_NONE; 8]); MAX_K];
@@ -317,6 +312,15 @@ pub(crate) fn conv_rows(
                     let window = (z0 * a2.stride)
                         .checked_sub(a2.pad)
                         .filter(|&b| w32 && b + 32 <= n2);
+                    // Otherwise, how each z tap loads its 8 lanes: the same for every row of
+                    // the chunk.
+                    let mut plan_buf = [Load::Zp; MAX_K];
+                    if !by_table && window.is_none() {
+                        for (k2, pl) in plan_buf.iter_mut().enumerate().take(k2n) {
+                            *pl = Load::plan(n2, z0, k2, &a2);
+                        }
+                    }
+                    let plans = plan_buf.get(..k2n).unwrap_or(&[]);
                     let mut acc_lo = bias.map(lanes::splat);
                     let mut acc_hi = bias.map(lanes::splat);
                     for ci in 0..g.cin {

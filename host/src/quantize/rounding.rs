@@ -60,6 +60,8 @@ pub struct LayerMoments {
 pub struct Moments {
     /// One entry per supported layer.
     pub layers: Vec<LayerMoments>,
+    /// The configuration the patches are cut for.
+    cfg: Config,
     /// Reports of each activation seen in the current frame (H1/H2 are reported twice).
     seen: Vec<u8>,
     rng: u64,
@@ -115,6 +117,7 @@ impl Moments {
             .collect();
         Moments {
             layers,
+            cfg: *cfg,
             seen: vec![0; slcf_core::model::quant::NUM_ACTS],
             rng: 0x9E37_79B9_7F4A_7C15,
             finished: false,
@@ -122,7 +125,7 @@ impl Moments {
     }
 
     /// Takes one f32 activation report of the calibration run (the engine's probe order).
-    pub fn observe(&mut self, cfg: &Config, id: ActId, v: &[f32]) {
+    pub fn observe(&mut self, id: ActId, v: &[f32]) {
         if id == ActId::Img {
             self.seen.iter_mut().for_each(|s| *s = 0);
         }
@@ -135,7 +138,7 @@ impl Moments {
             if layer_acts(lm.layer).0 != id || report_of(lm.layer) != report {
                 continue;
             }
-            let spec = cfg.conv(lm.layer);
+            let spec = self.cfg.conv(lm.layer);
             let d = lm.dims;
             if v.len() != spec.cin * d.x * d.y * d.z {
                 continue;

@@ -4,10 +4,10 @@
 //! The accumulators `sum w (x - zp)` of 8 consecutive voxels and a block of 8 classes are
 //! built with the conv kernel's widening multiply-accumulate by lane ([`lanes::mla_lane`]),
 //! from 0 (exact: `cin * 255 * 128 < 2^31` for the channel counts accepted here). The rest is
-//! the reference's scalar arithmetic per voxel: the saturating bias add, the optional ReLU,
-//! and the comparison of the dequantization-consistent keys `(acc * mult) << (S - shift)`
-//! (or of the accumulators when every class shares one positive multiplier), ties to the
-//! smallest class.
+//! the reference's arithmetic: the saturating bias add, the optional ReLU, and the comparison
+//! of the dequantization-consistent keys `(acc * mult) << (S - shift)` (or of the
+//! accumulators when every class shares one positive multiplier), ties to the smallest class;
+//! vectorized over the 8 voxels in i64 when every key provably fits, else per voxel in i128.
 
 use super::super::reference_i8::{self, check_class, uniform_multiplier};
 use super::super::{check_len, Buffer, ConvI8, KernelError, PointwiseShape};
@@ -87,49 +87,57 @@ pub fn class_argmax(
                 .unwrap_or([zp; V]);
             *x = lanes::x_from(&bytes, zp);
         }
-        if uniform || keys64 {
-            // Vectorized argmax over the 8 voxels: keys (or, with one shared multiplier, the
-            // logits) compared lane by lane, classes in increasing order (ties keep the
-            // smaller class, as the reference).
-            let (mut best, mut arg) = ([lanes::splat64(i64::MIN); 4], [lanes::splat64(0); 4]);
-            let (mut best32, mut arg32) = ([lanes::splat(i32::MIN); 2], [lanes::splat(0); 2]);
-            for (b, wb) in wpk.iter().enumerate().take(blocks) {
-                let mut lo = [lanes::splat(0); NB];
-                let mut hi = [lanes::splat(0); NB];
-                for (x, w) in xs.iter().zip(wb.iter()).take(cin) {
-                    mla8(&mut lo, &mut hi, *x, lanes::w_from(w));
+        // Vectorized argmax over the 8 voxels when the keys fit i64 (or, with one shared
+        // multiplier, on the logits themselves), compared lane by lane, classes in increasing
+        // order (ties keep the smaller class, as the reference); else the reference's scalar
+        // i128 keys per voxel.
+        let vector = uniform || keys64;
+        let (mut best, mut arg) = ([lanes::splat64(i64::MIN); 4], [lanes::splat64(0); 4]);
+        let (mut best32, mut arg32) = ([lanes::splat(i32::MIN); 2], [lanes::splat(0); 2]);
+        for (b, wb) in wpk.iter().enumerate().take(blocks) {
+            let mut lo = [lanes::splat(0); NB];
+            let mut hi = [lanes::splat(0); NB];
+            for (x, w) in xs.iter().zip(wb.iter()).take(cin) {
+                mla8(&mut lo, &mut hi, *x, lanes::w_from(w));
+            }
+            for (k, (&l, &h)) in lo.iter().zip(hi.iter()).enumerate() {
+                let co = b * NB + k;
+                if co >= cls {
+                    break;
                 }
-                for (k, (&l, &h)) in lo.iter().zip(hi.iter()).enumerate() {
-                    let co = b * NB + k;
-                    if co >= cls {
-                        break;
+                if !vector {
+                    if let Some(a) = acc.get_mut(co) {
+                        a[..4].copy_from_slice(&lanes::lanes(l));
+                        a[4..].copy_from_slice(&lanes::lanes(h));
                     }
-                    let bias = p.bias.get(co).copied().unwrap_or(0);
-                    let halves = [
-                        lanes::bias_relu(l, bias, p.relu),
-                        lanes::bias_relu(h, bias, p.relu),
-                    ];
-                    if uniform {
-                        for ((bv, av), x) in best32.iter_mut().zip(arg32.iter_mut()).zip(halves) {
-                            lanes::max_arg32(bv, av, x, co as i32);
+                    continue;
+                }
+                let bias = p.bias.get(co).copied().unwrap_or(0);
+                let halves = [
+                    lanes::bias_relu(l, bias, p.relu),
+                    lanes::bias_relu(h, bias, p.relu),
+                ];
+                if uniform {
+                    for ((bv, av), x) in best32.iter_mut().zip(arg32.iter_mut()).zip(halves) {
+                        lanes::max_arg32(bv, av, x, co as i32);
+                    }
+                } else {
+                    let (m, e) = km64[co];
+                    for (q, x) in halves.into_iter().enumerate() {
+                        let (k0, k1) = lanes::keys(x, m as i32, i64::from(e));
+                        if let (Some(b0), Some(a0)) = (best.get_mut(2 * q), arg.get_mut(2 * q)) {
+                            lanes::max_arg(b0, a0, k0, co as i64);
                         }
-                    } else {
-                        let (m, e) = km64[co];
-                        for (q, x) in halves.into_iter().enumerate() {
-                            let (k0, k1) = lanes::keys(x, m as i32, i64::from(e));
-                            if let (Some(b0), Some(a0)) = (best.get_mut(2 * q), arg.get_mut(2 * q))
-                            {
-                                lanes::max_arg(b0, a0, k0, co as i64);
-                            }
-                            if let (Some(b1), Some(a1)) =
-                                (best.get_mut(2 * q + 1), arg.get_mut(2 * q + 1))
-                            {
-                                lanes::max_arg(b1, a1, k1, co as i64);
-                            }
+                        if let (Some(b1), Some(a1)) =
+                            (best.get_mut(2 * q + 1), arg.get_mut(2 * q + 1))
+                        {
+                            lanes::max_arg(b1, a1, k1, co as i64);
                         }
                     }
                 }
             }
+        }
+        if vector {
             let mut a8 = [0i64; V];
             if uniform {
                 for (q, a) in arg32.iter().enumerate() {
@@ -153,20 +161,6 @@ pub fn class_argmax(
             }
             continue;
         }
-        for (b, wb) in wpk.iter().enumerate().take(blocks) {
-            let mut lo = [lanes::splat(0); NB];
-            let mut hi = [lanes::splat(0); NB];
-            for (x, w) in xs.iter().zip(wb.iter()).take(cin) {
-                mla8(&mut lo, &mut hi, *x, lanes::w_from(w));
-            }
-            for (k, (l, h)) in lo.iter().zip(hi.iter()).enumerate() {
-                if let Some(a) = acc.get_mut(b * NB + k) {
-                    let (l, h) = (lanes::lanes(*l), lanes::lanes(*h));
-                    a[..4].copy_from_slice(&l);
-                    a[4..].copy_from_slice(&h);
-                }
-            }
-        }
         for (j, out) in lab.iter_mut().enumerate() {
             let logit = |co: usize| -> i32 {
                 let a = acc[co][j].saturating_add(p.bias.get(co).copied().unwrap_or(0));
@@ -176,28 +170,17 @@ pub fn class_argmax(
                     a
                 }
             };
+            let key = |co: usize| -> i128 {
+                let (m, e) = km[co];
+                (i128::from(logit(co)) * m) << e
+            };
             let mut arg = 0u8;
-            if uniform {
-                let mut best = logit(0);
-                for co in 1..cls {
-                    let a = logit(co);
-                    if a > best {
-                        best = a;
-                        arg = co as u8;
-                    }
-                }
-            } else {
-                let key = |co: usize| -> i128 {
-                    let (m, e) = km[co];
-                    (i128::from(logit(co)) * m) << e
-                };
-                let mut best = key(0);
-                for co in 1..cls {
-                    let k = key(co);
-                    if k > best {
-                        best = k;
-                        arg = co as u8;
-                    }
+            let mut best = key(0);
+            for co in 1..cls {
+                let k = key(co);
+                if k > best {
+                    best = k;
+                    arg = co as u8;
                 }
             }
             *out = arg;
