@@ -14,7 +14,10 @@
 //! The vector operations are in [`lanes`]: NEON intrinsics on aarch64, a lane-by-lane
 //! emulation elsewhere, so the algorithm here is tested against the reference on the
 //! development host; the intrinsics themselves are checked on the target (QEMU firmware run).
-//! The dot-product extension (`sdot`) is not used yet. The class conv + argmax is in
+//! Convs with a multiple of 8 input channels and 3 z taps take [`chans`] instead (int8 x int8
+//! products over channel-interleaved rows, twice the MACs per instruction), L3 convs with
+//! short rows [`pairs`]. The dot-product extension (`sdot`) is not used yet. The class conv +
+//! argmax is in
 //! [`class`] (same multiply-accumulate, the reference's scalar key comparison), the fusion
 //! 1x1x1 conv of `f1`/`f2` in [`fusion`].
 //!
@@ -29,6 +32,7 @@
 mod common;
 #[cfg(target_arch = "x86_64")]
 use super::x86::common;
+mod chans;
 mod class;
 mod fusion;
 mod lanes;
@@ -250,6 +254,9 @@ pub(crate) fn conv_rows(
     rows: &RowWindow,
     out: &mut [i8],
 ) -> bool {
+    if chans::fits(g) && chans::conv_chans(g, input, p, rows, out) {
+        return true;
+    }
     if pairs::fits(g) {
         return pairs::conv_pairs(g, input, p, rows, out);
     }

@@ -261,6 +261,117 @@ mod imp {
         out
     }
 
+    /// `lo(a) * lo(b)`, 8 widening i8 products (`smull`).
+    #[inline(always)]
+    pub fn smull_lo(a: T, b: T) -> X {
+        // SAFETY: register-only NEON operations.
+        unsafe { vmull_s8(vget_low_s8(a), vget_low_s8(b)) }
+    }
+
+    /// `acc + hi(a) * hi(b)`, 8 widening i8 products added to i16 lanes (`smlal2`,
+    /// wrapping; callers keep every lane within i16).
+    #[inline(always)]
+    pub fn smlal_hi(acc: X, a: T, b: T) -> X {
+        // SAFETY: register-only NEON operation.
+        unsafe { vmlal_high_s8(acc, a, b) }
+    }
+
+    /// `a * b`, 8 widening i8 products (`smull`).
+    #[inline(always)]
+    pub fn smull8(a: B, b: B) -> X {
+        // SAFETY: register-only NEON operation.
+        unsafe { vmull_s8(a, b) }
+    }
+
+    /// `acc[j] += x[2j] + x[2j + 1]` (`sadalp`, i16 pairs into i32 lanes).
+    #[inline(always)]
+    pub fn sadalp(acc: A, x: X) -> A {
+        // SAFETY: register-only NEON operation.
+        unsafe { vpadalq_s16(acc, x) }
+    }
+
+    /// `[a0 + a1, a2 + a3, b0 + b1, b2 + b3]` (`addp`).
+    #[inline(always)]
+    pub fn addp(a: A, b: A) -> A {
+        // SAFETY: register-only NEON operation.
+        unsafe { vpaddq_s32(a, b) }
+    }
+
+    /// Transposes 2x2 blocks of `bits`-bit elements of the pair (`trn1`, `trn2`): `bits` is
+    /// 8, 16 or 32.
+    #[inline(always)]
+    pub fn trn(a: B, b: B, bits: u32) -> (B, B) {
+        // SAFETY: register-only NEON operations (reinterpretations and transposes).
+        unsafe {
+            match bits {
+                8 => (vtrn1_s8(a, b), vtrn2_s8(a, b)),
+                16 => {
+                    let (a, b) = (vreinterpret_s16_s8(a), vreinterpret_s16_s8(b));
+                    (
+                        vreinterpret_s8_s16(vtrn1_s16(a, b)),
+                        vreinterpret_s8_s16(vtrn2_s16(a, b)),
+                    )
+                }
+                _ => {
+                    let (a, b) = (vreinterpret_s32_s8(a), vreinterpret_s32_s8(b));
+                    (
+                        vreinterpret_s8_s32(vtrn1_s32(a, b)),
+                        vreinterpret_s8_s32(vtrn2_s32(a, b)),
+                    )
+                }
+            }
+        }
+    }
+
+    /// Stores 8 bytes to any address (one `st1 .8b`, see [`ld8`]).
+    #[inline(always)]
+    pub fn st8(dst: &mut [i8; 8], b: B) {
+        // SAFETY: `dst` is 8 writable bytes; the asm writes only them.
+        unsafe {
+            core::arch::asm!(
+                "st1 {{{v:v}.8b}}, [{p}]",
+                v = in(vreg) b,
+                p = in(reg) dst.as_mut_ptr(),
+                options(nostack, preserves_flags)
+            );
+        }
+    }
+
+    /// `hi(a) * hi(b)`, 8 widening i8 products (`smull2`).
+    #[inline(always)]
+    pub fn smull_hi(a: T, b: T) -> X {
+        // SAFETY: register-only NEON operation.
+        unsafe { vmull_high_s8(a, b) }
+    }
+
+    /// Bytes 8..16 of `a` followed by bytes 0..8 of `b` (`ext #8`).
+    #[inline(always)]
+    pub fn ext8(a: T, b: T) -> T {
+        // SAFETY: register-only NEON operation.
+        unsafe { vextq_s8::<8>(a, b) }
+    }
+
+    /// Loads `N` consecutive 16-byte vectors (`ld1 .16b` with post-increment, one
+    /// instruction each, see [`ld8`]).
+    #[inline(always)]
+    pub fn ld16n<const N: usize>(s: &[[i8; 16]; N]) -> [T; N] {
+        let mut p = s.as_ptr().cast::<i8>();
+        core::array::from_fn(|_| {
+            let v: T;
+            // SAFETY: `s` is `N` x 16 readable bytes and the asm is run `N` times, each
+            // reading the next 16 of them and advancing `p` past them; it only reads memory.
+            unsafe {
+                core::arch::asm!(
+                    "ld1 {{{v:v}.16b}}, [{p}], #16",
+                    v = out(vreg) v,
+                    p = inout(reg) p,
+                    options(pure, readonly, nostack, preserves_flags)
+                );
+            }
+            v
+        })
+    }
+
     /// All lanes `v`.
     #[inline(always)]
     pub fn splat(v: i32) -> A {
@@ -479,6 +590,81 @@ mod imp {
     #[cfg(test)]
     pub fn lanes8(b: B) -> [i8; 8] {
         b
+    }
+
+    /// `lo(a) * lo(b)`, 8 widening i8 products.
+    #[inline(always)]
+    pub fn smull_lo(a: T, b: T) -> X {
+        core::array::from_fn(|j| i16::from(a[j]) * i16::from(b[j]))
+    }
+
+    /// `acc + hi(a) * hi(b)` (wrapping, as `smlal2`).
+    #[inline(always)]
+    pub fn smlal_hi(acc: X, a: T, b: T) -> X {
+        core::array::from_fn(|j| acc[j].wrapping_add(i16::from(a[8 + j]) * i16::from(b[8 + j])))
+    }
+
+    /// `a * b`, 8 widening i8 products.
+    #[inline(always)]
+    pub fn smull8(a: B, b: B) -> X {
+        core::array::from_fn(|j| i16::from(a[j]) * i16::from(b[j]))
+    }
+
+    /// `acc[j] += x[2j] + x[2j + 1]` (wrapping, as `sadalp`).
+    #[inline(always)]
+    pub fn sadalp(acc: A, x: X) -> A {
+        core::array::from_fn(|j| acc[j].wrapping_add(i32::from(x[2 * j]) + i32::from(x[2 * j + 1])))
+    }
+
+    /// `[a0 + a1, a2 + a3, b0 + b1, b2 + b3]` (wrapping, as `addp`).
+    #[inline(always)]
+    pub fn addp(a: A, b: A) -> A {
+        [
+            a[0].wrapping_add(a[1]),
+            a[2].wrapping_add(a[3]),
+            b[0].wrapping_add(b[1]),
+            b[2].wrapping_add(b[3]),
+        ]
+    }
+
+    /// Transposes 2x2 blocks of `bits`-bit elements of the pair (`trn1`, `trn2`): element
+    /// `2i` of the first result is `a`'s element `2i`, element `2i + 1` is `b`'s element `2i`;
+    /// the second result takes the odd elements.
+    #[inline(always)]
+    pub fn trn(a: B, b: B, bits: u32) -> (B, B) {
+        let w = (bits / 8).clamp(1, 4) as usize;
+        let pick = |odd: usize| -> B {
+            core::array::from_fn(|j| {
+                let (e, byte) = (j / w, j % w);
+                let src = if e % 2 == 0 { &a } else { &b };
+                src[((e & !1) + odd) * w + byte]
+            })
+        };
+        (pick(0), pick(1))
+    }
+
+    /// Stores 8 bytes.
+    #[inline(always)]
+    pub fn st8(dst: &mut [i8; 8], b: B) {
+        *dst = b;
+    }
+
+    /// `hi(a) * hi(b)`, 8 widening i8 products.
+    #[inline(always)]
+    pub fn smull_hi(a: T, b: T) -> X {
+        core::array::from_fn(|j| i16::from(a[8 + j]) * i16::from(b[8 + j]))
+    }
+
+    /// Bytes 8..16 of `a` followed by bytes 0..8 of `b`.
+    #[inline(always)]
+    pub fn ext8(a: T, b: T) -> T {
+        core::array::from_fn(|j| if j < 8 { a[8 + j] } else { b[j - 8] })
+    }
+
+    /// Loads `N` consecutive 16-byte vectors.
+    #[inline(always)]
+    pub fn ld16n<const N: usize>(s: &[[i8; 16]; N]) -> [T; N] {
+        *s
     }
 
     /// All lanes `v`.

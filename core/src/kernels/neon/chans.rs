@@ -1,0 +1,774 @@
+//! The NEON int8 3D conv over channel-interleaved rows, for convs with a multiple of 8 input
+//! channels and a 3-tap, undilated z axis (SLCF-S's `e1`, `d1`, `e2`, `d2`, `u3`, `u2`, `hd`).
+//!
+//! The general kernel ([`super::conv_rows`]) widens every activation to i16 and multiplies it
+//! by one weight lane (`smlal` by element: 4 MACs per instruction). Here the products are
+//! int8 x int8 -> int16 on whole vectors (`smull`/`smlal2`: 8 MACs per instruction), which
+//! needs both operands of a product in the same lane: the reduction axis must be the vector
+//! axis. So, per output row `(o0, o1)`, the `kx * ky` input rows it reads are copied once
+//! into small buffers in channel-interleaved order (`[z][ci]`, z padded with the zero point;
+//! 8x8 byte transposes, `trn1`/`trn2`), and the weights once per call in the matching
+//! `[co][kx][ky][kz][ci]` order. For one output `(z, co)` and one input row, the
+//! `3 * cin` activations it reads are then contiguous, as are its weights: 16 of them are one
+//! `smull` + one `smlal2` into 8 i16 lanes (two products per lane: `|x w| <= 128 * 127`, so
+//! the sum fits i16 when no weight is -128), folded into 4 i32 lanes by `sadalp`; a remainder
+//! of 8 is one `smull` + `sadalp`. Blocks of 4 outputs along z x 4 output channels keep 16
+//! accumulators; `addp` sums their lanes and the result is requantized as in the general
+//! kernel (gemmlowp's sequence, [`lanes::requant`]).
+//!
+//! Exactness: the raw activations are multiplied, so the zero-point term is folded into the
+//! bias, `bias' = bias - zp_in * sum(w)`, and rows in the x/y padding are buffers of the zero
+//! point (they add `w * zp`, which `bias'` removes, i.e. `w (zp - zp) = 0` as in the
+//! reference). Every partial sum is bounded by `|bias| + 256 sum |w|`; when that fits i32 (and
+//! no weight is -128) the result is the reference's exact sum, else the kernel declines.
+
+use super::super::rows::RowWindow;
+use super::super::shapes::Geom;
+use super::super::ConvI8;
+use super::{lanes, lower_clamp, Requant};
+
+/// Output channels per block.
+const CB: usize = 4;
+/// Outputs along z per block.
+const ZB: usize = 4;
+/// Most input rows one output row reads (`kx * ky`).
+const MAX_ROWS: usize = 9;
+/// Most bytes of one interleaved, z-padded input row: `(n_z + 2 pad) * cin`.
+const MAX_ROW: usize = 640;
+/// Most weight bytes (`cout * kx * ky * 3 * cin`; the packed spans are on the stack).
+const MAX_W: usize = 13824;
+/// Most output channels.
+const MAX_COUT: usize = 64;
+
+/// True when [`conv_chans`] handles `g`: `cin` a multiple of 8 up to 32, `cout` a multiple of
+/// 4, 3 undilated z taps, z outputs a multiple of 4, at most 3 x 3 taps in x and y, and the
+/// buffers within their bounds.
+pub(super) fn fits(g: &Geom) -> bool {
+    let [a0, a1, a2] = g.ax;
+    matches!(g.cin, 8 | 16 | 32)
+        && g.cout.is_multiple_of(CB)
+        && g.cout <= MAX_COUT
+        && a2.k == 3
+        && a2.dil == 1
+        && a2.n_out.is_multiple_of(ZB)
+        && a0.k * a1.k <= MAX_ROWS
+        && (a2.n_in + 2 * a2.pad) * g.cin <= MAX_ROW
+        && g.cout * a0.k * a1.k * 3 * g.cin <= MAX_W
+}
+
+/// The conv over a checked geometry, rows of `rows` only; `false` (nothing written) when not
+/// accelerated (shape outside [`fits`], a -128 weight, or sums that could leave i32).
+pub(super) fn conv_chans(
+    g: &Geom,
+    input: &[i8],
+    p: &ConvI8<'_>,
+    rows: &RowWindow,
+    out: &mut [i8],
+) -> bool {
+    if !fits(g) {
+        return false;
+    }
+    // `N`: packed spans (`cout * kx * ky`) within MAX_W bytes.
+    match 3 * g.cin {
+        24 => run::<24, { MAX_W / 24 }>(g, input, p, rows, out),
+        48 => run::<48, { MAX_W / 48 }>(g, input, p, rows, out),
+        96 => run::<96, { MAX_W / 96 }>(g, input, p, rows, out),
+        _ => false,
+    }
+}
+
+/// Weights of `[co][kx][ky]` as `N` spans of `L = 3 * cin` bytes `[kz][ci]`, the folded
+/// biases and the requantization constants.
+struct Packed<const L: usize, const N: usize> {
+    w: [[i8; L]; N],
+    bias: [i32; MAX_COUT],
+    rq: [Requant; MAX_COUT],
+}
+
+impl<const L: usize, const N: usize> Packed<L, N> {
+    /// Packs `p` for `g`; `None` when the kernel must decline (a -128 weight, sums that could
+    /// leave i32, too many spans).
+    fn new(g: &Geom, p: &ConvI8<'_>) -> Option<Self> {
+        let cin = g.cin;
+        let nrow = g.ax[0].k * g.ax[1].k;
+        let per_out = cin * nrow * 3;
+        let zp = i64::from(p.zp_in);
+        let lo = lower_clamp(p);
+        let mut pk = Packed {
+            w: [[0i8; L]; N],
+            bias: [0; MAX_COUT],
+            rq: [Requant::default(); MAX_COUT],
+        };
+        for co in 0..g.cout {
+            let wc = p.weights.get(co * per_out..(co + 1) * per_out)?;
+            let (mut sum, mut abs) = (0i64, 0i64);
+            for (ci, wci) in wc.chunks_exact(nrow * 3).enumerate() {
+                for (r, taps) in wci.chunks_exact(3).enumerate() {
+                    let span = pk.w.get_mut(co * nrow + r)?;
+                    for (kz, &w) in taps.iter().enumerate() {
+                        if w == i8::MIN {
+                            return None;
+                        }
+                        *span.get_mut(kz * cin + ci)? = w;
+                        sum += i64::from(w);
+                        abs += i64::from(w).abs();
+                    }
+                }
+            }
+            let b = i64::from(*p.bias.get(co)?);
+            if b.abs() + 256 * abs > i64::from(i32::MAX) {
+                return None;
+            }
+            *pk.bias.get_mut(co)? = i32::try_from(b - zp * sum).ok()?;
+            let (m, s) = (*p.mult.get(co)?, *p.shift.get(co)?);
+            *pk.rq.get_mut(co)? = Requant::new(m, s, p.zp_out, lo);
+        }
+        Some(pk)
+    }
+}
+
+/// Tag of a cached row in the x/y padding (all zero point).
+const PAD_ROW: (usize, usize) = (usize::MAX, usize::MAX);
+
+/// The interleaved input rows of the current output row: one slot per `(kx, ky)` tap, reused
+/// across output rows (a row read by `ky` at output row `o1` is read by `ky - 1` at `o1 + 1`
+/// when the y stride is 1, so most rows are built once instead of `ky` times).
+struct RowCache {
+    slots: [[[i8; 16]; MAX_ROW / 16]; MAX_ROWS],
+    /// `(ix, iy)` held by each slot (`PAD_ROW`: the zero point; `None`: nothing yet).
+    tags: [Option<(usize, usize)>; MAX_ROWS],
+    /// The slot of each tap `kx * ky_n + ky` for the current output row.
+    map: [usize; MAX_ROWS],
+}
+
+impl RowCache {
+    fn new(zp: i8) -> Self {
+        RowCache {
+            slots: [[[zp; 16]; MAX_ROW / 16]; MAX_ROWS],
+            tags: [None; MAX_ROWS],
+            map: [0; MAX_ROWS],
+        }
+    }
+
+    /// Makes the rows of output row `(o0, o1)` available through [`RowCache::row`]: the slots
+    /// of tap row `kx` are `kx * ky_n ..`; a needed row already in one of them is kept.
+    fn prepare(&mut self, g: &Geom, input: &[i8], o0: usize, o1: usize, zp: i8) {
+        let [a0, a1, _] = g.ax;
+        let (k0n, k1n) = (a0.k, a1.k);
+        for k0 in 0..k0n {
+            let ix = (o0 * a0.stride + k0 * a0.dil)
+                .checked_sub(a0.pad)
+                .filter(|&i| i < a0.n_in);
+            let group = k0 * k1n..(k0 + 1) * k1n;
+            let mut want = [PAD_ROW; MAX_ROWS];
+            for (k1, w) in want.iter_mut().enumerate().take(k1n) {
+                let iy = (o1 * a1.stride + k1 * a1.dil)
+                    .checked_sub(a1.pad)
+                    .filter(|&i| i < a1.n_in);
+                if let (Some(ix), Some(iy)) = (ix, iy) {
+                    *w = (ix, iy);
+                }
+            }
+            let mut kept = [false; MAX_ROWS];
+            let mut found = [false; MAX_ROWS];
+            for k1 in 0..k1n {
+                let tag = want[k1];
+                if let Some(j) = group.clone().find(|&j| self.tags[j] == Some(tag)) {
+                    self.map[k0 * k1n + k1] = j;
+                    kept[j] = true;
+                    found[k1] = true;
+                }
+            }
+            for k1 in 0..k1n {
+                if found[k1] {
+                    continue;
+                }
+                let tag = want[k1];
+                // Built by an earlier tap of this group (two padding rows)?
+                let j = match group
+                    .clone()
+                    .find(|&j| kept[j] && self.tags[j] == Some(tag))
+                {
+                    Some(j) => j,
+                    None => {
+                        let Some(j) = group.clone().find(|&j| !kept[j]) else {
+                            continue;
+                        };
+                        let row = self.slots[j].as_flattened_mut();
+                        match tag {
+                            PAD_ROW => row.fill(zp),
+                            (ix, iy) => interleave(input, g, ix, iy, zp, row),
+                        }
+                        self.tags[j] = Some(tag);
+                        kept[j] = true;
+                        j
+                    }
+                };
+                self.map[k0 * k1n + k1] = j;
+            }
+        }
+    }
+
+    /// The row of tap `r` (after [`RowCache::prepare`]).
+    #[inline(always)]
+    fn row(&self, r: usize) -> &[[i8; 16]; MAX_ROW / 16] {
+        let j = self.map.get(r).copied().unwrap_or(0);
+        self.slots.get(j).unwrap_or(&self.slots[0])
+    }
+}
+
+/// [`conv_chans`] for `L = 3 * cin` and `N` packed spans.
+fn run<const L: usize, const N: usize>(
+    g: &Geom,
+    input: &[i8],
+    p: &ConvI8<'_>,
+    rows: &RowWindow,
+    out: &mut [i8],
+) -> bool {
+    let Some(pk) = Packed::<L, N>::new(g, p) else {
+        return false;
+    };
+    let [a0, a1, a2] = g.ax;
+    let (no0, no1, no2) = (a0.n_out, a1.n_out, a2.n_out);
+    let nrow = a0.k * a1.k;
+    let cin = g.cin;
+    let chan_len = no0 * no1 * no2;
+    let zp = p.zp_in as i8;
+    let zstep = a2.stride * cin;
+    let fast = Fast::new(g, &pk);
+    let mut cache = RowCache::new(zp);
+    for o0 in 0..no0 {
+        for o1 in rows.runs(o0, no1).into_iter().flat_map(|(lo, hi)| lo..hi) {
+            cache.prepare(g, input, o0, o1, zp);
+            let obase = (o0 * no1 + o1) * no2;
+            for c0 in (0..g.cout).step_by(CB) {
+                let Some(wb) = pk.w.get(c0 * nrow..(c0 + CB) * nrow) else {
+                    return false;
+                };
+                for z0 in (0..no2).step_by(ZB) {
+                    let acc = match &fast {
+                        Some(f) => match f.block(&cache, nrow, c0 / CB, z0) {
+                            Some(acc) => acc,
+                            None => return false,
+                        },
+                        None => match generic::<L>(&cache, wb, nrow, z0, zstep) {
+                            Some(acc) => acc,
+                            None => return false,
+                        },
+                    };
+                    if !store(&acc, &pk, c0, obase + z0, chan_len, out) {
+                        return false;
+                    }
+                }
+            }
+        }
+    }
+    true
+}
+
+/// The accumulators of block `z0` (outputs `z0..z0 + 4`, `zstep` bytes apart in a row) over
+/// every input row, for any `L = 3 * cin` (`wb`: the block's weight spans `[co][row]`).
+#[inline(always)]
+fn generic<const L: usize>(
+    cache: &RowCache,
+    wb: &[[i8; L]],
+    nrow: usize,
+    z0: usize,
+    zstep: usize,
+) -> Option<Acc> {
+    let mut acc = [[lanes::splat(0); ZB]; CB];
+    for r in 0..nrow {
+        let row = cache.row(r).as_flattened();
+        let mut act: [&[i8; L]; ZB] = [&[0; L]; ZB];
+        for (z, a) in act.iter_mut().enumerate() {
+            let at = (z0 + z) * zstep;
+            *a = row.get(at..at + L).and_then(|s| s.try_into().ok())?;
+        }
+        let mut w: [&[i8; L]; CB] = [&[0; L]; CB];
+        for (c, wc) in w.iter_mut().enumerate() {
+            *wc = wb.get(c * nrow + r)?;
+        }
+        block::<L>(&mut acc, &act, &w);
+    }
+    Some(acc)
+}
+
+/// Sums the lanes of a block's accumulators, adds the folded biases, requantizes and writes
+/// the 4 x 4 outputs (channels `c0..c0 + 4`, at `off` within each channel plane of
+/// `chan_len`); `false` when out of range (unreachable for a checked shape).
+#[inline(always)]
+fn store<const L: usize, const N: usize>(
+    acc: &Acc,
+    pk: &Packed<L, N>,
+    c0: usize,
+    off: usize,
+    chan_len: usize,
+    out: &mut [i8],
+) -> bool {
+    for (c, accs) in acc.iter().enumerate() {
+        let co = c0 + c;
+        let (Some(&b), Some(rq)) = (pk.bias.get(co), pk.rq.get(co)) else {
+            return false;
+        };
+        let sums = lanes::addp(lanes::addp(accs[0], accs[1]), lanes::addp(accs[2], accs[3]));
+        let v = lanes::requant(lanes::bias_relu(sums, b, false), rq);
+        let q = lanes::narrow(v, v);
+        let at = co * chan_len + off;
+        match (out.get_mut(at..at + ZB), q.get(..ZB)) {
+            (Some(dst), Some(src)) => dst.copy_from_slice(src),
+            _ => return false,
+        }
+    }
+    true
+}
+
+/// The 4 x 4 accumulators of a block, `[co][z]`.
+type Acc = [[lanes::A; ZB]; CB];
+
+/// Most packed weight vectors of the fast paths (`cout * kx * ky * regs`, 3 regs for 16
+/// input channels).
+const MAX_REGS: usize = 32 * MAX_ROWS * 3;
+
+/// The fast paths of the commonest shapes (8 or 16 input channels, z stride 1 or 2): the
+/// activations of a block's 4 outputs and one input row are loaded as whole 16-byte vectors
+/// with post-increment loads (3, 5, 6 or 9 of them), the overlapping windows taken by `ext` or
+/// by the high halves (`smull2`), and the weights are packed per block in the order they are
+/// read: `[block][row][co][reg]`, for 8 channels `[kz0 | kz1]` and `[kz2 | kz2]`, for 16
+/// `[kz0]`, `[kz1]`, `[kz2]`.
+struct Fast {
+    w: [[i8; 16]; MAX_REGS],
+    cin: usize,
+    stride: usize,
+}
+
+impl Fast {
+    /// The packing for `g` (`None` for shapes without a fast path).
+    fn new<const L: usize, const N: usize>(g: &Geom, pk: &Packed<L, N>) -> Option<Self> {
+        let nrow = g.ax[0].k * g.ax[1].k;
+        let stride = g.ax[2].stride;
+        let regs = match g.cin {
+            8 => 2,
+            16 => 3,
+            _ => return None,
+        };
+        if !(1..=2).contains(&stride) || g.cout * nrow * regs > MAX_REGS {
+            return None;
+        }
+        let mut f = Fast {
+            w: [[0; 16]; MAX_REGS],
+            cin: g.cin,
+            stride,
+        };
+        for co in 0..g.cout {
+            let (cb, c) = (co / CB, co % CB);
+            for r in 0..nrow {
+                let span = pk.w.get(co * nrow + r)?;
+                let base = ((cb * nrow + r) * CB + c) * regs;
+                let dst = f.w.get_mut(base..base + regs)?;
+                if regs == 2 {
+                    // [kz0 | kz1], [kz2 | kz2] (the remainder is multiplied by either half).
+                    dst[0].copy_from_slice(span.get(..16)?);
+                    dst[1][..8].copy_from_slice(span.get(16..24)?);
+                    dst[1][8..].copy_from_slice(span.get(16..24)?);
+                } else {
+                    for (k, d) in dst.iter_mut().enumerate() {
+                        d.copy_from_slice(span.get(16 * k..16 * k + 16)?);
+                    }
+                }
+            }
+        }
+        Some(f)
+    }
+
+    /// The accumulators of block `(cb, z0)` over every input row; `None` when a slice is out
+    /// of range (unreachable for a shape [`fits`] accepts).
+    #[inline(always)]
+    fn block(&self, cache: &RowCache, nrow: usize, cb: usize, z0: usize) -> Option<Acc> {
+        let at = z0 * self.stride * self.cin / 16;
+        match (self.cin, self.stride) {
+            (8, 1) => self.rows8::<3>(cache, nrow, cb, at),
+            (8, _) => self.rows8::<5>(cache, nrow, cb, at),
+            (_, 1) => self.rows16::<6>(cache, nrow, cb, at),
+            _ => self.rows16::<9>(cache, nrow, cb, at),
+        }
+    }
+
+    /// 8 input channels: `NA` = 3 (stride 1: voxels `z0..z0 + 6`) or 5 (stride 2: voxels
+    /// `2 z0..2 z0 + 10`) activation vectors per row. Output z reads voxels `(z, z+1)` as one
+    /// chunk and `z+2` as the low or high half of another (stride 2: `2z`). Not inlined: the
+    /// 16 accumulators get the registers of a function of their own.
+    #[inline(never)]
+    fn rows8<const NA: usize>(
+        &self,
+        cache: &RowCache,
+        nrow: usize,
+        cb: usize,
+        at: usize,
+    ) -> Option<Acc> {
+        let mut acc = [[lanes::splat(0); ZB]; CB];
+        for r in 0..nrow {
+            let a = cache.row(r).get(at..at + NA)?;
+            let v = lanes::ld16n(<&[[i8; 16]; NA]>::try_from(a).ok()?);
+            let base = (cb * nrow + r) * CB * 2;
+            let w = self.w.get(base..base + 2 * CB)?;
+            let w = <&[[i8; 16]; 2 * CB]>::try_from(w).ok()?;
+            let (q, rem, hi): ([lanes::T; ZB], [lanes::T; ZB], [bool; ZB]) = if NA == 3 {
+                (
+                    [v[0], lanes::ext8(v[0], v[1]), v[1], lanes::ext8(v[1], v[2])],
+                    [v[1], v[1], v[2], v[2]],
+                    [false, true, false, true],
+                )
+            } else {
+                (
+                    [v[0], v[1], v[2], v[3]],
+                    [v[1], v[2], v[3], v[NA - 1]],
+                    [false; ZB],
+                )
+            };
+            for (c, accs) in acc.iter_mut().enumerate() {
+                let wc: &[[i8; 16]; 2] =
+                    match w.get(2 * c..2 * c + 2).map(<&[[i8; 16]; 2]>::try_from) {
+                        Some(Ok(x)) => x,
+                        _ => return None,
+                    };
+                let [wq, wr] = lanes::ld16n(wc);
+                for z in 0..ZB {
+                    let t = lanes::smlal_hi(lanes::smull_lo(q[z], wq), q[z], wq);
+                    let u = if hi[z] {
+                        lanes::smull_hi(rem[z], wr)
+                    } else {
+                        lanes::smull_lo(rem[z], wr)
+                    };
+                    accs[z] = lanes::sadalp(lanes::sadalp(accs[z], t), u);
+                }
+            }
+        }
+        Some(acc)
+    }
+
+    /// 16 input channels: `NA` = 6 (stride 1: voxels `z0..z0 + 6`) or 9 (stride 2: voxels
+    /// `2 z0..2 z0 + 9`) activation vectors per row, one voxel each.
+    #[inline(never)]
+    fn rows16<const NA: usize>(
+        &self,
+        cache: &RowCache,
+        nrow: usize,
+        cb: usize,
+        at: usize,
+    ) -> Option<Acc> {
+        let s = if NA == 6 { 1 } else { 2 };
+        let mut acc = [[lanes::splat(0); ZB]; CB];
+        for r in 0..nrow {
+            let a = cache.row(r).get(at..at + NA)?;
+            let a = <&[[i8; 16]; NA]>::try_from(a).ok()?;
+            let base = (cb * nrow + r) * CB * 3;
+            let w = self.w.get(base..base + 12)?;
+            let w = <&[[i8; 16]; 12]>::try_from(w).ok()?;
+            let v = lanes::ld16n(a);
+            for (c, accs) in acc.iter_mut().enumerate() {
+                let wc = <&[[i8; 16]; 3]>::try_from(w.get(3 * c..3 * c + 3)?).ok()?;
+                let wv = lanes::ld16n(wc);
+                for (z, a) in accs.iter_mut().enumerate() {
+                    for (k, &wk) in wv.iter().enumerate() {
+                        let x = v.get(s * z + k).copied().unwrap_or(v[0]);
+                        *a = lanes::sadalp(*a, lanes::smlal_hi(lanes::smull_lo(x, wk), x, wk));
+                    }
+                }
+            }
+        }
+        Some(acc)
+    }
+}
+
+/// `acc[c][z] += act[z] . w[c]` (lanes of partial sums) for the 4 x 4 outputs of a block and
+/// one input row: per 16 bytes, the 4 activation vectors are loaded once and each weight
+/// vector once, then one `smull` + `smlal2` + `sadalp` per output; a remainder of 8 bytes is
+/// one `smull` + `sadalp` per output. The 16 accumulators stay in registers.
+#[inline(always)]
+fn block<const L: usize>(acc: &mut [[lanes::A; ZB]; CB], act: &[&[i8; L]; ZB], w: &[&[i8; L]; CB]) {
+    let mut o = 0;
+    while o + 16 <= L {
+        let x: [lanes::T; ZB] = core::array::from_fn(|z| load16(act[z], o));
+        for (accs, wc) in acc.iter_mut().zip(w) {
+            let wv = load16(wc, o);
+            for (a, &xv) in accs.iter_mut().zip(&x) {
+                *a = lanes::sadalp(*a, lanes::smlal_hi(lanes::smull_lo(xv, wv), xv, wv));
+            }
+        }
+        o += 16;
+    }
+    if o + 8 <= L {
+        let x: [lanes::B; ZB] = core::array::from_fn(|z| load8(act[z], o));
+        for (accs, wc) in acc.iter_mut().zip(w) {
+            let wv = load8(wc, o);
+            for (a, &xv) in accs.iter_mut().zip(&x) {
+                *a = lanes::sadalp(*a, lanes::smull8(xv, wv));
+            }
+        }
+    }
+}
+
+/// The 16 bytes of `s` at `o` (`o + 16 <= L`: the fallback is unreachable).
+#[inline(always)]
+fn load16<const L: usize>(s: &[i8; L], o: usize) -> lanes::T {
+    match s.get(o..o + 16).and_then(|b| b.try_into().ok()) {
+        Some(b) => lanes::ld16(b),
+        None => lanes::ld16(&[0; 16]),
+    }
+}
+
+/// The 8 bytes of `s` at `o` (`o + 8 <= L`: the fallback is unreachable).
+#[inline(always)]
+fn load8<const L: usize>(s: &[i8; L], o: usize) -> lanes::B {
+    match s.get(o..o + 8).and_then(|b| b.try_into().ok()) {
+        Some(b) => lanes::ld8(b),
+        None => lanes::splat8(0),
+    }
+}
+
+/// Copies input row `(ix, iy)` (all channels) into `row` as `[pad + z][ci]`, the z padding
+/// (and anything past the row) the zero point: 8 channels x 8 values at a time by an 8x8 byte
+/// transpose, a remainder of z by bytes.
+fn interleave(input: &[i8], g: &Geom, ix: usize, iy: usize, zp: i8, row: &mut [i8]) {
+    let [a0, a1, a2] = g.ax;
+    let (n0, n1, n2) = (a0.n_in, a1.n_in, a2.n_in);
+    let cin = g.cin;
+    let pad = a2.pad;
+    let used = (n2 + 2 * pad) * cin;
+    for r in [0..pad * cin, (pad + n2) * cin..used] {
+        if let Some(d) = row.get_mut(r) {
+            d.fill(zp);
+        }
+    }
+    let plane = n0 * n1 * n2;
+    let base = (ix * n1 + iy) * n2;
+    // The SLCF-S rows (16 values of 8 channels, 8 of 16): fixed sizes, no index checks.
+    let fixed = match (n2, cin) {
+        (16, 8) => interleave_fixed::<16, 8>(input, plane, base, pad, row),
+        (8, 16) => interleave_fixed::<8, 16>(input, plane, base, pad, row),
+        _ => false,
+    };
+    if fixed {
+        return;
+    }
+    let full = n2 - n2 % 8;
+    for c8 in (0..cin).step_by(8) {
+        for z8 in (0..full).step_by(8) {
+            let mut v = [lanes::splat8(zp); 8];
+            for (c, vc) in v.iter_mut().enumerate() {
+                let at = (c8 + c) * plane + base + z8;
+                if let Some(s) = input.get(at..at + 8).and_then(|s| s.try_into().ok()) {
+                    *vc = lanes::ld8(s);
+                }
+            }
+            for (z, vz) in transpose8(v).into_iter().enumerate() {
+                let at = (pad + z8 + z) * cin + c8;
+                if let Some(d) = row.get_mut(at..at + 8).and_then(|d| d.try_into().ok()) {
+                    lanes::st8(d, vz);
+                }
+            }
+        }
+        for z in full..n2 {
+            for c in 0..8 {
+                let src = input.get((c8 + c) * plane + base + z).copied();
+                if let (Some(x), Some(d)) = (src, row.get_mut((pad + z) * cin + c8 + c)) {
+                    *d = x;
+                }
+            }
+        }
+    }
+}
+
+/// [`interleave`] for rows of `N` values (a multiple of 8) of `CIN` channels (a multiple of
+/// 8): every channel row is one fixed-size slice, the destination `N` voxels of `CIN` bytes;
+/// `false` when a slice is out of range (the caller then takes the general loop).
+#[inline(always)]
+fn interleave_fixed<const N: usize, const CIN: usize>(
+    input: &[i8],
+    plane: usize,
+    base: usize,
+    pad: usize,
+    row: &mut [i8],
+) -> bool {
+    let Some(dst) = row
+        .as_chunks_mut::<CIN>()
+        .0
+        .get_mut(pad..pad + N)
+        .and_then(|d| <&mut [[i8; CIN]; N]>::try_from(d).ok())
+    else {
+        return false;
+    };
+    for c8 in (0..CIN).step_by(8) {
+        let mut ch: [&[i8; N]; 8] = [&[0; N]; 8];
+        for (c, r) in ch.iter_mut().enumerate() {
+            let at = (c8 + c) * plane + base;
+            match input.get(at..at + N).and_then(|s| s.try_into().ok()) {
+                Some(s) => *r = s,
+                None => return false,
+            }
+        }
+        for z8 in (0..N).step_by(8) {
+            let v: [lanes::B; 8] = core::array::from_fn(|c| {
+                let src: &[i8; 8] = ch[c][z8..z8 + 8].try_into().unwrap_or(&[0; 8]);
+                lanes::ld8(src)
+            });
+            for (z, vz) in transpose8(v).into_iter().enumerate() {
+                if let Some(d) = dst[z8 + z]
+                    .get_mut(c8..c8 + 8)
+                    .and_then(|d| <&mut [i8; 8]>::try_from(d).ok())
+                {
+                    lanes::st8(d, vz);
+                }
+            }
+        }
+    }
+    true
+}
+
+/// The 8x8 byte transpose: lane `j` of result `i` is lane `i` of `v[j]` (three levels of
+/// `trn1`/`trn2` on 8-, 16- and 32-bit elements).
+#[inline(always)]
+fn transpose8(v: [lanes::B; 8]) -> [lanes::B; 8] {
+    let (a0, a1) = lanes::trn(v[0], v[1], 8);
+    let (b0, b1) = lanes::trn(v[2], v[3], 8);
+    let (c0, c1) = lanes::trn(v[4], v[5], 8);
+    let (d0, d1) = lanes::trn(v[6], v[7], 8);
+    let (e0, e2) = lanes::trn(a0, b0, 16);
+    let (e1, e3) = lanes::trn(a1, b1, 16);
+    let (f0, f2) = lanes::trn(c0, d0, 16);
+    let (f1, f3) = lanes::trn(c1, d1, 16);
+    let (z0, z4) = lanes::trn(e0, f0, 32);
+    let (z1, z5) = lanes::trn(e1, f1, 32);
+    let (z2, z6) = lanes::trn(e2, f2, 32);
+    let (z3, z7) = lanes::trn(e3, f3, 32);
+    [z0, z1, z2, z3, z4, z5, z6, z7]
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::super::super::testutil::{cases, Rng};
+    use super::super::super::{reference_i8, rows::fill_outside};
+    use super::*;
+    use crate::config::Dims3;
+    use crate::kernels::shapes::Conv3dShape;
+
+    /// A random conv [`fits`] takes (8, 16 or 32 input channels, 4 to 16 output channels,
+    /// strides 1 and 2, padding 0 to 2 on x/y and z, z outputs a multiple of 4), or `None`.
+    fn shape(r: &mut Rng) -> Option<Conv3dShape> {
+        let cin = r.pick(&[8, 16, 32]);
+        let cout = 4 * r.usize_in(1, 4);
+        let (s, pad) = (r.pick(&[1, 2]), r.usize_in(0, 2));
+        let dims = Dims3 {
+            x: r.usize_in(1, 4),
+            y: r.usize_in(1, 6),
+            z: r.pick(&[4, 8, 16, 6, 12]),
+        };
+        let sh = Conv3dShape::new(cin, cout, dims, 3, s, pad, 1).ok()?;
+        fits(sh.geom()).then_some(sh)
+    }
+
+    /// Every shape the interleaved kernel takes, with and without a row window, bit for bit
+    /// against the reference; weights in -127..=127 (the kernel's range), the zero points at
+    /// their extremes and biases up to the exactness bound.
+    #[test]
+    fn interleaved_conv_matches_reference() {
+        let mut r = Rng::new(0xC4A5);
+        let (mut n, mut windowed) = (0, 0);
+        while n < cases(200, 12) {
+            let Some(sh) = shape(&mut r) else { continue };
+            let g = *sh.geom();
+            let mut w = vec![0i8; sh.weight_len()];
+            r.fill_i8(&mut w, -127, 127);
+            if r.below(4) == 0 {
+                // Small weights: large biases stay within the bound.
+                r.fill_i8(&mut w, -3, 3);
+            }
+            let bias: Vec<i32> = (0..g.cout).map(|_| r.i32_in(-1 << 22, 1 << 22)).collect();
+            let mult: Vec<i32> = (0..g.cout).map(|_| r.i32_in(1 << 29, i32::MAX)).collect();
+            let shift: Vec<i32> = (0..g.cout).map(|_| r.i32_in(4, 14)).collect();
+            let any = r.i32_in(-128, 127);
+            let zp_in = r.pick(&[-128, 127, any]);
+            let p = ConvI8 {
+                weights: &w,
+                bias: &bias,
+                mult: &mult,
+                shift: &shift,
+                zp_in,
+                zp_out: r.i32_in(-128, 127),
+                relu: r.below(2) == 0,
+            };
+            let dims = Dims3 {
+                x: g.ax[0].n_in,
+                y: g.ax[1].n_in,
+                z: g.ax[2].n_in,
+            };
+            let (col, x) = r.column_volume(g.cin, dims, zp_in as i8, 3);
+            let rows = if r.below(2) == 0 {
+                RowWindow::all()
+            } else {
+                windowed += 1;
+                RowWindow::active(&sh, &x, &p, &col).unwrap()
+            };
+            let mut want = vec![0i8; sh.output_len()];
+            reference_i8::conv3d_rows(&sh, &x, &p, &rows, &mut want).unwrap();
+            let mut got = vec![0x55i8; sh.output_len()];
+            assert!(conv_chans(&g, &x, &p, &rows, &mut got), "{sh:?}");
+            fill_outside(&g, &rows, &mut got);
+            assert_eq!(got, want, "{sh:?}");
+            n += 1;
+        }
+        assert!(windowed > 0);
+    }
+
+    /// A -128 weight or a bias beyond the exactness bound: the kernel declines (and the NEON
+    /// conv then gives the reference's result through another kernel).
+    #[test]
+    fn declines_outside_its_exact_range() {
+        let sh = Conv3dShape::new(8, 4, Dims3 { x: 2, y: 3, z: 8 }, 3, 1, 1, 1).unwrap();
+        let g = *sh.geom();
+        let mut x = vec![0i8; sh.input_len()];
+        Rng::new(5).fill_i8(&mut x, -128, 127);
+        let mut w = vec![1i8; sh.weight_len()];
+        let (mult, shift) = (vec![1 << 30; 4], vec![8; 4]);
+        let mut bias = vec![0i32; 4];
+        let p = |w: &[i8], bias: &[i32]| -> (bool, Vec<i8>) {
+            let p = ConvI8 {
+                weights: w,
+                bias,
+                mult: &mult,
+                shift: &shift,
+                zp_in: 3,
+                zp_out: -2,
+                relu: false,
+            };
+            let mut got = vec![0i8; sh.output_len()];
+            let ran = conv_chans(&g, &x, &p, &RowWindow::all(), &mut got);
+            let mut want = vec![0i8; sh.output_len()];
+            reference_i8::conv3d(&sh, &x, &p, &mut want).unwrap();
+            let mut via = vec![0i8; sh.output_len()];
+            super::super::conv3d_i8(&sh, &x, &p, &mut via).unwrap();
+            assert_eq!(via, want);
+            (ran, got)
+        };
+        assert!(p(&w, &bias).0);
+        w[17] = i8::MIN;
+        assert!(!p(&w, &bias).0);
+        w[17] = 1;
+        bias[2] = i32::MAX - 100;
+        assert!(!p(&w, &bias).0);
+    }
+
+    #[test]
+    fn transpose8_transposes() {
+        let v: [[i8; 8]; 8] = core::array::from_fn(|i| core::array::from_fn(|j| (i * 8 + j) as i8));
+        let t = transpose8(v.map(|r| lanes::ld8(&r)));
+        for (i, ti) in t.iter().enumerate() {
+            assert_eq!(
+                lanes::lanes8(*ti),
+                core::array::from_fn(|j| v[j][i]),
+                "row {i}"
+            );
+        }
+    }
+}
