@@ -28,11 +28,12 @@ pub mod prepare;
 pub mod reference;
 pub mod run;
 
+/// The burn device type the trainer runs on (`Device::flex()` = the CPU backend), re-exported
+/// so that studies and tests need not depend on burn themselves.
+pub use burn::tensor::Device;
 pub use error::TrainError;
 pub use net::SlcfNet;
 pub use run::{train, TrainOptions, TrainSummary};
-
-use burn::tensor::Device;
 
 /// The device training and the reference run on: burn's flex CPU backend, or with `gpu` a CUDA
 /// device. Without the `gpu` feature, or without a usable GPU, `gpu = true` is a clear error.

@@ -112,6 +112,49 @@ fn resume_reproduces_the_uninterrupted_run() {
     );
 }
 
+/// The `burn_in` of each logged step of a run directory.
+fn logged_burn_ins(out: &Path) -> Vec<u64> {
+    std::fs::read_to_string(out.join("log.jsonl"))
+        .unwrap()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v.get("loss").is_some())
+        .map(|v| v["burn_in"].as_u64().unwrap())
+        .collect()
+}
+
+#[test]
+fn burn_in_starts_pairs_from_a_carried_state_and_resumes_exactly() {
+    let Some(root) = kitti_root() else { return };
+    let with = |out: &Path, steps: u64, burn_in: usize| {
+        let mut o = opts(&root, out, steps);
+        o.max_frames = Some(4);
+        o.burn_in = burn_in;
+        o
+    };
+    let plain_dir = Tmp::new();
+    let plain = train(&with(plain_dir.path(), 4, 0)).unwrap();
+    assert!(logged_burn_ins(plain_dir.path()).iter().all(|&k| k == 0));
+    let a = Tmp::new();
+    let straight = train(&with(a.path(), 4, 2)).unwrap();
+    let ks = logged_burn_ins(a.path());
+    assert_eq!(ks.len(), 4);
+    assert!(ks.iter().all(|&k| k <= 2), "{ks:?}");
+    // Same pairs and augmentation as the plain run: identical up to the first step that drew
+    // a burn-in, which starts from a carried state instead of the initial one.
+    assert!(ks.iter().any(|&k| k > 0), "seed 1 drew no burn-in: {ks:?}");
+    let first = ks.iter().position(|&k| k > 0).unwrap();
+    assert_eq!(straight.losses[..first], plain.losses[..first]);
+    assert_ne!(straight.losses[first], plain.losses[first]);
+    // Exact resume with a burn-in: the prefix length comes from the step's RNG.
+    let b = Tmp::new();
+    train(&with(b.path(), 2, 2)).unwrap();
+    let mut o = with(b.path(), 4, 2);
+    o.resume = true;
+    let resumed = train(&o).unwrap();
+    assert_eq!(straight.losses, resumed.losses);
+}
+
 #[test]
 fn root_without_sequences_is_a_clear_error() {
     let dir = Tmp::new();

@@ -47,6 +47,11 @@ pub struct Args {
     /// Weight of the inter-frame consistency loss (0 = off).
     #[arg(long, default_value_t = 0.0)]
     pub consistency: f32,
+    /// Run up to N earlier frames of the sequence (no gradient, a random count per step)
+    /// before each training pair, so that the pair starts from a carried state as in
+    /// inference instead of always from the learned initial state (0 = the paper's pairs).
+    #[arg(long, default_value_t = 0)]
+    pub burn_in: usize,
     /// Validate and checkpoint every N steps (0 = only at the end).
     #[arg(long, default_value_t = 100)]
     pub val_every: u64,
@@ -110,6 +115,7 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     o.lr_decay = a.lr_decay;
     o.sigma = a.sigma;
     o.consistency = a.consistency;
+    o.burn_in = a.burn_in;
     o.val_every = a.val_every;
     o.resume = a.resume;
     o.seed = a.seed;

@@ -23,7 +23,7 @@ use burn::tensor::{Device, Int, Tensor, TensorData};
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::rngs::StdRng;
 use rand::seq::SliceRandom;
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 use slcf_core::config::{Config, InitState, SLCF_S};
 
@@ -57,6 +57,13 @@ pub struct TrainOptions {
     pub sigma: Option<f32>,
     /// Weight of the inter-frame consistency loss (0 = off).
     pub consistency: f32,
+    /// Burn-in: before the pair `(t-1, t)` of a step, run `k` earlier frames `t-1-k .. t-2`
+    /// of its sequence forward without gradient, `k` uniform in `0..=min(burn_in, t-1)` (drawn
+    /// from the step's RNG after the augmentation), and start frame `t-1` from their warped,
+    /// detached state instead of the learned initial state. Inference carries the state over
+    /// the whole sequence; a network only ever trained on pairs from the initial state drifts
+    /// when it is carried longer (`tests/examples/state_drift.rs`). 0 = the paper's pairs.
+    pub burn_in: usize,
     /// Validate (and checkpoint) every this many steps (0 = only at the end).
     pub val_every: u64,
     /// Run directory: `log.jsonl`, `curve.png`, `ckpt/`, the exported model.
@@ -109,6 +116,7 @@ impl TrainOptions {
             lr_decay: 0.1,
             sigma: None,
             consistency: 0.0,
+            burn_in: 0,
             val_every: 100,
             cache: PathBuf::from("target/slcf-cache"),
             out,
@@ -246,6 +254,51 @@ fn pair_at(seed: u64, step: u64, n: usize) -> usize {
         StdRng::seed_from_u64(seed ^ 0x5EED_0000 ^ epoch.wrapping_mul(0x2545_F491_4F6C_DD1D));
     perm.shuffle(&mut rng);
     perm[(step % n as u64) as usize]
+}
+
+/// The burn-in of one step (see [`TrainOptions::burn_in`]): draws `k` in
+/// `0..=min(burn_in, first)` from `rng` (nothing drawn when `burn_in` is 0), runs frames
+/// `first-k .. first-1` of `seq` from the initial state without keeping their graph, and returns
+/// `k` with the warp maps from frame `first-1` to `first` and the detached hidden states to
+/// warp (`None` when `k` is 0: the pair then starts from the initial state). A gap in the frame
+/// numbers shortens the prefix to the frames after it.
+#[allow(clippy::too_many_arguments, clippy::type_complexity)]
+fn burn_in_state(
+    burn_in: usize,
+    rng: &mut StdRng,
+    net: &SlcfNet,
+    cfg: &Config,
+    seq: &[PreparedFrame],
+    first: usize,
+    aug: &Augment,
+    device: &Device,
+) -> (usize, Option<(Vec<u32>, Vec<u32>, (Tensor<5>, Tensor<5>))>) {
+    if burn_in == 0 {
+        return (0, None);
+    }
+    let mut k = rng.gen_range(0..=burn_in.min(first));
+    // Only a run of consecutive frames carries a state.
+    while k > 0 && (first - k..first).any(|j| seq[j + 1].frame != seq[j].frame + 1) {
+        k -= 1;
+    }
+    if k == 0 {
+        return (0, None);
+    }
+    let mut state: Option<(Tensor<5>, Tensor<5>)> = None;
+    for j in first - k..first {
+        let maps = (j > first - k).then(|| warp_maps(cfg, &seq[j - 1], &seq[j]));
+        let t = frame_tensors(
+            cfg,
+            &seq[j],
+            aug,
+            maps.as_ref().map(|(a, b)| (a.as_slice(), b.as_slice())),
+            device,
+        );
+        let out = net.forward(cfg, &t, state.take());
+        state = Some((out.h1.detach(), out.h2.detach()));
+    }
+    let (m1, m2) = warp_maps(cfg, &seq[first - 1], &seq[first]);
+    (k, state.map(|h| (m1, m2, h)))
 }
 
 fn logits2(out: &Tensor<5>) -> Tensor<2> {
@@ -672,13 +725,20 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         } else {
             Augment::NONE
         };
-        let (fa, fb) = (&train_seqs[si][i - 1], &train_seqs[si][i]);
+        let seq = &train_seqs[si];
+        let (fa, fb) = (&seq[i - 1], &seq[i]);
+        let (burned, start) = burn_in_state(o.burn_in, &mut rng, &net, &cfg, seq, i - 1, &aug, &ad);
         let (w1, w2) = warp_maps(&cfg, fa, fb);
-        let ta = frame_tensors(&cfg, fa, &aug, None, &ad);
+        let ta = match &start {
+            Some((m1, m2, _)) => {
+                frame_tensors(&cfg, fa, &aug, Some((m1.as_slice(), m2.as_slice())), &ad)
+            }
+            None => frame_tensors(&cfg, fa, &aug, None, &ad),
+        };
         let tb = frame_tensors(&cfg, fb, &aug, Some((&w1, &w2)), &ad);
         let ga = Targets::new(&fa.labels_l1, &class_weight, &ad);
         let gb = Targets::new(&fb.labels_l1, &class_weight, &ad);
-        let oa = net.forward(&cfg, &ta, None);
+        let oa = net.forward(&cfg, &ta, start.map(|(_, _, h)| h));
         let ob = net.forward(&cfg, &tb, Some((oa.h1.clone(), oa.h2.clone())));
         let la = logits2(&oa.logits);
         let lb = logits2(&ob.logits);
@@ -724,7 +784,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         let dt = t0.elapsed().as_secs_f64();
         write_log(
             &log,
-            &serde_json::json!({"step": st.step, "loss": value, "lr": lr_at(o, step), "secs": dt, "pair": [fb.seq, fb.frame]}),
+            &serde_json::json!({"step": st.step, "loss": value, "lr": lr_at(o, step), "secs": dt, "pair": [fb.seq, fb.frame], "burn_in": burned}),
         )?;
         bar.set_position(st.step);
         bar.set_message(format!(
