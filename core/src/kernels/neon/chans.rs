@@ -609,11 +609,13 @@ fn interleave_fixed<const N: usize, const CIN: usize>(
         }
         for z8 in (0..N).step_by(8) {
             let v: [lanes::B; 8] = core::array::from_fn(|c| {
-                let src: &[i8; 8] = ch[c][z8..z8 + 8].try_into().unwrap_or(&[0; 8]);
-                lanes::ld8(src)
+                let src = ch[c]
+                    .get(z8..z8 + 8)
+                    .and_then(|b| <&[i8; 8]>::try_from(b).ok());
+                lanes::ld8(src.unwrap_or(&[0; 8]))
             });
-            for (z, vz) in transpose8(v).into_iter().enumerate() {
-                if let Some(d) = dst[z8 + z]
+            for (vz, d) in transpose8(v).into_iter().zip(dst.iter_mut().skip(z8)) {
+                if let Some(d) = d
                     .get_mut(c8..c8 + 8)
                     .and_then(|d| <&mut [i8; 8]>::try_from(d).ok())
                 {
