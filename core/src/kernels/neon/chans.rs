@@ -266,6 +266,684 @@ fn run<const L: usize, const N: usize>(
     true
 }
 
+/// [`Fast::rows8`] for stride 1 on aarch64, as one assembly loop over the input rows: the 16
+/// accumulators `v0..v15` stay in registers for the whole block, the row's 48 activation bytes
+/// are one `ld1` of three registers (the windows `(1, 2)` and `(3, 4)` by `ext`), each output
+/// channel's 2 weight vectors one `ld1` of two; per output `smull` + `smlal2` + `smull(2)` +
+/// 2 `sadalp` (the instructions [`Fast::rows8`] names, in the same order of products, so the
+/// sums are the same integers). `rows`: the first activation byte of each input row.
+///
+/// # Safety
+///
+/// Every `rows[..nrow]` pointer must have 48 readable bytes, `w` must have `nrow * 128`
+/// readable bytes, `acc` 256 writable bytes, and `1 <= nrow <= MAX_ROWS`.
+#[cfg(target_arch = "aarch64")]
+unsafe fn rows8_s1_asm(rows: &[*const i8; MAX_ROWS], nrow: usize, w: *const i8, acc: *mut i32) {
+    // SAFETY: the caller guarantees the reads (rows, weights) and the write (acc) are in
+    // bounds; the asm touches no other memory and declares every vector register it uses.
+    unsafe {
+        core::arch::asm!(
+                "movi v0.16b, #0",
+                "movi v1.16b, #0",
+                "movi v2.16b, #0",
+                "movi v3.16b, #0",
+                "movi v4.16b, #0",
+                "movi v5.16b, #0",
+                "movi v6.16b, #0",
+                "movi v7.16b, #0",
+                "movi v8.16b, #0",
+                "movi v9.16b, #0",
+                "movi v10.16b, #0",
+                "movi v11.16b, #0",
+                "movi v12.16b, #0",
+                "movi v13.16b, #0",
+                "movi v14.16b, #0",
+                "movi v15.16b, #0",
+                "1:",
+                "ldr {row}, [{rows}], #8",
+                "ld1 {{v16.16b, v17.16b, v18.16b}}, [{row}]",
+                "ext v19.16b, v16.16b, v17.16b, #8",
+                "ext v20.16b, v17.16b, v18.16b, #8",
+                "ld1 {{v21.16b, v22.16b}}, [{w}], #32",
+                "smull v23.8h, v16.8b, v21.8b",
+                "smlal2 v23.8h, v16.16b, v21.16b",
+                "smull v24.8h, v17.8b, v22.8b",
+                "sadalp v0.4s, v23.8h",
+                "sadalp v0.4s, v24.8h",
+                "smull v25.8h, v19.8b, v21.8b",
+                "smlal2 v25.8h, v19.16b, v21.16b",
+                "smull2 v26.8h, v17.16b, v22.16b",
+                "sadalp v1.4s, v25.8h",
+                "sadalp v1.4s, v26.8h",
+                "smull v23.8h, v17.8b, v21.8b",
+                "smlal2 v23.8h, v17.16b, v21.16b",
+                "smull v24.8h, v18.8b, v22.8b",
+                "sadalp v2.4s, v23.8h",
+                "sadalp v2.4s, v24.8h",
+                "smull v25.8h, v20.8b, v21.8b",
+                "smlal2 v25.8h, v20.16b, v21.16b",
+                "smull2 v26.8h, v18.16b, v22.16b",
+                "sadalp v3.4s, v25.8h",
+                "sadalp v3.4s, v26.8h",
+                "ld1 {{v21.16b, v22.16b}}, [{w}], #32",
+                "smull v23.8h, v16.8b, v21.8b",
+                "smlal2 v23.8h, v16.16b, v21.16b",
+                "smull v24.8h, v17.8b, v22.8b",
+                "sadalp v4.4s, v23.8h",
+                "sadalp v4.4s, v24.8h",
+                "smull v25.8h, v19.8b, v21.8b",
+                "smlal2 v25.8h, v19.16b, v21.16b",
+                "smull2 v26.8h, v17.16b, v22.16b",
+                "sadalp v5.4s, v25.8h",
+                "sadalp v5.4s, v26.8h",
+                "smull v23.8h, v17.8b, v21.8b",
+                "smlal2 v23.8h, v17.16b, v21.16b",
+                "smull v24.8h, v18.8b, v22.8b",
+                "sadalp v6.4s, v23.8h",
+                "sadalp v6.4s, v24.8h",
+                "smull v25.8h, v20.8b, v21.8b",
+                "smlal2 v25.8h, v20.16b, v21.16b",
+                "smull2 v26.8h, v18.16b, v22.16b",
+                "sadalp v7.4s, v25.8h",
+                "sadalp v7.4s, v26.8h",
+                "ld1 {{v21.16b, v22.16b}}, [{w}], #32",
+                "smull v23.8h, v16.8b, v21.8b",
+                "smlal2 v23.8h, v16.16b, v21.16b",
+                "smull v24.8h, v17.8b, v22.8b",
+                "sadalp v8.4s, v23.8h",
+                "sadalp v8.4s, v24.8h",
+                "smull v25.8h, v19.8b, v21.8b",
+                "smlal2 v25.8h, v19.16b, v21.16b",
+                "smull2 v26.8h, v17.16b, v22.16b",
+                "sadalp v9.4s, v25.8h",
+                "sadalp v9.4s, v26.8h",
+                "smull v23.8h, v17.8b, v21.8b",
+                "smlal2 v23.8h, v17.16b, v21.16b",
+                "smull v24.8h, v18.8b, v22.8b",
+                "sadalp v10.4s, v23.8h",
+                "sadalp v10.4s, v24.8h",
+                "smull v25.8h, v20.8b, v21.8b",
+                "smlal2 v25.8h, v20.16b, v21.16b",
+                "smull2 v26.8h, v18.16b, v22.16b",
+                "sadalp v11.4s, v25.8h",
+                "sadalp v11.4s, v26.8h",
+                "ld1 {{v21.16b, v22.16b}}, [{w}], #32",
+                "smull v23.8h, v16.8b, v21.8b",
+                "smlal2 v23.8h, v16.16b, v21.16b",
+                "smull v24.8h, v17.8b, v22.8b",
+                "sadalp v12.4s, v23.8h",
+                "sadalp v12.4s, v24.8h",
+                "smull v25.8h, v19.8b, v21.8b",
+                "smlal2 v25.8h, v19.16b, v21.16b",
+                "smull2 v26.8h, v17.16b, v22.16b",
+                "sadalp v13.4s, v25.8h",
+                "sadalp v13.4s, v26.8h",
+                "smull v23.8h, v17.8b, v21.8b",
+                "smlal2 v23.8h, v17.16b, v21.16b",
+                "smull v24.8h, v18.8b, v22.8b",
+                "sadalp v14.4s, v23.8h",
+                "sadalp v14.4s, v24.8h",
+                "smull v25.8h, v20.8b, v21.8b",
+                "smlal2 v25.8h, v20.16b, v21.16b",
+                "smull2 v26.8h, v18.16b, v22.16b",
+                "sadalp v15.4s, v25.8h",
+                "sadalp v15.4s, v26.8h",
+                "subs {n}, {n}, #1",
+                "b.ne 1b",
+                "st1 {{v0.4s, v1.4s, v2.4s, v3.4s}}, [{acc}], #64",
+                "st1 {{v4.4s, v5.4s, v6.4s, v7.4s}}, [{acc}], #64",
+                "st1 {{v8.4s, v9.4s, v10.4s, v11.4s}}, [{acc}], #64",
+                "st1 {{v12.4s, v13.4s, v14.4s, v15.4s}}, [{acc}], #64",
+                rows = inout(reg) rows.as_ptr() => _,
+                w = inout(reg) w => _,
+                n = inout(reg) nrow => _,
+                acc = inout(reg) acc => _,
+                row = out(reg) _,
+                out("v0") _, out("v1") _, out("v2") _, out("v3") _,
+                out("v4") _, out("v5") _, out("v6") _, out("v7") _,
+                out("v8") _, out("v9") _, out("v10") _, out("v11") _,
+                out("v12") _, out("v13") _, out("v14") _, out("v15") _,
+                out("v16") _, out("v17") _, out("v18") _, out("v19") _,
+                out("v20") _, out("v21") _, out("v22") _, out("v23") _,
+                out("v24") _, out("v25") _, out("v26") _,
+                options(nostack)
+        );
+    }
+}
+
+/// [`Fast::rows8`] for stride 2 on aarch64 (see [`rows8_s1_asm`]): the row's 80 activation
+/// bytes are `ld1` of four registers and one; output z reads `v[z]` and the low half of
+/// `v[z + 1]`.
+///
+/// # Safety
+///
+/// Every `rows[..nrow]` pointer must have 80 readable bytes, `w` must have `nrow * 128`
+/// readable bytes, `acc` 256 writable bytes, and `1 <= nrow <= MAX_ROWS`.
+#[cfg(target_arch = "aarch64")]
+unsafe fn rows8_s2_asm(rows: &[*const i8; MAX_ROWS], nrow: usize, w: *const i8, acc: *mut i32) {
+    // SAFETY: the caller guarantees the reads (rows, weights) and the write (acc) are in
+    // bounds; the asm touches no other memory and declares every vector register it uses.
+    unsafe {
+        core::arch::asm!(
+                "movi v0.16b, #0",
+                "movi v1.16b, #0",
+                "movi v2.16b, #0",
+                "movi v3.16b, #0",
+                "movi v4.16b, #0",
+                "movi v5.16b, #0",
+                "movi v6.16b, #0",
+                "movi v7.16b, #0",
+                "movi v8.16b, #0",
+                "movi v9.16b, #0",
+                "movi v10.16b, #0",
+                "movi v11.16b, #0",
+                "movi v12.16b, #0",
+                "movi v13.16b, #0",
+                "movi v14.16b, #0",
+                "movi v15.16b, #0",
+                "1:",
+                "ldr {row}, [{rows}], #8",
+                "ld1 {{v16.16b, v17.16b, v18.16b, v19.16b}}, [{row}], #64",
+                "ld1 {{v20.16b}}, [{row}]",
+                "ld1 {{v21.16b, v22.16b}}, [{w}], #32",
+                "smull v23.8h, v16.8b, v21.8b",
+                "smlal2 v23.8h, v16.16b, v21.16b",
+                "smull v24.8h, v17.8b, v22.8b",
+                "sadalp v0.4s, v23.8h",
+                "sadalp v0.4s, v24.8h",
+                "smull v25.8h, v17.8b, v21.8b",
+                "smlal2 v25.8h, v17.16b, v21.16b",
+                "smull v26.8h, v18.8b, v22.8b",
+                "sadalp v1.4s, v25.8h",
+                "sadalp v1.4s, v26.8h",
+                "smull v23.8h, v18.8b, v21.8b",
+                "smlal2 v23.8h, v18.16b, v21.16b",
+                "smull v24.8h, v19.8b, v22.8b",
+                "sadalp v2.4s, v23.8h",
+                "sadalp v2.4s, v24.8h",
+                "smull v25.8h, v19.8b, v21.8b",
+                "smlal2 v25.8h, v19.16b, v21.16b",
+                "smull v26.8h, v20.8b, v22.8b",
+                "sadalp v3.4s, v25.8h",
+                "sadalp v3.4s, v26.8h",
+                "ld1 {{v21.16b, v22.16b}}, [{w}], #32",
+                "smull v23.8h, v16.8b, v21.8b",
+                "smlal2 v23.8h, v16.16b, v21.16b",
+                "smull v24.8h, v17.8b, v22.8b",
+                "sadalp v4.4s, v23.8h",
+                "sadalp v4.4s, v24.8h",
+                "smull v25.8h, v17.8b, v21.8b",
+                "smlal2 v25.8h, v17.16b, v21.16b",
+                "smull v26.8h, v18.8b, v22.8b",
+                "sadalp v5.4s, v25.8h",
+                "sadalp v5.4s, v26.8h",
+                "smull v23.8h, v18.8b, v21.8b",
+                "smlal2 v23.8h, v18.16b, v21.16b",
+                "smull v24.8h, v19.8b, v22.8b",
+                "sadalp v6.4s, v23.8h",
+                "sadalp v6.4s, v24.8h",
+                "smull v25.8h, v19.8b, v21.8b",
+                "smlal2 v25.8h, v19.16b, v21.16b",
+                "smull v26.8h, v20.8b, v22.8b",
+                "sadalp v7.4s, v25.8h",
+                "sadalp v7.4s, v26.8h",
+                "ld1 {{v21.16b, v22.16b}}, [{w}], #32",
+                "smull v23.8h, v16.8b, v21.8b",
+                "smlal2 v23.8h, v16.16b, v21.16b",
+                "smull v24.8h, v17.8b, v22.8b",
+                "sadalp v8.4s, v23.8h",
+                "sadalp v8.4s, v24.8h",
+                "smull v25.8h, v17.8b, v21.8b",
+                "smlal2 v25.8h, v17.16b, v21.16b",
+                "smull v26.8h, v18.8b, v22.8b",
+                "sadalp v9.4s, v25.8h",
+                "sadalp v9.4s, v26.8h",
+                "smull v23.8h, v18.8b, v21.8b",
+                "smlal2 v23.8h, v18.16b, v21.16b",
+                "smull v24.8h, v19.8b, v22.8b",
+                "sadalp v10.4s, v23.8h",
+                "sadalp v10.4s, v24.8h",
+                "smull v25.8h, v19.8b, v21.8b",
+                "smlal2 v25.8h, v19.16b, v21.16b",
+                "smull v26.8h, v20.8b, v22.8b",
+                "sadalp v11.4s, v25.8h",
+                "sadalp v11.4s, v26.8h",
+                "ld1 {{v21.16b, v22.16b}}, [{w}], #32",
+                "smull v23.8h, v16.8b, v21.8b",
+                "smlal2 v23.8h, v16.16b, v21.16b",
+                "smull v24.8h, v17.8b, v22.8b",
+                "sadalp v12.4s, v23.8h",
+                "sadalp v12.4s, v24.8h",
+                "smull v25.8h, v17.8b, v21.8b",
+                "smlal2 v25.8h, v17.16b, v21.16b",
+                "smull v26.8h, v18.8b, v22.8b",
+                "sadalp v13.4s, v25.8h",
+                "sadalp v13.4s, v26.8h",
+                "smull v23.8h, v18.8b, v21.8b",
+                "smlal2 v23.8h, v18.16b, v21.16b",
+                "smull v24.8h, v19.8b, v22.8b",
+                "sadalp v14.4s, v23.8h",
+                "sadalp v14.4s, v24.8h",
+                "smull v25.8h, v19.8b, v21.8b",
+                "smlal2 v25.8h, v19.16b, v21.16b",
+                "smull v26.8h, v20.8b, v22.8b",
+                "sadalp v15.4s, v25.8h",
+                "sadalp v15.4s, v26.8h",
+                "subs {n}, {n}, #1",
+                "b.ne 1b",
+                "st1 {{v0.4s, v1.4s, v2.4s, v3.4s}}, [{acc}], #64",
+                "st1 {{v4.4s, v5.4s, v6.4s, v7.4s}}, [{acc}], #64",
+                "st1 {{v8.4s, v9.4s, v10.4s, v11.4s}}, [{acc}], #64",
+                "st1 {{v12.4s, v13.4s, v14.4s, v15.4s}}, [{acc}], #64",
+                rows = inout(reg) rows.as_ptr() => _,
+                w = inout(reg) w => _,
+                n = inout(reg) nrow => _,
+                acc = inout(reg) acc => _,
+                row = out(reg) _,
+                out("v0") _, out("v1") _, out("v2") _, out("v3") _, out("v4") _, out("v5") _, out("v6") _, out("v7") _, out("v8") _, out("v9") _, out("v10") _, out("v11") _, out("v12") _, out("v13") _, out("v14") _, out("v15") _, out("v16") _, out("v17") _, out("v18") _, out("v19") _, out("v20") _, out("v21") _, out("v22") _, out("v23") _, out("v24") _, out("v25") _, out("v26") _, out("v27") _, out("v28") _, out("v29") _,
+                options(nostack)
+        );
+    }
+}
+
+/// [`Fast::rows16`] for stride 1 on aarch64 (see [`rows8_s1_asm`]): the row's 6 voxels
+/// (16 channels each) are `ld1` of four registers and two; output z reads voxels `z..z + 3`,
+/// each `smull` + `smlal2` + `sadalp` against its tap's weight vector.
+///
+/// # Safety
+///
+/// Every `rows[..nrow]` pointer must have 96 readable bytes, `w` must have `nrow * 192`
+/// readable bytes, `acc` 256 writable bytes, and `1 <= nrow <= MAX_ROWS`.
+#[cfg(target_arch = "aarch64")]
+unsafe fn rows16_s1_asm(rows: &[*const i8; MAX_ROWS], nrow: usize, w: *const i8, acc: *mut i32) {
+    // SAFETY: the caller guarantees the reads (rows, weights) and the write (acc) are in
+    // bounds; the asm touches no other memory and declares every vector register it uses.
+    unsafe {
+        core::arch::asm!(
+                "movi v0.16b, #0",
+                "movi v1.16b, #0",
+                "movi v2.16b, #0",
+                "movi v3.16b, #0",
+                "movi v4.16b, #0",
+                "movi v5.16b, #0",
+                "movi v6.16b, #0",
+                "movi v7.16b, #0",
+                "movi v8.16b, #0",
+                "movi v9.16b, #0",
+                "movi v10.16b, #0",
+                "movi v11.16b, #0",
+                "movi v12.16b, #0",
+                "movi v13.16b, #0",
+                "movi v14.16b, #0",
+                "movi v15.16b, #0",
+                "1:",
+                "ldr {row}, [{rows}], #8",
+                "ld1 {{v16.16b, v17.16b, v18.16b, v19.16b}}, [{row}], #64",
+                "ld1 {{v20.16b, v21.16b}}, [{row}]",
+                "ld1 {{v25.16b, v26.16b, v27.16b}}, [{w}], #48",
+                "smull v28.8h, v16.8b, v25.8b",
+                "smlal2 v28.8h, v16.16b, v25.16b",
+                "sadalp v0.4s, v28.8h",
+                "smull v29.8h, v17.8b, v26.8b",
+                "smlal2 v29.8h, v17.16b, v26.16b",
+                "sadalp v0.4s, v29.8h",
+                "smull v28.8h, v18.8b, v27.8b",
+                "smlal2 v28.8h, v18.16b, v27.16b",
+                "sadalp v0.4s, v28.8h",
+                "smull v29.8h, v17.8b, v25.8b",
+                "smlal2 v29.8h, v17.16b, v25.16b",
+                "sadalp v1.4s, v29.8h",
+                "smull v28.8h, v18.8b, v26.8b",
+                "smlal2 v28.8h, v18.16b, v26.16b",
+                "sadalp v1.4s, v28.8h",
+                "smull v29.8h, v19.8b, v27.8b",
+                "smlal2 v29.8h, v19.16b, v27.16b",
+                "sadalp v1.4s, v29.8h",
+                "smull v28.8h, v18.8b, v25.8b",
+                "smlal2 v28.8h, v18.16b, v25.16b",
+                "sadalp v2.4s, v28.8h",
+                "smull v29.8h, v19.8b, v26.8b",
+                "smlal2 v29.8h, v19.16b, v26.16b",
+                "sadalp v2.4s, v29.8h",
+                "smull v28.8h, v20.8b, v27.8b",
+                "smlal2 v28.8h, v20.16b, v27.16b",
+                "sadalp v2.4s, v28.8h",
+                "smull v29.8h, v19.8b, v25.8b",
+                "smlal2 v29.8h, v19.16b, v25.16b",
+                "sadalp v3.4s, v29.8h",
+                "smull v28.8h, v20.8b, v26.8b",
+                "smlal2 v28.8h, v20.16b, v26.16b",
+                "sadalp v3.4s, v28.8h",
+                "smull v29.8h, v21.8b, v27.8b",
+                "smlal2 v29.8h, v21.16b, v27.16b",
+                "sadalp v3.4s, v29.8h",
+                "ld1 {{v25.16b, v26.16b, v27.16b}}, [{w}], #48",
+                "smull v28.8h, v16.8b, v25.8b",
+                "smlal2 v28.8h, v16.16b, v25.16b",
+                "sadalp v4.4s, v28.8h",
+                "smull v29.8h, v17.8b, v26.8b",
+                "smlal2 v29.8h, v17.16b, v26.16b",
+                "sadalp v4.4s, v29.8h",
+                "smull v28.8h, v18.8b, v27.8b",
+                "smlal2 v28.8h, v18.16b, v27.16b",
+                "sadalp v4.4s, v28.8h",
+                "smull v29.8h, v17.8b, v25.8b",
+                "smlal2 v29.8h, v17.16b, v25.16b",
+                "sadalp v5.4s, v29.8h",
+                "smull v28.8h, v18.8b, v26.8b",
+                "smlal2 v28.8h, v18.16b, v26.16b",
+                "sadalp v5.4s, v28.8h",
+                "smull v29.8h, v19.8b, v27.8b",
+                "smlal2 v29.8h, v19.16b, v27.16b",
+                "sadalp v5.4s, v29.8h",
+                "smull v28.8h, v18.8b, v25.8b",
+                "smlal2 v28.8h, v18.16b, v25.16b",
+                "sadalp v6.4s, v28.8h",
+                "smull v29.8h, v19.8b, v26.8b",
+                "smlal2 v29.8h, v19.16b, v26.16b",
+                "sadalp v6.4s, v29.8h",
+                "smull v28.8h, v20.8b, v27.8b",
+                "smlal2 v28.8h, v20.16b, v27.16b",
+                "sadalp v6.4s, v28.8h",
+                "smull v29.8h, v19.8b, v25.8b",
+                "smlal2 v29.8h, v19.16b, v25.16b",
+                "sadalp v7.4s, v29.8h",
+                "smull v28.8h, v20.8b, v26.8b",
+                "smlal2 v28.8h, v20.16b, v26.16b",
+                "sadalp v7.4s, v28.8h",
+                "smull v29.8h, v21.8b, v27.8b",
+                "smlal2 v29.8h, v21.16b, v27.16b",
+                "sadalp v7.4s, v29.8h",
+                "ld1 {{v25.16b, v26.16b, v27.16b}}, [{w}], #48",
+                "smull v28.8h, v16.8b, v25.8b",
+                "smlal2 v28.8h, v16.16b, v25.16b",
+                "sadalp v8.4s, v28.8h",
+                "smull v29.8h, v17.8b, v26.8b",
+                "smlal2 v29.8h, v17.16b, v26.16b",
+                "sadalp v8.4s, v29.8h",
+                "smull v28.8h, v18.8b, v27.8b",
+                "smlal2 v28.8h, v18.16b, v27.16b",
+                "sadalp v8.4s, v28.8h",
+                "smull v29.8h, v17.8b, v25.8b",
+                "smlal2 v29.8h, v17.16b, v25.16b",
+                "sadalp v9.4s, v29.8h",
+                "smull v28.8h, v18.8b, v26.8b",
+                "smlal2 v28.8h, v18.16b, v26.16b",
+                "sadalp v9.4s, v28.8h",
+                "smull v29.8h, v19.8b, v27.8b",
+                "smlal2 v29.8h, v19.16b, v27.16b",
+                "sadalp v9.4s, v29.8h",
+                "smull v28.8h, v18.8b, v25.8b",
+                "smlal2 v28.8h, v18.16b, v25.16b",
+                "sadalp v10.4s, v28.8h",
+                "smull v29.8h, v19.8b, v26.8b",
+                "smlal2 v29.8h, v19.16b, v26.16b",
+                "sadalp v10.4s, v29.8h",
+                "smull v28.8h, v20.8b, v27.8b",
+                "smlal2 v28.8h, v20.16b, v27.16b",
+                "sadalp v10.4s, v28.8h",
+                "smull v29.8h, v19.8b, v25.8b",
+                "smlal2 v29.8h, v19.16b, v25.16b",
+                "sadalp v11.4s, v29.8h",
+                "smull v28.8h, v20.8b, v26.8b",
+                "smlal2 v28.8h, v20.16b, v26.16b",
+                "sadalp v11.4s, v28.8h",
+                "smull v29.8h, v21.8b, v27.8b",
+                "smlal2 v29.8h, v21.16b, v27.16b",
+                "sadalp v11.4s, v29.8h",
+                "ld1 {{v25.16b, v26.16b, v27.16b}}, [{w}], #48",
+                "smull v28.8h, v16.8b, v25.8b",
+                "smlal2 v28.8h, v16.16b, v25.16b",
+                "sadalp v12.4s, v28.8h",
+                "smull v29.8h, v17.8b, v26.8b",
+                "smlal2 v29.8h, v17.16b, v26.16b",
+                "sadalp v12.4s, v29.8h",
+                "smull v28.8h, v18.8b, v27.8b",
+                "smlal2 v28.8h, v18.16b, v27.16b",
+                "sadalp v12.4s, v28.8h",
+                "smull v29.8h, v17.8b, v25.8b",
+                "smlal2 v29.8h, v17.16b, v25.16b",
+                "sadalp v13.4s, v29.8h",
+                "smull v28.8h, v18.8b, v26.8b",
+                "smlal2 v28.8h, v18.16b, v26.16b",
+                "sadalp v13.4s, v28.8h",
+                "smull v29.8h, v19.8b, v27.8b",
+                "smlal2 v29.8h, v19.16b, v27.16b",
+                "sadalp v13.4s, v29.8h",
+                "smull v28.8h, v18.8b, v25.8b",
+                "smlal2 v28.8h, v18.16b, v25.16b",
+                "sadalp v14.4s, v28.8h",
+                "smull v29.8h, v19.8b, v26.8b",
+                "smlal2 v29.8h, v19.16b, v26.16b",
+                "sadalp v14.4s, v29.8h",
+                "smull v28.8h, v20.8b, v27.8b",
+                "smlal2 v28.8h, v20.16b, v27.16b",
+                "sadalp v14.4s, v28.8h",
+                "smull v29.8h, v19.8b, v25.8b",
+                "smlal2 v29.8h, v19.16b, v25.16b",
+                "sadalp v15.4s, v29.8h",
+                "smull v28.8h, v20.8b, v26.8b",
+                "smlal2 v28.8h, v20.16b, v26.16b",
+                "sadalp v15.4s, v28.8h",
+                "smull v29.8h, v21.8b, v27.8b",
+                "smlal2 v29.8h, v21.16b, v27.16b",
+                "sadalp v15.4s, v29.8h",
+                "subs {n}, {n}, #1",
+                "b.ne 1b",
+                "st1 {{v0.4s, v1.4s, v2.4s, v3.4s}}, [{acc}], #64",
+                "st1 {{v4.4s, v5.4s, v6.4s, v7.4s}}, [{acc}], #64",
+                "st1 {{v8.4s, v9.4s, v10.4s, v11.4s}}, [{acc}], #64",
+                "st1 {{v12.4s, v13.4s, v14.4s, v15.4s}}, [{acc}], #64",
+                rows = inout(reg) rows.as_ptr() => _,
+                w = inout(reg) w => _,
+                n = inout(reg) nrow => _,
+                acc = inout(reg) acc => _,
+                row = out(reg) _,
+                out("v0") _, out("v1") _, out("v2") _, out("v3") _, out("v4") _, out("v5") _, out("v6") _, out("v7") _, out("v8") _, out("v9") _, out("v10") _, out("v11") _, out("v12") _, out("v13") _, out("v14") _, out("v15") _, out("v16") _, out("v17") _, out("v18") _, out("v19") _, out("v20") _, out("v21") _, out("v22") _, out("v23") _, out("v24") _, out("v25") _, out("v26") _, out("v27") _, out("v28") _, out("v29") _,
+                options(nostack)
+        );
+    }
+}
+
+/// [`Fast::rows16`] for stride 2 on aarch64 (see [`rows16_s1_asm`]): 9 voxels per row,
+/// output z reads voxels `2z..2z + 3`.
+///
+/// # Safety
+///
+/// Every `rows[..nrow]` pointer must have 144 readable bytes, `w` must have `nrow * 192`
+/// readable bytes, `acc` 256 writable bytes, and `1 <= nrow <= MAX_ROWS`.
+#[cfg(target_arch = "aarch64")]
+unsafe fn rows16_s2_asm(rows: &[*const i8; MAX_ROWS], nrow: usize, w: *const i8, acc: *mut i32) {
+    // SAFETY: the caller guarantees the reads (rows, weights) and the write (acc) are in
+    // bounds; the asm touches no other memory and declares every vector register it uses.
+    unsafe {
+        core::arch::asm!(
+                "movi v0.16b, #0",
+                "movi v1.16b, #0",
+                "movi v2.16b, #0",
+                "movi v3.16b, #0",
+                "movi v4.16b, #0",
+                "movi v5.16b, #0",
+                "movi v6.16b, #0",
+                "movi v7.16b, #0",
+                "movi v8.16b, #0",
+                "movi v9.16b, #0",
+                "movi v10.16b, #0",
+                "movi v11.16b, #0",
+                "movi v12.16b, #0",
+                "movi v13.16b, #0",
+                "movi v14.16b, #0",
+                "movi v15.16b, #0",
+                "1:",
+                "ldr {row}, [{rows}], #8",
+                "ld1 {{v16.16b, v17.16b, v18.16b, v19.16b}}, [{row}], #64",
+                "ld1 {{v20.16b, v21.16b, v22.16b, v23.16b}}, [{row}], #64",
+                "ld1 {{v24.16b}}, [{row}]",
+                "ld1 {{v25.16b, v26.16b, v27.16b}}, [{w}], #48",
+                "smull v28.8h, v16.8b, v25.8b",
+                "smlal2 v28.8h, v16.16b, v25.16b",
+                "sadalp v0.4s, v28.8h",
+                "smull v29.8h, v17.8b, v26.8b",
+                "smlal2 v29.8h, v17.16b, v26.16b",
+                "sadalp v0.4s, v29.8h",
+                "smull v28.8h, v18.8b, v27.8b",
+                "smlal2 v28.8h, v18.16b, v27.16b",
+                "sadalp v0.4s, v28.8h",
+                "smull v29.8h, v18.8b, v25.8b",
+                "smlal2 v29.8h, v18.16b, v25.16b",
+                "sadalp v1.4s, v29.8h",
+                "smull v28.8h, v19.8b, v26.8b",
+                "smlal2 v28.8h, v19.16b, v26.16b",
+                "sadalp v1.4s, v28.8h",
+                "smull v29.8h, v20.8b, v27.8b",
+                "smlal2 v29.8h, v20.16b, v27.16b",
+                "sadalp v1.4s, v29.8h",
+                "smull v28.8h, v20.8b, v25.8b",
+                "smlal2 v28.8h, v20.16b, v25.16b",
+                "sadalp v2.4s, v28.8h",
+                "smull v29.8h, v21.8b, v26.8b",
+                "smlal2 v29.8h, v21.16b, v26.16b",
+                "sadalp v2.4s, v29.8h",
+                "smull v28.8h, v22.8b, v27.8b",
+                "smlal2 v28.8h, v22.16b, v27.16b",
+                "sadalp v2.4s, v28.8h",
+                "smull v29.8h, v22.8b, v25.8b",
+                "smlal2 v29.8h, v22.16b, v25.16b",
+                "sadalp v3.4s, v29.8h",
+                "smull v28.8h, v23.8b, v26.8b",
+                "smlal2 v28.8h, v23.16b, v26.16b",
+                "sadalp v3.4s, v28.8h",
+                "smull v29.8h, v24.8b, v27.8b",
+                "smlal2 v29.8h, v24.16b, v27.16b",
+                "sadalp v3.4s, v29.8h",
+                "ld1 {{v25.16b, v26.16b, v27.16b}}, [{w}], #48",
+                "smull v28.8h, v16.8b, v25.8b",
+                "smlal2 v28.8h, v16.16b, v25.16b",
+                "sadalp v4.4s, v28.8h",
+                "smull v29.8h, v17.8b, v26.8b",
+                "smlal2 v29.8h, v17.16b, v26.16b",
+                "sadalp v4.4s, v29.8h",
+                "smull v28.8h, v18.8b, v27.8b",
+                "smlal2 v28.8h, v18.16b, v27.16b",
+                "sadalp v4.4s, v28.8h",
+                "smull v29.8h, v18.8b, v25.8b",
+                "smlal2 v29.8h, v18.16b, v25.16b",
+                "sadalp v5.4s, v29.8h",
+                "smull v28.8h, v19.8b, v26.8b",
+                "smlal2 v28.8h, v19.16b, v26.16b",
+                "sadalp v5.4s, v28.8h",
+                "smull v29.8h, v20.8b, v27.8b",
+                "smlal2 v29.8h, v20.16b, v27.16b",
+                "sadalp v5.4s, v29.8h",
+                "smull v28.8h, v20.8b, v25.8b",
+                "smlal2 v28.8h, v20.16b, v25.16b",
+                "sadalp v6.4s, v28.8h",
+                "smull v29.8h, v21.8b, v26.8b",
+                "smlal2 v29.8h, v21.16b, v26.16b",
+                "sadalp v6.4s, v29.8h",
+                "smull v28.8h, v22.8b, v27.8b",
+                "smlal2 v28.8h, v22.16b, v27.16b",
+                "sadalp v6.4s, v28.8h",
+                "smull v29.8h, v22.8b, v25.8b",
+                "smlal2 v29.8h, v22.16b, v25.16b",
+                "sadalp v7.4s, v29.8h",
+                "smull v28.8h, v23.8b, v26.8b",
+                "smlal2 v28.8h, v23.16b, v26.16b",
+                "sadalp v7.4s, v28.8h",
+                "smull v29.8h, v24.8b, v27.8b",
+                "smlal2 v29.8h, v24.16b, v27.16b",
+                "sadalp v7.4s, v29.8h",
+                "ld1 {{v25.16b, v26.16b, v27.16b}}, [{w}], #48",
+                "smull v28.8h, v16.8b, v25.8b",
+                "smlal2 v28.8h, v16.16b, v25.16b",
+                "sadalp v8.4s, v28.8h",
+                "smull v29.8h, v17.8b, v26.8b",
+                "smlal2 v29.8h, v17.16b, v26.16b",
+                "sadalp v8.4s, v29.8h",
+                "smull v28.8h, v18.8b, v27.8b",
+                "smlal2 v28.8h, v18.16b, v27.16b",
+                "sadalp v8.4s, v28.8h",
+                "smull v29.8h, v18.8b, v25.8b",
+                "smlal2 v29.8h, v18.16b, v25.16b",
+                "sadalp v9.4s, v29.8h",
+                "smull v28.8h, v19.8b, v26.8b",
+                "smlal2 v28.8h, v19.16b, v26.16b",
+                "sadalp v9.4s, v28.8h",
+                "smull v29.8h, v20.8b, v27.8b",
+                "smlal2 v29.8h, v20.16b, v27.16b",
+                "sadalp v9.4s, v29.8h",
+                "smull v28.8h, v20.8b, v25.8b",
+                "smlal2 v28.8h, v20.16b, v25.16b",
+                "sadalp v10.4s, v28.8h",
+                "smull v29.8h, v21.8b, v26.8b",
+                "smlal2 v29.8h, v21.16b, v26.16b",
+                "sadalp v10.4s, v29.8h",
+                "smull v28.8h, v22.8b, v27.8b",
+                "smlal2 v28.8h, v22.16b, v27.16b",
+                "sadalp v10.4s, v28.8h",
+                "smull v29.8h, v22.8b, v25.8b",
+                "smlal2 v29.8h, v22.16b, v25.16b",
+                "sadalp v11.4s, v29.8h",
+                "smull v28.8h, v23.8b, v26.8b",
+                "smlal2 v28.8h, v23.16b, v26.16b",
+                "sadalp v11.4s, v28.8h",
+                "smull v29.8h, v24.8b, v27.8b",
+                "smlal2 v29.8h, v24.16b, v27.16b",
+                "sadalp v11.4s, v29.8h",
+                "ld1 {{v25.16b, v26.16b, v27.16b}}, [{w}], #48",
+                "smull v28.8h, v16.8b, v25.8b",
+                "smlal2 v28.8h, v16.16b, v25.16b",
+                "sadalp v12.4s, v28.8h",
+                "smull v29.8h, v17.8b, v26.8b",
+                "smlal2 v29.8h, v17.16b, v26.16b",
+                "sadalp v12.4s, v29.8h",
+                "smull v28.8h, v18.8b, v27.8b",
+                "smlal2 v28.8h, v18.16b, v27.16b",
+                "sadalp v12.4s, v28.8h",
+                "smull v29.8h, v18.8b, v25.8b",
+                "smlal2 v29.8h, v18.16b, v25.16b",
+                "sadalp v13.4s, v29.8h",
+                "smull v28.8h, v19.8b, v26.8b",
+                "smlal2 v28.8h, v19.16b, v26.16b",
+                "sadalp v13.4s, v28.8h",
+                "smull v29.8h, v20.8b, v27.8b",
+                "smlal2 v29.8h, v20.16b, v27.16b",
+                "sadalp v13.4s, v29.8h",
+                "smull v28.8h, v20.8b, v25.8b",
+                "smlal2 v28.8h, v20.16b, v25.16b",
+                "sadalp v14.4s, v28.8h",
+                "smull v29.8h, v21.8b, v26.8b",
+                "smlal2 v29.8h, v21.16b, v26.16b",
+                "sadalp v14.4s, v29.8h",
+                "smull v28.8h, v22.8b, v27.8b",
+                "smlal2 v28.8h, v22.16b, v27.16b",
+                "sadalp v14.4s, v28.8h",
+                "smull v29.8h, v22.8b, v25.8b",
+                "smlal2 v29.8h, v22.16b, v25.16b",
+                "sadalp v15.4s, v29.8h",
+                "smull v28.8h, v23.8b, v26.8b",
+                "smlal2 v28.8h, v23.16b, v26.16b",
+                "sadalp v15.4s, v28.8h",
+                "smull v29.8h, v24.8b, v27.8b",
+                "smlal2 v29.8h, v24.16b, v27.16b",
+                "sadalp v15.4s, v29.8h",
+                "subs {n}, {n}, #1",
+                "b.ne 1b",
+                "st1 {{v0.4s, v1.4s, v2.4s, v3.4s}}, [{acc}], #64",
+                "st1 {{v4.4s, v5.4s, v6.4s, v7.4s}}, [{acc}], #64",
+                "st1 {{v8.4s, v9.4s, v10.4s, v11.4s}}, [{acc}], #64",
+                "st1 {{v12.4s, v13.4s, v14.4s, v15.4s}}, [{acc}], #64",
+                rows = inout(reg) rows.as_ptr() => _,
+                w = inout(reg) w => _,
+                n = inout(reg) nrow => _,
+                acc = inout(reg) acc => _,
+                row = out(reg) _,
+                out("v0") _, out("v1") _, out("v2") _, out("v3") _, out("v4") _, out("v5") _, out("v6") _, out("v7") _, out("v8") _, out("v9") _, out("v10") _, out("v11") _, out("v12") _, out("v13") _, out("v14") _, out("v15") _, out("v16") _, out("v17") _, out("v18") _, out("v19") _, out("v20") _, out("v21") _, out("v22") _, out("v23") _, out("v24") _, out("v25") _, out("v26") _, out("v27") _, out("v28") _, out("v29") _,
+                options(nostack)
+        );
+    }
+}
+
 /// The accumulators of block `z0` (outputs `z0..z0 + 4`, `zstep` bytes apart in a row) over
 /// every input row, for any `L = 3 * cin` (`wb`: the block's weight spans `[co][row]`).
 #[inline(always)]
@@ -393,12 +1071,71 @@ impl Fast {
         }
     }
 
+    /// Runs one of the assembly row loops (`NA` activation vectors per row, `RG` weight
+    /// vectors per output channel and row) after checking every slice it reads.
+    #[cfg(target_arch = "aarch64")]
+    #[inline(always)]
+    fn asm_block<const NA: usize, const RG: usize>(
+        &self,
+        cache: &RowCache,
+        nrow: usize,
+        cb: usize,
+        at: usize,
+        f: unsafe fn(&[*const i8; MAX_ROWS], usize, *const i8, *mut i32),
+    ) -> Option<Acc> {
+        if !(1..=MAX_ROWS).contains(&nrow) {
+            return None;
+        }
+        let mut ptrs = [core::ptr::null::<i8>(); MAX_ROWS];
+        for (r, p) in ptrs.iter_mut().enumerate().take(nrow) {
+            *p = cache.row(r).get(at..at + NA)?.as_ptr().cast::<i8>();
+        }
+        let base = cb * nrow * CB * RG;
+        let w = self.w.get(base..base + nrow * CB * RG)?;
+        let mut acc = [[lanes::splat(0); ZB]; CB];
+        // SAFETY: each pointer starts `NA` whole 16-byte chunks of a row slot (checked above),
+        // `w` holds the block's `nrow * 4 * RG` weight vectors in the order the loop reads
+        // them (checked), `acc` is 16 vectors of 4 i32 (256 bytes), `nrow` is in 1..=MAX_ROWS;
+        // `f` is the loop for this `NA` and `RG`, whose contract that is.
+        unsafe {
+            f(
+                &ptrs,
+                nrow,
+                w.as_ptr().cast::<i8>(),
+                acc.as_mut_ptr().cast::<i32>(),
+            );
+        }
+        Some(acc)
+    }
+
     /// 8 input channels: `NA` = 3 (stride 1: voxels `z0..z0 + 6`) or 5 (stride 2: voxels
     /// `2 z0..2 z0 + 10`) activation vectors per row. Output z reads voxels `(z, z+1)` as one
     /// chunk and `z+2` as the low or high half of another (stride 2: `2z`). Not inlined: the
     /// 16 accumulators get the registers of a function of their own.
     #[inline(never)]
     fn rows8<const NA: usize>(
+        &self,
+        cache: &RowCache,
+        nrow: usize,
+        cb: usize,
+        at: usize,
+    ) -> Option<Acc> {
+        #[cfg(target_arch = "aarch64")]
+        {
+            let f = if NA == 3 { rows8_s1_asm } else { rows8_s2_asm };
+            self.asm_block::<NA, 2>(cache, nrow, cb, at, f)
+        }
+        #[cfg(not(target_arch = "aarch64"))]
+        {
+            self.rows8_lanes::<NA>(cache, nrow, cb, at)
+        }
+    }
+
+    /// The lane-by-lane twin of [`Fast::rows8`] (the algorithm the assembly loop implements,
+    /// tested against the reference on any host).
+    #[cfg(not(target_arch = "aarch64"))]
+    #[inline(always)]
+    fn rows8_lanes<const NA: usize>(
         &self,
         cache: &RowCache,
         nrow: usize,
@@ -450,6 +1187,32 @@ impl Fast {
     /// `2 z0..2 z0 + 9`) activation vectors per row, one voxel each.
     #[inline(never)]
     fn rows16<const NA: usize>(
+        &self,
+        cache: &RowCache,
+        nrow: usize,
+        cb: usize,
+        at: usize,
+    ) -> Option<Acc> {
+        #[cfg(target_arch = "aarch64")]
+        {
+            let f = if NA == 6 {
+                rows16_s1_asm
+            } else {
+                rows16_s2_asm
+            };
+            self.asm_block::<NA, 3>(cache, nrow, cb, at, f)
+        }
+        #[cfg(not(target_arch = "aarch64"))]
+        {
+            self.rows16_lanes::<NA>(cache, nrow, cb, at)
+        }
+    }
+
+    /// The lane-by-lane twin of [`Fast::rows16`] (the algorithm the assembly loop implements,
+    /// tested against the reference on any host).
+    #[cfg(not(target_arch = "aarch64"))]
+    #[inline(always)]
+    fn rows16_lanes<const NA: usize>(
         &self,
         cache: &RowCache,
         nrow: usize,

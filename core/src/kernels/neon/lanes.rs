@@ -1,6 +1,8 @@
 //! The vector operations of the NEON kernels, in two implementations with the same names and
 //! semantics: NEON intrinsics on aarch64, and a portable lane-by-lane emulation used to test
 //! the kernels' algorithm bit for bit on any host (`cfg(test)` on other architectures).
+//! `smull_hi`, `ext8` and `ld16n` exist only in the emulation: on aarch64 the loops that use
+//! them are assembly (`chans.rs`), of which the emulated code is the tested twin.
 //!
 //! `X` is 8 lanes of i16 (activations minus the zero point), `W` 8 lanes of i16 (one weight
 //! per output channel of a block), `A` 4 lanes of i32 (accumulators), `B` 8 lanes of i8 (raw
@@ -335,41 +337,6 @@ mod imp {
                 options(nostack, preserves_flags)
             );
         }
-    }
-
-    /// `hi(a) * hi(b)`, 8 widening i8 products (`smull2`).
-    #[inline(always)]
-    pub fn smull_hi(a: T, b: T) -> X {
-        // SAFETY: register-only NEON operation.
-        unsafe { vmull_high_s8(a, b) }
-    }
-
-    /// Bytes 8..16 of `a` followed by bytes 0..8 of `b` (`ext #8`).
-    #[inline(always)]
-    pub fn ext8(a: T, b: T) -> T {
-        // SAFETY: register-only NEON operation.
-        unsafe { vextq_s8::<8>(a, b) }
-    }
-
-    /// Loads `N` consecutive 16-byte vectors (`ld1 .16b` with post-increment, one
-    /// instruction each, see [`ld8`]).
-    #[inline(always)]
-    pub fn ld16n<const N: usize>(s: &[[i8; 16]; N]) -> [T; N] {
-        let mut p = s.as_ptr().cast::<i8>();
-        core::array::from_fn(|_| {
-            let v: T;
-            // SAFETY: `s` is `N` x 16 readable bytes and the asm is run `N` times, each
-            // reading the next 16 of them and advancing `p` past them; it only reads memory.
-            unsafe {
-                core::arch::asm!(
-                    "ld1 {{{v:v}.16b}}, [{p}], #16",
-                    v = out(vreg) v,
-                    p = inout(reg) p,
-                    options(pure, readonly, nostack, preserves_flags)
-                );
-            }
-            v
-        })
     }
 
     /// All lanes `v`.
