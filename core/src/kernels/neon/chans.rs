@@ -36,12 +36,12 @@ const MAX_ROWS: usize = 9;
 /// Most bytes of one interleaved, z-padded input row: `(n_z + 2 pad) * cin`.
 const MAX_ROW: usize = 640;
 /// Most weight bytes (`cout * kx * ky * 3 * cin`; the packed spans are on the stack).
-const MAX_W: usize = 13824;
+const MAX_W: usize = 27648;
 /// Most output channels.
 const MAX_COUT: usize = 64;
 
 /// True when [`conv_chans`] handles `g`: `cin` a multiple of 8 up to 32, `cout` a multiple of
-/// 4, 3 undilated z taps, z outputs a multiple of 4, at most 3 x 3 taps in x and y, and the
+/// 4, 3 z taps, z outputs a multiple of 4, at most 3 x 3 taps in x and y, and the
 /// buffers within their bounds.
 pub(super) fn fits(g: &Geom) -> bool {
     let [a0, a1, a2] = g.ax;
@@ -49,7 +49,6 @@ pub(super) fn fits(g: &Geom) -> bool {
         && g.cout.is_multiple_of(CB)
         && g.cout <= MAX_COUT
         && a2.k == 3
-        && a2.dil == 1
         && a2.n_out.is_multiple_of(ZB)
         && a0.k * a1.k <= MAX_ROWS
         && (a2.n_in + 2 * a2.pad) * g.cin <= MAX_ROW
@@ -70,9 +69,9 @@ pub(super) fn conv_chans(
     }
     // `N`: packed spans (`cout * kx * ky`) within MAX_W bytes.
     match 3 * g.cin {
-        24 => run::<24, { MAX_W / 24 }>(g, input, p, rows, out),
-        48 => run::<48, { MAX_W / 48 }>(g, input, p, rows, out),
-        96 => run::<96, { MAX_W / 96 }>(g, input, p, rows, out),
+        24 => run::<24, { MAX_W / 24 }, 8>(g, input, p, rows, out),
+        48 => run::<48, { MAX_W / 48 }, 16>(g, input, p, rows, out),
+        96 => run::<96, { MAX_W / 96 }, 32>(g, input, p, rows, out),
         _ => false,
     }
 }
@@ -218,7 +217,7 @@ impl RowCache {
 }
 
 /// [`conv_chans`] for `L = 3 * cin` and `N` packed spans.
-fn run<const L: usize, const N: usize>(
+fn run<const L: usize, const N: usize, const C: usize>(
     g: &Geom,
     input: &[i8],
     p: &ConvI8<'_>,
@@ -251,7 +250,13 @@ fn run<const L: usize, const N: usize>(
                             Some(acc) => acc,
                             None => return false,
                         },
-                        None => match generic::<L>(&cache, wb, nrow, z0, zstep) {
+                        None => match generic::<C>(
+                            &cache,
+                            wb.as_flattened(),
+                            nrow,
+                            z0,
+                            [zstep, a2.dil * cin],
+                        ) {
                             Some(acc) => acc,
                             None => return false,
                         },
@@ -944,29 +949,34 @@ unsafe fn rows16_s2_asm(rows: &[*const i8; MAX_ROWS], nrow: usize, w: *const i8,
     }
 }
 
-/// The accumulators of block `z0` (outputs `z0..z0 + 4`, `zstep` bytes apart in a row) over
-/// every input row, for any `L = 3 * cin` (`wb`: the block's weight spans `[co][row]`).
+/// The accumulators of block `z0` over every input row for any shape [`fits`] accepts
+/// (`C` input channels, any z stride and dilation): per input row and z tap, the `C`
+/// activations of each of the 4 outputs (`step[0]` bytes apart, the taps `step[1]` apart) and
+/// the `C` weights of each of the 4 output channels (`wb`: the block's `[co][row][kz][ci]`).
 #[inline(always)]
-fn generic<const L: usize>(
+fn generic<const C: usize>(
     cache: &RowCache,
-    wb: &[[i8; L]],
+    wb: &[i8],
     nrow: usize,
     z0: usize,
-    zstep: usize,
+    step: [usize; 2],
 ) -> Option<Acc> {
     let mut acc = [[lanes::splat(0); ZB]; CB];
     for r in 0..nrow {
         let row = cache.row(r).as_flattened();
-        let mut act: [&[i8; L]; ZB] = [&[0; L]; ZB];
-        for (z, a) in act.iter_mut().enumerate() {
-            let at = (z0 + z) * zstep;
-            *a = row.get(at..at + L).and_then(|s| s.try_into().ok())?;
+        for k in 0..3 {
+            let mut act: [&[i8; C]; ZB] = [&[0; C]; ZB];
+            for (z, a) in act.iter_mut().enumerate() {
+                let at = (z0 + z) * step[0] + k * step[1];
+                *a = row.get(at..at + C).and_then(|s| s.try_into().ok())?;
+            }
+            let mut w: [&[i8; C]; CB] = [&[0; C]; CB];
+            for (c, wc) in w.iter_mut().enumerate() {
+                let at = ((c * nrow + r) * 3 + k) * C;
+                *wc = wb.get(at..at + C).and_then(|s| s.try_into().ok())?;
+            }
+            block::<C>(&mut acc, &act, &w);
         }
-        let mut w: [&[i8; L]; CB] = [&[0; L]; CB];
-        for (c, wc) in w.iter_mut().enumerate() {
-            *wc = wb.get(c * nrow + r)?;
-        }
-        block::<L>(&mut acc, &act, &w);
     }
     Some(acc)
 }
@@ -1024,6 +1034,9 @@ impl Fast {
     fn new<const L: usize, const N: usize>(g: &Geom, pk: &Packed<L, N>) -> Option<Self> {
         let nrow = g.ax[0].k * g.ax[1].k;
         let stride = g.ax[2].stride;
+        if g.ax[2].dil != 1 {
+            return None;
+        }
         let regs = match g.cin {
             8 => 2,
             16 => 3,
@@ -1419,7 +1432,8 @@ mod tests {
     use crate::kernels::shapes::Conv3dShape;
 
     /// A random conv [`fits`] takes (8, 16 or 32 input channels, 4 to 16 output channels,
-    /// strides 1 and 2, padding 0 to 2 on x/y and z, z outputs a multiple of 4), or `None`.
+    /// strides 1 and 2, dilations 1 and 2, padding 0 to 2, z outputs a multiple of 4), or
+    /// `None`.
     fn shape(r: &mut Rng) -> Option<Conv3dShape> {
         let cin = r.pick(&[8, 16, 32]);
         let cout = 4 * r.usize_in(1, 4);
@@ -1429,7 +1443,8 @@ mod tests {
             y: r.usize_in(1, 6),
             z: r.pick(&[4, 8, 16, 6, 12]),
         };
-        let sh = Conv3dShape::new(cin, cout, dims, 3, s, pad, 1).ok()?;
+        let d = r.pick(&[1, 1, 2]);
+        let sh = Conv3dShape::new(cin, cout, dims, 3, s, pad, d).ok()?;
         fits(sh.geom()).then_some(sh)
     }
 
