@@ -138,6 +138,8 @@ struct RowCache {
     tags: [Option<(usize, usize)>; MAX_ROWS],
     /// The slot of each tap `kx * ky_n + ky` for the current output row.
     map: [usize; MAX_ROWS],
+    /// The output row of the last [`RowCache::prepare`].
+    last: Option<(usize, usize)>,
 }
 
 impl RowCache {
@@ -146,6 +148,7 @@ impl RowCache {
             slots: [[[zp; 16]; MAX_ROW / 16]; MAX_ROWS],
             tags: [None; MAX_ROWS],
             map: [0; MAX_ROWS],
+            last: None,
         }
     }
 
@@ -154,6 +157,11 @@ impl RowCache {
     fn prepare(&mut self, g: &Geom, input: &[i8], o0: usize, o1: usize, zp: i8) {
         let [a0, a1, _] = g.ax;
         let (k0n, k1n) = (a0.k, a1.k);
+        let next = self.last == Some((o0, o1.wrapping_sub(1)));
+        self.last = Some((o0, o1));
+        if next && a1.stride == 1 && a1.dil == 1 && k1n == 3 && self.shift(g, input, o0, o1, zp) {
+            return;
+        }
         for k0 in 0..k0n {
             let ix = (o0 * a0.stride + k0 * a0.dil)
                 .checked_sub(a0.pad)
@@ -206,6 +214,50 @@ impl RowCache {
                 self.map[k0 * k1n + k1] = j;
             }
         }
+    }
+
+    /// [`RowCache::prepare`] for the output row after the last one, y stride 1, 3 y taps: the
+    /// rows of taps `ky = 1, 2` become those of `ky = 0, 1`, and only the new `ky = 2` row is
+    /// built (into the slot `ky = 0` held). `false` (nothing changed) when a group's slots are
+    /// not distinct (two padding taps sharing one): the general path then runs.
+    fn shift(&mut self, g: &Geom, input: &[i8], o0: usize, o1: usize, zp: i8) -> bool {
+        let [a0, a1, _] = g.ax;
+        let k0n = a0.k;
+        for k0 in 0..k0n {
+            match self.map.get(3 * k0..3 * k0 + 3) {
+                Some(&[a, b, c]) if a != b && b != c && a != c => {}
+                _ => return false,
+            }
+        }
+        for k0 in 0..k0n {
+            let Some(&[a, b, c]) = self.map.get(3 * k0..3 * k0 + 3) else {
+                return false;
+            };
+            if let Some(m) = self.map.get_mut(3 * k0..3 * k0 + 3) {
+                m.copy_from_slice(&[b, c, a]);
+            }
+            let ix = (o0 * a0.stride + k0 * a0.dil)
+                .checked_sub(a0.pad)
+                .filter(|&i| i < a0.n_in);
+            let iy = (o1 + 2).checked_sub(a1.pad).filter(|&i| i < a1.n_in);
+            let tag = match (ix, iy) {
+                (Some(ix), Some(iy)) => (ix, iy),
+                _ => PAD_ROW,
+            };
+            if self.tags.get(a).copied().flatten() != Some(tag) {
+                if let Some(slot) = self.slots.get_mut(a) {
+                    let row = slot.as_flattened_mut();
+                    match tag {
+                        PAD_ROW => row.fill(zp),
+                        (ix, iy) => interleave(input, g, ix, iy, zp, row),
+                    }
+                }
+                if let Some(t) = self.tags.get_mut(a) {
+                    *t = Some(tag);
+                }
+            }
+        }
+        true
     }
 
     /// The row of tap `r` (after [`RowCache::prepare`]).
