@@ -40,19 +40,38 @@ const MAX_W: usize = 27648;
 /// Most output channels.
 const MAX_COUT: usize = 64;
 
-/// True when [`conv_chans`] handles `g`: `cin` a multiple of 8 up to 32, `cout` a multiple of
-/// 4, 3 z taps, z outputs a multiple of 4, at most 3 x 3 taps in x and y, and the
-/// buffers within their bounds.
+/// True when [`conv_chans`] handles `g`: 8, 16, 24 or 32 input channels, `cout` a multiple
+/// of 4, 3 z taps, at most 3 x 3 taps in x and y, the weights within their bound and tiles of
+/// at least 4 outputs along z (rows longer than a row slot, the 2D convs', go in tiles).
 pub(super) fn fits(g: &Geom) -> bool {
     let [a0, a1, a2] = g.ax;
-    matches!(g.cin, 8 | 16 | 32)
+    matches!(g.cin, 8 | 16 | 24 | 32)
         && g.cout.is_multiple_of(CB)
         && g.cout <= MAX_COUT
         && a2.k == 3
-        && a2.n_out.is_multiple_of(ZB)
         && a0.k * a1.k <= MAX_ROWS
-        && (a2.n_in + 2 * a2.pad) * g.cin <= MAX_ROW
         && g.cout * a0.k * a1.k * 3 * g.cin <= MAX_W
+        && tile(g) >= ZB
+}
+
+/// Bytes a block may read past its input span (the stride-2, 8-channel loop loads 10 voxels
+/// for the 9 it uses).
+const SLACK: usize = 16;
+
+/// Input voxels (along z) read by `t` consecutive outputs.
+fn span(g: &Geom, t: usize) -> usize {
+    let a2 = g.ax[2];
+    t.saturating_sub(1) * a2.stride + (a2.k - 1) * a2.dil + 1
+}
+
+/// Outputs along z per tile: the largest multiple of 4, at most the row rounded up to 4,
+/// whose input span (plus [`SLACK`]) fits a row slot; 0 when not even 4 do.
+fn tile(g: &Geom) -> usize {
+    let mut t = g.ax[2].n_out.div_ceil(ZB) * ZB;
+    while t >= ZB && span(g, t) * g.cin + SLACK > MAX_ROW {
+        t -= ZB;
+    }
+    t
 }
 
 /// The conv over a checked geometry, rows of `rows` only; `false` (nothing written) when not
@@ -71,6 +90,7 @@ pub(super) fn conv_chans(
     match 3 * g.cin {
         24 => run::<24, { MAX_W / 24 }, 8>(g, input, p, rows, out),
         48 => run::<48, { MAX_W / 48 }, 16>(g, input, p, rows, out),
+        72 => run::<72, { MAX_W / 72 }, 24>(g, input, p, rows, out),
         96 => run::<96, { MAX_W / 96 }, 32>(g, input, p, rows, out),
         _ => false,
     }
@@ -140,6 +160,9 @@ struct RowCache {
     map: [usize; MAX_ROWS],
     /// The output row of the last [`RowCache::prepare`].
     last: Option<(usize, usize)>,
+    /// The input z of slot voxel 0 (negative in the padding) and the voxels per slot: the
+    /// current tile's window.
+    window: (isize, usize),
 }
 
 impl RowCache {
@@ -149,7 +172,15 @@ impl RowCache {
             tags: [None; MAX_ROWS],
             map: [0; MAX_ROWS],
             last: None,
+            window: (0, 0),
         }
+    }
+
+    /// Starts a tile: slots hold input z `from..from + nvox` from now on (nothing cached).
+    fn reset(&mut self, from: isize, nvox: usize) {
+        self.tags = [None; MAX_ROWS];
+        self.last = None;
+        self.window = (from, nvox);
     }
 
     /// Makes the rows of output row `(o0, o1)` available through [`RowCache::row`]: the slots
@@ -204,7 +235,7 @@ impl RowCache {
                         let row = self.slots[j].as_flattened_mut();
                         match tag {
                             PAD_ROW => row.fill(zp),
-                            (ix, iy) => interleave(input, g, ix, iy, zp, row),
+                            (ix, iy) => interleave(input, g, ix, iy, self.window, zp, row),
                         }
                         self.tags[j] = Some(tag);
                         kept[j] = true;
@@ -249,7 +280,7 @@ impl RowCache {
                     let row = slot.as_flattened_mut();
                     match tag {
                         PAD_ROW => row.fill(zp),
-                        (ix, iy) => interleave(input, g, ix, iy, zp, row),
+                        (ix, iy) => interleave(input, g, ix, iy, self.window, zp, row),
                     }
                 }
                 if let Some(t) = self.tags.get_mut(a) {
@@ -279,15 +310,71 @@ fn run<const L: usize, const N: usize, const C: usize>(
     let Some(pk) = Packed::<L, N>::new(g, p) else {
         return false;
     };
+    let a2 = g.ax[2];
+    let no2 = a2.n_out;
+    let zp = p.zp_in as i8;
+    let fast = Fast::new(g, &pk);
+    let mut cache = RowCache::new(zp);
+    let tz = tile(g);
+    let (n2, pad) = (a2.n_in, a2.pad);
+    // One tile holding the whole padded row (the 3D convs): the row-slot layout of before.
+    if tz >= no2 && (n2 + 2 * pad) * g.cin + SLACK <= MAX_ROW {
+        cache.reset(-(pad as isize), n2 + 2 * pad);
+        return sweep::<L, N, C>(
+            g,
+            input,
+            &pk,
+            fast.as_ref(),
+            &mut cache,
+            rows,
+            (0, no2),
+            zp,
+            out,
+        );
+    }
+    for t0 in (0..no2).step_by(tz.max(ZB)) {
+        let t1 = (t0 + tz).min(no2);
+        let nvox = span(g, (t1 - t0).div_ceil(ZB) * ZB);
+        cache.reset((t0 * a2.stride) as isize - pad as isize, nvox);
+        if !sweep::<L, N, C>(
+            g,
+            input,
+            &pk,
+            fast.as_ref(),
+            &mut cache,
+            rows,
+            (t0, t1),
+            zp,
+            out,
+        ) {
+            return false;
+        }
+    }
+    true
+}
+
+/// The outputs `z in tile.0..tile.1` of every output row of `rows` (the cache already reset
+/// to the tile's input window). Not inlined: its loops get the registers of a function of
+/// their own, whatever the tiling around it.
+#[inline(never)]
+#[allow(clippy::too_many_arguments)]
+fn sweep<const L: usize, const N: usize, const C: usize>(
+    g: &Geom,
+    input: &[i8],
+    pk: &Packed<L, N>,
+    fast: Option<&Fast>,
+    cache: &mut RowCache,
+    rows: &RowWindow,
+    (t0, t1): (usize, usize),
+    zp: i8,
+    out: &mut [i8],
+) -> bool {
     let [a0, a1, a2] = g.ax;
     let (no0, no1, no2) = (a0.n_out, a1.n_out, a2.n_out);
     let nrow = a0.k * a1.k;
     let cin = g.cin;
     let chan_len = no0 * no1 * no2;
-    let zp = p.zp_in as i8;
     let zstep = a2.stride * cin;
-    let fast = Fast::new(g, &pk);
-    let mut cache = RowCache::new(zp);
     for o0 in 0..no0 {
         for o1 in rows.runs(o0, no1).into_iter().flat_map(|(lo, hi)| lo..hi) {
             cache.prepare(g, input, o0, o1, zp);
@@ -296,24 +383,27 @@ fn run<const L: usize, const N: usize, const C: usize>(
                 let Some(wb) = pk.w.get(c0 * nrow..(c0 + CB) * nrow) else {
                     return false;
                 };
-                for z0 in (0..no2).step_by(ZB) {
-                    let acc = match &fast {
-                        Some(f) => match f.block(&cache, nrow, c0 / CB, z0) {
+                for z0 in (t0..t1).step_by(ZB) {
+                    // Block outputs z0..z0 + 4 (the last of a row may have fewer), read from
+                    // slot voxel (z0 - t0) * stride on.
+                    let (rel, valid) = (z0 - t0, ZB.min(t1 - z0));
+                    let acc = match fast {
+                        Some(f) => match f.block(cache, nrow, c0 / CB, rel) {
                             Some(acc) => acc,
                             None => return false,
                         },
                         None => match generic::<C>(
-                            &cache,
+                            cache,
                             wb.as_flattened(),
                             nrow,
-                            z0,
+                            rel,
                             [zstep, a2.dil * cin],
                         ) {
                             Some(acc) => acc,
                             None => return false,
                         },
                     };
-                    if !store(&acc, &pk, c0, obase + z0, chan_len, out) {
+                    if !store(&acc, pk, c0, obase + z0, valid, chan_len, out) {
                         return false;
                     }
                 }
@@ -1034,14 +1124,15 @@ fn generic<const C: usize>(
 }
 
 /// Sums the lanes of a block's accumulators, adds the folded biases, requantizes and writes
-/// the 4 x 4 outputs (channels `c0..c0 + 4`, at `off` within each channel plane of
-/// `chan_len`); `false` when out of range (unreachable for a checked shape).
+/// the first `valid` (<= 4) outputs of each of channels `c0..c0 + 4`, at `off` within each
+/// channel plane of `chan_len`; `false` when out of range (unreachable for a checked shape).
 #[inline(always)]
 fn store<const L: usize, const N: usize>(
     acc: &Acc,
     pk: &Packed<L, N>,
     c0: usize,
     off: usize,
+    valid: usize,
     chan_len: usize,
     out: &mut [i8],
 ) -> bool {
@@ -1054,7 +1145,19 @@ fn store<const L: usize, const N: usize>(
         let v = lanes::requant(lanes::bias_relu(sums, b, false), rq);
         let q = lanes::narrow(v, v);
         let at = co * chan_len + off;
-        match (out.get_mut(at..at + ZB), q.get(..ZB)) {
+        // A whole block is one 4-byte store (a copy of run-time length would be a call).
+        let dst = if valid == ZB {
+            out.get_mut(at..at + ZB)
+        } else {
+            out.get_mut(at..at + valid)
+        };
+        match (dst, q.get(..valid)) {
+            (Some(dst), Some(src)) if valid == ZB => {
+                if let (Ok(d), Ok(s)) = (<&mut [i8; ZB]>::try_from(dst), <&[i8; ZB]>::try_from(src))
+                {
+                    *d = *s;
+                }
+            }
             (Some(dst), Some(src)) => dst.copy_from_slice(src),
             _ => return false,
         }
@@ -1357,11 +1460,23 @@ fn load8<const L: usize>(s: &[i8; L], o: usize) -> lanes::B {
 /// Copies input row `(ix, iy)` (all channels) into `row` as `[pad + z][ci]`, the z padding
 /// (and anything past the row) the zero point: 8 channels x 8 values at a time by an 8x8 byte
 /// transpose, a remainder of z by bytes.
-fn interleave(input: &[i8], g: &Geom, ix: usize, iy: usize, zp: i8, row: &mut [i8]) {
+fn interleave(
+    input: &[i8],
+    g: &Geom,
+    ix: usize,
+    iy: usize,
+    window: (isize, usize),
+    zp: i8,
+    row: &mut [i8],
+) {
     let [a0, a1, a2] = g.ax;
     let (n0, n1, n2) = (a0.n_in, a1.n_in, a2.n_in);
     let cin = g.cin;
     let pad = a2.pad;
+    if window != (-(pad as isize), n2 + 2 * pad) {
+        interleave_window(input, g, ix, iy, window, zp, row);
+        return;
+    }
     let used = (n2 + 2 * pad) * cin;
     for r in [0..pad * cin, (pad + n2) * cin..used] {
         if let Some(d) = row.get_mut(r) {
@@ -1400,6 +1515,59 @@ fn interleave(input: &[i8], g: &Geom, ix: usize, iy: usize, zp: i8, row: &mut [i
             for c in 0..8 {
                 let src = input.get((c8 + c) * plane + base + z).copied();
                 if let (Some(x), Some(d)) = (src, row.get_mut((pad + z) * cin + c8 + c)) {
+                    *d = x;
+                }
+            }
+        }
+    }
+}
+
+/// [`interleave`] of the input z window `from..from + nvox` (a tile of a long row): slot voxel
+/// `j` holds input z `from + j`, the zero point outside the row; 8 voxels of 8 channels at a
+/// time by the transpose where all 8 are inside the row, the ends by bytes.
+fn interleave_window(
+    input: &[i8],
+    g: &Geom,
+    ix: usize,
+    iy: usize,
+    (from, nvox): (isize, usize),
+    zp: i8,
+    row: &mut [i8],
+) {
+    let [a0, a1, a2] = g.ax;
+    let (n0, n1, n2) = (a0.n_in, a1.n_in, a2.n_in);
+    let cin = g.cin;
+    if let Some(d) = row.get_mut(..nvox * cin) {
+        d.fill(zp);
+    }
+    let plane = n0 * n1 * n2;
+    let base = (ix * n1 + iy) * n2;
+    // Slot voxels whose input z is inside the row.
+    let j_lo = usize::try_from(-from).unwrap_or(0).min(nvox);
+    let j_hi = usize::try_from(n2 as isize - from).unwrap_or(0).min(nvox);
+    let iz = |j: usize| (from + j as isize) as usize; // j in j_lo..j_hi: 0 <= iz < n2
+    for c8 in (0..cin).step_by(8) {
+        let mut j = j_lo;
+        while j + 8 <= j_hi {
+            let mut v = [lanes::splat8(zp); 8];
+            for (c, vc) in v.iter_mut().enumerate() {
+                let at = (c8 + c) * plane + base + iz(j);
+                if let Some(s) = input.get(at..at + 8).and_then(|s| s.try_into().ok()) {
+                    *vc = lanes::ld8(s);
+                }
+            }
+            for (z, vz) in transpose8(v).into_iter().enumerate() {
+                let at = (j + z) * cin + c8;
+                if let Some(d) = row.get_mut(at..at + 8).and_then(|d| d.try_into().ok()) {
+                    lanes::st8(d, vz);
+                }
+            }
+            j += 8;
+        }
+        for j in j..j_hi {
+            for c in 0..8 {
+                let src = input.get((c8 + c) * plane + base + iz(j)).copied();
+                if let (Some(x), Some(d)) = (src, row.get_mut(j * cin + c8 + c)) {
                     *d = x;
                 }
             }
@@ -1551,6 +1719,62 @@ mod tests {
             n += 1;
         }
         assert!(windowed > 0);
+    }
+
+    /// Long rows in tiles (the 2D convs' case: 8 to 32 input channels, widths up to 200,
+    /// strides 1 and 2, dilations 1 and 2, widths not a multiple of 4), bit for bit against
+    /// the reference 2D conv.
+    #[test]
+    fn tiled_rows_match_reference() {
+        use crate::config::Dims2;
+        use crate::kernels::shapes::Conv2dShape;
+        let mut r = Rng::new(0x711E);
+        let (mut n, mut tiled) = (0, 0);
+        while n < cases(60, 6) {
+            let cin = r.pick(&[8, 16, 24, 32]);
+            let cout = 4 * r.usize_in(1, 6);
+            let (s, pad, d) = (r.pick(&[1, 2]), r.usize_in(0, 2), r.pick(&[1, 1, 2]));
+            let dims = Dims2 {
+                h: r.usize_in(1, 5),
+                w: r.usize_in(5, 200),
+            };
+            let Ok(sh) = Conv2dShape::new(cin, cout, dims, 3, s, pad, d) else {
+                continue;
+            };
+            let g = *sh.geom();
+            if !fits(&g) {
+                continue;
+            }
+            if tile(&g) < g.ax[2].n_out {
+                tiled += 1;
+            }
+            let mut w = vec![0i8; sh.weight_len()];
+            r.fill_i8(&mut w, -127, 127);
+            let bias: Vec<i32> = (0..cout).map(|_| r.i32_in(-1 << 20, 1 << 20)).collect();
+            let mult: Vec<i32> = (0..cout).map(|_| r.i32_in(1 << 29, i32::MAX)).collect();
+            let shift: Vec<i32> = (0..cout).map(|_| r.i32_in(6, 14)).collect();
+            let p = ConvI8 {
+                weights: &w,
+                bias: &bias,
+                mult: &mult,
+                shift: &shift,
+                zp_in: r.i32_in(-128, 127),
+                zp_out: r.i32_in(-128, 127),
+                relu: r.below(2) == 0,
+            };
+            let mut x = vec![0i8; sh.input_len()];
+            r.fill_i8(&mut x, -128, 127);
+            let mut want = vec![0i8; sh.output_len()];
+            reference_i8::conv2d(&sh, &x, &p, &mut want).unwrap();
+            let mut got = vec![0x55i8; sh.output_len()];
+            assert!(
+                conv_chans(&g, &x, &p, &RowWindow::all(), &mut got),
+                "{sh:?}"
+            );
+            assert_eq!(got, want, "{sh:?}");
+            n += 1;
+        }
+        assert!(tiled > 0);
     }
 
     /// A -128 weight or a bias beyond the exactness bound: the kernel declines (and the NEON
