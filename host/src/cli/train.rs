@@ -52,6 +52,10 @@ pub struct Args {
     /// inference instead of always from the learned initial state (0 = the paper's pairs).
     #[arg(long, default_value_t = 0)]
     pub burn_in: usize,
+    /// With --burn-in: the share of steps that still start from the initial state (0..=1; 0 =
+    /// the prefix length uniform in 0..=N).
+    #[arg(long, default_value_t = 0.0)]
+    pub burn_in_init: f32,
     /// Validate and checkpoint every N steps (0 = only at the end).
     #[arg(long, default_value_t = 100)]
     pub val_every: u64,
@@ -116,6 +120,7 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     o.sigma = a.sigma;
     o.consistency = a.consistency;
     o.burn_in = a.burn_in;
+    o.burn_in_init = a.burn_in_init;
     o.val_every = a.val_every;
     o.resume = a.resume;
     o.seed = a.seed;

@@ -64,6 +64,11 @@ pub struct TrainOptions {
     /// the whole sequence; a network only ever trained on pairs from the initial state drifts
     /// when it is carried longer (`tests/examples/state_drift.rs`). 0 = the paper's pairs.
     pub burn_in: usize,
+    /// With a burn-in: the share of steps that still start from the initial state (drawn
+    /// first; the others draw `k` in `1..=min(burn_in, t-1)`), so that the first frames of a
+    /// sequence stay trained as often as without a burn-in. 0 = `k` uniform in `0..=` as above
+    /// (no extra draw).
+    pub burn_in_init: f32,
     /// Validate (and checkpoint) every this many steps (0 = only at the end).
     pub val_every: u64,
     /// Run directory: `log.jsonl`, `curve.png`, `ckpt/`, the exported model.
@@ -117,6 +122,7 @@ impl TrainOptions {
             sigma: None,
             consistency: 0.0,
             burn_in: 0,
+            burn_in_init: 0.0,
             val_every: 100,
             cache: PathBuf::from("target/slcf-cache"),
             out,
@@ -165,6 +171,9 @@ impl TrainOptions {
         }
         if !(self.consistency.is_finite() && self.consistency >= 0.0) {
             return bad("--consistency", "must be >= 0");
+        }
+        if !(self.burn_in_init.is_finite() && (0.0..=1.0).contains(&self.burn_in_init)) {
+            return bad("--burn-in-init", "must be in 0..=1");
         }
         if !(self.jitter.is_finite() && (0.0..1.0).contains(&self.jitter)) {
             return bad("--jitter", "must be in 0..1");
@@ -256,15 +265,16 @@ fn pair_at(seed: u64, step: u64, n: usize) -> usize {
     perm[(step % n as u64) as usize]
 }
 
-/// The burn-in of one step (see [`TrainOptions::burn_in`]): draws `k` in
-/// `0..=min(burn_in, first)` from `rng` (nothing drawn when `burn_in` is 0), runs frames
+/// The burn-in of one step (see [`TrainOptions::burn_in`] and
+/// [`TrainOptions::burn_in_init`]): draws `k` from `rng` (nothing drawn when `burn_in` is 0),
+/// runs frames
 /// `first-k .. first-1` of `seq` from the initial state without keeping their graph, and returns
 /// `k` with the warp maps from frame `first-1` to `first` and the detached hidden states to
 /// warp (`None` when `k` is 0: the pair then starts from the initial state). A gap in the frame
 /// numbers shortens the prefix to the frames after it.
 #[allow(clippy::too_many_arguments, clippy::type_complexity)]
 fn burn_in_state(
-    burn_in: usize,
+    (burn_in, init_share): (usize, f32),
     rng: &mut StdRng,
     net: &SlcfNet,
     cfg: &Config,
@@ -276,7 +286,15 @@ fn burn_in_state(
     if burn_in == 0 {
         return (0, None);
     }
-    let mut k = rng.gen_range(0..=burn_in.min(first));
+    let mut k = if init_share > 0.0 {
+        if rng.gen::<f32>() < init_share || first == 0 {
+            0
+        } else {
+            rng.gen_range(1..=burn_in.min(first))
+        }
+    } else {
+        rng.gen_range(0..=burn_in.min(first))
+    };
     // Only a run of consecutive frames carries a state.
     while k > 0 && (first - k..first).any(|j| seq[j + 1].frame != seq[j].frame + 1) {
         k -= 1;
@@ -727,7 +745,16 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         };
         let seq = &train_seqs[si];
         let (fa, fb) = (&seq[i - 1], &seq[i]);
-        let (burned, start) = burn_in_state(o.burn_in, &mut rng, &net, &cfg, seq, i - 1, &aug, &ad);
+        let (burned, start) = burn_in_state(
+            (o.burn_in, o.burn_in_init),
+            &mut rng,
+            &net,
+            &cfg,
+            seq,
+            i - 1,
+            &aug,
+            &ad,
+        );
         let (w1, w2) = warp_maps(&cfg, fa, fb);
         let ta = match &start {
             Some((m1, m2, _)) => {
