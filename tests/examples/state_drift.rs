@@ -42,45 +42,39 @@ fn main() -> Result<(), Error> {
             }
         });
     }
-    let (mut all_c, mut all_p, mut all_s) =
-        (EvalAcc::default(), EvalAcc::default(), EvalAcc::default());
+    /// `IoU mIoU P R` of one score, in percent.
+    fn cells(s: &slcf_host::train::eval::Scores) -> String {
+        format!(
+            "{:.2} {:.2} {:.1} {:.1}",
+            100.0 * s.iou,
+            100.0 * s.miou,
+            100.0 * s.precision,
+            100.0 * s.recall
+        )
+    }
+    let mut all = [EvalAcc::default(), EvalAcc::default(), EvalAcc::default()];
     println!("frame | carried IoU mIoU P R | pairs IoU mIoU P R | single-scan IoU");
     for (i, f) in frames.iter().enumerate() {
-        let mut c = EvalAcc::default();
-        let mut p = EvalAcc::default();
-        let mut s = EvalAcc::default();
-        c.add(&carried[i], &f.labels_full, &f.fov_full);
-        p.add(&pairs[i], &f.labels_full, &f.fov_full);
-        s.add(&f.scan_occ, &f.labels_full, &f.fov_full);
-        all_c.add(&carried[i], &f.labels_full, &f.fov_full);
-        all_p.add(&pairs[i], &f.labels_full, &f.fov_full);
-        all_s.add(&f.scan_occ, &f.labels_full, &f.fov_full);
-        let (c, p, s) = (c.fov.scores(), p.fov.scores(), s.fov.scores());
+        let preds = [&carried[i], &pairs[i], &f.scan_occ];
+        let mut one = [EvalAcc::default(), EvalAcc::default(), EvalAcc::default()];
+        for ((a, o), p) in all.iter_mut().zip(one.iter_mut()).zip(preds) {
+            a.add(p, &f.labels_full, &f.fov_full);
+            o.add(p, &f.labels_full, &f.fov_full);
+        }
+        let [c, p, s] = one.map(|a| a.fov.scores());
         println!(
-            "{:06} | {:.2} {:.2} {:.1} {:.1} | {:.2} {:.2} {:.1} {:.1} | {:.2}",
+            "{:06} | {} | {} | {:.2}",
             f.frame,
-            100.0 * c.iou,
-            100.0 * c.miou,
-            100.0 * c.precision,
-            100.0 * c.recall,
-            100.0 * p.iou,
-            100.0 * p.miou,
-            100.0 * p.precision,
-            100.0 * p.recall,
+            cells(&c),
+            cells(&p),
             100.0 * s.iou
         );
     }
-    let (c, p, s) = (all_c.fov.scores(), all_p.fov.scores(), all_s.fov.scores());
+    let [c, p, s] = all.map(|a| a.fov.scores());
     println!(
-        "all    | {:.2} {:.2} {:.1} {:.1} | {:.2} {:.2} {:.1} {:.1} | {:.2}",
-        100.0 * c.iou,
-        100.0 * c.miou,
-        100.0 * c.precision,
-        100.0 * c.recall,
-        100.0 * p.iou,
-        100.0 * p.miou,
-        100.0 * p.precision,
-        100.0 * p.recall,
+        "all    | {} | {} | {:.2}",
+        cells(&c),
+        cells(&p),
         100.0 * s.iou
     );
     Ok(())

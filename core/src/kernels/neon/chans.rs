@@ -1651,6 +1651,46 @@ mod tests {
     use crate::config::Dims3;
     use crate::kernels::shapes::Conv3dShape;
 
+    /// Random conv parameters in the kernel's range: weights in -127..=127 (a quarter of the
+    /// cases in -3..=3, so that large biases stay within the exactness bound), multipliers of
+    /// 2^29 and more, shifts 4 to 14.
+    struct Params {
+        w: Vec<i8>,
+        bias: Vec<i32>,
+        mult: Vec<i32>,
+        shift: Vec<i32>,
+    }
+
+    impl Params {
+        fn random(r: &mut Rng, cout: usize, weights: usize) -> Params {
+            let mut w = vec![0i8; weights];
+            r.fill_i8(&mut w, -127, 127);
+            if r.below(4) == 0 {
+                r.fill_i8(&mut w, -3, 3);
+            }
+            Params {
+                w,
+                bias: (0..cout).map(|_| r.i32_in(-1 << 22, 1 << 22)).collect(),
+                mult: (0..cout).map(|_| r.i32_in(1 << 29, i32::MAX)).collect(),
+                shift: (0..cout).map(|_| r.i32_in(4, 14)).collect(),
+            }
+        }
+
+        /// The conv with zero points at their extremes or random, ReLU or not.
+        fn conv(&self, r: &mut Rng) -> ConvI8<'_> {
+            let any = r.i32_in(-128, 127);
+            ConvI8 {
+                weights: &self.w,
+                bias: &self.bias,
+                mult: &self.mult,
+                shift: &self.shift,
+                zp_in: r.pick(&[-128, 127, any]),
+                zp_out: r.i32_in(-128, 127),
+                relu: r.below(2) == 0,
+            }
+        }
+    }
+
     /// A random conv [`fits`] takes (8, 16 or 32 input channels, 4 to 16 output channels,
     /// strides 1 and 2, dilations 1 and 2, padding 0 to 2, z outputs a multiple of 4), or
     /// `None`.
@@ -1678,26 +1718,9 @@ mod tests {
         while n < cases(200, 12) {
             let Some(sh) = shape(&mut r) else { continue };
             let g = *sh.geom();
-            let mut w = vec![0i8; sh.weight_len()];
-            r.fill_i8(&mut w, -127, 127);
-            if r.below(4) == 0 {
-                // Small weights: large biases stay within the bound.
-                r.fill_i8(&mut w, -3, 3);
-            }
-            let bias: Vec<i32> = (0..g.cout).map(|_| r.i32_in(-1 << 22, 1 << 22)).collect();
-            let mult: Vec<i32> = (0..g.cout).map(|_| r.i32_in(1 << 29, i32::MAX)).collect();
-            let shift: Vec<i32> = (0..g.cout).map(|_| r.i32_in(4, 14)).collect();
-            let any = r.i32_in(-128, 127);
-            let zp_in = r.pick(&[-128, 127, any]);
-            let p = ConvI8 {
-                weights: &w,
-                bias: &bias,
-                mult: &mult,
-                shift: &shift,
-                zp_in,
-                zp_out: r.i32_in(-128, 127),
-                relu: r.below(2) == 0,
-            };
+            let q = Params::random(&mut r, g.cout, sh.weight_len());
+            let p = q.conv(&mut r);
+            let zp_in = p.zp_in;
             let dims = Dims3 {
                 x: g.ax[0].n_in,
                 y: g.ax[1].n_in,
@@ -1748,20 +1771,8 @@ mod tests {
             if tile(&g) < g.ax[2].n_out {
                 tiled += 1;
             }
-            let mut w = vec![0i8; sh.weight_len()];
-            r.fill_i8(&mut w, -127, 127);
-            let bias: Vec<i32> = (0..cout).map(|_| r.i32_in(-1 << 20, 1 << 20)).collect();
-            let mult: Vec<i32> = (0..cout).map(|_| r.i32_in(1 << 29, i32::MAX)).collect();
-            let shift: Vec<i32> = (0..cout).map(|_| r.i32_in(6, 14)).collect();
-            let p = ConvI8 {
-                weights: &w,
-                bias: &bias,
-                mult: &mult,
-                shift: &shift,
-                zp_in: r.i32_in(-128, 127),
-                zp_out: r.i32_in(-128, 127),
-                relu: r.below(2) == 0,
-            };
+            let q = Params::random(&mut r, cout, sh.weight_len());
+            let p = q.conv(&mut r);
             let mut x = vec![0i8; sh.input_len()];
             r.fill_i8(&mut x, -128, 127);
             let mut want = vec![0i8; sh.output_len()];
