@@ -1,5 +1,6 @@
-//! The NEON int8 3D conv over channel-interleaved rows, for convs with a multiple of 8 input
-//! channels and a 3-tap, undilated z axis (SLCF-S's `e1`, `d1`, `e2`, `d2`, `u3`, `u2`, `hd`).
+//! The NEON int8 conv over channel-interleaved rows, for convs with 8, 16, 24 or 32 input
+//! channels and 3 taps along the fastest axis (SLCF-S's 3D convs `e1` .. `hd` and the 2D
+//! convs `c1`, `c2`, `c3`).
 //!
 //! The general kernel ([`super::conv_rows`]) widens every activation to i16 and multiplies it
 //! by one weight lane (`smlal` by element: 4 MACs per instruction). Here the products are
@@ -14,7 +15,13 @@
 //! the sum fits i16 when no weight is -128), folded into 4 i32 lanes by `sadalp`; a remainder
 //! of 8 is one `smull` + `sadalp`. Blocks of 4 outputs along z x 4 output channels keep 16
 //! accumulators; `addp` sums their lanes and the result is requantized as in the general
-//! kernel (gemmlowp's sequence, [`lanes::requant`]).
+//! kernel (gemmlowp's sequence, [`lanes::requant`]). Dilated z taps (`e3`) take one span per
+//! tap instead; rows longer than a row slot (the 2D convs') go in tiles of outputs along z.
+//! The row cache keeps the rows of the previous output row: with a y stride of 1 only one new
+//! row per x tap is built. The row loops of 8 and 16 channels (z stride 1 or 2) are inline
+//! assembly on aarch64 (the compiler spilled and shuffled the 16 accumulators); their lane code
+//! is the twin tested against the reference on other hosts, the assembly on the target by the
+//! QEMU frame comparison (`tests/tests/firmware_qemu.rs`).
 //!
 //! Exactness: the raw activations are multiplied, so the zero-point term is folded into the
 //! bias, `bias' = bias - zp_in * sum(w)`, and rows in the x/y padding are buffers of the zero
