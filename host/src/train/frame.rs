@@ -103,7 +103,12 @@ impl PreparedFrame {
         if let Some(dir) = path.parent() {
             std::fs::create_dir_all(dir).map_err(io)?;
         }
-        let tmp = path.with_extension("tmp");
+        // A temporary name of this writer's own: two trainers (or tests) preparing the same
+        // frame at once each rename a complete file into place (the last one wins; both are
+        // the same bytes) instead of one renaming the other's half-written file away.
+        static WRITER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+        let n = WRITER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let tmp = path.with_extension(format!("tmp.{}.{n}", std::process::id()));
         let mut w = std::io::BufWriter::new(std::fs::File::create(&tmp).map_err(io)?);
         let mut go = || -> std::io::Result<()> {
             w.write_all(MAGIC)?;
@@ -395,6 +400,27 @@ mod tests {
             fov_full: vec![],
             t_velo: [0.0; 16],
         }
+    }
+
+    /// Writers of the same cache file at once (parallel tests, two trainers sharing a cache)
+    /// each succeed and leave a complete file: each writes its own temporary file.
+    #[test]
+    fn concurrent_saves_of_one_frame_all_succeed() {
+        let dir = std::env::temp_dir().join(format!("slcf-frame-save-{}", std::process::id()));
+        let path = dir.join("000003.bin");
+        let f = frame(vec![0, 1, 2, 3]);
+        std::thread::scope(|s| {
+            let hs: Vec<_> = (0..4)
+                .map(|_| s.spawn(|| (0..5).try_for_each(|_| f.save(&path))))
+                .collect();
+            for h in hs {
+                assert!(h.join().unwrap().is_ok());
+            }
+        });
+        let back = PreparedFrame::load(&path).unwrap();
+        assert_eq!(back.vox_pix, f.vox_pix);
+        assert_eq!(back.image, f.image);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
