@@ -805,55 +805,25 @@ fn interleave(
 ) {
     let [a0, a1, a2] = g.ax;
     let (n0, n1, n2) = (a0.n_in, a1.n_in, a2.n_in);
-    let cin = g.cin;
-    let pad = a2.pad;
-    if window != (-(pad as isize), n2 + 2 * pad) {
-        interleave_window(input, g, ix, iy, window, zp, row);
-        return;
-    }
-    let used = (n2 + 2 * pad) * cin;
-    for r in [0..pad * cin, (pad + n2) * cin..used] {
-        if let Some(d) = row.get_mut(r) {
-            d.fill(zp);
-        }
-    }
-    let plane = n0 * n1 * n2;
-    let base = (ix * n1 + iy) * n2;
-    // The SLCF-S rows (16 values of 8 channels, 8 of 16): fixed sizes, no index checks.
-    let fixed = match (n2, cin) {
-        (16, 8) => interleave_fixed::<16, 8>(input, plane, base, pad, row),
-        (8, 16) => interleave_fixed::<8, 16>(input, plane, base, pad, row),
-        _ => false,
-    };
-    if fixed {
-        return;
-    }
-    let full = n2 - n2 % 8;
-    for c8 in (0..cin).step_by(8) {
-        for z8 in (0..full).step_by(8) {
-            let mut v = [lanes::splat8(zp); 8];
-            for (c, vc) in v.iter_mut().enumerate() {
-                let at = (c8 + c) * plane + base + z8;
-                if let Some(s) = input.get(at..at + 8).and_then(|s| s.try_into().ok()) {
-                    *vc = lanes::ld8(s);
-                }
-            }
-            for (z, vz) in transpose8(v).into_iter().enumerate() {
-                let at = (pad + z8 + z) * cin + c8;
-                if let Some(d) = row.get_mut(at..at + 8).and_then(|d| d.try_into().ok()) {
-                    lanes::st8(d, vz);
-                }
+    let (cin, pad) = (g.cin, a2.pad);
+    // The SLCF-S rows (16 values of 8 channels, 8 of 16) as the whole padded row: fixed sizes,
+    // no index checks; everything else (and the unreachable fallback) by the window copy.
+    if window == (-(pad as isize), n2 + 2 * pad) && matches!((n2, cin), (16, 8) | (8, 16)) {
+        for r in [0..pad * cin, (pad + n2) * cin..(n2 + 2 * pad) * cin] {
+            if let Some(d) = row.get_mut(r) {
+                d.fill(zp);
             }
         }
-        for z in full..n2 {
-            for c in 0..8 {
-                let src = input.get((c8 + c) * plane + base + z).copied();
-                if let (Some(x), Some(d)) = (src, row.get_mut((pad + z) * cin + c8 + c)) {
-                    *d = x;
-                }
-            }
+        let (plane, base) = (n0 * n1 * n2, (ix * n1 + iy) * n2);
+        let done = match (n2, cin) {
+            (16, 8) => interleave_fixed::<16, 8>(input, plane, base, pad, row),
+            _ => interleave_fixed::<8, 16>(input, plane, base, pad, row),
+        };
+        if done {
+            return;
         }
     }
+    interleave_window(input, g, ix, iy, window, zp, row);
 }
 
 /// [`interleave`] of the input z window `from..from + nvox` (a tile of a long row): slot voxel
