@@ -11,6 +11,8 @@
 //!   AdamW with step decay, validation, exact-resume checkpoints, run log, curve);
 //! - [`reference`]: the float reference forward on a sequence;
 //! - [`export`]: `.slcf` f32 / f16 files, and loading them back into burn;
+//! - [`fake_quant`]: the int8 engine's rounding simulated in the float forward, for
+//!   quantization-aware training (`slcf train --qat`);
 //! - [`plot`]: the loss / mIoU curve PNG.
 //!
 //! Backend: burn 0.22.1's pure-Rust `flex` CPU backend (with autodiff for training); with the
@@ -19,6 +21,7 @@
 pub mod error;
 pub mod eval;
 pub mod export;
+pub mod fake_quant;
 pub mod frame;
 pub mod ground_truth;
 pub mod loss;

@@ -155,6 +155,67 @@ fn burn_in_starts_pairs_from_a_carried_state_and_resumes_exactly() {
     assert_eq!(straight.losses, resumed.losses);
 }
 
+/// The `qat_kl` of each logged step of a run directory (`None` where absent or null).
+fn logged_qat_kl(out: &Path) -> Vec<Option<f64>> {
+    std::fs::read_to_string(out.join("log.jsonl"))
+        .unwrap()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v.get("loss").is_some())
+        .map(|v| v.get("qat_kl").and_then(|k| k.as_f64()))
+        .collect()
+}
+
+/// The shipped models (repository files, read-only).
+fn shipped(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../models")
+        .join(name)
+}
+
+#[test]
+fn qat_adds_the_fake_quant_agreement_loss_to_the_first_step() {
+    let Some(root) = kitti_root() else { return };
+    let plain_dir = Tmp::new();
+    let plain = train(&opts(&root, plain_dir.path(), 2)).unwrap();
+    assert!(logged_qat_kl(plain_dir.path()).iter().all(Option::is_none));
+    let q = Tmp::new();
+    let mut o = opts(&root, q.path(), 2);
+    o.qat = Some(shipped("slcf-s.int8.slcf"));
+    o.qat_weight = 2.0;
+    let qat = train(&o).unwrap();
+    let kl: Vec<f64> = logged_qat_kl(q.path())
+        .into_iter()
+        .map(Option::unwrap)
+        .collect();
+    assert_eq!(kl.len(), 2);
+    assert!(kl.iter().all(|&k| k.is_finite() && k > 0.0), "{kl:?}");
+    // Step 1 starts from the same weights and pair: its loss is the plain one plus 2 x KL.
+    let want = plain.losses[0].1 + 2.0 * kl[0];
+    assert!(
+        (qat.losses[0].1 - want).abs() < 1e-4 * want.abs(),
+        "{} vs {want}",
+        qat.losses[0].1
+    );
+    // The extra gradient changes the update: step 2's task loss is not the plain run's.
+    assert_ne!(qat.losses[1].1 - 2.0 * kl[1], plain.losses[1].1);
+}
+
+#[test]
+fn qat_with_a_float_file_is_a_clear_error() {
+    let Some(root) = kitti_root() else { return };
+    let out = Tmp::new();
+    let mut o = opts(&root, out.path(), 1);
+    o.qat = Some(shipped("slcf-s.f32.slcf"));
+    match train(&o) {
+        Err(TrainError::Model { path, why }) => {
+            assert!(path.ends_with("slcf-s.f32.slcf"), "{path:?}");
+            assert!(why.contains("int8"), "{why}");
+        }
+        other => panic!("expected a model error, got {other:?}"),
+    }
+}
+
 #[test]
 fn root_without_sequences_is_a_clear_error() {
     let dir = Tmp::new();

@@ -103,6 +103,14 @@ pub struct Args {
     /// With --init-from: the step the run starts at (continues the lr schedule and pair order).
     #[arg(long, default_value_t = 0)]
     pub start_step: u64,
+    /// Quantization-aware training: an int8 .slcf (from `slcf quantize`) whose activation
+    /// ranges the fake-quantized forward uses; each step adds --qat-weight x KL(float ||
+    /// fake-quant) to the loss, and validation reports their label agreement.
+    #[arg(long)]
+    pub qat: Option<PathBuf>,
+    /// With --qat: weight of the float / fake-quant agreement loss.
+    #[arg(long, default_value_t = 1.0)]
+    pub qat_weight: f32,
     /// Also copy the exported f32 model to this path.
     #[arg(long)]
     pub export: Option<PathBuf>,
@@ -121,6 +129,8 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     o.consistency = a.consistency;
     o.burn_in = a.burn_in;
     o.burn_in_init = a.burn_in_init;
+    o.qat = a.qat;
+    o.qat_weight = a.qat_weight;
     o.val_every = a.val_every;
     o.resume = a.resume;
     o.seed = a.seed;

@@ -7,7 +7,9 @@
 //! - MonoScene's scene-class affinity losses [`sem_scal`] and [`geo_scal`] (Cao & de Charette,
 //!   CVPR 2022), `BCE(x, 1) = -ln x` of precision, recall and specificity;
 //! - the inter-frame consistency loss ([`consistency`]): cross-entropy of the current frame's
-//!   logits against the warped previous prediction, in the overlap.
+//!   logits against the warped previous prediction, in the overlap;
+//! - the quantization agreement loss ([`agreement_kl`]): KL divergence of the fake-quantized
+//!   forward's class distribution from the float forward's (QAT).
 //!
 //! All functions take logits `[C, L]` (one frame, voxels flattened) and host-prepared target
 //! tensors ([`Targets`]).
@@ -145,6 +147,20 @@ pub fn consistency(logits: Tensor<2>, pseudo: Tensor<2, Int>, overlap: Tensor<2>
     picked.mul(overlap).sum().neg().div(den)
 }
 
+/// Quantization agreement: the mean over voxels of `KL(p_float || p_quant)`, the float
+/// forward's class distribution (`teacher`, detached here: the float side is trained by the
+/// task loss alone) against the fake-quantized forward's (`student`), both logits `[C, L]`.
+/// Zero when the two agree exactly; it pulls the int8 simulation towards the float labels,
+/// hardest where the float forward is confident.
+pub fn agreement_kl(teacher: Tensor<2>, student: Tensor<2>) -> Tensor<1> {
+    let [_, l] = teacher.dims();
+    let t = teacher.detach();
+    let p = softmax(t.clone(), 0);
+    let logp = log_softmax(t, 0);
+    let logq = log_softmax(student, 0);
+    p.mul(logp - logq).sum().div_scalar(l.max(1) as f32)
+}
+
 /// MonoScene's class weights from voxel counts: `1 / ln(count + 0.001)`; classes never seen get
 /// weight 0 (they never appear as a target, so the value is unused).
 pub fn class_weights(counts: &[u64]) -> Vec<f32> {
@@ -158,4 +174,31 @@ pub fn class_weights(counts: &[u64]) -> Vec<f32> {
             }
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn t2(v: Vec<f32>, c: usize, l: usize) -> Tensor<2> {
+        Tensor::from_data(TensorData::new(v, [c, l]), &Device::flex())
+    }
+
+    fn scalar(t: Tensor<1>) -> f32 {
+        super::super::net::tensor_vec(t.into_data())[0]
+    }
+
+    #[test]
+    fn agreement_kl_is_zero_for_equal_logits_and_matches_a_hand_computed_case() {
+        // Two classes, two voxels (columns).
+        let a = t2(vec![0.0, 2.0, 0.0, -1.0], 2, 2);
+        assert!(scalar(agreement_kl(a.clone(), a)).abs() < 1e-6);
+        // Voxel 0: p = (0.5, 0.5), q = softmax(0, ln 3) = (0.25, 0.75):
+        // KL = 0.5 ln(0.5 / 0.25) + 0.5 ln(0.5 / 0.75). Voxel 1: equal logits, KL 0.
+        let teacher = t2(vec![0.0, 1.0, 0.0, 1.0], 2, 2);
+        let student = t2(vec![0.0, 1.0, 3f32.ln(), 1.0], 2, 2);
+        let want = (0.5 * (2f64).ln() + 0.5 * (0.5f64 / 0.75).ln()) / 2.0;
+        let got = scalar(agreement_kl(teacher, student));
+        assert!((f64::from(got) - want).abs() < 1e-6, "{got} vs {want}");
+    }
 }

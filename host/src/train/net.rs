@@ -17,6 +17,9 @@ use burn::tensor::{Device, Int, Tensor, TensorData};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use slcf_core::config::{Config, ConvSpec, LayerId, LAYERS};
+use slcf_core::model::quant::ActId;
+
+use super::fake_quant::FakeQuant;
 
 /// One 2D conv (`c0..c3`, `lat1..lat3`) with its shape from the configuration.
 #[derive(Module, Debug)]
@@ -89,10 +92,19 @@ impl Conv2 {
 
     /// Applies the conv (and ReLU when configured) to `[1, cin, h, w]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        self.forward_q(x, None)
+    }
+
+    /// [`Self::forward`] with the weights on the int8 grid when `q` asks for it (QAT).
+    pub fn forward_q(&self, x: Tensor<4>, q: Option<&FakeQuant>) -> Tensor<4> {
         let [s, p, d] = self.geom;
+        let w = match q {
+            Some(q) => q.weight(self.weight.val()),
+            None => self.weight.val(),
+        };
         let y = conv2d(
             x,
-            self.weight.val(),
+            w,
             Some(self.bias.val()),
             ConvOptions::new([s; 2], [p; 2], [d; 2], 1),
         );
@@ -122,10 +134,19 @@ impl Conv3 {
 
     /// Applies the conv (and ReLU when configured) to `[1, cin, x, y, z]`.
     pub fn forward(&self, x: Tensor<5>) -> Tensor<5> {
+        self.forward_q(x, None)
+    }
+
+    /// [`Self::forward`] with the weights on the int8 grid when `q` asks for it (QAT).
+    pub fn forward_q(&self, x: Tensor<5>, q: Option<&FakeQuant>) -> Tensor<5> {
         let [s, p, d] = self.geom;
+        let w = match q {
+            Some(q) => q.weight(self.weight.val()),
+            None => self.weight.val(),
+        };
         let y = conv3d(
             x,
-            self.weight.val(),
+            w,
             Some(self.bias.val()),
             ConvOptions::new([s; 3], [p; 3], [d; 3], 1),
         );
@@ -298,16 +319,40 @@ impl SlcfNet {
         f: &FrameTensors,
         prev: Option<(Tensor<5>, Tensor<5>)>,
     ) -> FrameOutput {
+        self.forward_q(cfg, f, prev, None)
+    }
+
+    /// [`Self::forward`] with the int8 engine's quantization simulated when `q` is given
+    /// (quantization-aware training; [`FakeQuant`]): weights on their int8 grid, every
+    /// activation quantize-dequantized where the engine stores it — the 2D features, the
+    /// laterals, GDP's output, each 3D conv's output, the two adds and the hidden states
+    /// (the warped or initial ones included, which the engine holds in int8). The logits are
+    /// left in float: the int8 argmax compares them exactly.
+    pub fn forward_q(
+        &self,
+        cfg: &Config,
+        f: &FrameTensors,
+        prev: Option<(Tensor<5>, Tensor<5>)>,
+        q: Option<&FakeQuant>,
+    ) -> FrameOutput {
+        let a5 = |x: Tensor<5>, id: ActId| match q {
+            Some(q) => q.act(x, id),
+            None => x,
+        };
+        let a4 = |x: Tensor<4>, id: ActId| match q {
+            Some(q) => q.act(x, id),
+            None => x,
+        };
         let g1 = cfg.grid(0);
         let g2 = cfg.grid(1);
-        let x0 = self.c0.forward(f.image.clone());
-        let x1 = self.c1.forward(x0);
-        let x2 = self.c2.forward(x1.clone());
-        let x3 = self.c3.forward(x2.clone());
+        let x0 = a4(self.c0.forward_q(f.image.clone(), q), ActId::C0);
+        let x1 = a4(self.c1.forward_q(x0, q), ActId::C1);
+        let x2 = a4(self.c2.forward_q(x1.clone(), q), ActId::C2);
+        let x3 = a4(self.c3.forward_q(x2.clone(), q), ActId::C3);
         let lats = [
-            self.lat1.forward(x1),
-            self.lat2.forward(x2),
-            self.lat3.forward(x3),
+            a4(self.lat1.forward_q(x1, q), ActId::Lat),
+            a4(self.lat2.forward_q(x2, q), ActId::Lat),
+            a4(self.lat3.forward_q(x3, q), ActId::Lat),
         ];
         let mut g: Option<Tensor<2>> = None;
         for (lat, idx) in lats.into_iter().zip(f.lat_index.iter()) {
@@ -323,14 +368,14 @@ impl SlcfNet {
             Some(g) => g.mul(f.gdp_weight.clone()),
             None => Tensor::zeros([lat, g1.len()], &f.image.device()),
         };
-        let g = g.reshape([1, lat, g1.x, g1.y, g1.z]);
-        let e1 = self.e1.forward(g);
-        let d1 = self.d1.forward(e1.clone());
-        let e2 = self.e2.forward(d1);
-        let d2 = self.d2.forward(e2.clone());
-        let e3 = self.e3.forward(d2);
-        let u3 = self.u3.forward(e3);
-        let s2 = up2(u3) + e2;
+        let g = a5(g.reshape([1, lat, g1.x, g1.y, g1.z]), ActId::Gdp);
+        let e1 = a5(self.e1.forward_q(g, q), ActId::E1);
+        let d1 = a5(self.d1.forward_q(e1.clone(), q), ActId::D1);
+        let e2 = a5(self.e2.forward_q(d1, q), ActId::E2);
+        let d2 = a5(self.d2.forward_q(e2.clone(), q), ActId::D2);
+        let e3 = a5(self.e3.forward_q(d2, q), ActId::E3);
+        let u3 = a5(self.u3.forward_q(e3, q), ActId::U3);
+        let s2 = a5(up2(u3) + e2, ActId::H2);
         let (h1p, h2p) = match (prev, &f.warp1, &f.warp2) {
             (Some((h1, h2)), Some((i1, m1)), Some((i2, m2))) => {
                 (Self::warp(h1, i1, m1), Self::warp(h2, i2, m2))
@@ -340,12 +385,19 @@ impl SlcfNet {
                 self.initial(&self.h2_init, [g2.x, g2.y, g2.z]),
             ),
         };
-        let h2 = self.f2.forward(Tensor::cat(vec![s2, h2p], 1));
-        let u2 = self.u2.forward(h2.clone());
-        let s1 = up2(u2) + e1;
-        let h1 = self.f1.forward(Tensor::cat(vec![s1, h1p], 1));
-        let hd = self.hd.forward(h1.clone());
-        let logits = self.cls.forward(hd);
+        let (h1p, h2p) = (a5(h1p, ActId::H1), a5(h2p, ActId::H2));
+        let h2 = a5(
+            self.f2.forward_q(Tensor::cat(vec![s2, h2p], 1), q),
+            ActId::H2,
+        );
+        let u2 = a5(self.u2.forward_q(h2.clone(), q), ActId::U2);
+        let s1 = a5(up2(u2) + e1, ActId::H1);
+        let h1 = a5(
+            self.f1.forward_q(Tensor::cat(vec![s1, h1p], 1), q),
+            ActId::H1,
+        );
+        let hd = a5(self.hd.forward_q(h1.clone(), q), ActId::Hd);
+        let logits = self.cls.forward_q(hd, q);
         FrameOutput { logits, h1, h2 }
     }
 

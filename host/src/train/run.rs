@@ -29,8 +29,11 @@ use slcf_core::config::{Config, InitState, SLCF_S};
 
 use super::error::TrainError;
 use super::eval::{EvalAcc, Scores};
+use super::fake_quant::{Agreement, FakeQuant};
 use super::frame::{frame_tensors, Augment, PreparedFrame};
-use super::loss::{class_weights, consistency, geo_scal, sem_scal, weighted_ce, Targets};
+use super::loss::{
+    agreement_kl, class_weights, consistency, geo_scal, sem_scal, weighted_ce, Targets,
+};
 use super::net::{tensor_vec, SlcfNet};
 use super::prepare::{load_sequences, warp_maps, Prepared};
 
@@ -104,6 +107,14 @@ pub struct TrainOptions {
     /// Step number the run starts at when it starts from `init_from` (the learning-rate schedule
     /// and the pair order continue from there, as if the earlier run had gone on).
     pub start_step: u64,
+    /// Quantization-aware training: an int8 `.slcf` whose activation ranges the fake-quantized
+    /// forward uses ([`FakeQuant`]). Each step then also runs the pair through that forward and
+    /// adds `qat_weight * KL(float || fake-quant)` ([`agreement_kl`]), so that the float model
+    /// learns to give the same labels with the int8 engine's rounding; validation also reports
+    /// the fake-quant vs float label agreement. `None` = plain float training.
+    pub qat: Option<PathBuf>,
+    /// Weight of the quantization agreement loss (with `qat`).
+    pub qat_weight: f32,
 }
 
 impl TrainOptions {
@@ -138,6 +149,8 @@ impl TrainOptions {
             calibrate_empty: false,
             init_from: None,
             start_step: 0,
+            qat: None,
+            qat_weight: 1.0,
         }
     }
 
@@ -171,6 +184,9 @@ impl TrainOptions {
         }
         if !(self.consistency.is_finite() && self.consistency >= 0.0) {
             return bad("--consistency", "must be >= 0");
+        }
+        if !(self.qat_weight.is_finite() && self.qat_weight >= 0.0) {
+            return bad("--qat-weight", "must be >= 0");
         }
         if !(self.burn_in_init.is_finite() && (0.0..=1.0).contains(&self.burn_in_init)) {
             return bad("--burn-in-init", "must be in 0..=1");
@@ -357,6 +373,20 @@ pub fn run_sequence(
     cfg: &Config,
     frames: &[PreparedFrame],
     device: &Device,
+    each: impl FnMut(usize, &Tensor<5>),
+) {
+    run_sequence_q(net, cfg, frames, device, None, each)
+}
+
+/// [`run_sequence`] with the int8 engine's quantization simulated when `q` is given
+/// ([`SlcfNet::forward_q`]): the hidden state carried is then the quantized one, as the int8
+/// engine carries it.
+pub fn run_sequence_q(
+    net: &SlcfNet,
+    cfg: &Config,
+    frames: &[PreparedFrame],
+    device: &Device,
+    q: Option<&FakeQuant>,
     mut each: impl FnMut(usize, &Tensor<5>),
 ) {
     let mut prev: Option<(Tensor<5>, Tensor<5>)> = None;
@@ -373,10 +403,34 @@ pub fn run_sequence(
             maps.as_ref().map(|(a, b)| (a.as_slice(), b.as_slice())),
             device,
         );
-        let out = net.forward(cfg, &ft, prev.take());
+        let out = net.forward_q(cfg, &ft, prev.take(), q);
         each(i, &out.logits);
         prev = Some((out.h1, out.h2));
     }
+}
+
+/// The label agreement of the fake-quantized forward with the float forward on the validation
+/// sequences (1:1 grid; each forward carries its own state over the sequence).
+pub fn qat_agreement(
+    net: &SlcfNet,
+    cfg: &Config,
+    val: &[Vec<PreparedFrame>],
+    device: &Device,
+    fq: &FakeQuant,
+) -> Agreement {
+    let mut agree = Agreement::default();
+    for seq in val {
+        let mut float = Vec::new();
+        run_sequence(net, cfg, seq, device, |_, logits| {
+            float.push(to_full(cfg, &argmax_labels(logits)));
+        });
+        run_sequence_q(net, cfg, seq, device, Some(fq), |i, logits| {
+            if let (Some(f), Some(fr)) = (float.get(i), seq.get(i)) {
+                agree.add(f, &to_full(cfg, &argmax_labels(logits)), &fr.fov_full);
+            }
+        });
+    }
+    agree
 }
 
 /// Upsamples L1 labels to 1:1 (nearest) for evaluation.
@@ -589,6 +643,11 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         source,
     })?;
 
+    let fake = o
+        .qat
+        .as_deref()
+        .map(|p| FakeQuant::from_int8_file(p, &cfg))
+        .transpose()?;
     let Prepared {
         train: train_seqs,
         val: val_seqs,
@@ -694,43 +753,57 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     bar.set_position(st.step);
     let started = Instant::now();
     let first_step = st.step;
-    let do_val =
-        |net: &SlcfNet, st: &mut CkptState, optim: &ModuleOptimizer| -> Result<(), TrainError> {
-            if !val_seqs.is_empty() {
-                let plain = net.valid();
-                let (fov, full) = validate(&plain, &cfg, &val_seqs, &device);
+    let do_val = |net: &SlcfNet,
+                  st: &mut CkptState,
+                  optim: &ModuleOptimizer|
+     -> Result<(), TrainError> {
+        if !val_seqs.is_empty() {
+            let plain = net.valid();
+            let (fov, full) = validate(&plain, &cfg, &val_seqs, &device);
+            bar.println(format!(
+                "step {}: val FoV IoU {:.2} mIoU {:.2} | full IoU {:.2} mIoU {:.2}",
+                st.step,
+                100.0 * fov.iou,
+                100.0 * fov.miou,
+                100.0 * full.iou,
+                100.0 * full.miou
+            ));
+            write_log(
+                &log,
+                &serde_json::json!({"step": st.step, "val_fov": fov, "val_full": full}),
+            )?;
+            if let Some(fq) = &fake {
+                let p = qat_agreement(&plain, &cfg, &val_seqs, &device, fq).percent();
                 bar.println(format!(
-                    "step {}: val FoV IoU {:.2} mIoU {:.2} | full IoU {:.2} mIoU {:.2}",
-                    st.step,
-                    100.0 * fov.iou,
-                    100.0 * fov.miou,
-                    100.0 * full.iou,
-                    100.0 * full.miou
+                    "step {}: fake-quant vs float agreement: all {:.2} % FoV {:.2} % \
+                         occupied FoV {:.2} %",
+                    st.step, p[0], p[1], p[2]
                 ));
                 write_log(
                     &log,
-                    &serde_json::json!({"step": st.step, "val_fov": fov, "val_full": full}),
+                    &serde_json::json!({"step": st.step, "val_qat_agreement": {"all": p[0], "fov": p[1], "occupied_fov": p[2]}}),
                 )?;
-                st.val.push(ValRecord {
-                    step: st.step,
-                    fov,
-                    full,
-                });
             }
-            save_ckpt(&ckpt, net, optim, st)?;
-            super::export::export(
-                &net.valid(),
-                &cfg,
-                slcf_core::config::Precision::F32,
-                &o.out.join("model.f32.slcf"),
-            )?;
-            let v: Vec<(u64, f64, f64)> = st
-                .val
-                .iter()
-                .map(|r| (r.step, r.fov.iou, r.fov.miou))
-                .collect();
-            super::plot::draw(&o.out.join("curve.png"), &st.losses, &v)
-        };
+            st.val.push(ValRecord {
+                step: st.step,
+                fov,
+                full,
+            });
+        }
+        save_ckpt(&ckpt, net, optim, st)?;
+        super::export::export(
+            &net.valid(),
+            &cfg,
+            slcf_core::config::Precision::F32,
+            &o.out.join("model.f32.slcf"),
+        )?;
+        let v: Vec<(u64, f64, f64)> = st
+            .val
+            .iter()
+            .map(|r| (r.step, r.fov.iou, r.fov.miou))
+            .collect();
+        super::plot::draw(&o.out.join("curve.png"), &st.losses, &v)
+    };
     while st.step < o.steps {
         let t0 = Instant::now();
         let step = st.step;
@@ -765,11 +838,24 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         let tb = frame_tensors(&cfg, fb, &aug, Some((&w1, &w2)), &ad);
         let ga = Targets::new(&fa.labels_l1, &class_weight, &ad);
         let gb = Targets::new(&fb.labels_l1, &class_weight, &ad);
-        let oa = net.forward(&cfg, &ta, start.map(|(_, _, h)| h));
+        let start = start.map(|(_, _, h)| h);
+        let oa = net.forward(&cfg, &ta, start.clone());
         let ob = net.forward(&cfg, &tb, Some((oa.h1.clone(), oa.h2.clone())));
         let la = logits2(&oa.logits);
         let lb = logits2(&ob.logits);
         let mut loss = (frame_loss(la.clone(), &ga) + frame_loss(lb.clone(), &gb)).div_scalar(2.0);
+        let mut qat_loss = None;
+        if let Some(fq) = &fake {
+            let qa = net.forward_q(&cfg, &ta, start, Some(fq));
+            let qb = net.forward_q(&cfg, &tb, Some((qa.h1.clone(), qa.h2.clone())), Some(fq));
+            let kl = (agreement_kl(la.clone(), logits2(&qa.logits))
+                + agreement_kl(lb.clone(), logits2(&qb.logits)))
+            .div_scalar(2.0);
+            qat_loss = tensor_vec(kl.clone().into_data())
+                .first()
+                .map(|&v| v as f64);
+            loss = loss + kl.mul_scalar(o.qat_weight);
+        }
         if o.consistency > 0.0 {
             let prev = argmax_labels(&oa.logits.clone().detach());
             let l = w1.len();
@@ -811,7 +897,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         let dt = t0.elapsed().as_secs_f64();
         write_log(
             &log,
-            &serde_json::json!({"step": st.step, "loss": value, "lr": lr_at(o, step), "secs": dt, "pair": [fb.seq, fb.frame], "burn_in": burned}),
+            &serde_json::json!({"step": st.step, "loss": value, "lr": lr_at(o, step), "secs": dt, "pair": [fb.seq, fb.frame], "burn_in": burned, "qat_kl": qat_loss}),
         )?;
         bar.set_position(st.step);
         bar.set_message(format!(
