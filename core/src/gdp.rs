@@ -296,6 +296,10 @@ pub fn gdp_f32(
 
 /// The int8 GDP: laterals int8 sharing `q.lat_zp`, output int8 with zero point `q.out_zp`
 /// (written outside the FoV), integer only (see [`GdpQuant`]). Same layouts as [`gdp_f32`].
+///
+/// On aarch64 the 8-channel case (SLCF-S) computes each voxel's channels with NEON
+/// (`kernels::neon::gdp`); elsewhere, and for other channel counts, [`gdp_int8_scalar`]'s
+/// loop. Both give the same bits (tested through the lane emulation).
 pub fn gdp_int8(
     cfg: &Config,
     q: &GdpQuant<'_>,
@@ -304,6 +308,35 @@ pub fn gdp_int8(
     vox_pix: &[u32],
     vox_depth: &[u16],
     out: &mut [i8],
+) -> Result<(), GdpError> {
+    let io = (lat, depth, vox_pix, vox_depth);
+    gdp_int8_impl(cfg, q, io, out, cfg!(target_arch = "aarch64"))
+}
+
+/// The scalar twin of [`gdp_int8`] (the reference its vector path is tested against).
+pub fn gdp_int8_scalar(
+    cfg: &Config,
+    q: &GdpQuant<'_>,
+    lat: [&[i8]; 3],
+    depth: &[u16],
+    vox_pix: &[u32],
+    vox_depth: &[u16],
+    out: &mut [i8],
+) -> Result<(), GdpError> {
+    gdp_int8_impl(cfg, q, (lat, depth, vox_pix, vox_depth), out, false)
+}
+
+/// The inputs of the int8 GDP: laterals, dense prior, voxel-pixel and voxel-depth tables.
+type GdpIn<'a> = ([&'a [i8]; 3], &'a [u16], &'a [u32], &'a [u16]);
+
+/// [`gdp_int8`] with the vector body on (`vector`, only where the NEON code is compiled) or
+/// off.
+fn gdp_int8_impl(
+    cfg: &Config,
+    q: &GdpQuant<'_>,
+    (lat, depth, vox_pix, vox_depth): GdpIn<'_>,
+    out: &mut [i8],
+    vector: bool,
 ) -> Result<(), GdpError> {
     q.validate()?;
     let sh = Shapes::check(
@@ -318,6 +351,11 @@ pub fn gdp_int8(
     let (c, n) = (sh.c, sh.n_vox);
     let zp_out = q.out_zp as i8; // validated to -128..=127
     out.fill(zp_out);
+    #[cfg(any(target_arch = "aarch64", test))]
+    let vec8 = (vector && c == 8)
+        .then(|| crate::kernels::neon::gdp::Gdp8::new(q.multiplier, q.shift, q.out_zp, q.lat_zp));
+    #[cfg(not(any(target_arch = "aarch64", test)))]
+    let _ = vector;
     for_each_voxel(
         &sh,
         vox_pix,
@@ -334,6 +372,12 @@ pub fn gdp_int8(
                 return;
             }
             let off = sh.offsets(p);
+            #[cfg(any(target_arch = "aarch64", test))]
+            if let Some(g) = &vec8 {
+                if g.voxel(lat, planes, off, wq as u16, out, n, v) {
+                    return;
+                }
+            }
             for ch in 0..c {
                 let mut acc = 0i32;
                 for s in 0..3 {
@@ -676,5 +720,57 @@ mod tests {
         let (m, sh) = multiplier_for(0.05, 0.1).unwrap();
         let back = m as f64 * 2f64.powi(-31 - sh);
         assert!((back / (0.5 / 32767.0) - 1.0).abs() < 1e-9, "{back}");
+    }
+    #[test]
+    // One SLCF-S world (262,144 voxels) per case: minutes interpreted.
+    #[cfg_attr(miri, ignore)]
+    fn vector_body_matches_the_scalar_loop() {
+        use crate::kernels::testutil::Rng;
+        let mut r = Rng::new(0x6d9);
+        let mut w = world(SLCF_S, |_, _, _| 0.0);
+        // Some voxels right at their pixel's prior (large weights), some without a prior.
+        for v in (0..w.pix.len()).step_by(5) {
+            if let Some(&p) = w.pix.get(v) {
+                if p != NO_PIXEL {
+                    w.vd[v] = w.depth[p as usize];
+                }
+            }
+        }
+        let mut lut_v = vec![0; lut_len(w.cfg.sigma_m).unwrap()];
+        build_lut(w.cfg.sigma_m, 0.75, &mut lut_v).unwrap();
+        let n = w.pix.len();
+        for case in 0..4 {
+            let lq: Vec<Vec<i8>> = w
+                .lat
+                .iter()
+                .map(|l| l.iter().map(|_| r.next_u64() as i8).collect())
+                .collect();
+            let lat = [&lq[0][..], &lq[1][..], &lq[2][..]];
+            // Right shifts, and (case 3) a left shift that saturates large sums.
+            let (multiplier, shift) = match case {
+                0 => multiplier_for(0.05, 0.1).unwrap(),
+                1 => multiplier_for(0.3, 0.02).unwrap(),
+                2 => (r.i32_in(1 << 30, i32::MAX), r.i32_in(4, 12)),
+                _ => (r.i32_in(1 << 30, i32::MAX), -3),
+            };
+            let q = GdpQuant {
+                lut: &lut_v,
+                lat_zp: r.i32_in(-128, 127),
+                out_zp: r.i32_in(-128, 127),
+                multiplier,
+                shift,
+            };
+            let mut want = vec![0i8; 8 * n];
+            gdp_int8_scalar(&w.cfg, &q, lat, &w.depth, &w.pix, &w.vd, &mut want).unwrap();
+            let mut got = vec![0x55i8; 8 * n];
+            let io = (lat, &w.depth[..], &w.pix[..], &w.vd[..]);
+            gdp_int8_impl(&w.cfg, &q, io, &mut got, true).unwrap();
+            assert!(got == want, "case {case}");
+            let moved = want.iter().filter(|&&x| x as i32 != q.out_zp).count();
+            assert!(
+                moved > n / 10,
+                "case {case}: only {moved} values differ from the zp"
+            );
+        }
     }
 }

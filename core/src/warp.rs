@@ -104,6 +104,16 @@ pub fn warp_map_xform(x: &WarpXform, out: &mut [u32]) -> Result<usize, WarpError
             got: out.len(),
         });
     }
+    #[cfg(target_arch = "aarch64")]
+    if let Some(inside) = warp_map_vector(x, out) {
+        return Ok(inside);
+    }
+    Ok(warp_map_scalar(x, out))
+}
+
+/// The voxel-by-voxel map (`out.len()` checked by the caller): the scalar twin of
+/// [`warp_map_vector`].
+fn warp_map_scalar(x: &WarpXform, out: &mut [u32]) -> usize {
     let [dx, dy, dz] = x.grid.dims();
     let mut cells = out.iter_mut();
     let mut inside = 0usize;
@@ -111,7 +121,7 @@ pub fn warp_map_xform(x: &WarpXform, out: &mut [u32]) -> Result<usize, WarpError
         for iy in 0..dy {
             for iz in 0..dz {
                 let Some(o) = cells.next() else {
-                    return Ok(inside);
+                    return inside;
                 };
                 *o = match x.map_voxel(ix, iy, iz).and_then(|f| u32::try_from(f).ok()) {
                     Some(f) => {
@@ -123,7 +133,65 @@ pub fn warp_map_xform(x: &WarpXform, out: &mut [u32]) -> Result<usize, WarpError
             }
         }
     }
-    Ok(inside)
+    inside
+}
+
+/// Longest z row the vector map takes (the 1:1 grid's 32).
+#[cfg(any(target_arch = "aarch64", test))]
+const MAX_Z: usize = 32;
+
+/// The map 4 voxels of a z row at a time (NEON on aarch64, the lane emulation in tests), with
+/// exactly [`WarpXform::map_voxel`]'s f32 operations per lane: the centre's x and y terms
+/// `m0 * x + m1 * y` once per row (the same two products and sum), then per lane
+/// `(.. + m2 * z) + m3`, `(q - min) / size`, the range test and the truncation of
+/// [`Grid::index_of`], and the flat index. `None` (nothing written) for rows that are not a
+/// multiple of 4 long or longer than [`MAX_Z`]; `out` has `grid.len()` entries.
+#[cfg(any(target_arch = "aarch64", test))]
+fn warp_map_vector(x: &WarpXform, out: &mut [u32]) -> Option<usize> {
+    use crate::kernels::neon::lanes as l;
+    let g = x.grid;
+    let [dx, dy, dz] = g.dims();
+    if dz == 0 || !dz.is_multiple_of(4) || dz > MAX_Z || out.len() != dx * dy * dz {
+        return None;
+    }
+    let m = x.m;
+    let mut cz = [0f32; MAX_Z];
+    for (iz, c) in cz.iter_mut().enumerate().take(dz) {
+        *c = g.centre(0, 0, iz)[2];
+    }
+    let min = g.min_m();
+    let size = l::fsplat(g.voxel_m());
+    let dims = [dx, dy, dz];
+    let dims_f = dims.map(|d| l::fsplat(d as f32));
+    let (m2, m3, o) = (
+        m.map(|r| l::fsplat(r[2])),
+        m.map(|r| l::fsplat(r[3])),
+        min.map(l::fsplat),
+    );
+    let outside = l::usplat(OUTSIDE);
+    let mut inside = l::usplat(0);
+    for (row, o_row) in out.chunks_exact_mut(dz).enumerate() {
+        let c = g.centre(row / dy, row % dy, 0);
+        let base = m.map(|r| l::fsplat(r[0] * c[0] + r[1] * c[1]));
+        for (o4, z4) in o_row.chunks_exact_mut(4).zip(cz.chunks_exact(4)) {
+            let (Ok(o4), Ok(z4)) = (<&mut [u32; 4]>::try_from(o4), <&[f32; 4]>::try_from(z4))
+            else {
+                continue;
+            };
+            let z = l::fld(z4);
+            let mut mask = l::usplat(u32::MAX);
+            let mut flat = l::usplat(0);
+            for a in 0..3 {
+                let q = l::fadd(l::fmul_add(m2[a], z, base[a]), m3[a]);
+                let t = l::fsub_div(q, o[a], size);
+                mask = l::uand(mask, l::in_range(t, dims_f[a]));
+                flat = l::umul_add(flat, dims[a] as u32, l::to_u32(t));
+            }
+            l::ust(o4, l::select(mask, flat, outside));
+            inside = l::count(inside, mask);
+        }
+    }
+    Some(l::usum(inside) as usize)
 }
 
 #[cfg(test)]
@@ -252,5 +320,50 @@ mod tests {
         let frac = n as f64 / g.len() as f64;
         eprintln!("seq 09 frame 1 -> 0: motion {motion:.4} m, 1:2 inside fraction {frac:.5}");
         assert!((frac - 0.9898).abs() < 0.0005, "{frac}");
+    }
+    #[test]
+    // Warps the 1:2 and 1:4 grids (minutes interpreted).
+    #[cfg_attr(miri, ignore)]
+    fn vector_map_matches_the_scalar_map() {
+        let a: f64 = 0.031;
+        let motions = [
+            Rigid::identity(),
+            Rigid::translation([0.2831, -0.0412, 0.0137]),
+            Rigid::from_3x4(&[
+                a.cos(),
+                -a.sin(),
+                0.0,
+                1.7,
+                a.sin(),
+                a.cos(),
+                0.0,
+                -0.4,
+                0.0,
+                0.0,
+                1.0,
+                0.05,
+            ])
+            .unwrap(),
+            Rigid::translation([-60.0, 3.0, 1.0]),
+        ];
+        for k in [1, 2, 4, 8] {
+            let g = Grid::new(k).unwrap();
+            for t in &motions {
+                let x = WarpXform::new(&g, t);
+                let mut want = vec![7u32; g.len()];
+                let n_want = warp_map_scalar(&x, &mut want);
+                let mut got = vec![9u32; g.len()];
+                let n_got = warp_map_vector(&x, &mut got).unwrap();
+                assert_eq!(n_got, n_want, "scale {k}");
+                assert!(got == want, "scale {k}");
+            }
+        }
+        // Rows of 2 (the 1:16 grid) are not taken.
+        let g = Grid::new(16).unwrap();
+        let mut out = vec![0u32; g.len()];
+        assert_eq!(
+            warp_map_vector(&WarpXform::new(&g, &Rigid::identity()), &mut out),
+            None
+        );
     }
 }

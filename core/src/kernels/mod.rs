@@ -30,7 +30,7 @@ pub mod requant;
 pub mod rows;
 pub mod shapes;
 #[cfg(test)]
-mod testutil;
+pub(crate) mod testutil;
 pub mod upsample;
 #[cfg(target_arch = "x86_64")]
 pub mod x86;

@@ -35,7 +35,8 @@ use super::x86::common;
 mod chans;
 mod class;
 mod fusion;
-mod lanes;
+pub(crate) mod gdp;
+pub(crate) mod lanes;
 mod pairs;
 
 use super::add_lut;

@@ -392,6 +392,192 @@ mod imp {
         }
         out
     }
+
+    /// `s[start + j * stride]` for `j` in `0..8` (8 lane loads `ld1 {v.b}[j]` with a
+    /// post-increment by `stride`); `None` when the last index is outside `s`.
+    #[inline(always)]
+    pub fn gather8(s: &[i8], start: usize, stride: usize) -> Option<B> {
+        let last = stride.checked_mul(7)?.checked_add(start)?;
+        if last >= s.len() {
+            return None;
+        }
+        let v: B;
+        // SAFETY: the 8 addresses `start + j * stride` (j < 8) are inside `s` (checked above);
+        // the asm only reads them. Every byte of the 8-byte output is written by a lane load.
+        unsafe {
+            core::arch::asm!(
+                "ld1 {{{v:v}.b}}[0], [{p}], {st}",
+                "ld1 {{{v:v}.b}}[1], [{p}], {st}",
+                "ld1 {{{v:v}.b}}[2], [{p}], {st}",
+                "ld1 {{{v:v}.b}}[3], [{p}], {st}",
+                "ld1 {{{v:v}.b}}[4], [{p}], {st}",
+                "ld1 {{{v:v}.b}}[5], [{p}], {st}",
+                "ld1 {{{v:v}.b}}[6], [{p}], {st}",
+                "ld1 {{{v:v}.b}}[7], [{p}]",
+                v = out(vreg) v,
+                p = inout(reg) s.as_ptr().add(start) => _,
+                st = in(reg) stride,
+                options(pure, readonly, nostack, preserves_flags)
+            );
+        }
+        Some(v)
+    }
+
+    /// Writes lane `j` of `v` to `d[start + j * stride]` for `j` in `0..8` (8 lane stores with
+    /// a post-increment); `false` (nothing written) when the last index is outside `d`.
+    #[inline(always)]
+    pub fn scatter8(d: &mut [i8], start: usize, stride: usize, v: B) -> bool {
+        let Some(last) = stride.checked_mul(7).and_then(|x| x.checked_add(start)) else {
+            return false;
+        };
+        if last >= d.len() {
+            return false;
+        }
+        // SAFETY: the 8 addresses `start + j * stride` (j < 8) are inside `d` (checked above);
+        // the asm writes only them.
+        unsafe {
+            core::arch::asm!(
+                "st1 {{{v:v}.b}}[0], [{p}], {st}",
+                "st1 {{{v:v}.b}}[1], [{p}], {st}",
+                "st1 {{{v:v}.b}}[2], [{p}], {st}",
+                "st1 {{{v:v}.b}}[3], [{p}], {st}",
+                "st1 {{{v:v}.b}}[4], [{p}], {st}",
+                "st1 {{{v:v}.b}}[5], [{p}], {st}",
+                "st1 {{{v:v}.b}}[6], [{p}], {st}",
+                "st1 {{{v:v}.b}}[7], [{p}]",
+                v = in(vreg) v,
+                p = inout(reg) d.as_mut_ptr().add(start) => _,
+                st = in(reg) stride,
+                options(nostack, preserves_flags)
+            );
+        }
+        true
+    }
+
+    /// `a + b + c - k` in i16 lanes (`saddl`, `saddw`, `sub`; exact).
+    #[inline(always)]
+    pub fn sum3(a: B, b: B, c: B, k: i16) -> X {
+        // SAFETY: register-only NEON operations.
+        unsafe { vsubq_s16(vaddw_s8(vaddl_s8(a, b), c), vdupq_n_s16(k)) }
+    }
+
+    /// `x * w` widened to i32: (lanes 0-3, lanes 4-7) (`smull`, `smull2` by a scalar).
+    #[inline(always)]
+    pub fn mull_n(x: X, w: i16) -> (A, A) {
+        // SAFETY: register-only NEON operations.
+        unsafe { (vmull_n_s16(vget_low_s16(x), w), vmull_high_n_s16(x, w)) }
+    }
+
+    /// The 8 values of `(lo, hi)` (in -128..=127) as a byte vector (saturating narrows,
+    /// exact).
+    #[inline(always)]
+    pub fn narrow8(lo: A, hi: A) -> B {
+        // SAFETY: register-only NEON operations.
+        unsafe { vqmovn_s16(vcombine_s16(vqmovn_s32(lo), vqmovn_s32(hi))) }
+    }
+
+    /// 4 lanes of f32 (the warp map's coordinates).
+    pub type F = float32x4_t;
+    /// 4 lanes of u32 (warp map indices and lane masks).
+    pub type U = uint32x4_t;
+
+    /// All lanes `v`.
+    #[inline(always)]
+    pub fn fsplat(v: f32) -> F {
+        // SAFETY: register-only NEON operation.
+        unsafe { vdupq_n_f32(v) }
+    }
+
+    /// Loads 4 f32.
+    #[inline(always)]
+    pub fn fld(v: &[f32; 4]) -> F {
+        // SAFETY: `v` is 16 readable bytes.
+        unsafe { vld1q_f32(v.as_ptr()) }
+    }
+
+    /// `a * b + c` as two IEEE operations (`fmul`, `fadd`: rounded twice, no fusion).
+    #[inline(always)]
+    pub fn fmul_add(a: F, b: F, c: F) -> F {
+        // SAFETY: register-only NEON operations.
+        unsafe { vaddq_f32(vmulq_f32(a, b), c) }
+    }
+
+    /// `a + b`.
+    #[inline(always)]
+    pub fn fadd(a: F, b: F) -> F {
+        // SAFETY: register-only NEON operation.
+        unsafe { vaddq_f32(a, b) }
+    }
+
+    /// `(a - b) / c` (`fsub`, `fdiv`, IEEE).
+    #[inline(always)]
+    pub fn fsub_div(a: F, b: F, c: F) -> F {
+        // SAFETY: register-only NEON operations.
+        unsafe { vdivq_f32(vsubq_f32(a, b), c) }
+    }
+
+    /// All-ones lanes where `0 <= t < dim` (false for NaN), zeros elsewhere.
+    #[inline(always)]
+    pub fn in_range(t: F, dim: F) -> U {
+        // SAFETY: register-only NEON operations.
+        unsafe { vandq_u32(vcgeq_f32(t, vdupq_n_f32(0.0)), vcltq_f32(t, dim)) }
+    }
+
+    /// `t` truncated toward zero to u32 (`fcvtzu`: saturating, NaN to 0).
+    #[inline(always)]
+    pub fn to_u32(t: F) -> U {
+        // SAFETY: register-only NEON operation.
+        unsafe { vcvtq_u32_f32(t) }
+    }
+
+    /// All lanes `v`.
+    #[inline(always)]
+    pub fn usplat(v: u32) -> U {
+        // SAFETY: register-only NEON operation.
+        unsafe { vdupq_n_u32(v) }
+    }
+
+    /// `a & b`.
+    #[inline(always)]
+    pub fn uand(a: U, b: U) -> U {
+        // SAFETY: register-only NEON operation.
+        unsafe { vandq_u32(a, b) }
+    }
+
+    /// `a * k + b` (wrapping).
+    #[inline(always)]
+    pub fn umul_add(a: U, k: u32, b: U) -> U {
+        // SAFETY: register-only NEON operation.
+        unsafe { vmlaq_u32(b, a, vdupq_n_u32(k)) }
+    }
+
+    /// `a` where `mask` is all-ones, else `b` (`bsl`; masks from [`in_range`]).
+    #[inline(always)]
+    pub fn select(mask: U, a: U, b: U) -> U {
+        // SAFETY: register-only NEON operation.
+        unsafe { vbslq_u32(mask, a, b) }
+    }
+
+    /// `acc - mask` (counts the all-ones lanes of masks, wrapping).
+    #[inline(always)]
+    pub fn count(acc: U, mask: U) -> U {
+        // SAFETY: register-only NEON operation.
+        unsafe { vsubq_u32(acc, mask) }
+    }
+
+    /// The sum of the 4 lanes (wrapping).
+    #[inline(always)]
+    pub fn usum(a: U) -> u32 {
+        // SAFETY: register-only NEON operation.
+        unsafe { vaddvq_u32(a) }
+    }
+
+    /// Stores 4 u32.
+    #[inline(always)]
+    pub fn ust(dst: &mut [u32; 4], v: U) {
+        // SAFETY: `dst` is 16 writable bytes, 4-byte aligned.
+        unsafe { vst1q_u32(dst.as_mut_ptr(), v) }
+    }
 }
 
 #[cfg(not(target_arch = "aarch64"))]
@@ -692,6 +878,152 @@ mod imp {
             out[j + 4] = hi[j].clamp(-128, 127) as i8;
         }
         out
+    }
+
+    /// `s[start + j * stride]` for `j` in `0..8`; `None` when the last index is outside `s`.
+    #[inline(always)]
+    pub fn gather8(s: &[i8], start: usize, stride: usize) -> Option<B> {
+        let last = stride.checked_mul(7)?.checked_add(start)?;
+        if last >= s.len() {
+            return None;
+        }
+        Some(core::array::from_fn(|j| {
+            s.get(start + j * stride).copied().unwrap_or(0)
+        }))
+    }
+
+    /// Writes lane `j` of `v` to `d[start + j * stride]` for `j` in `0..8`; `false` (nothing
+    /// written) when the last index is outside `d`.
+    #[inline(always)]
+    pub fn scatter8(d: &mut [i8], start: usize, stride: usize, v: B) -> bool {
+        let Some(last) = stride.checked_mul(7).and_then(|x| x.checked_add(start)) else {
+            return false;
+        };
+        if last >= d.len() {
+            return false;
+        }
+        for (j, &x) in v.iter().enumerate() {
+            if let Some(o) = d.get_mut(start + j * stride) {
+                *o = x;
+            }
+        }
+        true
+    }
+
+    /// `a + b + c - k` in i16 lanes (wrapping, as the vector ops).
+    #[inline(always)]
+    pub fn sum3(a: B, b: B, c: B, k: i16) -> X {
+        core::array::from_fn(|j| {
+            (i16::from(a[j]) + i16::from(b[j]) + i16::from(c[j])).wrapping_sub(k)
+        })
+    }
+
+    /// `x * w` widened to i32: (lanes 0-3, lanes 4-7).
+    #[inline(always)]
+    pub fn mull_n(x: X, w: i16) -> (A, A) {
+        let m = |j: usize| i32::from(x[j]) * i32::from(w);
+        ([m(0), m(1), m(2), m(3)], [m(4), m(5), m(6), m(7)])
+    }
+
+    /// The 8 values of `(lo, hi)` as a byte vector (saturating).
+    #[inline(always)]
+    pub fn narrow8(lo: A, hi: A) -> B {
+        narrow(lo, hi)
+    }
+
+    /// 4 lanes of f32 (the warp map's coordinates).
+    pub type F = [f32; 4];
+    /// 4 lanes of u32 (warp map indices and lane masks).
+    pub type U = [u32; 4];
+
+    /// All lanes `v`.
+    #[inline(always)]
+    pub fn fsplat(v: f32) -> F {
+        [v; 4]
+    }
+
+    /// Loads 4 f32.
+    #[inline(always)]
+    pub fn fld(v: &[f32; 4]) -> F {
+        *v
+    }
+
+    /// `a * b + c` rounded twice.
+    #[inline(always)]
+    pub fn fmul_add(a: F, b: F, c: F) -> F {
+        core::array::from_fn(|j| a[j] * b[j] + c[j])
+    }
+
+    /// `a + b`.
+    #[inline(always)]
+    pub fn fadd(a: F, b: F) -> F {
+        core::array::from_fn(|j| a[j] + b[j])
+    }
+
+    /// `(a - b) / c`.
+    #[inline(always)]
+    pub fn fsub_div(a: F, b: F, c: F) -> F {
+        core::array::from_fn(|j| (a[j] - b[j]) / c[j])
+    }
+
+    /// All-ones lanes where `0 <= t < dim` (false for NaN), zeros elsewhere.
+    #[inline(always)]
+    pub fn in_range(t: F, dim: F) -> U {
+        core::array::from_fn(|j| {
+            if t[j] >= 0.0 && t[j] < dim[j] {
+                u32::MAX
+            } else {
+                0
+            }
+        })
+    }
+
+    /// `t` truncated toward zero to u32 (saturating, NaN to 0, as `fcvtzu`).
+    #[inline(always)]
+    pub fn to_u32(t: F) -> U {
+        t.map(|x| x as u32)
+    }
+
+    /// All lanes `v`.
+    #[inline(always)]
+    pub fn usplat(v: u32) -> U {
+        [v; 4]
+    }
+
+    /// `a & b`.
+    #[inline(always)]
+    pub fn uand(a: U, b: U) -> U {
+        core::array::from_fn(|j| a[j] & b[j])
+    }
+
+    /// `a * k + b` (wrapping).
+    #[inline(always)]
+    pub fn umul_add(a: U, k: u32, b: U) -> U {
+        core::array::from_fn(|j| a[j].wrapping_mul(k).wrapping_add(b[j]))
+    }
+
+    /// `a` where `mask` is all-ones, else `b` (bitwise select).
+    #[inline(always)]
+    pub fn select(mask: U, a: U, b: U) -> U {
+        core::array::from_fn(|j| (a[j] & mask[j]) | (b[j] & !mask[j]))
+    }
+
+    /// `acc - mask` (wrapping).
+    #[inline(always)]
+    pub fn count(acc: U, mask: U) -> U {
+        core::array::from_fn(|j| acc[j].wrapping_sub(mask[j]))
+    }
+
+    /// The sum of the 4 lanes (wrapping).
+    #[inline(always)]
+    pub fn usum(a: U) -> u32 {
+        a.iter().fold(0u32, |s, &x| s.wrapping_add(x))
+    }
+
+    /// Stores 4 u32.
+    #[inline(always)]
+    pub fn ust(dst: &mut [u32; 4], v: U) {
+        *dst = v;
     }
 }
 
