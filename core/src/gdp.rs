@@ -20,6 +20,8 @@
 //! (integer only: Q0.15 weight from the [`lut`] table, requantized with a Q31 multiplier).
 
 pub mod lut;
+#[cfg(any(target_arch = "aarch64", test))]
+mod neon;
 
 pub use lut::{build_lut, check_lut, lut_len, weight_q15, LUT_SHIFT, Q15_ONE};
 
@@ -348,12 +350,13 @@ fn gdp_int8_impl(
         out.len(),
     )?;
     let planes = [0, 1, 2].map(|s| lat[s].len() / sh.c);
-    let (c, n) = (sh.c, sh.n_vox);
+    let n = sh.n_vox;
     let zp_out = q.out_zp as i8; // validated to -128..=127
     out.fill(zp_out);
     #[cfg(any(target_arch = "aarch64", test))]
-    let vec8 = (vector && c == 8)
-        .then(|| crate::kernels::neon::gdp::Gdp8::new(q.multiplier, q.shift, q.out_zp, q.lat_zp));
+    if vector && sh.c == neon::C {
+        return neon::run8(&sh, q, lat, depth, vox_pix, vox_depth, out);
+    }
     #[cfg(not(any(target_arch = "aarch64", test)))]
     let _ = vector;
     for_each_voxel(
@@ -372,28 +375,39 @@ fn gdp_int8_impl(
                 return;
             }
             let off = sh.offsets(p);
-            #[cfg(any(target_arch = "aarch64", test))]
-            if let Some(g) = &vec8 {
-                if g.voxel(lat, planes, off, wq as u16, out, n, v) {
-                    return;
-                }
-            }
-            for ch in 0..c {
-                let mut acc = 0i32;
-                for s in 0..3 {
-                    acc += i32::from(lat[s].get(ch * planes[s] + off[s]).copied().unwrap_or(0))
-                        - q.lat_zp;
-                }
-                // |acc| <= 765, wq <= 32767: the product fits i32 (< 2^25).
-                let y = multiply_by_quantized_multiplier(acc * wq, q.multiplier, q.shift)
-                    .saturating_add(q.out_zp);
-                if let Some(o) = out.get_mut(ch * n + v) {
-                    *o = y.clamp(-128, 127) as i8;
-                }
-            }
+            voxel_scalar(q, lat, planes, off, wq as u16, &mut out[..], n, v);
         },
         |_| {},
     )
+}
+
+/// The `out.len() / n` output channels of voxel `v` from the lateral cells at `off` and
+/// weight `wq` (the scalar loop's body).
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn voxel_scalar(
+    q: &GdpQuant<'_>,
+    lat: [&[i8]; 3],
+    planes: [usize; 3],
+    off: [usize; 3],
+    wq: u16,
+    out: &mut [i8],
+    n: usize,
+    v: usize,
+) {
+    let wq = i32::from(wq);
+    for ch in 0..out.len() / n.max(1) {
+        let mut acc = 0i32;
+        for s in 0..3 {
+            acc += i32::from(lat[s].get(ch * planes[s] + off[s]).copied().unwrap_or(0)) - q.lat_zp;
+        }
+        // |acc| <= 765, wq <= 32767: the product fits i32 (< 2^25).
+        let y = multiply_by_quantized_multiplier(acc * wq, q.multiplier, q.shift)
+            .saturating_add(q.out_zp);
+        if let Some(o) = out.get_mut(ch * n + v) {
+            *o = y.clamp(-128, 127) as i8;
+        }
+    }
 }
 
 #[cfg(test)]
@@ -766,6 +780,18 @@ mod tests {
             let io = (lat, &w.depth[..], &w.pix[..], &w.vd[..]);
             gdp_int8_impl(&w.cfg, &q, io, &mut got, true).unwrap();
             assert!(got == want, "case {case}");
+            // A bad pixel index: the same error, after the same writes.
+            let mut pix = w.pix.clone();
+            let bad = n / 2 + case;
+            pix[bad] = w.depth.len() as u32;
+            let mut want_bad = vec![1i8; 8 * n];
+            let e1 = gdp_int8_scalar(&w.cfg, &q, lat, &w.depth, &pix, &w.vd, &mut want_bad);
+            let mut got_bad = vec![2i8; 8 * n];
+            let io = (lat, &w.depth[..], &pix[..], &w.vd[..]);
+            let e2 = gdp_int8_impl(&w.cfg, &q, io, &mut got_bad, true);
+            assert_eq!(e1, Err(GdpError::PixelOutOfRange { voxel: bad }));
+            assert_eq!(e2, e1);
+            assert!(got_bad == want_bad, "case {case} (bad pixel)");
             let moved = want.iter().filter(|&&x| x as i32 != q.out_zp).count();
             assert!(
                 moved > n / 10,

@@ -35,7 +35,6 @@ use super::x86::common;
 mod chans;
 mod class;
 mod fusion;
-pub(crate) mod gdp;
 pub(crate) mod lanes;
 mod pairs;
 

@@ -578,6 +578,45 @@ mod imp {
         // SAFETY: `dst` is 16 writable bytes, 4-byte aligned.
         unsafe { vst1q_u32(dst.as_mut_ptr(), v) }
     }
+
+    /// The constants of [`requant`] as vectors, made once before a loop.
+    #[derive(Clone, Copy)]
+    pub struct RequantV {
+        left: A,
+        mult: A,
+        shift: A,
+        lo: A,
+        hi: A,
+        zp: A,
+    }
+
+    impl RequantV {
+        /// The vectors of `r`.
+        #[inline(always)]
+        pub fn new(r: &Requant) -> RequantV {
+            RequantV {
+                left: splat(r.left),
+                mult: splat(r.mult),
+                shift: splat(-r.right),
+                lo: splat(r.lo_mz),
+                hi: splat(r.hi_mz),
+                zp: splat(r.zp),
+            }
+        }
+    }
+
+    /// [`requant`] with the constants already in vectors.
+    #[inline(always)]
+    pub fn requant_v(x: A, r: &RequantV) -> A {
+        // SAFETY: register-only NEON operations.
+        unsafe {
+            let x = vqshlq_s32(x, r.left);
+            let x = vqrdmulhq_s32(x, r.mult);
+            let fixup = vshrq_n_s32::<31>(vandq_s32(x, r.shift));
+            let x = vrshlq_s32(vqaddq_s32(x, fixup), r.shift);
+            vaddq_s32(vminq_s32(vmaxq_s32(x, r.lo), r.hi), r.zp)
+        }
+    }
 }
 
 #[cfg(not(target_arch = "aarch64"))]
@@ -1024,6 +1063,24 @@ mod imp {
     #[inline(always)]
     pub fn ust(dst: &mut [u32; 4], v: U) {
         *dst = v;
+    }
+
+    /// The constants of [`requant`], made once before a loop.
+    #[derive(Clone, Copy)]
+    pub struct RequantV(Requant);
+
+    impl RequantV {
+        /// The constants of `r`.
+        #[inline(always)]
+        pub fn new(r: &Requant) -> RequantV {
+            RequantV(*r)
+        }
+    }
+
+    /// [`requant`] with the constants of `r`.
+    #[inline(always)]
+    pub fn requant_v(x: A, r: &RequantV) -> A {
+        requant(x, &r.0)
     }
 }
 
