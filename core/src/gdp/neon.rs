@@ -63,7 +63,10 @@ pub(super) fn run8(
         };
         let x = lanes::sum3(a, b, c, zp3);
         let (lo, hi) = lanes::mull_n(x, wq.min(32767) as i16);
-        let y = lanes::narrow8(lanes::requant_v(lo, &rq), lanes::requant_v(hi, &rq));
+        let y = lanes::narrow8(
+            lanes::requant_v::<true>(lo, &rq),
+            lanes::requant_v::<true>(hi, &rq),
+        );
         if !lanes::scatter8(out, v, n, y) {
             super::voxel_scalar(q, lat, planes, off, wq, out, n, v);
         }

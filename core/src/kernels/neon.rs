@@ -32,6 +32,7 @@
 mod common;
 #[cfg(target_arch = "x86_64")]
 use super::x86::common;
+mod add;
 mod chans;
 mod class;
 mod fusion;
@@ -160,8 +161,9 @@ impl Kernels for NeonKernels {
         q: &AddQuant,
     ) -> Result<(), KernelError> {
         reference_i8::check_add(channels, fine, acc, src, q)?;
-        // Large adds (the L1 and L2 adds of SLCF-S): one table lookup per element.
-        if add_lut::add_if_large(fine, acc, src, q) {
+        // Rows of a multiple of 8 (the L1 and L2 adds of SLCF-S): 8 voxels per vector; other
+        // large adds: one table lookup per element.
+        if add::add_upsampled(fine, acc, src, q) || add_lut::add_if_large(fine, acc, src, q) {
             Ok(())
         } else {
             reference_i8::add_upsampled(channels, fine, acc, src, q)

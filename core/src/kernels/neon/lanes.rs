@@ -605,17 +605,67 @@ mod imp {
         }
     }
 
-    /// [`requant`] with the constants already in vectors.
+    /// [`requant`] with the constants already in vectors; `LEFT`: apply the left shift (a
+    /// caller without one skips it).
     #[inline(always)]
-    pub fn requant_v(x: A, r: &RequantV) -> A {
+    pub fn requant_v<const LEFT: bool>(x: A, r: &RequantV) -> A {
         // SAFETY: register-only NEON operations.
         unsafe {
-            let x = vqshlq_s32(x, r.left);
+            let x = if LEFT { vqshlq_s32(x, r.left) } else { x };
             let x = vqrdmulhq_s32(x, r.mult);
             let fixup = vshrq_n_s32::<31>(vandq_s32(x, r.shift));
             let x = vrshlq_s32(vqaddq_s32(x, fixup), r.shift);
             vaddq_s32(vminq_s32(vmaxq_s32(x, r.lo), r.hi), r.zp)
         }
+    }
+
+    /// `x * mult * 2^-31 * 2^-shift` with gemmlowp's rounding: [`requant_v`] without the
+    /// clamp and the zero point (`multiply_by_quantized_multiplier`, lane by lane).
+    #[inline(always)]
+    pub fn mbqm_v<const LEFT: bool>(x: A, r: &RequantV) -> A {
+        // SAFETY: register-only NEON operations.
+        unsafe {
+            let x = if LEFT { vqshlq_s32(x, r.left) } else { x };
+            let x = vqrdmulhq_s32(x, r.mult);
+            let fixup = vshrq_n_s32::<31>(vandq_s32(x, r.shift));
+            vrshlq_s32(vqaddq_s32(x, fixup), r.shift)
+        }
+    }
+
+    /// `(b - zp) << 20` widened to i32: (lanes 0-3, lanes 4-7); exact (`|b - zp| <= 255`:
+    /// `ssubl`, `shl #4` in i16, `sshll #16`).
+    #[inline(always)]
+    pub fn widen_shl20(b: B, zp: B) -> (A, A) {
+        // SAFETY: register-only NEON operations.
+        unsafe {
+            let x = vshlq_n_s16::<4>(vsubl_s8(b, zp));
+            (
+                vshll_n_s16::<16>(vget_low_s16(x)),
+                vshll_high_n_s16::<16>(x),
+            )
+        }
+    }
+
+    /// `[a0, a0, a1, a1]`, `[a2, a2, a3, a3]` (`zip1`, `zip2`).
+    #[inline(always)]
+    pub fn zip_dup(a: A) -> (A, A) {
+        // SAFETY: register-only NEON operations.
+        unsafe { (vzip1q_s32(a, a), vzip2q_s32(a, a)) }
+    }
+
+    /// `a + b`, saturating.
+    #[inline(always)]
+    pub fn qadd(a: A, b: A) -> A {
+        // SAFETY: register-only NEON operation.
+        unsafe { vqaddq_s32(a, b) }
+    }
+
+    /// The 4 bytes `b` in lanes 0-3, zeros above (one 32-bit load).
+    #[inline(always)]
+    pub fn from4(b: &[i8; 4]) -> B {
+        let w = u32::from_le_bytes(b.map(|x| x as u8));
+        // SAFETY: register-only NEON operations.
+        unsafe { vreinterpret_s8_u32(vset_lane_u32::<0>(w, vdup_n_u32(0))) }
     }
 }
 
@@ -1077,10 +1127,50 @@ mod imp {
         }
     }
 
-    /// [`requant`] with the constants of `r`.
+    /// [`requant`] with the constants of `r`; `LEFT`: apply the left shift.
     #[inline(always)]
-    pub fn requant_v(x: A, r: &RequantV) -> A {
-        requant(x, &r.0)
+    pub fn requant_v<const LEFT: bool>(x: A, r: &RequantV) -> A {
+        let m = mbqm_v::<LEFT>(x, r);
+        m.map(|v| v.max(r.0.lo_mz).min(r.0.hi_mz) + r.0.zp)
+    }
+
+    /// `x * mult * 2^-31 * 2^-shift` with gemmlowp's rounding, lane by lane (as the NEON
+    /// sequence).
+    #[inline(always)]
+    pub fn mbqm_v<const LEFT: bool>(x: A, r: &RequantV) -> A {
+        let r = &r.0;
+        x.map(|v| {
+            let left = if LEFT { r.left } else { 0 };
+            let v = (i64::from(v) << left).clamp(i32::MIN.into(), i32::MAX.into()) as i32;
+            let v = qrdmulh(v, r.mult);
+            let fixup = (v & -r.right) >> 31;
+            rshr(v.saturating_add(fixup), r.right)
+        })
+    }
+
+    /// `(b - zp) << 20` widened to i32: (lanes 0-3, lanes 4-7).
+    #[inline(always)]
+    pub fn widen_shl20(b: B, zp: B) -> (A, A) {
+        let x = |j: usize| (i32::from(b[j]) - i32::from(zp[j])) << 20;
+        ([x(0), x(1), x(2), x(3)], [x(4), x(5), x(6), x(7)])
+    }
+
+    /// `[a0, a0, a1, a1]`, `[a2, a2, a3, a3]`.
+    #[inline(always)]
+    pub fn zip_dup(a: A) -> (A, A) {
+        ([a[0], a[0], a[1], a[1]], [a[2], a[2], a[3], a[3]])
+    }
+
+    /// `a + b`, saturating.
+    #[inline(always)]
+    pub fn qadd(a: A, b: A) -> A {
+        core::array::from_fn(|j| a[j].saturating_add(b[j]))
+    }
+
+    /// The 4 bytes `b` in lanes 0-3, zeros above.
+    #[inline(always)]
+    pub fn from4(b: &[i8; 4]) -> B {
+        [b[0], b[1], b[2], b[3], 0, 0, 0, 0]
     }
 }
 
