@@ -667,6 +667,75 @@ mod imp {
         // SAFETY: register-only NEON operations.
         unsafe { vreinterpret_s8_u32(vset_lane_u32::<0>(w, vdup_n_u32(0))) }
     }
+
+    /// `acc += lo(x) * w[C]` (lanes 0-3 of `x`; `smlal` by lane).
+    #[inline(always)]
+    pub fn mla_lo<const C: i32>(acc: &mut A, x: X, w: X) {
+        // SAFETY: register-only NEON operation; `C` is in 0..8 (callers use literals).
+        unsafe { *acc = vmlal_laneq_s16::<C>(*acc, vget_low_s16(x), w) }
+    }
+
+    /// `acc += hi(x) * w[C]` (lanes 4-7 of `x`; `smlal2` by lane).
+    #[inline(always)]
+    pub fn mla_hi<const C: i32>(acc: &mut A, x: X, w: X) {
+        // SAFETY: register-only NEON operation; `C` is in 0..8 (callers use literals).
+        unsafe { *acc = vmlal_high_laneq_s16::<C>(*acc, x, w) }
+    }
+
+    /// The keys `(a[j] * m) << e` of lanes 0-1 and 2-3, `m` and `e` already in vectors
+    /// (every lane the same; exact when they fit i64).
+    #[inline(always)]
+    pub fn keys_v(a: A, m: A, e: K) -> (K, K) {
+        // SAFETY: register-only NEON operations.
+        unsafe {
+            (
+                vshlq_s64(vmull_s32(vget_low_s32(a), vget_low_s32(m)), e),
+                vshlq_s64(vmull_high_s32(a, m), e),
+            )
+        }
+    }
+
+    /// `max(a, 0)`.
+    #[inline(always)]
+    pub fn relu(a: A) -> A {
+        // SAFETY: register-only NEON operation.
+        unsafe { vmaxq_s32(a, vdupq_n_s32(0)) }
+    }
+
+    /// Where `k > best`: `best = k` and `arg = c` (ties keep the earlier class), `c` a vector.
+    #[inline(always)]
+    pub fn max_arg_v(best: &mut K, arg: &mut K, k: K, c: K) {
+        // SAFETY: register-only NEON operations.
+        unsafe {
+            let gt = vcgtq_s64(k, *best);
+            *best = vbslq_s64(gt, k, *best);
+            *arg = vbslq_s64(gt, c, *arg);
+        }
+    }
+
+    /// The low (`hi` false) or high 4 bytes of `a` followed by those of `b` (`zip1`/`zip2` of
+    /// 32-bit elements).
+    #[inline(always)]
+    pub fn zip32(a: B, b: B, hi: bool) -> B {
+        // SAFETY: register-only NEON operations (reinterpretations and zips).
+        unsafe {
+            let (a, b) = (vreinterpret_s32_s8(a), vreinterpret_s32_s8(b));
+            vreinterpret_s8_s32(if hi { vzip2_s32(a, b) } else { vzip1_s32(a, b) })
+        }
+    }
+
+    /// The low byte of each i64 lane of `a0..a3`, in order (`xtn` narrows).
+    #[inline(always)]
+    pub fn pack_args(a: [K; 4]) -> [u8; 8] {
+        // SAFETY: register-only NEON operations.
+        let w = unsafe {
+            let lo = vcombine_s32(vmovn_s64(a[0]), vmovn_s64(a[1]));
+            let hi = vcombine_s32(vmovn_s64(a[2]), vmovn_s64(a[3]));
+            let h = vcombine_s16(vmovn_s32(lo), vmovn_s32(hi));
+            vget_lane_u64::<0>(vreinterpret_u64_s8(vmovn_s16(h)))
+        };
+        w.to_le_bytes()
+    }
 }
 
 #[cfg(not(target_arch = "aarch64"))]
@@ -1171,6 +1240,60 @@ mod imp {
     #[inline(always)]
     pub fn from4(b: &[i8; 4]) -> B {
         [b[0], b[1], b[2], b[3], 0, 0, 0, 0]
+    }
+
+    /// `acc += lo(x) * w[C]` (lanes 0-3 of `x`).
+    #[inline(always)]
+    pub fn mla_lo<const C: i32>(acc: &mut A, x: X, w: X) {
+        let wc = i32::from(w[C as usize]);
+        for j in 0..4 {
+            acc[j] = acc[j].wrapping_add(i32::from(x[j]) * wc);
+        }
+    }
+
+    /// `acc += hi(x) * w[C]` (lanes 4-7 of `x`).
+    #[inline(always)]
+    pub fn mla_hi<const C: i32>(acc: &mut A, x: X, w: X) {
+        let wc = i32::from(w[C as usize]);
+        for j in 0..4 {
+            acc[j] = acc[j].wrapping_add(i32::from(x[j + 4]) * wc);
+        }
+    }
+
+    /// The keys `(a[j] * m) << e` of lanes 0-1 and 2-3 (wrapping like the vector shift).
+    #[inline(always)]
+    pub fn keys_v(a: A, m: A, e: K) -> (K, K) {
+        keys(a, m[0], e[0])
+    }
+
+    /// `max(a, 0)`.
+    #[inline(always)]
+    pub fn relu(a: A) -> A {
+        a.map(|x| x.max(0))
+    }
+
+    /// Where `k > best`: `best = k` and `arg = c` (ties keep the earlier class).
+    #[inline(always)]
+    pub fn max_arg_v(best: &mut K, arg: &mut K, k: K, c: K) {
+        for j in 0..2 {
+            if k[j] > best[j] {
+                best[j] = k[j];
+                arg[j] = c[j];
+            }
+        }
+    }
+
+    /// The low (`hi` false) or high 4 bytes of `a` followed by those of `b`.
+    #[inline(always)]
+    pub fn zip32(a: B, b: B, hi: bool) -> B {
+        let o = if hi { 4 } else { 0 };
+        core::array::from_fn(|j| if j < 4 { a[o + j] } else { b[o + j - 4] })
+    }
+
+    /// The low byte of each i64 lane of `a0..a3`, in order.
+    #[inline(always)]
+    pub fn pack_args(a: [K; 4]) -> [u8; 8] {
+        core::array::from_fn(|j| a[j / 2][j % 2] as u8)
     }
 }
 
