@@ -110,8 +110,10 @@ pub struct TrainOptions {
     /// Quantization-aware training: an int8 `.slcf` whose activation ranges the fake-quantized
     /// forward uses ([`FakeQuant`]). Each step then also runs the pair through that forward and
     /// adds `qat_weight * KL(float || fake-quant)` ([`agreement_kl`]), so that the float model
-    /// learns to give the same labels with the int8 engine's rounding; validation also reports
-    /// the fake-quant vs float label agreement. `None` = plain float training.
+    /// learns to give the same labels with the int8 engine's rounding. Before each validation
+    /// the ranges are re-calibrated for the current weights ([`refresh_ranges`], which writes
+    /// `out/model.int8.slcf`), and validation also reports the fake-quant vs float label
+    /// agreement. `None` = plain float training.
     pub qat: Option<PathBuf>,
     /// Weight of the quantization agreement loss (with `qat`).
     pub qat_weight: f32,
@@ -409,6 +411,36 @@ pub fn run_sequence_q(
     }
 }
 
+/// QAT: re-calibrates the activation ranges for the current weights, so that the fake
+/// quantization follows the weights as they move: exports `net` to `out/qat-ranges.f32.slcf`,
+/// quantizes it as `slcf quantize` does (recommended estimator; nearest rounding and the first
+/// [`QAT_CALIB_FRAMES`] frames of each training sequence, to keep it short) into
+/// `out/model.int8.slcf`, and reads the ranges back.
+fn refresh_ranges(o: &TrainOptions, cfg: &Config, net: &SlcfNet) -> Result<FakeQuant, TrainError> {
+    let f32_path = o.out.join("qat-ranges.f32.slcf");
+    let int8_path = o.out.join("model.int8.slcf");
+    super::export::export(net, cfg, slcf_core::config::Precision::F32, &f32_path)?;
+    let ds = super::prepare::open_dataset(&o.data)?;
+    crate::quantize::quantize_file(
+        &f32_path,
+        &ds,
+        &o.train,
+        Some(QAT_CALIB_FRAMES),
+        crate::quantize::Ranges::recommended(),
+        crate::quantize::rounding::Rounding::Nearest,
+        &int8_path,
+        |_, _| {},
+    )
+    .map_err(|e| TrainError::Model {
+        path: int8_path.clone(),
+        why: format!("re-calibrating the QAT ranges failed: {e}"),
+    })?;
+    FakeQuant::from_int8_file(&int8_path, cfg)
+}
+
+/// Frames per training sequence that [`refresh_ranges`] calibrates on.
+pub const QAT_CALIB_FRAMES: usize = 4;
+
 /// The label agreement of the fake-quantized forward with the float forward on the validation
 /// sequences (1:1 grid; each forward carries its own state over the sequence).
 pub fn qat_agreement(
@@ -643,7 +675,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         source,
     })?;
 
-    let fake = o
+    let mut fake = o
         .qat
         .as_deref()
         .map(|p| FakeQuant::from_int8_file(p, &cfg))
@@ -755,7 +787,8 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     let first_step = st.step;
     let do_val = |net: &SlcfNet,
                   st: &mut CkptState,
-                  optim: &ModuleOptimizer|
+                  optim: &ModuleOptimizer,
+                  fake: Option<&FakeQuant>|
      -> Result<(), TrainError> {
         if !val_seqs.is_empty() {
             let plain = net.valid();
@@ -772,7 +805,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
                 &log,
                 &serde_json::json!({"step": st.step, "val_fov": fov, "val_full": full}),
             )?;
-            if let Some(fq) = &fake {
+            if let Some(fq) = fake {
                 let p = qat_agreement(&plain, &cfg, &val_seqs, &device, fq).percent();
                 bar.println(format!(
                     "step {}: fake-quant vs float agreement: all {:.2} % FoV {:.2} % \
@@ -905,7 +938,10 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             gflop_per_step / dt
         ));
         if o.val_every > 0 && st.step.is_multiple_of(o.val_every) && st.step < o.steps {
-            do_val(&net, &mut st, &optim)?;
+            if fake.is_some() && !val_seqs.is_empty() {
+                fake = Some(refresh_ranges(o, &cfg, &net.valid())?);
+            }
+            do_val(&net, &mut st, &optim, fake.as_ref())?;
         }
         if o.max_secs
             .is_some_and(|m| started.elapsed().as_secs_f64() >= m)
@@ -914,7 +950,10 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             break;
         }
     }
-    do_val(&net, &mut st, &optim)?;
+    if fake.is_some() && !val_seqs.is_empty() {
+        fake = Some(refresh_ranges(o, &cfg, &net.valid())?);
+    }
+    do_val(&net, &mut st, &optim, fake.as_ref())?;
     if o.calibrate_empty {
         let b = calibrate_empty_bias(&net.valid(), &cfg, &train_seqs, &device);
         let mut bias = tensor_vec(net.cls.bias.val().into_data());
@@ -930,7 +969,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             &serde_json::json!({"step": st.step, "calibrate_empty": b}),
         )?;
         st.step_calibrated = Some(b);
-        do_val(&net, &mut st, &optim)?;
+        do_val(&net, &mut st, &optim, fake.as_ref())?;
     }
     bar.finish();
     let done = st.step - first_step;
