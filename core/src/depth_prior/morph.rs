@@ -39,8 +39,77 @@ pub(super) fn min_op(a: u16, b: u16) -> u16 {
     a.min(b)
 }
 
+/// Longest row (plus padding) the doubling row pass and the vector fill take (two and one
+/// stack buffers of this many `u16`).
+const ROW_BUF: usize = 4096;
+
+/// The neutral element of `op` (max: 0, min: `u16::MAX`).
+#[inline(always)]
+fn neutral<F: Fn(u16, u16) -> u16>(op: F) -> u16 {
+    if op(0, u16::MAX) == 0 {
+        u16::MAX
+    } else {
+        0
+    }
+}
+
 /// Horizontal pass: `dst[y][x] = op over |dx| <= r of src[y][x + dx]`.
+///
+/// Radii of 2 and more on rows that fit [`ROW_BUF`] go by doubling: the row, padded with the
+/// neutral element, is reduced over windows of 2, 4, .., `P` (the largest power of two up to
+/// the window `2r + 1`), and each output combines the two windows of `P` that cover its own
+/// (`log2 P + 1` passes instead of `2r`; max and min are idempotent, so the overlap changes
+/// nothing). [`rows_shifted`] is the direct form (and the twin the tests compare with).
 pub(super) fn rows<F: Fn(u16, u16) -> u16 + Copy>(
+    src: &[u16],
+    dst: &mut [u16],
+    w: usize,
+    r: usize,
+    op: F,
+) {
+    let r = r.min(w.saturating_sub(1));
+    let n = w + 2 * r;
+    if r < 2 || n > ROW_BUF {
+        rows_shifted(src, dst, w, r, op);
+        return;
+    }
+    let l = 2 * r + 1;
+    let p = 1usize << (usize::BITS - 1 - l.leading_zeros());
+    let e = neutral(op);
+    let (mut a, mut b) = ([e; ROW_BUF], [e; ROW_BUF]);
+    for (s, d) in src.chunks_exact(w).zip(dst.chunks_exact_mut(w)) {
+        // a = [e; r] ++ s ++ [e; r] (the padding is never written after the first fill).
+        if let Some(mid) = a.get_mut(r..r + w) {
+            mid.copy_from_slice(s);
+        }
+        let mut k = 1;
+        let mut in_a = true;
+        while k < p {
+            let (from, to) = if in_a { (&a, &mut b) } else { (&b, &mut a) };
+            let m = n - k;
+            for ((t, &x), &y) in to[..m].iter_mut().zip(&from[..m]).zip(&from[k..n]) {
+                *t = op(x, y);
+            }
+            // Keep the right padding of the other buffer neutral for the next row.
+            for t in to[m..n].iter_mut() {
+                *t = e;
+            }
+            in_a = !in_a;
+            k *= 2;
+        }
+        let m = if in_a { &a } else { &b };
+        let off = l - p;
+        for ((dv, &x), &y) in d.iter_mut().zip(&m[..w]).zip(&m[off..off + w]) {
+            *dv = op(x, y);
+        }
+        // The reduced buffer's left padding was overwritten: restore both paddings.
+        a[..r].fill(e);
+        b[..r].fill(e);
+    }
+}
+
+/// [`rows`] by `2r` shifted combines of the whole row.
+pub(super) fn rows_shifted<F: Fn(u16, u16) -> u16 + Copy>(
     src: &[u16],
     dst: &mut [u16],
     w: usize,
@@ -112,15 +181,34 @@ pub(super) fn diamond_max(src: &[u16], dst: &mut [u16], w: usize, r: usize) {
 
 /// Fills the empty (0) pixels of `img` with the `(2r+1)^2` square maximum of `img`; non-empty
 /// pixels are kept. `tmp` receives the horizontal maxima (its content is clobbered).
+///
+/// A row with many empty pixels (at least 1 in 16) takes the vertical maximum of its window
+/// of `tmp` rows for the whole row with vector combines, then keeps it where the pixel is
+/// empty; a row with few takes the per-pixel column scan.
 pub(super) fn fill_empty_square_max(img: &mut [u16], tmp: &mut [u16], w: usize, r: usize) {
     rows(img, tmp, w, r, max_op);
     let h = img.len() / w.max(1);
+    let mut col = [0u16; ROW_BUF];
     for (y, d) in img.chunks_exact_mut(w).enumerate() {
-        if !d.contains(&0) {
+        let empty = d.iter().filter(|&&v| v == 0).count();
+        if empty == 0 {
             continue;
         }
         let lo = y.saturating_sub(r);
         let hi = (y + r).min(h.saturating_sub(1));
+        if w <= ROW_BUF && empty * 16 >= w {
+            let m = &mut col[..w];
+            m.fill(0);
+            for t in tmp.chunks_exact(w).skip(lo).take(hi + 1 - lo) {
+                combine(m, t, max_op);
+            }
+            for (dv, &mv) in d.iter_mut().zip(m.iter()) {
+                if *dv == 0 {
+                    *dv = mv;
+                }
+            }
+            continue;
+        }
         for (x, dv) in d.iter_mut().enumerate() {
             if *dv != 0 {
                 continue;
@@ -237,6 +325,52 @@ mod tests {
         for i in 0..w * h {
             let want = if src[i] != 0 { src[i] } else { full[i] };
             assert_eq!(a[i], want, "pixel {i}");
+        }
+    }
+    #[test]
+    fn doubling_rows_match_shifted_rows() {
+        // Widths around the buffer limit, radii 0..=20 (2 and up by doubling), both ops.
+        for &(w, h) in &[
+            (1, 3),
+            (2, 2),
+            (5, 4),
+            (37, 3),
+            (300, 2),
+            (4050, 2),
+            (4096, 1),
+        ] {
+            let src = random_plane(w, h, (w * 7 + h) as u64, 40);
+            let radii: &[usize] = if cfg!(miri) {
+                &[0, 2, 5]
+            } else {
+                &[0, 1, 2, 3, 4, 5, 7, 8, 15, 16, 20]
+            };
+            for &r in radii {
+                for op in [max_op as fn(u16, u16) -> u16, min_op] {
+                    let mut want = vec![0; w * h];
+                    rows_shifted(&src, &mut want, w, r, op);
+                    let mut got = vec![1; w * h];
+                    rows(&src, &mut got, w, r, op);
+                    assert_eq!(got, want, "{w}x{h} r{r}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn fill_empty_dense_and_sparse_rows_match_naive() {
+        // Densities from nearly full to nearly empty: both row paths.
+        for (density, r) in [(97u32, 3usize), (60, 2), (10, 5), (2, 15)] {
+            let (w, h) = (61, 29);
+            let src = random_plane(w, h, u64::from(density) * 31 + r as u64, density);
+            let full = naive(&src, w, r, r, false, max_op, 0);
+            let mut a = src.clone();
+            let mut tmp = vec![0; w * h];
+            fill_empty_square_max(&mut a, &mut tmp, w, r);
+            for i in 0..w * h {
+                let want = if src[i] != 0 { src[i] } else { full[i] };
+                assert_eq!(a[i], want, "density {density} r {r} pixel {i}");
+            }
         }
     }
 }
