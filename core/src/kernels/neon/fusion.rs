@@ -11,7 +11,7 @@
 use super::super::direct::check_fusion;
 use super::super::{reference_i8, ConvI8, FusionInput, FusionShape, KernelError, OUTSIDE};
 use super::common::{check_params, lower_clamp};
-use super::{bias_fold_ok, block_params, lanes, mla8, pack_block, MAX_TAPS, NB};
+use super::{bias_fold_ok, block_params, lanes, mla8, pack_block, Requant, MAX_TAPS, NB};
 
 /// Voxels per vector.
 const V: usize = 8;
@@ -59,74 +59,138 @@ fn run(
     for c0 in (0..cout).step_by(NB) {
         let ncout = NB.min(cout - c0);
         pack_block(p.weights, cin, c0, cout, &mut wpk);
-        let (rq, bias) = block_params(p, c0, ncout, lo);
-        for v0 in (0..vox).step_by(V) {
-            let mut acc_lo = bias.map(lanes::splat);
-            let mut acc_hi = bias.map(lanes::splat);
-            let dense = |t: &[i8], c: usize| -> [i8; V] {
-                t.get(c * vox + v0..c * vox + v0 + V)
-                    .and_then(|s| s.try_into().ok())
-                    .unwrap_or([zp; V])
-            };
-            for (ci, w) in wpk.iter().enumerate().take(ca) {
-                let x = lanes::x_from(&dense(a, ci), zp);
-                mla8(&mut acc_lo, &mut acc_hi, x, lanes::w_from(w));
+        let (rq, mut bias) = block_params(p, c0, ncout, lo);
+        // A broadcast second input adds the same `sum_j w[j] (values[j] - zp)` to every voxel:
+        // folded into the bias once (exact: the partial sums are within the fold bound).
+        if let FusionInput::Broadcast(values) = b {
+            for (j, w) in wpk.iter().skip(ca).enumerate().take(cb) {
+                let x = i32::from(values.get(j).copied().unwrap_or(zp)) - i32::from(zp);
+                for (bk, &wk) in bias.iter_mut().zip(w.iter()) {
+                    *bk += i32::from(wk) * x;
+                }
             }
-            // The warp map of the chunk, read once for every channel; when it is one run of
-            // consecutive source voxels (a rigid motion mostly keeps z columns together), every
-            // channel takes one 8-byte load instead of 8 single ones.
-            let mut ms = [OUTSIDE; V];
-            let mut run = None;
-            if let FusionInput::Gather { map, .. } = b {
+        }
+        let blk = Block {
+            wpk: &wpk,
+            ca,
+            cb,
+            vox,
+            c0,
+            ncout,
+            zp,
+            bias,
+            rq,
+        };
+        if rq.iter().any(|r| r.left != 0) {
+            block::<true>(&blk, a, b, out);
+        } else {
+            block::<false>(&blk, a, b, out);
+        }
+    }
+    true
+}
+
+/// One block of output channels `c0..c0 + ncout`: packed weights (`ca` then `cb` vectors),
+/// the biases (with a broadcast input folded in) and the requantization.
+struct Block<'w> {
+    wpk: &'w [[i16; NB]; MAX_TAPS],
+    ca: usize,
+    cb: usize,
+    vox: usize,
+    c0: usize,
+    ncout: usize,
+    zp: i8,
+    bias: [i32; NB],
+    rq: [Requant; NB],
+}
+
+/// The voxel loop of one block; `LEFT`: some requantization shifts left.
+#[inline(always)]
+fn block<const LEFT: bool>(k: &Block<'_>, a: &[i8], b: &FusionInput<'_, i8>, out: &mut [i8]) {
+    let (ca, cb, vox) = (k.ca, k.cb, k.vox);
+    let zpv = lanes::splat8(k.zp);
+    let zero = lanes::x_sub(zpv, zpv);
+    let biasv = k.bias.map(lanes::splat);
+    let rqv = k.rq.map(|r| lanes::RequantV::new(&r));
+    let (wa, wrest) = k.wpk.split_at(ca.min(MAX_TAPS));
+    let wb = wrest.get(..cb).unwrap_or(&[]);
+    let row = |t: &[i8], c: usize, v0: usize| -> lanes::X {
+        match t
+            .get(c * vox + v0..c * vox + v0 + V)
+            .and_then(|s| <&[i8; V]>::try_from(s).ok())
+        {
+            Some(r) => lanes::x_sub(lanes::ld8(r), zpv),
+            None => zero,
+        }
+    };
+    for v0 in (0..vox).step_by(V) {
+        let (mut acc_lo, mut acc_hi) = (biasv, biasv);
+        for (ci, w) in wa.iter().enumerate() {
+            mla8(&mut acc_lo, &mut acc_hi, row(a, ci, v0), lanes::w_from(w));
+        }
+        match b {
+            FusionInput::Dense(t) => {
+                for (j, w) in wb.iter().enumerate() {
+                    mla8(&mut acc_lo, &mut acc_hi, row(t, j, v0), lanes::w_from(w));
+                }
+            }
+            // Folded into the bias.
+            FusionInput::Broadcast(_) => {}
+            FusionInput::Gather { src, map } => {
+                // The warp map of the chunk, read once for every channel; when it is one run
+                // of consecutive source voxels (a rigid motion mostly keeps z columns
+                // together), every channel takes one 8-byte load instead of 8 single ones.
+                let mut ms = [OUTSIDE; V];
                 if let Some(m) = map.get(v0..v0 + V) {
                     ms.copy_from_slice(m);
                 }
                 let m0 = ms[0];
-                if m0 != OUTSIDE && ms.iter().zip(0u32..).all(|(&m, k)| m == m0.wrapping_add(k)) {
-                    run = Some(m0 as usize);
-                }
-            }
-            for (j, w) in wpk.iter().skip(ca).enumerate().take(cb) {
-                let bytes = match b {
-                    FusionInput::Dense(t) => dense(t, j),
-                    FusionInput::Broadcast(values) => [values.get(j).copied().unwrap_or(zp); V],
-                    FusionInput::Gather { src, .. } => match run
-                        .and_then(|m0| src.get(j * vox + m0..j * vox + m0 + V))
-                        .and_then(|s| s.try_into().ok())
-                    {
-                        Some(g) => g,
-                        None => {
-                            let mut g = [zp; V];
-                            for (x, &m) in g.iter_mut().zip(&ms) {
-                                if m != OUTSIDE {
-                                    *x = src.get(j * vox + m as usize).copied().unwrap_or(zp);
-                                }
+                let run =
+                    m0 != OUTSIDE && ms.iter().zip(0u32..).all(|(&m, i)| m == m0.wrapping_add(i));
+                if run {
+                    let m0 = m0 as usize;
+                    for (j, w) in wb.iter().enumerate() {
+                        let x = match src
+                            .get(j * vox + m0..j * vox + m0 + V)
+                            .and_then(|s| <&[i8; V]>::try_from(s).ok())
+                        {
+                            Some(r) => lanes::x_sub(lanes::ld8(r), zpv),
+                            None => zero,
+                        };
+                        mla8(&mut acc_lo, &mut acc_hi, x, lanes::w_from(w));
+                    }
+                } else {
+                    for (j, w) in wb.iter().enumerate() {
+                        let mut g = [k.zp; V];
+                        for (x, &m) in g.iter_mut().zip(&ms) {
+                            if m != OUTSIDE {
+                                *x = src.get(j * vox + m as usize).copied().unwrap_or(k.zp);
                             }
-                            g
                         }
-                    },
-                };
-                let x = lanes::x_from(&bytes, zp);
-                mla8(&mut acc_lo, &mut acc_hi, x, lanes::w_from(w));
-            }
-            // The conv kernel's epilogue, kept inline on purpose: a shared helper taking the
-            // offset as a closure made the A53 frame 9 % slower (2.53 -> 2.77 instr/MAC).
-            for (c, ((&lo_c, &hi_c), r)) in acc_lo
-                .iter()
-                .zip(acc_hi.iter())
-                .zip(rq.iter())
-                .enumerate()
-                .take(ncout)
-            {
-                let q = lanes::narrow(lanes::requant(lo_c, r), lanes::requant(hi_c, r));
-                let off = (c0 + c) * vox + v0;
-                if let Some(dst) = out.get_mut(off..off + V) {
-                    dst.copy_from_slice(&q);
+                        mla8(
+                            &mut acc_lo,
+                            &mut acc_hi,
+                            lanes::x_from(&g, k.zp),
+                            lanes::w_from(w),
+                        );
+                    }
                 }
             }
         }
+        for c in 0..NB {
+            if c >= k.ncout {
+                break;
+            }
+            let q = lanes::narrow(
+                lanes::requant_v::<LEFT>(acc_lo[c], &rqv[c]),
+                lanes::requant_v::<LEFT>(acc_hi[c], &rqv[c]),
+            );
+            let off = (k.c0 + c) * vox + v0;
+            if let Some(dst) = out.get_mut(off..off + V) {
+                dst.copy_from_slice(&q);
+            }
+        }
     }
-    true
 }
 
 #[cfg(test)]
