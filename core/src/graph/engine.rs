@@ -924,14 +924,7 @@ impl<'m, 'a> Engine<'m, 'a> {
         {
             let [dst] = carve(self.arena, [self.r(BufId::Img)])?;
             let dst = as_i8(dst);
-            let n = img.len();
-            for (p, px) in inp.image.chunks_exact(3).enumerate() {
-                for (c, &v) in px.iter().enumerate() {
-                    if let Some(d) = dst.get_mut(c * n + p) {
-                        *d = (i16::from(v) - 128) as i8;
-                    }
-                }
-            }
+            crate::kernels::image_to_planes_i8(inp.image, img.len(), dst);
             act_view(ActId::Img, dst, probe);
         }
         probe.stage_done(Stage::Prep);

@@ -40,6 +40,35 @@ pub use requant::AddQuant;
 pub use rows::{Column, RowWindow};
 pub use shapes::{Conv2dShape, Conv3dShape, FusionShape, PointwiseShape};
 
+/// The network input of the int8 path: interleaved RGB bytes `image` (3 per pixel) to three
+/// planes of `n` int8 values `v - 128` in `dst` (`[c][pixel]`). Pixels beyond `image` or
+/// `dst` are not written. The plane-split loop is the one the compiler turns into `ld3`
+/// deinterleaving loads; `v ^ 0x80` is `v - 128` as int8.
+pub fn image_to_planes_i8(image: &[u8], n: usize, dst: &mut [i8]) {
+    if dst.len() == 3 * n {
+        let (r, gb) = dst.split_at_mut(n);
+        let (g, b) = gb.split_at_mut(n);
+        for (((px, r), g), b) in image
+            .chunks_exact(3)
+            .zip(r.iter_mut())
+            .zip(g.iter_mut())
+            .zip(b.iter_mut())
+        {
+            *r = (px[0] ^ 0x80) as i8;
+            *g = (px[1] ^ 0x80) as i8;
+            *b = (px[2] ^ 0x80) as i8;
+        }
+        return;
+    }
+    for (p, px) in image.chunks_exact(3).enumerate() {
+        for (c, &v) in px.iter().enumerate() {
+            if let Some(d) = dst.get_mut(c * n + p) {
+                *d = (i16::from(v) - 128) as i8;
+            }
+        }
+    }
+}
+
 /// Largest kernel size along one axis the kernels accept (the network uses 1 and 3).
 ///
 /// Bounded so that the per-axis tap tables live on the stack.
@@ -370,6 +399,34 @@ pub fn select() -> &'static dyn Kernels {
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
+    #[test]
+    fn image_planes_match_the_pixel_loop() {
+        let mut r = testutil::Rng::new(0x1a6e);
+        for (n, extra) in [
+            (1usize, 0usize),
+            (7, 0),
+            (64, 0),
+            (1000, 0),
+            (33, 2),
+            (40, 5),
+        ] {
+            let image: Vec<u8> = (0..3 * n).map(|_| r.next_u64() as u8).collect();
+            // `extra` shortens dst (the fallback loop).
+            let len = 3 * n - extra.min(3 * n);
+            let mut want = vec![9i8; len];
+            for (p, px) in image.chunks_exact(3).enumerate() {
+                for (c, &v) in px.iter().enumerate() {
+                    if let Some(d) = want.get_mut(c * n + p) {
+                        *d = (i16::from(v) - 128) as i8;
+                    }
+                }
+            }
+            let mut got = vec![9i8; len];
+            image_to_planes_i8(&image, n, &mut got);
+            assert_eq!(got, want, "n {n} extra {extra}");
+        }
+    }
+
     use super::testutil::{thread_cpu_seconds, Rng};
     use super::*;
     use crate::config::{Config, Dims2, LayerId, LAYERS, SLCF_S};
