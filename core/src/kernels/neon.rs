@@ -108,8 +108,16 @@ pub fn conv2d_i8(
     p: &ConvI8<'_>,
     out: &mut [i8],
 ) -> Result<(), KernelError> {
-    check_conv(shape.geom(), input, p, out)?;
-    if conv(shape.geom(), input, p, out) {
+    let g = shape.geom();
+    check_conv(g, input, p, out)?;
+    // 1x1, stride 1, no padding (the laterals): the pointwise kernel of the fusion convs.
+    let pointwise =
+        g.ax.iter()
+            .all(|a| a.k == 1 && a.stride == 1 && a.pad == 0 && a.n_out == a.n_in);
+    if pointwise && fusion::pointwise((g.cin, g.cout, g.out_vox()), input, p, out) {
+        return Ok(());
+    }
+    if conv(g, input, p, out) {
         Ok(())
     } else {
         reference_i8::conv2d(shape, input, p, out)

@@ -45,8 +45,35 @@ fn run(
     out: &mut [i8],
 ) -> bool {
     let (ca, cb, cout, vox) = (shape.ca(), shape.cb(), shape.cout(), shape.voxels());
+    run_dims((ca, cb, cout, vox), a, b, p, out)
+}
+
+/// A pointwise (1x1, stride 1, no padding) conv of `cin` channels of `vox` pixels to `cout`
+/// (the 2D laterals): [`run_dims`] with no second input. Lengths and parameters checked by
+/// the caller (`check_conv`); `false` (nothing written) when it does not fit.
+pub(super) fn pointwise(
+    (cin, cout, vox): (usize, usize, usize),
+    input: &[i8],
+    p: &ConvI8<'_>,
+    out: &mut [i8],
+) -> bool {
+    if input.len() != cin * vox || out.len() != cout * vox || p.weights.len() != cin * cout {
+        return false;
+    }
+    run_dims((cin, 0, cout, vox), input, &FusionInput::Dense(&[]), p, out)
+}
+
+/// The vector path over `(ca, cb, cout, voxels)`; a last chunk of fewer than 8 voxels is
+/// loaded through a zero-point-padded copy and stored in part.
+fn run_dims(
+    (ca, cb, cout, vox): (usize, usize, usize, usize),
+    a: &[i8],
+    b: &FusionInput<'_, i8>,
+    p: &ConvI8<'_>,
+    out: &mut [i8],
+) -> bool {
     let cin = ca + cb;
-    if cin > MAX_CIN || !vox.is_multiple_of(V) {
+    if cin == 0 || cin > MAX_CIN || vox == 0 {
         return false;
     }
     if !bias_fold_ok(p, cin) {
@@ -104,91 +131,145 @@ struct Block<'w> {
     rq: [Requant; NB],
 }
 
-/// The voxel loop of one block; `LEFT`: some requantization shifts left.
+/// The constants of a block's voxel loop, in vectors.
+struct Hoisted<'w> {
+    zpv: lanes::B,
+    zero: lanes::X,
+    biasv: [lanes::A; NB],
+    rqv: [lanes::RequantV; NB],
+    wa: &'w [[i16; NB]],
+    wb: &'w [[i16; NB]],
+}
+
+/// The voxel loop of one block; `LEFT`: some requantization shifts left. Whole chunks of 8
+/// first, then a partial last one (`PART`: its loads go through a zero-point-padded copy).
 #[inline(always)]
 fn block<const LEFT: bool>(k: &Block<'_>, a: &[i8], b: &FusionInput<'_, i8>, out: &mut [i8]) {
     let (ca, cb, vox) = (k.ca, k.cb, k.vox);
     let zpv = lanes::splat8(k.zp);
-    let zero = lanes::x_sub(zpv, zpv);
-    let biasv = k.bias.map(lanes::splat);
-    let rqv = k.rq.map(|r| lanes::RequantV::new(&r));
     let (wa, wrest) = k.wpk.split_at(ca.min(MAX_TAPS));
-    let wb = wrest.get(..cb).unwrap_or(&[]);
-    let row = |t: &[i8], c: usize, v0: usize| -> lanes::X {
+    let h = Hoisted {
+        zpv,
+        zero: lanes::x_sub(zpv, zpv),
+        biasv: k.bias.map(lanes::splat),
+        rqv: k.rq.map(|r| lanes::RequantV::new(&r)),
+        wa,
+        wb: wrest.get(..cb).unwrap_or(&[]),
+    };
+    let whole = vox - vox % V;
+    for v0 in (0..whole).step_by(V) {
+        chunk::<LEFT, false>(k, &h, a, b, out, v0, V);
+    }
+    if whole < vox {
+        chunk::<LEFT, true>(k, &h, a, b, out, whole, vox - whole);
+    }
+}
+
+/// The `n` voxels from `v0` (8, or fewer with `PART`) of one block.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn chunk<const LEFT: bool, const PART: bool>(
+    k: &Block<'_>,
+    h: &Hoisted<'_>,
+    a: &[i8],
+    b: &FusionInput<'_, i8>,
+    out: &mut [i8],
+    v0: usize,
+    n: usize,
+) {
+    let vox = k.vox;
+    let row = |t: &[i8], c: usize| -> lanes::X {
+        let base = c * vox + v0;
+        if PART {
+            let mut g = [k.zp; V];
+            if let Some(s) = t.get(base..base + n) {
+                if let Some(d) = g.get_mut(..n) {
+                    d.copy_from_slice(s);
+                }
+            }
+            return lanes::x_from(&g, k.zp);
+        }
         match t
-            .get(c * vox + v0..c * vox + v0 + V)
+            .get(base..base + V)
             .and_then(|s| <&[i8; V]>::try_from(s).ok())
         {
-            Some(r) => lanes::x_sub(lanes::ld8(r), zpv),
-            None => zero,
+            Some(r) => lanes::x_sub(lanes::ld8(r), h.zpv),
+            None => h.zero,
         }
     };
-    for v0 in (0..vox).step_by(V) {
-        let (mut acc_lo, mut acc_hi) = (biasv, biasv);
-        for (ci, w) in wa.iter().enumerate() {
-            mla8(&mut acc_lo, &mut acc_hi, row(a, ci, v0), lanes::w_from(w));
-        }
-        match b {
-            FusionInput::Dense(t) => {
-                for (j, w) in wb.iter().enumerate() {
-                    mla8(&mut acc_lo, &mut acc_hi, row(t, j, v0), lanes::w_from(w));
-                }
+    let (mut acc_lo, mut acc_hi) = (h.biasv, h.biasv);
+    for (ci, w) in h.wa.iter().enumerate() {
+        mla8(&mut acc_lo, &mut acc_hi, row(a, ci), lanes::w_from(w));
+    }
+    match b {
+        FusionInput::Dense(t) => {
+            for (j, w) in h.wb.iter().enumerate() {
+                mla8(&mut acc_lo, &mut acc_hi, row(t, j), lanes::w_from(w));
             }
-            // Folded into the bias.
-            FusionInput::Broadcast(_) => {}
-            FusionInput::Gather { src, map } => {
-                // The warp map of the chunk, read once for every channel; when it is one run
-                // of consecutive source voxels (a rigid motion mostly keeps z columns
-                // together), every channel takes one 8-byte load instead of 8 single ones.
-                let mut ms = [OUTSIDE; V];
-                if let Some(m) = map.get(v0..v0 + V) {
-                    ms.copy_from_slice(m);
+        }
+        // Folded into the bias.
+        FusionInput::Broadcast(_) => {}
+        FusionInput::Gather { src, map } => {
+            // The warp map of the chunk, read once for every channel; when it is one run of
+            // consecutive source voxels (a rigid motion mostly keeps z columns together),
+            // every channel takes one 8-byte load instead of 8 single ones.
+            let mut ms = [OUTSIDE; V];
+            if PART {
+                if let (Some(m), Some(d)) = (map.get(v0..v0 + n), ms.get_mut(..n)) {
+                    d.copy_from_slice(m);
                 }
-                let m0 = ms[0];
-                let run =
-                    m0 != OUTSIDE && ms.iter().zip(0u32..).all(|(&m, i)| m == m0.wrapping_add(i));
-                if run {
-                    let m0 = m0 as usize;
-                    for (j, w) in wb.iter().enumerate() {
-                        let x = match src
-                            .get(j * vox + m0..j * vox + m0 + V)
-                            .and_then(|s| <&[i8; V]>::try_from(s).ok())
-                        {
-                            Some(r) => lanes::x_sub(lanes::ld8(r), zpv),
-                            None => zero,
-                        };
-                        mla8(&mut acc_lo, &mut acc_hi, x, lanes::w_from(w));
-                    }
-                } else {
-                    for (j, w) in wb.iter().enumerate() {
-                        let mut g = [k.zp; V];
-                        for (x, &m) in g.iter_mut().zip(&ms) {
-                            if m != OUTSIDE {
-                                *x = src.get(j * vox + m as usize).copied().unwrap_or(k.zp);
-                            }
+            } else if let Some(m) = map.get(v0..v0 + V) {
+                ms.copy_from_slice(m);
+            }
+            let m0 = ms[0];
+            let run = !PART
+                && m0 != OUTSIDE
+                && ms.iter().zip(0u32..).all(|(&m, i)| m == m0.wrapping_add(i));
+            if run {
+                let m0 = m0 as usize;
+                for (j, w) in h.wb.iter().enumerate() {
+                    let x = match src
+                        .get(j * vox + m0..j * vox + m0 + V)
+                        .and_then(|s| <&[i8; V]>::try_from(s).ok())
+                    {
+                        Some(r) => lanes::x_sub(lanes::ld8(r), h.zpv),
+                        None => h.zero,
+                    };
+                    mla8(&mut acc_lo, &mut acc_hi, x, lanes::w_from(w));
+                }
+            } else {
+                for (j, w) in h.wb.iter().enumerate() {
+                    let mut g = [k.zp; V];
+                    for (x, &m) in g.iter_mut().zip(&ms) {
+                        if m != OUTSIDE {
+                            *x = src.get(j * vox + m as usize).copied().unwrap_or(k.zp);
                         }
-                        mla8(
-                            &mut acc_lo,
-                            &mut acc_hi,
-                            lanes::x_from(&g, k.zp),
-                            lanes::w_from(w),
-                        );
                     }
+                    mla8(
+                        &mut acc_lo,
+                        &mut acc_hi,
+                        lanes::x_from(&g, k.zp),
+                        lanes::w_from(w),
+                    );
                 }
             }
         }
-        for c in 0..NB {
-            if c >= k.ncout {
-                break;
+    }
+    for c in 0..NB {
+        if c >= k.ncout {
+            break;
+        }
+        let q = lanes::narrow(
+            lanes::requant_v::<LEFT>(acc_lo[c], &h.rqv[c]),
+            lanes::requant_v::<LEFT>(acc_hi[c], &h.rqv[c]),
+        );
+        let off = (k.c0 + c) * vox + v0;
+        if PART {
+            if let (Some(dst), Some(q)) = (out.get_mut(off..off + n), q.get(..n)) {
+                dst.copy_from_slice(q);
             }
-            let q = lanes::narrow(
-                lanes::requant_v::<LEFT>(acc_lo[c], &rqv[c]),
-                lanes::requant_v::<LEFT>(acc_hi[c], &rqv[c]),
-            );
-            let off = (k.c0 + c) * vox + v0;
-            if let Some(dst) = out.get_mut(off..off + V) {
-                dst.copy_from_slice(&q);
-            }
+        } else if let Some(dst) = out.get_mut(off..off + V) {
+            dst.copy_from_slice(&q);
         }
     }
 }
@@ -205,7 +286,8 @@ mod tests {
         for case in 0..cases(60, 6) {
             let (ca, cb) = (r.usize_in(1, 16), r.usize_in(1, 16));
             let cout = r.usize_in(1, 20);
-            let vox = 8 * r.usize_in(1, 30);
+            // Mostly whole chunks of 8, every third case a partial last one.
+            let vox = 8 * r.usize_in(1, 30) - if case % 3 == 0 { r.usize_in(1, 7) } else { 0 };
             if too_big_for_miri((ca + cb) * cout * vox) {
                 continue;
             }
@@ -299,5 +381,41 @@ mod tests {
             reference_i8::fusion1x1(&shape, &a, gather, &p, &mut o2)
         );
         assert!(fusion1x1(&shape, &a[..7], FusionInput::Dense(&src), &p, &mut o1).is_err());
+    }
+    #[test]
+    fn pointwise_matches_the_reference_1x1_conv() {
+        use super::super::super::Conv2dShape;
+        use crate::config::Dims2;
+        let mut r = Rng::new(913);
+        for case in 0..cases(40, 4) {
+            let (cin, cout) = (r.usize_in(1, 32), r.usize_in(1, 20));
+            let (h, w) = (r.usize_in(1, 9), r.usize_in(1, 40));
+            if too_big_for_miri(cin * cout * h * w) {
+                continue;
+            }
+            let shape = Conv2dShape::new(cin, cout, Dims2 { h, w }, 1, 1, 0, 1).unwrap();
+            let input: Vec<i8> = (0..cin * h * w).map(|_| r.next_u64() as i8).collect();
+            let weights: Vec<i8> = (0..cin * cout).map(|_| r.next_u64() as i8).collect();
+            let bias: Vec<i32> = (0..cout).map(|_| r.i32_in(-50_000, 50_000)).collect();
+            let mult: Vec<i32> = (0..cout).map(|_| r.i32_in(1 << 29, i32::MAX)).collect();
+            let shift: Vec<i32> = (0..cout).map(|_| r.i32_in(-3, 14)).collect();
+            let p = ConvI8 {
+                weights: &weights,
+                bias: &bias,
+                mult: &mult,
+                shift: &shift,
+                zp_in: r.i32_in(-128, 127),
+                zp_out: r.i32_in(-128, 127),
+                relu: case % 2 == 0,
+            };
+            let mut want = vec![0i8; cout * h * w];
+            reference_i8::conv2d(&shape, &input, &p, &mut want).unwrap();
+            let mut got = vec![0x55i8; cout * h * w];
+            assert!(pointwise((cin, cout, h * w), &input, &p, &mut got));
+            assert_eq!(got, want, "case {case}: {cin}->{cout} {h}x{w}");
+            let mut via = vec![0x55i8; cout * h * w];
+            super::super::conv2d_i8(&shape, &input, &p, &mut via).unwrap();
+            assert_eq!(via, want, "case {case} through conv2d_i8");
+        }
     }
 }
