@@ -7,11 +7,18 @@
 //! host-side implementation decides how to run each call. The split is exact: an output channel
 //! depends only on its own weights, bias and multiplier, so both halves produce exactly the
 //! bits the single-threaded kernel would (tested against it on a real frame). Convs with
-//! fewer than [`MIN_SPLIT_COUT`] (f32) or [`MIN_SPLIT_COUT_I8`] (int8) output channels, the
-//! 1x1x1 fusion, the adds and the class argmax run on the caller's thread. For int8 that leaves
-//! the two 8-channel L1 convs (e1, hd: half the frame's MACs) on one thread; splitting them by
-//! voxels instead of channels is the next step.
+//! fewer than [`MIN_SPLIT_COUT`] (f32) output channels, the 1x1x1 fusion, the adds and the
+//! class argmax run on the caller's thread.
+//!
+//! int8 3D convs with fewer than [`MIN_SPLIT_COUT_I8`] output channels (the 8-channel L1 convs
+//! e1 and hd: half the frame's MACs), whose halves by channel would run the 8-channel kernels
+//! at half efficiency, are split by output x-planes instead ([`split_by_planes`]): each thread
+//! runs the unchanged kernel on a copy of the input slab its planes read (with the halo planes,
+//! so that only the true volume border is padding) and the caller copies the planes back. With
+//! the FoV row window the cut balances the computed rows, not the planes. Also exact: a kept
+//! output plane reads exactly the input it reads in the whole conv.
 
+use slcf_core::config::Dims3;
 use slcf_core::kernels::{
     self, Conv2dShape, Conv3dShape, ConvF32, ConvI8, KernelError, Kernels, RowWindow,
 };
@@ -160,6 +167,126 @@ where
     })
 }
 
+/// Fewest output x-planes a conv must have to be split by planes.
+const MIN_SPLIT_PLANES: usize = 8;
+
+/// One thread's slab of a conv split by x-planes: input planes `ia..ib` (copied), output
+/// planes `xa..xb` kept, and the slab conv's output (its plane `j` is output plane `ia + j`).
+struct Slab {
+    ia: usize,
+    xa: usize,
+    xb: usize,
+    out: Vec<i8>,
+}
+
+/// Runs the stride-1 int8 conv `shape` on the input planes that output planes `xa..xb` read
+/// (`rows`: the whole conv's window, or `None` for every row).
+fn run_slab(
+    shape: &Conv3dShape,
+    input: &[i8],
+    p: &ConvI8<'_>,
+    rows: Option<&RowWindow>,
+    (xa, xb): (usize, usize),
+) -> Result<Slab, KernelError> {
+    let (d_in, (k, pad, dil)) = (shape.input(), (shape.k(), shape.pad(), shape.dil()));
+    let plane = d_in.y * d_in.z;
+    let ia = xa.saturating_sub(pad);
+    let ib = (xb + (k - 1) * dil).saturating_sub(pad).min(d_in.x);
+    if ia >= ib {
+        return Err(KernelError::BadShape);
+    }
+    let mut sub_in = Vec::with_capacity(shape.cin() * (ib - ia) * plane);
+    for ch in input.chunks_exact(d_in.x * plane).take(shape.cin()) {
+        sub_in.extend_from_slice(
+            ch.get(ia * plane..ib * plane)
+                .ok_or(KernelError::BadShape)?,
+        );
+    }
+    let sub = Conv3dShape::new(
+        shape.cin(),
+        shape.cout(),
+        Dims3 { x: ib - ia, ..d_in },
+        k,
+        1,
+        pad,
+        dil,
+    )?;
+    let mut out = vec![0i8; sub.output_len()];
+    let k = kernels::select();
+    match rows {
+        Some(w) => {
+            let w = w.planes(ia, sub.output().x).ok_or(KernelError::BadRange)?;
+            k.conv3d_i8_rows(&sub, &sub_in, p, &w, &mut out)?;
+        }
+        None => k.conv3d_i8(&sub, &sub_in, p, &mut out)?,
+    }
+    Ok(Slab { ia, xa, xb, out })
+}
+
+/// Splits a stride-1 int8 3D conv by output x-planes over two threads (see the module docs);
+/// `None` when it does not apply (stride, too few planes, lengths that do not match — the
+/// caller then runs it unsplit and the kernel reports any error).
+fn split_by_planes(
+    shape: &Conv3dShape,
+    input: &[i8],
+    p: &ConvI8<'_>,
+    rows: Option<&RowWindow>,
+    out: &mut [i8],
+) -> Option<Result<(), KernelError>> {
+    let d_out = shape.output();
+    if shape.stride() != 1
+        || d_out.x < MIN_SPLIT_PLANES
+        || input.len() != shape.input_len()
+        || out.len() != shape.output_len()
+    {
+        return None;
+    }
+    // Balance the rows the window computes (every row without one).
+    let work: Vec<usize> = (0..d_out.x)
+        .map(|o| match rows {
+            Some(w) => w.computed_in(o, d_out.y),
+            None => d_out.y,
+        })
+        .collect();
+    let total: usize = work.iter().sum();
+    let mut acc = 0;
+    let mut mid = d_out.x / 2;
+    for (o, &n) in work.iter().enumerate() {
+        acc += n;
+        if 2 * acc >= total {
+            mid = o + 1;
+            break;
+        }
+    }
+    let mid = mid.clamp(1, d_out.x - 1);
+    let (lo, hi) = std::thread::scope(|sc| {
+        let h = sc.spawn(|| run_slab(shape, input, p, rows, (0, mid)));
+        let hi = run_slab(shape, input, p, rows, (mid, d_out.x));
+        (h.join().unwrap_or(Err(KernelError::BadShape)), hi)
+    });
+    let (lo, hi) = match (lo, hi) {
+        (Ok(a), Ok(b)) => (a, b),
+        (Err(e), _) | (_, Err(e)) => return Some(Err(e)),
+    };
+    let oplane = d_out.y * d_out.z;
+    let chan = d_out.x * oplane;
+    for slab in [lo, hi] {
+        let sub_chan = slab.out.len() / shape.cout().max(1);
+        for (dst, src) in out
+            .chunks_exact_mut(chan)
+            .zip(slab.out.chunks_exact(sub_chan.max(1)))
+        {
+            let (a, b) = (slab.xa * oplane, slab.xb * oplane);
+            let (sa, sb) = ((slab.xa - slab.ia) * oplane, (slab.xb - slab.ia) * oplane);
+            match (dst.get_mut(a..b), src.get(sa..sb)) {
+                (Some(d), Some(s)) => d.copy_from_slice(s),
+                _ => return Some(Err(KernelError::BadShape)),
+            }
+        }
+    }
+    Some(Ok(()))
+}
+
 impl Kernels for TwoThreads {
     fn name(&self) -> &'static str {
         "two-threads"
@@ -172,6 +299,11 @@ impl Kernels for TwoThreads {
         p: &ConvI8<'_>,
         out: &mut [i8],
     ) -> Result<(), KernelError> {
+        if shape.cout() < MIN_SPLIT_COUT_I8 {
+            if let Some(r) = split_by_planes(shape, input, p, None, out) {
+                return r;
+            }
+        }
         let k = kernels::select();
         split_by_cout(MIN_SPLIT_COUT_I8, shape, p, out, |_, s, p, o| {
             k.conv3d_i8(s, input, p, o)
@@ -186,6 +318,11 @@ impl Kernels for TwoThreads {
         rows: &RowWindow,
         out: &mut [i8],
     ) -> Result<(), KernelError> {
+        if shape.cout() < MIN_SPLIT_COUT_I8 {
+            if let Some(r) = split_by_planes(shape, input, p, Some(rows), out) {
+                return r;
+            }
+        }
         // The rows are the same for every output channel; each half takes its channels'
         // part of the skipped rows' value.
         let k = kernels::select();

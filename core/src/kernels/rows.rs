@@ -197,12 +197,17 @@ impl RowWindow {
         r.map(|(lo, hi)| (usize::from(lo).min(n1), usize::from(hi).min(n1)))
     }
 
+    /// Output rows computed in plane `o0` of an output of `n1` rows per plane.
+    pub fn computed_in(&self, o0: usize, n1: usize) -> usize {
+        self.runs(o0, n1)
+            .iter()
+            .map(|&(lo, hi)| hi.saturating_sub(lo))
+            .sum()
+    }
+
     /// Output rows computed, of `n1` rows per plane over `n0` planes.
     pub fn computed(&self, n0: usize, n1: usize) -> usize {
-        (0..n0)
-            .flat_map(|o0| self.runs(o0, n1))
-            .map(|(lo, hi)| hi.saturating_sub(lo))
-            .sum()
+        (0..n0).map(|o0| self.computed_in(o0, n1)).sum()
     }
 
     /// The value `[cout][z]` of every row outside the runs: the inactive column of the output,
@@ -226,6 +231,29 @@ impl RowWindow {
         let src = self.out.v.get(c0 * no2..(c0 + n).checked_mul(no2)?)?;
         w.out.v.get_mut(..src.len())?.copy_from_slice(src);
         w.out.c = n;
+        Some(w)
+    }
+
+    /// The window of output x-planes `first..first + n` renumbered from 0 (same inactive
+    /// column; planes past this window's end compute no rows): for a conv run on a slab of
+    /// x-planes of its input, as the host's two-thread split does. The window that computes
+    /// everything stays so. `None` when `n` is above [`MAX_WINDOW_X`] or `first + n` overflows.
+    pub fn planes(&self, first: usize, n: usize) -> Option<Self> {
+        if n > MAX_WINDOW_X {
+            return None;
+        }
+        first.checked_add(n)?;
+        let mut w = self.clone();
+        if self.n0 == 0 {
+            return Some(w);
+        }
+        for (j, r) in w.runs.iter_mut().enumerate() {
+            *r = match self.runs.get(first + j) {
+                Some(src) if j < n && first + j < self.n0 => *src,
+                _ => [(0, 0); RUNS],
+            };
+        }
+        w.n0 = n;
         Some(w)
     }
 
@@ -507,6 +535,14 @@ mod tests {
         assert_eq!(part.output_column().unwrap().values(), &k[6..18]);
         assert_eq!(part.runs(1, 5), w.runs(1, 5));
         assert!(w.channels(2, 2).is_none());
+        // A slab of planes renumbers them and computes nothing past the window's planes.
+        let slab = w.planes(1, 4).unwrap();
+        assert_eq!(slab.runs(0, 5), w.runs(1, 5));
+        assert_eq!(slab.runs(2, 5), w.runs(3, 5));
+        assert_eq!(slab.runs(3, 5), [(0, 0); 3]);
+        assert_eq!(slab.output_column(), w.output_column());
+        assert_eq!(RowWindow::all().planes(3, 2), Some(RowWindow::all()));
+        assert!(w.planes(0, MAX_WINDOW_X + 1).is_none());
     }
 
     #[test]
