@@ -252,7 +252,7 @@ pub fn complete_with(
     }
     if p.diamond_r > 0 {
         morph::diamond_max(s, o, w, usize::from(p.diamond_r));
-        s.copy_from_slice(o);
+        morph::copy(s, o);
     }
     if p.close_rx > 0 || p.close_ry > 0 {
         let (rx, ry) = (usize::from(p.close_rx), usize::from(p.close_ry));
@@ -277,11 +277,11 @@ pub fn complete_with(
     }
     if p.median {
         smooth::median5(s, o, w);
-        s.copy_from_slice(o);
+        morph::copy(s, o);
     }
     if p.blur {
         smooth::blur5(s, o, w);
-        s.copy_from_slice(o);
+        morph::copy(s, o);
     }
     let mut output_valid = 0u32;
     for (ov, &v) in o.iter_mut().zip(s.iter()) {

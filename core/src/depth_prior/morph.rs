@@ -8,6 +8,17 @@
 //! bounds; the inner loops are plain element-wise max/min over contiguous slices, which the
 //! compiler vectorizes.
 
+/// `d = s` (equal lengths): on aarch64 the vector copy of the NEON kernels (the target's
+/// `memcpy` copies buffers of different alignment byte by byte; in tests its emulation),
+/// elsewhere `copy_from_slice`.
+#[inline(always)]
+pub(super) fn copy(d: &mut [u16], s: &[u16]) {
+    #[cfg(any(target_arch = "aarch64", test))]
+    crate::kernels::neon::lanes::copy_u16(d, s);
+    #[cfg(not(any(target_arch = "aarch64", test)))]
+    d.copy_from_slice(s);
+}
+
 /// `d[x] = op(d[x], s[x + k])` and `d[x] = op(d[x], s[x - k])` wherever both indices exist.
 #[inline(always)]
 fn combine_shifted<F: Fn(u16, u16) -> u16 + Copy>(d: &mut [u16], s: &[u16], k: usize, op: F) {
@@ -80,7 +91,7 @@ pub(super) fn rows<F: Fn(u16, u16) -> u16 + Copy>(
     for (s, d) in src.chunks_exact(w).zip(dst.chunks_exact_mut(w)) {
         // a = [e; r] ++ s ++ [e; r] (the padding is never written after the first fill).
         if let Some(mid) = a.get_mut(r..r + w) {
-            mid.copy_from_slice(s);
+            copy(mid, s);
         }
         let mut k = 1;
         let mut in_a = true;
@@ -117,7 +128,7 @@ pub(super) fn rows_shifted<F: Fn(u16, u16) -> u16 + Copy>(
     op: F,
 ) {
     for (s, d) in src.chunks_exact(w).zip(dst.chunks_exact_mut(w)) {
-        d.copy_from_slice(s);
+        copy(d, s);
         for k in 1..=r.min(w.saturating_sub(1)) {
             combine_shifted(d, s, k, op);
         }
@@ -139,7 +150,7 @@ pub(super) fn cols<F: Fn(u16, u16) -> u16 + Copy>(
         let mut first = true;
         for s in src.chunks_exact(w).skip(lo).take(hi + 1 - lo) {
             if first {
-                d.copy_from_slice(s);
+                copy(d, s);
                 first = false;
             } else {
                 combine(d, s, op);

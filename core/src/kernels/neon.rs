@@ -38,6 +38,7 @@ mod class;
 mod fusion;
 pub(crate) mod lanes;
 mod pairs;
+mod stride2;
 
 use super::add_lut;
 use super::direct::ALL_ROWS;
@@ -115,6 +116,10 @@ pub fn conv2d_i8(
         g.ax.iter()
             .all(|a| a.k == 1 && a.stride == 1 && a.pad == 0 && a.n_out == a.n_in);
     if pointwise && fusion::pointwise((g.cin, g.cout, g.out_vox()), input, p, out) {
+        return Ok(());
+    }
+    // 3x3 / stride 2 / padding 1 on few channels (c0, the image).
+    if stride2::conv(g, input, p, out) {
         return Ok(());
     }
     if conv(g, input, p, out) {

@@ -736,6 +736,35 @@ mod imp {
         };
         w.to_le_bytes()
     }
+
+    /// `dst[..n] = src[..n]` for `n` the shorter length: 32 bytes per `ld1` / `st1` pair
+    /// (byte elements: any alignment, unlike the target's `memcpy`, which copies misaligned
+    /// buffers byte by byte), the rest by `copy_from_slice`.
+    #[inline(always)]
+    pub fn copy_bytes(dst: &mut [u8], src: &[u8]) {
+        let n = dst.len().min(src.len());
+        let (Some(d), Some(s)) = (dst.get_mut(..n), src.get(..n)) else {
+            return;
+        };
+        let mut dc = d.chunks_exact_mut(32);
+        let mut sc = s.chunks_exact(32);
+        for (d32, s32) in (&mut dc).zip(&mut sc) {
+            // SAFETY: `s32` and `d32` are 32 readable / writable bytes; the asm reads the
+            // first and writes the second only, and declares the two registers it uses.
+            unsafe {
+                core::arch::asm!(
+                    "ld1 {{v0.16b, v1.16b}}, [{s}]",
+                    "st1 {{v0.16b, v1.16b}}, [{d}]",
+                    s = in(reg) s32.as_ptr(),
+                    d = in(reg) d32.as_mut_ptr(),
+                    out("v0") _,
+                    out("v1") _,
+                    options(nostack, preserves_flags)
+                );
+            }
+        }
+        dc.into_remainder().copy_from_slice(sc.remainder());
+    }
 }
 
 #[cfg(not(target_arch = "aarch64"))]
@@ -1295,6 +1324,27 @@ mod imp {
     pub fn pack_args(a: [K; 4]) -> [u8; 8] {
         core::array::from_fn(|j| a[j / 2][j % 2] as u8)
     }
+
+    /// `dst[..n] = src[..n]` for `n` the shorter length.
+    #[inline(always)]
+    pub fn copy_bytes(dst: &mut [u8], src: &[u8]) {
+        let n = dst.len().min(src.len());
+        if let (Some(d), Some(s)) = (dst.get_mut(..n), src.get(..n)) {
+            d.copy_from_slice(s);
+        }
+    }
 }
 
 pub use imp::*;
+
+/// [`copy_bytes`] for int8 slices.
+#[inline(always)]
+pub fn copy_i8(dst: &mut [i8], src: &[i8]) {
+    copy_bytes(bytemuck::cast_slice_mut(dst), bytemuck::cast_slice(src));
+}
+
+/// [`copy_bytes`] for u16 slices (whole elements: the byte lengths are even).
+#[inline(always)]
+pub fn copy_u16(dst: &mut [u16], src: &[u16]) {
+    copy_bytes(bytemuck::cast_slice_mut(dst), bytemuck::cast_slice(src));
+}
