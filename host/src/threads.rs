@@ -7,8 +7,8 @@
 //! host-side implementation decides how to run each call. The split is exact: an output channel
 //! depends only on its own weights, bias and multiplier, so both halves produce exactly the
 //! bits the single-threaded kernel would (tested against it on a real frame). Convs with
-//! fewer than [`MIN_SPLIT_COUT`] (f32) output channels, the 1x1x1 fusion, the adds and the
-//! class argmax run on the caller's thread.
+//! fewer than [`MIN_SPLIT_COUT`] (f32) output channels, the f32 pointwise kernels and the adds
+//! run on the caller's thread.
 //!
 //! int8 3D convs with fewer than [`MIN_SPLIT_COUT_I8`] output channels (the 8-channel L1 convs
 //! e1 and hd: half the frame's MACs), whose halves by channel would run the 8-channel kernels
@@ -17,6 +17,11 @@
 //! so that only the true volume border is padding) and the caller copies the planes back. With
 //! the FoV row window the cut balances the computed rows, not the planes. Also exact: a kept
 //! output plane reads exactly the input it reads in the whole conv.
+//!
+//! The int8 pointwise kernels — the 1x1x1 fusions f1/f2 and the class conv with its argmax —
+//! are split by voxels ([`split_voxels`]: each thread gets a copy of its voxels of the
+//! `[c][voxels]` inputs, a gathered warp input gathered into a dense copy of its voxels), bit
+//! for bit the same per voxel.
 
 use slcf_core::config::Dims3;
 use slcf_core::kernels::{
@@ -287,6 +292,47 @@ fn split_by_planes(
     Some(Ok(()))
 }
 
+/// Fewest voxels a pointwise kernel must have to be split by voxels.
+const MIN_SPLIT_VOXELS: usize = 4096;
+
+/// Voxels `v0..v1` of every channel of a `[c][voxels]` tensor, as a dense `[c][v1 - v0]` copy.
+fn voxel_slab(t: &[i8], voxels: usize, (v0, v1): (usize, usize)) -> Option<Vec<i8>> {
+    let mut out = Vec::with_capacity((t.len() / voxels.max(1)) * v1.saturating_sub(v0));
+    for ch in t.chunks_exact(voxels.max(1)) {
+        out.extend_from_slice(ch.get(v0..v1)?);
+    }
+    Some(out)
+}
+
+/// Runs `run(v0, v1)` on the voxel halves `0..voxels / 2` (helper thread) and `voxels / 2..`
+/// (this thread) and returns both results in that order.
+fn split_voxels<R: Send>(
+    voxels: usize,
+    run: impl Fn(usize, usize) -> Result<R, KernelError> + Sync,
+) -> Result<(R, R), KernelError> {
+    let mid = voxels / 2;
+    std::thread::scope(|sc| {
+        let h = sc.spawn(|| run(0, mid));
+        let hi = run(mid, voxels);
+        let lo = h.join().unwrap_or(Err(KernelError::BadShape));
+        Ok((lo?, hi?))
+    })
+}
+
+/// Copies a `[c][n]` slab back into voxels `v0..v0 + n` of every channel of `[c][voxels]`.
+fn put_voxels(out: &mut [i8], voxels: usize, v0: usize, slab: &[i8]) -> Result<(), KernelError> {
+    let n = slab.len() / (out.len() / voxels.max(1)).max(1);
+    for (dst, src) in out
+        .chunks_exact_mut(voxels.max(1))
+        .zip(slab.chunks_exact(n.max(1)))
+    {
+        dst.get_mut(v0..v0 + n)
+            .ok_or(KernelError::BadShape)?
+            .copy_from_slice(src);
+    }
+    Ok(())
+}
+
 impl Kernels for TwoThreads {
     fn name(&self) -> &'static str {
         "two-threads"
@@ -379,7 +425,50 @@ impl Kernels for TwoThreads {
         p: &ConvI8<'_>,
         out: &mut [i8],
     ) -> Result<(), KernelError> {
-        kernels::select().fusion1x1_i8(shape, a, b, p, out)
+        use kernels::FusionInput;
+        let k = kernels::select();
+        let v = shape.voxels();
+        if v < MIN_SPLIT_VOXELS
+            || a.len() != shape.ca() * v
+            || out.len() != shape.cout() * v
+            || matches!(b, FusionInput::Dense(d) if d.len() != shape.cb() * v)
+            || matches!(b, FusionInput::Gather { src, map }
+                if map.len() != v || src.len() != shape.cb() * v
+                    || map.iter().any(|&m| m != kernels::OUTSIDE && m as usize >= v))
+        {
+            return k.fusion1x1_i8(shape, a, b, p, out);
+        }
+        let (lo, hi) = split_voxels(v, |v0, v1| {
+            let sub = kernels::FusionShape::new(shape.ca(), shape.cb(), shape.cout(), v1 - v0)?;
+            let sa = voxel_slab(a, v, (v0, v1)).ok_or(KernelError::BadShape)?;
+            let dense;
+            let sb = match b {
+                FusionInput::Dense(d) => {
+                    dense = voxel_slab(d, v, (v0, v1)).ok_or(KernelError::BadShape)?;
+                    FusionInput::Dense(&dense[..])
+                }
+                FusionInput::Gather { src, map } => {
+                    // The kernel wants the source on the output grid: gather this half's
+                    // voxels here (outside = the zero point, a real zero, as in the kernel).
+                    let part = map.get(v0..v1).ok_or(KernelError::BadShape)?;
+                    let zp = p.zp_in.clamp(-128, 127) as i8;
+                    dense = src
+                        .chunks_exact(v)
+                        .flat_map(|ch| {
+                            part.iter()
+                                .map(move |&m| ch.get(m as usize).copied().unwrap_or(zp))
+                        })
+                        .collect::<Vec<i8>>();
+                    FusionInput::Dense(&dense[..])
+                }
+                FusionInput::Broadcast(c) => FusionInput::Broadcast(c),
+            };
+            let mut o = vec![0i8; shape.cout() * (v1 - v0)];
+            k.fusion1x1_i8(&sub, &sa, sb, p, &mut o)?;
+            Ok(o)
+        })?;
+        put_voxels(out, v, 0, &lo)?;
+        put_voxels(out, v, v / 2, &hi)
     }
 
     fn add_upsampled_i8(
@@ -400,7 +489,21 @@ impl Kernels for TwoThreads {
         p: &ConvI8<'_>,
         labels: &mut [u8],
     ) -> Result<(), KernelError> {
-        kernels::select().class_argmax_i8(shape, input, p, labels)
+        let k = kernels::select();
+        let v = shape.voxels();
+        if v < MIN_SPLIT_VOXELS || input.len() != shape.cin() * v || labels.len() != v {
+            return k.class_argmax_i8(shape, input, p, labels);
+        }
+        let (l0, l1) = labels.split_at_mut(v / 2);
+        let halves = [std::sync::Mutex::new(l0), std::sync::Mutex::new(l1)];
+        split_voxels(v, |v0, v1| {
+            let sub = kernels::PointwiseShape::new(shape.cin(), shape.cout(), v1 - v0)?;
+            let si = voxel_slab(input, v, (v0, v1)).ok_or(KernelError::BadShape)?;
+            let half = &halves[usize::from(v0 > 0)];
+            let mut part = half.lock().map_err(|_| KernelError::BadShape)?;
+            k.class_argmax_i8(&sub, &si, p, &mut part)
+        })?;
+        Ok(())
     }
 
     fn fusion1x1_f32(
