@@ -392,9 +392,22 @@ pub(crate) fn fill_outside(g: &Geom, rows: &RowWindow, out: &mut [i8]) {
         for o0 in 0..a0.n_out {
             let base = o0 * no1 * no2;
             let mut fill = |from: usize, to: usize| {
-                for oy in from..to {
-                    if let Some(dst) = out_c.get_mut(base + oy * no2..base + (oy + 1) * no2) {
-                        dst.copy_from_slice(k);
+                let Some(dst) = out_c.get_mut(base + from * no2..base + to * no2) else {
+                    return;
+                };
+                // Rows of 16, 8 or 4 as fixed-size stores (a copy of a run-time length is a
+                // call of the target's memcpy, byte-wise for short rows).
+                let done = match no2 {
+                    16 => fill_rows::<16>(dst, k),
+                    8 => fill_rows::<8>(dst, k),
+                    4 => fill_rows::<4>(dst, k),
+                    _ => false,
+                };
+                if !done {
+                    for d in dst.chunks_exact_mut(no2.max(1)) {
+                        if d.len() == k.len() {
+                            d.copy_from_slice(k);
+                        }
                     }
                 }
             };
@@ -409,6 +422,21 @@ pub(crate) fn fill_outside(g: &Geom, rows: &RowWindow, out: &mut [i8]) {
             fill(y, no1);
         }
     }
+}
+
+/// `dst` (a multiple of `N` long) as copies of the `N` values `k`; `false` (nothing written)
+/// when `k` is not `N` long.
+#[inline(always)]
+fn fill_rows<const N: usize>(dst: &mut [i8], k: &[i8]) -> bool {
+    let Ok(k) = <&[i8; N]>::try_from(k) else {
+        return false;
+    };
+    for d in dst.chunks_exact_mut(N) {
+        if let Ok(d) = <&mut [i8; N]>::try_from(d) {
+            *d = *k;
+        }
+    }
+    true
 }
 
 #[cfg(test)]

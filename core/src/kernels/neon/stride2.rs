@@ -80,7 +80,15 @@ pub(super) fn conv(g: &Geom, input: &[i8], p: &ConvI8<'_>, out: &mut [i8]) -> bo
                 };
                 for (c, qc) in q.iter().enumerate().take(ncout) {
                     let off = ((c0 + c) * oh + oy) * ow + ox0;
-                    if let (Some(dst), Some(qc)) = (out.get_mut(off..off + n), qc.get(..n)) {
+                    // Whole vectors as one 8-byte store (a copy of a run-time length is a
+                    // call of the target's byte-wise memcpy).
+                    if n == V {
+                        if let Some(Ok(dst)) =
+                            out.get_mut(off..off + V).map(<&mut [i8; V]>::try_from)
+                        {
+                            *dst = *qc;
+                        }
+                    } else if let (Some(dst), Some(qc)) = (out.get_mut(off..off + n), qc.get(..n)) {
                         dst.copy_from_slice(qc);
                     }
                 }
