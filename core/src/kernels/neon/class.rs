@@ -1,17 +1,15 @@
 //! NEON int8 class conv (1x1x1) + per-voxel argmax, bit-identical to
 //! [`reference_i8::class_argmax`].
 //!
-//! The accumulators `sum w (x - zp)` of 8 consecutive voxels and a block of 8 classes are
-//! built with the conv kernel's widening multiply-accumulate by lane ([`lanes::mla_lane`]),
-//! from 0 (exact: `cin * 255 * 128 < 2^31` for the channel counts accepted here). The rest is
-//! the reference's arithmetic: the saturating bias add, the optional ReLU, and the comparison
-//! of the dequantization-consistent keys `(acc * mult) << (S - shift)` (or of the
-//! accumulators when every class shares one positive multiplier), ties to the smallest class;
-//! vectorized over the 8 voxels in i64 when every key provably fits, else per voxel in i128.
+//! The reference's arithmetic: logits `bias + sum w (x - zp)` (the bias starts the
+//! accumulators where no partial sum can saturate), the optional ReLU, and the comparison of
+//! the dequantization-consistent keys `(logit * mult) << (S - shift)`, ties to the smallest
+//! class, here in i64 lanes when every key provably fits. The vector path ([`fast`]) takes 8
+//! input channels (SLCF-S's `hd`); every other shape or parameter set runs the reference.
 
-use super::super::reference_i8::{self, check_class, uniform_multiplier};
+use super::super::reference_i8::{self, check_class};
 use super::super::{check_len, Buffer, ConvI8, KernelError, PointwiseShape};
-use super::{bias_fold_ok, lanes, mla8, NB};
+use super::{bias_fold_ok, lanes, NB};
 
 /// Voxels per vector.
 const V: usize = 8;
@@ -20,9 +18,9 @@ const MAX_CIN: usize = 64;
 /// Most classes the kernel takes.
 const MAX_CLASSES: usize = 32;
 
-/// The class argmax; same results and errors as the reference, which it falls back to for
-/// shapes outside its tables (more than [`MAX_CIN`] inputs or [`MAX_CLASSES`] classes, a voxel
-/// count that is not a multiple of 8).
+/// The class argmax; same results and errors as the reference, which it runs for everything
+/// [`fast`] does not take (more than [`MAX_CIN`] inputs or [`MAX_CLASSES`] classes, a voxel
+/// count that is not a multiple of 8, another channel count than 8, keys beyond i64).
 pub fn class_argmax(
     shape: &PointwiseShape,
     input: &[i8],
@@ -35,21 +33,6 @@ pub fn class_argmax(
     if cin == 0 || cin > MAX_CIN || cls == 0 || cls > MAX_CLASSES || !vox.is_multiple_of(V) {
         return reference_i8::class_argmax(shape, input, p, labels);
     }
-    // Packed weights: block b, input channel ci -> the i16 weights of classes 8b..8b+8.
-    let blocks = cls.div_ceil(NB);
-    let mut wpk = [[[0i16; NB]; MAX_CIN]; MAX_CLASSES / NB];
-    for (co, w_co) in p.weights.chunks_exact(cin).enumerate().take(cls) {
-        for (ci, &w) in w_co.iter().enumerate() {
-            if let Some(slot) = wpk
-                .get_mut(co / NB)
-                .and_then(|b| b.get_mut(ci))
-                .and_then(|v| v.get_mut(co % NB))
-            {
-                *slot = i16::from(w);
-            }
-        }
-    }
-    let uniform = uniform_multiplier(p);
     let s_max = p.shift.iter().copied().max().unwrap_or(0);
     // Per class: its multiplier and the left shift of its key (shifts are validated in
     // -31..=31: e in 0..=62, |key| < 2^124).
@@ -78,118 +61,9 @@ pub fn class_argmax(
     if keys64 && fast(shape, input, p, &km64, labels) {
         return Ok(());
     }
-    let zp = p.zp_in as i8; // validated to -128..=127 by check_class
-    let mut acc = [[0i32; V]; MAX_CLASSES];
-    let mut xs = [lanes::x_from(&[0; V], 0); MAX_CIN];
-    for (chunk, lab) in labels.chunks_exact_mut(V).enumerate() {
-        let v0 = chunk * V;
-        for (ci, x) in xs.iter_mut().enumerate().take(cin) {
-            let bytes: [i8; V] = input
-                .get(ci * vox + v0..ci * vox + v0 + V)
-                .and_then(|s| s.try_into().ok())
-                .unwrap_or([zp; V]);
-            *x = lanes::x_from(&bytes, zp);
-        }
-        // Vectorized argmax over the 8 voxels when the keys fit i64 (or, with one shared
-        // multiplier, on the logits themselves), compared lane by lane, classes in increasing
-        // order (ties keep the smaller class, as the reference); else the reference's scalar
-        // i128 keys per voxel.
-        let vector = uniform || keys64;
-        let (mut best, mut arg) = ([lanes::splat64(i64::MIN); 4], [lanes::splat64(0); 4]);
-        let (mut best32, mut arg32) = ([lanes::splat(i32::MIN); 2], [lanes::splat(0); 2]);
-        for (b, wb) in wpk.iter().enumerate().take(blocks) {
-            let mut lo = [lanes::splat(0); NB];
-            let mut hi = [lanes::splat(0); NB];
-            for (x, w) in xs.iter().zip(wb.iter()).take(cin) {
-                mla8(&mut lo, &mut hi, *x, lanes::w_from(w));
-            }
-            for (k, (&l, &h)) in lo.iter().zip(hi.iter()).enumerate() {
-                let co = b * NB + k;
-                if co >= cls {
-                    break;
-                }
-                if !vector {
-                    if let Some(a) = acc.get_mut(co) {
-                        a[..4].copy_from_slice(&lanes::lanes(l));
-                        a[4..].copy_from_slice(&lanes::lanes(h));
-                    }
-                    continue;
-                }
-                let bias = p.bias.get(co).copied().unwrap_or(0);
-                let halves = [
-                    lanes::bias_relu(l, bias, p.relu),
-                    lanes::bias_relu(h, bias, p.relu),
-                ];
-                if uniform {
-                    for ((bv, av), x) in best32.iter_mut().zip(arg32.iter_mut()).zip(halves) {
-                        lanes::max_arg32(bv, av, x, co as i32);
-                    }
-                } else {
-                    let (m, e) = km64[co];
-                    for (q, x) in halves.into_iter().enumerate() {
-                        let (k0, k1) = lanes::keys(x, m as i32, i64::from(e));
-                        if let (Some(b0), Some(a0)) = (best.get_mut(2 * q), arg.get_mut(2 * q)) {
-                            lanes::max_arg(b0, a0, k0, co as i64);
-                        }
-                        if let (Some(b1), Some(a1)) =
-                            (best.get_mut(2 * q + 1), arg.get_mut(2 * q + 1))
-                        {
-                            lanes::max_arg(b1, a1, k1, co as i64);
-                        }
-                    }
-                }
-            }
-        }
-        if vector {
-            let mut a8 = [0i64; V];
-            if uniform {
-                for (q, a) in arg32.iter().enumerate() {
-                    for (j, &v) in lanes::lanes(*a).iter().enumerate() {
-                        if let Some(d) = a8.get_mut(4 * q + j) {
-                            *d = i64::from(v);
-                        }
-                    }
-                }
-            } else {
-                for (q, a) in arg.iter().enumerate() {
-                    for (j, &v) in lanes::lanes64(*a).iter().enumerate() {
-                        if let Some(d) = a8.get_mut(2 * q + j) {
-                            *d = v;
-                        }
-                    }
-                }
-            }
-            for (o, &a) in lab.iter_mut().zip(&a8) {
-                *o = a as u8;
-            }
-            continue;
-        }
-        for (j, out) in lab.iter_mut().enumerate() {
-            let logit = |co: usize| -> i32 {
-                let a = acc[co][j].saturating_add(p.bias.get(co).copied().unwrap_or(0));
-                if p.relu && a < 0 {
-                    0
-                } else {
-                    a
-                }
-            };
-            let key = |co: usize| -> i128 {
-                let (m, e) = km[co];
-                (i128::from(logit(co)) * m) << e
-            };
-            let mut arg = 0u8;
-            let mut best = key(0);
-            for co in 1..cls {
-                let k = key(co);
-                if k > best {
-                    best = k;
-                    arg = co as u8;
-                }
-            }
-            *out = arg;
-        }
-    }
-    Ok(())
+    // Other shapes and parameters: the reference (the firmware's code budget has no room
+    // for a second vector path; SLCF-S takes the one above).
+    reference_i8::class_argmax(shape, input, p, labels)
 }
 
 /// Input channels of the fast path (SLCF-S's `hd -> cls`).

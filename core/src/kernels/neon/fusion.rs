@@ -142,7 +142,9 @@ struct Hoisted<'w> {
 }
 
 /// The voxel loop of one block; `LEFT`: some requantization shifts left. Whole chunks of 8
-/// first, then a partial last one (`PART`: its loads go through a zero-point-padded copy).
+/// first, then a partial last one (`PART`: its loads go through a zero-point-padded copy;
+/// one copy of that code for both `LEFT`, with the left shifts, to keep the firmware within
+/// its code budget).
 #[inline(always)]
 fn block<const LEFT: bool>(k: &Block<'_>, a: &[i8], b: &FusionInput<'_, i8>, out: &mut [i8]) {
     let (ca, cb, vox) = (k.ca, k.cb, k.vox);
@@ -161,7 +163,7 @@ fn block<const LEFT: bool>(k: &Block<'_>, a: &[i8], b: &FusionInput<'_, i8>, out
         chunk::<LEFT, false>(k, &h, a, b, out, v0, V);
     }
     if whole < vox {
-        chunk::<LEFT, true>(k, &h, a, b, out, whole, vox - whole);
+        chunk::<true, true>(k, &h, a, b, out, whole, vox - whole);
     }
 }
 

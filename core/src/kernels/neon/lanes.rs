@@ -140,55 +140,11 @@ mod imp {
         }
     }
 
-    /// The keys `(a[j] * m) << e` of lanes 0-1 and 2-3 (exact when they fit i64).
-    #[inline(always)]
-    pub fn keys(a: A, m: i32, e: i64) -> (K, K) {
-        // SAFETY: register-only NEON operations.
-        unsafe {
-            let (mv, ev) = (vdup_n_s32(m), vdupq_n_s64(e));
-            (
-                vshlq_s64(vmull_s32(vget_low_s32(a), mv), ev),
-                vshlq_s64(vmull_high_s32(a, vdupq_n_s32(m)), ev),
-            )
-        }
-    }
-
-    /// Where `k > best`: `best = k` and `arg = c` (ties keep the earlier class).
-    #[inline(always)]
-    pub fn max_arg(best: &mut K, arg: &mut K, k: K, c: i64) {
-        // SAFETY: register-only NEON operations.
-        unsafe {
-            let gt = vcgtq_s64(k, *best);
-            *best = vbslq_s64(gt, k, *best);
-            *arg = vbslq_s64(gt, vdupq_n_s64(c), *arg);
-        }
-    }
-
-    /// Where `a > best`: `best = a` and `arg = c` (i32 lanes).
-    #[inline(always)]
-    pub fn max_arg32(best: &mut A, arg: &mut A, a: A, c: i32) {
-        // SAFETY: register-only NEON operations.
-        unsafe {
-            let gt = vcgtq_s32(a, *best);
-            *best = vbslq_s32(gt, a, *best);
-            *arg = vbslq_s32(gt, vdupq_n_s32(c), *arg);
-        }
-    }
-
     /// All lanes `v` (i64).
     #[inline(always)]
     pub fn splat64(v: i64) -> K {
         // SAFETY: register-only NEON operation.
         unsafe { vdupq_n_s64(v) }
-    }
-
-    /// The 2 lanes of `k`.
-    #[inline(always)]
-    pub fn lanes64(k: K) -> [i64; 2] {
-        let mut out = [0i64; 2];
-        // SAFETY: `out` is 16 writable bytes.
-        unsafe { vst1q_s64(out.as_mut_ptr(), k) };
-        out
     }
 
     /// 16 lanes of i8 (a lookup table of [`tbx`]).
@@ -369,15 +325,6 @@ mod imp {
             let x = vminq_s32(vmaxq_s32(x, vdupq_n_s32(r.lo_mz)), vdupq_n_s32(r.hi_mz));
             vaddq_s32(x, vdupq_n_s32(r.zp))
         }
-    }
-
-    /// The 4 lanes of `a`.
-    #[inline(always)]
-    pub fn lanes(a: A) -> [i32; 4] {
-        let mut out = [0i32; 4];
-        // SAFETY: `out` is 16 writable bytes.
-        unsafe { vst1q_s32(out.as_mut_ptr(), a) };
-        out
     }
 
     /// The 8 values of `(lo, hi)` (in -128..=127) as bytes.
@@ -841,45 +788,10 @@ mod imp {
         })
     }
 
-    /// The keys `(a[j] * m) << e` of lanes 0-1 and 2-3 (wrapping like the vector shift).
-    #[inline(always)]
-    pub fn keys(a: A, m: i32, e: i64) -> (K, K) {
-        let k = |x: i32| (i64::from(x) * i64::from(m)).wrapping_shl(e as u32);
-        ([k(a[0]), k(a[1])], [k(a[2]), k(a[3])])
-    }
-
-    /// Where `k > best`: `best = k` and `arg = c` (ties keep the earlier class).
-    #[inline(always)]
-    pub fn max_arg(best: &mut K, arg: &mut K, k: K, c: i64) {
-        for j in 0..2 {
-            if k[j] > best[j] {
-                best[j] = k[j];
-                arg[j] = c;
-            }
-        }
-    }
-
-    /// Where `a > best`: `best = a` and `arg = c` (i32 lanes).
-    #[inline(always)]
-    pub fn max_arg32(best: &mut A, arg: &mut A, a: A, c: i32) {
-        for j in 0..4 {
-            if a[j] > best[j] {
-                best[j] = a[j];
-                arg[j] = c;
-            }
-        }
-    }
-
     /// All lanes `v` (i64).
     #[inline(always)]
     pub fn splat64(v: i64) -> K {
         [v; 2]
-    }
-
-    /// The 2 lanes of `k`.
-    #[inline(always)]
-    pub fn lanes64(k: K) -> [i64; 2] {
-        k
     }
 
     /// 16 lanes of i8 (a lookup table of [`tbx`]).
@@ -1048,12 +960,6 @@ mod imp {
             let v = rshr(v.saturating_add(fixup), r.right);
             v.max(r.lo_mz).min(r.hi_mz) + r.zp
         })
-    }
-
-    /// The 4 lanes of `a`.
-    #[inline(always)]
-    pub fn lanes(a: A) -> [i32; 4] {
-        a
     }
 
     /// The 8 values of `(lo, hi)` as bytes.
@@ -1292,7 +1198,8 @@ mod imp {
     /// The keys `(a[j] * m) << e` of lanes 0-1 and 2-3 (wrapping like the vector shift).
     #[inline(always)]
     pub fn keys_v(a: A, m: A, e: K) -> (K, K) {
-        keys(a, m[0], e[0])
+        let k = |x: i32| (i64::from(x) * i64::from(m[0])).wrapping_shl(e[0] as u32);
+        ([k(a[0]), k(a[1])], [k(a[2]), k(a[3])])
     }
 
     /// `max(a, 0)`.

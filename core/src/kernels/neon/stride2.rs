@@ -54,7 +54,6 @@ pub(super) fn conv(g: &Geom, input: &[i8], p: &ConvI8<'_>, out: &mut [i8]) -> bo
         let (rq, bias) = block_params(p, c0, ncout, lo);
         let rqv = rq.map(|r| lanes::RequantV::new(&r));
         let biasv = bias.map(lanes::splat);
-        let left = rq.iter().any(|r| r.left != 0);
         for oy in 0..oh {
             for (ci, (rc, vc)) in rows.iter_mut().zip(valid.iter_mut()).enumerate().take(cin) {
                 for (ky, (r, v)) in rc.iter_mut().zip(vc.iter_mut()).enumerate() {
@@ -73,11 +72,7 @@ pub(super) fn conv(g: &Geom, input: &[i8], p: &ConvI8<'_>, out: &mut [i8]) -> bo
             let args = (&rows, &valid, cin, &wpk, biasv, &rqv, zpv);
             for ox0 in (0..ow).step_by(V) {
                 let n = V.min(ow - ox0);
-                let q = if left {
-                    chunk::<true>(args, ox0)
-                } else {
-                    chunk::<false>(args, ox0)
-                };
+                let q = chunk(args, ox0);
                 for (c, qc) in q.iter().enumerate().take(ncout) {
                     let off = ((c0 + c) * oh + oy) * ow + ox0;
                     // Whole vectors as one 8-byte store (a copy of a run-time length is a
@@ -112,10 +107,7 @@ type Args<'a> = (
 
 /// The 8 outputs from `ox0` of the block's 8 channels (lanes past the row are garbage).
 #[inline(always)]
-fn chunk<const LEFT: bool>(
-    (rows, valid, cin, wpk, biasv, rqv, zpv): Args<'_>,
-    ox0: usize,
-) -> [[i8; V]; NB] {
+fn chunk((rows, valid, cin, wpk, biasv, rqv, zpv): Args<'_>, ox0: usize) -> [[i8; V]; NB] {
     let (mut acc_lo, mut acc_hi) = (biasv, biasv);
     for ci in 0..cin {
         for ky in 0..3 {
@@ -146,8 +138,8 @@ fn chunk<const LEFT: bool>(
     }
     core::array::from_fn(|c| {
         lanes::narrow(
-            lanes::requant_v::<LEFT>(acc_lo[c], &rqv[c]),
-            lanes::requant_v::<LEFT>(acc_hi[c], &rqv[c]),
+            lanes::requant_v::<true>(acc_lo[c], &rqv[c]),
+            lanes::requant_v::<true>(acc_hi[c], &rqv[c]),
         )
     })
 }
