@@ -217,6 +217,58 @@ fn qat_with_a_float_file_is_a_clear_error() {
 }
 
 #[test]
+fn fake_quant_forward_is_the_float_one_when_off_and_close_to_it_when_on() {
+    use slcf_host::train::export::load_slcf;
+    use slcf_host::train::fake_quant::{Agreement, FakeQuant};
+    use slcf_host::train::prepare::{load_sequence, open_dataset};
+    use slcf_host::train::run::{argmax_labels, run_sequence, run_sequence_q, to_full};
+    let Some(root) = kitti_root() else { return };
+    let dev = slcf_host::train::Device::flex();
+    let (net, cfg) = load_slcf(&shipped("slcf-s.f32.slcf"), &dev).unwrap();
+    let ds = open_dataset(&root).unwrap();
+    let frames = load_sequence(&cfg, &ds, "09", Some(1), &cache()).unwrap();
+    let logits = |q: Option<&FakeQuant>| {
+        let mut out = Vec::new();
+        run_sequence_q(&net, &cfg, &frames, &dev, q, |_, l| {
+            out.push(slcf_host::train::net::tensor_vec(l.clone().into_data()));
+        });
+        out.remove(0)
+    };
+    let mut float = Vec::new();
+    run_sequence(&net, &cfg, &frames, &dev, |_, l| {
+        float.push(slcf_host::train::net::tensor_vec(l.clone().into_data()));
+    });
+    let mut fq = FakeQuant::from_int8_file(&shipped("slcf-s.int8.slcf"), &cfg).unwrap();
+    let mut off = fq.clone();
+    off.weights = false;
+    off.enabled.iter_mut().for_each(|e| *e = false);
+    assert_eq!(
+        logits(Some(&off)),
+        float[0],
+        "a switched-off fake quant changed the forward"
+    );
+    // Switched on: the labels move on a few percent of the voxels (as the int8 engine's do:
+    // 97.7 % of all, 90.9 % of the occupied FoV voxels on this frame), not on none or most.
+    let mut agree = Agreement::default();
+    let labels = |q: Option<&FakeQuant>| {
+        let mut out = Vec::new();
+        run_sequence_q(&net, &cfg, &frames, &dev, q, |_, l| {
+            out.push(to_full(&cfg, &argmax_labels(l)));
+        });
+        out.remove(0)
+    };
+    fq.weights = true;
+    agree.add(&labels(None), &labels(Some(&fq)), &frames[0].fov_full);
+    let [all, fov, occupied] = agree.percent();
+    assert!((95.0..99.9).contains(&all), "all voxels: {all:.2} %");
+    assert!((98.0..99.9).contains(&fov), "FoV: {fov:.2} %");
+    assert!(
+        (80.0..99.0).contains(&occupied),
+        "occupied FoV: {occupied:.2} %"
+    );
+}
+
+#[test]
 fn root_without_sequences_is_a_clear_error() {
     let dir = Tmp::new();
     let e = train(&opts(dir.path(), &dir.path().join("out"), 1)).unwrap_err();
