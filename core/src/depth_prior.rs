@@ -37,7 +37,8 @@
 //! smoother prior.
 //!
 //! Memory: the output plane and one scratch plane of the same size (`Depth` and `DepthTmp` of
-//! the arena); no other buffer, under 2 KiB of stack.
+//! the arena); no other buffer but row buffers on the stack (under 16 KiB: two 4 KiB rows
+//! of the doubling row pass, one of the vector fill; see `morph`).
 //!
 //! # Relative depth ([`fit_relative`], [`apply_relative`])
 //!

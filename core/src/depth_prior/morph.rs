@@ -52,7 +52,7 @@ pub(super) fn min_op(a: u16, b: u16) -> u16 {
 
 /// Longest row (plus padding) the doubling row pass and the vector fill take (two and one
 /// stack buffers of this many `u16`).
-const ROW_BUF: usize = 4096;
+const ROW_BUF: usize = 2048;
 
 /// The neutral element of `op` (max: 0, min: `u16::MAX`).
 #[inline(always)]
@@ -338,6 +338,7 @@ mod tests {
             assert_eq!(a[i], want, "pixel {i}");
         }
     }
+
     #[test]
     fn doubling_rows_match_shifted_rows() {
         // Widths around the buffer limit, radii 0..=20 (2 and up by doubling), both ops.
@@ -347,8 +348,8 @@ mod tests {
             (5, 4),
             (37, 3),
             (300, 2),
-            (4050, 2),
-            (4096, 1),
+            (2010, 2),
+            (2048, 1),
         ] {
             let src = random_plane(w, h, (w * 7 + h) as u64, 40);
             let radii: &[usize] = if cfg!(miri) {
