@@ -19,7 +19,7 @@
 //! output plane reads exactly the input it reads in the whole conv.
 //!
 //! The int8 pointwise kernels — the 1x1x1 fusions f1/f2 and the class conv with its argmax —
-//! are split by voxels ([`split_voxels`]: each thread gets a copy of its voxels of the
+//! are split by voxels (each thread gets a copy of its voxels of the
 //! `[c][voxels]` inputs, a gathered warp input gathered into a dense copy of its voxels), bit
 //! for bit the same per voxel.
 
@@ -140,6 +140,42 @@ impl CoutShape for Conv2dShape {
     }
 }
 
+/// Runs `lo` on a scoped helper thread and `hi` on this one; both results, the first error
+/// (a panicking helper counts as [`KernelError::BadShape`]).
+fn on_two_threads<A: Send, B>(
+    lo: impl FnOnce() -> Result<A, KernelError> + Send,
+    hi: impl FnOnce() -> Result<B, KernelError>,
+) -> Result<(A, B), KernelError> {
+    std::thread::scope(|sc| {
+        let h = sc.spawn(lo);
+        let b = hi();
+        let a = h.join().unwrap_or(Err(KernelError::BadShape));
+        Ok((a?, b?))
+    })
+}
+
+/// Copies `len` values of each channel: from `src` (channels of `src_chan` values, starting
+/// at `src_at`) into `dst` (channels of `dst_chan`, at `dst_at`). How the halves of a split
+/// go back into the whole output.
+fn copy_channels(
+    dst: &mut [i8],
+    (dst_chan, dst_at): (usize, usize),
+    src: &[i8],
+    (src_chan, src_at): (usize, usize),
+    len: usize,
+) -> Result<(), KernelError> {
+    for (d, s) in dst
+        .chunks_exact_mut(dst_chan.max(1))
+        .zip(src.chunks_exact(src_chan.max(1)))
+    {
+        match (d.get_mut(dst_at..dst_at + len), s.get(src_at..src_at + len)) {
+            (Some(d), Some(s)) => d.copy_from_slice(s),
+            _ => return Err(KernelError::BadShape),
+        }
+    }
+    Ok(())
+}
+
 /// Runs `run(first output channel, shape, params, out)` on the two output-channel halves of a
 /// conv, the first on a scoped helper thread and the second here; unsplit (on this thread) below `min` output channels or when the
 /// arguments do not split (the kernel then reports the error).
@@ -165,11 +201,7 @@ where
     };
     let (s0, s1) = (shape.with_cout(lo)?, shape.with_cout(cout - lo)?);
     let (o0, o1) = out.split_at_mut(lo * (shape.output_len() / cout));
-    std::thread::scope(|sc| {
-        let h = sc.spawn(|| run(0, &s0, &p0, o0));
-        let r1 = run(lo, &s1, &p1, o1);
-        h.join().unwrap_or(Err(KernelError::BadShape)).and(r1)
-    })
+    on_two_threads(|| run(0, &s0, &p0, o0), || run(lo, &s1, &p1, o1)).map(|_| ())
 }
 
 /// Fewest output x-planes a conv must have to be split by planes.
@@ -264,32 +296,24 @@ fn split_by_planes(
         }
     }
     let mid = mid.clamp(1, d_out.x - 1);
-    let (lo, hi) = std::thread::scope(|sc| {
-        let h = sc.spawn(|| run_slab(shape, input, p, rows, (0, mid)));
-        let hi = run_slab(shape, input, p, rows, (mid, d_out.x));
-        (h.join().unwrap_or(Err(KernelError::BadShape)), hi)
-    });
-    let (lo, hi) = match (lo, hi) {
-        (Ok(a), Ok(b)) => (a, b),
-        (Err(e), _) | (_, Err(e)) => return Some(Err(e)),
-    };
+    let halves = on_two_threads(
+        || run_slab(shape, input, p, rows, (0, mid)),
+        || run_slab(shape, input, p, rows, (mid, d_out.x)),
+    );
     let oplane = d_out.y * d_out.z;
-    let chan = d_out.x * oplane;
-    for slab in [lo, hi] {
-        let sub_chan = slab.out.len() / shape.cout().max(1);
-        for (dst, src) in out
-            .chunks_exact_mut(chan)
-            .zip(slab.out.chunks_exact(sub_chan.max(1)))
-        {
-            let (a, b) = (slab.xa * oplane, slab.xb * oplane);
-            let (sa, sb) = ((slab.xa - slab.ia) * oplane, (slab.xb - slab.ia) * oplane);
-            match (dst.get_mut(a..b), src.get(sa..sb)) {
-                (Some(d), Some(s)) => d.copy_from_slice(s),
-                _ => return Some(Err(KernelError::BadShape)),
-            }
+    Some(halves.and_then(|(lo, hi)| {
+        for slab in [lo, hi] {
+            let sub_chan = slab.out.len() / shape.cout().max(1);
+            copy_channels(
+                out,
+                (d_out.x * oplane, slab.xa * oplane),
+                &slab.out,
+                (sub_chan, (slab.xa - slab.ia) * oplane),
+                (slab.xb - slab.xa) * oplane,
+            )?;
         }
-    }
-    Some(Ok(()))
+        Ok(())
+    }))
 }
 
 /// Fewest voxels a pointwise kernel must have to be split by voxels.
@@ -302,35 +326,6 @@ fn voxel_slab(t: &[i8], voxels: usize, (v0, v1): (usize, usize)) -> Option<Vec<i
         out.extend_from_slice(ch.get(v0..v1)?);
     }
     Some(out)
-}
-
-/// Runs `run(v0, v1)` on the voxel halves `0..voxels / 2` (helper thread) and `voxels / 2..`
-/// (this thread) and returns both results in that order.
-fn split_voxels<R: Send>(
-    voxels: usize,
-    run: impl Fn(usize, usize) -> Result<R, KernelError> + Sync,
-) -> Result<(R, R), KernelError> {
-    let mid = voxels / 2;
-    std::thread::scope(|sc| {
-        let h = sc.spawn(|| run(0, mid));
-        let hi = run(mid, voxels);
-        let lo = h.join().unwrap_or(Err(KernelError::BadShape));
-        Ok((lo?, hi?))
-    })
-}
-
-/// Copies a `[c][n]` slab back into voxels `v0..v0 + n` of every channel of `[c][voxels]`.
-fn put_voxels(out: &mut [i8], voxels: usize, v0: usize, slab: &[i8]) -> Result<(), KernelError> {
-    let n = slab.len() / (out.len() / voxels.max(1)).max(1);
-    for (dst, src) in out
-        .chunks_exact_mut(voxels.max(1))
-        .zip(slab.chunks_exact(n.max(1)))
-    {
-        dst.get_mut(v0..v0 + n)
-            .ok_or(KernelError::BadShape)?
-            .copy_from_slice(src);
-    }
-    Ok(())
 }
 
 impl Kernels for TwoThreads {
@@ -438,7 +433,7 @@ impl Kernels for TwoThreads {
         {
             return k.fusion1x1_i8(shape, a, b, p, out);
         }
-        let (lo, hi) = split_voxels(v, |v0, v1| {
+        let half = |v0: usize, v1: usize| {
             let sub = kernels::FusionShape::new(shape.ca(), shape.cb(), shape.cout(), v1 - v0)?;
             let sa = voxel_slab(a, v, (v0, v1)).ok_or(KernelError::BadShape)?;
             let dense;
@@ -466,9 +461,11 @@ impl Kernels for TwoThreads {
             let mut o = vec![0i8; shape.cout() * (v1 - v0)];
             k.fusion1x1_i8(&sub, &sa, sb, p, &mut o)?;
             Ok(o)
-        })?;
-        put_voxels(out, v, 0, &lo)?;
-        put_voxels(out, v, v / 2, &hi)
+        };
+        let mid = v / 2;
+        let (lo, hi) = on_two_threads(|| half(0, mid), || half(mid, v))?;
+        copy_channels(out, (v, 0), &lo, (mid, 0), mid)?;
+        copy_channels(out, (v, mid), &hi, (v - mid, 0), v - mid)
     }
 
     fn add_upsampled_i8(
@@ -494,16 +491,14 @@ impl Kernels for TwoThreads {
         if v < MIN_SPLIT_VOXELS || input.len() != shape.cin() * v || labels.len() != v {
             return k.class_argmax_i8(shape, input, p, labels);
         }
-        let (l0, l1) = labels.split_at_mut(v / 2);
-        let halves = [std::sync::Mutex::new(l0), std::sync::Mutex::new(l1)];
-        split_voxels(v, |v0, v1| {
+        let mid = v / 2;
+        let half = |v0: usize, v1: usize, part: &mut [u8]| {
             let sub = kernels::PointwiseShape::new(shape.cin(), shape.cout(), v1 - v0)?;
             let si = voxel_slab(input, v, (v0, v1)).ok_or(KernelError::BadShape)?;
-            let half = &halves[usize::from(v0 > 0)];
-            let mut part = half.lock().map_err(|_| KernelError::BadShape)?;
-            k.class_argmax_i8(&sub, &si, p, &mut part)
-        })?;
-        Ok(())
+            k.class_argmax_i8(&sub, &si, p, part)
+        };
+        let (l0, l1) = labels.split_at_mut(mid);
+        on_two_threads(|| half(0, mid, l0), || half(mid, v, l1)).map(|_| ())
     }
 
     fn fusion1x1_f32(
