@@ -202,6 +202,29 @@ fn qat_adds_the_fake_quant_agreement_loss_to_the_first_step() {
 }
 
 #[test]
+fn qat_validation_recalibrates_the_ranges_and_logs_the_agreement() {
+    let Some(root) = kitti_root() else { return };
+    let out = Tmp::new();
+    let mut o = opts(&root, out.path(), 1);
+    o.val = vec!["09".into()];
+    o.qat = Some(shipped("slcf-s.int8.slcf"));
+    train(&o).unwrap();
+    // The ranges were re-calibrated for the trained weights into the run directory.
+    assert!(out.path().join("model.int8.slcf").is_file());
+    let log = std::fs::read_to_string(out.path().join("log.jsonl")).unwrap();
+    let agree: Vec<serde_json::Value> = log
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| v.get("val_qat_agreement").cloned())
+        .collect();
+    assert_eq!(agree.len(), 1, "{log}");
+    for key in ["all", "fov", "occupied_fov"] {
+        let p = agree[0][key].as_f64().unwrap();
+        assert!((0.0..=100.0).contains(&p), "{key}: {p}");
+    }
+}
+
+#[test]
 fn qat_with_a_float_file_is_a_clear_error() {
     let Some(root) = kitti_root() else { return };
     let out = Tmp::new();

@@ -441,21 +441,19 @@ fn refresh_ranges(o: &TrainOptions, cfg: &Config, net: &SlcfNet) -> Result<FakeQ
 /// Frames per training sequence that [`refresh_ranges`] calibrates on.
 pub const QAT_CALIB_FRAMES: usize = 4;
 
-/// The label agreement of the fake-quantized forward with the float forward on the validation
-/// sequences (1:1 grid; each forward carries its own state over the sequence).
+/// The label agreement of the fake-quantized forward with the float forward's labels `float`
+/// (per sequence, per frame, 1:1 grid: [`validate_labels`]'s) on the validation sequences;
+/// the fake-quantized forward carries its own state over each sequence.
 pub fn qat_agreement(
     net: &SlcfNet,
     cfg: &Config,
     val: &[Vec<PreparedFrame>],
+    float: &[Vec<Vec<u8>>],
     device: &Device,
     fq: &FakeQuant,
 ) -> Agreement {
     let mut agree = Agreement::default();
-    for seq in val {
-        let mut float = Vec::new();
-        run_sequence(net, cfg, seq, device, |_, logits| {
-            float.push(to_full(cfg, &argmax_labels(logits)));
-        });
+    for (seq, float) in val.iter().zip(float) {
         run_sequence_q(net, cfg, seq, device, Some(fq), |i, logits| {
             if let (Some(f), Some(fr)) = (float.get(i), seq.get(i)) {
                 agree.add(f, &to_full(cfg, &argmax_labels(logits)), &fr.fov_full);
@@ -488,14 +486,29 @@ pub fn validate(
     val: &[Vec<PreparedFrame>],
     device: &Device,
 ) -> (Scores, Scores) {
+    validate_labels(net, cfg, val, device).0
+}
+
+/// [`validate`], also returning the predicted labels (per sequence, per frame, 1:1 grid) for
+/// [`qat_agreement`].
+pub fn validate_labels(
+    net: &SlcfNet,
+    cfg: &Config,
+    val: &[Vec<PreparedFrame>],
+    device: &Device,
+) -> ((Scores, Scores), Vec<Vec<Vec<u8>>>) {
     let mut acc = EvalAcc::default();
+    let mut labels = Vec::new();
     for seq in val {
+        let mut preds = Vec::new();
         run_sequence(net, cfg, seq, device, |i, logits| {
             let pred = to_full(cfg, &argmax_labels(logits));
             acc.add(&pred, &seq[i].labels_full, &seq[i].fov_full);
+            preds.push(pred);
         });
+        labels.push(preds);
     }
-    (acc.fov.scores(), acc.full.scores())
+    ((acc.fov.scores(), acc.full.scores()), labels)
 }
 
 /// The three trivial baselines on the validation frames: all-empty, the single scan's
@@ -792,7 +805,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
      -> Result<(), TrainError> {
         if !val_seqs.is_empty() {
             let plain = net.valid();
-            let (fov, full) = validate(&plain, &cfg, &val_seqs, &device);
+            let ((fov, full), float) = validate_labels(&plain, &cfg, &val_seqs, &device);
             bar.println(format!(
                 "step {}: val FoV IoU {:.2} mIoU {:.2} | full IoU {:.2} mIoU {:.2}",
                 st.step,
@@ -806,7 +819,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
                 &serde_json::json!({"step": st.step, "val_fov": fov, "val_full": full}),
             )?;
             if let Some(fq) = fake {
-                let p = qat_agreement(&plain, &cfg, &val_seqs, &device, fq).percent();
+                let p = qat_agreement(&plain, &cfg, &val_seqs, &float, &device, fq).percent();
                 bar.println(format!(
                     "step {}: fake-quant vs float agreement: all {:.2} % FoV {:.2} % \
                          occupied FoV {:.2} %",
@@ -836,6 +849,11 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             .map(|r| (r.step, r.fov.iou, r.fov.miou))
             .collect();
         super::plot::draw(&o.out.join("curve.png"), &st.losses, &v)
+    };
+    // QAT: the ranges follow the weights before each validation that reports the agreement.
+    let refresh = |fake: Option<FakeQuant>, net: &SlcfNet| match fake {
+        Some(_) if !val_seqs.is_empty() => refresh_ranges(o, &cfg, &net.valid()).map(Some),
+        f => Ok(f),
     };
     while st.step < o.steps {
         let t0 = Instant::now();
@@ -938,9 +956,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             gflop_per_step / dt
         ));
         if o.val_every > 0 && st.step.is_multiple_of(o.val_every) && st.step < o.steps {
-            if fake.is_some() && !val_seqs.is_empty() {
-                fake = Some(refresh_ranges(o, &cfg, &net.valid())?);
-            }
+            fake = refresh(fake, &net)?;
             do_val(&net, &mut st, &optim, fake.as_ref())?;
         }
         if o.max_secs
@@ -950,9 +966,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             break;
         }
     }
-    if fake.is_some() && !val_seqs.is_empty() {
-        fake = Some(refresh_ranges(o, &cfg, &net.valid())?);
-    }
+    fake = refresh(fake, &net)?;
     do_val(&net, &mut st, &optim, fake.as_ref())?;
     if o.calibrate_empty {
         let b = calibrate_empty_bias(&net.valid(), &cfg, &train_seqs, &device);
