@@ -225,6 +225,52 @@ fn qat_validation_recalibrates_the_ranges_and_logs_the_agreement() {
 }
 
 #[test]
+fn qat_teacher_distils_with_the_agreement_loss_alone() {
+    let Some(root) = kitti_root() else { return };
+    let out = Tmp::new();
+    let mut o = opts(&root, out.path(), 4);
+    o.flip = false;
+    o.jitter = 0.0;
+    o.lr = 1e-3;
+    o.weight_decay = 0.0;
+    o.init_from = Some(shipped("slcf-s.f32.slcf"));
+    o.qat = Some(shipped("slcf-s.int8.slcf"));
+    o.qat_teacher = Some(shipped("slcf-s.f32.slcf"));
+    o.qat_weight = 3.0;
+    let r = train(&o).unwrap();
+    let kl: Vec<f64> = logged_qat_kl(out.path())
+        .into_iter()
+        .map(Option::unwrap)
+        .collect();
+    assert_eq!(kl.len(), 4);
+    // The student starts as the teacher, and only the int8 rounding separates them.
+    assert!(kl[0].is_finite() && kl[0] > 0.0, "{kl:?}");
+    // No task loss: every step's loss is 3 x the KL to the teacher.
+    for ((_, loss), k) in r.losses.iter().zip(&kl) {
+        assert!((loss - 3.0 * k).abs() <= 1e-5 * loss.abs(), "{loss} vs 3 x {k}");
+    }
+    // The same pair four times: the student's simulation moves towards the frozen teacher.
+    assert!(kl[3] < kl[0], "the KL to the teacher did not fall: {kl:?}");
+    let student = std::fs::read(out.path().join("model.f32.slcf")).unwrap();
+    assert_ne!(student, std::fs::read(shipped("slcf-s.f32.slcf")).unwrap());
+}
+
+#[test]
+fn qat_teacher_without_qat_is_a_clear_error() {
+    let Some(root) = kitti_root() else { return };
+    let out = Tmp::new();
+    let mut o = opts(&root, out.path(), 1);
+    o.qat_teacher = Some(shipped("slcf-s.f32.slcf"));
+    match train(&o) {
+        Err(TrainError::BadArg { arg, why }) => {
+            assert_eq!(arg, "--qat-teacher");
+            assert!(why.contains("--qat"), "{why}");
+        }
+        other => panic!("expected a bad-argument error, got {other:?}"),
+    }
+}
+
+#[test]
 fn qat_with_a_float_file_is_a_clear_error() {
     let Some(root) = kitti_root() else { return };
     let out = Tmp::new();

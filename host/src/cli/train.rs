@@ -111,6 +111,12 @@ pub struct Args {
     /// With --qat: weight of the float / fake-quant agreement loss.
     #[arg(long, default_value_t = 1.0)]
     pub qat_weight: f32,
+    /// With --qat: distil to this frozen float .slcf (the float reference, usually the
+    /// --init-from file) instead of fine-tuning: the loss is --qat-weight x KL(teacher ||
+    /// fake-quant student) alone, and out/model.int8.slcf (re-calibrated on all training frames
+    /// before each validation) is the int8 file to ship beside the teacher.
+    #[arg(long)]
+    pub qat_teacher: Option<PathBuf>,
     /// Also copy the exported f32 model to this path.
     #[arg(long)]
     pub export: Option<PathBuf>,
@@ -131,6 +137,7 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     o.burn_in_init = a.burn_in_init;
     o.qat = a.qat;
     o.qat_weight = a.qat_weight;
+    o.qat_teacher = a.qat_teacher;
     o.val_every = a.val_every;
     o.resume = a.resume;
     o.seed = a.seed;

@@ -117,6 +117,17 @@ pub struct TrainOptions {
     pub qat: Option<PathBuf>,
     /// Weight of the quantization agreement loss (with `qat`).
     pub qat_weight: f32,
+    /// With `qat`: distil to this frozen float `.slcf` instead of fine-tuning the float model.
+    /// Each step then runs the pair through this teacher (float, no gradient, its own carried
+    /// state) and through the trained weights' fake-quantized forward (its own quantized state)
+    /// only, and the loss is `qat_weight * KL(teacher || fake-quant)` alone: the trained weights
+    /// become an int8-friendly copy of the teacher, whose int8 file ([`refresh_ranges`], all
+    /// calibration frames) is compared with the teacher's float labels at validation, while
+    /// the teacher — the float reference users run — stays exactly as it is. Without a teacher
+    /// the float model and its simulation share weights, and the agreement gradient moved the
+    /// float model itself (session 7: towards "occupied"). Start the student from the same
+    /// file (`init_from`).
+    pub qat_teacher: Option<PathBuf>,
 }
 
 impl TrainOptions {
@@ -153,6 +164,7 @@ impl TrainOptions {
             start_step: 0,
             qat: None,
             qat_weight: 1.0,
+            qat_teacher: None,
         }
     }
 
@@ -189,6 +201,12 @@ impl TrainOptions {
         }
         if !(self.qat_weight.is_finite() && self.qat_weight >= 0.0) {
             return bad("--qat-weight", "must be >= 0");
+        }
+        if self.qat_teacher.is_some() && self.qat.is_none() {
+            return bad(
+                "--qat-teacher",
+                "needs --qat (the int8 file whose ranges the student is simulated with)",
+            );
         }
         if !(self.burn_in_init.is_finite() && (0.0..=1.0).contains(&self.burn_in_init)) {
             return bad("--burn-in-init", "must be in 0..=1");
@@ -292,7 +310,7 @@ fn pair_at(seed: u64, step: u64, n: usize) -> usize {
 /// numbers shortens the prefix to the frames after it.
 #[allow(clippy::too_many_arguments, clippy::type_complexity)]
 fn burn_in_state(
-    (burn_in, init_share): (usize, f32),
+    params: (usize, f32),
     rng: &mut StdRng,
     net: &SlcfNet,
     cfg: &Config,
@@ -301,8 +319,25 @@ fn burn_in_state(
     aug: &Augment,
     device: &Device,
 ) -> (usize, Option<(Vec<u32>, Vec<u32>, (Tensor<5>, Tensor<5>))>) {
+    let k = burn_in_len(params, rng, seq, first);
+    let state = burn_in_run(net, None, cfg, seq, first, k, aug, device);
+    let (m1, m2) = match (&state, first) {
+        (Some(_), f) if f > 0 => warp_maps(cfg, &seq[f - 1], &seq[f]),
+        _ => return (0, None),
+    };
+    (k, state.map(|h| (m1, m2, h)))
+}
+
+/// The burn-in length `k` of one step (see [`burn_in_state`]): drawn from `rng` (nothing drawn
+/// when `burn_in` is 0), shortened to the consecutive frames before `first`.
+fn burn_in_len(
+    (burn_in, init_share): (usize, f32),
+    rng: &mut StdRng,
+    seq: &[PreparedFrame],
+    first: usize,
+) -> usize {
     if burn_in == 0 {
-        return (0, None);
+        return 0;
     }
     let mut k = if init_share > 0.0 {
         if rng.gen::<f32>() < init_share || first == 0 {
@@ -317,11 +352,25 @@ fn burn_in_state(
     while k > 0 && (first - k..first).any(|j| seq[j + 1].frame != seq[j].frame + 1) {
         k -= 1;
     }
-    if k == 0 {
-        return (0, None);
-    }
+    k
+}
+
+/// Runs frames `first-k .. first-1` of `seq` from the initial state without keeping their
+/// graph (fake-quantized with `q`), and returns their detached hidden states, to be warped into
+/// frame `first` (`None` when `k` is 0).
+#[allow(clippy::too_many_arguments)]
+fn burn_in_run(
+    net: &SlcfNet,
+    q: Option<&FakeQuant>,
+    cfg: &Config,
+    seq: &[PreparedFrame],
+    first: usize,
+    k: usize,
+    aug: &Augment,
+    device: &Device,
+) -> Option<(Tensor<5>, Tensor<5>)> {
     let mut state: Option<(Tensor<5>, Tensor<5>)> = None;
-    for j in first - k..first {
+    for j in first.checked_sub(k)?..first {
         let maps = (j > first - k).then(|| warp_maps(cfg, &seq[j - 1], &seq[j]));
         let t = frame_tensors(
             cfg,
@@ -330,11 +379,49 @@ fn burn_in_state(
             maps.as_ref().map(|(a, b)| (a.as_slice(), b.as_slice())),
             device,
         );
-        let out = net.forward(cfg, &t, state.take());
+        let out = net.forward_q(cfg, &t, state.take(), q);
         state = Some((out.h1.detach(), out.h2.detach()));
     }
-    let (m1, m2) = warp_maps(cfg, &seq[first - 1], &seq[first]);
-    (k, state.map(|h| (m1, m2, h)))
+    state
+}
+
+/// One distillation step's loss (see [`TrainOptions::qat_teacher`]): the pair `(fa, fb)`
+/// through the frozen `teacher` (float, on the plain `device`) and through `net`'s
+/// fake-quantized forward (on the autodiff device `ad`), each from its own burn-in state of
+/// `k` earlier frames; returns the mean over both frames of `KL(teacher || fake-quant)`.
+#[allow(clippy::too_many_arguments)]
+fn distill_kl(
+    (teacher, net, fq): (&SlcfNet, &SlcfNet, &FakeQuant),
+    cfg: &Config,
+    seq: &[PreparedFrame],
+    i: usize,
+    k: usize,
+    aug: &Augment,
+    (device, ad): (&Device, &Device),
+) -> Tensor<1> {
+    let (fa, fb) = (&seq[i - 1], &seq[i]);
+    let (w1, w2) = warp_maps(cfg, fa, fb);
+    let logits = |net: &SlcfNet, q: Option<&FakeQuant>, dev: &Device| {
+        let start = burn_in_run(net, q, cfg, seq, i - 1, k, aug, dev);
+        let start_maps = start.as_ref().map(|_| warp_maps(cfg, &seq[i - 2], fa));
+        let ta = frame_tensors(
+            cfg,
+            fa,
+            aug,
+            start_maps
+                .as_ref()
+                .map(|(a, b)| (a.as_slice(), b.as_slice())),
+            dev,
+        );
+        let tb = frame_tensors(cfg, fb, aug, Some((&w1, &w2)), dev);
+        let oa = net.forward_q(cfg, &ta, start, q);
+        let ob = net.forward_q(cfg, &tb, Some((oa.h1, oa.h2)), q);
+        (logits2(&oa.logits), logits2(&ob.logits))
+    };
+    let (ta, tb) = logits(teacher, None, device);
+    let on_ad = |t: Tensor<2>| Tensor::<2>::from_data(t.into_data(), ad);
+    let (qa, qb) = logits(net, Some(fq), ad);
+    (agreement_kl(on_ad(ta), qa) + agreement_kl(on_ad(tb), qb)).div_scalar(2.0)
 }
 
 fn logits2(out: &Tensor<5>) -> Tensor<2> {
@@ -421,11 +508,13 @@ fn refresh_ranges(o: &TrainOptions, cfg: &Config, net: &SlcfNet) -> Result<FakeQ
     let int8_path = o.out.join("model.int8.slcf");
     super::export::export(net, cfg, slcf_core::config::Precision::F32, &f32_path)?;
     let ds = super::prepare::open_dataset(&o.data)?;
+    // A distilled student is the int8 file's source: calibrate it as `slcf quantize` would.
+    let frames = (o.qat_teacher.is_none()).then_some(QAT_CALIB_FRAMES);
     crate::quantize::quantize_file(
         &f32_path,
         &ds,
         &o.train,
-        Some(QAT_CALIB_FRAMES),
+        frames,
         crate::quantize::Ranges::recommended(),
         crate::quantize::rounding::Rounding::Nearest,
         &int8_path,
@@ -693,6 +782,21 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         .as_deref()
         .map(|p| FakeQuant::from_int8_file(p, &cfg))
         .transpose()?;
+    let teacher = match &o.qat_teacher {
+        Some(path) => {
+            let (t, file_cfg) = super::export::load_slcf(path, &device)?;
+            let mut want = cfg;
+            want.precision = file_cfg.precision;
+            if file_cfg != want {
+                return Err(TrainError::Model {
+                    path: path.clone(),
+                    why: "the teacher's configuration differs from the one being trained".into(),
+                });
+            }
+            Some(t)
+        }
+        None => None,
+    };
     let Prepared {
         train: train_seqs,
         val: val_seqs,
@@ -798,12 +902,40 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     bar.set_position(st.step);
     let started = Instant::now();
     let first_step = st.step;
+    // Distillation: the teacher's float labels on the validation frames never change.
+    let teacher_labels = match &teacher {
+        Some(t) if !val_seqs.is_empty() => {
+            let ((fov, full), labels) = validate_labels(t, &cfg, &val_seqs, &device);
+            bar.println(format!(
+                "teacher: val FoV IoU {:.2} mIoU {:.2} | full IoU {:.2} mIoU {:.2}",
+                100.0 * fov.iou,
+                100.0 * fov.miou,
+                100.0 * full.iou,
+                100.0 * full.miou
+            ));
+            Some(labels)
+        }
+        _ => None,
+    };
     let do_val = |net: &SlcfNet,
                   st: &mut CkptState,
                   optim: &ModuleOptimizer,
                   fake: Option<&FakeQuant>|
      -> Result<(), TrainError> {
-        if !val_seqs.is_empty() {
+        if let (Some(labels), Some(fq)) = (&teacher_labels, fake) {
+            // Distillation: the student's own float labels do not matter, only how its int8
+            // simulation agrees with the teacher.
+            let p = qat_agreement(&net.valid(), &cfg, &val_seqs, labels, &device, fq).percent();
+            bar.println(format!(
+                "step {}: fake-quant student vs teacher agreement: all {:.2} % FoV {:.2} % \
+                     occupied FoV {:.2} %",
+                st.step, p[0], p[1], p[2]
+            ));
+            write_log(
+                &log,
+                &serde_json::json!({"step": st.step, "val_qat_agreement": {"all": p[0], "fov": p[1], "occupied_fov": p[2]}, "teacher": true}),
+            )?;
+        } else if !val_seqs.is_empty() {
             let plain = net.valid();
             let ((fov, full), float) = validate_labels(&plain, &cfg, &val_seqs, &device);
             bar.println(format!(
@@ -869,65 +1001,76 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         };
         let seq = &train_seqs[si];
         let (fa, fb) = (&seq[i - 1], &seq[i]);
-        let (burned, start) = burn_in_state(
-            (o.burn_in, o.burn_in_init),
-            &mut rng,
-            &net,
-            &cfg,
-            seq,
-            i - 1,
-            &aug,
-            &ad,
-        );
-        let (w1, w2) = warp_maps(&cfg, fa, fb);
-        let ta = match &start {
-            Some((m1, m2, _)) => {
-                frame_tensors(&cfg, fa, &aug, Some((m1.as_slice(), m2.as_slice())), &ad)
-            }
-            None => frame_tensors(&cfg, fa, &aug, None, &ad),
-        };
-        let tb = frame_tensors(&cfg, fb, &aug, Some((&w1, &w2)), &ad);
-        let ga = Targets::new(&fa.labels_l1, &class_weight, &ad);
-        let gb = Targets::new(&fb.labels_l1, &class_weight, &ad);
-        let start = start.map(|(_, _, h)| h);
-        let oa = net.forward(&cfg, &ta, start.clone());
-        let ob = net.forward(&cfg, &tb, Some((oa.h1.clone(), oa.h2.clone())));
-        let la = logits2(&oa.logits);
-        let lb = logits2(&ob.logits);
-        let mut loss = (frame_loss(la.clone(), &ga) + frame_loss(lb.clone(), &gb)).div_scalar(2.0);
-        let mut qat_loss = None;
-        if let Some(fq) = &fake {
-            let qa = net.forward_q(&cfg, &ta, start, Some(fq));
-            let qb = net.forward_q(&cfg, &tb, Some((qa.h1.clone(), qa.h2.clone())), Some(fq));
-            let kl = (agreement_kl(la.clone(), logits2(&qa.logits))
-                + agreement_kl(lb.clone(), logits2(&qb.logits)))
-            .div_scalar(2.0);
-            qat_loss = tensor_vec(kl.clone().into_data())
+        let (burned, loss, qat_loss) = if let (Some(teacher), Some(fq)) = (&teacher, &fake) {
+            let k = burn_in_len((o.burn_in, o.burn_in_init), &mut rng, seq, i - 1);
+            let kl = distill_kl((teacher, &net, fq), &cfg, seq, i, k, &aug, (&device, &ad));
+            let v = tensor_vec(kl.clone().into_data())
                 .first()
                 .map(|&v| v as f64);
-            loss = loss + kl.mul_scalar(o.qat_weight);
-        }
-        if o.consistency > 0.0 {
-            let prev = argmax_labels(&oa.logits.clone().detach());
-            let l = w1.len();
-            let pseudo: Vec<i64> = w1
-                .iter()
-                .map(|&j| {
-                    if j == u32::MAX {
-                        0
-                    } else {
-                        prev[j as usize] as i64
-                    }
-                })
-                .collect();
-            let overlap: Vec<f32> = w1
-                .iter()
-                .map(|&j| if j == u32::MAX { 0.0 } else { 1.0 })
-                .collect();
-            let pseudo = Tensor::<2, Int>::from_data(TensorData::new(pseudo, [1, l]), &ad);
-            let overlap = Tensor::<2>::from_data(TensorData::new(overlap, [1, l]), &ad);
-            loss = loss + consistency(lb, pseudo, overlap).mul_scalar(o.consistency);
-        }
+            (k, kl.mul_scalar(o.qat_weight), v)
+        } else {
+            let (burned, start) = burn_in_state(
+                (o.burn_in, o.burn_in_init),
+                &mut rng,
+                &net,
+                &cfg,
+                seq,
+                i - 1,
+                &aug,
+                &ad,
+            );
+            let (w1, w2) = warp_maps(&cfg, fa, fb);
+            let ta = match &start {
+                Some((m1, m2, _)) => {
+                    frame_tensors(&cfg, fa, &aug, Some((m1.as_slice(), m2.as_slice())), &ad)
+                }
+                None => frame_tensors(&cfg, fa, &aug, None, &ad),
+            };
+            let tb = frame_tensors(&cfg, fb, &aug, Some((&w1, &w2)), &ad);
+            let ga = Targets::new(&fa.labels_l1, &class_weight, &ad);
+            let gb = Targets::new(&fb.labels_l1, &class_weight, &ad);
+            let start = start.map(|(_, _, h)| h);
+            let oa = net.forward(&cfg, &ta, start.clone());
+            let ob = net.forward(&cfg, &tb, Some((oa.h1.clone(), oa.h2.clone())));
+            let la = logits2(&oa.logits);
+            let lb = logits2(&ob.logits);
+            let mut loss =
+                (frame_loss(la.clone(), &ga) + frame_loss(lb.clone(), &gb)).div_scalar(2.0);
+            let mut qat_loss = None;
+            if let Some(fq) = &fake {
+                let qa = net.forward_q(&cfg, &ta, start, Some(fq));
+                let qb = net.forward_q(&cfg, &tb, Some((qa.h1.clone(), qa.h2.clone())), Some(fq));
+                let kl = (agreement_kl(la.clone(), logits2(&qa.logits))
+                    + agreement_kl(lb.clone(), logits2(&qb.logits)))
+                .div_scalar(2.0);
+                qat_loss = tensor_vec(kl.clone().into_data())
+                    .first()
+                    .map(|&v| v as f64);
+                loss = loss + kl.mul_scalar(o.qat_weight);
+            }
+            if o.consistency > 0.0 {
+                let prev = argmax_labels(&oa.logits.clone().detach());
+                let l = w1.len();
+                let pseudo: Vec<i64> = w1
+                    .iter()
+                    .map(|&j| {
+                        if j == u32::MAX {
+                            0
+                        } else {
+                            prev[j as usize] as i64
+                        }
+                    })
+                    .collect();
+                let overlap: Vec<f32> = w1
+                    .iter()
+                    .map(|&j| if j == u32::MAX { 0.0 } else { 1.0 })
+                    .collect();
+                let pseudo = Tensor::<2, Int>::from_data(TensorData::new(pseudo, [1, l]), &ad);
+                let overlap = Tensor::<2>::from_data(TensorData::new(overlap, [1, l]), &ad);
+                loss = loss + consistency(lb, pseudo, overlap).mul_scalar(o.consistency);
+            }
+            (burned, loss, qat_loss)
+        };
         let value = tensor_vec(loss.clone().into_data())
             .first()
             .copied()
