@@ -37,7 +37,7 @@ use super::{lanes, lower_clamp, Requant};
 #[cfg(target_arch = "aarch64")]
 mod asm;
 #[cfg(target_arch = "aarch64")]
-use asm::{rows16_s1_asm, rows16_s2_asm, rows8_s1_asm, rows8_s2_asm};
+use asm::{rows16_s1, rows16_s2, rows8_s1, rows8_s2};
 
 /// Output channels per block.
 const CB: usize = 4;
@@ -391,6 +391,12 @@ fn sweep<const L: usize, const N: usize, const C: usize>(
         for o1 in rows.runs(o0, no1).into_iter().flat_map(|(lo, hi)| lo..hi) {
             cache.prepare(g, input, o0, o1, zp);
             let obase = (o0 * no1 + o1) * no2;
+            if let Some(f) = fast {
+                if !f.row(cache, nrow, (t0, t1), obase + t0, chan_len, out) {
+                    return false;
+                }
+                continue;
+            }
             for c0 in (0..g.cout).step_by(CB) {
                 let Some(wb) = pk.w.get(c0 * nrow..(c0 + CB) * nrow) else {
                     return false;
@@ -399,21 +405,10 @@ fn sweep<const L: usize, const N: usize, const C: usize>(
                     // Block outputs z0..z0 + 4 (the last of a row may have fewer), read from
                     // slot voxel (z0 - t0) * stride on.
                     let (rel, valid) = (z0 - t0, ZB.min(t1 - z0));
-                    let acc = match fast {
-                        Some(f) => match f.block(cache, nrow, c0 / CB, rel) {
-                            Some(acc) => acc,
-                            None => return false,
-                        },
-                        None => match generic::<C>(
-                            cache,
-                            wb.as_flattened(),
-                            nrow,
-                            rel,
-                            [zstep, a2.dil * cin],
-                        ) {
-                            Some(acc) => acc,
-                            None => return false,
-                        },
+                    let Some(acc) =
+                        generic::<C>(cache, wb.as_flattened(), nrow, rel, [zstep, a2.dil * cin])
+                    else {
+                        return false;
                     };
                     if !store(&acc, pk, c0, obase + z0, valid, chan_len, out) {
                         return false;
@@ -511,11 +506,40 @@ const MAX_REGS: usize = 32 * MAX_ROWS * 3;
 /// with post-increment loads (3, 5, 6 or 9 of them), the overlapping windows taken by `ext` or
 /// by the high halves (`smull2`), and the weights are packed per block in the order they are
 /// read: `[block][row][co][reg]`, for 8 channels `[kz0 | kz1]` and `[kz2 | kz2]`, for 16
-/// `[kz0]`, `[kz1]`, `[kz2]`.
+/// `[kz0]`, `[kz1]`, `[kz2]`. A whole output row (every block) is one call of an assembly row
+/// loop on aarch64 (`asm`), requantization included; [`Fast::row_lanes`] is its twin.
 struct Fast {
     w: [[i8; 16]; MAX_REGS],
+    rq: [RqV; MAX_COUT / CB],
     cin: usize,
     stride: usize,
+    ncb: usize,
+}
+
+/// The requantization constants of a block of 4 output channels as the row loops read them:
+/// the folded bias, the left shift, the multiplier, minus the right shift and the output zero
+/// point (i32 lanes, one per channel), and the lower clamp (16 bytes).
+#[derive(Clone, Copy, Default)]
+#[repr(C, align(16))]
+struct RqV([[i32; 4]; 6]);
+
+/// The `tbl` indices of a 4 x 4 byte transpose: `[z][c]` to `[c][z]`.
+#[cfg(target_arch = "aarch64")]
+static TRANSPOSE4: [u8; 16] = [0, 4, 8, 12, 1, 5, 9, 13, 2, 6, 10, 14, 3, 7, 11, 15];
+
+/// The operands of an assembly row loop (their contract is in `asm`).
+#[cfg(target_arch = "aarch64")]
+struct RowArgs {
+    rows: [*const i8; MAX_ROWS],
+    nrow: usize,
+    w: *const i8,
+    rq: *const RqV,
+    out: *mut i8,
+    chan_len: usize,
+    ncb: usize,
+    nzb: usize,
+    zoff: usize,
+    zstep: usize,
 }
 
 impl Fast {
@@ -536,11 +560,29 @@ impl Fast {
         }
         let mut f = Fast {
             w: [[0; 16]; MAX_REGS],
+            rq: [RqV::default(); MAX_COUT / CB],
             cin: g.cin,
             stride,
+            ncb: g.cout / CB,
         };
         for co in 0..g.cout {
             let (cb, c) = (co / CB, co % CB);
+            let (r, b) = (pk.rq.get(co)?, *pk.bias.get(co)?);
+            let lo = (r.lo_mz + r.zp) as u8;
+            let v = &mut f.rq.get_mut(cb)?.0;
+            for (k, x) in [
+                b,
+                r.left,
+                r.mult,
+                -r.right,
+                r.zp,
+                i32::from_ne_bytes([lo; 4]),
+            ]
+            .into_iter()
+            .enumerate()
+            {
+                v[k][c] = x;
+            }
             for r in 0..nrow {
                 let span = pk.w.get(co * nrow + r)?;
                 let base = ((cb * nrow + r) * CB + c) * regs;
@@ -560,77 +602,128 @@ impl Fast {
         Some(f)
     }
 
-    /// The accumulators of block `(cb, z0)` over every input row; `None` when a slice is out
-    /// of range (unreachable for a shape [`fits`] accepts).
-    #[inline(always)]
-    fn block(&self, cache: &RowCache, nrow: usize, cb: usize, z0: usize) -> Option<Acc> {
-        let at = z0 * self.stride * self.cin / 16;
-        match (self.cin, self.stride) {
-            (8, 1) => self.rows8::<3>(cache, nrow, cb, at),
-            (8, _) => self.rows8::<5>(cache, nrow, cb, at),
-            (_, 1) => self.rows16::<6>(cache, nrow, cb, at),
-            _ => self.rows16::<9>(cache, nrow, cb, at),
-        }
-    }
-
-    /// Runs one of the assembly row loops (`NA` activation vectors per row, `RG` weight
-    /// vectors per output channel and row) after checking every slice it reads.
-    #[cfg(target_arch = "aarch64")]
-    #[inline(always)]
-    fn asm_block<const NA: usize, const RG: usize>(
+    /// Computes, requantizes and stores outputs `t0..t1` along z of every output channel of
+    /// the current output row (the cache prepared, slot voxel 0 at `t0`), at `off` within
+    /// each channel plane of `chan_len`; `false` when a check fails (unreachable for a shape
+    /// [`fits`] accepts).
+    fn row(
         &self,
         cache: &RowCache,
         nrow: usize,
-        cb: usize,
-        at: usize,
-        f: unsafe fn(&[*const i8; MAX_ROWS], usize, *const i8, *mut i32),
-    ) -> Option<Acc> {
-        if !(1..=MAX_ROWS).contains(&nrow) {
-            return None;
+        (t0, t1): (usize, usize),
+        off: usize,
+        chan_len: usize,
+        out: &mut [i8],
+    ) -> bool {
+        let n = t1.saturating_sub(t0);
+        let (regs, na) = match (self.cin, self.stride) {
+            (8, 1) => (2, 3),
+            (8, _) => (2, 5),
+            (_, 1) => (3, 6),
+            _ => (3, 9),
+        };
+        let zstep = ZB * self.stride * self.cin;
+        let ncb = self.ncb;
+        let last = (ncb * CB).saturating_sub(1) * chan_len + off + n;
+        if n == 0
+            || !(1..=MAX_ROWS).contains(&nrow)
+            || !(1..=MAX_COUT / CB).contains(&ncb)
+            || (n.div_ceil(ZB) - 1) * zstep + 16 * na > MAX_ROW
+            || ncb * nrow * CB * regs > MAX_REGS
+            || last > out.len()
+        {
+            return false;
         }
-        let mut ptrs = [core::ptr::null::<i8>(); MAX_ROWS];
-        for (r, p) in ptrs.iter_mut().enumerate().take(nrow) {
-            *p = cache.row(r).get(at..at + NA)?.as_ptr().cast::<i8>();
-        }
-        let base = cb * nrow * CB * RG;
-        let w = self.w.get(base..base + nrow * CB * RG)?;
-        let mut acc = [[lanes::splat(0); ZB]; CB];
-        // SAFETY: each pointer starts `NA` whole 16-byte chunks of a row slot (checked above),
-        // `w` holds the block's `nrow * 4 * RG` weight vectors in the order the loop reads
-        // them (checked), `acc` is 16 vectors of 4 i32 (256 bytes), `nrow` is in 1..=MAX_ROWS;
-        // `f` is the loop for this `NA` and `RG`, whose contract that is.
-        unsafe {
-            f(
-                &ptrs,
-                nrow,
-                w.as_ptr().cast::<i8>(),
-                acc.as_mut_ptr().cast::<i32>(),
-            );
-        }
-        Some(acc)
-    }
-
-    /// 8 input channels: `NA` = 3 (stride 1: voxels `z0..z0 + 6`) or 5 (stride 2: voxels
-    /// `2 z0..2 z0 + 10`) activation vectors per row. Output z reads voxels `(z, z+1)` as one
-    /// chunk and `z+2` as the low or high half of another (stride 2: `2z`). Not inlined: the
-    /// 16 accumulators get the registers of a function of their own.
-    #[inline(never)]
-    fn rows8<const NA: usize>(
-        &self,
-        cache: &RowCache,
-        nrow: usize,
-        cb: usize,
-        at: usize,
-    ) -> Option<Acc> {
         #[cfg(target_arch = "aarch64")]
         {
-            let f = if NA == 3 { rows8_s1_asm } else { rows8_s2_asm };
-            self.asm_block::<NA, 2>(cache, nrow, cb, at, f)
+            let (full, rest) = (n / ZB, n % ZB);
+            let f = match (self.cin, self.stride) {
+                (8, 1) => rows8_s1,
+                (8, _) => rows8_s2,
+                (_, 1) => rows16_s1,
+                _ => rows16_s2,
+            };
+            let mut a = RowArgs {
+                rows: [core::ptr::null(); MAX_ROWS],
+                nrow,
+                w: self.w.as_ptr().cast::<i8>(),
+                rq: self.rq.as_ptr(),
+                out: out.as_mut_ptr().wrapping_add(off),
+                chan_len,
+                ncb,
+                nzb: full,
+                zoff: 0,
+                zstep,
+            };
+            for (r, p) in a.rows.iter_mut().enumerate().take(nrow) {
+                *p = cache.row(r).as_ptr().cast::<i8>();
+            }
+            if full > 0 {
+                // SAFETY: checked above: `nrow`, `ncb` and `full` are at least 1; every block
+                // reads `16 * na` bytes from `(zb * zstep)` of a row slot of `MAX_ROW` bytes;
+                // the weights and constants of `ncb` blocks are in `self`; the last byte
+                // written, `(ncb * 4 - 1) * chan_len + off + 4 * full - 1`, is inside `out`.
+                unsafe { f(&a) };
+            }
+            if rest > 0 {
+                // The last, partial block into `tmp` (4 bytes per channel), then its `rest`
+                // bytes into `out`.
+                let mut tmp = [[0i8; ZB]; MAX_COUT];
+                a.out = tmp.as_mut_ptr().cast::<i8>();
+                a.chan_len = ZB;
+                a.nzb = 1;
+                a.zoff = full * zstep;
+                // SAFETY: as above for the block at `full * zstep`; the writes are the
+                // `4 * ncb * 4 <= 4 * MAX_COUT` bytes of `tmp`.
+                unsafe { f(&a) };
+                for (co, t) in tmp.iter().enumerate().take(ncb * CB) {
+                    let at = co * chan_len + off + full * ZB;
+                    for (d, &x) in out.iter_mut().skip(at).zip(t.iter().take(rest)) {
+                        *d = x;
+                    }
+                }
+            }
+            true
         }
         #[cfg(not(target_arch = "aarch64"))]
         {
-            self.rows8_lanes::<NA>(cache, nrow, cb, at)
+            self.row_lanes(cache, nrow, n, off, chan_len, out).is_some()
         }
+    }
+
+    /// The lane-by-lane twin of the assembly row loops: per block of output channels and of
+    /// 4 outputs along z, the accumulators of [`Fast::rows8_lanes`] / [`Fast::rows16_lanes`],
+    /// then the loops' epilogue ([`requant_block`]).
+    #[cfg(not(target_arch = "aarch64"))]
+    fn row_lanes(
+        &self,
+        cache: &RowCache,
+        nrow: usize,
+        n: usize,
+        off: usize,
+        chan_len: usize,
+        out: &mut [i8],
+    ) -> Option<()> {
+        let zvec = ZB * self.stride * self.cin / 16;
+        for cb in 0..self.ncb {
+            for zb in 0..n.div_ceil(ZB) {
+                let at = zb * zvec;
+                let acc = match (self.cin, self.stride) {
+                    (8, 1) => self.rows8_lanes::<3>(cache, nrow, cb, at),
+                    (8, _) => self.rows8_lanes::<5>(cache, nrow, cb, at),
+                    (_, 1) => self.rows16_lanes::<6>(cache, nrow, cb, at),
+                    _ => self.rows16_lanes::<9>(cache, nrow, cb, at),
+                }?;
+                let q = requant_block(&acc, self.rq.get(cb)?);
+                for (c, qc) in q.iter().enumerate() {
+                    let at = (cb * CB + c) * chan_len + off + zb * ZB;
+                    let valid = ZB.min(n - zb * ZB);
+                    out.get_mut(at..at + valid)?
+                        .copy_from_slice(qc.get(..valid)?);
+                }
+            }
+        }
+        Some(())
     }
 
     /// The lane-by-lane twin of [`Fast::rows8`] (the algorithm the assembly loop implements,
@@ -685,31 +778,6 @@ impl Fast {
         Some(acc)
     }
 
-    /// 16 input channels: `NA` = 6 (stride 1: voxels `z0..z0 + 6`) or 9 (stride 2: voxels
-    /// `2 z0..2 z0 + 9`) activation vectors per row, one voxel each.
-    #[inline(never)]
-    fn rows16<const NA: usize>(
-        &self,
-        cache: &RowCache,
-        nrow: usize,
-        cb: usize,
-        at: usize,
-    ) -> Option<Acc> {
-        #[cfg(target_arch = "aarch64")]
-        {
-            let f = if NA == 6 {
-                rows16_s1_asm
-            } else {
-                rows16_s2_asm
-            };
-            self.asm_block::<NA, 3>(cache, nrow, cb, at, f)
-        }
-        #[cfg(not(target_arch = "aarch64"))]
-        {
-            self.rows16_lanes::<NA>(cache, nrow, cb, at)
-        }
-    }
-
     /// The lane-by-lane twin of [`Fast::rows16`] (the algorithm the assembly loop implements,
     /// tested against the reference on any host).
     #[cfg(not(target_arch = "aarch64"))]
@@ -743,6 +811,31 @@ impl Fast {
         }
         Some(acc)
     }
+}
+
+/// The epilogue of the assembly row loops, lane by lane: the 4 x 4 accumulators' lanes summed
+/// by `addp` into one vector of the 4 channels per output z, `sqadd` of the folded bias,
+/// `sqshl`, `sqrdmulh`, the sign fixup, `srshl`, `sqadd` of the zero point, the saturating
+/// narrows to bytes and the lower clamp; `[c][z]`.
+#[cfg(not(target_arch = "aarch64"))]
+fn requant_block(acc: &Acc, rq: &RqV) -> [[i8; ZB]; CB] {
+    let [bias, left, mult, shift, zp, lo] = rq.0;
+    let s: [lanes::A; ZB] = core::array::from_fn(|z| {
+        lanes::addp(
+            lanes::addp(acc[0][z], acc[1][z]),
+            lanes::addp(acc[2][z], acc[3][z]),
+        )
+    });
+    core::array::from_fn(|c| {
+        core::array::from_fn(|z| {
+            let x = s[z][c].saturating_add(bias[c]);
+            let x = (i64::from(x) << left[c]).clamp(i32::MIN.into(), i32::MAX.into()) as i32;
+            let x = lanes::qrdmulh(x, mult[c]);
+            let x = lanes::rshr(x.saturating_add((x & shift[c]) >> 31), -shift[c]);
+            let lo = lo[c].to_ne_bytes()[0] as i8;
+            (x.saturating_add(zp[c]).clamp(-128, 127) as i8).max(lo)
+        })
+    })
 }
 
 /// `acc[c][z] += act[z] . w[c]` (lanes of partial sums) for the 4 x 4 outputs of a block and

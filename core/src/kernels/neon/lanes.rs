@@ -936,13 +936,13 @@ mod imp {
     }
 
     /// `vqrdmulhq_s32`: `sat((2 a b + 2^31) >> 32)`.
-    fn qrdmulh(a: i32, b: i32) -> i32 {
+    pub fn qrdmulh(a: i32, b: i32) -> i32 {
         ((2 * i64::from(a) * i64::from(b) + (1 << 31)) >> 32)
             .clamp(i32::MIN.into(), i32::MAX.into()) as i32
     }
 
     /// `vrshlq_s32` by `-e` (`e` in 0..=31): `(x + 2^(e-1)) >> e` without overflow.
-    fn rshr(x: i32, e: i32) -> i32 {
+    pub fn rshr(x: i32, e: i32) -> i32 {
         if e == 0 {
             x
         } else {
