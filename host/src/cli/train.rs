@@ -117,6 +117,10 @@ pub struct Args {
     /// before each validation) is the int8 file to ship beside the teacher.
     #[arg(long)]
     pub qat_teacher: Option<PathBuf>,
+    /// With --qat-teacher: extra weight of the voxels the teacher calls occupied (the loss
+    /// weighs each L1 voxel by 0.1 + its share in the camera FoV, times 1 + this if occupied).
+    #[arg(long, default_value_t = 4.0)]
+    pub qat_occupied_weight: f32,
     /// Also copy the exported f32 model to this path.
     #[arg(long)]
     pub export: Option<PathBuf>,
@@ -138,6 +142,7 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     o.qat = a.qat;
     o.qat_weight = a.qat_weight;
     o.qat_teacher = a.qat_teacher;
+    o.qat_occupied_weight = a.qat_occupied_weight;
     o.val_every = a.val_every;
     o.resume = a.resume;
     o.seed = a.seed;

@@ -154,11 +154,31 @@ pub fn consistency(logits: Tensor<2>, pseudo: Tensor<2, Int>, overlap: Tensor<2>
 /// hardest where the float forward is confident.
 pub fn agreement_kl(teacher: Tensor<2>, student: Tensor<2>) -> Tensor<1> {
     let [_, l] = teacher.dims();
+    kl_per_voxel(teacher, student)
+        .sum()
+        .div_scalar(l.max(1) as f32)
+}
+
+/// [`agreement_kl`] as a weighted mean over voxels: `sum_v w(v) KL_v / sum_v w(v)`, with
+/// `weight` `[1, L]` (>= 0; no gradient), so that distillation can spend its effort where the
+/// agreement is measured (the camera FoV, the voxels the teacher calls occupied). Zero when
+/// every weight is 0.
+pub fn agreement_kl_weighted(
+    teacher: Tensor<2>,
+    student: Tensor<2>,
+    weight: Tensor<2>,
+) -> Tensor<1> {
+    let den = weight.clone().sum().clamp_min(1e-12);
+    kl_per_voxel(teacher, student).mul(weight).sum().div(den)
+}
+
+/// `KL(p_teacher || p_student)` of each voxel, `[1, L]`, the teacher detached.
+fn kl_per_voxel(teacher: Tensor<2>, student: Tensor<2>) -> Tensor<2> {
     let t = teacher.detach();
     let p = softmax(t.clone(), 0);
     let logp = log_softmax(t, 0);
     let logq = log_softmax(student, 0);
-    p.mul(logp - logq).sum().div_scalar(l.max(1) as f32)
+    p.mul(logp - logq).sum_dim(0)
 }
 
 /// MonoScene's class weights from voxel counts: `1 / ln(count + 0.001)`; classes never seen get
@@ -198,7 +218,28 @@ mod tests {
         let teacher = t2(vec![0.0, 1.0, 0.0, 1.0], 2, 2);
         let student = t2(vec![0.0, 1.0, 3f32.ln(), 1.0], 2, 2);
         let want = (0.5 * (2f64).ln() + 0.5 * (0.5f64 / 0.75).ln()) / 2.0;
-        let got = scalar(agreement_kl(teacher, student));
+        let got = scalar(agreement_kl(teacher.clone(), student.clone()));
         assert!((f64::from(got) - want).abs() < 1e-6, "{got} vs {want}");
+        // Weighted: weight 3 on voxel 0, 1 on voxel 1 -> 3 KL_0 / 4; all weight on the
+        // agreeing voxel -> 0; no weight at all -> 0.
+        let w = |a: f32, b: f32| t2(vec![a, b], 1, 2);
+        let kl0 = 2.0 * want;
+        let got = scalar(agreement_kl_weighted(
+            teacher.clone(),
+            student.clone(),
+            w(3.0, 1.0),
+        ));
+        assert!(
+            (f64::from(got) - 0.75 * kl0).abs() < 1e-6,
+            "{got} vs {}",
+            0.75 * kl0
+        );
+        let got = scalar(agreement_kl_weighted(
+            teacher.clone(),
+            student.clone(),
+            w(0.0, 1.0),
+        ));
+        assert!(got.abs() < 1e-7, "{got}");
+        assert!(scalar(agreement_kl_weighted(teacher, student, w(0.0, 0.0))).abs() < 1e-7);
     }
 }

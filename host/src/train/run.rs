@@ -32,7 +32,8 @@ use super::eval::{EvalAcc, Scores};
 use super::fake_quant::{Agreement, FakeQuant};
 use super::frame::{frame_tensors, Augment, PreparedFrame};
 use super::loss::{
-    agreement_kl, class_weights, consistency, geo_scal, sem_scal, weighted_ce, Targets,
+    agreement_kl, agreement_kl_weighted, class_weights, consistency, geo_scal, sem_scal,
+    weighted_ce, Targets,
 };
 use super::net::{tensor_vec, SlcfNet};
 use super::prepare::{load_sequences, warp_maps, Prepared};
@@ -128,6 +129,9 @@ pub struct TrainOptions {
     /// float model itself (session 7: towards "occupied"). Start the student from the same
     /// file (`init_from`).
     pub qat_teacher: Option<PathBuf>,
+    /// With `qat_teacher`: the extra weight of the voxels the teacher calls occupied in the
+    /// distillation loss ([`distill_weights`]).
+    pub qat_occupied_weight: f32,
 }
 
 impl TrainOptions {
@@ -165,6 +169,7 @@ impl TrainOptions {
             qat: None,
             qat_weight: 1.0,
             qat_teacher: None,
+            qat_occupied_weight: 4.0,
         }
     }
 
@@ -201,6 +206,9 @@ impl TrainOptions {
         }
         if !(self.qat_weight.is_finite() && self.qat_weight >= 0.0) {
             return bad("--qat-weight", "must be >= 0");
+        }
+        if !(self.qat_occupied_weight.is_finite() && self.qat_occupied_weight >= 0.0) {
+            return bad("--qat-occupied-weight", "must be >= 0");
         }
         if self.qat_teacher.is_some() && self.qat.is_none() {
             return bad(
@@ -388,10 +396,11 @@ fn burn_in_run(
 /// One distillation step's loss (see [`TrainOptions::qat_teacher`]): the pair `(fa, fb)`
 /// through the frozen `teacher` (float, on the plain `device`) and through `net`'s
 /// fake-quantized forward (on the autodiff device `ad`), each from its own burn-in state of
-/// `k` earlier frames; returns the mean over both frames of `KL(teacher || fake-quant)`.
+/// `k` earlier frames; returns the mean over both frames of `KL(teacher || fake-quant)`,
+/// weighted per voxel by [`distill_weights`] with `occupied`.
 #[allow(clippy::too_many_arguments)]
 fn distill_kl(
-    (teacher, net, fq): (&SlcfNet, &SlcfNet, &FakeQuant),
+    (teacher, net, fq, occupied): (&SlcfNet, &SlcfNet, &FakeQuant, f32),
     cfg: &Config,
     seq: &[PreparedFrame],
     i: usize,
@@ -416,12 +425,53 @@ fn distill_kl(
         let tb = frame_tensors(cfg, fb, aug, Some((&w1, &w2)), dev);
         let oa = net.forward_q(cfg, &ta, start, q);
         let ob = net.forward_q(cfg, &tb, Some((oa.h1, oa.h2)), q);
-        (logits2(&oa.logits), logits2(&ob.logits))
+        (oa.logits, ob.logits)
     };
     let (ta, tb) = logits(teacher, None, device);
-    let on_ad = |t: Tensor<2>| Tensor::<2>::from_data(t.into_data(), ad);
     let (qa, qb) = logits(net, Some(fq), ad);
-    (agreement_kl(on_ad(ta), qa) + agreement_kl(on_ad(tb), qb)).div_scalar(2.0)
+    let kl = |t: Tensor<5>, q: Tensor<5>, f: &PreparedFrame| {
+        let w = distill_weights(cfg, f, &argmax_labels(&t), occupied, ad);
+        let t = Tensor::<2>::from_data(logits2(&t).into_data(), ad);
+        agreement_kl_weighted(t, logits2(&q), w)
+    };
+    (kl(ta, qa, fa) + kl(tb, qb, fb)).div_scalar(2.0)
+}
+
+/// The voxel weights `[1, L1]` of the distillation loss on `frame`: `(0.1 + the share of the
+/// voxel's 1:1 children in the camera FoV) * (1 + occupied)` where the teacher's label
+/// `teacher` (L1) is not empty, else without the second factor. The agreement users are shown
+/// is measured in the FoV, hardest on the occupied voxels; outside the FoV only the carried
+/// state speaks, and a small weight keeps it from drifting.
+pub fn distill_weights(
+    cfg: &Config,
+    frame: &PreparedFrame,
+    teacher: &[u8],
+    occupied: f32,
+    device: &Device,
+) -> Tensor<2> {
+    let g = cfg.grid(0);
+    let s = cfg.grid_scale(0);
+    let mut w = vec![0.1f32; g.len()];
+    let share = 1.0 / (s * s * s) as f32;
+    for x in 0..g.x * s {
+        for y in 0..g.y * s {
+            for z in 0..g.z * s {
+                let full = (x * g.y * s + y) * g.z * s + z;
+                if frame.fov_full.get(full).is_some_and(|&f| f != 0) {
+                    if let Some(v) = w.get_mut(((x / s) * g.y + y / s) * g.z + z / s) {
+                        *v += share;
+                    }
+                }
+            }
+        }
+    }
+    for (v, &l) in w.iter_mut().zip(teacher) {
+        if l != 0 {
+            *v *= 1.0 + occupied;
+        }
+    }
+    let n = w.len();
+    Tensor::from_data(TensorData::new(w, [1, n]), device)
 }
 
 fn logits2(out: &Tensor<5>) -> Tensor<2> {
@@ -1003,7 +1053,15 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         let (fa, fb) = (&seq[i - 1], &seq[i]);
         let (burned, loss, qat_loss) = if let (Some(teacher), Some(fq)) = (&teacher, &fake) {
             let k = burn_in_len((o.burn_in, o.burn_in_init), &mut rng, seq, i - 1);
-            let kl = distill_kl((teacher, &net, fq), &cfg, seq, i, k, &aug, (&device, &ad));
+            let kl = distill_kl(
+                (teacher, &net, fq, o.qat_occupied_weight),
+                &cfg,
+                seq,
+                i,
+                k,
+                &aug,
+                (&device, &ad),
+            );
             let v = tensor_vec(kl.clone().into_data())
                 .first()
                 .map(|&v| v as f64);
