@@ -430,25 +430,22 @@ fn distill_kl(
     let (ta, tb) = logits(teacher, None, device);
     let (qa, qb) = logits(net, Some(fq), ad);
     let kl = |t: Tensor<5>, q: Tensor<5>, f: &PreparedFrame| {
-        let w = distill_weights(cfg, f, &argmax_labels(&t), occupied, ad);
+        let w = distill_weights(cfg, &f.fov_full, &argmax_labels(&t), occupied);
+        let n = w.len();
+        let w = Tensor::<2>::from_data(TensorData::new(w, [1, n]), ad);
         let t = Tensor::<2>::from_data(logits2(&t).into_data(), ad);
         agreement_kl_weighted(t, logits2(&q), w)
     };
     (kl(ta, qa, fa) + kl(tb, qb, fb)).div_scalar(2.0)
 }
 
-/// The voxel weights `[1, L1]` of the distillation loss on `frame`: `(0.1 + the share of the
-/// voxel's 1:1 children in the camera FoV) * (1 + occupied)` where the teacher's label
-/// `teacher` (L1) is not empty, else without the second factor. The agreement users are shown
+/// The voxel weights (L1 grid, `[x][y][z]`) of the distillation loss on a frame whose 1:1 FoV
+/// mask is `fov_full`: `(0.1 + the share of the voxel's 1:1 children in the camera FoV) *
+/// (1 + occupied)` where the teacher's label `teacher` (L1) is not empty, else without the
+/// second factor. The agreement users are shown
 /// is measured in the FoV, hardest on the occupied voxels; outside the FoV only the carried
 /// state speaks, and a small weight keeps it from drifting.
-pub fn distill_weights(
-    cfg: &Config,
-    frame: &PreparedFrame,
-    teacher: &[u8],
-    occupied: f32,
-    device: &Device,
-) -> Tensor<2> {
+pub fn distill_weights(cfg: &Config, fov_full: &[u8], teacher: &[u8], occupied: f32) -> Vec<f32> {
     let g = cfg.grid(0);
     let s = cfg.grid_scale(0);
     let mut w = vec![0.1f32; g.len()];
@@ -457,7 +454,7 @@ pub fn distill_weights(
         for y in 0..g.y * s {
             for z in 0..g.z * s {
                 let full = (x * g.y * s + y) * g.z * s + z;
-                if frame.fov_full.get(full).is_some_and(|&f| f != 0) {
+                if fov_full.get(full).is_some_and(|&f| f != 0) {
                     if let Some(v) = w.get_mut(((x / s) * g.y + y / s) * g.z + z / s) {
                         *v += share;
                     }
@@ -470,8 +467,7 @@ pub fn distill_weights(
             *v *= 1.0 + occupied;
         }
     }
-    let n = w.len();
-    Tensor::from_data(TensorData::new(w, [1, n]), device)
+    w
 }
 
 fn logits2(out: &Tensor<5>) -> Tensor<2> {
@@ -1220,4 +1216,34 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         source,
     })?;
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn distill_weights_follow_the_fov_share_and_the_teachers_occupancy() {
+        let cfg = SLCF_S;
+        let g = cfg.grid(0);
+        let full = |x: usize, y: usize, z: usize| (x * 256 + y) * 32 + z;
+        let mut fov = vec![0u8; 256 * 256 * 32];
+        // L1 voxel 0 = (0, 0, 0): 4 of its 8 children in the FoV; voxel 1 = (0, 0, 1): all 8.
+        for (dx, dy, dz) in [(0, 0, 0), (1, 0, 0), (0, 1, 1), (1, 1, 1)] {
+            fov[full(dx, dy, dz)] = 1;
+        }
+        for d in 0..8 {
+            fov[full(d & 1, (d >> 1) & 1, 2 + (d >> 2))] = 1;
+        }
+        let mut teacher = vec![0u8; g.len()];
+        teacher[1] = 9;
+        teacher[2] = 15;
+        let w = distill_weights(&cfg, &fov, &teacher, 4.0);
+        assert_eq!(w.len(), g.len());
+        let close = |a: f32, b: f32| (a - b).abs() < 1e-6;
+        assert!(close(w[0], 0.6), "{}", w[0]);
+        assert!(close(w[1], 1.1 * 5.0), "{}", w[1]);
+        assert!(close(w[2], 0.1 * 5.0), "{}", w[2]);
+        assert!(w[3..].iter().all(|&v| close(v, 0.1)));
+    }
 }
