@@ -37,7 +37,7 @@ use super::{lanes, lower_clamp, Requant};
 #[cfg(target_arch = "aarch64")]
 mod asm;
 #[cfg(target_arch = "aarch64")]
-use asm::{rows16_s1, rows16_s2, rows8_s1, rows8_s2};
+use asm::{rows16_s1, rows16_s2, rows32_s1, rows8_s1, rows8_s2};
 
 /// Output channels per block.
 const CB: usize = 4;
@@ -57,7 +57,9 @@ const MAX_COUT: usize = 64;
 /// at least 4 outputs along z (rows longer than a row slot, the 2D convs', go in tiles).
 pub(super) fn fits(g: &Geom) -> bool {
     let [a0, a1, a2] = g.ax;
-    matches!(g.cin, 8 | 16 | 24 | 32)
+    // 8 and 16 channels: the shapes of the fast paths only (`Fast`).
+    let fast = a2.dil == 1 && matches!(a2.stride, 1 | 2);
+    (matches!(g.cin, 24 | 32) || (matches!(g.cin, 8 | 16) && fast))
         && g.cout.is_multiple_of(CB)
         && g.cout <= MAX_COUT
         && a2.k == 3
@@ -98,25 +100,53 @@ pub(super) fn conv_chans(
     if !fits(g) {
         return false;
     }
-    // `N`: packed spans (`cout * kx * ky`) within MAX_W bytes.
-    match 3 * g.cin {
-        24 => run::<24, { MAX_W / 24 }, 8>(g, input, p, rows, out),
-        48 => run::<48, { MAX_W / 48 }, 16>(g, input, p, rows, out),
-        72 => run::<72, { MAX_W / 72 }, 24>(g, input, p, rows, out),
-        96 => run::<96, { MAX_W / 96 }, 32>(g, input, p, rows, out),
-        _ => false,
+    let Some(pk) = Packed::new(g, p) else {
+        return false;
+    };
+    let a2 = g.ax[2];
+    let no2 = a2.n_out;
+    let zp = p.zp_in as i8;
+    let fast = Fast::new(g, &pk);
+    let mut cache = RowCache::new(zp);
+    let tz = tile(g);
+    let (n2, pad) = (a2.n_in, a2.pad);
+    // One tile holding the whole padded row (the 3D convs): the row-slot layout of before.
+    let whole = tz >= no2 && (n2 + 2 * pad) * g.cin + SLACK <= MAX_ROW;
+    let step = if whole { no2.max(1) } else { tz.max(ZB) };
+    for t0 in (0..no2).step_by(step) {
+        let t1 = (t0 + step).min(no2);
+        if whole {
+            cache.reset(-(pad as isize), n2 + 2 * pad);
+        } else {
+            let nvox = span(g, (t1 - t0).div_ceil(ZB) * ZB);
+            cache.reset((t0 * a2.stride) as isize - pad as isize, nvox);
+        }
+        if !sweep(
+            g,
+            input,
+            &pk,
+            fast.as_ref(),
+            &mut cache,
+            rows,
+            (t0, t1),
+            zp,
+            out,
+        ) {
+            return false;
+        }
     }
+    true
 }
 
-/// Weights of `[co][kx][ky]` as `N` spans of `L = 3 * cin` bytes `[kz][ci]`, the folded
-/// biases and the requantization constants.
-struct Packed<const L: usize, const N: usize> {
-    w: [[i8; L]; N],
+/// Weights of `[co][kx][ky]` as spans of `L = 3 * cin` bytes `[kz][ci]` (span `co * kx * ky
+/// + row` at `L` times that), the folded biases and the requantization constants.
+struct Packed {
+    w: [i8; MAX_W],
     bias: [i32; MAX_COUT],
     rq: [Requant; MAX_COUT],
 }
 
-impl<const L: usize, const N: usize> Packed<L, N> {
+impl Packed {
     /// Packs `p` for `g`; `None` when the kernel must decline (a -128 weight, sums that could
     /// leave i32, too many spans).
     fn new(g: &Geom, p: &ConvI8<'_>) -> Option<Self> {
@@ -125,8 +155,9 @@ impl<const L: usize, const N: usize> Packed<L, N> {
         let per_out = cin * nrow * 3;
         let zp = i64::from(p.zp_in);
         let lo = lower_clamp(p);
+        let l = 3 * cin;
         let mut pk = Packed {
-            w: [[0i8; L]; N],
+            w: [0i8; MAX_W],
             bias: [0; MAX_COUT],
             rq: [Requant::default(); MAX_COUT],
         };
@@ -135,12 +166,12 @@ impl<const L: usize, const N: usize> Packed<L, N> {
             let (mut sum, mut abs) = (0i64, 0i64);
             for (ci, wci) in wc.chunks_exact(nrow * 3).enumerate() {
                 for (r, taps) in wci.chunks_exact(3).enumerate() {
-                    let span = pk.w.get_mut(co * nrow + r)?;
+                    let span = (co * nrow + r) * l;
                     for (kz, &w) in taps.iter().enumerate() {
                         if w == i8::MIN {
                             return None;
                         }
-                        *span.get_mut(kz * cin + ci)? = w;
+                        *pk.w.get_mut(span + kz * cin + ci)? = w;
                         sum += i64::from(w);
                         abs += i64::from(w).abs();
                     }
@@ -311,69 +342,15 @@ impl RowCache {
     }
 }
 
-/// [`conv_chans`] for `L = 3 * cin` and `N` packed spans.
-fn run<const L: usize, const N: usize, const C: usize>(
-    g: &Geom,
-    input: &[i8],
-    p: &ConvI8<'_>,
-    rows: &RowWindow,
-    out: &mut [i8],
-) -> bool {
-    let Some(pk) = Packed::<L, N>::new(g, p) else {
-        return false;
-    };
-    let a2 = g.ax[2];
-    let no2 = a2.n_out;
-    let zp = p.zp_in as i8;
-    let fast = Fast::new(g, &pk);
-    let mut cache = RowCache::new(zp);
-    let tz = tile(g);
-    let (n2, pad) = (a2.n_in, a2.pad);
-    // One tile holding the whole padded row (the 3D convs): the row-slot layout of before.
-    if tz >= no2 && (n2 + 2 * pad) * g.cin + SLACK <= MAX_ROW {
-        cache.reset(-(pad as isize), n2 + 2 * pad);
-        return sweep::<L, N, C>(
-            g,
-            input,
-            &pk,
-            fast.as_ref(),
-            &mut cache,
-            rows,
-            (0, no2),
-            zp,
-            out,
-        );
-    }
-    for t0 in (0..no2).step_by(tz.max(ZB)) {
-        let t1 = (t0 + tz).min(no2);
-        let nvox = span(g, (t1 - t0).div_ceil(ZB) * ZB);
-        cache.reset((t0 * a2.stride) as isize - pad as isize, nvox);
-        if !sweep::<L, N, C>(
-            g,
-            input,
-            &pk,
-            fast.as_ref(),
-            &mut cache,
-            rows,
-            (t0, t1),
-            zp,
-            out,
-        ) {
-            return false;
-        }
-    }
-    true
-}
-
 /// The outputs `z in tile.0..tile.1` of every output row of `rows` (the cache already reset
 /// to the tile's input window). Not inlined: its loops get the registers of a function of
 /// their own, whatever the tiling around it.
 #[inline(never)]
 #[allow(clippy::too_many_arguments)]
-fn sweep<const L: usize, const N: usize, const C: usize>(
+fn sweep(
     g: &Geom,
     input: &[i8],
-    pk: &Packed<L, N>,
+    pk: &Packed,
     fast: Option<&Fast>,
     cache: &mut RowCache,
     rows: &RowWindow,
@@ -388,7 +365,11 @@ fn sweep<const L: usize, const N: usize, const C: usize>(
     let chan_len = no0 * no1 * no2;
     let zstep = a2.stride * cin;
     for o0 in 0..no0 {
-        for o1 in rows.runs(o0, no1).into_iter().flat_map(|(lo, hi)| lo..hi) {
+        // Dilation 2 along y: even output rows, then odd ones (consecutive rows of one parity
+        // share two of their three input rows per x tap, which the cache keeps).
+        let par = a1.dil.clamp(1, 2);
+        let runs = rows.runs(o0, no1).into_iter();
+        for o1 in runs.flat_map(|(lo, hi)| (0..par).flat_map(move |s| (lo + s..hi).step_by(par))) {
             cache.prepare(g, input, o0, o1, zp);
             let obase = (o0 * no1 + o1) * no2;
             if let Some(f) = fast {
@@ -397,35 +378,74 @@ fn sweep<const L: usize, const N: usize, const C: usize>(
                 }
                 continue;
             }
-            for c0 in (0..g.cout).step_by(CB) {
-                let Some(wb) = pk.w.get(c0 * nrow..(c0 + CB) * nrow) else {
-                    return false;
-                };
-                for z0 in (t0..t1).step_by(ZB) {
-                    // Block outputs z0..z0 + 4 (the last of a row may have fewer), read from
-                    // slot voxel (z0 - t0) * stride on.
-                    let (rel, valid) = (z0 - t0, ZB.min(t1 - z0));
-                    let Some(acc) =
-                        generic::<C>(cache, wb.as_flattened(), nrow, rel, [zstep, a2.dil * cin])
-                    else {
-                        return false;
-                    };
-                    if !store(&acc, pk, c0, obase + z0, valid, chan_len, out) {
-                        return false;
-                    }
-                }
+            let steps = [zstep, a2.dil * cin];
+            let done = match cin {
+                24 => generic::<24>(
+                    cache,
+                    pk,
+                    g.cout,
+                    nrow,
+                    (t0, t1),
+                    obase,
+                    chan_len,
+                    steps,
+                    out,
+                ),
+                32 => generic::<32>(
+                    cache,
+                    pk,
+                    g.cout,
+                    nrow,
+                    (t0, t1),
+                    obase,
+                    chan_len,
+                    steps,
+                    out,
+                ),
+                _ => None,
+            };
+            if done.is_none() {
+                return false;
             }
         }
     }
     true
 }
 
-/// The accumulators of block `z0` over every input row for any shape [`fits`] accepts
-/// (`C` input channels, any z stride and dilation): per input row and z tap, the `C`
+/// The outputs `t0..t1` of every output channel of the current output row for the shapes
+/// without a fast path (24 or 32 input channels, any z stride and dilation), block by block.
+#[allow(clippy::too_many_arguments)]
+fn generic<const C: usize>(
+    cache: &RowCache,
+    pk: &Packed,
+    cout: usize,
+    nrow: usize,
+    (t0, t1): (usize, usize),
+    obase: usize,
+    chan_len: usize,
+    step: [usize; 2],
+    out: &mut [i8],
+) -> Option<()> {
+    for c0 in (0..cout).step_by(CB) {
+        let wb = pk.w.get(c0 * nrow * 3 * C..(c0 + CB) * nrow * 3 * C)?;
+        for z0 in (t0..t1).step_by(ZB) {
+            // Block outputs z0..z0 + 4 (the last of a row may have fewer), read from slot
+            // voxel (z0 - t0) * stride on.
+            let (rel, valid) = (z0 - t0, ZB.min(t1 - z0));
+            let acc = generic_block::<C>(cache, wb, nrow, rel, step)?;
+            if !store(&acc, pk, c0, obase + z0, valid, chan_len, out) {
+                return None;
+            }
+        }
+    }
+    Some(())
+}
+
+/// The accumulators of block `z0` over every input row: per input row and z tap, the `C`
 /// activations of each of the 4 outputs (`step[0]` bytes apart, the taps `step[1]` apart) and
 /// the `C` weights of each of the 4 output channels (`wb`: the block's `[co][row][kz][ci]`).
 #[inline(always)]
-fn generic<const C: usize>(
+fn generic_block<const C: usize>(
     cache: &RowCache,
     wb: &[i8],
     nrow: usize,
@@ -456,9 +476,9 @@ fn generic<const C: usize>(
 /// the first `valid` (<= 4) outputs of each of channels `c0..c0 + 4`, at `off` within each
 /// channel plane of `chan_len`; `false` when out of range (unreachable for a checked shape).
 #[inline(always)]
-fn store<const L: usize, const N: usize>(
+fn store(
     acc: &Acc,
-    pk: &Packed<L, N>,
+    pk: &Packed,
     c0: usize,
     off: usize,
     valid: usize,
@@ -497,9 +517,9 @@ fn store<const L: usize, const N: usize>(
 /// The 4 x 4 accumulators of a block, `[co][z]`.
 type Acc = [[lanes::A; ZB]; CB];
 
-/// Most packed weight vectors of the fast paths (`cout * kx * ky * regs`, 3 regs for 16
+/// Most packed weight vectors of the fast paths (`cout * kx * ky * regs`, 6 regs for 32
 /// input channels).
-const MAX_REGS: usize = 32 * MAX_ROWS * 3;
+const MAX_REGS: usize = 32 * MAX_ROWS * 6;
 
 /// The fast paths of the commonest shapes (8 or 16 input channels, z stride 1 or 2): the
 /// activations of a block's 4 outputs and one input row are loaded as whole 16-byte vectors
@@ -513,6 +533,7 @@ struct Fast {
     rq: [RqV; MAX_COUT / CB],
     cin: usize,
     stride: usize,
+    dil: usize,
     ncb: usize,
 }
 
@@ -530,7 +551,7 @@ static TRANSPOSE4: [u8; 16] = [0, 4, 8, 12, 1, 5, 9, 13, 2, 6, 10, 14, 3, 7, 11,
 /// The operands of an assembly row loop (their contract is in `asm`).
 #[cfg(target_arch = "aarch64")]
 struct RowArgs {
-    rows: [*const i8; MAX_ROWS],
+    rows: [*const i8; 3 * MAX_ROWS],
     nrow: usize,
     w: *const i8,
     rq: *const RqV,
@@ -544,18 +565,16 @@ struct RowArgs {
 
 impl Fast {
     /// The packing for `g` (`None` for shapes without a fast path).
-    fn new<const L: usize, const N: usize>(g: &Geom, pk: &Packed<L, N>) -> Option<Self> {
+    fn new(g: &Geom, pk: &Packed) -> Option<Self> {
         let nrow = g.ax[0].k * g.ax[1].k;
-        let stride = g.ax[2].stride;
-        if g.ax[2].dil != 1 {
-            return None;
-        }
-        let regs = match g.cin {
-            8 => 2,
-            16 => 3,
+        let (stride, dil) = (g.ax[2].stride, g.ax[2].dil);
+        let regs = match (g.cin, stride, dil) {
+            (8, 1 | 2, 1) => 2,
+            (16, 1 | 2, 1) => 3,
+            (32, 1, 1 | 2) => 6,
             _ => return None,
         };
-        if !(1..=2).contains(&stride) || g.cout * nrow * regs > MAX_REGS {
+        if g.cout * nrow * regs > MAX_REGS {
             return None;
         }
         let mut f = Fast {
@@ -563,6 +582,7 @@ impl Fast {
             rq: [RqV::default(); MAX_COUT / CB],
             cin: g.cin,
             stride,
+            dil,
             ncb: g.cout / CB,
         };
         for co in 0..g.cout {
@@ -584,7 +604,8 @@ impl Fast {
                 v[k][c] = x;
             }
             for r in 0..nrow {
-                let span = pk.w.get(co * nrow + r)?;
+                let l = 3 * g.cin;
+                let span = pk.w.get((co * nrow + r) * l..(co * nrow + r + 1) * l)?;
                 let base = ((cb * nrow + r) * CB + c) * regs;
                 let dst = f.w.get_mut(base..base + regs)?;
                 if regs == 2 {
@@ -592,6 +613,15 @@ impl Fast {
                     dst[0].copy_from_slice(span.get(..16)?);
                     dst[1][..8].copy_from_slice(span.get(16..24)?);
                     dst[1][8..].copy_from_slice(span.get(16..24)?);
+                } else if regs == 6 {
+                    // [row][kz][co][2]: each z tap is a "row" of the loop (4 channels x 2).
+                    for k in 0..3 {
+                        for h in 0..2 {
+                            let at = (((cb * nrow + r) * 3 + k) * CB + c) * 2 + h;
+                            f.w.get_mut(at)?
+                                .copy_from_slice(span.get(32 * k + 16 * h..32 * k + 16 * h + 16)?);
+                        }
+                    }
                 } else {
                     for (k, d) in dst.iter_mut().enumerate() {
                         d.copy_from_slice(span.get(16 * k..16 * k + 16)?);
@@ -616,11 +646,14 @@ impl Fast {
         out: &mut [i8],
     ) -> bool {
         let n = t1.saturating_sub(t0);
-        let (regs, na) = match (self.cin, self.stride) {
-            (8, 1) => (2, 3),
-            (8, _) => (2, 5),
-            (_, 1) => (3, 6),
-            _ => (3, 9),
+        // Weight vectors per row and channel, activation vectors read per block and row, and
+        // the bytes of the row past the block's first voxel that the last z tap starts at.
+        let (regs, na, tap) = match (self.cin, self.stride) {
+            (8, 1) => (2, 3, 0),
+            (8, _) => (2, 5, 0),
+            (16, 1) => (3, 6, 0),
+            (16, _) => (3, 9, 0),
+            _ => (6, 8, 64 * self.dil),
         };
         let zstep = ZB * self.stride * self.cin;
         let ncb = self.ncb;
@@ -628,7 +661,7 @@ impl Fast {
         if n == 0
             || !(1..=MAX_ROWS).contains(&nrow)
             || !(1..=MAX_COUT / CB).contains(&ncb)
-            || (n.div_ceil(ZB) - 1) * zstep + 16 * na > MAX_ROW
+            || (n.div_ceil(ZB) - 1) * zstep + tap + 16 * na > MAX_ROW
             || ncb * nrow * CB * regs > MAX_REGS
             || last > out.len()
         {
@@ -640,12 +673,15 @@ impl Fast {
             let f = match (self.cin, self.stride) {
                 (8, 1) => rows8_s1,
                 (8, _) => rows8_s2,
-                (_, 1) => rows16_s1,
-                _ => rows16_s2,
+                (16, 1) => rows16_s1,
+                (16, _) => rows16_s2,
+                _ => rows32_s1,
             };
+            // 32 channels: each z tap of a row is a row of the loop.
+            let taps = if self.cin == 32 { 3 } else { 1 };
             let mut a = RowArgs {
-                rows: [core::ptr::null(); MAX_ROWS],
-                nrow,
+                rows: [core::ptr::null(); 3 * MAX_ROWS],
+                nrow: nrow * taps,
                 w: self.w.as_ptr().cast::<i8>(),
                 rq: self.rq.as_ptr(),
                 out: out.as_mut_ptr().wrapping_add(off),
@@ -655,8 +691,11 @@ impl Fast {
                 zoff: 0,
                 zstep,
             };
-            for (r, p) in a.rows.iter_mut().enumerate().take(nrow) {
-                *p = cache.row(r).as_ptr().cast::<i8>();
+            for (r, ps) in a.rows.chunks_exact_mut(taps).enumerate().take(nrow) {
+                let base = cache.row(r).as_ptr().cast::<i8>();
+                for (k, p) in ps.iter_mut().enumerate() {
+                    *p = base.wrapping_add(k * 32 * self.dil);
+                }
             }
             if full > 0 {
                 // SAFETY: checked above: `nrow`, `ncb` and `full` are at least 1; every block
@@ -711,8 +750,9 @@ impl Fast {
                 let acc = match (self.cin, self.stride) {
                     (8, 1) => self.rows8_lanes::<3>(cache, nrow, cb, at),
                     (8, _) => self.rows8_lanes::<5>(cache, nrow, cb, at),
-                    (_, 1) => self.rows16_lanes::<6>(cache, nrow, cb, at),
-                    _ => self.rows16_lanes::<9>(cache, nrow, cb, at),
+                    (16, 1) => self.rows16_lanes::<6>(cache, nrow, cb, at),
+                    (16, _) => self.rows16_lanes::<9>(cache, nrow, cb, at),
+                    _ => self.rows32_lanes(cache, nrow, cb, at),
                 }?;
                 let q = requant_block(&acc, self.rq.get(cb)?);
                 for (c, qc) in q.iter().enumerate() {
@@ -805,6 +845,35 @@ impl Fast {
                     for (k, &wk) in wv.iter().enumerate() {
                         let x = v.get(s * z + k).copied().unwrap_or(v[0]);
                         *a = lanes::sadalp(*a, lanes::smlal_hi(lanes::smull_lo(x, wk), x, wk));
+                    }
+                }
+            }
+        }
+        Some(acc)
+    }
+
+    /// The twin of the 32-channel loop (z stride 1, any dilation): per input row and z tap,
+    /// the 4 voxels (8 vectors) of the block's outputs, `smull` + `smlal2` + `sadalp` per
+    /// output, channel and half.
+    #[cfg(not(target_arch = "aarch64"))]
+    #[inline(always)]
+    fn rows32_lanes(&self, cache: &RowCache, nrow: usize, cb: usize, at: usize) -> Option<Acc> {
+        let mut acc = [[lanes::splat(0); ZB]; CB];
+        for r in 0..nrow {
+            let row = cache.row(r);
+            for k in 0..3 {
+                let a0 = at + 2 * k * self.dil;
+                let a = <&[[i8; 16]; 8]>::try_from(row.get(a0..a0 + 8)?).ok()?;
+                let v = lanes::ld16n(a);
+                let base = ((cb * nrow + r) * 3 + k) * CB * 2;
+                let w = <&[[i8; 16]; 8]>::try_from(self.w.get(base..base + 8)?).ok()?;
+                let wv = lanes::ld16n(w);
+                for (c, accs) in acc.iter_mut().enumerate() {
+                    for (z, a) in accs.iter_mut().enumerate() {
+                        for h in 0..2 {
+                            let (x, wk) = (v[2 * z + h], wv[2 * c + h]);
+                            *a = lanes::sadalp(*a, lanes::smlal_hi(lanes::smull_lo(x, wk), x, wk));
+                        }
                     }
                 }
             }
