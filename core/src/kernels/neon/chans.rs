@@ -971,15 +971,10 @@ fn interleave(
     // The SLCF-S rows (16 values of 8 channels, 8 of 16) as the whole padded row: fixed sizes,
     // no index checks; everything else (and the unreachable fallback) by the window copy.
     if window == (-(pad as isize), n2 + 2 * pad) && matches!((n2, cin), (16, 8) | (8, 16)) {
-        for r in [0..pad * cin, (pad + n2) * cin..(n2 + 2 * pad) * cin] {
-            if let Some(d) = row.get_mut(r) {
-                d.fill(zp);
-            }
-        }
         let (plane, base) = (n0 * n1 * n2, (ix * n1 + iy) * n2);
         let done = match (n2, cin) {
-            (16, 8) => interleave_fixed::<16, 8>(input, plane, base, pad, row),
-            _ => interleave_fixed::<8, 16>(input, plane, base, pad, row),
+            (16, 8) => interleave_16x8(input, plane, base, pad, zp, row),
+            _ => interleave_fixed::<8, 16>(input, plane, base, pad, zp, row),
         };
         if done {
             return;
@@ -1041,20 +1036,68 @@ fn interleave_window(
     }
 }
 
+/// [`interleave`] for rows of 16 values of 8 channels (the L1 convs'): the 8 channel rows
+/// into the 16 voxels by one [`lanes::interleave8x16`], `pad` voxels of the zero point at each
+/// end; `false` when a slice is out of range.
+fn interleave_16x8(
+    input: &[i8],
+    plane: usize,
+    base: usize,
+    pad: usize,
+    zp: i8,
+    row: &mut [i8],
+) -> bool {
+    let vox = row.as_chunks_mut::<8>().0;
+    for j in 0..pad {
+        for v in [j, pad + 16 + j] {
+            if let Some(v) = vox.get_mut(v) {
+                *v = [zp; 8];
+            }
+        }
+    }
+    let mut ch: [&[i8; 16]; 8] = [&[0; 16]; 8];
+    for (c, r) in ch.iter_mut().enumerate() {
+        let at = c * plane + base;
+        match input.get(at..at + 16).and_then(|s| s.try_into().ok()) {
+            Some(s) => *r = s,
+            None => return false,
+        }
+    }
+    match vox
+        .get_mut(pad..pad + 16)
+        .and_then(|d| <&mut [[i8; 8]; 16]>::try_from(d).ok())
+    {
+        Some(dst) => {
+            lanes::interleave8x16(ch, dst);
+            true
+        }
+        None => false,
+    }
+}
+
 /// [`interleave`] for rows of `N` values (a multiple of 8) of `CIN` channels (a multiple of
-/// 8): every channel row is one fixed-size slice, the destination `N` voxels of `CIN` bytes;
-/// `false` when a slice is out of range (the caller then takes the general loop).
+/// 8) and `pad` voxels of the zero point at each end: every channel row is one fixed-size
+/// slice, the destination `N` voxels of `CIN` bytes, 8 channels x 8 values at a time by
+/// [`transpose8`]; `false` when a slice is out of range (the caller then takes the general
+/// loop).
 #[inline(always)]
 fn interleave_fixed<const N: usize, const CIN: usize>(
     input: &[i8],
     plane: usize,
     base: usize,
     pad: usize,
+    zp: i8,
     row: &mut [i8],
 ) -> bool {
-    let Some(dst) = row
-        .as_chunks_mut::<CIN>()
-        .0
+    let vox = row.as_chunks_mut::<CIN>().0;
+    for j in 0..pad {
+        for v in [j, pad + N + j] {
+            if let Some(v) = vox.get_mut(v) {
+                *v = [zp; CIN];
+            }
+        }
+    }
+    let Some(dst) = vox
         .get_mut(pad..pad + N)
         .and_then(|d| <&mut [[i8; CIN]; N]>::try_from(d).ok())
     else {
@@ -1290,6 +1333,17 @@ mod tests {
         w[17] = 1;
         bias[2] = i32::MAX - 100;
         assert!(!p(&w, &bias).0);
+    }
+
+    #[test]
+    fn interleave8x16_transposes() {
+        let ch: [[i8; 16]; 8] =
+            core::array::from_fn(|c| core::array::from_fn(|z| (c * 16 + z) as i8));
+        let mut d = [[0i8; 8]; 16];
+        lanes::interleave8x16(core::array::from_fn(|c| &ch[c]), &mut d);
+        for (z, dz) in d.iter().enumerate() {
+            assert_eq!(*dz, core::array::from_fn(|c| ch[c][z]), "voxel {z}");
+        }
     }
 
     #[test]

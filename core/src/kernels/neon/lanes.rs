@@ -281,6 +281,51 @@ mod imp {
         }
     }
 
+    /// The 8 x 16 byte transpose `dst[z][c] = ch[c][z]` (8 channel rows of 16 values into 16
+    /// voxels of 8 channels): `zip1`/`zip2` of channel pairs, then two `st4` of 16-bit
+    /// elements (`st4` interleaves the 4 pair vectors).
+    #[inline(always)]
+    pub fn interleave8x16(ch: [&[i8; 16]; 8], dst: &mut [[i8; 8]; 16]) {
+        // SAFETY: each `ch[c]` is 16 readable bytes and `dst` 128 writable bytes; the asm
+        // touches only them and declares the registers it uses.
+        unsafe {
+            core::arch::asm!(
+                "ld1 {{v0.16b}}, [{c0}]",
+                "ld1 {{v1.16b}}, [{c1}]",
+                "ld1 {{v2.16b}}, [{c2}]",
+                "ld1 {{v3.16b}}, [{c3}]",
+                "ld1 {{v4.16b}}, [{c4}]",
+                "ld1 {{v5.16b}}, [{c5}]",
+                "ld1 {{v6.16b}}, [{c6}]",
+                "ld1 {{v7.16b}}, [{c7}]",
+                "zip1 v16.16b, v0.16b, v1.16b",
+                "zip1 v17.16b, v2.16b, v3.16b",
+                "zip1 v18.16b, v4.16b, v5.16b",
+                "zip1 v19.16b, v6.16b, v7.16b",
+                "zip2 v20.16b, v0.16b, v1.16b",
+                "zip2 v21.16b, v2.16b, v3.16b",
+                "zip2 v22.16b, v4.16b, v5.16b",
+                "zip2 v23.16b, v6.16b, v7.16b",
+                "st4 {{v16.8h, v17.8h, v18.8h, v19.8h}}, [{d}], #64",
+                "st4 {{v20.8h, v21.8h, v22.8h, v23.8h}}, [{d}]",
+                c0 = in(reg) ch[0].as_ptr(),
+                c1 = in(reg) ch[1].as_ptr(),
+                c2 = in(reg) ch[2].as_ptr(),
+                c3 = in(reg) ch[3].as_ptr(),
+                c4 = in(reg) ch[4].as_ptr(),
+                c5 = in(reg) ch[5].as_ptr(),
+                c6 = in(reg) ch[6].as_ptr(),
+                c7 = in(reg) ch[7].as_ptr(),
+                d = inout(reg) dst.as_mut_ptr() => _,
+                out("v0") _, out("v1") _, out("v2") _, out("v3") _,
+                out("v4") _, out("v5") _, out("v6") _, out("v7") _,
+                out("v16") _, out("v17") _, out("v18") _, out("v19") _,
+                out("v20") _, out("v21") _, out("v22") _, out("v23") _,
+                options(nostack, preserves_flags)
+            );
+        }
+    }
+
     /// Stores 8 bytes to any address (one `st1 .8b`, see [`ld8`]).
     #[inline(always)]
     pub fn st8(dst: &mut [i8; 8], b: B) {
@@ -893,6 +938,36 @@ mod imp {
             })
         };
         (pick(0), pick(1))
+    }
+
+    /// The 8 x 16 byte transpose `dst[z][c] = ch[c][z]`, as the NEON sequence: `zip1` /
+    /// `zip2` of the channel pairs, then `st4` of 16-bit elements (element `i` of the 4
+    /// vectors, in turn).
+    #[inline(always)]
+    pub fn interleave8x16(ch: [&[i8; 16]; 8], dst: &mut [[i8; 8]; 16]) {
+        let zip = |a: &[i8; 16], b: &[i8; 16], h: usize| -> [i8; 16] {
+            core::array::from_fn(|j| {
+                if j % 2 == 0 {
+                    a[8 * h + j / 2]
+                } else {
+                    b[8 * h + j / 2]
+                }
+            })
+        };
+        let v: [[i8; 16]; 8] = core::array::from_fn(|k| {
+            let (h, p) = (k / 4, k % 4);
+            zip(ch[2 * p], ch[2 * p + 1], h)
+        });
+        let d = dst.as_flattened_mut();
+        for g in 0..2 {
+            for i in 0..8 {
+                for j in 0..4 {
+                    for b in 0..2 {
+                        d[64 * g + 2 * (4 * i + j) + b] = v[4 * g + j][2 * i + b];
+                    }
+                }
+            }
+        }
     }
 
     /// Stores 8 bytes.
