@@ -37,7 +37,7 @@ use super::{lanes, lower_clamp, Requant};
 #[cfg(target_arch = "aarch64")]
 mod asm;
 #[cfg(target_arch = "aarch64")]
-use asm::{rows16_s1, rows16_s2, rows32_s1, rows8_s1, rows8_s2};
+use asm::{rows16_s1, rows16_s2, rows24, rows32, rows32_s1, rows8_s1, rows8_s2};
 
 /// Output channels per block.
 const CB: usize = 4;
@@ -561,6 +561,7 @@ struct RowArgs {
     nzb: usize,
     zoff: usize,
     zstep: usize,
+    vstep: usize,
 }
 
 impl Fast {
@@ -571,7 +572,7 @@ impl Fast {
         let regs = match (g.cin, stride, dil) {
             (8, 1 | 2, 1) => 2,
             (16, 1 | 2, 1) => 3,
-            (32, 1, 1 | 2) => 6,
+            (24 | 32, 1 | 2, _) => 6,
             _ => return None,
         };
         if g.cout * nrow * regs > MAX_REGS {
@@ -614,12 +615,17 @@ impl Fast {
                     dst[1][..8].copy_from_slice(span.get(16..24)?);
                     dst[1][8..].copy_from_slice(span.get(16..24)?);
                 } else if regs == 6 {
-                    // [row][kz][co][2]: each z tap is a "row" of the loop (4 channels x 2).
+                    // [row][kz][co][2]: each z tap is a "row" of the loop (4 channels x 2;
+                    // 24 channels: [ci 0..16], [ci 16..24 | ci 16..24]).
+                    let cin = g.cin;
                     for k in 0..3 {
-                        for h in 0..2 {
-                            let at = (((cb * nrow + r) * 3 + k) * CB + c) * 2 + h;
-                            f.w.get_mut(at)?
-                                .copy_from_slice(span.get(32 * k + 16 * h..32 * k + 16 * h + 16)?);
+                        let at = (((cb * nrow + r) * 3 + k) * CB + c) * 2;
+                        let wk = span.get(cin * k..cin * (k + 1))?;
+                        let (lo, hi) = wk.split_at(16);
+                        f.w.get_mut(at)?.copy_from_slice(lo);
+                        let d = f.w.get_mut(at + 1)?;
+                        for (j, x) in d.iter_mut().enumerate() {
+                            *x = *hi.get(j % hi.len())?;
                         }
                     }
                 } else {
@@ -648,12 +654,14 @@ impl Fast {
         let n = t1.saturating_sub(t0);
         // Weight vectors per row and channel, activation vectors read per block and row, and
         // the bytes of the row past the block's first voxel that the last z tap starts at.
-        let (regs, na, tap) = match (self.cin, self.stride) {
-            (8, 1) => (2, 3, 0),
-            (8, _) => (2, 5, 0),
-            (16, 1) => (3, 6, 0),
-            (16, _) => (3, 9, 0),
-            _ => (6, 8, 64 * self.dil),
+        let (cin, s) = (self.cin, self.stride);
+        let (regs, reach) = match (cin, s) {
+            (8, 1) => (2, 48),
+            (8, _) => (2, 80),
+            (16, 1) => (3, 96),
+            (16, _) => (3, 144),
+            // Taps as rows: the last tap's 4 voxels, the last one read as 32 bytes.
+            _ => (6, 2 * self.dil * cin + 3 * s * cin + 32),
         };
         let zstep = ZB * self.stride * self.cin;
         let ncb = self.ncb;
@@ -661,7 +669,7 @@ impl Fast {
         if n == 0
             || !(1..=MAX_ROWS).contains(&nrow)
             || !(1..=MAX_COUT / CB).contains(&ncb)
-            || (n.div_ceil(ZB) - 1) * zstep + tap + 16 * na > MAX_ROW
+            || (n.div_ceil(ZB) - 1) * zstep + reach > MAX_ROW
             || ncb * nrow * CB * regs > MAX_REGS
             || last > out.len()
         {
@@ -675,10 +683,12 @@ impl Fast {
                 (8, _) => rows8_s2,
                 (16, 1) => rows16_s1,
                 (16, _) => rows16_s2,
-                _ => rows32_s1,
+                (32, 1) => rows32_s1,
+                (32, _) => rows32,
+                _ => rows24,
             };
-            // 32 channels: each z tap of a row is a row of the loop.
-            let taps = if self.cin == 32 { 3 } else { 1 };
+            // 24 and 32 channels: each z tap of a row is a row of the loop.
+            let taps = if cin >= 24 { 3 } else { 1 };
             let mut a = RowArgs {
                 rows: [core::ptr::null(); 3 * MAX_ROWS],
                 nrow: nrow * taps,
@@ -690,11 +700,12 @@ impl Fast {
                 nzb: full,
                 zoff: 0,
                 zstep,
+                vstep: s * cin,
             };
             for (r, ps) in a.rows.chunks_exact_mut(taps).enumerate().take(nrow) {
                 let base = cache.row(r).as_ptr().cast::<i8>();
                 for (k, p) in ps.iter_mut().enumerate() {
-                    *p = base.wrapping_add(k * 32 * self.dil);
+                    *p = base.wrapping_add(k * cin * self.dil);
                 }
             }
             if full > 0 {
@@ -752,7 +763,7 @@ impl Fast {
                     (8, _) => self.rows8_lanes::<5>(cache, nrow, cb, at),
                     (16, 1) => self.rows16_lanes::<6>(cache, nrow, cb, at),
                     (16, _) => self.rows16_lanes::<9>(cache, nrow, cb, at),
-                    _ => self.rows32_lanes(cache, nrow, cb, at),
+                    _ => self.taps_lanes(cache, nrow, cb, zb * zvec * 16),
                 }?;
                 let q = requant_block(&acc, self.rq.get(cb)?);
                 for (c, qc) in q.iter().enumerate() {
@@ -852,28 +863,36 @@ impl Fast {
         Some(acc)
     }
 
-    /// The twin of the 32-channel loop (z stride 1, any dilation): per input row and z tap,
-    /// the 4 voxels (8 vectors) of the block's outputs, `smull` + `smlal2` + `sadalp` per
-    /// output, channel and half.
+    /// The twin of the 24- and 32-channel loops (z stride 1 or 2, any dilation): per input
+    /// row and z tap (a row of the loop), the voxels of the block's 4 outputs as 32 bytes
+    /// each (24 channels: the first 24), `smull` + `smlal2` on the first 16 channels and
+    /// `smull` + `smlal2` (24: `smull`) on the rest, 2 `sadalp`, per output and channel; `at`:
+    /// the block's first byte in the rows.
     #[cfg(not(target_arch = "aarch64"))]
     #[inline(always)]
-    fn rows32_lanes(&self, cache: &RowCache, nrow: usize, cb: usize, at: usize) -> Option<Acc> {
+    fn taps_lanes(&self, cache: &RowCache, nrow: usize, cb: usize, at: usize) -> Option<Acc> {
+        let (cin, s) = (self.cin, self.stride);
         let mut acc = [[lanes::splat(0); ZB]; CB];
         for r in 0..nrow {
-            let row = cache.row(r);
+            let row = cache.row(r).as_flattened();
             for k in 0..3 {
-                let a0 = at + 2 * k * self.dil;
-                let a = <&[[i8; 16]; 8]>::try_from(row.get(a0..a0 + 8)?).ok()?;
-                let v = lanes::ld16n(a);
                 let base = ((cb * nrow + r) * 3 + k) * CB * 2;
                 let w = <&[[i8; 16]; 8]>::try_from(self.w.get(base..base + 8)?).ok()?;
                 let wv = lanes::ld16n(w);
-                for (c, accs) in acc.iter_mut().enumerate() {
-                    for (z, a) in accs.iter_mut().enumerate() {
-                        for h in 0..2 {
-                            let (x, wk) = (v[2 * z + h], wv[2 * c + h]);
-                            *a = lanes::sadalp(*a, lanes::smlal_hi(lanes::smull_lo(x, wk), x, wk));
-                        }
+                for z in 0..ZB {
+                    let a0 = at + k * self.dil * cin + z * s * cin;
+                    let a = <&[i8; 32]>::try_from(row.get(a0..a0 + 32)?).ok()?;
+                    let [x0, x1] =
+                        lanes::ld16n(&[a[..16].try_into().ok()?, a[16..].try_into().ok()?]);
+                    for (c, accs) in acc.iter_mut().enumerate() {
+                        let (w0, w1) = (wv[2 * c], wv[2 * c + 1]);
+                        let t = lanes::smlal_hi(lanes::smull_lo(x0, w0), x0, w0);
+                        let u = if cin == 24 {
+                            lanes::smull_lo(x1, w1)
+                        } else {
+                            lanes::smlal_hi(lanes::smull_lo(x1, w1), x1, w1)
+                        };
+                        accs[z] = lanes::sadalp(lanes::sadalp(accs[z], t), u);
                     }
                 }
             }
