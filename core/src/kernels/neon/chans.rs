@@ -8,20 +8,22 @@
 //! needs both operands of a product in the same lane: the reduction axis must be the vector
 //! axis. So, per output row `(o0, o1)`, the `kx * ky` input rows it reads are copied once
 //! into small buffers in channel-interleaved order (`[z][ci]`, z padded with the zero point;
-//! 8x8 byte transposes, `trn1`/`trn2`), and the weights once per call in the matching
-//! `[co][kx][ky][kz][ci]` order. For one output `(z, co)` and one input row, the
-//! `3 * cin` activations it reads are then contiguous, as are its weights: 16 of them are one
-//! `smull` + one `smlal2` into 8 i16 lanes (two products per lane: `|x w| <= 128 * 127`, so
-//! the sum fits i16 when no weight is -128), folded into 4 i32 lanes by `sadalp`; a remainder
-//! of 8 is one `smull` + `sadalp`. Blocks of 4 outputs along z x 4 output channels keep 16
-//! accumulators; `addp` sums their lanes and the result is requantized as in the general
-//! kernel (gemmlowp's sequence, [`lanes::requant`]). Dilated z taps (`e3`) take one span per
-//! tap instead; rows longer than a row slot (the 2D convs') go in tiles of outputs along z.
-//! The row cache keeps the rows of the previous output row: with a y stride of 1 only one new
-//! row per x tap is built. The row loops of 8 and 16 channels (z stride 1 or 2) are inline
-//! assembly on aarch64 (the compiler spilled and shuffled the 16 accumulators); their lane code
-//! is the twin tested against the reference on other hosts, the assembly on the target by the
-//! QEMU frame comparison (`tests/tests/firmware_qemu.rs`).
+//! byte transposes: `zip` + `st4` for the L1 rows, `trn1`/`trn2` otherwise), and the weights
+//! once per call in the order the row loops read them. For one output `(z, co)` and one input
+//! row, the `3 * cin` activations it reads are then contiguous (per z tap with a dilation),
+//! as are its weights: 16 of them are one `smull` + one `smlal2` into 8 i16 lanes (two
+//! products per lane: `|x w| <= 128 * 127`, so the sum fits i16 when no weight is -128),
+//! folded into 4 i32 lanes by `sadalp`; a remainder of 8 is one `smull` + `sadalp`. Blocks of
+//! 4 outputs along z x 4 output channels keep 16 accumulators; `addp` sums their lanes and the
+//! result is requantized with gemmlowp's sequence on vectors of 4 channels. Rows longer than
+//! a row slot (the 2D convs') go in tiles of outputs along z. The row cache keeps the rows of
+//! the previous output row: with a y stride of 1 only one new row per x tap is built (with a
+//! y dilation of 2, rows of one parity in turn). Each output row is one call of an assembly
+//! row loop on aarch64 (8 / 16 channels, z stride 1 or 2, undilated; 24 / 32 channels, z
+//! stride 1 or 2, any dilation, each z tap a row of the loop; the compiler spilled and
+//! shuffled the 16 accumulators); their lane code ([`Fast`]'s `*_lanes`) is the twin tested
+//! against the reference on other hosts, the assembly on the target by the QEMU frame
+//! comparison (`tests/tests/firmware_qemu.rs`). Other shapes are declined.
 //!
 //! Exactness: the raw activations are multiplied, so the zero-point term is folded into the
 //! bias, `bias' = bias - zp_in * sum(w)`, and rows in the x/y padding are buffers of the zero
@@ -52,8 +54,8 @@ const MAX_W: usize = 27648;
 /// Most output channels.
 const MAX_COUT: usize = 64;
 
-/// True when [`conv_chans`] handles `g`: 8, 16, 24 or 32 input channels, `cout` a multiple
-/// of 4, 3 z taps, at most 3 x 3 taps in x and y, the weights within their bound and tiles of
+/// True when [`conv_chans`] handles `g`: 8, 16, 24 or 32 input channels, z stride 1 or 2
+/// (8 and 16 channels undilated), `cout` a multiple of 4, 3 z taps, at most 3 x 3 taps in x and y, the weights within their bound and tiles of
 /// at least 4 outputs along z (rows longer than a row slot, the 2D convs', go in tiles).
 pub(super) fn fits(g: &Geom) -> bool {
     let [a0, a1, a2] = g.ax;
@@ -106,7 +108,9 @@ pub(super) fn conv_chans(
     let a2 = g.ax[2];
     let no2 = a2.n_out;
     let zp = p.zp_in as i8;
-    let fast = Fast::new(g, &pk);
+    let Some(fast) = Fast::new(g, &pk) else {
+        return false;
+    };
     let mut cache = RowCache::new(zp);
     let tz = tile(g);
     let (n2, pad) = (a2.n_in, a2.pad);
@@ -121,17 +125,7 @@ pub(super) fn conv_chans(
             let nvox = span(g, (t1 - t0).div_ceil(ZB) * ZB);
             cache.reset((t0 * a2.stride) as isize - pad as isize, nvox);
         }
-        if !sweep(
-            g,
-            input,
-            &pk,
-            fast.as_ref(),
-            &mut cache,
-            rows,
-            (t0, t1),
-            zp,
-            out,
-        ) {
+        if !sweep(g, input, &fast, &mut cache, rows, (t0, t1), zp, out) {
             return false;
         }
     }
@@ -350,8 +344,7 @@ impl RowCache {
 fn sweep(
     g: &Geom,
     input: &[i8],
-    pk: &Packed,
-    fast: Option<&Fast>,
+    fast: &Fast,
     cache: &mut RowCache,
     rows: &RowWindow,
     (t0, t1): (usize, usize),
@@ -361,9 +354,7 @@ fn sweep(
     let [a0, a1, a2] = g.ax;
     let (no0, no1, no2) = (a0.n_out, a1.n_out, a2.n_out);
     let nrow = a0.k * a1.k;
-    let cin = g.cin;
     let chan_len = no0 * no1 * no2;
-    let zstep = a2.stride * cin;
     for o0 in 0..no0 {
         // Dilation 2 along y: even output rows, then odd ones (consecutive rows of one parity
         // share two of their three input rows per x tap, which the cache keeps).
@@ -372,39 +363,7 @@ fn sweep(
         for o1 in runs.flat_map(|(lo, hi)| (0..par).flat_map(move |s| (lo + s..hi).step_by(par))) {
             cache.prepare(g, input, o0, o1, zp);
             let obase = (o0 * no1 + o1) * no2;
-            if let Some(f) = fast {
-                if !f.row(cache, nrow, (t0, t1), obase + t0, chan_len, out) {
-                    return false;
-                }
-                continue;
-            }
-            let steps = [zstep, a2.dil * cin];
-            let done = match cin {
-                24 => generic::<24>(
-                    cache,
-                    pk,
-                    g.cout,
-                    nrow,
-                    (t0, t1),
-                    obase,
-                    chan_len,
-                    steps,
-                    out,
-                ),
-                32 => generic::<32>(
-                    cache,
-                    pk,
-                    g.cout,
-                    nrow,
-                    (t0, t1),
-                    obase,
-                    chan_len,
-                    steps,
-                    out,
-                ),
-                _ => None,
-            };
-            if done.is_none() {
+            if !fast.row(cache, nrow, (t0, t1), obase + t0, chan_len, out) {
                 return false;
             }
         }
@@ -412,109 +371,8 @@ fn sweep(
     true
 }
 
-/// The outputs `t0..t1` of every output channel of the current output row for the shapes
-/// without a fast path (24 or 32 input channels, any z stride and dilation), block by block.
-#[allow(clippy::too_many_arguments)]
-fn generic<const C: usize>(
-    cache: &RowCache,
-    pk: &Packed,
-    cout: usize,
-    nrow: usize,
-    (t0, t1): (usize, usize),
-    obase: usize,
-    chan_len: usize,
-    step: [usize; 2],
-    out: &mut [i8],
-) -> Option<()> {
-    for c0 in (0..cout).step_by(CB) {
-        let wb = pk.w.get(c0 * nrow * 3 * C..(c0 + CB) * nrow * 3 * C)?;
-        for z0 in (t0..t1).step_by(ZB) {
-            // Block outputs z0..z0 + 4 (the last of a row may have fewer), read from slot
-            // voxel (z0 - t0) * stride on.
-            let (rel, valid) = (z0 - t0, ZB.min(t1 - z0));
-            let acc = generic_block::<C>(cache, wb, nrow, rel, step)?;
-            if !store(&acc, pk, c0, obase + z0, valid, chan_len, out) {
-                return None;
-            }
-        }
-    }
-    Some(())
-}
-
-/// The accumulators of block `z0` over every input row: per input row and z tap, the `C`
-/// activations of each of the 4 outputs (`step[0]` bytes apart, the taps `step[1]` apart) and
-/// the `C` weights of each of the 4 output channels (`wb`: the block's `[co][row][kz][ci]`).
-#[inline(always)]
-fn generic_block<const C: usize>(
-    cache: &RowCache,
-    wb: &[i8],
-    nrow: usize,
-    z0: usize,
-    step: [usize; 2],
-) -> Option<Acc> {
-    let mut acc = [[lanes::splat(0); ZB]; CB];
-    for r in 0..nrow {
-        let row = cache.row(r).as_flattened();
-        for k in 0..3 {
-            let mut act: [&[i8; C]; ZB] = [&[0; C]; ZB];
-            for (z, a) in act.iter_mut().enumerate() {
-                let at = (z0 + z) * step[0] + k * step[1];
-                *a = row.get(at..at + C).and_then(|s| s.try_into().ok())?;
-            }
-            let mut w: [&[i8; C]; CB] = [&[0; C]; CB];
-            for (c, wc) in w.iter_mut().enumerate() {
-                let at = ((c * nrow + r) * 3 + k) * C;
-                *wc = wb.get(at..at + C).and_then(|s| s.try_into().ok())?;
-            }
-            block::<C>(&mut acc, &act, &w);
-        }
-    }
-    Some(acc)
-}
-
-/// Sums the lanes of a block's accumulators, adds the folded biases, requantizes and writes
-/// the first `valid` (<= 4) outputs of each of channels `c0..c0 + 4`, at `off` within each
-/// channel plane of `chan_len`; `false` when out of range (unreachable for a checked shape).
-#[inline(always)]
-fn store(
-    acc: &Acc,
-    pk: &Packed,
-    c0: usize,
-    off: usize,
-    valid: usize,
-    chan_len: usize,
-    out: &mut [i8],
-) -> bool {
-    for (c, accs) in acc.iter().enumerate() {
-        let co = c0 + c;
-        let (Some(&b), Some(rq)) = (pk.bias.get(co), pk.rq.get(co)) else {
-            return false;
-        };
-        let sums = lanes::addp(lanes::addp(accs[0], accs[1]), lanes::addp(accs[2], accs[3]));
-        let v = lanes::requant(lanes::bias_relu(sums, b, false), rq);
-        let q = lanes::narrow(v, v);
-        let at = co * chan_len + off;
-        // A whole block is one 4-byte store (a copy of run-time length would be a call).
-        let dst = if valid == ZB {
-            out.get_mut(at..at + ZB)
-        } else {
-            out.get_mut(at..at + valid)
-        };
-        match (dst, q.get(..valid)) {
-            (Some(dst), Some(src)) if valid == ZB => {
-                if let (Ok(d), Ok(s)) = (<&mut [i8; ZB]>::try_from(dst), <&[i8; ZB]>::try_from(src))
-                {
-                    *d = *s;
-                }
-            }
-            (Some(dst), Some(src)) => dst.copy_from_slice(src),
-            _ => return false,
-        }
-    }
-    true
-}
-
 /// The 4 x 4 accumulators of a block, `[co][z]`.
+#[cfg(not(target_arch = "aarch64"))]
 type Acc = [[lanes::A; ZB]; CB];
 
 /// Most packed weight vectors of the fast paths (`cout * kx * ky * regs`, 6 regs for 32
@@ -924,52 +782,6 @@ fn requant_block(acc: &Acc, rq: &RqV) -> [[i8; ZB]; CB] {
             (x.saturating_add(zp[c]).clamp(-128, 127) as i8).max(lo)
         })
     })
-}
-
-/// `acc[c][z] += act[z] . w[c]` (lanes of partial sums) for the 4 x 4 outputs of a block and
-/// one input row: per 16 bytes, the 4 activation vectors are loaded once and each weight
-/// vector once, then one `smull` + `smlal2` + `sadalp` per output; a remainder of 8 bytes is
-/// one `smull` + `sadalp` per output. The 16 accumulators stay in registers.
-#[inline(always)]
-fn block<const L: usize>(acc: &mut [[lanes::A; ZB]; CB], act: &[&[i8; L]; ZB], w: &[&[i8; L]; CB]) {
-    let mut o = 0;
-    while o + 16 <= L {
-        let x: [lanes::T; ZB] = core::array::from_fn(|z| load16(act[z], o));
-        for (accs, wc) in acc.iter_mut().zip(w) {
-            let wv = load16(wc, o);
-            for (a, &xv) in accs.iter_mut().zip(&x) {
-                *a = lanes::sadalp(*a, lanes::smlal_hi(lanes::smull_lo(xv, wv), xv, wv));
-            }
-        }
-        o += 16;
-    }
-    if o + 8 <= L {
-        let x: [lanes::B; ZB] = core::array::from_fn(|z| load8(act[z], o));
-        for (accs, wc) in acc.iter_mut().zip(w) {
-            let wv = load8(wc, o);
-            for (a, &xv) in accs.iter_mut().zip(&x) {
-                *a = lanes::sadalp(*a, lanes::smull8(xv, wv));
-            }
-        }
-    }
-}
-
-/// The 16 bytes of `s` at `o` (`o + 16 <= L`: the fallback is unreachable).
-#[inline(always)]
-fn load16<const L: usize>(s: &[i8; L], o: usize) -> lanes::T {
-    match s.get(o..o + 16).and_then(|b| b.try_into().ok()) {
-        Some(b) => lanes::ld16(b),
-        None => lanes::ld16(&[0; 16]),
-    }
-}
-
-/// The 8 bytes of `s` at `o` (`o + 8 <= L`: the fallback is unreachable).
-#[inline(always)]
-fn load8<const L: usize>(s: &[i8; L], o: usize) -> lanes::B {
-    match s.get(o..o + 8).and_then(|b| b.try_into().ok()) {
-        Some(b) => lanes::ld8(b),
-        None => lanes::splat8(0),
-    }
 }
 
 /// Copies input row `(ix, iy)` (all channels) into `row` as `[pad + z][ci]`, the z padding

@@ -1,8 +1,9 @@
 //! The vector operations of the NEON kernels, in two implementations with the same names and
 //! semantics: NEON intrinsics on aarch64, and a portable lane-by-lane emulation used to test
 //! the kernels' algorithm bit for bit on any host (`cfg(test)` on other architectures).
-//! `smull_hi`, `ext8` and `ld16n` exist only in the emulation: on aarch64 the loops that use
-//! them are assembly (`chans.rs`), of which the emulated code is the tested twin.
+//! `smull_lo`, `smlal_hi`, `smull_hi`, `sadalp`, `addp`, `ext8` and `ld16n` exist only in
+//! the emulation: on aarch64 the loops that use them are assembly (`chans.rs`), of which the
+//! emulated code is the tested twin.
 //!
 //! `X` is 8 lanes of i16 (activations minus the zero point), `W` 8 lanes of i16 (one weight
 //! per output channel of a block), `A` 4 lanes of i32 (accumulators), `B` 8 lanes of i8 (raw
@@ -126,20 +127,6 @@ mod imp {
     /// 2 lanes of i64 (class argmax keys).
     pub type K = int64x2_t;
 
-    /// `max(a + b, 0)` (saturating add; the max only with `relu`), lane by lane.
-    #[inline(always)]
-    pub fn bias_relu(a: A, b: i32, relu: bool) -> A {
-        // SAFETY: register-only NEON operations.
-        unsafe {
-            let x = vqaddq_s32(a, vdupq_n_s32(b));
-            if relu {
-                vmaxq_s32(x, vdupq_n_s32(0))
-            } else {
-                x
-            }
-        }
-    }
-
     /// All lanes `v` (i64).
     #[inline(always)]
     pub fn splat64(v: i64) -> K {
@@ -217,42 +204,6 @@ mod imp {
         // SAFETY: `out` is 8 writable bytes.
         unsafe { vst1_s8(out.as_mut_ptr(), b) };
         out
-    }
-
-    /// `lo(a) * lo(b)`, 8 widening i8 products (`smull`).
-    #[inline(always)]
-    pub fn smull_lo(a: T, b: T) -> X {
-        // SAFETY: register-only NEON operations.
-        unsafe { vmull_s8(vget_low_s8(a), vget_low_s8(b)) }
-    }
-
-    /// `acc + hi(a) * hi(b)`, 8 widening i8 products added to i16 lanes (`smlal2`,
-    /// wrapping; callers keep every lane within i16).
-    #[inline(always)]
-    pub fn smlal_hi(acc: X, a: T, b: T) -> X {
-        // SAFETY: register-only NEON operation.
-        unsafe { vmlal_high_s8(acc, a, b) }
-    }
-
-    /// `a * b`, 8 widening i8 products (`smull`).
-    #[inline(always)]
-    pub fn smull8(a: B, b: B) -> X {
-        // SAFETY: register-only NEON operation.
-        unsafe { vmull_s8(a, b) }
-    }
-
-    /// `acc[j] += x[2j] + x[2j + 1]` (`sadalp`, i16 pairs into i32 lanes).
-    #[inline(always)]
-    pub fn sadalp(acc: A, x: X) -> A {
-        // SAFETY: register-only NEON operation.
-        unsafe { vpadalq_s16(acc, x) }
-    }
-
-    /// `[a0 + a1, a2 + a3, b0 + b1, b2 + b3]` (`addp`).
-    #[inline(always)]
-    pub fn addp(a: A, b: A) -> A {
-        // SAFETY: register-only NEON operation.
-        unsafe { vpaddq_s32(a, b) }
     }
 
     /// Transposes 2x2 blocks of `bits`-bit elements of the pair (`trn1`, `trn2`): `bits` is
@@ -820,19 +771,6 @@ mod imp {
     /// 2 lanes of i64 (class argmax keys).
     pub type K = [i64; 2];
 
-    /// `max(a + b, 0)` (saturating add; the max only with `relu`), lane by lane.
-    #[inline(always)]
-    pub fn bias_relu(a: A, b: i32, relu: bool) -> A {
-        a.map(|x| {
-            let x = x.saturating_add(b);
-            if relu {
-                x.max(0)
-            } else {
-                x
-            }
-        })
-    }
-
     /// All lanes `v` (i64).
     #[inline(always)]
     pub fn splat64(v: i64) -> K {
@@ -899,12 +837,6 @@ mod imp {
     #[inline(always)]
     pub fn smlal_hi(acc: X, a: T, b: T) -> X {
         core::array::from_fn(|j| acc[j].wrapping_add(i16::from(a[8 + j]) * i16::from(b[8 + j])))
-    }
-
-    /// `a * b`, 8 widening i8 products.
-    #[inline(always)]
-    pub fn smull8(a: B, b: B) -> X {
-        core::array::from_fn(|j| i16::from(a[j]) * i16::from(b[j]))
     }
 
     /// `acc[j] += x[2j] + x[2j + 1]` (wrapping, as `sadalp`).
