@@ -422,6 +422,17 @@ struct RowArgs {
     vstep: usize,
 }
 
+/// The first of the 2 weight vectors of input row `r` and channel `c` within a block of the
+/// 8-channel loops: rows in pairs (`[pair][co][row of the pair][2]`, the loops' two-row
+/// step), an odd last row after them (`[co][2]`).
+fn pos8(nrow: usize, r: usize, c: usize) -> usize {
+    if r + 1 < nrow || nrow.is_multiple_of(2) {
+        ((r / 2) * CB + c) * 4 + (r % 2) * 2
+    } else {
+        (r * CB + c) * 2
+    }
+}
+
 impl Fast {
     /// The packing for `g` (`None` for shapes without a fast path).
     fn new(g: &Geom, pk: &Packed) -> Option<Self> {
@@ -465,7 +476,11 @@ impl Fast {
             for r in 0..nrow {
                 let l = 3 * g.cin;
                 let span = pk.w.get((co * nrow + r) * l..(co * nrow + r + 1) * l)?;
-                let base = ((cb * nrow + r) * CB + c) * regs;
+                let base = if regs == 2 {
+                    cb * nrow * CB * 2 + pos8(nrow, r, c)
+                } else {
+                    ((cb * nrow + r) * CB + c) * regs
+                };
                 let dst = f.w.get_mut(base..base + regs)?;
                 if regs == 2 {
                     // [kz0 | kz1], [kz2 | kz2] (the remainder is multiplied by either half).
@@ -647,13 +662,11 @@ impl Fast {
         at: usize,
     ) -> Option<Acc> {
         let mut acc = [[lanes::splat(0); ZB]; CB];
-        for r in 0..nrow {
+        // The windows of one row: `[kz0 | kz1]` per output, the `kz2` voxel and its half.
+        let windows = |r: usize| -> Option<([lanes::T; ZB], [lanes::T; ZB], [bool; ZB])> {
             let a = cache.row(r).get(at..at + NA)?;
             let v = lanes::ld16n(<&[[i8; 16]; NA]>::try_from(a).ok()?);
-            let base = (cb * nrow + r) * CB * 2;
-            let w = self.w.get(base..base + 2 * CB)?;
-            let w = <&[[i8; 16]; 2 * CB]>::try_from(w).ok()?;
-            let (q, rem, hi): ([lanes::T; ZB], [lanes::T; ZB], [bool; ZB]) = if NA == 3 {
+            Some(if NA == 3 {
                 (
                     [v[0], lanes::ext8(v[0], v[1]), v[1], lanes::ext8(v[1], v[2])],
                     [v[1], v[1], v[2], v[2]],
@@ -665,24 +678,36 @@ impl Fast {
                     [v[1], v[2], v[3], v[NA - 1]],
                     [false; ZB],
                 )
-            };
+            })
+        };
+        let mut r = 0;
+        while r < nrow {
+            // Two rows at a time: their `kz2` products share one i16 vector (4 products per
+            // `sadalp` lane pair, each at most 128 * 127: within i16).
+            let step = if r + 1 < nrow { 2 } else { 1 };
+            let win = [windows(r)?, windows((r + 1).min(nrow - 1))?];
             for (c, accs) in acc.iter_mut().enumerate() {
-                let wc: &[[i8; 16]; 2] =
-                    match w.get(2 * c..2 * c + 2).map(<&[[i8; 16]; 2]>::try_from) {
-                        Some(Ok(x)) => x,
-                        _ => return None,
-                    };
-                let [wq, wr] = lanes::ld16n(wc);
                 for z in 0..ZB {
-                    let t = lanes::smlal_hi(lanes::smull_lo(q[z], wq), q[z], wq);
-                    let u = if hi[z] {
-                        lanes::smull_hi(rem[z], wr)
-                    } else {
-                        lanes::smull_lo(rem[z], wr)
-                    };
-                    accs[z] = lanes::sadalp(lanes::sadalp(accs[z], t), u);
+                    let mut u = [0i16; 8];
+                    for (i, (q, rem, hi)) in win.iter().enumerate().take(step) {
+                        let at = cb * nrow * CB * 2 + pos8(nrow, r + i, c);
+                        let wc = <&[[i8; 16]; 2]>::try_from(self.w.get(at..at + 2)?).ok()?;
+                        let [wq, wr] = lanes::ld16n(wc);
+                        let t = lanes::smlal_hi(lanes::smull_lo(q[z], wq), q[z], wq);
+                        accs[z] = lanes::sadalp(accs[z], t);
+                        let p = if hi[z] {
+                            lanes::smull_hi(rem[z], wr)
+                        } else {
+                            lanes::smull_lo(rem[z], wr)
+                        };
+                        for (uj, pj) in u.iter_mut().zip(p) {
+                            *uj = uj.wrapping_add(pj);
+                        }
+                    }
+                    accs[z] = lanes::sadalp(accs[z], u);
                 }
             }
+            r += step;
         }
         Some(acc)
     }
