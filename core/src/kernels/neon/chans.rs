@@ -830,7 +830,7 @@ fn interleave(
         let (plane, base) = (n0 * n1 * n2, (ix * n1 + iy) * n2);
         let done = match (n2, cin) {
             (16, 8) => interleave_16x8(input, plane, base, pad, zp, row),
-            _ => interleave_fixed::<8, 16>(input, plane, base, pad, zp, row),
+            _ => interleave_8x16(input, plane, base, pad, zp, row),
         };
         if done {
             return;
@@ -931,13 +931,9 @@ fn interleave_16x8(
     }
 }
 
-/// [`interleave`] for rows of `N` values (a multiple of 8) of `CIN` channels (a multiple of
-/// 8) and `pad` voxels of the zero point at each end: every channel row is one fixed-size
-/// slice, the destination `N` voxels of `CIN` bytes, 8 channels x 8 values at a time by
-/// [`transpose8`]; `false` when a slice is out of range (the caller then takes the general
-/// loop).
-#[inline(always)]
-fn interleave_fixed<const N: usize, const CIN: usize>(
+/// [`interleave`] for rows of 8 values of 16 channels (the L2 convs'): as
+/// [`interleave_16x8`], by one [`lanes::interleave16x8`].
+fn interleave_8x16(
     input: &[i8],
     plane: usize,
     base: usize,
@@ -945,47 +941,32 @@ fn interleave_fixed<const N: usize, const CIN: usize>(
     zp: i8,
     row: &mut [i8],
 ) -> bool {
-    let vox = row.as_chunks_mut::<CIN>().0;
+    let vox = row.as_chunks_mut::<16>().0;
     for j in 0..pad {
-        for v in [j, pad + N + j] {
+        for v in [j, pad + 8 + j] {
             if let Some(v) = vox.get_mut(v) {
-                *v = [zp; CIN];
+                *v = [zp; 16];
             }
         }
     }
-    let Some(dst) = vox
-        .get_mut(pad..pad + N)
-        .and_then(|d| <&mut [[i8; CIN]; N]>::try_from(d).ok())
-    else {
-        return false;
-    };
-    for c8 in (0..CIN).step_by(8) {
-        let mut ch: [&[i8; N]; 8] = [&[0; N]; 8];
-        for (c, r) in ch.iter_mut().enumerate() {
-            let at = (c8 + c) * plane + base;
-            match input.get(at..at + N).and_then(|s| s.try_into().ok()) {
-                Some(s) => *r = s,
-                None => return false,
-            }
-        }
-        for z8 in (0..N).step_by(8) {
-            let v: [lanes::B; 8] = core::array::from_fn(|c| {
-                let src = ch[c]
-                    .get(z8..z8 + 8)
-                    .and_then(|b| <&[i8; 8]>::try_from(b).ok());
-                lanes::ld8(src.unwrap_or(&[0; 8]))
-            });
-            for (vz, d) in transpose8(v).into_iter().zip(dst.iter_mut().skip(z8)) {
-                if let Some(d) = d
-                    .get_mut(c8..c8 + 8)
-                    .and_then(|d| <&mut [i8; 8]>::try_from(d).ok())
-                {
-                    lanes::st8(d, vz);
-                }
-            }
+    let mut ch: [&[i8; 8]; 16] = [&[0; 8]; 16];
+    for (c, r) in ch.iter_mut().enumerate() {
+        let at = c * plane + base;
+        match input.get(at..at + 8).and_then(|s| s.try_into().ok()) {
+            Some(s) => *r = s,
+            None => return false,
         }
     }
-    true
+    match vox
+        .get_mut(pad..pad + 8)
+        .and_then(|d| <&mut [[i8; 16]; 8]>::try_from(d).ok())
+    {
+        Some(dst) => {
+            lanes::interleave16x8(ch, dst);
+            true
+        }
+        None => false,
+    }
 }
 
 /// The 8x8 byte transpose: lane `j` of result `i` is lane `i` of `v[j]` (three levels of
@@ -1197,6 +1178,17 @@ mod tests {
             core::array::from_fn(|c| core::array::from_fn(|z| (c * 16 + z) as i8));
         let mut d = [[0i8; 8]; 16];
         lanes::interleave8x16(core::array::from_fn(|c| &ch[c]), &mut d);
+        for (z, dz) in d.iter().enumerate() {
+            assert_eq!(*dz, core::array::from_fn(|c| ch[c][z]), "voxel {z}");
+        }
+    }
+
+    #[test]
+    fn interleave16x8_transposes() {
+        let ch: [[i8; 8]; 16] =
+            core::array::from_fn(|c| core::array::from_fn(|z| (c * 8 + z) as i8));
+        let mut d = [[0i8; 16]; 8];
+        lanes::interleave16x8(core::array::from_fn(|c| &ch[c]), &mut d);
         for (z, dz) in d.iter().enumerate() {
             assert_eq!(*dz, core::array::from_fn(|c| ch[c][z]), "voxel {z}");
         }

@@ -232,6 +232,77 @@ mod imp {
         }
     }
 
+    /// The 16 x 8 byte transpose `dst[z][c] = ch[c][z]` (16 channel rows of 8 values into 8
+    /// voxels of 16 channels): `zip1` of channel pairs, `zip1`/`zip2` of 16-bit elements of
+    /// pair pairs, then two `st4` of 32-bit elements.
+    #[inline(always)]
+    pub fn interleave16x8(ch: [&[i8; 8]; 16], dst: &mut [[i8; 16]; 8]) {
+        // SAFETY: each `ch[c]` is 8 readable bytes and `dst` 128 writable bytes; the asm
+        // touches only them and declares the registers it uses.
+        unsafe {
+            core::arch::asm!(
+                "ld1 {{v0.8b}}, [{c0}]",
+                "ld1 {{v1.8b}}, [{c1}]",
+                "ld1 {{v2.8b}}, [{c2}]",
+                "ld1 {{v3.8b}}, [{c3}]",
+                "ld1 {{v4.8b}}, [{c4}]",
+                "ld1 {{v5.8b}}, [{c5}]",
+                "ld1 {{v6.8b}}, [{c6}]",
+                "ld1 {{v7.8b}}, [{c7}]",
+                "ld1 {{v8.8b}}, [{c8}]",
+                "ld1 {{v9.8b}}, [{c9}]",
+                "ld1 {{v10.8b}}, [{c10}]",
+                "ld1 {{v11.8b}}, [{c11}]",
+                "ld1 {{v12.8b}}, [{c12}]",
+                "ld1 {{v13.8b}}, [{c13}]",
+                "ld1 {{v14.8b}}, [{c14}]",
+                "ld1 {{v15.8b}}, [{c15}]",
+                "zip1 v0.16b, v0.16b, v1.16b",
+                "zip1 v2.16b, v2.16b, v3.16b",
+                "zip1 v4.16b, v4.16b, v5.16b",
+                "zip1 v6.16b, v6.16b, v7.16b",
+                "zip1 v8.16b, v8.16b, v9.16b",
+                "zip1 v10.16b, v10.16b, v11.16b",
+                "zip1 v12.16b, v12.16b, v13.16b",
+                "zip1 v14.16b, v14.16b, v15.16b",
+                "zip1 v16.8h, v0.8h, v2.8h",
+                "zip1 v17.8h, v4.8h, v6.8h",
+                "zip1 v18.8h, v8.8h, v10.8h",
+                "zip1 v19.8h, v12.8h, v14.8h",
+                "zip2 v20.8h, v0.8h, v2.8h",
+                "zip2 v21.8h, v4.8h, v6.8h",
+                "zip2 v22.8h, v8.8h, v10.8h",
+                "zip2 v23.8h, v12.8h, v14.8h",
+                "st4 {{v16.4s, v17.4s, v18.4s, v19.4s}}, [{d}], #64",
+                "st4 {{v20.4s, v21.4s, v22.4s, v23.4s}}, [{d}]",
+                c0 = in(reg) ch[0].as_ptr(),
+                c1 = in(reg) ch[1].as_ptr(),
+                c2 = in(reg) ch[2].as_ptr(),
+                c3 = in(reg) ch[3].as_ptr(),
+                c4 = in(reg) ch[4].as_ptr(),
+                c5 = in(reg) ch[5].as_ptr(),
+                c6 = in(reg) ch[6].as_ptr(),
+                c7 = in(reg) ch[7].as_ptr(),
+                c8 = in(reg) ch[8].as_ptr(),
+                c9 = in(reg) ch[9].as_ptr(),
+                c10 = in(reg) ch[10].as_ptr(),
+                c11 = in(reg) ch[11].as_ptr(),
+                c12 = in(reg) ch[12].as_ptr(),
+                c13 = in(reg) ch[13].as_ptr(),
+                c14 = in(reg) ch[14].as_ptr(),
+                c15 = in(reg) ch[15].as_ptr(),
+                d = inout(reg) dst.as_mut_ptr() => _,
+                out("v0") _, out("v1") _, out("v2") _, out("v3") _,
+                out("v4") _, out("v5") _, out("v6") _, out("v7") _,
+                out("v8") _, out("v9") _, out("v10") _, out("v11") _,
+                out("v12") _, out("v13") _, out("v14") _, out("v15") _,
+                out("v16") _, out("v17") _, out("v18") _, out("v19") _,
+                out("v20") _, out("v21") _, out("v22") _, out("v23") _,
+                options(nostack, preserves_flags)
+            );
+        }
+    }
+
     /// The 8 x 16 byte transpose `dst[z][c] = ch[c][z]` (8 channel rows of 16 values into 16
     /// voxels of 8 channels): `zip1`/`zip2` of channel pairs, then two `st4` of 16-bit
     /// elements (`st4` interleaves the 4 pair vectors).
@@ -870,6 +941,35 @@ mod imp {
             })
         };
         (pick(0), pick(1))
+    }
+
+    /// The 16 x 8 byte transpose `dst[z][c] = ch[c][z]`, as the NEON sequence: `zip1` of
+    /// the channel pairs, `zip1` / `zip2` of 16-bit elements of pair pairs, then `st4` of
+    /// 32-bit elements.
+    #[inline(always)]
+    pub fn interleave16x8(ch: [&[i8; 8]; 16], dst: &mut [[i8; 16]; 8]) {
+        let p: [[i8; 16]; 8] =
+            core::array::from_fn(|k| core::array::from_fn(|j| ch[2 * k + j % 2][j / 2]));
+        // 16-bit zips: halfword `j` of zip(a, b, h) is halfword `4 h + j / 2` of a or b.
+        let q: [[i8; 16]; 8] = core::array::from_fn(|k| {
+            let (h, g) = (k / 4, k % 4);
+            let (a, b) = (&p[2 * g], &p[2 * g + 1]);
+            core::array::from_fn(|j| {
+                let (hw, byte) = (j / 2, j % 2);
+                let src = if hw % 2 == 0 { a } else { b };
+                src[2 * (4 * h + hw / 2) + byte]
+            })
+        });
+        let d = dst.as_flattened_mut();
+        for h in 0..2 {
+            for i in 0..4 {
+                for g in 0..4 {
+                    for b in 0..4 {
+                        d[64 * h + 4 * (4 * i + g) + b] = q[4 * h + g][4 * i + b];
+                    }
+                }
+            }
+        }
     }
 
     /// The 8 x 16 byte transpose `dst[z][c] = ch[c][z]`, as the NEON sequence: `zip1` /
