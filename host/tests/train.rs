@@ -231,7 +231,7 @@ fn qat_teacher_distils_with_the_agreement_loss_alone() {
     let mut o = opts(&root, out.path(), 4);
     o.flip = false;
     o.jitter = 0.0;
-    o.lr = 1e-3;
+    o.lr = 2e-5;
     o.weight_decay = 0.0;
     o.init_from = Some(shipped("slcf-s.f32.slcf"));
     o.qat = Some(shipped("slcf-s.int8.slcf"));
@@ -247,7 +247,10 @@ fn qat_teacher_distils_with_the_agreement_loss_alone() {
     assert!(kl[0].is_finite() && kl[0] > 0.0, "{kl:?}");
     // No task loss: every step's loss is 3 x the KL to the teacher.
     for ((_, loss), k) in r.losses.iter().zip(&kl) {
-        assert!((loss - 3.0 * k).abs() <= 1e-5 * loss.abs(), "{loss} vs 3 x {k}");
+        assert!(
+            (loss - 3.0 * k).abs() <= 1e-5 * loss.abs(),
+            "{loss} vs 3 x {k}"
+        );
     }
     // The same pair four times: the student's simulation moves towards the frozen teacher.
     assert!(kl[3] < kl[0], "the KL to the teacher did not fall: {kl:?}");
