@@ -824,12 +824,14 @@ fn interleave(
     let [a0, a1, a2] = g.ax;
     let (n0, n1, n2) = (a0.n_in, a1.n_in, a2.n_in);
     let (cin, pad) = (g.cin, a2.pad);
-    // The SLCF-S rows (16 values of 8 channels, 8 of 16) as the whole padded row: fixed sizes,
+    // The SLCF-S rows (16 values of 8 channels, 8 of 16, 4 of 32) as the whole padded row: fixed sizes,
     // no index checks; everything else (and the unreachable fallback) by the window copy.
-    if window == (-(pad as isize), n2 + 2 * pad) && matches!((n2, cin), (16, 8) | (8, 16)) {
+    if window == (-(pad as isize), n2 + 2 * pad) && matches!((n2, cin), (16, 8) | (8, 16) | (4, 32))
+    {
         let (plane, base) = (n0 * n1 * n2, (ix * n1 + iy) * n2);
         let done = match (n2, cin) {
             (16, 8) => interleave_16x8(input, plane, base, pad, zp, row),
+            (4, 32) => interleave_4x32(input, plane, base, pad, zp, row),
             _ => interleave_8x16(input, plane, base, pad, zp, row),
         };
         if done {
@@ -925,6 +927,41 @@ fn interleave_16x8(
     {
         Some(dst) => {
             lanes::interleave8x16(ch, dst);
+            true
+        }
+        None => false,
+    }
+}
+
+/// [`interleave`] for rows of 4 values of 32 channels (the L3 convs'): as
+/// [`interleave_16x8`], by one [`lanes::interleave32x4`].
+fn interleave_4x32(
+    input: &[i8],
+    plane: usize,
+    base: usize,
+    pad: usize,
+    zp: i8,
+    row: &mut [i8],
+) -> bool {
+    let vox = row.as_chunks_mut::<32>().0;
+    for j in 0..pad {
+        for v in [j, pad + 4 + j] {
+            if let Some(v) = vox.get_mut(v) {
+                *v = [zp; 32];
+            }
+        }
+    }
+    let last = plane.checked_mul(31).and_then(|x| x.checked_add(base + 4));
+    if last.is_none_or(|l| l > input.len()) {
+        return false;
+    }
+    match vox
+        .get_mut(pad..pad + 4)
+        .and_then(|d| <&mut [[i8; 32]; 4]>::try_from(d).ok())
+    {
+        Some(dst) => {
+            // SAFETY: `base + c * plane + 4 <= input.len()` for every `c < 32` (checked).
+            unsafe { lanes::interleave32x4(input.as_ptr().wrapping_add(base), plane, dst) };
             true
         }
         None => false,
@@ -1191,6 +1228,22 @@ mod tests {
         lanes::interleave16x8(core::array::from_fn(|c| &ch[c]), &mut d);
         for (z, dz) in d.iter().enumerate() {
             assert_eq!(*dz, core::array::from_fn(|c| ch[c][z]), "voxel {z}");
+        }
+    }
+
+    #[test]
+    fn interleave32x4_transposes() {
+        let plane = 37;
+        let src: Vec<i8> = (0..32 * plane).map(|i| (i * 7 % 251) as i8).collect();
+        let mut d = [[0i8; 32]; 4];
+        // SAFETY: 32 rows of `plane >= 4` bytes.
+        unsafe { lanes::interleave32x4(src.as_ptr(), plane, &mut d) };
+        for (z, dz) in d.iter().enumerate() {
+            assert_eq!(
+                *dz,
+                core::array::from_fn(|c| src[c * plane + z]),
+                "voxel {z}"
+            );
         }
     }
 

@@ -232,6 +232,97 @@ mod imp {
         }
     }
 
+    /// The 32 x 4 byte transpose `dst[z][c] = src[c * plane + z]` (32 channel rows of 4
+    /// values, `plane` bytes apart, into 4 voxels of 32 channels): 32 lane loads of 4 bytes
+    /// (post-incremented by `plane`), a 4 x 4 byte transpose of each 4 channels (`tbl`), and
+    /// `zip1`/`zip2` of 32- and 64-bit elements.
+    ///
+    /// # Safety
+    ///
+    /// `src + c * plane` must have 4 readable bytes for every `c < 32`.
+    #[inline(always)]
+    pub unsafe fn interleave32x4(src: *const i8, plane: usize, dst: &mut [[i8; 32]; 4]) {
+        // SAFETY: the caller guarantees the 32 reads; `dst` is 128 writable bytes; the asm
+        // touches only them and declares the registers it uses.
+        unsafe {
+            core::arch::asm!(
+                "ld1 {{v0.s}}[0], [{p}], {pl}",
+                "ld1 {{v0.s}}[1], [{p}], {pl}",
+                "ld1 {{v0.s}}[2], [{p}], {pl}",
+                "ld1 {{v0.s}}[3], [{p}], {pl}",
+                "ld1 {{v1.s}}[0], [{p}], {pl}",
+                "ld1 {{v1.s}}[1], [{p}], {pl}",
+                "ld1 {{v1.s}}[2], [{p}], {pl}",
+                "ld1 {{v1.s}}[3], [{p}], {pl}",
+                "ld1 {{v2.s}}[0], [{p}], {pl}",
+                "ld1 {{v2.s}}[1], [{p}], {pl}",
+                "ld1 {{v2.s}}[2], [{p}], {pl}",
+                "ld1 {{v2.s}}[3], [{p}], {pl}",
+                "ld1 {{v3.s}}[0], [{p}], {pl}",
+                "ld1 {{v3.s}}[1], [{p}], {pl}",
+                "ld1 {{v3.s}}[2], [{p}], {pl}",
+                "ld1 {{v3.s}}[3], [{p}], {pl}",
+                "ld1 {{v4.s}}[0], [{p}], {pl}",
+                "ld1 {{v4.s}}[1], [{p}], {pl}",
+                "ld1 {{v4.s}}[2], [{p}], {pl}",
+                "ld1 {{v4.s}}[3], [{p}], {pl}",
+                "ld1 {{v5.s}}[0], [{p}], {pl}",
+                "ld1 {{v5.s}}[1], [{p}], {pl}",
+                "ld1 {{v5.s}}[2], [{p}], {pl}",
+                "ld1 {{v5.s}}[3], [{p}], {pl}",
+                "ld1 {{v6.s}}[0], [{p}], {pl}",
+                "ld1 {{v6.s}}[1], [{p}], {pl}",
+                "ld1 {{v6.s}}[2], [{p}], {pl}",
+                "ld1 {{v6.s}}[3], [{p}], {pl}",
+                "ld1 {{v7.s}}[0], [{p}], {pl}",
+                "ld1 {{v7.s}}[1], [{p}], {pl}",
+                "ld1 {{v7.s}}[2], [{p}], {pl}",
+                "ld1 {{v7.s}}[3], [{p}]",
+                "ld1 {{v16.16b}}, [{idx}]",
+                "tbl v0.16b, {{v0.16b}}, v16.16b",
+                "tbl v1.16b, {{v1.16b}}, v16.16b",
+                "tbl v2.16b, {{v2.16b}}, v16.16b",
+                "tbl v3.16b, {{v3.16b}}, v16.16b",
+                "tbl v4.16b, {{v4.16b}}, v16.16b",
+                "tbl v5.16b, {{v5.16b}}, v16.16b",
+                "tbl v6.16b, {{v6.16b}}, v16.16b",
+                "tbl v7.16b, {{v7.16b}}, v16.16b",
+                "zip1 v16.4s, v0.4s, v1.4s",
+                "zip1 v17.4s, v2.4s, v3.4s",
+                "zip1 v18.4s, v4.4s, v5.4s",
+                "zip1 v19.4s, v6.4s, v7.4s",
+                "zip2 v20.4s, v0.4s, v1.4s",
+                "zip2 v21.4s, v2.4s, v3.4s",
+                "zip2 v22.4s, v4.4s, v5.4s",
+                "zip2 v23.4s, v6.4s, v7.4s",
+                "zip1 v24.2d, v16.2d, v17.2d",
+                "zip1 v25.2d, v18.2d, v19.2d",
+                "zip2 v26.2d, v16.2d, v17.2d",
+                "zip2 v27.2d, v18.2d, v19.2d",
+                "zip1 v28.2d, v20.2d, v21.2d",
+                "zip1 v29.2d, v22.2d, v23.2d",
+                "zip2 v30.2d, v20.2d, v21.2d",
+                "zip2 v31.2d, v22.2d, v23.2d",
+                "st1 {{v24.16b, v25.16b, v26.16b, v27.16b}}, [{d}], #64",
+                "st1 {{v28.16b, v29.16b, v30.16b, v31.16b}}, [{d}]",
+                p = inout(reg) src => _,
+                pl = in(reg) plane,
+                idx = in(reg) TRANSPOSE4.as_ptr(),
+                d = inout(reg) dst.as_mut_ptr() => _,
+                out("v0") _, out("v1") _, out("v2") _, out("v3") _,
+                out("v4") _, out("v5") _, out("v6") _, out("v7") _,
+                out("v16") _, out("v17") _, out("v18") _, out("v19") _,
+                out("v20") _, out("v21") _, out("v22") _, out("v23") _,
+                out("v24") _, out("v25") _, out("v26") _, out("v27") _,
+                out("v28") _, out("v29") _, out("v30") _, out("v31") _,
+                options(nostack, preserves_flags)
+            );
+        }
+    }
+
+    /// The `tbl` indices of a 4 x 4 byte transpose.
+    static TRANSPOSE4: [u8; 16] = [0, 4, 8, 12, 1, 5, 9, 13, 2, 6, 10, 14, 3, 7, 11, 15];
+
     /// The 16 x 8 byte transpose `dst[z][c] = ch[c][z]` (16 channel rows of 8 values into 8
     /// voxels of 16 channels): `zip1` of channel pairs, `zip1`/`zip2` of 16-bit elements of
     /// pair pairs, then two `st4` of 32-bit elements.
@@ -941,6 +1032,54 @@ mod imp {
             })
         };
         (pick(0), pick(1))
+    }
+
+    /// The 32 x 4 byte transpose `dst[z][c] = src[c * plane + z]`, as the NEON sequence:
+    /// 4 channels per vector (32-bit lanes), the 4 x 4 byte transposes, then the 32- and
+    /// 64-bit zips.
+    ///
+    /// # Safety
+    ///
+    /// `src + c * plane` must have 4 readable bytes for every `c < 32`.
+    #[inline(always)]
+    pub unsafe fn interleave32x4(src: *const i8, plane: usize, dst: &mut [[i8; 32]; 4]) {
+        // SAFETY: the caller guarantees the reads.
+        let v: [[i8; 16]; 8] = core::array::from_fn(|g| {
+            core::array::from_fn(|j| unsafe { *src.add((4 * g + j / 4) * plane + j % 4) })
+        });
+        // tbl: byte 4 z + c of t[g] is byte 4 c + z of v[g].
+        let t: [[i8; 16]; 8] = v.map(|v| core::array::from_fn(|j| v[4 * (j % 4) + j / 4]));
+        let s32 = |a: &[i8; 16], i: usize| -> [i8; 4] { core::array::from_fn(|b| a[4 * i + b]) };
+        // zip1 / zip2 .4s of (t[2k], t[2k + 1]): p[k] (lanes 0, 1), q[k] (lanes 2, 3).
+        let zip4 = |a: &[i8; 16], b: &[i8; 16], h: usize| -> [[i8; 4]; 4] {
+            [
+                s32(a, 2 * h),
+                s32(b, 2 * h),
+                s32(a, 2 * h + 1),
+                s32(b, 2 * h + 1),
+            ]
+        };
+        let d = dst.as_flattened_mut();
+        for (h, zs) in [[0, 1], [2, 3]].iter().enumerate() {
+            let pq: [[[i8; 4]; 4]; 4] = core::array::from_fn(|k| zip4(&t[2 * k], &t[2 * k + 1], h));
+            for (lo_hi, &z) in zs.iter().enumerate() {
+                // zip1 / zip2 .2d of (pq[0], pq[1]) and (pq[2], pq[3]).
+                for half in 0..2 {
+                    let (a, b) = (&pq[2 * half], &pq[2 * half + 1]);
+                    let lanes = [
+                        a[2 * lo_hi],
+                        a[2 * lo_hi + 1],
+                        b[2 * lo_hi],
+                        b[2 * lo_hi + 1],
+                    ];
+                    for (l, w) in lanes.iter().enumerate() {
+                        for (bi, &x) in w.iter().enumerate() {
+                            d[32 * z + 16 * half + 4 * l + bi] = x;
+                        }
+                    }
+                }
+            }
+        }
     }
 
     /// The 16 x 8 byte transpose `dst[z][c] = ch[c][z]`, as the NEON sequence: `zip1` of
