@@ -913,20 +913,17 @@ fn interleave_16x8(
             }
         }
     }
-    let mut ch: [&[i8; 16]; 8] = [&[0; 16]; 8];
-    for (c, r) in ch.iter_mut().enumerate() {
-        let at = c * plane + base;
-        match input.get(at..at + 16).and_then(|s| s.try_into().ok()) {
-            Some(s) => *r = s,
-            None => return false,
-        }
+    let last = plane.checked_mul(7).and_then(|x| x.checked_add(base + 16));
+    if last.is_none_or(|l| l > input.len()) {
+        return false;
     }
     match vox
         .get_mut(pad..pad + 16)
         .and_then(|d| <&mut [[i8; 8]; 16]>::try_from(d).ok())
     {
         Some(dst) => {
-            lanes::interleave8x16(ch, dst);
+            // SAFETY: `base + c * plane + 16 <= input.len()` for every `c < 8` (checked).
+            unsafe { lanes::interleave8x16(input.as_ptr().wrapping_add(base), plane, dst) };
             true
         }
         None => false,
@@ -986,20 +983,17 @@ fn interleave_8x16(
             }
         }
     }
-    let mut ch: [&[i8; 8]; 16] = [&[0; 8]; 16];
-    for (c, r) in ch.iter_mut().enumerate() {
-        let at = c * plane + base;
-        match input.get(at..at + 8).and_then(|s| s.try_into().ok()) {
-            Some(s) => *r = s,
-            None => return false,
-        }
+    let last = plane.checked_mul(15).and_then(|x| x.checked_add(base + 8));
+    if last.is_none_or(|l| l > input.len()) {
+        return false;
     }
     match vox
         .get_mut(pad..pad + 8)
         .and_then(|d| <&mut [[i8; 16]; 8]>::try_from(d).ok())
     {
         Some(dst) => {
-            lanes::interleave16x8(ch, dst);
+            // SAFETY: `base + c * plane + 8 <= input.len()` for every `c < 16` (checked).
+            unsafe { lanes::interleave16x8(input.as_ptr().wrapping_add(base), plane, dst) };
             true
         }
         None => false,
@@ -1214,7 +1208,8 @@ mod tests {
         let ch: [[i8; 16]; 8] =
             core::array::from_fn(|c| core::array::from_fn(|z| (c * 16 + z) as i8));
         let mut d = [[0i8; 8]; 16];
-        lanes::interleave8x16(core::array::from_fn(|c| &ch[c]), &mut d);
+        // SAFETY: 8 rows of 16 bytes, 16 apart.
+        unsafe { lanes::interleave8x16(ch.as_flattened().as_ptr(), 16, &mut d) };
         for (z, dz) in d.iter().enumerate() {
             assert_eq!(*dz, core::array::from_fn(|c| ch[c][z]), "voxel {z}");
         }
@@ -1225,7 +1220,8 @@ mod tests {
         let ch: [[i8; 8]; 16] =
             core::array::from_fn(|c| core::array::from_fn(|z| (c * 8 + z) as i8));
         let mut d = [[0i8; 16]; 8];
-        lanes::interleave16x8(core::array::from_fn(|c| &ch[c]), &mut d);
+        // SAFETY: 16 rows of 8 bytes, 8 apart.
+        unsafe { lanes::interleave16x8(ch.as_flattened().as_ptr(), 8, &mut d) };
         for (z, dz) in d.iter().enumerate() {
             assert_eq!(*dz, core::array::from_fn(|c| ch[c][z]), "voxel {z}");
         }

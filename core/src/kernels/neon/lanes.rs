@@ -323,31 +323,36 @@ mod imp {
     /// The `tbl` indices of a 4 x 4 byte transpose.
     static TRANSPOSE4: [u8; 16] = [0, 4, 8, 12, 1, 5, 9, 13, 2, 6, 10, 14, 3, 7, 11, 15];
 
-    /// The 16 x 8 byte transpose `dst[z][c] = ch[c][z]` (16 channel rows of 8 values into 8
-    /// voxels of 16 channels): `zip1` of channel pairs, `zip1`/`zip2` of 16-bit elements of
-    /// pair pairs, then two `st4` of 32-bit elements.
+    /// The 16 x 8 byte transpose `dst[z][c] = src[c * plane + z]` (16 channel rows of 8
+    /// values, `plane` bytes apart, into 8 voxels of 16 channels): 16 loads post-incremented
+    /// by `plane`, `zip1` of channel pairs, `zip1`/`zip2` of 16-bit elements of pair pairs,
+    /// then two `st4` of 32-bit elements.
+    ///
+    /// # Safety
+    ///
+    /// `src + c * plane` must have 8 readable bytes for every `c < 16`.
     #[inline(always)]
-    pub fn interleave16x8(ch: [&[i8; 8]; 16], dst: &mut [[i8; 16]; 8]) {
-        // SAFETY: each `ch[c]` is 8 readable bytes and `dst` 128 writable bytes; the asm
+    pub unsafe fn interleave16x8(src: *const i8, plane: usize, dst: &mut [[i8; 16]; 8]) {
+        // SAFETY: the caller guarantees the 16 reads; `dst` is 128 writable bytes; the asm
         // touches only them and declares the registers it uses.
         unsafe {
             core::arch::asm!(
-                "ld1 {{v0.8b}}, [{c0}]",
-                "ld1 {{v1.8b}}, [{c1}]",
-                "ld1 {{v2.8b}}, [{c2}]",
-                "ld1 {{v3.8b}}, [{c3}]",
-                "ld1 {{v4.8b}}, [{c4}]",
-                "ld1 {{v5.8b}}, [{c5}]",
-                "ld1 {{v6.8b}}, [{c6}]",
-                "ld1 {{v7.8b}}, [{c7}]",
-                "ld1 {{v8.8b}}, [{c8}]",
-                "ld1 {{v9.8b}}, [{c9}]",
-                "ld1 {{v10.8b}}, [{c10}]",
-                "ld1 {{v11.8b}}, [{c11}]",
-                "ld1 {{v12.8b}}, [{c12}]",
-                "ld1 {{v13.8b}}, [{c13}]",
-                "ld1 {{v14.8b}}, [{c14}]",
-                "ld1 {{v15.8b}}, [{c15}]",
+                "ld1 {{v0.8b}}, [{p}], {pl}",
+                "ld1 {{v1.8b}}, [{p}], {pl}",
+                "ld1 {{v2.8b}}, [{p}], {pl}",
+                "ld1 {{v3.8b}}, [{p}], {pl}",
+                "ld1 {{v4.8b}}, [{p}], {pl}",
+                "ld1 {{v5.8b}}, [{p}], {pl}",
+                "ld1 {{v6.8b}}, [{p}], {pl}",
+                "ld1 {{v7.8b}}, [{p}], {pl}",
+                "ld1 {{v8.8b}}, [{p}], {pl}",
+                "ld1 {{v9.8b}}, [{p}], {pl}",
+                "ld1 {{v10.8b}}, [{p}], {pl}",
+                "ld1 {{v11.8b}}, [{p}], {pl}",
+                "ld1 {{v12.8b}}, [{p}], {pl}",
+                "ld1 {{v13.8b}}, [{p}], {pl}",
+                "ld1 {{v14.8b}}, [{p}], {pl}",
+                "ld1 {{v15.8b}}, [{p}]",
                 "zip1 v0.16b, v0.16b, v1.16b",
                 "zip1 v2.16b, v2.16b, v3.16b",
                 "zip1 v4.16b, v4.16b, v5.16b",
@@ -366,22 +371,8 @@ mod imp {
                 "zip2 v23.8h, v12.8h, v14.8h",
                 "st4 {{v16.4s, v17.4s, v18.4s, v19.4s}}, [{d}], #64",
                 "st4 {{v20.4s, v21.4s, v22.4s, v23.4s}}, [{d}]",
-                c0 = in(reg) ch[0].as_ptr(),
-                c1 = in(reg) ch[1].as_ptr(),
-                c2 = in(reg) ch[2].as_ptr(),
-                c3 = in(reg) ch[3].as_ptr(),
-                c4 = in(reg) ch[4].as_ptr(),
-                c5 = in(reg) ch[5].as_ptr(),
-                c6 = in(reg) ch[6].as_ptr(),
-                c7 = in(reg) ch[7].as_ptr(),
-                c8 = in(reg) ch[8].as_ptr(),
-                c9 = in(reg) ch[9].as_ptr(),
-                c10 = in(reg) ch[10].as_ptr(),
-                c11 = in(reg) ch[11].as_ptr(),
-                c12 = in(reg) ch[12].as_ptr(),
-                c13 = in(reg) ch[13].as_ptr(),
-                c14 = in(reg) ch[14].as_ptr(),
-                c15 = in(reg) ch[15].as_ptr(),
+                p = inout(reg) src => _,
+                pl = in(reg) plane,
                 d = inout(reg) dst.as_mut_ptr() => _,
                 out("v0") _, out("v1") _, out("v2") _, out("v3") _,
                 out("v4") _, out("v5") _, out("v6") _, out("v7") _,
@@ -394,23 +385,28 @@ mod imp {
         }
     }
 
-    /// The 8 x 16 byte transpose `dst[z][c] = ch[c][z]` (8 channel rows of 16 values into 16
-    /// voxels of 8 channels): `zip1`/`zip2` of channel pairs, then two `st4` of 16-bit
-    /// elements (`st4` interleaves the 4 pair vectors).
+    /// The 8 x 16 byte transpose `dst[z][c] = src[c * plane + z]` (8 channel rows of 16
+    /// values, `plane` bytes apart, into 16 voxels of 8 channels): 8 loads post-incremented
+    /// by `plane`, `zip1`/`zip2` of channel pairs, then two `st4` of 16-bit elements (`st4`
+    /// interleaves the 4 pair vectors).
+    ///
+    /// # Safety
+    ///
+    /// `src + c * plane` must have 16 readable bytes for every `c < 8`.
     #[inline(always)]
-    pub fn interleave8x16(ch: [&[i8; 16]; 8], dst: &mut [[i8; 8]; 16]) {
-        // SAFETY: each `ch[c]` is 16 readable bytes and `dst` 128 writable bytes; the asm
+    pub unsafe fn interleave8x16(src: *const i8, plane: usize, dst: &mut [[i8; 8]; 16]) {
+        // SAFETY: the caller guarantees the 8 reads; `dst` is 128 writable bytes; the asm
         // touches only them and declares the registers it uses.
         unsafe {
             core::arch::asm!(
-                "ld1 {{v0.16b}}, [{c0}]",
-                "ld1 {{v1.16b}}, [{c1}]",
-                "ld1 {{v2.16b}}, [{c2}]",
-                "ld1 {{v3.16b}}, [{c3}]",
-                "ld1 {{v4.16b}}, [{c4}]",
-                "ld1 {{v5.16b}}, [{c5}]",
-                "ld1 {{v6.16b}}, [{c6}]",
-                "ld1 {{v7.16b}}, [{c7}]",
+                "ld1 {{v0.16b}}, [{p}], {pl}",
+                "ld1 {{v1.16b}}, [{p}], {pl}",
+                "ld1 {{v2.16b}}, [{p}], {pl}",
+                "ld1 {{v3.16b}}, [{p}], {pl}",
+                "ld1 {{v4.16b}}, [{p}], {pl}",
+                "ld1 {{v5.16b}}, [{p}], {pl}",
+                "ld1 {{v6.16b}}, [{p}], {pl}",
+                "ld1 {{v7.16b}}, [{p}]",
                 "zip1 v16.16b, v0.16b, v1.16b",
                 "zip1 v17.16b, v2.16b, v3.16b",
                 "zip1 v18.16b, v4.16b, v5.16b",
@@ -421,14 +417,8 @@ mod imp {
                 "zip2 v23.16b, v6.16b, v7.16b",
                 "st4 {{v16.8h, v17.8h, v18.8h, v19.8h}}, [{d}], #64",
                 "st4 {{v20.8h, v21.8h, v22.8h, v23.8h}}, [{d}]",
-                c0 = in(reg) ch[0].as_ptr(),
-                c1 = in(reg) ch[1].as_ptr(),
-                c2 = in(reg) ch[2].as_ptr(),
-                c3 = in(reg) ch[3].as_ptr(),
-                c4 = in(reg) ch[4].as_ptr(),
-                c5 = in(reg) ch[5].as_ptr(),
-                c6 = in(reg) ch[6].as_ptr(),
-                c7 = in(reg) ch[7].as_ptr(),
+                p = inout(reg) src => _,
+                pl = in(reg) plane,
                 d = inout(reg) dst.as_mut_ptr() => _,
                 out("v0") _, out("v1") _, out("v2") _, out("v3") _,
                 out("v4") _, out("v5") _, out("v6") _, out("v7") _,
@@ -1082,11 +1072,19 @@ mod imp {
         }
     }
 
-    /// The 16 x 8 byte transpose `dst[z][c] = ch[c][z]`, as the NEON sequence: `zip1` of
-    /// the channel pairs, `zip1` / `zip2` of 16-bit elements of pair pairs, then `st4` of
-    /// 32-bit elements.
+    /// The 16 x 8 byte transpose `dst[z][c] = src[c * plane + z]`, as the NEON sequence:
+    /// `zip1` of the channel pairs, `zip1` / `zip2` of 16-bit elements of pair pairs, then
+    /// `st4` of 32-bit elements.
+    ///
+    /// # Safety
+    ///
+    /// `src + c * plane` must have 8 readable bytes for every `c < 16`.
     #[inline(always)]
-    pub fn interleave16x8(ch: [&[i8; 8]; 16], dst: &mut [[i8; 16]; 8]) {
+    pub unsafe fn interleave16x8(src: *const i8, plane: usize, dst: &mut [[i8; 16]; 8]) {
+        // SAFETY: the caller guarantees the reads.
+        let rows: [[i8; 8]; 16] =
+            core::array::from_fn(|c| core::array::from_fn(|z| unsafe { *src.add(c * plane + z) }));
+        let ch: [&[i8; 8]; 16] = core::array::from_fn(|c| &rows[c]);
         let p: [[i8; 16]; 8] =
             core::array::from_fn(|k| core::array::from_fn(|j| ch[2 * k + j % 2][j / 2]));
         // 16-bit zips: halfword `j` of zip(a, b, h) is halfword `4 h + j / 2` of a or b.
@@ -1111,11 +1109,19 @@ mod imp {
         }
     }
 
-    /// The 8 x 16 byte transpose `dst[z][c] = ch[c][z]`, as the NEON sequence: `zip1` /
-    /// `zip2` of the channel pairs, then `st4` of 16-bit elements (element `i` of the 4
-    /// vectors, in turn).
+    /// The 8 x 16 byte transpose `dst[z][c] = src[c * plane + z]`, as the NEON sequence:
+    /// `zip1` / `zip2` of the channel pairs, then `st4` of 16-bit elements (element `i` of
+    /// the 4 vectors, in turn).
+    ///
+    /// # Safety
+    ///
+    /// `src + c * plane` must have 16 readable bytes for every `c < 8`.
     #[inline(always)]
-    pub fn interleave8x16(ch: [&[i8; 16]; 8], dst: &mut [[i8; 8]; 16]) {
+    pub unsafe fn interleave8x16(src: *const i8, plane: usize, dst: &mut [[i8; 8]; 16]) {
+        // SAFETY: the caller guarantees the reads.
+        let rows: [[i8; 16]; 8] =
+            core::array::from_fn(|c| core::array::from_fn(|z| unsafe { *src.add(c * plane + z) }));
+        let ch: [&[i8; 16]; 8] = core::array::from_fn(|c| &rows[c]);
         let zip = |a: &[i8; 16], b: &[i8; 16], h: usize| -> [i8; 16] {
             core::array::from_fn(|j| {
                 if j % 2 == 0 {
