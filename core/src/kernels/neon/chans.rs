@@ -856,17 +856,37 @@ fn interleave_window(
     let [a0, a1, a2] = g.ax;
     let (n0, n1, n2) = (a0.n_in, a1.n_in, a2.n_in);
     let cin = g.cin;
-    if let Some(d) = row.get_mut(..nvox * cin) {
-        d.fill(zp);
-    }
     let plane = n0 * n1 * n2;
     let base = (ix * n1 + iy) * n2;
     // Slot voxels whose input z is inside the row.
     let j_lo = usize::try_from(-from).unwrap_or(0).min(nvox);
     let j_hi = usize::try_from(n2 as isize - from).unwrap_or(0).min(nvox);
     let iz = |j: usize| (from + j as isize) as usize; // j in j_lo..j_hi: 0 <= iz < n2
+                                                      // The voxels outside the row are the zero point (every byte inside is written below).
+    for r in [0..j_lo * cin, j_hi.max(j_lo) * cin..nvox * cin] {
+        if let Some(d) = row.get_mut(r) {
+            d.fill(zp);
+        }
+    }
+    // 16 channels (c1): 8 voxels at a time by one [`lanes::interleave16x8`].
+    let mut j0 = j_lo;
+    while cin == 16 && j0 + 8 <= j_hi {
+        let at = base + iz(j0);
+        let last = plane.checked_mul(15).and_then(|x| x.checked_add(at + 8));
+        let dst = row
+            .get_mut(j0 * 16..(j0 + 8) * 16)
+            .and_then(|d| <&mut [[i8; 16]; 8]>::try_from(d.as_chunks_mut::<16>().0).ok());
+        match (last, dst) {
+            (Some(l), Some(dst)) if l <= input.len() => {
+                // SAFETY: `at + c * plane + 8 <= input.len()` for every `c < 16` (checked).
+                unsafe { lanes::interleave16x8(input.as_ptr().wrapping_add(at), plane, dst) };
+            }
+            _ => break,
+        }
+        j0 += 8;
+    }
     for c8 in (0..cin).step_by(8) {
-        let mut j = j_lo;
+        let mut j = j0;
         while j + 8 <= j_hi {
             let mut v = [lanes::splat8(zp); 8];
             for (c, vc) in v.iter_mut().enumerate() {
@@ -886,8 +906,8 @@ fn interleave_window(
         for j in j..j_hi {
             for c in 0..8 {
                 let src = input.get((c8 + c) * plane + base + iz(j)).copied();
-                if let (Some(x), Some(d)) = (src, row.get_mut(j * cin + c8 + c)) {
-                    *d = x;
+                if let Some(d) = row.get_mut(j * cin + c8 + c) {
+                    *d = src.unwrap_or(zp);
                 }
             }
         }
