@@ -227,7 +227,9 @@ impl RowCache {
         let (k0n, k1n) = (a0.k, a1.k);
         let next = self.last == Some((o0, o1.wrapping_sub(1)));
         self.last = Some((o0, o1));
-        if next && a1.stride == 1 && a1.dil == 1 && k1n == 3 && self.shift(g, input, o0, o1, zp) {
+        let s = a1.stride;
+        if next && (s == 1 || s == 2) && a1.dil == 1 && k1n == 3 && self.shift(g, input, o0, o1, zp)
+        {
             return;
         }
         for k0 in 0..k0n {
@@ -284,10 +286,11 @@ impl RowCache {
         }
     }
 
-    /// [`RowCache::prepare`] for the output row after the last one, y stride 1, 3 y taps: the
-    /// rows of taps `ky = 1, 2` become those of `ky = 0, 1`, and only the new `ky = 2` row is
-    /// built (into the slot `ky = 0` held). `false` (nothing changed) when a group's slots are
-    /// not distinct (two padding taps sharing one): the general path then runs.
+    /// [`RowCache::prepare`] for the output row after the last one, y stride `s` of 1 or 2, 3
+    /// y taps: the rows of taps `ky = s..3` become those of `ky = 0..3 - s`, and only the new
+    /// rows of taps `3 - s..3` are built (into the slots taps `0..s` held). `false` (nothing
+    /// changed) when a group's slots are not distinct (two padding taps sharing one): the
+    /// general path then runs.
     fn shift(&mut self, g: &Geom, input: &[i8], o0: usize, o1: usize, zp: i8) -> bool {
         let [a0, a1, _] = g.ax;
         let k0n = a0.k;
@@ -297,31 +300,40 @@ impl RowCache {
                 _ => return false,
             }
         }
+        let s = a1.stride;
         for k0 in 0..k0n {
             let Some(&[a, b, c]) = self.map.get(3 * k0..3 * k0 + 3) else {
                 return false;
             };
-            if let Some(m) = self.map.get_mut(3 * k0..3 * k0 + 3) {
-                m.copy_from_slice(&[b, c, a]);
+            let (m, fresh) = if s == 1 {
+                ([b, c, a], [a, a])
+            } else {
+                ([c, a, b], [a, b])
+            };
+            if let Some(dst) = self.map.get_mut(3 * k0..3 * k0 + 3) {
+                dst.copy_from_slice(&m);
             }
             let ix = (o0 * a0.stride + k0 * a0.dil)
                 .checked_sub(a0.pad)
                 .filter(|&i| i < a0.n_in);
-            let iy = (o1 + 2).checked_sub(a1.pad).filter(|&i| i < a1.n_in);
-            let tag = match (ix, iy) {
-                (Some(ix), Some(iy)) => (ix, iy),
-                _ => PAD_ROW,
-            };
-            if self.tags.get(a).copied().flatten() != Some(tag) {
-                if let Some(slot) = self.slots.get_mut(a) {
-                    let row = slot.as_flattened_mut();
-                    match tag {
-                        PAD_ROW => row.fill(zp),
-                        (ix, iy) => interleave(input, g, ix, iy, self.window, zp, row),
+            // The new taps `3 - s..3` into the slots of the old taps `0..s`.
+            for (k1, &j) in (3 - s..3).zip(&fresh) {
+                let iy = (o1 * s + k1).checked_sub(a1.pad).filter(|&i| i < a1.n_in);
+                let tag = match (ix, iy) {
+                    (Some(ix), Some(iy)) => (ix, iy),
+                    _ => PAD_ROW,
+                };
+                if self.tags.get(j).copied().flatten() != Some(tag) {
+                    if let Some(slot) = self.slots.get_mut(j) {
+                        let row = slot.as_flattened_mut();
+                        match tag {
+                            PAD_ROW => row.fill(zp),
+                            (ix, iy) => interleave(input, g, ix, iy, self.window, zp, row),
+                        }
                     }
-                }
-                if let Some(t) = self.tags.get_mut(a) {
-                    *t = Some(tag);
+                    if let Some(t) = self.tags.get_mut(j) {
+                        *t = Some(tag);
+                    }
                 }
             }
         }
