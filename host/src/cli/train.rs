@@ -117,7 +117,7 @@ pub struct Args {
     /// before each validation) is the int8 file to ship beside the teacher.
     #[arg(long)]
     pub qat_teacher: Option<PathBuf>,
-    /// With --qat-teacher: extra weight of the voxels the teacher calls occupied (the loss
+    /// With --qat-teacher: extra weight of the voxels the teacher or the student calls occupied (the loss
     /// weighs each L1 voxel by 0.1 + its share in the camera FoV, times 1 + this if occupied).
     #[arg(long, default_value_t = 4.0)]
     pub qat_occupied_weight: f32,

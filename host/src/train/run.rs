@@ -129,7 +129,8 @@ pub struct TrainOptions {
     /// float model itself (session 7: towards "occupied"). Start the student from the same
     /// file (`init_from`).
     pub qat_teacher: Option<PathBuf>,
-    /// With `qat_teacher`: the extra weight of the voxels the teacher calls occupied in the
+    /// With `qat_teacher`: the extra weight of the voxels the teacher or the student calls
+    /// occupied in the
     /// distillation loss ([`distill_weights`]).
     pub qat_occupied_weight: f32,
 }
@@ -430,7 +431,8 @@ fn distill_kl(
     let (ta, tb) = logits(teacher, None, device);
     let (qa, qb) = logits(net, Some(fq), ad);
     let kl = |t: Tensor<5>, q: Tensor<5>, f: &PreparedFrame| {
-        let w = distill_weights(cfg, &f.fov_full, &argmax_labels(&t), occupied);
+        let student = argmax_labels(&q.clone().detach());
+        let w = distill_weights(cfg, &f.fov_full, &argmax_labels(&t), &student, occupied);
         let n = w.len();
         let w = Tensor::<2>::from_data(TensorData::new(w, [1, n]), ad);
         let t = Tensor::<2>::from_data(logits2(&t).into_data(), ad);
@@ -441,11 +443,19 @@ fn distill_kl(
 
 /// The voxel weights (L1 grid, `[x][y][z]`) of the distillation loss on a frame whose 1:1 FoV
 /// mask is `fov_full`: `(0.1 + the share of the voxel's 1:1 children in the camera FoV) *
-/// (1 + occupied)` where the teacher's label `teacher` (L1) is not empty, else without the
-/// second factor. The agreement users are shown
-/// is measured in the FoV, hardest on the occupied voxels; outside the FoV only the carried
-/// state speaks, and a small weight keeps it from drifting.
-pub fn distill_weights(cfg: &Config, fov_full: &[u8], teacher: &[u8], occupied: f32) -> Vec<f32> {
+/// (1 + occupied)` where the teacher's label `teacher` or the student's `student` (L1) is
+/// not empty, else without the second factor. The agreement users are shown is measured in
+/// the FoV, hardest on the occupied voxels; weighing the student's occupied voxels as well as
+/// the teacher's keeps the extra weight from pushing near-empty voxels to "occupied" (with the
+/// teacher's alone, the FoV agreement fell while the occupied one rose). Outside the FoV only
+/// the carried state speaks, and a small weight keeps it from drifting.
+pub fn distill_weights(
+    cfg: &Config,
+    fov_full: &[u8],
+    teacher: &[u8],
+    student: &[u8],
+    occupied: f32,
+) -> Vec<f32> {
     let g = cfg.grid(0);
     let s = cfg.grid_scale(0);
     let mut w = vec![0.1f32; g.len()];
@@ -462,8 +472,8 @@ pub fn distill_weights(cfg: &Config, fov_full: &[u8], teacher: &[u8], occupied: 
             }
         }
     }
-    for (v, &l) in w.iter_mut().zip(teacher) {
-        if l != 0 {
+    for ((v, &t), &q) in w.iter_mut().zip(teacher).zip(student) {
+        if t != 0 || q != 0 {
             *v *= 1.0 + occupied;
         }
     }
@@ -1228,7 +1238,8 @@ mod tests {
         let g = cfg.grid(0);
         let full = |x: usize, y: usize, z: usize| (x * 256 + y) * 32 + z;
         let mut fov = vec![0u8; 256 * 256 * 32];
-        // L1 voxel 0 = (0, 0, 0): 4 of its 8 children in the FoV; voxel 1 = (0, 0, 1): all 8.
+        // L1 voxel 0 = (0, 0, 0): 4 of its 8 children in the FoV; voxel 1 = (0, 0, 1): all 8;
+        // the teacher calls voxels 1 and 2 occupied, the student voxel 3.
         for (dx, dy, dz) in [(0, 0, 0), (1, 0, 0), (0, 1, 1), (1, 1, 1)] {
             fov[full(dx, dy, dz)] = 1;
         }
@@ -1238,12 +1249,15 @@ mod tests {
         let mut teacher = vec![0u8; g.len()];
         teacher[1] = 9;
         teacher[2] = 15;
-        let w = distill_weights(&cfg, &fov, &teacher, 4.0);
+        let mut student = vec![0u8; g.len()];
+        student[3] = 11;
+        let w = distill_weights(&cfg, &fov, &teacher, &student, 4.0);
         assert_eq!(w.len(), g.len());
         let close = |a: f32, b: f32| (a - b).abs() < 1e-6;
         assert!(close(w[0], 0.6), "{}", w[0]);
         assert!(close(w[1], 1.1 * 5.0), "{}", w[1]);
         assert!(close(w[2], 0.1 * 5.0), "{}", w[2]);
-        assert!(w[3..].iter().all(|&v| close(v, 0.1)));
+        assert!(close(w[3], 0.1 * 5.0), "{}", w[3]);
+        assert!(w[4..].iter().all(|&v| close(v, 0.1)));
     }
 }
