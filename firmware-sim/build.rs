@@ -1,7 +1,8 @@
 //! Build script of slcf-firmware: linker scripts for the two firmware binaries, only when
 //! building for their targets (host builds get nothing, so `cargo test --workspace` is unaffected).
 //!
-//! - `aarch64-unknown-none`: `link/a53.ld` (our own script: QEMU virt RAM at 0x4000_0000).
+//! - `aarch64-unknown-none`: `link/a53.ld` (our own script: QEMU virt RAM at 0x4000_0000), for
+//!   `fw-a53` and the kernel check `kernels-a53`.
 //! - `thumbv7em-none-eabihf`: cortex-m-rt's `link.x`, which includes `memory.x` (copied here
 //!   from `link/m7-memory.x` into OUT_DIR, on the linker search path).
 //!
@@ -23,6 +24,9 @@ fn main() {
             let ld = dir.join("link/a53.ld");
             println!("cargo:rustc-link-arg-bin=fw-a53=-T{}", ld.display());
             println!("cargo:rustc-link-arg-bin=fw-a53=-Tdefmt.x");
+            // The on-target kernel check (same board, same script).
+            println!("cargo:rustc-link-arg-bin=kernels-a53=-T{}", ld.display());
+            println!("cargo:rustc-link-arg-bin=kernels-a53=-Tdefmt.x");
         }
         "thumbv7em-none-eabihf" => {
             let mem = fs::read(dir.join("link/m7-memory.x")).unwrap_or_default();

@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
 # Firmware CI: installs what the emulator tests need on a fresh machine, builds both firmware
-# ELFs, and runs the firmware tests (host simulator, memory budgets, QEMU A53 + M7).
+# ELFs and the A53 kernel check `kernels-a53`, and runs the firmware tests (host simulator,
+# memory budgets, QEMU A53 + M7, the NEON kernels against the reference on the A53).
 #
 #   firmware-sim/ci.sh                         # install (when missing), build, test
 #   firmware-sim/ci.sh --no-install            # build, test
 #   firmware-sim/ci.sh --no-install --no-test  # build only (when the workspace test run
-#                                              # already ran tests/firmware_*.rs, elf_budget.rs)
+#                                              # already ran tests/firmware_*.rs, elf_budget.rs,
+#                                              # kernels_a53.rs)
 #
 # Installs, each only when missing: Debian's qemu-system-arm (qemu-system-arm and
 # qemu-system-aarch64), the rustup targets aarch64-unknown-none and thumbv7em-none-eabihf, and
@@ -60,7 +62,8 @@ defmt-print --version || echo "defmt-print missing (logs will not be decoded)"
 log "building the firmware ELFs"
 # Unaligned loads allowed (the firmware enables the MMU with Normal RAM before any Rust code;
 # see Target::build_args in host/src/fw/qemu.rs): the same build as `slcf fw-run --build`.
-cargo build -p slcf-firmware --bin fw-a53 --features a53 --target aarch64-unknown-none --release \
+# kernels-a53: the NEON kernels against the reference on random shapes (tests/kernels_a53.rs).
+cargo build -p slcf-firmware --bin fw-a53 --bin kernels-a53 --features a53 --target aarch64-unknown-none --release \
   --config 'target.aarch64-unknown-none.rustflags=["-C","target-feature=-strict-align"]'
 cargo build -p slcf-firmware --bin fw-m7 --features m7 --target thumbv7em-none-eabihf --release
 
@@ -71,6 +74,7 @@ fi
 log "firmware unit tests (host simulator build)"
 cargo test -p slcf-firmware --features std
 
-log "host simulator, memory budgets, QEMU Cortex-A53 / Cortex-M7"
+log "host simulator, memory budgets, QEMU Cortex-A53 / Cortex-M7, NEON kernels on the A53"
 # One test at a time: the emulator runs are CPU-bound. --nocapture shows the instruction counts.
-cargo test -p slcf-tests --test firmware_sim --test elf_budget --test firmware_qemu -- --test-threads=1 --nocapture
+cargo test -p slcf-tests --test firmware_sim --test elf_budget --test firmware_qemu --test kernels_a53 \
+  -- --test-threads=1 --nocapture
