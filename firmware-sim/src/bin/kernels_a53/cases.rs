@@ -316,6 +316,12 @@ impl Q {
             let (m, s) = match r.below(8) {
                 0 => (r.i32_in(0, i32::MAX), r.i32_in(-31, 31)),
                 1 => (r.i32_in(1 << 30, i32::MAX), r.i32_in(-6, 4)),
+                // Right shifts of 0-3 with a small multiplier: most outputs in range and
+                // every rounding step visible (half the values of a shift of 1 are ties).
+                2 | 3 => {
+                    let s = r.i32_in(0, 3);
+                    (r.i32_in(1 << (19 + s), 1 << (23 + s)), s)
+                }
                 _ => (r.i32_in(1 << 30, i32::MAX), r.i32_in(4, 18)),
             };
             if let (Some(bb), Some(mm), Some(ss)) =
@@ -734,9 +740,23 @@ fn class_case(r: &mut Rng, b: &mut Bufs, c: &mut Console, t: &mut Tally) {
     if cin * cls > WEIGHTS || cin * vox > BIG || vox > BIG {
         return;
     }
-    let Some(q) = Q::draw(r, cls, cin, b.w) else {
+    let Some(mut q) = Q::draw(r, cls, cin, b.w) else {
         return;
     };
+    // A third of the cases: one multiplier and shift for every class, and half the classes
+    // copies of an earlier one, so that logits and keys tie (the smallest class must win).
+    if r.below(3) == 0 {
+        let (m, sh) = (q.mult[0], q.shift[0]);
+        q.mult.iter_mut().for_each(|x| *x = m);
+        q.shift.iter_mut().for_each(|x| *x = sh);
+        for co in 1..cls {
+            if r.below(2) == 0 {
+                let from = r.below(co);
+                b.w.copy_within(from * cin..(from + 1) * cin, co * cin);
+                q.bias[co] = q.bias[from];
+            }
+        }
+    }
     let p = q.conv(b.w.get(..cls * cin).unwrap_or(&[]));
     let Some(x) = b.x.get_mut(..cin * vox) else {
         return;
@@ -767,26 +787,44 @@ fn class_case(r: &mut Rng, b: &mut Bufs, c: &mut Console, t: &mut Tally) {
 }
 
 /// Random add parameters: multipliers from a quarter to one, shifts mostly as
-/// `AddQuant::from_scales` makes them, sometimes negative (the saturating left shifts).
+/// `AddQuant::from_scales` makes them, sometimes negative (the saturating left shifts); or
+/// (a quarter of the cases) coarse input terms, `(x - zp) 2^20` scaled by about `2^-20`, and
+/// an output left shift: then every rounding step of the terms shows in the output.
 fn add_quant(r: &mut Rng) -> Option<AddQuant> {
-    let neg = r.below(6) == 0;
-    let sh = |r: &mut Rng, lo: i32, hi: i32| {
-        if neg && r.below(2) == 0 {
-            r.i32_in(-3, -1)
-        } else {
-            r.i32_in(lo, hi)
+    let q = if r.below(4) == 0 {
+        let term = |r: &mut Rng| (r.i32_in(1 << 10, 1 << 13), r.i32_in(0, 3));
+        let ((mult_a, shift_a), (mult_b, shift_b)) = (term(r), term(r));
+        AddQuant {
+            zp_a: r.zp(),
+            mult_a,
+            shift_a,
+            zp_b: r.zp(),
+            mult_b,
+            shift_b,
+            mult_out: r.i32_in(1 << 30, i32::MAX),
+            shift_out: r.i32_in(-3, 0),
+            zp_out: r.zp(),
         }
-    };
-    let q = AddQuant {
-        zp_a: r.zp(),
-        mult_a: r.i32_in(1 << 29, i32::MAX),
-        shift_a: sh(r, 0, 3),
-        zp_b: r.zp(),
-        mult_b: r.i32_in(1 << 29, i32::MAX),
-        shift_b: sh(r, 0, 3),
-        mult_out: r.i32_in(1 << 30, i32::MAX),
-        shift_out: sh(r, 12, 22),
-        zp_out: r.zp(),
+    } else {
+        let neg = r.below(6) == 0;
+        let sh = |r: &mut Rng, lo: i32, hi: i32| {
+            if neg && r.below(2) == 0 {
+                r.i32_in(-3, -1)
+            } else {
+                r.i32_in(lo, hi)
+            }
+        };
+        AddQuant {
+            zp_a: r.zp(),
+            mult_a: r.i32_in(1 << 29, i32::MAX),
+            shift_a: sh(r, 0, 3),
+            zp_b: r.zp(),
+            mult_b: r.i32_in(1 << 29, i32::MAX),
+            shift_b: sh(r, 0, 3),
+            mult_out: r.i32_in(1 << 30, i32::MAX),
+            shift_out: sh(r, 12, 22),
+            zp_out: r.zp(),
+        }
     };
     q.validate().ok().map(|()| q)
 }
