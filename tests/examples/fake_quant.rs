@@ -5,7 +5,11 @@
 //! all voxels, the camera FoV, and the FoV voxels the float forward calls occupied (the
 //! figures `slcf eval` reports for the int8 engine). With `--only A,B` only those activations
 //! are quantized, with `--without A,B` all but those; `--no-weights` leaves the weights in
-//! float; `--each` repeats the run with one activation at a time.
+//! float; `--each` repeats the run with one activation at a time. `--noise` asks how much logit
+//! error the occupied-voxel agreement can stand at all: it prints the fake-quant forward's
+//! logit error on the FoV voxels the float forward calls occupied, the share of them whose
+//! float top-2 margin is small, and the agreement the float labels keep when i.i.d. Gaussian
+//! noise of a given standard deviation is added to every float logit.
 //!
 //! ```sh
 //! cargo run --release -p slcf-tests --features train --example fake_quant -- \
@@ -49,6 +53,129 @@ fn parse_ids(list: &str) -> Result<Vec<ActId>, Error> {
         .collect()
 }
 
+/// Each frame's logits, flat `[c][x][y][z]` (L1).
+fn logits(
+    net: &SlcfNet,
+    cfg: &slcf_core::config::Config,
+    frames: &[PreparedFrame],
+    dev: &Device,
+    q: Option<&FakeQuant>,
+) -> Vec<Vec<f32>> {
+    let mut out = Vec::new();
+    run_sequence_q(net, cfg, frames, dev, q, |_, l| {
+        out.push(slcf_host::train::net::tensor_vec(l.clone().into_data()));
+    });
+    out
+}
+
+/// Argmax over the `c` classes of voxel `v` of flat `[c][voxels]` logits, each plus `noise(k)`.
+fn top(l: &[f32], c: usize, v: usize, mut noise: impl FnMut(usize) -> f32) -> (usize, f32, f32) {
+    let n = l.len() / c;
+    let (mut best, mut b1, mut b2) = (0, f32::NEG_INFINITY, f32::NEG_INFINITY);
+    for k in 0..c {
+        let x = l[k * n + v] + noise(k);
+        if x > b1 {
+            (best, b2, b1) = (k, b1, x);
+        } else if x > b2 {
+            b2 = x;
+        }
+    }
+    (best, b1, b2)
+}
+
+/// The `--noise` study (see the module doc), on the 1:1 grid as `slcf eval` counts it: an L1
+/// voxel weighs as many 1:1 FoV voxels as it covers.
+fn noise_study(
+    net: &SlcfNet,
+    cfg: &slcf_core::config::Config,
+    frames: &[PreparedFrame],
+    dev: &Device,
+    fq: &FakeQuant,
+) {
+    let c = cfg.classes as usize;
+    let g = cfg.grid(0);
+    let s = cfg.grid_scale(0);
+    let float = logits(net, cfg, frames, dev, None);
+    let quant = logits(net, cfg, frames, dev, Some(fq));
+    let sigmas = [0.05f32, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0];
+    let margins = [0.05f32, 0.1, 0.25, 0.5, 1.0];
+    let (mut weight, mut agree) = (0f64, 0f64);
+    let (mut err2, mut errn, mut err_gap2) = (0f64, 0f64, 0f64);
+    let mut noisy = vec![0f64; sigmas.len()];
+    let mut below = vec![0f64; margins.len()];
+    let mut rng = 0x9E37_79B9_7F4A_7C15u64;
+    let mut gauss = move || {
+        // xorshift64* and Box-Muller: a fixed, dependency-free noise source.
+        let mut u = || {
+            rng ^= rng >> 12;
+            rng ^= rng << 25;
+            rng ^= rng >> 27;
+            ((rng.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        let (a, b) = (u(), u());
+        ((-2.0 * a.ln()).sqrt() * (2.0 * std::f64::consts::PI * b).cos()) as f32
+    };
+    for ((f, q), fr) in float.iter().zip(&quant).zip(frames) {
+        let mut share = vec![0f64; g.len()];
+        for (i, &m) in fr.fov_full.iter().enumerate() {
+            if m != 0 {
+                let (x, y, z) = (i / (256 * 32), (i / 32) % 256, i % 32);
+                share[((x / s) * g.y + y / s) * g.z + z / s] += 1.0;
+            }
+        }
+        for (v, &w) in share.iter().enumerate() {
+            let (lf, b1, b2) = top(f, c, v, |_| 0.0);
+            if w == 0.0 || lf == 0 {
+                continue;
+            }
+            weight += w;
+            let (lq, _, _) = top(q, c, v, |_| 0.0);
+            if lq == lf {
+                agree += w;
+            }
+            let n = f.len() / c;
+            for k in 0..c {
+                let e = f64::from(q[k * n + v] - f[k * n + v]);
+                err2 += w * e * e;
+                errn += w;
+            }
+            // The error of the top-1 minus the runner-up logit: what flips a label.
+            let (r, _, _) = top(f, c, v, |k| if k == lf { f32::NEG_INFINITY } else { 0.0 });
+            let gap_err =
+                f64::from(q[lf * n + v] - f[lf * n + v]) - f64::from(q[r * n + v] - f[r * n + v]);
+            err_gap2 += w * gap_err * gap_err;
+            for (m, b) in margins.iter().zip(below.iter_mut()) {
+                if b1 - b2 < *m {
+                    *b += w;
+                }
+            }
+            for (sg, a) in sigmas.iter().zip(noisy.iter_mut()) {
+                let (ln, _, _) = top(f, c, v, |_| sg * gauss());
+                if ln == lf {
+                    *a += w;
+                }
+            }
+        }
+    }
+    let pct = |x: f64| 100.0 * x / weight.max(1.0);
+    println!(
+        "occupied-in-float FoV voxels: fake-quant agreement {:.2} %; its logit error: std {:.3} \
+         per class logit, {:.3} on the top-1 minus runner-up gap",
+        pct(agree),
+        (err2 / errn.max(1.0)).sqrt(),
+        (err_gap2 / weight.max(1.0)).sqrt()
+    );
+    for (m, b) in margins.iter().zip(&below) {
+        println!("  float top-2 margin < {m:.2}: {:.2} % of them", pct(*b));
+    }
+    for (sg, a) in sigmas.iter().zip(&noisy) {
+        println!(
+            "  float logits + N(0, {sg:.2}^2) noise: agreement {:.2} %",
+            pct(*a)
+        );
+    }
+}
+
 fn main() -> Result<(), Error> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let pos: Vec<&String> = args.iter().filter(|a| !a.starts_with("--")).collect();
@@ -78,6 +205,10 @@ fn main() -> Result<(), Error> {
     }
     let ds = open_dataset(&root)?;
     let frames = load_sequence(&cfg, &ds, &seq, None, &PathBuf::from("target/slcf-cache"))?;
+    if args.iter().any(|a| a == "--noise") {
+        noise_study(&net, &cfg, &frames, &dev, &fq);
+        return Ok(());
+    }
     let float = labels(&net, &cfg, &frames, &dev, None);
     let report = |name: &str, q: &FakeQuant, per_frame: bool| {
         let ql = labels(&net, &cfg, &frames, &dev, Some(q));
