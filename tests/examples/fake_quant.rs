@@ -9,7 +9,8 @@
 //! error the occupied-voxel agreement can stand at all: it prints the fake-quant forward's
 //! logit error on the FoV voxels the float forward calls occupied, the share of them whose
 //! float top-2 margin is small, and the agreement the float labels keep when i.i.d. Gaussian
-//! noise of a given standard deviation is added to every float logit.
+//! noise of a given standard deviation is added to every float logit. `--act-bits N` simulates
+//! N-bit activation steps over the same ranges (how many bits the activations would need).
 //!
 //! ```sh
 //! cargo run --release -p slcf-tests --features train --example fake_quant -- \
@@ -192,6 +193,9 @@ fn main() -> Result<(), Error> {
     let (net, cfg) = load_slcf(&model, &dev)?;
     let mut fq = FakeQuant::from_int8_file(&int8, &cfg)?;
     fq.weights = !args.iter().any(|a| a == "--no-weights");
+    if let Some(b) = flag("--act-bits") {
+        fq = fq.with_act_bits(b.parse()?);
+    }
     if let Some(l) = flag("--only") {
         let ids = parse_ids(l)?;
         for a in ACTS {

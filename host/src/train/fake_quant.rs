@@ -102,6 +102,17 @@ impl FakeQuant {
         Ok(Self::from_params(q))
     }
 
+    /// Studies of how many bits the activations need: `bits`-bit steps over the same ranges
+    /// (the step divided by `(2^bits - 1) / 255`; 8 = the int8 engine). The weights are not
+    /// affected.
+    pub fn with_act_bits(mut self, bits: u32) -> Self {
+        let factor = ((1u64 << bits.min(31)) - 1) as f32 / 255.0;
+        for a in &mut self.acts {
+            a.scale /= factor;
+        }
+        self
+    }
+
     /// The fake quantization of activation `id`.
     pub fn act_params(&self, id: ActId) -> Option<ActFake> {
         self.acts.get(id.index()).copied()
@@ -241,6 +252,21 @@ mod tests {
         q.enabled[ActId::E1.index()] = false;
         let x = Tensor::<1>::from_data(TensorData::new(vec![-3.0f32, 0.13], [2]), &d);
         assert_eq!(vals(q.act(x, ActId::E1)), vec![-3.0, 0.13]);
+    }
+
+    #[test]
+    fn act_bits_divide_the_step_and_keep_the_range() {
+        let base = fq();
+        let ten = base.clone().with_act_bits(10);
+        for id in ACTS {
+            let (a, b) = (base.act_params(id).unwrap(), ten.act_params(id).unwrap());
+            assert!((a.scale / b.scale - 1023.0 / 255.0).abs() < 1e-4);
+            assert_eq!((a.lo, a.hi), (b.lo, b.hi));
+        }
+        assert_eq!(
+            base.clone().with_act_bits(8).act_params(ACTS[0]),
+            base.act_params(ACTS[0])
+        );
     }
 
     #[test]
