@@ -366,6 +366,13 @@ impl<'a> ModelFile<'a> {
         }
     }
 
+    /// The cross-layer equalization factors of a layer's output channels (optional, int8 files;
+    /// `None` when the file has none): the int8 channel is the float model's times the factor.
+    pub fn equalization(&self, l: LayerId) -> Option<&'a [f32]> {
+        let v: &'a [f32] = self.typed(TensorId::Equalization(l), Dtype::F32);
+        (!v.is_empty()).then_some(v)
+    }
+
     /// The GDP Gaussian table in Q0.15 (int8 files; empty otherwise). See [`GdpParams`].
     pub fn lut(&self) -> &'a [u16] {
         self.typed(TensorId::GdpLut, Dtype::U16)

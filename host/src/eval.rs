@@ -48,7 +48,7 @@ use crate::kitti::dataset::frame_stem;
 use crate::kitti::{Dataset, KittiError};
 use crate::model_io::{AlignedModelBytes, ModelIoError};
 use crate::pictures::{column_mask_pixels, PictureError};
-use crate::quantize::{calibrate_with, quantize_model, QuantizeError, Ranges, Rounding};
+use crate::quantize::{quantize_in_memory, EqualizeOptions, QuantizeError, Ranges, Rounding};
 use crate::report::model::median;
 use crate::report::{
     write_submission, GtKind, LayerSqnr, PrecisionAccumulator, PrecisionReport, Report, ReportError,
@@ -134,6 +134,14 @@ pub enum EvalError {
     /// Drawing or writing a picture.
     #[error("picture: {0}")]
     Picture(#[from] PictureError),
+    /// A model's `L.eq` equalization factors are unusable.
+    #[error("{precision} model: {why}")]
+    Equalization {
+        /// The precision whose model it is.
+        precision: &'static str,
+        /// What is wrong.
+        why: String,
+    },
     /// The sequence has fewer than two frames to evaluate.
     #[error(
         "sequence {seq}: {frames} frame(s) to evaluate{limit}; eval needs at least two consecutive \
@@ -282,6 +290,8 @@ pub struct EvalOptions {
     pub estimator: Ranges,
     /// Weight rounding of the quantization on the fly.
     pub rounding: Rounding,
+    /// Cross-layer equalization before the quantization on the fly (`None`: none).
+    pub equalize: Option<EqualizeOptions>,
     /// Precisions to run (f32 is always added: it is the reference).
     pub precisions: Vec<EvalPrecision>,
     /// Only the first N frames of the sequence.
@@ -312,6 +322,7 @@ impl EvalOptions {
             calib_frames: None,
             estimator: Ranges::recommended(),
             rounding: Rounding::Optimized,
+            equalize: Some(EqualizeOptions::recommended()),
             precisions: EvalPrecision::ALL.to_vec(),
             frames: None,
             out: out.to_path_buf(),
@@ -538,12 +549,14 @@ fn int8_model(
         });
     }
     let mut done = 0usize;
-    let col = calibrate_with(
+    let (bytes, _) = quantize_in_memory(
         model,
         data,
         &seqs,
         opts.calib_frames,
+        &opts.estimator,
         opts.rounding,
+        opts.equalize.as_ref(),
         |s, f| {
             done += 1;
             progress(Progress::Calibrating {
@@ -553,7 +566,6 @@ fn int8_model(
             });
         },
     )?;
-    let bytes = quantize_model(model, &col, opts.estimator.clone())?;
     Ok((
         AlignedModelBytes::from_slice(&bytes),
         Int8Source::Quantized {
@@ -711,7 +723,10 @@ pub fn evaluate(
             prec: *prec,
             engine,
             capture: Capture::new(compare),
-            sqnr: SqnrAccumulator::default(),
+            sqnr: SqnrAccumulator::for_model(m).map_err(|e| EvalError::Equalization {
+                precision: prec.name(),
+                why: e.to_string(),
+            })?,
             col: Column::new(prec.name()),
         });
     }

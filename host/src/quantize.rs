@@ -29,6 +29,7 @@ use slcf_core::model::tensor::TensorId;
 use slcf_core::model::ModelFile;
 use slcf_core::plan::arena_len;
 
+pub mod equalize;
 pub mod rounding;
 
 pub use rounding::Rounding;
@@ -96,6 +97,9 @@ impl From<Estimator> for Ranges {
 /// Errors of quantization.
 #[derive(Debug, thiserror::Error)]
 pub enum QuantizeError {
+    /// Cross-layer equalization failed.
+    #[error(transparent)]
+    Equalize(#[from] equalize::EqualizeError),
     /// Reading or writing a model file.
     #[error(transparent)]
     Model(#[from] ModelIoError),
@@ -274,15 +278,33 @@ pub fn calibrate_with(
     seqs: &[String],
     frames: Option<usize>,
     rounding: Rounding,
-    mut progress: impl FnMut(&str, u32),
+    progress: impl FnMut(&str, u32),
 ) -> Result<Collector, QuantizeError> {
     let cfg = *model.config();
-    let mut arena = vec![0u8; arena_len(&cfg)];
     let mut col = Collector {
         stride: 97,
         moments: (rounding == Rounding::Optimized).then(|| rounding::Moments::new(&cfg)),
         ..Default::default()
     };
+    run_calibration(model, data, seqs, frames, &mut col, progress)?;
+    if let Some(m) = col.moments.as_mut() {
+        m.finish();
+    }
+    Ok(col)
+}
+
+/// Runs every calibration frame (up to `frames` per sequence of `seqs`, in order, hidden state
+/// carried) through the f32 engine of `model`, reporting the activations to `probe`.
+pub fn run_calibration(
+    model: &ModelFile<'_>,
+    data: &Dataset,
+    seqs: &[String],
+    frames: Option<usize>,
+    probe: &mut dyn Probe,
+    mut progress: impl FnMut(&str, u32),
+) -> Result<(), QuantizeError> {
+    let cfg = *model.config();
+    let mut arena = vec![0u8; arena_len(&cfg)];
     let mut ran = 0usize;
     for name in seqs {
         let seq = SequenceInputs::open(data, name)?;
@@ -295,7 +317,7 @@ pub fn calibrate_with(
         let take = frames.unwrap_or(usize::MAX);
         for (i, &f) in seq.frames.iter().take(take).enumerate() {
             let fd = seq.load(&cfg, f)?;
-            eng.step_probed(&fd.inputs(i == 0), &mut col)
+            eng.step_probed(&fd.inputs(i == 0), probe)
                 .map_err(|err| QuantizeError::Engine {
                     seq: name.clone(),
                     frame: f,
@@ -308,10 +330,7 @@ pub fn calibrate_with(
     if ran == 0 {
         return Err(QuantizeError::NoFrames(seqs.to_vec()));
     }
-    if let Some(m) = col.moments.as_mut() {
-        m.finish();
-    }
-    Ok(col)
+    Ok(())
 }
 
 /// The activation feeding and the activation produced by each layer (int8 scales).
@@ -361,6 +380,17 @@ pub fn quantize_model_with(
     model: &ModelFile<'_>,
     col: &Collector,
     range: impl Fn(ActId, &ActStats) -> (f32, f32),
+) -> Result<Vec<u8>, QuantizeError> {
+    quantize_equalized(model, col, range, &[])
+}
+
+/// [`quantize_model_with`] for a model equalized by `gains` (recorded as the optional `L.eq`
+/// tensors, so that the host can compare its activations with the unequalized float model's).
+pub fn quantize_equalized(
+    model: &ModelFile<'_>,
+    col: &Collector,
+    range: impl Fn(ActId, &ActStats) -> (f32, f32),
+    gains: &[equalize::GroupGains],
 ) -> Result<Vec<u8>, QuantizeError> {
     let fcfg = *model.config();
     let mut act = [ActQuant::IMAGE; ACTS.len()];
@@ -506,10 +536,89 @@ pub fn quantize_model_with(
     w.add(TensorId::H1Init, TensorData::I8(&h1));
     w.add(TensorId::H2Init, TensorData::I8(&h2));
     w.add(TensorId::GdpLut, TensorData::U16(&lut));
+    let factors = equalize::layer_factors(gains);
+    for (l, f) in &factors {
+        w.add(TensorId::Equalization(*l), TensorData::F32(f));
+    }
     w.finish().map_err(|e| param_err("model file", e))
 }
 
-/// `slcf quantize` end to end: load, check, calibrate (collecting what `rounding` needs),
+/// What [`quantize_file`] produced besides the file.
+#[derive(Clone, Debug)]
+pub struct Quantized {
+    /// The int8 file's quantization parameters (as read back from the written file).
+    pub params: QuantParams,
+    /// The cross-layer equalization factors applied first (empty without `--equalize`).
+    pub gains: Vec<equalize::GroupGains>,
+}
+
+/// Cross-layer equalization settings of [`quantize_file`] (see [`equalize`]).
+#[derive(Clone, Debug)]
+pub struct EqualizeOptions {
+    /// Strength `beta` in `(0, 1]`.
+    pub beta: f32,
+    /// Largest factor of one channel (>= 1).
+    pub max_gain: f32,
+    /// Also write the equalized float model here (for studies; same function as the input).
+    pub save: Option<std::path::PathBuf>,
+}
+
+impl EqualizeOptions {
+    /// Strength of the recommended equalization (`slcf quantize` / `slcf eval` default).
+    pub const RECOMMENDED_BETA: f32 = 1.0;
+
+    /// The recommended settings: full strength, factors up to [`equalize::MAX_GAIN`]
+    /// (models/README.md has the study behind them).
+    pub fn recommended() -> Self {
+        EqualizeOptions {
+            beta: Self::RECOMMENDED_BETA,
+            max_gain: equalize::MAX_GAIN,
+            save: None,
+        }
+    }
+}
+
+/// Quantizes the float model `source` in memory: optionally equalizes it (the calibration
+/// frames run once more for the per-channel ranges), calibrates (collecting what `rounding`
+/// needs) and builds the int8 file's bytes; returns them with the equalization factors.
+#[allow(clippy::too_many_arguments)]
+pub fn quantize_in_memory(
+    source: &ModelFile<'_>,
+    data: &Dataset,
+    seqs: &[String],
+    frames: Option<usize>,
+    ranges: &Ranges,
+    rounding: Rounding,
+    equalize: Option<&EqualizeOptions>,
+    mut progress: impl FnMut(&str, u32),
+) -> Result<(Vec<u8>, Vec<equalize::GroupGains>), QuantizeError> {
+    let equalized;
+    let (model, gains) = match equalize {
+        None => (source.clone(), Vec::new()),
+        Some(eq) => {
+            let mut probe = equalize::ChannelProbe::new(source.config());
+            run_calibration(source, data, seqs, frames, &mut probe, &mut progress)?;
+            let gains = equalize::gains(source.config(), &probe, eq.beta, eq.max_gain)?;
+            let file = equalize::apply(source, &gains)?;
+            if let Some(p) = &eq.save {
+                std::fs::write(p, &file).map_err(|source| ModelIoError::Io {
+                    path: p.clone(),
+                    source,
+                })?;
+            }
+            equalized = crate::model_io::AlignedModelBytes::from_slice(&file);
+            let m = ModelFile::parse(equalized.as_bytes())
+                .map_err(|e| param_err("equalized model", e))?;
+            (m, gains)
+        }
+    };
+    let col = calibrate_with(&model, data, seqs, frames, rounding, progress)?;
+    let file = quantize_equalized(&model, &col, |id, s| act_range(s, ranges.of(id)), &gains)?;
+    Ok((file, gains))
+}
+
+/// `slcf quantize` end to end: load, check, optionally equalize (the calibration frames run
+/// once more for the per-channel ranges), calibrate (collecting what `rounding` needs),
 /// quantize, write.
 #[allow(clippy::too_many_arguments)]
 pub fn quantize_file(
@@ -519,29 +628,40 @@ pub fn quantize_file(
     frames: Option<usize>,
     ranges: impl Into<Ranges>,
     rounding: Rounding,
+    equalize: Option<&EqualizeOptions>,
     out: &Path,
     progress: impl FnMut(&str, u32),
-) -> Result<QuantParams, QuantizeError> {
+) -> Result<Quantized, QuantizeError> {
     let bytes = crate::model_io::load_aligned(model_path)?;
-    let model =
+    let source =
         ModelFile::parse(bytes.as_bytes()).map_err(|e| ModelIoError::parse(model_path, e))?;
-    if model.precision() != Precision::F32 {
+    if source.precision() != Precision::F32 {
         return Err(QuantizeError::NotFloat {
             path: model_path.display().to_string(),
-            found: model.precision(),
+            found: source.precision(),
         });
     }
-    let col = calibrate_with(&model, data, seqs, frames, rounding, progress)?;
-    let file = quantize_model(&model, &col, ranges)?;
+    let (file, gains) = quantize_in_memory(
+        &source,
+        data,
+        seqs,
+        frames,
+        &ranges.into(),
+        rounding,
+        equalize,
+        progress,
+    )?;
     std::fs::write(out, &file).map_err(|source| ModelIoError::Io {
         path: out.to_path_buf(),
         source,
     })?;
     let check = crate::model_io::AlignedModelBytes::from_slice(&file);
     let m = ModelFile::parse(check.as_bytes()).map_err(|e| ModelIoError::parse(out, e))?;
-    m.quant()
+    let params = m
+        .quant()
         .copied()
-        .ok_or_else(|| param_err("model file", "no quantization parameters"))
+        .ok_or_else(|| param_err("model file", "no quantization parameters"))?;
+    Ok(Quantized { params, gains })
 }
 
 #[cfg(test)]

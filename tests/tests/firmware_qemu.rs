@@ -56,6 +56,7 @@ fn int8_model(cfg: &Config, name: &str, root: &Path) -> PathBuf {
         Some(2),
         Estimator::MinMax,
         slcf_host::quantize::Rounding::Nearest,
+        None,
         &tmp,
         |_, _| {},
     )

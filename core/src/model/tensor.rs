@@ -78,10 +78,16 @@ pub enum TensorId {
     H2Init,
     /// `gdp.lut`: int8 files only, the GDP Gaussian weight table in Q0.15 (u16, 32767 = 1.0, see `gdp::Q15_ONE`).
     GdpLut,
+    /// `L.eq`: int8 files only, optional, host-side metadata: the cross-layer equalization
+    /// factor of each output channel of a layer (f32): the int8 channel holds the source float
+    /// model's channel times this factor (host `quantize::equalize`). The target never reads
+    /// it; the host divides by it to compare dequantized activations with the float model's.
+    Equalization(LayerId),
 }
 
-/// Number of distinct tensor identities (4 roles x 18 layers + 3 globals).
-pub const NUM_SLOTS: usize = 4 * LAYERS.len() + 3;
+/// Number of distinct tensor identities (4 roles x 18 layers + 3 globals + 18 optional
+/// equalization vectors).
+pub const NUM_SLOTS: usize = 5 * LAYERS.len() + 3;
 
 /// Largest number of entries a tensor table may hold.
 pub const MAX_TENSORS: usize = NUM_SLOTS;
@@ -101,6 +107,7 @@ impl TensorId {
             TensorId::H1Init => 4 * n,
             TensorId::H2Init => 4 * n + 1,
             TensorId::GdpLut => 4 * n + 2,
+            TensorId::Equalization(l) => 4 * n + 3 + l.index(),
         }
     }
 
@@ -121,6 +128,8 @@ impl TensorId {
             Some(TensorId::H2Init)
         } else if slot == 4 * n + 2 {
             Some(TensorId::GdpLut)
+        } else if slot < 5 * n + 3 {
+            Some(TensorId::Equalization(LAYERS[slot - 4 * n - 3]))
         } else {
             None
         }
@@ -141,6 +150,7 @@ impl TensorId {
             "b" => Some(TensorId::Bias(layer)),
             "m" => Some(TensorId::Mult(layer)),
             "s" => Some(TensorId::Shift(layer)),
+            "eq" => Some(TensorId::Equalization(layer)),
             _ => None,
         }
     }
@@ -155,6 +165,7 @@ impl TensorId {
     /// | `L.m`, `L.s` | - | - | i32 |
     /// | `h1.init`, `h2.init` | f32 | f32 | i8 (the h1 / h2 activation quantization) |
     /// | `gdp.lut` | - | - | u16 |
+    /// | `L.eq` (optional) | - | - | f32 |
     pub const fn dtype_in(self, precision: Precision) -> Option<Dtype> {
         match (self, precision) {
             (TensorId::Weight(_), Precision::F32) => Some(Dtype::F32),
@@ -168,7 +179,14 @@ impl TensorId {
             (TensorId::H1Init | TensorId::H2Init, _) => Some(Dtype::F32),
             (TensorId::GdpLut, Precision::Int8) => Some(Dtype::U16),
             (TensorId::GdpLut, _) => None,
+            (TensorId::Equalization(_), Precision::Int8) => Some(Dtype::F32),
+            (TensorId::Equalization(_), _) => None,
         }
+    }
+
+    /// True for tensors a file may leave out ([`TensorId::Equalization`]).
+    pub const fn is_optional(self) -> bool {
+        matches!(self, TensorId::Equalization(_))
     }
 
     /// Number of elements this tensor must have under `cfg`; `None` for `gdp.lut`, whose length
@@ -176,7 +194,10 @@ impl TensorId {
     pub const fn expected_len(self, cfg: &Config) -> Option<usize> {
         match self {
             TensorId::Weight(l) => Some(cfg.conv(l).weight_len()),
-            TensorId::Bias(l) | TensorId::Mult(l) | TensorId::Shift(l) => Some(cfg.conv(l).cout),
+            TensorId::Bias(l)
+            | TensorId::Mult(l)
+            | TensorId::Shift(l)
+            | TensorId::Equalization(l) => Some(cfg.conv(l).cout),
             TensorId::H1Init => Some(cfg.init_len(0)),
             TensorId::H2Init => Some(cfg.init_len(1)),
             TensorId::GdpLut => None,
@@ -194,6 +215,7 @@ impl fmt::Display for TensorId {
             TensorId::H1Init => f.write_str("h1.init"),
             TensorId::H2Init => f.write_str("h2.init"),
             TensorId::GdpLut => f.write_str("gdp.lut"),
+            TensorId::Equalization(l) => write!(f, "{}.eq", l.name()),
         }
     }
 }
@@ -202,7 +224,7 @@ impl fmt::Display for TensorId {
 pub fn required_tensors(precision: Precision) -> impl Iterator<Item = TensorId> {
     (0..NUM_SLOTS)
         .filter_map(TensorId::from_slot)
-        .filter(move |id| id.dtype_in(precision).is_some())
+        .filter(move |id| id.dtype_in(precision).is_some() && !id.is_optional())
 }
 
 /// One row of the tensor table: where a tensor lies in the file and what it holds.

@@ -33,6 +33,9 @@ pub struct Args {
     /// Weight rounding of the quantization on the fly (as `slcf quantize --rounding`).
     #[arg(long, value_enum, default_value_t = crate::quantize::Rounding::Optimized)]
     pub rounding: crate::quantize::Rounding,
+    /// Cross-layer equalization of the quantization on the fly (as `slcf quantize`).
+    #[command(flatten)]
+    pub eq: crate::cli::quantize::EqualizeArgs,
     /// Precisions, comma separated (f32 always runs: it is the reference).
     #[arg(long, value_delimiter = ',', default_value = "f32,f16,int8")]
     pub precision: Vec<String>,
@@ -119,6 +122,7 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     opts.calib_frames = a.calib_frames;
     opts.estimator = parse_ranges(&a.estimator)?;
     opts.rounding = a.rounding;
+    opts.equalize = a.eq.options(None);
     opts.precisions = a
         .precision
         .iter()

@@ -6,7 +6,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use crate::kitti::Dataset;
 use slcf_core::model::quant::ACTS;
 
-use crate::quantize::{quantize_file, Estimator, Ranges, Rounding};
+use crate::quantize::{quantize_file, EqualizeOptions, Estimator, Ranges, Rounding};
 
 /// Arguments of `slcf quantize`.
 #[derive(clap::Args, Debug)]
@@ -32,9 +32,43 @@ pub struct Args {
     /// `quantize::rounding`) or `nearest`.
     #[arg(long, value_enum, default_value_t = Rounding::Optimized)]
     pub rounding: Rounding,
+    /// Cross-layer equalization.
+    #[command(flatten)]
+    pub eq: EqualizeArgs,
+    /// Also write the equalized float model (same function as --model) to this file.
+    #[arg(long, conflicts_with = "no_equalize")]
+    pub save_equalized: Option<PathBuf>,
     /// Output int8 `.slcf` file.
     #[arg(long)]
     pub out: PathBuf,
+}
+
+/// Cross-layer equalization flags, shared by `slcf quantize` and `slcf eval`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct EqualizeArgs {
+    /// Strength BETA in (0, 1] of the cross-layer equalization done before quantizing (see
+    /// `quantize::equalize`): per-channel factors moved from each activation into its producer
+    /// and consumers so that the channels of a tensor span similar ranges; the float function
+    /// is unchanged.
+    #[arg(long, value_name = "BETA", default_value_t = EqualizeOptions::RECOMMENDED_BETA)]
+    pub equalize: f32,
+    /// Largest equalization factor of one channel.
+    #[arg(long, value_name = "G", default_value_t = crate::quantize::equalize::MAX_GAIN)]
+    pub equalize_max_gain: f32,
+    /// Quantize without cross-layer equalization.
+    #[arg(long)]
+    pub no_equalize: bool,
+}
+
+impl EqualizeArgs {
+    /// The options these flags ask for (`None` with `--no-equalize`).
+    pub fn options(&self, save: Option<PathBuf>) -> Option<EqualizeOptions> {
+        (!self.no_equalize).then(|| EqualizeOptions {
+            beta: self.equalize,
+            max_gain: self.equalize_max_gain,
+            save,
+        })
+    }
 }
 
 /// The `--estimator` default: [`Ranges::recommended`].
@@ -98,6 +132,7 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
         ProgressStyle::with_template("{spinner} calibrating {msg} [{elapsed}]")
             .unwrap_or_else(|_| ProgressStyle::default_spinner()),
     );
+    let eq = a.eq.options(a.save_equalized.clone());
     let mut n = 0usize;
     let q = quantize_file(
         &a.model,
@@ -106,6 +141,7 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
         a.frames,
         est.clone(),
         a.rounding,
+        eq.as_ref(),
         &a.out,
         |s, f| {
             n += 1;
@@ -114,12 +150,25 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
         },
     )?;
     bar.finish_and_clear();
+    let eq_desc = match &eq {
+        Some(e) => format!("equalization beta {} up to {}x", e.beta, e.max_gain),
+        None => "no equalization".to_string(),
+    };
     println!(
-        "calibrated on {n} frames of {:?} (estimator {}, rounding {:?})",
+        "calibrated on {n} frames of {:?} (estimator {}, rounding {:?}, {eq_desc})",
         a.calib, a.estimator, a.rounding
     );
+    for g in &q.gains {
+        let gains: Vec<String> = g.gains.iter().map(|x| format!("{x:.2}")).collect();
+        println!(
+            "  equalized {:<11} channel range spread {:>7.1}x  gains {}",
+            g.name,
+            g.spread,
+            gains.join(" ")
+        );
+    }
     for id in slcf_core::model::quant::ACTS {
-        let p = q.act[id.index()];
+        let p = q.params.act[id.index()];
         println!(
             "  {:<7} scale {:.6e}  zero point {:>4}",
             id.name(),

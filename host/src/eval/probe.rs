@@ -10,8 +10,10 @@
 
 use std::time::{Duration, Instant};
 
+use slcf_core::config::LayerId;
 use slcf_core::graph::{ActView, Probe};
 use slcf_core::model::quant::{ActId, ACTS, NUM_ACTS};
+use slcf_core::model::ModelFile;
 
 use crate::report::LayerSqnr;
 
@@ -150,6 +152,9 @@ pub struct SqnrAccumulator {
     signal: [f64; NUM_ACTS],
     noise: [f64; NUM_ACTS],
     seen: [bool; NUM_ACTS],
+    /// Per-channel factors by which the compared engine's activation holds the reference's
+    /// (an equalized int8 file's `L.eq`), divided out before the comparison.
+    factors: [Vec<f32>; NUM_ACTS],
 }
 
 impl Default for SqnrAccumulator {
@@ -158,11 +163,67 @@ impl Default for SqnrAccumulator {
             signal: [0.0; NUM_ACTS],
             noise: [0.0; NUM_ACTS],
             seen: [false; NUM_ACTS],
+            factors: Default::default(),
         }
     }
 }
 
+/// A bad `L.eq` tensor in the compared model.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("equalization factors of {layer}: {why}")]
+pub struct BadFactors {
+    /// The layer whose `L.eq` is bad.
+    pub layer: &'static str,
+    /// What is wrong.
+    pub why: String,
+}
+
+/// The layer whose output channels an int8 engine's activation report holds (its `L.eq`).
+const fn producer(id: ActId) -> Option<LayerId> {
+    Some(match id {
+        ActId::C0 => LayerId::C0,
+        ActId::C1 => LayerId::C1,
+        ActId::C2 => LayerId::C2,
+        ActId::C3 => LayerId::C3,
+        ActId::Lat | ActId::Gdp => LayerId::Lat1,
+        ActId::E1 => LayerId::E1,
+        ActId::D1 => LayerId::D1,
+        ActId::E2 => LayerId::E2,
+        ActId::D2 => LayerId::D2,
+        ActId::E3 => LayerId::E3,
+        ActId::U3 => LayerId::U3,
+        ActId::H2 => LayerId::F2,
+        ActId::U2 => LayerId::U2,
+        ActId::H1 => LayerId::F1,
+        ActId::Hd => LayerId::Hd,
+        ActId::Img | ActId::Logits => return None,
+    })
+}
+
 impl SqnrAccumulator {
+    /// An accumulator comparing against an int8 `model` that may be equalized: its `L.eq`
+    /// factors (finite, positive) are divided out of the dequantized activations. The int8
+    /// engine reports `H1` / `H2` only as the new hidden state (the fusion's output).
+    pub fn for_model(model: &ModelFile<'_>) -> Result<Self, BadFactors> {
+        let mut acc = Self::default();
+        for id in ACTS {
+            let Some(l) = producer(id) else { continue };
+            let Some(f) = model.equalization(l) else {
+                continue;
+            };
+            if let Some(bad) = f.iter().find(|x| !(x.is_finite() && **x > 0.0)) {
+                return Err(BadFactors {
+                    layer: l.name(),
+                    why: format!("{bad} is not a finite positive factor"),
+                });
+            }
+            if let Some(slot) = acc.factors.get_mut(id.index()) {
+                *slot = f.to_vec();
+            }
+        }
+        Ok(acc)
+    }
+
     /// Adds one frame: `reference` (f32 engine) against `other` (f16 or int8 engine), paired per
     /// activation from the last occurrence backwards (module docs).
     pub fn add(&mut self, reference: &Capture, other: &Capture) -> Result<(), SizeMismatch> {
@@ -188,8 +249,9 @@ impl SqnrAccumulator {
                         other: o.len(),
                     });
                 }
-                let (s, n) = energies(sig, o);
                 let k = id.index();
+                let f = self.factors.get(k).map_or(&[][..], |v| v.as_slice());
+                let (s, n) = energies(sig, o, f);
                 if let (Some(ss), Some(nn), Some(seen)) = (
                     self.signal.get_mut(k),
                     self.noise.get_mut(k),
@@ -233,15 +295,27 @@ pub fn sqnr_db(signal: f64, noise: f64) -> f64 {
     }
 }
 
-/// (sum x^2, sum (y - x)^2) of the reference `x` and the compared `y`.
-fn energies(x: &[f32], y: &Values) -> (f64, f64) {
+/// (sum x^2, sum (y / f - x)^2) of the reference `x` and the compared `y`, channel-major with
+/// one factor `f` per channel (none: 1).
+fn energies(x: &[f32], y: &Values, factors: &[f32]) -> (f64, f64) {
     let mut s = 0f64;
     let mut n = 0f64;
+    let plane = match factors.len() {
+        0 => 0,
+        c if x.len() % c == 0 => x.len() / c,
+        _ => 0,
+    };
+    let inv = |i: usize| -> f64 {
+        match plane {
+            0 => 1.0,
+            p => factors.get(i / p).map_or(1.0, |&f| 1.0 / f64::from(f)),
+        }
+    };
     match y {
         Values::F32(v) => {
-            for (&a, &b) in x.iter().zip(v) {
+            for (i, (&a, &b)) in x.iter().zip(v).enumerate() {
                 let a = f64::from(a);
-                let e = f64::from(b) - a;
+                let e = f64::from(b) * inv(i) - a;
                 s += a * a;
                 n += e * e;
             }
@@ -252,9 +326,9 @@ fn energies(x: &[f32], y: &Values) -> (f64, f64) {
             zero_point,
         } => {
             let sc = f64::from(*scale);
-            for (&a, &b) in x.iter().zip(q) {
+            for (i, (&a, &b)) in x.iter().zip(q).enumerate() {
                 let a = f64::from(a);
-                let e = sc * f64::from(i32::from(b) - zero_point) - a;
+                let e = sc * f64::from(i32::from(b) - zero_point) * inv(i) - a;
                 s += a * a;
                 n += e * e;
             }
@@ -307,6 +381,48 @@ mod tests {
             "{}",
             out[1].db
         );
+    }
+
+    #[test]
+    fn equalization_factors_are_divided_out_per_channel() {
+        let mut r = Capture::new(true);
+        r.begin();
+        r.act(ActId::D1, ActView::F32(&[1.0, 2.0, 0.5, 0.25]));
+        // Two channels of two values, held as 2x and 4x the reference.
+        let mut q = Capture::new(true);
+        q.begin();
+        q.act(
+            ActId::D1,
+            ActView::I8 {
+                q: &[4, 8, 4, 2],
+                scale: 0.5,
+                zero_point: 0,
+            },
+        );
+        let mut plain = SqnrAccumulator::default();
+        plain.add(&r, &q).unwrap();
+        assert!(plain.finish()[0].db < 0.0);
+        let mut acc = SqnrAccumulator::default();
+        acc.factors[ActId::D1.index()] = vec![2.0, 4.0];
+        acc.add(&r, &q).unwrap();
+        assert_eq!(acc.finish()[0].db, f64::INFINITY);
+        // One step of error in channel 1 (0.5 / 4 in reference units).
+        let mut q2 = Capture::new(true);
+        q2.begin();
+        q2.act(
+            ActId::D1,
+            ActView::I8 {
+                q: &[4, 8, 5, 2],
+                scale: 0.5,
+                zero_point: 0,
+            },
+        );
+        let mut acc2 = SqnrAccumulator::default();
+        acc2.factors[ActId::D1.index()] = vec![2.0, 4.0];
+        acc2.add(&r, &q2).unwrap();
+        let signal = 1.0 + 4.0 + 0.25 + 0.0625;
+        let want = 10.0 * (signal / 0.125f64.powi(2)).log10();
+        assert!((acc2.finish()[0].db - want).abs() < 1e-9);
     }
 
     #[test]

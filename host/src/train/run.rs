@@ -573,6 +573,7 @@ fn refresh_ranges(o: &TrainOptions, cfg: &Config, net: &SlcfNet) -> Result<FakeQ
         frames,
         crate::quantize::Ranges::recommended(),
         crate::quantize::rounding::Rounding::Nearest,
+        None,
         &int8_path,
         |_, _| {},
     )

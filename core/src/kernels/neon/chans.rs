@@ -22,8 +22,10 @@
 //! row loop on aarch64 (8 / 16 channels, z stride 1 or 2, undilated; 24 / 32 channels, z
 //! stride 1 or 2, any dilation, each z tap a row of the loop; the compiler spilled and
 //! shuffled the 16 accumulators); their lane code ([`Fast`]'s `*_lanes`) is the twin tested
-//! against the reference on other hosts, the assembly on the target by the QEMU frame
-//! comparison (`tests/tests/firmware_qemu.rs`). Other shapes are declined.
+//! against the reference on other hosts; the assembly is compared with the scalar reference
+//! on the target itself, bit for bit on random shapes, by the bare-metal `kernels-a53` binary
+//! under QEMU (`tests/tests/kernels_a53.rs`), and on whole real frames by
+//! `tests/tests/firmware_qemu.rs`. Other shapes are declined.
 //!
 //! Exactness: the raw activations are multiplied, so the zero-point term is folded into the
 //! bias, `bias' = bias - zp_in * sum(w)`, and rows in the x/y padding are buffers of the zero
