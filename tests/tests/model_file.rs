@@ -704,3 +704,46 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn equalization_factors_are_optional_int8_extras() {
+    let cfg = int8_t();
+    let mut ts = tensors(&cfg, 5);
+    assert!(ts
+        .iter()
+        .all(|(id, _)| !matches!(id, TensorId::Equalization(_))));
+    let hd = LayerId::Hd;
+    let n = cfg.conv(hd).cout;
+    let f: Vec<f32> = (0..n).map(|i| 1.0 + i as f32).collect();
+    ts.push((TensorId::Equalization(hd), Owned::F32(f.clone())));
+    let bytes = AlignedBytes::from_slice(&writer(cfg, &ts).finish().unwrap());
+    let m = ModelFile::parse(&bytes).unwrap();
+    assert_eq!(m.equalization(hd), Some(&f[..]));
+    assert_eq!(m.equalization(LayerId::E1), None);
+    // Without them the file is just as valid.
+    let plain = AlignedBytes::from_slice(&valid(cfg));
+    assert_eq!(ModelFile::parse(&plain).unwrap().equalization(hd), None);
+    // One factor per output channel.
+    let mut short = ts.clone();
+    if let Some(last) = short.last_mut() {
+        last.1 = Owned::F32(vec![1.0; n - 1]);
+    }
+    assert_eq!(
+        parse(&unvalidated(cfg, &short)),
+        Err(ModelError::ShapeMismatch {
+            tensor: TensorId::Equalization(hd),
+            expected: n,
+            found: n - 1
+        })
+    );
+    // Float files do not carry them.
+    let fcfg = f32_t();
+    let mut fts = tensors(&fcfg, 5);
+    fts.push((TensorId::Equalization(hd), Owned::F32(f)));
+    assert_eq!(
+        parse(&unvalidated(fcfg, &fts)),
+        Err(ModelError::UnexpectedTensor {
+            tensor: TensorId::Equalization(hd)
+        })
+    );
+}
