@@ -33,8 +33,10 @@ use slcf_core::model::ModelFile;
 
 use crate::model_io::{ModelWriter, TensorData};
 
-/// Default largest factor applied to one channel (4 bits of extra resolution at most).
-pub const MAX_GAIN: f32 = 16.0;
+/// Default largest factor applied to one channel (2 bits of extra resolution at most). The
+/// factor's cost is on the consumer's weights (module docs); on SLCF-S, sequence 09, a cap of
+/// 4 beat 2, 16 and 64 (models/README.md, "Cross-layer equalization").
+pub const MAX_GAIN: f32 = 4.0;
 
 /// Percentile of a channel's calibration values taken as its range (the maximum is an outlier
 /// statistic; the per-tensor range estimators clip the tails anyway).
