@@ -570,7 +570,8 @@ fn int8_model(
         AlignedModelBytes::from_slice(&bytes),
         Int8Source::Quantized {
             sequences: seqs,
-            frames: done,
+            // The equalization runs the calibration frames once more.
+            frames: done / if opts.equalize.is_some() { 2 } else { 1 },
         },
     ))
 }

@@ -1,7 +1,9 @@
 //! Study: the structure of the int8 activation error. Runs the f32 engine of a float model and
 //! the int8 engine of its int8 file (an equalized file's `L.eq` divided out) over a sequence,
 //! and prints per activation and channel the mean and RMS of (dequantized int8 - f32): a mean
-//! close to the RMS is a systematic error a bias correction could remove.
+//! close to the RMS is a systematic error a bias correction could remove. Give the float model
+//! the int8 file was quantized from before any equalization (its `L.eq` factors are divided
+//! out); set `CHANNELS=1` for the per-channel figures.
 //!
 //! ```sh
 //! cargo run --release -p slcf-tests --example act_error -- F32 INT8 [SEQ] [FRAMES]
@@ -17,6 +19,9 @@ use slcf_host::kitti::Dataset;
 use slcf_host::model_io::load_aligned;
 
 type Error = Box<dyn std::error::Error>;
+
+/// Sum of errors, sum of squared errors, count: of one channel.
+type Sums = (f64, f64, f64);
 
 /// The last report of every activation in a frame, dequantized.
 #[derive(Default)]
@@ -65,7 +70,6 @@ fn main() -> Result<(), Error> {
     let (fb, qb) = (load_aligned(fp.as_ref())?, load_aligned(qp.as_ref())?);
     let fm = ModelFile::parse(fb.as_bytes()).map_err(|e| format!("{e:?}"))?;
     let qm = ModelFile::parse(qb.as_bytes()).map_err(|e| format!("{e:?}"))?;
-    eprintln!("e1.eq: {:?}", qm.equalization(LayerId::E1));
     let data = Dataset::open(&root)?;
     let s = SequenceInputs::open(&data, seq)?;
     let (mut fa, mut qa) = (
@@ -75,7 +79,7 @@ fn main() -> Result<(), Error> {
     let mut fe = Engine::new(&fm, &mut fa, &s.camera).map_err(|e| format!("{e:?}"))?;
     let mut qe = Engine::new(&qm, &mut qa, &s.camera).map_err(|e| format!("{e:?}"))?;
     // (sum err, sum err^2, count) per act and channel.
-    let mut acc: Vec<(ActId, Vec<(f64, f64, f64)>)> = Vec::new();
+    let mut acc: Vec<(ActId, Vec<Sums>)> = Vec::new();
     let mut sig = [0f64; slcf_core::model::quant::NUM_ACTS];
     let mut tot = [0f64; slcf_core::model::quant::NUM_ACTS];
     let mut neg = [0f64; slcf_core::model::quant::NUM_ACTS];

@@ -46,7 +46,7 @@ fn run(m: &ModelFile<'_>, data: &Dataset, seq: &str, n: usize) -> Vec<(Vec<u8>, 
 
 /// The factor of each channel of the activation reported `nth` among the `id` reports of a
 /// frame (h1 / h2: the add output comes first, then the new state), `None` if not equalized.
-fn gains_of<'g>(g: &'g [GroupGains], id: ActId, nth: usize) -> Option<&'g [f32]> {
+fn gains_of(g: &[GroupGains], id: ActId, nth: usize) -> Option<&[f32]> {
     let name = match (id, nth) {
         (ActId::C0, _) => "c0",
         (ActId::C1, _) => "c1",

@@ -63,7 +63,7 @@ pub struct EqualizeArgs {
 impl EqualizeArgs {
     /// The options these flags ask for (`None` with `--no-equalize`).
     pub fn options(&self, save: Option<PathBuf>) -> Option<EqualizeOptions> {
-        (!self.no_equalize).then(|| EqualizeOptions {
+        (!self.no_equalize).then_some(EqualizeOptions {
             beta: self.equalize,
             max_gain: self.equalize_max_gain,
             save,
@@ -145,7 +145,7 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
         &a.out,
         |s, f| {
             n += 1;
-            bar.set_message(format!("seq {s} frame {f} ({n} frames)"));
+            bar.set_message(format!("seq {s} frame {f} ({n} frame runs)"));
             bar.tick();
         },
     )?;
@@ -154,6 +154,8 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
         Some(e) => format!("equalization beta {} up to {}x", e.beta, e.max_gain),
         None => "no equalization".to_string(),
     };
+    // The equalization runs the calibration frames once more.
+    let n = n / if eq.is_some() { 2 } else { 1 };
     println!(
         "calibrated on {n} frames of {:?} (estimator {}, rounding {:?}, {eq_desc})",
         a.calib, a.estimator, a.rounding

@@ -302,7 +302,7 @@ fn energies(x: &[f32], y: &Values, factors: &[f32]) -> (f64, f64) {
     let mut n = 0f64;
     let plane = match factors.len() {
         0 => 0,
-        c if x.len() % c == 0 => x.len() / c,
+        c if x.len().is_multiple_of(c) => x.len() / c,
         _ => 0,
     };
     let inv = |i: usize| -> f64 {

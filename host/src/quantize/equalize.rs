@@ -262,7 +262,7 @@ impl Probe for ChannelProbe {
         let Some(&c) = self.channels.get(&site) else {
             return;
         };
-        if c == 0 || v.len() % c != 0 {
+        if c == 0 || !v.len().is_multiple_of(c) {
             return;
         }
         let stats = self
@@ -406,7 +406,7 @@ pub fn apply(model: &ModelFile<'_>, gains: &[GroupGains]) -> Result<Vec<u8>, Equ
         }
         if let Some(level) = g.init {
             let v = &mut init[level];
-            if s.is_empty() || v.len() % s.len() != 0 {
+            if s.is_empty() || !v.len().is_multiple_of(s.len()) {
                 return Err(EqualizeError::Shape("initial state"));
             }
             let plane_len = v.len() / s.len();
