@@ -908,6 +908,19 @@ pub fn evaluate(
         opts.reference,
         opts.parallel,
     );
+    if let Some(m) = &int8_file {
+        if slcf_core::config::LAYERS
+            .iter()
+            .any(|&l| m.equalization(l).is_some())
+        {
+            report.notes.push(
+                "The int8 model was quantized from a cross-layer-equalized copy of the float model \
+                 (the same function, channels rescaled; its `L.eq` factors): the int8 activations \
+                 are divided by those factors before the per-layer SQNR against f32."
+                    .to_string(),
+            );
+        }
+    }
     report.notes.extend(opts.extra_notes.iter().cloned());
     let (json, markdown, table) = report.write_all(&opts.out)?;
     Ok(EvalOutcome {
