@@ -68,6 +68,50 @@ fn gains_of(g: &[GroupGains], id: ActId, nth: usize) -> Option<&[f32]> {
         .map(|x| x.gains.as_slice())
 }
 
+/// The equalized model `eq` computes `model`'s function on the first `n` frames of seq 09:
+/// every equalized activation is the original times its channel's factor, and the labels
+/// agree (a float near-tie may flip a handful of voxels).
+fn assert_same_function(
+    model: &ModelFile<'_>,
+    eq: &ModelFile<'_>,
+    gains: &[GroupGains],
+    data: &Dataset,
+    n: usize,
+) {
+    let (a, b) = (run(model, data, "09", n), run(eq, data, "09", n));
+    for ((la, ra), (lb, rb)) in a.iter().zip(&b) {
+        let same = la.iter().zip(lb).filter(|(x, y)| x == y).count();
+        assert!(
+            same as f64 >= 0.9999 * la.len() as f64,
+            "labels: {same} of {} agree",
+            la.len()
+        );
+        assert_eq!(ra.0.len(), rb.0.len());
+        let mut nth = std::collections::HashMap::new();
+        for ((ida, va), (idb, vb)) in ra.0.iter().zip(&rb.0) {
+            assert_eq!(ida, idb);
+            let k = nth.entry(*ida as u8).or_insert(0usize);
+            let g = gains_of(gains, *ida, *k % 2);
+            *k += 1;
+            let Some(g) = g else { continue };
+            assert_eq!(va.len() % g.len(), 0, "{}", ida.name());
+            let plane = va.len() / g.len();
+            let (mut err, mut norm) = (0f64, 0f64);
+            for (i, (x, y)) in va.iter().zip(vb).enumerate() {
+                let want = f64::from(*x) * f64::from(g[i / plane]);
+                err += (want - f64::from(*y)).powi(2);
+                norm += want * want;
+            }
+            assert!(
+                err <= 1e-8 * norm.max(1e-30),
+                "{}: relative error {:.3e}",
+                ida.name(),
+                (err / norm).sqrt()
+            );
+        }
+    }
+}
+
 #[test]
 fn equalized_model_computes_the_same_function_with_equalized_channels() {
     let Some(root) = slcf_tests::kitti_root() else {
@@ -99,40 +143,7 @@ fn equalized_model_computes_the_same_function_with_equalized_channels() {
     let eq_bytes = AlignedModelBytes::from_slice(&equalize::apply(&model, &gains).unwrap());
     let eq = ModelFile::parse(eq_bytes.as_bytes()).unwrap();
 
-    // Same function: every activation is the original times its channel's factor, and the
-    // labels agree (a float near-tie may flip a handful of voxels).
-    let (a, b) = (run(&model, &data, "09", 2), run(&eq, &data, "09", 2));
-    for ((la, ra), (lb, rb)) in a.iter().zip(&b) {
-        let same = la.iter().zip(lb).filter(|(x, y)| x == y).count();
-        assert!(
-            same as f64 >= 0.9999 * la.len() as f64,
-            "labels: {same} of {} agree",
-            la.len()
-        );
-        assert_eq!(ra.0.len(), rb.0.len());
-        let mut nth = std::collections::HashMap::new();
-        for ((ida, va), (idb, vb)) in ra.0.iter().zip(&rb.0) {
-            assert_eq!(ida, idb);
-            let k = nth.entry(*ida as u8).or_insert(0usize);
-            let g = gains_of(&gains, *ida, *k % 2);
-            *k += 1;
-            let Some(g) = g else { continue };
-            assert_eq!(va.len() % g.len(), 0, "{}", ida.name());
-            let plane = va.len() / g.len();
-            let (mut err, mut norm) = (0f64, 0f64);
-            for (i, (x, y)) in va.iter().zip(vb).enumerate() {
-                let want = f64::from(*x) * f64::from(g[i / plane]);
-                err += (want - f64::from(*y)).powi(2);
-                norm += want * want;
-            }
-            assert!(
-                err <= 1e-8 * norm.max(1e-30),
-                "{}: relative error {:.3e}",
-                ida.name(),
-                (err / norm).sqrt()
-            );
-        }
-    }
+    assert_same_function(&model, &eq, &gains, &data, 2);
 
     // The factors equalize: with beta = 1 every live channel now reaches the widest one, or
     // moved by MAX_GAIN.
@@ -200,4 +211,36 @@ fn bad_strength_and_int8_models_are_errors() {
         equalize::gains(&cfg, &empty, 0.5, MAX_GAIN),
         Err(EqualizeError::Unobserved(_))
     ));
+}
+
+#[test]
+fn equalization_follows_the_configuration() {
+    // SLCF-T (the M7's configuration: other channels, grids and image size), random weights.
+    let Some(root) = slcf_tests::kitti_root() else {
+        return;
+    };
+    let bytes = AlignedModelBytes::from_slice(
+        &slcf_host::synth::random_f32_model(&slcf_core::config::SLCF_T, 11).unwrap(),
+    );
+    let model = ModelFile::parse(bytes.as_bytes()).unwrap();
+    let cfg = *model.config();
+    let data = Dataset::open(&root).unwrap();
+    let mut probe = ChannelProbe::new(&cfg);
+    run_calibration(
+        &model,
+        &data,
+        &["00".to_string()],
+        Some(2),
+        &mut probe,
+        |_, _| {},
+    )
+    .unwrap();
+    let gains = equalize::gains(&cfg, &probe, 1.0, MAX_GAIN).unwrap();
+    for g in &gains {
+        assert!(!g.gains.is_empty(), "{}", g.name);
+    }
+    assert!(gains.iter().flat_map(|g| &g.gains).any(|&x| x > 1.01));
+    let eq_bytes = AlignedModelBytes::from_slice(&equalize::apply(&model, &gains).unwrap());
+    let eq = ModelFile::parse(eq_bytes.as_bytes()).unwrap();
+    assert_same_function(&model, &eq, &gains, &data, 2);
 }
