@@ -14,6 +14,7 @@ use slcf_core::graph::{ActView, Engine, Probe};
 use slcf_core::model::quant::ActId;
 use slcf_core::model::ModelFile;
 use slcf_core::plan::arena_len;
+use slcf_host::eval::probe::producer;
 use slcf_host::frames::SequenceInputs;
 use slcf_host::kitti::Dataset;
 use slcf_host::model_io::load_aligned;
@@ -43,22 +44,6 @@ impl Probe for Last {
         self.0.retain(|(a, _)| *a != id);
         self.0.push((id, v));
     }
-}
-
-fn producer(id: ActId) -> Option<LayerId> {
-    Some(match id {
-        ActId::E1 => LayerId::E1,
-        ActId::D1 => LayerId::D1,
-        ActId::E2 => LayerId::E2,
-        ActId::D2 => LayerId::D2,
-        ActId::E3 => LayerId::E3,
-        ActId::U3 => LayerId::U3,
-        ActId::H2 => LayerId::F2,
-        ActId::U2 => LayerId::U2,
-        ActId::H1 => LayerId::F1,
-        ActId::Hd => LayerId::Hd,
-        _ => return None,
-    })
 }
 
 fn main() -> Result<(), Error> {
@@ -92,6 +77,9 @@ fn main() -> Result<(), Error> {
             .map_err(|e| format!("{e:?}"))?;
         for (id, vf) in &pf.0 {
             let Some(l) = producer(*id) else { continue };
+            if l.index() < LayerId::E1.index() {
+                continue; // the 2D encoder, laterals and GDP: not studied here
+            }
             let Some((_, vq)) = pq.0.iter().find(|(a, _)| a == id) else {
                 continue;
             };

@@ -26,6 +26,21 @@ impl Probe for Record {
     }
 }
 
+/// Per-channel statistics of `model` on the first `n` frames of sequence 00.
+fn probe_on(model: &ModelFile<'_>, data: &Dataset, n: usize) -> ChannelProbe {
+    let mut probe = ChannelProbe::new(model.config());
+    run_calibration(
+        model,
+        data,
+        &["00".to_string()],
+        Some(n),
+        &mut probe,
+        |_, _| {},
+    )
+    .unwrap();
+    probe
+}
+
 /// Labels and activations of the first `n` frames of `seq`, state carried.
 fn run(m: &ModelFile<'_>, data: &Dataset, seq: &str, n: usize) -> Vec<(Vec<u8>, Record)> {
     let s = SequenceInputs::open(data, seq).unwrap();
@@ -123,10 +138,8 @@ fn equalized_model_computes_the_same_function_with_equalized_channels() {
     let model = ModelFile::parse(bytes.as_bytes()).unwrap();
     let cfg = *model.config();
     let data = Dataset::open(&root).unwrap();
-    let seqs = ["00".to_string()];
 
-    let mut probe = ChannelProbe::new(&cfg);
-    run_calibration(&model, &data, &seqs, Some(2), &mut probe, |_, _| {}).unwrap();
+    let probe = probe_on(&model, &data, 2);
     let gains = equalize::gains(&cfg, &probe, 1.0, MAX_GAIN).unwrap();
     assert_eq!(gains.len(), 13);
     let moved = gains
@@ -147,8 +160,7 @@ fn equalized_model_computes_the_same_function_with_equalized_channels() {
 
     // The factors equalize: with beta = 1 every live channel now reaches the widest one, or
     // moved by MAX_GAIN.
-    let mut probe2 = ChannelProbe::new(&cfg);
-    run_calibration(&eq, &data, &seqs, Some(2), &mut probe2, |_, _| {}).unwrap();
+    let probe2 = probe_on(&eq, &data, 2);
     let after = equalize::gains(&cfg, &probe2, 1.0, MAX_GAIN).unwrap();
     for (g0, g1) in gains.iter().zip(&after) {
         let want = (g0.spread / MAX_GAIN).max(1.0) * 1.01;
@@ -173,16 +185,7 @@ fn bad_strength_and_int8_models_are_errors() {
     let model = ModelFile::parse(bytes.as_bytes()).unwrap();
     let cfg = *model.config();
     let data = Dataset::open(&root).unwrap();
-    let mut probe = ChannelProbe::new(&cfg);
-    run_calibration(
-        &model,
-        &data,
-        &["00".to_string()],
-        Some(1),
-        &mut probe,
-        |_, _| {},
-    )
-    .unwrap();
+    let probe = probe_on(&model, &data, 1);
     for beta in [0.0, -0.5, 1.5, f32::NAN] {
         assert!(
             matches!(
@@ -225,16 +228,7 @@ fn equalization_follows_the_configuration() {
     let model = ModelFile::parse(bytes.as_bytes()).unwrap();
     let cfg = *model.config();
     let data = Dataset::open(&root).unwrap();
-    let mut probe = ChannelProbe::new(&cfg);
-    run_calibration(
-        &model,
-        &data,
-        &["00".to_string()],
-        Some(2),
-        &mut probe,
-        |_, _| {},
-    )
-    .unwrap();
+    let probe = probe_on(&model, &data, 2);
     let gains = equalize::gains(&cfg, &probe, 1.0, MAX_GAIN).unwrap();
     for g in &gains {
         assert!(!g.gains.is_empty(), "{}", g.name);

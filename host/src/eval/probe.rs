@@ -178,8 +178,9 @@ pub struct BadFactors {
     pub why: String,
 }
 
-/// The layer whose output channels an int8 engine's activation report holds (its `L.eq`).
-const fn producer(id: ActId) -> Option<LayerId> {
+/// The layer whose output channels an int8 engine's report of `id` holds, i.e. whose `L.eq`
+/// factors apply to it (`None`: the image and the logits, never equalized).
+pub const fn producer(id: ActId) -> Option<LayerId> {
     Some(match id {
         ActId::C0 => LayerId::C0,
         ActId::C1 => LayerId::C1,
