@@ -549,7 +549,7 @@ fn int8_model(
         });
     }
     let mut done = 0usize;
-    let (bytes, _) = quantize_in_memory(
+    let q = quantize_in_memory(
         model,
         data,
         &seqs,
@@ -567,11 +567,10 @@ fn int8_model(
         },
     )?;
     Ok((
-        AlignedModelBytes::from_slice(&bytes),
+        AlignedModelBytes::from_slice(&q.file),
         Int8Source::Quantized {
             sequences: seqs,
-            // The equalization runs the calibration frames once more.
-            frames: done / if opts.equalize.is_some() { 2 } else { 1 },
+            frames: q.frames,
         },
     ))
 }

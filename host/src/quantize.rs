@@ -165,6 +165,8 @@ pub struct Collector {
     pub stride: usize,
     /// Input-patch moments for [`Rounding::Optimized`] (collected when present).
     pub moments: Option<rounding::Moments>,
+    /// Calibration frames run (set by [`calibrate_with`]).
+    pub frames: usize,
 }
 
 impl Probe for Collector {
@@ -286,7 +288,7 @@ pub fn calibrate_with(
         moments: (rounding == Rounding::Optimized).then(|| rounding::Moments::new(&cfg)),
         ..Default::default()
     };
-    run_calibration(model, data, seqs, frames, &mut col, progress)?;
+    col.frames = run_calibration(model, data, seqs, frames, &mut col, progress)?;
     if let Some(m) = col.moments.as_mut() {
         m.finish();
     }
@@ -294,7 +296,8 @@ pub fn calibrate_with(
 }
 
 /// Runs every calibration frame (up to `frames` per sequence of `seqs`, in order, hidden state
-/// carried) through the f32 engine of `model`, reporting the activations to `probe`.
+/// carried) through the f32 engine of `model`, reporting the activations to `probe`; returns
+/// the number of frames run.
 pub fn run_calibration(
     model: &ModelFile<'_>,
     data: &Dataset,
@@ -302,7 +305,7 @@ pub fn run_calibration(
     frames: Option<usize>,
     probe: &mut dyn Probe,
     mut progress: impl FnMut(&str, u32),
-) -> Result<(), QuantizeError> {
+) -> Result<usize, QuantizeError> {
     let cfg = *model.config();
     let mut arena = vec![0u8; arena_len(&cfg)];
     let mut ran = 0usize;
@@ -330,7 +333,18 @@ pub fn run_calibration(
     if ran == 0 {
         return Err(QuantizeError::NoFrames(seqs.to_vec()));
     }
-    Ok(())
+    Ok(ran)
+}
+
+/// The layer whose output channels the activation `id` holds (for `Lat`, the three laterals
+/// share one layout: `lat1`; for `Gdp`, the laterals it sums): whose per-channel equalization
+/// factors (`L.eq`) apply to it. `None` for the image and the logits (never equalized).
+pub fn producer(id: ActId) -> Option<LayerId> {
+    match id {
+        ActId::Gdp => Some(LayerId::Lat1),
+        ActId::Img | ActId::Logits => None,
+        _ => LAYERS.iter().copied().find(|&l| layer_acts(l).1 == id),
+    }
 }
 
 /// The activation feeding and the activation produced by each layer (int8 scales).
@@ -550,6 +564,19 @@ pub struct Quantized {
     pub params: QuantParams,
     /// The cross-layer equalization factors applied first (empty without `--equalize`).
     pub gains: Vec<equalize::GroupGains>,
+    /// Calibration frames (each run once more for the equalization).
+    pub frames: usize,
+}
+
+/// What [`quantize_in_memory`] produced.
+#[derive(Clone, Debug)]
+pub struct InMemory {
+    /// The int8 file's bytes.
+    pub file: Vec<u8>,
+    /// The cross-layer equalization factors applied first (empty without equalization).
+    pub gains: Vec<equalize::GroupGains>,
+    /// Calibration frames (each run once more for the equalization).
+    pub frames: usize,
 }
 
 /// Cross-layer equalization settings of [`quantize_file`] (see [`equalize`]).
@@ -580,7 +607,7 @@ impl EqualizeOptions {
 
 /// Quantizes the float model `source` in memory: optionally equalizes it (the calibration
 /// frames run once more for the per-channel ranges), calibrates (collecting what `rounding`
-/// needs) and builds the int8 file's bytes; returns them with the equalization factors.
+/// needs) and builds the int8 file's bytes.
 #[allow(clippy::too_many_arguments)]
 pub fn quantize_in_memory(
     source: &ModelFile<'_>,
@@ -591,7 +618,7 @@ pub fn quantize_in_memory(
     rounding: Rounding,
     equalize: Option<&EqualizeOptions>,
     mut progress: impl FnMut(&str, u32),
-) -> Result<(Vec<u8>, Vec<equalize::GroupGains>), QuantizeError> {
+) -> Result<InMemory, QuantizeError> {
     let equalized;
     let (model, gains) = match equalize {
         None => (source.clone(), Vec::new()),
@@ -614,7 +641,11 @@ pub fn quantize_in_memory(
     };
     let col = calibrate_with(&model, data, seqs, frames, rounding, progress)?;
     let file = quantize_equalized(&model, &col, |id, s| act_range(s, ranges.of(id)), &gains)?;
-    Ok((file, gains))
+    Ok(InMemory {
+        file,
+        gains,
+        frames: col.frames,
+    })
 }
 
 /// `slcf quantize` end to end: load, check, optionally equalize (the calibration frames run
@@ -641,7 +672,7 @@ pub fn quantize_file(
             found: source.precision(),
         });
     }
-    let (file, gains) = quantize_in_memory(
+    let q = quantize_in_memory(
         &source,
         data,
         seqs,
@@ -651,17 +682,21 @@ pub fn quantize_file(
         equalize,
         progress,
     )?;
-    std::fs::write(out, &file).map_err(|source| ModelIoError::Io {
+    std::fs::write(out, &q.file).map_err(|source| ModelIoError::Io {
         path: out.to_path_buf(),
         source,
     })?;
-    let check = crate::model_io::AlignedModelBytes::from_slice(&file);
+    let check = crate::model_io::AlignedModelBytes::from_slice(&q.file);
     let m = ModelFile::parse(check.as_bytes()).map_err(|e| ModelIoError::parse(out, e))?;
     let params = m
         .quant()
         .copied()
         .ok_or_else(|| param_err("model file", "no quantization parameters"))?;
-    Ok(Quantized { params, gains })
+    Ok(Quantized {
+        params,
+        gains: q.gains,
+        frames: q.frames,
+    })
 }
 
 #[cfg(test)]

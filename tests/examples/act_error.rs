@@ -14,10 +14,10 @@ use slcf_core::graph::{ActView, Engine, Probe};
 use slcf_core::model::quant::ActId;
 use slcf_core::model::ModelFile;
 use slcf_core::plan::arena_len;
-use slcf_host::eval::probe::producer;
 use slcf_host::frames::SequenceInputs;
 use slcf_host::kitti::Dataset;
 use slcf_host::model_io::load_aligned;
+use slcf_host::quantize::producer;
 
 type Error = Box<dyn std::error::Error>;
 

@@ -154,11 +154,9 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
         Some(e) => format!("equalization beta {} up to {}x", e.beta, e.max_gain),
         None => "no equalization".to_string(),
     };
-    // The equalization runs the calibration frames once more.
-    let n = n / if eq.is_some() { 2 } else { 1 };
     println!(
-        "calibrated on {n} frames of {:?} (estimator {}, rounding {:?}, {eq_desc})",
-        a.calib, a.estimator, a.rounding
+        "calibrated on {} frames of {:?} (estimator {}, rounding {:?}, {eq_desc})",
+        q.frames, a.calib, a.estimator, a.rounding
     );
     for g in &q.gains {
         let gains: Vec<String> = g.gains.iter().map(|x| format!("{x:.2}")).collect();

@@ -10,11 +10,11 @@
 
 use std::time::{Duration, Instant};
 
-use slcf_core::config::LayerId;
 use slcf_core::graph::{ActView, Probe};
 use slcf_core::model::quant::{ActId, ACTS, NUM_ACTS};
 use slcf_core::model::ModelFile;
 
+use crate::quantize::producer;
 use crate::report::LayerSqnr;
 
 /// One captured activation tensor.
@@ -176,29 +176,6 @@ pub struct BadFactors {
     pub layer: &'static str,
     /// What is wrong.
     pub why: String,
-}
-
-/// The layer whose output channels an int8 engine's report of `id` holds, i.e. whose `L.eq`
-/// factors apply to it (`None`: the image and the logits, never equalized).
-pub const fn producer(id: ActId) -> Option<LayerId> {
-    Some(match id {
-        ActId::C0 => LayerId::C0,
-        ActId::C1 => LayerId::C1,
-        ActId::C2 => LayerId::C2,
-        ActId::C3 => LayerId::C3,
-        ActId::Lat | ActId::Gdp => LayerId::Lat1,
-        ActId::E1 => LayerId::E1,
-        ActId::D1 => LayerId::D1,
-        ActId::E2 => LayerId::E2,
-        ActId::D2 => LayerId::D2,
-        ActId::E3 => LayerId::E3,
-        ActId::U3 => LayerId::U3,
-        ActId::H2 => LayerId::F2,
-        ActId::U2 => LayerId::U2,
-        ActId::H1 => LayerId::F1,
-        ActId::Hd => LayerId::Hd,
-        ActId::Img | ActId::Logits => return None,
-    })
 }
 
 impl SqnrAccumulator {

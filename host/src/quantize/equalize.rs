@@ -27,10 +27,11 @@ use std::collections::BTreeMap;
 
 use slcf_core::config::{Config, LayerId, Precision};
 use slcf_core::graph::{ActView, Probe};
-use slcf_core::model::quant::{ActId, NUM_ACTS};
+use slcf_core::model::quant::{ActId, ACTS, NUM_ACTS};
 use slcf_core::model::tensor::{required_tensors, TensorId};
 use slcf_core::model::ModelFile;
 
+use super::producer;
 use crate::model_io::{ModelWriter, TensorData};
 
 /// Default largest factor applied to one channel (2 bits of extra resolution at most). The
@@ -205,28 +206,11 @@ impl ChannelProbe {
     /// A probe for models of `cfg`.
     pub fn new(cfg: &Config) -> Self {
         let out = |l: LayerId| cfg.conv(l).cout;
-        let channels = [
-            (ActId::C0, out(LayerId::C0)),
-            (ActId::C1, out(LayerId::C1)),
-            (ActId::C2, out(LayerId::C2)),
-            (ActId::C3, out(LayerId::C3)),
-            (ActId::Lat, out(LayerId::Lat1)),
-            (ActId::Gdp, out(LayerId::Lat1)),
-            (ActId::E1, out(LayerId::E1)),
-            (ActId::D1, out(LayerId::D1)),
-            (ActId::E2, out(LayerId::E2)),
-            (ActId::D2, out(LayerId::D2)),
-            (ActId::E3, out(LayerId::E3)),
-            (ActId::U3, out(LayerId::U3)),
-            (ActId::H2, out(LayerId::F2)),
-            (ActId::U2, out(LayerId::U2)),
-            (ActId::H1, out(LayerId::F1)),
-            (ActId::Hd, out(LayerId::Hd)),
-        ]
-        .into_iter()
-        .map(|(id, c)| (key(id), c))
-        .chain([(ADD1, out(LayerId::E1)), (ADD2, out(LayerId::E2))])
-        .collect();
+        let channels = ACTS
+            .iter()
+            .filter_map(|&id| producer(id).map(|l| (key(id), out(l))))
+            .chain([(ADD1, out(LayerId::E1)), (ADD2, out(LayerId::E2))])
+            .collect();
         Self {
             channels,
             stats: BTreeMap::new(),
