@@ -20,6 +20,7 @@
 //! spent copying activations.
 
 pub mod figures;
+pub mod margin;
 pub mod models;
 pub mod probe;
 #[cfg(feature = "train")]
@@ -32,11 +33,12 @@ pub use probe::{Capture, SizeMismatch, SqnrAccumulator};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use slcf_core::config::Precision;
+use slcf_core::config::{LayerId, Precision};
 use slcf_core::fov::{self, NO_PIXEL};
 use slcf_core::graph::{Engine, EngineError, FrameInputs};
 use slcf_core::grid::{upsample_nearest, Grid, FULL, FULL_LEN};
 use slcf_core::metrics::{accumulate_consistency, ConfusionMatrix, Mask, MetricsError};
+use slcf_core::model::quant::ActId;
 use slcf_core::model::ModelFile;
 use slcf_core::plan::arena_len;
 use slcf_core::pose::{cur_to_prev, Rigid};
@@ -141,6 +143,14 @@ pub enum EvalError {
         precision: &'static str,
         /// What is wrong.
         why: String,
+    },
+    /// The f32 top-2 margins of a frame could not be computed.
+    #[error("frame {frame}: f32 class margins: {source}")]
+    Margin {
+        /// The frame (file stem).
+        frame: String,
+        /// Why.
+        source: margin::MarginError,
     },
     /// The sequence has fewer than two frames to evaluate.
     #[error(
@@ -487,6 +497,8 @@ struct Runner<'m, 'a> {
     engine: Engine<'m, 'a>,
     capture: Capture,
     sqnr: SqnrAccumulator,
+    /// Agreement with f32 by the f32 top-2 margin (unused for f32 itself).
+    margins: margin::MarginAccumulator,
     col: Column,
 }
 
@@ -727,6 +739,7 @@ pub fn evaluate(
                 precision: prec.name(),
                 why: e.to_string(),
             })?,
+            margins: margin::MarginAccumulator::default(),
             col: Column::new(prec.name()),
         });
     }
@@ -755,6 +768,8 @@ pub fn evaluate(
     let mut pictures = Vec::new();
     let mut predictions = 0usize;
     let mut warp_buf = vec![OUTSIDE; FULL_LEN];
+    let (mut hd_buf, mut margin_l1) = (Vec::new(), Vec::new());
+    let mut margin_full = vec![0f32; FULL_LEN];
     let mut prev_pose: Option<Rigid> = None;
     let mut scored = Vec::new();
     let mut invalid_real = Vec::new();
@@ -820,6 +835,29 @@ pub fn evaluate(
         let Some((first, rest)) = runners.split_first_mut() else {
             break;
         };
+        if !rest.is_empty() {
+            // The f32 model's top-2 class margins from its hd activation, carried to 1:1.
+            let merr = |source| EvalError::Margin {
+                frame: stem.clone(),
+                source,
+            };
+            let got_hd = first.capture.last_real(ActId::Hd, &mut hd_buf);
+            if !got_hd {
+                return Err(merr(margin::MarginError::Activation {
+                    got: 0,
+                    cin: cfg.conv(LayerId::Cls).cin,
+                    voxels: l1_grid.len(),
+                }));
+            }
+            margin_l1.resize(l1_grid.len(), 0.0);
+            margin::top2_margins(&f32_model, &hd_buf, &mut margin_l1).map_err(merr)?;
+            upsample_nearest(&l1_grid, &margin_l1, &Grid::full(), &mut margin_full).map_err(
+                |e| EvalError::Geometry {
+                    seq: seq.name.clone(),
+                    what: format!("margins to 1:1: {e:?}"),
+                },
+            )?;
+        }
         first.col.score(&ctx, None)?;
         for r in rest.iter_mut() {
             r.sqnr
@@ -831,6 +869,8 @@ pub fn evaluate(
                     other: m.other,
                 })?;
             r.col.score(&ctx, Some(&first.col.labels))?;
+            r.margins
+                .add(&margin_full, &first.col.labels, &r.col.labels, &fov);
         }
         if let Some((_, col)) = reference.as_mut() {
             col.score(&ctx, Some(&first.col.labels))?;
@@ -888,7 +928,11 @@ pub fn evaluate(
             let title = format!("{} vs f32 SQNR (dB)", r.prec.name());
             pictures.push(figures::sqnr_chart(&p, &title, &sqnr)?);
         }
-        reports.push(r.col.finish(sqnr));
+        let mut pr = r.col.finish(sqnr);
+        if r.prec != EvalPrecision::F32 {
+            pr.agreement_by_margin = r.margins.finish();
+        }
+        reports.push(pr);
     }
     if let Some((_, col)) = reference {
         reports.push(col.finish(Vec::new()));

@@ -107,6 +107,22 @@ fn demo_writes_report_predictions_and_pictures() {
         } else {
             let a = p.agreement.as_ref().unwrap();
             assert_eq!(a.counts_all.voxels, 2 * 256 * 256 * 32);
+            // The margin bins split exactly the voxels of the occupied-FoV agreement.
+            let bins = &p.agreement_by_margin;
+            assert_eq!(bins.len(), slcf_host::eval::margin::BINS, "{}", p.precision);
+            let n: u64 = bins.iter().map(|b| b.voxels).sum();
+            let k: u64 = bins.iter().map(|b| b.agree).sum();
+            assert_eq!(n, a.counts_fov.occupied, "{}", p.precision);
+            assert_eq!(k, a.counts_fov.occupied_agree, "{}", p.precision);
+            let share: f64 = bins.iter().map(|b| b.share_pct).sum();
+            assert!((share - 100.0).abs() < 1e-9, "{share}");
+            // Confident voxels keep their label at least as often as near-ties.
+            let (low, high) = (&bins[0], &bins[bins.len() - 1]);
+            assert!(
+                high.agreement_pct >= low.agreement_pct,
+                "{}: {bins:?}",
+                p.precision
+            );
             assert!(a.fov.is_some() && a.all.is_some());
             // Every activation the engines report: img c0..c3 lat gdp e1 d1 e2 d2 e3 u3 h2 u2 h1 hd.
             assert_eq!(p.sqnr.len(), 17, "{:?}", p.sqnr);

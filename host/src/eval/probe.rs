@@ -74,6 +74,27 @@ impl Capture {
         self.used == 0
     }
 
+    /// Writes the real values of the last capture of `id` in this frame into `out` (int8:
+    /// `scale * (q - zero_point)`); false (and `out` empty) when `id` was not captured.
+    pub fn last_real(&self, id: ActId, out: &mut Vec<f32>) -> bool {
+        out.clear();
+        let Some((_, v)) = self.frame().iter().rev().find(|(a, _)| *a == id) else {
+            return false;
+        };
+        match v {
+            Values::F32(x) => out.extend_from_slice(x),
+            Values::I8 {
+                q,
+                scale,
+                zero_point,
+            } => out.extend(
+                q.iter()
+                    .map(|&x| *scale * (i32::from(x) - *zero_point) as f32),
+            ),
+        }
+        true
+    }
+
     fn frame(&self) -> &[(ActId, Values)] {
         self.acts.get(..self.used).unwrap_or(&[])
     }

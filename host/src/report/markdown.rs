@@ -212,6 +212,37 @@ pub fn to_markdown(report: &Report) -> String {
         }
     }
 
+    let by_margin: Vec<&PrecisionReport> = report
+        .precisions
+        .iter()
+        .filter(|p| !p.agreement_by_margin.is_empty())
+        .collect();
+    if let Some(first) = by_margin.first() {
+        let _ = writeln!(
+            o,
+            "\nBy the f32 top-2 logit margin of the voxels f32 calls occupied in the FoV (share \
+             of those voxels, then the percent of them each precision keeps): near-ties flip under \
+             any perturbation, confident voxels measure the quantization itself.\n"
+        );
+        let mut head = vec!["f32 margin (logits)".to_string(), "share".to_string()];
+        head.extend(by_margin.iter().map(|p| esc(&p.precision)));
+        header(&mut o, &head, true);
+        for (i, bin) in first.agreement_by_margin.iter().enumerate() {
+            let range = match bin.margin_to {
+                Some(hi) => format!("{} to {}", bin.margin_from, hi),
+                None => format!(">= {}", bin.margin_from),
+            };
+            let mut cells = vec![range, format!("{:.2}", bin.share_pct)];
+            cells.extend(by_margin.iter().map(|p| {
+                p.agreement_by_margin
+                    .get(i)
+                    .and_then(|b| b.agreement_pct)
+                    .map_or_else(|| "-".to_string(), |v| format!("{v:.2}"))
+            }));
+            row(&mut o, &cells);
+        }
+    }
+
     let with_sqnr: Vec<&PrecisionReport> = report
         .precisions
         .iter()

@@ -189,6 +189,10 @@ pub struct PrecisionReport {
     /// Per-layer SQNR against f32, in layer order; empty for f32 itself.
     #[serde(default)]
     pub sqnr: Vec<LayerSqnr>,
+    /// Agreement with f32 on the voxels f32 calls occupied in the FoV, by their f32 top-2
+    /// logit margin (`eval::margin`); empty for f32 itself and the float reference.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub agreement_by_margin: Vec<crate::eval::margin::MarginBin>,
     /// Median inference time per frame, ms.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub time_ms_median: Option<f64>,
@@ -413,6 +417,7 @@ impl PrecisionAccumulator {
             consistency,
             agreement,
             sqnr,
+            agreement_by_margin: Vec::new(),
             time_ms_median: median(&self.times),
         }
     }

@@ -2,7 +2,8 @@
 //!
 //! One summary table (rows = precisions: completion and semantic scores in the FoV and on the
 //! full grid, agreement with f32, consistency, time) and the per-class IoUs in the FoV
-//! transposed (rows = classes, columns = precisions) so it fits a terminal.
+//! transposed (rows = classes, columns = precisions) so it fits a terminal; between them, one
+//! line per compared precision with its occupied-voxel agreement by the f32 top-2 margin.
 
 use super::markdown::{opt_pct, pct};
 use super::model::Report;
@@ -95,6 +96,31 @@ pub fn to_table(report: &Report) -> String {
         ]);
     }
     o.push_str(&align(&rows));
+    for p in report.precisions.iter() {
+        if p.agreement_by_margin.is_empty() {
+            continue;
+        }
+        let bins: Vec<String> = p
+            .agreement_by_margin
+            .iter()
+            .map(|b| {
+                let range = match b.margin_to {
+                    Some(hi) => format!("<{hi}"),
+                    None => format!(">={}", b.margin_from),
+                };
+                let agree = b
+                    .agreement_pct
+                    .map_or_else(|| "-".to_string(), |v| format!("{v:.1}"));
+                format!("{range}: {agree} ({:.1} % of voxels)", b.share_pct)
+            })
+            .collect();
+        let _ = writeln!(
+            o,
+            "{} agree occ by f32 top-2 margin (logits): {}",
+            p.precision,
+            bins.join(", ")
+        );
+    }
     let _ = writeln!(o, "\nclass IoU in the FoV (%, {}):", report.gt.label());
     let mut head = vec![s("class")];
     head.extend(report.precisions.iter().map(|p| p.precision.clone()));
