@@ -33,7 +33,7 @@ pub use probe::{Capture, SizeMismatch, SqnrAccumulator};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use slcf_core::config::{LayerId, Precision};
+use slcf_core::config::Precision;
 use slcf_core::fov::{self, NO_PIXEL};
 use slcf_core::graph::{Engine, EngineError, FrameInputs};
 use slcf_core::grid::{upsample_nearest, Grid, FULL, FULL_LEN};
@@ -841,14 +841,8 @@ pub fn evaluate(
                 frame: stem.clone(),
                 source,
             };
-            let got_hd = first.capture.last_real(ActId::Hd, &mut hd_buf);
-            if !got_hd {
-                return Err(merr(margin::MarginError::Activation {
-                    got: 0,
-                    cin: cfg.conv(LayerId::Cls).cin,
-                    voxels: l1_grid.len(),
-                }));
-            }
+            // Not captured: `hd_buf` stays empty and the length check below names it.
+            first.capture.last_real(ActId::Hd, &mut hd_buf);
             margin_l1.resize(l1_grid.len(), 0.0);
             margin::top2_margins(&f32_model, &hd_buf, &mut margin_l1).map_err(merr)?;
             upsample_nearest(&l1_grid, &margin_l1, &Grid::full(), &mut margin_full).map_err(
