@@ -925,6 +925,11 @@ pub fn evaluate(
         let mut pr = r.col.finish(sqnr);
         if r.prec != EvalPrecision::F32 {
             pr.agreement_by_margin = r.margins.finish();
+            if opts.pictures {
+                let p = pic_dir.join(format!("margin_{}.png", r.prec.name()));
+                let title = format!("{} agreement by f32 top-2 margin", r.prec.name());
+                pictures.push(figures::margin_chart(&p, &title, &pr.agreement_by_margin)?);
+            }
         }
         reports.push(pr);
     }

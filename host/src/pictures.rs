@@ -36,7 +36,7 @@ pub use bev::{
     FOV_SHADE, UNKNOWN_RGB,
 };
 pub use canvas::{mix_rgb, scale_rgb, Canvas, Rgb, BLACK, GLYPH, MAX_SIDE, WHITE};
-pub use chart::{sqnr_chart, training_curves, Series, SQNR_BAR_RGB};
+pub use chart::{agreement_chart, sqnr_chart, training_curves, Series, SQNR_BAR_RGB};
 pub use overlay::{depth_color, depth_overlay, OverlayOptions};
 pub use panel::{panel, PanelInput, PanelStats, DIFF_RGB};
 

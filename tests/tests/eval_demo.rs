@@ -168,9 +168,13 @@ fn demo_writes_report_predictions_and_pictures() {
             );
         }
     }
-    // Pictures: per frame f32 / f16 / int8 panels and the input overlay; two SQNR charts.
+    // Pictures: per frame f32 / f16 / int8 panels and the input overlay; two SQNR charts and
+    // two agreement-by-margin charts.
     let pics = opts.out.join("pictures");
-    let mut want = vec!["sqnr_f16.png".to_string(), "sqnr_int8.png".to_string()];
+    let mut want: Vec<String> = ["sqnr_f16", "sqnr_int8", "margin_f16", "margin_int8"]
+        .iter()
+        .map(|n| format!("{n}.png"))
+        .collect();
     for f in ["000000", "000001"] {
         for k in ["f32", "f16", "int8", "input"] {
             want.push(format!("{f}_{k}.png"));

@@ -9,9 +9,9 @@ use slcf_core::sparse_depth::{depth_to_m, project_scan};
 use slcf_host::kitti::image::read_png;
 use slcf_host::kitti::{Dataset, RgbImage};
 use slcf_host::pictures::{
-    bird_eye_view, depth_color, depth_overlay, mix_rgb, panel, scale_rgb, sqnr_chart,
-    training_curves, Canvas, ColumnMask, OverlayOptions, PanelInput, Rgb, Series, Volume, DIFF_RGB,
-    EMPTY_RGB, FOV_SHADE, SQNR_BAR_RGB, UNKNOWN_RGB,
+    agreement_chart, bird_eye_view, depth_color, depth_overlay, mix_rgb, panel, scale_rgb,
+    sqnr_chart, training_curves, Canvas, ColumnMask, OverlayOptions, PanelInput, Rgb, Series,
+    Volume, DIFF_RGB, EMPTY_RGB, FOV_SHADE, SQNR_BAR_RGB, UNKNOWN_RGB,
 };
 use std::path::Path;
 
@@ -232,6 +232,46 @@ fn sqnr_chart_has_a_bar_per_layer() {
     // Lengths proportional to dB (axis from 0): 42 / 18 within a pixel or two.
     let ratio = lengths[0] as f64 / lengths[2] as f64;
     assert!((ratio - 42.0 / 18.0).abs() < 0.05, "{ratio}");
+}
+
+/// Bars on the fixed 0-100 % axis: lengths proportional to the value, none for an empty bin.
+#[test]
+fn agreement_chart_draws_percentages_on_a_fixed_axis() {
+    let dir = tempfile::tempdir().unwrap();
+    let rows = [
+        ("0-0.25 (4.2 %)", 50.0),
+        ("empty", f64::NAN),
+        (">=2 (70 %)", 100.0),
+    ];
+    let c = agreement_chart("int8 by margin", &rows).unwrap();
+    let img = save_and_read(&c, &dir.path().join("margin.png"));
+    let per_row: Vec<usize> = (0..img.height)
+        .map(|y| {
+            (0..img.width)
+                .filter(|&x| px(&img, x, y) == SQNR_BAR_RGB)
+                .count()
+        })
+        .collect();
+    let lengths: Vec<usize> = (0..per_row.len())
+        .filter(|&y| per_row[y] > 0 && (y == 0 || per_row[y - 1] == 0))
+        .map(|y| per_row[y])
+        .collect();
+    assert_eq!(lengths.len(), 2, "no bar for the empty bin: {lengths:?}");
+    let ratio = lengths[1] as f64 / lengths[0] as f64;
+    assert!((ratio - 2.0).abs() < 0.02, "{ratio}");
+    // A chart whose values are all small keeps the 0-100 axis: the same 50 % bar length.
+    let c2 = agreement_chart("t", &[("a", 50.0), ("b", 1.0)]).unwrap();
+    let img2 = save_and_read(&c2, &dir.path().join("m2.png"));
+    let first = (0..img2.height)
+        .map(|y| {
+            (0..img2.width)
+                .filter(|&x| px(&img2, x, y) == SQNR_BAR_RGB)
+                .count()
+        })
+        .find(|&n| n > 0)
+        .unwrap();
+    assert_eq!(first, lengths[0]);
+    assert!(agreement_chart::<&str>("t", &[]).is_err());
 }
 
 #[test]

@@ -3,7 +3,9 @@
 //! - `NNNNNN_f32.png`: bird's-eye view of the f32 prediction | ground truth;
 //! - `NNNNNN_int8.png`, `NNNNNN_f16.png`: prediction | ground truth | differences to f32;
 //! - `NNNNNN_input.png`: the network's input image with the sparse LiDAR depth overlaid;
-//! - `sqnr_int8.png`, `sqnr_f16.png`: per-layer SQNR bar charts against f32.
+//! - `sqnr_int8.png`, `sqnr_f16.png`: per-layer SQNR bar charts against f32;
+//! - `margin_int8.png`, `margin_f16.png`: agreement with f32 on the voxels f32 calls occupied
+//!   in the FoV, by their f32 top-2 logit margin ([`super::margin`]).
 //!
 //! All views are of the 1:1 grid, 2 pixels per voxel, the area outside the camera FoV shaded,
 //! unknown ground-truth voxels faint.
@@ -13,6 +15,7 @@ use std::path::{Path, PathBuf};
 use slcf_core::classes::IGNORE;
 use slcf_core::grid::FULL;
 
+use super::margin::MarginBin;
 use super::EvalError;
 use crate::frames::FrameData;
 use crate::pictures::{self, ColumnMask, OverlayOptions, PanelInput, Volume};
@@ -82,6 +85,25 @@ pub fn input_overlay(
 pub fn sqnr_chart(path: &Path, title: &str, layers: &[LayerSqnr]) -> Result<PathBuf, EvalError> {
     let rows: Vec<(&str, f64)> = layers.iter().map(|l| (l.layer.as_str(), l.db)).collect();
     let c = pictures::sqnr_chart(title, &rows)?;
+    c.save_png(path)?;
+    Ok(path.to_path_buf())
+}
+
+/// Writes the agreement-by-margin bar chart of one precision (one bar per margin bin, labelled
+/// with the bin and its share of the voxels).
+pub fn margin_chart(path: &Path, title: &str, bins: &[MarginBin]) -> Result<PathBuf, EvalError> {
+    let rows: Vec<(String, f64)> = bins
+        .iter()
+        .map(|b| {
+            let range = match b.margin_to {
+                Some(hi) => format!("{}-{hi}", b.margin_from),
+                None => format!(">={}", b.margin_from),
+            };
+            let name = format!("{range} ({:.1} %)", b.share_pct);
+            (name, b.agreement_pct.unwrap_or(f64::NAN))
+        })
+        .collect();
+    let c = pictures::agreement_chart(title, &rows)?;
     c.save_png(path)?;
     Ok(path.to_path_buf())
 }

@@ -1,4 +1,4 @@
-//! Charts: the per-layer SQNR bar chart and the training curves.
+//! Charts: the per-layer SQNR and the agreement-by-margin bar charts, and the training curves.
 //!
 //! Axes get "nice" ticks (1, 2 or 5 times a power of ten); values are placed by f64 arithmetic
 //! and rounding only (no transcendental functions), so the pixels are the same everywhere.
@@ -127,6 +127,38 @@ pub fn sqnr_chart<S: AsRef<str>>(title: &str, layers: &[(S, f64)]) -> Result<Can
             why: "no layers".into(),
         });
     }
+    bar_chart(title, "SQNR (dB)", layers, None)
+}
+
+/// Horizontal bar chart of label agreement in percent on a fixed 0-100 axis, one labelled bar
+/// per row (e.g. per f32 margin bin); NaN draws no bar and "n/a" (an empty bin). Errors when
+/// `rows` is empty.
+pub fn agreement_chart<S: AsRef<str>>(
+    title: &str,
+    rows: &[(S, f64)],
+) -> Result<Canvas, PictureError> {
+    if rows.is_empty() {
+        return Err(PictureError::BadInput {
+            what: "agreement chart",
+            why: "no rows".into(),
+        });
+    }
+    bar_chart(
+        title,
+        "label agreement with f32 (%)",
+        rows,
+        Some((0.0, 100.0)),
+    )
+}
+
+/// The bar chart of [`sqnr_chart`] and [`agreement_chart`]: `axis_title` under the bottom axis,
+/// which covers `fixed` or else the finite values (and 0).
+fn bar_chart<S: AsRef<str>>(
+    title: &str,
+    axis_title: &str,
+    layers: &[(S, f64)],
+    fixed: Option<(f64, f64)>,
+) -> Result<Canvas, PictureError> {
     let finite: Vec<f64> = layers
         .iter()
         .map(|l| l.1)
@@ -137,10 +169,10 @@ pub fn sqnr_chart<S: AsRef<str>>(title: &str, layers: &[(S, f64)]) -> Result<Can
         .fold((0.0f64, f64::NEG_INFINITY), |(a, b), &v| {
             (a.min(v), b.max(v))
         });
-    let axis = if finite.is_empty() {
-        Axis::covering(0.0, 10.0, 6)
-    } else {
-        Axis::covering(mn.min(0.0), mx.max(1.0), 6)
+    let axis = match fixed {
+        Some((lo, hi)) => Axis::covering(lo, hi, 5),
+        None if finite.is_empty() => Axis::covering(0.0, 10.0, 6),
+        None => Axis::covering(mn.min(0.0), mx.max(1.0), 6),
     };
     let name_w = layers
         .iter()
@@ -180,7 +212,6 @@ pub fn sqnr_chart<S: AsRef<str>>(title: &str, layers: &[(S, f64)]) -> Result<Can
             BLACK,
         );
     }
-    let axis_title = "SQNR (dB)";
     c.text(
         left as i64 + (plot_w / 2) as i64 - (Canvas::text_width(axis_title, 1) / 2) as i64,
         (top + plot_h + 6 + GLYPH + 6) as i64,
