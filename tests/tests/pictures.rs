@@ -205,25 +205,29 @@ fn depth_overlay_colours_points_by_depth() {
     assert_eq!(px(&img, 0, 0), [0, 100, 50]);
 }
 
+/// Bar lengths in pixels, one per bar, top to bottom: the count of bar-coloured pixels on the
+/// first row of each run of rows that hold any.
+fn bar_lengths(img: &RgbImage) -> Vec<usize> {
+    let per_row: Vec<usize> = (0..img.height)
+        .map(|y| {
+            (0..img.width)
+                .filter(|&x| px(img, x, y) == SQNR_BAR_RGB)
+                .count()
+        })
+        .collect();
+    (0..per_row.len())
+        .filter(|&y| per_row[y] > 0 && (y == 0 || per_row[y - 1] == 0))
+        .map(|y| per_row[y])
+        .collect()
+}
+
 #[test]
 fn sqnr_chart_has_a_bar_per_layer() {
     let dir = tempfile::tempdir().unwrap();
     let layers = [("c0", 42.0), ("e1", 30.5), ("cls", 18.0)];
     let c = sqnr_chart("int8 SQNR vs f32", &layers).unwrap();
     let img = save_and_read(&c, &dir.path().join("sqnr.png"));
-    // Bar lengths in pixels per row: count bar-coloured pixels along each row.
-    let per_row: Vec<usize> = (0..img.height)
-        .map(|y| {
-            (0..img.width)
-                .filter(|&x| px(&img, x, y) == SQNR_BAR_RGB)
-                .count()
-        })
-        .collect();
-    // One length per bar: the first row of each run of bar rows.
-    let lengths: Vec<usize> = (0..per_row.len())
-        .filter(|&y| per_row[y] > 0 && (y == 0 || per_row[y - 1] == 0))
-        .map(|y| per_row[y])
-        .collect();
+    let lengths = bar_lengths(&img);
     assert_eq!(lengths.len(), 3, "{lengths:?}");
     assert!(
         lengths[0] > lengths[1] && lengths[1] > lengths[2],
@@ -245,32 +249,14 @@ fn agreement_chart_draws_percentages_on_a_fixed_axis() {
     ];
     let c = agreement_chart("int8 by margin", &rows).unwrap();
     let img = save_and_read(&c, &dir.path().join("margin.png"));
-    let per_row: Vec<usize> = (0..img.height)
-        .map(|y| {
-            (0..img.width)
-                .filter(|&x| px(&img, x, y) == SQNR_BAR_RGB)
-                .count()
-        })
-        .collect();
-    let lengths: Vec<usize> = (0..per_row.len())
-        .filter(|&y| per_row[y] > 0 && (y == 0 || per_row[y - 1] == 0))
-        .map(|y| per_row[y])
-        .collect();
+    let lengths = bar_lengths(&img);
     assert_eq!(lengths.len(), 2, "no bar for the empty bin: {lengths:?}");
     let ratio = lengths[1] as f64 / lengths[0] as f64;
     assert!((ratio - 2.0).abs() < 0.02, "{ratio}");
     // A chart whose values are all small keeps the 0-100 axis: the same 50 % bar length.
     let c2 = agreement_chart("t", &[("a", 50.0), ("b", 1.0)]).unwrap();
     let img2 = save_and_read(&c2, &dir.path().join("m2.png"));
-    let first = (0..img2.height)
-        .map(|y| {
-            (0..img2.width)
-                .filter(|&x| px(&img2, x, y) == SQNR_BAR_RGB)
-                .count()
-        })
-        .find(|&n| n > 0)
-        .unwrap();
-    assert_eq!(first, lengths[0]);
+    assert_eq!(bar_lengths(&img2).first(), lengths.first());
     assert!(agreement_chart::<&str>("t", &[]).is_err());
 }
 
