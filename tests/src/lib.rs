@@ -26,6 +26,14 @@ pub fn kitti_root() -> Option<PathBuf> {
     None
 }
 
+/// The path of a model file shipped in the repository's `models/` folder (e.g.
+/// `"slcf-s.f32.slcf"`).
+pub fn shipped_model(file: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../models")
+        .join(file)
+}
+
 /// SplitMix64 (Steele et al. 2014): a tiny seeded generator, identical on every platform, for
 /// reproducible random shapes, bytes and fault schedules in the integration tests.
 pub struct SplitMix64(pub u64);

@@ -1,8 +1,6 @@
 //! `slcf bench`'s per-stage split: every stage of a steady-state frame is reported once, in
 //! execution order, on a real frame with the shipped int8 model.
 
-use std::path::PathBuf;
-
 use slcf_core::config::LAYERS;
 use slcf_core::graph::Stage;
 use slcf_core::kernels;
@@ -17,7 +15,7 @@ fn every_stage_is_timed_once_in_order() {
     let Some(root) = slcf_tests::kitti_root() else {
         return;
     };
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/slcf-s.int8.slcf");
+    let path = slcf_tests::shipped_model("slcf-s.int8.slcf");
     let bytes = load_aligned(&path).unwrap();
     let model = ModelFile::parse(&bytes).unwrap();
     let cfg = *model.config();

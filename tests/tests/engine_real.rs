@@ -258,8 +258,7 @@ fn fov_row_skip_changes_no_bit_on_real_frames() {
     let Some(root) = slcf_tests::kitti_root() else {
         return;
     };
-    let path =
-        std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/slcf-s.int8.slcf");
+    let path = slcf_tests::shipped_model("slcf-s.int8.slcf");
     let bytes = slcf_host::model_io::load_aligned(&path).unwrap();
     let model = ModelFile::parse(bytes.as_bytes()).unwrap();
     let cfg = *model.config();

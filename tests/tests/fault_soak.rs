@@ -16,7 +16,6 @@
 use std::cell::RefCell;
 use std::collections::{BTreeMap, HashMap};
 use std::convert::Infallible;
-use std::path::PathBuf;
 use std::rc::Rc;
 use std::time::Instant;
 
@@ -589,7 +588,7 @@ fn soak(default_messages: usize) {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(default_messages);
-    let model_path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/slcf-s.int8.slcf");
+    let model_path = slcf_tests::shipped_model("slcf-s.int8.slcf");
     let bytes = load_aligned(&model_path).unwrap();
     let model = ModelFile::parse(&bytes).unwrap();
     let cfg = *model.config();

@@ -147,7 +147,7 @@ fn a53_slcf_s_int8_is_bit_identical_and_rejects_bad_frames() {
     let Some((root, elf)) = setup(t) else { return };
     // The shipped trained int8 model (per-channel initial state: it must run on firmware built
     // for SLCF-S, `Config::runs_on`); random weights only where it is absent.
-    let shipped = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/slcf-s.int8.slcf");
+    let shipped = slcf_tests::shipped_model("slcf-s.int8.slcf");
     let model = if shipped.is_file() {
         shipped
     } else {

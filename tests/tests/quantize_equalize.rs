@@ -132,8 +132,7 @@ fn equalized_model_computes_the_same_function_with_equalized_channels() {
     let Some(root) = slcf_tests::kitti_root() else {
         return;
     };
-    let path =
-        std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/slcf-s.f32.slcf");
+    let path = slcf_tests::shipped_model("slcf-s.f32.slcf");
     let bytes = load_aligned(&path).unwrap();
     let model = ModelFile::parse(bytes.as_bytes()).unwrap();
     let cfg = *model.config();

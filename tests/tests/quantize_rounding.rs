@@ -17,8 +17,7 @@ fn optimized_rounding_moves_weights_by_at_most_one_step_and_runs() {
     let Some(root) = slcf_tests::kitti_root() else {
         return;
     };
-    let path =
-        std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/slcf-s.f32.slcf");
+    let path = slcf_tests::shipped_model("slcf-s.f32.slcf");
     let bytes = load_aligned(&path).unwrap();
     let model = ModelFile::parse(bytes.as_bytes()).unwrap();
     let data = Dataset::open(&root).unwrap();

@@ -20,7 +20,7 @@ use slcf_host::model_io::AlignedModelBytes;
 const TIE: f32 = 1e-4;
 
 fn shipped_model() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models/slcf-s.f32.slcf")
+    slcf_tests::shipped_model("slcf-s.f32.slcf")
 }
 
 /// Relative L2 distance `|a - b| / |b|`.
