@@ -95,11 +95,7 @@ pub fn margin_chart(path: &Path, title: &str, bins: &[MarginBin]) -> Result<Path
     let rows: Vec<(String, f64)> = bins
         .iter()
         .map(|b| {
-            let range = match b.margin_to {
-                Some(hi) => format!("{}-{hi}", b.margin_from),
-                None => format!(">={}", b.margin_from),
-            };
-            let name = format!("{range} ({:.1} %)", b.share_pct);
+            let name = format!("{} ({:.1} %)", b.range(), b.share_pct);
             (name, b.agreement_pct.unwrap_or(f64::NAN))
         })
         .collect();

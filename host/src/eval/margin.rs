@@ -37,6 +37,16 @@ pub struct MarginBin {
     pub agreement_pct: Option<f64>,
 }
 
+impl MarginBin {
+    /// The bin's margin range as tables and charts print it ("0.25-0.5", ">=2").
+    pub fn range(&self) -> String {
+        match self.margin_to {
+            Some(hi) => format!("{}-{hi}", self.margin_from),
+            None => format!(">={}", self.margin_from),
+        }
+    }
+}
+
 /// The bin of margin `m` (NaN goes to the first bin).
 pub fn bin_of(m: f32) -> usize {
     if m.is_nan() {
@@ -249,5 +259,9 @@ mod tests {
         );
         assert_eq!(bins[2].agreement_pct, None);
         assert_eq!((bins[1].margin_from, bins[1].margin_to), (0.25, Some(0.5)));
+        assert_eq!(
+            (bins[1].range().as_str(), bins[4].range().as_str()),
+            ("0.25-0.5", ">=2")
+        );
     }
 }

@@ -156,14 +156,10 @@ pub fn agreement_chart<S: AsRef<str>>(
 fn bar_chart<S: AsRef<str>>(
     title: &str,
     axis_title: &str,
-    layers: &[(S, f64)],
+    rows: &[(S, f64)],
     fixed: Option<(f64, f64)>,
 ) -> Result<Canvas, PictureError> {
-    let finite: Vec<f64> = layers
-        .iter()
-        .map(|l| l.1)
-        .filter(|v| v.is_finite())
-        .collect();
+    let finite: Vec<f64> = rows.iter().map(|l| l.1).filter(|v| v.is_finite()).collect();
     let (mn, mx) = finite
         .iter()
         .fold((0.0f64, f64::NEG_INFINITY), |(a, b), &v| {
@@ -174,7 +170,7 @@ fn bar_chart<S: AsRef<str>>(
         None if finite.is_empty() => Axis::covering(0.0, 10.0, 6),
         None => Axis::covering(mn.min(0.0), mx.max(1.0), 6),
     };
-    let name_w = layers
+    let name_w = rows
         .iter()
         .map(|l| l.0.as_ref().chars().count())
         .max()
@@ -186,7 +182,7 @@ fn bar_chart<S: AsRef<str>>(
     let left = GAP + name_w + GAP;
     let right = 10 * GLYPH + GAP;
     let top = GAP + TITLE_H;
-    let plot_h = layers.len() * row_h;
+    let plot_h = rows.len() * row_h;
     let bottom = 6 + GLYPH + 6 + GLYPH + GAP;
     let (w, h) = (left + plot_w + right, top + plot_h + bottom);
     let mut c = Canvas::new(w, h, WHITE)?;
@@ -220,7 +216,7 @@ fn bar_chart<S: AsRef<str>>(
         BLACK,
     );
     let x0 = x_of(0.0);
-    for (k, (name, v)) in layers.iter().enumerate() {
+    for (k, (name, v)) in rows.iter().enumerate() {
         let y = (top + k * row_h) as i64;
         let name = name.as_ref();
         c.text(

@@ -228,11 +228,7 @@ pub fn to_markdown(report: &Report) -> String {
         head.extend(by_margin.iter().map(|p| esc(&p.precision)));
         header(&mut o, &head, true);
         for (i, bin) in first.agreement_by_margin.iter().enumerate() {
-            let range = match bin.margin_to {
-                Some(hi) => format!("{} to {}", bin.margin_from, hi),
-                None => format!(">= {}", bin.margin_from),
-            };
-            let mut cells = vec![range, format!("{:.2}", bin.share_pct)];
+            let mut cells = vec![bin.range(), format!("{:.2}", bin.share_pct)];
             cells.extend(by_margin.iter().map(|p| {
                 p.agreement_by_margin
                     .get(i)

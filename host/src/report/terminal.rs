@@ -104,14 +104,10 @@ pub fn to_table(report: &Report) -> String {
             .agreement_by_margin
             .iter()
             .map(|b| {
-                let range = match b.margin_to {
-                    Some(hi) => format!("<{hi}"),
-                    None => format!(">={}", b.margin_from),
-                };
                 let agree = b
                     .agreement_pct
                     .map_or_else(|| "-".to_string(), |v| format!("{v:.1}"));
-                format!("{range}: {agree} ({:.1} % of voxels)", b.share_pct)
+                format!("{}: {agree} ({:.1} % of voxels)", b.range(), b.share_pct)
             })
             .collect();
         let _ = writeln!(
