@@ -254,7 +254,7 @@ mod tests {
     fn real_calib_file_fov_fraction() {
         let path = std::path::Path::new("/work/shared/kitti-mini/dataset/sequences/09/calib.txt");
         let Ok(text) = std::fs::read_to_string(path) else {
-            eprintln!("skipping: {} not present", path.display());
+            crate::test_skip(&format!("{} not present", path.display()));
             return;
         };
         let (p2, tr) = parse_calib(&text);

@@ -29,3 +29,20 @@ pub mod plan;
 pub mod pose;
 pub mod sparse_depth;
 pub mod warp;
+
+/// Test-only: skips the calling test for `why`, printing `skipping: WHY` and appending
+/// `slcf_core<TAB>WHY` to `$SLCF_SKIP_LOG` when set (the skip log that `cargo xtask test`
+/// summarises; the same format as `slcf_tests::log_skip`). The caller returns after it.
+#[cfg(test)]
+pub(crate) fn test_skip(why: &str) {
+    use std::io::Write;
+    std::eprintln!("skipping: {why}");
+    if let Some(log) = std::env::var_os("SLCF_SKIP_LOG") {
+        let line = std::format!("slcf_core\t{why}\n");
+        let _ = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(log)
+            .and_then(|mut f| f.write_all(line.as_bytes()));
+    }
+}

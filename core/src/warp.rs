@@ -301,7 +301,7 @@ mod tests {
             std::fs::read_to_string(root.join("calib.txt")),
             std::fs::read_to_string(root.join("poses.txt")),
         ) else {
-            eprintln!("skipping: {} not present", root.display());
+            crate::test_skip(&format!("{} not present", root.display()));
             return;
         };
         let nums =

@@ -11,7 +11,8 @@ use std::path::{Path, PathBuf};
 use slcf_host::train::{train, TrainError, TrainOptions};
 
 /// The kitti-mini root (`$SLCF_KITTI_ROOT`, else `../../shared/kitti-mini` beside the
-/// workspace), or `None` after printing why (the test then skips; `CI=true` makes it fail).
+/// workspace), or `None` after printing (and logging) why (the test then skips; `CI=true` makes
+/// it fail).
 fn kitti_root() -> Option<PathBuf> {
     let p = match std::env::var_os("SLCF_KITTI_ROOT") {
         Some(p) => PathBuf::from(p),
@@ -24,6 +25,16 @@ fn kitti_root() -> Option<PathBuf> {
         "kitti-mini not found at {} (set SLCF_KITTI_ROOT)",
         p.display()
     );
+    // The skip log of `cargo xtask test` (the same format as `slcf_tests::log_skip`, which
+    // this crate cannot depend on): one line `GROUP<TAB>REASON`.
+    if let Some(log) = std::env::var_os("SLCF_SKIP_LOG") {
+        use std::io::Write;
+        let _ = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(log)
+            .and_then(|mut f| f.write_all(format!("train\t{why}\n").as_bytes()));
+    }
     assert!(
         std::env::var("CI").as_deref() != Ok("true"),
         "{why}; CI=true requires it"

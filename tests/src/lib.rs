@@ -1,12 +1,66 @@
-//! Shared helpers of the workspace integration tests (dataset discovery, temporary folders).
+//! Shared helpers of the workspace integration tests (dataset discovery, skips, shipped models,
+//! a seeded generator).
 #![deny(missing_docs)]
 
 use std::path::PathBuf;
 
+/// The environment variable naming the skip log: when set (by `cargo xtask test`), every skip
+/// appends one line `GROUP<TAB>REASON` to that file, and xtask prints them as one summary line.
+pub const SKIP_LOG_ENV: &str = "SLCF_SKIP_LOG";
+
+/// The test group of the running test binary: its target name (`firmware_qemu` for
+/// `tests/firmware_qemu.rs`), i.e. the executable's name without cargo's `-<hash>` suffix.
+pub fn test_group() -> String {
+    let exe = std::env::current_exe().ok();
+    let stem = exe
+        .as_deref()
+        .and_then(|p| p.file_stem())
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "unknown".to_string());
+    match stem.rsplit_once('-') {
+        Some((name, hash)) if !hash.is_empty() && hash.chars().all(|c| c.is_ascii_hexdigit()) => {
+            name.to_string()
+        }
+        _ => stem,
+    }
+}
+
+/// Appends `GROUP<TAB>REASON` to the skip log (`$SLCF_SKIP_LOG`), when one is set.
+pub fn log_skip(group: &str, why: &str) {
+    use std::io::Write;
+    let Some(path) = std::env::var_os(SKIP_LOG_ENV) else {
+        return;
+    };
+    let line = format!("{group}\t{}\n", why.replace(['\t', '\n'], " "));
+    // One `write` of one short line with O_APPEND: lines of parallel tests do not interleave.
+    let res = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&path)
+        .and_then(|mut f| f.write_all(line.as_bytes()));
+    if let Err(e) = res {
+        eprintln!(
+            "cannot append to {}: {e}",
+            std::path::Path::new(&path).display()
+        );
+    }
+}
+
+/// Skips the calling test for `why`: logs it (see [`log_skip`]; the group is [`test_group`])
+/// and prints `skipping: WHY`; under `CI=true` a skip is a failure and this panics with the
+/// reason instead (after logging it). The caller returns after it.
+pub fn skip(why: &str) {
+    log_skip(&test_group(), why);
+    if std::env::var("CI").as_deref() == Ok("true") {
+        panic!("{why}; CI=true requires it (`cargo xtask test` installs what it can)");
+    }
+    eprintln!("skipping: {why}");
+}
+
 /// The kitti-mini root: `$SLCF_KITTI_ROOT`, else `../shared/kitti-mini` beside the workspace.
 ///
-/// Returns `None` (after printing why) when absent, so a test can skip; under `CI=true`
-/// absence is a failure and this panics with the reason.
+/// Returns `None` (after [`skip`]: printed and logged) when absent, so a test can skip; under
+/// `CI=true` absence is a failure and this panics with the reason.
 pub fn kitti_root() -> Option<PathBuf> {
     let p = match std::env::var_os("SLCF_KITTI_ROOT") {
         Some(p) => PathBuf::from(p),
@@ -15,14 +69,10 @@ pub fn kitti_root() -> Option<PathBuf> {
     if p.join("dataset/sequences").is_dir() {
         return Some(p);
     }
-    let why = format!(
+    skip(&format!(
         "kitti-mini not found at {} (set SLCF_KITTI_ROOT)",
         p.display()
-    );
-    if std::env::var("CI").as_deref() == Ok("true") {
-        panic!("{why}; CI=true requires it");
-    }
-    eprintln!("skipping: {why}");
+    ));
     None
 }
 

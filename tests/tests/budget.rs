@@ -238,7 +238,7 @@ fn slcf_binary() -> Option<PathBuf> {
 #[test]
 fn budget_binary_prints_the_plan() {
     let Some(bin) = slcf_binary() else {
-        eprintln!("skipping: slcf binary not built next to the tests (cargo build -p slcf-host)");
+        slcf_tests::skip("slcf binary not built next to the tests (cargo build -p slcf-host)");
         return;
     };
     for (name, bound) in [("slcf-s", 12 * MIB), ("slcf-t", 3 * MIB / 2)] {

@@ -3,8 +3,9 @@
 //! firmware reserves (symbol `SLCF_ARENA`) equals `plan::arena_len` of its configuration.
 //!
 //! The ELFs are built on demand when absent. Without the rustup targets the test skips with a
-//! printed reason, unless `CI=true`. `SLCF_BUDGETS=path` checks another budget file (used to
-//! show the test failing when a budget is below the measured figure).
+//! printed (and, under `cargo xtask test`, summarised) reason, unless `CI=true`.
+//! `SLCF_BUDGETS=path` checks another budget file (used to show the test failing when a budget
+//! is below the measured figure).
 
 use std::path::PathBuf;
 
@@ -36,11 +37,7 @@ fn elf(t: Target) -> Option<Vec<u8>> {
         Err(_) => match qemu::build(t).and_then(|_| qemu::find_elf(t)) {
             Ok(p) => p,
             Err(e) => {
-                let why = format!("cannot build {}: {e}", t.bin());
-                if std::env::var("CI").as_deref() == Ok("true") {
-                    panic!("{why}; CI=true requires it (run firmware-sim/ci.sh)");
-                }
-                eprintln!("skipping: {why}");
+                slcf_tests::skip(&format!("cannot build {}: {e}", t.bin()));
                 return None;
             }
         },

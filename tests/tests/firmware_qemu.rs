@@ -3,8 +3,8 @@
 //! on the A53.
 //!
 //! Needs the emulators (`qemu-system-aarch64`, `qemu-system-arm`) and the data; each test skips
-//! with a printed reason when one is missing, unless `CI=true`, where that is a failure
-//! (`firmware-sim/ci.sh` installs everything). The firmware ELF is built on demand when absent.
+//! with a printed (and, under `cargo xtask test`, summarised) reason when one is missing, unless
+//! `CI=true`, where that is a failure (`cargo xtask test` installs the emulators). The firmware ELF is built on demand when absent.
 //! The int8 models are random-weight float models (fixed seed) quantized on two frames of
 //! sequence 00, cached under the cargo target folder: the check is bit-exactness of the
 //! firmware, not accuracy.
@@ -18,17 +18,6 @@ use slcf_host::fw::qemu::{self, Target};
 use slcf_host::fw::session::{self, Options, Report};
 use slcf_host::kitti::Dataset;
 use slcf_host::quantize::{quantize_file, Estimator};
-
-fn ci() -> bool {
-    std::env::var("CI").as_deref() == Ok("true")
-}
-
-fn skip(why: &str) {
-    if ci() {
-        panic!("{why}; CI=true requires it (run firmware-sim/ci.sh)");
-    }
-    eprintln!("skipping: {why}");
-}
 
 fn target_dir() -> PathBuf {
     std::env::var_os("CARGO_TARGET_DIR")
@@ -69,7 +58,7 @@ fn int8_model(cfg: &Config, name: &str, root: &Path) -> PathBuf {
 fn setup(t: Target) -> Option<(PathBuf, PathBuf)> {
     let root = slcf_tests::kitti_root()?;
     if !qemu::available(t) {
-        skip(&format!("{} not installed", t.qemu()));
+        slcf_tests::skip(&format!("{} not installed", t.qemu()));
         return None;
     }
     let elf = match qemu::find_elf(t) {

@@ -7,9 +7,9 @@
 //! and its inline-assembly row loops not at all; `firmware_qemu.rs` checks whole SLCF-S frames,
 //! i.e. only SLCF-S's layer shapes. This test closes that gap.
 //!
-//! Needs `qemu-system-aarch64` and the `aarch64-unknown-none` target; skips with a printed
-//! reason when one is missing, unless `CI=true`, where that is a failure (`firmware-sim/ci.sh`
-//! installs both). The ELF is (re)built on every run: cargo makes that a no-op when it is up
+//! Needs `qemu-system-aarch64` and the `aarch64-unknown-none` target; skips with a printed (and,
+//! under `cargo xtask test`, summarised) reason when one is missing, unless `CI=true`, where that
+//! is a failure (`cargo xtask test` installs both). The ELF is (re)built on every run: cargo makes that a no-op when it is up
 //! to date, and a stale ELF would test old kernels.
 
 use std::path::PathBuf;
@@ -20,17 +20,6 @@ use slcf_host::fw::qemu::{self, Target, A53_ALIGN_CONFIG};
 
 const TRIPLE: &str = "aarch64-unknown-none";
 const BIN: &str = "kernels-a53";
-
-fn ci() -> bool {
-    std::env::var("CI").as_deref() == Ok("true")
-}
-
-fn skip(why: &str) {
-    if ci() {
-        panic!("{why}; CI=true requires it (run firmware-sim/ci.sh)");
-    }
-    eprintln!("skipping: {why}");
-}
 
 fn target_dir() -> PathBuf {
     std::env::var_os("CARGO_TARGET_DIR")
@@ -68,11 +57,11 @@ fn tallies(log: &str) -> Vec<(String, u64, u64)> {
 #[test]
 fn neon_kernels_equal_the_reference_on_the_a53() {
     if !qemu::available(Target::A53) {
-        skip("qemu-system-aarch64 not installed");
+        slcf_tests::skip("qemu-system-aarch64 not installed");
         return;
     }
     if !target_installed() {
-        skip("the aarch64-unknown-none target is not installed (rustup target add)");
+        slcf_tests::skip("the aarch64-unknown-none target is not installed (rustup target add)");
         return;
     }
     let t0 = Instant::now();

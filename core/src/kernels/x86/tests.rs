@@ -900,7 +900,7 @@ fn staging_share_of_vnni_conv_time() {
 #[ignore]
 fn vnni_peak_gmacs() {
     if avx512_vnni().is_none() {
-        eprintln!("skipping: no AVX-512 VNNI on this CPU");
+        crate::test_skip("no AVX-512 VNNI on this CPU");
         return;
     }
     const ITERS: u64 = 20_000_000;
