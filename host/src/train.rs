@@ -22,6 +22,7 @@ pub mod error;
 pub mod eval;
 pub mod export;
 pub mod fake_quant;
+pub mod fast;
 pub mod frame;
 pub mod ground_truth;
 pub mod loss;

@@ -14,6 +14,15 @@ pub enum InitArg {
     Full,
 }
 
+/// Which implementation the convolutions and the loss use (`--ops`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum OpsArg {
+    /// The fast hand-written ops (im2col + GEMM convs, the fused loss): the default.
+    Fast,
+    /// Burn's own operations throughout: the reference the fast ops are tested against.
+    Burn,
+}
+
 /// Arguments of `slcf train`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -121,6 +130,10 @@ pub struct Args {
     /// weighs each L1 voxel by 0.1 + its share in the camera FoV, times 1 + this if occupied).
     #[arg(long, default_value_t = 4.0)]
     pub qat_occupied_weight: f32,
+    /// Implementation of the convs and the loss: `fast` (hand-written kernels inside burn's
+    /// autodiff) or `burn` (burn's own ops, the reference; several times slower).
+    #[arg(long, value_enum, default_value_t = OpsArg::Fast)]
+    pub ops: OpsArg,
     /// Also copy the exported f32 model to this path.
     #[arg(long)]
     pub export: Option<PathBuf>,
@@ -143,6 +156,10 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     o.qat_weight = a.qat_weight;
     o.qat_teacher = a.qat_teacher;
     o.qat_occupied_weight = a.qat_occupied_weight;
+    o.ops = match a.ops {
+        OpsArg::Fast => crate::train::fast::OpSet::Fast,
+        OpsArg::Burn => crate::train::fast::OpSet::Burn,
+    };
     o.val_every = a.val_every;
     o.resume = a.resume;
     o.seed = a.seed;

@@ -44,6 +44,8 @@ impl Reference {
         let device = crate::train::device(false).map_err(|e| err("device", e))?;
         let (net, ncfg) =
             load_slcf(model, &device).map_err(|e| err("loading the model into burn", e))?;
+        // The float reference is burn's own forward, independent of the fast training ops.
+        let net = net.with_ops(crate::train::fast::OpSet::Burn);
         let diff = config_differences(cfg, &ncfg);
         if !diff.is_empty() {
             return Err(err(

@@ -20,6 +20,7 @@ use slcf_core::config::{Config, ConvSpec, LayerId, LAYERS};
 use slcf_core::model::quant::ActId;
 
 use super::fake_quant::FakeQuant;
+use super::fast::{conv_op, OpSet};
 
 /// One 2D conv (`c0..c3`, `lat1..lat3`) with its shape from the configuration.
 #[derive(Module, Debug)]
@@ -32,6 +33,9 @@ pub struct Conv2 {
     pub geom: [usize; 3],
     /// ReLU epilogue.
     pub relu: bool,
+    /// The fast fused op or burn's own conv + ReLU ([`OpSet`]).
+    #[module(skip)]
+    pub ops: OpSet,
 }
 
 /// One 3D conv (`e1 .. cls`) with its shape from the configuration.
@@ -45,6 +49,9 @@ pub struct Conv3 {
     pub geom: [usize; 3],
     /// ReLU epilogue.
     pub relu: bool,
+    /// The fast fused op or burn's own conv + ReLU ([`OpSet`]).
+    #[module(skip)]
+    pub ops: OpSet,
 }
 
 /// He-normal weights (gain sqrt 2 for ReLU layers, 1 for linear ones: there is no normalisation
@@ -87,6 +94,7 @@ impl Conv2 {
             bias: Param::from_tensor(Tensor::zeros([spec.cout], device)),
             geom: [spec.stride, spec.pad, spec.dil],
             relu: spec.relu,
+            ops: OpSet::default(),
         }
     }
 
@@ -102,6 +110,9 @@ impl Conv2 {
             Some(q) => q.weight(self.weight.val()),
             None => self.weight.val(),
         };
+        if self.ops == OpSet::Fast {
+            return conv_op::conv(x, w, self.bias.val(), self.geom, self.relu);
+        }
         let y = conv2d(
             x,
             w,
@@ -129,6 +140,7 @@ impl Conv3 {
             bias: Param::from_tensor(Tensor::zeros([spec.cout], device)),
             geom: [spec.stride, spec.pad, spec.dil],
             relu: spec.relu,
+            ops: OpSet::default(),
         }
     }
 
@@ -144,6 +156,9 @@ impl Conv3 {
             Some(q) => q.weight(self.weight.val()),
             None => self.weight.val(),
         };
+        if self.ops == OpSet::Fast {
+            return conv_op::conv(x, w, self.bias.val(), self.geom, self.relu);
+        }
         let y = conv3d(
             x,
             w,
@@ -280,6 +295,42 @@ impl SlcfNet {
             h1_init: init(0),
             h2_init: init(1),
         }
+    }
+
+    /// Selects the implementation of every conv ([`OpSet`]; a new network uses the fast ops).
+    pub fn with_ops(mut self, ops: OpSet) -> Self {
+        for c in [
+            &mut self.c0,
+            &mut self.c1,
+            &mut self.c2,
+            &mut self.c3,
+            &mut self.lat1,
+            &mut self.lat2,
+            &mut self.lat3,
+        ] {
+            c.ops = ops;
+        }
+        for c in [
+            &mut self.e1,
+            &mut self.d1,
+            &mut self.e2,
+            &mut self.d2,
+            &mut self.e3,
+            &mut self.u3,
+            &mut self.f2,
+            &mut self.u2,
+            &mut self.f1,
+            &mut self.hd,
+            &mut self.cls,
+        ] {
+            c.ops = ops;
+        }
+        self
+    }
+
+    /// The implementation the convs use (that of `e1`; [`Self::with_ops`] sets all alike).
+    pub fn ops(&self) -> OpSet {
+        self.e1.ops
     }
 
     /// Sets the classifier bias (e.g. to log class priors, so that training starts from the

@@ -100,7 +100,9 @@ pub fn reference(
     cache: &Path,
 ) -> Result<ReferenceRun, TrainError> {
     let device = Device::flex();
+    // The float reference is burn's own forward, independent of the fast training ops.
     let (net, cfg) = load_slcf(model, &device)?;
+    let net = net.with_ops(super::fast::OpSet::Burn);
     let ds = open_dataset(data)?;
     let frames = load_sequence(&cfg, &ds, seq, max_frames, cache)?;
     let refs = reference_frames(&net, &cfg, &frames, &device);

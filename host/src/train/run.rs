@@ -30,6 +30,8 @@ use slcf_core::config::{Config, InitState, SLCF_S};
 use super::error::TrainError;
 use super::eval::{EvalAcc, Scores};
 use super::fake_quant::{Agreement, FakeQuant};
+use super::fast::loss::LossTargets;
+use super::fast::{loss_op, OpSet};
 use super::frame::{frame_tensors, Augment, PreparedFrame};
 use super::loss::{
     agreement_kl, agreement_kl_weighted, class_weights, consistency, geo_scal, sem_scal,
@@ -133,6 +135,10 @@ pub struct TrainOptions {
     /// occupied in the
     /// distillation loss ([`distill_weights`]).
     pub qat_occupied_weight: f32,
+    /// The implementation of the convs and the frame loss: the fast ops (default) or burn's own
+    /// (`--ops burn`, the reference; also what `gpu` runs, as the fast ops are CPU kernels).
+    #[serde(default)]
+    pub ops: OpSet,
 }
 
 impl TrainOptions {
@@ -171,6 +177,7 @@ impl TrainOptions {
             qat_weight: 1.0,
             qat_teacher: None,
             qat_occupied_weight: 4.0,
+            ops: OpSet::Fast,
         }
     }
 
@@ -485,8 +492,29 @@ fn logits2(out: &Tensor<5>) -> Tensor<2> {
     out.clone().reshape([c, x * y * z])
 }
 
-fn frame_loss(logits: Tensor<2>, t: &Targets) -> Tensor<1> {
-    weighted_ce(logits.clone(), t) + sem_scal(logits.clone(), t) + geo_scal(logits, t)
+/// The training loss of one frame (weighted CE + sem_scal + geo_scal) of `logits` `[C, L]`
+/// against the L1 `labels`: the fused op with [`OpSet::Fast`], burn's operations
+/// ([`weighted_ce`], [`sem_scal`], [`geo_scal`]) with [`OpSet::Burn`].
+pub fn frame_loss(
+    ops: OpSet,
+    logits: Tensor<2>,
+    labels: &[u8],
+    class_weight: &[f32],
+    device: &Device,
+) -> Tensor<1> {
+    match ops {
+        OpSet::Fast => loss_op::frame_loss(
+            logits,
+            std::sync::Arc::new(LossTargets {
+                labels: labels.to_vec(),
+                class_weight: class_weight.to_vec(),
+            }),
+        ),
+        OpSet::Burn => {
+            let t = Targets::new(labels, class_weight, device);
+            weighted_ce(logits.clone(), &t) + sem_scal(logits.clone(), &t) + geo_scal(logits, &t)
+        }
+    }
 }
 
 /// The labels of one frame's logits `[1, C, X, Y, Z]`: argmax over classes, flat `[c][x][y][z]`
@@ -850,7 +878,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
                     why: "the teacher's configuration differs from the one being trained".into(),
                 });
             }
-            Some(t)
+            Some(t.with_ops(if o.gpu { OpSet::Burn } else { o.ops }))
         }
         None => None,
     };
@@ -936,6 +964,9 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         }
     }
     let class_weight = st.class_weight.clone();
+    // The fast ops are CPU kernels: the GPU backend runs burn's own.
+    let ops = if o.gpu { OpSet::Burn } else { o.ops };
+    let mut net = net.with_ops(ops);
 
     let base = baselines(&cfg, &val_seqs, top_class);
     for (name, fov, full) in &base {
@@ -1092,15 +1123,15 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
                 None => frame_tensors(&cfg, fa, &aug, None, &ad),
             };
             let tb = frame_tensors(&cfg, fb, &aug, Some((&w1, &w2)), &ad);
-            let ga = Targets::new(&fa.labels_l1, &class_weight, &ad);
-            let gb = Targets::new(&fb.labels_l1, &class_weight, &ad);
             let start = start.map(|(_, _, h)| h);
             let oa = net.forward(&cfg, &ta, start.clone());
             let ob = net.forward(&cfg, &tb, Some((oa.h1.clone(), oa.h2.clone())));
             let la = logits2(&oa.logits);
             let lb = logits2(&ob.logits);
             let mut loss =
-                (frame_loss(la.clone(), &ga) + frame_loss(lb.clone(), &gb)).div_scalar(2.0);
+                (frame_loss(ops, la.clone(), &fa.labels_l1, &class_weight, &ad)
+                    + frame_loss(ops, lb.clone(), &fb.labels_l1, &class_weight, &ad))
+                .div_scalar(2.0);
             let mut qat_loss = None;
             if let Some(fq) = &fake {
                 let qa = net.forward_q(&cfg, &ta, start, Some(fq));

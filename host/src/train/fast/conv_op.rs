@@ -1,0 +1,236 @@
+//! The fast conv as a burn operation: a backend extension ([`ConvBackend`]) implemented for
+//! burn's flex CPU backend (forward only) and for `Autodiff<Flex>` (forward plus the
+//! hand-written backward of [`super::conv`]), with bias and the optional ReLU fused in.
+//!
+//! Anything the kernels do not cover — a batch other than 1, a dtype other than f32, a
+//! geometry [`ConvGeom::new`] refuses — goes to burn's own conv (and ReLU) instead, so the op
+//! is never wrong, only sometimes not fast. Under autodiff the state kept for the backward is
+//! the forward's input, weights and (with ReLU) output: flex tensors share their storage, so
+//! this copies nothing.
+
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::flex::FlexTensor;
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{backend_extension, Autodiff, Backend, Dispatch, Flex};
+use burn::tensor::ops::ConvOptions;
+use burn::backend::TensorMetadata;
+use burn::tensor::{DType, Tensor, TensorData};
+
+use super::conv::{self, ConvGeom};
+
+/// The fused conv + bias (+ ReLU) of the fast training ops, on any backend that implements it.
+#[backend_extension(Flex, Autodiff)]
+pub trait ConvBackend: Backend {
+    /// `relu?(conv(x, weight) + bias)` with the same stride, padding and dilation on every
+    /// spatial axis; `x` `[1, cin, ..spatial]` (2 or 3 spatial axes), `weight`
+    /// `[cout, cin, ..kernel]`, `bias` `[cout]`.
+    fn slcf_conv(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        stride: usize,
+        pad: usize,
+        dil: usize,
+        relu: bool,
+    ) -> FloatTensor<Self>;
+}
+
+/// `relu?(conv(x, w) + b)` through the fast op (on flex, with or without autodiff); the
+/// stride, padding and dilation `geom = [s, p, d]` apply to every spatial axis.
+pub fn conv<const D: usize>(
+    x: Tensor<D>,
+    w: Tensor<D>,
+    b: Tensor<1>,
+    geom: [usize; 3],
+    relu: bool,
+) -> Tensor<D> {
+    let [s, p, d] = geom;
+    Tensor::from_dispatch(<Dispatch as ConvBackend>::slcf_conv(
+        x.into_dispatch(),
+        w.into_dispatch(),
+        b.into_dispatch(),
+        s,
+        p,
+        d,
+        relu,
+    ))
+}
+
+/// The geometry of a call the kernels cover, or `None` (then burn's conv runs).
+fn geometry(x: &FlexTensor, w: &FlexTensor, b: &FlexTensor, spd: [usize; 3]) -> Option<ConvGeom> {
+    if x.dtype() != DType::F32 || w.dtype() != DType::F32 || b.dtype() != DType::F32 {
+        return None;
+    }
+    let xs = x.shape().to_vec();
+    let ws = w.shape().to_vec();
+    let [s, p, d] = spd;
+    let (inp, k, st, pd, dl) = match (xs.as_slice(), ws.as_slice()) {
+        (&[1, ci, a, bb, c], &[_, wci, k0, k1, k2]) if ci == wci => {
+            ([a, bb, c], [k0, k1, k2], [s; 3], [p; 3], [d; 3])
+        }
+        // 2D as 3D with a unit x axis, so that the long runs are along the image rows.
+        (&[1, ci, a, bb], &[_, wci, k0, k1]) if ci == wci => {
+            ([1, a, bb], [1, k0, k1], [1, s, s], [0, p, p], [1, d, d])
+        }
+        _ => return None,
+    };
+    let (cin, cout) = (xs[1], ws[0]);
+    if b.shape().to_vec() != [cout] {
+        return None;
+    }
+    ConvGeom::new(cin, cout, inp, k, st, pd, dl).ok()
+}
+
+/// The f32 values of a flex tensor in row-major order (a copy only when it is strided).
+fn values(t: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
+    match t.as_slice::<f32>() {
+        Some(s) => std::borrow::Cow::Borrowed(s),
+        None => std::borrow::Cow::Owned(
+            t.to_contiguous()
+                .as_slice::<f32>()
+                .map(<[f32]>::to_vec)
+                .unwrap_or_default(),
+        ),
+    }
+}
+
+/// A flex f32 tensor of this shape holding `v`.
+fn tensor(v: Vec<f32>, shape: Vec<usize>) -> FlexTensor {
+    FlexTensor::from_data(TensorData::new(v, shape))
+}
+
+/// The output shape `[1, cout, ..out]` (rank of `x`).
+fn out_shape(g: &ConvGeom, rank: usize) -> Vec<usize> {
+    if rank == 5 {
+        vec![1, g.cout, g.out[0], g.out[1], g.out[2]]
+    } else {
+        vec![1, g.cout, g.out[1], g.out[2]]
+    }
+}
+
+/// The fast forward on flex tensors.
+fn forward(g: &ConvGeom, x: &FlexTensor, w: &FlexTensor, b: &FlexTensor, relu: bool) -> FlexTensor {
+    let mut y = vec![0f32; g.cout * g.out_len()];
+    conv::forward(g, &values(x), &values(w), &values(b), relu, &mut y);
+    tensor(y, out_shape(g, x.shape().num_dims()))
+}
+
+/// Burn's own conv (2D or 3D by rank) and ReLU on backend `B`: the fallback.
+fn burn_conv<B: Backend>(
+    x: FloatTensor<B>,
+    w: FloatTensor<B>,
+    b: FloatTensor<B>,
+    [s, p, d]: [usize; 3],
+    relu: bool,
+) -> FloatTensor<B> {
+    let y = if x.shape().num_dims() == 4 {
+        B::conv2d(x, w, Some(b), ConvOptions::new([s; 2], [p; 2], [d; 2], 1))
+    } else {
+        B::conv3d(x, w, Some(b), ConvOptions::new([s; 3], [p; 3], [d; 3], 1))
+    };
+    if relu {
+        B::relu(y)
+    } else {
+        y
+    }
+}
+
+impl ConvBackend for Flex {
+    fn slcf_conv(
+        x: FlexTensor,
+        weight: FlexTensor,
+        bias: FlexTensor,
+        stride: usize,
+        pad: usize,
+        dil: usize,
+        relu: bool,
+    ) -> FlexTensor {
+        match geometry(&x, &weight, &bias, [stride, pad, dil]) {
+            Some(g) => forward(&g, &x, &weight, &bias, relu),
+            None => burn_conv::<Flex>(x, weight, bias, [stride, pad, dil], relu),
+        }
+    }
+}
+
+/// The backward step of [`ConvBackend::slcf_conv`] under autodiff.
+#[derive(Debug)]
+struct ConvBackward;
+
+/// What the backward needs: the forward's input and weights, and its output when a ReLU was
+/// fused (the gradient passes where the output is positive).
+#[derive(Clone, Debug)]
+struct ConvState {
+    geom: ConvGeom,
+    x: FlexTensor,
+    w: FlexTensor,
+    y: Option<FlexTensor>,
+}
+
+impl Backward<Flex, 3> for ConvBackward {
+    type State = ConvState;
+
+    fn backward(self, ops: Ops<ConvState, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [node_x, node_w, node_b] = ops.parents;
+        let st = ops.state;
+        let g = &st.geom;
+        let dy = grads.consume::<Flex>(&ops.node);
+        let dy = values(&dy);
+        let dy = match &st.y {
+            Some(y) => std::borrow::Cow::Owned(conv::relu_mask(&dy, &values(y))),
+            None => dy,
+        };
+        if let Some(node) = node_x {
+            let mut dx = vec![0f32; g.cin * g.in_len()];
+            conv::input_grad(g, &dy, &values(&st.w), &mut dx);
+            grads.register::<Flex>(node.id, tensor(dx, st.x.shape().to_vec()));
+        }
+        if node_w.is_some() || node_b.is_some() {
+            let mut dw = vec![0f32; g.weight_len()];
+            let mut db = vec![0f32; g.cout];
+            conv::weight_grad(g, &values(&st.x), &dy, &mut dw, &mut db);
+            if let Some(node) = node_w {
+                grads.register::<Flex>(node.id, tensor(dw, st.w.shape().to_vec()));
+            }
+            if let Some(node) = node_b {
+                grads.register::<Flex>(node.id, tensor(db, vec![g.cout]));
+            }
+        }
+    }
+}
+
+impl<C: CheckpointStrategy> ConvBackend for Autodiff<Flex, C> {
+    fn slcf_conv(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        stride: usize,
+        pad: usize,
+        dil: usize,
+        relu: bool,
+    ) -> FloatTensor<Self> {
+        let spd = [stride, pad, dil];
+        let Some(g) = geometry(x.primitive(), weight.primitive(), bias.primitive(), spd) else {
+            return burn_conv::<Self>(x, weight, bias, spd, relu);
+        };
+        let prep = ConvBackward
+            .prepare::<C>([x.node(), weight.node(), bias.node()])
+            .compute_bound()
+            .stateful();
+        let y = forward(&g, x.primitive(), weight.primitive(), bias.primitive(), relu);
+        match prep {
+            OpsKind::Tracked(prep) => {
+                let state = ConvState {
+                    geom: g,
+                    x: x.primitive().clone(),
+                    w: weight.primitive().clone(),
+                    y: relu.then(|| y.clone()),
+                };
+                prep.finish(state, y)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(y),
+        }
+    }
+}
