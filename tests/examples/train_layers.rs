@@ -9,6 +9,7 @@ use std::time::Instant;
 
 use slcf_core::config::{LAYERS, SLCF_S};
 use slcf_host::train::fast::conv::{self, layer_geom};
+use slcf_host::train::fast::conv_op::{forward_kernel, input_grad_kernel, weight_grad_kernel};
 use slcf_host::train::net::{Conv3, SlcfNet};
 use slcf_host::train::Device;
 
@@ -41,7 +42,16 @@ fn main() {
     let burn_net = SlcfNet::new(&cfg, &ad).with_ops(slcf_host::train::fast::OpSet::Burn);
     println!(
         "{:<5} {:>8} | {:>8} {:>8} {:>8} {:>8} {:>7} | {:>9} {:>7} | {:>6}",
-        "layer", "MMAC", "fwd ms", "dx ms", "dw ms", "sum ms", "GFLOP/s", "burn ms", "GFLOP/s", "ratio"
+        "layer",
+        "MMAC",
+        "fwd ms",
+        "dx ms",
+        "dw ms",
+        "sum ms",
+        "GFLOP/s",
+        "burn ms",
+        "GFLOP/s",
+        "ratio"
     );
     let (mut tf, mut tb, mut flop) = (0.0, 0.0, 0.0);
     for id in LAYERS {
@@ -49,17 +59,23 @@ fn main() {
             println!("{}: no geometry", id.name());
             continue;
         };
-        let x: Vec<f32> = (0..g.cin * g.in_len()).map(|i| ((i * 7919) % 97) as f32 / 97.0 - 0.5).collect();
-        let w: Vec<f32> = (0..g.weight_len()).map(|i| ((i * 104729) % 89) as f32 / 890.0 - 0.05).collect();
+        let x: Vec<f32> = (0..g.cin * g.in_len())
+            .map(|i| ((i * 7919) % 97) as f32 / 97.0 - 0.5)
+            .collect();
+        let w: Vec<f32> = (0..g.weight_len())
+            .map(|i| ((i * 104729) % 89) as f32 / 890.0 - 0.05)
+            .collect();
         let b = vec![0.01f32; g.cout];
-        let dy: Vec<f32> = (0..g.cout * g.out_len()).map(|i| ((i * 31) % 53) as f32 / 53.0 - 0.5).collect();
+        let dy: Vec<f32> = (0..g.cout * g.out_len())
+            .map(|i| ((i * 31) % 53) as f32 / 53.0 - 0.5)
+            .collect();
         let mut y = vec![0f32; g.cout * g.out_len()];
         let mut dx = vec![0f32; x.len()];
         let mut dw = vec![0f32; w.len()];
         let mut db = vec![0f32; g.cout];
-        let f = time(reps, || conv::forward(&g, &x, &w, &b, true, &mut y));
-        let d = time(reps, || conv::input_grad(&g, &dy, &w, &mut dx));
-        let wg = time(reps, || conv::weight_grad(&g, &x, &dy, &mut dw, &mut db));
+        let f = time(reps, || forward_kernel(&g, &x, &w, &b, true, &mut y));
+        let d = time(reps, || input_grad_kernel(&g, &dy, &w, &mut dx));
+        let wg = time(reps, || weight_grad_kernel(&g, &x, &dy, &mut dw, &mut db));
         let sum = f + d + wg;
         let gf = 3.0 * 2.0 * g.macs() as f64 / 1e9;
         let burn = burn_ms(&burn_net, id, &g, &x, reps);
@@ -89,18 +105,32 @@ fn main() {
 }
 
 /// Burn's conv of layer `id` forward + backward (input and weight gradients) on `x`.
-fn burn_ms(net: &SlcfNet, id: slcf_core::config::LayerId, g: &conv::ConvGeom, x: &[f32], reps: usize) -> f64 {
+fn burn_ms(
+    net: &SlcfNet,
+    id: slcf_core::config::LayerId,
+    g: &conv::ConvGeom,
+    x: &[f32],
+    reps: usize,
+) -> f64 {
     use burn::tensor::{Tensor, TensorData};
     let dev = Device::flex().autodiff();
     let run = || {
         if SLCF_S.conv(id).dims == 2 {
             let conv = layer2(net, id);
-            let xt = Tensor::<4>::from_data(TensorData::new(x.to_vec(), [1, g.cin, g.inp[1], g.inp[2]]), &dev).require_grad();
+            let xt = Tensor::<4>::from_data(
+                TensorData::new(x.to_vec(), [1, g.cin, g.inp[1], g.inp[2]]),
+                &dev,
+            )
+            .require_grad();
             let y = conv.forward(xt);
             let _ = y.sum().backward();
         } else {
             let conv: &Conv3 = layer3(net, id);
-            let xt = Tensor::<5>::from_data(TensorData::new(x.to_vec(), [1, g.cin, g.inp[0], g.inp[1], g.inp[2]]), &dev).require_grad();
+            let xt = Tensor::<5>::from_data(
+                TensorData::new(x.to_vec(), [1, g.cin, g.inp[0], g.inp[1], g.inp[2]]),
+                &dev,
+            )
+            .require_grad();
             let y = conv.forward(xt);
             let _ = y.sum().backward();
         }

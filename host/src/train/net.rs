@@ -328,6 +328,14 @@ impl SlcfNet {
         self
     }
 
+    /// `up2(u) + e` (the skip connections): the fused op with [`OpSet::Fast`].
+    fn up2_add(&self, u: Tensor<5>, e: Tensor<5>) -> Tensor<5> {
+        match self.ops() {
+            OpSet::Fast => super::fast::up_add::up2_add(u, e),
+            OpSet::Burn => up2(u) + e,
+        }
+    }
+
     /// The implementation the convs use (that of `e1`; [`Self::with_ops`] sets all alike).
     pub fn ops(&self) -> OpSet {
         self.e1.ops
@@ -426,7 +434,7 @@ impl SlcfNet {
         let d2 = a5(self.d2.forward_q(e2.clone(), q), ActId::D2);
         let e3 = a5(self.e3.forward_q(d2, q), ActId::E3);
         let u3 = a5(self.u3.forward_q(e3, q), ActId::U3);
-        let s2 = a5(up2(u3) + e2, ActId::H2);
+        let s2 = a5(self.up2_add(u3, e2), ActId::H2);
         let (h1p, h2p) = match (prev, &f.warp1, &f.warp2) {
             (Some((h1, h2)), Some((i1, m1)), Some((i2, m2))) => {
                 (Self::warp(h1, i1, m1), Self::warp(h2, i2, m2))
@@ -442,7 +450,7 @@ impl SlcfNet {
             ActId::H2,
         );
         let u2 = a5(self.u2.forward_q(h2.clone(), q), ActId::U2);
-        let s1 = a5(up2(u2) + e1, ActId::H1);
+        let s1 = a5(self.up2_add(u2, e1), ActId::H1);
         let h1 = a5(
             self.f1.forward_q(Tensor::cat(vec![s1, h1p], 1), q),
             ActId::H1,

@@ -1128,10 +1128,9 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             let ob = net.forward(&cfg, &tb, Some((oa.h1.clone(), oa.h2.clone())));
             let la = logits2(&oa.logits);
             let lb = logits2(&ob.logits);
-            let mut loss =
-                (frame_loss(ops, la.clone(), &fa.labels_l1, &class_weight, &ad)
-                    + frame_loss(ops, lb.clone(), &fb.labels_l1, &class_weight, &ad))
-                .div_scalar(2.0);
+            let mut loss = (frame_loss(ops, la.clone(), &fa.labels_l1, &class_weight, &ad)
+                + frame_loss(ops, lb.clone(), &fb.labels_l1, &class_weight, &ad))
+            .div_scalar(2.0);
             let mut qat_loss = None;
             if let Some(fq) = &fake {
                 let qa = net.forward_q(&cfg, &ta, start, Some(fq));

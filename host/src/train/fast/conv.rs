@@ -151,7 +151,15 @@ pub fn layer_geom(
     };
     let (k, s, p, d) = (spec.k, spec.stride, spec.pad, spec.dil);
     if spec.dims == 2 {
-        ConvGeom::new(spec.cin, spec.cout, inp, [1, k, k], [1, s, s], [0, p, p], [1, d, d])
+        ConvGeom::new(
+            spec.cin,
+            spec.cout,
+            inp,
+            [1, k, k],
+            [1, s, s],
+            [0, p, p],
+            [1, d, d],
+        )
     } else {
         ConvGeom::new(spec.cin, spec.cout, inp, [k; 3], [s; 3], [p; 3], [d; 3])
     }
@@ -221,7 +229,11 @@ impl Gather {
                     let off = (kk * g.dil[a]) as isize - g.pad[a] as isize;
                     let n = g.inp[a] as isize;
                     // t * step + off in 0..n
-                    let lo = if off >= 0 { 0 } else { (-off + step - 1) / step };
+                    let lo = if off >= 0 {
+                        0
+                    } else {
+                        (-off + step - 1) / step
+                    };
                     let hi = if n - off <= 0 {
                         0
                     } else {
@@ -366,13 +378,13 @@ impl Gather {
                                 dst.fill(0.0);
                                 continue;
                             };
-                            let line = &src[c * src_len + sx * plane..c * src_len + (sx + 1) * plane];
+                            let line =
+                                &src[c * src_len + sx * plane..c * src_len + (sx + 1) * plane];
                             let shift = m1.off * t2 as isize + m2.off;
                             // Copy where the shifted index lies inside the source plane.
                             let qa = (ya as isize).max(-shift).min(yb as isize) as usize;
-                            let qb = (yb as isize)
-                                .min(plane as isize - shift)
-                                .max(qa as isize) as usize;
+                            let qb =
+                                (yb as isize).min(plane as isize - shift).max(qa as isize) as usize;
                             dst[..qa - ja].fill(0.0);
                             if qb > qa {
                                 let sa = (qa as isize + shift) as usize;
@@ -427,6 +439,23 @@ fn gather_run(m: &AxisMap, line: &[f32], tz0: usize, dst: &mut [f32]) {
     }
 }
 
+/// Sum of `v`: f32 partial sums over 8 lanes and blocks of 1024 (vectorized), added in f64.
+pub fn sum(v: &[f32]) -> f32 {
+    let mut total = 0f64;
+    for block in v.chunks(1024) {
+        let mut lanes = [0f32; 8];
+        let mut it = block.chunks_exact(8);
+        for c in &mut it {
+            for (l, &x) in lanes.iter_mut().zip(c) {
+                *l += x;
+            }
+        }
+        let tail: f32 = it.remainder().iter().sum();
+        total += lanes.iter().map(|&l| l as f64).sum::<f64>() + tail as f64;
+    }
+    total as f32
+}
+
 /// Tile size (positions) for a column buffer of `rows` rows, a multiple of 16.
 fn tile_for(rows: usize, positions: usize) -> usize {
     let t = (COL_FLOATS / rows.max(1)).clamp(16, 8192) / 16 * 16;
@@ -451,7 +480,10 @@ pub fn matmul(
         return;
     }
     let last = |rows: usize, cols: usize, rs: usize, cs: usize| (rows - 1) * rs + (cols - 1) * cs;
-    assert!(last(m, n, dst_rs, dst_cs) < dst.len(), "matmul: dst too short");
+    assert!(
+        last(m, n, dst_rs, dst_cs) < dst.len(),
+        "matmul: dst too short"
+    );
     if k == 0 {
         if !acc {
             for i in 0..m {
@@ -462,8 +494,14 @@ pub fn matmul(
         }
         return;
     }
-    assert!(last(m, k, lhs_rs, lhs_cs) < lhs.len(), "matmul: lhs too short");
-    assert!(last(k, n, rhs_rs, rhs_cs) < rhs.len(), "matmul: rhs too short");
+    assert!(
+        last(m, k, lhs_rs, lhs_cs) < lhs.len(),
+        "matmul: lhs too short"
+    );
+    assert!(
+        last(k, n, rhs_rs, rhs_cs) < rhs.len(),
+        "matmul: rhs too short"
+    );
     // SAFETY: the asserts above prove that every index the product touches,
     // `i * rs + j * cs` for `i < rows`, `j < cols`, lies inside its slice; `dst` is borrowed
     // mutably, so nothing else aliases it.
@@ -559,7 +597,16 @@ pub fn forward(g: &ConvGeom, x: &[f32], w: &[f32], b: &[f32], relu: bool, y: &mu
             let cols = if pointwise { 0 } else { r * n };
             with_scratch(cols, g.cout * n, |col, acc| {
                 if pointwise {
-                    matmul((g.cout, n, r), acc, (n, 1), false, w, (r, 1), &x[p0..], (p, 1));
+                    matmul(
+                        (g.cout, n, r),
+                        acc,
+                        (n, 1),
+                        false,
+                        w,
+                        (r, 1),
+                        &x[p0..],
+                        (p, 1),
+                    );
                 } else {
                     gather.fill(x, p0, n, col);
                     matmul((g.cout, n, r), acc, (n, 1), false, w, (r, 1), col, (n, 1));
@@ -615,7 +662,16 @@ pub fn input_grad(g: &ConvGeom, dy: &[f32], w: &[f32], dx: &mut [f32]) {
             let cols = if pointwise { 0 } else { r * n };
             with_scratch(cols, g.cin * n, |col, acc| {
                 if pointwise {
-                    matmul((g.cin, n, r), acc, (n, 1), false, &w2, (r, 1), &dy[p0..], (q, 1));
+                    matmul(
+                        (g.cin, n, r),
+                        acc,
+                        (n, 1),
+                        false,
+                        &w2,
+                        (r, 1),
+                        &dy[p0..],
+                        (q, 1),
+                    );
                 } else {
                     gather.fill(dy, p0, n, col);
                     matmul((g.cin, n, r), acc, (n, 1), false, &w2, (r, 1), col, (n, 1));
@@ -769,18 +825,33 @@ pub fn weight_grad(g: &ConvGeom, x: &[f32], dy: &[f32], dw: &mut [f32], db: &mut
                 let lhs = &dy[p0..];
                 if pointwise {
                     // rhs[j][ci] = x[ci][p0 + j]
-                    matmul((g.cout, r, n), &mut dwl, (r, 1), true, lhs, (p, 1), &x[p0..], (1, p));
+                    matmul(
+                        (g.cout, r, n),
+                        &mut dwl,
+                        (r, 1),
+                        true,
+                        lhs,
+                        (p, 1),
+                        &x[p0..],
+                        (1, p),
+                    );
                 } else {
                     with_scratch(r * n, 0, |col, _| {
                         gather.fill(x, p0, n, col);
-                        matmul((g.cout, r, n), &mut dwl, (r, 1), true, lhs, (p, 1), col, (1, n));
+                        matmul(
+                            (g.cout, r, n),
+                            &mut dwl,
+                            (r, 1),
+                            true,
+                            lhs,
+                            (p, 1),
+                            col,
+                            (1, n),
+                        );
                     });
                 }
                 for (co, d) in dbl.iter_mut().enumerate() {
-                    *d += dy[co * p + p0..co * p + p0 + n]
-                        .iter()
-                        .map(|&v| v as f64)
-                        .sum::<f64>();
+                    *d += sum(&dy[co * p + p0..co * p + p0 + n]) as f64;
                 }
             }
             (dwl, dbl)
@@ -831,8 +902,7 @@ mod tests {
                                         }
                                         let xi = ((ci * i0 + ix as usize) * i1 + iy as usize) * i2
                                             + iz as usize;
-                                        let wi = (((co * g.cin + ci) * g.k[0] + k0) * g.k[1]
-                                            + k1)
+                                        let wi = (((co * g.cin + ci) * g.k[0] + k0) * g.k[1] + k1)
                                             * g.k[2]
                                             + k2;
                                         s += x[xi] as f64 * w[wi] as f64;
@@ -861,11 +931,7 @@ mod tests {
     }
 
     fn rel(a: &[f32], b: &[f32]) -> f64 {
-        let num: f64 = a
-            .iter()
-            .zip(b)
-            .map(|(x, y)| ((x - y) as f64).powi(2))
-            .sum();
+        let num: f64 = a.iter().zip(b).map(|(x, y)| ((x - y) as f64).powi(2)).sum();
         let den: f64 = b.iter().map(|y| (*y as f64).powi(2)).sum();
         (num / den.max(1e-30)).sqrt()
     }

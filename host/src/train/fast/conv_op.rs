@@ -14,12 +14,13 @@ use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
+use burn::backend::TensorMetadata;
 use burn::backend::{backend_extension, Autodiff, Backend, Dispatch, Flex};
 use burn::tensor::ops::ConvOptions;
-use burn::backend::TensorMetadata;
 use burn::tensor::{DType, Tensor, TensorData};
 
 use super::conv::{self, ConvGeom};
+use super::shift;
 
 /// The fused conv + bias (+ ReLU) of the fast training ops, on any backend that implements it.
 #[backend_extension(Flex, Autodiff)]
@@ -85,7 +86,7 @@ fn geometry(x: &FlexTensor, w: &FlexTensor, b: &FlexTensor, spd: [usize; 3]) -> 
 }
 
 /// The f32 values of a flex tensor in row-major order (a copy only when it is strided).
-fn values(t: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
+pub(crate) fn values(t: &FlexTensor) -> std::borrow::Cow<'_, [f32]> {
     match t.as_slice::<f32>() {
         Some(s) => std::borrow::Cow::Borrowed(s),
         None => std::borrow::Cow::Owned(
@@ -111,10 +112,38 @@ fn out_shape(g: &ConvGeom, rank: usize) -> Vec<usize> {
     }
 }
 
+/// The forward kernel for `g`: a pointwise conv is one GEMM on the input itself
+/// ([`conv::forward`]), any other the direct shift kernel ([`shift::forward`]).
+pub fn forward_kernel(g: &ConvGeom, x: &[f32], w: &[f32], b: &[f32], relu: bool, y: &mut [f32]) {
+    if g.is_pointwise() {
+        conv::forward(g, x, w, b, relu, y)
+    } else {
+        shift::forward(g, x, w, b, relu, y)
+    }
+}
+
+/// The input-gradient kernel for `g`: the shift kernel on the transposed conv for stride 1,
+/// the parity-split gather + GEMM otherwise ([`conv::input_grad`]); pointwise by GEMM.
+pub fn input_grad_kernel(g: &ConvGeom, dy: &[f32], w: &[f32], dx: &mut [f32]) {
+    if g.is_pointwise() || !shift::input_grad(g, dy, w, dx) {
+        conv::input_grad(g, dy, w, dx)
+    }
+}
+
+/// The weight- and bias-gradient kernel for `g` (GEMM on the input for a pointwise conv, per
+/// tap on the shift layout otherwise).
+pub fn weight_grad_kernel(g: &ConvGeom, x: &[f32], dy: &[f32], dw: &mut [f32], db: &mut [f32]) {
+    if g.is_pointwise() {
+        conv::weight_grad(g, x, dy, dw, db)
+    } else {
+        shift::weight_grad(g, x, dy, dw, db)
+    }
+}
+
 /// The fast forward on flex tensors.
 fn forward(g: &ConvGeom, x: &FlexTensor, w: &FlexTensor, b: &FlexTensor, relu: bool) -> FlexTensor {
     let mut y = vec![0f32; g.cout * g.out_len()];
-    conv::forward(g, &values(x), &values(w), &values(b), relu, &mut y);
+    forward_kernel(g, &values(x), &values(w), &values(b), relu, &mut y);
     tensor(y, out_shape(g, x.shape().num_dims()))
 }
 
@@ -184,13 +213,13 @@ impl Backward<Flex, 3> for ConvBackward {
         };
         if let Some(node) = node_x {
             let mut dx = vec![0f32; g.cin * g.in_len()];
-            conv::input_grad(g, &dy, &values(&st.w), &mut dx);
+            input_grad_kernel(g, &dy, &values(&st.w), &mut dx);
             grads.register::<Flex>(node.id, tensor(dx, st.x.shape().to_vec()));
         }
         if node_w.is_some() || node_b.is_some() {
             let mut dw = vec![0f32; g.weight_len()];
             let mut db = vec![0f32; g.cout];
-            conv::weight_grad(g, &values(&st.x), &dy, &mut dw, &mut db);
+            weight_grad_kernel(g, &values(&st.x), &dy, &mut dw, &mut db);
             if let Some(node) = node_w {
                 grads.register::<Flex>(node.id, tensor(dw, st.w.shape().to_vec()));
             }
@@ -219,7 +248,13 @@ impl<C: CheckpointStrategy> ConvBackend for Autodiff<Flex, C> {
             .prepare::<C>([x.node(), weight.node(), bias.node()])
             .compute_bound()
             .stateful();
-        let y = forward(&g, x.primitive(), weight.primitive(), bias.primitive(), relu);
+        let y = forward(
+            &g,
+            x.primitive(),
+            weight.primitive(),
+            bias.primitive(),
+            relu,
+        );
         match prep {
             OpsKind::Tracked(prep) => {
                 let state = ConvState {

@@ -113,7 +113,11 @@ impl Sums {
 /// `-ln(clamp(x, EPS, 1))` and its derivative (0 where the clamp cuts).
 fn neg_ln(x: f64) -> (f64, f64) {
     let v = -x.clamp(EPS, 1.0).ln();
-    let d = if (EPS..=1.0).contains(&x) { -1.0 / x } else { 0.0 };
+    let d = if (EPS..=1.0).contains(&x) {
+        -1.0 / x
+    } else {
+        0.0
+    };
     (v, d)
 }
 

@@ -9,8 +9,8 @@ use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{backend_extension, Autodiff, Backend, Dispatch, Flex};
 use burn::backend::TensorMetadata;
+use burn::backend::{backend_extension, Autodiff, Backend, Dispatch, Flex};
 use burn::tensor::{Tensor, TensorData};
 
 use super::loss::{self, LossForward, LossTargets};
@@ -74,7 +74,10 @@ impl Backward<Flex, 1> for LossBackward {
             .unwrap_or(0.0);
         let st = ops.state;
         let dz = loss::backward(&st.fwd, &st.targets, scale);
-        grads.register::<Flex>(node.id, FlexTensor::from_data(TensorData::new(dz, st.shape)));
+        grads.register::<Flex>(
+            node.id,
+            FlexTensor::from_data(TensorData::new(dz, st.shape)),
+        );
     }
 }
 

@@ -1,0 +1,569 @@
+//! Direct convolution by flat shifts: the forward and weight gradient of any conv, and the
+//! input gradient of a stride-1 conv, without an im2col buffer (docs/training.md, "Fast ops").
+//!
+//! The input is zero-padded and split by parity (its padded coordinates modulo the stride)
+//! into `stride^3` class grids, all laid out alike: `L[a] = ceil((in[a] + 2 pad[a]) /
+//! stride[a])` per axis, flat `(x * L1 + y) * L2 + z`. Output position `o` is computed at
+//! flat index `p(o)` of that layout, and tap `k` reads class `(k dil) mod stride` at
+//! `p(o) + shift(k)`, `shift = flat((k dil) div stride)` — one constant per tap. So a run of
+//! 16 consecutive flat indices is 16 consecutive floats of every tap's source: the kernel
+//! ([`block`]) keeps 4 output channels x 16 positions in registers and adds one broadcast
+//! weight times one 16-float load per input channel and tap. Flat indices that are not an
+//! output position (past a row's end) are computed too and dropped, ~15 % extra work at L1.
+//!
+//! The input gradient of a stride-1 conv is the forward of the output gradient with the
+//! kernel flipped and its channels swapped (padding `dil (k - 1) - pad`). The weight
+//! gradient is, per tap, `dw[:, :, k] = dy x shifted(x)^T` over the same layout, by GEMM on
+//! tiles of positions.
+//!
+//! The block kernel is compiled twice: with AVX2 + FMA, chosen at run time, and as its
+//! portable twin ([`block_portable`]); both use fused multiply-adds in the same order, so they
+//! agree bit for bit (a test checks it).
+
+use rayon::prelude::*;
+
+use super::conv::{matmul, ConvGeom};
+
+/// Positions per kernel block (two AVX2 vectors).
+const BLOCK: usize = 16;
+/// Output channels per kernel block.
+const CB: usize = 4;
+/// Positions per parallel work item of the forward (a multiple of [`BLOCK`]).
+const CHUNK: usize = 1024;
+/// Positions per GEMM of the weight gradient.
+const WG_TILE: usize = 4096;
+/// Tile groups of the weight gradient, summed in a fixed order (deterministic).
+const WG_GROUPS: usize = 8;
+
+/// The shift layout of one conv.
+#[derive(Clone, Debug)]
+pub struct Plan {
+    /// Class grid extents (the common layout).
+    pub dims: [usize; 3],
+    /// Floats per class grid and channel (the layout plus slack for the last block's reads).
+    pub plane: usize,
+    /// Parity classes (`stride^3`, x slowest).
+    pub classes: usize,
+    /// Per tap (kernel order): (class, flat shift).
+    pub taps: Vec<(usize, usize)>,
+    /// Flat indices computed (the last output position + 1, rounded up to [`BLOCK`]).
+    pub span: usize,
+}
+
+impl Plan {
+    /// The layout of `g`.
+    pub fn new(g: &ConvGeom) -> Plan {
+        let dims: [usize; 3] =
+            core::array::from_fn(|a| (g.inp[a] + 2 * g.pad[a]).div_ceil(g.stride[a]));
+        let len = dims[0] * dims[1] * dims[2];
+        let flat = |v: [usize; 3]| (v[0] * dims[1] + v[1]) * dims[2] + v[2];
+        let [s0, s1, s2] = g.stride;
+        let mut taps = Vec::with_capacity(g.taps());
+        for k0 in 0..g.k[0] {
+            for k1 in 0..g.k[1] {
+                for k2 in 0..g.k[2] {
+                    let d = [k0 * g.dil[0], k1 * g.dil[1], k2 * g.dil[2]];
+                    let class = ((d[0] % s0) * s1 + d[1] % s1) * s2 + d[2] % s2;
+                    taps.push((class, flat([d[0] / s0, d[1] / s1, d[2] / s2])));
+                }
+            }
+        }
+        let last = flat([g.out[0] - 1, g.out[1] - 1, g.out[2] - 1]);
+        Plan {
+            dims,
+            plane: len + BLOCK,
+            classes: s0 * s1 * s2,
+            taps,
+            span: (last + 1).div_ceil(BLOCK) * BLOCK,
+        }
+    }
+
+    /// Flat index of output position `(a, b, c)`.
+    fn flat(&self, a: usize, b: usize, c: usize) -> usize {
+        (a * self.dims[1] + b) * self.dims[2] + c
+    }
+}
+
+/// The zero-padded, parity-split input: `[channel][class][plane]`, in a pooled buffer.
+pub fn split(g: &ConvGeom, plan: &Plan, x: &[f32]) -> Pooled {
+    let [i0, i1, i2] = g.inp;
+    let [s0, s1, s2] = g.stride;
+    let [_, l1, l2] = plan.dims;
+    let cstride = plan.classes * plan.plane;
+    let mut buf = Pooled::zeroed(g.cin * cstride);
+    // One task per channel; each input row goes to the classes of its x and y parity.
+    buf.par_chunks_mut(cstride)
+        .enumerate()
+        .for_each(|(ci, dst)| {
+            let src = &x[ci * i0 * i1 * i2..(ci + 1) * i0 * i1 * i2];
+            for ix in 0..i0 {
+                let (u0, p0) = ((ix + g.pad[0]) / s0, (ix + g.pad[0]) % s0);
+                for iy in 0..i1 {
+                    let (u1, p1) = ((iy + g.pad[1]) / s1, (iy + g.pad[1]) % s1);
+                    let row = &src[(ix * i1 + iy) * i2..(ix * i1 + iy + 1) * i2];
+                    for p2 in 0..s2 {
+                        let class = (p0 * s1 + p1) * s2 + p2;
+                        let at = class * plan.plane + (u0 * l1 + u1) * l2;
+                        let out = &mut dst[at..at + l2];
+                        // padded z = u2 * s2 + p2 = iz + pad
+                        if s2 == 1 {
+                            out[g.pad[2]..g.pad[2] + i2].copy_from_slice(row);
+                            continue;
+                        }
+                        // The smallest iz with (iz + pad) % s2 == p2, then every s2-th.
+                        let mut iz = (p2 + s2 - g.pad[2] % s2) % s2;
+                        while iz < i2 {
+                            out[(iz + g.pad[2]) / s2] = row[iz];
+                            iz += s2;
+                        }
+                    }
+                }
+            }
+        });
+    buf
+}
+
+/// A reusable f32 buffer: large temporaries of the shift kernels come from a small global
+/// pool instead of fresh pages (which the kernel would zero and fault in on every call).
+pub struct Pooled(Vec<f32>);
+
+static POOL: std::sync::Mutex<Vec<Vec<f32>>> = std::sync::Mutex::new(Vec::new());
+
+impl Pooled {
+    /// A buffer of `n` floats whose contents are unspecified (stale values of an earlier
+    /// use): for outputs every element of which is written.
+    pub fn scratch(n: usize) -> Pooled {
+        let mut v = Self::take(n);
+        if v.len() > n {
+            v.truncate(n);
+        } else {
+            v.resize(n, 0.0);
+        }
+        Pooled(v)
+    }
+
+    /// A zeroed buffer of `n` floats.
+    pub fn zeroed(n: usize) -> Pooled {
+        let mut v = Self::take(n);
+        v.clear();
+        v.resize(n, 0.0);
+        Pooled(v)
+    }
+
+    /// The smallest pooled vector holding `n` floats, or a new one.
+    fn take(n: usize) -> Vec<f32> {
+        let reuse = POOL.lock().ok().and_then(|mut p| {
+            let i = p
+                .iter()
+                .enumerate()
+                .filter(|(_, v)| v.capacity() >= n)
+                .min_by_key(|(_, v)| v.capacity())
+                .map(|(i, _)| i)?;
+            Some(p.swap_remove(i))
+        });
+        reuse.unwrap_or_default()
+    }
+}
+
+impl Drop for Pooled {
+    fn drop(&mut self) {
+        if let Ok(mut p) = POOL.lock() {
+            if p.len() < 8 {
+                p.push(core::mem::take(&mut self.0));
+            }
+        }
+    }
+}
+
+impl core::ops::Deref for Pooled {
+    type Target = [f32];
+    fn deref(&self) -> &[f32] {
+        &self.0
+    }
+}
+
+impl core::ops::DerefMut for Pooled {
+    fn deref_mut(&mut self) -> &mut [f32] {
+        &mut self.0
+    }
+}
+
+/// One block: `acc[c][j] += sum_ci sum_t w[ci][t][c] * src(t)[ci][p + shift(t) + j]`.
+/// `w` is `[ci][t][CB]`, `src` the split input, `p` the block's first flat index.
+#[inline(always)]
+fn block_body(
+    taps: &[(usize, usize)],
+    src: &[f32],
+    cstride: usize,
+    plane: usize,
+    cin: usize,
+    w: &[f32],
+    p: usize,
+    acc: &mut [[f32; BLOCK]; CB],
+) {
+    let nt = taps.len();
+    // Accumulate in a local (registers), not through the reference.
+    let mut a = *acc;
+    for ci in 0..cin {
+        let wc = &w[ci * nt * CB..(ci + 1) * nt * CB];
+        for (t, &(class, shift)) in taps.iter().enumerate() {
+            let at = ci * cstride + class * plane + p + shift;
+            let Some(xv) = src
+                .get(at..at + BLOCK)
+                .and_then(|s| <&[f32; BLOCK]>::try_from(s).ok())
+            else {
+                continue;
+            };
+            let Some(wt) = wc.get(t * CB..(t + 1) * CB) else {
+                continue;
+            };
+            for c in 0..CB {
+                let wv = wt[c];
+                for j in 0..BLOCK {
+                    a[c][j] = xv[j].mul_add(wv, a[c][j]);
+                }
+            }
+        }
+    }
+    *acc = a;
+}
+
+/// [`block_body`] compiled for AVX2 + FMA.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn block_avx2(
+    taps: &[(usize, usize)],
+    src: &[f32],
+    cstride: usize,
+    plane: usize,
+    cin: usize,
+    w: &[f32],
+    p: usize,
+    acc: &mut [[f32; BLOCK]; CB],
+) {
+    block_body(taps, src, cstride, plane, cin, w, p, acc)
+}
+
+/// [`block_body`] for any CPU: the twin of the AVX2 kernel (same operations, same order).
+#[allow(clippy::too_many_arguments)]
+pub fn block_portable(
+    taps: &[(usize, usize)],
+    src: &[f32],
+    cstride: usize,
+    plane: usize,
+    cin: usize,
+    w: &[f32],
+    p: usize,
+    acc: &mut [[f32; BLOCK]; CB],
+) {
+    block_body(taps, src, cstride, plane, cin, w, p, acc)
+}
+
+/// The block kernel this CPU runs best (AVX2 + FMA when present, else the portable twin).
+#[allow(clippy::too_many_arguments)]
+fn block(
+    taps: &[(usize, usize)],
+    src: &[f32],
+    cstride: usize,
+    plane: usize,
+    cin: usize,
+    w: &[f32],
+    p: usize,
+    acc: &mut [[f32; BLOCK]; CB],
+    simd: bool,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if simd {
+        // SAFETY: `simd` is only true when AVX2 and FMA were detected ([`has_simd`]).
+        return unsafe { block_avx2(taps, src, cstride, plane, cin, w, p, acc) };
+    }
+    let _ = simd;
+    block_portable(taps, src, cstride, plane, cin, w, p, acc)
+}
+
+/// Whether this CPU runs the AVX2 + FMA kernel.
+pub fn has_simd() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Forward: `y = relu?(conv(x, w) + b)` for any geometry, `simd` choosing the kernel
+/// ([`has_simd`]; `false` runs the portable twin).
+pub fn forward_with(
+    g: &ConvGeom,
+    x: &[f32],
+    w: &[f32],
+    b: &[f32],
+    relu: bool,
+    y: &mut [f32],
+    simd: bool,
+) {
+    assert_eq!(x.len(), g.cin * g.in_len(), "shift forward: x length");
+    assert_eq!(w.len(), g.weight_len(), "shift forward: w length");
+    assert_eq!(b.len(), g.cout, "shift forward: b length");
+    assert_eq!(y.len(), g.cout * g.out_len(), "shift forward: y length");
+    let plan = Plan::new(g);
+    let src = split(g, &plan, x);
+    let cstride = plan.classes * plan.plane;
+    let nt = plan.taps.len();
+    let blocks = g.cout.div_ceil(CB);
+    // wr[block][ci][t][c] (zero for the channels past cout).
+    let mut wr = vec![0f32; blocks * g.cin * nt * CB];
+    for co in 0..g.cout {
+        for ci in 0..g.cin {
+            for t in 0..nt {
+                wr[((co / CB * g.cin + ci) * nt + t) * CB + co % CB] =
+                    w[(co * g.cin + ci) * nt + t];
+            }
+        }
+    }
+    // Flat-layout output [co][span], computed chunk by chunk.
+    let span = plan.span;
+    // Every element is written below.
+    let mut yl = Pooled::scratch(blocks * CB * span);
+    let mut chunks: Vec<Vec<&mut [f32]>> = (0..span.div_ceil(CHUNK)).map(|_| Vec::new()).collect();
+    for row in yl.chunks_mut(span) {
+        for (i, ch) in row.chunks_mut(CHUNK).enumerate() {
+            chunks[i].push(ch);
+        }
+    }
+    chunks
+        .into_par_iter()
+        .enumerate()
+        .for_each(|(ci_, mut rows)| {
+            let p0 = ci_ * CHUNK;
+            let n = CHUNK.min(span - p0);
+            for bi in 0..blocks {
+                let wb = &wr[bi * g.cin * nt * CB..(bi + 1) * g.cin * nt * CB];
+                for j0 in (0..n).step_by(BLOCK) {
+                    let mut acc = [[0f32; BLOCK]; CB];
+                    block(
+                        &plan.taps,
+                        &src,
+                        cstride,
+                        plan.plane,
+                        g.cin,
+                        wb,
+                        p0 + j0,
+                        &mut acc,
+                        simd,
+                    );
+                    for (c, a) in acc.iter().enumerate() {
+                        if let Some(row) = rows.get_mut(bi * CB + c) {
+                            let m = BLOCK.min(n - j0);
+                            row[j0..j0 + m].copy_from_slice(&a[..m]);
+                        }
+                    }
+                }
+            }
+        });
+    // Output positions out of the flat layout, with bias and ReLU.
+    let [o0, o1, o2] = g.out;
+    y.par_chunks_mut(g.out_len())
+        .enumerate()
+        .for_each(|(co, yo)| {
+            let src = &yl[co * span..(co + 1) * span];
+            let bias = b[co];
+            for a in 0..o0 {
+                for bb in 0..o1 {
+                    let f = plan.flat(a, bb, 0);
+                    let d = &mut yo[(a * o1 + bb) * o2..(a * o1 + bb + 1) * o2];
+                    for (d, &v) in d.iter_mut().zip(&src[f..f + o2]) {
+                        let v = v + bias;
+                        *d = if relu { v.max(0.0) } else { v };
+                    }
+                }
+            }
+        });
+}
+
+/// [`forward_with`] on the best kernel of this CPU.
+pub fn forward(g: &ConvGeom, x: &[f32], w: &[f32], b: &[f32], relu: bool, y: &mut [f32]) {
+    forward_with(g, x, w, b, relu, y, has_simd())
+}
+
+/// The geometry whose forward is `g`'s input gradient, when `g` has stride 1: output
+/// gradient in, channels swapped, padding `dil (k - 1) - pad` (`None` when that is negative
+/// or the stride is not 1).
+pub fn transposed(g: &ConvGeom) -> Option<ConvGeom> {
+    if g.stride != [1; 3] {
+        return None;
+    }
+    let mut pad = [0; 3];
+    for a in 0..3 {
+        pad[a] = (g.dil[a] * (g.k[a] - 1)).checked_sub(g.pad[a])?;
+    }
+    let t = ConvGeom::new(g.cout, g.cin, g.out, g.k, [1; 3], pad, g.dil).ok()?;
+    (t.out == g.inp).then_some(t)
+}
+
+/// Input gradient of a stride-1 conv ([`transposed`] must be `Some`): `dx = conv(dy,
+/// flip(w)^T)`. Returns `false` (and leaves `dx`) when the geometry does not qualify.
+pub fn input_grad(g: &ConvGeom, dy: &[f32], w: &[f32], dx: &mut [f32]) -> bool {
+    let Some(t) = transposed(g) else {
+        return false;
+    };
+    let taps = g.taps();
+    // wt[ci][co][taps - 1 - k] = w[co][ci][k]
+    let mut wt = vec![0f32; w.len()];
+    for co in 0..g.cout {
+        for ci in 0..g.cin {
+            for k in 0..taps {
+                wt[(ci * g.cout + co) * taps + (taps - 1 - k)] = w[(co * g.cin + ci) * taps + k];
+            }
+        }
+    }
+    forward(&t, dy, &wt, &vec![0.0; g.cin], false, dx);
+    true
+}
+
+/// Weight and bias gradients of any conv: per tap, `dw[:, :, t] = dy x shifted(x)^T` over the
+/// flat layout (GEMM on tiles of positions), `db = sum dy`. `dy` already through the ReLU.
+pub fn weight_grad(g: &ConvGeom, x: &[f32], dy: &[f32], dw: &mut [f32], db: &mut [f32]) {
+    assert_eq!(x.len(), g.cin * g.in_len(), "shift weight_grad: x length");
+    assert_eq!(
+        dy.len(),
+        g.cout * g.out_len(),
+        "shift weight_grad: dy length"
+    );
+    assert_eq!(dw.len(), g.weight_len(), "shift weight_grad: dw length");
+    assert_eq!(db.len(), g.cout, "shift weight_grad: db length");
+    let plan = Plan::new(g);
+    let src = split(g, &plan, x);
+    let cstride = plan.classes * plan.plane;
+    let span = plan.span;
+    let nt = plan.taps.len();
+    // dy in the flat layout, zero where no output position is.
+    let [o0, o1, o2] = g.out;
+    let mut dyl = Pooled::zeroed(g.cout * span);
+    dyl.par_chunks_mut(span).enumerate().for_each(|(co, d)| {
+        let s = &dy[co * g.out_len()..(co + 1) * g.out_len()];
+        for a in 0..o0 {
+            for bb in 0..o1 {
+                let f = plan.flat(a, bb, 0);
+                d[f..f + o2].copy_from_slice(&s[(a * o1 + bb) * o2..(a * o1 + bb + 1) * o2]);
+            }
+        }
+    });
+    let tiles = span.div_ceil(WG_TILE);
+    let groups = WG_GROUPS.min(tiles);
+    let wl = g.weight_len();
+    let partial: Vec<Vec<f32>> = (0..groups)
+        .into_par_iter()
+        .map(|gi| {
+            let mut acc = vec![0f32; wl];
+            for ti in gi * tiles / groups..(gi + 1) * tiles / groups {
+                let p0 = ti * WG_TILE;
+                let n = WG_TILE.min(span - p0);
+                for (t, &(class, shift)) in plan.taps.iter().enumerate() {
+                    // acc[co][ci][t] += sum_j dyl[co][p0 + j] * src[class][ci][p0 + shift + j]
+                    let rhs = &src[class * plan.plane + p0 + shift..];
+                    matmul(
+                        (g.cout, g.cin, n),
+                        &mut acc[t..],
+                        (g.cin * nt, nt),
+                        true,
+                        &dyl[p0..],
+                        (span, 1),
+                        rhs,
+                        (1, cstride),
+                    );
+                }
+            }
+            acc
+        })
+        .collect();
+    dw.fill(0.0);
+    for p in &partial {
+        dw.iter_mut().zip(p).for_each(|(d, v)| *d += v);
+    }
+    for (co, d) in db.iter_mut().enumerate() {
+        *d = super::conv::sum(&dy[co * g.out_len()..(co + 1) * g.out_len()]);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::conv;
+    use super::*;
+
+    fn lcg(n: usize, seed: u64) -> Vec<f32> {
+        let mut s = seed;
+        (0..n)
+            .map(|_| {
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                ((s >> 40) as f32 / (1u64 << 24) as f32) - 0.5
+            })
+            .collect()
+    }
+
+    fn rel(a: &[f32], b: &[f32]) -> f64 {
+        let num: f64 = a.iter().zip(b).map(|(x, y)| ((x - y) as f64).powi(2)).sum();
+        let den: f64 = b.iter().map(|y| (*y as f64).powi(2)).sum();
+        (num / den.max(1e-30)).sqrt()
+    }
+
+    fn geoms() -> Vec<ConvGeom> {
+        vec![
+            ConvGeom::new(3, 5, [7, 6, 5], [3; 3], [1; 3], [1; 3], [1; 3]).unwrap(),
+            ConvGeom::new(4, 6, [9, 8, 7], [3; 3], [2; 3], [1; 3], [1; 3]).unwrap(),
+            ConvGeom::new(2, 3, [9, 9, 6], [3; 3], [1; 3], [2; 3], [2; 3]).unwrap(),
+            ConvGeom::new(5, 4, [4, 5, 6], [1; 3], [1; 3], [0; 3], [1; 3]).unwrap(),
+            ConvGeom::new(3, 4, [1, 11, 13], [1, 3, 3], [1, 2, 2], [0, 1, 1], [1; 3]).unwrap(),
+            ConvGeom::new(2, 9, [8, 7, 9], [2, 3, 1], [3, 2, 2], [0, 2, 1], [2, 1, 1]).unwrap(),
+            ConvGeom::new(8, 8, [12, 10, 16], [3; 3], [1; 3], [1; 3], [1; 3]).unwrap(),
+        ]
+    }
+
+    /// The shift kernels equal the im2col ones (themselves checked against the direct
+    /// definition), and the AVX2 kernel its portable twin bit for bit.
+    #[test]
+    fn shift_kernels_equal_the_im2col_kernels() {
+        for (i, g) in geoms().into_iter().enumerate() {
+            let x = lcg(g.cin * g.in_len(), 1 + i as u64);
+            let w = lcg(g.weight_len(), 2 + i as u64);
+            let b = lcg(g.cout, 3 + i as u64);
+            let dy = lcg(g.cout * g.out_len(), 4 + i as u64);
+            let mut want = vec![0f32; g.cout * g.out_len()];
+            conv::forward(&g, &x, &w, &b, true, &mut want);
+            let mut y = vec![0f32; want.len()];
+            forward(&g, &x, &w, &b, true, &mut y);
+            assert!(rel(&y, &want) < 1e-5, "geom {i} forward {}", rel(&y, &want));
+            let mut y2 = vec![0f32; want.len()];
+            forward_with(&g, &x, &w, &b, true, &mut y2, false);
+            assert!(
+                y.iter().zip(&y2).all(|(a, b)| a.to_bits() == b.to_bits()),
+                "geom {i}: twin"
+            );
+            let (mut dw0, mut db0) = (vec![0f32; w.len()], vec![0f32; g.cout]);
+            conv::weight_grad(&g, &x, &dy, &mut dw0, &mut db0);
+            let (mut dw, mut db) = (vec![0f32; w.len()], vec![0f32; g.cout]);
+            weight_grad(&g, &x, &dy, &mut dw, &mut db);
+            assert!(rel(&dw, &dw0) < 1e-5, "geom {i} dw {}", rel(&dw, &dw0));
+            assert!(rel(&db, &db0) < 1e-5, "geom {i} db");
+            let mut dx0 = vec![0f32; x.len()];
+            conv::input_grad(&g, &dy, &w, &mut dx0);
+            let mut dx = vec![0f32; x.len()];
+            if input_grad(&g, &dy, &w, &mut dx) {
+                assert!(rel(&dx, &dx0) < 1e-5, "geom {i} dx {}", rel(&dx, &dx0));
+            } else {
+                assert_ne!(
+                    g.stride, [1; 3],
+                    "geom {i}: a stride-1 conv has a transposed form"
+                );
+            }
+        }
+    }
+}
