@@ -517,6 +517,68 @@ pub fn frame_loss(
     }
 }
 
+/// The task loss of one training pair and what the optional extra losses reuse.
+pub struct PairLoss {
+    /// Mean of the two frames' [`frame_loss`].
+    pub loss: Tensor<1>,
+    /// Inputs of frame `t-1` and `t`.
+    pub ta: super::net::FrameTensors,
+    /// Inputs of frame `t`.
+    pub tb: super::net::FrameTensors,
+    /// Output of frame `t-1`.
+    pub oa: super::net::FrameOutput,
+    /// Logits `[C, L]` of frame `t-1`.
+    pub la: Tensor<2>,
+    /// Logits `[C, L]` of frame `t`.
+    pub lb: Tensor<2>,
+    /// Warp map of h1 from `t-1` to `t` (`u32::MAX` outside).
+    pub w1: Vec<u32>,
+    /// The burn-in state frame `t-1` started from (`None`: the learned initial state).
+    pub start: Option<(Tensor<5>, Tensor<5>)>,
+}
+
+/// One training pair `(fa, fb)` forward through `net` with the loss of both frames (what one
+/// plain training step back-propagates): `fa` starts from `start` (a burn-in's warp maps and
+/// state) or the initial state, `fb` from `fa`'s warped state. The convs and the loss use
+/// `net`'s [`OpSet`].
+pub fn pair_loss(
+    net: &SlcfNet,
+    cfg: &Config,
+    (fa, fb): (&PreparedFrame, &PreparedFrame),
+    aug: &Augment,
+    start: Option<(Vec<u32>, Vec<u32>, (Tensor<5>, Tensor<5>))>,
+    class_weight: &[f32],
+    device: &Device,
+) -> PairLoss {
+    let (w1, w2) = warp_maps(cfg, fa, fb);
+    let ta = match &start {
+        Some((m1, m2, _)) => {
+            frame_tensors(cfg, fa, aug, Some((m1.as_slice(), m2.as_slice())), device)
+        }
+        None => frame_tensors(cfg, fa, aug, None, device),
+    };
+    let tb = frame_tensors(cfg, fb, aug, Some((&w1, &w2)), device);
+    let start = start.map(|(_, _, h)| h);
+    let oa = net.forward(cfg, &ta, start.clone());
+    let ob = net.forward(cfg, &tb, Some((oa.h1.clone(), oa.h2.clone())));
+    let la = logits2(&oa.logits);
+    let lb = logits2(&ob.logits);
+    let ops = net.ops();
+    let loss = (frame_loss(ops, la.clone(), &fa.labels_l1, class_weight, device)
+        + frame_loss(ops, lb.clone(), &fb.labels_l1, class_weight, device))
+    .div_scalar(2.0);
+    PairLoss {
+        loss,
+        ta,
+        tb,
+        oa,
+        la,
+        lb,
+        w1,
+        start,
+    }
+}
+
 /// The labels of one frame's logits `[1, C, X, Y, Z]`: argmax over classes, flat `[c][x][y][z]`
 /// order, as u8.
 pub fn argmax_labels(logits: &Tensor<5>) -> Vec<u8> {
@@ -1115,22 +1177,17 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
                 &aug,
                 &ad,
             );
-            let (w1, w2) = warp_maps(&cfg, fa, fb);
-            let ta = match &start {
-                Some((m1, m2, _)) => {
-                    frame_tensors(&cfg, fa, &aug, Some((m1.as_slice(), m2.as_slice())), &ad)
-                }
-                None => frame_tensors(&cfg, fa, &aug, None, &ad),
-            };
-            let tb = frame_tensors(&cfg, fb, &aug, Some((&w1, &w2)), &ad);
-            let start = start.map(|(_, _, h)| h);
-            let oa = net.forward(&cfg, &ta, start.clone());
-            let ob = net.forward(&cfg, &tb, Some((oa.h1.clone(), oa.h2.clone())));
-            let la = logits2(&oa.logits);
-            let lb = logits2(&ob.logits);
-            let mut loss = (frame_loss(ops, la.clone(), &fa.labels_l1, &class_weight, &ad)
-                + frame_loss(ops, lb.clone(), &fb.labels_l1, &class_weight, &ad))
-            .div_scalar(2.0);
+            let PairLoss {
+                loss,
+                ta,
+                tb,
+                oa,
+                la,
+                lb,
+                w1,
+                start,
+            } = pair_loss(&net, &cfg, (fa, fb), &aug, start, &class_weight, &ad);
+            let mut loss = loss;
             let mut qat_loss = None;
             if let Some(fq) = &fake {
                 let qa = net.forward_q(&cfg, &ta, start, Some(fq));
