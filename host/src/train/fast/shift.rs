@@ -22,7 +22,7 @@
 
 use rayon::prelude::*;
 
-use super::conv::ConvGeom;
+use super::conv::{matmul, ConvGeom};
 
 /// Positions per kernel block (two AVX2 vectors).
 const BLOCK: usize = 16;
@@ -30,10 +30,8 @@ const BLOCK: usize = 16;
 const CB: usize = 4;
 /// Positions per parallel work item of the forward (a multiple of [`BLOCK`]).
 const CHUNK: usize = 1024;
-/// Positions per tile of the weight gradient (its output-gradient rows stay in L1/L2).
-const WG_TILE: usize = 1024;
-/// Output channels per weight-gradient block.
-const WB: usize = 8;
+/// Positions per GEMM of the weight gradient.
+const WG_TILE: usize = 4096;
 /// Tile groups of the weight gradient, summed in a fixed order (deterministic).
 const WG_GROUPS: usize = 8;
 
@@ -287,67 +285,6 @@ fn block(
     block_portable(taps, src, cstride, plane, cin, w, p, acc)
 }
 
-/// Weight-gradient block: `acc[c][l] += sum_j dy[c][p0 + 8 j + l] * xs[8 j + l]` for the
-/// [`WB`] output-gradient rows of `dy` (row stride `stride`; rows past the channel count are
-/// zero) and the shifted input window `xs`.
-#[inline(always)]
-fn dw_body(dy: &[f32], stride: usize, p0: usize, xs: &[f32], acc: &mut [[f32; 8]; WB]) {
-    let mut a = *acc;
-    let n = xs.len() / 8 * 8;
-    let mut j = 0;
-    while j < n {
-        let Some(xv) = xs.get(j..j + 8).and_then(|s| <&[f32; 8]>::try_from(s).ok()) else {
-            break;
-        };
-        for c in 0..WB {
-            let at = c * stride + p0 + j;
-            let Some(dv) = dy
-                .get(at..at + 8)
-                .and_then(|s| <&[f32; 8]>::try_from(s).ok())
-            else {
-                continue;
-            };
-            for l in 0..8 {
-                a[c][l] = dv[l].mul_add(xv[l], a[c][l]);
-            }
-        }
-        j += 8;
-    }
-    *acc = a;
-}
-
-/// [`dw_body`] compiled for AVX2 + FMA.
-///
-/// # Safety
-/// The CPU must support AVX2 and FMA.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn dw_avx2(dy: &[f32], stride: usize, p0: usize, xs: &[f32], acc: &mut [[f32; 8]; WB]) {
-    dw_body(dy, stride, p0, xs, acc)
-}
-
-/// [`dw_body`] for any CPU: the AVX2 kernel's twin.
-pub fn dw_portable(dy: &[f32], stride: usize, p0: usize, xs: &[f32], acc: &mut [[f32; 8]; WB]) {
-    dw_body(dy, stride, p0, xs, acc)
-}
-
-fn dw_block(
-    dy: &[f32],
-    stride: usize,
-    p0: usize,
-    xs: &[f32],
-    acc: &mut [[f32; 8]; WB],
-    simd: bool,
-) {
-    #[cfg(target_arch = "x86_64")]
-    if simd {
-        // SAFETY: `simd` is only true when AVX2 and FMA were detected ([`has_simd`]).
-        return unsafe { dw_avx2(dy, stride, p0, xs, acc) };
-    }
-    let _ = simd;
-    dw_portable(dy, stride, p0, xs, acc)
-}
-
 /// Whether this CPU runs the AVX2 + FMA kernel.
 pub fn has_simd() -> bool {
     #[cfg(target_arch = "x86_64")]
@@ -493,18 +430,6 @@ pub fn input_grad(g: &ConvGeom, dy: &[f32], w: &[f32], dx: &mut [f32]) -> bool {
 /// Weight and bias gradients of any conv: per tap, `dw[:, :, t] = dy x shifted(x)^T` over the
 /// flat layout (GEMM on tiles of positions), `db = sum dy`. `dy` already through the ReLU.
 pub fn weight_grad(g: &ConvGeom, x: &[f32], dy: &[f32], dw: &mut [f32], db: &mut [f32]) {
-    weight_grad_with(g, x, dy, dw, db, has_simd())
-}
-
-/// [`weight_grad`] with the kernel chosen by `simd` (`false`: the portable twin).
-pub fn weight_grad_with(
-    g: &ConvGeom,
-    x: &[f32],
-    dy: &[f32],
-    dw: &mut [f32],
-    db: &mut [f32],
-    simd: bool,
-) {
     assert_eq!(x.len(), g.cin * g.in_len(), "shift weight_grad: x length");
     assert_eq!(
         dy.len(),
@@ -520,58 +445,47 @@ pub fn weight_grad_with(
     let nt = plan.taps.len();
     // dy in the flat layout, zero where no output position is.
     let [o0, o1, o2] = g.out;
-    // Rows past cout (up to a multiple of WB) stay zero for the dw kernel.
-    let mut dyl = Pooled::zeroed(g.cout.div_ceil(WB) * WB * span);
-    dyl.par_chunks_mut(span)
-        .take(g.cout)
-        .enumerate()
-        .for_each(|(co, d)| {
-            let s = &dy[co * g.out_len()..(co + 1) * g.out_len()];
-            for a in 0..o0 {
-                for bb in 0..o1 {
-                    let f = plan.flat(a, bb, 0);
-                    d[f..f + o2].copy_from_slice(&s[(a * o1 + bb) * o2..(a * o1 + bb + 1) * o2]);
-                }
+    let mut dyl = Pooled::zeroed(g.cout * span);
+    dyl.par_chunks_mut(span).enumerate().for_each(|(co, d)| {
+        let s = &dy[co * g.out_len()..(co + 1) * g.out_len()];
+        for a in 0..o0 {
+            for bb in 0..o1 {
+                let f = plan.flat(a, bb, 0);
+                d[f..f + o2].copy_from_slice(&s[(a * o1 + bb) * o2..(a * o1 + bb + 1) * o2]);
             }
-        });
-    let cblocks = g.cout.div_ceil(WB);
+        }
+    });
     let tiles = span.div_ceil(WG_TILE);
     let groups = WG_GROUPS.min(tiles);
-    // Per group: vector accumulators [cblock][ci][t] of WB channels x 8 lanes.
-    let slots = cblocks * g.cin * nt;
-    let partial: Vec<Vec<[[f32; 8]; WB]>> = (0..groups)
+    let wl = g.weight_len();
+    let partial: Vec<Vec<f32>> = (0..groups)
         .into_par_iter()
         .map(|gi| {
-            let mut acc = vec![[[0f32; 8]; WB]; slots];
+            let mut acc = vec![0f32; wl];
             for ti in gi * tiles / groups..(gi + 1) * tiles / groups {
                 let p0 = ti * WG_TILE;
                 let n = WG_TILE.min(span - p0);
-                for cb in 0..cblocks {
-                    let dyb = &dyl[cb * WB * span..];
-                    for ci in 0..g.cin {
-                        for (t, &(class, shift)) in plan.taps.iter().enumerate() {
-                            let at = ci * cstride + class * plan.plane + p0 + shift;
-                            let slot = &mut acc[(cb * g.cin + ci) * nt + t];
-                            dw_block(dyb, span, p0, &src[at..at + n], slot, simd);
-                        }
-                    }
+                for (t, &(class, shift)) in plan.taps.iter().enumerate() {
+                    // acc[co][ci][t] += sum_j dyl[co][p0 + j] * src[class][ci][p0 + shift + j]
+                    let rhs = &src[class * plan.plane + p0 + shift..];
+                    matmul(
+                        (g.cout, g.cin, n),
+                        &mut acc[t..],
+                        (g.cin * nt, nt),
+                        true,
+                        &dyl[p0..],
+                        (span, 1),
+                        rhs,
+                        (1, cstride),
+                    );
                 }
             }
             acc
         })
         .collect();
-    for co in 0..g.cout {
-        let (cb, c) = (co / WB, co % WB);
-        for ci in 0..g.cin {
-            for t in 0..nt {
-                let slot = (cb * g.cin + ci) * nt + t;
-                let v: f64 = partial
-                    .iter()
-                    .map(|acc| acc[slot][c].iter().map(|&l| l as f64).sum::<f64>())
-                    .sum();
-                dw[(co * g.cin + ci) * nt + t] = v as f32;
-            }
-        }
+    dw.fill(0.0);
+    for p in &partial {
+        dw.iter_mut().zip(p).for_each(|(d, v)| *d += v);
     }
     for (co, d) in db.iter_mut().enumerate() {
         *d = super::conv::sum(&dy[co * g.out_len()..(co + 1) * g.out_len()]);
@@ -638,12 +552,6 @@ mod tests {
             let (mut dw, mut db) = (vec![0f32; w.len()], vec![0f32; g.cout]);
             weight_grad(&g, &x, &dy, &mut dw, &mut db);
             assert!(rel(&dw, &dw0) < 1e-5, "geom {i} dw {}", rel(&dw, &dw0));
-            let (mut dw2, mut db2) = (vec![0f32; w.len()], vec![0f32; g.cout]);
-            weight_grad_with(&g, &x, &dy, &mut dw2, &mut db2, false);
-            assert!(
-                dw.iter().zip(&dw2).all(|(a, b)| a.to_bits() == b.to_bits()),
-                "geom {i}: dw twin"
-            );
             assert!(rel(&db, &db0) < 1e-5, "geom {i} db");
             let mut dx0 = vec![0f32; x.len()];
             conv::input_grad(&g, &dy, &w, &mut dx0);
