@@ -78,6 +78,14 @@ impl Plan {
         }
     }
 
+    /// Per tap: its offset from a channel's start in the split input (class plane + shift).
+    pub fn offsets(&self) -> Vec<usize> {
+        self.taps
+            .iter()
+            .map(|&(class, shift)| class * self.plane + shift)
+            .collect()
+    }
+
     /// Flat index of output position `(a, b, c)`.
     fn flat(&self, a: usize, b: usize, c: usize) -> usize {
         (a * self.dims[1] + b) * self.dims[2] + c
@@ -188,34 +196,40 @@ impl core::ops::DerefMut for Pooled {
     }
 }
 
-/// One block: `acc[c][j] += sum_ci sum_t w[ci][t][c] * src(t)[ci][p + shift(t) + j]`.
-/// `w` is `[ci][t][CB]`, `src` the split input, `p` the block's first flat index.
+/// One block: `acc[c][j] += sum_ci sum_t w[ci][t][c] * src[ci * cstride + p + offs[t] + j]`,
+/// `offs[t]` the tap's class plane plus shift ([`Plan::offsets`]), `w` `[ci][t][CB]`, `p` the
+/// block's first flat index. Does nothing when an index would fall outside `src` or `w` (the
+/// callers' plans never do that; the check runs once per block, not per load).
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 fn block_body(
-    taps: &[(usize, usize)],
+    offs: &[usize],
     src: &[f32],
     cstride: usize,
-    plane: usize,
     cin: usize,
     w: &[f32],
     p: usize,
     acc: &mut [[f32; BLOCK]; CB],
 ) {
-    let nt = taps.len();
+    let nt = offs.len();
+    let max_off = offs.iter().copied().max().unwrap_or(0);
+    if cin == 0 || (cin - 1) * cstride + p + max_off + BLOCK > src.len() || w.len() < cin * nt * CB
+    {
+        return;
+    }
     // Accumulate in a local (registers), not through the reference.
     let mut a = *acc;
     for ci in 0..cin {
-        let wc = &w[ci * nt * CB..(ci + 1) * nt * CB];
-        for (t, &(class, shift)) in taps.iter().enumerate() {
-            let at = ci * cstride + class * plane + p + shift;
-            let Some(xv) = src
-                .get(at..at + BLOCK)
-                .and_then(|s| <&[f32; BLOCK]>::try_from(s).ok())
-            else {
-                continue;
-            };
-            let Some(wt) = wc.get(t * CB..(t + 1) * CB) else {
-                continue;
+        let base = ci * cstride + p;
+        let wc = ci * nt * CB;
+        for (t, &off) in offs.iter().enumerate() {
+            // SAFETY: `base + off + BLOCK <= src.len()` and `wc + t * CB + CB <= w.len()` by
+            // the check above (`ci < cin`, `off <= max_off`, `t < nt`).
+            let (xv, wt) = unsafe {
+                (
+                    &*(src.as_ptr().add(base + off) as *const [f32; BLOCK]),
+                    &*(w.as_ptr().add(wc + t * CB) as *const [f32; CB]),
+                )
             };
             for c in 0..CB {
                 let wv = wt[c];
@@ -236,40 +250,37 @@ fn block_body(
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_arguments)]
 unsafe fn block_avx2(
-    taps: &[(usize, usize)],
+    offs: &[usize],
     src: &[f32],
     cstride: usize,
-    plane: usize,
     cin: usize,
     w: &[f32],
     p: usize,
     acc: &mut [[f32; BLOCK]; CB],
 ) {
-    block_body(taps, src, cstride, plane, cin, w, p, acc)
+    block_body(offs, src, cstride, cin, w, p, acc)
 }
 
 /// [`block_body`] for any CPU: the twin of the AVX2 kernel (same operations, same order).
 #[allow(clippy::too_many_arguments)]
 pub fn block_portable(
-    taps: &[(usize, usize)],
+    offs: &[usize],
     src: &[f32],
     cstride: usize,
-    plane: usize,
     cin: usize,
     w: &[f32],
     p: usize,
     acc: &mut [[f32; BLOCK]; CB],
 ) {
-    block_body(taps, src, cstride, plane, cin, w, p, acc)
+    block_body(offs, src, cstride, cin, w, p, acc)
 }
 
 /// The block kernel this CPU runs best (AVX2 + FMA when present, else the portable twin).
 #[allow(clippy::too_many_arguments)]
 fn block(
-    taps: &[(usize, usize)],
+    offs: &[usize],
     src: &[f32],
     cstride: usize,
-    plane: usize,
     cin: usize,
     w: &[f32],
     p: usize,
@@ -279,10 +290,10 @@ fn block(
     #[cfg(target_arch = "x86_64")]
     if simd {
         // SAFETY: `simd` is only true when AVX2 and FMA were detected ([`has_simd`]).
-        return unsafe { block_avx2(taps, src, cstride, plane, cin, w, p, acc) };
+        return unsafe { block_avx2(offs, src, cstride, cin, w, p, acc) };
     }
     let _ = simd;
-    block_portable(taps, src, cstride, plane, cin, w, p, acc)
+    block_portable(offs, src, cstride, cin, w, p, acc)
 }
 
 /// Whether this CPU runs the AVX2 + FMA kernel.
@@ -315,6 +326,7 @@ pub fn forward_with(
     let plan = Plan::new(g);
     let src = split(g, &plan, x);
     let cstride = plan.classes * plan.plane;
+    let offs = plan.offsets();
     let nt = plan.taps.len();
     let blocks = g.cout.div_ceil(CB);
     // wr[block][ci][t][c] (zero for the channels past cout).
@@ -347,17 +359,7 @@ pub fn forward_with(
                 let wb = &wr[bi * g.cin * nt * CB..(bi + 1) * g.cin * nt * CB];
                 for j0 in (0..n).step_by(BLOCK) {
                     let mut acc = [[0f32; BLOCK]; CB];
-                    block(
-                        &plan.taps,
-                        &src,
-                        cstride,
-                        plan.plane,
-                        g.cin,
-                        wb,
-                        p0 + j0,
-                        &mut acc,
-                        simd,
-                    );
+                    block(&offs, &src, cstride, g.cin, wb, p0 + j0, &mut acc, simd);
                     for (c, a) in acc.iter().enumerate() {
                         if let Some(row) = rows.get_mut(bi * CB + c) {
                             let m = BLOCK.min(n - j0);
