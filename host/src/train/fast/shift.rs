@@ -22,7 +22,7 @@
 
 use rayon::prelude::*;
 
-use super::conv::{matmul, ConvGeom};
+use super::conv::ConvGeom;
 
 /// Positions per kernel block (two AVX2 vectors).
 const BLOCK: usize = 16;
@@ -30,8 +30,11 @@ const BLOCK: usize = 16;
 const CB: usize = 4;
 /// Positions per parallel work item of the forward (a multiple of [`BLOCK`]).
 const CHUNK: usize = 1024;
-/// Positions per GEMM of the weight gradient.
-const WG_TILE: usize = 4096;
+/// Positions per tile of the weight gradient (a multiple of 16; its output-gradient rows,
+/// `WB x WG_TILE` floats = 8 KiB, stay in L1).
+const WG_TILE: usize = 256;
+/// Output channels per weight-gradient block.
+const WB: usize = 8;
 /// Tile groups of the weight gradient, summed in a fixed order (deterministic).
 const WG_GROUPS: usize = 8;
 
@@ -296,6 +299,56 @@ fn block(
     block_portable(offs, src, cstride, cin, w, p, acc)
 }
 
+/// Weight-gradient block: `acc[c][l] += sum_j dyt[c][8 j + l] * xs[8 j + l]`, `dyt` the
+/// [`WB`] output-gradient rows of one tile side by side (`n = xs.len()` floats each, a
+/// multiple of 8), `xs` one input channel's window shifted by one tap. Does nothing when the
+/// lengths disagree (one check per call, not per load).
+#[inline(always)]
+fn dw_body(dyt: &[f32], xs: &[f32], acc: &mut [[f32; 8]; WB]) {
+    let n = xs.len();
+    if n % 8 != 0 || dyt.len() < WB * n {
+        return;
+    }
+    let mut a = *acc;
+    for j in (0..n).step_by(8) {
+        // SAFETY: `j + 8 <= n = xs.len()` and `c * n + j + 8 <= WB * n <= dyt.len()`.
+        let xv = unsafe { &*(xs.as_ptr().add(j) as *const [f32; 8]) };
+        for (c, ac) in a.iter_mut().enumerate() {
+            let dv = unsafe { &*(dyt.as_ptr().add(c * n + j) as *const [f32; 8]) };
+            for l in 0..8 {
+                ac[l] = dv[l].mul_add(xv[l], ac[l]);
+            }
+        }
+    }
+    *acc = a;
+}
+
+/// [`dw_body`] compiled for AVX2 + FMA.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn dw_avx2(dyt: &[f32], xs: &[f32], acc: &mut [[f32; 8]; WB]) {
+    dw_body(dyt, xs, acc)
+}
+
+/// [`dw_body`] for any CPU: the AVX2 kernel's twin (same operations, same order).
+pub fn dw_portable(dyt: &[f32], xs: &[f32], acc: &mut [[f32; 8]; WB]) {
+    dw_body(dyt, xs, acc)
+}
+
+/// The weight-gradient block kernel this CPU runs best.
+fn dw_block(dyt: &[f32], xs: &[f32], acc: &mut [[f32; 8]; WB], simd: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if simd {
+        // SAFETY: `simd` is only true when AVX2 and FMA were detected ([`has_simd`]).
+        return unsafe { dw_avx2(dyt, xs, acc) };
+    }
+    let _ = simd;
+    dw_portable(dyt, xs, acc)
+}
+
 /// Whether this CPU runs the AVX2 + FMA kernel.
 pub fn has_simd() -> bool {
     #[cfg(target_arch = "x86_64")]
@@ -457,37 +510,55 @@ pub fn weight_grad(g: &ConvGeom, x: &[f32], dy: &[f32], dw: &mut [f32], db: &mut
             }
         }
     });
+    let simd = has_simd();
+    let offs = plan.offsets();
+    let cblocks = g.cout.div_ceil(WB);
     let tiles = span.div_ceil(WG_TILE);
     let groups = WG_GROUPS.min(tiles);
-    let wl = g.weight_len();
-    let partial: Vec<Vec<f32>> = (0..groups)
+    let slots = cblocks * g.cin * nt;
+    // Per group: 8-lane accumulators per (channel block, input channel, tap), over tiles of
+    // WG_TILE positions whose output-gradient rows are first copied side by side (they stay in
+    // L1 for all input channels and taps, and rows `span` apart cannot alias in the cache).
+    let partial: Vec<Vec<[[f32; 8]; WB]>> = (0..groups)
         .into_par_iter()
         .map(|gi| {
-            let mut acc = vec![0f32; wl];
+            let mut acc = vec![[[0f32; 8]; WB]; slots];
+            let mut dyt = vec![0f32; WB * WG_TILE];
             for ti in gi * tiles / groups..(gi + 1) * tiles / groups {
                 let p0 = ti * WG_TILE;
                 let n = WG_TILE.min(span - p0);
-                for (t, &(class, shift)) in plan.taps.iter().enumerate() {
-                    // acc[co][ci][t] += sum_j dyl[co][p0 + j] * src[class][ci][p0 + shift + j]
-                    let rhs = &src[class * plan.plane + p0 + shift..];
-                    matmul(
-                        (g.cout, g.cin, n),
-                        &mut acc[t..],
-                        (g.cin * nt, nt),
-                        true,
-                        &dyl[p0..],
-                        (span, 1),
-                        rhs,
-                        (1, cstride),
-                    );
+                for cb in 0..cblocks {
+                    for c in 0..WB {
+                        let row = &mut dyt[c * n..(c + 1) * n];
+                        match dyl.get((cb * WB + c) * span + p0..(cb * WB + c) * span + p0 + n) {
+                            Some(s) if cb * WB + c < g.cout => row.copy_from_slice(s),
+                            _ => row.fill(0.0),
+                        }
+                    }
+                    for ci in 0..g.cin {
+                        for (t, &off) in offs.iter().enumerate() {
+                            let at = ci * cstride + off + p0;
+                            let slot = &mut acc[(cb * g.cin + ci) * nt + t];
+                            dw_block(&dyt[..WB * n], &src[at..at + n], slot, simd);
+                        }
+                    }
                 }
             }
             acc
         })
         .collect();
-    dw.fill(0.0);
-    for p in &partial {
-        dw.iter_mut().zip(p).for_each(|(d, v)| *d += v);
+    for co in 0..g.cout {
+        let (cb, c) = (co / WB, co % WB);
+        for ci in 0..g.cin {
+            for t in 0..nt {
+                let slot = (cb * g.cin + ci) * nt + t;
+                let v: f64 = partial
+                    .iter()
+                    .map(|acc| acc[slot][c].iter().map(|&l| l as f64).sum::<f64>())
+                    .sum();
+                dw[(co * g.cin + ci) * nt + t] = v as f32;
+            }
+        }
     }
     for (co, d) in db.iter_mut().enumerate() {
         *d = super::conv::sum(&dy[co * g.out_len()..(co + 1) * g.out_len()]);
