@@ -334,7 +334,7 @@ fn burn_in_state(
     first: usize,
     aug: &Augment,
     device: &Device,
-) -> (usize, Option<(Vec<u32>, Vec<u32>, (Tensor<5>, Tensor<5>))>) {
+) -> (usize, Option<BurnInStart>) {
     let k = burn_in_len(params, rng, seq, first);
     let state = burn_in_run(net, None, cfg, seq, first, k, aug, device);
     let (m1, m2) = match (&state, first) {
@@ -537,6 +537,10 @@ pub struct PairLoss {
     pub start: Option<(Tensor<5>, Tensor<5>)>,
 }
 
+/// A burn-in's result for frame `t-1`: the warp maps (h1, h2) from the last burned frame and
+/// the detached state to warp.
+pub type BurnInStart = (Vec<u32>, Vec<u32>, (Tensor<5>, Tensor<5>));
+
 /// One training pair `(fa, fb)` forward through `net` with the loss of both frames (what one
 /// plain training step back-propagates): `fa` starts from `start` (a burn-in's warp maps and
 /// state) or the initial state, `fb` from `fa`'s warped state. The convs and the loss use
@@ -546,7 +550,7 @@ pub fn pair_loss(
     cfg: &Config,
     (fa, fb): (&PreparedFrame, &PreparedFrame),
     aug: &Augment,
-    start: Option<(Vec<u32>, Vec<u32>, (Tensor<5>, Tensor<5>))>,
+    start: Option<BurnInStart>,
     class_weight: &[f32],
     device: &Device,
 ) -> PairLoss {

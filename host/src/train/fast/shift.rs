@@ -306,7 +306,7 @@ fn block(
 #[inline(always)]
 fn dw_body(dyt: &[f32], xs: &[f32], acc: &mut [[f32; 8]; WB]) {
     let n = xs.len();
-    if n % 8 != 0 || dyt.len() < WB * n {
+    if !n.is_multiple_of(8) || dyt.len() < WB * n {
         return;
     }
     let mut a = *acc;
@@ -455,8 +455,8 @@ pub fn transposed(g: &ConvGeom) -> Option<ConvGeom> {
         return None;
     }
     let mut pad = [0; 3];
-    for a in 0..3 {
-        pad[a] = (g.dil[a] * (g.k[a] - 1)).checked_sub(g.pad[a])?;
+    for (a, p) in pad.iter_mut().enumerate() {
+        *p = (g.dil[a] * (g.k[a] - 1)).checked_sub(g.pad[a])?;
     }
     let t = ConvGeom::new(g.cout, g.cin, g.out, g.k, [1; 3], pad, g.dil).ok()?;
     (t.out == g.inp).then_some(t)
