@@ -40,6 +40,8 @@ fn main() {
         }
     }
     let cw = class_weights(&counts);
+    // As `slcf train` does (both op sets benefit alike).
+    slcf_host::train::fast::tune_allocator();
     let ad = Device::flex().autodiff();
     let mut c = Criterion::default().configure_from_args();
     let mut g = c.benchmark_group("train_step");

@@ -42,6 +42,8 @@ fn main() {
         }
     }
     let cw = class_weights(&counts);
+    // As `slcf train` does (both op sets benefit alike).
+    slcf_host::train::fast::tune_allocator();
     let ad = Device::flex().autodiff();
     println!(
         "{:<5} {:>8} {:>8} {:>8} {:>9} {:>7} {:>8}",

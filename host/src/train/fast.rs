@@ -24,6 +24,25 @@ pub mod loss_op;
 pub mod shift;
 pub mod up_add;
 
+/// Tunes the process's allocator for training: glibc returns every freed block above its mmap
+/// threshold (128 KiB at first) to the kernel, so each of a step's many multi-MiB tensors
+/// came back as fresh pages that the kernel faulted in and zeroed again (~12 % of a step
+/// here). Raising the mmap and trim thresholds keeps freed tensors in the heap for reuse.
+/// Process-wide and idempotent; a no-op on other C libraries.
+pub fn tune_allocator() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        // 1 GiB: larger than any tensor of the trainer.
+        const LIMIT: libc::c_int = 1 << 30;
+        // SAFETY: mallopt only sets allocator parameters; these two are documented glibc
+        // options, valid at any time.
+        unsafe {
+            libc::mallopt(libc::M_MMAP_THRESHOLD, LIMIT);
+            libc::mallopt(libc::M_TRIM_THRESHOLD, LIMIT);
+        }
+    }
+}
+
 /// Which implementation the network's convolutions (and loss) use.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum OpSet {

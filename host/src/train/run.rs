@@ -920,6 +920,7 @@ fn load_ckpt(
 /// `out/model.f16.slcf`.
 pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     o.validate()?;
+    super::fast::tune_allocator();
     let device = super::device(o.gpu)?;
     let ad = device.clone().autodiff();
     let cfg = o.config();

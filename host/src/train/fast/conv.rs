@@ -630,6 +630,19 @@ pub fn relu_mask(dy: &[f32], y: &[f32]) -> Vec<f32> {
     out
 }
 
+/// [`relu_mask`] in place: `dy = 0` where `y <= 0`.
+pub fn relu_mask_in_place(dy: &mut [f32], y: &[f32]) {
+    dy.par_chunks_mut(1 << 14)
+        .zip(y.par_chunks(1 << 14))
+        .for_each(|(d, y)| {
+            for (d, &y) in d.iter_mut().zip(y) {
+                if y <= 0.0 {
+                    *d = 0.0;
+                }
+            }
+        });
+}
+
 /// Input gradient: `dx = conv^T(dy, w)`. `dy`: `cout x out_len` (already through the ReLU),
 /// `dx`: `cin x in_len`.
 pub fn input_grad(g: &ConvGeom, dy: &[f32], w: &[f32], dx: &mut [f32]) {

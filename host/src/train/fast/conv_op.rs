@@ -130,10 +130,13 @@ pub fn input_grad_kernel(g: &ConvGeom, dy: &[f32], w: &[f32], dx: &mut [f32]) {
     }
 }
 
-/// The weight- and bias-gradient kernel for `g` (GEMM on the input for a pointwise conv, per
-/// tap on the shift layout otherwise).
+/// The weight- and bias-gradient kernel for `g`: im2col + GEMM for a pointwise conv and where
+/// the shift layout would compute twice the output positions or more, the shift layout's
+/// dot-product kernel otherwise.
 pub fn weight_grad_kernel(g: &ConvGeom, x: &[f32], dy: &[f32], dw: &mut [f32], db: &mut [f32]) {
-    if g.is_pointwise() {
+    // The shift layout computes every flat index, output position or not: on the small L3
+    // grids (e3: 36x36x8 flat indices for 32x32x4 outputs) the im2col GEMM does less work.
+    if g.is_pointwise() || shift::Plan::new(g).span >= 2 * g.out_len() {
         conv::weight_grad(g, x, dy, dw, db)
     } else {
         shift::weight_grad(g, x, dy, dw, db)
@@ -184,6 +187,12 @@ impl ConvBackend for Flex {
     }
 }
 
+/// Whether a gradient buffer of `len` floats is exactly the conv's output (contiguous, no
+/// offset), so that it can be masked in place.
+fn dy_is_plain(len: usize, g: &ConvGeom) -> bool {
+    len == g.cout * g.out_len()
+}
+
 /// The backward step of [`ConvBackend::slcf_conv`] under autodiff.
 #[derive(Debug)]
 struct ConvBackward;
@@ -205,11 +214,26 @@ impl Backward<Flex, 3> for ConvBackward {
         let [node_x, node_w, node_b] = ops.parents;
         let st = ops.state;
         let g = &st.geom;
-        let dy = grads.consume::<Flex>(&ops.node);
-        let dy = values(&dy);
-        let dy = match &st.y {
-            Some(y) => std::borrow::Cow::Owned(conv::relu_mask(&dy, &values(y))),
-            None => dy,
+        let mut dy = grads.consume::<Flex>(&ops.node);
+        // Through the ReLU: in place when this step owns the gradient (the usual case), else
+        // into a copy.
+        let masked = match &st.y {
+            Some(y) => {
+                let y = values(y);
+                let plain = dy.is_contiguous() && dy.layout().start_offset() == 0;
+                match dy.try_storage_mut::<f32>().filter(|_| plain) {
+                    Some(d) if dy_is_plain(d.len(), g) => {
+                        conv::relu_mask_in_place(d, &y);
+                        None
+                    }
+                    _ => Some(conv::relu_mask(&values(&dy), &y)),
+                }
+            }
+            None => None,
+        };
+        let dy = match masked {
+            Some(m) => std::borrow::Cow::Owned(m),
+            None => values(&dy),
         };
         if let Some(node) = node_x {
             let mut dx = vec![0f32; g.cin * g.in_len()];
