@@ -418,3 +418,23 @@ fn gpu_without_gpu_is_a_clear_error() {
     let e = slcf_host::train::device(true).unwrap_err();
     assert!(e.to_string().contains("GPU"), "{e}");
 }
+
+#[test]
+fn default_train_is_every_sequence_but_the_validation_ones() {
+    let Some(root) = kitti_root() else { return };
+    let ds = slcf_host::kitti::Dataset::open(&root).expect("kitti-mini");
+    let all: Vec<String> = ds
+        .sequences()
+        .iter()
+        .map(|s| s.name().to_string())
+        .collect();
+    let got = slcf_host::cli::train::default_train(&root, &["09".to_string()]).expect("list");
+    assert!(!got.is_empty());
+    assert!(!got.contains(&"09".to_string()), "{got:?}");
+    assert_eq!(
+        got.len(),
+        all.len() - usize::from(all.contains(&"09".to_string()))
+    );
+    assert!(got.windows(2).all(|w| w[0] < w[1]), "sorted: {got:?}");
+    assert!(got.iter().all(|n| all.contains(n)));
+}

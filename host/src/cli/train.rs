@@ -29,8 +29,9 @@ pub struct Args {
     /// SemanticKITTI root (holding dataset/sequences/).
     #[arg(long)]
     pub data: PathBuf,
-    /// Training sequences, comma separated.
-    #[arg(long, value_delimiter = ',', default_value = "00,02,03,05,07")]
+    /// Training sequences, comma separated (default: every sequence under ROOT that is not a
+    /// validation sequence).
+    #[arg(long, value_delimiter = ',')]
     pub train: Vec<String>,
     /// Validation sequences, comma separated (empty: none).
     #[arg(long, value_delimiter = ',', default_value = "09")]
@@ -139,11 +140,31 @@ pub struct Args {
     pub export: Option<PathBuf>,
 }
 
+/// The sequences present under `root` other than the validation ones (the default
+/// `--train`), in name order.
+pub fn default_train(
+    root: &std::path::Path,
+    val: &[String],
+) -> Result<Vec<String>, Box<dyn std::error::Error>> {
+    let ds = crate::kitti::Dataset::open(root)?;
+    let mut names: Vec<String> = ds
+        .sequences()
+        .iter()
+        .map(|s| s.name().to_string())
+        .filter(|n| !val.contains(n))
+        .collect();
+    names.sort();
+    Ok(names)
+}
+
 /// Runs `slcf train`.
 pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     let mut o = TrainOptions::new(a.data, a.out, a.steps);
-    o.train = a.train.into_iter().filter(|s| !s.is_empty()).collect();
     o.val = a.val.into_iter().filter(|s| !s.is_empty()).collect();
+    o.train = a.train.into_iter().filter(|s| !s.is_empty()).collect();
+    if o.train.is_empty() {
+        o.train = default_train(&o.data, &o.val)?;
+    }
     o.lr = a.lr;
     o.weight_decay = a.weight_decay;
     o.lr_decay_every = a.lr_decay_every;
