@@ -10,6 +10,8 @@
 //!   the stride-1 ones, the weight gradients;
 //! - [`conv_op`]: those kernels as a burn operation with bias and ReLU fused, for flex and
 //!   `Autodiff<Flex>`;
+//! - [`gather`]: the GDP's three weighted lateral gathers and the hidden-state warp, each one
+//!   op with a per-channel scatter backward;
 //! - [`up_add`]: the skip connections' `up2(u) + e` with its backward;
 //! - [`loss`]: the frame loss (weighted CE + sem_scal + geo_scal) and its gradient in one
 //!   pass; [`loss_op`]: the same as a burn operation.
@@ -19,6 +21,7 @@
 
 pub mod conv;
 pub mod conv_op;
+pub mod gather;
 pub mod loss;
 pub mod loss_op;
 pub mod shift;

@@ -16,6 +16,7 @@ use rand::Rng;
 use slcf_core::config::Config;
 
 use super::error::TrainError;
+use super::fast::gather::GatherMaps;
 use super::net::FrameTensors;
 
 /// Pixel index of a voxel outside the FoV (the contract's `NO_PIXEL`).
@@ -354,20 +355,38 @@ pub fn frame_tensors(
     let planes = image_planes(f, aug);
     let image = Tensor::from_data(TensorData::new(planes, [1, 3, img.h, img.w]), device);
     let l1 = f.vox_pix.len();
-    let li = |s| {
-        Tensor::<1, Int>::from_data(
-            TensorData::new(lateral_index(cfg, f, s, aug.flip), [l1]),
-            device,
-        )
-    };
+    let idx: [Vec<i64>; 3] = core::array::from_fn(|s| lateral_index(cfg, f, s, aug.flip));
+    let li = |s: usize| Tensor::<1, Int>::from_data(TensorData::new(idx[s].clone(), [l1]), device);
     let w = gdp_weights(cfg, f);
-    let gdp_weight = Tensor::from_data(TensorData::new(w, [1, l1]), device);
-    let (warp1, warp2) = match warps {
+    let gdp_weight = Tensor::from_data(TensorData::new(w.clone(), [1, l1]), device);
+    let host = |v: &[i64]| {
+        v.iter()
+            .map(|&i| u32::try_from(i).unwrap_or(u32::MAX))
+            .collect()
+    };
+    let gdp_maps = std::sync::Arc::new(GatherMaps {
+        idx: idx.iter().map(|v| host(v)).collect(),
+        weight: w,
+    });
+    let warp_map = |m: &[u32]| {
+        std::sync::Arc::new(GatherMaps {
+            idx: vec![m
+                .iter()
+                .map(|&i| if i == OUTSIDE { 0 } else { i })
+                .collect()],
+            weight: m
+                .iter()
+                .map(|&i| if i == OUTSIDE { 0.0 } else { 1.0 })
+                .collect(),
+        })
+    };
+    let (warp1, warp2, warp_maps) = match warps {
         Some((w1, w2)) => (
             Some(warp_tensors(w1, device)),
             Some(warp_tensors(w2, device)),
+            Some([warp_map(w1), warp_map(w2)]),
         ),
-        None => (None, None),
+        None => (None, None, None),
     };
     FrameTensors {
         image,
@@ -375,6 +394,8 @@ pub fn frame_tensors(
         gdp_weight,
         warp1,
         warp2,
+        gdp_maps,
+        warp_maps,
     }
 }
 

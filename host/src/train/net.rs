@@ -20,6 +20,7 @@ use slcf_core::config::{Config, ConvSpec, LayerId, LAYERS};
 use slcf_core::model::quant::ActId;
 
 use super::fake_quant::FakeQuant;
+use super::fast::gather::{gather, GatherMaps};
 use super::fast::{conv_op, OpSet};
 
 /// One 2D conv (`c0..c3`, `lat1..lat3`) with its shape from the configuration.
@@ -232,6 +233,10 @@ pub struct FrameTensors {
     pub warp1: Option<(Tensor<1, Int>, Tensor<2>)>,
     /// Warp of h2 (`[L2]`, mask `[1, L2]`).
     pub warp2: Option<(Tensor<1, Int>, Tensor<2>)>,
+    /// The same GDP gather on the host (lateral indices, weights) for the fast ops.
+    pub gdp_maps: std::sync::Arc<GatherMaps>,
+    /// The same warps on the host (index, 0/1 mask) for the fast ops, h1 then h2.
+    pub warp_maps: Option<[std::sync::Arc<GatherMaps>; 2]>,
 }
 
 /// Output of one frame: logits at L1 and the new hidden states.
@@ -361,6 +366,47 @@ impl SlcfNet {
         }
     }
 
+    /// The GDP with burn's operations: three selects, their sum, times the weight.
+    fn gdp_burn(cfg: &Config, lats: [Tensor<4>; 3], f: &FrameTensors) -> Tensor<5> {
+        let g1 = cfg.grid(0);
+        let mut g: Option<Tensor<2>> = None;
+        for (lat, idx) in lats.into_iter().zip(f.lat_index.iter()) {
+            let [_, c, h, w] = lat.dims();
+            let v = lat.reshape([c, h * w]).select(1, idx.clone());
+            g = Some(match g {
+                None => v,
+                Some(acc) => acc + v,
+            });
+        }
+        let lat = cfg.lat as usize;
+        let g = match g {
+            Some(g) => g.mul(f.gdp_weight.clone()),
+            None => Tensor::zeros([lat, g1.len()], &f.image.device()),
+        };
+        g.reshape([1, lat, g1.x, g1.y, g1.z])
+    }
+
+    /// The warp of both hidden states: the fused gather with [`OpSet::Fast`] (when the host
+    /// maps are there and fit), burn's select + mul otherwise.
+    fn warp_both(
+        &self,
+        (h1, h2): (Tensor<5>, Tensor<5>),
+        f: &FrameTensors,
+        (i1, m1): &(Tensor<1, Int>, Tensor<2>),
+        (i2, m2): &(Tensor<1, Int>, Tensor<2>),
+    ) -> (Tensor<5>, Tensor<5>) {
+        if let (OpSet::Fast, Some([w1, w2])) = (self.ops(), &f.warp_maps) {
+            let (d1, d2) = (h1.dims(), h2.dims());
+            if let (Some(a), Some(b)) = (
+                gather(vec![h1.clone()], w1, d1),
+                gather(vec![h2.clone()], w2, d2),
+            ) {
+                return (a, b);
+            }
+        }
+        (Self::warp(h1, i1, m1), Self::warp(h2, i2, m2))
+    }
+
     /// Gathers the previous hidden state `[1, c, X, Y, Z]` through a warp map.
     fn warp(h: Tensor<5>, idx: &Tensor<1, Int>, mask: &Tensor<2>) -> Tensor<5> {
         let [n, c, a, b, d] = h.dims();
@@ -413,21 +459,15 @@ impl SlcfNet {
             a4(self.lat2.forward_q(x2, q), ActId::Lat),
             a4(self.lat3.forward_q(x3, q), ActId::Lat),
         ];
-        let mut g: Option<Tensor<2>> = None;
-        for (lat, idx) in lats.into_iter().zip(f.lat_index.iter()) {
-            let [_, c, h, w] = lat.dims();
-            let v = lat.reshape([c, h * w]).select(1, idx.clone());
-            g = Some(match g {
-                None => v,
-                Some(acc) => acc + v,
-            });
-        }
         let lat = cfg.lat as usize;
-        let g = match g {
-            Some(g) => g.mul(f.gdp_weight.clone()),
-            None => Tensor::zeros([lat, g1.len()], &f.image.device()),
+        let fused = match self.ops() {
+            OpSet::Fast => gather(lats.to_vec(), &f.gdp_maps, [1, lat, g1.x, g1.y, g1.z]),
+            OpSet::Burn => None,
         };
-        let g = a5(g.reshape([1, lat, g1.x, g1.y, g1.z]), ActId::Gdp);
+        let g = match fused {
+            Some(g) => a5(g, ActId::Gdp),
+            None => a5(Self::gdp_burn(cfg, lats, f), ActId::Gdp),
+        };
         let e1 = a5(self.e1.forward_q(g, q), ActId::E1);
         let d1 = a5(self.d1.forward_q(e1.clone(), q), ActId::D1);
         let e2 = a5(self.e2.forward_q(d1, q), ActId::E2);
@@ -436,9 +476,7 @@ impl SlcfNet {
         let u3 = a5(self.u3.forward_q(e3, q), ActId::U3);
         let s2 = a5(self.up2_add(u3, e2), ActId::H2);
         let (h1p, h2p) = match (prev, &f.warp1, &f.warp2) {
-            (Some((h1, h2)), Some((i1, m1)), Some((i2, m2))) => {
-                (Self::warp(h1, i1, m1), Self::warp(h2, i2, m2))
-            }
+            (Some(h), Some(w1), Some(w2)) => self.warp_both(h, f, w1, w2),
             _ => (
                 self.initial(&self.h1_init, [g1.x, g1.y, g1.z]),
                 self.initial(&self.h2_init, [g2.x, g2.y, g2.z]),
