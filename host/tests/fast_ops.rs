@@ -36,62 +36,11 @@ const TOL: f64 = 1e-4;
 /// The kitti-mini root (`$SLCF_KITTI_ROOT`, else `../../shared/kitti-mini` beside the
 /// workspace), or `None` after printing (and logging) why (the test then skips; `CI=true` makes
 /// it fail). The same as `tests/train.rs`.
+mod common;
+use common::Tmp;
+
 fn kitti_root() -> Option<PathBuf> {
-    let p = match std::env::var_os("SLCF_KITTI_ROOT") {
-        Some(p) => PathBuf::from(p),
-        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/kitti-mini"),
-    };
-    if p.join("dataset/sequences").is_dir() {
-        return Some(p);
-    }
-    let why = format!(
-        "kitti-mini not found at {} (set SLCF_KITTI_ROOT)",
-        p.display()
-    );
-    // The skip log of `cargo xtask test` (the same format as `slcf_tests::log_skip`, which
-    // this crate cannot depend on): one line `GROUP<TAB>REASON`, the group this binary.
-    if let Some(log) = std::env::var_os("SLCF_SKIP_LOG") {
-        use std::io::Write;
-        let _ = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(log)
-            .and_then(|mut f| f.write_all(format!("fast_ops\t{why}\n").as_bytes()));
-    }
-    assert!(
-        std::env::var("CI").as_deref() != Ok("true"),
-        "{why}; CI=true requires it"
-    );
-    eprintln!("skipping: {why}");
-    None
-}
-
-/// A fresh directory under the target's temporary folder, removed on drop (as in
-/// `tests/train.rs`).
-struct Tmp(PathBuf);
-
-impl Tmp {
-    fn new() -> Tmp {
-        use std::sync::atomic::{AtomicU32, Ordering};
-        static N: AtomicU32 = AtomicU32::new(0);
-        let p = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!(
-            "fast-ops-test-{}-{}",
-            std::process::id(),
-            N.fetch_add(1, Ordering::SeqCst)
-        ));
-        let _ = std::fs::remove_dir_all(&p);
-        std::fs::create_dir_all(&p).unwrap();
-        Tmp(p)
-    }
-    fn path(&self) -> &Path {
-        &self.0
-    }
-}
-
-impl Drop for Tmp {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
+    common::kitti_root("fast_ops")
 }
 
 /// The prepared-frame cache shared with `tests/train.rs`.
@@ -950,7 +899,7 @@ fn fused_loss_matches_burn_losses() {
 fn twenty_steps_give_the_same_loss_curve_with_either_op_set() {
     let Some(root) = kitti_root() else { return };
     let run = |ops: OpSet| {
-        let out = Tmp::new();
+        let out = Tmp::new("fast-ops-test");
         let mut o = TrainOptions::new(root.clone(), out.path().to_path_buf(), 20);
         o.train = vec!["00".into()];
         o.val = vec![];

@@ -13,62 +13,11 @@ use slcf_host::train::{train, TrainError, TrainOptions};
 /// The kitti-mini root (`$SLCF_KITTI_ROOT`, else `../../shared/kitti-mini` beside the
 /// workspace), or `None` after printing (and logging) why (the test then skips; `CI=true` makes
 /// it fail).
+mod common;
+use common::Tmp;
+
 fn kitti_root() -> Option<PathBuf> {
-    let p = match std::env::var_os("SLCF_KITTI_ROOT") {
-        Some(p) => PathBuf::from(p),
-        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/kitti-mini"),
-    };
-    if p.join("dataset/sequences").is_dir() {
-        return Some(p);
-    }
-    let why = format!(
-        "kitti-mini not found at {} (set SLCF_KITTI_ROOT)",
-        p.display()
-    );
-    // The skip log of `cargo xtask test` (the same format as `slcf_tests::log_skip`, which
-    // this crate cannot depend on): one line `GROUP<TAB>REASON`.
-    if let Some(log) = std::env::var_os("SLCF_SKIP_LOG") {
-        use std::io::Write;
-        let _ = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(log)
-            .and_then(|mut f| f.write_all(format!("train\t{why}\n").as_bytes()));
-    }
-    assert!(
-        std::env::var("CI").as_deref() != Ok("true"),
-        "{why}; CI=true requires it"
-    );
-    eprintln!("skipping: {why}");
-    None
-}
-
-/// A fresh directory under the target's temporary folder, removed on drop (no `tempfile`:
-/// the host's dev-dependencies would change burn's feature set and force a rebuild of it).
-struct Tmp(PathBuf);
-
-impl Tmp {
-    fn new() -> Tmp {
-        use std::sync::atomic::{AtomicU32, Ordering};
-        static N: AtomicU32 = AtomicU32::new(0);
-        let p = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!(
-            "train-test-{}-{}",
-            std::process::id(),
-            N.fetch_add(1, Ordering::SeqCst)
-        ));
-        let _ = std::fs::remove_dir_all(&p);
-        std::fs::create_dir_all(&p).unwrap();
-        Tmp(p)
-    }
-    fn path(&self) -> &Path {
-        &self.0
-    }
-}
-
-impl Drop for Tmp {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
+    common::kitti_root("train")
 }
 
 fn cache() -> PathBuf {
@@ -89,7 +38,7 @@ fn opts(root: &Path, out: &Path, steps: u64) -> TrainOptions {
 #[test]
 fn five_steps_on_two_frames_lower_the_loss() {
     let Some(root) = kitti_root() else { return };
-    let out = Tmp::new();
+    let out = Tmp::new("train-test");
     let mut o = opts(&root, out.path(), 5);
     o.flip = false;
     o.jitter = 0.0;
@@ -108,9 +57,9 @@ fn five_steps_on_two_frames_lower_the_loss() {
 #[test]
 fn resume_reproduces_the_uninterrupted_run() {
     let Some(root) = kitti_root() else { return };
-    let a = Tmp::new();
+    let a = Tmp::new("train-test");
     let straight = train(&opts(&root, a.path(), 3)).unwrap();
-    let b = Tmp::new();
+    let b = Tmp::new("train-test");
     train(&opts(&root, b.path(), 2)).unwrap();
     let mut o = opts(&root, b.path(), 3);
     o.resume = true;
@@ -143,10 +92,10 @@ fn burn_in_starts_pairs_from_a_carried_state_and_resumes_exactly() {
         o.burn_in = burn_in;
         o
     };
-    let plain_dir = Tmp::new();
+    let plain_dir = Tmp::new("train-test");
     let plain = train(&with(plain_dir.path(), 4, 0)).unwrap();
     assert!(logged_burn_ins(plain_dir.path()).iter().all(|&k| k == 0));
-    let a = Tmp::new();
+    let a = Tmp::new("train-test");
     let straight = train(&with(a.path(), 4, 2)).unwrap();
     let ks = logged_burn_ins(a.path());
     assert_eq!(ks.len(), 4);
@@ -158,7 +107,7 @@ fn burn_in_starts_pairs_from_a_carried_state_and_resumes_exactly() {
     assert_eq!(straight.losses[..first], plain.losses[..first]);
     assert_ne!(straight.losses[first], plain.losses[first]);
     // Exact resume with a burn-in: the prefix length comes from the step's RNG.
-    let b = Tmp::new();
+    let b = Tmp::new("train-test");
     train(&with(b.path(), 2, 2)).unwrap();
     let mut o = with(b.path(), 4, 2);
     o.resume = true;
@@ -187,10 +136,10 @@ fn shipped(name: &str) -> PathBuf {
 #[test]
 fn qat_adds_the_fake_quant_agreement_loss_to_the_first_step() {
     let Some(root) = kitti_root() else { return };
-    let plain_dir = Tmp::new();
+    let plain_dir = Tmp::new("train-test");
     let plain = train(&opts(&root, plain_dir.path(), 2)).unwrap();
     assert!(logged_qat_kl(plain_dir.path()).iter().all(Option::is_none));
-    let q = Tmp::new();
+    let q = Tmp::new("train-test");
     let mut o = opts(&root, q.path(), 2);
     o.qat = Some(shipped("slcf-s.int8.slcf"));
     o.qat_weight = 2.0;
@@ -215,7 +164,7 @@ fn qat_adds_the_fake_quant_agreement_loss_to_the_first_step() {
 #[test]
 fn qat_validation_recalibrates_the_ranges_and_logs_the_agreement() {
     let Some(root) = kitti_root() else { return };
-    let out = Tmp::new();
+    let out = Tmp::new("train-test");
     let mut o = opts(&root, out.path(), 1);
     o.val = vec!["09".into()];
     o.qat = Some(shipped("slcf-s.int8.slcf"));
@@ -238,7 +187,7 @@ fn qat_validation_recalibrates_the_ranges_and_logs_the_agreement() {
 #[test]
 fn qat_teacher_distils_with_the_agreement_loss_alone() {
     let Some(root) = kitti_root() else { return };
-    let out = Tmp::new();
+    let out = Tmp::new("train-test");
     let mut o = opts(&root, out.path(), 4);
     o.flip = false;
     o.jitter = 0.0;
@@ -272,7 +221,7 @@ fn qat_teacher_distils_with_the_agreement_loss_alone() {
 #[test]
 fn qat_teacher_without_qat_is_a_clear_error() {
     let Some(root) = kitti_root() else { return };
-    let out = Tmp::new();
+    let out = Tmp::new("train-test");
     let mut o = opts(&root, out.path(), 1);
     o.qat_teacher = Some(shipped("slcf-s.f32.slcf"));
     match train(&o) {
@@ -287,7 +236,7 @@ fn qat_teacher_without_qat_is_a_clear_error() {
 #[test]
 fn qat_with_a_float_file_is_a_clear_error() {
     let Some(root) = kitti_root() else { return };
-    let out = Tmp::new();
+    let out = Tmp::new("train-test");
     let mut o = opts(&root, out.path(), 1);
     o.qat = Some(shipped("slcf-s.f32.slcf"));
     match train(&o) {
@@ -353,7 +302,7 @@ fn fake_quant_forward_is_the_float_one_when_off_and_close_to_it_when_on() {
 
 #[test]
 fn root_without_sequences_is_a_clear_error() {
-    let dir = Tmp::new();
+    let dir = Tmp::new("train-test");
     let e = train(&opts(dir.path(), &dir.path().join("out"), 1)).unwrap_err();
     assert!(matches!(e, TrainError::NoSequences { .. }), "{e}");
     assert!(e.to_string().contains("no SemanticKITTI sequences"), "{e}");
@@ -362,7 +311,7 @@ fn root_without_sequences_is_a_clear_error() {
 /// A copy of the first two frames of kitti-mini sequence 00 (calib, images, scans, labels,
 /// poses) in a temporary root; `skip` names files to leave out.
 fn mini_copy(root: &Path, skip: &[&str]) -> Tmp {
-    let dir = Tmp::new();
+    let dir = Tmp::new("train-test");
     let src = root.join("dataset/sequences/00");
     let dst = dir.path().join("dataset/sequences/00");
     for sub in ["image_2", "velodyne", "labels"] {
@@ -409,7 +358,7 @@ fn frame_without_labels_is_a_clear_error() {
 
 #[test]
 fn gpu_without_gpu_is_a_clear_error() {
-    let dir = Tmp::new();
+    let dir = Tmp::new("train-test");
     let mut o = opts(dir.path(), &dir.path().join("out"), 1);
     o.gpu = true;
     let e = train(&o).unwrap_err();

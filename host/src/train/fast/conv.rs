@@ -881,7 +881,7 @@ pub fn weight_grad(g: &ConvGeom, x: &[f32], dy: &[f32], dw: &mut [f32], db: &mut
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// Direct 7-loop conv: the definition the tiled kernels must equal.
@@ -931,7 +931,8 @@ mod tests {
         y
     }
 
-    fn lcg(n: usize, seed: u64) -> Vec<f32> {
+    /// Deterministic values in [-0.5, 0.5) (an LCG), for the kernel tests.
+    pub(crate) fn lcg(n: usize, seed: u64) -> Vec<f32> {
         let mut s = seed;
         (0..n)
             .map(|_| {
@@ -943,7 +944,8 @@ mod tests {
             .collect()
     }
 
-    fn rel(a: &[f32], b: &[f32]) -> f64 {
+    /// Relative L2 distance `||a - b|| / ||b||`.
+    pub(crate) fn rel(a: &[f32], b: &[f32]) -> f64 {
         let num: f64 = a.iter().zip(b).map(|(x, y)| ((x - y) as f64).powi(2)).sum();
         let den: f64 = b.iter().map(|y| (*y as f64).powi(2)).sum();
         (num / den.max(1e-30)).sqrt()
