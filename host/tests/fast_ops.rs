@@ -639,7 +639,12 @@ fn forward_after_c0(
     let h1 = net.f1.forward(Tensor::cat(vec![s1, h1p], 1));
     let hd = net.hd.forward(h1.clone());
     let logits = net.cls.forward(hd);
-    FrameOutput { logits, h1, h2 }
+    FrameOutput {
+        logits,
+        h1,
+        h2,
+        aux: Vec::new(),
+    }
 }
 
 /// c0's weight and bias gradients, summed in f64 over the frames: for each frame, its input

@@ -57,6 +57,15 @@ pub struct Args {
     /// Weight of the inter-frame consistency loss (0 = off).
     #[arg(long, default_value_t = 0.0)]
     pub consistency: f32,
+    /// Weight of the auxiliary 2D semantic loss: a training-only linear head on the three
+    /// lateral maps, trained against the LiDAR point labels projected into the image
+    /// (0 = off; the head is never exported).
+    #[arg(long, default_value_t = 0.0)]
+    pub aux2d: f32,
+    /// Factor on the empty class's cross-entropy weight (1 = MonoScene's class weights as
+    /// they are; larger pays more for empty voxels called occupied: precision over recall).
+    #[arg(long, default_value_t = 1.0)]
+    pub empty_weight: f32,
     /// Run up to N earlier frames of the sequence (no gradient, a random count per step)
     /// before each training pair, so that the pair starts from a carried state as in
     /// inference instead of always from the learned initial state (0 = the paper's pairs).
@@ -171,6 +180,8 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     o.lr_decay = a.lr_decay;
     o.sigma = a.sigma;
     o.consistency = a.consistency;
+    o.aux2d = a.aux2d;
+    o.empty_weight = a.empty_weight;
     o.burn_in = a.burn_in;
     o.burn_in_init = a.burn_in_init;
     o.qat = a.qat;

@@ -126,6 +126,7 @@ impl Reference {
             scan_occ: Vec::new(),
             fov_full: Vec::new(),
             t_velo,
+            pix_labels: Vec::new(),
         };
         let prev = if seq_start { None } else { self.prev.take() };
         let (maps, state) = match prev {

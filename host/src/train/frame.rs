@@ -24,7 +24,7 @@ pub const NO_PIXEL: u32 = u32::MAX;
 /// Warp index of a voxel whose source lies outside the previous grid (the contract's `OUTSIDE`).
 pub const OUTSIDE: u32 = u32::MAX;
 
-const MAGIC: &[u8; 8] = b"SLCFTRF2";
+const MAGIC: &[u8; 8] = b"SLCFTRF3";
 
 /// One frame, prepared for training and evaluation.
 #[derive(Clone, Debug, PartialEq)]
@@ -55,7 +55,14 @@ pub struct PreparedFrame {
     pub fov_full: Vec<u8>,
     /// LiDAR-frame pose `T_velo` of this frame, row-major 4x4.
     pub t_velo: [f64; 16],
+    /// Class (1..classes) of the nearest labelled LiDAR return at each network-image pixel
+    /// (row-major `img_h x img_w`), [`NO_LABEL`] where no return with a class landed: the
+    /// target of the auxiliary 2D semantic loss (docs/training.md, "Auxiliary 2D loss").
+    pub pix_labels: Vec<u8>,
 }
+
+/// Pixel label where no labelled LiDAR return landed (ignored by the losses).
+pub const NO_LABEL: u8 = 255;
 
 fn put<W: Write>(w: &mut W, bytes: &[u8]) -> std::io::Result<()> {
     w.write_all(&(bytes.len() as u64).to_le_bytes())?;
@@ -128,6 +135,7 @@ impl PreparedFrame {
             for v in self.t_velo {
                 w.write_all(&v.to_le_bytes())?;
             }
+            put(&mut w, &self.pix_labels)?;
             w.flush()
         };
         go().map_err(io)?;
@@ -170,6 +178,7 @@ impl PreparedFrame {
                 r.read_exact(&mut b8)?;
                 *v = f64::from_le_bytes(b8);
             }
+            let pix_labels = get(&mut r)?;
             Ok(PreparedFrame {
                 seq,
                 frame,
@@ -184,6 +193,7 @@ impl PreparedFrame {
                 scan_occ,
                 fov_full,
                 t_velo,
+                pix_labels,
             })
         };
         go().ok()
@@ -204,6 +214,7 @@ impl PreparedFrame {
             && self.labels_full.len() == full
             && self.scan_occ.len() == full
             && self.fov_full.len() == full
+            && self.pix_labels.len() == img.len()
     }
 }
 
@@ -324,6 +335,48 @@ pub fn lateral_index(cfg: &Config, f: &PreparedFrame, s: usize, flip: bool) -> V
         .collect()
 }
 
+/// The auxiliary 2D loss's target on lateral map `s` (`cfg.lateral_dims(s)`, row-major):
+/// for each map cell the most frequent class among the labelled pixels it covers (the cells of
+/// [`lateral_index`]: `min(row / stride, h - 1)`, `min(col / stride, w - 1)`, `col` mirrored
+/// under the flip), ties to the smallest class; [`NO_LABEL`] where no pixel of the cell is
+/// labelled.
+pub fn lateral_labels(cfg: &Config, f: &PreparedFrame, s: usize, flip: bool) -> Vec<u8> {
+    let (w, h) = (f.img_w as usize, f.img_h as usize);
+    let stride = Config::lateral_stride(s);
+    let ld = cfg.lateral_dims(s);
+    let classes = cfg.classes as usize;
+    let cells = ld.h * ld.w;
+    let mut hist = vec![0u16; cells * classes];
+    for r in 0..h {
+        for c in 0..w {
+            let Some(&y) = f.pix_labels.get(r * w + c) else {
+                continue;
+            };
+            if (y as usize) >= classes {
+                continue;
+            }
+            let c = if flip { w - 1 - c } else { c };
+            let cell = (r / stride).min(ld.h - 1) * ld.w + (c / stride).min(ld.w - 1);
+            if let Some(n) = hist.get_mut(cell * classes + y as usize) {
+                *n = n.saturating_add(1);
+            }
+        }
+    }
+    hist.chunks_exact(classes)
+        .map(|hc| {
+            let (best, n) = hc
+                .iter()
+                .enumerate()
+                .fold((0, 0), |b, (k, &n)| if n > b.1 { (k, n) } else { b });
+            if n == 0 {
+                NO_LABEL
+            } else {
+                best as u8
+            }
+        })
+        .collect()
+}
+
 /// Converts a warp map to a gather index (OUTSIDE -> 0) and its 0/1 mask.
 pub fn warp_tensors(map: &[u32], device: &Device) -> (Tensor<1, Int>, Tensor<2>) {
     let n = map.len();
@@ -420,6 +473,7 @@ mod tests {
             scan_occ: vec![],
             fov_full: vec![],
             t_velo: [0.0; 16],
+            pix_labels: vec![NO_LABEL; 1220 * 370],
         }
     }
 
@@ -453,6 +507,30 @@ mod tests {
         assert_eq!(flipped, vec![304, 0, 305 + (1219 - 17) / 4, 0]);
         let s16 = lateral_index(&SLCF_S, &f, 2, false);
         assert_eq!(s16[1], 76);
+    }
+
+    #[test]
+    fn lateral_labels_take_the_mode_of_each_cell_and_follow_the_flip() {
+        let mut f = frame(vec![0, 1, 2, 3]);
+        let w = 1220;
+        // Cell (0, 0) at stride 4: three pixels of class 9, two of class 4.
+        for (i, y) in [(0, 9), (1, 9), (w + 2, 9), (2 * w, 4), (3 * w + 3, 4)] {
+            f.pix_labels[i] = y;
+        }
+        // Cell (1, 2): a tie between 7 and 5 goes to the smaller class.
+        f.pix_labels[4 * w + 8] = 7;
+        f.pix_labels[5 * w + 9] = 5;
+        let l = lateral_labels(&SLCF_S, &f, 0, false);
+        let ld = SLCF_S.lateral_dims(0);
+        assert_eq!(l.len(), ld.h * ld.w);
+        assert_eq!(l[0], 9);
+        assert_eq!(l[ld.w + 2], 5);
+        assert_eq!(l.iter().filter(|&&y| y != NO_LABEL).count(), 2);
+        // Mirrored: column c lands in the cell of column w - 1 - c.
+        let m = lateral_labels(&SLCF_S, &f, 0, true);
+        assert_eq!(m[(w - 1) / 4], 9);
+        assert_eq!(m[ld.w + (w - 1 - 8) / 4], 5);
+        assert_eq!(m[0], NO_LABEL);
     }
 
     #[test]

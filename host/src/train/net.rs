@@ -217,6 +217,12 @@ pub struct SlcfNet {
     pub h1_init: Param<Tensor<2>>,
     /// Learned initial h2: `[ch1]` or `[ch1, L2]`.
     pub h2_init: Param<Tensor<2>>,
+    /// Training-only auxiliary 2D semantic head (`slcf train --aux2d`): one linear 1x1 conv
+    /// `lat -> classes` shared by the three lateral maps, so that what the GDP lifts into the
+    /// volume is linearly decodable to classes (docs/training.md, "Auxiliary 2D loss"). Not
+    /// part of the network's graph: never exported ([`Self::named_tensors`]), `None` in a
+    /// network loaded from a model file.
+    pub aux: Option<Conv2>,
 }
 
 /// Host-prepared, per-frame input tensors of the network.
@@ -248,6 +254,9 @@ pub struct FrameOutput {
     pub h1: Tensor<5>,
     /// New h2 `[1, ch1, X2, Y2, Z2]`.
     pub h2: Tensor<5>,
+    /// The auxiliary head's class logits on each lateral map, `[1, classes, h_s, w_s]` for
+    /// `s` = 0, 1, 2 (strides 4, 8, 16); empty when the network has no head.
+    pub aux: Vec<Tensor<4>>,
 }
 
 /// Nearest-neighbour x2 upsampling of `[1, C, X, Y, Z]` (reshape + expand; burn has no 3D
@@ -299,7 +308,28 @@ impl SlcfNet {
             cls: c3(LayerId::Cls, rng),
             h1_init: init(0),
             h2_init: init(1),
+            aux: None,
         }
+    }
+
+    /// Adds the auxiliary 2D head ([`Self::aux`]), weights drawn from an RNG seeded with
+    /// `seed`, bias 0.
+    pub fn with_aux(mut self, cfg: &Config, device: &Device, seed: u64) -> Self {
+        let spec = ConvSpec {
+            dims: 2,
+            cin: cfg.lat as usize,
+            cout: cfg.classes as usize,
+            k: 1,
+            stride: 1,
+            pad: 0,
+            dil: 1,
+            relu: false,
+        };
+        let mut rng = StdRng::seed_from_u64(seed ^ 0xa0c2_d5e1);
+        let mut head = Conv2::new(&spec, &mut rng, device);
+        head.ops = self.ops();
+        self.aux = Some(head);
+        self
     }
 
     /// Selects the implementation of every conv ([`OpSet`]; a new network uses the fast ops).
@@ -329,6 +359,9 @@ impl SlcfNet {
             &mut self.cls,
         ] {
             c.ops = ops;
+        }
+        if let Some(a) = self.aux.as_mut() {
+            a.ops = ops;
         }
         self
     }
@@ -459,6 +492,10 @@ impl SlcfNet {
             a4(self.lat2.forward_q(x2, q), ActId::Lat),
             a4(self.lat3.forward_q(x3, q), ActId::Lat),
         ];
+        let aux = match &self.aux {
+            Some(head) => lats.iter().map(|l| head.forward(l.clone())).collect(),
+            None => Vec::new(),
+        };
         let lat = cfg.lat as usize;
         let fused = match self.ops() {
             OpSet::Fast => gather(lats.to_vec(), &f.gdp_maps, [1, lat, g1.x, g1.y, g1.z]),
@@ -495,7 +532,12 @@ impl SlcfNet {
         );
         let hd = a5(self.hd.forward_q(h1.clone(), q), ActId::Hd);
         let logits = self.cls.forward_q(hd, q);
-        FrameOutput { logits, h1, h2 }
+        FrameOutput {
+            logits,
+            h1,
+            h2,
+            aux,
+        }
     }
 
     /// Every weight tensor in the core's naming: `("e1.w", shape, values)`, `("e1.b", ..)`, ...

@@ -14,7 +14,8 @@
 
 use std::path::{Path, PathBuf};
 
-use slcf_core::camera::Camera;
+use slcf_core::camera::{Camera, ImageSpace};
+use slcf_core::classes::learning_map;
 use slcf_core::config::Config;
 use slcf_core::fov::voxel_pixel_table;
 use slcf_core::grid::Grid;
@@ -23,7 +24,7 @@ use slcf_core::sparse_depth::project_scan;
 use slcf_core::warp::warp_map;
 
 use super::error::TrainError;
-use super::frame::{PreparedFrame, NO_PIXEL, OUTSIDE};
+use super::frame::{PreparedFrame, NO_LABEL, NO_PIXEL, OUTSIDE};
 use super::run::TrainOptions;
 use crate::kitti::{Dataset, Sequence};
 
@@ -36,7 +37,7 @@ pub struct Prepared {
 }
 
 /// Version of the cache content; bump when any preparation step changes.
-const CACHE_VERSION: u32 = 1;
+const CACHE_VERSION: u32 = 2;
 
 fn camera(calib: &crate::kitti::Calib) -> Result<Camera, String> {
     Camera::new(&calib.p2(), &calib.tr).map_err(|e| format!("camera: {e:?}"))
@@ -59,6 +60,49 @@ fn sparse_depth(cfg: &Config, cam: &Camera, scan: &crate::kitti::Scan) -> Result
     let mut out = vec![0u16; cfg.image().len()];
     project_scan(cam, &pts, cfg.img_div as usize, &mut out)
         .map_err(|e| format!("sparse depth: {e:?}"))?;
+    Ok(out)
+}
+
+/// Pixel labels at image space (the auxiliary 2D loss's target, [`PreparedFrame::pix_labels`]):
+/// the `learning_map` class of the nearest LiDAR return per pixel, projected as
+/// [`project_scan`] projects depth (same camera, same crop, same nearest-wins rule);
+/// [`NO_LABEL`] where no return landed or the nearest one is unlabelled (class 0).
+/// `labels` holds one raw SemanticKITTI label per point (lower 16 bits: semantic id).
+pub fn pixel_labels(
+    cfg: &Config,
+    cam: &Camera,
+    scan: &crate::kitti::Scan,
+    labels: &[u32],
+) -> Result<Vec<u8>, String> {
+    if labels.len() != scan.points.len() {
+        return Err(format!(
+            "{} point labels for {} points",
+            labels.len(),
+            scan.points.len()
+        ));
+    }
+    let space = ImageSpace::new(cfg.img_div as usize).map_err(|e| format!("camera: {e:?}"))?;
+    let mut depth = vec![f32::INFINITY; space.len()];
+    let mut out = vec![NO_LABEL; space.len()];
+    for (pt, &raw) in scan.points.iter().zip(labels) {
+        let p = [pt[0], pt[1], pt[2]];
+        if !p.iter().all(|v| v.is_finite()) {
+            continue;
+        }
+        let Some((i, d)) = cam
+            .project(p)
+            .and_then(|pr| Some((space.pixel_index(&pr)?, pr.depth_m)))
+        else {
+            continue;
+        };
+        if let (Some(o), Some(best)) = (out.get_mut(i), depth.get_mut(i)) {
+            if d < *best {
+                *best = d;
+                let c = learning_map((raw & 0xffff) as u16);
+                *o = if c == 0 { NO_LABEL } else { c };
+            }
+        }
+    }
     Ok(out)
 }
 
@@ -157,6 +201,14 @@ pub fn prepare_frame(
     }
     let scan = seq.scan(frame)?;
     let sparse = sparse_depth(cfg, &cam, &scan).map_err(prep)?;
+    let point_labels =
+        seq.labels(frame, scan.points.len())?
+            .ok_or_else(|| TrainError::MissingLabels {
+                seq: seq.name().to_string(),
+                frame,
+                path: seq.labels_path(frame),
+            })?;
+    let pix_labels = pixel_labels(cfg, &cam, &scan, &point_labels).map_err(prep)?;
     let mut prior = vec![0u16; dims.len()];
     let mut scratch = vec![0u16; dims.len()];
     slcf_core::depth_prior::complete(&sparse, dims.w, dims.h, &mut prior, &mut scratch)
@@ -185,6 +237,7 @@ pub fn prepare_frame(
         scan_occ: gt.scan_occupancy,
         fov_full,
         t_velo: t_velo(&calib, &pose).map_err(prep)?,
+        pix_labels,
     })
 }
 
@@ -322,6 +375,7 @@ mod tests {
             scan_occ: vec![],
             fov_full: vec![],
             t_velo: [0.0; 16],
+            pix_labels: vec![],
         };
         for i in 0..4 {
             f.t_velo[i * 5] = 1.0;

@@ -32,7 +32,7 @@ use super::eval::{EvalAcc, Scores};
 use super::fake_quant::{Agreement, FakeQuant};
 use super::fast::loss::LossTargets;
 use super::fast::{loss_op, OpSet};
-use super::frame::{frame_tensors, Augment, PreparedFrame};
+use super::frame::{frame_tensors, lateral_labels, Augment, PreparedFrame};
 use super::loss::{
     agreement_kl, agreement_kl_weighted, class_weights, consistency, geo_scal, sem_scal,
     weighted_ce, Targets,
@@ -63,6 +63,12 @@ pub struct TrainOptions {
     pub sigma: Option<f32>,
     /// Weight of the inter-frame consistency loss (0 = off).
     pub consistency: f32,
+    /// Weight of the auxiliary 2D semantic loss on the lateral maps (0 = off, no head;
+    /// [`aux_loss`]).
+    pub aux2d: f32,
+    /// Factor on the empty class's cross-entropy weight (1 = MonoScene's `1 / ln(count)`
+    /// weights as they are): what the loss pays for an empty voxel called occupied.
+    pub empty_weight: f32,
     /// Burn-in: before the pair `(t-1, t)` of a step, run `k` earlier frames `t-1-k .. t-2`
     /// of its sequence forward without gradient, `k` uniform in `0..=min(burn_in, t-1)` (drawn
     /// from the step's RNG after the augmentation), and start frame `t-1` from their warped,
@@ -156,6 +162,8 @@ impl TrainOptions {
             lr_decay: 0.1,
             sigma: None,
             consistency: 0.0,
+            aux2d: 0.0,
+            empty_weight: 1.0,
             burn_in: 0,
             burn_in_init: 0.0,
             val_every: 100,
@@ -211,6 +219,12 @@ impl TrainOptions {
         }
         if !(self.consistency.is_finite() && self.consistency >= 0.0) {
             return bad("--consistency", "must be >= 0");
+        }
+        if !(self.aux2d.is_finite() && self.aux2d >= 0.0) {
+            return bad("--aux2d", "must be >= 0");
+        }
+        if !(self.empty_weight.is_finite() && self.empty_weight > 0.0) {
+            return bad("--empty-weight", "must be a positive number");
         }
         if !(self.qat_weight.is_finite() && self.qat_weight >= 0.0) {
             return bad("--qat-weight", "must be >= 0");
@@ -517,6 +531,39 @@ pub fn frame_loss(
     }
 }
 
+/// The auxiliary 2D semantic loss of one frame (docs/training.md, "Auxiliary 2D loss"): the
+/// mean over the three lateral maps of the class-weighted cross-entropy of the auxiliary
+/// head's logits (`out.aux`) against the frame's pixel labels reduced to each map
+/// ([`lateral_labels`], mirrored with the image under `flip`); cells without a labelled pixel
+/// are ignored. `None` when the network has no head or a map's size does not match its labels.
+pub fn aux_loss(
+    cfg: &Config,
+    out: &super::net::FrameOutput,
+    f: &PreparedFrame,
+    flip: bool,
+    class_weight: &[f32],
+    device: &Device,
+) -> Option<Tensor<1>> {
+    if out.aux.len() != 3 {
+        return None;
+    }
+    let mut sum: Option<Tensor<1>> = None;
+    for (s, logits) in out.aux.iter().enumerate() {
+        let [_, c, h, w] = logits.dims();
+        let labels = lateral_labels(cfg, f, s, flip);
+        if labels.len() != h * w || c != class_weight.len() {
+            return None;
+        }
+        let t = Targets::new(&labels, class_weight, device);
+        let l = weighted_ce(logits.clone().reshape([c, h * w]), &t);
+        sum = Some(match sum {
+            None => l,
+            Some(a) => a + l,
+        });
+    }
+    sum.map(|t| t.div_scalar(3.0))
+}
+
 /// The task loss of one training pair and what the optional extra losses reuse.
 pub struct PairLoss {
     /// Mean of the two frames' [`frame_loss`].
@@ -527,6 +574,8 @@ pub struct PairLoss {
     pub tb: super::net::FrameTensors,
     /// Output of frame `t-1`.
     pub oa: super::net::FrameOutput,
+    /// Output of frame `t`.
+    pub ob: super::net::FrameOutput,
     /// Logits `[C, L]` of frame `t-1`.
     pub la: Tensor<2>,
     /// Logits `[C, L]` of frame `t`.
@@ -576,6 +625,7 @@ pub fn pair_loss(
         ta,
         tb,
         oa,
+        ob,
         la,
         lb,
         w1,
@@ -975,7 +1025,10 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         }
     }
     let top_class = (1..counts.len()).max_by_key(|&c| counts[c]).unwrap_or(1) as u8;
-    let class_weight = class_weights(&counts);
+    let mut class_weight = class_weights(&counts);
+    if let Some(w) = class_weight.first_mut() {
+        *w *= o.empty_weight;
+    }
     let total: u64 = counts.iter().sum::<u64>().max(1);
     let prior: Vec<f32> = counts
         .iter()
@@ -983,6 +1036,9 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         .collect();
 
     let mut net = SlcfNet::new_seeded(&cfg, &ad, o.seed).with_cls_bias(&prior, &ad);
+    if o.aux2d > 0.0 {
+        net = net.with_aux(&cfg, &ad, o.seed);
+    }
     let mut optim = AdamWConfig::new()
         .with_weight_decay(o.weight_decay as f32)
         .with_epsilon(1e-8)
@@ -1022,7 +1078,11 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
                         .into(),
                 });
             }
-            net = n;
+            net = if o.aux2d > 0.0 {
+                n.with_aux(&cfg, &ad, o.seed)
+            } else {
+                n
+            };
             st.step = o.start_step;
             write_log(
                 &log,
@@ -1156,6 +1216,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         };
         let seq = &train_seqs[si];
         let (fa, fb) = (&seq[i - 1], &seq[i]);
+        let mut aux_value = None;
         let (burned, loss, qat_loss) = if let (Some(teacher), Some(fq)) = (&teacher, &fake) {
             let k = burn_in_len((o.burn_in, o.burn_in_init), &mut rng, seq, i - 1);
             let kl = distill_kl(
@@ -1187,12 +1248,22 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
                 ta,
                 tb,
                 oa,
+                ob,
                 la,
                 lb,
                 w1,
                 start,
             } = pair_loss(&net, &cfg, (fa, fb), &aug, start, &class_weight, &ad);
             let mut loss = loss;
+            if o.aux2d > 0.0 {
+                let a = aux_loss(&cfg, &oa, fa, aug.flip, &class_weight, &ad);
+                let b = aux_loss(&cfg, &ob, fb, aug.flip, &class_weight, &ad);
+                if let (Some(a), Some(b)) = (a, b) {
+                    let l = (a + b).div_scalar(2.0);
+                    aux_value = tensor_vec(l.clone().into_data()).first().map(|&v| v as f64);
+                    loss = loss + l.mul_scalar(o.aux2d);
+                }
+            }
             let mut qat_loss = None;
             if let Some(fq) = &fake {
                 let qa = net.forward_q(&cfg, &ta, start, Some(fq));
@@ -1248,7 +1319,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         let dt = t0.elapsed().as_secs_f64();
         write_log(
             &log,
-            &serde_json::json!({"step": st.step, "loss": value, "lr": lr_at(o, step), "secs": dt, "pair": [fb.seq, fb.frame], "burn_in": burned, "qat_kl": qat_loss}),
+            &serde_json::json!({"step": st.step, "loss": value, "lr": lr_at(o, step), "secs": dt, "pair": [fb.seq, fb.frame], "burn_in": burned, "qat_kl": qat_loss, "aux2d": aux_value}),
         )?;
         bar.set_position(st.step);
         bar.set_message(format!(
