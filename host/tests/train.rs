@@ -387,3 +387,121 @@ fn default_train_is_every_sequence_but_the_validation_ones() {
     assert!(got.windows(2).all(|w| w[0] < w[1]), "sorted: {got:?}");
     assert!(got.iter().all(|n| all.contains(n)));
 }
+
+/// The auxiliary loss's pixel labels on a real frame: the nearest return's class where a
+/// labelled point landed, so every labelled pixel also has a sparse depth (same projection and
+/// crop), a few percent of the pixels are labelled, and the road is among the classes.
+#[test]
+fn pixel_labels_follow_the_sparse_depth_projection() {
+    let Some(root) = kitti_root() else { return };
+    let ds = slcf_host::kitti::Dataset::open(&root).expect("kitti-mini");
+    let seq = ds.sequence("00").expect("seq 00");
+    let cfg = TrainOptions::new(root.clone(), root.clone(), 1).config();
+    let frame = seq.frames()[0];
+    let pf = slcf_host::train::prepare::prepare_frame(&cfg, seq, frame).expect("prepare");
+    let calib = seq.calib().expect("calib");
+    let cam = slcf_core::camera::Camera::new(&calib.p2(), &calib.tr).expect("camera");
+    let scan = seq.scan(frame).expect("scan");
+    let pts: Vec<f32> = scan.points.iter().flatten().copied().collect();
+    let mut depth = vec![0u16; cfg.image().len()];
+    slcf_core::sparse_depth::project_scan(&cam, &pts, cfg.img_div as usize, &mut depth)
+        .expect("project");
+    assert_eq!(pf.pix_labels.len(), depth.len());
+    let labelled: Vec<usize> = (0..depth.len())
+        .filter(|&i| pf.pix_labels[i] != slcf_host::train::frame::NO_LABEL)
+        .collect();
+    let frac = labelled.len() as f64 / depth.len() as f64;
+    assert!((0.01..0.15).contains(&frac), "labelled share {frac}");
+    assert!(
+        labelled.iter().all(|&i| depth[i] != 0),
+        "label without depth"
+    );
+    assert!(labelled
+        .iter()
+        .all(|&i| (1..20).contains(&pf.pix_labels[i])));
+    let road = labelled.iter().filter(|&&i| pf.pix_labels[i] == 9).count();
+    assert!(
+        road * 10 > labelled.len(),
+        "road: {road} of {}",
+        labelled.len()
+    );
+    // Reduced to lateral map 0 (stride 4): some cells labelled, none outside the classes.
+    let l0 = slcf_host::train::frame::lateral_labels(&cfg, &pf, 0, false);
+    let n0 = l0.iter().filter(|&&y| y != 255).count();
+    assert!(n0 > 0 && l0.iter().all(|&y| y == 255 || (1..20).contains(&y)));
+}
+
+/// `--aux2d`: the step log carries the auxiliary loss, which falls on two frames, and the
+/// exported model has no trace of the training-only head (same tensors as without it).
+#[test]
+fn aux2d_loss_falls_and_its_head_is_not_exported() {
+    let Some(root) = kitti_root() else { return };
+    let out = Tmp::new("train-test");
+    let mut o = opts(&root, out.path(), 6);
+    o.flip = false;
+    o.jitter = 0.0;
+    o.lr = 1e-3;
+    o.aux2d = 1.0;
+    train(&o).unwrap();
+    let log = std::fs::read_to_string(out.path().join("log.jsonl")).unwrap();
+    let aux: Vec<f64> = log
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| v.get("aux2d").and_then(|a| a.as_f64()))
+        .collect();
+    assert_eq!(aux.len(), 6, "{log}");
+    assert!(aux.iter().all(|v| v.is_finite() && *v > 0.0), "{aux:?}");
+    assert!(aux[5] < aux[0], "aux loss did not fall: {aux:?}");
+    let dev = slcf_host::train::Device::flex();
+    let (net, _) =
+        slcf_host::train::export::load_slcf(&out.path().join("model.f32.slcf"), &dev).unwrap();
+    assert!(net.aux.is_none());
+    let names: Vec<String> = net.named_tensors().into_iter().map(|t| t.0).collect();
+    assert_eq!(
+        names.len(),
+        2 * slcf_core::config::LAYERS.len() + 2,
+        "{names:?}"
+    );
+    let mut bad = o.clone();
+    bad.aux2d = -1.0;
+    let e = train(&bad).unwrap_err();
+    assert!(e.to_string().contains("--aux2d"), "{e}");
+}
+
+/// `--empty-weight F` scales the empty class's cross-entropy weight (kept in the checkpoint's
+/// state) and leaves the other classes' weights as MonoScene's; a non-positive factor is a
+/// clear error.
+#[test]
+fn empty_weight_scales_only_the_empty_class() {
+    let Some(root) = kitti_root() else { return };
+    let weights = |f: f32| {
+        let out = Tmp::new("train-test");
+        let mut o = opts(&root, out.path(), 1);
+        o.empty_weight = f;
+        o.val_every = 1;
+        train(&o).unwrap();
+        let s = std::fs::read_to_string(out.path().join("ckpt/state.json")).unwrap();
+        let v: serde_json::Value = serde_json::from_str(&s).unwrap();
+        let w: Vec<f64> = v["class_weight"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        w
+    };
+    let (a, b) = (weights(1.0), weights(2.5));
+    assert_eq!(a.len(), 20);
+    assert!(
+        a[0] > 0.0 && (b[0] / a[0] - 2.5).abs() < 1e-6,
+        "{} {}",
+        a[0],
+        b[0]
+    );
+    assert_eq!(a[1..], b[1..]);
+    let dir = Tmp::new("train-test");
+    let mut bad = opts(&root, dir.path(), 1);
+    bad.empty_weight = 0.0;
+    let e = train(&bad).unwrap_err();
+    assert!(e.to_string().contains("--empty-weight"), "{e}");
+}
