@@ -2,7 +2,8 @@
 //! loss, backward, AdamW update (milliseconds, median of `--reps` steps, default 5) on frames
 //! 0 and 1 of sequence 00. Flex runs eagerly, so wall time per phase is the phase's cost.
 //!
-//! `cargo run --release -p slcf-tests --features train --example train_phases [-- --reps N]`
+//! `cargo run --release -p slcf-tests --features train --example train_phases [-- --reps N]
+//! [--only fast|burn]]`
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -27,6 +28,7 @@ fn main() {
         .nth(1)
         .and_then(|v| v.parse().ok())
         .unwrap_or(5);
+    let only: Option<String> = std::env::args().skip_while(|a| a != "--only").nth(1);
     let root = slcf_tests::kitti_root().expect("../shared/kitti-mini (or SLCF_KITTI_ROOT)");
     let mut o = TrainOptions::new(root, std::env::temp_dir().join("slcf-phases"), 1);
     o.train = vec!["00".into()];
@@ -50,6 +52,9 @@ fn main() {
         "ops", "inputs", "forward", "loss", "backward", "adamw", "step"
     );
     for ops in [OpSet::Fast, OpSet::Burn] {
+        if only.as_deref().is_some_and(|o| o != ops.name()) {
+            continue;
+        }
         let mut net = SlcfNet::new_seeded(&cfg, &ad, 1).with_ops(ops);
         let mut optim = AdamWConfig::new().init();
         let mut t = vec![Vec::new(); 6];

@@ -130,24 +130,79 @@ pub fn input_grad_kernel(g: &ConvGeom, dy: &[f32], w: &[f32], dx: &mut [f32]) {
     }
 }
 
+/// Whether `g`'s weight gradient runs on the shift layout ([`weight_grad_kernel`]).
+fn shift_weight_grad(g: &ConvGeom) -> bool {
+    // The shift layout computes every flat index, output position or not: on the small L3
+    // grids (e3: 36x36x8 flat indices for 32x32x4 outputs) the im2col GEMM does less work.
+    !g.is_pointwise() && shift::Plan::new(g).span < 2 * g.out_len()
+}
+
 /// The weight- and bias-gradient kernel for `g`: im2col + GEMM for a pointwise conv and where
 /// the shift layout would compute twice the output positions or more, the shift layout's
 /// dot-product kernel otherwise.
 pub fn weight_grad_kernel(g: &ConvGeom, x: &[f32], dy: &[f32], dw: &mut [f32], db: &mut [f32]) {
-    // The shift layout computes every flat index, output position or not: on the small L3
-    // grids (e3: 36x36x8 flat indices for 32x32x4 outputs) the im2col GEMM does less work.
-    if g.is_pointwise() || shift::Plan::new(g).span >= 2 * g.out_len() {
-        conv::weight_grad(g, x, dy, dw, db)
-    } else {
-        shift::weight_grad(g, x, dy, dw, db)
+    weight_grad_with(g, x, None, dy, dw, db)
+}
+
+/// [`weight_grad_kernel`], on the forward's split input when it was kept.
+fn weight_grad_with(
+    g: &ConvGeom,
+    x: &[f32],
+    split: Option<&shift::Pooled>,
+    dy: &[f32],
+    dw: &mut [f32],
+    db: &mut [f32],
+) {
+    if !shift_weight_grad(g) {
+        return conv::weight_grad(g, x, dy, dw, db);
+    }
+    match split {
+        Some(src) => shift::weight_grad_split(g, &shift::Plan::new(g), src, dy, dw, db),
+        None => shift::weight_grad(g, x, dy, dw, db),
     }
 }
 
-/// The fast forward on flex tensors.
-fn forward(g: &ConvGeom, x: &FlexTensor, w: &FlexTensor, b: &FlexTensor, relu: bool) -> FlexTensor {
-    let mut y = vec![0f32; g.cout * g.out_len()];
-    forward_kernel(g, &values(x), &values(w), &values(b), relu, &mut y);
-    tensor(y, out_shape(g, x.shape().num_dims()))
+/// A vector of `n` floats written by `fill`, without zeroing it first.
+///
+/// # Safety
+/// `fill` must write every element of its argument (or panic).
+unsafe fn written(n: usize, fill: impl FnOnce(&mut [shift::Uninit])) -> Vec<f32> {
+    let mut v = Vec::with_capacity(n);
+    fill(&mut v.spare_capacity_mut()[..n]);
+    // SAFETY: the capacity is `n`, and `fill` initialized all `n` elements (the contract).
+    unsafe { v.set_len(n) };
+    v
+}
+
+/// The fast forward on flex tensors, and the split input when `keep` asks for it and the
+/// weight gradient will use it.
+fn forward(
+    g: &ConvGeom,
+    x: &FlexTensor,
+    w: &FlexTensor,
+    b: &FlexTensor,
+    relu: bool,
+    keep: bool,
+) -> (FlexTensor, Option<std::sync::Arc<shift::Pooled>>) {
+    let n = g.cout * g.out_len();
+    let shape = out_shape(g, x.shape().num_dims());
+    let (x, w, b) = (values(x), values(w), values(b));
+    if g.is_pointwise() {
+        let mut y = vec![0f32; n];
+        conv::forward(g, &x, &w, &b, relu, &mut y);
+        return (tensor(y, shape), None);
+    }
+    let plan = shift::Plan::new(g);
+    let src = shift::split(g, &plan, &x);
+    let simd = shift::has_simd();
+    // SAFETY: `forward_split` writes every element of `y` (or panics).
+    let y = unsafe {
+        written(n, |y| {
+            shift::forward_split(g, &plan, &src, &w, &b, relu, y, simd)
+        })
+    };
+    let kept = (keep && shift_weight_grad(g)).then(|| std::sync::Arc::new(src));
+    (tensor(y, shape), kept)
 }
 
 /// Burn's own conv (2D or 3D by rank) and ReLU on backend `B`: the fallback.
@@ -181,7 +236,7 @@ impl ConvBackend for Flex {
         relu: bool,
     ) -> FlexTensor {
         match geometry(&x, &weight, &bias, [stride, pad, dil]) {
-            Some(g) => forward(&g, &x, &weight, &bias, relu),
+            Some(g) => forward(&g, &x, &weight, &bias, relu, false).0,
             None => burn_conv::<Flex>(x, weight, bias, [stride, pad, dil], relu),
         }
     }
@@ -205,6 +260,8 @@ struct ConvState {
     x: FlexTensor,
     w: FlexTensor,
     y: Option<FlexTensor>,
+    /// The forward's split input, for the weight gradient on the shift layout.
+    split: Option<std::sync::Arc<shift::Pooled>>,
 }
 
 impl Backward<Flex, 3> for ConvBackward {
@@ -236,14 +293,27 @@ impl Backward<Flex, 3> for ConvBackward {
             None => values(&dy),
         };
         if let Some(node) = node_x {
-            let mut dx = vec![0f32; g.cin * g.in_len()];
-            input_grad_kernel(g, &dy, &values(&st.w), &mut dx);
+            let n = g.cin * g.in_len();
+            let w = values(&st.w);
+            let dx = if !g.is_pointwise() && shift::transposed(g).is_some() {
+                // SAFETY: with a transposed geometry `input_grad_into` writes all of `dx`.
+                unsafe {
+                    written(n, |dx| {
+                        shift::input_grad_into(g, &dy, &w, dx);
+                    })
+                }
+            } else {
+                let mut dx = vec![0f32; n];
+                input_grad_kernel(g, &dy, &w, &mut dx);
+                dx
+            };
             grads.register::<Flex>(node.id, tensor(dx, st.x.shape().to_vec()));
         }
         if node_w.is_some() || node_b.is_some() {
             let mut dw = vec![0f32; g.weight_len()];
             let mut db = vec![0f32; g.cout];
-            weight_grad_kernel(g, &values(&st.x), &dy, &mut dw, &mut db);
+            let split = st.split.as_deref();
+            weight_grad_with(g, &values(&st.x), split, &dy, &mut dw, &mut db);
             if let Some(node) = node_w {
                 grads.register::<Flex>(node.id, tensor(dw, st.w.shape().to_vec()));
             }
@@ -272,12 +342,14 @@ impl<C: CheckpointStrategy> ConvBackend for Autodiff<Flex, C> {
             .prepare::<C>([x.node(), weight.node(), bias.node()])
             .compute_bound()
             .stateful();
-        let y = forward(
+        let tracked = matches!(prep, OpsKind::Tracked(_));
+        let (y, split) = forward(
             &g,
             x.primitive(),
             weight.primitive(),
             bias.primitive(),
             relu,
+            tracked,
         );
         match prep {
             OpsKind::Tracked(prep) => {
@@ -286,6 +358,7 @@ impl<C: CheckpointStrategy> ConvBackend for Autodiff<Flex, C> {
                     x: x.primitive().clone(),
                     w: weight.primitive().clone(),
                     y: relu.then(|| y.clone()),
+                    split,
                 };
                 prep.finish(state, y)
             }

@@ -95,38 +95,52 @@ impl Plan {
     }
 }
 
-/// The zero-padded, parity-split input: `[channel][class][plane]`, in a pooled buffer.
+/// The zero-padded, parity-split input: `[channel][class][plane]`, in a pooled buffer. Every
+/// element is written (the padding and each plane's slack as zeros), so the buffer needs no
+/// zeroing pass of its own.
 pub fn split(g: &ConvGeom, plan: &Plan, x: &[f32]) -> Pooled {
     let [i0, i1, i2] = g.inp;
-    let [s0, s1, s2] = g.stride;
-    let [_, l1, l2] = plan.dims;
+    let [_, s1, s2] = g.stride;
+    let [l0, l1, l2] = plan.dims;
+    let len = l0 * l1 * l2;
     let cstride = plan.classes * plan.plane;
-    let mut buf = Pooled::zeroed(g.cin * cstride);
-    // One task per channel; each input row goes to the classes of its x and y parity.
+    let mut buf = Pooled::scratch(g.cin * cstride);
+    // The input coordinate of padded class-grid coordinate `u` of parity `p` on axis `a`.
+    let coord = |a: usize, u: usize, p: usize| (u * g.stride[a] + p).checked_sub(g.pad[a]);
+    // One task per channel; each class row is zeros or one input row's values of its parity.
     buf.par_chunks_mut(cstride)
         .enumerate()
         .for_each(|(ci, dst)| {
             let src = &x[ci * i0 * i1 * i2..(ci + 1) * i0 * i1 * i2];
-            for ix in 0..i0 {
-                let (u0, p0) = ((ix + g.pad[0]) / s0, (ix + g.pad[0]) % s0);
-                for iy in 0..i1 {
-                    let (u1, p1) = ((iy + g.pad[1]) / s1, (iy + g.pad[1]) % s1);
+            for (class, plane) in dst.chunks_mut(plan.plane).enumerate() {
+                let (p0, p1, p2) = (class / (s1 * s2), class / s2 % s1, class % s2);
+                let (grid, slack) = plane.split_at_mut(len);
+                slack.fill(0.0);
+                for (r, out) in grid.chunks_mut(l2).enumerate() {
+                    let (u0, u1) = (r / l1, r % l1);
+                    let (Some(ix), Some(iy)) = (coord(0, u0, p0), coord(1, u1, p1)) else {
+                        out.fill(0.0);
+                        continue;
+                    };
+                    if ix >= i0 || iy >= i1 {
+                        out.fill(0.0);
+                        continue;
+                    }
                     let row = &src[(ix * i1 + iy) * i2..(ix * i1 + iy + 1) * i2];
-                    for p2 in 0..s2 {
-                        let class = (p0 * s1 + p1) * s2 + p2;
-                        let at = class * plan.plane + (u0 * l1 + u1) * l2;
-                        let out = &mut dst[at..at + l2];
-                        // padded z = u2 * s2 + p2 = iz + pad
-                        if s2 == 1 {
-                            out[g.pad[2]..g.pad[2] + i2].copy_from_slice(row);
-                            continue;
-                        }
-                        // The smallest iz with (iz + pad) % s2 == p2, then every s2-th.
-                        let mut iz = (p2 + s2 - g.pad[2] % s2) % s2;
-                        while iz < i2 {
-                            out[(iz + g.pad[2]) / s2] = row[iz];
-                            iz += s2;
-                        }
+                    if s2 == 1 {
+                        // padded z = iz + pad: [pad zeros][row][zeros]
+                        let pad = g.pad[2].min(l2);
+                        let end = (pad + i2).min(l2);
+                        out[..pad].fill(0.0);
+                        out[pad..end].copy_from_slice(&row[..end - pad]);
+                        out[end..].fill(0.0);
+                        continue;
+                    }
+                    for (u2, o) in out.iter_mut().enumerate() {
+                        *o = match coord(2, u2, p2) {
+                            Some(iz) if iz < i2 => row[iz],
+                            _ => 0.0,
+                        };
                     }
                 }
             }
@@ -139,6 +153,16 @@ pub fn split(g: &ConvGeom, plan: &Plan, x: &[f32]) -> Pooled {
 pub struct Pooled(Vec<f32>);
 
 static POOL: std::sync::Mutex<Vec<Vec<f32>>> = std::sync::Mutex::new(Vec::new());
+
+/// Buffers the pool keeps: the split inputs that the convs keep from forward to backward (one
+/// per shift-layout layer and frame) must all find their buffer again in the next step.
+const POOL_CAP: usize = 48;
+
+impl core::fmt::Debug for Pooled {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "Pooled({} floats)", self.0.len())
+    }
+}
 
 impl Pooled {
     /// A buffer of `n` floats whose contents are unspecified (stale values of an earlier
@@ -179,7 +203,7 @@ impl Pooled {
 impl Drop for Pooled {
     fn drop(&mut self) {
         if let Ok(mut p) = POOL.lock() {
-            if p.len() < 8 {
+            if p.len() < POOL_CAP {
                 p.push(core::mem::take(&mut self.0));
             }
         }
@@ -373,12 +397,39 @@ pub fn forward_with(
     simd: bool,
 ) {
     assert_eq!(x.len(), g.cin * g.in_len(), "shift forward: x length");
+    let plan = Plan::new(g);
+    let src = split(g, &plan, x);
+    forward_split(g, &plan, &src, w, b, relu, as_uninit(y), simd);
+}
+
+/// Possibly uninitialized floats: the outputs that a kernel writes in full.
+pub type Uninit = core::mem::MaybeUninit<f32>;
+
+/// `v` as [`Uninit`] floats, for a kernel that only writes it.
+pub fn as_uninit(v: &mut [f32]) -> &mut [Uninit] {
+    // SAFETY: `MaybeUninit<f32>` has the layout of `f32`, and the kernels only ever store
+    // initialized values through the result, so `v` stays valid.
+    unsafe { &mut *(v as *mut [f32] as *mut [Uninit]) }
+}
+
+/// [`forward_with`] on an input already split by [`split`] for `plan` (`Plan::new(g)`).
+/// Writes every element of `y` (it may start uninitialized); panics on mismatched lengths.
+#[allow(clippy::too_many_arguments)]
+pub fn forward_split(
+    g: &ConvGeom,
+    plan: &Plan,
+    src: &[f32],
+    w: &[f32],
+    b: &[f32],
+    relu: bool,
+    y: &mut [Uninit],
+    simd: bool,
+) {
+    let cstride = plan.classes * plan.plane;
+    assert_eq!(src.len(), g.cin * cstride, "shift forward: split length");
     assert_eq!(w.len(), g.weight_len(), "shift forward: w length");
     assert_eq!(b.len(), g.cout, "shift forward: b length");
     assert_eq!(y.len(), g.cout * g.out_len(), "shift forward: y length");
-    let plan = Plan::new(g);
-    let src = split(g, &plan, x);
-    let cstride = plan.classes * plan.plane;
     let offs = plan.offsets();
     let nt = plan.taps.len();
     let blocks = g.cout.div_ceil(CB);
@@ -412,7 +463,7 @@ pub fn forward_with(
                 let wb = &wr[bi * g.cin * nt * CB..(bi + 1) * g.cin * nt * CB];
                 for j0 in (0..n).step_by(BLOCK) {
                     let mut acc = [[0f32; BLOCK]; CB];
-                    block(&offs, &src, cstride, g.cin, wb, p0 + j0, &mut acc, simd);
+                    block(&offs, src, cstride, g.cin, wb, p0 + j0, &mut acc, simd);
                     for (c, a) in acc.iter().enumerate() {
                         if let Some(row) = rows.get_mut(bi * CB + c) {
                             let m = BLOCK.min(n - j0);
@@ -422,7 +473,7 @@ pub fn forward_with(
                 }
             }
         });
-    // Output positions out of the flat layout, with bias and ReLU.
+    // Output positions out of the flat layout, with bias and ReLU: every element of `y`.
     let [o0, o1, o2] = g.out;
     y.par_chunks_mut(g.out_len())
         .enumerate()
@@ -435,7 +486,7 @@ pub fn forward_with(
                     let d = &mut yo[(a * o1 + bb) * o2..(a * o1 + bb + 1) * o2];
                     for (d, &v) in d.iter_mut().zip(&src[f..f + o2]) {
                         let v = v + bias;
-                        *d = if relu { v.max(0.0) } else { v };
+                        d.write(if relu { v.max(0.0) } else { v });
                     }
                 }
             }
@@ -465,6 +516,12 @@ pub fn transposed(g: &ConvGeom) -> Option<ConvGeom> {
 /// Input gradient of a stride-1 conv ([`transposed`] must be `Some`): `dx = conv(dy,
 /// flip(w)^T)`. Returns `false` (and leaves `dx`) when the geometry does not qualify.
 pub fn input_grad(g: &ConvGeom, dy: &[f32], w: &[f32], dx: &mut [f32]) -> bool {
+    input_grad_into(g, dy, w, as_uninit(dx))
+}
+
+/// [`input_grad`] into a buffer that may start uninitialized: when it returns `true`, every
+/// element of `dx` was written.
+pub fn input_grad_into(g: &ConvGeom, dy: &[f32], w: &[f32], dx: &mut [Uninit]) -> bool {
     let Some(t) = transposed(g) else {
         return false;
     };
@@ -478,7 +535,19 @@ pub fn input_grad(g: &ConvGeom, dy: &[f32], w: &[f32], dx: &mut [f32]) -> bool {
             }
         }
     }
-    forward(&t, dy, &wt, &vec![0.0; g.cin], false, dx);
+    assert_eq!(dy.len(), t.cin * t.in_len(), "shift input_grad: dy length");
+    let plan = Plan::new(&t);
+    let src = split(&t, &plan, dy);
+    forward_split(
+        &t,
+        &plan,
+        &src,
+        &wt,
+        &vec![0.0; g.cin],
+        false,
+        dx,
+        has_simd(),
+    );
     true
 }
 
@@ -486,6 +555,27 @@ pub fn input_grad(g: &ConvGeom, dy: &[f32], w: &[f32], dx: &mut [f32]) -> bool {
 /// flat layout (GEMM on tiles of positions), `db = sum dy`. `dy` already through the ReLU.
 pub fn weight_grad(g: &ConvGeom, x: &[f32], dy: &[f32], dw: &mut [f32], db: &mut [f32]) {
     assert_eq!(x.len(), g.cin * g.in_len(), "shift weight_grad: x length");
+    let plan = Plan::new(g);
+    let src = split(g, &plan, x);
+    weight_grad_split(g, &plan, &src, dy, dw, db)
+}
+
+/// [`weight_grad`] on the input already split by [`split`] for `plan` (`Plan::new(g)`): the
+/// forward's split, kept for the backward.
+pub fn weight_grad_split(
+    g: &ConvGeom,
+    plan: &Plan,
+    src: &[f32],
+    dy: &[f32],
+    dw: &mut [f32],
+    db: &mut [f32],
+) {
+    let cstride = plan.classes * plan.plane;
+    assert_eq!(
+        src.len(),
+        g.cin * cstride,
+        "shift weight_grad: split length"
+    );
     assert_eq!(
         dy.len(),
         g.cout * g.out_len(),
@@ -493,20 +583,20 @@ pub fn weight_grad(g: &ConvGeom, x: &[f32], dy: &[f32], dw: &mut [f32], db: &mut
     );
     assert_eq!(dw.len(), g.weight_len(), "shift weight_grad: dw length");
     assert_eq!(db.len(), g.cout, "shift weight_grad: db length");
-    let plan = Plan::new(g);
-    let src = split(g, &plan, x);
-    let cstride = plan.classes * plan.plane;
     let span = plan.span;
     let nt = plan.taps.len();
-    // dy in the flat layout, zero where no output position is.
+    // dy in the flat layout, zero where no output position is (every element written).
     let [o0, o1, o2] = g.out;
-    let mut dyl = Pooled::zeroed(g.cout * span);
+    let l2 = plan.dims[2];
+    let mut dyl = Pooled::scratch(g.cout * span);
     dyl.par_chunks_mut(span).enumerate().for_each(|(co, d)| {
         let s = &dy[co * g.out_len()..(co + 1) * g.out_len()];
-        for a in 0..o0 {
-            for bb in 0..o1 {
-                let f = plan.flat(a, bb, 0);
-                d[f..f + o2].copy_from_slice(&s[(a * o1 + bb) * o2..(a * o1 + bb + 1) * o2]);
+        for (r, seg) in d.chunks_mut(l2).enumerate() {
+            let (a, bb) = (r / plan.dims[1], r % plan.dims[1]);
+            seg.fill(0.0);
+            if a < o0 && bb < o1 {
+                let m = o2.min(seg.len());
+                seg[..m].copy_from_slice(&s[(a * o1 + bb) * o2..(a * o1 + bb) * o2 + m]);
             }
         }
     });
