@@ -172,6 +172,18 @@ impl Conv3 {
             y
         }
     }
+
+    /// [`Self::forward_q`] on `cat([a, b], 1)`; the fast op reads `a` and `b` in place.
+    pub fn forward_cat_q(&self, a: Tensor<5>, b: Tensor<5>, q: Option<&FakeQuant>) -> Tensor<5> {
+        if self.ops != OpSet::Fast {
+            return self.forward_q(Tensor::cat(vec![a, b], 1), q);
+        }
+        let w = match q {
+            Some(q) => q.weight(self.weight.val()),
+            None => self.weight.val(),
+        };
+        conv_op::conv_cat(a, b, w, self.bias.val(), self.geom, self.relu)
+    }
 }
 
 /// The network: 2D encoder, laterals, 3D U-Net with two recurrent fusions, head, classifier.
@@ -483,16 +495,10 @@ impl SlcfNet {
             ),
         };
         let (h1p, h2p) = (a5(h1p, ActId::H1), a5(h2p, ActId::H2));
-        let h2 = a5(
-            self.f2.forward_q(Tensor::cat(vec![s2, h2p], 1), q),
-            ActId::H2,
-        );
+        let h2 = a5(self.f2.forward_cat_q(s2, h2p, q), ActId::H2);
         let u2 = a5(self.u2.forward_q(h2.clone(), q), ActId::U2);
         let s1 = a5(self.up2_add(u2, e1), ActId::H1);
-        let h1 = a5(
-            self.f1.forward_q(Tensor::cat(vec![s1, h1p], 1), q),
-            ActId::H1,
-        );
+        let h1 = a5(self.f1.forward_cat_q(s1, h1p, q), ActId::H1);
         let hd = a5(self.hd.forward_q(h1.clone(), q), ActId::Hd);
         let logits = self.cls.forward_q(hd, q);
         FrameOutput { logits, h1, h2 }

@@ -616,6 +616,97 @@ pub fn forward(g: &ConvGeom, x: &[f32], w: &[f32], b: &[f32], relu: bool, y: &mu
         });
 }
 
+/// A pointwise conv's forward on its input given as channel parts, `x = cat(parts)` along
+/// the channel axis without building it: `y = relu?(sum_i W[:, part i] x_i + b)`, the parts'
+/// products accumulated in order. `g` is the whole conv (`cin` = the parts' channels).
+pub fn forward_parts(
+    g: &ConvGeom,
+    parts: &[&[f32]],
+    w: &[f32],
+    b: &[f32],
+    relu: bool,
+    y: &mut [f32],
+) {
+    let p = g.out_len();
+    assert!(g.is_pointwise(), "conv forward_parts: pointwise only");
+    assert_eq!(
+        parts.iter().map(|x| x.len()).sum::<usize>(),
+        g.cin * p,
+        "conv forward_parts: x length"
+    );
+    assert!(
+        parts.iter().all(|x| x.len() % p == 0),
+        "conv forward_parts: part length"
+    );
+    assert_eq!(w.len(), g.weight_len(), "conv forward_parts: w length");
+    assert_eq!(b.len(), g.cout, "conv forward_parts: b length");
+    assert_eq!(y.len(), g.cout * p, "conv forward_parts: y length");
+    let r = g.cin;
+    let tile = tile_for(r, p);
+    tile_chunks(y, p, tile)
+        .into_par_iter()
+        .enumerate()
+        .for_each(|(ti, chunks)| {
+            let p0 = ti * tile;
+            let n = tile.min(p - p0);
+            with_scratch(0, g.cout * n, |_, acc| {
+                let mut c0 = 0;
+                for (i, x) in parts.iter().enumerate() {
+                    let c = x.len() / p;
+                    let lhs = &w[c0..];
+                    matmul(
+                        (g.cout, n, c),
+                        acc,
+                        (n, 1),
+                        i > 0,
+                        lhs,
+                        (r, 1),
+                        &x[p0..],
+                        (p, 1),
+                    );
+                    c0 += c;
+                }
+                for (co, ch) in chunks.into_iter().enumerate() {
+                    let bias = b[co];
+                    for (d, &v) in ch.iter_mut().zip(&acc[co * n..(co + 1) * n]) {
+                        let v = v + bias;
+                        *d = if relu { v.max(0.0) } else { v };
+                    }
+                }
+            });
+        });
+}
+
+/// The gradients of [`forward_parts`] for part `x` (channels `c0..c0 + c` of the input):
+/// its input gradient (when `dx` is given) and its columns of the weight gradient (when `dw`
+/// is given, `cout x c`), from `dy` already through the ReLU.
+pub fn part_grads(
+    g: &ConvGeom,
+    (c0, x): (usize, &[f32]),
+    dy: &[f32],
+    w: &[f32],
+    dx: Option<&mut [f32]>,
+    dw: Option<&mut [f32]>,
+) {
+    let p = g.out_len();
+    let c = x.len() / p.max(1);
+    let Ok(gp) = ConvGeom::new(c, g.cout, g.inp, g.k, g.stride, g.pad, g.dil) else {
+        return;
+    };
+    assert!(c0 + c <= g.cin, "conv part_grads: channels");
+    // This part's weights, `cout x c`.
+    let wp: Vec<f32> = (0..g.cout)
+        .flat_map(|co| w[co * g.cin + c0..co * g.cin + c0 + c].iter().copied())
+        .collect();
+    if let Some(dx) = dx {
+        input_grad(&gp, dy, &wp, dx);
+    }
+    if let Some(dw) = dw {
+        let mut db = vec![0f32; g.cout];
+        weight_grad(&gp, x, dy, dw, &mut db);
+    }
+}
+
 /// The output gradient seen through the ReLU: `dy` where `y > 0`, 0 elsewhere (`y` is the
 /// forward's output, after the ReLU).
 pub fn relu_mask(dy: &[f32], y: &[f32]) -> Vec<f32> {
@@ -980,6 +1071,39 @@ pub(crate) mod tests {
 
     /// The gradients are the adjoints of the forward: `<conv(x, w), dy> = <x, dx> = <w, dw>`
     /// (bias 0), for random `x`, `w`, `dy`.
+    #[test]
+    fn channel_parts_equal_the_concatenated_input() {
+        let g = ConvGeom::new(7, 5, [6, 5, 9], [1; 3], [1; 3], [0; 3], [1; 3]).unwrap();
+        let p = g.out_len();
+        let x = lcg(g.cin * p, 41);
+        let w = lcg(g.weight_len(), 42);
+        let b = lcg(g.cout, 43);
+        let dy = lcg(g.cout * p, 44);
+        let mut want = vec![0f32; g.cout * p];
+        forward(&g, &x, &w, &b, true, &mut want);
+        let (xa, xb) = x.split_at(3 * p);
+        let mut y = vec![0f32; want.len()];
+        forward_parts(&g, &[xa, xb], &w, &b, true, &mut y);
+        assert!(rel(&y, &want) < 1e-6, "forward {}", rel(&y, &want));
+        let mut dx0 = vec![0f32; x.len()];
+        input_grad(&g, &dy, &w, &mut dx0);
+        let (mut dw0, mut db0) = (vec![0f32; w.len()], vec![0f32; g.cout]);
+        weight_grad(&g, &x, &dy, &mut dw0, &mut db0);
+        let mut dw = vec![0f32; w.len()];
+        for (c0, part) in [(0, xa), (3, xb)] {
+            let c = part.len() / p;
+            let mut dx = vec![0f32; part.len()];
+            let mut dwp = vec![0f32; g.cout * c];
+            part_grads(&g, (c0, part), &dy, &w, Some(&mut dx), Some(&mut dwp));
+            assert!(rel(&dx, &dx0[c0 * p..(c0 + c) * p]) < 1e-6, "dx part {c0}");
+            for co in 0..g.cout {
+                dw[co * g.cin + c0..co * g.cin + c0 + c]
+                    .copy_from_slice(&dwp[co * c..(co + 1) * c]);
+            }
+        }
+        assert!(rel(&dw, &dw0) < 1e-6, "dw {}", rel(&dw, &dw0));
+    }
+
     #[test]
     fn gradients_are_the_adjoints_of_the_forward() {
         for (i, g) in geoms().into_iter().enumerate() {

@@ -37,6 +37,20 @@ pub trait ConvBackend: Backend {
         dil: usize,
         relu: bool,
     ) -> FloatTensor<Self>;
+
+    /// A pointwise conv on the channel concatenation of `a` and `b` (both `[1, c, ..]`, same
+    /// spatial shape), without building it: `relu?(conv(cat(a, b), weight) + bias)`.
+    #[allow(clippy::too_many_arguments)]
+    fn slcf_conv_cat(
+        a: FloatTensor<Self>,
+        b: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        stride: usize,
+        pad: usize,
+        dil: usize,
+        relu: bool,
+    ) -> FloatTensor<Self>;
 }
 
 /// `relu?(conv(x, w) + b)` through the fast op (on flex, with or without autodiff); the
@@ -60,15 +74,68 @@ pub fn conv<const D: usize>(
     ))
 }
 
-/// The geometry of a call the kernels cover, or `None` (then burn's conv runs).
-fn geometry(x: &FlexTensor, w: &FlexTensor, b: &FlexTensor, spd: [usize; 3]) -> Option<ConvGeom> {
-    if x.dtype() != DType::F32 || w.dtype() != DType::F32 || b.dtype() != DType::F32 {
+/// [`conv`] of a pointwise layer on `cat([a, b], 1)`, through the fast op that reads `a` and
+/// `b` where they are (falls back to burn's `cat` + conv outside the kernels' cover).
+pub fn conv_cat<const D: usize>(
+    a: Tensor<D>,
+    b: Tensor<D>,
+    w: Tensor<D>,
+    bias: Tensor<1>,
+    geom: [usize; 3],
+    relu: bool,
+) -> Tensor<D> {
+    let [s, p, d] = geom;
+    Tensor::from_dispatch(<Dispatch as ConvBackend>::slcf_conv_cat(
+        a.into_dispatch(),
+        b.into_dispatch(),
+        w.into_dispatch(),
+        bias.into_dispatch(),
+        s,
+        p,
+        d,
+        relu,
+    ))
+}
+
+/// The whole pointwise geometry of `slcf_conv_cat(a, b, w, bias)` and `a`'s channels, or
+/// `None` (then burn's cat and conv run).
+fn cat_geometry(
+    a: &FlexTensor,
+    b: &FlexTensor,
+    w: &FlexTensor,
+    bias: &FlexTensor,
+    spd: [usize; 3],
+) -> Option<(ConvGeom, usize)> {
+    if a.dtype() != DType::F32 || b.dtype() != DType::F32 {
         return None;
     }
-    let xs = x.shape().to_vec();
+    let (sa, sb) = (a.shape().to_vec(), b.shape().to_vec());
+    if sa.len() != sb.len() || sa.len() < 3 || sa[0] != 1 || sb[0] != 1 || sa[2..] != sb[2..] {
+        return None;
+    }
+    let (ca, cb) = (sa[1], sb[1]);
+    let mut sx = sa.clone();
+    sx[1] = ca + cb;
+    let g = geometry_of(&sx, w, bias, spd)?;
+    g.is_pointwise().then_some((g, ca))
+}
+
+/// The geometry of a call the kernels cover, or `None` (then burn's conv runs).
+fn geometry(x: &FlexTensor, w: &FlexTensor, b: &FlexTensor, spd: [usize; 3]) -> Option<ConvGeom> {
+    if x.dtype() != DType::F32 {
+        return None;
+    }
+    geometry_of(&x.shape().to_vec(), w, b, spd)
+}
+
+/// [`geometry`] for an f32 input of shape `xs`.
+fn geometry_of(xs: &[usize], w: &FlexTensor, b: &FlexTensor, spd: [usize; 3]) -> Option<ConvGeom> {
+    if w.dtype() != DType::F32 || b.dtype() != DType::F32 {
+        return None;
+    }
     let ws = w.shape().to_vec();
     let [s, p, d] = spd;
-    let (inp, k, st, pd, dl) = match (xs.as_slice(), ws.as_slice()) {
+    let (inp, k, st, pd, dl) = match (xs, ws.as_slice()) {
         (&[1, ci, a, bb, c], &[_, wci, k0, k1, k2]) if ci == wci => {
             ([a, bb, c], [k0, k1, k2], [s; 3], [p; 3], [d; 3])
         }
@@ -205,6 +272,25 @@ fn forward(
     (tensor(y, shape), kept)
 }
 
+/// The fast forward of [`ConvBackend::slcf_conv_cat`] on flex tensors.
+fn forward_cat(
+    g: &ConvGeom,
+    [a, b]: [&FlexTensor; 2],
+    w: &FlexTensor,
+    bias: &FlexTensor,
+    relu: bool,
+) -> FlexTensor {
+    let mut y = vec![0f32; g.cout * g.out_len()];
+    let (va, vb) = (values(a), values(b));
+    conv::forward_parts(g, &[&va, &vb], &values(w), &values(bias), relu, &mut y);
+    tensor(y, out_shape(g, a.shape().num_dims()))
+}
+
+/// Burn's own `cat([a, b], 1)` on backend `B`: the cat conv's fallback.
+fn burn_cat<B: Backend>(a: FloatTensor<B>, b: FloatTensor<B>) -> FloatTensor<B> {
+    B::float_cat(vec![a, b], 1)
+}
+
 /// Burn's own conv (2D or 3D by rank) and ReLU on backend `B`: the fallback.
 fn burn_conv<B: Backend>(
     x: FloatTensor<B>,
@@ -240,12 +326,44 @@ impl ConvBackend for Flex {
             None => burn_conv::<Flex>(x, weight, bias, [stride, pad, dil], relu),
         }
     }
+
+    fn slcf_conv_cat(
+        a: FlexTensor,
+        b: FlexTensor,
+        weight: FlexTensor,
+        bias: FlexTensor,
+        stride: usize,
+        pad: usize,
+        dil: usize,
+        relu: bool,
+    ) -> FlexTensor {
+        let spd = [stride, pad, dil];
+        match cat_geometry(&a, &b, &weight, &bias, spd) {
+            Some((g, _)) => forward_cat(&g, [&a, &b], &weight, &bias, relu),
+            None => burn_conv::<Flex>(burn_cat::<Flex>(a, b), weight, bias, spd, relu),
+        }
+    }
 }
 
 /// Whether a gradient buffer of `len` floats is exactly the conv's output (contiguous, no
 /// offset), so that it can be masked in place.
 fn dy_is_plain(len: usize, g: &ConvGeom) -> bool {
     len == g.cout * g.out_len()
+}
+
+/// The output gradient through the fused ReLU (`y`, the forward's output, when there was
+/// one): masked in place when this step owns the gradient (the usual case, `None` returned),
+/// else into a copy.
+fn through_relu(dy: &mut FlexTensor, y: Option<&FlexTensor>, g: &ConvGeom) -> Option<Vec<f32>> {
+    let y = values(y?);
+    let plain = dy.is_contiguous() && dy.layout().start_offset() == 0;
+    match dy.try_storage_mut::<f32>().filter(|_| plain) {
+        Some(d) if dy_is_plain(d.len(), g) => {
+            conv::relu_mask_in_place(d, &y);
+            None
+        }
+        _ => Some(conv::relu_mask(&values(dy), &y)),
+    }
 }
 
 /// The backward step of [`ConvBackend::slcf_conv`] under autodiff.
@@ -272,22 +390,7 @@ impl Backward<Flex, 3> for ConvBackward {
         let st = ops.state;
         let g = &st.geom;
         let mut dy = grads.consume::<Flex>(&ops.node);
-        // Through the ReLU: in place when this step owns the gradient (the usual case), else
-        // into a copy.
-        let masked = match &st.y {
-            Some(y) => {
-                let y = values(y);
-                let plain = dy.is_contiguous() && dy.layout().start_offset() == 0;
-                match dy.try_storage_mut::<f32>().filter(|_| plain) {
-                    Some(d) if dy_is_plain(d.len(), g) => {
-                        conv::relu_mask_in_place(d, &y);
-                        None
-                    }
-                    _ => Some(conv::relu_mask(&values(&dy), &y)),
-                }
-            }
-            None => None,
-        };
+        let masked = through_relu(&mut dy, st.y.as_ref(), g);
         let dy = match masked {
             Some(m) => std::borrow::Cow::Owned(m),
             None => values(&dy),
@@ -363,6 +466,114 @@ impl<C: CheckpointStrategy> ConvBackend for Autodiff<Flex, C> {
                 prep.finish(state, y)
             }
             OpsKind::UnTracked(prep) => prep.finish(y),
+        }
+    }
+
+    fn slcf_conv_cat(
+        a: FloatTensor<Self>,
+        b: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        stride: usize,
+        pad: usize,
+        dil: usize,
+        relu: bool,
+    ) -> FloatTensor<Self> {
+        let spd = [stride, pad, dil];
+        let geom = cat_geometry(
+            a.primitive(),
+            b.primitive(),
+            weight.primitive(),
+            bias.primitive(),
+            spd,
+        );
+        let Some((g, ca)) = geom else {
+            return burn_conv::<Self>(burn_cat::<Self>(a, b), weight, bias, spd, relu);
+        };
+        let prep = ConvCatBackward
+            .prepare::<C>([a.node(), b.node(), weight.node(), bias.node()])
+            .compute_bound()
+            .stateful();
+        let y = forward_cat(
+            &g,
+            [a.primitive(), b.primitive()],
+            weight.primitive(),
+            bias.primitive(),
+            relu,
+        );
+        match prep {
+            OpsKind::Tracked(prep) => {
+                let state = ConvCatState {
+                    geom: g,
+                    ca,
+                    a: a.primitive().clone(),
+                    b: b.primitive().clone(),
+                    w: weight.primitive().clone(),
+                    y: relu.then(|| y.clone()),
+                };
+                prep.finish(state, y)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(y),
+        }
+    }
+}
+
+/// The backward step of [`ConvBackend::slcf_conv_cat`] under autodiff.
+#[derive(Debug)]
+struct ConvCatBackward;
+
+/// What the cat conv's backward needs: both inputs, the weights, the output when a ReLU was
+/// fused, and the channels of `a`.
+#[derive(Clone, Debug)]
+struct ConvCatState {
+    geom: ConvGeom,
+    ca: usize,
+    a: FlexTensor,
+    b: FlexTensor,
+    w: FlexTensor,
+    y: Option<FlexTensor>,
+}
+
+impl Backward<Flex, 4> for ConvCatBackward {
+    type State = ConvCatState;
+
+    fn backward(self, ops: Ops<ConvCatState, 4>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [node_a, node_b, node_w, node_bias] = ops.parents;
+        let st = ops.state;
+        let g = &st.geom;
+        let mut dy = grads.consume::<Flex>(&ops.node);
+        let masked = through_relu(&mut dy, st.y.as_ref(), g);
+        let dy = match masked {
+            Some(m) => std::borrow::Cow::Owned(m),
+            None => values(&dy),
+        };
+        let w = values(&st.w);
+        let p = g.out_len();
+        let mut dw = node_w.as_ref().map(|_| vec![0f32; g.weight_len()]);
+        for (node, t, c0) in [(node_a, &st.a, 0), (node_b, &st.b, st.ca)] {
+            let x = values(t);
+            let c = x.len() / p.max(1);
+            let mut dx = node.as_ref().map(|_| vec![0f32; x.len()]);
+            let mut dwp = dw.as_ref().map(|_| vec![0f32; g.cout * c]);
+            conv::part_grads(g, (c0, &x), &dy, &w, dx.as_deref_mut(), dwp.as_deref_mut());
+            if let (Some(node), Some(dx)) = (node, dx) {
+                grads.register::<Flex>(node.id, tensor(dx, t.shape().to_vec()));
+            }
+            if let (Some(dw), Some(dwp)) = (dw.as_mut(), dwp) {
+                for co in 0..g.cout {
+                    dw[co * g.cin + c0..co * g.cin + c0 + c]
+                        .copy_from_slice(&dwp[co * c..(co + 1) * c]);
+                }
+            }
+        }
+        if let (Some(node), Some(dw)) = (node_w, dw) {
+            grads.register::<Flex>(node.id, tensor(dw, st.w.shape().to_vec()));
+        }
+        if let Some(node) = node_bias {
+            let db: Vec<f32> = (0..g.cout)
+                .map(|co| conv::sum(&dy[co * p..(co + 1) * p]))
+                .collect();
+            grads.register::<Flex>(node.id, tensor(db, vec![g.cout]));
         }
     }
 }

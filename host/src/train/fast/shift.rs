@@ -373,6 +373,69 @@ fn dw_block(dyt: &[f32], xs: &[f32], acc: &mut [[f32; 8]; WB], simd: bool) {
     dw_portable(dyt, xs, acc)
 }
 
+/// Two taps' weight-gradient blocks at once: [`dw_body`] for `xs0` into `acc[0]` and for
+/// `xs1` into `acc[1]`, four channels at a time so that each output-gradient load feeds two
+/// fused multiply-adds (6 loads per 8 FMAs instead of 9). Every lane sums in the same order
+/// with the same operations as [`dw_body`], so the result is bit for bit the same.
+#[inline(always)]
+fn dw2_body(dyt: &[f32], xs0: &[f32], xs1: &[f32], acc: &mut [[[f32; 8]; WB]; 2]) {
+    let n = xs0.len();
+    if !n.is_multiple_of(8) || xs1.len() != n || dyt.len() < WB * n {
+        return;
+    }
+    for h in 0..WB / 4 {
+        let mut a0: [[f32; 8]; 4] = core::array::from_fn(|c| acc[0][4 * h + c]);
+        let mut a1: [[f32; 8]; 4] = core::array::from_fn(|c| acc[1][4 * h + c]);
+        for j in (0..n).step_by(8) {
+            // SAFETY: `j + 8 <= n = xs0.len() = xs1.len()`, and for `c < 4`
+            // `(4 h + c) n + j + 8 <= WB n <= dyt.len()`.
+            let (x0, x1) = unsafe {
+                (
+                    &*(xs0.as_ptr().add(j) as *const [f32; 8]),
+                    &*(xs1.as_ptr().add(j) as *const [f32; 8]),
+                )
+            };
+            for c in 0..4 {
+                let dv = unsafe { &*(dyt.as_ptr().add((4 * h + c) * n + j) as *const [f32; 8]) };
+                for l in 0..8 {
+                    a0[c][l] = dv[l].mul_add(x0[l], a0[c][l]);
+                    a1[c][l] = dv[l].mul_add(x1[l], a1[c][l]);
+                }
+            }
+        }
+        for c in 0..4 {
+            acc[0][4 * h + c] = a0[c];
+            acc[1][4 * h + c] = a1[c];
+        }
+    }
+}
+
+/// [`dw2_body`] compiled for AVX2 + FMA.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn dw2_avx2(dyt: &[f32], xs0: &[f32], xs1: &[f32], acc: &mut [[[f32; 8]; WB]; 2]) {
+    dw2_body(dyt, xs0, xs1, acc)
+}
+
+/// [`dw2_body`] for any CPU: the AVX2 kernel's twin (same operations, same order).
+pub fn dw2_portable(dyt: &[f32], xs0: &[f32], xs1: &[f32], acc: &mut [[[f32; 8]; WB]; 2]) {
+    dw2_body(dyt, xs0, xs1, acc)
+}
+
+/// The two-tap weight-gradient kernel this CPU runs best.
+fn dw2_block(dyt: &[f32], xs0: &[f32], xs1: &[f32], acc: &mut [[[f32; 8]; WB]; 2], simd: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if simd {
+        // SAFETY: `simd` is only true when AVX2 and FMA were detected ([`has_simd`]).
+        return unsafe { dw2_avx2(dyt, xs0, xs1, acc) };
+    }
+    let _ = simd;
+    dw2_portable(dyt, xs0, xs1, acc)
+}
+
 /// Whether this CPU runs the AVX2 + FMA kernel.
 pub fn has_simd() -> bool {
     #[cfg(target_arch = "x86_64")]
@@ -443,6 +506,61 @@ pub fn forward_split(
             }
         }
     }
+    let [o0, o1, o2] = g.out;
+    let nb = o2.div_ceil(BLOCK);
+    if o0 * o1 * nb * BLOCK <= plan.span {
+        // Row by row: each output row's blocks start at its first flat index and go straight
+        // into `y` with bias and ReLU — no flat-layout buffer, and no flat index past a row's
+        // end is computed (L1: 16 of 18). Each value is the same sum as the flat order's.
+        let rows = o0 * o1;
+        let per = (CHUNK / (nb * BLOCK)).max(1);
+        let mut tasks: Vec<Vec<&mut [Uninit]>> =
+            (0..rows.div_ceil(per)).map(|_| Vec::new()).collect();
+        for yc in y.chunks_mut(g.out_len()) {
+            for (i, ch) in yc.chunks_mut(per * o2).enumerate() {
+                tasks[i].push(ch);
+            }
+        }
+        tasks
+            .into_par_iter()
+            .enumerate()
+            .for_each(|(ti, mut outs)| {
+                let r0 = ti * per;
+                let nr = per.min(rows - r0);
+                for bi in 0..blocks {
+                    let wb = &wr[bi * g.cin * nt * CB..(bi + 1) * g.cin * nt * CB];
+                    for r in 0..nr {
+                        let f = plan.flat((r0 + r) / o1, (r0 + r) % o1, 0);
+                        for k in 0..nb {
+                            let mut acc = [[0f32; BLOCK]; CB];
+                            block(
+                                &offs,
+                                src,
+                                cstride,
+                                g.cin,
+                                wb,
+                                f + k * BLOCK,
+                                &mut acc,
+                                simd,
+                            );
+                            let (z0, m) = (k * BLOCK, BLOCK.min(o2 - k * BLOCK));
+                            for (c, a) in acc.iter().enumerate() {
+                                let co = bi * CB + c;
+                                if let Some(out) = outs.get_mut(co) {
+                                    let bias = b[co];
+                                    let d = &mut out[r * o2 + z0..r * o2 + z0 + m];
+                                    for (d, &v) in d.iter_mut().zip(&a[..m]) {
+                                        let v = v + bias;
+                                        d.write(if relu { v.max(0.0) } else { v });
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+            });
+        return;
+    }
     // Flat-layout output [co][span], computed chunk by chunk.
     let span = plan.span;
     // Every element is written below.
@@ -474,7 +592,6 @@ pub fn forward_split(
             }
         });
     // Output positions out of the flat layout, with bias and ReLU: every element of `y`.
-    let [o0, o1, o2] = g.out;
     y.par_chunks_mut(g.out_len())
         .enumerate()
         .for_each(|(co, yo)| {
@@ -570,6 +687,19 @@ pub fn weight_grad_split(
     dw: &mut [f32],
     db: &mut [f32],
 ) {
+    weight_grad_split_with(g, plan, src, dy, dw, db, has_simd())
+}
+
+/// [`weight_grad_split`] with the kernel chosen by `simd` (`false`: the portable twins).
+pub fn weight_grad_split_with(
+    g: &ConvGeom,
+    plan: &Plan,
+    src: &[f32],
+    dy: &[f32],
+    dw: &mut [f32],
+    db: &mut [f32],
+    simd: bool,
+) {
     let cstride = plan.classes * plan.plane;
     assert_eq!(
         src.len(),
@@ -600,7 +730,6 @@ pub fn weight_grad_split(
             }
         }
     });
-    let simd = has_simd();
     let offs = plan.offsets();
     let cblocks = g.cout.div_ceil(WB);
     let tiles = span.div_ceil(WG_TILE);
@@ -625,11 +754,23 @@ pub fn weight_grad_split(
                             _ => row.fill(0.0),
                         }
                     }
+                    let dyt = &dyt[..WB * n];
                     for ci in 0..g.cin {
-                        for (t, &off) in offs.iter().enumerate() {
-                            let at = ci * cstride + off + p0;
-                            let slot = &mut acc[(cb * g.cin + ci) * nt + t];
-                            dw_block(&dyt[..WB * n], &src[at..at + n], slot, simd);
+                        let slots = &mut acc[(cb * g.cin + ci) * nt..(cb * g.cin + ci + 1) * nt];
+                        // Taps two by two (sharing the output-gradient loads), then the last.
+                        let mut pairs = slots.chunks_exact_mut(2);
+                        for (i, pair) in (&mut pairs).enumerate() {
+                            let (a0, a1) = (
+                                ci * cstride + offs[2 * i] + p0,
+                                ci * cstride + offs[2 * i + 1] + p0,
+                            );
+                            if let Ok(pair) = <&mut [_; 2]>::try_from(pair) {
+                                dw2_block(dyt, &src[a0..a0 + n], &src[a1..a1 + n], pair, simd);
+                            }
+                        }
+                        if let [slot] = pairs.into_remainder() {
+                            let at = ci * cstride + offs[nt - 1] + p0;
+                            dw_block(dyt, &src[at..at + n], slot, simd);
                         }
                     }
                 }
@@ -674,6 +815,29 @@ mod tests {
         ]
     }
 
+    /// The two-tap weight-gradient block equals two one-tap blocks bit for bit.
+    #[test]
+    fn two_tap_block_equals_two_one_tap_blocks() {
+        let n = 64;
+        let dyt = lcg(WB * n, 7);
+        let (x0, x1) = (lcg(n, 8), lcg(n, 9));
+        let init = |s: u64| -> [[f32; 8]; WB] {
+            let v = lcg(8 * WB, s);
+            core::array::from_fn(|c| core::array::from_fn(|l| v[c * 8 + l]))
+        };
+        for simd in [false, has_simd()] {
+            let mut pair = [init(10), init(11)];
+            dw2_block(&dyt, &x0, &x1, &mut pair, simd);
+            let (mut a, mut b) = (init(10), init(11));
+            dw_block(&dyt, &x0, &mut a, simd);
+            dw_block(&dyt, &x1, &mut b, simd);
+            let bits =
+                |v: &[[f32; 8]; WB]| v.concat().iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&pair[0]), bits(&a), "simd {simd}");
+            assert_eq!(bits(&pair[1]), bits(&b), "simd {simd}");
+        }
+    }
+
     /// The shift kernels equal the im2col ones (themselves checked against the direct
     /// definition), and the AVX2 kernel its portable twin bit for bit.
     #[test]
@@ -700,6 +864,15 @@ mod tests {
             weight_grad(&g, &x, &dy, &mut dw, &mut db);
             assert!(rel(&dw, &dw0) < 1e-5, "geom {i} dw {}", rel(&dw, &dw0));
             assert!(rel(&db, &db0) < 1e-5, "geom {i} db");
+            // The weight gradient's AVX2 kernels equal their portable twins bit for bit.
+            let plan = Plan::new(&g);
+            let src = split(&g, &plan, &x);
+            let (mut dw2, mut db2) = (vec![0f32; w.len()], vec![0f32; g.cout]);
+            weight_grad_split_with(&g, &plan, &src, &dy, &mut dw2, &mut db2, false);
+            assert!(
+                dw.iter().zip(&dw2).all(|(a, b)| a.to_bits() == b.to_bits()),
+                "geom {i}: dw twin"
+            );
             let mut dx0 = vec![0f32; x.len()];
             conv::input_grad(&g, &dy, &w, &mut dx0);
             let mut dx = vec![0f32; x.len()];
