@@ -136,12 +136,17 @@ pub fn split(g: &ConvGeom, plan: &Plan, x: &[f32]) -> Pooled {
                         out[end..].fill(0.0);
                         continue;
                     }
-                    for (u2, o) in out.iter_mut().enumerate() {
-                        *o = match coord(2, u2, p2) {
-                            Some(iz) if iz < i2 => row[iz],
-                            _ => 0.0,
-                        };
+                    // The first iz with (iz + pad) % s2 == p2, then every s2-th, at
+                    // consecutive class z from `start`; zeros around them.
+                    let iz0 = (p2 + s2 - g.pad[2] % s2) % s2;
+                    let start = ((iz0 + g.pad[2]) / s2).min(l2);
+                    let cnt = i2.saturating_sub(iz0).div_ceil(s2).min(l2 - start);
+                    out[..start].fill(0.0);
+                    let vals = row.iter().skip(iz0).step_by(s2);
+                    for (o, &v) in out[start..start + cnt].iter_mut().zip(vals) {
+                        *o = v;
                     }
+                    out[start + cnt..].fill(0.0);
                 }
             }
         });
