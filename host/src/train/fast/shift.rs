@@ -228,10 +228,12 @@ impl core::ops::DerefMut for Pooled {
     }
 }
 
-/// One block: `acc[c][j] += sum_ci sum_t w[ci][t][c] * src[ci * cstride + p + offs[t] + j]`,
-/// `offs[t]` the tap's class plane plus shift ([`Plan::offsets`]), `w` `[ci][t][CB]`, `p` the
-/// block's first flat index. Does nothing when an index would fall outside `src` or `w` (the
-/// callers' plans never do that; the check runs once per block, not per load).
+/// One block: `acc[c][j] += sum_ci sum_t w[ci][t][c] * src[ci * cstride + q(j) + offs[t]]`,
+/// `offs[t]` the tap's class plane plus shift ([`Plan::offsets`]), `w` `[ci][t][CB]`, and the
+/// block's 16 flat indices `q(j) = p + j` for `j < 8`, `p + half + j - 8` for the other 8
+/// (`half = 8`: 16 consecutive indices; the row length: two rows of 8). Does nothing when an
+/// index would fall outside `src` or `w` (the callers' plans never do that; the check runs
+/// once per block, not per load).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn block_body(
@@ -241,11 +243,14 @@ fn block_body(
     cin: usize,
     w: &[f32],
     p: usize,
+    half: usize,
     acc: &mut [[f32; BLOCK]; CB],
 ) {
+    const H: usize = BLOCK / 2;
     let nt = offs.len();
     let max_off = offs.iter().copied().max().unwrap_or(0);
-    if cin == 0 || (cin - 1) * cstride + p + max_off + BLOCK > src.len() || w.len() < cin * nt * CB
+    let reach = half.max(H) + H;
+    if cin == 0 || (cin - 1) * cstride + p + max_off + reach > src.len() || w.len() < cin * nt * CB
     {
         return;
     }
@@ -255,18 +260,23 @@ fn block_body(
         let base = ci * cstride + p;
         let wc = ci * nt * CB;
         for (t, &off) in offs.iter().enumerate() {
-            // SAFETY: `base + off + BLOCK <= src.len()` and `wc + t * CB + CB <= w.len()` by
-            // the check above (`ci < cin`, `off <= max_off`, `t < nt`).
-            let (xv, wt) = unsafe {
+            // SAFETY: `base + off + half + H <= src.len()`, `base + off + H <= src.len()` and
+            // `wc + t * CB + CB <= w.len()` by the check above (`ci < cin`, `off <= max_off`,
+            // `t < nt`).
+            let (x0, x1, wt) = unsafe {
                 (
-                    &*(src.as_ptr().add(base + off) as *const [f32; BLOCK]),
+                    &*(src.as_ptr().add(base + off) as *const [f32; H]),
+                    &*(src.as_ptr().add(base + off + half) as *const [f32; H]),
                     &*(w.as_ptr().add(wc + t * CB) as *const [f32; CB]),
                 )
             };
             for c in 0..CB {
                 let wv = wt[c];
-                for j in 0..BLOCK {
-                    a[c][j] = xv[j].mul_add(wv, a[c][j]);
+                for j in 0..H {
+                    a[c][j] = x0[j].mul_add(wv, a[c][j]);
+                }
+                for j in 0..H {
+                    a[c][H + j] = x1[j].mul_add(wv, a[c][H + j]);
                 }
             }
         }
@@ -288,9 +298,10 @@ unsafe fn block_avx2(
     cin: usize,
     w: &[f32],
     p: usize,
+    half: usize,
     acc: &mut [[f32; BLOCK]; CB],
 ) {
-    block_body(offs, src, cstride, cin, w, p, acc)
+    block_body(offs, src, cstride, cin, w, p, half, acc)
 }
 
 /// [`block_body`] for any CPU: the twin of the AVX2 kernel (same operations, same order).
@@ -302,9 +313,10 @@ pub fn block_portable(
     cin: usize,
     w: &[f32],
     p: usize,
+    half: usize,
     acc: &mut [[f32; BLOCK]; CB],
 ) {
-    block_body(offs, src, cstride, cin, w, p, acc)
+    block_body(offs, src, cstride, cin, w, p, half, acc)
 }
 
 /// The block kernel this CPU runs best (AVX2 + FMA when present, else the portable twin).
@@ -316,16 +328,17 @@ fn block(
     cin: usize,
     w: &[f32],
     p: usize,
+    half: usize,
     acc: &mut [[f32; BLOCK]; CB],
     simd: bool,
 ) {
     #[cfg(target_arch = "x86_64")]
     if simd {
         // SAFETY: `simd` is only true when AVX2 and FMA were detected ([`has_simd`]).
-        return unsafe { block_avx2(offs, src, cstride, cin, w, p, acc) };
+        return unsafe { block_avx2(offs, src, cstride, cin, w, p, half, acc) };
     }
     let _ = simd;
-    block_portable(offs, src, cstride, cin, w, p, acc)
+    block_portable(offs, src, cstride, cin, w, p, half, acc)
 }
 
 /// Weight-gradient block: `acc[c][l] += sum_j dyt[c][8 j + l] * xs[8 j + l]`, `dyt` the
@@ -513,12 +526,20 @@ pub fn forward_split(
     }
     let [o0, o1, o2] = g.out;
     let nb = o2.div_ceil(BLOCK);
-    if o0 * o1 * nb * BLOCK <= plan.span {
-        // Row by row: each output row's blocks start at its first flat index and go straight
-        // into `y` with bias and ReLU — no flat-layout buffer, and no flat index past a row's
-        // end is computed (L1: 16 of 18). Each value is the same sum as the flat order's.
-        let rows = o0 * o1;
-        let per = (CHUNK / (nb * BLOCK)).max(1);
+    let rows = o0 * o1;
+    // Rows of at most 8 two by two (one block: the L2 grid's z = 8 of 10), else one row per
+    // run of blocks (the L1 grid: z = 16 of 18), where that computes fewer positions than
+    // the flat span.
+    let pair = o2 <= BLOCK / 2 && o1 % 2 == 0 && rows * BLOCK / 2 <= plan.span;
+    if pair || rows * nb * BLOCK <= plan.span {
+        // Each output row's blocks start at its first flat index and go straight into `y`
+        // with bias and ReLU: no flat-layout buffer, and no flat index past a row's end is
+        // computed. Each value is the same sum as the flat order's.
+        let (rpu, per) = if pair {
+            (2, (CHUNK / (BLOCK / 2)).max(2) / 2 * 2)
+        } else {
+            (1, (CHUNK / (nb * BLOCK)).max(1))
+        };
         let mut tasks: Vec<Vec<&mut [Uninit]>> =
             (0..rows.div_ceil(per)).map(|_| Vec::new()).collect();
         for yc in y.chunks_mut(g.out_len()) {
@@ -526,6 +547,7 @@ pub fn forward_split(
                 tasks[i].push(ch);
             }
         }
+        let pitch = plan.dims[2];
         tasks
             .into_par_iter()
             .enumerate()
@@ -534,27 +556,33 @@ pub fn forward_split(
                 let nr = per.min(rows - r0);
                 for bi in 0..blocks {
                     let wb = &wr[bi * g.cin * nt * CB..(bi + 1) * g.cin * nt * CB];
-                    for r in 0..nr {
+                    for r in (0..nr).step_by(rpu) {
                         let f = plan.flat((r0 + r) / o1, (r0 + r) % o1, 0);
                         for k in 0..nb {
                             let mut acc = [[0f32; BLOCK]; CB];
-                            block(
-                                &offs,
-                                src,
-                                cstride,
-                                g.cin,
-                                wb,
-                                f + k * BLOCK,
-                                &mut acc,
-                                simd,
-                            );
-                            let (z0, m) = (k * BLOCK, BLOCK.min(o2 - k * BLOCK));
+                            let (p, half) = if pair {
+                                (f, pitch)
+                            } else {
+                                (f + k * BLOCK, BLOCK / 2)
+                            };
+                            block(&offs, src, cstride, g.cin, wb, p, half, &mut acc, simd);
+                            // (start in `out`, lanes of `acc`) per row this block computed.
+                            let parts: [(usize, &[usize]); 2] = if pair {
+                                [(r * o2, &[0, o2]), ((r + 1) * o2, &[BLOCK / 2, o2])]
+                            } else {
+                                let m = BLOCK.min(o2 - k * BLOCK);
+                                [(r * o2 + k * BLOCK, &[0, m]), (0, &[0, 0])]
+                            };
                             for (c, a) in acc.iter().enumerate() {
                                 let co = bi * CB + c;
-                                if let Some(out) = outs.get_mut(co) {
-                                    let bias = b[co];
-                                    let d = &mut out[r * o2 + z0..r * o2 + z0 + m];
-                                    for (d, &v) in d.iter_mut().zip(&a[..m]) {
+                                let Some(out) = outs.get_mut(co) else {
+                                    continue;
+                                };
+                                let bias = b[co];
+                                for &(at, lanes) in &parts {
+                                    let (l0, m) = (lanes[0], lanes[1]);
+                                    let d = &mut out[at..at + m];
+                                    for (d, &v) in d.iter_mut().zip(&a[l0..l0 + m]) {
                                         let v = v + bias;
                                         d.write(if relu { v.max(0.0) } else { v });
                                     }
@@ -586,7 +614,17 @@ pub fn forward_split(
                 let wb = &wr[bi * g.cin * nt * CB..(bi + 1) * g.cin * nt * CB];
                 for j0 in (0..n).step_by(BLOCK) {
                     let mut acc = [[0f32; BLOCK]; CB];
-                    block(&offs, src, cstride, g.cin, wb, p0 + j0, &mut acc, simd);
+                    block(
+                        &offs,
+                        src,
+                        cstride,
+                        g.cin,
+                        wb,
+                        p0 + j0,
+                        BLOCK / 2,
+                        &mut acc,
+                        simd,
+                    );
                     for (c, a) in acc.iter().enumerate() {
                         if let Some(row) = rows.get_mut(bi * CB + c) {
                             let m = BLOCK.min(n - j0);
