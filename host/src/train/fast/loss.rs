@@ -121,6 +121,24 @@ fn neg_ln(x: f64) -> (f64, f64) {
     (v, d)
 }
 
+/// `sum_i v[i] m[i]` (`m` a 0/1 mask): 8 f32 lanes, added in f64 (fixed order).
+fn masked_sum(v: &[f32], m: &[f32]) -> f64 {
+    let mut lanes = [0f32; 8];
+    let (vc, mc) = (v.chunks_exact(8), m.chunks_exact(8));
+    let tail: f32 = vc
+        .remainder()
+        .iter()
+        .zip(mc.remainder())
+        .map(|(a, b)| a * b)
+        .sum();
+    for (a, b) in vc.zip(mc) {
+        for l in 0..8 {
+            lanes[l] += a[l] * b[l];
+        }
+    }
+    lanes.iter().map(|&l| l as f64).sum::<f64>() + tail as f64
+}
+
 /// The loss of `logits` (`[C][L]`, class-major as burn's `[C, L]`) against `t`.
 pub fn forward(logits: &[f32], t: &LossTargets) -> LossForward {
     let c = t.classes();
@@ -179,9 +197,6 @@ pub fn forward(logits: &[f32], t: &LossTargets) -> LossForward {
                 s.ce_den += w;
                 s.count[y] += 1.0;
                 s.nom[y] += py;
-                for (k, row) in rows.iter().enumerate() {
-                    s.sum_p[k] += row[ii] as f64;
-                }
                 let p0 = rows[0][ii] as f64;
                 if y != 0 {
                     s.inter += 1.0 - p0;
@@ -189,6 +204,14 @@ pub fn forward(logits: &[f32], t: &LossTargets) -> LossForward {
                     s.empty_hit += p0;
                 }
                 s.nonempty += 1.0 - p0;
+            }
+            // sum_p per class over the known voxels, row by row (8 f32 lanes, then f64).
+            let known: Vec<f32> = t.labels[i0..i0 + n]
+                .iter()
+                .map(|&y| if (y as usize) < c { 1.0 } else { 0.0 })
+                .collect();
+            for (k, row) in rows.iter().enumerate() {
+                s.sum_p[k] += masked_sum(row, &known);
             }
             s
         })
@@ -279,31 +302,50 @@ pub fn backward(f: &LossForward, t: &LossTargets, scale: f32) -> Vec<f32> {
     }
     let (a, b, inv_w) = (&f.coef.a, &f.coef.b, f.coef.inv_w);
     let p = &f.p;
-    let scale = scale as f64;
+    let scale32 = scale as f32;
     per_chunk
         .into_par_iter()
         .enumerate()
         .for_each(|(j, mut rows)| {
             let i0 = j * CHUNK;
             let n = CHUNK.min(l - i0);
-            for ii in 0..n {
-                let y = t.labels[i0 + ii] as usize;
-                if y >= c {
-                    continue; // unknown: no loss, zero gradient
+            let labels = &t.labels[i0..i0 + n];
+            let prow = |k: usize| &p[k * l + i0..k * l + i0 + n];
+            // g_k = dL/dp_k = b_k + a_k [k == y]; dz_k = p_k (g_k - sum p g) + w (p_k -
+            // onehot): row by row, `b` for every class, then the label's `a` and onehot.
+            let mut pg = vec![0f32; n];
+            for k in 0..c {
+                let bk = b[k] as f32;
+                for (g, &pk) in pg.iter_mut().zip(prow(k)) {
+                    *g += pk * bk;
                 }
-                // g_k = dL/dp_k; dz_k = p_k (g_k - sum p g) + ce part.
-                let mut pg = 0.0;
-                for k in 0..c {
-                    let pk = p[k * l + i0 + ii] as f64;
-                    let g = b[k] + if k == y { a[k] } else { 0.0 };
-                    pg += pk * g;
+            }
+            // Per voxel: the cross-entropy weight (0 where unknown) and the known mask.
+            let mut wv = vec![0f32; n];
+            let mut known = vec![0f32; n];
+            for (ii, &y) in labels.iter().enumerate() {
+                let y = y as usize;
+                if y < c {
+                    pg[ii] += p[y * l + i0 + ii] * a[y] as f32;
+                    wv[ii] = (t.class_weight[y] as f64 * inv_w) as f32;
+                    known[ii] = 1.0;
                 }
-                let w = t.class_weight[y] as f64 * inv_w;
-                for (k, row) in rows.iter_mut().enumerate() {
-                    let pk = p[k * l + i0 + ii] as f64;
-                    let g = b[k] + if k == y { a[k] } else { 0.0 };
-                    let onehot = if k == y { 1.0 } else { 0.0 };
-                    row[ii] = (scale * (pk * (g - pg) + w * (pk - onehot))) as f32;
+            }
+            for (k, row) in rows.iter_mut().enumerate() {
+                let bk = b[k] as f32;
+                for ((d, &pk), ((&g, &w), &kn)) in row
+                    .iter_mut()
+                    .zip(prow(k))
+                    .zip(pg.iter().zip(&wv).zip(&known))
+                {
+                    *d = kn * scale32 * (pk * (bk - g) + w * pk);
+                }
+            }
+            for (ii, &y) in labels.iter().enumerate() {
+                let y = y as usize;
+                if let Some(row) = rows.get_mut(y) {
+                    let py = p[y * l + i0 + ii];
+                    row[ii] += scale32 * (py * a[y] as f32 - wv[ii]);
                 }
             }
         });
