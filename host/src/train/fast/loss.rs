@@ -302,7 +302,7 @@ pub fn backward(f: &LossForward, t: &LossTargets, scale: f32) -> Vec<f32> {
     }
     let (a, b, inv_w) = (&f.coef.a, &f.coef.b, f.coef.inv_w);
     let p = &f.p;
-    let scale32 = scale as f32;
+    let scale32 = scale;
     per_chunk
         .into_par_iter()
         .enumerate()
@@ -314,8 +314,8 @@ pub fn backward(f: &LossForward, t: &LossTargets, scale: f32) -> Vec<f32> {
             // g_k = dL/dp_k = b_k + a_k [k == y]; dz_k = p_k (g_k - sum p g) + w (p_k -
             // onehot): row by row, `b` for every class, then the label's `a` and onehot.
             let mut pg = vec![0f32; n];
-            for k in 0..c {
-                let bk = b[k] as f32;
+            for (k, &bk) in b.iter().enumerate().take(c) {
+                let bk = bk as f32;
                 for (g, &pk) in pg.iter_mut().zip(prow(k)) {
                     *g += pk * bk;
                 }
