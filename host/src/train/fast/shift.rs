@@ -95,39 +95,58 @@ impl Plan {
     }
 }
 
-/// The zero-padded, parity-split input: `[channel][class][plane]`, in a pooled buffer.
+/// The zero-padded, parity-split input: `[channel][class][plane]`, in a pooled buffer. Every
+/// element is written (the padding and each plane's slack as zeros), so the buffer needs no
+/// zeroing pass of its own.
 pub fn split(g: &ConvGeom, plan: &Plan, x: &[f32]) -> Pooled {
     let [i0, i1, i2] = g.inp;
-    let [s0, s1, s2] = g.stride;
-    let [_, l1, l2] = plan.dims;
+    let [_, s1, s2] = g.stride;
+    let [l0, l1, l2] = plan.dims;
+    let len = l0 * l1 * l2;
     let cstride = plan.classes * plan.plane;
-    let mut buf = Pooled::zeroed(g.cin * cstride);
-    // One task per channel; each input row goes to the classes of its x and y parity.
+    let mut buf = Pooled::scratch(g.cin * cstride);
+    // The input coordinate of padded class-grid coordinate `u` of parity `p` on axis `a`.
+    let coord = |a: usize, u: usize, p: usize| (u * g.stride[a] + p).checked_sub(g.pad[a]);
+    // One task per channel; each class row is zeros or one input row's values of its parity.
     buf.par_chunks_mut(cstride)
         .enumerate()
         .for_each(|(ci, dst)| {
             let src = &x[ci * i0 * i1 * i2..(ci + 1) * i0 * i1 * i2];
-            for ix in 0..i0 {
-                let (u0, p0) = ((ix + g.pad[0]) / s0, (ix + g.pad[0]) % s0);
-                for iy in 0..i1 {
-                    let (u1, p1) = ((iy + g.pad[1]) / s1, (iy + g.pad[1]) % s1);
-                    let row = &src[(ix * i1 + iy) * i2..(ix * i1 + iy + 1) * i2];
-                    for p2 in 0..s2 {
-                        let class = (p0 * s1 + p1) * s2 + p2;
-                        let at = class * plan.plane + (u0 * l1 + u1) * l2;
-                        let out = &mut dst[at..at + l2];
-                        // padded z = u2 * s2 + p2 = iz + pad
-                        if s2 == 1 {
-                            out[g.pad[2]..g.pad[2] + i2].copy_from_slice(row);
-                            continue;
-                        }
-                        // The smallest iz with (iz + pad) % s2 == p2, then every s2-th.
-                        let mut iz = (p2 + s2 - g.pad[2] % s2) % s2;
-                        while iz < i2 {
-                            out[(iz + g.pad[2]) / s2] = row[iz];
-                            iz += s2;
-                        }
+            for (class, plane) in dst.chunks_mut(plan.plane).enumerate() {
+                let (p0, p1, p2) = (class / (s1 * s2), class / s2 % s1, class % s2);
+                let (grid, slack) = plane.split_at_mut(len);
+                slack.fill(0.0);
+                for (r, out) in grid.chunks_mut(l2).enumerate() {
+                    let (u0, u1) = (r / l1, r % l1);
+                    let (Some(ix), Some(iy)) = (coord(0, u0, p0), coord(1, u1, p1)) else {
+                        out.fill(0.0);
+                        continue;
+                    };
+                    if ix >= i0 || iy >= i1 {
+                        out.fill(0.0);
+                        continue;
                     }
+                    let row = &src[(ix * i1 + iy) * i2..(ix * i1 + iy + 1) * i2];
+                    if s2 == 1 {
+                        // padded z = iz + pad: [pad zeros][row][zeros]
+                        let pad = g.pad[2].min(l2);
+                        let end = (pad + i2).min(l2);
+                        out[..pad].fill(0.0);
+                        out[pad..end].copy_from_slice(&row[..end - pad]);
+                        out[end..].fill(0.0);
+                        continue;
+                    }
+                    // The first iz with (iz + pad) % s2 == p2, then every s2-th, at
+                    // consecutive class z from `start`; zeros around them.
+                    let iz0 = (p2 + s2 - g.pad[2] % s2) % s2;
+                    let start = ((iz0 + g.pad[2]) / s2).min(l2);
+                    let cnt = i2.saturating_sub(iz0).div_ceil(s2).min(l2 - start);
+                    out[..start].fill(0.0);
+                    let vals = row.iter().skip(iz0).step_by(s2);
+                    for (o, &v) in out[start..start + cnt].iter_mut().zip(vals) {
+                        *o = v;
+                    }
+                    out[start + cnt..].fill(0.0);
                 }
             }
         });
@@ -139,6 +158,16 @@ pub fn split(g: &ConvGeom, plan: &Plan, x: &[f32]) -> Pooled {
 pub struct Pooled(Vec<f32>);
 
 static POOL: std::sync::Mutex<Vec<Vec<f32>>> = std::sync::Mutex::new(Vec::new());
+
+/// Buffers the pool keeps: the split inputs that the convs keep from forward to backward (one
+/// per shift-layout layer and frame) must all find their buffer again in the next step.
+const POOL_CAP: usize = 48;
+
+impl core::fmt::Debug for Pooled {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "Pooled({} floats)", self.0.len())
+    }
+}
 
 impl Pooled {
     /// A buffer of `n` floats whose contents are unspecified (stale values of an earlier
@@ -179,7 +208,7 @@ impl Pooled {
 impl Drop for Pooled {
     fn drop(&mut self) {
         if let Ok(mut p) = POOL.lock() {
-            if p.len() < 8 {
+            if p.len() < POOL_CAP {
                 p.push(core::mem::take(&mut self.0));
             }
         }
@@ -199,10 +228,12 @@ impl core::ops::DerefMut for Pooled {
     }
 }
 
-/// One block: `acc[c][j] += sum_ci sum_t w[ci][t][c] * src[ci * cstride + p + offs[t] + j]`,
-/// `offs[t]` the tap's class plane plus shift ([`Plan::offsets`]), `w` `[ci][t][CB]`, `p` the
-/// block's first flat index. Does nothing when an index would fall outside `src` or `w` (the
-/// callers' plans never do that; the check runs once per block, not per load).
+/// One block: `acc[c][j] += sum_ci sum_t w[ci][t][c] * src[ci * cstride + q(j) + offs[t]]`,
+/// `offs[t]` the tap's class plane plus shift ([`Plan::offsets`]), `w` `[ci][t][CB]`, and the
+/// block's 16 flat indices `q(j) = p + j` for `j < 8`, `p + half + j - 8` for the other 8
+/// (`half = 8`: 16 consecutive indices; the row length: two rows of 8). Does nothing when an
+/// index would fall outside `src` or `w` (the callers' plans never do that; the check runs
+/// once per block, not per load).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn block_body(
@@ -212,11 +243,14 @@ fn block_body(
     cin: usize,
     w: &[f32],
     p: usize,
+    half: usize,
     acc: &mut [[f32; BLOCK]; CB],
 ) {
+    const H: usize = BLOCK / 2;
     let nt = offs.len();
     let max_off = offs.iter().copied().max().unwrap_or(0);
-    if cin == 0 || (cin - 1) * cstride + p + max_off + BLOCK > src.len() || w.len() < cin * nt * CB
+    let reach = half.max(H) + H;
+    if cin == 0 || (cin - 1) * cstride + p + max_off + reach > src.len() || w.len() < cin * nt * CB
     {
         return;
     }
@@ -226,18 +260,23 @@ fn block_body(
         let base = ci * cstride + p;
         let wc = ci * nt * CB;
         for (t, &off) in offs.iter().enumerate() {
-            // SAFETY: `base + off + BLOCK <= src.len()` and `wc + t * CB + CB <= w.len()` by
-            // the check above (`ci < cin`, `off <= max_off`, `t < nt`).
-            let (xv, wt) = unsafe {
+            // SAFETY: `base + off + half + H <= src.len()`, `base + off + H <= src.len()` and
+            // `wc + t * CB + CB <= w.len()` by the check above (`ci < cin`, `off <= max_off`,
+            // `t < nt`).
+            let (x0, x1, wt) = unsafe {
                 (
-                    &*(src.as_ptr().add(base + off) as *const [f32; BLOCK]),
+                    &*(src.as_ptr().add(base + off) as *const [f32; H]),
+                    &*(src.as_ptr().add(base + off + half) as *const [f32; H]),
                     &*(w.as_ptr().add(wc + t * CB) as *const [f32; CB]),
                 )
             };
             for c in 0..CB {
                 let wv = wt[c];
-                for j in 0..BLOCK {
-                    a[c][j] = xv[j].mul_add(wv, a[c][j]);
+                for j in 0..H {
+                    a[c][j] = x0[j].mul_add(wv, a[c][j]);
+                }
+                for j in 0..H {
+                    a[c][H + j] = x1[j].mul_add(wv, a[c][H + j]);
                 }
             }
         }
@@ -259,9 +298,10 @@ unsafe fn block_avx2(
     cin: usize,
     w: &[f32],
     p: usize,
+    half: usize,
     acc: &mut [[f32; BLOCK]; CB],
 ) {
-    block_body(offs, src, cstride, cin, w, p, acc)
+    block_body(offs, src, cstride, cin, w, p, half, acc)
 }
 
 /// [`block_body`] for any CPU: the twin of the AVX2 kernel (same operations, same order).
@@ -273,9 +313,10 @@ pub fn block_portable(
     cin: usize,
     w: &[f32],
     p: usize,
+    half: usize,
     acc: &mut [[f32; BLOCK]; CB],
 ) {
-    block_body(offs, src, cstride, cin, w, p, acc)
+    block_body(offs, src, cstride, cin, w, p, half, acc)
 }
 
 /// The block kernel this CPU runs best (AVX2 + FMA when present, else the portable twin).
@@ -287,16 +328,17 @@ fn block(
     cin: usize,
     w: &[f32],
     p: usize,
+    half: usize,
     acc: &mut [[f32; BLOCK]; CB],
     simd: bool,
 ) {
     #[cfg(target_arch = "x86_64")]
     if simd {
         // SAFETY: `simd` is only true when AVX2 and FMA were detected ([`has_simd`]).
-        return unsafe { block_avx2(offs, src, cstride, cin, w, p, acc) };
+        return unsafe { block_avx2(offs, src, cstride, cin, w, p, half, acc) };
     }
     let _ = simd;
-    block_portable(offs, src, cstride, cin, w, p, acc)
+    block_portable(offs, src, cstride, cin, w, p, half, acc)
 }
 
 /// Weight-gradient block: `acc[c][l] += sum_j dyt[c][8 j + l] * xs[8 j + l]`, `dyt` the
@@ -349,6 +391,69 @@ fn dw_block(dyt: &[f32], xs: &[f32], acc: &mut [[f32; 8]; WB], simd: bool) {
     dw_portable(dyt, xs, acc)
 }
 
+/// Two taps' weight-gradient blocks at once: [`dw_body`] for `xs0` into `acc[0]` and for
+/// `xs1` into `acc[1]`, four channels at a time so that each output-gradient load feeds two
+/// fused multiply-adds (6 loads per 8 FMAs instead of 9). Every lane sums in the same order
+/// with the same operations as [`dw_body`], so the result is bit for bit the same.
+#[inline(always)]
+fn dw2_body(dyt: &[f32], xs0: &[f32], xs1: &[f32], acc: &mut [[[f32; 8]; WB]; 2]) {
+    let n = xs0.len();
+    if !n.is_multiple_of(8) || xs1.len() != n || dyt.len() < WB * n {
+        return;
+    }
+    for h in 0..WB / 4 {
+        let mut a0: [[f32; 8]; 4] = core::array::from_fn(|c| acc[0][4 * h + c]);
+        let mut a1: [[f32; 8]; 4] = core::array::from_fn(|c| acc[1][4 * h + c]);
+        for j in (0..n).step_by(8) {
+            // SAFETY: `j + 8 <= n = xs0.len() = xs1.len()`, and for `c < 4`
+            // `(4 h + c) n + j + 8 <= WB n <= dyt.len()`.
+            let (x0, x1) = unsafe {
+                (
+                    &*(xs0.as_ptr().add(j) as *const [f32; 8]),
+                    &*(xs1.as_ptr().add(j) as *const [f32; 8]),
+                )
+            };
+            for c in 0..4 {
+                let dv = unsafe { &*(dyt.as_ptr().add((4 * h + c) * n + j) as *const [f32; 8]) };
+                for l in 0..8 {
+                    a0[c][l] = dv[l].mul_add(x0[l], a0[c][l]);
+                    a1[c][l] = dv[l].mul_add(x1[l], a1[c][l]);
+                }
+            }
+        }
+        for c in 0..4 {
+            acc[0][4 * h + c] = a0[c];
+            acc[1][4 * h + c] = a1[c];
+        }
+    }
+}
+
+/// [`dw2_body`] compiled for AVX2 + FMA.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn dw2_avx2(dyt: &[f32], xs0: &[f32], xs1: &[f32], acc: &mut [[[f32; 8]; WB]; 2]) {
+    dw2_body(dyt, xs0, xs1, acc)
+}
+
+/// [`dw2_body`] for any CPU: the AVX2 kernel's twin (same operations, same order).
+pub fn dw2_portable(dyt: &[f32], xs0: &[f32], xs1: &[f32], acc: &mut [[[f32; 8]; WB]; 2]) {
+    dw2_body(dyt, xs0, xs1, acc)
+}
+
+/// The two-tap weight-gradient kernel this CPU runs best.
+fn dw2_block(dyt: &[f32], xs0: &[f32], xs1: &[f32], acc: &mut [[[f32; 8]; WB]; 2], simd: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if simd {
+        // SAFETY: `simd` is only true when AVX2 and FMA were detected ([`has_simd`]).
+        return unsafe { dw2_avx2(dyt, xs0, xs1, acc) };
+    }
+    let _ = simd;
+    dw2_portable(dyt, xs0, xs1, acc)
+}
+
 /// Whether this CPU runs the AVX2 + FMA kernel.
 pub fn has_simd() -> bool {
     #[cfg(target_arch = "x86_64")]
@@ -373,12 +478,39 @@ pub fn forward_with(
     simd: bool,
 ) {
     assert_eq!(x.len(), g.cin * g.in_len(), "shift forward: x length");
+    let plan = Plan::new(g);
+    let src = split(g, &plan, x);
+    forward_split(g, &plan, &src, w, b, relu, as_uninit(y), simd);
+}
+
+/// Possibly uninitialized floats: the outputs that a kernel writes in full.
+pub type Uninit = core::mem::MaybeUninit<f32>;
+
+/// `v` as [`Uninit`] floats, for a kernel that only writes it.
+pub fn as_uninit(v: &mut [f32]) -> &mut [Uninit] {
+    // SAFETY: `MaybeUninit<f32>` has the layout of `f32`, and the kernels only ever store
+    // initialized values through the result, so `v` stays valid.
+    unsafe { &mut *(v as *mut [f32] as *mut [Uninit]) }
+}
+
+/// [`forward_with`] on an input already split by [`split`] for `plan` (`Plan::new(g)`).
+/// Writes every element of `y` (it may start uninitialized); panics on mismatched lengths.
+#[allow(clippy::too_many_arguments)]
+pub fn forward_split(
+    g: &ConvGeom,
+    plan: &Plan,
+    src: &[f32],
+    w: &[f32],
+    b: &[f32],
+    relu: bool,
+    y: &mut [Uninit],
+    simd: bool,
+) {
+    let cstride = plan.classes * plan.plane;
+    assert_eq!(src.len(), g.cin * cstride, "shift forward: split length");
     assert_eq!(w.len(), g.weight_len(), "shift forward: w length");
     assert_eq!(b.len(), g.cout, "shift forward: b length");
     assert_eq!(y.len(), g.cout * g.out_len(), "shift forward: y length");
-    let plan = Plan::new(g);
-    let src = split(g, &plan, x);
-    let cstride = plan.classes * plan.plane;
     let offs = plan.offsets();
     let nt = plan.taps.len();
     let blocks = g.cout.div_ceil(CB);
@@ -391,6 +523,76 @@ pub fn forward_with(
                     w[(co * g.cin + ci) * nt + t];
             }
         }
+    }
+    let [o0, o1, o2] = g.out;
+    let nb = o2.div_ceil(BLOCK);
+    let rows = o0 * o1;
+    // Rows of at most 8 two by two (one block: the L2 grid's z = 8 of 10), else one row per
+    // run of blocks (the L1 grid: z = 16 of 18), where that computes fewer positions than
+    // the flat span.
+    let pair = o2 <= BLOCK / 2 && o1 % 2 == 0 && rows * BLOCK / 2 <= plan.span;
+    if pair || rows * nb * BLOCK <= plan.span {
+        // Each output row's blocks start at its first flat index and go straight into `y`
+        // with bias and ReLU: no flat-layout buffer, and no flat index past a row's end is
+        // computed. Each value is the same sum as the flat order's.
+        let (rpu, per) = if pair {
+            (2, (CHUNK / (BLOCK / 2)).max(2) / 2 * 2)
+        } else {
+            (1, (CHUNK / (nb * BLOCK)).max(1))
+        };
+        let mut tasks: Vec<Vec<&mut [Uninit]>> =
+            (0..rows.div_ceil(per)).map(|_| Vec::new()).collect();
+        for yc in y.chunks_mut(g.out_len()) {
+            for (i, ch) in yc.chunks_mut(per * o2).enumerate() {
+                tasks[i].push(ch);
+            }
+        }
+        let pitch = plan.dims[2];
+        tasks
+            .into_par_iter()
+            .enumerate()
+            .for_each(|(ti, mut outs)| {
+                let r0 = ti * per;
+                let nr = per.min(rows - r0);
+                for bi in 0..blocks {
+                    let wb = &wr[bi * g.cin * nt * CB..(bi + 1) * g.cin * nt * CB];
+                    for r in (0..nr).step_by(rpu) {
+                        let f = plan.flat((r0 + r) / o1, (r0 + r) % o1, 0);
+                        for k in 0..nb {
+                            let mut acc = [[0f32; BLOCK]; CB];
+                            let (p, half) = if pair {
+                                (f, pitch)
+                            } else {
+                                (f + k * BLOCK, BLOCK / 2)
+                            };
+                            block(&offs, src, cstride, g.cin, wb, p, half, &mut acc, simd);
+                            // (start in `out`, lanes of `acc`) per row this block computed.
+                            let parts: [(usize, &[usize]); 2] = if pair {
+                                [(r * o2, &[0, o2]), ((r + 1) * o2, &[BLOCK / 2, o2])]
+                            } else {
+                                let m = BLOCK.min(o2 - k * BLOCK);
+                                [(r * o2 + k * BLOCK, &[0, m]), (0, &[0, 0])]
+                            };
+                            for (c, a) in acc.iter().enumerate() {
+                                let co = bi * CB + c;
+                                let Some(out) = outs.get_mut(co) else {
+                                    continue;
+                                };
+                                let bias = b[co];
+                                for &(at, lanes) in &parts {
+                                    let (l0, m) = (lanes[0], lanes[1]);
+                                    let d = &mut out[at..at + m];
+                                    for (d, &v) in d.iter_mut().zip(&a[l0..l0 + m]) {
+                                        let v = v + bias;
+                                        d.write(if relu { v.max(0.0) } else { v });
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+            });
+        return;
     }
     // Flat-layout output [co][span], computed chunk by chunk.
     let span = plan.span;
@@ -412,7 +614,17 @@ pub fn forward_with(
                 let wb = &wr[bi * g.cin * nt * CB..(bi + 1) * g.cin * nt * CB];
                 for j0 in (0..n).step_by(BLOCK) {
                     let mut acc = [[0f32; BLOCK]; CB];
-                    block(&offs, &src, cstride, g.cin, wb, p0 + j0, &mut acc, simd);
+                    block(
+                        &offs,
+                        src,
+                        cstride,
+                        g.cin,
+                        wb,
+                        p0 + j0,
+                        BLOCK / 2,
+                        &mut acc,
+                        simd,
+                    );
                     for (c, a) in acc.iter().enumerate() {
                         if let Some(row) = rows.get_mut(bi * CB + c) {
                             let m = BLOCK.min(n - j0);
@@ -422,8 +634,7 @@ pub fn forward_with(
                 }
             }
         });
-    // Output positions out of the flat layout, with bias and ReLU.
-    let [o0, o1, o2] = g.out;
+    // Output positions out of the flat layout, with bias and ReLU: every element of `y`.
     y.par_chunks_mut(g.out_len())
         .enumerate()
         .for_each(|(co, yo)| {
@@ -435,7 +646,7 @@ pub fn forward_with(
                     let d = &mut yo[(a * o1 + bb) * o2..(a * o1 + bb + 1) * o2];
                     for (d, &v) in d.iter_mut().zip(&src[f..f + o2]) {
                         let v = v + bias;
-                        *d = if relu { v.max(0.0) } else { v };
+                        d.write(if relu { v.max(0.0) } else { v });
                     }
                 }
             }
@@ -465,6 +676,12 @@ pub fn transposed(g: &ConvGeom) -> Option<ConvGeom> {
 /// Input gradient of a stride-1 conv ([`transposed`] must be `Some`): `dx = conv(dy,
 /// flip(w)^T)`. Returns `false` (and leaves `dx`) when the geometry does not qualify.
 pub fn input_grad(g: &ConvGeom, dy: &[f32], w: &[f32], dx: &mut [f32]) -> bool {
+    input_grad_into(g, dy, w, as_uninit(dx))
+}
+
+/// [`input_grad`] into a buffer that may start uninitialized: when it returns `true`, every
+/// element of `dx` was written.
+pub fn input_grad_into(g: &ConvGeom, dy: &[f32], w: &[f32], dx: &mut [Uninit]) -> bool {
     let Some(t) = transposed(g) else {
         return false;
     };
@@ -478,7 +695,19 @@ pub fn input_grad(g: &ConvGeom, dy: &[f32], w: &[f32], dx: &mut [f32]) -> bool {
             }
         }
     }
-    forward(&t, dy, &wt, &vec![0.0; g.cin], false, dx);
+    assert_eq!(dy.len(), t.cin * t.in_len(), "shift input_grad: dy length");
+    let plan = Plan::new(&t);
+    let src = split(&t, &plan, dy);
+    forward_split(
+        &t,
+        &plan,
+        &src,
+        &wt,
+        &vec![0.0; g.cin],
+        false,
+        dx,
+        has_simd(),
+    );
     true
 }
 
@@ -486,6 +715,40 @@ pub fn input_grad(g: &ConvGeom, dy: &[f32], w: &[f32], dx: &mut [f32]) -> bool {
 /// flat layout (GEMM on tiles of positions), `db = sum dy`. `dy` already through the ReLU.
 pub fn weight_grad(g: &ConvGeom, x: &[f32], dy: &[f32], dw: &mut [f32], db: &mut [f32]) {
     assert_eq!(x.len(), g.cin * g.in_len(), "shift weight_grad: x length");
+    let plan = Plan::new(g);
+    let src = split(g, &plan, x);
+    weight_grad_split(g, &plan, &src, dy, dw, db)
+}
+
+/// [`weight_grad`] on the input already split by [`split`] for `plan` (`Plan::new(g)`): the
+/// forward's split, kept for the backward.
+pub fn weight_grad_split(
+    g: &ConvGeom,
+    plan: &Plan,
+    src: &[f32],
+    dy: &[f32],
+    dw: &mut [f32],
+    db: &mut [f32],
+) {
+    weight_grad_split_with(g, plan, src, dy, dw, db, has_simd())
+}
+
+/// [`weight_grad_split`] with the kernel chosen by `simd` (`false`: the portable twins).
+pub fn weight_grad_split_with(
+    g: &ConvGeom,
+    plan: &Plan,
+    src: &[f32],
+    dy: &[f32],
+    dw: &mut [f32],
+    db: &mut [f32],
+    simd: bool,
+) {
+    let cstride = plan.classes * plan.plane;
+    assert_eq!(
+        src.len(),
+        g.cin * cstride,
+        "shift weight_grad: split length"
+    );
     assert_eq!(
         dy.len(),
         g.cout * g.out_len(),
@@ -493,24 +756,23 @@ pub fn weight_grad(g: &ConvGeom, x: &[f32], dy: &[f32], dw: &mut [f32], db: &mut
     );
     assert_eq!(dw.len(), g.weight_len(), "shift weight_grad: dw length");
     assert_eq!(db.len(), g.cout, "shift weight_grad: db length");
-    let plan = Plan::new(g);
-    let src = split(g, &plan, x);
-    let cstride = plan.classes * plan.plane;
     let span = plan.span;
     let nt = plan.taps.len();
-    // dy in the flat layout, zero where no output position is.
+    // dy in the flat layout, zero where no output position is (every element written).
     let [o0, o1, o2] = g.out;
-    let mut dyl = Pooled::zeroed(g.cout * span);
+    let l2 = plan.dims[2];
+    let mut dyl = Pooled::scratch(g.cout * span);
     dyl.par_chunks_mut(span).enumerate().for_each(|(co, d)| {
         let s = &dy[co * g.out_len()..(co + 1) * g.out_len()];
-        for a in 0..o0 {
-            for bb in 0..o1 {
-                let f = plan.flat(a, bb, 0);
-                d[f..f + o2].copy_from_slice(&s[(a * o1 + bb) * o2..(a * o1 + bb + 1) * o2]);
+        for (r, seg) in d.chunks_mut(l2).enumerate() {
+            let (a, bb) = (r / plan.dims[1], r % plan.dims[1]);
+            seg.fill(0.0);
+            if a < o0 && bb < o1 {
+                let m = o2.min(seg.len());
+                seg[..m].copy_from_slice(&s[(a * o1 + bb) * o2..(a * o1 + bb) * o2 + m]);
             }
         }
     });
-    let simd = has_simd();
     let offs = plan.offsets();
     let cblocks = g.cout.div_ceil(WB);
     let tiles = span.div_ceil(WG_TILE);
@@ -535,11 +797,23 @@ pub fn weight_grad(g: &ConvGeom, x: &[f32], dy: &[f32], dw: &mut [f32], db: &mut
                             _ => row.fill(0.0),
                         }
                     }
+                    let dyt = &dyt[..WB * n];
                     for ci in 0..g.cin {
-                        for (t, &off) in offs.iter().enumerate() {
-                            let at = ci * cstride + off + p0;
-                            let slot = &mut acc[(cb * g.cin + ci) * nt + t];
-                            dw_block(&dyt[..WB * n], &src[at..at + n], slot, simd);
+                        let slots = &mut acc[(cb * g.cin + ci) * nt..(cb * g.cin + ci + 1) * nt];
+                        // Taps two by two (sharing the output-gradient loads), then the last.
+                        let mut pairs = slots.chunks_exact_mut(2);
+                        for (i, pair) in (&mut pairs).enumerate() {
+                            let (a0, a1) = (
+                                ci * cstride + offs[2 * i] + p0,
+                                ci * cstride + offs[2 * i + 1] + p0,
+                            );
+                            if let Ok(pair) = <&mut [_; 2]>::try_from(pair) {
+                                dw2_block(dyt, &src[a0..a0 + n], &src[a1..a1 + n], pair, simd);
+                            }
+                        }
+                        if let [slot] = pairs.into_remainder() {
+                            let at = ci * cstride + offs[nt - 1] + p0;
+                            dw_block(dyt, &src[at..at + n], slot, simd);
                         }
                     }
                 }
@@ -584,6 +858,29 @@ mod tests {
         ]
     }
 
+    /// The two-tap weight-gradient block equals two one-tap blocks bit for bit.
+    #[test]
+    fn two_tap_block_equals_two_one_tap_blocks() {
+        let n = 64;
+        let dyt = lcg(WB * n, 7);
+        let (x0, x1) = (lcg(n, 8), lcg(n, 9));
+        let init = |s: u64| -> [[f32; 8]; WB] {
+            let v = lcg(8 * WB, s);
+            core::array::from_fn(|c| core::array::from_fn(|l| v[c * 8 + l]))
+        };
+        for simd in [false, has_simd()] {
+            let mut pair = [init(10), init(11)];
+            dw2_block(&dyt, &x0, &x1, &mut pair, simd);
+            let (mut a, mut b) = (init(10), init(11));
+            dw_block(&dyt, &x0, &mut a, simd);
+            dw_block(&dyt, &x1, &mut b, simd);
+            let bits =
+                |v: &[[f32; 8]; WB]| v.concat().iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&pair[0]), bits(&a), "simd {simd}");
+            assert_eq!(bits(&pair[1]), bits(&b), "simd {simd}");
+        }
+    }
+
     /// The shift kernels equal the im2col ones (themselves checked against the direct
     /// definition), and the AVX2 kernel its portable twin bit for bit.
     #[test]
@@ -610,6 +907,15 @@ mod tests {
             weight_grad(&g, &x, &dy, &mut dw, &mut db);
             assert!(rel(&dw, &dw0) < 1e-5, "geom {i} dw {}", rel(&dw, &dw0));
             assert!(rel(&db, &db0) < 1e-5, "geom {i} db");
+            // The weight gradient's AVX2 kernels equal their portable twins bit for bit.
+            let plan = Plan::new(&g);
+            let src = split(&g, &plan, &x);
+            let (mut dw2, mut db2) = (vec![0f32; w.len()], vec![0f32; g.cout]);
+            weight_grad_split_with(&g, &plan, &src, &dy, &mut dw2, &mut db2, false);
+            assert!(
+                dw.iter().zip(&dw2).all(|(a, b)| a.to_bits() == b.to_bits()),
+                "geom {i}: dw twin"
+            );
             let mut dx0 = vec![0f32; x.len()];
             conv::input_grad(&g, &dy, &w, &mut dx0);
             let mut dx = vec![0f32; x.len()];
