@@ -134,10 +134,11 @@ pub fn run(model_bytes: &[u8], sensors: &mut impl Sensors) -> Result<u64, Fault>
     if arena_len(model.config()) > ARENA_LEN {
         return Err(Fault::WrongModel);
     }
-    let (arena, image, depth, points) = match (ARENA.take(), IMAGE.take(), DEPTH.take(), POINTS.take()) {
-        (Some(a), Some(i), Some(d), Some(p)) => (a, i, d, p),
-        _ => return Err(Fault::Busy),
-    };
+    let (arena, image, depth, points) =
+        match (ARENA.take(), IMAGE.take(), DEPTH.take(), POINTS.take()) {
+            (Some(a), Some(i), Some(d), Some(p)) => (a, i, d, p),
+            _ => return Err(Fault::Busy),
+        };
     // The u16 / f32 views of the byte regions (64-byte aligned, so the casts cannot fail).
     let depth: &mut [u16] = bytemuck::try_cast_slice_mut(depth).map_err(|_| Fault::Busy)?;
     let points: &mut [f32] = bytemuck::try_cast_slice_mut(points).map_err(|_| Fault::Busy)?;
@@ -150,7 +151,9 @@ pub fn run(model_bytes: &[u8], sensors: &mut impl Sensors) -> Result<u64, Fault>
     let image = image.get_mut(..image_len).ok_or(Fault::WrongModel)?;
     let depth = depth.get_mut(..depth_len).ok_or(Fault::WrongModel)?;
     while let Some(frame) = sensors.capture(image, points) {
-        let scan = points.get(..frame.points.saturating_mul(4)).unwrap_or(&points[..]);
+        let scan = points
+            .get(..frame.points.saturating_mul(4))
+            .unwrap_or(&points[..]);
         project_scan(&camera, scan, img_div, depth).map_err(Fault::Scan)?;
         let inputs = FrameInputs {
             image,
@@ -224,12 +227,32 @@ fn main() -> std::process::ExitCode {
         fn calibration(&mut self) -> ([f64; 12], [f64; 12]) {
             // KITTI odometry sequence 09.
             let p2 = [
-                707.0912, 0.0, 601.8873, 46.88783, 0.0, 707.0912, 183.1104, 0.1178601, 0.0, 0.0,
-                1.0, 0.006203223,
+                707.0912,
+                0.0,
+                601.8873,
+                46.88783,
+                0.0,
+                707.0912,
+                183.1104,
+                0.1178601,
+                0.0,
+                0.0,
+                1.0,
+                0.006203223,
             ];
             let tr = [
-                -0.001857739, -0.999966, -0.008039975, -0.00478403, -0.006481466, 0.00805186,
-                -0.9999466, -0.07337429, 0.9999773, -0.001805529, -0.006496204, -0.3339968,
+                -0.001857739,
+                -0.999966,
+                -0.008039975,
+                -0.00478403,
+                -0.006481466,
+                0.00805186,
+                -0.9999466,
+                -0.07337429,
+                0.9999773,
+                -0.001805529,
+                -0.006496204,
+                -0.3339968,
             ];
             (p2, tr)
         }
@@ -264,9 +287,9 @@ fn main() -> std::process::ExitCode {
         }
     }
 
-    let path = std::env::args()
-        .nth(1)
-        .unwrap_or_else(|| concat!(env!("CARGO_MANIFEST_DIR"), "/../models/slcf-s.int8.slcf").into());
+    let path = std::env::args().nth(1).unwrap_or_else(|| {
+        concat!(env!("CARGO_MANIFEST_DIR"), "/../models/slcf-s.int8.slcf").into()
+    });
     let bytes = match std::fs::read(&path) {
         Ok(b) => b,
         Err(e) => {

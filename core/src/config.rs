@@ -206,13 +206,13 @@ pub const fn conv_out(n: usize, k: usize, stride: usize, pad: usize, dil: usize)
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[repr(u8)]
 pub enum LayerId {
-    /// 2D conv 3x3 s2, image -> enc[0].
+    /// 2D conv 3x3 s2, image -> `enc[0]`.
     C0 = 0,
-    /// 2D conv 3x3 s2, enc[0] -> enc[1] (stride 4 features).
+    /// 2D conv 3x3 s2, `enc[0]` -> `enc[1]` (stride 4 features).
     C1,
-    /// 2D conv 3x3 s2, enc[1] -> enc[2] (stride 8).
+    /// 2D conv 3x3 s2, `enc[1]` -> `enc[2]` (stride 8).
     C2,
-    /// 2D conv 3x3 s2, enc[2] -> enc[3] (stride 16).
+    /// 2D conv 3x3 s2, `enc[2]` -> `enc[3]` (stride 16).
     C3,
     /// Lateral 1x1 on C1's output.
     Lat1,

@@ -31,7 +31,7 @@
 //!   [`ModelError::CrcMismatch`] (the CRC is checked before the header is decoded).
 //! - **Zero copy.** Tensors are cast in place with `bytemuck` (the file is little-endian, as every
 //!   supported target). Callers must store the file on a 16-byte boundary ([`Aligned16`] for
-//!   `include_bytes!` on targets, [`AlignedBytes`] on hosts); a misaligned buffer is the typed
+//!   `include_bytes!` on targets, `writer::AlignedBytes` on hosts (feature `std`)); a misaligned buffer is the typed
 //!   error [`ModelError::Misaligned`], never undefined behaviour.
 //! - **No heap.** The tensor table deserializes into a fixed-capacity array ([`TensorTable`]),
 //!   postcard runs without `alloc`, and the parsed [`ModelFile`] is a small `Copy`-free struct of
@@ -178,7 +178,7 @@ impl<'a> ModelFile<'a> {
     /// Parses and validates a model file; the only way to obtain a [`ModelFile`].
     ///
     /// `bytes` must be exactly the file and start on a 16-byte boundary (see [`Aligned16`],
-    /// [`AlignedBytes`]). Checks, in order: magic, version, prelude, declared length
+    /// `AlignedBytes` of the `std` feature). Checks, in order: magic, version, prelude, declared length
     /// (truncated or trailing bytes), CRC, header decoding, configuration, quantization
     /// parameters, then every tensor (precision, dtype, element count, offset alignment, bounds,
     /// address alignment, duplicates), overlaps, missing tensors and per-channel int8 values.

@@ -10,8 +10,8 @@
 //! touches the recurrent state; only a frame with `seq_start` resets it.
 //!
 //! Builds: the library is `no_std` without alloc; feature `std` adds the in-process simulator
-//! ([`sim`]) and the host-side codec ([`codec`]); feature `defmt` routes the log macros to
-//! defmt; on `target_os = "none"` the [`platform`] module provides semihosting and the defmt
+//! (`sim`) and the host-side codec (`codec`); feature `defmt` routes the log macros to
+//! defmt; on `target_os = "none"` the `platform` module provides semihosting and the defmt
 //! logger used by the `fw-a53` / `fw-m7` binaries.
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
 #![deny(missing_docs)]

@@ -31,6 +31,10 @@ pub enum Command {
     Bench(bench::Args),
     /// Run the firmware in QEMU (Cortex-A53 / Cortex-M7) on real frames; compare with the host.
     FwRun(fw_run::Args),
+    /// Write a float model's weights and configuration as safetensors (for PyTorch).
+    Export(weights::ExportArgs),
+    /// Make an f32 model from a safetensors file (weights trained in PyTorch, say).
+    Import(weights::ImportArgs),
     /// Train SLCF-S with burn on SemanticKITTI sequences; validate, checkpoint, export `.slcf`.
     #[cfg(feature = "train")]
     Train(train::Args),
@@ -51,6 +55,8 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Gt(a) => gt::run(a),
         Command::FwRun(a) => fw_run::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::Export(a) => weights::export(a),
+        Command::Import(a) => weights::import(a),
         #[cfg(feature = "train")]
         Command::Train(a) => train::run(a),
         #[cfg(feature = "train")]
@@ -71,3 +77,4 @@ pub mod reference;
 #[cfg(feature = "train")]
 pub mod train;
 pub mod voxelize;
+pub mod weights;

@@ -22,3 +22,4 @@ pub mod threads;
 #[cfg(feature = "train")]
 pub mod train;
 pub mod voxelize;
+pub mod weights;

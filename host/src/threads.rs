@@ -12,7 +12,7 @@
 //!
 //! int8 3D convs with fewer than [`MIN_SPLIT_COUT_I8`] output channels (the 8-channel L1 convs
 //! e1 and hd: half the frame's MACs), whose halves by channel would run the 8-channel kernels
-//! at half efficiency, are split by output x-planes instead ([`split_by_planes`]): each thread
+//! at half efficiency, are split by output x-planes instead (`split_by_planes`): each thread
 //! runs the unchanged kernel on a copy of the input slab its planes read (with the halo planes,
 //! so that only the true volume border is padding) and the caller copies the planes back. With
 //! the FoV row window the cut balances the computed rows, not the planes. Also exact: a kept

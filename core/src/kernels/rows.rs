@@ -15,7 +15,7 @@
 //! that must be computed (rows reading an active column, and border rows unless `P` is the zero
 //! point); it also computes `K`, which is the inactive column of the output for the next conv.
 //! A window-aware kernel ([`super::Kernels::conv3d_i8_rows`]) computes the listed rows and
-//! writes `K` to all others ([`fill_outside`]). The window is data-dependent, so it is exact by
+//! writes `K` to all others (`fill_outside`). The window is data-dependent, so it is exact by
 //! construction; the tests here, in the kernels and `tests/tests/engine_real.rs` (every
 //! activation of real frames with and without the skip) prove it.
 //!

@@ -81,7 +81,7 @@ pub struct Args {
     /// Run directory (log.jsonl, curve.png, ckpt/, model.f32.slcf, model.f16.slcf).
     #[arg(long, default_value = "target/slcf-train")]
     pub out: PathBuf,
-    /// Resume from <out>/ckpt if present.
+    /// Resume from OUT/ckpt if present.
     #[arg(long)]
     pub resume: bool,
     /// Seed (initialisation, pair order, augmentation).

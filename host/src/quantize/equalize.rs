@@ -12,7 +12,7 @@
 //! measured activation ranges, as the weights are per output channel already).
 //!
 //! The factor trades activation error against weight error: the consumer's weight column
-//! shrinks by `1 / s_c` under an unchanged per-output-channel step. [`equalize`] therefore
+//! shrinks by `1 / s_c` under an unchanged per-output-channel step. [`apply`] therefore
 //! moves each channel's range only part of the way to the tensor's widest channel:
 //! `s_c = (r_max / r_c)^beta`, clamped to `1..=MAX_GAIN` (`r_c`: the channel's
 //! [`RANGE_PERCENTILE`] on the calibration frames, `beta` in `(0, 1]`).
@@ -272,7 +272,7 @@ pub struct GroupGains {
     pub spread: f32,
 }
 
-/// Errors of [`equalize`].
+/// Errors of [`apply`] and [`gains`].
 #[derive(Debug, thiserror::Error)]
 pub enum EqualizeError {
     /// `beta` outside `(0, 1]`.

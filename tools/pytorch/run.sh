@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# The PyTorch network against the engine (not part of CI): venv with the pinned torch and
+# safetensors, `slcf export` of the f32 model, the engine's dump of frames 0-1 of a sequence
+# (tests/examples/torch_dump.rs), then check.py (logits rel L2 <= 1e-5, labels >= 99.99 %).
+#
+#   tools/pytorch/run.sh [MODEL.f32.slcf]          default models/slcf-s.f32.slcf
+#
+# Environment: SLCF_KITTI_ROOT (default ../shared/kitti-mini), SLCF_BIN (default
+# target/release/slcf, which must already be built), VENV (default tools/pytorch/.venv),
+# PYTHON (default python3), SEQ (default 09).
+set -euo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+root="$(cd "$here/../.." && pwd)"
+cd "$root"
+model="${1:-models/slcf-s.f32.slcf}"
+data="${SLCF_KITTI_ROOT:-../shared/kitti-mini}"
+slcf="${SLCF_BIN:-target/release/slcf}"
+venv="${VENV:-$here/.venv}"
+out="$here/out"
+target="${CARGO_TARGET_DIR:-target}"
+
+if [ ! -x "$slcf" ]; then
+    echo "$slcf not found: build it first (cargo build --release -p slcf-host --bin slcf)" >&2
+    exit 1
+fi
+if [ ! -x "$venv/bin/python" ]; then
+    "${PYTHON:-python3}" -m venv "$venv"
+fi
+"$venv/bin/pip" install -q --disable-pip-version-check -r "$here/requirements.txt"
+mkdir -p "$out"
+"$slcf" export --format safetensors "$model" --out "$out/model.safetensors"
+cargo build --release --workspace --features slcf-tests/train --example torch_dump
+"$target/release/examples/torch_dump" "$out/dump.safetensors" --data "$data" --seq "${SEQ:-09}" \
+    --model "$model"
+cd "$here"
+"$venv/bin/python" check.py "$out/model.safetensors" "$out/dump.safetensors"
