@@ -1,12 +1,13 @@
 #!/usr/bin/env python3
 """Checks the PyTorch network against the slcf engine on real frames, the state carried.
 
-    check.py MODEL.safetensors DUMP.safetensors
+    check.py MODEL.safetensors DUMP.safetensors [SAVE.safetensors]
 
 MODEL is `slcf export` of an f32 model; DUMP is `tests/examples/torch_dump.rs`'s file of the
 same model (frames 0 and 1 of a sequence). Prints, per frame, the relative L2 distance of the
 PyTorch f32 logits to the engine's and the share of equal labels; exits 1 when a frame misses
-rel L2 <= 1e-5 or labels >= 99.99 %.
+rel L2 <= 1e-5 or labels >= 99.99 %. With SAVE, also writes the network back with
+`safetensors.torch.save_file` (what a training run ends with), for `slcf import`.
 """
 
 import sys
@@ -21,7 +22,7 @@ LABELS_MIN = 99.99
 
 
 def main():
-    if len(sys.argv) != 3:
+    if len(sys.argv) not in (3, 4):
         sys.exit(__doc__)
     torch.use_deterministic_algorithms(True)
     torch.set_num_threads(max(1, torch.get_num_threads()))
@@ -48,6 +49,11 @@ def main():
             print(f"frame {f}: logits rel L2 {rel:.3e} (<= {REL_L2_MAX:g}), labels equal {same:.4f} % "
                   f"of {n} ({n - int(round(same * n / 100))} differ; >= {LABELS_MIN} %)")
             ok &= rel <= REL_L2_MAX and same >= LABELS_MIN
+    if len(sys.argv) == 4:
+        from safetensors.torch import save_file
+
+        save_file(net.export_state(), sys.argv[3], metadata=net.metadata(net.cfg_name()))
+        print(f"saved {sys.argv[3]}")
     print("check: ok" if ok else "check: FAILED")
     sys.exit(0 if ok else 1)
 

@@ -33,4 +33,12 @@ cargo build --release --workspace --features slcf-tests/train --example torch_du
 "$target/release/examples/torch_dump" "$out/dump.safetensors" --data "$data" --seq "${SEQ:-09}" \
     --model "$model"
 cd "$here"
-"$venv/bin/python" check.py "$out/model.safetensors" "$out/dump.safetensors"
+"$venv/bin/python" check.py "$out/model.safetensors" "$out/dump.safetensors" "$out/saved.safetensors"
+# The deploy path: what PyTorch saved, imported back, is the model we started from.
+config="$("$venv/bin/python" -c 'import sys; from safetensors import safe_open
+print(safe_open(sys.argv[1], "pt").metadata()["config"])' "$out/saved.safetensors")"
+cd "$root"
+"$slcf" import --format safetensors --config "$config" "$out/saved.safetensors" \
+    --out "$out/imported.f32.slcf"
+cmp "$out/imported.f32.slcf" "$model"
+echo "run.sh: saved by PyTorch, slcf import --config $config: identical to $model"

@@ -134,7 +134,16 @@ class SlcfNet(nn.Module):
         return {k: v.detach().float().cpu().contiguous() for k, v in self.state_dict().items()}
 
     def metadata(self, name="custom"):
+        """The `__metadata__` `slcf import` reads (configuration, GDP sigma, init variant)."""
         return self.cfg.metadata(name)
+
+    def cfg_name(self):
+        """`slcf-s`, `slcf-t` (whatever the init variant) or `custom`."""
+        for name, base in (("slcf-s", SLCF_S), ("slcf-t", SLCF_T)):
+            if Config(**{**base.__dict__, "init": self.cfg.init, "sigma_m": self.cfg.sigma_m,
+                         "no_prior_weight": self.cfg.no_prior_weight}) == self.cfg:
+                return name
+        return "custom"
 
     def _conv(self, name, x):
         y = getattr(self, name)(x)
