@@ -21,7 +21,7 @@
 use core::cell::UnsafeCell;
 use core::sync::atomic::{AtomicBool, Ordering};
 
-use slcf_core::camera::{Camera, CameraError};
+use slcf_core::camera::{Camera, CameraError, KITTI_P2, KITTI_TR};
 use slcf_core::config::Config;
 #[cfg(not(target_os = "none"))]
 use slcf_core::config::SLCF_S;
@@ -53,7 +53,7 @@ pub const MODEL_MAX: usize = 512 << 10;
 
 /// `N` bytes of static memory, 64-byte aligned, handed out once as `&'static mut [u8]`.
 #[repr(C, align(64))]
-pub struct Region<const N: usize> {
+struct Region<const N: usize> {
     bytes: UnsafeCell<[u8; N]>,
     taken: AtomicBool,
 }
@@ -64,7 +64,7 @@ unsafe impl<const N: usize> Sync for Region<N> {}
 
 impl<const N: usize> Region<N> {
     /// A zeroed region (in `.bss`).
-    pub const fn new() -> Self {
+    const fn new() -> Self {
         Region {
             bytes: UnsafeCell::new([0; N]),
             taken: AtomicBool::new(false),
@@ -72,7 +72,9 @@ impl<const N: usize> Region<N> {
     }
 
     /// The bytes, the first time; `None` after that.
-    pub fn take(&'static self) -> Option<&'static mut [u8]> {
+    // Interior mutability through the UnsafeCell; the atomic flag makes the borrow unique.
+    #[allow(clippy::mut_from_ref)]
+    fn take(&'static self) -> Option<&'static mut [u8]> {
         if self.taken.swap(true, Ordering::AcqRel) {
             return None;
         }
@@ -175,20 +177,13 @@ mod target {
     #[no_mangle]
     static SLCF_MODEL: Region<MODEL_MAX> = Region::new();
 
-    /// Board support of this sketch: a fixed calibration, no frames (a real board reads its
+    /// Board support of this sketch: KITTI's calibration, no frames (a real board reads its
     /// camera and LiDAR here).
     struct Board;
 
     impl Sensors for Board {
         fn calibration(&mut self) -> ([f64; 12], [f64; 12]) {
-            let mut p2 = [0.0; 12];
-            p2[0] = 707.0912;
-            p2[2] = 601.8873;
-            p2[5] = 707.0912;
-            p2[6] = 183.1104;
-            p2[10] = 1.0;
-            let tr = [0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0];
-            (p2, tr)
+            (KITTI_P2, KITTI_TR)
         }
         fn capture(&mut self, _image: &mut [u8], _points: &mut [f32]) -> Option<Frame> {
             None
@@ -225,36 +220,7 @@ fn main() -> std::process::ExitCode {
 
     impl Sensors for Synthetic {
         fn calibration(&mut self) -> ([f64; 12], [f64; 12]) {
-            // KITTI odometry sequence 09.
-            let p2 = [
-                707.0912,
-                0.0,
-                601.8873,
-                46.88783,
-                0.0,
-                707.0912,
-                183.1104,
-                0.1178601,
-                0.0,
-                0.0,
-                1.0,
-                0.006203223,
-            ];
-            let tr = [
-                -0.001857739,
-                -0.999966,
-                -0.008039975,
-                -0.00478403,
-                -0.006481466,
-                0.00805186,
-                -0.9999466,
-                -0.07337429,
-                0.9999773,
-                -0.001805529,
-                -0.006496204,
-                -0.3339968,
-            ];
-            (p2, tr)
+            (KITTI_P2, KITTI_TR)
         }
 
         fn capture(&mut self, image: &mut [u8], points: &mut [f32]) -> Option<Frame> {

@@ -38,6 +38,39 @@ pub enum CameraError {
     BadImageDiv(usize),
 }
 
+/// `P2` of KITTI odometry sequences 04-10 (`calib.txt`, rounded): a real camera for examples,
+/// tests and benchmarks that have no dataset at hand.
+pub const KITTI_P2: [f64; 12] = [
+    707.0912,
+    0.0,
+    601.8873,
+    46.88783,
+    0.0,
+    707.0912,
+    183.1104,
+    0.1178601,
+    0.0,
+    0.0,
+    1.0,
+    0.006203894,
+];
+
+/// `Tr` (LiDAR to camera 0) of KITTI odometry sequences 04-10, rounded.
+pub const KITTI_TR: [f64; 12] = [
+    -0.001857739,
+    -0.9999659,
+    -0.008039975,
+    -0.004784029,
+    -0.006481465,
+    0.008051860,
+    -0.9999466,
+    -0.07337429,
+    0.9999773,
+    -0.001805528,
+    -0.006496203,
+    -0.3339968,
+];
+
 /// A point projected into the camera image (crop coordinates in pixels, depth in metres).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Projection {

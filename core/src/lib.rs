@@ -25,7 +25,7 @@
 //! 2,512 and [`graph::Engine`] 1,080 (x86-64).
 //!
 //! ```
-//! use slcf_core::camera::Camera;
+//! use slcf_core::camera::{Camera, KITTI_P2, KITTI_TR};
 //! use slcf_core::graph::{Engine, EngineError, FrameInputs, StateStart};
 //! use slcf_core::model::{Aligned16, ModelError, ModelFile};
 //! use slcf_core::plan::arena_len;
@@ -42,12 +42,9 @@
 //!     // The arena: `arena_len` bytes owned by the caller (a `static` on a target).
 //!     let mut arena = vec![0u8; arena_len(&cfg)];
 //!
-//!     // The camera of the sequence: KITTI's P2 and Tr (LiDAR to camera 0), 3x4 row-major.
-//!     let p2 = [707.0912, 0.0, 601.8873, 46.88783, 0.0, 707.0912, 183.1104, 0.1178601,
-//!               0.0, 0.0, 1.0, 0.006203223];
-//!     let tr = [-0.001857739, -0.9999660, -0.008039975, -0.004784030,
-//!               -0.006481466, 0.008051860, -0.9999466, -0.07337429,
-//!               0.9999773, -0.001805529, -0.006496204, -0.3339968];
+//!     // The camera of the sequence: KITTI's P2 and Tr (LiDAR to camera 0), 3x4 row-major
+//!     // (here the constants of KITTI's drives 04-10; yours come from your calibration).
+//!     let (p2, tr) = (KITTI_P2, KITTI_TR);
 //!     let camera = Camera::new(&p2, &tr).map_err(|e| format!("camera: {e:?}"))?;
 //!     let mut engine = Engine::new(&model, &mut arena, &camera).map_err(|e| format!("engine: {e:?}"))?;
 //!

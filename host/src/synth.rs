@@ -39,37 +39,8 @@ pub fn random_f32_model(cfg: &Config, seed: u64) -> Result<Vec<u8>, WriteError> 
     w.finish()
 }
 
-/// KITTI odometry 04-10 `P2` (rounded).
-pub const KITTI_P2: [f64; 12] = [
-    707.0912,
-    0.0,
-    601.8873,
-    46.88783,
-    0.0,
-    707.0912,
-    183.1104,
-    0.1178601,
-    0.0,
-    0.0,
-    1.0,
-    0.006203894,
-];
-
-/// KITTI odometry 04-10 `Tr` (velodyne to camera 0, rounded).
-pub const KITTI_TR: [f64; 12] = [
-    -0.001857739,
-    -0.9999659,
-    -0.008039975,
-    -0.004784029,
-    -0.006481465,
-    0.008051860,
-    -0.9999466,
-    -0.07337429,
-    0.9999773,
-    -0.001805528,
-    -0.006496203,
-    -0.3339968,
-];
+/// KITTI odometry 04-10 `P2` and `Tr` (rounded; they live in the core, for its examples).
+pub use slcf_core::camera::{KITTI_P2, KITTI_TR};
 
 /// The KITTI camera of [`KITTI_P2`] and [`KITTI_TR`]: a valid projection for tests, fuzzing
 /// and benchmarks that need a camera but no dataset.

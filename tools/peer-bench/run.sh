@@ -6,24 +6,13 @@
 #   tools/peer-bench/run.sh [bench.py options...]      e.g. --rounds 5 --iters 9
 #
 # Environment: SLCF_KITTI_ROOT (default ../shared/kitti-mini), SLCF_BIN (default
-# target/release/slcf, which must already be built), PYTHON (default python3).
+# target/release/slcf, which must already be built), VENV (default tools/peer-bench/.venv),
+# PYTHON (default python3).
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
-root="$(cd "$here/../.." && pwd)"
-cd "$root"
-data="${SLCF_KITTI_ROOT:-../shared/kitti-mini}"
-slcf="${SLCF_BIN:-target/release/slcf}"
+# shellcheck source=../python-env.sh
+. "$here/../python-env.sh"
 out="$here/out"
-
-if [ ! -x "$slcf" ]; then
-    echo "$slcf not found: build the workspace first (cargo build --release --workspace)" >&2
-    exit 1
-fi
-if [ ! -x "$here/.venv/bin/python" ]; then
-    "${PYTHON:-python3}" -m venv "$here/.venv"
-fi
-"$here/.venv/bin/pip" install -q --disable-pip-version-check -r "$here/requirements.txt"
-py="$here/.venv/bin/python"
 
 cargo build --release -p slcf-tests --example peer_dump
 target/release/examples/peer_dump "$out/dump" --data "$data" \

@@ -10,32 +10,20 @@
 # PYTHON (default python3), SEQ (default 09).
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
-root="$(cd "$here/../.." && pwd)"
-cd "$root"
+# shellcheck source=../python-env.sh
+. "$here/../python-env.sh"
 model="${1:-models/slcf-s.f32.slcf}"
-data="${SLCF_KITTI_ROOT:-../shared/kitti-mini}"
-slcf="${SLCF_BIN:-target/release/slcf}"
-venv="${VENV:-$here/.venv}"
 out="$here/out"
 target="${CARGO_TARGET_DIR:-target}"
-
-if [ ! -x "$slcf" ]; then
-    echo "$slcf not found: build it first (cargo build --release -p slcf-host --bin slcf)" >&2
-    exit 1
-fi
-if [ ! -x "$venv/bin/python" ]; then
-    "${PYTHON:-python3}" -m venv "$venv"
-fi
-"$venv/bin/pip" install -q --disable-pip-version-check -r "$here/requirements.txt"
 mkdir -p "$out"
 "$slcf" export --format safetensors "$model" --out "$out/model.safetensors"
 cargo build --release --workspace --features slcf-tests/train --example torch_dump
 "$target/release/examples/torch_dump" "$out/dump.safetensors" --data "$data" --seq "${SEQ:-09}" \
     --model "$model"
 cd "$here"
-"$venv/bin/python" check.py "$out/model.safetensors" "$out/dump.safetensors" "$out/saved.safetensors"
+"$py" check.py "$out/model.safetensors" "$out/dump.safetensors" "$out/saved.safetensors"
 # The deploy path: what PyTorch saved, imported back, is the model we started from.
-config="$("$venv/bin/python" -c 'import sys; from safetensors import safe_open
+config="$("$py" -c 'import sys; from safetensors import safe_open
 print(safe_open(sys.argv[1], "pt").metadata()["config"])' "$out/saved.safetensors")"
 cd "$root"
 "$slcf" import --format safetensors --config "$config" "$out/saved.safetensors" \
