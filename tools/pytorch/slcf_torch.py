@@ -118,14 +118,15 @@ class SlcfNet(nn.Module):
         self.h2_init = nn.Parameter(torch.zeros(shapes[1]))
 
     @staticmethod
-    def from_safetensors(path, device="cpu"):
-        """The network with the weights and configuration of an `slcf export` file."""
+    def from_safetensors(path, device="cpu", cfg=None):
+        """The network with the weights and configuration of an `slcf export` file (``cfg``:
+        the configuration, for a file without slcf's metadata)."""
         from safetensors import safe_open
         from safetensors.torch import load_file
 
         with safe_open(path, "pt") as f:
-            meta = f.metadata()
-        net = SlcfNet(Config.from_metadata(meta))
+            meta = f.metadata() or {}
+        net = SlcfNet(cfg or Config.from_metadata(meta))
         net.load_state_dict(load_file(path, device=device), strict=True)
         return net.to(device)
 
