@@ -1,19 +1,19 @@
 //! Training of SLCF networks with burn, the float reference, and export to `.slcf`.
 //!
-//! - [`net`]: the network as a burn module (layer names and layouts of `slcf_core::config`);
-//! - [`frame`]: prepared frames (cached on disk) and their conversion to tensors, augmentation;
-//! - [`prepare`]: building prepared frames from a SemanticKITTI root (crop, sparse depth, depth
+//! - [`net`](crate::train::net): the network as a burn module (layer names and layouts of `slcf_core::config`);
+//! - [`frame`](crate::train::frame): prepared frames (cached on disk) and their conversion to tensors, augmentation;
+//! - [`prepare`](crate::train::prepare): building prepared frames from a SemanticKITTI root (crop, sparse depth, depth
 //!   prior, voxel-pixel table, ground truth at L1 and 1:1), warp maps of consecutive frames;
-//! - [`loss`]: weighted cross-entropy with ignore 255, MonoScene's sem/geo scal losses, the
+//! - [`loss`](crate::train::loss): weighted cross-entropy with ignore 255, MonoScene's sem/geo scal losses, the
 //!   inter-frame consistency loss;
-//! - [`eval`]: IoU / mIoU in the FoV and on the full grid;
-//! - [`run`]: the training loop (two consecutive frames per step, backprop through both,
+//! - [`eval`](crate::train::eval): IoU / mIoU in the FoV and on the full grid;
+//! - [`run`](crate::train::run): the training loop (two consecutive frames per step, backprop through both,
 //!   AdamW with step decay, validation, exact-resume checkpoints, run log, curve);
-//! - [`reference`]: the float reference forward on a sequence;
-//! - [`export`]: `.slcf` f32 / f16 files, and loading them back into burn;
-//! - [`fake_quant`]: the int8 engine's rounding simulated in the float forward, for
+//! - [`reference`](crate::train::reference): the float reference forward on a sequence;
+//! - [`export`](crate::train::export): `.slcf` f32 / f16 files, and loading them back into burn;
+//! - [`fake_quant`](crate::train::fake_quant): the int8 engine's rounding simulated in the float forward, for
 //!   quantization-aware training (`slcf train --qat`);
-//! - [`plot`]: the loss / mIoU curve PNG.
+//! - [`plot`](crate::train::plot): the loss / mIoU curve PNG.
 //!
 //! Backend: burn 0.22.1's pure-Rust `flex` CPU backend (with autodiff for training); with the
 //! `gpu` cargo feature, `--gpu` selects burn's CUDA backend instead.

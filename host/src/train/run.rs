@@ -120,7 +120,7 @@ pub struct TrainOptions {
     /// forward uses ([`FakeQuant`]). Each step then also runs the pair through that forward and
     /// adds `qat_weight * KL(float || fake-quant)` ([`agreement_kl`]), so that the float model
     /// learns to give the same labels with the int8 engine's rounding. Before each validation
-    /// the ranges are re-calibrated for the current weights ([`refresh_ranges`], which writes
+    /// the ranges are re-calibrated for the current weights (`refresh_ranges`, which writes
     /// `out/model.int8.slcf`), and validation also reports the fake-quant vs float label
     /// agreement. `None` = plain float training.
     pub qat: Option<PathBuf>,
@@ -130,7 +130,7 @@ pub struct TrainOptions {
     /// Each step then runs the pair through this teacher (float, no gradient, its own carried
     /// state) and through the trained weights' fake-quantized forward (its own quantized state)
     /// only, and the loss is `qat_weight * KL(teacher || fake-quant)` alone: the trained weights
-    /// become an int8-friendly copy of the teacher, whose int8 file ([`refresh_ranges`], all
+    /// become an int8-friendly copy of the teacher, whose int8 file (`refresh_ranges`, all
     /// calibration frames) is compared with the teacher's float labels at validation, while
     /// the teacher — the float reference users run — stays exactly as it is. Without a teacher
     /// the float model and its simulation share weights, and the agreement gradient moved the
@@ -728,7 +728,7 @@ fn refresh_ranges(o: &TrainOptions, cfg: &Config, net: &SlcfNet) -> Result<FakeQ
     FakeQuant::from_int8_file(&int8_path, cfg)
 }
 
-/// Frames per training sequence that [`refresh_ranges`] calibrates on.
+/// Frames per training sequence that `refresh_ranges` calibrates on.
 pub const QAT_CALIB_FRAMES: usize = 4;
 
 /// The label agreement of the fake-quantized forward with the float forward's labels `float`

@@ -10,7 +10,7 @@
 //! parallel on rayon's pool. The input gradient is a gather too — for each input position and
 //! tap, the output position that read it through that tap, if any — so no pass scatters and
 //! every tile owns its output: strides, dilations and paddings all go through the same two
-//! per-axis tables ([`AxisMap`]). A pointwise conv (1x1x1, stride 1, no padding) skips the
+//! per-axis tables (`AxisMap`). A pointwise conv (1x1x1, stride 1, no padding) skips the
 //! gather and multiplies the activation itself.
 //!
 //! These are plain safe Rust but for the one `gemm` call ([`matmul`]), whose strides and

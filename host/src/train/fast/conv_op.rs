@@ -74,7 +74,7 @@ pub fn conv<const D: usize>(
     ))
 }
 
-/// [`conv`] of a pointwise layer on `cat([a, b], 1)`, through the fast op that reads `a` and
+/// [`conv()`](fn@conv) of a pointwise layer on `cat([a, b], 1)`, through the fast op that reads `a` and
 /// `b` where they are (falls back to burn's `cat` + conv outside the kernels' cover).
 pub fn conv_cat<const D: usize>(
     a: Tensor<D>,

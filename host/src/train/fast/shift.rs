@@ -7,7 +7,7 @@
 //! flat index `p(o)` of that layout, and tap `k` reads class `(k dil) mod stride` at
 //! `p(o) + shift(k)`, `shift = flat((k dil) div stride)` — one constant per tap. So a run of
 //! 16 consecutive flat indices is 16 consecutive floats of every tap's source: the kernel
-//! ([`block`]) keeps 4 output channels x 16 positions in registers and adds one broadcast
+//! (`block`) keeps 4 output channels x 16 positions in registers and adds one broadcast
 //! weight times one 16-float load per input channel and tap. Flat indices that are not an
 //! output position (past a row's end) are computed too and dropped, ~15 % extra work at L1.
 //!
@@ -49,7 +49,7 @@ pub struct Plan {
     pub classes: usize,
     /// Per tap (kernel order): (class, flat shift).
     pub taps: Vec<(usize, usize)>,
-    /// Flat indices computed (the last output position + 1, rounded up to [`BLOCK`]).
+    /// Flat indices computed (the last output position + 1, rounded up to `BLOCK`).
     pub span: usize,
 }
 
@@ -304,7 +304,7 @@ unsafe fn block_avx2(
     block_body(offs, src, cstride, cin, w, p, half, acc)
 }
 
-/// [`block_body`] for any CPU: the twin of the AVX2 kernel (same operations, same order).
+/// `block_body` for any CPU: the twin of the AVX2 kernel (same operations, same order).
 #[allow(clippy::too_many_arguments)]
 pub fn block_portable(
     offs: &[usize],
@@ -375,7 +375,7 @@ unsafe fn dw_avx2(dyt: &[f32], xs: &[f32], acc: &mut [[f32; 8]; WB]) {
     dw_body(dyt, xs, acc)
 }
 
-/// [`dw_body`] for any CPU: the AVX2 kernel's twin (same operations, same order).
+/// `dw_body` for any CPU: the AVX2 kernel's twin (same operations, same order).
 pub fn dw_portable(dyt: &[f32], xs: &[f32], acc: &mut [[f32; 8]; WB]) {
     dw_body(dyt, xs, acc)
 }
@@ -438,7 +438,7 @@ unsafe fn dw2_avx2(dyt: &[f32], xs0: &[f32], xs1: &[f32], acc: &mut [[[f32; 8]; 
     dw2_body(dyt, xs0, xs1, acc)
 }
 
-/// [`dw2_body`] for any CPU: the AVX2 kernel's twin (same operations, same order).
+/// `dw2_body` for any CPU: the AVX2 kernel's twin (same operations, same order).
 pub fn dw2_portable(dyt: &[f32], xs0: &[f32], xs1: &[f32], acc: &mut [[[f32; 8]; WB]; 2]) {
     dw2_body(dyt, xs0, xs1, acc)
 }
