@@ -360,12 +360,17 @@ impl ConvSpec {
 
 impl Config {
     /// True when a model of configuration `self` runs on an engine built for `built`: the two
-    /// are equal except, possibly, in the initial-state variant ([`InitState`]), which changes
-    /// only the length of the `init` tensors read from the model file, not the graph or the
-    /// arena plan. Firmware compiled for one configuration accepts models of either variant.
+    /// are equal except, possibly, in what the engine reads from the model file at run time
+    /// and that changes neither the graph nor the arena plan — the initial-state variant
+    /// ([`InitState`]: only the length of the `init` tensors) and the GDP's `sigma_m` and
+    /// `no_prior_weight` (the f32 engine computes the GDP weight from the file's own
+    /// configuration, the int8 engine reads the file's `gdp.lut` table; docs/contracts.md).
+    /// Firmware compiled for one configuration accepts models of any of these variants.
     pub fn runs_on(&self, built: &Config) -> bool {
         let mut c = *self;
         c.init = built.init;
+        c.sigma_m = built.sigma_m;
+        c.no_prior_weight = built.no_prior_weight;
         c == *built
     }
 
@@ -527,12 +532,18 @@ mod tests {
     use super::*;
 
     #[test]
-    fn runs_on_ignores_only_the_init_variant() {
+    fn runs_on_ignores_only_the_init_variant_and_the_gdp_parameters() {
         let per_channel = Config {
             init: InitState::PerChannel,
             ..SLCF_S
         };
         assert!(per_channel.runs_on(&SLCF_S) && SLCF_S.runs_on(&per_channel));
+        let sharp = Config {
+            sigma_m: 1.0,
+            no_prior_weight: 0.5,
+            ..per_channel
+        };
+        assert!(sharp.runs_on(&SLCF_S) && SLCF_S.runs_on(&sharp));
         assert!(!SLCF_T.runs_on(&SLCF_S));
         let f32_s = Config {
             precision: Precision::F32,
