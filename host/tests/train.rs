@@ -133,14 +133,24 @@ fn shipped(name: &str) -> PathBuf {
         .join(name)
 }
 
+/// [`opts`] for the configuration of the shipped models (their GDP sigma), which the QAT runs
+/// against the shipped int8 file need.
+fn shipped_opts(root: &Path, out: &Path, steps: u64) -> TrainOptions {
+    let dev = slcf_host::train::Device::flex();
+    let (_, cfg) = slcf_host::train::export::load_slcf(&shipped("slcf-s.f32.slcf"), &dev).unwrap();
+    let mut o = opts(root, out, steps);
+    o.sigma = Some(cfg.sigma_m);
+    o
+}
+
 #[test]
 fn qat_adds_the_fake_quant_agreement_loss_to_the_first_step() {
     let Some(root) = kitti_root() else { return };
     let plain_dir = Tmp::new("train-test");
-    let plain = train(&opts(&root, plain_dir.path(), 2)).unwrap();
+    let plain = train(&shipped_opts(&root, plain_dir.path(), 2)).unwrap();
     assert!(logged_qat_kl(plain_dir.path()).iter().all(Option::is_none));
     let q = Tmp::new("train-test");
-    let mut o = opts(&root, q.path(), 2);
+    let mut o = shipped_opts(&root, q.path(), 2);
     o.qat = Some(shipped("slcf-s.int8.slcf"));
     o.qat_weight = 2.0;
     let qat = train(&o).unwrap();
@@ -165,7 +175,7 @@ fn qat_adds_the_fake_quant_agreement_loss_to_the_first_step() {
 fn qat_validation_recalibrates_the_ranges_and_logs_the_agreement() {
     let Some(root) = kitti_root() else { return };
     let out = Tmp::new("train-test");
-    let mut o = opts(&root, out.path(), 1);
+    let mut o = shipped_opts(&root, out.path(), 1);
     o.val = vec!["09".into()];
     o.qat = Some(shipped("slcf-s.int8.slcf"));
     train(&o).unwrap();
@@ -188,7 +198,7 @@ fn qat_validation_recalibrates_the_ranges_and_logs_the_agreement() {
 fn qat_teacher_distils_with_the_agreement_loss_alone() {
     let Some(root) = kitti_root() else { return };
     let out = Tmp::new("train-test");
-    let mut o = opts(&root, out.path(), 4);
+    let mut o = shipped_opts(&root, out.path(), 4);
     o.flip = false;
     o.jitter = 0.0;
     o.lr = 2e-5;
@@ -279,8 +289,10 @@ fn fake_quant_forward_is_the_float_one_when_off_and_close_to_it_when_on() {
         float[0],
         "a switched-off fake quant changed the forward"
     );
-    // Switched on: the labels move on a few percent of the voxels (as the int8 engine's do:
-    // 97.7 % of all, 90.9 % of the occupied FoV voxels on this frame), not on none or most.
+    // Switched on: the labels move on some of the voxels, not on none or most (the band is
+    // model-dependent: on this frame the session-6 files' fake quant kept 97.7 % of all and
+    // 90.9 % of the occupied FoV voxels, the session-12 files' 97.7 % of the FoV and 73.8 % of
+    // the occupied FoV voxels; its int8 engine keeps 90.1 % of them over sequence 09).
     let mut agree = Agreement::default();
     let labels = |q: Option<&FakeQuant>| {
         let mut out = Vec::new();
@@ -293,9 +305,9 @@ fn fake_quant_forward_is_the_float_one_when_off_and_close_to_it_when_on() {
     agree.add(&labels(None), &labels(Some(&fq)), &frames[0].fov_full);
     let [all, fov, occupied] = agree.percent();
     assert!((95.0..99.9).contains(&all), "all voxels: {all:.2} %");
-    assert!((98.0..99.9).contains(&fov), "FoV: {fov:.2} %");
+    assert!((96.0..99.9).contains(&fov), "FoV: {fov:.2} %");
     assert!(
-        (80.0..99.0).contains(&occupied),
+        (60.0..99.0).contains(&occupied),
         "occupied FoV: {occupied:.2} %"
     );
 }
