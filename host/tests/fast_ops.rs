@@ -468,7 +468,7 @@ impl RealPair {
         let warps = warp_maps(&cfg, &frames[0], &frames[1]);
         RealPair {
             cfg,
-            class_weight: class_weights(&counts),
+            class_weight: class_weights(&counts, 1.0),
             prior,
             frames,
             warps,
@@ -853,7 +853,7 @@ fn fused_loss_matches_burn_losses() {
                 *n += 1;
             }
         }
-        let class_weight = class_weights(&counts);
+        let class_weight = class_weights(&counts, 1.0);
         let run = |fast: bool| {
             let zt = Tensor::<2>::from_data(TensorData::new(z.clone(), [c, l]), &ad).require_grad();
             let loss = if fast {

@@ -39,7 +39,7 @@ fn main() {
             *c += 1;
         }
     }
-    let cw = class_weights(&counts);
+    let cw = class_weights(&counts, 1.0);
     // As `slcf train` does (both op sets benefit alike).
     slcf_host::train::fast::tune_allocator();
     let ad = Device::flex().autodiff();

@@ -66,6 +66,10 @@ pub struct Args {
     /// they are; larger pays more for empty voxels called occupied: precision over recall).
     #[arg(long, default_value_t = 1.0)]
     pub empty_weight: f32,
+    /// Exponent on MonoScene's class weights, `(1 / ln count)^P` (1 = as they are; larger
+    /// pays rare classes more: the weights span ~2.3x over this data at 1, ~12x at 3).
+    #[arg(long, default_value_t = 1.0)]
+    pub class_weight_power: f32,
     /// Run up to N earlier frames of the sequence (no gradient, a random count per step)
     /// before each training pair, so that the pair starts from a carried state as in
     /// inference instead of always from the learned initial state (0 = the paper's pairs).
@@ -182,6 +186,7 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     o.consistency = a.consistency;
     o.aux2d = a.aux2d;
     o.empty_weight = a.empty_weight;
+    o.class_weight_power = a.class_weight_power;
     o.burn_in = a.burn_in;
     o.burn_in_init = a.burn_in_init;
     o.qat = a.qat;

@@ -181,16 +181,17 @@ fn kl_per_voxel(teacher: Tensor<2>, student: Tensor<2>) -> Tensor<2> {
     p.mul(logp - logq).sum_dim(0)
 }
 
-/// MonoScene's class weights from voxel counts: `1 / ln(count + 0.001)`; classes never seen get
-/// weight 0 (they never appear as a target, so the value is unused).
-pub fn class_weights(counts: &[u64]) -> Vec<f32> {
+/// Class weights from voxel counts: MonoScene's `1 / ln(count + 0.001)` raised to `power`
+/// (1 = MonoScene; larger widens the spread between frequent and rare classes); classes never
+/// seen get weight 0 (they never appear as a target, so the value is unused).
+pub fn class_weights(counts: &[u64], power: f32) -> Vec<f32> {
     counts
         .iter()
         .map(|&n| {
             if n < 2 {
                 0.0
             } else {
-                (1.0 / ((n as f64) + 0.001).ln()) as f32
+                (1.0 / ((n as f64) + 0.001).ln()).powf(f64::from(power)) as f32
             }
         })
         .collect()
@@ -206,6 +207,20 @@ mod tests {
 
     fn scalar(t: Tensor<1>) -> f32 {
         super::super::net::tensor_vec(t.into_data())[0]
+    }
+
+    #[test]
+    fn class_weight_power_widens_the_spread_and_one_is_monoscene() {
+        let counts = [0, 1, 1_000, 10_000_000];
+        let w1 = class_weights(&counts, 1.0);
+        assert_eq!(w1[..2], [0.0, 0.0]);
+        assert!((w1[2] - 1.0 / 1000.001f32.ln()).abs() < 1e-7);
+        let w3 = class_weights(&counts, 3.0);
+        assert!((w3[2] - w1[2].powi(3)).abs() < 1e-7);
+        // The rare/frequent ratio is cubed.
+        let (r1, r3) = (w1[2] / w1[3], w3[2] / w3[3]);
+        assert!((r3 - r1.powi(3)).abs() < 1e-4 * r3, "{r1} {r3}");
+        assert_eq!(class_weights(&counts, 0.0)[2..], [1.0, 1.0]);
     }
 
     #[test]

@@ -69,6 +69,9 @@ pub struct TrainOptions {
     /// Factor on the empty class's cross-entropy weight (1 = MonoScene's `1 / ln(count)`
     /// weights as they are): what the loss pays for an empty voxel called occupied.
     pub empty_weight: f32,
+    /// Exponent on the class weights, `(1 / ln count)^P` before `empty_weight` (1 = MonoScene;
+    /// [`class_weights`]).
+    pub class_weight_power: f32,
     /// Burn-in: before the pair `(t-1, t)` of a step, run `k` earlier frames `t-1-k .. t-2`
     /// of its sequence forward without gradient, `k` uniform in `0..=min(burn_in, t-1)` (drawn
     /// from the step's RNG after the augmentation), and start frame `t-1` from their warped,
@@ -164,6 +167,7 @@ impl TrainOptions {
             consistency: 0.0,
             aux2d: 0.0,
             empty_weight: 1.0,
+            class_weight_power: 1.0,
             burn_in: 0,
             burn_in_init: 0.0,
             val_every: 100,
@@ -225,6 +229,9 @@ impl TrainOptions {
         }
         if !(self.empty_weight.is_finite() && self.empty_weight > 0.0) {
             return bad("--empty-weight", "must be a positive number");
+        }
+        if !(self.class_weight_power.is_finite() && (0.0..=8.0).contains(&self.class_weight_power)) {
+            return bad("--class-weight-power", "must be in 0..=8");
         }
         if !(self.qat_weight.is_finite() && self.qat_weight >= 0.0) {
             return bad("--qat-weight", "must be >= 0");
@@ -1025,7 +1032,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         }
     }
     let top_class = (1..counts.len()).max_by_key(|&c| counts[c]).unwrap_or(1) as u8;
-    let mut class_weight = class_weights(&counts);
+    let mut class_weight = class_weights(&counts, o.class_weight_power);
     if let Some(w) = class_weight.first_mut() {
         *w *= o.empty_weight;
     }
