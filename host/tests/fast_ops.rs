@@ -27,7 +27,7 @@ use slcf_host::train::frame::{frame_tensors, Augment, PreparedFrame};
 use slcf_host::train::loss::{class_weights, geo_scal, sem_scal, weighted_ce, Targets};
 use slcf_host::train::net::{tensor_vec, up2, Conv2, Conv3, FrameOutput, FrameTensors, SlcfNet};
 use slcf_host::train::prepare::{load_sequence, open_dataset, warp_maps};
-use slcf_host::train::run::frame_loss;
+use slcf_host::train::step::frame_loss;
 use slcf_host::train::{train, Device, TrainOptions};
 
 /// The tolerance of every op comparison (relative L2), from the issue.

@@ -263,7 +263,7 @@ fn fake_quant_forward_is_the_float_one_when_off_and_close_to_it_when_on() {
     use slcf_host::train::export::load_slcf;
     use slcf_host::train::fake_quant::{Agreement, FakeQuant};
     use slcf_host::train::prepare::{load_sequence, open_dataset};
-    use slcf_host::train::run::{argmax_labels, run_sequence, run_sequence_q, to_full};
+    use slcf_host::train::validate::{argmax_labels, run_sequence, run_sequence_q, to_full};
     let Some(root) = kitti_root() else { return };
     let dev = slcf_host::train::Device::flex();
     let (net, cfg) = load_slcf(&shipped("slcf-s.f32.slcf"), &dev).unwrap();

@@ -17,7 +17,7 @@ use slcf_host::train::fast::OpSet;
 use slcf_host::train::frame::Augment;
 use slcf_host::train::loss::class_weights;
 use slcf_host::train::prepare::load_sequences;
-use slcf_host::train::run::pair_loss;
+use slcf_host::train::step::pair_loss;
 use slcf_host::train::{Device, SlcfNet, TrainOptions};
 
 fn main() {

@@ -16,7 +16,7 @@ use std::path::PathBuf;
 use slcf_host::train::export::load_slcf;
 use slcf_host::train::net::tensor_vec;
 use slcf_host::train::prepare::{load_sequence, open_dataset};
-use slcf_host::train::run::run_sequence;
+use slcf_host::train::validate::run_sequence;
 use slcf_host::train::Device;
 
 type Error = Box<dyn std::error::Error>;

@@ -24,7 +24,7 @@ use slcf_host::train::export::load_slcf;
 use slcf_host::train::fake_quant::{Agreement, FakeQuant};
 use slcf_host::train::frame::PreparedFrame;
 use slcf_host::train::prepare::{load_sequence, open_dataset};
-use slcf_host::train::run::{argmax_labels, run_sequence_q, to_full};
+use slcf_host::train::validate::{argmax_labels, run_sequence_q, to_full};
 use slcf_host::train::{Device, SlcfNet};
 
 type Error = Box<dyn std::error::Error>;

@@ -16,7 +16,7 @@ use std::path::PathBuf;
 use slcf_host::train::eval::EvalAcc;
 use slcf_host::train::export::load_slcf;
 use slcf_host::train::prepare::{load_sequence, open_dataset};
-use slcf_host::train::run::{argmax_labels, run_sequence, to_full};
+use slcf_host::train::validate::{argmax_labels, run_sequence, to_full};
 use slcf_host::train::Device;
 
 type Error = Box<dyn std::error::Error>;

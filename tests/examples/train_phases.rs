@@ -14,7 +14,7 @@ use slcf_host::train::fast::OpSet;
 use slcf_host::train::frame::{frame_tensors, Augment};
 use slcf_host::train::loss::class_weights;
 use slcf_host::train::prepare::{load_sequences, warp_maps};
-use slcf_host::train::run::frame_loss;
+use slcf_host::train::step::frame_loss;
 use slcf_host::train::{Device, SlcfNet, TrainOptions};
 
 fn median(mut v: Vec<f64>) -> f64 {

@@ -21,7 +21,7 @@ use crate::train::export::load_slcf;
 use crate::train::frame::{frame_tensors, Augment, PreparedFrame};
 use crate::train::net::SlcfNet;
 use crate::train::prepare::warp_maps;
-use crate::train::run::argmax_labels;
+use crate::train::validate::argmax_labels;
 
 /// The burn network of a float model, its L1 tables and its recurrent state.
 pub struct Reference {

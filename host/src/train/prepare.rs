@@ -25,7 +25,7 @@ use slcf_core::warp::warp_map;
 
 use super::error::TrainError;
 use super::frame::{PreparedFrame, NO_LABEL, NO_PIXEL, OUTSIDE};
-use super::run::TrainOptions;
+use super::options::TrainOptions;
 use crate::kitti::{Dataset, Sequence};
 
 /// Prepared frames of the training and validation sequences, each sequence in frame order.

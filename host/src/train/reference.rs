@@ -16,7 +16,7 @@ use super::export::load_slcf;
 use super::frame::{frame_tensors, Augment, PreparedFrame};
 use super::net::{tensor_vec, SlcfNet};
 use super::prepare::{load_sequence, open_dataset, warp_maps};
-use super::run::{argmax_labels, to_full};
+use super::validate::{argmax_labels, to_full};
 
 /// Burn's outputs of one frame.
 #[derive(Clone, Debug)]
