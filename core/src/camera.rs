@@ -1,4 +1,4 @@
-//! The left colour camera: projection of LiDAR-frame points by `P2 * Tr` (DESIGN.md section 3),
+//! The left colour camera: projection of LiDAR-frame points by `P2 * Tr` (docs/conventions.md "Camera"),
 //! and the crop / image-space pixel rule shared by the FoV tables and the sparse depth.
 //!
 //! `P2` (3x4) and `Tr` (3x4, velodyne to camera 0) are composed once, in f64, into a 3x4 matrix

@@ -1,7 +1,7 @@
 //! SemanticKITTI classes: the 20 learning classes, `learning_map` / `learning_map_inv` of
 //! `semantic-kitti.yaml`, the voxel label rule and the benchmark colours.
 //!
-//! Voxel rule (DESIGN.md section 3): raw id 0 stays class 0 (empty); every other raw id that
+//! Voxel rule (docs/conventions.md "Classes"): raw id 0 stays class 0 (empty); every other raw id that
 //! `learning_map` sends to 0 (outlier, other-structure, other-object, unknown ids) becomes
 //! [`IGNORE`] (255).
 

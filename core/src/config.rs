@@ -5,7 +5,7 @@
 //! list, every implementation reads shapes from here. The configuration is data: it travels
 //! inside the model file (see `model`).
 //!
-//! The graph (DESIGN.md section 4), with `L1 = 1:l1_scale`, `L2 = 1:(2*l1_scale)`,
+//! The graph (docs/conventions.md "Network"), with `L1 = 1:l1_scale`, `L2 = 1:(2*l1_scale)`,
 //! `L3 = 1:(4*l1_scale)`:
 //!
 //! ```text
@@ -91,7 +91,7 @@ pub struct Config {
     pub precision: Precision,
 }
 
-/// SLCF-S, the default configuration (DESIGN.md section 4), int8.
+/// SLCF-S, the default configuration (docs/conventions.md "Network"), int8.
 pub const SLCF_S: Config = Config {
     img_div: 1,
     l1_scale: 2,

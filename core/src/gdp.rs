@@ -1,4 +1,4 @@
-//! Gaussian-decay Depth-prior Projection (GDP, DESIGN.md sections 2, 4, 5): lifts the three
+//! Gaussian-decay Depth-prior Projection (GDP, docs/conventions.md "Network" and "Numerics"): lifts the three
 //! lateral 2D feature maps into the L1 voxel grid.
 //!
 //! For each L1 voxel `v` with pixel `p = vox_pix[v] != NO_PIXEL` (image space, `row * W + col`):

@@ -1,4 +1,4 @@
-//! The SemanticKITTI voxel grid (DESIGN.md section 3) at any scale 1:k.
+//! The SemanticKITTI voxel grid (docs/conventions.md "Grid") at any scale 1:k.
 //!
 //! The full grid is 256 x 256 x 32 voxels of 0.2 m in the LiDAR frame of the current scan, min
 //! corner (0, -25.6, -2.0) m. Scale 1:k is the same box with k-times larger voxels

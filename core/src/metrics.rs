@@ -13,7 +13,7 @@
 //! - [`agreement`]: label agreement of one prediction against a reference prediction (int8 or
 //!   f16 against f32), over all voxels, occupied voxels and per class.
 //!
-//! Label conventions (DESIGN.md section 3): classes `0..20`, 0 = empty, 1..=19 semantic, and
+//! Label conventions (docs/conventions.md "Classes"): classes `0..20`, 0 = empty, 1..=19 semantic, and
 //! [`IGNORE`] (255) = unknown in a ground truth. Predictions never carry 255.
 
 pub mod agreement;

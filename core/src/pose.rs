@@ -1,7 +1,7 @@
 //! Rigid transforms in f64 for KITTI poses and the LiDAR-camera calibration.
 //!
 //! KITTI stores `poses.txt` (camera-0 to world) and `Tr` (velodyne to camera 0) as 3x4
-//! row-major matrices `[R | t]`. In the LiDAR frame (DESIGN.md section 3):
+//! row-major matrices `[R | t]`. In the LiDAR frame (docs/conventions.md "Poses"):
 //! `T_velo(t) = Tr^-1 * Pose(t) * Tr`. Between two frames:
 //!
 //! - [`cur_to_prev`] `= T_velo(t-1)^-1 * T_velo(t)` moves points of the current frame's LiDAR
@@ -193,7 +193,7 @@ pub fn cur_to_prev(prev_velo: &Rigid, cur_velo: &Rigid) -> Rigid {
 }
 
 /// `cur^-1 * prev`: moves points from the previous LiDAR frame into the current one
-/// (`T_velo(t)^-1 * T_velo(t-1)`, DESIGN.md's previous-to-current).
+/// (`T_velo(t)^-1 * T_velo(t-1)`, docs/conventions.md "Poses").
 pub fn prev_to_cur(prev_velo: &Rigid, cur_velo: &Rigid) -> Rigid {
     cur_velo.inverse().mul(prev_velo)
 }

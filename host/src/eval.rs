@@ -1,4 +1,4 @@
-//! `slcf eval`: accuracy against quantization on a real sequence (issue 5, DESIGN.md section 5).
+//! `slcf eval`: accuracy against quantization on a real sequence (docs/conventions.md "Numerics").
 //!
 //! One pass over the sequence, frames in order, every precision's engine stepping the same
 //! frame inputs with its own recurrent state:

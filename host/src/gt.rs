@@ -1,4 +1,4 @@
-//! The accumulated ground-truth builder of DESIGN.md section 3 (`slcf gt`).
+//! The accumulated ground-truth builder of docs/conventions.md ("Ground truth without `voxels/*.label`") (`slcf gt`).
 //!
 //! For frame N: the labelled scans N..=N+K that exist (K = 70 by default, the official
 //! generator's horizon) are each filtered in their own LiDAR frame with the voxelizer's point

@@ -1,4 +1,4 @@
-//! Post-training static quantization of a float `.slcf` model to int8 (DESIGN.md section 5).
+//! Post-training static quantization of a float `.slcf` model to int8 (docs/conventions.md "Numerics").
 //!
 //! 1. **Calibration**: the core's f32 engine runs the calibration frames *in sequence order*
 //!    (hidden state carried, so h1/h2 are calibrated as they are used); a [`Probe`] records,

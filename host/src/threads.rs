@@ -1,4 +1,4 @@
-//! Two host threads for one engine (issue 7): a [`Kernels`] implementation that splits every
+//! Two host threads for one engine: a [`Kernels`] implementation that splits every
 //! int8 and f32 2D/3D convolution into two halves of its output channels, runs one half on a
 //! scoped helper thread and the other on the caller's thread, each with the best single-thread
 //! kernels (`kernels::select()`).

@@ -1,4 +1,4 @@
-//! The single-scan voxelizer of DESIGN.md section 3: one LiDAR scan to the packed occupancy of
+//! The single-scan voxelizer of docs/conventions.md ("Grid"): one LiDAR scan to the packed occupancy of
 //! `voxels/NNNNNN.bin`, bit for bit as the official SemanticKITTI tooling writes it.
 //!
 //! Conventions (checked against every `voxels/*.bin` of kitti-mini, see `tests/voxelize_gt.rs`):

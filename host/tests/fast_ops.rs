@@ -1,4 +1,4 @@
-//! The fast training ops (`train::fast`) against burn's own (issue 18): the fused conv's
+//! The fast training ops (`train::fast`) against burn's own: the fused conv's
 //! forward and its gradients with respect to the input, weights and bias equal burn's
 //! `conv2d`/`conv3d` (+ ReLU) under autodiff on random shapes and on SLCF-S's layer shapes;
 //! SLCF-S as a whole with [`OpSet::Fast`] equals it with [`OpSet::Burn`] on two real frames

@@ -1,4 +1,4 @@
-//! Whole-frame benchmark of the engine on a real KITTI frame (issue 7): SLCF-S int8, one
+//! Whole-frame benchmark of the engine on a real KITTI frame: SLCF-S int8, one
 //! thread, the optimized kernels (`kernels::select()`), the host's two-thread split
 //! (`slcf_host::threads`) and the scalar reference side by side in one run, so their ratio is measured under the same machine load; plus the f32 engine.
 //!

@@ -1,4 +1,4 @@
-//! One training step on real frames with both op sets (issue 18): the fast ops (`slcf train`'s
+//! One training step on real frames with both op sets: the fast ops (`slcf train`'s
 //! default) and burn's own (`--ops burn`), side by side in one run so that their ratio is
 //! measured under the same machine load. A step is what `slcf train` runs per step: the pair
 //! (frames 0, 1 of sequence 00) forward, the loss of both frames, backward through both, one

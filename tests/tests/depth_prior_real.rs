@@ -1,6 +1,6 @@
 //! The depth prior on real KITTI frames: LiDAR projected into the crop, 10% of the LiDAR pixels
 //! held out (seeded), the rest completed by `depth_prior::complete`; the completion must predict
-//! the held-out depths (MAE <= 0.8 m for held-out pixels within 40 m, issue 3).
+//! the held-out depths (MAE <= 0.8 m for held-out pixels within 40 m).
 
 use slcf_core::camera::Camera;
 use slcf_core::config::SLCF_S;

@@ -216,7 +216,7 @@ fn optimized_kernels_equal_reference_on_real_frames() {
     let fast_k = slcf_core::kernels::select();
     let fast = run(fast_k);
     let slow = run(&slcf_core::kernels::REFERENCE);
-    // The host's two-thread split (issue 7) must give the same bits as well.
+    // The host's two-thread split must give the same bits as well.
     let two = run(&slcf_host::threads::TWO_THREADS);
     for (f, ((a, b), t)) in fast.iter().zip(&slow).zip(&two).enumerate() {
         assert!(t == b, "frame {f}: two-threads differs from the reference");
@@ -249,7 +249,7 @@ impl slcf_core::graph::Probe for AllActs {
     }
 }
 
-/// The FoV saving (issue 7, item 2) is exact: with the shipped int8 model on four consecutive
+/// The FoV saving is exact: with the shipped int8 model on four consecutive
 /// real frames (state carried), every activation, both hidden states and the labels are
 /// identical with and without the encoder row skip, for the optimized kernels, the scalar
 /// reference and the host's two threads; and the skip does skip rows.

@@ -1,7 +1,7 @@
 //! GDP on a real KITTI frame: the real voxel-to-pixel and voxel-depth tables of L1, the real
 //! depth prior, seeded random int8 lateral maps at the real lateral sizes. The int8 GDP,
 //! dequantized, must agree with the f32 GDP (fed the same, exactly dequantized laterals) with
-//! SQNR >= 35 dB, and voxels outside the FoV must be exactly zero in both (issue 3).
+//! SQNR >= 35 dB, and voxels outside the FoV must be exactly zero in both.
 
 use slcf_core::camera::Camera;
 use slcf_core::config::{Config, SLCF_S, SLCF_T};

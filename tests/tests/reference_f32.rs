@@ -1,5 +1,5 @@
 //! The core f32 engine against the float reference (burn's forward pass of the same file), on
-//! two consecutive real frames with the recurrent state carried (issue 4, item 5): class logits
+//! two consecutive real frames with the recurrent state carried: class logits
 //! within 1e-3 relative L2, labels identical except where the reference's top two logits tie.
 //!
 //! Needs the training framework: built only with `--features slcf-tests/train`.

@@ -1,4 +1,4 @@
-//! Weights in and out (issue 24): `slcf export --format safetensors` then `slcf import` of the
+//! Weights in and out: `slcf export --format safetensors` then `slcf import` of the
 //! shipped float model gives back the same file, and the same labels on two real frames with the
 //! state carried; malformed safetensors files are typed errors naming the tensor or key.
 //!

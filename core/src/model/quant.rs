@@ -5,7 +5,7 @@
 //! only; the int8 engine uses the integer fields (zero points, multipliers, shifts) and never
 //! touches a float. Multipliers are Q31 (`m / 2^31`, `0 <= m < 2^31`); a "shift" is a signed
 //! right shift (`> 0` divides by `2^shift` with rounding, `< 0` multiplies by `2^-shift`), the
-//! convention of the per-channel `L.s` tensors (gemmlowp / TFLite rounding, DESIGN.md section 5).
+//! convention of the per-channel `L.s` tensors (gemmlowp / TFLite rounding, docs/conventions.md "Numerics").
 
 use core::fmt;
 

@@ -67,7 +67,8 @@ pub struct Args {
     #[arg(long, default_value_t = 1.0)]
     pub empty_weight: f32,
     /// Exponent on MonoScene's class weights, `(1 / ln count)^P` (1 = as they are; larger
-    /// pays rare classes more: the weights span ~2.3x over this data at 1, ~12x at 3).
+    /// pays rare classes more: the 19 semantic classes' weights span ~2x over kitti-mini at 1,
+    /// ~8x at 3).
     #[arg(long, default_value_t = 1.0)]
     pub class_weight_power: f32,
     /// Run up to N earlier frames of the sequence (no gradient, a random count per step)

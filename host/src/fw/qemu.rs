@@ -68,7 +68,7 @@ impl Target {
         }
     }
 
-    /// The emulator arguments before `-kernel ELF` (DESIGN.md section 8).
+    /// The emulator arguments before `-kernel ELF` (docs/conventions.md "Emulated targets").
     pub fn qemu_args(self) -> &'static [&'static str] {
         match self {
             Target::A53 => &[

@@ -1,4 +1,4 @@
-//! `image_2/NNNNNN.png`: 8-bit RGB camera images, and the network crop of DESIGN.md section 3.
+//! `image_2/NNNNNN.png`: 8-bit RGB camera images, and the network crop of docs/conventions.md ("Camera").
 use std::fs::File;
 use std::io::BufReader;
 use std::path::{Path, PathBuf};

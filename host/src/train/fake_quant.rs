@@ -3,7 +3,7 @@
 //!
 //! The int8 engine quantizes every activation per tensor (`ActId`: scale and zero point from a
 //! calibrated `.int8.slcf`) and every conv weight per output channel, symmetric, at
-//! `max |w| / 127` (DESIGN.md section 5). [`FakeQuant`] applies the same quantize-dequantize
+//! `max |w| / 127` (docs/conventions.md "Numerics"). [`FakeQuant`] applies the same quantize-dequantize
 //! steps to burn tensors, so that the network can be trained to give the same labels with and
 //! without them. Gradients use the straight-through estimator: the rounding passes the gradient
 //! unchanged, the clamp to the int8 range stops it outside the range (what the engine clips
