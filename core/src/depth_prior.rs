@@ -1,5 +1,4 @@
-//! The dense depth prior of GDP: completion of the sparse LiDAR depth, and the optional robust
-//! scale-and-shift fit of a relative (monocular) inverse-depth map to the LiDAR.
+//! The dense depth prior of GDP: completion of the sparse LiDAR depth.
 //!
 //! Depth everywhere is `u16` in 1/256 m (`DEPTH_UNITS_PER_M`, docs/contracts.md), 0 = no depth,
 //! at image-space resolution `w x h`, row-major (`row * w + col`).
@@ -39,16 +38,9 @@
 //! Memory: the output plane and one scratch plane of the same size (`Depth` and `DepthTmp` of
 //! the arena); no other buffer but row buffers on the stack (under 16 KiB: two 4 KiB rows
 //! of the doubling row pass, one of the vector fill; see `morph`).
-//!
-//! # Relative depth ([`fit_relative`], [`apply_relative`])
-//!
-//! See the [`relative`] module for the fixed-point formats.
 
 mod morph;
-pub mod relative;
 mod smooth;
-
-pub use relative::{apply_relative, fit_relative, FitParams, ScaleShift};
 
 /// Tunable steps of [`complete_with`]; [`Params::default`] is the tuned full-crop setting that
 /// [`complete`] uses. Radii are in pixels of the image the depth is given at.
@@ -124,7 +116,7 @@ impl Params {
     }
 }
 
-/// Largest plane `complete` and `fit_relative` accept (`2^23` pixels, e.g. 4096 x 2048); keeps
+/// Largest plane [`complete`] accepts (`2^23` pixels, e.g. 4096 x 2048); keeps
 /// every fixed-point sum in range.
 pub const MAX_PIXELS: usize = 1 << 23;
 
@@ -159,15 +151,6 @@ pub enum DepthError {
         /// Given length.
         got: usize,
     },
-    /// Fewer LiDAR pixels (or inliers) than the fit needs.
-    TooFewPoints {
-        /// LiDAR pixels found.
-        got: u32,
-        /// Minimum required.
-        need: u32,
-    },
-    /// The fit is degenerate: all relative values equal, or the scale overflows its format.
-    Degenerate,
 }
 
 /// What [`complete`] did, for logs and tests.

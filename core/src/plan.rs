@@ -24,7 +24,7 @@
 //!   for the 29 buffers, cheap in const evaluation. [`Plan::peak_live`] (the largest sum of live
 //!   sizes at one step) is the lower bound any placement needs; the budget report prints both.
 //! - **64 bytes of slack** ([`ARENA_ALIGN`]) are included in [`arena_len`], so the engine can
-//!   align any caller arena start to 64 itself ([`align_arena`]) and the offsets stay valid.
+//!   align any caller arena start to 64 itself (`graph::arena::align64`) and the offsets stay valid.
 //! - **No panic, no overflow.** Sizes use saturating arithmetic; a configuration whose grid
 //!   scale or image divisor is invalid, or whose arena does not fit `usize`, yields
 //!   [`Plan::error`] and `arena_len == usize::MAX`, which no arena can satisfy (the engine's
@@ -397,20 +397,14 @@ pub const fn shape_ok(cfg: &Config) -> bool {
     matches!(cfg.l1_scale, 1 | 2 | 4 | 8) && matches!(cfg.img_div, 1 | 2 | 4)
 }
 
-/// Why a plan or an arena cannot be used.
+/// Why a plan cannot be made (the engine checks the caller's arena length itself:
+/// `EngineError::ArenaTooSmall`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum PlanError {
     /// The configuration's grid scale or image divisor is invalid.
     BadConfig,
     /// The arena would not fit in `usize` on this target.
     TooLarge,
-    /// The caller's arena is shorter than [`arena_len`].
-    ArenaTooSmall {
-        /// Bytes required ([`Plan::arena_len`]).
-        needed: usize,
-        /// Bytes provided.
-        got: usize,
-    },
 }
 
 impl core::fmt::Display for PlanError {
@@ -420,9 +414,6 @@ impl core::fmt::Display for PlanError {
                 f.write_str("configuration has an invalid grid scale or image divisor")
             }
             PlanError::TooLarge => f.write_str("arena does not fit in the address space"),
-            PlanError::ArenaTooSmall { needed, got } => {
-                write!(f, "arena too small: needs {needed} bytes, got {got}")
-            }
         }
     }
 }
@@ -669,25 +660,6 @@ pub const fn arena_len(cfg: &Config) -> usize {
     Plan::new(cfg).arena_len()
 }
 
-/// The 64-aligned window of `arena` that the plan's offsets refer to, [`Plan::used_len`] long,
-/// or [`PlanError::ArenaTooSmall`] (or the plan's own error).
-pub fn align_arena<'a>(plan: &Plan, arena: &'a mut [u8]) -> Result<&'a mut [u8], PlanError> {
-    if let Some(e) = plan.error {
-        return Err(e);
-    }
-    let got = arena.len();
-    let too_small = PlanError::ArenaTooSmall {
-        needed: plan.arena_len(),
-        got,
-    };
-    let pad = (ARENA_ALIGN - (arena.as_ptr() as usize) % ARENA_ALIGN) % ARENA_ALIGN;
-    let end = pad.checked_add(plan.used).ok_or(too_small)?;
-    if got < plan.arena_len() {
-        return Err(too_small);
-    }
-    arena.get_mut(pad..end).ok_or(too_small)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -775,29 +747,6 @@ mod tests {
         let mut c = SLCF_S;
         c.img_div = 3;
         assert_eq!(arena_len(&c), usize::MAX);
-        let mut buf = [0u8; 128];
-        assert_eq!(
-            align_arena(&Plan::new(&c), &mut buf),
-            Err(PlanError::BadConfig)
-        );
-    }
-
-    #[test]
-    fn align_arena_checks_length_and_aligns() {
-        let p = Plan::new(&SLCF_T);
-        let mut v = std::vec![0u8; p.arena_len() + 7];
-        for shift in 0..7 {
-            let w = align_arena(&p, &mut v[shift..]).unwrap();
-            assert_eq!(w.as_ptr() as usize % ARENA_ALIGN, 0);
-            assert_eq!(w.len(), p.used_len());
-        }
-        let short = p.arena_len() - 1;
-        assert_eq!(
-            align_arena(&p, &mut v[..short]),
-            Err(PlanError::ArenaTooSmall {
-                needed: p.arena_len(),
-                got: short
-            })
-        );
+        assert_eq!(Plan::new(&c).error(), Some(PlanError::BadConfig));
     }
 }
