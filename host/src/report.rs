@@ -43,7 +43,32 @@ pub use model::{
 };
 pub use submission::{submission_path, write_submission};
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+
+impl Report {
+    /// Writes `report.json` and `report.md` into `dir` (created if needed) and returns the
+    /// terminal table, for the caller to print. (Here, not in `model`, so that the report
+    /// model does not depend on its renderers.)
+    pub fn write_all(&self, dir: &Path) -> Result<(PathBuf, PathBuf, String), ReportError> {
+        std::fs::create_dir_all(dir).map_err(|source| ReportError::Io {
+            path: dir.to_path_buf(),
+            source,
+        })?;
+        let json = dir.join("report.json");
+        let md = dir.join("report.md");
+        self.write_json(&json)?;
+        write_file(&md, markdown::to_markdown(self).as_bytes())?;
+        Ok((json, md, terminal::to_table(self)))
+    }
+}
+
+/// Writes `bytes` to `path`, the error naming the file.
+pub(crate) fn write_file(path: &Path, bytes: &[u8]) -> Result<(), ReportError> {
+    std::fs::write(path, bytes).map_err(|source| ReportError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
 
 /// Errors of the report writers and the submission writer, naming the file or the field.
 #[derive(Debug, thiserror::Error)]

@@ -58,10 +58,10 @@ fn main() -> Result<(), Error> {
         let preds = [&carried[i], &pairs[i], &f.scan_occ];
         let mut one = [EvalAcc::default(), EvalAcc::default(), EvalAcc::default()];
         for ((a, o), p) in all.iter_mut().zip(one.iter_mut()).zip(preds) {
-            a.add(p, &f.labels_full, &f.fov_full);
-            o.add(p, &f.labels_full, &f.fov_full);
+            a.add(p, &f.labels_full, &f.fov_full)?;
+            o.add(p, &f.labels_full, &f.fov_full)?;
         }
-        let [c, p, s] = one.map(|a| a.fov.scores());
+        let [c, p, s] = one.map(|a| a.scores().0);
         println!(
             "{:06} | {} | {} | {:.2}",
             f.frame,
@@ -70,7 +70,7 @@ fn main() -> Result<(), Error> {
             100.0 * s.iou
         );
     }
-    let [c, p, s] = all.map(|a| a.fov.scores());
+    let [c, p, s] = all.map(|a| a.scores().0);
     println!(
         "all    | {} | {} | {:.2}",
         cells(&c),

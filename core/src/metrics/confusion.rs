@@ -20,6 +20,9 @@ pub enum Mask<'a> {
     /// Count only voxels in the camera FoV given as a voxel-to-pixel table (`core::fov`): entries
     /// other than `NO_PIXEL` (`u32::MAX`) are in the FoV.
     IncludePixels(&'a [u32]),
+    /// Count only voxels whose byte is non-zero (a 0/1 byte mask, as the trainer stores the
+    /// FoV).
+    IncludeNonZero(&'a [u8]),
     /// [`Mask::Exclude`] for a bit-packed mask, 1 bit per voxel, MSB first (the SemanticKITTI
     /// `.invalid` file format, 1/8 of a byte per voxel); must hold `ceil(n / 8)` bytes.
     ExcludeBits(&'a [u8]),
@@ -31,6 +34,7 @@ impl Mask<'_> {
         let (expected, got) = match self {
             Mask::Include(m) | Mask::Exclude(m) => (n, m.len()),
             Mask::IncludePixels(t) => (n, t.len()),
+            Mask::IncludeNonZero(m) => (n, m.len()),
             Mask::ExcludeBits(b) => (n.div_ceil(8), b.len()),
         };
         if expected == got {
@@ -51,6 +55,7 @@ impl Mask<'_> {
             Mask::Include(m) => m.get(i).copied().unwrap_or(false),
             Mask::Exclude(m) => !m.get(i).copied().unwrap_or(true),
             Mask::IncludePixels(t) => t.get(i).is_some_and(|&p| p != crate::fov::NO_PIXEL),
+            Mask::IncludeNonZero(m) => m.get(i).is_some_and(|&b| b != 0),
             Mask::ExcludeBits(b) => match b.get(i / 8) {
                 Some(byte) => byte & (0x80 >> (i % 8)) == 0,
                 None => false,
@@ -277,6 +282,24 @@ mod tests {
         // The FoV as a voxel-to-pixel table: voxels 3 and 4 have no pixel.
         let m = u32::MAX;
         let pix = [0, 7, 9, m, m, 1, 2, 3, 4, 5];
+        // The FoV as 0/1 bytes (any non-zero byte admits).
+        let bytes = [1u8, 2, 1, 0, 0, 1, 255, 1, 1, 1];
+        let mut d = ConfusionMatrix::new();
+        let n = d.accumulate(
+            &pred,
+            &gt,
+            &[Mask::IncludeNonZero(&bytes), Mask::ExcludeBits(&bits)],
+        );
+        assert_eq!(n, Ok(6));
+        assert_eq!(d, a);
+        assert_eq!(
+            d.accumulate(&pred, &gt, &[Mask::IncludeNonZero(&bytes[..9])]),
+            Err(MetricsError::BadLen {
+                input: Input::Mask(0),
+                expected: 10,
+                got: 9
+            })
+        );
         let mut c = ConfusionMatrix::new();
         let n = c.accumulate(
             &pred,

@@ -7,7 +7,7 @@ use super::ReportError;
 use serde::{Deserialize, Serialize};
 use slcf_core::classes::NAMES;
 use slcf_core::metrics::{Agreement, ConfusionMatrix, Mask, SscMetrics, CLASSES};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// Version of the `report.json` layout; bumped on incompatible changes.
 pub const SCHEMA: u32 = 1;
@@ -254,7 +254,7 @@ impl Report {
             path: path.to_path_buf(),
             source,
         })?;
-        write_file(path, s.as_bytes())
+        super::write_file(path, s.as_bytes())
     }
 
     /// Reads a report written by [`Report::write_json`].
@@ -268,27 +268,6 @@ impl Report {
             source,
         })
     }
-
-    /// Writes `report.json` and `report.md` into `dir` (created if needed) and returns the
-    /// terminal table, for the caller to print.
-    pub fn write_all(&self, dir: &Path) -> Result<(PathBuf, PathBuf, String), ReportError> {
-        std::fs::create_dir_all(dir).map_err(|source| ReportError::Io {
-            path: dir.to_path_buf(),
-            source,
-        })?;
-        let json = dir.join("report.json");
-        let md = dir.join("report.md");
-        self.write_json(&json)?;
-        write_file(&md, super::markdown::to_markdown(self).as_bytes())?;
-        Ok((json, md, super::terminal::to_table(self)))
-    }
-}
-
-pub(crate) fn write_file(path: &Path, bytes: &[u8]) -> Result<(), ReportError> {
-    std::fs::write(path, bytes).map_err(|source| ReportError::Io {
-        path: path.to_path_buf(),
-        source,
-    })
 }
 
 /// Builds a [`PrecisionReport`] frame by frame.

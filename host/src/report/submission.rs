@@ -6,7 +6,7 @@
 //! prediction at 1:k (L1 is 1:2) is first upsampled to 1:1 by nearest neighbour (x k).
 //! `semantic-kitti-api/evaluate_completion.py --dataset D --predictions DIR/PRECISION` reads it.
 
-use super::model::write_file;
+use super::write_file;
 use super::ReportError;
 use slcf_core::classes::learning_map_inv;
 use slcf_core::config::NUM_CLASSES;

@@ -8,6 +8,17 @@ pub enum TrainError {
     /// Reading the dataset failed (the reader's error names the file and offset).
     #[error(transparent)]
     Kitti(#[from] crate::kitti::KittiError),
+    /// Scoring a frame failed: its prepared labels or FoV are not of the prediction's length,
+    /// or hold a label outside `0..20` (255 excepted).
+    #[error("scoring sequence {seq} frame {frame:06}: {source}")]
+    Metrics {
+        /// The sequence.
+        seq: String,
+        /// The frame number.
+        frame: u32,
+        /// What was wrong.
+        source: slcf_core::metrics::MetricsError,
+    },
     /// A file could not be read or written.
     #[error("{path}: {source}")]
     Io {

@@ -1,26 +1,16 @@
-//! Validation scores: a 20x20 confusion matrix over evaluated voxels, completion IoU and mIoU.
-//!
-//! Conventions as SemanticKITTI's `evaluate_completion.py`: voxels with ground truth 255 are not
-//! evaluated; completion IoU counts occupied (class != 0) against empty; mIoU is the mean over
-//! the 19 semantic classes 1..=19 of `tp / (tp + fp + fn)`, a class with an empty union
-//! counting 0 (as the official evaluator's `tp / (union + 1e-15)`).
+//! Validation scores of the trainer, on the core's confusion matrix and official scores
+//! ([`slcf_core::metrics`]): the same counting and formulas as `slcf eval` and SemanticKITTI's
+//! `evaluate_completion.py` — voxels with ground truth 255 are not evaluated; completion IoU
+//! counts occupied (class != 0) against empty; mIoU is the mean over the 19 semantic classes
+//! of `tp / (tp + fp + fn + 1e-15)`, an absent class counting 0.
 
 use serde::{Deserialize, Serialize};
+use slcf_core::metrics::{ConfusionMatrix, Mask, MetricsError, SscMetrics};
 
 /// Classes scored (0 = empty).
 pub const CLASSES: usize = slcf_core::config::NUM_CLASSES;
 
-/// Confusion counts `[gt][pred]`.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct Confusion(pub Vec<[u64; CLASSES]>);
-
-impl Default for Confusion {
-    fn default() -> Self {
-        Confusion(vec![[0u64; CLASSES]; CLASSES])
-    }
-}
-
-/// Scores of one confusion matrix.
+/// Scores of one confusion matrix, as the trainer logs them (`log.jsonl`, `state.json`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Scores {
     /// Completion IoU (occupied vs empty), 0..1.
@@ -35,54 +25,16 @@ pub struct Scores {
     pub per_class: Vec<f64>,
 }
 
-impl Confusion {
-    /// Adds the voxels where `mask` (if given) is non-zero and `gt != 255`.
-    pub fn add(&mut self, pred: &[u8], gt: &[u8], mask: Option<&[u8]>) {
-        for (i, (&p, &g)) in pred.iter().zip(gt).enumerate() {
-            if g as usize >= CLASSES || p as usize >= CLASSES {
-                continue;
-            }
-            if let Some(m) = mask {
-                if m.get(i).copied().unwrap_or(0) == 0 {
-                    continue;
-                }
-            }
-            self.0[g as usize][p as usize] += 1;
-        }
-    }
-
-    /// Completion IoU / precision / recall and the per-class IoU.
-    pub fn scores(&self) -> Scores {
-        let m = &self.0;
-        let mut tp = 0u64;
-        let mut fp = 0u64;
-        let mut fneg = 0u64;
-        for (g, row) in m.iter().enumerate() {
-            for (p, &n) in row.iter().enumerate() {
-                match (g != 0, p != 0) {
-                    (true, true) => tp += n,
-                    (false, true) => fp += n,
-                    (true, false) => fneg += n,
-                    _ => {}
-                }
-            }
-        }
-        let div = |a: u64, b: u64| if b == 0 { 0.0 } else { a as f64 / b as f64 };
-        let per_class: Vec<f64> = (0..CLASSES)
-            .map(|c| {
-                let t = m[c][c];
-                let row: u64 = m[c].iter().sum();
-                let col: u64 = m.iter().map(|r| r[c]).sum();
-                div(t, row + col - t)
-            })
-            .collect();
-        let miou = per_class[1..].iter().sum::<f64>() / (CLASSES - 1) as f64;
+impl Scores {
+    /// The official scores of `cm` ([`SscMetrics::from_confusion`]).
+    pub fn of(cm: &ConfusionMatrix) -> Scores {
+        let m = SscMetrics::from_confusion(cm);
         Scores {
-            iou: div(tp, tp + fp + fneg),
-            precision: div(tp, tp + fp),
-            recall: div(tp, tp + fneg),
-            miou,
-            per_class,
+            iou: m.iou,
+            precision: m.precision,
+            recall: m.recall,
+            miou: m.miou,
+            per_class: m.class_iou.to_vec(),
         }
     }
 }
@@ -91,16 +43,26 @@ impl Confusion {
 #[derive(Clone, Debug, Default)]
 pub struct EvalAcc {
     /// Voxels in the FoV.
-    pub fov: Confusion,
+    pub fov: ConfusionMatrix,
     /// All voxels.
-    pub full: Confusion,
+    pub full: ConfusionMatrix,
 }
 
 impl EvalAcc {
-    /// Adds one frame's 1:1 prediction against its 1:1 ground truth.
-    pub fn add(&mut self, pred: &[u8], gt: &[u8], fov: &[u8]) {
-        self.fov.add(pred, gt, Some(fov));
-        self.full.add(pred, gt, None);
+    /// Adds one frame's 1:1 prediction against its 1:1 ground truth; `fov` is 1 per voxel in
+    /// the camera FoV, else 0. A length mismatch or a label outside `0..20` (255 in the ground
+    /// truth excepted) is an error and leaves both matrices unchanged.
+    pub fn add(&mut self, pred: &[u8], gt: &[u8], fov: &[u8]) -> Result<(), MetricsError> {
+        let mut f = self.fov;
+        f.accumulate(pred, gt, &[Mask::IncludeNonZero(fov)])?;
+        self.full.accumulate(pred, gt, &[])?;
+        self.fov = f;
+        Ok(())
+    }
+
+    /// The scores `(fov, full)`.
+    pub fn scores(&self) -> (Scores, Scores) {
+        (Scores::of(&self.fov), Scores::of(&self.full))
     }
 }
 
@@ -111,24 +73,35 @@ mod tests {
     #[test]
     fn perfect_prediction_scores_one_on_present_classes() {
         let gt = [0u8, 1, 1, 2, 255];
-        let mut c = Confusion::default();
-        c.add(&gt, &gt, None);
-        let s = c.scores();
+        let mut a = EvalAcc::default();
+        a.add(&gt, &gt, &[1; 5]).unwrap();
+        let (s, _) = a.scores();
         assert_eq!(s.iou, 1.0);
-        assert_eq!(s.per_class[1], 1.0);
-        assert_eq!(s.per_class[2], 1.0);
+        assert!((s.per_class[1] - 1.0).abs() < 1e-12);
+        assert!((s.per_class[2] - 1.0).abs() < 1e-12);
         assert!((s.miou - 2.0 / 19.0).abs() < 1e-12);
     }
 
     #[test]
-    fn completion_iou_counts_fp_and_fn() {
+    fn completion_iou_counts_fp_and_fn_and_the_fov_masks() {
         let gt = [0u8, 1, 1, 0];
         let pred = [1u8, 1, 0, 0];
-        let mut c = Confusion::default();
-        c.add(&pred, &gt, None);
-        assert!((c.scores().iou - 1.0 / 3.0).abs() < 1e-12);
-        let mut masked = Confusion::default();
-        masked.add(&pred, &gt, Some(&[0, 1, 1, 1]));
-        assert!((masked.scores().iou - 0.5).abs() < 1e-12);
+        let mut a = EvalAcc::default();
+        a.add(&pred, &gt, &[0, 1, 1, 1]).unwrap();
+        let (fov, full) = a.scores();
+        assert!((full.iou - 1.0 / 3.0).abs() < 1e-12);
+        assert!((fov.iou - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn bad_labels_and_lengths_are_errors_that_change_nothing() {
+        let mut a = EvalAcc::default();
+        a.add(&[1, 2], &[1, 2], &[1, 1]).unwrap();
+        let before = a.clone();
+        assert!(a.add(&[1, 20], &[1, 2], &[1, 1]).is_err());
+        assert!(a.add(&[1, 2], &[1, 2], &[1]).is_err());
+        assert!(a.add(&[1, 2], &[1, 2, 3], &[1, 1]).is_err());
+        assert_eq!(a.fov, before.fov);
+        assert_eq!(a.full, before.full);
     }
 }

@@ -121,12 +121,13 @@ pub fn reference(
             occupied: r.labels.len() - hist[0],
             histogram: hist,
         });
-        acc.add(&to_full(&cfg, &r.labels), &f.labels_full, &f.fov_full);
+        super::validate::score(&mut acc, &to_full(&cfg, &r.labels), f)?;
     }
+    let (fov, full) = acc.scores();
     Ok(ReferenceRun {
         seq: seq.to_string(),
         frames: stats,
-        fov: acc.fov.scores(),
-        full: acc.full.scores(),
+        fov,
+        full,
     })
 }

@@ -185,7 +185,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     let ops = if o.gpu { OpSet::Burn } else { o.ops };
     let mut net = net.with_ops(ops);
 
-    let base = baselines(&cfg, &val_seqs, top_class);
+    let base = baselines(&cfg, &val_seqs, top_class)?;
     for (name, fov, full) in &base {
         write_log(
             &log,
@@ -210,7 +210,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
     // Distillation: the teacher's float labels on the validation frames never change.
     let teacher_labels = match &teacher {
         Some(t) if !val_seqs.is_empty() => {
-            let ((fov, full), labels) = validate_labels(t, &cfg, &val_seqs, &device);
+            let ((fov, full), labels) = validate_labels(t, &cfg, &val_seqs, &device)?;
             bar.println(format!(
                 "teacher: val FoV IoU {:.2} mIoU {:.2} | full IoU {:.2} mIoU {:.2}",
                 100.0 * fov.iou,
@@ -242,7 +242,7 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             )?;
         } else if !val_seqs.is_empty() {
             let plain = net.valid();
-            let ((fov, full), float) = validate_labels(&plain, &cfg, &val_seqs, &device);
+            let ((fov, full), float) = validate_labels(&plain, &cfg, &val_seqs, &device)?;
             bar.println(format!(
                 "step {}: val FoV IoU {:.2} mIoU {:.2} | full IoU {:.2} mIoU {:.2}",
                 st.step,

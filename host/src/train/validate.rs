@@ -5,6 +5,7 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use slcf_core::config::Config;
 
+use super::error::TrainError;
 use super::eval::{EvalAcc, Scores};
 use super::fake_quant::FakeQuant;
 use super::frame::{frame_tensors, Augment, PreparedFrame};
@@ -103,15 +104,28 @@ pub fn to_full(cfg: &Config, l1: &[u8]) -> Vec<u8> {
     out
 }
 
+/// Adds `pred` of frame `f` to `acc`, the error naming the frame.
+pub(crate) fn score(acc: &mut EvalAcc, pred: &[u8], f: &PreparedFrame) -> Result<(), TrainError> {
+    acc.add(pred, &f.labels_full, &f.fov_full)
+        .map_err(|source| TrainError::Metrics {
+            seq: f.seq.clone(),
+            frame: f.frame,
+            source,
+        })
+}
+
 /// Evaluates `net` on the validation sequences (1:1, accumulated-GT) in the FoV and full grid.
 pub fn validate(
     net: &SlcfNet,
     cfg: &Config,
     val: &[Vec<PreparedFrame>],
     device: &Device,
-) -> (Scores, Scores) {
-    validate_labels(net, cfg, val, device).0
+) -> Result<(Scores, Scores), TrainError> {
+    Ok(validate_labels(net, cfg, val, device)?.0)
 }
+
+/// Predicted labels per sequence, per frame (1:1 grid).
+pub type SeqLabels = Vec<Vec<Vec<u8>>>;
 
 /// [`validate`], also returning the predicted labels (per sequence, per frame, 1:1 grid) for
 /// [`qat_agreement`].
@@ -120,19 +134,25 @@ pub fn validate_labels(
     cfg: &Config,
     val: &[Vec<PreparedFrame>],
     device: &Device,
-) -> ((Scores, Scores), Vec<Vec<Vec<u8>>>) {
+) -> Result<((Scores, Scores), SeqLabels), TrainError> {
     let mut acc = EvalAcc::default();
     let mut labels = Vec::new();
     for seq in val {
         let mut preds = Vec::new();
+        let mut failed = Ok(());
         run_sequence(net, cfg, seq, device, |i, logits| {
             let pred = to_full(cfg, &argmax_labels(logits));
-            acc.add(&pred, &seq[i].labels_full, &seq[i].fov_full);
+            if failed.is_ok() {
+                if let Some(f) = seq.get(i) {
+                    failed = score(&mut acc, &pred, f);
+                }
+            }
             preds.push(pred);
         });
+        failed?;
         labels.push(preds);
     }
-    ((acc.fov.scores(), acc.full.scores()), labels)
+    Ok((acc.scores(), labels))
 }
 
 /// The three trivial baselines on the validation frames: all-empty, the single scan's
@@ -146,7 +166,7 @@ pub fn baselines(
     cfg: &Config,
     val: &[Vec<PreparedFrame>],
     top_class: u8,
-) -> Vec<(String, Scores, Scores)> {
+) -> Result<Vec<(String, Scores, Scores)>, TrainError> {
     let mut empty = EvalAcc::default();
     let mut occ = EvalAcc::default();
     let mut ceiling = EvalAcc::default();
@@ -156,29 +176,28 @@ pub fn baselines(
             .iter()
             .map(|&l| if l == 255 { 0 } else { l })
             .collect();
-        ceiling.add(&to_full(cfg, &l1), &f.labels_full, &f.fov_full);
+        score(&mut ceiling, &to_full(cfg, &l1), f)?;
         let zeros = vec![0u8; f.labels_full.len()];
-        empty.add(&zeros, &f.labels_full, &f.fov_full);
+        score(&mut empty, &zeros, f)?;
         let p: Vec<u8> = f
             .scan_occ
             .iter()
             .map(|&o| if o != 0 { top_class } else { 0 })
             .collect();
-        occ.add(&p, &f.labels_full, &f.fov_full);
+        score(&mut occ, &p, f)?;
     }
-    vec![
-        ("all-empty".into(), empty.fov.scores(), empty.full.scores()),
-        (
-            format!("single-scan occupancy labelled {top_class}"),
-            occ.fov.scores(),
-            occ.full.scores(),
-        ),
-        (
+    let line = |name: String, acc: &EvalAcc| {
+        let (fov, full) = acc.scores();
+        (name, fov, full)
+    };
+    Ok(vec![
+        line("all-empty".into(), &empty),
+        line(format!("single-scan occupancy labelled {top_class}"), &occ),
+        line(
             format!("(ceiling) L1 ground truth upsampled x{}", cfg.grid_scale(0)),
-            ceiling.fov.scores(),
-            ceiling.full.scores(),
+            &ceiling,
         ),
-    ]
+    ])
 }
 
 /// Post-hoc calibration of the empty/occupied decision: runs `net` over the training sequences
