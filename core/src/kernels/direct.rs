@@ -9,7 +9,7 @@
 
 use super::rows::RowWindow;
 use super::shapes::{FusionShape, Geom, TapTable};
-use super::{check_len, Buffer, FusionInput, KernelError, CHUNK, MAX_K, OUTSIDE};
+use super::{FusionInput, CHUNK, MAX_K};
 
 /// The window of every row (the plain conv).
 pub(crate) static ALL_ROWS: RowWindow = RowWindow::all();
@@ -241,32 +241,5 @@ pub(crate) fn fusion<M: Mac>(
             m.store(co, sub_mut(out_c, v0, n), acc);
         }
         v0 += n;
-    }
-}
-
-/// Checks the slices of a fusion conv: `a` `[ca][vox]`, the second input, weights
-/// `[cout][ca + cb]`, `out` `[cout][vox]`, and every gather-map entry.
-pub(crate) fn check_fusion<T>(
-    shape: &FusionShape,
-    a_len: usize,
-    b: &FusionInput<'_, T>,
-    w_len: usize,
-    out_len: usize,
-) -> Result<(), KernelError> {
-    let (ca, cb, vox) = (shape.ca(), shape.cb(), shape.voxels());
-    check_len(Buffer::Input, ca * vox, a_len)?;
-    check_len(Buffer::Weights, shape.weight_len(), w_len)?;
-    check_len(Buffer::Output, shape.cout() * vox, out_len)?;
-    match b {
-        FusionInput::Dense(t) => check_len(Buffer::SecondInput, cb * vox, t.len()),
-        FusionInput::Broadcast(v) => check_len(Buffer::SecondInput, cb, v.len()),
-        FusionInput::Gather { src, map } => {
-            check_len(Buffer::SecondInput, cb * vox, src.len())?;
-            check_len(Buffer::GatherMap, vox, map.len())?;
-            match map.iter().position(|&i| i != OUTSIDE && i as usize >= vox) {
-                Some(voxel) => Err(KernelError::GatherIndex { voxel }),
-                None => Ok(()),
-            }
-        }
     }
 }

@@ -21,6 +21,7 @@
 
 #[cfg(any(target_arch = "x86_64", target_arch = "aarch64", test))]
 mod add_lut;
+mod checks;
 mod direct;
 #[cfg(any(target_arch = "aarch64", test))]
 pub mod neon;
@@ -29,6 +30,8 @@ pub mod reference_i8;
 pub mod requant;
 pub mod rows;
 pub mod shapes;
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64", test))]
+mod simd;
 #[cfg(test)]
 pub(crate) mod testutil;
 pub mod upsample;

@@ -24,14 +24,6 @@
 //! The firmware can call [`conv3d_i8`] / [`conv2d_i8`] directly, or use [`NeonKernels`]
 //! through `kernels::select()`.
 
-// The flavor-independent argument checks and requantization constants are shared with the
-// x86 kernels (same code, so both report exactly the reference's errors).
-#[cfg(not(target_arch = "x86_64"))]
-#[allow(dead_code)]
-#[path = "x86/common.rs"]
-mod common;
-#[cfg(target_arch = "x86_64")]
-use super::x86::common;
 mod add;
 mod chans;
 mod class;
@@ -41,14 +33,14 @@ mod pairs;
 mod stride2;
 
 use super::add_lut;
+use super::checks::{check_add, check_conv, check_conv_rows};
 use super::direct::ALL_ROWS;
 use super::requant::AddQuant;
 use super::rows::{fill_outside, RowWindow};
 use super::shapes::{Conv2dShape, Conv3dShape, FusionShape, Geom, PointwiseShape, TapTable};
+pub(crate) use super::simd::{lower_clamp, Requant};
 use super::{reference_i8, ConvI8, FusionInput, KernelError, Kernels, MAX_K};
 use crate::config::Dims3;
-pub(crate) use common::Requant;
-use common::{check_conv, lower_clamp};
 
 /// Most packed weight vectors of one block of 8 output channels (`cin * k^dims`).
 const MAX_TAPS: usize = 1024;
@@ -92,8 +84,7 @@ pub fn conv3d_i8_rows(
     out: &mut [i8],
 ) -> Result<(), KernelError> {
     let g = shape.geom();
-    check_conv(g, input, p, out)?;
-    rows.check(g)?;
+    check_conv_rows(g, input, p, rows, out)?;
     if conv_rows(g, input, p, rows, out) {
         fill_outside(g, rows, out);
         Ok(())
@@ -173,7 +164,7 @@ impl Kernels for NeonKernels {
         src: &[i8],
         q: &AddQuant,
     ) -> Result<(), KernelError> {
-        reference_i8::check_add(channels, fine, acc, src, q)?;
+        check_add(channels, fine, acc, src, q)?;
         // Rows of a multiple of 8 (the L1 and L2 adds of SLCF-S): 8 voxels per vector; other
         // large adds: one table lookup per element.
         if add::add_upsampled(fine, acc, src, q) || add_lut::add_if_large(fine, acc, src, q) {

@@ -8,7 +8,8 @@
 
 use core::ops::Range;
 
-use super::direct::{self, check_fusion, nz, sub_mut, Mac};
+use super::checks::check_fusion;
+use super::direct::{self, nz, sub_mut, Mac};
 use super::shapes::{Conv2dShape, Conv3dShape, FusionShape, Geom, PointwiseShape};
 use super::upsample::{check_up, for_each_up_pair};
 use super::{check_len, Buffer, ConvF32, FusionInput, KernelError, CHUNK};

@@ -1,4 +1,4 @@
-//! Scalar int8 reference kernels with integer-only requantization (DESIGN.md section 5): the
+//! Scalar int8 reference kernels with integer-only requantization (`docs/kernels.md`): the
 //! engine's int8 path and the bit-exact twin of every optimized int8 kernel.
 //!
 //! Arithmetic of a conv output of channel `c` (see [`ConvI8`] for the real-valued model):
@@ -7,7 +7,7 @@
 //!    the same as padding the input with `zp_in` (a real zero). The zero point is **not**
 //!    folded here: an optimized kernel may precompute `zp_in * sum(w)` per channel, but must
 //!    then correct the border voxels, where fewer taps are valid. With at most
-//!    [`MAX_I8_TAPS`] taps and zero points in `-128..=127` the sum is below 2^30 in magnitude:
+//!    [`super::MAX_I8_TAPS`] taps and zero points in `-128..=127` the sum is below 2^30 in magnitude:
 //!    no overflow.
 //! 2. `acc = acc.saturating_add(bias[c])`.
 //! 3. `q = mbqm(acc, mult[c], shift[c]) + zp_out` ([`super::requant`]), clamped to
@@ -17,12 +17,15 @@
 
 use core::ops::Range;
 
-use super::direct::{self, check_fusion, nz, sub_mut, Mac};
-use super::requant::{check_multiplier, check_zero_point, requantize_i8, AddQuant};
+use super::checks::{
+    check_add, check_argmax, check_class, check_conv, check_conv_rows, check_fusion_i8,
+};
+use super::direct::{self, nz, sub_mut, Mac};
+use super::requant::{requantize_i8, AddQuant};
 use super::rows::{fill_outside, RowWindow};
 use super::shapes::{Conv2dShape, Conv3dShape, FusionShape, Geom, PointwiseShape};
-use super::upsample::{check_up, for_each_up_pair};
-use super::{check_len, Buffer, ConvI8, FusionInput, KernelError, CHUNK, MAX_I8_TAPS};
+use super::upsample::for_each_up_pair;
+use super::{check_len, Buffer, ConvI8, FusionInput, KernelError, CHUNK};
 use crate::config::Dims3;
 
 /// The int8 arithmetic of the generic loop nests.
@@ -106,28 +109,8 @@ impl Mac for I8Mac<'_> {
     }
 }
 
-/// Checks the per-channel parameters of an int8 conv with `cout` outputs and `taps` taps per
-/// output (weights are checked by the caller).
-fn check_params(p: &ConvI8<'_>, cout: usize, taps: usize) -> Result<(), KernelError> {
-    if taps > MAX_I8_TAPS {
-        return Err(KernelError::TooManyTaps);
-    }
-    check_len(Buffer::Bias, cout, p.bias.len())?;
-    check_len(Buffer::Multipliers, cout, p.mult.len())?;
-    check_len(Buffer::Shifts, cout, p.shift.len())?;
-    check_zero_point(p.zp_in)?;
-    check_zero_point(p.zp_out)?;
-    p.mult
-        .iter()
-        .zip(p.shift)
-        .try_for_each(|(&m, &s)| check_multiplier(m, s))
-}
-
 fn conv(g: &Geom, input: &[i8], p: &ConvI8<'_>, out: &mut [i8]) -> Result<(), KernelError> {
-    check_len(Buffer::Input, g.cin * g.in_vox(), input.len())?;
-    check_len(Buffer::Weights, g.cout * g.cin * g.kk(), p.weights.len())?;
-    check_len(Buffer::Output, g.cout * g.out_vox(), out.len())?;
-    check_params(p, g.cout, g.cin * g.kk())?;
+    check_conv(g, input, p, out)?;
     direct::conv(&I8Mac::new(p), g, input, p.weights, out);
     Ok(())
 }
@@ -161,11 +144,7 @@ pub fn conv3d_rows(
     out: &mut [i8],
 ) -> Result<(), KernelError> {
     let g = shape.geom();
-    check_len(Buffer::Input, g.cin * g.in_vox(), input.len())?;
-    check_len(Buffer::Weights, g.cout * g.cin * g.kk(), p.weights.len())?;
-    check_len(Buffer::Output, g.cout * g.out_vox(), out.len())?;
-    check_params(p, g.cout, g.cin * g.kk())?;
-    rows.check(g)?;
+    check_conv_rows(g, input, p, rows, out)?;
     if g.is_pointwise() {
         direct::conv(&I8Mac::new(p), g, input, p.weights, out);
     } else {
@@ -198,8 +177,7 @@ pub fn fusion1x1(
     p: &ConvI8<'_>,
     out: &mut [i8],
 ) -> Result<(), KernelError> {
-    check_fusion(shape, a.len(), &b, p.weights.len(), out.len())?;
-    check_params(p, shape.cout(), shape.ca() + shape.cb())?;
+    check_fusion_i8(shape, a, &b, p, out)?;
     direct::fusion(&I8Mac::new(p), shape, a, b, p.weights, out);
     Ok(())
 }
@@ -220,37 +198,6 @@ pub fn add_upsampled(
     check_add(channels, fine, acc, src, q)?;
     for_each_up_pair(fine, acc, src, |a, s| *a = q.add(*a, s));
     Ok(())
-}
-
-/// The argument checks of [`add_upsampled`] (shared by its optimized twins: same errors, same
-/// order).
-pub(crate) fn check_add(
-    channels: usize,
-    fine: Dims3,
-    acc: &[i8],
-    src: &[i8],
-    q: &AddQuant,
-) -> Result<(), KernelError> {
-    check_up(
-        channels,
-        fine,
-        (Buffer::Output, acc.len()),
-        (Buffer::SecondInput, src.len()),
-    )?;
-    q.validate()
-}
-
-pub(crate) fn check_class(
-    shape: &PointwiseShape,
-    input: &[i8],
-    p: &ConvI8<'_>,
-) -> Result<(), KernelError> {
-    if shape.cout() > 256 {
-        return Err(KernelError::TooManyClasses);
-    }
-    check_len(Buffer::Input, shape.cin() * shape.voxels(), input.len())?;
-    check_len(Buffer::Weights, shape.cout() * shape.cin(), p.weights.len())?;
-    check_params(p, shape.cout(), shape.cin())
 }
 
 /// The integer logits of class `co` for voxels `v0..v0 + acc.len()`: `bias + sum w (x - zp)`
@@ -292,8 +239,7 @@ pub fn class_argmax(
     p: &ConvI8<'_>,
     labels: &mut [u8],
 ) -> Result<(), KernelError> {
-    check_class(shape, input, p)?;
-    check_len(Buffer::Labels, shape.voxels(), labels.len())?;
+    check_argmax(shape, input, p, labels)?;
     if uniform_multiplier(p) {
         argmax_uniform(shape, input, p, labels);
     } else {
@@ -1148,8 +1094,8 @@ mod tests {
             })
         );
         // More taps than the accumulator bound allows.
-        let big = PointwiseShape::new(MAX_I8_TAPS + 1, 1, 1).unwrap();
-        let bw = vec![0i8; MAX_I8_TAPS + 1];
+        let big = PointwiseShape::new(crate::kernels::MAX_I8_TAPS + 1, 1, 1).unwrap();
+        let bw = vec![0i8; crate::kernels::MAX_I8_TAPS + 1];
         let p = ConvI8 {
             weights: &bw,
             mult: &[1 << 30],

@@ -24,7 +24,7 @@
 //! should use the reference kernels).
 
 mod avx2;
-pub(super) mod common;
+mod channels;
 pub mod detect;
 mod plan;
 #[cfg(test)]
@@ -32,15 +32,14 @@ mod tests;
 mod vnni;
 
 use super::add_lut;
-use super::direct::{check_fusion, ALL_ROWS};
+use super::checks::{check_add, check_argmax, check_conv_rows, check_fusion_i8};
+use super::direct::ALL_ROWS;
 use super::requant::AddQuant;
 use super::rows::{fill_outside, RowWindow};
 use super::shapes::{Conv2dShape, Conv3dShape, FusionShape, Geom, PointwiseShape};
-use super::{
-    check_len, reference_i8, Buffer, ConvI8, FusionInput, KernelError, Kernels, REFERENCE,
-};
+use super::{reference_i8, ConvI8, FusionInput, KernelError, Kernels, REFERENCE};
 use crate::config::Dims3;
-use common::{check_conv, check_params, Channels};
+use channels::Channels;
 
 /// Instruction-set level of an [`X86Kernels`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -122,8 +121,7 @@ impl X86Kernels {
         out: &mut [i8],
         reference: impl FnOnce(&mut [i8]) -> Result<(), KernelError>,
     ) -> Result<bool, KernelError> {
-        check_conv(g, input, p, out)?;
-        rows.check(g)?;
+        check_conv_rows(g, input, p, rows, out)?;
         let done = self.usable()
             && match self.level {
                 Level::Avx512Vnni => vnni::conv(g, input, p, rows, out),
@@ -146,8 +144,7 @@ impl X86Kernels {
         p: &ConvI8<'_>,
         out: &mut [i8],
     ) -> Result<bool, KernelError> {
-        check_fusion(shape, a.len(), &b, p.weights.len(), out.len())?;
-        check_params(p, shape.cout(), shape.ca() + shape.cb())?;
+        check_fusion_i8(shape, a, &b, p, out)?;
         let ch = Channels {
             a,
             ca: shape.ca(),
@@ -174,13 +171,7 @@ impl X86Kernels {
         p: &ConvI8<'_>,
         labels: &mut [u8],
     ) -> Result<bool, KernelError> {
-        if shape.cout() > 256 {
-            return Err(KernelError::TooManyClasses);
-        }
-        check_len(Buffer::Input, shape.cin() * shape.voxels(), input.len())?;
-        check_len(Buffer::Weights, shape.cout() * shape.cin(), p.weights.len())?;
-        check_params(p, shape.cout(), shape.cin())?;
-        check_len(Buffer::Labels, shape.voxels(), labels.len())?;
+        check_argmax(shape, input, p, labels)?;
         let (cin, cls, vox) = (shape.cin(), shape.cout(), shape.voxels());
         let done = self.usable()
             && match self.level {
@@ -202,7 +193,7 @@ impl X86Kernels {
         src: &[i8],
         q: &AddQuant,
     ) -> Result<bool, KernelError> {
-        reference_i8::check_add(channels, fine, acc, src, q)?;
+        check_add(channels, fine, acc, src, q)?;
         // Large adds (the L1 and L2 adds of SLCF-S): one table lookup per element.
         if self.usable() && add_lut::add_if_large(fine, acc, src, q) {
             return Ok(true);

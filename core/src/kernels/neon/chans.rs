@@ -843,10 +843,11 @@ fn interleave(
     if window == (-(pad as isize), n2 + 2 * pad) && matches!((n2, cin), (16, 8) | (8, 16) | (4, 32))
     {
         let (plane, base) = (n0 * n1 * n2, (ix * n1 + iy) * n2);
+        let at = (plane, base, pad);
         let done = match (n2, cin) {
-            (16, 8) => interleave_16x8(input, plane, base, pad, zp, row),
-            (4, 32) => interleave_4x32(input, plane, base, pad, zp, row),
-            _ => interleave_8x16(input, plane, base, pad, zp, row),
+            (16, 8) => interleave_fixed(input, at, zp, row, lanes::interleave8x16),
+            (4, 32) => interleave_fixed(input, at, zp, row, lanes::interleave32x4),
+            _ => interleave_fixed(input, at, zp, row, lanes::interleave16x8),
         };
         if done {
             return;
@@ -928,106 +929,41 @@ fn interleave_window(
     }
 }
 
-/// [`interleave`] for rows of 16 values of 8 channels (the L1 convs'): the 8 channel rows
-/// into the 16 voxels by one [`lanes::interleave8x16`], `pad` voxels of the zero point at each
-/// end; `false` when a slice is out of range.
-fn interleave_16x8(
+/// [`interleave`] for the whole padded rows of the SLCF-S convs: `N` voxels of `C` channels
+/// (L1: 16 of 8, L2: 8 of 16, L3: 4 of 32), the `C` channel rows into the `N` voxels by one
+/// `transpose` ([`lanes::interleave8x16`], [`lanes::interleave16x8`] or
+/// [`lanes::interleave32x4`]), `pad` voxels of the zero point at each end; `false` when a
+/// slice is out of range.
+#[inline(always)]
+fn interleave_fixed<const N: usize, const C: usize>(
     input: &[i8],
-    plane: usize,
-    base: usize,
-    pad: usize,
+    (plane, base, pad): (usize, usize, usize),
     zp: i8,
     row: &mut [i8],
+    transpose: unsafe fn(*const i8, usize, &mut [[i8; C]; N]),
 ) -> bool {
-    let vox = row.as_chunks_mut::<8>().0;
+    let vox = row.as_chunks_mut::<C>().0;
     for j in 0..pad {
-        for v in [j, pad + 16 + j] {
+        for v in [j, pad + N + j] {
             if let Some(v) = vox.get_mut(v) {
-                *v = [zp; 8];
+                *v = [zp; C];
             }
         }
     }
-    let last = plane.checked_mul(7).and_then(|x| x.checked_add(base + 16));
+    let last = plane
+        .checked_mul(C - 1)
+        .and_then(|x| x.checked_add(base + N));
     if last.is_none_or(|l| l > input.len()) {
         return false;
     }
     match vox
-        .get_mut(pad..pad + 16)
-        .and_then(|d| <&mut [[i8; 8]; 16]>::try_from(d).ok())
+        .get_mut(pad..pad + N)
+        .and_then(|d| <&mut [[i8; C]; N]>::try_from(d).ok())
     {
         Some(dst) => {
-            // SAFETY: `base + c * plane + 16 <= input.len()` for every `c < 8` (checked).
-            unsafe { lanes::interleave8x16(input.as_ptr().wrapping_add(base), plane, dst) };
-            true
-        }
-        None => false,
-    }
-}
-
-/// [`interleave`] for rows of 4 values of 32 channels (the L3 convs'): as
-/// [`interleave_16x8`], by one [`lanes::interleave32x4`].
-fn interleave_4x32(
-    input: &[i8],
-    plane: usize,
-    base: usize,
-    pad: usize,
-    zp: i8,
-    row: &mut [i8],
-) -> bool {
-    let vox = row.as_chunks_mut::<32>().0;
-    for j in 0..pad {
-        for v in [j, pad + 4 + j] {
-            if let Some(v) = vox.get_mut(v) {
-                *v = [zp; 32];
-            }
-        }
-    }
-    let last = plane.checked_mul(31).and_then(|x| x.checked_add(base + 4));
-    if last.is_none_or(|l| l > input.len()) {
-        return false;
-    }
-    match vox
-        .get_mut(pad..pad + 4)
-        .and_then(|d| <&mut [[i8; 32]; 4]>::try_from(d).ok())
-    {
-        Some(dst) => {
-            // SAFETY: `base + c * plane + 4 <= input.len()` for every `c < 32` (checked).
-            unsafe { lanes::interleave32x4(input.as_ptr().wrapping_add(base), plane, dst) };
-            true
-        }
-        None => false,
-    }
-}
-
-/// [`interleave`] for rows of 8 values of 16 channels (the L2 convs'): as
-/// [`interleave_16x8`], by one [`lanes::interleave16x8`].
-fn interleave_8x16(
-    input: &[i8],
-    plane: usize,
-    base: usize,
-    pad: usize,
-    zp: i8,
-    row: &mut [i8],
-) -> bool {
-    let vox = row.as_chunks_mut::<16>().0;
-    for j in 0..pad {
-        for v in [j, pad + 8 + j] {
-            if let Some(v) = vox.get_mut(v) {
-                *v = [zp; 16];
-            }
-        }
-    }
-    let last = plane.checked_mul(15).and_then(|x| x.checked_add(base + 8));
-    if last.is_none_or(|l| l > input.len()) {
-        return false;
-    }
-    match vox
-        .get_mut(pad..pad + 8)
-        .and_then(|d| <&mut [[i8; 16]; 8]>::try_from(d).ok())
-    {
-        Some(dst) => {
-            // SAFETY: `base + c * plane + 8 <= input.len()` for every `c < 16` (checked).
-            unsafe { lanes::interleave16x8(input.as_ptr().wrapping_add(base), plane, dst) };
+            // SAFETY: `base + c * plane + N <= input.len()` for every `c < C` (checked above),
+            // the precondition of each of the three transposes.
+            unsafe { transpose(input.as_ptr().wrapping_add(base), plane, dst) };
             true
         }
         None => false,

@@ -7,8 +7,9 @@
 //! class, here in i64 lanes when every key provably fits. The vector path ([`fast`]) takes 8
 //! input channels (SLCF-S's `hd`); every other shape or parameter set runs the reference.
 
-use super::super::reference_i8::{self, check_class};
-use super::super::{check_len, Buffer, ConvI8, KernelError, PointwiseShape};
+use super::super::checks::check_argmax;
+use super::super::reference_i8;
+use super::super::{ConvI8, KernelError, PointwiseShape};
 use super::{bias_fold_ok, lanes, NB};
 
 /// Voxels per vector.
@@ -27,8 +28,7 @@ pub fn class_argmax(
     p: &ConvI8<'_>,
     labels: &mut [u8],
 ) -> Result<(), KernelError> {
-    check_class(shape, input, p)?;
-    check_len(Buffer::Labels, shape.voxels(), labels.len())?;
+    check_argmax(shape, input, p, labels)?;
     let (cin, cls, vox) = (shape.cin(), shape.cout(), shape.voxels());
     if cin == 0 || cin > MAX_CIN || cls == 0 || cls > MAX_CLASSES || !vox.is_multiple_of(V) {
         return reference_i8::class_argmax(shape, input, p, labels);
@@ -128,7 +128,7 @@ fn fast(
             }
         }
     }
-    let zp = p.zp_in as i8; // validated to -128..=127 by check_class
+    let zp = p.zp_in as i8; // validated to -128..=127 by check_argmax
     let zpv = lanes::splat8(zp);
     let chans: [&[i8]; FAST_CIN] =
         core::array::from_fn(|c| input.get(c * vox..c * vox + vox).unwrap_or(&[]));

@@ -8,10 +8,11 @@
 //! gathered through the warp map (8 scalar loads; `OUTSIDE` reads the zero point, a real 0), or
 //! broadcast (the learned initial state).
 
-use super::super::direct::check_fusion;
+use super::super::checks::check_fusion_i8;
 use super::super::{reference_i8, ConvI8, FusionInput, FusionShape, KernelError, OUTSIDE};
-use super::common::{check_params, lower_clamp};
-use super::{bias_fold_ok, block_params, lanes, mla8, pack_block, Requant, MAX_TAPS, NB};
+use super::{
+    bias_fold_ok, block_params, lanes, lower_clamp, mla8, pack_block, Requant, MAX_TAPS, NB,
+};
 
 /// Voxels per vector.
 const V: usize = 8;
@@ -28,8 +29,7 @@ pub fn fusion1x1(
     p: &ConvI8<'_>,
     out: &mut [i8],
 ) -> Result<(), KernelError> {
-    check_fusion(shape, a.len(), &b, p.weights.len(), out.len())?;
-    check_params(p, shape.cout(), shape.ca() + shape.cb())?;
+    check_fusion_i8(shape, a, &b, p, out)?;
     if !run(shape, a, &b, p, out) {
         return reference_i8::fusion1x1(shape, a, b, p, out);
     }
@@ -79,7 +79,7 @@ fn run_dims(
     if !bias_fold_ok(p, cin) {
         return false;
     }
-    let zp = p.zp_in as i8; // validated by check_params
+    let zp = p.zp_in as i8; // validated by check_fusion_i8
     let lo = lower_clamp(p);
     // A 1x1x1 conv packs like a conv with one tap per input channel.
     let mut wpk = [[0i16; NB]; MAX_TAPS];

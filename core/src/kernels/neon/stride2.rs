@@ -11,7 +11,7 @@
 
 use super::super::shapes::Geom;
 use super::super::ConvI8;
-use super::common::lower_clamp;
+use super::lower_clamp;
 use super::{bias_fold_ok, block_params, lanes, mla8, pack_block, MAX_TAPS, NB};
 
 /// Most input channels taken.

@@ -14,9 +14,10 @@ use core::arch::x86_64::*;
 use super::super::requant::{multiply_by_quantized_multiplier, AddQuant, ADD_LEFT_SHIFT};
 use super::super::rows::RowWindow;
 use super::super::shapes::Geom;
+use super::super::simd::{lower_clamp, Requant};
 use super::super::upsample::coarse_dims;
 use super::super::{ConvI8, MAX_K, OUTSIDE};
-use super::common::{fill_row, lower_clamp, Chan, Channels, Requant, Runs};
+use super::channels::{fill_row, Chan, Channels, Runs};
 use super::plan::{
     bias_fold_ok, pack_weights, ChannelConsts, RowPacking, TilePlan, MAX_COUT, MAX_SLOTS, NB,
     TILE_WORDS, WPK_WORDS,
@@ -29,7 +30,7 @@ const L: usize = 8;
 const PW_CHUNK: usize = 128;
 /// Words of the per-voxel staging buffer (64 KiB + slack): up to 128 channels.
 const PW_WORDS: usize = 64 * PW_CHUNK + 2 * L;
-const _: () = assert!(PW_CHUNK <= super::common::MAX_RUNS);
+const _: () = assert!(PW_CHUNK <= super::channels::MAX_RUNS);
 
 /// The i16-pair word of two weights.
 fn word_i16(ws: &[i8; 4]) -> u32 {

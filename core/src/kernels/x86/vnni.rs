@@ -16,9 +16,10 @@ use core::arch::x86_64::*;
 use super::super::requant::{multiply_by_quantized_multiplier, AddQuant, ADD_LEFT_SHIFT};
 use super::super::rows::RowWindow;
 use super::super::shapes::Geom;
+use super::super::simd::{lower_clamp, Requant};
 use super::super::upsample::coarse_dims;
 use super::super::{ConvI8, MAX_K, OUTSIDE};
-use super::common::{fill_row, lower_clamp, Chan, Channels, Requant, Runs};
+use super::channels::{fill_row, Chan, Channels, Runs};
 use super::plan::{
     bias_fold_ok, pack_weights, ChannelConsts, RowPacking, TilePlan, MAX_COUT, MAX_SLOTS, NB,
     TILE_WORDS, WPK_WORDS,
@@ -33,7 +34,7 @@ const PW_CHUNK: usize = 128;
 const MAX_ROW: usize = 4096;
 /// Words of the per-voxel staging buffer (32 KiB + slack).
 const PW_WORDS: usize = 64 * PW_CHUNK + 2 * L;
-const _: () = assert!(PW_CHUNK <= super::common::MAX_RUNS);
+const _: () = assert!(PW_CHUNK <= super::channels::MAX_RUNS);
 
 /// The u8 word of four weights (little-endian bytes).
 fn word_u8(ws: &[i8; 4]) -> u32 {

@@ -1,89 +1,8 @@
-//! Flavor-independent pieces of the SIMD int8 kernels: the argument checks (identical to the
-//! reference kernels', in the same order, so both report the same error), the per-channel
-//! requantization constants, and the channel sources of the per-voxel kernels.
+//! The channel sources of the x86 per-voxel kernels (1x1x1 convs, the fusion conv, the class
+//! conv), shared by both instruction-set levels: dense rows, gathered rows (the warped hidden
+//! state) as runs of slice copies, and broadcast constants.
 
-use super::super::requant::{check_multiplier, check_zero_point};
-use super::super::shapes::Geom;
-use super::super::{check_len, Buffer, ConvI8, FusionInput, KernelError, MAX_I8_TAPS, OUTSIDE};
-
-/// The per-channel parameter checks of `reference_i8` (same order, same errors).
-pub(crate) fn check_params(p: &ConvI8<'_>, cout: usize, taps: usize) -> Result<(), KernelError> {
-    if taps > MAX_I8_TAPS {
-        return Err(KernelError::TooManyTaps);
-    }
-    check_len(Buffer::Bias, cout, p.bias.len())?;
-    check_len(Buffer::Multipliers, cout, p.mult.len())?;
-    check_len(Buffer::Shifts, cout, p.shift.len())?;
-    check_zero_point(p.zp_in)?;
-    check_zero_point(p.zp_out)?;
-    p.mult
-        .iter()
-        .zip(p.shift)
-        .try_for_each(|(&m, &s)| check_multiplier(m, s))
-}
-
-/// The checks of `reference_i8::conv3d` / `conv2d`.
-pub(crate) fn check_conv(
-    g: &Geom,
-    input: &[i8],
-    p: &ConvI8<'_>,
-    out: &[i8],
-) -> Result<(), KernelError> {
-    check_len(Buffer::Input, g.cin * g.in_vox(), input.len())?;
-    check_len(Buffer::Weights, g.cout * g.cin * g.kk(), p.weights.len())?;
-    check_len(Buffer::Output, g.cout * g.out_vox(), out.len())?;
-    check_params(p, g.cout, g.cin * g.kk())
-}
-
-/// Requantization constants of one output channel, as 32-bit scalars the kernels broadcast:
-/// `q = clamp(mbqm(acc, mult, shift) + zp, lo, 127)` with `shift` split into a right shift
-/// and a (saturating) left shift, one of them 0.
-#[derive(Clone, Copy, Debug, Default)]
-#[repr(C)]
-pub(crate) struct Requant {
-    /// Q31 multiplier.
-    pub mult: i32,
-    /// Right shift `max(shift, 0)` (0..=31).
-    pub right: i32,
-    /// Left shift `max(-shift, 0)` (0..=31).
-    pub left: i32,
-    /// `i32::MAX >> left`: larger accumulators saturate on the left shift.
-    pub hi_lim: i32,
-    /// `i32::MIN >> left`.
-    pub lo_lim: i32,
-    /// `2^right - 1`.
-    pub mask: i32,
-    /// `mask >> 1`.
-    pub half: i32,
-    /// `lo - zp` (lower clamp before adding the zero point).
-    pub lo_mz: i32,
-    /// `127 - zp`.
-    pub hi_mz: i32,
-    /// Output zero point.
-    pub zp: i32,
-}
-
-impl Requant {
-    /// The constants of channel `(mult, shift)` (validated) for output zero point `zp` and
-    /// lower clamp `lo`.
-    pub fn new(mult: i32, shift: i32, zp: i32, lo: i32) -> Self {
-        let right = shift.clamp(0, 31);
-        let left = (-shift).clamp(0, 31);
-        let mask = ((1i64 << right) - 1) as i32;
-        Requant {
-            mult,
-            right,
-            left,
-            hi_lim: i32::MAX >> left,
-            lo_lim: i32::MIN >> left,
-            mask,
-            half: mask >> 1,
-            lo_mz: lo - zp,
-            hi_mz: 127 - zp,
-            zp,
-        }
-    }
-}
+use super::super::{FusionInput, OUTSIDE};
 
 /// One input channel of a per-voxel kernel.
 #[derive(Clone, Copy, Debug)]
@@ -166,15 +85,6 @@ pub(crate) fn fill_row(ch: Chan<'_>, v0: usize, zp: i8, row: &mut [i8]) {
         }
         Chan::Const(x) => row.fill(x),
         Chan::None => row.fill(zp),
-    }
-}
-
-/// The valid-taps-free lower clamp: -128, or `zp_out` with ReLU.
-pub(crate) fn lower_clamp(p: &ConvI8<'_>) -> i32 {
-    if p.relu {
-        p.zp_out
-    } else {
-        -128
     }
 }
 
