@@ -9,8 +9,11 @@
 //! and `tests/tests/kernels_bitexact.rs`).
 //!
 //! The features are detected once with `cpuid`/`xgetbv` ([`detect`]); an [`X86Kernels`] of a
-//! level exists only when the CPU supports it ([`avx512_vnni`], [`avx2`]), which is what makes
-//! the `#[target_feature]` calls inside sound.
+//! level exists only when the CPU supports it ([`avx512_vnni`], [`avx2`]). The drivers
+//! (`x86/driver.rs`: tiling, weight packing, fallbacks) are written once, generic over a small
+//! `Isa` trait that each level implements (`x86/avx2.rs`, `x86/vnni.rs`: staging, dot
+//! products, requantization) on a token that only detection can make, which is what makes
+//! the `#[target_feature]` calls behind it sound.
 //!
 //! How the convs work (details in `x86/plan.rs`): the input is staged, one x slice at a time,
 //! into a stack tile of 32-bit words holding 4 (VNNI: u8 `x + 128`) or 2 (AVX2: i16
@@ -26,6 +29,7 @@
 mod avx2;
 mod channels;
 pub mod detect;
+mod driver;
 mod plan;
 #[cfg(test)]
 mod tests;
@@ -39,7 +43,19 @@ use super::rows::{fill_outside, RowWindow};
 use super::shapes::{Conv2dShape, Conv3dShape, FusionShape, Geom, PointwiseShape};
 use super::{reference_i8, ConvI8, FusionInput, KernelError, Kernels, REFERENCE};
 use crate::config::Dims3;
+use avx2::Avx2;
 use channels::Channels;
+use vnni::Vnni;
+
+/// Runs `$e` with `$isa` bound to the token of `$level` (`false` when the CPU lacks it).
+macro_rules! on_level {
+    ($level:expr, $isa:ident => $e:expr) => {
+        match $level {
+            Level::Avx512Vnni => Vnni::new().is_some_and(|$isa| $e),
+            Level::Avx2 => Avx2::new().is_some_and(|$isa| $e),
+        }
+    };
+}
 
 /// Instruction-set level of an [`X86Kernels`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -63,12 +79,12 @@ static VNNI_KERNELS: X86Kernels = X86Kernels {
 
 /// The AVX-512 VNNI kernels, if this CPU (and OS) supports AVX-512 F/BW/VL and VNNI.
 pub fn avx512_vnni() -> Option<&'static X86Kernels> {
-    detect::has(detect::AVX512 | detect::AVX512_VNNI).then_some(&VNNI_KERNELS)
+    Vnni::new().map(|_| &VNNI_KERNELS)
 }
 
 /// The AVX2 kernels, if this CPU (and OS) supports AVX2.
 pub fn avx2() -> Option<&'static X86Kernels> {
-    detect::has(detect::AVX2).then_some(&AVX2_KERNELS)
+    Avx2::new().map(|_| &AVX2_KERNELS)
 }
 
 /// The fastest implementation this CPU supports (AVX-512 VNNI, AVX2, or the reference).
@@ -89,12 +105,10 @@ impl X86Kernels {
     }
 
     /// True when the level's features are present (always, by construction; re-checked
-    /// before every SIMD call as defense in depth: it is one relaxed atomic load).
+    /// before every SIMD call as defense in depth, by making the level's token: one relaxed
+    /// atomic load).
     fn usable(&self) -> bool {
-        match self.level {
-            Level::Avx2 => detect::has(detect::AVX2),
-            Level::Avx512Vnni => detect::has(detect::AVX512 | detect::AVX512_VNNI),
-        }
+        on_level!(self.level, _isa => true)
     }
 
     /// Checked conv: `Ok(true)` when the SIMD kernel ran, `Ok(false)` when `reference` (the
@@ -122,11 +136,7 @@ impl X86Kernels {
         reference: impl FnOnce(&mut [i8]) -> Result<(), KernelError>,
     ) -> Result<bool, KernelError> {
         check_conv_rows(g, input, p, rows, out)?;
-        let done = self.usable()
-            && match self.level {
-                Level::Avx512Vnni => vnni::conv(g, input, p, rows, out),
-                Level::Avx2 => avx2::conv(g, input, p, rows, out),
-            };
+        let done = on_level!(self.level, isa => driver::conv(isa, g, input, p, rows, out));
         if !done {
             reference(out)?;
         } else if !g.is_pointwise() {
@@ -152,11 +162,7 @@ impl X86Kernels {
             cb: shape.cb(),
             voxels: shape.voxels(),
         };
-        let done = self.usable()
-            && match self.level {
-                Level::Avx512Vnni => vnni::pointwise(&ch, shape.cout(), p, out),
-                Level::Avx2 => avx2::pointwise(&ch, shape.cout(), p, out),
-            };
+        let done = on_level!(self.level, isa => driver::pointwise(isa, &ch, shape.cout(), p, out));
         if !done {
             reference_i8::fusion1x1(shape, a, b, p, out)?;
         }
@@ -172,12 +178,8 @@ impl X86Kernels {
         labels: &mut [u8],
     ) -> Result<bool, KernelError> {
         check_argmax(shape, input, p, labels)?;
-        let (cin, cls, vox) = (shape.cin(), shape.cout(), shape.voxels());
-        let done = self.usable()
-            && match self.level {
-                Level::Avx512Vnni => vnni::class_argmax(input, cin, cls, vox, p, labels),
-                Level::Avx2 => avx2::class_argmax(input, cin, cls, vox, p, labels),
-            };
+        let dims = (shape.cin(), shape.cout(), shape.voxels());
+        let done = on_level!(self.level, isa => driver::class_argmax(isa, input, dims, p, labels));
         if !done {
             reference_i8::class_argmax(shape, input, p, labels)?;
         }
@@ -198,11 +200,9 @@ impl X86Kernels {
         if self.usable() && add_lut::add_if_large(fine, acc, src, q) {
             return Ok(true);
         }
-        let done = self.usable()
-            && match self.level {
-                Level::Avx512Vnni => vnni::add_upsampled(channels, fine, acc, src, q),
-                Level::Avx2 => avx2::add_upsampled(channels, fine, acc, src, q),
-            };
+        let done = on_level!(self.level, isa => {
+            driver::add_upsampled(isa, channels, fine, acc, src, q)
+        });
         if !done {
             reference_i8::add_upsampled(channels, fine, acc, src, q)?;
         }

@@ -1,44 +1,121 @@
-//! AVX-512 VNNI int8 kernels (`vpdpbusd`, 16 lanes of 4 u8 x s8 products).
+//! AVX-512 VNNI int8 kernels (`vpdpbusd`, 16 lanes of 4 u8 x s8 products): the [`Isa`] of
+//! the AVX-512 VNNI level (the drivers are in `driver.rs`).
 //!
 //! `vpdpbusd` multiplies *unsigned* activations by signed weights. The staged activations are
 //! `u = x + 128` (a bit flip of the sign bit), so a lane accumulates `sum w u`; the exact
 //! reference sum is `sum w (x - zp) = sum w u - (zp + 128) sum w` over the same taps, and the
 //! second term is a per-channel constant folded into the initial accumulator together with
-//! the bias (exact in i32 whenever [`bias_fold_ok`] holds; otherwise the caller runs the
+//! the bias (exact in i32 whenever `bias_fold_ok` holds; otherwise the caller runs the
 //! reference). Padding is staged as `zp + 128` (a real zero), so the constant covers every
 //! tap of the y and z axes; x taps in the padding are skipped and left out of the constant.
 //!
-//! Every function here that uses AVX-512 is a `#[target_feature]` function; the entry points
-//! are only called when [`super::detect`] reports AVX-512 F/BW/VL + VNNI.
+//! Every function here that uses AVX-512 is a `#[target_feature]` function, called only
+//! through a [`Vnni`] token, which exists only when [`super::detect`] reports AVX-512
+//! F/BW/VL + VNNI.
 
 use core::arch::x86_64::*;
 
-use super::super::requant::{multiply_by_quantized_multiplier, AddQuant, ADD_LEFT_SHIFT};
-use super::super::rows::RowWindow;
+use super::super::requant::ADD_LEFT_SHIFT;
+#[cfg(test)]
 use super::super::shapes::Geom;
-use super::super::simd::{lower_clamp, Requant};
+use super::super::simd::Requant;
 use super::super::upsample::coarse_dims;
-use super::super::{ConvI8, MAX_K, OUTSIDE};
-use super::channels::{fill_row, Chan, Channels, Runs};
-use super::plan::{
-    bias_fold_ok, pack_weights, ChannelConsts, RowPacking, TilePlan, MAX_COUT, MAX_SLOTS, NB,
-    TILE_WORDS, WPK_WORDS,
-};
+use super::super::ConvI8;
+#[cfg(test)]
+use super::super::MAX_K;
+use super::detect;
+use super::driver::{AddConsts, Block, Isa, Unit, PW_CHUNK, PW_WORDS};
+use super::plan::{RowPacking, TilePlan, NB};
+#[cfg(test)]
+use super::plan::{MAX_SLOTS, TILE_WORDS};
 use crate::config::Dims3;
 
 /// Lanes of one vector.
 const L: usize = 16;
-/// Voxels per chunk of the per-voxel kernels.
-const PW_CHUNK: usize = 128;
 /// Longest padded input row of a strided conv (words) the staging splits into phases.
 const MAX_ROW: usize = 4096;
-/// Words of the per-voxel staging buffer (32 KiB + slack).
-const PW_WORDS: usize = 64 * PW_CHUNK + 2 * L;
-const _: () = assert!(PW_CHUNK <= super::channels::MAX_RUNS);
 
-/// The u8 word of four weights (little-endian bytes).
-fn word_u8(ws: &[i8; 4]) -> u32 {
-    u32::from_le_bytes([ws[0] as u8, ws[1] as u8, ws[2] as u8, ws[3] as u8])
+/// The AVX-512 VNNI level; a value exists only when the CPU (and OS) support AVX-512
+/// F/BW/VL and VNNI.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Vnni(());
+
+impl Vnni {
+    /// The token, if this CPU supports AVX-512 F/BW/VL and VNNI.
+    pub fn new() -> Option<Self> {
+        detect::has(detect::AVX512 | detect::AVX512_VNNI).then_some(Vnni(()))
+    }
+}
+
+impl Isa for Vnni {
+    const LANES: usize = L;
+    const CHANS_PER_WORD: usize = 4;
+    const PACKING: RowPacking = RowPacking::Permute;
+    const MAX_ROW: usize = MAX_ROW;
+
+    fn word(ws: &[i8; 4]) -> u32 {
+        u32::from_le_bytes([ws[0] as u8, ws[1] as u8, ws[2] as u8, ws[3] as u8])
+    }
+
+    fn zp_fold(zp_in: i32) -> i64 {
+        i64::from(zp_in) + 128
+    }
+
+    fn stage_slice(
+        self,
+        plan: &TilePlan,
+        input: &[i8],
+        ix: usize,
+        y0: usize,
+        dst: &mut [u32],
+        zp: i8,
+    ) {
+        // SAFETY: a `Vnni` exists only when the CPU has AVX-512 F/BW/VL + VNNI (`Vnni::new`).
+        unsafe { stage_slice(plan, input, ix, y0, dst, zp) }
+    }
+
+    fn interleave(self, rows: &[Option<&[i8]>], dst: &mut [u32], zp: i8) {
+        let rows = [0, 1, 2, 3].map(|t| rows.get(t).copied().flatten());
+        // SAFETY: as above.
+        unsafe { interleave_u8(rows, 0, 1, dst, zp) }
+    }
+
+    fn run_units<const LEFT: bool>(
+        self,
+        b: &Block<'_>,
+        multi_row: bool,
+        units: impl Iterator<Item = Unit>,
+        out: &mut [i8],
+    ) {
+        // SAFETY: as above.
+        unsafe { run_units::<LEFT>(b, multi_row, units, out) }
+    }
+
+    fn argmax_chunk<const KEYS: bool>(
+        self,
+        pw: &[u32; PW_WORDS],
+        at: (usize, usize, usize),
+        wcls: &[u32],
+        init: &[i32],
+        p: &ConvI8<'_>,
+        e: &[u64],
+        labels: &mut [u8],
+    ) {
+        // SAFETY: as above.
+        unsafe { argmax_chunk::<KEYS>(pw, at, wcls, init, p, e, labels) }
+    }
+
+    fn add_rows<const LEFT: bool>(
+        self,
+        channels: usize,
+        fine: Dims3,
+        acc: &mut [i8],
+        src: &[i8],
+        k: &AddConsts,
+    ) {
+        // SAFETY: as above.
+        unsafe { add_rows::<LEFT>(channels, fine, acc, src, k) }
+    }
 }
 
 /// Requantization of 16 accumulators (see `requant::requantize_i8`): [`mbqm16`], then the
@@ -78,105 +155,99 @@ fn store_bytes(q: __m512i, out: &mut [i8], off: usize, n: usize) {
     unsafe { _mm_mask_storeu_epi8(out.as_mut_ptr().add(off), lane_mask(n), b) }
 }
 
-/// Dot products of up to `V` vectors ("units") of one block of [`NB`] output channels, and
-/// their requantized stores.
-struct Block<'a> {
-    /// The staged tile (or per-voxel staging buffer).
-    tile: &'a [u32],
-    /// The block's packed weights `[k0][inner][c]`.
-    wblk: &'a [u32],
-    /// `(slot base, k0)` of the valid x taps.
-    taps: &'a [(usize, usize)],
-    /// Offsets of the inner taps within a slot.
-    inner: &'a [u32],
-    /// Two-source permute pattern (multi-row units).
-    idx: &'a [u32; 16],
-    /// Initial accumulators (bias minus the zero-point constant).
-    init: &'a [i32; NB],
-    /// Requantization of the block's channels.
-    rq: &'a [Requant; NB],
-    /// Output channels of the block that exist.
-    ncout: usize,
-    /// First output channel of the block.
-    c0: usize,
-    /// Output elements per channel.
-    chan_len: usize,
+/// The units of one block, two at a time (`perm`: multi-row units, gathered by a
+/// two-source permute).
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
+fn run_units<const LEFT: bool>(
+    b: &Block<'_>,
+    perm: bool,
+    mut units: impl Iterator<Item = Unit>,
+    out: &mut [i8],
+) {
+    while let Some((t0, o0, n0)) = units.next() {
+        match units.next() {
+            Some((t1, o1, n1)) => {
+                let (uo, oo, nn) = ([t0, t1], [o0, o1], [n0, n1]);
+                if perm {
+                    run::<2, true, LEFT>(b, uo, oo, nn, out);
+                } else {
+                    run::<2, false, LEFT>(b, uo, oo, nn, out);
+                }
+            }
+            None => {
+                let (uo, oo, nn) = ([t0], [o0], [n0]);
+                if perm {
+                    run::<1, true, LEFT>(b, uo, oo, nn, out);
+                } else {
+                    run::<1, false, LEFT>(b, uo, oo, nn, out);
+                }
+            }
+        }
+    }
 }
 
-impl Block<'_> {
-    /// True when every load of units starting at `uoff` stays inside the tile and the packed
-    /// weights: each vector load reads `2 * L` words from slot base + inner offset + unit
-    /// offset, and x tap `k0` reads weights `k0 * inner.len() * NB ..` of `wblk`.
-    fn loads_in_bounds(&self, uoff: &[usize]) -> bool {
-        let max_inner = self.inner.iter().copied().max().unwrap_or(0) as usize;
-        let max_tap = self.taps.iter().map(|t| t.0).max().unwrap_or(0);
-        let max_k0 = self.taps.iter().map(|t| t.1).max().unwrap_or(0);
-        let max_u = uoff.iter().copied().max().unwrap_or(0);
-        let wneed = (max_k0 + 1) * self.inner.len() * NB;
-        max_tap + max_inner + max_u + 2 * L <= self.tile.len() && wneed <= self.wblk.len()
+/// Computes units `uoff` (tile offsets) of `b` and stores lane counts `n` at output offsets
+/// `ooff` (within each channel).
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
+fn run<const V: usize, const PERM: bool, const LEFT: bool>(
+    b: &Block<'_>,
+    uoff: [usize; V],
+    ooff: [usize; V],
+    n: [usize; V],
+    out: &mut [i8],
+) {
+    // Each vector load reads `2 * L` words from slot base + inner offset + unit offset.
+    let max_u = uoff.iter().copied().max().unwrap_or(0);
+    if !b.loads_in_bounds(max_u, 2 * L) {
+        return;
     }
-
-    /// Computes units `uoff` (tile offsets) and stores lane counts `n` at output offsets
-    /// `ooff` (within each channel).
-    #[inline]
-    #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
-    fn run<const V: usize, const PERM: bool, const LEFT: bool>(
-        &self,
-        uoff: [usize; V],
-        ooff: [usize; V],
-        n: [usize; V],
-        out: &mut [i8],
-    ) {
-        if !self.loads_in_bounds(&uoff) {
-            return;
+    let mut acc = [[_mm512_setzero_si512(); NB]; V];
+    for a in acc.iter_mut() {
+        for (c, v) in a.iter_mut().enumerate() {
+            *v = _mm512_set1_epi32(b.init[c]);
         }
-        let mut acc = [[_mm512_setzero_si512(); NB]; V];
-        for a in acc.iter_mut() {
-            for (c, v) in a.iter_mut().enumerate() {
-                *v = _mm512_set1_epi32(self.init[c]);
-            }
-        }
-        let tp = self.tile.as_ptr();
-        let ninner = self.inner.len();
-        // SAFETY: `idx` is 16 u32 = 64 bytes.
-        let idx = unsafe { _mm512_loadu_si512(self.idx.as_ptr().cast()) };
-        for &(sbase, k0) in self.taps {
-            let wk = self.wblk.as_ptr().wrapping_add(k0 * ninner * NB);
-            for (t, &io) in self.inner.iter().enumerate() {
-                let off = sbase + io as usize;
-                let mut a = [_mm512_setzero_si512(); V];
-                for (av, &u) in a.iter_mut().zip(uoff.iter()) {
-                    // SAFETY: `loads_in_bounds` checked that every slot base + inner offset +
-                    // unit offset + 2 * L words is inside `tile`.
-                    unsafe {
-                        let p = tp.add(off + u);
-                        *av = if PERM {
-                            _mm512_permutex2var_epi32(
-                                _mm512_loadu_si512(p.cast()),
-                                idx,
-                                _mm512_loadu_si512(p.add(L).cast()),
-                            )
-                        } else {
-                            _mm512_loadu_si512(p.cast())
-                        };
-                    }
+    }
+    let tp = b.tile.as_ptr();
+    let ninner = b.inner.len();
+    // SAFETY: `idx` is 16 u32 = 64 bytes.
+    let idx = unsafe { _mm512_loadu_si512(b.idx.as_ptr().cast()) };
+    for &(sbase, k0) in b.taps {
+        let wk = b.wblk.as_ptr().wrapping_add(k0 * ninner * NB);
+        for (t, &io) in b.inner.iter().enumerate() {
+            let off = sbase + io as usize;
+            let mut a = [_mm512_setzero_si512(); V];
+            for (av, &u) in a.iter_mut().zip(uoff.iter()) {
+                // SAFETY: `loads_in_bounds` checked that every slot base + inner offset +
+                // unit offset + 2 * L words is inside `tile`.
+                unsafe {
+                    let p = tp.add(off + u);
+                    *av = if PERM {
+                        _mm512_permutex2var_epi32(
+                            _mm512_loadu_si512(p.cast()),
+                            idx,
+                            _mm512_loadu_si512(p.add(L).cast()),
+                        )
+                    } else {
+                        _mm512_loadu_si512(p.cast())
+                    };
                 }
-                for c in 0..NB {
-                    // SAFETY: `loads_in_bounds` checked `(k0 + 1) * ninner * NB <= wblk.len()`
-                    // for the largest k0, and `t < ninner`, `c < NB`.
-                    let w = unsafe { *wk.add(t * NB + c) } as i32;
-                    let wv = _mm512_set1_epi32(w);
-                    for (accv, &av) in acc.iter_mut().zip(a.iter()) {
-                        accv[c] = _mm512_dpbusd_epi32(accv[c], av, wv);
-                    }
+            }
+            for c in 0..NB {
+                // SAFETY: `loads_in_bounds` checked `(k0 + 1) * ninner * NB <= wblk.len()`
+                // for the largest k0, and `t < ninner`, `c < NB`.
+                let w = unsafe { *wk.add(t * NB + c) } as i32;
+                let wv = _mm512_set1_epi32(w);
+                for (accv, &av) in acc.iter_mut().zip(a.iter()) {
+                    accv[c] = _mm512_dpbusd_epi32(accv[c], av, wv);
                 }
             }
         }
-        for (v, accv) in acc.iter().enumerate() {
-            for (c, &x) in accv.iter().enumerate().take(self.ncout) {
-                let q = requant16::<LEFT>(x, &self.rq[c]);
-                store_bytes(q, out, (self.c0 + c) * self.chan_len + ooff[v], n[v]);
-            }
+    }
+    for (v, accv) in acc.iter().enumerate() {
+        for (c, &x) in accv.iter().enumerate().take(b.ncout) {
+            let q = requant16::<LEFT>(x, &b.rq[c]);
+            store_bytes(q, out, (b.c0 + c) * b.chan_len + ooff[v], n[v]);
         }
     }
 }
@@ -406,201 +477,6 @@ fn stage_slice(plan: &TilePlan, input: &[i8], ix: usize, y0: usize, dst: &mut [u
     }
 }
 
-/// Requantization constants of all output channels.
-fn requant_table(p: &ConvI8<'_>, cout: usize) -> [Requant; MAX_COUT] {
-    let lo = lower_clamp(p);
-    let mut rq = [Requant::default(); MAX_COUT];
-    for (co, r) in rq.iter_mut().enumerate().take(cout) {
-        let (m, s) = (
-            p.mult.get(co).copied().unwrap_or(0),
-            p.shift.get(co).copied().unwrap_or(0),
-        );
-        *r = Requant::new(m, s, p.zp_out, lo);
-    }
-    rq
-}
-
-/// The block-local copy of the requantization constants.
-fn block_requant(rq: &[Requant; MAX_COUT], c0: usize) -> [Requant; NB] {
-    let mut b = [Requant::default(); NB];
-    for (c, r) in b.iter_mut().enumerate() {
-        *r = rq.get(c0 + c).copied().unwrap_or_default();
-    }
-    b
-}
-
-/// int8 2D/3D conv over a checked geometry (the caller ran the reference checks). Returns
-/// `false`, writing nothing, when the shape or parameters are outside what this kernel
-/// accelerates (then the caller runs the reference).
-pub(crate) fn conv(
-    g: &Geom,
-    input: &[i8],
-    p: &ConvI8<'_>,
-    rows: &RowWindow,
-    out: &mut [i8],
-) -> bool {
-    if g.is_pointwise() {
-        let ch = Channels {
-            a: input,
-            ca: g.cin,
-            b: None,
-            cb: 0,
-            voxels: g.out_vox(),
-        };
-        return pointwise(&ch, g.cout, p, out);
-    }
-    let Some(plan) = TilePlan::new(g, L, 4, RowPacking::Permute) else {
-        return false;
-    };
-    if plan.cz * plan.ax[2].stride > MAX_ROW {
-        return false;
-    }
-    let mut wpk = [0u32; WPK_WORDS];
-    let mut consts = ChannelConsts::new();
-    let [a0, a1, a2] = g.ax;
-    let Some(used) = pack_weights(
-        g.cin,
-        4,
-        a0.k,
-        a1.k * a2.k,
-        g.cout,
-        p.weights,
-        &mut wpk,
-        &mut consts,
-        word_u8,
-    ) else {
-        return false;
-    };
-    if !bias_fold_ok(p.bias, consts.abs_sum.get(..g.cout).unwrap_or(&[])) {
-        return false;
-    }
-    let mut tile = [0u32; TILE_WORDS];
-    let wpk = wpk.get(..used).unwrap_or(&[]);
-    if p.shift.iter().any(|&s| s < 0) {
-        // SAFETY: only called when the CPU has AVX-512 F/BW/VL + VNNI (module contract).
-        unsafe { conv_tiles::<true>(&plan, g, input, p, rows, wpk, &consts, &mut tile, out) }
-    } else {
-        // SAFETY: as above.
-        unsafe { conv_tiles::<false>(&plan, g, input, p, rows, wpk, &consts, &mut tile, out) }
-    }
-    true
-}
-
-#[allow(clippy::too_many_arguments)]
-#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
-fn conv_tiles<const LEFT: bool>(
-    plan: &TilePlan,
-    g: &Geom,
-    input: &[i8],
-    p: &ConvI8<'_>,
-    rows: &RowWindow,
-    wpk: &[u32],
-    consts: &ChannelConsts,
-    tile: &mut [u32; TILE_WORDS],
-    out: &mut [i8],
-) {
-    let [_, a1, a2] = plan.ax;
-    let (no0, no1, no2) = (plan.ax[0].n_out, a1.n_out, a2.n_out);
-    let cout = g.cout;
-    let zpu = i64::from(p.zp_in) + 128;
-    let rq = requant_table(p, cout);
-    let idx = plan.permute_pattern();
-    let perm = plan.rows_per_unit > 1;
-    let per_blk = plan.k0() * plan.ninner * NB;
-    let nblk = cout.div_ceil(NB);
-    let chan_len = no0 * no1 * no2;
-    let sw = plan.slot_words;
-    let mut slot_ix = [usize::MAX; MAX_SLOTS];
-    let mut y0 = 0;
-    while y0 < no1 {
-        let n_rows = plan.ty.min(no1 - y0);
-        slot_ix.fill(usize::MAX);
-        for o0 in 0..no0 {
-            let Some(runs) = plan.tile_runs(rows, o0, y0, n_rows) else {
-                continue;
-            };
-            let mut xt = [(0usize, 0usize); MAX_K];
-            let nx = plan.x_taps(o0, &mut xt);
-            let mut taps = [(0usize, 0usize); MAX_K];
-            for (t, &(k0, ix)) in taps.iter_mut().zip(xt.iter().take(nx)) {
-                let slot = ix % plan.nslots;
-                if let Some(s) = slot_ix.get_mut(slot) {
-                    if *s != ix {
-                        if let Some(dst) = tile.get_mut(slot * sw..(slot + 1) * sw) {
-                            stage_slice(plan, input, ix, y0, dst, p.zp_in as i8);
-                        }
-                        *s = ix;
-                    }
-                }
-                *t = (slot * sw, k0);
-            }
-            let taps = taps.get(..nx).unwrap_or(&[]);
-            for blk in 0..nblk {
-                let c0 = blk * NB;
-                let mut init = [0i32; NB];
-                for (c, v) in init.iter_mut().enumerate() {
-                    let co = c0 + c;
-                    if co < cout {
-                        let s: i64 = taps
-                            .iter()
-                            .map(|&(_, k0)| {
-                                i64::from(
-                                    consts
-                                        .sum_k0
-                                        .get(co)
-                                        .and_then(|r| r.get(k0))
-                                        .copied()
-                                        .unwrap_or(0),
-                                )
-                            })
-                            .sum();
-                        let b = i64::from(p.bias.get(co).copied().unwrap_or(0));
-                        // In i32 range: |bias| + 255 sum |w| <= i32::MAX (bias_fold_ok).
-                        *v = (b - zpu * s) as i32;
-                    }
-                }
-                let rqb = block_requant(&rq, c0);
-                let blk_w = wpk.get(blk * per_blk..(blk + 1) * per_blk).unwrap_or(&[]);
-                let b = Block {
-                    tile: &tile[..],
-                    wblk: blk_w,
-                    taps,
-                    inner: plan.inner(),
-                    idx: &idx,
-                    init: &init,
-                    rq: &rqb,
-                    ncout: NB.min(cout - c0),
-                    c0,
-                    chan_len,
-                };
-                let obase = (o0 * no1 + y0) * no2;
-                let mut units = runs.iter().flat_map(|&(a, b)| plan.units_in(a, b));
-                while let Some((t0, o0u, n0)) = units.next() {
-                    match units.next() {
-                        Some((t1, o1u, n1)) => {
-                            let (uo, oo, nn) = ([t0, t1], [obase + o0u, obase + o1u], [n0, n1]);
-                            if perm {
-                                b.run::<2, true, LEFT>(uo, oo, nn, out);
-                            } else {
-                                b.run::<2, false, LEFT>(uo, oo, nn, out);
-                            }
-                        }
-                        None => {
-                            let (uo, oo, nn) = ([t0], [obase + o0u], [n0]);
-                            if perm {
-                                b.run::<1, true, LEFT>(uo, oo, nn, out);
-                            } else {
-                                b.run::<1, false, LEFT>(uo, oo, nn, out);
-                            }
-                        }
-                    }
-                }
-            }
-        }
-        y0 += n_rows;
-    }
-}
-
 /// Test support: only the staging of a whole conv (as `conv_tiles` stages it), to measure the
 /// share of the staging in the conv time (what a channel-blocked activation layout would
 /// save).
@@ -641,391 +517,89 @@ pub(super) fn stage_only(g: &Geom, input: &[i8], zp: i8) -> Option<()> {
     Some(())
 }
 
-/// Stages voxels `v0..v0 + n` of every channel group into `pw` (`[group][chunk]` words).
-#[target_feature(enable = "avx512f,avx512bw,avx512vl")]
-fn stage_voxels(ch: &Channels<'_>, groups: usize, v0: usize, n: usize, pw: &mut [u32], zp: i8) {
-    let mut tmp = [[0i8; PW_CHUNK]; 4];
-    let mut runs = Runs::new();
-    let mut scanned = false;
-    for g in 0..groups {
-        // A group of gathered channels only (the hidden state of a fusion conv): staged run
-        // by run straight from the source rows, with the vector interleave.
-        let gathered = |t: usize| ch.chan(g * 4 + t);
-        let pure = (0..4).all(|t| matches!(gathered(t), Chan::Gather(..) | Chan::None))
-            && (0..4).any(|t| matches!(gathered(t), Chan::Gather(..)));
-        if pure {
-            if !scanned {
-                if let Chan::Gather(_, map) = (0..4)
-                    .map(gathered)
-                    .find(|c| matches!(c, Chan::Gather(..)))
-                    .unwrap_or(Chan::None)
-                {
-                    runs.scan(map.get(v0..v0 + n).unwrap_or(&[]));
-                }
-                scanned = true;
-            }
-            let Some(dst_g) = pw.get_mut(g * PW_CHUNK..g * PW_CHUNK + n) else {
-                continue;
-            };
-            for (start, len, first) in runs.iter() {
-                let mut rows: [Option<&[i8]>; 4] = [None; 4];
-                if first != OUTSIDE {
-                    for (t, r) in rows.iter_mut().enumerate() {
-                        if let Chan::Gather(src, _) = gathered(t) {
-                            *r = src.get(first as usize..);
-                        }
-                    }
-                }
-                if let Some(d) = dst_g.get_mut(start..start + len) {
-                    interleave_u8(rows, 0, 1, d, zp);
-                }
-            }
-            continue;
-        }
-        let mut kinds = [Chan::None; 4];
-        for (t, k) in kinds.iter_mut().enumerate() {
-            *k = ch.chan(g * 4 + t);
-        }
-        let mut rows: [Option<&[i8]>; 4] = [None; 4];
-        for ((r, k), tb) in rows.iter_mut().zip(kinds.iter()).zip(tmp.iter_mut()) {
-            *r = match *k {
-                Chan::Dense(s) => s.get(v0..),
-                Chan::None => None,
-                Chan::Gather(src, map) => {
-                    if !scanned {
-                        runs.scan(map.get(v0..v0 + n).unwrap_or(&[]));
-                        scanned = true;
-                    }
-                    let t = tb.get_mut(..n).unwrap_or(&mut []);
-                    runs.fill(src, zp, t);
-                    Some(&*t)
-                }
-                other => {
-                    let t = tb.get_mut(..n).unwrap_or(&mut []);
-                    fill_row(other, v0, zp, t);
-                    Some(&*t)
-                }
-            };
-        }
-        if let Some(dst) = pw.get_mut(g * PW_CHUNK..g * PW_CHUNK + n) {
-            interleave_u8(rows, 0, 1, dst, zp);
-        }
-    }
-}
-
-/// Per-voxel conv `concat(channels) -> cout` (1x1x1 convs, the fusion conv). Returns `false`
-/// when not accelerated.
-pub(crate) fn pointwise(ch: &Channels<'_>, cout: usize, p: &ConvI8<'_>, out: &mut [i8]) -> bool {
-    let cin = ch.cin();
-    let groups = cin.div_ceil(4);
-    if groups * PW_CHUNK + 2 * L > PW_WORDS {
-        return false;
-    }
-    let mut wpk = [0u32; WPK_WORDS];
-    let mut consts = ChannelConsts::new();
-    let Some(used) = pack_weights(
-        cin,
-        4,
-        1,
-        1,
-        cout,
-        p.weights,
-        &mut wpk,
-        &mut consts,
-        word_u8,
-    ) else {
-        return false;
-    };
-    if !bias_fold_ok(p.bias, consts.abs_sum.get(..cout).unwrap_or(&[])) {
-        return false;
-    }
-    let wpk = wpk.get(..used).unwrap_or(&[]);
-    if p.shift.iter().any(|&s| s < 0) {
-        // SAFETY: only called when the CPU has AVX-512 F/BW/VL + VNNI (module contract).
-        unsafe { pointwise_chunks::<true>(ch, cout, p, wpk, &consts, out) }
-    } else {
-        // SAFETY: as above.
-        unsafe { pointwise_chunks::<false>(ch, cout, p, wpk, &consts, out) }
-    }
-    true
-}
-
+/// See [`Isa::argmax_chunk`].
 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
-fn pointwise_chunks<const LEFT: bool>(
-    ch: &Channels<'_>,
-    cout: usize,
-    p: &ConvI8<'_>,
-    wpk: &[u32],
-    consts: &ChannelConsts,
-    out: &mut [i8],
-) {
-    let groups = ch.cin().div_ceil(4);
-    let vox = ch.voxels;
-    let zpu = i64::from(p.zp_in) + 128;
-    let rq = requant_table(p, cout);
-    let mut inner = [0u32; 64];
-    for (g, v) in inner.iter_mut().enumerate().take(groups) {
-        *v = (g * PW_CHUNK) as u32;
-    }
-    let inner = inner.get(..groups).unwrap_or(&[]);
-    let idx = [0u32; 16];
-    let per_blk = groups * NB;
-    let nblk = cout.div_ceil(NB);
-    let mut init_all = [0i32; MAX_COUT];
-    for (co, v) in init_all.iter_mut().enumerate().take(cout) {
-        let s = i64::from(consts.sum_k0.get(co).map_or(0, |r| r[0]));
-        *v = (i64::from(p.bias.get(co).copied().unwrap_or(0)) - zpu * s) as i32;
-    }
-    let mut pw = [0u32; PW_WORDS];
-    let taps = [(0usize, 0usize)];
-    let mut v0 = 0;
-    while v0 < vox {
-        let n = PW_CHUNK.min(vox - v0);
-        stage_voxels(ch, groups, v0, n, &mut pw, p.zp_in as i8);
-        for blk in 0..nblk {
-            let c0 = blk * NB;
-            let mut init = [0i32; NB];
-            for (c, v) in init.iter_mut().enumerate() {
-                *v = init_all.get(c0 + c).copied().unwrap_or(0);
-            }
-            let rqb = block_requant(&rq, c0);
-            let b = Block {
-                tile: &pw[..],
-                wblk: wpk.get(blk * per_blk..(blk + 1) * per_blk).unwrap_or(&[]),
-                taps: &taps,
-                inner,
-                idx: &idx,
-                init: &init,
-                rq: &rqb,
-                ncout: NB.min(cout - c0),
-                c0,
-                chan_len: vox,
-            };
-            let mut u = 0;
-            while u < n {
-                let n0 = L.min(n - u);
-                if u + L < n {
-                    let n1 = L.min(n - u - L);
-                    b.run::<2, false, LEFT>([u, u + L], [v0 + u, v0 + u + L], [n0, n1], out);
-                    u += 2 * L;
-                } else {
-                    b.run::<1, false, LEFT>([u], [v0 + u], [n0], out);
-                    u += L;
-                }
-            }
-        }
-        v0 += n;
-    }
-}
-
-/// Class 1x1x1 conv + argmax (see `reference_i8::class_argmax` for the exact comparison).
-/// Returns `false` when not accelerated (more weights than the staging buffers hold, a bias
-/// that could saturate, or argmax keys that do not fit i64).
-pub(crate) fn class_argmax(
-    input: &[i8],
-    cin: usize,
-    classes: usize,
-    vox: usize,
-    p: &ConvI8<'_>,
-    labels: &mut [u8],
-) -> bool {
-    let groups = cin.div_ceil(4);
-    if groups * PW_CHUNK + 2 * L > PW_WORDS || classes > MAX_COUT || classes * groups > WPK_WORDS {
-        return false;
-    }
-    // Weights `[class][group]`.
-    let mut wcls = [0u32; WPK_WORDS];
-    let mut abs_sum = [0i64; MAX_COUT];
-    let mut sum = [0i64; MAX_COUT];
-    for (co, (a_s, s_s)) in abs_sum
-        .iter_mut()
-        .zip(sum.iter_mut())
-        .enumerate()
-        .take(classes)
-    {
-        let Some(w) = p.weights.get(co * cin..(co + 1) * cin) else {
-            return false;
-        };
-        *a_s = w.iter().map(|&x| i64::from(x).abs()).sum();
-        *s_s = w.iter().map(|&x| i64::from(x)).sum();
-        for g in 0..groups {
-            let mut ws = [0i8; 4];
-            for (t, v) in ws.iter_mut().enumerate() {
-                *v = w.get(g * 4 + t).copied().unwrap_or(0);
-            }
-            if let Some(d) = wcls.get_mut(co * groups + g) {
-                *d = word_u8(&ws);
-            }
-        }
-    }
-    if !bias_fold_ok(p.bias, abs_sum.get(..classes).unwrap_or(&[])) {
-        return false;
-    }
-    let zpu = i64::from(p.zp_in) + 128;
-    let mut init = [0i32; MAX_COUT];
-    for ((v, &s), &b) in init.iter_mut().zip(sum.iter()).zip(p.bias).take(classes) {
-        // In i32 range: |bias| + 255 sum |w| <= i32::MAX (bias_fold_ok).
-        *v = (i64::from(b) - zpu * s) as i32;
-    }
-    let uniform = super::super::reference_i8::uniform_multiplier(p);
-    let s_max = p.shift.iter().copied().max().unwrap_or(0);
-    let mut e = [0u64; MAX_COUT];
-    if !uniform {
-        for (co, (ev, &asum)) in e.iter_mut().zip(abs_sum.iter()).enumerate().take(classes) {
-            let shift = p.shift.get(co).copied().unwrap_or(0);
-            let mult = i128::from(p.mult.get(co).copied().unwrap_or(0));
-            // 0..=62 (validated shifts). |acc| <= |bias| + 255 sum |w| < 2^31, so
-            // |acc * mult| < 2^62; the key must stay below 2^62 after the shift.
-            let ex = (s_max - shift) as u32;
-            let a = i128::from(p.bias.get(co).copied().unwrap_or(0)).abs() + 255 * i128::from(asum);
-            if ex > 62 || a * mult >= (1i128 << 62) >> ex {
-                return false;
-            }
-            *ev = u64::from(ex);
-        }
-    }
-    let init = init.get(..classes).unwrap_or(&[]);
-    let wcls = wcls.get(..classes * groups).unwrap_or(&[]);
-    let e = e.get(..classes).unwrap_or(&[]);
-    let ch = Channels {
-        a: input,
-        ca: cin,
-        b: None,
-        cb: 0,
-        voxels: vox,
-    };
-    // SAFETY: only called when the CPU has AVX-512 F/BW/VL + VNNI (module contract).
-    unsafe {
-        if uniform {
-            argmax_chunks::<false>(&ch, groups, wcls, init, p, e, labels);
-        } else {
-            argmax_chunks::<true>(&ch, groups, wcls, init, p, e, labels);
-        }
-    }
-    true
-}
-
-#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
-fn argmax_chunks<const KEYS: bool>(
-    ch: &Channels<'_>,
-    groups: usize,
+fn argmax_chunk<const KEYS: bool>(
+    pw: &[u32; PW_WORDS],
+    (groups, n, v0): (usize, usize, usize),
     wcls: &[u32],
     init: &[i32],
     p: &ConvI8<'_>,
     e: &[u64],
     labels: &mut [u8],
 ) {
-    let vox = ch.voxels;
     let classes = init.len();
-    if wcls.len() < classes * groups || e.len() < classes || p.mult.len() < classes {
+    if n > PW_CHUNK
+        || groups * PW_CHUNK + L > PW_WORDS
+        || wcls.len() < classes * groups
+        || e.len() < classes
+        || p.mult.len() < classes
+    {
         return;
     }
-    let mut pw = [0u32; PW_WORDS];
     let zero = _mm512_setzero_si512();
-    let mut v0 = 0;
-    while v0 < vox {
-        let n = PW_CHUNK.min(vox - v0);
-        stage_voxels(ch, groups, v0, n, &mut pw, p.zp_in as i8);
-        let mut u = 0;
-        while u < n {
-            let nl = L.min(n - u);
-            let mut best = zero;
-            let mut arg = zero;
-            let (mut best_lo, mut best_hi, mut arg_lo, mut arg_hi) = (zero, zero, zero, zero);
-            for (co, ((&init_c, &mult_c), &e_c)) in
-                init.iter().zip(p.mult.iter()).zip(e.iter()).enumerate()
-            {
-                let mut acc = _mm512_set1_epi32(init_c);
-                for g in 0..groups {
-                    // SAFETY: `g * PW_CHUNK + u + L <= groups * PW_CHUNK + L <= PW_WORDS`
-                    // (checked by the caller), and `co * groups + g < wcls.len()` (checked
-                    // above).
-                    unsafe {
-                        let a = _mm512_loadu_si512(pw.as_ptr().add(g * PW_CHUNK + u).cast());
-                        let w = *wcls.as_ptr().add(co * groups + g) as i32;
-                        acc = _mm512_dpbusd_epi32(acc, a, _mm512_set1_epi32(w));
-                    }
-                }
-                if p.relu {
-                    acc = _mm512_max_epi32(acc, zero);
-                }
-                let cv = _mm512_set1_epi32(co as i32);
-                if KEYS {
-                    // Keys of the even voxels (low dwords) and the odd ones, in 64 bits.
-                    let m = _mm512_set1_epi64(i64::from(mult_c));
-                    let mut klo = _mm512_mul_epi32(acc, m);
-                    let mut khi = _mm512_mul_epi32(_mm512_srli_epi64::<32>(acc), m);
-                    if e_c != 0 {
-                        let sh = _mm512_set1_epi64(e_c as i64);
-                        klo = _mm512_sllv_epi64(klo, sh);
-                        khi = _mm512_sllv_epi64(khi, sh);
-                    }
-                    if co == 0 {
-                        (best_lo, best_hi) = (klo, khi);
-                    } else {
-                        let ml = _mm512_cmpgt_epi64_mask(klo, best_lo);
-                        let mh = _mm512_cmpgt_epi64_mask(khi, best_hi);
-                        best_lo = _mm512_mask_mov_epi64(best_lo, ml, klo);
-                        best_hi = _mm512_mask_mov_epi64(best_hi, mh, khi);
-                        arg_lo = _mm512_mask_mov_epi64(arg_lo, ml, cv);
-                        arg_hi = _mm512_mask_mov_epi64(arg_hi, mh, cv);
-                    }
-                } else if co == 0 {
-                    best = acc;
-                } else {
-                    let mk = _mm512_cmpgt_epi32_mask(acc, best);
-                    best = _mm512_mask_mov_epi32(best, mk, acc);
-                    arg = _mm512_mask_mov_epi32(arg, mk, cv);
+    let mut u = 0;
+    while u < n {
+        let nl = L.min(n - u);
+        let mut best = zero;
+        let mut arg = zero;
+        let (mut best_lo, mut best_hi, mut arg_lo, mut arg_hi) = (zero, zero, zero, zero);
+        for (co, ((&init_c, &mult_c), &e_c)) in
+            init.iter().zip(p.mult.iter()).zip(e.iter()).enumerate()
+        {
+            let mut acc = _mm512_set1_epi32(init_c);
+            for g in 0..groups {
+                // SAFETY: `g * PW_CHUNK + u + L <= groups * PW_CHUNK + L <= PW_WORDS` (`u < n
+                // <= PW_CHUNK`) and `co * groups + g < wcls.len()` (both checked above).
+                unsafe {
+                    let a = _mm512_loadu_si512(pw.as_ptr().add(g * PW_CHUNK + u).cast());
+                    let w = *wcls.as_ptr().add(co * groups + g) as i32;
+                    acc = _mm512_dpbusd_epi32(acc, a, _mm512_set1_epi32(w));
                 }
             }
-            let lab = if KEYS {
-                // Even voxels' classes in the low dwords, odd voxels' in the high dwords.
-                let lo = _mm512_and_si512(arg_lo, _mm512_set1_epi64(0xffff_ffff));
-                _mm512_or_si512(lo, _mm512_slli_epi64::<32>(arg_hi))
+            if p.relu {
+                acc = _mm512_max_epi32(acc, zero);
+            }
+            let cv = _mm512_set1_epi32(co as i32);
+            if KEYS {
+                // Keys of the even voxels (low dwords) and the odd ones, in 64 bits.
+                let m = _mm512_set1_epi64(i64::from(mult_c));
+                let mut klo = _mm512_mul_epi32(acc, m);
+                let mut khi = _mm512_mul_epi32(_mm512_srli_epi64::<32>(acc), m);
+                if e_c != 0 {
+                    let sh = _mm512_set1_epi64(e_c as i64);
+                    klo = _mm512_sllv_epi64(klo, sh);
+                    khi = _mm512_sllv_epi64(khi, sh);
+                }
+                if co == 0 {
+                    (best_lo, best_hi) = (klo, khi);
+                } else {
+                    let ml = _mm512_cmpgt_epi64_mask(klo, best_lo);
+                    let mh = _mm512_cmpgt_epi64_mask(khi, best_hi);
+                    best_lo = _mm512_mask_mov_epi64(best_lo, ml, klo);
+                    best_hi = _mm512_mask_mov_epi64(best_hi, mh, khi);
+                    arg_lo = _mm512_mask_mov_epi64(arg_lo, ml, cv);
+                    arg_hi = _mm512_mask_mov_epi64(arg_hi, mh, cv);
+                }
+            } else if co == 0 {
+                best = acc;
             } else {
-                arg
-            };
-            let dst: &mut [i8] = bytemuck::cast_slice_mut(&mut *labels);
-            store_bytes(lab, dst, v0 + u, nl);
-            u += L;
+                let mk = _mm512_cmpgt_epi32_mask(acc, best);
+                best = _mm512_mask_mov_epi32(best, mk, acc);
+                arg = _mm512_mask_mov_epi32(arg, mk, cv);
+            }
         }
-        v0 += n;
-    }
-}
-
-/// int8 `acc = add(acc, up2(src))` (TFLite Add, see [`AddQuant::add`]) over validated
-/// lengths. Returns `false` when the rescaled inputs could overflow their i32 sum (then the
-/// saturating scalar path is needed).
-pub(crate) fn add_upsampled(
-    channels: usize,
-    fine: Dims3,
-    acc: &mut [i8],
-    src: &[i8],
-    q: &AddQuant,
-) -> bool {
-    // Largest magnitude of each rescaled input over all 256 int8 values.
-    let term = |zp: i32, m: i32, s: i32| {
-        (-128..=127)
-            .map(|x: i32| {
-                let v = (x - zp) << ADD_LEFT_SHIFT;
-                i64::from(multiply_by_quantized_multiplier(v, m, s)).abs()
-            })
-            .max()
-            .unwrap_or(0)
-    };
-    let big = term(q.zp_a, q.mult_a, q.shift_a) + term(q.zp_b, q.mult_b, q.shift_b);
-    if big > i64::from(i32::MAX) {
-        return false;
-    }
-    // SAFETY: only called when the CPU has AVX-512 F/BW/VL + VNNI (module contract).
-    unsafe {
-        if q.shift_a < 0 || q.shift_b < 0 || q.shift_out < 0 {
-            add_rows::<true>(channels, fine, acc, src, q);
+        let lab = if KEYS {
+            // Even voxels' classes in the low dwords, odd voxels' in the high dwords.
+            let lo = _mm512_and_si512(arg_lo, _mm512_set1_epi64(0xffff_ffff));
+            _mm512_or_si512(lo, _mm512_slli_epi64::<32>(arg_hi))
         } else {
-            add_rows::<false>(channels, fine, acc, src, q);
-        }
+            arg
+        };
+        let dst: &mut [i8] = bytemuck::cast_slice_mut(&mut *labels);
+        store_bytes(lab, dst, v0 + u, nl);
+        u += L;
     }
-    true
 }
 
 /// The add of 16 lanes: `a` bytes and the coarse values already spread to the fine lanes.
@@ -1044,31 +618,16 @@ fn add16<const LEFT: bool>(av: __m128i, s32: __m512i, k: &AddConsts) -> __m512i 
     requant16::<LEFT>(sum, &k.out)
 }
 
-/// The constants of an int8 add.
-struct AddConsts {
-    a: Requant,
-    b: Requant,
-    out: Requant,
-    zp_a: i32,
-    zp_b: i32,
-}
-
+/// See [`Isa::add_rows`].
 #[target_feature(enable = "avx512f,avx512bw,avx512vl")]
 fn add_rows<const LEFT: bool>(
     channels: usize,
     fine: Dims3,
     acc: &mut [i8],
     src: &[i8],
-    q: &AddQuant,
+    k: &AddConsts,
 ) {
     let c = coarse_dims(fine);
-    let k = AddConsts {
-        a: Requant::new(q.mult_a, q.shift_a, 0, 0),
-        b: Requant::new(q.mult_b, q.shift_b, 0, 0),
-        out: Requant::new(q.mult_out, q.shift_out, q.zp_out, -128),
-        zp_a: q.zp_a,
-        zp_b: q.zp_b,
-    };
     let dup = _mm512_set_epi32(7, 7, 6, 6, 5, 5, 4, 4, 3, 3, 2, 2, 1, 1, 0, 0);
     // Whole vectors of `rv` fine rows (pairs of rows share a coarse row): lane j is fine
     // (row j / z, column j % z) and reads coarse (row (j / z) / 2, column (j % z) / 2).
@@ -1110,7 +669,7 @@ fn add_rows<const LEFT: bool>(
                         )
                     };
                     let s32 = _mm512_permutexvar_epi32(idxv, _mm512_cvtepi8_epi32(sv));
-                    store_bytes(add16::<LEFT>(av, s32, &k), acc, off, L);
+                    store_bytes(add16::<LEFT>(av, s32, k), acc, off, L);
                     y += rv;
                 }
             }
@@ -1136,7 +695,7 @@ fn add_rows<const LEFT: bool>(
                         )
                     };
                     let s32 = _mm512_permutexvar_epi32(dup, _mm512_cvtepi8_epi32(sv));
-                    store_bytes(add16::<LEFT>(av, s32, &k), a_row, z, n);
+                    store_bytes(add16::<LEFT>(av, s32, k), a_row, z, n);
                     z += n;
                 }
             }
