@@ -22,6 +22,7 @@
 #[cfg(any(target_arch = "x86_64", target_arch = "aarch64", test))]
 mod add_lut;
 mod checks;
+pub mod conformance;
 mod direct;
 #[cfg(any(target_arch = "aarch64", test))]
 pub mod neon;

@@ -1,4 +1,5 @@
-//! Test helpers: a seeded PRNG and exact (i128) references of the requantization primitives,
+//! Test helpers: the allocating volume generators (on the one seeded PRNG of
+//! [`super::conformance`]) and exact (i128) references of the requantization primitives,
 //! written independently of the implementations in `requant`.
 
 /// `full` natively, `miri` under Miri, which interprets every operation (here about 10^5
@@ -21,61 +22,11 @@ pub fn too_big_for_miri(macs: usize) -> bool {
     cfg!(miri) && macs > MIRI_MACS
 }
 
-/// SplitMix64: small, seeded, identical on every platform.
-pub struct Rng(u64);
+pub use super::conformance::Rng;
 
+/// The allocating generators of the unit tests (the `no_std` ones are in
+/// [`super::conformance`]).
 impl Rng {
-    pub fn new(seed: u64) -> Self {
-        Rng(seed ^ 0x9E37_79B9_7F4A_7C15)
-    }
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    /// Uniform in `0..n` (n > 0).
-    pub fn below(&mut self, n: u64) -> u64 {
-        self.next_u64() % n
-    }
-    /// Uniform in `lo..=hi`.
-    pub fn usize_in(&mut self, lo: usize, hi: usize) -> usize {
-        lo + self.below((hi - lo + 1) as u64) as usize
-    }
-    /// Uniform in `lo..=hi`.
-    pub fn i32_in(&mut self, lo: i32, hi: i32) -> i32 {
-        (lo as i64 + self.below((hi as i64 - lo as i64 + 1) as u64) as i64) as i32
-    }
-    /// Any i32, with extra weight on the extremes.
-    pub fn i32_any(&mut self) -> i32 {
-        match self.below(16) {
-            0 => i32::MIN,
-            1 => i32::MAX,
-            _ => self.next_u64() as i32,
-        }
-    }
-    /// Uniform in `[lo, hi)`.
-    pub fn f64_in(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * ((self.next_u64() >> 11) as f64 / (1u64 << 53) as f64)
-    }
-    /// Uniform f32 in `[-1, 1)`.
-    pub fn f32_sym(&mut self) -> f32 {
-        self.f64_in(-1.0, 1.0) as f32
-    }
-    /// Any element from a slice.
-    pub fn pick<T: Copy>(&mut self, xs: &[T]) -> T {
-        xs[self.below(xs.len() as u64) as usize]
-    }
-    /// Fills with uniform f32 in `[-1, 1)`.
-    pub fn fill_f32(&mut self, xs: &mut [f32]) {
-        xs.iter_mut().for_each(|x| *x = self.f32_sym());
-    }
-    /// Fills with uniform i8 in `lo..=hi`.
-    pub fn fill_i8(&mut self, xs: &mut [i8], lo: i8, hi: i8) {
-        xs.iter_mut()
-            .for_each(|x| *x = self.i32_in(lo as i32, hi as i32) as i8);
-    }
     /// A `[cin][x][y][z]` volume that is `zp` except in up to `boxes` random boxes of random
     /// values (one channel each): the input of the row-window (FoV saving) tests.
     pub fn sparse_i8(

@@ -9,12 +9,14 @@
 //! ```
 //!
 //! On x86 the NEON kernels are tested through a lane emulation (their inline assembly cannot
-//! run there); this binary runs the real intrinsics and assembly row loops. For every int8
-//! entry point the NEON `Kernels` implementation overrides (`conv2d_i8`, `conv3d_i8`,
-//! `conv3d_i8_rows`, `fusion1x1_i8`, `add_upsampled_i8`, `class_argmax_i8`) and for the
-//! 8-channel NEON GDP loop (`gdp::gdp_int8` against `gdp::gdp_int8_scalar`), it draws shapes
-//! and data ([`cases`]), runs the NEON path and the reference on the same inputs and compares
-//! the outputs byte for byte. It prints one line per case family on the semihosting console,
+//! run there); this binary runs the real intrinsics and assembly row loops. It is the
+//! kernels' conformance suite (`slcf_core::kernels::conformance`, the one the host tests run
+//! on every backend) with its full plan ([`cases`]): for every int8 entry point the NEON
+//! `Kernels` implementation overrides (`conv2d_i8`, `conv3d_i8`, `conv3d_i8_rows`,
+//! `fusion1x1_i8`, `add_upsampled_i8`, `class_argmax_i8`), at random shapes and at every
+//! layer shape of SLCF-T, and for the 8-channel NEON GDP loop (`gdp::gdp_int8` against
+//! `gdp::gdp_int8_scalar`), it runs the NEON path and the reference on the same inputs and
+//! compares the outputs byte for byte. It prints one line per case family on the semihosting console,
 //! `kernel NAME: C cases, M mismatches` (and the shape of the first mismatches), then
 //! `kernels-a53: all N cases bit-exact` and exits 0, or exits 1 after any mismatch.
 //!
