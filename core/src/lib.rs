@@ -104,22 +104,40 @@
 //! - the engine: [`model`] (file format), [`plan`] (arena), [`graph`] (the recurrent network).
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
 #![deny(missing_docs)]
+// Only the optimized kernels (`kernels::x86`, `kernels::neon`) may use `unsafe`; every other
+// module forbids it, and `clippy::undocumented_unsafe_blocks` is denied (`Cargo.toml`).
+#![deny(unsafe_code)]
 
+#[forbid(unsafe_code)]
 pub mod bits;
+#[forbid(unsafe_code)]
 pub mod camera;
+#[forbid(unsafe_code)]
 pub mod classes;
+#[forbid(unsafe_code)]
 pub mod config;
+#[forbid(unsafe_code)]
 pub mod depth_prior;
+#[forbid(unsafe_code)]
 pub mod fov;
+#[forbid(unsafe_code)]
 pub mod gdp;
+#[forbid(unsafe_code)]
 pub mod graph;
+#[forbid(unsafe_code)]
 pub mod grid;
 pub mod kernels;
+#[forbid(unsafe_code)]
 pub mod metrics;
+#[forbid(unsafe_code)]
 pub mod model;
+#[forbid(unsafe_code)]
 pub mod plan;
+#[forbid(unsafe_code)]
 pub mod pose;
+#[forbid(unsafe_code)]
 pub mod sparse_depth;
+#[forbid(unsafe_code)]
 pub mod warp;
 
 /// Test-only: skips the calling test for `why`, printing `skipping: WHY` and appending

@@ -1,11 +1,15 @@
-//! Compute kernels of the engine: one interface, a scalar reference, optimized versions later.
+//! Compute kernels of the engine: one interface, a scalar reference, optimized families.
 //!
 //! The design follows tract-linalg: every operation the graph needs is a method of the
 //! [`Kernels`] trait. [`Reference`] implements all of them with the generic scalar kernels of
 //! [`reference_f32`] and [`reference_i8`] (the trait's default methods). An optimized
-//! implementation (issue 7) overrides only the methods and shapes it accelerates, falls back to
-//! the reference for everything else, and is tested against the reference (bit for bit on the
-//! int8 path). [`select`] returns the best implementation available on the build target.
+//! implementation (x86 AVX2 / AVX-512 VNNI in `x86`, aarch64 NEON in `neon`) overrides only
+//! the methods and shapes it accelerates, falls back to the reference for everything else,
+//! and is tested against the reference bit for bit on the int8 path by the one
+//! [`conformance`] suite. [`select`] returns the best implementation available on the build
+//! target. Every int8 implementation runs the same argument checks first (`checks.rs`: same
+//! errors, same order); the SIMD families share their requantization constants (`simd.rs`).
+//! `unsafe` is allowed in `x86` and `neon` only (`docs/kernels.md`).
 //!
 //! Conventions shared by every kernel (see `docs/contracts.md`):
 //!
@@ -19,24 +23,40 @@
 //!   convention everywhere in this crate is a **right** shift (positive = right), which is what
 //!   the model file stores as `L.s` (TFLite's `shift` is the negation of ours).
 
+// `unsafe` only in the two SIMD families (intrinsics, inline assembly; each `unsafe` block
+// with its `// SAFETY:` argument); the scalar kernels, the checks and the suite forbid it.
 #[cfg(any(target_arch = "x86_64", target_arch = "aarch64", test))]
+#[forbid(unsafe_code)]
 mod add_lut;
+#[forbid(unsafe_code)]
 mod checks;
+#[forbid(unsafe_code)]
 pub mod conformance;
+#[forbid(unsafe_code)]
 mod direct;
 #[cfg(any(target_arch = "aarch64", test))]
+#[allow(unsafe_code)]
 pub mod neon;
+#[forbid(unsafe_code)]
 pub mod reference_f32;
+#[forbid(unsafe_code)]
 pub mod reference_i8;
+#[forbid(unsafe_code)]
 pub mod requant;
+#[forbid(unsafe_code)]
 pub mod rows;
+#[forbid(unsafe_code)]
 pub mod shapes;
 #[cfg(any(target_arch = "x86_64", target_arch = "aarch64", test))]
+#[forbid(unsafe_code)]
 mod simd;
 #[cfg(test)]
+#[forbid(unsafe_code)]
 pub(crate) mod testutil;
+#[forbid(unsafe_code)]
 pub mod upsample;
 #[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
 pub mod x86;
 
 use crate::config::Dims3;
@@ -184,7 +204,7 @@ pub struct ConvF32<'a> {
     pub relu: bool,
 }
 
-/// Parameters of an int8 conv (DESIGN.md section 5).
+/// Parameters of an int8 conv (the arithmetic: `docs/kernels.md`, `docs/contracts.md`).
 ///
 /// Real-valued model: `y = s_out * (q_y - zp_out)`, `x = s_in * (q_x - zp_in)`,
 /// `w = s_w[c] * q_w` (symmetric per output channel), `b = s_in * s_w[c] * bias[c]`. The kernel

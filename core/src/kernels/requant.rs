@@ -1,4 +1,4 @@
-//! Integer-only requantization, gemmlowp/TFLite style (DESIGN.md section 5).
+//! Integer-only requantization, gemmlowp/TFLite style (`docs/kernels.md`).
 //!
 //! A positive real multiplier `M` (e.g. `s_in * s_w / s_out`) is represented as a Q31 integer
 //! `mult` in `[2^30, 2^31)` and a **right** shift `shift`:

@@ -1,4 +1,4 @@
-//! Output-row windows of the int8 3D convs: the FoV saving (issue 7, item 2).
+//! Output-row windows of the int8 3D convs: the FoV saving.
 //!
 //! The encoder of the 3D U-Net (`e1 d1 e2 d2 e3 u3`) sees only the current frame, and its input,
 //! the GDP volume, is the zero point everywhere outside the camera frustum and wherever the

@@ -1033,8 +1033,9 @@ mod imp {
     /// `src + c * plane` must have 4 readable bytes for every `c < 32`.
     #[inline(always)]
     pub unsafe fn interleave32x4(src: *const i8, plane: usize, dst: &mut [[i8; 32]; 4]) {
-        // SAFETY: the caller guarantees the reads.
         let v: [[i8; 16]; 8] = core::array::from_fn(|g| {
+            // SAFETY: byte `j % 4 < 4` of channel `4 g + j / 4 < 32`: the caller guarantees the
+            // reads.
             core::array::from_fn(|j| unsafe { *src.add((4 * g + j / 4) * plane + j % 4) })
         });
         // tbl: byte 4 z + c of t[g] is byte 4 c + z of v[g].
