@@ -333,6 +333,23 @@ impl Tally {
             bad: 0,
         }
     }
+    /// Prefills `want` and `got` with different bytes, runs `run` with the reference into
+    /// `want` and with `k` into `got`, and counts the case.
+    fn compare<E: PartialEq>(
+        &mut self,
+        c: &mut dyn Sink,
+        k: &dyn Kernels,
+        (want, got): (&mut [i8], &mut [i8]),
+        what: fmt::Arguments<'_>,
+        run: impl Fn(&dyn Kernels, &mut [i8]) -> Result<(), E>,
+    ) {
+        want.fill(0x55);
+        got.fill(0x2A);
+        let rw = run(&REFERENCE, want);
+        let rg = run(k, got);
+        self.check(c, diff(&rw, &rg, want, got), what);
+    }
+
     /// Counts a case; prints the first mismatches with `what` (the case's shape).
     fn check(&mut self, c: &mut dyn Sink, diff: Option<Diff>, what: fmt::Arguments<'_>) {
         self.cases += 1;
@@ -1302,11 +1319,9 @@ fn layer_cases(
                     ) else {
                         continue;
                     };
-                    want.fill(0x55);
-                    got.fill(0x2A);
-                    let rw = REFERENCE.fusion1x1_i8(&s, a, second, &p, want);
-                    let rg = k.fusion1x1_i8(&s, a, second, &p, got);
-                    tf.check(c, diff(&rw, &rg, want, got), what);
+                    let run =
+                        |k: &dyn Kernels, out: &mut [i8]| k.fusion1x1_i8(&s, a, second, &p, out);
+                    tf.compare(c, k, (want, got), what, run);
                 }
             }
             (Ok(d), _) => {
@@ -1321,11 +1336,8 @@ fn layer_cases(
                     continue;
                 };
                 r.fill_i8(x, -128, 127);
-                want.fill(0x55);
-                got.fill(0x2A);
-                let rw = REFERENCE.conv2d_i8(&s, x, &p, want);
-                let rg = k.conv2d_i8(&s, x, &p, got);
-                t2.check(c, diff(&rw, &rg, want, got), what);
+                let run = |k: &dyn Kernels, out: &mut [i8]| k.conv2d_i8(&s, x, &p, out);
+                t2.compare(c, k, (want, got), what, run);
             }
             (Err(d), _) => {
                 let Ok(s) = Conv3dShape::from_spec(&spec, d) else {
@@ -1339,11 +1351,8 @@ fn layer_cases(
                     continue;
                 };
                 r.fill_i8(x, -128, 127);
-                want.fill(0x55);
-                got.fill(0x2A);
-                let rw = REFERENCE.conv3d_i8(&s, x, &p, want);
-                let rg = k.conv3d_i8(&s, x, &p, got);
-                t3.check(c, diff(&rw, &rg, want, got), what);
+                let run = |k: &dyn Kernels, out: &mut [i8]| k.conv3d_i8(&s, x, &p, out);
+                t3.compare(c, k, (want, got), what, run);
             }
         }
     }

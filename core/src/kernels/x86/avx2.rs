@@ -17,7 +17,7 @@ use super::super::simd::Requant;
 use super::super::upsample::coarse_dims;
 use super::super::ConvI8;
 use super::detect;
-use super::driver::{AddConsts, Block, Isa, Unit, PW_CHUNK, PW_WORDS};
+use super::driver::{forward_isa, AddConsts, Block, Isa, Unit, PW_CHUNK, PW_WORDS};
 use super::plan::{RowPacking, TilePlan, NB};
 use crate::config::Dims3;
 
@@ -49,61 +49,7 @@ impl Isa for Avx2 {
         0
     }
 
-    fn stage_slice(
-        self,
-        plan: &TilePlan,
-        input: &[i8],
-        ix: usize,
-        y0: usize,
-        dst: &mut [u32],
-        zp: i8,
-    ) {
-        // SAFETY: an `Avx2` exists only when the CPU has AVX2 (`Avx2::new`).
-        unsafe { stage_slice(plan, input, ix, y0, dst, zp) }
-    }
-
-    fn interleave(self, rows: &[Option<&[i8]>], dst: &mut [u32], zp: i8) {
-        let rows = [0, 1].map(|t| rows.get(t).copied().flatten());
-        // SAFETY: as above.
-        unsafe { interleave_i16(rows, 0, 1, dst, zp) }
-    }
-
-    fn run_units<const LEFT: bool>(
-        self,
-        b: &Block<'_>,
-        multi_row: bool,
-        units: impl Iterator<Item = Unit>,
-        out: &mut [i8],
-    ) {
-        // SAFETY: as above.
-        unsafe { run_units::<LEFT>(b, multi_row, units, out) }
-    }
-
-    fn argmax_chunk<const KEYS: bool>(
-        self,
-        pw: &[u32; PW_WORDS],
-        at: (usize, usize, usize),
-        wcls: &[u32],
-        init: &[i32],
-        p: &ConvI8<'_>,
-        e: &[u64],
-        labels: &mut [u8],
-    ) {
-        // SAFETY: as above.
-        unsafe { argmax_chunk::<KEYS>(pw, at, wcls, init, p, e, labels) }
-    }
-
-    fn add_rows<const LEFT: bool>(
-        self,
-        channels: usize,
-        fine: Dims3,
-        acc: &mut [i8],
-        src: &[i8],
-        k: &AddConsts,
-    ) {
-        // SAFETY: as above.
-        unsafe { add_rows::<LEFT>(channels, fine, acc, src, k) }
-    }
+    forward_isa!(interleave_i16, [0, 1]);
 }
 
 /// `requant::multiply_by_quantized_multiplier` on 8 lanes (see `vnni::mbqm16`).
@@ -180,8 +126,8 @@ fn load_bytes(src: &[i8], off: usize, n: usize) -> __m128i {
     match (avail(8), avail(4)) {
         // SAFETY: the slice has 8 bytes.
         (Some(s), _) => unsafe { _mm_loadl_epi64(s.as_ptr().cast()) },
-        // SAFETY: the slice has 4 bytes; unaligned read.
         (None, Some(s)) if n <= 4 => {
+            // SAFETY: the slice has 4 bytes; unaligned read.
             _mm_cvtsi32_si128(unsafe { s.as_ptr().cast::<i32>().read_unaligned() })
         }
         _ => {

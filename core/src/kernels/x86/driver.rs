@@ -115,6 +115,72 @@ pub(super) trait Isa: Copy {
     );
 }
 
+/// The methods of an [`Isa`] implementation that forward to the level module's
+/// `#[target_feature]` functions of the same names (`stage_slice`, `interleave_ROWS` as
+/// `$interleave` over `$rows` channel rows, `run_units`, `argmax_chunk`, `add_rows`). Invoked
+/// inside `impl Isa for Token`, where a `Token` value exists only when its CPU features are
+/// present.
+macro_rules! forward_isa {
+    ($interleave:ident, $rows:expr) => {
+        fn stage_slice(
+            self,
+            plan: &TilePlan,
+            input: &[i8],
+            ix: usize,
+            y0: usize,
+            dst: &mut [u32],
+            zp: i8,
+        ) {
+            // SAFETY: `self` exists only when the CPU has the level's features (its `new`).
+            unsafe { stage_slice(plan, input, ix, y0, dst, zp) }
+        }
+
+        fn interleave(self, rows: &[Option<&[i8]>], dst: &mut [u32], zp: i8) {
+            let rows = $rows.map(|t: usize| rows.get(t).copied().flatten());
+            // SAFETY: as above.
+            unsafe { $interleave(rows, 0, 1, dst, zp) }
+        }
+
+        fn run_units<const LEFT: bool>(
+            self,
+            b: &Block<'_>,
+            multi_row: bool,
+            units: impl Iterator<Item = Unit>,
+            out: &mut [i8],
+        ) {
+            // SAFETY: as above.
+            unsafe { run_units::<LEFT>(b, multi_row, units, out) }
+        }
+
+        fn argmax_chunk<const KEYS: bool>(
+            self,
+            pw: &[u32; PW_WORDS],
+            at: (usize, usize, usize),
+            wcls: &[u32],
+            init: &[i32],
+            p: &ConvI8<'_>,
+            e: &[u64],
+            labels: &mut [u8],
+        ) {
+            // SAFETY: as above.
+            unsafe { argmax_chunk::<KEYS>(pw, at, wcls, init, p, e, labels) }
+        }
+
+        fn add_rows<const LEFT: bool>(
+            self,
+            channels: usize,
+            fine: Dims3,
+            acc: &mut [i8],
+            src: &[i8],
+            k: &AddConsts,
+        ) {
+            // SAFETY: as above.
+            unsafe { add_rows::<LEFT>(channels, fine, acc, src, k) }
+        }
+    };
+}
+pub(super) use forward_isa;
+
 /// Dot products of the vectors ("units") of one block of [`NB`] output channels, and their
 /// requantized stores.
 pub(super) struct Block<'a> {

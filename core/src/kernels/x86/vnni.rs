@@ -24,7 +24,7 @@ use super::super::ConvI8;
 #[cfg(test)]
 use super::super::MAX_K;
 use super::detect;
-use super::driver::{AddConsts, Block, Isa, Unit, PW_CHUNK, PW_WORDS};
+use super::driver::{forward_isa, AddConsts, Block, Isa, Unit, PW_CHUNK, PW_WORDS};
 use super::plan::{RowPacking, TilePlan, NB};
 #[cfg(test)]
 use super::plan::{MAX_SLOTS, TILE_WORDS};
@@ -61,61 +61,7 @@ impl Isa for Vnni {
         i64::from(zp_in) + 128
     }
 
-    fn stage_slice(
-        self,
-        plan: &TilePlan,
-        input: &[i8],
-        ix: usize,
-        y0: usize,
-        dst: &mut [u32],
-        zp: i8,
-    ) {
-        // SAFETY: a `Vnni` exists only when the CPU has AVX-512 F/BW/VL + VNNI (`Vnni::new`).
-        unsafe { stage_slice(plan, input, ix, y0, dst, zp) }
-    }
-
-    fn interleave(self, rows: &[Option<&[i8]>], dst: &mut [u32], zp: i8) {
-        let rows = [0, 1, 2, 3].map(|t| rows.get(t).copied().flatten());
-        // SAFETY: as above.
-        unsafe { interleave_u8(rows, 0, 1, dst, zp) }
-    }
-
-    fn run_units<const LEFT: bool>(
-        self,
-        b: &Block<'_>,
-        multi_row: bool,
-        units: impl Iterator<Item = Unit>,
-        out: &mut [i8],
-    ) {
-        // SAFETY: as above.
-        unsafe { run_units::<LEFT>(b, multi_row, units, out) }
-    }
-
-    fn argmax_chunk<const KEYS: bool>(
-        self,
-        pw: &[u32; PW_WORDS],
-        at: (usize, usize, usize),
-        wcls: &[u32],
-        init: &[i32],
-        p: &ConvI8<'_>,
-        e: &[u64],
-        labels: &mut [u8],
-    ) {
-        // SAFETY: as above.
-        unsafe { argmax_chunk::<KEYS>(pw, at, wcls, init, p, e, labels) }
-    }
-
-    fn add_rows<const LEFT: bool>(
-        self,
-        channels: usize,
-        fine: Dims3,
-        acc: &mut [i8],
-        src: &[i8],
-        k: &AddConsts,
-    ) {
-        // SAFETY: as above.
-        unsafe { add_rows::<LEFT>(channels, fine, acc, src, k) }
-    }
+    forward_isa!(interleave_u8, [0, 1, 2, 3]);
 }
 
 /// Requantization of 16 accumulators (see `requant::requantize_i8`): [`mbqm16`], then the
