@@ -1,7 +1,8 @@
 //! The NEON int8 kernels equal the scalar reference bit for bit ON THE TARGET: the firmware
-//! binary `kernels-a53` (firmware-sim/src/bin/kernels_a53.rs) runs every int8 entry point the
-//! NEON `Kernels` set overrides, and the NEON GDP loop, on random shapes from a fixed seed in
-//! QEMU's Cortex-A53 and compares each output with the reference's.
+//! binary `kernels-a53` (firmware-sim/src/bin/kernels_a53.rs) runs the kernels' conformance
+//! suite (`slcf_core::kernels::conformance`, `docs/kernels.md`): every int8 entry point the
+//! NEON `Kernels` set overrides, and the NEON GDP loop, on random shapes from a fixed seed and
+//! at SLCF-T's layer shapes, in QEMU's Cortex-A53, each output compared with the reference's.
 //!
 //! On x86 the NEON code runs only as a lane emulation (`kernels_bitexact.rs`, the unit tests),
 //! and its inline-assembly row loops not at all; `firmware_qemu.rs` checks whole SLCF-S frames,

@@ -43,11 +43,21 @@ fn every_implementation_conforms_at_random_and_layer_shapes() {
         layers: &[SLCF_S, SLCF_T],
         ..Plan::FULL
     };
-    let sizes = [BIG, BIG, BIG, BIG, WEIGHTS, 4 * WORDS, 2 * HALVES, 2 * HALVES];
+    let sizes = [
+        BIG,
+        BIG,
+        BIG,
+        BIG,
+        WEIGHTS,
+        4 * WORDS,
+        2 * HALVES,
+        2 * HALVES,
+    ];
     let mut v: [Vec<u32>; 8] = sizes.map(|n| vec![0u32; n / 4]);
     for k in implementations() {
-        let [x, x2, want, got, w, words, ha, hb] =
-            v.each_mut().map(|b| bytemuck::cast_slice_mut(b.as_mut_slice()));
+        let [x, x2, want, got, w, words, ha, hb] = v
+            .each_mut()
+            .map(|b| bytemuck::cast_slice_mut(b.as_mut_slice()));
         let mut b = Bufs::new((x, x2, want, got, w, words, ha, hb)).expect("sized, aligned");
         let mut lines = Lines(String::new());
         let s = conformance::run(k, &mut b, &plan, &mut lines);

@@ -1227,8 +1227,8 @@ impl Params {
     }
 }
 
-/// The input of layer `id`: an image-side 2D grid or a voxel grid.
-fn layer_input(cfg: &Config, id: LayerId) -> Result<Dims2, Dims3> {
+/// The input of layer `id` of `cfg`: an image-side 2D grid (`Ok`) or a voxel grid (`Err`).
+pub fn layer_input(cfg: &Config, id: LayerId) -> Result<Dims2, Dims3> {
     match id {
         LayerId::C0 => Ok(cfg.image()),
         LayerId::C1 => Ok(cfg.enc_dims(0)),

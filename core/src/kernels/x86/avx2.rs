@@ -442,25 +442,10 @@ fn add_rows<const LEFT: bool>(
 ) {
     let c = coarse_dims(fine);
     let dup = _mm256_setr_epi32(0, 0, 1, 1, 2, 2, 3, 3);
-    // Whole vectors of `rv` fine rows (see `vnni::add_rows`).
-    let (fz, cz) = (fine.z, c.z);
-    let rv = if fz.is_multiple_of(2)
-        && L.is_multiple_of(fz)
-        && (L / fz == 1 || (L / fz).is_multiple_of(2))
-    {
-        L / fz
-    } else {
-        0
-    };
-    let mut idx = [0i32; 8];
-    if rv > 0 {
-        for (j, v) in idx.iter_mut().enumerate() {
-            *v = (((j / fz) / 2) * cz + (j % fz) / 2) as i32;
-        }
-    }
-    // SAFETY: `idx` is 32 bytes.
-    let idxv = unsafe { _mm256_loadu_si256(idx.as_ptr().cast()) };
-    let nc_vec = (rv / 2).max(1) * cz;
+    // Whole vectors of `rv` fine rows (`AddConsts`).
+    let (fz, cz, rv, nc_vec) = (fine.z, c.z, k.rv, k.nc_vec);
+    // SAFETY: `idx` is 64 bytes; the first 32 are loaded.
+    let idxv = unsafe { _mm256_loadu_si256(k.idx.as_ptr().cast()) };
     for ch in 0..channels {
         for x in 0..fine.x {
             let pa = (ch * fine.x + x) * fine.y * fz;

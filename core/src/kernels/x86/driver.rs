@@ -22,6 +22,7 @@ use super::super::requant::{multiply_by_quantized_multiplier, AddQuant, ADD_LEFT
 use super::super::rows::RowWindow;
 use super::super::shapes::Geom;
 use super::super::simd::{lower_clamp, Requant};
+use super::super::upsample::coarse_dims;
 use super::super::{reference_i8, ConvI8, MAX_K, OUTSIDE};
 use super::channels::{fill_row, Chan, Channels, Runs, MAX_RUNS};
 use super::plan::{
@@ -729,6 +730,45 @@ pub(super) struct AddConsts {
     pub zp_a: i32,
     /// Zero point of `b`.
     pub zp_b: i32,
+    /// Fine z rows per whole vector (pairs of rows share a coarse row), 0 when rows do not
+    /// tile a vector.
+    pub rv: usize,
+    /// The coarse word of each lane of a whole vector: lane `j` is fine (row `j / z`,
+    /// column `j % z`) and reads coarse (row `(j / z) / 2`, column `(j % z) / 2`).
+    pub idx: [u32; 16],
+    /// Coarse bytes a whole vector reads.
+    pub nc_vec: usize,
+}
+
+impl AddConsts {
+    /// The constants of `q` on fine grid `fine` for vectors of `lanes` i32.
+    fn new(q: &AddQuant, fine: Dims3, lanes: usize) -> Self {
+        let (fz, cz) = (fine.z, coarse_dims(fine).z);
+        let rv = if fz.is_multiple_of(2)
+            && lanes.is_multiple_of(fz)
+            && (lanes / fz == 1 || (lanes / fz).is_multiple_of(2))
+        {
+            lanes / fz
+        } else {
+            0
+        };
+        let mut idx = [0u32; 16];
+        if rv > 0 {
+            for (j, v) in idx.iter_mut().enumerate() {
+                *v = (((j / fz) / 2) * cz + (j % fz) / 2) as u32;
+            }
+        }
+        AddConsts {
+            a: Requant::new(q.mult_a, q.shift_a, 0, 0),
+            b: Requant::new(q.mult_b, q.shift_b, 0, 0),
+            out: Requant::new(q.mult_out, q.shift_out, q.zp_out, -128),
+            zp_a: q.zp_a,
+            zp_b: q.zp_b,
+            rv,
+            idx,
+            nc_vec: (rv / 2).max(1) * cz,
+        }
+    }
 }
 
 /// int8 `acc = add(acc, up2(src))` (TFLite Add, see [`AddQuant::add`]) over validated
@@ -756,13 +796,7 @@ pub(super) fn add_upsampled<I: Isa>(
     if big > i64::from(i32::MAX) {
         return false;
     }
-    let k = AddConsts {
-        a: Requant::new(q.mult_a, q.shift_a, 0, 0),
-        b: Requant::new(q.mult_b, q.shift_b, 0, 0),
-        out: Requant::new(q.mult_out, q.shift_out, q.zp_out, -128),
-        zp_a: q.zp_a,
-        zp_b: q.zp_b,
-    };
+    let k = AddConsts::new(q, fine, I::LANES);
     if q.shift_a < 0 || q.shift_b < 0 || q.shift_out < 0 {
         isa.add_rows::<true>(channels, fine, acc, src, &k);
     } else {

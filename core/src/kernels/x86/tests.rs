@@ -4,6 +4,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use super::super::conformance::layer_input;
 use super::super::requant::{quantize_multiplier, AddQuant};
 use super::super::shapes::{Conv2dShape, Conv3dShape, FusionShape, PointwiseShape};
 use super::super::testutil::{cases, too_big_for_miri, Rng};
@@ -11,7 +12,7 @@ use super::super::{
     reference_i8, Buffer, Column, ConvI8, FusionInput, KernelError, Kernels, RowWindow, OUTSIDE,
 };
 use super::{avx2, avx512_vnni, X86Kernels};
-use crate::config::{Config, Dims2, Dims3, LayerId, LAYERS, SLCF_S, SLCF_T};
+use crate::config::{Dims2, Dims3, LayerId, LAYERS, SLCF_S, SLCF_T};
 
 /// The levels this CPU supports.
 fn levels() -> Vec<&'static X86Kernels> {
@@ -358,7 +359,6 @@ fn check_random_add(r: &mut Rng, ch: usize, fine: Dims3, case: usize) {
     }
 }
 
-/// Input size of a layer of the configuration.
 /// The row-window conv (FoV saving) of every level on a sparse input: equal to the full
 /// reference conv; returns how many levels ran SIMD.
 fn check_rows(shape: &Conv3dShape, x: &[i8], col: &Column, q: &Params, what: &str) -> usize {
@@ -432,19 +432,6 @@ fn row_window_network_convs_match_the_full_reference() {
                 "{what}"
             );
         }
-    }
-}
-
-fn layer_input(cfg: &Config, id: LayerId) -> Result<Dims2, Dims3> {
-    match id {
-        LayerId::C0 => Ok(cfg.image()),
-        LayerId::C1 => Ok(cfg.enc_dims(0)),
-        LayerId::C2 | LayerId::Lat1 => Ok(cfg.enc_dims(1)),
-        LayerId::C3 | LayerId::Lat2 => Ok(cfg.enc_dims(2)),
-        LayerId::Lat3 => Ok(cfg.enc_dims(3)),
-        LayerId::E1 | LayerId::D1 | LayerId::F1 | LayerId::Hd | LayerId::Cls => Err(cfg.grid(0)),
-        LayerId::E2 | LayerId::D2 | LayerId::F2 | LayerId::U2 => Err(cfg.grid(1)),
-        LayerId::E3 | LayerId::U3 => Err(cfg.grid(2)),
     }
 }
 

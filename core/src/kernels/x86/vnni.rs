@@ -575,26 +575,10 @@ fn add_rows<const LEFT: bool>(
 ) {
     let c = coarse_dims(fine);
     let dup = _mm512_set_epi32(7, 7, 6, 6, 5, 5, 4, 4, 3, 3, 2, 2, 1, 1, 0, 0);
-    // Whole vectors of `rv` fine rows (pairs of rows share a coarse row): lane j is fine
-    // (row j / z, column j % z) and reads coarse (row (j / z) / 2, column (j % z) / 2).
-    let (fz, cz) = (fine.z, c.z);
-    let rv = if fz.is_multiple_of(2)
-        && L.is_multiple_of(fz)
-        && (L / fz == 1 || (L / fz).is_multiple_of(2))
-    {
-        L / fz
-    } else {
-        0
-    };
-    let mut idx = [0u32; 16];
-    if rv > 0 {
-        for (j, v) in idx.iter_mut().enumerate() {
-            *v = (((j / fz) / 2) * cz + (j % fz) / 2) as u32;
-        }
-    }
+    // Whole vectors of `rv` fine rows (`AddConsts`).
+    let (fz, cz, rv, nc_vec) = (fine.z, c.z, k.rv, k.nc_vec);
     // SAFETY: `idx` is 64 bytes.
-    let idxv = unsafe { _mm512_loadu_si512(idx.as_ptr().cast()) };
-    let nc_vec = (rv / 2).max(1) * cz;
+    let idxv = unsafe { _mm512_loadu_si512(k.idx.as_ptr().cast()) };
     for ch in 0..channels {
         for x in 0..fine.x {
             let pa = (ch * fine.x + x) * fine.y * fz;
