@@ -1173,44 +1173,29 @@ mod tests {
         assert!(!p(&w, &bias).0);
     }
 
-    #[test]
-    fn interleave8x16_transposes() {
-        let ch: [[i8; 16]; 8] =
-            core::array::from_fn(|c| core::array::from_fn(|z| (c * 16 + z) as i8));
-        let mut d = [[0i8; 8]; 16];
-        // SAFETY: 8 rows of 16 bytes, 16 apart.
-        unsafe { lanes::interleave8x16(ch.as_flattened().as_ptr(), 16, &mut d) };
+    /// `transpose` moves byte `z` of channel row `c` (rows `plane` apart) to `dst[z][c]`.
+    fn check_transpose<const C: usize, const N: usize>(
+        transpose: unsafe fn(*const i8, usize, &mut [[i8; C]; N]),
+        plane: usize,
+    ) {
+        let src: Vec<i8> = (0..C * plane).map(|i| (i * 7 % 251) as i8).collect();
+        let mut d = [[0i8; C]; N];
+        // SAFETY: `C` rows of `plane >= N` bytes, `plane` apart.
+        unsafe { transpose(src.as_ptr(), plane, &mut d) };
         for (z, dz) in d.iter().enumerate() {
-            assert_eq!(*dz, core::array::from_fn(|c| ch[c][z]), "voxel {z}");
+            let want: [i8; C] = core::array::from_fn(|c| src[c * plane + z]);
+            assert_eq!(*dz, want, "{C}x{N} plane {plane} voxel {z}");
         }
     }
 
     #[test]
-    fn interleave16x8_transposes() {
-        let ch: [[i8; 8]; 16] =
-            core::array::from_fn(|c| core::array::from_fn(|z| (c * 8 + z) as i8));
-        let mut d = [[0i8; 16]; 8];
-        // SAFETY: 16 rows of 8 bytes, 8 apart.
-        unsafe { lanes::interleave16x8(ch.as_flattened().as_ptr(), 8, &mut d) };
-        for (z, dz) in d.iter().enumerate() {
-            assert_eq!(*dz, core::array::from_fn(|c| ch[c][z]), "voxel {z}");
+    fn interleaves_transpose() {
+        for extra in [0, 5] {
+            check_transpose(lanes::interleave8x16, 16 + extra);
+            check_transpose(lanes::interleave16x8, 8 + extra);
+            check_transpose(lanes::interleave32x4, 4 + extra);
         }
-    }
-
-    #[test]
-    fn interleave32x4_transposes() {
-        let plane = 37;
-        let src: Vec<i8> = (0..32 * plane).map(|i| (i * 7 % 251) as i8).collect();
-        let mut d = [[0i8; 32]; 4];
-        // SAFETY: 32 rows of `plane >= 4` bytes.
-        unsafe { lanes::interleave32x4(src.as_ptr(), plane, &mut d) };
-        for (z, dz) in d.iter().enumerate() {
-            assert_eq!(
-                *dz,
-                core::array::from_fn(|c| src[c * plane + z]),
-                "voxel {z}"
-            );
-        }
+        check_transpose(lanes::interleave32x4, 37);
     }
 
     #[test]
