@@ -32,13 +32,13 @@ pub struct TrainOptions {
     /// Weight of the inter-frame consistency loss (0 = off).
     pub consistency: f32,
     /// Weight of the auxiliary 2D semantic loss on the lateral maps (0 = off, no head;
-    /// [`aux_loss`]).
+    /// [`aux_loss`](super::step::aux_loss)).
     pub aux2d: f32,
     /// Factor on the empty class's cross-entropy weight (1 = MonoScene's `1 / ln(count)`
     /// weights as they are): what the loss pays for an empty voxel called occupied.
     pub empty_weight: f32,
     /// Exponent on the class weights, `(1 / ln count)^P` before `empty_weight` (1 = MonoScene;
-    /// [`class_weights`]).
+    /// [`class_weights`](super::loss::class_weights)).
     pub class_weight_power: f32,
     /// Burn-in: before the pair `(t-1, t)` of a step, run `k` earlier frames `t-1-k .. t-2`
     /// of its sequence forward without gradient, `k` uniform in `0..=min(burn_in, t-1)` (drawn
@@ -75,7 +75,7 @@ pub struct TrainOptions {
     /// No progress bar (logs only).
     pub quiet: bool,
     /// After training, fit one offset added to the empty class's bias (`cls.b[0]`) that
-    /// maximizes the completion IoU on the training frames (see [`calibrate_empty_bias`]).
+    /// maximizes the completion IoU on the training frames (see [`calibrate_empty_bias`](super::validate::calibrate_empty_bias)).
     pub calibrate_empty: bool,
     /// Stop after this many wall-clock seconds of training (then validate, checkpoint and export
     /// as at the last step); `None` = run all steps.
@@ -88,8 +88,8 @@ pub struct TrainOptions {
     /// and the pair order continue from there, as if the earlier run had gone on).
     pub start_step: u64,
     /// Quantization-aware training: an int8 `.slcf` whose activation ranges the fake-quantized
-    /// forward uses ([`FakeQuant`]). Each step then also runs the pair through that forward and
-    /// adds `qat_weight * KL(float || fake-quant)` ([`agreement_kl`]), so that the float model
+    /// forward uses ([`FakeQuant`](super::fake_quant::FakeQuant)). Each step then also runs the pair through that forward and
+    /// adds `qat_weight * KL(float || fake-quant)` ([`agreement_kl`](super::loss::agreement_kl)), so that the float model
     /// learns to give the same labels with the int8 engine's rounding. Before each validation
     /// the ranges are re-calibrated for the current weights (`refresh_ranges`, which writes
     /// `out/model.int8.slcf`), and validation also reports the fake-quant vs float label
@@ -110,7 +110,7 @@ pub struct TrainOptions {
     pub qat_teacher: Option<PathBuf>,
     /// With `qat_teacher`: the extra weight of the voxels the teacher or the student calls
     /// occupied in the
-    /// distillation loss ([`distill_weights`]).
+    /// distillation loss ([`distill_weights`](super::step::distill_weights)).
     pub qat_occupied_weight: f32,
     /// The implementation of the convs and the frame loss: the fast ops (default) or burn's own
     /// (`--ops burn`, the reference; also what `gpu` runs, as the fast ops are CPU kernels).

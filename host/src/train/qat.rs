@@ -49,7 +49,7 @@ pub(crate) fn refresh_ranges(
 pub const QAT_CALIB_FRAMES: usize = 4;
 
 /// The label agreement of the fake-quantized forward with the float forward's labels `float`
-/// (per sequence, per frame, 1:1 grid: [`validate_labels`]'s) on the validation sequences;
+/// (per sequence, per frame, 1:1 grid: [`validate_labels`](super::validate::validate_labels)'s) on the validation sequences;
 /// the fake-quantized forward carries its own state over each sequence.
 pub fn qat_agreement(
     net: &SlcfNet,

@@ -128,7 +128,7 @@ pub fn validate(
 pub type SeqLabels = Vec<Vec<Vec<u8>>>;
 
 /// [`validate`], also returning the predicted labels (per sequence, per frame, 1:1 grid) for
-/// [`qat_agreement`].
+/// [`qat_agreement`](super::qat::qat_agreement).
 pub fn validate_labels(
     net: &SlcfNet,
     cfg: &Config,
