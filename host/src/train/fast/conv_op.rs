@@ -190,9 +190,17 @@ pub fn forward_kernel(g: &ConvGeom, x: &[f32], w: &[f32], b: &[f32], relu: bool,
 }
 
 /// The input-gradient kernel for `g`: the shift kernel on the transposed conv for stride 1,
-/// the parity-split gather + GEMM otherwise ([`conv::input_grad`]); pointwise by GEMM.
+/// per input parity class on the padded output gradient for a strided conv
+/// ([`shift::input_grad_strided_into`]); pointwise by GEMM ([`conv::input_grad`]).
 pub fn input_grad_kernel(g: &ConvGeom, dy: &[f32], w: &[f32], dx: &mut [f32]) {
-    if g.is_pointwise() || !shift::input_grad(g, dy, w, dx) {
+    if g.is_pointwise() {
+        return conv::input_grad(g, dy, w, dx);
+    }
+    let simd = shift::has_simd();
+    let dxu = shift::as_uninit(dx);
+    if !shift::input_grad_strided_into(g, dy, w, dxu, simd)
+        && !shift::input_grad_into(g, dy, w, dxu)
+    {
         conv::input_grad(g, dy, w, dx)
     }
 }
@@ -398,7 +406,15 @@ impl Backward<Flex, 3> for ConvBackward {
         if let Some(node) = node_x {
             let n = g.cin * g.in_len();
             let w = values(&st.w);
-            let dx = if !g.is_pointwise() && shift::transposed(g).is_some() {
+            let dx = if g.stride != [1; 3] {
+                let simd = shift::has_simd();
+                // SAFETY: for a strided conv `input_grad_strided_into` writes all of `dx`.
+                unsafe {
+                    written(n, |dx| {
+                        shift::input_grad_strided_into(g, &dy, &w, dx, simd);
+                    })
+                }
+            } else if !g.is_pointwise() && shift::transposed(g).is_some() {
                 // SAFETY: with a transposed geometry `input_grad_into` writes all of `dx`.
                 unsafe {
                     written(n, |dx| {
