@@ -47,7 +47,10 @@ pub const fn elem_size(p: Precision) -> usize {
     }
 }
 
-/// One step of the per-frame schedule, in execution order (`docs/contracts.md`).
+/// One step of the per-frame schedule, in execution order (`docs/contracts.md`). What each step
+/// computes, from which buffers into which, is the engine's stage list
+/// [`graph::stages::FRAME`](crate::graph::stages::FRAME), whose tests check it against this
+/// schedule and the buffers' lifetimes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
 #[repr(u8)]
 pub enum Step {
