@@ -116,8 +116,16 @@ impl Exec for Int8Exec<'_> {
             multiplier: self.q.gdp.mult,
             shift: self.q.gdp.shift,
         };
-        gdp::gdp_int8(&cfg, &gq, lat, as_u16(d)?, as_u32(vp)?, as_u16(vd)?, as_i8(g))
-            .map_err(EngineError::Gdp)
+        gdp::gdp_int8(
+            &cfg,
+            &gq,
+            lat,
+            as_u16(d)?,
+            as_u32(vp)?,
+            as_u16(vd)?,
+            as_i8(g),
+        )
+        .map_err(EngineError::Gdp)
     }
 
     /// An [`ENCODER`] conv computes only the rows that read active input (when the FoV saving

@@ -58,8 +58,12 @@ pub(super) trait Exec {
     /// The caller's image into `dst`.
     fn prep(&mut self, cx: &mut Ctx<'_, '_>, image: &[u8], dst: BufId) -> Result<(), EngineError>;
     /// A 2D conv on an input of `dims`.
-    fn conv2d(&mut self, cx: &mut Ctx<'_, '_>, c: &Conv<BufId>, dims: Dims2)
-        -> Result<(), EngineError>;
+    fn conv2d(
+        &mut self,
+        cx: &mut Ctx<'_, '_>,
+        c: &Conv<BufId>,
+        dims: Dims2,
+    ) -> Result<(), EngineError>;
     /// The GDP of the three laterals into `dst`.
     fn gdp(
         &mut self,
@@ -69,8 +73,12 @@ pub(super) trait Exec {
         dst: BufId,
     ) -> Result<(), EngineError>;
     /// A 3D conv on an input of `dims`.
-    fn conv3d(&mut self, cx: &mut Ctx<'_, '_>, c: &Conv<BufId>, dims: Dims3)
-        -> Result<(), EngineError>;
+    fn conv3d(
+        &mut self,
+        cx: &mut Ctx<'_, '_>,
+        c: &Conv<BufId>,
+        dims: Dims3,
+    ) -> Result<(), EngineError>;
     /// `acc += up2(src)` at grid `level`, `bufs = (acc, src)` (activations: accumulator,
     /// source, result).
     fn add(
@@ -151,7 +159,13 @@ pub(super) fn run_frame<X: Exec>(
                 src_act,
                 out,
             } => {
-                x.add(cx, stage, level as usize, (acc, src), [acc_act, src_act, out])?;
+                x.add(
+                    cx,
+                    stage,
+                    level as usize,
+                    (acc, src),
+                    [acc_act, src_act, out],
+                )?;
                 probe.stage_done(op.stage());
                 if X::REPORTS_ADD {
                     x.report(cx, acc, out, probe);

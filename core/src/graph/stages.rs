@@ -366,7 +366,9 @@ mod tests {
                     let c = conv.at(false);
                     vec![c.src, c.dst]
                 }
-                Op::Gdp { lat, depth, dst, .. } => vec![lat[0], lat[1], lat[2], depth, dst],
+                Op::Gdp {
+                    lat, depth, dst, ..
+                } => vec![lat[0], lat[1], lat[2], depth, dst],
                 Op::Add { acc, src, .. } => vec![acc, src],
                 Op::Fusion {
                     conv, prev, wmap, ..
