@@ -1,9 +1,9 @@
 //! The float arithmetic of the runner: f32, and f16 (f16 weights widened per layer into the
 //! `WScratch` buffer, every stored activation rounded to f16).
 
-use crate::config::{Dims2, Dims3, LayerId, Precision};
+use crate::config::{ConvSpec, Dims2, Dims3, LayerId, Precision};
 use crate::gdp;
-use crate::kernels::{Conv2dShape, Conv3dShape, ConvF32, PointwiseShape};
+use crate::kernels::{Conv2dShape, Conv3dShape, ConvF32, KernelError, Kernels, PointwiseShape};
 use crate::model::{ActId, ModelFile};
 use crate::plan::BufId;
 use crate::pose::Rigid;
@@ -27,6 +27,32 @@ impl FloatExec {
         }
     }
 
+    /// A conv of `c`: its `shape` from the layer's spec, the kernel `run` on it, the output
+    /// rounded to f16 in the f16 engine.
+    fn conv<S>(
+        &self,
+        cx: &mut Ctx<'_, '_>,
+        c: &Conv<BufId>,
+        shape: impl FnOnce(&ConvSpec) -> Result<S, KernelError>,
+        run: impl FnOnce(&dyn Kernels, &S, &[f32], &ConvF32<'_>, &mut [f32]) -> Ran,
+    ) -> Result<(), EngineError> {
+        let (model, k, cfg) = (cx.model, cx.kernels, cx.cfg);
+        let spec = cfg.conv(c.layer);
+        let e = layer_err(c.layer);
+        let shape = shape(&spec).map_err(&e)?;
+        let [a, b, ws] = cx.bufs([c.src, c.dst, BufId::WScratch])?;
+        let (weights, bias) = float_params(model, cfg.precision, c.layer, as_f32(ws)?);
+        let out = as_f32(b)?;
+        let p = ConvF32 {
+            weights,
+            bias,
+            relu: spec.relu,
+        };
+        run(k, &shape, as_f32(a)?, &p, out).map_err(e)?;
+        self.round(out);
+        Ok(())
+    }
+
     /// Rounds a stored activation to f16 in the f16 engine.
     fn round(&self, v: &mut [f32]) {
         if self.f16 {
@@ -34,6 +60,9 @@ impl FloatExec {
         }
     }
 }
+
+/// What a kernel returns.
+type Ran = Result<(), KernelError>;
 
 /// Rounds an f32 to the nearest f16 and back (the f16 storage precision).
 #[inline]
@@ -87,21 +116,8 @@ impl Exec for FloatExec {
         c: &Conv<BufId>,
         dims: Dims2,
     ) -> Result<(), EngineError> {
-        let (model, k, cfg) = (cx.model, cx.kernels, cx.cfg);
-        let spec = cfg.conv(c.layer);
-        let e = layer_err(c.layer);
-        let shape = Conv2dShape::from_spec(&spec, dims).map_err(&e)?;
-        let [a, b, ws] = cx.bufs([c.src, c.dst, BufId::WScratch])?;
-        let (weights, bias) = float_params(model, cfg.precision, c.layer, as_f32(ws)?);
-        let out = as_f32(b)?;
-        let p = ConvF32 {
-            weights,
-            bias,
-            relu: spec.relu,
-        };
-        k.conv2d_f32(&shape, as_f32(a)?, &p, out).map_err(e)?;
-        self.round(out);
-        Ok(())
+        let shape = |s: &ConvSpec| Conv2dShape::from_spec(s, dims);
+        self.conv(cx, c, shape, |k, s, a, p, o| k.conv2d_f32(s, a, p, o))
     }
 
     fn gdp(
@@ -128,21 +144,8 @@ impl Exec for FloatExec {
         c: &Conv<BufId>,
         dims: Dims3,
     ) -> Result<(), EngineError> {
-        let (model, k, cfg) = (cx.model, cx.kernels, cx.cfg);
-        let spec = cfg.conv(c.layer);
-        let e = layer_err(c.layer);
-        let shape = Conv3dShape::from_spec(&spec, dims).map_err(&e)?;
-        let [a, b, ws] = cx.bufs([c.src, c.dst, BufId::WScratch])?;
-        let (weights, bias) = float_params(model, cfg.precision, c.layer, as_f32(ws)?);
-        let out = as_f32(b)?;
-        let p = ConvF32 {
-            weights,
-            bias,
-            relu: spec.relu,
-        };
-        k.conv3d_f32(&shape, as_f32(a)?, &p, out).map_err(e)?;
-        self.round(out);
-        Ok(())
+        let shape = |s: &ConvSpec| Conv3dShape::from_spec(s, dims);
+        self.conv(cx, c, shape, |k, s, a, p, o| k.conv3d_f32(s, a, p, o))
     }
 
     fn add(

@@ -270,6 +270,24 @@ const fn fusion(layer: LayerId, level: u8, src: BufId, wmap: BufId, act: ActId) 
     }
 }
 
+const fn add(
+    stage: LayerOrStage,
+    level: u8,
+    (acc, acc_act): (BufId, ActId),
+    (src, src_act): (BufId, ActId),
+    out: ActId,
+) -> Op {
+    Op::Add {
+        stage,
+        level,
+        acc,
+        acc_act,
+        src,
+        src_act,
+        out,
+    }
+}
+
 /// Number of ops of a frame.
 pub const FRAME_LEN: usize = 23;
 
@@ -307,26 +325,10 @@ pub const FRAME: [Op; FRAME_LEN] = {
         c3(L::D2, Buf::At(B::E2), B::D2, 1, A::E2, A::D2),
         c3(L::E3, Buf::At(B::D2), B::E3, 2, A::D2, A::E3),
         c3(L::U3, Buf::At(B::E3), B::U3, 2, A::E3, A::U3),
-        Op::Add {
-            stage: LayerOrStage::Add2,
-            level: 1,
-            acc: B::E2,
-            acc_act: A::E2,
-            src: B::U3,
-            src_act: A::U3,
-            out: A::H2,
-        },
+        add(LayerOrStage::Add2, 1, (B::E2, A::E2), (B::U3, A::U3), A::H2),
         fusion(L::F2, 1, B::E2, B::W2, A::H2),
         c3(L::U2, Buf::New(1), B::U2, 1, A::H2, A::U2),
-        Op::Add {
-            stage: LayerOrStage::Add1,
-            level: 0,
-            acc: B::E1,
-            acc_act: A::E1,
-            src: B::U2,
-            src_act: A::U2,
-            out: A::H1,
-        },
+        add(LayerOrStage::Add1, 0, (B::E1, A::E1), (B::U2, A::U2), A::H1),
         fusion(L::F1, 0, B::E1, B::W1, A::H1),
         c3(L::Hd, Buf::New(0), B::Hd, 0, A::H1, A::Hd),
         Op::ClassArgmax {
@@ -339,6 +341,7 @@ pub const FRAME: [Op; FRAME_LEN] = {
 mod tests {
     use super::*;
     use crate::config::{LAYERS, SLCF_S};
+    use crate::graph::ENCODER;
 
     /// The convs of the list are the layers of the configuration, in its order.
     #[test]
@@ -382,6 +385,31 @@ mod tests {
             }
         }
         assert_eq!(prev, Some(Step::LAST));
+    }
+
+    /// The FoV row saving's chain: the [`ENCODER`] convs are
+    /// consecutive 3D convs of the list, the first reading the GDP's output, each next one
+    /// reading the previous one's output.
+    #[test]
+    fn encoder_convs_chain() {
+        let convs: Vec<Conv<BufId>> = FRAME
+            .iter()
+            .filter_map(|op| match *op {
+                Op::Conv3d { conv, .. } => Some(conv.at(false)),
+                _ => None,
+            })
+            .collect();
+        let enc = &convs[..ENCODER.len()];
+        let layers: Vec<LayerId> = enc.iter().map(|c| c.layer).collect();
+        assert_eq!(layers, ENCODER);
+        let gdp = FRAME.iter().find_map(|op| match *op {
+            Op::Gdp { dst, .. } => Some(dst),
+            _ => None,
+        });
+        assert_eq!(Some(enc[0].src), gdp);
+        for w in enc.windows(2) {
+            assert_eq!(w[1].src, w[0].dst, "{:?}", w[1].layer);
+        }
     }
 
     /// The conv shapes chain: each conv's input channels are its source's channels.
