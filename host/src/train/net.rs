@@ -106,6 +106,8 @@ impl Conv2 {
 
     /// [`Self::forward`] with the weights on the int8 grid when `q` asks for it (QAT).
     pub fn forward_q(&self, x: Tensor<4>, q: Option<&FakeQuant>) -> Tensor<4> {
+        #[cfg(test)]
+        trace::applied(&self.weight, self.geom, x.dims().to_vec());
         let [s, p, d] = self.geom;
         let w = match q {
             Some(q) => q.weight(self.weight.val()),
@@ -152,6 +154,8 @@ impl Conv3 {
 
     /// [`Self::forward`] with the weights on the int8 grid when `q` asks for it (QAT).
     pub fn forward_q(&self, x: Tensor<5>, q: Option<&FakeQuant>) -> Tensor<5> {
+        #[cfg(test)]
+        trace::applied(&self.weight, self.geom, x.dims().to_vec());
         let [s, p, d] = self.geom;
         let w = match q {
             Some(q) => q.weight(self.weight.val()),
@@ -177,6 +181,14 @@ impl Conv3 {
     pub fn forward_cat_q(&self, a: Tensor<5>, b: Tensor<5>, q: Option<&FakeQuant>) -> Tensor<5> {
         if self.ops != OpSet::Fast {
             return self.forward_q(Tensor::cat(vec![a, b], 1), q);
+        }
+        #[cfg(test)]
+        {
+            let (mut d, [_, cb, ..]) = (a.dims().to_vec(), b.dims());
+            if let Some(c) = d.get_mut(1) {
+                *c += cb;
+            }
+            trace::applied(&self.weight, self.geom, d);
         }
         let w = match q {
             Some(q) => q.weight(self.weight.val()),
@@ -565,43 +577,55 @@ impl SlcfNet {
 
     #[allow(clippy::type_complexity)]
     fn layer_tensors(&self, id: LayerId) -> ((Vec<usize>, Vec<f32>), (Vec<usize>, Vec<f32>)) {
-        let two = |c: &Conv2| {
-            let w = c.weight.val();
-            let b = c.bias.val();
-            (
-                (w.dims().to_vec(), tensor_vec(w.into_data())),
-                (b.dims().to_vec(), tensor_vec(b.into_data())),
-            )
+        let b = |b: &Param<Tensor<1>>| {
+            let b = b.val();
+            (b.dims().to_vec(), tensor_vec(b.into_data()))
         };
-        let three = |c: &Conv3| {
-            let w = c.weight.val();
-            let b = c.bias.val();
-            (
-                (w.dims().to_vec(), tensor_vec(w.into_data())),
-                (b.dims().to_vec(), tensor_vec(b.into_data())),
-            )
-        };
-        match id {
-            LayerId::C0 => two(&self.c0),
-            LayerId::C1 => two(&self.c1),
-            LayerId::C2 => two(&self.c2),
-            LayerId::C3 => two(&self.c3),
-            LayerId::Lat1 => two(&self.lat1),
-            LayerId::Lat2 => two(&self.lat2),
-            LayerId::Lat3 => two(&self.lat3),
-            LayerId::E1 => three(&self.e1),
-            LayerId::D1 => three(&self.d1),
-            LayerId::E2 => three(&self.e2),
-            LayerId::D2 => three(&self.d2),
-            LayerId::E3 => three(&self.e3),
-            LayerId::U3 => three(&self.u3),
-            LayerId::F2 => three(&self.f2),
-            LayerId::U2 => three(&self.u2),
-            LayerId::F1 => three(&self.f1),
-            LayerId::Hd => three(&self.hd),
-            LayerId::Cls => three(&self.cls),
+        match self.layer(id) {
+            LayerRef::Two(c) => {
+                let w = c.weight.val();
+                ((w.dims().to_vec(), tensor_vec(w.into_data())), b(&c.bias))
+            }
+            LayerRef::Three(c) => {
+                let w = c.weight.val();
+                ((w.dims().to_vec(), tensor_vec(w.into_data())), b(&c.bias))
+            }
         }
     }
+
+    /// The conv of the network that is layer `id`.
+    pub fn layer(&self, id: LayerId) -> LayerRef<'_> {
+        use LayerRef::{Three, Two};
+        match id {
+            LayerId::C0 => Two(&self.c0),
+            LayerId::C1 => Two(&self.c1),
+            LayerId::C2 => Two(&self.c2),
+            LayerId::C3 => Two(&self.c3),
+            LayerId::Lat1 => Two(&self.lat1),
+            LayerId::Lat2 => Two(&self.lat2),
+            LayerId::Lat3 => Two(&self.lat3),
+            LayerId::E1 => Three(&self.e1),
+            LayerId::D1 => Three(&self.d1),
+            LayerId::E2 => Three(&self.e2),
+            LayerId::D2 => Three(&self.d2),
+            LayerId::E3 => Three(&self.e3),
+            LayerId::U3 => Three(&self.u3),
+            LayerId::F2 => Three(&self.f2),
+            LayerId::U2 => Three(&self.u2),
+            LayerId::F1 => Three(&self.f1),
+            LayerId::Hd => Three(&self.hd),
+            LayerId::Cls => Three(&self.cls),
+        }
+    }
+}
+
+/// One conv of the network ([`SlcfNet::layer`]).
+#[derive(Clone, Copy, Debug)]
+pub enum LayerRef<'n> {
+    /// A 2D conv (`c0..c3`, `lat1..lat3`).
+    Two(&'n Conv2),
+    /// A 3D conv (`e1 .. cls`).
+    Three(&'n Conv3),
 }
 
 /// The values of a float tensor as `Vec<f32>` (converting the dtype when needed).
@@ -609,5 +633,169 @@ pub fn tensor_vec(d: TensorData) -> Vec<f32> {
     match d.try_to_vec::<f32>() {
         Ok(v) => v,
         Err(_) => d.convert::<f32>().try_to_vec::<f32>().unwrap_or_default(),
+    }
+}
+
+/// Test-only record of the convs a forward applies, in order (what [`tests`] compares with the
+/// engine's stage list).
+#[cfg(test)]
+mod trace {
+    use std::cell::RefCell;
+
+    use burn::module::{Param, ParamId};
+    use burn::tensor::Tensor;
+
+    /// One conv applied: its weight parameter and shape, `[stride, pad, dil]`, its input's dims.
+    #[derive(Clone, Debug, PartialEq)]
+    pub struct Applied {
+        /// The weight parameter's id.
+        pub weight: ParamId,
+        /// The weight's dims `[cout, cin, k..]`.
+        pub weight_dims: Vec<usize>,
+        /// Stride, padding, dilation.
+        pub geom: [usize; 3],
+        /// The input's dims `[1, cin, ..]`.
+        pub input: Vec<usize>,
+    }
+
+    thread_local! {
+        static LOG: RefCell<Option<Vec<Applied>>> = const { RefCell::new(None) };
+    }
+
+    /// Starts recording on this thread.
+    pub fn start() {
+        LOG.with(|l| *l.borrow_mut() = Some(Vec::new()));
+    }
+
+    /// Stops recording and returns what was applied since [`start`].
+    pub fn take() -> Vec<Applied> {
+        LOG.with(|l| l.borrow_mut().take().unwrap_or_default())
+    }
+
+    /// Records a conv applied (when recording).
+    pub fn applied<const D: usize>(w: &Param<Tensor<D>>, geom: [usize; 3], input: Vec<usize>) {
+        LOG.with(|l| {
+            if let Some(v) = l.borrow_mut().as_mut() {
+                v.push(Applied {
+                    weight: w.id,
+                    weight_dims: w.val().dims().to_vec(),
+                    geom,
+                    input,
+                });
+            }
+        });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use slcf_core::config::{Precision, SLCF_T};
+    use slcf_core::graph::stages::{Op, FRAME};
+
+    /// SLCF-T (per-channel initial state) at the smallest grid and image, with different
+    /// channel counts at every encoder stage and grid level, so that a layer out of place
+    /// differs in shape.
+    const TINY: Config = Config {
+        img_div: 4,
+        l1_scale: 8,
+        enc: [2, 3, 4, 5],
+        lat: 2,
+        ch: [2, 3, 4],
+        classes: 3,
+        precision: Precision::F32,
+        ..SLCF_T
+    };
+
+    /// What the engine's stage list says each conv of a frame is, in order: the layer's weight
+    /// in the net, its weight shape, geometry and input dims.
+    fn expected(cfg: &Config, net: &SlcfNet) -> Vec<trace::Applied> {
+        FRAME
+            .iter()
+            .filter_map(|op| {
+                let (layer, spatial) = match *op {
+                    Op::Conv2d { conv, input } => {
+                        let d = input.dims(cfg);
+                        (conv.layer, vec![d.h, d.w])
+                    }
+                    Op::Conv3d { conv, level } | Op::Fusion { conv, level, .. } => {
+                        let g = cfg.grid(level as usize);
+                        (conv.layer, vec![g.x, g.y, g.z])
+                    }
+                    Op::ClassArgmax { conv } => {
+                        let g = cfg.grid(0);
+                        (conv.layer, vec![g.x, g.y, g.z])
+                    }
+                    _ => return None,
+                };
+                let spec = cfg.conv(layer);
+                let weight = match net.layer(layer) {
+                    LayerRef::Two(c) => c.weight.id,
+                    LayerRef::Three(c) => c.weight.id,
+                };
+                let k = vec![spec.k; spatial.len()];
+                Some(trace::Applied {
+                    weight,
+                    weight_dims: [vec![spec.cout, spec.cin], k].concat(),
+                    geom: [spec.stride, spec.pad, spec.dil],
+                    input: [vec![1, spec.cin], spatial].concat(),
+                })
+            })
+            .collect()
+    }
+
+    fn zero_frame(cfg: &Config, device: &Device) -> FrameTensors {
+        let img = cfg.image();
+        let n = cfg.grid(0).len();
+        let idx = || Tensor::<1, Int>::zeros([n], device);
+        FrameTensors {
+            image: Tensor::zeros([1, 3, img.h, img.w], device),
+            lat_index: [idx(), idx(), idx()],
+            gdp_weight: Tensor::zeros([1, n], device),
+            warp1: None,
+            warp2: None,
+            gdp_maps: std::sync::Arc::new(GatherMaps {
+                idx: vec![vec![0; n]; 3],
+                weight: vec![0.0; n],
+            }),
+            warp_maps: None,
+        }
+    }
+
+    /// The net's forward applies the layers of the engine's stage list, in its order, with its
+    /// shapes (cin, cout, kernel, stride, padding, dilation) and input dims, with either op set.
+    #[test]
+    fn forward_applies_the_engine_stage_list() {
+        TINY.validate().unwrap();
+        let d = Device::flex();
+        let f = zero_frame(&TINY, &d);
+        for ops in [OpSet::Burn, OpSet::Fast] {
+            let net = SlcfNet::new(&TINY, &d).with_ops(ops);
+            let want = expected(&TINY, &net);
+            assert_eq!(want.len(), LAYERS.len());
+            trace::start();
+            let out = net.forward(&TINY, &f, None);
+            let got = trace::take();
+            assert_eq!(got, want, "{ops:?}");
+            let g = TINY.grid(0);
+            assert_eq!(out.logits.dims(), [1, 3, g.x, g.y, g.z]);
+        }
+    }
+
+    /// The check fails when the net and the list disagree: here `e1` applied with `e3`'s
+    /// dilation and padding (same output size, so the forward still runs).
+    #[test]
+    fn a_layer_with_another_geometry_is_caught() {
+        let d = Device::flex();
+        let f = zero_frame(&TINY, &d);
+        let mut net = SlcfNet::new(&TINY, &d).with_ops(OpSet::Burn);
+        let want = expected(&TINY, &net);
+        let e3 = TINY.conv(LayerId::E3);
+        net.e1.geom = [1, e3.pad, e3.dil];
+        trace::start();
+        let _ = net.forward(&TINY, &f, None);
+        let got = trace::take();
+        assert_eq!(got.len(), want.len());
+        assert_ne!(got, want);
     }
 }
