@@ -9,9 +9,9 @@ use crate::plan::BufId;
 use crate::pose::Rigid;
 
 use super::arena::{as_f32, as_u16, as_u32};
-use super::engine::{ActView, EngineError, LayerOrStage, Probe};
+use super::engine::{ActView, EngineError, Probe};
 use super::runner::{fusion_input, fusion_shape, layer_err, state_channels, Ctx, Exec};
-use super::stages::Conv;
+use super::stages::{Conv, UpAdd};
 
 /// The f32 and f16 engines' [`Exec`].
 pub(super) struct FloatExec {
@@ -148,20 +148,13 @@ impl Exec for FloatExec {
         self.conv(cx, c, shape, |k, s, a, p, o| k.conv3d_f32(s, a, p, o))
     }
 
-    fn add(
-        &mut self,
-        cx: &mut Ctx<'_, '_>,
-        stage: LayerOrStage,
-        level: usize,
-        (acc, src): (BufId, BufId),
-        _acts: [ActId; 3],
-    ) -> Result<(), EngineError> {
-        let (k, cfg) = (cx.kernels, cx.cfg);
-        let [a, s] = cx.bufs([acc, src])?;
+    fn add(&mut self, cx: &mut Ctx<'_, '_>, op: &UpAdd) -> Result<(), EngineError> {
+        let (k, cfg, level) = (cx.kernels, cx.cfg, op.level as usize);
+        let [a, s] = cx.bufs([op.acc.0, op.src.0])?;
         let a = as_f32(a)?;
         let channels = state_channels(&cfg, level);
         k.add_upsampled_f32(channels, cfg.grid(level), a, as_f32(s)?)
-            .map_err(|x| EngineError::Kernel(stage, x))?;
+            .map_err(|x| EngineError::Kernel(op.stage, x))?;
         self.round(a);
         Ok(())
     }

@@ -15,7 +15,7 @@ use crate::pose::Rigid;
 use super::arena::{as_i8, as_u16, as_u32};
 use super::engine::{ActView, EngineError, LayerOrStage, Probe, ENCODER};
 use super::runner::{fusion_input, fusion_shape, layer_err, state_channels, Ctx, Exec};
-use super::stages::Conv;
+use super::stages::{Conv, UpAdd};
 
 /// The int8 engine's [`Exec`].
 pub(super) struct Int8Exec<'r> {
@@ -164,34 +164,27 @@ impl Exec for Int8Exec<'_> {
         Ok(())
     }
 
-    fn add(
-        &mut self,
-        cx: &mut Ctx<'_, '_>,
-        stage: LayerOrStage,
-        level: usize,
-        (acc, src): (BufId, BufId),
-        [acc_act, src_act, out_act]: [ActId; 3],
-    ) -> Result<(), EngineError> {
-        let (k, cfg) = (cx.kernels, cx.cfg);
-        let p = match stage {
+    fn add(&mut self, cx: &mut Ctx<'_, '_>, op: &UpAdd) -> Result<(), EngineError> {
+        let (k, cfg, level) = (cx.kernels, cx.cfg, op.level as usize);
+        let p = match op.stage {
             LayerOrStage::Add2 => self.q.add2,
             _ => self.q.add1,
         };
         let aq = AddQuant {
-            zp_a: act(&self.q, acc_act).zero_point,
+            zp_a: act(&self.q, op.acc.1).zero_point,
             mult_a: p.a_mult,
             shift_a: p.a_shift,
-            zp_b: act(&self.q, src_act).zero_point,
+            zp_b: act(&self.q, op.src.1).zero_point,
             mult_b: p.b_mult,
             shift_b: p.b_shift,
             mult_out: p.out_mult,
             shift_out: p.out_shift,
-            zp_out: act(&self.q, out_act).zero_point,
+            zp_out: act(&self.q, op.out).zero_point,
         };
         let c = state_channels(&cfg, level);
-        let [a, s] = cx.bufs([acc, src])?;
+        let [a, s] = cx.bufs([op.acc.0, op.src.0])?;
         k.add_upsampled_i8(c, cfg.grid(level), as_i8(a), as_i8(s), &aq)
-            .map_err(|x| EngineError::Kernel(stage, x))
+            .map_err(|x| EngineError::Kernel(op.stage, x))
     }
 
     fn fusion(

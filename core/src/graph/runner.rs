@@ -16,7 +16,7 @@ use crate::warp::{self, WarpXform};
 
 use super::arena::{as_u16, carve};
 use super::engine::{EngineError, FrameInputs, LayerOrStage, Probe, Stage};
-use super::stages::{Conv, Op, FRAME};
+use super::stages::{Conv, Op, UpAdd, FRAME};
 
 /// What an op runs over: the model, the configuration, the arena and its plan, the kernels.
 pub(super) struct Ctx<'c, 'm> {
@@ -79,16 +79,8 @@ pub(super) trait Exec {
         c: &Conv<BufId>,
         dims: Dims3,
     ) -> Result<(), EngineError>;
-    /// `acc += up2(src)` at grid `level`, `bufs = (acc, src)` (activations: accumulator,
-    /// source, result).
-    fn add(
-        &mut self,
-        cx: &mut Ctx<'_, '_>,
-        stage: LayerOrStage,
-        level: usize,
-        bufs: (BufId, BufId),
-        acts: [ActId; 3],
-    ) -> Result<(), EngineError>;
+    /// The upsample-add `a`.
+    fn add(&mut self, cx: &mut Ctx<'_, '_>, a: &UpAdd) -> Result<(), EngineError>;
     /// The fusion of `c.src` with the previous state (`bufs = (prev, wmap)`: warped through
     /// the map by `warp`, see [`fusion_input`]) into the new state `c.dst` at `level`.
     fn fusion(
@@ -150,25 +142,11 @@ pub(super) fn run_frame<X: Exec>(
                 x.conv3d(cx, &c, cx.cfg.grid(level as usize))?;
                 x.report(cx, c.dst, c.act_out, probe);
             }
-            Op::Add {
-                stage,
-                level,
-                acc,
-                acc_act,
-                src,
-                src_act,
-                out,
-            } => {
-                x.add(
-                    cx,
-                    stage,
-                    level as usize,
-                    (acc, src),
-                    [acc_act, src_act, out],
-                )?;
+            Op::Add(a) => {
+                x.add(cx, &a)?;
                 probe.stage_done(op.stage());
                 if X::REPORTS_ADD {
-                    x.report(cx, acc, out, probe);
+                    x.report(cx, a.acc.0, a.out, probe);
                 }
                 continue;
             }

@@ -85,6 +85,21 @@ impl Conv {
     }
 }
 
+/// `acc += up2(src)` in place at grid `level` (the result has `out`'s quantization).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct UpAdd {
+    /// Which add ([`LayerOrStage::Add2`] or [`LayerOrStage::Add1`]).
+    pub stage: LayerOrStage,
+    /// Grid level of `acc`.
+    pub level: u8,
+    /// The accumulator (fine grid) and its activation before the add.
+    pub acc: (BufId, ActId),
+    /// The coarse operand and its activation.
+    pub src: (BufId, ActId),
+    /// Activation of the result.
+    pub out: ActId,
+}
+
 /// One op of a frame.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Op {
@@ -131,23 +146,8 @@ pub enum Op {
         /// Grid level of the input (0 = L1).
         level: u8,
     },
-    /// `acc += up2(src)` in place at grid `level` (the output has `out`'s quantization).
-    Add {
-        /// Which add ([`LayerOrStage::Add2`] or [`LayerOrStage::Add1`]).
-        stage: LayerOrStage,
-        /// Grid level of `acc`.
-        level: u8,
-        /// The accumulator, fine grid.
-        acc: BufId,
-        /// Its activation before the add.
-        acc_act: ActId,
-        /// The coarse operand.
-        src: BufId,
-        /// Its activation.
-        src_act: ActId,
-        /// Activation of the result.
-        out: ActId,
-    },
+    /// An upsample-add in place.
+    Add(UpAdd),
     /// The fusion 1x1x1 on `cat(src, warp(prev))`: the new hidden state of `level`, with the
     /// warp map of this frame's motion (into `wmap`), or the learned initial state.
     Fusion {
@@ -174,11 +174,11 @@ impl Op {
             Op::Prep { .. } => Stage::Prep,
             Op::DepthPrior { .. } => Stage::DepthPrior,
             Op::Gdp { .. } => Stage::Gdp,
-            Op::Add {
+            Op::Add(UpAdd {
                 stage: LayerOrStage::Add1,
                 ..
-            } => Stage::Add1,
-            Op::Add { .. } => Stage::Add2,
+            }) => Stage::Add1,
+            Op::Add(_) => Stage::Add2,
             Op::Conv2d { conv, .. }
             | Op::Conv3d { conv, .. }
             | Op::Fusion { conv, .. }
@@ -273,19 +273,17 @@ const fn fusion(layer: LayerId, level: u8, src: BufId, wmap: BufId, act: ActId) 
 const fn add(
     stage: LayerOrStage,
     level: u8,
-    (acc, acc_act): (BufId, ActId),
-    (src, src_act): (BufId, ActId),
+    acc: (BufId, ActId),
+    src: (BufId, ActId),
     out: ActId,
 ) -> Op {
-    Op::Add {
+    Op::Add(UpAdd {
         stage,
         level,
         acc,
-        acc_act,
         src,
-        src_act,
         out,
-    }
+    })
 }
 
 /// Number of ops of a frame.
@@ -372,7 +370,7 @@ mod tests {
                 Op::Gdp {
                     lat, depth, dst, ..
                 } => vec![lat[0], lat[1], lat[2], depth, dst],
-                Op::Add { acc, src, .. } => vec![acc, src],
+                Op::Add(a) => vec![a.acc.0, a.src.0],
                 Op::Fusion {
                     conv, prev, wmap, ..
                 } => {
@@ -437,7 +435,7 @@ mod tests {
                     assert_eq!(spec.cout, state);
                     channels.push((c.dst, spec.cout));
                 }
-                Op::Add { acc, src, .. } => assert_eq!(of(&channels, acc), of(&channels, src)),
+                Op::Add(a) => assert_eq!(of(&channels, a.acc.0), of(&channels, a.src.0)),
                 Op::Prep { .. } | Op::DepthPrior { .. } => {}
             }
         }
