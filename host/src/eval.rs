@@ -22,39 +22,33 @@
 pub mod figures;
 pub mod margin;
 pub mod models;
+mod pass;
 pub mod probe;
 #[cfg(feature = "train")]
 pub mod reference;
 pub mod truth;
 
-pub use models::{config_differences, f16_model, load_float, load_int8};
+pub use models::{config_differences, f16_model, in_memory, load_float, load_int8};
 pub use probe::{Capture, SizeMismatch, SqnrAccumulator};
 
+use pass::{Column, Pass, Runner};
+
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 use slcf_core::config::Precision;
-use slcf_core::fov::{self, NO_PIXEL};
-use slcf_core::graph::{Engine, EngineError, FrameInputs};
-use slcf_core::grid::{upsample_nearest, Grid, FULL, FULL_LEN};
-use slcf_core::metrics::{accumulate_consistency, ConfusionMatrix, Mask, MetricsError};
-use slcf_core::model::quant::ActId;
+use slcf_core::graph::EngineError;
+use slcf_core::metrics::MetricsError;
 use slcf_core::model::ModelFile;
 use slcf_core::plan::arena_len;
-use slcf_core::pose::{cur_to_prev, Rigid};
-use slcf_core::warp::{self, OUTSIDE};
 
 use crate::frames::{FrameError, SequenceInputs};
-use crate::gt::{GtError, InvalidSource};
+use crate::gt::GtError;
 use crate::kitti::dataset::frame_stem;
 use crate::kitti::{Dataset, KittiError};
-use crate::model_io::{AlignedModelBytes, ModelIoError};
-use crate::pictures::{column_mask_pixels, PictureError};
+use crate::model_io::{LoadedModel, ModelIoError};
+use crate::pictures::PictureError;
 use crate::quantize::{quantize_in_memory, EqualizeOptions, QuantizeError, Ranges, Rounding};
-use crate::report::model::median;
-use crate::report::{
-    write_submission, GtKind, LayerSqnr, PrecisionAccumulator, PrecisionReport, Report, ReportError,
-};
+use crate::report::{GtKind, PrecisionReport, Report, ReportError};
 
 /// The calibration sequences used when `--calib` is not given: the training sequences of
 /// kitti-mini / SemanticKITTI that are present under the dataset root.
@@ -403,127 +397,6 @@ pub struct EvalOutcome {
     pub int8: Option<Int8Source>,
 }
 
-/// One column of the report (a precision, or the float reference) and what is accumulated
-/// for it frame by frame.
-struct Column {
-    name: &'static str,
-    acc: PrecisionAccumulator,
-    /// This frame's labels at 1:1.
-    labels: Vec<u8>,
-    /// The previous frame's labels at 1:1.
-    prev: Vec<u8>,
-    /// Inference time per frame, ms.
-    times: Vec<f64>,
-}
-
-/// What scoring a frame needs besides a column's labels.
-struct FrameCtx<'c> {
-    stem: &'c str,
-    seq: &'c str,
-    truth: Option<&'c truth::FrameTruth>,
-    fov: &'c [u32],
-    /// The consistency warp (1:1) from the previous frame; `None` on the first frame.
-    warp: Option<&'c [u32]>,
-    out: &'c Path,
-}
-
-impl Column {
-    fn new(name: &'static str) -> Column {
-        Column {
-            name,
-            acc: PrecisionAccumulator::new(name),
-            labels: vec![0u8; FULL_LEN],
-            prev: vec![0u8; FULL_LEN],
-            times: Vec::new(),
-        }
-    }
-
-    /// Scores this frame's labels: ground truth, consistency with the previous frame,
-    /// agreement with `f32` (the core f32 labels; `None` for f32 itself); writes the
-    /// submission file.
-    fn score(&mut self, c: &FrameCtx<'_>, f32: Option<&[u8]>) -> Result<(), EvalError> {
-        let merr = |what: &'static str, source: MetricsError| EvalError::Metrics {
-            what,
-            frame: c.stem.to_string(),
-            source,
-        };
-        let fov = Mask::IncludePixels(c.fov);
-        if let Some(reference) = f32 {
-            let mut all = ConfusionMatrix::new();
-            all.accumulate(&self.labels, reference, &[])
-                .map_err(|e| merr("agreement", e))?;
-            let mut in_fov = ConfusionMatrix::new();
-            in_fov
-                .accumulate(&self.labels, reference, &[fov])
-                .map_err(|e| merr("agreement", e))?;
-            self.acc.add_agreement(BASE, &all, &in_fov);
-        }
-        if let Some(t) = c.truth {
-            self.acc.add_frame(
-                c.stem,
-                &self.labels,
-                &t.classes,
-                fov,
-                &[],
-                self.times.last().copied(),
-            )?;
-        }
-        if let Some(w) = c.warp {
-            let mut cm = ConfusionMatrix::new();
-            accumulate_consistency(&mut cm, &self.labels, &self.prev, w, &[fov])
-                .map_err(|e| merr("consistency", e))?;
-            self.acc.add_consistency(&cm, CONSISTENCY_REGION);
-        }
-        write_submission(c.out, self.name, c.seq, c.stem, &self.labels, 1)?;
-        Ok(())
-    }
-
-    /// This frame becomes the previous one.
-    fn advance(&mut self) {
-        std::mem::swap(&mut self.labels, &mut self.prev);
-    }
-
-    /// The finished report, with the median time over every frame run.
-    fn finish(self, sqnr: Vec<LayerSqnr>) -> PrecisionReport {
-        let mut pr = self.acc.finish(sqnr);
-        pr.time_ms_median = median(&self.times);
-        pr
-    }
-}
-
-/// One precision's engine, its column and its activations.
-struct Runner<'m, 'a> {
-    prec: EvalPrecision,
-    engine: Engine<'m, 'a>,
-    capture: Capture,
-    sqnr: SqnrAccumulator,
-    /// Agreement with f32 by the f32 top-2 margin (unused for f32 itself).
-    margins: margin::MarginAccumulator,
-    col: Column,
-}
-
-impl Runner<'_, '_> {
-    /// Steps the engine on one frame (activations captured, time recorded without the capture's
-    /// own time) and brings its labels to 1:1.
-    fn step(&mut self, inputs: &FrameInputs<'_>, seq: &str, stem: &str) -> Result<(), EvalError> {
-        let prec = self.prec.name();
-        let eerr = |err| EvalError::Engine {
-            precision: prec,
-            seq: seq.to_string(),
-            frame: stem.to_string(),
-            err,
-        };
-        self.capture.begin();
-        let t0 = Instant::now();
-        self.engine
-            .step_probed(inputs, &mut self.capture)
-            .map_err(eerr)?;
-        let dt = t0.elapsed().saturating_sub(self.capture.spent);
-        self.col.times.push(dt.as_secs_f64() * 1e3);
-        self.engine.labels_full(&mut self.col.labels).map_err(eerr)
-    }
-}
-
 /// The precisions to run, f32 first, without repeats.
 fn precision_list(asked: &[EvalPrecision]) -> Vec<EvalPrecision> {
     EvalPrecision::ALL
@@ -538,7 +411,7 @@ fn int8_model(
     data: &Dataset,
     model: &ModelFile<'_>,
     progress: &mut dyn FnMut(Progress<'_>),
-) -> Result<(AlignedModelBytes, Int8Source), EvalError> {
+) -> Result<(LoadedModel, Int8Source), EvalError> {
     if let Some(p) = &opts.int8 {
         return Ok((
             load_int8(p, model.config(), &opts.model)?,
@@ -579,48 +452,12 @@ fn int8_model(
         },
     )?;
     Ok((
-        AlignedModelBytes::from_slice(&q.file),
+        in_memory(&opts.model, &q.file, "int8 model")?,
         Int8Source::Quantized {
             sequences: seqs,
             frames: q.frames,
         },
     ))
-}
-
-/// The 1:1 FoV table of the sequence's camera (image-space pixel or `NO_PIXEL` per voxel).
-fn fov_full(seq: &SequenceInputs, img_div: usize) -> Result<Vec<u32>, EvalError> {
-    let mut pix = vec![NO_PIXEL; FULL_LEN];
-    let mut depth = vec![0u16; FULL_LEN];
-    fov::voxel_pixel_table(&seq.camera, &Grid::full(), img_div, &mut pix, &mut depth).map_err(
-        |e| EvalError::Geometry {
-            seq: seq.name.clone(),
-            what: format!("FoV table: {e:?}"),
-        },
-    )?;
-    Ok(pix)
-}
-
-/// The consistency warp at 1:1 from frame t-1 (`prev`) to frame t (`cur`): previous-grid voxel
-/// per current voxel, `OUTSIDE` where it leaves the previous grid or the previous FoV.
-fn consistency_warp(
-    seq: &SequenceInputs,
-    prev: &Rigid,
-    cur: &Rigid,
-    fov: &[u32],
-    out: &mut [u32],
-) -> Result<(), EvalError> {
-    warp::warp_map(&Grid::full(), &cur_to_prev(prev, cur), out).map_err(|e| {
-        EvalError::Geometry {
-            seq: seq.name.clone(),
-            what: format!("warp map: {e:?}"),
-        }
-    })?;
-    for w in out.iter_mut() {
-        if *w != OUTSIDE && fov.get(*w as usize).is_none_or(|&p| p == NO_PIXEL) {
-            *w = OUTSIDE;
-        }
-    }
-    Ok(())
 }
 
 #[cfg(feature = "train")]
@@ -652,28 +489,60 @@ impl NoFloatReference {
     }
 }
 
-/// Parses model bytes made in memory (a failure is a bug of the conversion, reported).
-fn parse_opt<'b>(
-    b: &'b Option<AlignedModelBytes>,
-    what: &'static str,
-) -> Result<Option<ModelFile<'b>>, EvalError> {
-    b.as_ref()
-        .map(|b| {
-            ModelFile::parse(b.as_bytes()).map_err(|e| EvalError::Convert {
-                what,
-                why: format!("{e:?}"),
-            })
-        })
-        .transpose()
+/// The float reference's forward (the training framework's; `train` feature).
+#[cfg(feature = "train")]
+type FloatReference = reference::Reference;
+/// Without the `train` feature there is no float reference.
+#[cfg(not(feature = "train"))]
+type FloatReference = NoFloatReference;
+
+/// The models one evaluation runs: f32 as given, f16 converted in memory, int8 from its file
+/// or quantized on the fly.
+struct Models {
+    f32: LoadedModel,
+    f16: Option<LoadedModel>,
+    int8: Option<(LoadedModel, Int8Source)>,
 }
 
-/// Runs the evaluation of `opts`, writes everything under `opts.out` and returns the report.
-pub fn evaluate(
-    opts: &EvalOptions,
-    progress: &mut dyn FnMut(Progress<'_>),
-) -> Result<EvalOutcome, EvalError> {
-    let data = Dataset::open(&opts.data)?;
-    let seq = SequenceInputs::open(&data, &opts.seq)?;
+impl Models {
+    /// Loads (or makes) the model of every precision in `precisions`.
+    fn load(
+        opts: &EvalOptions,
+        data: &Dataset,
+        precisions: &[EvalPrecision],
+        progress: &mut dyn FnMut(Progress<'_>),
+    ) -> Result<Models, EvalError> {
+        let f32 = load_float(&opts.model)?;
+        let f16 = match precisions.contains(&EvalPrecision::F16) {
+            true => Some(in_memory(
+                &opts.model,
+                &f16_model(f32.file())?,
+                "f16 model",
+            )?),
+            false => None,
+        };
+        let int8 = match precisions.contains(&EvalPrecision::Int8) {
+            true => Some(int8_model(opts, data, f32.file(), progress)?),
+            false => None,
+        };
+        Ok(Models { f32, f16, int8 })
+    }
+
+    /// The parsed files, f32 first (the order of the report's columns).
+    fn files(&self) -> Vec<(EvalPrecision, &ModelFile<'_>)> {
+        let mut files = vec![(EvalPrecision::F32, self.f32.file())];
+        if let Some(m) = &self.f16 {
+            files.push((EvalPrecision::F16, m.file()));
+        }
+        if let Some((m, _)) = &self.int8 {
+            files.push((EvalPrecision::Int8, m.file()));
+        }
+        files
+    }
+}
+
+/// The frames to run: the sequence's, cut to `--frames`; at least two.
+fn frame_list(opts: &EvalOptions, seq: &SequenceInputs) -> Result<Vec<u32>, EvalError> {
     let mut frames = seq.frames.clone();
     let mut limit = String::new();
     if let Some(n) = opts.frames {
@@ -689,59 +558,35 @@ pub fn evaluate(
             limit,
         });
     }
-    let precisions = precision_list(&opts.precisions);
+    Ok(frames)
+}
 
-    // Models: f32 as given, f16 converted, int8 from file or quantized.
-    let f32_bytes = load_float(&opts.model)?;
-    let f32_model =
-        ModelFile::parse(f32_bytes.as_bytes()).map_err(|e| ModelIoError::parse(&opts.model, e))?;
-    let cfg = *f32_model.config();
-    let f16_bytes = match precisions.contains(&EvalPrecision::F16) {
-        true => Some(AlignedModelBytes::from_slice(&f16_model(&f32_model)?)),
-        false => None,
-    };
-    let (int8_bytes, int8_source) = match precisions.contains(&EvalPrecision::Int8) {
-        true => {
-            let (b, s) = int8_model(opts, &data, &f32_model, progress)?;
-            (Some(b), Some(s))
-        }
-        false => (None, None),
-    };
-    let f16_file = parse_opt(&f16_bytes, "f16 model")?;
-    let int8_file = parse_opt(&int8_bytes, "int8 model")?;
-    let mut files: Vec<(EvalPrecision, &ModelFile<'_>)> = vec![(EvalPrecision::F32, &f32_model)];
-    if let Some(m) = &f16_file {
-        files.push((EvalPrecision::F16, m));
-    }
-    if let Some(m) = &int8_file {
-        files.push((EvalPrecision::Int8, m));
-    }
+/// Runs the evaluation of `opts`, writes everything under `opts.out` and returns the report.
+///
+/// Stages: the models ([`Models`]), one engine per precision ([`pass::Runner`]), one pass over
+/// the frames in order ([`pass::Pass::frame`]), the per-precision reports with their charts
+/// ([`finish_reports`]), the report files.
+pub fn evaluate(
+    opts: &EvalOptions,
+    progress: &mut dyn FnMut(Progress<'_>),
+) -> Result<EvalOutcome, EvalError> {
+    let data = Dataset::open(&opts.data)?;
+    let seq = SequenceInputs::open(&data, &opts.seq)?;
+    let frames = frame_list(opts, &seq)?;
+    let precisions = precision_list(&opts.precisions);
+    let models = Models::load(opts, &data, &precisions, progress)?;
+    let cfg = *models.f32.file().config();
 
     // Engines, one arena each.
+    let files = models.files();
     let mut arenas: Vec<Vec<u8>> = files
         .iter()
         .map(|(_, m)| vec![0u8; arena_len(m.config())])
         .collect();
     let compare = files.len() > 1;
-    let mut runners: Vec<Runner<'_, '_>> = Vec::new();
+    let mut runners = Vec::new();
     for ((prec, m), arena) in files.iter().zip(arenas.iter_mut()) {
-        let engine = Engine::new(m, arena, &seq.camera).map_err(|err| EvalError::Engine {
-            precision: prec.name(),
-            seq: seq.name.clone(),
-            frame: "setup".into(),
-            err,
-        })?;
-        runners.push(Runner {
-            prec: *prec,
-            engine,
-            capture: Capture::new(compare),
-            sqnr: SqnrAccumulator::for_model(m).map_err(|e| EvalError::Equalization {
-                precision: prec.name(),
-                why: e.to_string(),
-            })?,
-            margins: margin::MarginAccumulator::default(),
-            col: Column::new(prec.name()),
-        });
+        runners.push(Runner::new(*prec, m, arena, &seq, compare)?);
     }
     let mut reference = match opts.reference {
         true => Some((
@@ -750,166 +595,85 @@ pub fn evaluate(
         )),
         false => None,
     };
-    let l1_grid = Grid::new(cfg.grid_scale(0)).map_err(|e| EvalError::Geometry {
-        seq: seq.name.clone(),
-        what: format!("L1 grid: {e:?}"),
-    })?;
 
-    let fov = fov_full(&seq, cfg.img_div as usize)?;
-    let fov_cols = column_mask_pixels(&fov, FULL)?;
-    let gt_kind = truth::kind_for(seq.sequence(), &frames);
-    let pic_dir = opts.out.join("pictures");
-    if opts.pictures {
-        std::fs::create_dir_all(&pic_dir).map_err(|source| ReportError::Io {
-            path: pic_dir.clone(),
-            source,
-        })?;
-    }
-    let mut pictures = Vec::new();
-    let mut predictions = 0usize;
-    let mut warp_buf = vec![OUTSIDE; FULL_LEN];
-    let (mut hd_buf, mut margin_l1) = (Vec::new(), Vec::new());
-    let mut margin_full = vec![0f32; FULL_LEN];
-    let mut prev_pose: Option<Rigid> = None;
-    let mut scored = Vec::new();
-    let mut invalid_real = Vec::new();
-    let mut invalid_computed = Vec::new();
-    let mut scans = Vec::new();
-    let img = cfg.image();
-
+    let mut pass = Pass::new(opts, &seq, &cfg, &frames)?;
     progress(Progress::Start {
         total: frames.len(),
     });
     for (i, &f) in frames.iter().enumerate() {
-        let stem = frame_stem(f);
-        let fd = seq.load(&cfg, f)?;
-        let inputs = fd.inputs(i == 0);
-        if opts.parallel {
-            let done: Vec<Result<(), EvalError>> = std::thread::scope(|sc| {
-                let handles: Vec<_> = runners
-                    .iter_mut()
-                    .map(|r| sc.spawn(|| r.step(&inputs, &seq.name, &stem)))
-                    .collect();
-                handles
-                    .into_iter()
-                    .map(|h| {
-                        h.join()
-                            .unwrap_or_else(|_| Err(EvalError::Worker(format!("frame {stem}"))))
-                    })
-                    .collect()
-            });
-            done.into_iter().collect::<Result<Vec<()>, _>>()?;
-        } else {
-            for r in runners.iter_mut() {
-                r.step(&inputs, &seq.name, &stem)?;
-            }
-        }
-        if let Some((net, col)) = reference.as_mut() {
-            let t0 = Instant::now();
-            let l1 = net.step(&fd, i == 0)?;
-            col.times.push(t0.elapsed().as_secs_f64() * 1e3);
-            upsample_nearest(&l1_grid, &l1, &Grid::full(), &mut col.labels)
-                .map_err(|e| EvalError::Reference(format!("frame {stem}: labels to 1:1: {e:?}")))?;
-        }
-        let truth = truth::load(seq.sequence(), f, gt_kind)?;
-        if let Some(t) = &truth {
-            scored.push(f);
-            match t.invalid {
-                Some(InvalidSource::Real) => invalid_real.push(f),
-                Some(InvalidSource::Computed) => invalid_computed.push(f),
-                None => {}
-            }
-            scans.push(t.scans);
-        }
-        if let Some(prev) = &prev_pose {
-            consistency_warp(&seq, prev, &fd.pose, &fov, &mut warp_buf)?;
-        }
-        let ctx = FrameCtx {
-            stem: &stem,
-            seq: &seq.name,
-            truth: truth.as_ref(),
-            fov: &fov,
-            warp: prev_pose.is_some().then_some(warp_buf.as_slice()),
-            out: &opts.out,
-        };
-        let Some((first, rest)) = runners.split_first_mut() else {
-            break;
-        };
-        if !rest.is_empty() {
-            // The f32 model's top-2 class margins from its hd activation, carried to 1:1.
-            let merr = |source| EvalError::Margin {
-                frame: stem.clone(),
-                source,
-            };
-            // Not captured: `hd_buf` stays empty and the length check below names it.
-            first.capture.last_real(ActId::Hd, &mut hd_buf);
-            margin_l1.resize(l1_grid.len(), 0.0);
-            margin::top2_margins(&f32_model, &hd_buf, &mut margin_l1).map_err(merr)?;
-            upsample_nearest(&l1_grid, &margin_l1, &Grid::full(), &mut margin_full).map_err(
-                |e| EvalError::Geometry {
-                    seq: seq.name.clone(),
-                    what: format!("margins to 1:1: {e:?}"),
-                },
-            )?;
-        }
-        first.col.score(&ctx, None)?;
-        for r in rest.iter_mut() {
-            r.sqnr
-                .add(&first.capture, &r.capture)
-                .map_err(|m| EvalError::Activation {
-                    precision: r.prec.name(),
-                    act: m.act.name(),
-                    reference: m.reference,
-                    other: m.other,
-                })?;
-            r.col.score(&ctx, Some(&first.col.labels))?;
-            r.margins
-                .add(&margin_full, &first.col.labels, &r.col.labels, &fov);
-        }
-        if let Some((_, col)) = reference.as_mut() {
-            col.score(&ctx, Some(&first.col.labels))?;
-        }
-        predictions += runners.len() + usize::from(reference.is_some());
-        if opts.pictures {
-            let gt = truth.as_ref().map(|t| t.classes.as_slice());
-            let f32_labels = runners
-                .first()
-                .map(|r| r.col.labels.as_slice())
-                .unwrap_or(&[]);
-            let mut cols: Vec<&Column> = runners.iter().map(|r| &r.col).collect();
-            if let Some((_, col)) = reference.as_ref() {
-                cols.push(col);
-            }
-            for col in cols {
-                let p = pic_dir.join(format!("{stem}_{}.png", col.name));
-                let against = (col.name != BASE).then_some(f32_labels);
-                pictures.push(figures::frame_panel(
-                    &p,
-                    col.name,
-                    &col.labels,
-                    gt,
-                    gt_kind.label(),
-                    against,
-                    &fov_cols,
-                )?);
-            }
-            let p = pic_dir.join(format!("{stem}_input.png"));
-            pictures.push(figures::input_overlay(&p, &fd, img.w, img.h)?);
-        }
-        for r in runners.iter_mut() {
-            r.col.advance();
-        }
-        if let Some((_, col)) = reference.as_mut() {
-            col.advance();
-        }
-        prev_pose = Some(fd.pose);
+        let f32_model = models.f32.file();
+        pass.frame(
+            i,
+            f,
+            &seq,
+            &cfg,
+            &mut runners,
+            reference.as_mut(),
+            f32_model,
+        )?;
         progress(Progress::Frame {
             done: i + 1,
             frame: f,
         });
     }
 
-    // The report.
+    let mut pictures = std::mem::take(&mut pass.pictures);
+    let reports = finish_reports(runners, reference, opts, pass.pic_dir(), &mut pictures)?;
+    let int8_source = models.int8.as_ref().map(|(_, s)| s.clone());
+    let mut report = Report::new(
+        &seq.name,
+        &opts.model.display().to_string(),
+        pass.gt_kind,
+        1,
+    );
+    report.precisions = reports;
+    report.notes = notes(
+        pass.gt_kind,
+        &frames,
+        &pass.scored,
+        &pass.invalid_real,
+        &pass.invalid_computed,
+        &pass.scans,
+        int8_source.as_ref(),
+        &precisions,
+        opts.reference,
+        opts.parallel,
+    );
+    if let Some((m, _)) = &models.int8 {
+        if slcf_core::config::LAYERS
+            .iter()
+            .any(|&l| m.file().equalization(l).is_some())
+        {
+            report.notes.push(
+                "The int8 model was quantized from a cross-layer-equalized copy of the float model \
+                 (the same function, channels rescaled; its `L.eq` factors): the int8 activations \
+                 are divided by those factors before the per-layer SQNR against f32."
+                    .to_string(),
+            );
+        }
+    }
+    report.notes.extend(opts.extra_notes.iter().cloned());
+    let (json, markdown, table) = report.write_all(&opts.out)?;
+    Ok(EvalOutcome {
+        report,
+        json,
+        markdown,
+        table,
+        pictures,
+        predictions: pass.predictions,
+        int8: int8_source,
+    })
+}
+
+/// Each precision's report (SQNR against f32, agreement by margin) and its charts, then the
+/// float reference's.
+fn finish_reports(
+    runners: Vec<Runner<'_, '_>>,
+    reference: Option<(FloatReference, Column)>,
+    opts: &EvalOptions,
+    pic_dir: &Path,
+    pictures: &mut Vec<PathBuf>,
+) -> Result<Vec<PrecisionReport>, EvalError> {
     let mut reports: Vec<PrecisionReport> = Vec::new();
     for r in runners {
         let sqnr = if r.prec == EvalPrecision::F32 {
@@ -936,44 +700,7 @@ pub fn evaluate(
     if let Some((_, col)) = reference {
         reports.push(col.finish(Vec::new()));
     }
-    let mut report = Report::new(&seq.name, &opts.model.display().to_string(), gt_kind, 1);
-    report.precisions = reports;
-    report.notes = notes(
-        gt_kind,
-        &frames,
-        &scored,
-        &invalid_real,
-        &invalid_computed,
-        &scans,
-        int8_source.as_ref(),
-        &precisions,
-        opts.reference,
-        opts.parallel,
-    );
-    if let Some(m) = &int8_file {
-        if slcf_core::config::LAYERS
-            .iter()
-            .any(|&l| m.equalization(l).is_some())
-        {
-            report.notes.push(
-                "The int8 model was quantized from a cross-layer-equalized copy of the float model \
-                 (the same function, channels rescaled; its `L.eq` factors): the int8 activations \
-                 are divided by those factors before the per-layer SQNR against f32."
-                    .to_string(),
-            );
-        }
-    }
-    report.notes.extend(opts.extra_notes.iter().cloned());
-    let (json, markdown, table) = report.write_all(&opts.out)?;
-    Ok(EvalOutcome {
-        report,
-        json,
-        markdown,
-        table,
-        pictures,
-        predictions,
-        int8: int8_source,
-    })
+    Ok(reports)
 }
 
 fn list(frames: &[u32]) -> String {

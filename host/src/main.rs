@@ -1,4 +1,5 @@
 //! The `slcf` binary: parses the command line and reports errors with a non-zero exit status.
+#![forbid(unsafe_code)]
 use clap::Parser;
 
 fn main() {

@@ -8,9 +8,12 @@
 //! let mut w = ModelWriter::new(cfg, None);
 //! w.add(TensorId::Weight(LayerId::C0), TensorData::F32(&c0_w)); // ... every tensor
 //! save(path, &w)?;                               // validates, then writes
-//! let bytes = load_aligned(path)?;               // 16-aligned storage
-//! let model = ModelFile::parse(&bytes).map_err(|e| ModelIoError::parse(path, e))?;
+//! let model = LoadedModel::load(path)?;          // read into 16-aligned storage, parsed once
+//! let cfg = model.file().config();
 //! ```
+//!
+//! [`LoadedModel`] keeps the bytes and their parsed [`ModelFile`] view together, so a caller
+//! never parses a file twice or repeats the mapping of a parse error to the file's name.
 use std::path::{Path, PathBuf};
 
 pub use slcf_core::model::writer::{ModelWriter, TensorData, WriteError};
@@ -67,12 +70,67 @@ pub fn load_aligned(path: &Path) -> Result<AlignedModelBytes, ModelIoError> {
     Ok(AlignedBytes::from_slice(&raw))
 }
 
-/// Reads a file and checks that it parses; returns the aligned bytes (parse again to use them:
-/// [`ModelFile`] borrows its storage).
-pub fn load_checked(path: &Path) -> Result<AlignedModelBytes, ModelIoError> {
-    let bytes = load_aligned(path)?;
-    ModelFile::parse(&bytes).map_err(|e| ModelIoError::parse(path, e))?;
-    Ok(bytes)
+self_cell::self_cell!(
+    /// The aligned bytes of a model file and the [`ModelFile`] view that borrows them.
+    struct ModelCell {
+        owner: AlignedModelBytes,
+        #[covariant]
+        dependent: ModelFile,
+    }
+);
+
+/// A model file read into 16-aligned storage and parsed once (every check of
+/// [`ModelFile::parse`]: CRC, configuration, tensor sizes).
+///
+/// It owns its bytes, so it can be kept, moved and handed around; [`LoadedModel::file`] is the
+/// parsed view, [`LoadedModel::path`] the name errors should carry.
+pub struct LoadedModel {
+    path: PathBuf,
+    cell: ModelCell,
+}
+
+impl LoadedModel {
+    /// Reads and parses the file at `path`. Errors name the file: [`ModelIoError::Io`] when it
+    /// cannot be read, [`ModelIoError::Parse`] when it is not a valid model file.
+    pub fn load(path: &Path) -> Result<Self, ModelIoError> {
+        Self::from_bytes(path, load_aligned(path)?)
+    }
+
+    /// Parses model bytes made or read elsewhere; `path` is what errors and [`Self::path`]
+    /// report (the file they came from or will be written to).
+    pub fn from_bytes(path: &Path, bytes: AlignedModelBytes) -> Result<Self, ModelIoError> {
+        let cell = ModelCell::try_new(bytes, |b| ModelFile::parse(b))
+            .map_err(|e| ModelIoError::parse(path, e))?;
+        Ok(LoadedModel {
+            path: path.to_path_buf(),
+            cell,
+        })
+    }
+
+    /// The parsed file.
+    pub fn file(&self) -> &ModelFile<'_> {
+        self.cell.borrow_dependent()
+    }
+
+    /// The file's bytes (16-aligned).
+    pub fn bytes(&self) -> &[u8] {
+        self.cell.borrow_owner()
+    }
+
+    /// Where the model came from.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+}
+
+impl std::fmt::Debug for LoadedModel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LoadedModel")
+            .field("path", &self.path)
+            .field("bytes", &self.bytes().len())
+            .field("precision", &self.file().precision())
+            .finish()
+    }
 }
 
 /// Finishes `writer` (validated) and writes the file.
@@ -125,7 +183,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("bad.slcf");
         std::fs::write(&p, b"SLCX....").unwrap();
-        let e = load_checked(&p).unwrap_err();
+        let e = LoadedModel::load(&p).unwrap_err();
         assert!(
             matches!(
                 e,

@@ -36,7 +36,7 @@ pub use rounding::Rounding;
 
 use crate::frames::{FrameError, SequenceInputs};
 use crate::kitti::{Dataset, KittiError};
-use crate::model_io::{ModelIoError, ModelWriter, TensorData};
+use crate::model_io::{AlignedModelBytes, LoadedModel, ModelIoError, ModelWriter, TensorData};
 
 /// How an activation's range is estimated from the calibration values.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -633,7 +633,7 @@ pub fn quantize_in_memory(
                     source,
                 })?;
             }
-            equalized = crate::model_io::AlignedModelBytes::from_slice(&file);
+            equalized = AlignedModelBytes::from_slice(&file);
             let m = ModelFile::parse(equalized.as_bytes())
                 .map_err(|e| param_err("equalized model", e))?;
             (m, gains)
@@ -663,9 +663,8 @@ pub fn quantize_file(
     out: &Path,
     progress: impl FnMut(&str, u32),
 ) -> Result<Quantized, QuantizeError> {
-    let bytes = crate::model_io::load_aligned(model_path)?;
-    let source =
-        ModelFile::parse(bytes.as_bytes()).map_err(|e| ModelIoError::parse(model_path, e))?;
+    let loaded = LoadedModel::load(model_path)?;
+    let source = loaded.file();
     if source.precision() != Precision::F32 {
         return Err(QuantizeError::NotFloat {
             path: model_path.display().to_string(),
@@ -673,7 +672,7 @@ pub fn quantize_file(
         });
     }
     let q = quantize_in_memory(
-        &source,
+        source,
         data,
         seqs,
         frames,
@@ -686,9 +685,9 @@ pub fn quantize_file(
         path: out.to_path_buf(),
         source,
     })?;
-    let check = crate::model_io::AlignedModelBytes::from_slice(&q.file);
-    let m = ModelFile::parse(check.as_bytes()).map_err(|e| ModelIoError::parse(out, e))?;
-    let params = m
+    let written = LoadedModel::from_bytes(out, AlignedModelBytes::from_slice(&q.file))?;
+    let params = written
+        .file()
         .quant()
         .copied()
         .ok_or_else(|| param_err("model file", "no quantization parameters"))?;

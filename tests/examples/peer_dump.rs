@@ -33,13 +33,13 @@ use slcf_core::config::{Config, LayerId, Precision, LAYERS};
 use slcf_core::graph::{ActView, Engine, Probe};
 use slcf_core::grid::Grid;
 use slcf_core::kernels::{reference_f32, ConvF32, FusionInput, FusionShape, OUTSIDE};
-use slcf_core::model::{ActId, ModelFile};
+use slcf_core::model::ActId;
 use slcf_core::plan::arena_len;
 use slcf_core::pose::cur_to_prev;
 use slcf_core::warp;
 use slcf_host::frames::{FrameData, SequenceInputs};
 use slcf_host::kitti::Dataset;
-use slcf_host::model_io::load_checked;
+use slcf_host::model_io::LoadedModel;
 
 type Res<T> = Result<T, Box<dyn std::error::Error>>;
 
@@ -181,8 +181,8 @@ fn main() -> Res<()> {
     let args = parse_args()?;
     let out = args.out.as_path();
     std::fs::create_dir_all(out)?;
-    let bytes = load_checked(&args.f32_model)?;
-    let model = ModelFile::parse(&bytes).map_err(|e| format!("{e:?}"))?;
+    let loaded = LoadedModel::load(&args.f32_model)?;
+    let model = loaded.file();
     let cfg = *model.config();
     if cfg.precision != Precision::F32 {
         return Err(format!("{}: not an f32 model", args.f32_model.display()).into());
@@ -216,7 +216,7 @@ fn main() -> Res<()> {
     let [c0, c1] = [0, 1].map(|l| usize::from(cfg.ch[l]));
 
     let mut arena = vec![0u8; arena_len(&cfg)];
-    let mut eng = Engine::new(&model, &mut arena, &seq.camera).map_err(|e| format!("{e:?}"))?;
+    let mut eng = Engine::new(model, &mut arena, &seq.camera).map_err(|e| format!("{e:?}"))?;
 
     // Frame 0 (sequence start): the fusions see the learned initial state.
     let mut p0 = Capture::default();
@@ -321,10 +321,10 @@ fn main() -> Res<()> {
     )?;
 
     // The int8 engine on the same two frames (its labels, for the int8 peers' agreement).
-    let qbytes = load_checked(&args.int8_model)?;
-    let qmodel = ModelFile::parse(&qbytes).map_err(|e| format!("{e:?}"))?;
+    let qloaded = LoadedModel::load(&args.int8_model)?;
+    let qmodel = qloaded.file();
     let mut qarena = vec![0u8; arena_len(qmodel.config())];
-    let mut qeng = Engine::new(&qmodel, &mut qarena, &seq.camera).map_err(|e| format!("{e:?}"))?;
+    let mut qeng = Engine::new(qmodel, &mut qarena, &seq.camera).map_err(|e| format!("{e:?}"))?;
     qeng.step(&frames[0].inputs(true))
         .map_err(|e| format!("{e:?}"))?;
     let qlabels = qeng

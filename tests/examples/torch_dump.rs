@@ -29,13 +29,12 @@ use slcf_core::fov::{self, NO_PIXEL};
 use slcf_core::graph::Engine;
 use slcf_core::grid::Grid;
 use slcf_core::kernels::OUTSIDE;
-use slcf_core::model::ModelFile;
 use slcf_core::plan::arena_len;
 use slcf_core::pose::cur_to_prev;
 use slcf_core::warp;
 use slcf_host::frames::SequenceInputs;
 use slcf_host::kitti::Dataset;
-use slcf_host::model_io::load_checked;
+use slcf_host::model_io::LoadedModel;
 
 type Res<T> = Result<T, Box<dyn std::error::Error>>;
 
@@ -93,8 +92,8 @@ fn main() -> Res<()> {
     }
     let out_path =
         out_path.ok_or("usage: torch_dump OUT.safetensors [--data D] [--seq S] [--model M]")?;
-    let bytes = load_checked(&model_path)?;
-    let model = ModelFile::parse(&bytes).map_err(|e| format!("{e:?}"))?;
+    let loaded = LoadedModel::load(&model_path)?;
+    let model = loaded.file();
     let cfg = *model.config();
     if cfg.precision != Precision::F32 {
         return Err(format!("{}: not an f32 model", model_path.display()).into());
@@ -129,7 +128,7 @@ fn main() -> Res<()> {
     );
 
     let mut arena = vec![0u8; arena_len(&cfg)];
-    let mut eng = Engine::new(&model, &mut arena, &seq.camera).map_err(|e| format!("{e:?}"))?;
+    let mut eng = Engine::new(model, &mut arena, &seq.camera).map_err(|e| format!("{e:?}"))?;
     if eng.voxel_pixels() != pix.as_slice() {
         return Err("the voxel-pixel table differs from the engine's".into());
     }

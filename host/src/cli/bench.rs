@@ -2,12 +2,11 @@
 use std::path::PathBuf;
 
 use slcf_core::kernels::{self, Kernels, REFERENCE};
-use slcf_core::model::ModelFile;
 
 use crate::bench::run as bench_run;
 use crate::frames::SequenceInputs;
 use crate::kitti::Dataset;
-use crate::model_io::{load_aligned, ModelIoError};
+use crate::model_io::LoadedModel;
 
 /// Which kernels to time.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -48,8 +47,8 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     if a.frames == 0 {
         return Err("--frames must be at least 1".into());
     }
-    let bytes = load_aligned(&a.model)?;
-    let model = ModelFile::parse(&bytes).map_err(|e| ModelIoError::parse(&a.model, e))?;
+    let loaded = LoadedModel::load(&a.model)?;
+    let model = loaded.file();
     let cfg = *model.config();
     let data = Dataset::open(&a.data)?;
     let seq = SequenceInputs::open(&data, &a.seq)?;
@@ -80,7 +79,7 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
         a.frames,
         a.kernels
     );
-    let r = bench_run(&model, &seq.camera, &frames, k, a.frames, !a.no_row_skip)
+    let r = bench_run(model, &seq.camera, &frames, k, a.frames, !a.no_row_skip)
         .map_err(|e| format!("engine on {} sequence {}: {e:?}", a.model.display(), a.seq))?;
     println!(
         "{:<14} {:>9} {:>7} {:>9} {:>8}",

@@ -3,10 +3,8 @@
 //! (`crate::weights`, `docs/weights.md`).
 use std::path::PathBuf;
 
-use slcf_core::model::ModelFile;
-
 use super::budget::ConfigName;
-use crate::model_io::{load_aligned, ModelIoError};
+use crate::model_io::{LoadedModel, ModelIoError};
 use crate::weights;
 
 /// A tensor file format `slcf export` writes and `slcf import` reads.
@@ -56,9 +54,9 @@ fn io(path: &std::path::Path) -> impl Fn(std::io::Error) -> ModelIoError + '_ {
 /// Writes the model's tensors and configuration as safetensors.
 pub fn export(a: ExportArgs) -> Result<(), Box<dyn std::error::Error>> {
     let Format::Safetensors = a.format;
-    let bytes = load_aligned(&a.model)?;
-    let model = ModelFile::parse(&bytes).map_err(|e| ModelIoError::parse(&a.model, e))?;
-    let st = weights::export(&model).map_err(|e| format!("{}: {e}", a.model.display()))?;
+    let loaded = LoadedModel::load(&a.model)?;
+    let model = loaded.file();
+    let st = weights::export(model).map_err(|e| format!("{}: {e}", a.model.display()))?;
     std::fs::write(&a.out, &st).map_err(io(&a.out))?;
     println!(
         "wrote {}: {} tensors, {} bytes ({:?} {})",

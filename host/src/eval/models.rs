@@ -8,22 +8,21 @@ use slcf_core::config::{Config, Precision, LAYERS};
 use slcf_core::model::{ModelFile, TensorId};
 
 use super::EvalError;
-use crate::model_io::{load_aligned, AlignedModelBytes, ModelIoError, ModelWriter, TensorData};
+use crate::model_io::{AlignedModelBytes, LoadedModel, ModelIoError, ModelWriter, TensorData};
 
 /// Reads `path` and checks it is an f32 model (the reference of every comparison).
 ///
 /// An int8 or f16 file is [`EvalError::NotFloatModel`]: `--model` takes the float model, the
 /// other precisions are derived from it (or given with `--int8`).
-pub fn load_float(path: &Path) -> Result<AlignedModelBytes, EvalError> {
-    let bytes = load_aligned(path)?;
-    let m = ModelFile::parse(bytes.as_bytes()).map_err(|e| ModelIoError::parse(path, e))?;
-    if m.precision() != Precision::F32 {
+pub fn load_float(path: &Path) -> Result<LoadedModel, EvalError> {
+    let m = LoadedModel::load(path)?;
+    if m.file().precision() != Precision::F32 {
         return Err(EvalError::NotFloatModel {
             path: path.to_path_buf(),
-            found: m.precision(),
+            found: m.file().precision(),
         });
     }
-    Ok(bytes)
+    Ok(m)
 }
 
 /// Reads `path` as the int8 model of the f32 model `reference` (read from `reference_path`):
@@ -32,16 +31,15 @@ pub fn load_int8(
     path: &Path,
     reference: &Config,
     reference_path: &Path,
-) -> Result<AlignedModelBytes, EvalError> {
-    let bytes = load_aligned(path)?;
-    let m = ModelFile::parse(bytes.as_bytes()).map_err(|e| ModelIoError::parse(path, e))?;
-    if m.precision() != Precision::Int8 {
+) -> Result<LoadedModel, EvalError> {
+    let m = LoadedModel::load(path)?;
+    if m.file().precision() != Precision::Int8 {
         return Err(EvalError::NotInt8Model {
             path: path.to_path_buf(),
-            found: m.precision(),
+            found: m.file().precision(),
         });
     }
-    let diff = config_differences(reference, m.config());
+    let diff = config_differences(reference, m.file().config());
     if !diff.is_empty() {
         return Err(EvalError::ConfigMismatch {
             int8: path.to_path_buf(),
@@ -49,7 +47,23 @@ pub fn load_int8(
             fields: diff,
         });
     }
-    Ok(bytes)
+    Ok(m)
+}
+
+/// Parses model bytes made in memory from the model at `source` (`what`: which conversion); a
+/// failure is a bug of the conversion, reported as [`EvalError::Convert`].
+pub fn in_memory(
+    source: &Path,
+    bytes: &[u8],
+    what: &'static str,
+) -> Result<LoadedModel, EvalError> {
+    LoadedModel::from_bytes(source, AlignedModelBytes::from_slice(bytes)).map_err(|e| match e {
+        ModelIoError::Parse { source, .. } => EvalError::Convert {
+            what,
+            why: format!("{source:?}"),
+        },
+        other => EvalError::from(other),
+    })
 }
 
 /// The configuration fields (other than the precision) in which `a` and `b` differ, each as

@@ -26,7 +26,7 @@ use super::qemu::{self, Target};
 use super::FwError;
 use crate::frames::{FrameData, SequenceInputs};
 use crate::kitti::Dataset;
-use crate::model_io::load_aligned;
+use crate::model_io::LoadedModel;
 
 /// What to run.
 #[derive(Clone, Debug)]
@@ -173,25 +173,18 @@ pub fn run(o: &Options) -> Result<Report, FwError> {
         p2: kcalib.p2(),
         tr: kcalib.tr,
     };
-    let model_bytes = match &o.model {
-        Some(p) => Some((p.clone(), load_aligned(p)?)),
-        None => None,
-    };
-    let model = match &model_bytes {
-        Some((p, b)) => {
-            let m = ModelFile::parse(b).map_err(|e| crate::model_io::ModelIoError::parse(p, e))?;
-            if !m.config().runs_on(&cfg) {
-                return Err(FwError::ModelConfig {
-                    path: p.clone(),
-                    target: t.name(),
-                    got: describe(m.config()),
-                    want: describe(&cfg),
-                });
-            }
-            Some(m)
+    let loaded = o.model.as_deref().map(LoadedModel::load).transpose()?;
+    if let Some(m) = &loaded {
+        if !m.file().config().runs_on(&cfg) {
+            return Err(FwError::ModelConfig {
+                path: m.path().to_path_buf(),
+                target: t.name(),
+                got: describe(m.file().config()),
+                want: describe(&cfg),
+            });
         }
-        None => None,
-    };
+    }
+    let model = loaded.as_ref().map(LoadedModel::file);
 
     // Requests, and the host inputs of the good frames.
     let mut stream = Vec::new();
@@ -287,7 +280,7 @@ pub fn run(o: &Options) -> Result<Report, FwError> {
     let defmt_log = qemu::decode_defmt(&elf, &workdir.join("defmt.bin"))?;
 
     // Host reference labels of the good frames.
-    let host_labels = reference(&cfg, model.as_ref(), &seq, &good)?;
+    let host_labels = reference(&cfg, model, &seq, &good)?;
 
     // Walk the answers.
     let proto = |index: usize, what: String| FwError::Protocol { index, what };

@@ -89,7 +89,10 @@ pub enum TrainError {
         /// What is wrong.
         why: String,
     },
-    /// A model file could not be read or does not match.
+    /// A model file could not be read or parsed (the error names the file).
+    #[error(transparent)]
+    ModelFile(#[from] crate::model_io::ModelIoError),
+    /// A model file does not match what is asked of it.
     #[error("model {path}: {why}")]
     Model {
         /// The model file.

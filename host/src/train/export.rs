@@ -6,11 +6,12 @@ use std::path::Path;
 use burn::module::Param;
 use burn::tensor::{Device, Tensor, TensorData};
 use slcf_core::config::{Config, LayerId, Precision, LAYERS};
-use slcf_core::model::writer::{AlignedBytes, ModelWriter, TensorData as WData};
-use slcf_core::model::{ModelFile, TensorId};
+use slcf_core::model::writer::{ModelWriter, TensorData as WData};
+use slcf_core::model::TensorId;
 
 use super::error::TrainError;
 use super::net::SlcfNet;
+use crate::model_io::LoadedModel;
 
 /// Serializes the network as a `.slcf` file of `precision` (`F32` or `F16`).
 pub fn to_slcf_bytes(net: &SlcfNet, cfg: &Config, precision: Precision) -> Result<Vec<u8>, String> {
@@ -86,12 +87,8 @@ pub fn load_slcf(path: &Path, device: &Device) -> Result<(SlcfNet, Config), Trai
         path: path.to_path_buf(),
         why,
     };
-    let raw = std::fs::read(path).map_err(|source| TrainError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    let bytes = AlignedBytes::from_slice(&raw);
-    let file = ModelFile::parse(bytes.as_bytes()).map_err(|e| bad(format!("{e:?}")))?;
+    let loaded = LoadedModel::load(path)?;
+    let file = loaded.file();
     let cfg = *file.config();
     let get = |l: LayerId| -> (Vec<f32>, Vec<f32>) {
         let w = match cfg.precision {

@@ -18,7 +18,6 @@ use std::path::Path;
 use burn::tensor::Tensor;
 use slcf_core::config::{Config, Precision};
 use slcf_core::model::quant::{ActId, QuantParams, ACTS};
-use slcf_core::model::ModelFile;
 
 use super::error::TrainError;
 
@@ -80,8 +79,8 @@ impl FakeQuant {
             path: path.to_path_buf(),
             why,
         };
-        let bytes = crate::model_io::load_checked(path).map_err(|e| bad(e.to_string()))?;
-        let file = ModelFile::parse(bytes.as_bytes()).map_err(|e| bad(format!("{e:?}")))?;
+        let loaded = crate::model_io::LoadedModel::load(path)?;
+        let file = loaded.file();
         if file.config().precision != Precision::Int8 {
             return Err(bad(format!(
                 "QAT needs an int8 file for its activation ranges; this one is {:?} \

@@ -356,6 +356,7 @@ fn dw_body(dyt: &[f32], xs: &[f32], acc: &mut [[f32; 8]; WB]) {
         // SAFETY: `j + 8 <= n = xs.len()` and `c * n + j + 8 <= WB * n <= dyt.len()`.
         let xv = unsafe { &*(xs.as_ptr().add(j) as *const [f32; 8]) };
         for (c, ac) in a.iter_mut().enumerate() {
+            // SAFETY: `c < WB`, so `c * n + j + 8 <= WB * n <= dyt.len()` (checked above).
             let dv = unsafe { &*(dyt.as_ptr().add(c * n + j) as *const [f32; 8]) };
             for l in 0..8 {
                 ac[l] = dv[l].mul_add(xv[l], ac[l]);
@@ -414,6 +415,7 @@ fn dw2_body(dyt: &[f32], xs0: &[f32], xs1: &[f32], acc: &mut [[[f32; 8]; WB]; 2]
                 )
             };
             for c in 0..4 {
+                // SAFETY: `(4 h + c) n + j + 8 <= WB n <= dyt.len()` (the bound stated above).
                 let dv = unsafe { &*(dyt.as_ptr().add((4 * h + c) * n + j) as *const [f32; 8]) };
                 for l in 0..8 {
                     a0[c][l] = dv[l].mul_add(x0[l], a0[c][l]);
