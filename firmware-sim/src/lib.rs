@@ -14,42 +14,31 @@
 //! defmt; on `target_os = "none"` the `platform` module provides semihosting and the defmt
 //! logger used by the `fw-a53` / `fw-m7` binaries.
 //!
-//! `unsafe` is allowed only where the hardware or a static buffer needs it: [`region`] (the
-//! statically allocated buffers handed out once) and `platform` (semihosting, the defmt logger,
-//! stack painting); every other module forbids it, and each `unsafe` block states why it is
-//! sound (`clippy::undocumented_unsafe_blocks` is denied in `Cargo.toml`).
+//! `unsafe` is denied crate-wide and allowed only where the hardware or a static buffer needs
+//! it: [`region`] (the statically allocated buffers handed out once) and `platform`
+//! (semihosting, the defmt logger, stack painting); each `unsafe` block states why it is sound
+//! (`clippy::undocumented_unsafe_blocks` is denied in `Cargo.toml`).
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
 #![deny(missing_docs)]
 #![deny(unsafe_code)]
 
 #[macro_use]
-#[forbid(unsafe_code)]
 mod log;
 
-#[forbid(unsafe_code)]
 pub mod app;
-#[forbid(unsafe_code)]
 pub mod clock;
-#[forbid(unsafe_code)]
 pub mod cobs;
-#[forbid(unsafe_code)]
 pub mod infer;
 #[allow(unsafe_code)]
 pub mod region;
-#[forbid(unsafe_code)]
 pub mod rle;
-#[forbid(unsafe_code)]
 pub mod rx;
-#[forbid(unsafe_code)]
 pub mod tx;
-#[forbid(unsafe_code)]
 pub mod wire;
 
 #[cfg(feature = "std")]
-#[forbid(unsafe_code)]
 pub mod codec;
 #[cfg(feature = "std")]
-#[forbid(unsafe_code)]
 pub mod sim;
 
 #[cfg(target_os = "none")]

@@ -24,44 +24,26 @@
 //! Backend: burn 0.22.1's pure-Rust `flex` CPU backend (with autodiff for training); with the
 //! `gpu` cargo feature, `--gpu` selects burn's CUDA backend instead.
 
-#[forbid(unsafe_code)]
 pub mod ckpt;
-#[forbid(unsafe_code)]
 pub mod error;
-#[forbid(unsafe_code)]
 pub mod eval;
-#[forbid(unsafe_code)]
 pub mod export;
-#[forbid(unsafe_code)]
 pub mod fake_quant;
 // The hand-written training kernels: the one place of this crate allowed `unsafe`.
 #[allow(unsafe_code)]
 pub mod fast;
-#[forbid(unsafe_code)]
 pub mod frame;
-#[forbid(unsafe_code)]
 pub mod ground_truth;
-#[forbid(unsafe_code)]
 pub mod loss;
-#[forbid(unsafe_code)]
 pub mod net;
-#[forbid(unsafe_code)]
 pub mod options;
-#[forbid(unsafe_code)]
 pub mod plot;
-#[forbid(unsafe_code)]
 pub mod prepare;
-#[forbid(unsafe_code)]
 pub mod qat;
-#[forbid(unsafe_code)]
 pub mod reference;
-#[forbid(unsafe_code)]
 pub mod run;
-#[forbid(unsafe_code)]
 pub mod schedule;
-#[forbid(unsafe_code)]
 pub mod step;
-#[forbid(unsafe_code)]
 pub mod validate;
 
 /// The burn device type the trainer runs on (`Device::flex()` = the CPU backend), re-exported
