@@ -102,6 +102,9 @@ fn demo_writes_report_predictions_and_pictures() {
         assert_eq!(c.pairs, 1);
         assert!(c.scores.voxels > 0);
         assert!(p.time_ms_median.is_some_and(|t| t > 0.0));
+        let (t, fps) = (p.time_ms_median.unwrap(), p.frames_per_second.unwrap());
+        assert!((fps * t - 1e3).abs() < 1e-6, "{fps} frames/s at {t} ms");
+        assert!((p.seq08_estimate_s.unwrap() - 4.071 * t).abs() < 1e-6);
         if p.precision == "f32" {
             assert!(p.agreement.is_none() && p.sqnr.is_empty());
         } else {

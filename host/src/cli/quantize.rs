@@ -35,7 +35,9 @@ pub struct Args {
     /// Cross-layer equalization.
     #[command(flatten)]
     pub eq: EqualizeArgs,
-    /// Also write the equalized float model (same function as --model) to this file.
+    /// Also write the equalized float model (same function as --model) to this file (feature
+    /// `studies`: the input of the quantization studies of models/README.md).
+    #[cfg(feature = "studies")]
     #[arg(long, conflicts_with = "no_equalize")]
     pub save_equalized: Option<PathBuf>,
     /// Output int8 `.slcf` file.
@@ -132,7 +134,11 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
         ProgressStyle::with_template("{spinner} calibrating {msg} [{elapsed}]")
             .unwrap_or_else(|_| ProgressStyle::default_spinner()),
     );
-    let eq = a.eq.options(a.save_equalized.clone());
+    #[cfg(feature = "studies")]
+    let save_equalized = a.save_equalized.clone();
+    #[cfg(not(feature = "studies"))]
+    let save_equalized = None;
+    let eq = a.eq.options(save_equalized);
     let mut n = 0usize;
     let q = quantize_file(
         &a.model,

@@ -113,10 +113,6 @@ pub struct Args {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
-    /// After training, fit an offset of the empty-class bias that maximizes the completion IoU
-    /// on the training frames (post-hoc calibration of the occupancy threshold).
-    #[arg(long)]
-    pub calibrate_empty: bool,
     /// Stop training after this many minutes of wall-clock time (then validate and export).
     #[arg(long)]
     pub max_minutes: Option<f64>,
@@ -127,6 +123,26 @@ pub struct Args {
     /// With --init-from: the step the run starts at (continues the lr schedule and pair order).
     #[arg(long, default_value_t = 0)]
     pub start_step: u64,
+    /// The study-only options (feature `studies`): QAT, distillation, the empty-bias fit.
+    #[cfg(feature = "studies")]
+    #[command(flatten)]
+    pub studies: StudyArgs,
+    /// Implementation of the convs and the loss: `fast` (hand-written kernels inside burn's
+    /// autodiff) or `burn` (burn's own ops, the reference; several times slower).
+    #[arg(long, value_enum, default_value_t = OpsArg::Fast)]
+    pub ops: OpsArg,
+    /// Also copy the exported f32 model to this path.
+    #[arg(long)]
+    pub export: Option<PathBuf>,
+}
+
+/// Options of `slcf train` that belong to studies, not to the shipped recipe (cargo feature
+/// `studies`): quantization-aware training and distillation (measured in models/README.md
+/// "Quantization": neither reached the int8 agreement bar) and the post-hoc empty-bias fit
+/// (measured and rejected).
+#[cfg(feature = "studies")]
+#[derive(clap::Args, Debug)]
+pub struct StudyArgs {
     /// Quantization-aware training: an int8 .slcf (from `slcf quantize`) whose activation
     /// ranges the fake-quantized forward uses; each step adds --qat-weight x KL(float ||
     /// fake-quant) to the loss, and validation reports their label agreement.
@@ -145,13 +161,22 @@ pub struct Args {
     /// weighs each L1 voxel by 0.1 + its share in the camera FoV, times 1 + this if occupied).
     #[arg(long, default_value_t = 4.0)]
     pub qat_occupied_weight: f32,
-    /// Implementation of the convs and the loss: `fast` (hand-written kernels inside burn's
-    /// autodiff) or `burn` (burn's own ops, the reference; several times slower).
-    #[arg(long, value_enum, default_value_t = OpsArg::Fast)]
-    pub ops: OpsArg,
-    /// Also copy the exported f32 model to this path.
+    /// After training, fit an offset of the empty-class bias that maximizes the completion IoU
+    /// on the training frames (post-hoc calibration of the occupancy threshold).
     #[arg(long)]
-    pub export: Option<PathBuf>,
+    pub calibrate_empty: bool,
+}
+
+#[cfg(feature = "studies")]
+impl StudyArgs {
+    /// Copies the study options into `o`.
+    fn apply(&self, o: &mut TrainOptions) {
+        o.qat = self.qat.clone();
+        o.qat_weight = self.qat_weight;
+        o.qat_teacher = self.qat_teacher.clone();
+        o.qat_occupied_weight = self.qat_occupied_weight;
+        o.calibrate_empty = self.calibrate_empty;
+    }
 }
 
 /// The sequences present under `root` other than the validation ones (the default
@@ -190,10 +215,8 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     o.class_weight_power = a.class_weight_power;
     o.burn_in = a.burn_in;
     o.burn_in_init = a.burn_in_init;
-    o.qat = a.qat;
-    o.qat_weight = a.qat_weight;
-    o.qat_teacher = a.qat_teacher;
-    o.qat_occupied_weight = a.qat_occupied_weight;
+    #[cfg(feature = "studies")]
+    a.studies.apply(&mut o);
     o.ops = match a.ops {
         OpsArg::Fast => crate::train::fast::OpSet::Fast,
         OpsArg::Burn => crate::train::fast::OpSet::Burn,
@@ -212,7 +235,6 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     o.flip = !a.no_flip;
     o.quiet = a.quiet;
     o.max_secs = a.max_minutes.map(|m| m * 60.0);
-    o.calibrate_empty = a.calibrate_empty;
     o.init_from = a.init_from;
     o.start_step = a.start_step;
     let s = train(&o)?;

@@ -112,7 +112,7 @@ impl Column {
     /// The finished report, with the median time over every frame run.
     pub(super) fn finish(self, sqnr: Vec<LayerSqnr>) -> PrecisionReport {
         let mut pr = self.acc.finish(sqnr);
-        pr.time_ms_median = median(&self.times);
+        pr.set_time_ms_median(median(&self.times));
         pr
     }
 }

@@ -6,7 +6,7 @@
 //! per-layer SQNR, time per frame and the per-frame scores. Every heading names the
 //! ground-truth kind.
 
-use super::model::{PrecisionReport, Report, Scores};
+use super::model::{PrecisionReport, Report, Scores, SEQ08_FRAMES};
 use slcf_core::classes::NAMES;
 use std::fmt::Write;
 
@@ -65,6 +65,16 @@ fn table_one(out: &mut String, report: &Report, region: impl Fn(&PrecisionReport
         let mut cells = vec![esc(&p.precision), pct(s.iou), pct(s.miou)];
         cells.extend(s.class_iou.iter().map(|&v| pct(v)));
         row(out, &cells);
+    }
+}
+
+/// `secs` as `1 h 02 min`, `12 min 05 s` or `42 s`.
+pub fn duration(secs: f64) -> String {
+    let s = secs.max(0.0).round() as u64;
+    match (s / 3600, s / 60 % 60, s % 60) {
+        (0, 0, sec) => format!("{sec} s"),
+        (0, m, sec) => format!("{m} min {sec:02} s"),
+        (h, m, _) => format!("{h} h {m:02} min"),
     }
 }
 
@@ -278,6 +288,8 @@ pub fn to_markdown(report: &Report) -> String {
             &[
                 "precision".to_string(),
                 "median ms / frame".into(),
+                "frames / s".into(),
+                format!("{SEQ08_FRAMES} frames (SemanticKITTI 08)"),
                 "frames".into(),
             ],
             true,
@@ -286,8 +298,18 @@ pub fn to_markdown(report: &Report) -> String {
             let t = p
                 .time_ms_median
                 .map_or_else(|| "-".into(), |t| format!("{t:.1}"));
-            row(&mut o, &[esc(&p.precision), t, p.frames.len().to_string()]);
+            let fps = p
+                .frames_per_second
+                .map_or_else(|| "-".into(), |f| format!("{f:.2}"));
+            let est = p.seq08_estimate_s.map_or_else(|| "-".into(), duration);
+            let n = p.frames.len().to_string();
+            row(&mut o, &[esc(&p.precision), t, fps, est, n]);
         }
+        let _ = writeln!(
+            o,
+            "\nThe estimate is the inference time alone at the median rate (no scoring, pictures \
+             or I/O)."
+        );
     }
 
     let _ = writeln!(o, "\n## Per frame, in the camera FoV ({gt})\n");
@@ -329,4 +351,17 @@ pub fn to_markdown(report: &Report) -> String {
         }
     }
     o
+}
+
+#[cfg(test)]
+mod tests {
+    use super::duration;
+
+    #[test]
+    fn durations_read_as_hours_minutes_or_seconds() {
+        assert_eq!(duration(42.4), "42 s");
+        assert_eq!(duration(725.0), "12 min 05 s");
+        assert_eq!(duration(3600.0 + 125.0), "1 h 02 min");
+        assert_eq!(duration(-3.0), "0 s");
+    }
 }

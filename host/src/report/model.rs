@@ -196,6 +196,28 @@ pub struct PrecisionReport {
     /// Median inference time per frame, ms.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub time_ms_median: Option<f64>,
+    /// Frames per second at that median (`1000 / time_ms_median`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frames_per_second: Option<f64>,
+    /// Seconds a sequence of [`SEQ08_FRAMES`] frames (the size of SemanticKITTI's validation
+    /// sequence 08) would take at that rate, inference only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seq08_estimate_s: Option<f64>,
+}
+
+/// Frames of SemanticKITTI sequence 08 (the validation sequence), the size the report's time
+/// estimate is for.
+pub const SEQ08_FRAMES: usize = 4071;
+
+impl PrecisionReport {
+    /// Sets the median time per frame (ms) and the rates that follow from it: frames per second
+    /// and the time of a [`SEQ08_FRAMES`]-frame sequence.
+    pub fn set_time_ms_median(&mut self, median_ms: Option<f64>) {
+        let t = median_ms.filter(|t| t.is_finite() && *t > 0.0);
+        self.time_ms_median = median_ms;
+        self.frames_per_second = t.map(|t| 1e3 / t);
+        self.seq08_estimate_s = t.map(|t| t * SEQ08_FRAMES as f64 / 1e3);
+    }
 }
 
 /// The whole report of one `slcf eval` run.
@@ -388,7 +410,7 @@ impl PrecisionAccumulator {
             .agree_ref
             .as_deref()
             .map(|r| AgreementReport::from_confusions(r, &self.agree_all, &self.agree_fov));
-        PrecisionReport {
+        let mut r = PrecisionReport {
             precision: self.name,
             fov: Scores::from_confusion(&self.fov, true),
             full: Scores::from_confusion(&self.full, true),
@@ -397,8 +419,12 @@ impl PrecisionAccumulator {
             agreement,
             sqnr,
             agreement_by_margin: Vec::new(),
-            time_ms_median: median(&self.times),
-        }
+            time_ms_median: None,
+            frames_per_second: None,
+            seq08_estimate_s: None,
+        };
+        r.set_time_ms_median(median(&self.times));
+        r
     }
 }
 
@@ -466,6 +492,19 @@ mod tests {
         assert_eq!(median(&[3.0, 1.0, 2.0]), Some(2.0));
         assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), Some(2.5));
         assert_eq!(median(&[f64::NAN, 5.0]), Some(5.0));
+    }
+
+    #[test]
+    fn time_gives_frames_per_second_and_the_seq08_estimate() {
+        let mut r = PrecisionAccumulator::new("int8").finish(Vec::new());
+        r.set_time_ms_median(Some(250.0));
+        assert_eq!(r.frames_per_second, Some(4.0));
+        assert_eq!(r.seq08_estimate_s, Some(0.25 * SEQ08_FRAMES as f64));
+        // No time, or one that cannot be a rate: no rates either.
+        for t in [None, Some(0.0), Some(f64::NAN)] {
+            r.set_time_ms_median(t);
+            assert_eq!((r.frames_per_second, r.seq08_estimate_s), (None, None));
+        }
     }
 
     #[test]

@@ -5,8 +5,8 @@
 //! transposed (rows = classes, columns = precisions) so it fits a terminal; between them, one
 //! line per compared precision with its occupied-voxel agreement by the f32 top-2 margin.
 
-use super::markdown::{opt_pct, pct};
-use super::model::Report;
+use super::markdown::{duration, opt_pct, pct};
+use super::model::{Report, SEQ08_FRAMES};
 use std::fmt::Write;
 
 /// Lays out `rows` (the first is the header) in columns separated by two spaces, with a rule
@@ -75,6 +75,7 @@ pub fn to_table(report: &Report) -> String {
         s("cons IoU"),
         s("cons mIoU"),
         s("ms/frame"),
+        s("frames/s"),
     ]];
     for p in &report.precisions {
         let a = p.agreement.as_ref();
@@ -93,9 +94,23 @@ pub fn to_table(report: &Report) -> String {
             opt_pct(c.map(|c| c.scores.miou)),
             p.time_ms_median
                 .map_or_else(|| "-".into(), |t| format!("{t:.1}")),
+            p.frames_per_second
+                .map_or_else(|| "-".into(), |f| format!("{f:.2}")),
         ]);
     }
     o.push_str(&align(&rows));
+    let estimates: Vec<String> = report
+        .precisions
+        .iter()
+        .filter_map(|p| Some(format!("{} {}", p.precision, duration(p.seq08_estimate_s?))))
+        .collect();
+    if !estimates.is_empty() {
+        let _ = writeln!(
+            o,
+            "a {SEQ08_FRAMES}-frame sequence (SemanticKITTI 08) at these rates, inference only: {}",
+            estimates.join(", ")
+        );
+    }
     for p in report.precisions.iter() {
         if p.agreement_by_margin.is_empty() {
             continue;
