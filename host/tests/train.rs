@@ -410,7 +410,8 @@ fn pixel_labels_follow_the_sparse_depth_projection() {
     let seq = ds.sequence("00").expect("seq 00");
     let cfg = TrainOptions::new(root.clone(), root.clone(), 1).config();
     let frame = seq.frames()[0];
-    let pf = slcf_host::train::prepare::prepare_frame(&cfg, seq, frame).expect("prepare");
+    let inputs = slcf_host::frames::SequenceInputs::open(&ds, "00").expect("seq 00 inputs");
+    let pf = slcf_host::train::prepare::prepare_frame(&cfg, &inputs, frame).expect("prepare");
     let calib = seq.calib().expect("calib");
     let cam = slcf_core::camera::Camera::new(&calib.p2(), &calib.tr).expect("camera");
     let scan = seq.scan(frame).expect("scan");

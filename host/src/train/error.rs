@@ -89,6 +89,10 @@ pub enum TrainError {
         /// What is wrong.
         why: String,
     },
+    /// A frame could not be turned into engine inputs (names the sequence and frame); a
+    /// SemanticKITTI file that cannot be read is [`TrainError::Kitti`] instead.
+    #[error(transparent)]
+    Frame(crate::frames::FrameError),
     /// A model file could not be read or parsed (the error names the file).
     #[error(transparent)]
     ModelFile(#[from] crate::model_io::ModelIoError),
@@ -108,4 +112,13 @@ pub enum TrainError {
         /// The encoder's message.
         why: String,
     },
+}
+
+impl From<crate::frames::FrameError> for TrainError {
+    fn from(e: crate::frames::FrameError) -> Self {
+        match e {
+            crate::frames::FrameError::Kitti(k) => TrainError::Kitti(k),
+            other => TrainError::Frame(other),
+        }
+    }
 }

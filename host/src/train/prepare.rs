@@ -19,14 +19,14 @@ use slcf_core::classes::learning_map;
 use slcf_core::config::Config;
 use slcf_core::fov::voxel_pixel_table;
 use slcf_core::grid::Grid;
-use slcf_core::pose::{cur_to_prev, velo_pose, Rigid};
-use slcf_core::sparse_depth::project_scan;
+use slcf_core::pose::{cur_to_prev, Rigid};
 use slcf_core::warp::warp_map;
 
 use super::error::TrainError;
 use super::frame::{PreparedFrame, NO_LABEL, NO_PIXEL, OUTSIDE};
 use super::options::TrainOptions;
-use crate::kitti::{Dataset, Sequence};
+use crate::frames::SequenceInputs;
+use crate::kitti::Dataset;
 
 /// Prepared frames of the training and validation sequences, each sequence in frame order.
 pub struct Prepared {
@@ -39,10 +39,6 @@ pub struct Prepared {
 /// Version of the cache content; bump when any preparation step changes.
 const CACHE_VERSION: u32 = 2;
 
-fn camera(calib: &crate::kitti::Calib) -> Result<Camera, String> {
-    Camera::new(&calib.p2(), &calib.tr).map_err(|e| format!("camera: {e:?}"))
-}
-
 /// Voxel-to-pixel (image space) and voxel-depth tables of the grid at scale 1:`scale`
 /// (`slcf_core::fov::voxel_pixel_table`, the same bits the engine computes).
 fn vox_tables(cfg: &Config, cam: &Camera, scale: usize) -> Result<(Vec<u32>, Vec<u16>), String> {
@@ -54,18 +50,9 @@ fn vox_tables(cfg: &Config, cam: &Camera, scale: usize) -> Result<(Vec<u32>, Vec
     Ok((pix, dep))
 }
 
-/// Sparse depth at image space: the nearest LiDAR return per pixel (`project_scan`).
-fn sparse_depth(cfg: &Config, cam: &Camera, scan: &crate::kitti::Scan) -> Result<Vec<u16>, String> {
-    let pts: Vec<f32> = scan.points.iter().flatten().copied().collect();
-    let mut out = vec![0u16; cfg.image().len()];
-    project_scan(cam, &pts, cfg.img_div as usize, &mut out)
-        .map_err(|e| format!("sparse depth: {e:?}"))?;
-    Ok(out)
-}
-
 /// Pixel labels at image space (the auxiliary 2D loss's target, [`PreparedFrame::pix_labels`]):
 /// the `learning_map` class of the nearest LiDAR return per pixel, projected as
-/// [`project_scan`] projects depth (same camera, same crop, same nearest-wins rule);
+/// [`project_scan`](slcf_core::sparse_depth::project_scan) projects depth (same camera, same crop, same nearest-wins rule);
 /// [`NO_LABEL`] where no return landed or the nearest one is unlabelled (class 0).
 /// `labels` holds one raw SemanticKITTI label per point (lower 16 bits: semantic id).
 pub fn pixel_labels(
@@ -156,77 +143,74 @@ fn cache_path(data: &Path, cache: &Path, cfg: &Config, seq: &str, frame: u32) ->
         .join(format!("{frame:06}.bin"))
 }
 
-/// The LiDAR-frame pose `T_velo = Tr^-1 * Pose * Tr` of a frame (`slcf_core::pose::velo_pose`),
-/// row-major 4x4.
-fn t_velo(calib: &crate::kitti::Calib, pose: &[f64; 12]) -> Result<[f64; 16], String> {
-    let tr = Rigid::from_3x4(&calib.tr).map_err(|e| format!("Tr: {e:?}"))?;
-    let p = Rigid::from_3x4(pose).map_err(|e| format!("pose: {e:?}"))?;
-    let m = velo_pose(&p, &tr).matrix();
-    let mut o = [0.0; 16];
-    for r in 0..4 {
-        o[r * 4..r * 4 + 4].copy_from_slice(&m[r]);
-    }
-    Ok(o)
-}
-
-/// Prepares one frame (no cache).
+/// Prepares one frame (no cache). The engine inputs (network image, sparse depth, LiDAR pose)
+/// come from [`SequenceInputs::load`], the same bytes every other consumer feeds the engine;
+/// the rest (labels, depth prior, voxel tables, ground truth) is training's own.
 pub fn prepare_frame(
     cfg: &Config,
-    seq: &Sequence,
+    seq: &SequenceInputs,
     frame: u32,
 ) -> Result<PreparedFrame, TrainError> {
+    let kseq = seq.sequence();
     let prep = |what: String| TrainError::Prepare {
-        seq: seq.name().to_string(),
+        seq: seq.name.clone(),
         frame,
         what,
     };
-    if !seq.has_labels(frame) {
-        return Err(TrainError::MissingLabels {
-            seq: seq.name().to_string(),
-            frame,
-            path: seq.labels_path(frame),
-        });
+    let missing_labels = || TrainError::MissingLabels {
+        seq: seq.name.clone(),
+        frame,
+        path: kseq.labels_path(frame),
+    };
+    if !kseq.has_labels(frame) {
+        return Err(missing_labels());
     }
-    let calib = seq.calib()?;
-    let poses = seq.poses()?;
-    let pose = seq.pose_of(&poses, frame)?;
-    let cam = camera(&calib).map_err(prep)?;
-    let img = seq.image(frame)?.network_input(cfg.img_div)?;
+    let inputs = seq.load(cfg, frame)?;
     let dims = cfg.image();
-    if img.width != dims.w || img.height != dims.h {
+    if inputs.image.len() != 3 * dims.len() || inputs.sparse_depth.len() != dims.len() {
         return Err(prep(format!(
-            "network image is {}x{}, expected {}x{}",
-            img.width, img.height, dims.w, dims.h
+            "network image of {} bytes and sparse depth of {} pixels, expected {}x{}",
+            inputs.image.len(),
+            inputs.sparse_depth.len(),
+            dims.w,
+            dims.h
         )));
     }
-    let scan = seq.scan(frame)?;
-    let sparse = sparse_depth(cfg, &cam, &scan).map_err(prep)?;
-    let point_labels =
-        seq.labels(frame, scan.points.len())?
-            .ok_or_else(|| TrainError::MissingLabels {
-                seq: seq.name().to_string(),
-                frame,
-                path: seq.labels_path(frame),
-            })?;
-    let pix_labels = pixel_labels(cfg, &cam, &scan, &point_labels).map_err(prep)?;
+    let cam = &seq.camera;
+    let scan = kseq.scan(frame)?;
+    let point_labels = kseq
+        .labels(frame, scan.points.len())?
+        .ok_or_else(missing_labels)?;
+    let pix_labels = pixel_labels(cfg, cam, &scan, &point_labels).map_err(prep)?;
     let mut prior = vec![0u16; dims.len()];
     let mut scratch = vec![0u16; dims.len()];
-    slcf_core::depth_prior::complete(&sparse, dims.w, dims.h, &mut prior, &mut scratch)
-        .map_err(|e| prep(format!("depth prior: {e:?}")))?;
-    let (vox_pix, vox_depth) = vox_tables(cfg, &cam, cfg.grid_scale(0)).map_err(prep)?;
+    slcf_core::depth_prior::complete(
+        &inputs.sparse_depth,
+        dims.w,
+        dims.h,
+        &mut prior,
+        &mut scratch,
+    )
+    .map_err(|e| prep(format!("depth prior: {e:?}")))?;
+    let (vox_pix, vox_depth) = vox_tables(cfg, cam, cfg.grid_scale(0)).map_err(prep)?;
     let vox_prior = vox_pix
         .iter()
         .map(|&p| if p == NO_PIXEL { 0 } else { prior[p as usize] })
         .collect();
-    let (fov_pix, _) = vox_tables(cfg, &cam, 1).map_err(prep)?;
+    let (fov_pix, _) = vox_tables(cfg, cam, 1).map_err(prep)?;
     let fov_full = fov_pix.iter().map(|&p| u8::from(p != NO_PIXEL)).collect();
     let gt =
-        super::ground_truth::build(seq, frame).map_err(|e| prep(format!("ground truth: {e}")))?;
+        super::ground_truth::build(kseq, frame).map_err(|e| prep(format!("ground truth: {e}")))?;
     let labels_l1 = downsample_labels(cfg, &gt.labels);
+    let m = inputs.pose.matrix();
+    let mut t_velo = [0.0; 16];
+    for (r, row) in m.iter().enumerate() {
+        t_velo[r * 4..r * 4 + 4].copy_from_slice(row);
+    }
     Ok(PreparedFrame {
-        seq: seq.name().to_string(),
+        seq: seq.name.clone(),
         frame,
-        image: img.rgb,
+        image: inputs.image,
         img_w: dims.w as u32,
         img_h: dims.h as u32,
         vox_pix,
@@ -236,7 +220,7 @@ pub fn prepare_frame(
         labels_full: gt.labels,
         scan_occ: gt.scan_occupancy,
         fov_full,
-        t_velo: t_velo(&calib, &pose).map_err(prep)?,
+        t_velo,
         pix_labels,
     })
 }
@@ -260,24 +244,23 @@ pub fn load_sequence(
     max_frames: Option<usize>,
     cache: &Path,
 ) -> Result<Vec<PreparedFrame>, TrainError> {
-    let seq = ds.sequence(name).map_err(|_| TrainError::MissingSequence {
+    ds.sequence(name).map_err(|_| TrainError::MissingSequence {
         root: ds.root().to_path_buf(),
         seq: name.to_string(),
     })?;
-    // Fail early and clearly on a sequence without poses or calibration.
-    seq.calib()?;
-    seq.poses()?;
-    let mut frames = seq.frames().to_vec();
+    // Calibration and poses once per sequence (a sequence without them fails here, clearly).
+    let seq = SequenceInputs::open(ds, name)?;
+    let mut frames = seq.frames.clone();
     if let Some(n) = max_frames {
         frames.truncate(n);
     }
     let mut v = Vec::new();
     for f in frames {
-        let path = cache_path(ds.root(), cache, cfg, seq.name(), f);
+        let path = cache_path(ds.root(), cache, cfg, &seq.name, f);
         let pf = match PreparedFrame::load(&path).filter(|p| p.fits(cfg)) {
             Some(p) => p,
             None => {
-                let p = prepare_frame(cfg, seq, f)?;
+                let p = prepare_frame(cfg, &seq, f)?;
                 p.save(&path)?;
                 p
             }
