@@ -563,9 +563,8 @@ fn frame_list(opts: &EvalOptions, seq: &SequenceInputs) -> Result<Vec<u32>, Eval
 
 /// Runs the evaluation of `opts`, writes everything under `opts.out` and returns the report.
 ///
-/// Stages: the models ([`Models`]), one engine per precision ([`pass::Runner`]), one pass over
-/// the frames in order ([`pass::Pass::frame`]), the per-precision reports with their charts
-/// ([`finish_reports`]), the report files.
+/// Stages: the models (f32, f16, int8), one engine per precision, one pass over the frames in
+/// order (module `eval::pass`), the per-precision reports with their charts, the report files.
 pub fn evaluate(
     opts: &EvalOptions,
     progress: &mut dyn FnMut(Progress<'_>),

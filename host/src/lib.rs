@@ -6,7 +6,7 @@
 //!   import / export), [`synth`] (random-weight models for tests), [`quantize`] (post-training
 //!   int8), `train` (burn training and the float reference; feature `train`);
 //! - running the engine: [`eval`] (accuracy against quantization), [`report`] and
-//!   [`pictures`] (its report.md / report.json / PNGs), [`bench`] (per-stage timing),
+//!   [`pictures`] (its report.md / report.json / PNGs), [`mod@bench`] (per-stage timing),
 //!   [`threads`] (the two-thread kernel split), [`demo`] (the shipped excerpt end to end),
 //!   [`fw`] (the firmware in QEMU compared with the host engine);
 //! - [`cli`]: the `slcf` command line, one submodule per subcommand.
