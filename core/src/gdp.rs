@@ -299,9 +299,9 @@ pub fn gdp_f32(
 /// The int8 GDP: laterals int8 sharing `q.lat_zp`, output int8 with zero point `q.out_zp`
 /// (written outside the FoV), integer only (see [`GdpQuant`]). Same layouts as [`gdp_f32`].
 ///
-/// On aarch64 the 8-channel case (SLCF-S) computes each voxel's channels with NEON
-/// (`kernels::neon::gdp`); elsewhere, and for other channel counts, [`gdp_int8_scalar`]'s
-/// loop. Both give the same bits (tested through the lane emulation).
+/// Runs on the best kernels of this target (`Kernels::gdp_int8` of [`crate::kernels::select`]):
+/// the NEON kernels compute the 8-channel case (SLCF-S) with vectors ([`gdp_int8_neon`]), every
+/// other target and channel count [`gdp_int8_scalar`]'s loop. Both give the same bits.
 pub fn gdp_int8(
     cfg: &Config,
     q: &GdpQuant<'_>,
@@ -311,8 +311,22 @@ pub fn gdp_int8(
     vox_depth: &[u16],
     out: &mut [i8],
 ) -> Result<(), GdpError> {
-    let io = (lat, depth, vox_pix, vox_depth);
-    gdp_int8_impl(cfg, q, io, out, cfg!(target_arch = "aarch64"))
+    crate::kernels::select().gdp_int8(cfg, q, lat, depth, vox_pix, vox_depth, out)
+}
+
+/// [`gdp_int8_scalar`] with each voxel's channels computed by the NEON lanes in the 8-channel
+/// case (`kernels::neon`'s `Kernels::gdp_int8`; on the host the lane emulation, in tests).
+#[cfg(any(target_arch = "aarch64", test))]
+pub fn gdp_int8_neon(
+    cfg: &Config,
+    q: &GdpQuant<'_>,
+    lat: [&[i8]; 3],
+    depth: &[u16],
+    vox_pix: &[u32],
+    vox_depth: &[u16],
+    out: &mut [i8],
+) -> Result<(), GdpError> {
+    gdp_int8_impl(cfg, q, (lat, depth, vox_pix, vox_depth), out, true)
 }
 
 /// The scalar twin of [`gdp_int8`] (the reference its vector path is tested against).

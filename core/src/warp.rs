@@ -91,12 +91,15 @@ impl WarpXform {
 
 /// Writes the warp map of `grid` (`grid.len()` entries, flat order: previous-grid flat index
 /// or [`OUTSIDE`]) and returns the number of current voxels that land inside.
+///
+/// The scalar map ([`warp_map_scalar`]); the engine computes its maps through
+/// `Kernels::warp_map`, which gives the same bits with each target's vectors.
 pub fn warp_map(grid: &Grid, cur_to_prev: &Rigid, out: &mut [u32]) -> Result<usize, WarpError> {
-    warp_map_xform(&WarpXform::new(grid, cur_to_prev), out)
+    warp_map_scalar(&WarpXform::new(grid, cur_to_prev), out)
 }
 
-/// [`warp_map`] from a prepared [`WarpXform`].
-pub fn warp_map_xform(x: &WarpXform, out: &mut [u32]) -> Result<usize, WarpError> {
+/// Checks that `out` has one entry per voxel of `x`'s grid.
+fn check_len(x: &WarpXform, out: &[u32]) -> Result<(), WarpError> {
     let n = x.grid.len();
     if out.len() != n {
         return Err(WarpError::BadLen {
@@ -104,16 +107,27 @@ pub fn warp_map_xform(x: &WarpXform, out: &mut [u32]) -> Result<usize, WarpError
             got: out.len(),
         });
     }
-    #[cfg(target_arch = "aarch64")]
-    if let Some(inside) = warp_map_vector(x, out) {
-        return Ok(inside);
-    }
-    Ok(warp_map_scalar(x, out))
+    Ok(())
+}
+
+/// The warp map of a prepared [`WarpXform`], voxel by voxel: the reference every vector map
+/// is tested against (`Kernels::warp_map`'s default).
+pub fn warp_map_scalar(x: &WarpXform, out: &mut [u32]) -> Result<usize, WarpError> {
+    check_len(x, out)?;
+    Ok(map_scalar(x, out))
+}
+
+/// [`warp_map_scalar`] 4 voxels of a z row at a time ([`map_vector`]; the NEON kernels'
+/// `Kernels::warp_map`), voxel by voxel for grids whose rows it does not take.
+#[cfg(any(target_arch = "aarch64", test))]
+pub fn warp_map_neon(x: &WarpXform, out: &mut [u32]) -> Result<usize, WarpError> {
+    check_len(x, out)?;
+    Ok(map_vector(x, out).unwrap_or_else(|| map_scalar(x, out)))
 }
 
 /// The voxel-by-voxel map (`out.len()` checked by the caller): the scalar twin of
-/// [`warp_map_vector`].
-fn warp_map_scalar(x: &WarpXform, out: &mut [u32]) -> usize {
+/// [`map_vector`].
+fn map_scalar(x: &WarpXform, out: &mut [u32]) -> usize {
     let [dx, dy, dz] = x.grid.dims();
     let mut cells = out.iter_mut();
     let mut inside = 0usize;
@@ -147,7 +161,7 @@ const MAX_Z: usize = 32;
 /// [`Grid::index_of`], and the flat index. `None` (nothing written) for rows that are not a
 /// multiple of 4 long or longer than [`MAX_Z`]; `out` has `grid.len()` entries.
 #[cfg(any(target_arch = "aarch64", test))]
-fn warp_map_vector(x: &WarpXform, out: &mut [u32]) -> Option<usize> {
+fn map_vector(x: &WarpXform, out: &mut [u32]) -> Option<usize> {
     use crate::kernels::neon::lanes as l;
     let g = x.grid;
     let [dx, dy, dz] = g.dims();
@@ -269,7 +283,7 @@ mod tests {
         let c2p = cur_to_prev(&velo_pose(&Rigid::identity(), &tr), &velo_pose(&pose1, &tr));
         let x = WarpXform::new(&g, &c2p);
         let mut out = vec![0u32; g.len()];
-        let n = warp_map_xform(&x, &mut out).unwrap();
+        let n = warp_map_scalar(&x, &mut out).unwrap();
         assert!(n > g.len() * 9 / 10 && n < g.len(), "{n}");
         for (f, &got) in out.iter().enumerate() {
             assert_eq!(x.map_flat(f).map_or(OUTSIDE, |v| v as u32), got);
@@ -351,9 +365,9 @@ mod tests {
             for t in &motions {
                 let x = WarpXform::new(&g, t);
                 let mut want = vec![7u32; g.len()];
-                let n_want = warp_map_scalar(&x, &mut want);
+                let n_want = map_scalar(&x, &mut want);
                 let mut got = vec![9u32; g.len()];
-                let n_got = warp_map_vector(&x, &mut got).unwrap();
+                let n_got = map_vector(&x, &mut got).unwrap();
                 assert_eq!(n_got, n_want, "scale {k}");
                 assert!(got == want, "scale {k}");
             }
@@ -362,7 +376,7 @@ mod tests {
         let g = Grid::new(16).unwrap();
         let mut out = vec![0u32; g.len()];
         assert_eq!(
-            warp_map_vector(&WarpXform::new(&g, &Rigid::identity()), &mut out),
+            map_vector(&WarpXform::new(&g, &Rigid::identity()), &mut out),
             None
         );
     }

@@ -333,6 +333,28 @@ impl Kernels for TwoThreads {
         "two-threads"
     }
 
+    // GDP and the warp maps run on one thread, on the best kernels of this target.
+    fn gdp_int8(
+        &self,
+        cfg: &slcf_core::config::Config,
+        q: &slcf_core::gdp::GdpQuant<'_>,
+        lat: [&[i8]; 3],
+        depth: &[u16],
+        vox_pix: &[u32],
+        vox_depth: &[u16],
+        out: &mut [i8],
+    ) -> Result<(), slcf_core::gdp::GdpError> {
+        kernels::select().gdp_int8(cfg, q, lat, depth, vox_pix, vox_depth, out)
+    }
+
+    fn warp_map(
+        &self,
+        x: &slcf_core::warp::WarpXform,
+        out: &mut [u32],
+    ) -> Result<usize, slcf_core::warp::WarpError> {
+        kernels::select().warp_map(x, out)
+    }
+
     fn conv3d_i8(
         &self,
         shape: &Conv3dShape,

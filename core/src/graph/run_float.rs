@@ -175,7 +175,7 @@ impl Exec for FloatExec {
         let wm = as_u32(wm)?;
         let hp = as_f32(hp)?;
         let init = model.init_f32(level);
-        let b = fusion_input(&cfg, level, warp, (&*hp, wm, init), probe)?;
+        let b = fusion_input(k, &cfg, level, warp, (&*hp, wm, init), probe)?;
         let (weights, bias) = float_params(model, cfg.precision, c.layer, as_f32(ws)?);
         let out = as_f32(hn)?;
         let p = ConvF32 {

@@ -2,7 +2,7 @@
 //! quantization, and the FoV row saving chained through the encoder 3D convs ([`ENCODER`]).
 
 use crate::config::{Config, Dims2, Dims3, LayerId};
-use crate::gdp::{self, GdpQuant};
+use crate::gdp::GdpQuant;
 use crate::kernels::requant::AddQuant;
 use crate::kernels::{
     image_to_planes_i8, Column, Conv2dShape, Conv3dShape, ConvI8, PointwiseShape, RowWindow,
@@ -105,7 +105,7 @@ impl Exec for Int8Exec<'_> {
         depth: BufId,
         dst: BufId,
     ) -> Result<(), EngineError> {
-        let (model, cfg) = (cx.model, cx.cfg);
+        let (model, k, cfg) = (cx.model, cx.kernels, cx.cfg);
         let [l1, l2, l3, d, vp, vd, g] =
             cx.bufs([l1, l2, l3, depth, BufId::VoxPix, BufId::VoxDepth, dst])?;
         let lat = [&*as_i8(l1), &*as_i8(l2), &*as_i8(l3)];
@@ -116,7 +116,7 @@ impl Exec for Int8Exec<'_> {
             multiplier: self.q.gdp.mult,
             shift: self.q.gdp.shift,
         };
-        gdp::gdp_int8(
+        k.gdp_int8(
             &cfg,
             &gq,
             lat,
@@ -204,7 +204,7 @@ impl Exec for Int8Exec<'_> {
         let wm = as_u32(wm)?;
         let hp = as_i8(hp);
         let init = model.init_i8(level);
-        let b = fusion_input(&cfg, level, warp, (&*hp, wm, init), probe)?;
+        let b = fusion_input(k, &cfg, level, warp, (&*hp, wm, init), probe)?;
         k.fusion1x1_i8(&shape, as_i8(a), b, &p, as_i8(hn))
             .map_err(e)
     }

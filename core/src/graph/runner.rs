@@ -12,7 +12,7 @@ use crate::kernels::{FusionInput, FusionShape, KernelError, Kernels};
 use crate::model::{ActId, ModelFile};
 use crate::plan::{BufId, Plan};
 use crate::pose::Rigid;
-use crate::warp::{self, WarpXform};
+use crate::warp::WarpXform;
 
 use super::arena::{as_u16, carve};
 use super::engine::{EngineError, FrameInputs, LayerOrStage, Probe, Stage};
@@ -214,6 +214,7 @@ pub(super) fn fusion_shape(
 /// gathered through the warp map, built here into `wm` and reported as [`Stage::WarpMap`];
 /// without one, the learned initial state `init` (per channel or per voxel).
 pub(super) fn fusion_input<'b, T>(
+    k: &dyn Kernels,
     cfg: &Config,
     level: usize,
     warp: Option<&Rigid>,
@@ -223,7 +224,8 @@ pub(super) fn fusion_input<'b, T>(
     Ok(match warp {
         Some(t) => {
             let grid = Grid::new(cfg.grid_scale(level)).map_err(EngineError::Grid)?;
-            warp::warp_map_xform(&WarpXform::new(&grid, t), wm).map_err(EngineError::Warp)?;
+            k.warp_map(&WarpXform::new(&grid, t), wm)
+                .map_err(EngineError::Warp)?;
             probe.stage_done(Stage::WarpMap(level as u8));
             FusionInput::Gather {
                 src: prev,

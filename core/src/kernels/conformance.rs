@@ -1090,7 +1090,14 @@ fn add_case(
 
 /// GDP on a random configuration (image size, grid scale, lateral channels: 8 takes the
 /// NEON voxel loop), random FoV tables and depths.
-fn gdp_case(r: &mut Rng, b: &mut Bufs, c: &mut dyn Sink, t: &mut Tally, first: bool) {
+fn gdp_case(
+    k: &dyn Kernels,
+    r: &mut Rng,
+    b: &mut Bufs,
+    c: &mut dyn Sink,
+    t: &mut Tally,
+    first: bool,
+) {
     // The first case is SLCF-S's own shape; then smaller images and grids.
     let (img_div, l1_scale) = if first {
         (1, 2)
@@ -1180,7 +1187,7 @@ fn gdp_case(r: &mut Rng, b: &mut Bufs, c: &mut dyn Sink, t: &mut Tally, first: b
     got.fill(0x2A);
     let lat3 = [&*l0, &*l1, &*l2];
     let rw = gdp::gdp_int8_scalar(&cfg, &q, lat3, depth, vox_pix, vox_depth, want);
-    let rg = gdp::gdp_int8(&cfg, &q, lat3, depth, vox_pix, vox_depth, got);
+    let rg = k.gdp_int8(&cfg, &q, lat3, depth, vox_pix, vox_depth, got);
     if rw.is_err() && rw == rg {
         return; // a configuration GDP rejects (both the same way): not a case
     }
@@ -1439,7 +1446,7 @@ pub fn run(k: &dyn Kernels, b: &mut Bufs, plan: &Plan, c: &mut dyn Sink) -> Summ
         class_case(k, &mut r, b, c, &mut class);
     }
     for i in 0..plan.gdp {
-        gdp_case(&mut r, b, c, &mut gdp_t, i == 0);
+        gdp_case(k, &mut r, b, c, &mut gdp_t, i == 0);
     }
     for cfg in plan.layers {
         layer_cases(k, &mut r, b, c, cfg, &mut tl);

@@ -384,6 +384,32 @@ pub trait Kernels: Sync {
     ) -> Result<(), KernelError> {
         reference_i8::class_argmax(shape, input, p, labels)
     }
+
+    /// The int8 Gaussian depth projection ([`crate::gdp::gdp_int8_scalar`], the reference;
+    /// layouts and checks there).
+    #[allow(clippy::too_many_arguments)]
+    fn gdp_int8(
+        &self,
+        cfg: &crate::config::Config,
+        q: &crate::gdp::GdpQuant<'_>,
+        lat: [&[i8]; 3],
+        depth: &[u16],
+        vox_pix: &[u32],
+        vox_depth: &[u16],
+        out: &mut [i8],
+    ) -> Result<(), crate::gdp::GdpError> {
+        crate::gdp::gdp_int8_scalar(cfg, q, lat, depth, vox_pix, vox_depth, out)
+    }
+
+    /// The warp map of a prepared transform ([`crate::warp::warp_map_scalar`], the reference):
+    /// the previous-grid voxel of every current voxel; returns how many land inside.
+    fn warp_map(
+        &self,
+        x: &crate::warp::WarpXform,
+        out: &mut [u32],
+    ) -> Result<usize, crate::warp::WarpError> {
+        crate::warp::warp_map_scalar(x, out)
+    }
 }
 
 /// The scalar reference implementation: every method is the trait default.

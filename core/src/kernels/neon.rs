@@ -125,6 +125,27 @@ impl Kernels for NeonKernels {
         "neon"
     }
 
+    fn gdp_int8(
+        &self,
+        cfg: &crate::config::Config,
+        q: &crate::gdp::GdpQuant<'_>,
+        lat: [&[i8]; 3],
+        depth: &[u16],
+        vox_pix: &[u32],
+        vox_depth: &[u16],
+        out: &mut [i8],
+    ) -> Result<(), crate::gdp::GdpError> {
+        crate::gdp::gdp_int8_neon(cfg, q, lat, depth, vox_pix, vox_depth, out)
+    }
+
+    fn warp_map(
+        &self,
+        x: &crate::warp::WarpXform,
+        out: &mut [u32],
+    ) -> Result<usize, crate::warp::WarpError> {
+        crate::warp::warp_map_neon(x, out)
+    }
+
     fn conv2d_i8(
         &self,
         shape: &Conv2dShape,
