@@ -300,7 +300,7 @@ pub fn gdp_f32(
 /// (written outside the FoV), integer only (see [`GdpQuant`]). Same layouts as [`gdp_f32`].
 ///
 /// Runs on the best kernels of this target (`Kernels::gdp_int8` of [`crate::kernels::select`]):
-/// the NEON kernels compute the 8-channel case (SLCF-S) with vectors ([`gdp_int8_neon`]), every
+/// the NEON kernels compute the 8-channel case (SLCF-S) with vectors (`gdp_int8_neon`, built for aarch64), every
 /// other target and channel count [`gdp_int8_scalar`]'s loop. Both give the same bits.
 pub fn gdp_int8(
     cfg: &Config,
