@@ -10,7 +10,7 @@ use slcf_core::graph::FrameInputs;
 use slcf_core::pose::{velo_pose, Rigid};
 use slcf_core::sparse_depth;
 
-use crate::kitti::{Dataset, KittiError, Sequence};
+use crate::kitti::{Dataset, KittiError, Scan, Sequence};
 
 /// Errors turning a dataset frame into engine inputs.
 #[derive(Debug, thiserror::Error)]
@@ -119,6 +119,16 @@ impl SequenceInputs {
 
     /// Loads frame `frame` as engine inputs for configuration `cfg`.
     pub fn load(&self, cfg: &Config, frame: u32) -> Result<FrameData, FrameError> {
+        self.load_with_scan(cfg, frame).map(|(data, _)| data)
+    }
+
+    /// [`Self::load`], also handing back the LiDAR scan it read (for a caller that needs the
+    /// points themselves, e.g. training's pixel labels, without reading the file again).
+    pub fn load_with_scan(
+        &self,
+        cfg: &Config,
+        frame: u32,
+    ) -> Result<(FrameData, Scan), FrameError> {
         if !self.seq.has_frame(frame) {
             return Err(FrameError::MissingFrame {
                 seq: self.name.clone(),
@@ -136,12 +146,13 @@ impl SequenceInputs {
                     seq: self.name.clone(),
                     what: format!("frame {frame}: sparse depth: {e:?}"),
                 })?;
-        Ok(FrameData {
+        let data = FrameData {
             frame,
             image: img.rgb,
             sparse_depth: sparse,
             pose: self.velo_pose(frame)?,
             nonfinite_points: stats.nonfinite,
-        })
+        };
+        Ok((data, scan))
     }
 }

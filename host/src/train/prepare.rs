@@ -52,9 +52,10 @@ fn vox_tables(cfg: &Config, cam: &Camera, scale: usize) -> Result<(Vec<u32>, Vec
 
 /// Pixel labels at image space (the auxiliary 2D loss's target, [`PreparedFrame::pix_labels`]):
 /// the `learning_map` class of the nearest LiDAR return per pixel, projected as
-/// [`project_scan`](slcf_core::sparse_depth::project_scan) projects depth (same camera, same crop, same nearest-wins rule);
-/// [`NO_LABEL`] where no return landed or the nearest one is unlabelled (class 0).
-/// `labels` holds one raw SemanticKITTI label per point (lower 16 bits: semantic id).
+/// [`project_scan`](slcf_core::sparse_depth::project_scan) projects depth (same camera, same
+/// crop, same nearest-wins rule); [`NO_LABEL`] where no return landed or the nearest one is
+/// unlabelled (class 0). `labels` holds one raw SemanticKITTI label per point (lower 16 bits:
+/// semantic id).
 pub fn pixel_labels(
     cfg: &Config,
     cam: &Camera,
@@ -144,7 +145,7 @@ fn cache_path(data: &Path, cache: &Path, cfg: &Config, seq: &str, frame: u32) ->
 }
 
 /// Prepares one frame (no cache). The engine inputs (network image, sparse depth, LiDAR pose)
-/// come from [`SequenceInputs::load`], the same bytes every other consumer feeds the engine;
+/// come from [`SequenceInputs::load_with_scan`], the same bytes every other consumer feeds the engine;
 /// the rest (labels, depth prior, voxel tables, ground truth) is training's own.
 pub fn prepare_frame(
     cfg: &Config,
@@ -165,7 +166,7 @@ pub fn prepare_frame(
     if !kseq.has_labels(frame) {
         return Err(missing_labels());
     }
-    let inputs = seq.load(cfg, frame)?;
+    let (inputs, scan) = seq.load_with_scan(cfg, frame)?;
     let dims = cfg.image();
     if inputs.image.len() != 3 * dims.len() || inputs.sparse_depth.len() != dims.len() {
         return Err(prep(format!(
@@ -177,7 +178,6 @@ pub fn prepare_frame(
         )));
     }
     let cam = &seq.camera;
-    let scan = kseq.scan(frame)?;
     let point_labels = kseq
         .labels(frame, scan.points.len())?
         .ok_or_else(missing_labels)?;
