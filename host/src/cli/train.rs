@@ -107,6 +107,11 @@ pub struct Args {
     /// Colour-jitter amplitude (0 = off).
     #[arg(long, default_value_t = 0.2)]
     pub jitter: f32,
+    /// Largest zoom of the image augmentation: each step zooms the image (and the voxels'
+    /// pixels with it) by a factor log-uniform in [1/Z, Z] about a random point (1 = off;
+    /// docs/training.md, "Zoom augmentation").
+    #[arg(long, default_value_t = 1.0)]
+    pub zoom: f32,
     /// Disable the random horizontal flip.
     #[arg(long)]
     pub no_flip: bool,
@@ -233,6 +238,7 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     };
     o.jitter = a.jitter;
     o.flip = !a.no_flip;
+    o.zoom = a.zoom;
     o.quiet = a.quiet;
     o.max_secs = a.max_minutes.map(|m| m * 60.0);
     o.init_from = a.init_from;

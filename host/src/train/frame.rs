@@ -229,6 +229,69 @@ pub struct Augment {
     pub contrast: f32,
     /// Saturation factor around each pixel's grey (1 = none).
     pub saturation: f32,
+    /// Zoom of the image about a random point, applied before the flip ([`Zoom::NONE`] = none).
+    pub zoom: Zoom,
+}
+
+/// A zoom of the network image (docs/training.md, "Zoom augmentation"): a source pixel whose
+/// centre is at `(u, v)` (pixels) lands at `(u * scale + tx, v * scale + ty)` in the augmented
+/// image of the same size. Every voxel reads the augmented pixel its own pixel lands on (none
+/// when it leaves the image: GDP weight 0, like a voxel outside the FoV), so the volume, the
+/// depth prior and the 3D targets stay as they are — a camera with another focal length and
+/// principal point, seen by the same voxels.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Zoom {
+    /// Augmented pixels per source pixel (1 = none).
+    pub scale: f32,
+    /// Column offset of the augmented image, pixels.
+    pub tx: f32,
+    /// Row offset of the augmented image, pixels.
+    pub ty: f32,
+}
+
+impl Zoom {
+    /// No zoom.
+    pub const NONE: Zoom = Zoom {
+        scale: 1.0,
+        tx: 0.0,
+        ty: 0.0,
+    };
+
+    /// Draws a scale log-uniform in `[1 / max, max]` and an offset uniform over the positions
+    /// where the smaller of the two images lies inside the larger (an `img_w x img_h` image);
+    /// [`Zoom::NONE`] without drawing when `max` is 1.
+    pub fn random<R: Rng>(rng: &mut R, max: f32, img_w: u32, img_h: u32) -> Zoom {
+        if max <= 1.0 {
+            return Zoom::NONE;
+        }
+        let l = max.ln();
+        let scale = rng.gen_range(-l..l).exp();
+        let mut offset = |n: u32| {
+            let room = n as f32 * (1.0 - scale);
+            let (a, b) = if room < 0.0 { (room, 0.0) } else { (0.0, room) };
+            if b > a {
+                rng.gen_range(a..b)
+            } else {
+                0.0
+            }
+        };
+        let tx = offset(img_w);
+        let ty = offset(img_h);
+        Zoom { scale, tx, ty }
+    }
+
+    fn is_none(&self) -> bool {
+        *self == Zoom::NONE
+    }
+
+    /// The source position (pixel-index coordinates, `(column, row)`) of augmented pixel
+    /// `(c, r)`'s centre.
+    fn source(&self, c: usize, r: usize) -> (f32, f32) {
+        (
+            (c as f32 + 0.5 - self.tx) / self.scale - 0.5,
+            (r as f32 + 0.5 - self.ty) / self.scale - 0.5,
+        )
+    }
 }
 
 impl Augment {
@@ -238,6 +301,7 @@ impl Augment {
         brightness: 1.0,
         contrast: 1.0,
         saturation: 1.0,
+        zoom: Zoom::NONE,
     };
 
     /// Draws a flip with probability 1/2 and colour jitter factors in `1 +- jitter`.
@@ -257,19 +321,59 @@ impl Augment {
             brightness,
             contrast,
             saturation,
+            zoom: Zoom::NONE,
         }
+    }
+
+    /// The augmented pixel `(row, column)` of source pixel index `p` of a `w x h` image (zoom,
+    /// then flip); `None` where `p` is [`NO_PIXEL`], outside the image or zoomed out of it.
+    pub fn pixel(&self, w: usize, h: usize, p: u32) -> Option<(usize, usize)> {
+        if p == NO_PIXEL || w == 0 {
+            return None;
+        }
+        let p = p as usize;
+        let (r, c) = (p / w, p % w);
+        if r >= h {
+            return None;
+        }
+        let (r, c) = if self.zoom.is_none() {
+            (r, c)
+        } else {
+            let z = &self.zoom;
+            let x = ((c as f32 + 0.5) * z.scale + z.tx).floor();
+            let y = ((r as f32 + 0.5) * z.scale + z.ty).floor();
+            if !(x >= 0.0 && y >= 0.0 && x < w as f32 && y < h as f32) {
+                return None;
+            }
+            (y as usize, x as usize)
+        };
+        Some((r, if self.flip { w - 1 - c } else { c }))
+    }
+
+    /// The source pixel `(row, column)` nearest to augmented pixel `(r, c)`'s centre (flip
+    /// undone, then zoom); `None` where it falls outside the `w x h` source image.
+    fn source_pixel(&self, w: usize, h: usize, r: usize, c: usize) -> Option<(usize, usize)> {
+        let c = if self.flip { w - 1 - c } else { c };
+        if self.zoom.is_none() {
+            return Some((r, c));
+        }
+        let (u, v) = self.zoom.source(c, r);
+        let (u, v) = ((u + 0.5).floor(), (v + 0.5).floor());
+        (u >= 0.0 && v >= 0.0 && u < w as f32 && v < h as f32).then(|| (v as usize, u as usize))
     }
 }
 
 /// The GDP weight of every L1 voxel (`slcf_core::gdp::weight_f32`, the engine's formula):
 /// `exp(-(z - d)^2 / (2 sigma^2))` with `z` the voxel depth and `d` the prior at its pixel
-/// (metres), `no_prior_weight` where there is no prior, 0 outside the FoV.
-pub fn gdp_weights(cfg: &Config, f: &PreparedFrame) -> Vec<f32> {
+/// (metres), `no_prior_weight` where there is no prior, 0 outside the FoV and where `aug`'s
+/// zoom moves the voxel's pixel out of the image.
+pub fn gdp_weights(cfg: &Config, f: &PreparedFrame, aug: &Augment) -> Vec<f32> {
+    let (w, h) = (f.img_w as usize, f.img_h as usize);
     f.vox_pix
         .iter()
         .zip(f.vox_depth.iter().zip(&f.vox_prior))
         .map(|(&p, (&z, &d))| {
-            if p == NO_PIXEL {
+            if aug.pixel(w, h, p).is_none() {
                 0.0
             } else {
                 slcf_core::gdp::weight_f32(cfg, z, d)
@@ -278,7 +382,8 @@ pub fn gdp_weights(cfg: &Config, f: &PreparedFrame) -> Vec<f32> {
         .collect()
 }
 
-/// The network input `(rgb - 128) / 128` as `[3][h][w]` with the augmentation applied.
+/// The network input `(rgb - 128) / 128` as `[3][h][w]` with the augmentation applied (a
+/// zoom samples the source bilinearly, grey 128 = 0 outside it; the colour jitter follows).
 pub fn image_planes(f: &PreparedFrame, aug: &Augment) -> Vec<f32> {
     let (w, h) = (f.img_w as usize, f.img_h as usize);
     let n = w * h;
@@ -288,12 +393,39 @@ pub fn image_planes(f: &PreparedFrame, aug: &Augment) -> Vec<f32> {
     } else {
         0.0
     };
+    let texel = |r: usize, c: usize| -> [f32; 3] {
+        let i = 3 * (r * w + c);
+        match f.image.get(i..i + 3) {
+            Some(px) => [px[0] as f32, px[1] as f32, px[2] as f32],
+            None => [128.0; 3],
+        }
+    };
+    let sample = |r: usize, c: usize| -> [f32; 3] {
+        let c = if aug.flip { w - 1 - c } else { c };
+        if aug.zoom.is_none() {
+            return texel(r, c);
+        }
+        let (u, v) = aug.zoom.source(c, r);
+        if !(u > -1.0 && v > -1.0 && u < w as f32 && v < h as f32) {
+            return [128.0; 3];
+        }
+        // Bilinear over the (edge-clamped) 2x2 neighbourhood.
+        let (u0, v0) = (u.floor(), v.floor());
+        let (fu, fv) = (u - u0, v - v0);
+        let clamp = |x: f32, n: usize| (x.max(0.0) as usize).min(n - 1);
+        let (ca, cb) = (clamp(u0, w), clamp(u0 + 1.0, w));
+        let (ra, rb) = (clamp(v0, h), clamp(v0 + 1.0, h));
+        let (p00, p01, p10, p11) = (texel(ra, ca), texel(ra, cb), texel(rb, ca), texel(rb, cb));
+        core::array::from_fn(|k| {
+            let top = p00[k] + (p01[k] - p00[k]) * fu;
+            let bottom = p10[k] + (p11[k] - p10[k]) * fu;
+            top + (bottom - top) * fv
+        })
+    };
     let mut out = vec![0f32; 3 * n];
     for r in 0..h {
         for c in 0..w {
-            let src = r * w + if aug.flip { w - 1 - c } else { c };
-            let px = &f.image[3 * src..3 * src + 3];
-            let mut rgb = [px[0] as f32, px[1] as f32, px[2] as f32];
+            let mut rgb = sample(r, c);
             if jitter {
                 let grey = 0.299 * rgb[0] + 0.587 * rgb[1] + 0.114 * rgb[2];
                 for v in rgb.iter_mut() {
@@ -311,36 +443,29 @@ pub fn image_planes(f: &PreparedFrame, aug: &Augment) -> Vec<f32> {
 }
 
 /// Flat lateral-map index of each L1 voxel at lateral scale `s` (stride `4 << s`):
-/// `min(row / stride, h - 1) * w + min(col / stride, w - 1)`, where `col` is mirrored under the flip; 0 outside
-/// the FoV (the GDP weight is 0 there).
-pub fn lateral_index(cfg: &Config, f: &PreparedFrame, s: usize, flip: bool) -> Vec<i64> {
-    let w = f.img_w as usize;
+/// `min(row / stride, h - 1) * w + min(col / stride, w - 1)` of the voxel's augmented pixel
+/// ([`Augment::pixel`]: zoomed, then mirrored under the flip); 0 outside the FoV or the
+/// zoomed image (the GDP weight is 0 there).
+pub fn lateral_index(cfg: &Config, f: &PreparedFrame, s: usize, aug: &Augment) -> Vec<i64> {
+    let (w, h) = (f.img_w as usize, f.img_h as usize);
     let stride = Config::lateral_stride(s);
     let ld = cfg.lateral_dims(s);
     f.vox_pix
         .iter()
-        .map(|&p| {
-            if p == NO_PIXEL {
-                0
-            } else {
-                let p = p as usize;
-                let (r, mut c) = (p / w, p % w);
-                if flip {
-                    c = w - 1 - c;
-                }
-                // The core's GDP clamps to the map (never needed for the 1220x370 crop).
-                ((r / stride).min(ld.h - 1) * ld.w + (c / stride).min(ld.w - 1)) as i64
-            }
+        .map(|&p| match aug.pixel(w, h, p) {
+            None => 0,
+            // The core's GDP clamps to the map (never needed for the 1220x370 crop).
+            Some((r, c)) => ((r / stride).min(ld.h - 1) * ld.w + (c / stride).min(ld.w - 1)) as i64,
         })
         .collect()
 }
 
 /// The auxiliary 2D loss's target on lateral map `s` (`cfg.lateral_dims(s)`, row-major):
 /// for each map cell the most frequent class among the labelled pixels it covers (the cells of
-/// [`lateral_index`]: `min(row / stride, h - 1)`, `min(col / stride, w - 1)`, `col` mirrored
-/// under the flip), ties to the smallest class; [`NO_LABEL`] where no pixel of the cell is
-/// labelled.
-pub fn lateral_labels(cfg: &Config, f: &PreparedFrame, s: usize, flip: bool) -> Vec<u8> {
+/// [`lateral_index`]: `min(row / stride, h - 1)`, `min(col / stride, w - 1)` of the augmented
+/// image, each augmented pixel carrying the label of its nearest source pixel), ties to the
+/// smallest class; [`NO_LABEL`] where no pixel of the cell is labelled.
+pub fn lateral_labels(cfg: &Config, f: &PreparedFrame, s: usize, aug: &Augment) -> Vec<u8> {
     let (w, h) = (f.img_w as usize, f.img_h as usize);
     let stride = Config::lateral_stride(s);
     let ld = cfg.lateral_dims(s);
@@ -349,13 +474,15 @@ pub fn lateral_labels(cfg: &Config, f: &PreparedFrame, s: usize, flip: bool) -> 
     let mut hist = vec![0u16; cells * classes];
     for r in 0..h {
         for c in 0..w {
-            let Some(&y) = f.pix_labels.get(r * w + c) else {
+            let Some((sr, sc)) = aug.source_pixel(w, h, r, c) else {
+                continue;
+            };
+            let Some(&y) = f.pix_labels.get(sr * w + sc) else {
                 continue;
             };
             if (y as usize) >= classes {
                 continue;
             }
-            let c = if flip { w - 1 - c } else { c };
             let cell = (r / stride).min(ld.h - 1) * ld.w + (c / stride).min(ld.w - 1);
             if let Some(n) = hist.get_mut(cell * classes + y as usize) {
                 *n = n.saturating_add(1);
@@ -408,9 +535,9 @@ pub fn frame_tensors(
     let planes = image_planes(f, aug);
     let image = Tensor::from_data(TensorData::new(planes, [1, 3, img.h, img.w]), device);
     let l1 = f.vox_pix.len();
-    let idx: [Vec<i64>; 3] = core::array::from_fn(|s| lateral_index(cfg, f, s, aug.flip));
+    let idx: [Vec<i64>; 3] = core::array::from_fn(|s| lateral_index(cfg, f, s, aug));
     let li = |s: usize| Tensor::<1, Int>::from_data(TensorData::new(idx[s].clone(), [l1]), device);
-    let w = gdp_weights(cfg, f);
+    let w = gdp_weights(cfg, f, aug);
     let gdp_weight = Tensor::from_data(TensorData::new(w.clone(), [1, l1]), device);
     let host = |v: &[i64]| {
         v.iter()
@@ -457,6 +584,11 @@ mod tests {
     use super::*;
     use slcf_core::config::SLCF_S;
 
+    const FLIP: Augment = Augment {
+        flip: true,
+        ..Augment::NONE
+    };
+
     fn frame(pix: Vec<u32>) -> PreparedFrame {
         let n = pix.len();
         PreparedFrame {
@@ -501,11 +633,11 @@ mod tests {
     #[test]
     fn lateral_index_and_flip_mirror_columns() {
         let f = frame(vec![0, 1219, 5 * 1220 + 17, NO_PIXEL]);
-        let s4 = lateral_index(&SLCF_S, &f, 0, false);
+        let s4 = lateral_index(&SLCF_S, &f, 0, &Augment::NONE);
         assert_eq!(s4, vec![0, 304, 305 + 4, 0]);
-        let flipped = lateral_index(&SLCF_S, &f, 0, true);
+        let flipped = lateral_index(&SLCF_S, &f, 0, &FLIP);
         assert_eq!(flipped, vec![304, 0, 305 + (1219 - 17) / 4, 0]);
-        let s16 = lateral_index(&SLCF_S, &f, 2, false);
+        let s16 = lateral_index(&SLCF_S, &f, 2, &Augment::NONE);
         assert_eq!(s16[1], 76);
     }
 
@@ -520,14 +652,14 @@ mod tests {
         // Cell (1, 2): a tie between 7 and 5 goes to the smaller class.
         f.pix_labels[4 * w + 8] = 7;
         f.pix_labels[5 * w + 9] = 5;
-        let l = lateral_labels(&SLCF_S, &f, 0, false);
+        let l = lateral_labels(&SLCF_S, &f, 0, &Augment::NONE);
         let ld = SLCF_S.lateral_dims(0);
         assert_eq!(l.len(), ld.h * ld.w);
         assert_eq!(l[0], 9);
         assert_eq!(l[ld.w + 2], 5);
         assert_eq!(l.iter().filter(|&&y| y != NO_LABEL).count(), 2);
         // Mirrored: column c lands in the cell of column w - 1 - c.
-        let m = lateral_labels(&SLCF_S, &f, 0, true);
+        let m = lateral_labels(&SLCF_S, &f, 0, &FLIP);
         assert_eq!(m[(w - 1) / 4], 9);
         assert_eq!(m[ld.w + (w - 1 - 8) / 4], 5);
         assert_eq!(m[0], NO_LABEL);
@@ -538,7 +670,7 @@ mod tests {
         let f = frame(vec![0, 1, 2, NO_PIXEL]);
         let mut cfg = SLCF_S;
         cfg.sigma_m = 3.0;
-        let w = gdp_weights(&cfg, &f);
+        let w = gdp_weights(&cfg, &f, &Augment::NONE);
         assert_eq!(w[0], 1.0);
         assert_eq!(w[1], 1.0); // no prior: the configured weight
         assert!((w[2] - (-9.0f32 / 18.0).exp()).abs() < 1e-6);
@@ -563,5 +695,81 @@ mod tests {
         assert_eq!(a[0], b[1219]);
         assert_eq!(a[1220 * 370 + 7], b[1220 * 370 + 1212]);
         assert_eq!(a[0], (f.image[0] as f32 - 128.0) / 128.0);
+    }
+
+    /// A zoomed voxel reads the augmented pixel its own pixel landed on: the image there shows
+    /// what the source showed at the voxel's pixel, the lateral labels carry its class there,
+    /// and a voxel zoomed out of the image gets no pixel and GDP weight 0.
+    #[test]
+    fn zoom_moves_voxel_pixels_with_the_image() {
+        let (w, h) = (1220usize, 370usize);
+        let spot = 200 * w + 600;
+        let gone = 2 * w + 3; // near the top-left corner: leaves the image at scale 1.5
+        let mut f = frame(vec![spot as u32, gone as u32, NO_PIXEL, 7]);
+        f.image = vec![0; w * h * 3];
+        // A 9x9 white square around the spot, labelled 11.
+        for r in 196..=204 {
+            for c in 596..=604 {
+                f.image[3 * (r * w + c)..3 * (r * w + c) + 3].copy_from_slice(&[255; 3]);
+                f.pix_labels[r * w + c] = 11;
+            }
+        }
+        let aug = Augment {
+            zoom: Zoom {
+                scale: 1.5,
+                tx: -300.0,
+                ty: -90.0,
+            },
+            ..FLIP
+        };
+        let (r, c) = aug.pixel(w, h, spot as u32).unwrap();
+        // (600.5 * 1.5 - 300, 200.5 * 1.5 - 90), then mirrored.
+        assert_eq!((r, c), (210, w - 1 - 600));
+        assert_eq!(aug.pixel(w, h, gone as u32), None);
+        assert_eq!(aug.pixel(w, h, NO_PIXEL), None);
+        let planes = image_planes(&f, &aug);
+        assert!((planes[r * w + c] - 127.0 / 128.0).abs() < 1e-6, "{}", planes[r * w + c]);
+        // Outside the source: grey, 0 after normalisation (scale 0.5 leaves a border).
+        let small = Augment {
+            zoom: Zoom {
+                scale: 0.5,
+                tx: 100.0,
+                ty: 50.0,
+            },
+            ..Augment::NONE
+        };
+        assert_eq!(image_planes(&f, &small)[10 * w + 10], 0.0);
+        let idx = lateral_index(&SLCF_S, &f, 0, &aug);
+        let ld = SLCF_S.lateral_dims(0);
+        assert_eq!(idx[0], ((r / 4) * ld.w + c / 4) as i64);
+        assert_eq!(idx[1], 0);
+        let labels = lateral_labels(&SLCF_S, &f, 0, &aug);
+        assert_eq!(labels[(r / 4) * ld.w + c / 4], 11);
+        // The square is 9 source pixels wide: 13.5 augmented ones, over 3-5 cells per axis.
+        let n = labels.iter().filter(|&&y| y == 11).count();
+        assert!((9..=25).contains(&n), "{n}");
+        let g = gdp_weights(&SLCF_S, &f, &aug);
+        assert!(g[0] > 0.0);
+        assert_eq!(g[1], 0.0);
+        assert_eq!(g[2], 0.0);
+    }
+
+    /// `--zoom 1` draws nothing (runs without zoom keep their random stream); otherwise the
+    /// scale stays in `[1 / max, max]` and the smaller image lies inside the larger.
+    #[test]
+    fn random_zoom_stays_in_range_and_draws_nothing_when_off() {
+        use rand::SeedableRng;
+        let mut a = rand::rngs::StdRng::seed_from_u64(5);
+        let mut b = a.clone();
+        assert_eq!(Zoom::random(&mut a, 1.0, 1220, 370), Zoom::NONE);
+        assert_eq!(a.gen::<u64>(), b.gen::<u64>());
+        for _ in 0..200 {
+            let z = Zoom::random(&mut a, 1.25, 1220, 370);
+            assert!((0.8 - 1e-6..=1.25 + 1e-6).contains(&z.scale), "{z:?}");
+            for (t, n) in [(z.tx, 1220.0f32), (z.ty, 370.0)] {
+                let room = n * (1.0 - z.scale);
+                assert!(t >= room.min(0.0) - 1e-3 && t <= room.max(0.0) + 1e-3, "{z:?}");
+            }
+        }
     }
 }

@@ -72,6 +72,9 @@ pub struct TrainOptions {
     pub jitter: f32,
     /// Random horizontal flip.
     pub flip: bool,
+    /// Largest zoom of the image augmentation ([`Zoom::random`](super::frame::Zoom::random):
+    /// scale log-uniform in `[1 / zoom, zoom]`, random offset); 1 = off.
+    pub zoom: f32,
     /// No progress bar (logs only).
     pub quiet: bool,
     /// After training, fit one offset added to the empty class's bias (`cls.b[0]`) that
@@ -148,6 +151,7 @@ impl TrainOptions {
             init: InitState::PerChannel,
             jitter: 0.2,
             flip: true,
+            zoom: 1.0,
             quiet: false,
             max_secs: None,
             calibrate_empty: false,
@@ -220,6 +224,9 @@ impl TrainOptions {
         }
         if !(self.jitter.is_finite() && (0.0..1.0).contains(&self.jitter)) {
             return bad("--jitter", "must be in 0..1");
+        }
+        if !(self.zoom.is_finite() && (1.0..=2.0).contains(&self.zoom)) {
+            return bad("--zoom", "must be in 1..=2");
         }
         if self.start_step > 0 && self.init_from.is_none() {
             return bad(

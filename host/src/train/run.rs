@@ -26,7 +26,7 @@ use super::error::TrainError;
 use super::eval::Scores;
 use super::fake_quant::FakeQuant;
 use super::fast::OpSet;
-use super::frame::Augment;
+use super::frame::{Augment, Zoom};
 use super::loss::{agreement_kl, class_weights, consistency};
 use super::net::{tensor_vec, SlcfNet};
 use super::options::TrainOptions;
@@ -297,13 +297,17 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
         let step = st.step;
         let (si, i) = pairs[pair_at(o.seed, step, pairs.len())];
         let mut rng = step_rng(o.seed, step);
-        let aug = if o.flip || o.jitter > 0.0 {
+        let mut aug = if o.flip || o.jitter > 0.0 {
             let mut a = Augment::random(&mut rng, o.jitter);
             a.flip &= o.flip;
             a
         } else {
             Augment::NONE
         };
+        // Drawn after the rest (nothing drawn at --zoom 1): runs without zoom keep their
+        // random stream.
+        let img = cfg.image();
+        aug.zoom = Zoom::random(&mut rng, o.zoom, img.w as u32, img.h as u32);
         let seq = &train_seqs[si];
         let (fa, fb) = (&seq[i - 1], &seq[i]);
         let mut aux_value = None;
@@ -346,8 +350,8 @@ pub fn train(o: &TrainOptions) -> Result<TrainSummary, TrainError> {
             } = pair_loss(&net, &cfg, (fa, fb), &aug, start, &class_weight, &ad);
             let mut loss = loss;
             if o.aux2d > 0.0 {
-                let a = aux_loss(&cfg, &oa, fa, aug.flip, &class_weight, &ad);
-                let b = aux_loss(&cfg, &ob, fb, aug.flip, &class_weight, &ad);
+                let a = aux_loss(&cfg, &oa, fa, &aug, &class_weight, &ad);
+                let b = aux_loss(&cfg, &ob, fb, &aug, &class_weight, &ad);
                 if let (Some(a), Some(b)) = (a, b) {
                     let l = (a + b).div_scalar(2.0);
                     aux_value = tensor_vec(l.clone().into_data()).first().map(|&v| v as f64);

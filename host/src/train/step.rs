@@ -191,13 +191,13 @@ pub fn frame_loss(
 /// The auxiliary 2D semantic loss of one frame (docs/training.md, "Auxiliary 2D loss"): the
 /// mean over the three lateral maps of the class-weighted cross-entropy of the auxiliary
 /// head's logits (`out.aux`) against the frame's pixel labels reduced to each map
-/// ([`lateral_labels`], mirrored with the image under `flip`); cells without a labelled pixel
+/// ([`lateral_labels`], augmented with the image by `aug`); cells without a labelled pixel
 /// are ignored. `None` when the network has no head or a map's size does not match its labels.
 pub fn aux_loss(
     cfg: &Config,
     out: &super::net::FrameOutput,
     f: &PreparedFrame,
-    flip: bool,
+    aug: &Augment,
     class_weight: &[f32],
     device: &Device,
 ) -> Option<Tensor<1>> {
@@ -207,7 +207,7 @@ pub fn aux_loss(
     let mut sum: Option<Tensor<1>> = None;
     for (s, logits) in out.aux.iter().enumerate() {
         let [_, c, h, w] = logits.dims();
-        let labels = lateral_labels(cfg, f, s, flip);
+        let labels = lateral_labels(cfg, f, s, aug);
         if labels.len() != h * w || c != class_weight.len() {
             return None;
         }
