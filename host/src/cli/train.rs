@@ -51,6 +51,9 @@ pub struct Args {
     /// Step-decay factor.
     #[arg(long, default_value_t = 0.1)]
     pub lr_decay: f64,
+    /// The network configuration to train (its sizes; `--sigma` and `--init` apply on top).
+    #[arg(long, value_enum, default_value_t = crate::cli::budget::ConfigName::SlcfS)]
+    pub config: crate::cli::budget::ConfigName,
     /// GDP Gaussian width in metres (default: the configuration's 3.2 m).
     #[arg(long)]
     pub sigma: Option<f32>,
@@ -232,6 +235,7 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     o.gpu = a.gpu;
     o.max_frames = a.max_frames;
     o.cache = a.cache;
+    o.base = a.config.config().0;
     o.init = match a.init {
         InitArg::PerChannel => slcf_core::config::InitState::PerChannel,
         InitArg::Full => slcf_core::config::InitState::Full,

@@ -66,6 +66,9 @@ pub struct TrainOptions {
     pub max_frames: Option<usize>,
     /// Cache directory for prepared frames.
     pub cache: PathBuf,
+    /// The built-in configuration trained (SLCF-S or SLCF-T); `sigma`, `init` and the f32
+    /// precision are applied on top of it ([`Self::config`]).
+    pub base: Config,
     /// Learned initial state variant.
     pub init: InitState,
     /// Colour-jitter amplitude (brightness, contrast, saturation factors in `1 +- jitter`).
@@ -148,6 +151,7 @@ impl TrainOptions {
             seed: 1,
             gpu: false,
             max_frames: None,
+            base: SLCF_S,
             init: InitState::PerChannel,
             jitter: 0.2,
             flip: true,
@@ -165,10 +169,10 @@ impl TrainOptions {
         }
     }
 
-    /// The network configuration these options train: SLCF-S with `sigma` and `init` applied,
+    /// The network configuration these options train: [`Self::base`] with `sigma` and `init` applied,
     /// f32 precision.
     pub fn config(&self) -> Config {
-        let mut cfg = SLCF_S;
+        let mut cfg = self.base;
         if let Some(s) = self.sigma {
             cfg.sigma_m = s;
         }

@@ -35,7 +35,7 @@ pub fn draw(path: &Path, loss: &[(u64, f64)], val: &[(u64, f64, f64)]) -> Result
     let miou: Vec<(f64, f64)> = val.iter().map(|v| (v.0 as f64, 100.0 * v.2)).collect();
     let loss_name = format!("training loss (mean of {MEAN_OF} steps)");
     let canvas = training_curves(
-        "SLCF-S training (x: step)",
+        "training (x: step)",
         &[
             Series {
                 name: &loss_name,
