@@ -7,7 +7,8 @@
 //!   int8), `train` (burn training and the float reference; feature `train`);
 //! - running the engine: [`eval`] (accuracy against quantization), [`report`] and
 //!   [`pictures`] (its report.md / report.json / PNGs), [`mod@bench`] (per-stage timing),
-//!   [`threads`] (the two-thread kernel split), [`demo`] (the shipped excerpt end to end),
+//!   [`threads`] (the two-thread kernel split), `float_kernels` (the SIMD f32 kernels of the
+//!   float engines; feature `train`), [`demo`] (the shipped excerpt end to end),
 //!   [`fw`] (the firmware in QEMU compared with the host engine);
 //! - [`cli`]: the `slcf` command line, one submodule per subcommand.
 //!
@@ -21,6 +22,9 @@ pub mod bench;
 pub mod cli;
 pub mod demo;
 pub mod eval;
+/// The SIMD f32 kernels of the float engines (they reuse `train::fast`'s conv kernels).
+#[cfg(feature = "train")]
+pub mod float_kernels;
 pub mod frames;
 pub mod fw;
 pub mod gt;

@@ -439,7 +439,12 @@ fn pixel_labels_follow_the_sparse_depth_projection() {
         labelled.len()
     );
     // Reduced to lateral map 0 (stride 4): some cells labelled, none outside the classes.
-    let l0 = slcf_host::train::frame::lateral_labels(&cfg, &pf, 0, false);
+    let l0 = slcf_host::train::frame::lateral_labels(
+        &cfg,
+        &pf,
+        0,
+        &slcf_host::train::frame::Augment::NONE,
+    );
     let n0 = l0.iter().filter(|&&y| y != 255).count();
     assert!(n0 > 0 && l0.iter().all(|&y| y == 255 || (1..20).contains(&y)));
 }

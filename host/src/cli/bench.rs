@@ -11,9 +11,11 @@ use crate::model_io::LoadedModel;
 /// Which kernels to time.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum KernelsArg {
-    /// The optimized kernels selected for this CPU (one thread).
+    /// The optimized kernels selected for this CPU, one thread (for an f32 or f16 model the
+    /// host's SIMD float kernels).
     Auto,
-    /// The host's two-thread split of the optimized kernels.
+    /// Two threads: the host's two-thread split of the int8 kernels; for an f32 or f16 model
+    /// the SIMD float kernels on a two-thread pool.
     TwoThreads,
     /// The scalar reference kernels (the oracle).
     Reference,
@@ -63,10 +65,17 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
             .into())
         }
     };
-    let k: &'static dyn Kernels = match a.kernels {
-        KernelsArg::Auto => kernels::select(),
-        KernelsArg::TwoThreads => &crate::threads::TWO_THREADS,
-        KernelsArg::Reference => &REFERENCE,
+    let float = cfg.precision != slcf_core::config::Precision::Int8;
+    let (k, threads): (&'static dyn Kernels, usize) = match a.kernels {
+        KernelsArg::Auto => (kernels::select(), 1),
+        KernelsArg::TwoThreads => (&crate::threads::TWO_THREADS, 1),
+        KernelsArg::Reference => (&REFERENCE, 1),
+    };
+    #[cfg(feature = "train")]
+    let (k, threads) = match a.kernels {
+        KernelsArg::Auto if float => (crate::float_kernels::for_model(model), 1),
+        KernelsArg::TwoThreads if float => (crate::float_kernels::for_model(model), 2),
+        _ => (k, threads),
     };
     println!(
         "slcf bench: {} ({:?}, {:.2} GMAC/frame), sequence {} frames {}-{} alternately, {} timed frames, kernels {:?}",
@@ -79,8 +88,20 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
         a.frames,
         a.kernels
     );
-    let r = bench_run(model, &seq.camera, &frames, k, a.frames, !a.no_row_skip)
-        .map_err(|e| format!("engine on {} sequence {}: {e:?}", a.model.display(), a.seq))?;
+    let timed = || bench_run(model, &seq.camera, &frames, k, a.frames, !a.no_row_skip);
+    // The float kernels run on rayon: confine them to the thread count being timed.
+    #[cfg(feature = "train")]
+    let r = if float {
+        crate::float_kernels::with_threads(threads, timed)?
+    } else {
+        timed()
+    };
+    #[cfg(not(feature = "train"))]
+    let r = {
+        let _ = (float, threads);
+        timed()
+    };
+    let r = r.map_err(|e| format!("engine on {} sequence {}: {e:?}", a.model.display(), a.seq))?;
     println!(
         "{:<14} {:>9} {:>7} {:>9} {:>8}",
         "stage", "ms", "%", "MMAC", "GMAC/s"

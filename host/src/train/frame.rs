@@ -359,7 +359,7 @@ impl Augment {
         }
         let (u, v) = self.zoom.source(c, r);
         let (u, v) = ((u + 0.5).floor(), (v + 0.5).floor());
-        (u >= 0.0 && v >= 0.0 && u < w as f32 && v < h as f32).then(|| (v as usize, u as usize))
+        (u >= 0.0 && v >= 0.0 && u < w as f32 && v < h as f32).then_some((v as usize, u as usize))
     }
 }
 
@@ -728,7 +728,11 @@ mod tests {
         assert_eq!(aug.pixel(w, h, gone as u32), None);
         assert_eq!(aug.pixel(w, h, NO_PIXEL), None);
         let planes = image_planes(&f, &aug);
-        assert!((planes[r * w + c] - 127.0 / 128.0).abs() < 1e-6, "{}", planes[r * w + c]);
+        assert!(
+            (planes[r * w + c] - 127.0 / 128.0).abs() < 1e-6,
+            "{}",
+            planes[r * w + c]
+        );
         // Outside the source: grey, 0 after normalisation (scale 0.5 leaves a border).
         let small = Augment {
             zoom: Zoom {
@@ -768,7 +772,10 @@ mod tests {
             assert!((0.8 - 1e-6..=1.25 + 1e-6).contains(&z.scale), "{z:?}");
             for (t, n) in [(z.tx, 1220.0f32), (z.ty, 370.0)] {
                 let room = n * (1.0 - z.scale);
-                assert!(t >= room.min(0.0) - 1e-3 && t <= room.max(0.0) + 1e-3, "{z:?}");
+                assert!(
+                    t >= room.min(0.0) - 1e-3 && t <= room.max(0.0) + 1e-3,
+                    "{z:?}"
+                );
             }
         }
     }

@@ -1,0 +1,326 @@
+//! Fast f32 kernels for the host's float engines (f32 and f16 models): a [`Kernels`]
+//! implementation whose f32 convolutions, fusion convs and class conv run the trainer's
+//! SIMD conv kernels ([`crate::train::fast`]: the AVX2 + FMA direct "shift" kernel for every
+//! conv with a kernel larger than 1, a GEMM — the `gemm` crate, which picks AVX2 / AVX-512 at
+//! run time — for the pointwise ones), on rayon's pool. The int8 kernels, GDP and the warp
+//! maps are the core's best ones for this CPU (`kernels::select()`), so one object serves
+//! every precision.
+//!
+//! Why on the host and not in `slcf-core`: these kernels need scratch memory (the padded,
+//! parity-split input of the shift layout; the GEMM's packed panels; the logits of the class
+//! conv) and threads, which the `no_std`, heap-free core does not have; the float engines are
+//! accuracy tools that only run on a desktop (the firmware runs int8), so the core keeps its
+//! scalar f32 reference and the host plugs these in through the same interface.
+//!
+//! Numerics (docs/kernels.md, "Fast f32 kernels"): fused multiply-adds and another order of
+//! summation than the reference's, so the results are not bit-identical to
+//! [`reference_f32`](slcf_core::kernels::reference_f32) — the bar is a relative L2 error of at
+//! most 1e-5 per layer and labels at least 99.99 % equal on real frames (tests:
+//! `host/tests/float_kernels.rs`). ReLU is `max(0, x)`; ties of the class argmax go to the
+//! smallest class, as in the reference.
+//!
+//! Bad input is never a panic here: any slice whose length does not fit the shape, or a gather
+//! map with an entry outside the source, is handed to the reference kernel, which returns the
+//! typed error.
+
+use slcf_core::config::Dims3;
+use slcf_core::kernels::{
+    self, reference_f32, AddQuant, Conv2dShape, Conv3dShape, ConvF32, ConvI8, FusionInput,
+    FusionShape, KernelError, Kernels, PointwiseShape, RowWindow, OUTSIDE,
+};
+
+use crate::train::fast::conv::{forward_parts, ConvGeom};
+use crate::train::fast::conv_op::forward_kernel;
+
+/// The kernels the host runs `model` with: [`FAST_FLOAT`] for an f32 or f16 model, the
+/// core's best kernels for this CPU for an int8 one (they are the same for int8).
+pub fn for_model(model: &slcf_core::model::ModelFile<'_>) -> &'static dyn Kernels {
+    if model.config().precision == slcf_core::config::Precision::Int8 {
+        kernels::select()
+    } else {
+        &FAST_FLOAT
+    }
+}
+
+/// Runs `f` with the fast float kernels limited to `threads` threads (a rayon pool of that
+/// size, installed for the call): how `slcf bench` times them on one or two threads.
+pub fn with_threads<R: Send>(
+    threads: usize,
+    f: impl FnOnce() -> R + Send,
+) -> Result<R, rayon::ThreadPoolBuildError> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.max(1))
+        .build()?;
+    Ok(pool.install(f))
+}
+
+/// The fast float kernels (see the module docs).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct FastFloat;
+
+/// The fast float kernels as a static (`Engine::set_kernels` takes `&'static dyn Kernels`).
+pub static FAST_FLOAT: FastFloat = FastFloat;
+
+/// The trainer's geometry of a core 3D conv shape (`None` when it does not describe the same
+/// output, which the reference then reports).
+fn geom3(s: &Conv3dShape) -> Option<ConvGeom> {
+    let i = s.input();
+    let g = ConvGeom::new(
+        s.cin(),
+        s.cout(),
+        [i.x, i.y, i.z],
+        [s.k(); 3],
+        [s.stride(); 3],
+        [s.pad(); 3],
+        [s.dil(); 3],
+    )
+    .ok()?;
+    let o = s.output();
+    (g.out == [o.x, o.y, o.z]).then_some(g)
+}
+
+/// The trainer's geometry of a core 2D conv shape, as a 3D one over `[1, rows, cols]`.
+fn geom2(s: &Conv2dShape) -> Option<ConvGeom> {
+    let i = s.input();
+    let g = ConvGeom::new(
+        s.cin(),
+        s.cout(),
+        [1, i.h, i.w],
+        [1, s.k(), s.k()],
+        [1, s.stride(), s.stride()],
+        [0, s.pad(), s.pad()],
+        [1, s.dil(), s.dil()],
+    )
+    .ok()?;
+    let o = s.output();
+    (g.out == [1, o.h, o.w]).then_some(g)
+}
+
+/// Whether the slices fit `g` (input, weights, bias, output lengths).
+fn fits(g: &ConvGeom, input: &[f32], p: &ConvF32<'_>, out: &[f32]) -> bool {
+    input.len() == g.cin * g.in_len()
+        && p.weights.len() == g.weight_len()
+        && p.bias.len() == g.cout
+        && out.len() == g.cout * g.out_len()
+}
+
+/// The second input of a fusion conv as a dense `[cb][voxels]` tensor (`None` when a slice
+/// or a map entry does not fit, which the reference then reports).
+fn dense_b(b: &FusionInput<'_, f32>, cb: usize, voxels: usize) -> Option<Vec<f32>> {
+    match *b {
+        FusionInput::Dense(v) => (v.len() == cb * voxels).then(|| v.to_vec()),
+        FusionInput::Broadcast(values) => (values.len() == cb).then(|| {
+            values
+                .iter()
+                .flat_map(|&v| std::iter::repeat_n(v, voxels))
+                .collect()
+        }),
+        FusionInput::Gather { src, map } => {
+            if src.len() != cb * voxels || map.len() != voxels {
+                return None;
+            }
+            if map.iter().any(|&i| i != OUTSIDE && i as usize >= voxels) {
+                return None;
+            }
+            let mut out = vec![0f32; cb * voxels];
+            for (o, s) in out.chunks_exact_mut(voxels).zip(src.chunks_exact(voxels)) {
+                for (o, &i) in o.iter_mut().zip(map) {
+                    if i != OUTSIDE {
+                        *o = s[i as usize];
+                    }
+                }
+            }
+            Some(out)
+        }
+    }
+}
+
+/// A pointwise geometry of `cin -> cout` over `voxels` positions.
+fn pointwise(cin: usize, cout: usize, voxels: usize) -> Option<ConvGeom> {
+    ConvGeom::new(cin, cout, [1, 1, voxels], [1; 3], [1; 3], [0; 3], [1; 3]).ok()
+}
+
+impl Kernels for FastFloat {
+    fn name(&self) -> &'static str {
+        "fast-float"
+    }
+
+    fn conv2d_f32(
+        &self,
+        shape: &Conv2dShape,
+        input: &[f32],
+        p: &ConvF32<'_>,
+        out: &mut [f32],
+    ) -> Result<(), KernelError> {
+        match geom2(shape) {
+            Some(g) if fits(&g, input, p, out) => {
+                forward_kernel(&g, input, p.weights, p.bias, p.relu, out);
+                Ok(())
+            }
+            _ => reference_f32::conv2d(shape, input, p, out),
+        }
+    }
+
+    fn conv3d_f32(
+        &self,
+        shape: &Conv3dShape,
+        input: &[f32],
+        p: &ConvF32<'_>,
+        out: &mut [f32],
+    ) -> Result<(), KernelError> {
+        match geom3(shape) {
+            Some(g) if fits(&g, input, p, out) => {
+                forward_kernel(&g, input, p.weights, p.bias, p.relu, out);
+                Ok(())
+            }
+            _ => reference_f32::conv3d(shape, input, p, out),
+        }
+    }
+
+    fn fusion1x1_f32(
+        &self,
+        shape: &FusionShape,
+        a: &[f32],
+        b: FusionInput<'_, f32>,
+        p: &ConvF32<'_>,
+        out: &mut [f32],
+    ) -> Result<(), KernelError> {
+        let (ca, cb, cout, vox) = (shape.ca(), shape.cb(), shape.cout(), shape.voxels());
+        let g = pointwise(ca + cb, cout, vox);
+        let dense = dense_b(&b, cb, vox);
+        match (g, dense) {
+            (Some(g), Some(bd))
+                if a.len() == ca * vox
+                    && p.weights.len() == shape.weight_len()
+                    && p.bias.len() == cout
+                    && out.len() == cout * vox =>
+            {
+                forward_parts(&g, &[a, &bd], p.weights, p.bias, p.relu, out);
+                Ok(())
+            }
+            _ => reference_f32::fusion1x1(shape, a, b, p, out),
+        }
+    }
+
+    fn class_argmax_f32(
+        &self,
+        shape: &PointwiseShape,
+        input: &[f32],
+        p: &ConvF32<'_>,
+        labels: &mut [u8],
+    ) -> Result<(), KernelError> {
+        let (cin, classes, vox) = (shape.cin(), shape.cout(), shape.voxels());
+        let g = match pointwise(cin, classes, vox) {
+            Some(g)
+                if classes <= 256
+                    && input.len() == cin * vox
+                    && p.weights.len() == classes * cin
+                    && p.bias.len() == classes
+                    && labels.len() == vox =>
+            {
+                g
+            }
+            _ => return reference_f32::class_argmax(shape, input, p, labels),
+        };
+        let mut logits = vec![0f32; classes * vox];
+        forward_kernel(&g, input, p.weights, p.bias, p.relu, &mut logits);
+        let mut best = logits[..vox].to_vec();
+        labels.fill(0);
+        for (c, row) in logits.chunks_exact(vox).enumerate().skip(1) {
+            for ((b, l), &v) in best.iter_mut().zip(labels.iter_mut()).zip(row) {
+                // Strictly greater: ties to the smaller class, a NaN never wins.
+                if v > *b {
+                    *b = v;
+                    *l = c as u8;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    // Everything else: the core's best kernels for this CPU.
+
+    fn conv2d_i8(
+        &self,
+        shape: &Conv2dShape,
+        input: &[i8],
+        p: &ConvI8<'_>,
+        out: &mut [i8],
+    ) -> Result<(), KernelError> {
+        kernels::select().conv2d_i8(shape, input, p, out)
+    }
+
+    fn conv3d_i8(
+        &self,
+        shape: &Conv3dShape,
+        input: &[i8],
+        p: &ConvI8<'_>,
+        out: &mut [i8],
+    ) -> Result<(), KernelError> {
+        kernels::select().conv3d_i8(shape, input, p, out)
+    }
+
+    fn conv3d_i8_rows(
+        &self,
+        shape: &Conv3dShape,
+        input: &[i8],
+        p: &ConvI8<'_>,
+        rows: &RowWindow,
+        out: &mut [i8],
+    ) -> Result<(), KernelError> {
+        kernels::select().conv3d_i8_rows(shape, input, p, rows, out)
+    }
+
+    fn fusion1x1_i8(
+        &self,
+        shape: &FusionShape,
+        a: &[i8],
+        b: FusionInput<'_, i8>,
+        p: &ConvI8<'_>,
+        out: &mut [i8],
+    ) -> Result<(), KernelError> {
+        kernels::select().fusion1x1_i8(shape, a, b, p, out)
+    }
+
+    fn add_upsampled_i8(
+        &self,
+        channels: usize,
+        fine: Dims3,
+        acc: &mut [i8],
+        src: &[i8],
+        q: &AddQuant,
+    ) -> Result<(), KernelError> {
+        kernels::select().add_upsampled_i8(channels, fine, acc, src, q)
+    }
+
+    fn class_argmax_i8(
+        &self,
+        shape: &PointwiseShape,
+        input: &[i8],
+        p: &ConvI8<'_>,
+        labels: &mut [u8],
+    ) -> Result<(), KernelError> {
+        kernels::select().class_argmax_i8(shape, input, p, labels)
+    }
+
+    fn gdp_int8(
+        &self,
+        cfg: &slcf_core::config::Config,
+        q: &slcf_core::gdp::GdpQuant<'_>,
+        lat: [&[i8]; 3],
+        depth: &[u16],
+        vox_pix: &[u32],
+        vox_depth: &[u16],
+        out: &mut [i8],
+    ) -> Result<(), slcf_core::gdp::GdpError> {
+        kernels::select().gdp_int8(cfg, q, lat, depth, vox_pix, vox_depth, out)
+    }
+
+    fn warp_map(
+        &self,
+        x: &slcf_core::warp::WarpXform,
+        out: &mut [u32],
+    ) -> Result<usize, slcf_core::warp::WarpError> {
+        kernels::select().warp_map(x, out)
+    }
+}
