@@ -14,7 +14,7 @@
 //!
 //! Numerics (docs/kernels.md, "Fast f32 kernels"): fused multiply-adds and another order of
 //! summation than the reference's, so the results are not bit-identical to
-//! [`reference_f32`](slcf_core::kernels::reference_f32) — the bar is a relative L2 error of at
+//! [`reference_f32`] — the bar is a relative L2 error of at
 //! most 1e-5 per layer and labels at least 99.99 % equal on real frames (tests:
 //! `host/tests/float_kernels.rs`). ReLU is `max(0, x)`; ties of the class argmax go to the
 //! smallest class, as in the reference.

@@ -22,7 +22,6 @@ pub mod bench;
 pub mod cli;
 pub mod demo;
 pub mod eval;
-/// The SIMD f32 kernels of the float engines (they reuse `train::fast`'s conv kernels).
 #[cfg(feature = "train")]
 pub mod float_kernels;
 pub mod frames;
