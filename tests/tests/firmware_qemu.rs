@@ -5,9 +5,10 @@
 //! Needs the emulators (`qemu-system-aarch64`, `qemu-system-arm`) and the data; each test skips
 //! with a printed (and, under `cargo xtask test`, summarised) reason when one is missing, unless
 //! `CI=true`, where that is a failure (`cargo xtask test` installs the emulators). The firmware ELF is built on demand when absent.
-//! The int8 models are random-weight float models (fixed seed) quantized on two frames of
-//! sequence 00, cached under the cargo target folder: the check is bit-exactness of the
-//! firmware, not accuracy.
+//! The int8 models are the shipped trained ones (`models/slcf-s.int8.slcf`,
+//! `models/slcf-t.int8.slcf`); where one is absent, a random-weight float model (fixed seed)
+//! quantized on two frames of sequence 00, cached under the cargo target folder: the check is
+//! bit-exactness of the firmware, not accuracy.
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -171,7 +172,15 @@ fn a53_slcf_s_int8_is_bit_identical_and_rejects_bad_frames() {
 fn m7_slcf_t_int8_is_bit_identical() {
     let t = Target::M7;
     let Some((root, elf)) = setup(t) else { return };
-    let model = int8_model(&t.config(), "slcf-t", &root);
+    // The shipped trained SLCF-T int8 model (sigma 1.0 m, per-channel initial state: it must
+    // run on firmware built for SLCF-T, `Config::runs_on`); random weights only where it is
+    // absent.
+    let shipped = slcf_tests::shipped_model("slcf-t.int8.slcf");
+    let model = if shipped.is_file() {
+        shipped
+    } else {
+        int8_model(&t.config(), "slcf-t", &root)
+    };
     let r = run(t, root, elf, Some(model), false);
     check(&r);
     assert_eq!(
