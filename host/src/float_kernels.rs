@@ -29,7 +29,7 @@ use slcf_core::kernels::{
     FusionShape, KernelError, Kernels, PointwiseShape, RowWindow, OUTSIDE,
 };
 
-use crate::train::fast::conv::{forward_parts, ConvGeom};
+use crate::train::fast::conv::{forward_parts, matmul, ConvGeom};
 use crate::train::fast::conv_op::forward_kernel;
 
 /// The kernels the host runs `model` with: [`FAST_FLOAT`] for an f32 or f16 model, the
@@ -135,6 +135,135 @@ fn dense_b(b: &FusionInput<'_, f32>, cb: usize, voxels: usize) -> Option<Vec<f32
     }
 }
 
+/// The per-voxel half of the float GDP, computed once for all channels: each FoV voxel's
+/// weight (`gdp::weight_f32`, the reference's formula) and its cell in each lateral map.
+struct GdpPlan {
+    /// Lateral channels.
+    c: usize,
+    /// `(voxel, weight, [cell in map 0, 1, 2])` of every voxel inside the FoV.
+    inside: Vec<(u32, f32, [u32; 3])>,
+    /// Floats per channel plane of each lateral map.
+    planes: [usize; 3],
+    /// L1 voxels.
+    voxels: usize,
+}
+
+/// The [`GdpPlan`] of one frame, or `None` where anything does not fit the configuration (a
+/// length, a pixel index), which the reference then reports as its typed error.
+fn gdp_plan(
+    cfg: &slcf_core::config::Config,
+    lat: [&[f32]; 3],
+    depth: &[u16],
+    vox_pix: &[u32],
+    vox_depth: &[u16],
+    out: usize,
+) -> Option<GdpPlan> {
+    cfg.validate().ok()?;
+    let c = usize::from(cfg.lat);
+    let img = cfg.image();
+    let voxels = cfg.grid(0).len();
+    let dims = [0, 1, 2].map(|s| cfg.lateral_dims(s));
+    let fits = (0..3).all(|s| lat[s].len() == c * dims[s].len())
+        && depth.len() == img.len()
+        && vox_pix.len() == voxels
+        && vox_depth.len() == voxels
+        && out == c * voxels;
+    if !fits {
+        return None;
+    }
+    let mut inside = Vec::with_capacity(voxels);
+    for (v, (&p, &z)) in vox_pix.iter().zip(vox_depth).enumerate() {
+        if p == slcf_core::gdp::NO_PIXEL {
+            continue;
+        }
+        let p = p as usize;
+        let d = *depth.get(p)?;
+        let (row, col) = (p / img.w, p % img.w);
+        let cell = [0, 1, 2].map(|s| {
+            let (ld, stride) = (dims[s], slcf_core::config::Config::lateral_stride(s));
+            ((row / stride).min(ld.h - 1) * ld.w + (col / stride).min(ld.w - 1)) as u32
+        });
+        inside.push((v as u32, slcf_core::gdp::weight_f32(cfg, z, d), cell));
+    }
+    Some(GdpPlan {
+        c,
+        inside,
+        planes: dims.map(|d| d.len()),
+        voxels,
+    })
+}
+
+/// The float GDP from its plan, one output channel per rayon task: `out[ch][v] = w(v) *
+/// (lat0 + lat1 + lat2)` at the voxel's cells, summed in the reference's order (bit for bit
+/// the reference's value), 0 outside the FoV.
+fn gdp_run(plan: &GdpPlan, lat: [&[f32]; 3], out: &mut [f32]) {
+    use rayon::prelude::*;
+    out.par_chunks_mut(plan.voxels)
+        .enumerate()
+        .take(plan.c)
+        .for_each(|(ch, o)| {
+            o.fill(0.0);
+            let maps = [0, 1, 2].map(|s| &lat[s][ch * plan.planes[s]..(ch + 1) * plan.planes[s]]);
+            for &(v, w, cell) in &plan.inside {
+                let mut sum = 0.0f32;
+                for s in 0..3 {
+                    sum += maps[s].get(cell[s] as usize).copied().unwrap_or(0.0);
+                }
+                if let Some(o) = o.get_mut(v as usize) {
+                    *o = w * sum;
+                }
+            }
+        });
+}
+
+/// Voxels per task of the class conv: its logits (`classes x CLASS_CHUNK` floats, 320 KiB for
+/// 20 classes) stay in cache between the GEMM and the argmax.
+const CLASS_CHUNK: usize = 4096;
+
+/// The class conv + argmax over chunks of voxels in parallel: per chunk, the logits by GEMM,
+/// then bias, ReLU and the argmax (strictly greater wins: ties to the smaller class, a NaN
+/// never wins). The slices were checked against `g` by the caller.
+fn class_argmax_chunks(g: &ConvGeom, input: &[f32], p: &ConvF32<'_>, labels: &mut [u8]) {
+    use rayon::prelude::*;
+    let (cin, classes, vox) = (g.cin, g.cout, g.out_len());
+    labels
+        .par_chunks_mut(CLASS_CHUNK)
+        .enumerate()
+        .for_each(|(i, lab)| {
+            let (v0, n) = (i * CLASS_CHUNK, lab.len());
+            let mut logits = vec![0f32; classes * n];
+            matmul(
+                (classes, n, cin),
+                &mut logits,
+                (n, 1),
+                false,
+                p.weights,
+                (cin, 1),
+                &input[v0..],
+                (vox, 1),
+            );
+            for (row, &b) in logits.chunks_exact_mut(n).zip(p.bias) {
+                for v in row.iter_mut() {
+                    *v += b;
+                    if p.relu {
+                        *v = v.max(0.0);
+                    }
+                }
+            }
+            lab.fill(0);
+            let (first, rest) = logits.split_at(n);
+            let mut best = first.to_vec();
+            for (c, row) in rest.chunks_exact(n).enumerate() {
+                for ((b, l), &v) in best.iter_mut().zip(lab.iter_mut()).zip(row) {
+                    if v > *b {
+                        *b = v;
+                        *l = (c + 1) as u8;
+                    }
+                }
+            }
+        });
+}
+
 /// A pointwise geometry of `cin -> cout` over `voxels` positions.
 fn pointwise(cin: usize, cout: usize, voxels: usize) -> Option<ConvGeom> {
     ConvGeom::new(cin, cout, [1, 1, voxels], [1; 3], [1; 3], [0; 3], [1; 3]).ok()
@@ -222,20 +351,26 @@ impl Kernels for FastFloat {
             }
             _ => return reference_f32::class_argmax(shape, input, p, labels),
         };
-        let mut logits = vec![0f32; classes * vox];
-        forward_kernel(&g, input, p.weights, p.bias, p.relu, &mut logits);
-        let mut best = logits[..vox].to_vec();
-        labels.fill(0);
-        for (c, row) in logits.chunks_exact(vox).enumerate().skip(1) {
-            for ((b, l), &v) in best.iter_mut().zip(labels.iter_mut()).zip(row) {
-                // Strictly greater: ties to the smaller class, a NaN never wins.
-                if v > *b {
-                    *b = v;
-                    *l = c as u8;
-                }
-            }
-        }
+        class_argmax_chunks(&g, input, p, labels);
         Ok(())
+    }
+
+    fn gdp_f32(
+        &self,
+        cfg: &slcf_core::config::Config,
+        lat: [&[f32]; 3],
+        depth: &[u16],
+        vox_pix: &[u32],
+        vox_depth: &[u16],
+        out: &mut [f32],
+    ) -> Result<(), slcf_core::gdp::GdpError> {
+        match gdp_plan(cfg, lat, depth, vox_pix, vox_depth, out.len()) {
+            Some(plan) => {
+                gdp_run(&plan, lat, out);
+                Ok(())
+            }
+            None => slcf_core::gdp::gdp_f32(cfg, lat, depth, vox_pix, vox_depth, out),
+        }
     }
 
     // Everything else: the core's best kernels for this CPU.

@@ -374,3 +374,63 @@ fn two_real_frames_give_the_reference_labels() {
         assert!(share >= 0.9999, "frame {i}: {:.4} % equal", 100.0 * share);
     }
 }
+
+/// The float GDP: bit for bit the reference's output on random maps, pixels (a fifth outside
+/// the FoV) and depths, for SLCF-S and SLCF-T; a pixel outside the image gets its error.
+#[test]
+fn gdp_f32_equals_the_reference_bit_for_bit() {
+    let mut rng = StdRng::seed_from_u64(3);
+    for mut cfg in [SLCF_S, SLCF_T] {
+        cfg.sigma_m = 1.0;
+        let c = usize::from(cfg.lat);
+        let img = cfg.image();
+        let n = cfg.grid(0).len();
+        let lat: Vec<Vec<f32>> = (0..3)
+            .map(|s| values(&mut rng, c * cfg.lateral_dims(s).len(), 2.0))
+            .collect();
+        let depth: Vec<u16> = (0..img.len())
+            .map(|_| {
+                if rng.gen_bool(0.1) {
+                    0
+                } else {
+                    rng.gen_range(256..256 * 60)
+                }
+            })
+            .collect();
+        let mut pix: Vec<u32> = (0..n)
+            .map(|_| {
+                if rng.gen_bool(0.2) {
+                    slcf_core::gdp::NO_PIXEL
+                } else {
+                    rng.gen_range(0..img.len() as u32)
+                }
+            })
+            .collect();
+        let vd: Vec<u16> = (0..n).map(|_| rng.gen_range(256..256 * 60)).collect();
+        let l = [&lat[0][..], &lat[1][..], &lat[2][..]];
+        let mut want = vec![0f32; c * n];
+        let mut got = vec![f32::NAN; c * n];
+        REFERENCE
+            .gdp_f32(&cfg, l, &depth, &pix, &vd, &mut want)
+            .unwrap();
+        FAST_FLOAT
+            .gdp_f32(&cfg, l, &depth, &pix, &vd, &mut got)
+            .unwrap();
+        assert!(
+            got.iter()
+                .zip(&want)
+                .all(|(a, b)| a.to_bits() == b.to_bits()),
+            "GDP differs from the reference"
+        );
+        pix[17] = img.len() as u32;
+        let bad = FAST_FLOAT.gdp_f32(&cfg, l, &depth, &pix, &vd, &mut got);
+        assert_eq!(
+            bad,
+            REFERENCE.gdp_f32(&cfg, l, &depth, &pix, &vd, &mut want)
+        );
+        assert!(bad.is_err());
+        assert!(FAST_FLOAT
+            .gdp_f32(&cfg, l, &depth[1..], &pix, &vd, &mut got)
+            .is_err());
+    }
+}

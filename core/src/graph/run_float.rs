@@ -2,7 +2,6 @@
 //! `WScratch` buffer, every stored activation rounded to f16).
 
 use crate::config::{ConvSpec, Dims2, Dims3, LayerId, Precision};
-use crate::gdp;
 use crate::kernels::{Conv2dShape, Conv3dShape, ConvF32, KernelError, Kernels, PointwiseShape};
 use crate::model::{ActId, ModelFile};
 use crate::plan::BufId;
@@ -127,12 +126,12 @@ impl Exec for FloatExec {
         depth: BufId,
         dst: BufId,
     ) -> Result<(), EngineError> {
-        let cfg = cx.cfg;
+        let (cfg, k) = (cx.cfg, cx.kernels);
         let [l1, l2, l3, d, vp, vd, g] =
             cx.bufs([l1, l2, l3, depth, BufId::VoxPix, BufId::VoxDepth, dst])?;
         let lat = [&*as_f32(l1)?, &*as_f32(l2)?, &*as_f32(l3)?];
         let g = as_f32(g)?;
-        gdp::gdp_f32(&cfg, lat, as_u16(d)?, as_u32(vp)?, as_u16(vd)?, g)
+        k.gdp_f32(&cfg, lat, as_u16(d)?, as_u32(vp)?, as_u16(vd)?, g)
             .map_err(EngineError::Gdp)?;
         self.round(g);
         Ok(())

@@ -401,6 +401,20 @@ pub trait Kernels: Sync {
         crate::gdp::gdp_int8_scalar(cfg, q, lat, depth, vox_pix, vox_depth, out)
     }
 
+    /// The float Gaussian depth projection ([`crate::gdp::gdp_f32`], the reference; layouts and
+    /// checks there).
+    fn gdp_f32(
+        &self,
+        cfg: &crate::config::Config,
+        lat: [&[f32]; 3],
+        depth: &[u16],
+        vox_pix: &[u32],
+        vox_depth: &[u16],
+        out: &mut [f32],
+    ) -> Result<(), crate::gdp::GdpError> {
+        crate::gdp::gdp_f32(cfg, lat, depth, vox_pix, vox_depth, out)
+    }
+
     /// The warp map of a prepared transform ([`crate::warp::warp_map_scalar`], the reference):
     /// the previous-grid voxel of every current voxel; returns how many land inside.
     fn warp_map(
