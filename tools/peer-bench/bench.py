@@ -352,6 +352,17 @@ def main():
             print(f"{t} thread(s): slcf int8 whole frame {i8[1]:.1f} ms vs OpenVINO int8 network {ovi8:.1f} ms "
                   f"({i8[1] / ovi8:.2f}x; same-round {pm:.2f}x, {lo:.2f}-{hi:.2f}): slcf {verdict}")
 
+    # The summary lines (ratios of the medians above; below 1: slcf faster).
+    print()
+    for t in threads:
+        for p, peer in (("int8", "OpenVINO int8"), ("f32", "OpenVINO f32")):
+            o, pn = ours.get((p, t)), peer_net.get((peer, t))
+            if o and pn:
+                print(f"ratio {p} frame / {peer} network, {t} thread(s): {o[1] / pn:.2f}")
+    one, two = ours.get(("int8", 1)), ours.get(("int8", 2))
+    if one and two:
+        print(f"speed-up two threads / one, slcf int8 frame: {one[1] / two[1]:.2f}")
+
 
 if __name__ == "__main__":
     main()
