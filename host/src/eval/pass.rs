@@ -138,16 +138,19 @@ impl<'m, 'a> Runner<'m, 'a> {
         seq: &SequenceInputs,
         compare: bool,
     ) -> Result<Self, EvalError> {
-        let mut engine =
-            Engine::new(model, arena, &seq.camera).map_err(|err| EvalError::Engine {
-                precision: prec.name(),
-                seq: seq.name.clone(),
-                frame: "setup".into(),
-                err,
-            })?;
+        let engine = Engine::new(model, arena, &seq.camera).map_err(|err| EvalError::Engine {
+            precision: prec.name(),
+            seq: seq.name.clone(),
+            frame: "setup".into(),
+            err,
+        })?;
         // The float engines run the host's SIMD f32 kernels (the int8 ones are the same).
         #[cfg(feature = "train")]
-        engine.set_kernels(crate::float_kernels::for_model(model));
+        let engine = {
+            let mut e = engine;
+            e.set_kernels(crate::float_kernels::for_model(model));
+            e
+        };
         Ok(Runner {
             prec,
             engine,
