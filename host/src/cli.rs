@@ -68,6 +68,7 @@ pub mod bench;
 pub mod budget;
 pub mod demo;
 pub mod eval;
+pub mod frame_args;
 pub mod fw_run;
 pub mod gt;
 pub mod info;

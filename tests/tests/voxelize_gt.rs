@@ -50,9 +50,11 @@ fn voxelize_reproduces_official_bin_on_all_12_frames() {
             // ... and the CLI, byte for byte.
             let out = tmp.path().join(format!("{s}_{f}.bin"));
             let args = slcf_host::cli::voxelize::Args {
-                data: ds.root().to_path_buf(),
-                seq: s.to_string(),
-                frame: f,
+                at: slcf_host::cli::frame_args::FrameArgs {
+                    data: ds.root().to_path_buf(),
+                    seq: s.to_string(),
+                    frame: f,
+                },
                 out: out.clone(),
                 no_labels: false,
             };
@@ -280,9 +282,11 @@ fn gt_cli_writes_label_and_invalid() {
     let out = tmp.path().join("000003.label");
     let t0 = Instant::now();
     let args = slcf_host::cli::gt::Args {
-        data: ds.root().to_path_buf(),
-        seq: "00".into(),
-        frame: 3,
+        at: slcf_host::cli::frame_args::FrameArgs {
+            data: ds.root().to_path_buf(),
+            seq: "00".into(),
+            frame: 3,
+        },
         horizon: slcf_host::gt::DEFAULT_HORIZON,
         out: out.clone(),
     };

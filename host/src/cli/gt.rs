@@ -4,21 +4,16 @@ use std::time::Instant;
 
 use indicatif::{ProgressBar, ProgressStyle};
 
+use super::frame_args::FrameArgs;
 use crate::gt::{build, class_histogram, GtOptions, InvalidSource, DEFAULT_HORIZON};
 use crate::kitti::Dataset;
 
 /// Arguments of `slcf gt`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Dataset root (the folder holding `dataset/sequences/`).
-    #[arg(long)]
-    pub data: PathBuf,
-    /// Sequence name (`05`; `5` also works).
-    #[arg(long)]
-    pub seq: String,
-    /// Frame number N.
-    #[arg(long)]
-    pub frame: u32,
+    /// The frame N (`--data`, `--seq`, `--frame`).
+    #[command(flatten)]
+    pub at: FrameArgs,
     /// K: accumulate the labelled scans N..=N+K that exist.
     #[arg(long, default_value_t = DEFAULT_HORIZON)]
     pub horizon: u32,
@@ -30,13 +25,13 @@ pub struct Args {
 /// Builds and writes the ground truth; prints a summary line.
 pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
     let t0 = Instant::now();
-    let ds = Dataset::open(&a.data)?;
-    let seq = ds.sequence(&a.seq)?;
-    let last = a.frame.saturating_add(a.horizon);
+    let ds = Dataset::open(&a.at.data)?;
+    let seq = ds.sequence(&a.at.seq)?;
+    let last = a.at.frame.saturating_add(a.horizon);
     let n = seq
         .frames()
         .iter()
-        .filter(|&&j| j >= a.frame && j <= last)
+        .filter(|&&j| j >= a.at.frame && j <= last)
         .count();
     let bar = ProgressBar::new(n as u64);
     bar.set_style(
@@ -48,7 +43,7 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
         horizon: a.horizon,
         tr_override: None,
     };
-    let gt = build(seq, a.frame, &opts, &mut |_| bar.inc(1))?;
+    let gt = build(seq, a.at.frame, &opts, &mut |_| bar.inc(1))?;
     bar.set_position(n as u64);
     bar.finish_and_clear();
     let (invalid, source) = if gt.real_invalid.is_some() {
@@ -73,7 +68,7 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
          {labelled} in classes 1-19 after invalid; frames used: {} ({}..={}); {} points voxelized; \
          {:.1} s (accumulated-GT, not official)",
         seq.name(),
-        a.frame,
+        a.at.frame,
         gt.labelled_voxels(),
         a.out.display(),
         inv_path.display(),
@@ -83,8 +78,8 @@ pub fn run(a: Args) -> Result<(), Box<dyn std::error::Error>> {
             InvalidSource::Computed => "computed .invalid",
         },
         gt.frames_used.len(),
-        gt.frames_used.first().copied().unwrap_or(a.frame),
-        gt.frames_used.last().copied().unwrap_or(a.frame),
+        gt.frames_used.first().copied().unwrap_or(a.at.frame),
+        gt.frames_used.last().copied().unwrap_or(a.at.frame),
         gt.stats.voxelized,
         t0.elapsed().as_secs_f64(),
     );
