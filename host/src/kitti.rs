@@ -36,6 +36,14 @@ pub(crate) fn read_bytes(path: &std::path::Path) -> Result<Vec<u8>> {
     })
 }
 
+/// Writes a whole file, mapping the I/O error to [`KittiError::Io`] with the path.
+pub(crate) fn write_bytes(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
+    std::fs::write(path, bytes).map_err(|source| KittiError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
 /// Reads a whole text file, mapping the I/O error to [`KittiError::Io`] with the path.
 pub(crate) fn read_text(path: &std::path::Path) -> Result<String> {
     std::fs::read_to_string(path).map_err(|source| KittiError::Io {

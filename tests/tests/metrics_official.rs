@@ -105,18 +105,29 @@ fn close(got: f64, want: f64, what: &str) {
     );
 }
 
-fn report_of(pred: &[u8], gt: &[u8], invalid: &[bool]) -> Report {
-    let mut acc = PrecisionAccumulator::new("int8");
-    let fov = vec![true; pred.len()];
+/// Adds frame `000000` (`pred` against `gt`, scored in `fov`, `invalid` excluded, timed
+/// `time_ms`) to `acc`.
+fn add_first(
+    acc: &mut PrecisionAccumulator,
+    (pred, gt, invalid): (&[u8], &[u8], &[bool]),
+    fov: &[bool],
+    time_ms: Option<f64>,
+) {
     acc.add_frame(
         "000000",
         pred,
         gt,
-        Mask::Include(&fov),
+        Mask::Include(fov),
         &[Mask::Exclude(invalid)],
-        Some(12.0),
+        time_ms,
     )
     .unwrap();
+}
+
+fn report_of(pred: &[u8], gt: &[u8], invalid: &[bool]) -> Report {
+    let mut acc = PrecisionAccumulator::new("int8");
+    let fov = vec![true; pred.len()];
+    add_first(&mut acc, (pred, gt, invalid), &fov, Some(12.0));
     let mut r = Report::new("09", "model.slcf", GtKind::Official, 1);
     r.precisions.push(acc.finish(vec![LayerSqnr {
         layer: "e1".into(),
@@ -198,15 +209,7 @@ fn fov_region_is_scored_on_its_voxels_only() {
     let (pred, gt, invalid) = volumes();
     let fov: Vec<bool> = (0..pred.len()).map(|i| i < 8).collect();
     let mut acc = PrecisionAccumulator::new("f32");
-    acc.add_frame(
-        "000000",
-        &pred,
-        &gt,
-        Mask::Include(&fov),
-        &[Mask::Exclude(&invalid)],
-        None,
-    )
-    .unwrap();
+    add_first(&mut acc, (&pred, &gt, &invalid), &fov, None);
     let r = acc.finish(vec![]);
     // Voxels 0..8: conf[0][0] 1, conf[1][0] 1, conf[1][1] 2, conf[9][1] 1, conf[9][9] 2, conf[0][9] 1.
     // Occupied tp 5; completion denominator 8 - 1 = 7. car 2/(4), road: tp 2, fp 1, fn 1 -> 2/(4).
@@ -223,15 +226,7 @@ fn consistency_and_agreement_reach_the_report() {
     let (pred, gt, invalid) = volumes();
     let mut acc = PrecisionAccumulator::new("int8");
     let fov = vec![true; pred.len()];
-    acc.add_frame(
-        "000000",
-        &pred,
-        &gt,
-        Mask::Include(&fov),
-        &[Mask::Exclude(&invalid)],
-        Some(1.0),
-    )
-    .unwrap();
+    add_first(&mut acc, (&pred, &gt, &invalid), &fov, Some(1.0));
     // Frame 1 = frame 0 shifted by one voxel: warp[i] = i - 1, the first voxel outside.
     let warp: Vec<u32> = (0..pred.len() as u32)
         .map(|i| i.checked_sub(1).unwrap_or(u32::MAX))

@@ -31,6 +31,22 @@ static STATE: Shared = Shared(UnsafeCell::new(State {
 }));
 
 impl State {
+    /// Runs `f` with the encoder and the buffer its bytes go to (borrowed apart).
+    fn encode(&mut self, f: impl FnOnce(&mut defmt::Encoder, &mut Sink<'_>)) {
+        let State {
+            encoder,
+            buf,
+            len,
+            handle,
+        } = self;
+        let mut st = Sink {
+            buf,
+            len,
+            handle: *handle,
+        };
+        f(encoder, &mut st);
+    }
+
     fn flush(&mut self) {
         if let (Some(h), Some(b)) = (self.handle, self.buf.get(..self.len)) {
             let _ = semihosting::write_handle(h, b);
@@ -74,18 +90,7 @@ unsafe impl defmt::Logger for Logger {
         IN_FRAME.store(true, Ordering::Relaxed);
         // SAFETY: TAKEN is held.
         let s = unsafe { &mut *STATE.0.get() };
-        let State {
-            encoder,
-            buf,
-            len,
-            handle,
-        } = s;
-        let mut st = Sink {
-            buf,
-            len,
-            handle: *handle,
-        };
-        encoder.start_frame(|b| st.push(b));
+        s.encode(|e, st| e.start_frame(|b| st.push(b)));
     }
 
     unsafe fn flush() {}
@@ -96,18 +101,7 @@ unsafe impl defmt::Logger for Logger {
         }
         // SAFETY: TAKEN is held since `acquire`.
         let s = unsafe { &mut *STATE.0.get() };
-        let State {
-            encoder,
-            buf,
-            len,
-            handle,
-        } = s;
-        let mut st = Sink {
-            buf,
-            len,
-            handle: *handle,
-        };
-        encoder.end_frame(|b| st.push(b));
+        s.encode(|e, st| e.end_frame(|b| st.push(b)));
         s.flush();
         TAKEN.store(false, Ordering::Release);
     }
@@ -118,18 +112,7 @@ unsafe impl defmt::Logger for Logger {
         }
         // SAFETY: TAKEN is held since `acquire`.
         let s = unsafe { &mut *STATE.0.get() };
-        let State {
-            encoder,
-            buf,
-            len,
-            handle,
-        } = s;
-        let mut st = Sink {
-            buf,
-            len,
-            handle: *handle,
-        };
-        encoder.write(bytes, |b| st.push(b));
+        s.encode(|e, st| e.write(bytes, |b| st.push(b)));
     }
 }
 

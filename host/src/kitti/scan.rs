@@ -1,7 +1,7 @@
 //! `velodyne/NNNNNN.bin` (f32 x y z remission, little endian) and `labels/NNNNNN.label` (u32).
 use std::path::Path;
 
-use super::{read_bytes, KittiError, Result};
+use super::{read_bytes, write_bytes, KittiError, Result};
 
 /// One LiDAR scan: points in the velodyne frame (metres) with their remission.
 ///
@@ -68,10 +68,7 @@ pub fn write_scan(path: &Path, scan: &Scan) -> Result<()> {
             bytes.extend_from_slice(&v.to_le_bytes());
         }
     }
-    std::fs::write(path, bytes).map_err(|source| KittiError::Io {
-        path: path.into(),
-        source,
-    })
+    write_bytes(path, &bytes)
 }
 
 /// The semantic id of a raw point label: its lower 16 bits (the upper 16 are the instance).
@@ -118,10 +115,7 @@ pub fn parse_labels(bytes: &[u8], path: &Path, points: Option<usize>) -> Result<
 /// Writes a point-label file (u32 per point, little endian).
 pub fn write_labels(path: &Path, labels: &[u32]) -> Result<()> {
     let bytes: Vec<u8> = labels.iter().flat_map(|l| l.to_le_bytes()).collect();
-    std::fs::write(path, bytes).map_err(|source| KittiError::Io {
-        path: path.into(),
-        source,
-    })
+    write_bytes(path, &bytes)
 }
 
 #[cfg(test)]

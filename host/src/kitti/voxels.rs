@@ -4,7 +4,7 @@
 //! Readers and writers here move bytes and check sizes; the bit order is `slcf_core::bits`.
 use std::path::Path;
 
-use super::{read_bytes, KittiError, Result};
+use super::{read_bytes, write_bytes, KittiError, Result};
 
 /// Voxels of the full-resolution SemanticKITTI grid (256 x 256 x 32).
 pub const VOXELS: usize = 256 * 256 * 32;
@@ -78,10 +78,7 @@ pub fn write_packed(path: &Path, packed: &[u8]) -> Result<()> {
     if packed.len() != PACKED_BYTES {
         return Err(size_error(path, packed.len(), PACKED_BYTES, ext_of(path)));
     }
-    std::fs::write(path, packed).map_err(|source| KittiError::Io {
-        path: path.into(),
-        source,
-    })
+    write_bytes(path, packed)
 }
 
 /// Reads a `.label` voxel file (u16 little endian); it must be exactly [`LABEL_BYTES`] long.
@@ -108,10 +105,7 @@ pub fn write_voxel_labels(path: &Path, labels: &[u16]) -> Result<()> {
         return Err(size_error(path, labels.len() * 2, LABEL_BYTES, "label"));
     }
     let bytes: Vec<u8> = labels.iter().flat_map(|l| l.to_le_bytes()).collect();
-    std::fs::write(path, bytes).map_err(|source| KittiError::Io {
-        path: path.into(),
-        source,
-    })
+    write_bytes(path, &bytes)
 }
 
 #[cfg(test)]

@@ -151,6 +151,18 @@ pub fn agreement_chart<S: AsRef<str>>(
     )
 }
 
+/// Draws `label` in black at size 1, centred horizontally on `x`, its top at `y` (an x-axis
+/// tick label).
+fn centred_label(c: &mut Canvas, x: i64, y: i64, label: &str) {
+    c.text(
+        x - (Canvas::text_width(label, 1) / 2) as i64,
+        y,
+        label,
+        1,
+        BLACK,
+    );
+}
+
 /// The bar chart of [`sqnr_chart`] and [`agreement_chart`]: `axis_title` under the bottom axis,
 /// which covers `fixed` or else the finite values (and 0).
 fn bar_chart<S: AsRef<str>>(
@@ -199,14 +211,7 @@ fn bar_chart<S: AsRef<str>>(
             (top + plot_h + 4) as i64,
             BLACK,
         );
-        let lab = axis.label(t);
-        c.text(
-            x - (Canvas::text_width(&lab, 1) / 2) as i64,
-            (top + plot_h + 6) as i64,
-            &lab,
-            1,
-            BLACK,
-        );
+        centred_label(&mut c, x, (top + plot_h + 6) as i64, &axis.label(t));
     }
     c.text(
         left as i64 + (plot_w / 2) as i64 - (Canvas::text_width(axis_title, 1) / 2) as i64,
@@ -326,14 +331,7 @@ pub fn training_curves(title: &str, series: &[Series<'_>]) -> Result<Canvas, Pic
         for t in xaxis.ticks() {
             let x = left as i64 + xaxis.pos(t, plot_w);
             c.line(x, (y0 + plot_h) as i64, x, (y0 + plot_h + 3) as i64, BLACK);
-            let lab = xaxis.label(t);
-            c.text(
-                x - (Canvas::text_width(&lab, 1) / 2) as i64,
-                (y0 + plot_h + 6) as i64,
-                &lab,
-                1,
-                BLACK,
-            );
+            centred_label(&mut c, x, (y0 + plot_h + 6) as i64, &xaxis.label(t));
         }
         c.rect(left as i64, y0 as i64, plot_w, plot_h, BLACK);
         if pts.is_empty() {

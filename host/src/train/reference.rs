@@ -13,10 +13,10 @@ use slcf_core::config::Config;
 use super::error::TrainError;
 use super::eval::{EvalAcc, Scores};
 use super::export::load_slcf;
-use super::frame::{frame_tensors, Augment, PreparedFrame};
+use super::frame::PreparedFrame;
 use super::net::{tensor_vec, SlcfNet};
-use super::prepare::{load_sequence, open_dataset, warp_maps};
-use super::validate::{argmax_labels, to_full};
+use super::prepare::{load_sequence, open_dataset};
+use super::validate::{argmax_labels, eval_frame_tensors, to_full};
 
 /// Burn's outputs of one frame.
 #[derive(Clone, Debug)]
@@ -40,19 +40,8 @@ pub fn reference_frames(
 ) -> Vec<RefFrame> {
     let mut out = Vec::new();
     let mut prev = None;
-    for (i, f) in frames.iter().enumerate() {
-        let maps = if i > 0 {
-            Some(warp_maps(cfg, &frames[i - 1], f))
-        } else {
-            None
-        };
-        let ft = frame_tensors(
-            cfg,
-            f,
-            &Augment::NONE,
-            maps.as_ref().map(|(a, b)| (a.as_slice(), b.as_slice())),
-            device,
-        );
+    for i in 0..frames.len() {
+        let ft = eval_frame_tensors(cfg, frames, i, true, device);
         let o = net.forward(cfg, &ft, prev.take());
         out.push(RefFrame {
             logits: tensor_vec(o.logits.to_data()),

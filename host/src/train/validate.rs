@@ -9,7 +9,7 @@ use super::error::TrainError;
 use super::eval::{EvalAcc, Scores};
 use super::fake_quant::FakeQuant;
 use super::frame::{frame_tensors, Augment, PreparedFrame};
-use super::net::{tensor_vec, SlcfNet};
+use super::net::{tensor_vec, FrameTensors, SlcfNet};
 use super::prepare::warp_maps;
 
 /// One validation record.
@@ -69,23 +69,35 @@ pub fn run_sequence_q(
     mut each: impl FnMut(usize, &Tensor<5>),
 ) {
     let mut prev: Option<(Tensor<5>, Tensor<5>)> = None;
-    for (i, f) in frames.iter().enumerate() {
-        let maps = if i > 0 && prev.is_some() {
-            Some(warp_maps(cfg, &frames[i - 1], f))
-        } else {
-            None
-        };
-        let ft = frame_tensors(
-            cfg,
-            f,
-            &Augment::NONE,
-            maps.as_ref().map(|(a, b)| (a.as_slice(), b.as_slice())),
-            device,
-        );
+    for i in 0..frames.len() {
+        let ft = eval_frame_tensors(cfg, frames, i, prev.is_some(), device);
         let out = net.forward_q(cfg, &ft, prev.take(), q);
         each(i, &out.logits);
         prev = Some((out.h1, out.h2));
     }
+}
+
+/// The network inputs of `frames[i]` in an evaluation run (no augmentation), with the warp maps
+/// from `frames[i - 1]` when `carried` (a hidden state comes from that frame).
+pub(crate) fn eval_frame_tensors(
+    cfg: &Config,
+    frames: &[PreparedFrame],
+    i: usize,
+    carried: bool,
+    device: &Device,
+) -> FrameTensors {
+    let maps = if i > 0 && carried {
+        Some(warp_maps(cfg, &frames[i - 1], &frames[i]))
+    } else {
+        None
+    };
+    frame_tensors(
+        cfg,
+        &frames[i],
+        &Augment::NONE,
+        maps.as_ref().map(|(a, b)| (a.as_slice(), b.as_slice())),
+        device,
+    )
 }
 
 /// Upsamples L1 labels to 1:1 (nearest) for evaluation.
