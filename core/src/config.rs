@@ -295,6 +295,19 @@ impl LayerId {
     pub const fn index(self) -> usize {
         self as usize
     }
+
+    /// The `N` layers of [`LAYERS`] from `self` on, in execution order (a named run of the
+    /// network, such as the 3D encoder, written once). `N` past the last layer fails to
+    /// compile in a `const` and panics elsewhere.
+    pub const fn run<const N: usize>(self) -> [LayerId; N] {
+        let mut out = [self; N];
+        let mut i = 0;
+        while i < N {
+            out[i] = LAYERS[self.index() + i];
+            i += 1;
+        }
+        out
+    }
 }
 
 #[allow(clippy::too_many_arguments)]

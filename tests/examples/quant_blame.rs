@@ -134,22 +134,8 @@ fn main() -> Result<(), Error> {
         let b = rounded(&model, &layers, &[])?;
         let m = ModelFile::parse(b.as_bytes()).map_err(|e| format!("{e:?}"))?;
         let got = labels(&m, &seq, &frames)?;
-        let (mut same, mut n, mut same_occ, mut n_occ) = (0u64, 0u64, 0u64, 0u64);
-        for (g, w) in got.iter().zip(&want) {
-            for (&a, &b) in g.iter().zip(w) {
-                n += 1;
-                same += u64::from(a == b);
-                if b != 0 {
-                    n_occ += 1;
-                    same_occ += u64::from(a == b);
-                }
-            }
-        }
-        println!(
-            "{name:<12} {:>9.2} {:>9.2}",
-            100.0 * same as f64 / n.max(1) as f64,
-            100.0 * same_occ as f64 / n_occ.max(1) as f64
-        );
+        let (all, occ) = agree(&got, &want);
+        println!("{name:<12} {all:>9.2} {occ:>9.2}");
     }
     Ok(())
 }
@@ -174,16 +160,10 @@ fn agree(got: &[Vec<u8>], want: &[Vec<u8>]) -> (f64, f64) {
 }
 
 /// The 3D convs the optimizer rounds, with the activation each reads.
-const CONVS: [LayerId; 8] = [
-    LayerId::E1,
-    LayerId::D1,
-    LayerId::E2,
-    LayerId::D2,
-    LayerId::E3,
-    LayerId::U3,
-    LayerId::U2,
-    LayerId::Hd,
-];
+const CONVS: [LayerId; 8] = {
+    let [e1, d1, e2, d2, e3, u3] = slcf_core::graph::ENCODER;
+    [e1, d1, e2, d2, e3, u3, LayerId::U2, LayerId::Hd]
+};
 
 /// Keeps, per frame, the f32 input of every conv of [`CONVS`] (E1/E2: their first report, the
 /// conv outputs; H1/H2: their last, the fused hidden states).

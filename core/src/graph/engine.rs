@@ -249,14 +249,7 @@ pub struct Engine<'m, 'a> {
 
 /// The frame-local int8 3D convs, in order, whose skipped rows the FoV saving chains
 /// (`kernels::rows`): each one's inactive input column is the previous one's output column.
-pub const ENCODER: [LayerId; 6] = [
-    LayerId::E1,
-    LayerId::D1,
-    LayerId::E2,
-    LayerId::D2,
-    LayerId::E3,
-    LayerId::U3,
-];
+pub const ENCODER: [LayerId; 6] = LayerId::E1.run();
 
 /// The byte [`Engine::arena_high_water`] looks for: paint the arena with it before
 /// [`Engine::new`] to measure how much of it the engine really writes.
