@@ -272,7 +272,9 @@ pub(crate) mod tests {
         -3.339968064433e-01,
     ];
 
-    fn simple() -> Camera {
+    /// A pinhole camera (f = 500 px, principal point (600, 180)) in the KITTI axes, shared
+    /// by the camera, FoV and sparse-depth tests.
+    pub(crate) fn simple() -> Camera {
         // P2 = [f 0 cx 0; 0 f cy 0; 0 0 1 0], Tr = KITTI axes (x_cam=-y, y_cam=-z, z_cam=x).
         let p2 = [
             500.0, 0.0, 600.0, 0.0, 0.0, 500.0, 180.0, 0.0, 0.0, 0.0, 1.0, 0.0,

@@ -330,11 +330,9 @@ mod tests {
         );
     }
 
-    #[test]
-    fn near_object_wins_and_keeps_its_edge() {
-        // A far wall (30 m) with a near box (5 m) in columns 20..30; LiDAR every 2nd column and
-        // every 3rd row. The completion must keep the box near and the wall far away from the edge.
-        let (w, h) = (60, 40);
+    /// A far wall (30 m) with a near box (5 m) in columns 20..30, `w x h` pixels, seen by LiDAR
+    /// every 2nd column and every 3rd row (depth codes, 0 = no return).
+    fn wall_and_box(w: usize, h: usize) -> Vec<u16> {
         let mut sparse = vec![0u16; w * h];
         for y in (1..h).step_by(3) {
             for x in (0..w).step_by(2) {
@@ -345,6 +343,15 @@ mod tests {
                 };
             }
         }
+        sparse
+    }
+
+    #[test]
+    fn near_object_wins_and_keeps_its_edge() {
+        // A far wall (30 m) with a near box (5 m) in columns 20..30; LiDAR every 2nd column and
+        // every 3rd row. The completion must keep the box near and the wall far away from the edge.
+        let (w, h) = (60, 40);
+        let sparse = wall_and_box(w, h);
         let (out, _) = run(&sparse, w, h);
         for y in 5..h - 5 {
             assert_eq!(out[y * w + 25], 5 * 256, "box centre row {y}");
@@ -401,16 +408,7 @@ mod tests {
         // Wall at 30 m, box at 5 m; each optional step on its own and all together keep the box
         // near and the wall far away from the edge.
         let (w, h) = (60, 40);
-        let mut sparse = vec![0u16; w * h];
-        for y in (1..h).step_by(3) {
-            for x in (0..w).step_by(2) {
-                sparse[y * w + x] = if (20..30).contains(&x) {
-                    5 * 256
-                } else {
-                    30 * 256
-                };
-            }
-        }
+        let sparse = wall_and_box(w, h);
         let all = Params {
             median: true,
             blur: true,

@@ -141,15 +141,7 @@ pub fn fov_fraction(cam: &Camera, grid: &Grid) -> f64 {
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
-    use crate::camera::tests::{P2_09, TR_09};
-
-    fn simple() -> Camera {
-        let p2 = [
-            500.0, 0.0, 600.0, 0.0, 0.0, 500.0, 180.0, 0.0, 0.0, 0.0, 1.0, 0.0,
-        ];
-        let tr = [0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0];
-        Camera::new(&p2, &tr).unwrap()
-    }
+    use crate::camera::tests::{simple, P2_09, TR_09};
 
     /// Parses `P2:` and `Tr:` of a KITTI calib.txt.
     fn parse_calib(text: &str) -> ([f64; 12], [f64; 12]) {

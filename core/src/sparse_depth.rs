@@ -111,14 +111,7 @@ pub fn project_scan(
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
-
-    fn simple() -> Camera {
-        let p2 = [
-            500.0, 0.0, 600.0, 0.0, 0.0, 500.0, 180.0, 0.0, 0.0, 0.0, 1.0, 0.0,
-        ];
-        let tr = [0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0];
-        Camera::new(&p2, &tr).unwrap()
-    }
+    use crate::camera::tests::simple;
 
     #[test]
     fn depth_code_conversions() {

@@ -329,13 +329,19 @@ mod tests {
     fn fill_empty_keeps_valid_pixels() {
         let (w, h, r) = (23, 11, 3);
         let src = random_plane(w, h, 5, 10);
-        let full = naive(&src, w, r, r, false, max_op, 0);
-        let mut a = src.clone();
+        check_fill_empty(&src, (w, h), r, "");
+    }
+
+    /// `fill_empty_square_max` of `src` (`w x h`, radius `r`) keeps every valid pixel and fills
+    /// every empty one with the naive square max; `what` names the case in a failure.
+    fn check_fill_empty(src: &[u16], (w, h): (usize, usize), r: usize, what: &str) {
+        let full = naive(src, w, r, r, false, max_op, 0);
+        let mut a = src.to_vec();
         let mut tmp = vec![0; w * h];
         fill_empty_square_max(&mut a, &mut tmp, w, r);
         for i in 0..w * h {
             let want = if src[i] != 0 { src[i] } else { full[i] };
-            assert_eq!(a[i], want, "pixel {i}");
+            assert_eq!(a[i], want, "{what}pixel {i}");
         }
     }
 
@@ -375,14 +381,7 @@ mod tests {
         for (density, r) in [(97u32, 3usize), (60, 2), (10, 5), (2, 15)] {
             let (w, h) = (61, 29);
             let src = random_plane(w, h, u64::from(density) * 31 + r as u64, density);
-            let full = naive(&src, w, r, r, false, max_op, 0);
-            let mut a = src.clone();
-            let mut tmp = vec![0; w * h];
-            fill_empty_square_max(&mut a, &mut tmp, w, r);
-            for i in 0..w * h {
-                let want = if src[i] != 0 { src[i] } else { full[i] };
-                assert_eq!(a[i], want, "density {density} r {r} pixel {i}");
-            }
+            check_fill_empty(&src, (w, h), r, &format!("density {density} r {r} "));
         }
     }
 }

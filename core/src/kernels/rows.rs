@@ -443,45 +443,23 @@ fn fill_rows<const N: usize>(dst: &mut [i8], k: &[i8]) -> bool {
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::super::reference_i8;
-    use super::super::testutil::{cases, Rng};
+    use super::super::testutil::{cases, OwnedConv as Owned, Rng};
     use super::*;
     use crate::config::Dims3;
 
-    struct Owned {
-        w: Vec<i8>,
-        bias: Vec<i32>,
-        mult: Vec<i32>,
-        shift: Vec<i32>,
-        zp_in: i32,
-        zp_out: i32,
-        relu: bool,
-    }
-
-    impl Owned {
-        fn random(r: &mut Rng, sh: &Conv3dShape, zp_in: i32) -> Self {
-            let cout = sh.geom().cout;
-            let mut w = vec![0i8; sh.weight_len()];
-            r.fill_i8(&mut w, -128, 127);
-            Owned {
-                w,
-                bias: (0..cout).map(|_| r.i32_in(-5000, 5000)).collect(),
-                mult: vec![1 << 30; cout],
-                shift: (0..cout).map(|_| r.i32_in(4, 10)).collect(),
-                zp_in,
-                zp_out: r.i32_in(-128, 127),
-                relu: r.below(2) == 0,
-            }
-        }
-        fn p(&self) -> ConvI8<'_> {
-            ConvI8 {
-                weights: &self.w,
-                bias: &self.bias,
-                mult: &self.mult,
-                shift: &self.shift,
-                zp_in: self.zp_in,
-                zp_out: self.zp_out,
-                relu: self.relu,
-            }
+    /// Random conv parameters of `sh`: full-range weights, small biases, multiplier 0.5.
+    fn random_owned(r: &mut Rng, sh: &Conv3dShape, zp_in: i32) -> Owned {
+        let cout = sh.geom().cout;
+        let mut w = vec![0i8; sh.weight_len()];
+        r.fill_i8(&mut w, -128, 127);
+        Owned {
+            w,
+            bias: (0..cout).map(|_| r.i32_in(-5000, 5000)).collect(),
+            mult: vec![1 << 30; cout],
+            shift: (0..cout).map(|_| r.i32_in(4, 10)).collect(),
+            zp_in,
+            zp_out: r.i32_in(-128, 127),
+            relu: r.below(2) == 0,
         }
     }
 
@@ -499,25 +477,25 @@ mod tests {
             let (cin, cout) = (sh.geom().cin, sh.geom().cout);
             let zp = r.i32_in(-128, 127);
             let (col, x) = r.column_volume(cin, dims, zp as i8, 3);
-            let q = Owned::random(&mut r, &sh, zp);
-            let win = RowWindow::active(&sh, &x, &q.p(), &col).unwrap();
+            let q = random_owned(&mut r, &sh, zp);
+            let win = RowWindow::active(&sh, &x, &q.conv(), &col).unwrap();
             let mut full = vec![0i8; sh.output_len()];
-            reference_i8::conv3d(&sh, &x, &q.p(), &mut full).unwrap();
+            reference_i8::conv3d(&sh, &x, &q.conv(), &mut full).unwrap();
             let mut got = vec![0x55i8; sh.output_len()];
-            reference_i8::conv3d_rows(&sh, &x, &q.p(), &win, &mut got).unwrap();
+            reference_i8::conv3d_rows(&sh, &x, &q.conv(), &win, &mut got).unwrap();
             assert_eq!(got, full, "{sh:?}");
             // Chain: a 3x3x3 conv on the output, with the output column as its inactive one.
             let od = sh.output();
             let Ok(sh2) = Conv3dShape::new(cout, r.usize_in(1, 5), od, 3, 1, 1, 1) else {
                 continue;
             };
-            let q2 = Owned::random(&mut r, &sh2, q.zp_out);
+            let q2 = random_owned(&mut r, &sh2, q.zp_out);
             let col2 = win.output_column().unwrap();
-            let win2 = RowWindow::active(&sh2, &full, &q2.p(), col2).unwrap();
+            let win2 = RowWindow::active(&sh2, &full, &q2.conv(), col2).unwrap();
             let mut full2 = vec![0i8; sh2.output_len()];
-            reference_i8::conv3d(&sh2, &full, &q2.p(), &mut full2).unwrap();
+            reference_i8::conv3d(&sh2, &full, &q2.conv(), &mut full2).unwrap();
             let mut got2 = vec![0x55i8; sh2.output_len()];
-            reference_i8::conv3d_rows(&sh2, &full, &q2.p(), &win2, &mut got2).unwrap();
+            reference_i8::conv3d_rows(&sh2, &full, &q2.conv(), &win2, &mut got2).unwrap();
             assert_eq!(got2, full2, "chained after {sh:?}");
             n += 1;
         }
@@ -537,21 +515,21 @@ mod tests {
         };
         let x = vec![-7i8; sh.input_len()];
         let zp_col = Column::uniform(2, 6, -7).unwrap();
-        let w = RowWindow::active(&sh, &x, &q.p(), &zp_col).unwrap();
+        let w = RowWindow::active(&sh, &x, &q.conv(), &zp_col).unwrap();
         assert_eq!(w.computed(4, 5), 0);
         assert_eq!(RowWindow::all().runs(2, 5), [(0, 5), (0, 0), (0, 0)]);
         assert_eq!(RowWindow::all().computed(4, 5), 20);
         // One active input voxel at (x 1, y 3) touches output planes 0..=2, rows 2..=4.
         let mut x1 = x.clone();
         x1[((4 + 1) * 5 + 3) * 6 + 2] = 9;
-        let w = RowWindow::active(&sh, &x1, &q.p(), &zp_col).unwrap();
+        let w = RowWindow::active(&sh, &x1, &q.conv(), &zp_col).unwrap();
         assert_eq!(w.runs(0, 5)[0], (2, 5));
         assert_eq!(w.runs(3, 5)[0], (0, 0));
         // A constant input that is not the zero point: the padding differs from it, so the
         // border planes and rows are computed and the interior (planes 1, 2; rows 1..4) not.
         let col = Column::uniform(2, 6, 3).unwrap();
         let x3 = vec![3i8; sh.input_len()];
-        let w = RowWindow::active(&sh, &x3, &q.p(), &col).unwrap();
+        let w = RowWindow::active(&sh, &x3, &q.conv(), &col).unwrap();
         assert_eq!(w.runs(0, 5)[0], (0, 5));
         assert_eq!(w.runs(1, 5), [(0, 1), (4, 5), (0, 0)]);
         assert_eq!(w.computed(4, 5), 5 + 2 + 2 + 5);
@@ -585,20 +563,20 @@ mod tests {
     fn window_errors_are_typed() {
         let sh = Conv3dShape::new(2, 3, Dims3 { x: 4, y: 5, z: 6 }, 3, 1, 1, 1).unwrap();
         let mut r = Rng::new(1);
-        let q = Owned::random(&mut r, &sh, 0);
+        let q = random_owned(&mut r, &sh, 0);
         let x = vec![0i8; sh.input_len()];
         let col = Column::uniform(2, 6, 0).unwrap();
         assert!(matches!(
-            RowWindow::active(&sh, &x[1..], &q.p(), &col),
+            RowWindow::active(&sh, &x[1..], &q.conv(), &col),
             Err(KernelError::Len { .. })
         ));
         let bad = Column::uniform(3, 6, 0).unwrap();
         assert_eq!(
-            RowWindow::active(&sh, &x, &q.p(), &bad),
+            RowWindow::active(&sh, &x, &q.conv(), &bad),
             Err(KernelError::BadRange)
         );
         let other = Conv3dShape::new(2, 3, Dims3 { x: 5, y: 5, z: 6 }, 3, 1, 1, 1).unwrap();
-        let w = RowWindow::active(&sh, &x, &q.p(), &col).unwrap();
+        let w = RowWindow::active(&sh, &x, &q.conv(), &col).unwrap();
         assert_eq!(w.check(other.geom()), Err(KernelError::BadRange));
         assert!(Column::uniform(MAX_COLUMN, 2, 0).is_none());
     }

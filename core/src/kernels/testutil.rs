@@ -24,6 +24,89 @@ pub fn too_big_for_miri(macs: usize) -> bool {
 
 pub use super::conformance::Rng;
 
+/// Owned int8 conv parameters (what a test draws), lent to the kernels by [`Self::conv`].
+pub struct OwnedConv {
+    /// Weights, in the layer's weight layout.
+    pub w: Vec<i8>,
+    /// Folded biases, one per output channel.
+    pub bias: Vec<i32>,
+    /// Q31 multipliers, one per output channel.
+    pub mult: Vec<i32>,
+    /// Right shifts, one per output channel.
+    pub shift: Vec<i32>,
+    /// Input zero point.
+    pub zp_in: i32,
+    /// Output zero point.
+    pub zp_out: i32,
+    /// Whether the conv applies ReLU.
+    pub relu: bool,
+}
+
+impl OwnedConv {
+    /// The borrowed parameters the kernels take.
+    pub fn conv(&self) -> crate::kernels::ConvI8<'_> {
+        crate::kernels::ConvI8 {
+            weights: &self.w,
+            bias: &self.bias,
+            mult: &self.mult,
+            shift: &self.shift,
+            zp_in: self.zp_in,
+            zp_out: self.zp_out,
+            relu: self.relu,
+        }
+    }
+
+    /// The exact requantized output of channel `co` for the accumulator `acc`.
+    pub fn requant(&self, co: usize, acc: i64) -> i8 {
+        requant_exact(acc, self.mult[co], self.shift[co], self.zp_out, self.relu)
+    }
+}
+
+/// The owned requantization vectors of one random int8 conv (one entry per output channel).
+pub struct RqVecs {
+    /// Folded biases.
+    pub bias: Vec<i32>,
+    /// Q31 multipliers.
+    pub mult: Vec<i32>,
+    /// Right shifts.
+    pub shift: Vec<i32>,
+}
+
+impl RqVecs {
+    /// `cout` biases from `bias`, then `cout` multipliers in `[2^29, i32::MAX]`, then `cout`
+    /// shifts in `shifts` (inclusive): the draw order of the kernel tests that use it.
+    pub fn random(
+        r: &mut Rng,
+        cout: usize,
+        mut bias: impl FnMut(&mut Rng) -> i32,
+        (lo, hi): (i32, i32),
+    ) -> Self {
+        let bias = (0..cout).map(|_| bias(r)).collect();
+        let mult = (0..cout).map(|_| r.i32_in(1 << 29, i32::MAX)).collect();
+        let shift = (0..cout).map(|_| r.i32_in(lo, hi)).collect();
+        Self { bias, mult, shift }
+    }
+
+    /// The conv parameters over `weights` with these vectors.
+    pub fn conv<'a>(
+        &'a self,
+        weights: &'a [i8],
+        zp_in: i32,
+        zp_out: i32,
+        relu: bool,
+    ) -> crate::kernels::ConvI8<'a> {
+        crate::kernels::ConvI8 {
+            weights,
+            bias: &self.bias,
+            mult: &self.mult,
+            shift: &self.shift,
+            zp_in,
+            zp_out,
+            relu,
+        }
+    }
+}
+
 /// The allocating generators of the unit tests (the `no_std` ones are in
 /// [`super::conformance`]).
 impl Rng {

@@ -251,7 +251,7 @@ fn mla_pair<const N: usize>(acc: &mut [lanes::A; NB], x: lanes::X, w0: lanes::X,
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
-    use super::super::super::testutil::{cases, too_big_for_miri, Rng};
+    use super::super::super::testutil::{cases, too_big_for_miri, Rng, RqVecs};
     use super::*;
 
     #[test]
@@ -343,28 +343,17 @@ mod tests {
             let input: Vec<i8> = (0..cin * vox).map(|_| r.next_u64() as i8).collect();
             let weights: Vec<i8> = (0..cin * cls).map(|_| r.next_u64() as i8).collect();
             // Mostly biases that fold; every 9th case one that does not (the general path).
-            let bias: Vec<i32> = (0..cls)
-                .map(|_| {
-                    if case % 9 == 0 {
-                        r.i32_any()
-                    } else {
-                        r.i32_in(-400_000, 400_000)
-                    }
-                })
-                .collect();
-            let mult: Vec<i32> = (0..cls).map(|_| r.i32_in(1 << 29, i32::MAX)).collect();
-            // Mostly shifts whose keys fit i64 (the fast path); every 4th case a wide range.
-            let (lo, hi) = if case % 4 == 0 { (-2, 12) } else { (5, 9) };
-            let shift: Vec<i32> = (0..cls).map(|_| r.i32_in(lo, hi)).collect();
-            let p = ConvI8 {
-                weights: &weights,
-                bias: &bias,
-                mult: &mult,
-                shift: &shift,
-                zp_in: r.i32_in(-128, 127),
-                zp_out: 0,
-                relu: case % 2 == 0,
+            let bias = |r: &mut Rng| {
+                if case % 9 == 0 {
+                    r.i32_any()
+                } else {
+                    r.i32_in(-400_000, 400_000)
+                }
             };
+            // Mostly shifts whose keys fit i64 (the fast path); every 4th case a wide range.
+            let shifts = if case % 4 == 0 { (-2, 12) } else { (5, 9) };
+            let rq = RqVecs::random(&mut r, cls, bias, shifts);
+            let p = rq.conv(&weights, r.i32_in(-128, 127), 0, case % 2 == 0);
             let mut want = vec![0u8; vox];
             reference_i8::class_argmax(&shape, &input, &p, &mut want).unwrap();
             let mut got = vec![0xAA; vox];

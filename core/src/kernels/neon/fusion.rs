@@ -279,7 +279,7 @@ fn chunk<const LEFT: bool, const PART: bool>(
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
-    use super::super::super::testutil::{cases, too_big_for_miri, Rng};
+    use super::super::super::testutil::{cases, too_big_for_miri, Rng, RqVecs};
     use super::*;
 
     #[test]
@@ -315,26 +315,16 @@ mod tests {
                 })
                 .collect();
             let weights: Vec<i8> = (0..(ca + cb) * cout).map(|_| r.next_u64() as i8).collect();
-            let bias: Vec<i32> = (0..cout)
-                .map(|_| {
-                    if case % 9 == 0 {
-                        r.i32_any()
-                    } else {
-                        r.i32_in(-50_000, 50_000)
-                    }
-                })
-                .collect();
-            let mult: Vec<i32> = (0..cout).map(|_| r.i32_in(1 << 29, i32::MAX)).collect();
-            let shift: Vec<i32> = (0..cout).map(|_| r.i32_in(-3, 14)).collect();
-            let p = ConvI8 {
-                weights: &weights,
-                bias: &bias,
-                mult: &mult,
-                shift: &shift,
-                zp_in: r.i32_in(-128, 127),
-                zp_out: r.i32_in(-128, 127),
-                relu: case % 2 == 0,
+            let bias = |r: &mut Rng| {
+                if case % 9 == 0 {
+                    r.i32_any()
+                } else {
+                    r.i32_in(-50_000, 50_000)
+                }
             };
+            let rq = RqVecs::random(&mut r, cout, bias, (-3, 14));
+            let zp = (r.i32_in(-128, 127), r.i32_in(-128, 127));
+            let p = rq.conv(&weights, zp.0, zp.1, case % 2 == 0);
             let inputs = [
                 FusionInput::Dense(&bt[..]),
                 FusionInput::Gather {
@@ -398,18 +388,9 @@ mod tests {
             let shape = Conv2dShape::new(cin, cout, Dims2 { h, w }, 1, 1, 0, 1).unwrap();
             let input: Vec<i8> = (0..cin * h * w).map(|_| r.next_u64() as i8).collect();
             let weights: Vec<i8> = (0..cin * cout).map(|_| r.next_u64() as i8).collect();
-            let bias: Vec<i32> = (0..cout).map(|_| r.i32_in(-50_000, 50_000)).collect();
-            let mult: Vec<i32> = (0..cout).map(|_| r.i32_in(1 << 29, i32::MAX)).collect();
-            let shift: Vec<i32> = (0..cout).map(|_| r.i32_in(-3, 14)).collect();
-            let p = ConvI8 {
-                weights: &weights,
-                bias: &bias,
-                mult: &mult,
-                shift: &shift,
-                zp_in: r.i32_in(-128, 127),
-                zp_out: r.i32_in(-128, 127),
-                relu: case % 2 == 0,
-            };
+            let rq = RqVecs::random(&mut r, cout, |r| r.i32_in(-50_000, 50_000), (-3, 14));
+            let zp = (r.i32_in(-128, 127), r.i32_in(-128, 127));
+            let p = rq.conv(&weights, zp.0, zp.1, case % 2 == 0);
             let mut want = vec![0i8; cout * h * w];
             reference_i8::conv2d(&shape, &input, &p, &mut want).unwrap();
             let mut got = vec![0x55i8; cout * h * w];

@@ -1,7 +1,7 @@
 //! Unit tests of `reference_i8` (a file of their own so the module reads without them).
 use super::super::requant::quantize_multiplier;
 use super::super::testutil::{
-    cases, mbqm_exact, report_speed, requant_exact, too_big_for_miri, Rng,
+    cases, mbqm_exact, report_speed, requant_exact, too_big_for_miri, OwnedConv as Params, Rng,
 };
 use super::super::OUTSIDE;
 use super::*;
@@ -13,57 +13,32 @@ fn out_size(n: usize, k: usize, s: usize, p: usize, d: usize) -> usize {
         .count()
 }
 
-/// Owned int8 conv parameters.
-struct Params {
-    w: Vec<i8>,
-    bias: Vec<i32>,
-    mult: Vec<i32>,
-    shift: Vec<i32>,
-    zp_in: i32,
-    zp_out: i32,
-    relu: bool,
-}
-
-impl Params {
-    fn random(r: &mut Rng, cout: usize, per_out: usize) -> Self {
-        let mut w = vec![0i8; cout * per_out];
-        r.fill_i8(&mut w, -127, 127);
-        let bias = (0..cout).map(|_| r.i32_in(-1 << 20, 1 << 20)).collect();
-        let (mut mult, mut shift) = (vec![], vec![]);
-        for _ in 0..cout {
-            // Mostly realistic multipliers (< 1), some >= 1 (left shifts), a few zero.
-            let real = match r.below(10) {
-                0 => 2f64.powf(r.f64_in(0.0, 2.0)),
-                1 => 0.0,
-                _ => 2f64.powf(r.f64_in(-16.0, -4.0)),
-            };
-            let (m, s) = quantize_multiplier(real).unwrap();
-            mult.push(m);
-            shift.push(s);
-        }
-        Params {
-            w,
-            bias,
-            mult,
-            shift,
-            zp_in: r.i32_in(-128, 127),
-            zp_out: r.i32_in(-128, 127),
-            relu: r.below(2) == 0,
-        }
+/// Random conv parameters: weights in `[-127, 127]`, moderate biases, mostly realistic
+/// multipliers (< 1), some >= 1 (left shifts), a few zero.
+fn random_params(r: &mut Rng, cout: usize, per_out: usize) -> Params {
+    let mut w = vec![0i8; cout * per_out];
+    r.fill_i8(&mut w, -127, 127);
+    let bias = (0..cout).map(|_| r.i32_in(-1 << 20, 1 << 20)).collect();
+    let (mut mult, mut shift) = (vec![], vec![]);
+    for _ in 0..cout {
+        // Mostly realistic multipliers (< 1), some >= 1 (left shifts), a few zero.
+        let real = match r.below(10) {
+            0 => 2f64.powf(r.f64_in(0.0, 2.0)),
+            1 => 0.0,
+            _ => 2f64.powf(r.f64_in(-16.0, -4.0)),
+        };
+        let (m, s) = quantize_multiplier(real).unwrap();
+        mult.push(m);
+        shift.push(s);
     }
-    fn conv(&self) -> ConvI8<'_> {
-        ConvI8 {
-            weights: &self.w,
-            bias: &self.bias,
-            mult: &self.mult,
-            shift: &self.shift,
-            zp_in: self.zp_in,
-            zp_out: self.zp_out,
-            relu: self.relu,
-        }
-    }
-    fn requant(&self, co: usize, acc: i64) -> i8 {
-        requant_exact(acc, self.mult[co], self.shift[co], self.zp_out, self.relu)
+    Params {
+        w,
+        bias,
+        mult,
+        shift,
+        zp_in: r.i32_in(-128, 127),
+        zp_out: r.i32_in(-128, 127),
+        relu: r.below(2) == 0,
     }
 }
 
@@ -154,7 +129,7 @@ fn conv3d_matches_pure_integer_naive() {
             continue;
         }
         let x = rand_i8(&mut r, shape.input_len());
-        let q = Params::random(&mut r, cout, shape.weights_per_out());
+        let q = random_params(&mut r, cout, shape.weights_per_out());
         let mut out = vec![0i8; shape.output_len()];
         conv3d(&shape, &x, &q.conv(), &mut out).unwrap();
         let want = requant_all(&q, &naive_acc3d((cin, cout), n, (k, s, p, d), &x, &q), cout);
@@ -188,7 +163,7 @@ fn conv2d_matches_pure_integer_naive() {
             continue;
         }
         let x = rand_i8(&mut r, shape.input_len());
-        let q = Params::random(&mut r, cout, shape.weights_per_out());
+        let q = random_params(&mut r, cout, shape.weights_per_out());
         let mut out = vec![0i8; shape.output_len()];
         conv2d(&shape, &x, &q.conv(), &mut out).unwrap();
         // Naive 2D, written directly.
@@ -241,7 +216,7 @@ fn pointwise_fast_path_is_bit_identical_to_the_generic_nest() {
             continue;
         }
         let x = rand_i8(&mut r, shape.input_len());
-        let q = Params::random(&mut r, cout, cin);
+        let q = random_params(&mut r, cout, cin);
         let m = I8Mac::new(&q.conv());
         let mut fast = vec![0i8; shape.output_len()];
         let mut slow = vec![1i8; shape.output_len()];
@@ -429,7 +404,7 @@ fn fusion_matches_naive_for_dense_gathered_and_broadcast_inputs() {
                 }
             })
             .collect();
-        let q = Params::random(&mut r, cout, ca + cb);
+        let q = random_params(&mut r, cout, ca + cb);
         let zp = q.zp_in as i8;
         let gathered: Vec<i8> = (0..cb * vox)
             .map(|i| {
@@ -567,7 +542,7 @@ fn class_argmax_compares_dequantized_logits_exactly() {
             continue;
         }
         let x = rand_i8(&mut r, cin * vox);
-        let mut q = Params::random(&mut r, classes, cin);
+        let mut q = random_params(&mut r, classes, cin);
         if case % 4 == 0 {
             // One shared multiplier: the fast path.
             let (m, s) = (q.mult[0].max(1 << 30), q.shift[0]);
@@ -795,7 +770,7 @@ fn speed_i8_conv3d_8x8_l1() {
     )
     .unwrap();
     let x = rand_i8(&mut r, shape.input_len());
-    let q = Params::random(&mut r, 8, shape.weights_per_out());
+    let q = random_params(&mut r, 8, shape.weights_per_out());
     let mut out = vec![0i8; shape.output_len()];
     let macs = (shape.output_len() * shape.weights_per_out()) as f64;
     report_speed("i8 conv3d 8->8 3^3 128x128x16", macs, 3, || {

@@ -7,7 +7,7 @@
 use super::super::conformance::layer_input;
 use super::super::requant::{quantize_multiplier, AddQuant};
 use super::super::shapes::{Conv2dShape, Conv3dShape, FusionShape, PointwiseShape};
-use super::super::testutil::{cases, too_big_for_miri, Rng};
+use super::super::testutil::{cases, too_big_for_miri, OwnedConv as Params, Rng};
 use super::super::{
     reference_i8, Buffer, Column, ConvI8, FusionInput, KernelError, Kernels, RowWindow, OUTSIDE,
 };
@@ -23,70 +23,45 @@ fn levels() -> Vec<&'static X86Kernels> {
     v
 }
 
-/// Owned int8 conv parameters.
-struct Params {
-    w: Vec<i8>,
-    bias: Vec<i32>,
-    mult: Vec<i32>,
-    shift: Vec<i32>,
-    zp_in: i32,
-    zp_out: i32,
-    relu: bool,
-}
-
-impl Params {
-    /// Random parameters: weights over the full i8 range, zero points with extra weight on
-    /// -128 and 127, multipliers from realistic (< 1) to large (left shifts) and raw random
-    /// `(mult, shift)` pairs, biases moderate (so the SIMD path runs) unless `wild`.
-    fn random(r: &mut Rng, cout: usize, per_out: usize, wild: bool) -> Self {
-        let mut w = vec![0i8; cout * per_out];
-        r.fill_i8(&mut w, -128, 127);
-        let bias = (0..cout)
-            .map(|_| {
-                if wild && r.below(3) == 0 {
-                    r.i32_any()
-                } else {
-                    r.i32_in(-1 << 20, 1 << 20)
-                }
-            })
-            .collect();
-        let (mut mult, mut shift) = (vec![], vec![]);
-        for _ in 0..cout {
-            let (m, s) = match r.below(12) {
-                0 => (r.i32_in(0, i32::MAX), r.i32_in(-31, 31)),
-                1 => (0, 0),
-                2 => quantize_multiplier(2f64.powf(r.f64_in(0.0, 20.0))).unwrap(),
-                _ => quantize_multiplier(2f64.powf(r.f64_in(-18.0, -4.0))).unwrap(),
-            };
-            mult.push(m);
-            shift.push(s);
-        }
-        let zp = |r: &mut Rng| match r.below(5) {
-            0 => -128,
-            1 => 127,
-            _ => r.i32_in(-128, 127),
+/// Random parameters: weights over the full i8 range, zero points with extra weight on
+/// -128 and 127, multipliers from realistic (< 1) to large (left shifts) and raw random
+/// `(mult, shift)` pairs, biases moderate (so the SIMD path runs) unless `wild`.
+fn random_params(r: &mut Rng, cout: usize, per_out: usize, wild: bool) -> Params {
+    let mut w = vec![0i8; cout * per_out];
+    r.fill_i8(&mut w, -128, 127);
+    let bias = (0..cout)
+        .map(|_| {
+            if wild && r.below(3) == 0 {
+                r.i32_any()
+            } else {
+                r.i32_in(-1 << 20, 1 << 20)
+            }
+        })
+        .collect();
+    let (mut mult, mut shift) = (vec![], vec![]);
+    for _ in 0..cout {
+        let (m, s) = match r.below(12) {
+            0 => (r.i32_in(0, i32::MAX), r.i32_in(-31, 31)),
+            1 => (0, 0),
+            2 => quantize_multiplier(2f64.powf(r.f64_in(0.0, 20.0))).unwrap(),
+            _ => quantize_multiplier(2f64.powf(r.f64_in(-18.0, -4.0))).unwrap(),
         };
-        Params {
-            w,
-            bias,
-            mult,
-            shift,
-            zp_in: zp(r),
-            zp_out: zp(r),
-            relu: r.below(2) == 0,
-        }
+        mult.push(m);
+        shift.push(s);
     }
-
-    fn conv(&self) -> ConvI8<'_> {
-        ConvI8 {
-            weights: &self.w,
-            bias: &self.bias,
-            mult: &self.mult,
-            shift: &self.shift,
-            zp_in: self.zp_in,
-            zp_out: self.zp_out,
-            relu: self.relu,
-        }
+    let zp = |r: &mut Rng| match r.below(5) {
+        0 => -128,
+        1 => 127,
+        _ => r.i32_in(-128, 127),
+    };
+    Params {
+        w,
+        bias,
+        mult,
+        shift,
+        zp_in: zp(r),
+        zp_out: zp(r),
+        relu: r.below(2) == 0,
     }
 }
 
@@ -170,7 +145,7 @@ fn conv3d_matches_reference_on_random_shapes() {
             continue;
         }
         let x = rand_i8(&mut r, shape.input_len());
-        let q = Params::random(&mut r, cout, shape.weights_per_out(), case % 7 == 0);
+        let q = random_params(&mut r, cout, shape.weights_per_out(), case % 7 == 0);
         let what = format!("case {case}: {cin}->{cout} {dims:?} k{k} s{s} p{p} d{d}");
         simd += check_conv3d(&shape, &x, &q, &what);
         tested += 1;
@@ -206,7 +181,7 @@ fn conv2d_matches_reference_on_random_shapes() {
             continue;
         }
         let x = rand_i8(&mut r, shape.input_len());
-        let q = Params::random(&mut r, cout, shape.weights_per_out(), false);
+        let q = random_params(&mut r, cout, shape.weights_per_out(), false);
         let what = format!("case {case}: {cin}->{cout} {dims:?} k{k} s{s} p{p} d{d}");
         simd += check_conv2d(&shape, &x, &q, &what);
         tested += 1;
@@ -255,7 +230,7 @@ fn tiny_edge_shapes_match_reference() {
                 continue;
             }
             let x = rand_i8(&mut r, shape.input_len());
-            let q = Params::random(&mut r, cout, shape.weights_per_out(), wild);
+            let q = random_params(&mut r, cout, shape.weights_per_out(), wild);
             simd += check_conv2d(&shape, &x, &q, &format!("{what} {dims:?}"));
         } else {
             let dims = Dims3 {
@@ -270,7 +245,7 @@ fn tiny_edge_shapes_match_reference() {
                 continue;
             }
             let x = rand_i8(&mut r, shape.input_len());
-            let q = Params::random(&mut r, cout, shape.weights_per_out(), wild);
+            let q = random_params(&mut r, cout, shape.weights_per_out(), wild);
             simd += check_conv3d(&shape, &x, &q, &format!("{what} {dims:?}"));
         }
         tested += 1;
@@ -298,7 +273,7 @@ fn tiny_edge_shapes_match_reference() {
                 _ => r.below(vox as u64) as u32,
             })
             .collect();
-        let q = Params::random(&mut r, cout, ca + cb, false);
+        let q = random_params(&mut r, cout, ca + cb, false);
         for b in [
             FusionInput::Dense(&src[..]),
             FusionInput::Gather {
@@ -317,7 +292,7 @@ fn tiny_edge_shapes_match_reference() {
         }
         let classes = r.usize_in(2, 19);
         let cshape = PointwiseShape::new(ca, classes, vox).unwrap();
-        let cq = Params::random(&mut r, classes, ca, false);
+        let cq = random_params(&mut r, classes, ca, false);
         let mut want = vec![0u8; vox];
         reference_i8::class_argmax(&cshape, &a, &cq.conv(), &mut want).unwrap();
         for k in levels() {
@@ -392,7 +367,7 @@ fn row_window_convs_match_the_full_reference() {
             continue;
         };
         let (cin, cout) = (shape.geom().cin, shape.geom().cout);
-        let q = Params::random(&mut r, cout, shape.weights_per_out(), false);
+        let q = random_params(&mut r, cout, shape.weights_per_out(), false);
         let (col, x) = r.column_volume(cin, dims, q.zp_in as i8, 3);
         let what = format!("case {case}: {shape:?}");
         simd += check_rows(&shape, &x, &col, &q, &what);
@@ -420,7 +395,7 @@ fn row_window_network_convs_match_the_full_reference() {
                 continue;
             }
             let shape = Conv3dShape::from_spec(&spec, d).unwrap();
-            let mut q = Params::random(&mut r, spec.cout, spec.weights_per_out(), false);
+            let mut q = random_params(&mut r, spec.cout, spec.weights_per_out(), false);
             for (m, s) in q.mult.iter_mut().zip(q.shift.iter_mut()) {
                 (*m, *s) = quantize_multiplier(2f64.powf(r.f64_in(-14.0, -6.0))).unwrap();
             }
@@ -448,7 +423,7 @@ fn every_network_conv_matches_reference_and_runs_simd() {
             if matches!(id, LayerId::F1 | LayerId::F2 | LayerId::Cls) {
                 continue; // per-voxel kernels: tested below
             }
-            let mut q = Params::random(&mut r, spec.cout, spec.weights_per_out(), false);
+            let mut q = random_params(&mut r, spec.cout, spec.weights_per_out(), false);
             for (m, s) in q.mult.iter_mut().zip(q.shift.iter_mut()) {
                 (*m, *s) = quantize_multiplier(2f64.powf(r.f64_in(-14.0, -6.0))).unwrap();
             }
@@ -495,7 +470,7 @@ fn fusion_matches_reference_for_all_second_inputs() {
                 _ => ((base + v) % vox) as u32, // contiguous runs, as a warp gives
             })
             .collect();
-        let q = Params::random(&mut r, cout, ca + cb, case % 9 == 0);
+        let q = random_params(&mut r, cout, ca + cb, case % 9 == 0);
         let inputs = [
             FusionInput::Dense(&src[..]),
             FusionInput::Gather {
@@ -528,7 +503,7 @@ fn class_argmax_matches_reference() {
             continue;
         }
         let x = rand_i8(&mut r, cin * vox);
-        let mut q = Params::random(&mut r, classes, cin, false);
+        let mut q = random_params(&mut r, classes, cin, false);
         match case % 4 {
             0 => {
                 // One shared multiplier: the accumulator comparison.
@@ -654,7 +629,7 @@ fn network_per_voxel_layers_match_reference() {
                 }
             })
             .collect();
-        let mut q = Params::random(&mut r, c, 2 * c, false);
+        let mut q = random_params(&mut r, c, 2 * c, false);
         for (m, s) in q.mult.iter_mut().zip(q.shift.iter_mut()) {
             (*m, *s) = quantize_multiplier(2f64.powf(r.f64_in(-12.0, -7.0))).unwrap();
         }
@@ -685,7 +660,7 @@ fn network_per_voxel_layers_match_reference() {
     let vox = cfg.grid(0).len();
     let shape = PointwiseShape::new(spec.cin, spec.cout, vox).unwrap();
     let x = rand_i8(&mut r, spec.cin * vox);
-    let mut q = Params::random(&mut r, spec.cout, spec.cin, false);
+    let mut q = random_params(&mut r, spec.cout, spec.cin, false);
     for (m, s) in q.mult.iter_mut().zip(q.shift.iter_mut()) {
         (*m, *s) = quantize_multiplier(2f64.powf(r.f64_in(-12.0, -9.0))).unwrap();
     }
@@ -838,7 +813,7 @@ fn staging_share_of_vnni_conv_time() {
         LayerId::C1,
     ] {
         let spec = cfg.conv(id);
-        let mut q = Params::random(&mut r, spec.cout, spec.weights_per_out(), false);
+        let mut q = random_params(&mut r, spec.cout, spec.weights_per_out(), false);
         for (m, s) in q.mult.iter_mut().zip(q.shift.iter_mut()) {
             (*m, *s) = quantize_multiplier(2f64.powf(-10.0)).unwrap();
         }
