@@ -18,7 +18,8 @@ use std::time::Duration;
 
 use criterion::measurement::{Measurement, ValueFormatter, WallTime};
 use criterion::{BenchmarkGroup, Criterion, Throughput};
-use slcf_core::config::{Config, Dims2, Dims3, LayerId, LAYERS, SLCF_S};
+use slcf_core::config::{Config, LayerId, LAYERS, SLCF_S};
+use slcf_core::kernels::conformance::layer_input;
 use slcf_core::kernels::requant::{quantize_multiplier, AddQuant};
 use slcf_core::kernels::upsample::coarse_dims;
 use slcf_core::kernels::{
@@ -176,20 +177,6 @@ impl I8Params {
             zp_out: 3,
             relu,
         }
-    }
-}
-
-/// Input size of a layer.
-fn layer_input(cfg: &Config, id: LayerId) -> Result<Dims2, Dims3> {
-    match id {
-        LayerId::C0 => Ok(cfg.image()),
-        LayerId::C1 => Ok(cfg.enc_dims(0)),
-        LayerId::C2 | LayerId::Lat1 => Ok(cfg.enc_dims(1)),
-        LayerId::C3 | LayerId::Lat2 => Ok(cfg.enc_dims(2)),
-        LayerId::Lat3 => Ok(cfg.enc_dims(3)),
-        LayerId::E1 | LayerId::D1 | LayerId::F1 | LayerId::Hd | LayerId::Cls => Err(cfg.grid(0)),
-        LayerId::E2 | LayerId::D2 | LayerId::F2 | LayerId::U2 => Err(cfg.grid(1)),
-        LayerId::E3 | LayerId::U3 => Err(cfg.grid(2)),
     }
 }
 

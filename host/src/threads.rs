@@ -333,224 +333,143 @@ impl Kernels for TwoThreads {
         "two-threads"
     }
 
-    // GDP and the warp maps run on one thread, on the best kernels of this target.
-    fn gdp_int8(
-        &self,
-        cfg: &slcf_core::config::Config,
-        q: &slcf_core::gdp::GdpQuant<'_>,
-        lat: [&[i8]; 3],
-        depth: &[u16],
-        vox_pix: &[u32],
-        vox_depth: &[u16],
-        out: &mut [i8],
-    ) -> Result<(), slcf_core::gdp::GdpError> {
-        kernels::select().gdp_int8(cfg, q, lat, depth, vox_pix, vox_depth, out)
-    }
-
-    fn warp_map(
-        &self,
-        x: &slcf_core::warp::WarpXform,
-        out: &mut [u32],
-    ) -> Result<usize, slcf_core::warp::WarpError> {
-        kernels::select().warp_map(x, out)
-    }
-
-    fn conv3d_i8(
-        &self,
-        shape: &Conv3dShape,
-        input: &[i8],
-        p: &ConvI8<'_>,
-        out: &mut [i8],
-    ) -> Result<(), KernelError> {
-        if shape.cout() < MIN_SPLIT_COUT_I8 {
-            if let Some(r) = split_by_planes(shape, input, p, None, out) {
-                return r;
-            }
+    slcf_core::kernel_methods! {
+        // GDP and the warp maps run on one thread, on the best kernels of this target.
+        fn gdp_int8(&self, cfg, q, lat, depth, vox_pix, vox_depth, out) {
+            kernels::select().gdp_int8(cfg, q, lat, depth, vox_pix, vox_depth, out)
         }
-        let k = kernels::select();
-        split_by_cout(MIN_SPLIT_COUT_I8, shape, p, out, |_, s, p, o| {
-            k.conv3d_i8(s, input, p, o)
-        })
-    }
 
-    fn conv3d_i8_rows(
-        &self,
-        shape: &Conv3dShape,
-        input: &[i8],
-        p: &ConvI8<'_>,
-        rows: &RowWindow,
-        out: &mut [i8],
-    ) -> Result<(), KernelError> {
-        if shape.cout() < MIN_SPLIT_COUT_I8 {
-            if let Some(r) = split_by_planes(shape, input, p, Some(rows), out) {
-                return r;
-            }
+        fn warp_map(&self, x, out) {
+            kernels::select().warp_map(x, out)
         }
-        // The rows are the same for every output channel; each half takes its channels'
-        // part of the skipped rows' value.
-        let k = kernels::select();
-        split_by_cout(MIN_SPLIT_COUT_I8, shape, p, out, |c0, s, p, o| {
-            let part = rows.channels(c0, s.cout()).ok_or(KernelError::BadRange)?;
-            k.conv3d_i8_rows(s, input, p, &part, o)
-        })
-    }
 
-    fn conv2d_i8(
-        &self,
-        shape: &Conv2dShape,
-        input: &[i8],
-        p: &ConvI8<'_>,
-        out: &mut [i8],
-    ) -> Result<(), KernelError> {
-        let k = kernels::select();
-        split_by_cout(MIN_SPLIT_COUT_I8, shape, p, out, |_, s, p, o| {
-            k.conv2d_i8(s, input, p, o)
-        })
-    }
-
-    fn conv3d_f32(
-        &self,
-        shape: &Conv3dShape,
-        input: &[f32],
-        p: &ConvF32<'_>,
-        out: &mut [f32],
-    ) -> Result<(), KernelError> {
-        let k = kernels::select();
-        split_by_cout(MIN_SPLIT_COUT, shape, p, out, |_, s, p, o| {
-            k.conv3d_f32(s, input, p, o)
-        })
-    }
-
-    fn conv2d_f32(
-        &self,
-        shape: &Conv2dShape,
-        input: &[f32],
-        p: &ConvF32<'_>,
-        out: &mut [f32],
-    ) -> Result<(), KernelError> {
-        let k = kernels::select();
-        split_by_cout(MIN_SPLIT_COUT, shape, p, out, |_, s, p, o| {
-            k.conv2d_f32(s, input, p, o)
-        })
-    }
-
-    fn fusion1x1_i8(
-        &self,
-        shape: &kernels::FusionShape,
-        a: &[i8],
-        b: kernels::FusionInput<'_, i8>,
-        p: &ConvI8<'_>,
-        out: &mut [i8],
-    ) -> Result<(), KernelError> {
-        use kernels::FusionInput;
-        let k = kernels::select();
-        let v = shape.voxels();
-        if v < MIN_SPLIT_VOXELS
-            || a.len() != shape.ca() * v
-            || out.len() != shape.cout() * v
-            || matches!(b, FusionInput::Dense(d) if d.len() != shape.cb() * v)
-            || matches!(b, FusionInput::Gather { src, map }
-                if map.len() != v || src.len() != shape.cb() * v
-                    || map.iter().any(|&m| m != kernels::OUTSIDE && m as usize >= v))
-        {
-            return k.fusion1x1_i8(shape, a, b, p, out);
-        }
-        let half = |v0: usize, v1: usize| {
-            let sub = kernels::FusionShape::new(shape.ca(), shape.cb(), shape.cout(), v1 - v0)?;
-            let sa = voxel_slab(a, v, (v0, v1)).ok_or(KernelError::BadShape)?;
-            let dense;
-            let sb = match b {
-                FusionInput::Dense(d) => {
-                    dense = voxel_slab(d, v, (v0, v1)).ok_or(KernelError::BadShape)?;
-                    FusionInput::Dense(&dense[..])
+        fn conv3d_i8(&self, shape, input, p, out) {
+            if shape.cout() < MIN_SPLIT_COUT_I8 {
+                if let Some(r) = split_by_planes(shape, input, p, None, out) {
+                    return r;
                 }
-                FusionInput::Gather { src, map } => {
-                    // The kernel wants the source on the output grid: gather this half's
-                    // voxels here (outside = the zero point, a real zero, as in the kernel).
-                    let part = map.get(v0..v1).ok_or(KernelError::BadShape)?;
-                    let zp = p.zp_in.clamp(-128, 127) as i8;
-                    dense = src
-                        .chunks_exact(v)
-                        .flat_map(|ch| {
-                            part.iter()
-                                .map(move |&m| ch.get(m as usize).copied().unwrap_or(zp))
-                        })
-                        .collect::<Vec<i8>>();
-                    FusionInput::Dense(&dense[..])
+            }
+            let k = kernels::select();
+            split_by_cout(MIN_SPLIT_COUT_I8, shape, p, out, |_, s, p, o| {
+                k.conv3d_i8(s, input, p, o)
+            })
+        }
+
+        fn conv3d_i8_rows(&self, shape, input, p, rows, out) {
+            if shape.cout() < MIN_SPLIT_COUT_I8 {
+                if let Some(r) = split_by_planes(shape, input, p, Some(rows), out) {
+                    return r;
                 }
-                FusionInput::Broadcast(c) => FusionInput::Broadcast(c),
+            }
+            // The rows are the same for every output channel; each half takes its channels'
+            // part of the skipped rows' value.
+            let k = kernels::select();
+            split_by_cout(MIN_SPLIT_COUT_I8, shape, p, out, |c0, s, p, o| {
+                let part = rows.channels(c0, s.cout()).ok_or(KernelError::BadRange)?;
+                k.conv3d_i8_rows(s, input, p, &part, o)
+            })
+        }
+
+        fn conv2d_i8(&self, shape, input, p, out) {
+            let k = kernels::select();
+            split_by_cout(MIN_SPLIT_COUT_I8, shape, p, out, |_, s, p, o| {
+                k.conv2d_i8(s, input, p, o)
+            })
+        }
+
+        fn conv3d_f32(&self, shape, input, p, out) {
+            let k = kernels::select();
+            split_by_cout(MIN_SPLIT_COUT, shape, p, out, |_, s, p, o| {
+                k.conv3d_f32(s, input, p, o)
+            })
+        }
+
+        fn conv2d_f32(&self, shape, input, p, out) {
+            let k = kernels::select();
+            split_by_cout(MIN_SPLIT_COUT, shape, p, out, |_, s, p, o| {
+                k.conv2d_f32(s, input, p, o)
+            })
+        }
+
+        fn fusion1x1_i8(&self, shape, a, b, p, out) {
+            use kernels::FusionInput;
+            let k = kernels::select();
+            let v = shape.voxels();
+            if v < MIN_SPLIT_VOXELS
+                || a.len() != shape.ca() * v
+                || out.len() != shape.cout() * v
+                || matches!(b, FusionInput::Dense(d) if d.len() != shape.cb() * v)
+                || matches!(b, FusionInput::Gather { src, map }
+                    if map.len() != v || src.len() != shape.cb() * v
+                        || map.iter().any(|&m| m != kernels::OUTSIDE && m as usize >= v))
+            {
+                return k.fusion1x1_i8(shape, a, b, p, out);
+            }
+            let half = |v0: usize, v1: usize| {
+                let sub = kernels::FusionShape::new(shape.ca(), shape.cb(), shape.cout(), v1 - v0)?;
+                let sa = voxel_slab(a, v, (v0, v1)).ok_or(KernelError::BadShape)?;
+                let dense;
+                let sb = match b {
+                    FusionInput::Dense(d) => {
+                        dense = voxel_slab(d, v, (v0, v1)).ok_or(KernelError::BadShape)?;
+                        FusionInput::Dense(&dense[..])
+                    }
+                    FusionInput::Gather { src, map } => {
+                        // The kernel wants the source on the output grid: gather this half's
+                        // voxels here (outside = the zero point, a real zero, as in the kernel).
+                        let part = map.get(v0..v1).ok_or(KernelError::BadShape)?;
+                        let zp = p.zp_in.clamp(-128, 127) as i8;
+                        dense = src
+                            .chunks_exact(v)
+                            .flat_map(|ch| {
+                                part.iter()
+                                    .map(move |&m| ch.get(m as usize).copied().unwrap_or(zp))
+                            })
+                            .collect::<Vec<i8>>();
+                        FusionInput::Dense(&dense[..])
+                    }
+                    FusionInput::Broadcast(c) => FusionInput::Broadcast(c),
+                };
+                let mut o = vec![0i8; shape.cout() * (v1 - v0)];
+                k.fusion1x1_i8(&sub, &sa, sb, p, &mut o)?;
+                Ok(o)
             };
-            let mut o = vec![0i8; shape.cout() * (v1 - v0)];
-            k.fusion1x1_i8(&sub, &sa, sb, p, &mut o)?;
-            Ok(o)
-        };
-        let mid = v / 2;
-        let (lo, hi) = on_two_threads(|| half(0, mid), || half(mid, v))?;
-        copy_channels(out, (v, 0), &lo, (mid, 0), mid)?;
-        copy_channels(out, (v, mid), &hi, (v - mid, 0), v - mid)
-    }
-
-    fn add_upsampled_i8(
-        &self,
-        channels: usize,
-        fine: slcf_core::config::Dims3,
-        acc: &mut [i8],
-        src: &[i8],
-        q: &kernels::requant::AddQuant,
-    ) -> Result<(), KernelError> {
-        kernels::select().add_upsampled_i8(channels, fine, acc, src, q)
-    }
-
-    fn class_argmax_i8(
-        &self,
-        shape: &kernels::PointwiseShape,
-        input: &[i8],
-        p: &ConvI8<'_>,
-        labels: &mut [u8],
-    ) -> Result<(), KernelError> {
-        let k = kernels::select();
-        let v = shape.voxels();
-        if v < MIN_SPLIT_VOXELS || input.len() != shape.cin() * v || labels.len() != v {
-            return k.class_argmax_i8(shape, input, p, labels);
+            let mid = v / 2;
+            let (lo, hi) = on_two_threads(|| half(0, mid), || half(mid, v))?;
+            copy_channels(out, (v, 0), &lo, (mid, 0), mid)?;
+            copy_channels(out, (v, mid), &hi, (v - mid, 0), v - mid)
         }
-        let mid = v / 2;
-        let half = |v0: usize, v1: usize, part: &mut [u8]| {
-            let sub = kernels::PointwiseShape::new(shape.cin(), shape.cout(), v1 - v0)?;
-            let si = voxel_slab(input, v, (v0, v1)).ok_or(KernelError::BadShape)?;
-            k.class_argmax_i8(&sub, &si, p, part)
-        };
-        let (l0, l1) = labels.split_at_mut(mid);
-        on_two_threads(|| half(0, mid, l0), || half(mid, v, l1)).map(|_| ())
-    }
 
-    fn fusion1x1_f32(
-        &self,
-        shape: &kernels::FusionShape,
-        a: &[f32],
-        b: kernels::FusionInput<'_, f32>,
-        p: &ConvF32<'_>,
-        out: &mut [f32],
-    ) -> Result<(), KernelError> {
-        kernels::select().fusion1x1_f32(shape, a, b, p, out)
-    }
+        fn add_upsampled_i8(&self, channels, fine, acc, src, q) {
+            kernels::select().add_upsampled_i8(channels, fine, acc, src, q)
+        }
 
-    fn add_upsampled_f32(
-        &self,
-        channels: usize,
-        fine: slcf_core::config::Dims3,
-        acc: &mut [f32],
-        src: &[f32],
-    ) -> Result<(), KernelError> {
-        kernels::select().add_upsampled_f32(channels, fine, acc, src)
-    }
+        fn class_argmax_i8(&self, shape, input, p, labels) {
+            let k = kernels::select();
+            let v = shape.voxels();
+            if v < MIN_SPLIT_VOXELS || input.len() != shape.cin() * v || labels.len() != v {
+                return k.class_argmax_i8(shape, input, p, labels);
+            }
+            let mid = v / 2;
+            let half = |v0: usize, v1: usize, part: &mut [u8]| {
+                let sub = kernels::PointwiseShape::new(shape.cin(), shape.cout(), v1 - v0)?;
+                let si = voxel_slab(input, v, (v0, v1)).ok_or(KernelError::BadShape)?;
+                k.class_argmax_i8(&sub, &si, p, part)
+            };
+            let (l0, l1) = labels.split_at_mut(mid);
+            on_two_threads(|| half(0, mid, l0), || half(mid, v, l1)).map(|_| ())
+        }
 
-    fn class_argmax_f32(
-        &self,
-        shape: &kernels::PointwiseShape,
-        input: &[f32],
-        p: &ConvF32<'_>,
-        labels: &mut [u8],
-    ) -> Result<(), KernelError> {
-        kernels::select().class_argmax_f32(shape, input, p, labels)
+        fn fusion1x1_f32(&self, shape, a, b, p, out) {
+            kernels::select().fusion1x1_f32(shape, a, b, p, out)
+        }
+
+        fn add_upsampled_f32(&self, channels, fine, acc, src) {
+            kernels::select().add_upsampled_f32(channels, fine, acc, src)
+        }
+
+        fn class_argmax_f32(&self, shape, input, p, labels) {
+            kernels::select().class_argmax_f32(shape, input, p, labels)
+        }
     }
 }

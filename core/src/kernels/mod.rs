@@ -34,6 +34,8 @@ mod checks;
 pub mod conformance;
 #[forbid(unsafe_code)]
 mod direct;
+#[forbid(unsafe_code)]
+mod methods;
 #[cfg(any(target_arch = "aarch64", test))]
 #[allow(unsafe_code)]
 pub mod neon;
@@ -59,7 +61,6 @@ pub mod upsample;
 #[allow(unsafe_code)]
 pub mod x86;
 
-use crate::config::Dims3;
 pub use requant::AddQuant;
 pub use rows::{Column, RowWindow};
 pub use shapes::{Conv2dShape, Conv3dShape, FusionShape, PointwiseShape};
@@ -257,158 +258,78 @@ pub trait Kernels: Sync {
     /// Human-readable name of the implementation (for reports).
     fn name(&self) -> &'static str;
 
-    /// 2D conv with fused bias + optional ReLU ([`reference_f32::conv2d`]).
-    fn conv2d_f32(
-        &self,
-        shape: &Conv2dShape,
-        input: &[f32],
-        p: &ConvF32<'_>,
-        out: &mut [f32],
-    ) -> Result<(), KernelError> {
-        reference_f32::conv2d(shape, input, p, out)
-    }
+    crate::kernel_methods! {
+        /// 2D conv with fused bias + optional ReLU ([`reference_f32::conv2d`]).
+        fn conv2d_f32(&self, shape, input, p, out) {
+            reference_f32::conv2d(shape, input, p, out)
+        }
 
-    /// 3D conv with fused bias + optional ReLU ([`reference_f32::conv3d`]).
-    fn conv3d_f32(
-        &self,
-        shape: &Conv3dShape,
-        input: &[f32],
-        p: &ConvF32<'_>,
-        out: &mut [f32],
-    ) -> Result<(), KernelError> {
-        reference_f32::conv3d(shape, input, p, out)
-    }
+        /// 3D conv with fused bias + optional ReLU ([`reference_f32::conv3d`]).
+        fn conv3d_f32(&self, shape, input, p, out) {
+            reference_f32::conv3d(shape, input, p, out)
+        }
 
-    /// Concat-by-fusion 1x1x1 conv ([`reference_f32::fusion1x1`]).
-    fn fusion1x1_f32(
-        &self,
-        shape: &FusionShape,
-        a: &[f32],
-        b: FusionInput<'_, f32>,
-        p: &ConvF32<'_>,
-        out: &mut [f32],
-    ) -> Result<(), KernelError> {
-        reference_f32::fusion1x1(shape, a, b, p, out)
-    }
+        /// Concat-by-fusion 1x1x1 conv ([`reference_f32::fusion1x1`]).
+        fn fusion1x1_f32(&self, shape, a, b, p, out) {
+            reference_f32::fusion1x1(shape, a, b, p, out)
+        }
 
-    /// `acc += up2(src)` in place ([`reference_f32::add_upsampled`]).
-    fn add_upsampled_f32(
-        &self,
-        channels: usize,
-        fine: Dims3,
-        acc: &mut [f32],
-        src: &[f32],
-    ) -> Result<(), KernelError> {
-        reference_f32::add_upsampled(channels, fine, acc, src)
-    }
+        /// `acc += up2(src)` in place ([`reference_f32::add_upsampled`]).
+        fn add_upsampled_f32(&self, channels, fine, acc, src) {
+            reference_f32::add_upsampled(channels, fine, acc, src)
+        }
 
-    /// Class 1x1x1 conv + argmax per voxel ([`reference_f32::class_argmax`]).
-    fn class_argmax_f32(
-        &self,
-        shape: &PointwiseShape,
-        input: &[f32],
-        p: &ConvF32<'_>,
-        labels: &mut [u8],
-    ) -> Result<(), KernelError> {
-        reference_f32::class_argmax(shape, input, p, labels)
-    }
+        /// Class 1x1x1 conv + argmax per voxel ([`reference_f32::class_argmax`]).
+        fn class_argmax_f32(&self, shape, input, p, labels) {
+            reference_f32::class_argmax(shape, input, p, labels)
+        }
 
-    /// 2D int8 conv ([`reference_i8::conv2d`]).
-    fn conv2d_i8(
-        &self,
-        shape: &Conv2dShape,
-        input: &[i8],
-        p: &ConvI8<'_>,
-        out: &mut [i8],
-    ) -> Result<(), KernelError> {
-        reference_i8::conv2d(shape, input, p, out)
-    }
+        /// 2D int8 conv ([`reference_i8::conv2d`]).
+        fn conv2d_i8(&self, shape, input, p, out) {
+            reference_i8::conv2d(shape, input, p, out)
+        }
 
-    /// 3D int8 conv ([`reference_i8::conv3d`]).
-    fn conv3d_i8(
-        &self,
-        shape: &Conv3dShape,
-        input: &[i8],
-        p: &ConvI8<'_>,
-        out: &mut [i8],
-    ) -> Result<(), KernelError> {
-        reference_i8::conv3d(shape, input, p, out)
-    }
+        /// 3D int8 conv ([`reference_i8::conv3d`]).
+        fn conv3d_i8(&self, shape, input, p, out) {
+            reference_i8::conv3d(shape, input, p, out)
+        }
 
-    /// 3D int8 conv that computes only the output rows of `rows` and writes the all-zero-point
-    /// value `requant(bias[c])` to the others ([`reference_i8::conv3d_rows`]): bit-identical
-    /// to [`Kernels::conv3d_i8`] when `rows` is [`RowWindow::active`] of this `input` (the
-    /// FoV saving, see [`rows`]).
-    fn conv3d_i8_rows(
-        &self,
-        shape: &Conv3dShape,
-        input: &[i8],
-        p: &ConvI8<'_>,
-        rows: &RowWindow,
-        out: &mut [i8],
-    ) -> Result<(), KernelError> {
-        reference_i8::conv3d_rows(shape, input, p, rows, out)
-    }
+        /// 3D int8 conv that computes only the output rows of `rows` and writes the
+        /// all-zero-point value `requant(bias[c])` to the others ([`reference_i8::conv3d_rows`]):
+        /// bit-identical to [`Kernels::conv3d_i8`] when `rows` is [`RowWindow::active`] of this
+        /// `input` (the FoV saving, see [`rows`]).
+        fn conv3d_i8_rows(&self, shape, input, p, rows, out) {
+            reference_i8::conv3d_rows(shape, input, p, rows, out)
+        }
 
-    /// int8 concat-by-fusion 1x1x1 conv ([`reference_i8::fusion1x1`]).
-    fn fusion1x1_i8(
-        &self,
-        shape: &FusionShape,
-        a: &[i8],
-        b: FusionInput<'_, i8>,
-        p: &ConvI8<'_>,
-        out: &mut [i8],
-    ) -> Result<(), KernelError> {
-        reference_i8::fusion1x1(shape, a, b, p, out)
-    }
+        /// int8 concat-by-fusion 1x1x1 conv ([`reference_i8::fusion1x1`]).
+        fn fusion1x1_i8(&self, shape, a, b, p, out) {
+            reference_i8::fusion1x1(shape, a, b, p, out)
+        }
 
-    /// int8 `acc = acc + up2(src)` in place, TFLite Add style ([`reference_i8::add_upsampled`]).
-    fn add_upsampled_i8(
-        &self,
-        channels: usize,
-        fine: Dims3,
-        acc: &mut [i8],
-        src: &[i8],
-        q: &AddQuant,
-    ) -> Result<(), KernelError> {
-        reference_i8::add_upsampled(channels, fine, acc, src, q)
-    }
+        /// int8 `acc = acc + up2(src)` in place, TFLite Add style
+        /// ([`reference_i8::add_upsampled`]).
+        fn add_upsampled_i8(&self, channels, fine, acc, src, q) {
+            reference_i8::add_upsampled(channels, fine, acc, src, q)
+        }
 
-    /// int8 class 1x1x1 conv + argmax per voxel ([`reference_i8::class_argmax`]).
-    fn class_argmax_i8(
-        &self,
-        shape: &PointwiseShape,
-        input: &[i8],
-        p: &ConvI8<'_>,
-        labels: &mut [u8],
-    ) -> Result<(), KernelError> {
-        reference_i8::class_argmax(shape, input, p, labels)
-    }
+        /// int8 class 1x1x1 conv + argmax per voxel ([`reference_i8::class_argmax`]).
+        fn class_argmax_i8(&self, shape, input, p, labels) {
+            reference_i8::class_argmax(shape, input, p, labels)
+        }
 
-    /// The int8 Gaussian depth projection ([`crate::gdp::gdp_int8_scalar`], the reference;
-    /// layouts and checks there).
-    #[allow(clippy::too_many_arguments)]
-    fn gdp_int8(
-        &self,
-        cfg: &crate::config::Config,
-        q: &crate::gdp::GdpQuant<'_>,
-        lat: [&[i8]; 3],
-        depth: &[u16],
-        vox_pix: &[u32],
-        vox_depth: &[u16],
-        out: &mut [i8],
-    ) -> Result<(), crate::gdp::GdpError> {
-        crate::gdp::gdp_int8_scalar(cfg, q, lat, depth, vox_pix, vox_depth, out)
-    }
+        /// The int8 Gaussian depth projection ([`crate::gdp::gdp_int8_scalar`], the reference;
+        /// layouts and checks there).
+        fn gdp_int8(&self, cfg, q, lat, depth, vox_pix, vox_depth, out) {
+            crate::gdp::gdp_int8_scalar(cfg, q, lat, depth, vox_pix, vox_depth, out)
+        }
 
-    /// The warp map of a prepared transform ([`crate::warp::warp_map_scalar`], the reference):
-    /// the previous-grid voxel of every current voxel; returns how many land inside.
-    fn warp_map(
-        &self,
-        x: &crate::warp::WarpXform,
-        out: &mut [u32],
-    ) -> Result<usize, crate::warp::WarpError> {
-        crate::warp::warp_map_scalar(x, out)
+        /// The warp map of a prepared transform ([`crate::warp::warp_map_scalar`], the
+        /// reference): the previous-grid voxel of every current voxel; returns how many land
+        /// inside.
+        fn warp_map(&self, x, out) {
+            crate::warp::warp_map_scalar(x, out)
+        }
     }
 }
 
@@ -477,9 +398,10 @@ mod tests {
         }
     }
 
+    use super::conformance::layer_input;
     use super::testutil::{thread_cpu_seconds, Rng};
     use super::*;
-    use crate::config::{Config, Dims2, LayerId, LAYERS, SLCF_S};
+    use crate::config::{Dims3, LayerId, LAYERS, SLCF_S};
 
     #[test]
     fn select_returns_a_working_implementation() {
@@ -509,22 +431,6 @@ mod tests {
                 got: 7
             })
         );
-    }
-
-    /// Input size of a layer of the configuration.
-    fn layer_input(cfg: &Config, id: LayerId) -> Result<Dims2, Dims3> {
-        match id {
-            LayerId::C0 => Ok(cfg.image()),
-            LayerId::C1 => Ok(cfg.enc_dims(0)),
-            LayerId::C2 | LayerId::Lat1 => Ok(cfg.enc_dims(1)),
-            LayerId::C3 | LayerId::Lat2 => Ok(cfg.enc_dims(2)),
-            LayerId::Lat3 => Ok(cfg.enc_dims(3)),
-            LayerId::E1 | LayerId::D1 | LayerId::F1 | LayerId::Hd | LayerId::Cls => {
-                Err(cfg.grid(0))
-            }
-            LayerId::E2 | LayerId::D2 | LayerId::F2 | LayerId::U2 => Err(cfg.grid(1)),
-            LayerId::E3 | LayerId::U3 => Err(cfg.grid(2)),
-        }
     }
 
     /// Rough single-thread CPU time of every conv of one SLCF-S frame through [`select`], in

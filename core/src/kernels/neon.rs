@@ -35,12 +35,10 @@ mod stride2;
 use super::add_lut;
 use super::checks::{check_add, check_conv, check_conv_rows};
 use super::direct::ALL_ROWS;
-use super::requant::AddQuant;
 use super::rows::{fill_outside, RowWindow};
-use super::shapes::{Conv2dShape, Conv3dShape, FusionShape, Geom, PointwiseShape, TapTable};
+use super::shapes::{Conv2dShape, Conv3dShape, Geom, TapTable};
 pub(crate) use super::simd::{lower_clamp, Requant};
-use super::{reference_i8, ConvI8, FusionInput, KernelError, Kernels, MAX_K};
-use crate::config::Dims3;
+use super::{reference_i8, ConvI8, KernelError, Kernels, MAX_K};
 
 /// Most packed weight vectors of one block of 8 output channels (`cin * k^dims`).
 const MAX_TAPS: usize = 1024;
@@ -125,95 +123,46 @@ impl Kernels for NeonKernels {
         "neon"
     }
 
-    fn gdp_int8(
-        &self,
-        cfg: &crate::config::Config,
-        q: &crate::gdp::GdpQuant<'_>,
-        lat: [&[i8]; 3],
-        depth: &[u16],
-        vox_pix: &[u32],
-        vox_depth: &[u16],
-        out: &mut [i8],
-    ) -> Result<(), crate::gdp::GdpError> {
-        crate::gdp::gdp_int8_neon(cfg, q, lat, depth, vox_pix, vox_depth, out)
-    }
-
-    fn warp_map(
-        &self,
-        x: &crate::warp::WarpXform,
-        out: &mut [u32],
-    ) -> Result<usize, crate::warp::WarpError> {
-        crate::warp::warp_map_neon(x, out)
-    }
-
-    fn conv2d_i8(
-        &self,
-        shape: &Conv2dShape,
-        input: &[i8],
-        p: &ConvI8<'_>,
-        out: &mut [i8],
-    ) -> Result<(), KernelError> {
-        conv2d_i8(shape, input, p, out)
-    }
-
-    fn conv3d_i8(
-        &self,
-        shape: &Conv3dShape,
-        input: &[i8],
-        p: &ConvI8<'_>,
-        out: &mut [i8],
-    ) -> Result<(), KernelError> {
-        conv3d_i8(shape, input, p, out)
-    }
-
-    fn conv3d_i8_rows(
-        &self,
-        shape: &Conv3dShape,
-        input: &[i8],
-        p: &ConvI8<'_>,
-        rows: &RowWindow,
-        out: &mut [i8],
-    ) -> Result<(), KernelError> {
-        conv3d_i8_rows(shape, input, p, rows, out)
-    }
-
-    fn add_upsampled_i8(
-        &self,
-        channels: usize,
-        fine: Dims3,
-        acc: &mut [i8],
-        src: &[i8],
-        q: &AddQuant,
-    ) -> Result<(), KernelError> {
-        check_add(channels, fine, acc, src, q)?;
-        // Rows of a multiple of 8 (the L1 and L2 adds of SLCF-S): 8 voxels per vector; other
-        // large adds: one table lookup per element.
-        if add::add_upsampled(fine, acc, src, q) || add_lut::add_if_large(fine, acc, src, q) {
-            Ok(())
-        } else {
-            reference_i8::add_upsampled(channels, fine, acc, src, q)
+    crate::kernel_methods! {
+        fn gdp_int8(&self, cfg, q, lat, depth, vox_pix, vox_depth, out) {
+            crate::gdp::gdp_int8_neon(cfg, q, lat, depth, vox_pix, vox_depth, out)
         }
-    }
 
-    fn fusion1x1_i8(
-        &self,
-        shape: &FusionShape,
-        a: &[i8],
-        b: FusionInput<'_, i8>,
-        p: &ConvI8<'_>,
-        out: &mut [i8],
-    ) -> Result<(), KernelError> {
-        fusion::fusion1x1(shape, a, b, p, out)
-    }
+        fn warp_map(&self, x, out) {
+            crate::warp::warp_map_neon(x, out)
+        }
 
-    fn class_argmax_i8(
-        &self,
-        shape: &PointwiseShape,
-        input: &[i8],
-        p: &ConvI8<'_>,
-        labels: &mut [u8],
-    ) -> Result<(), KernelError> {
-        class::class_argmax(shape, input, p, labels)
+        fn conv2d_i8(&self, shape, input, p, out) {
+            conv2d_i8(shape, input, p, out)
+        }
+
+        fn conv3d_i8(&self, shape, input, p, out) {
+            conv3d_i8(shape, input, p, out)
+        }
+
+        fn conv3d_i8_rows(&self, shape, input, p, rows, out) {
+            conv3d_i8_rows(shape, input, p, rows, out)
+        }
+
+        fn add_upsampled_i8(&self, channels, fine, acc, src, q) {
+            check_add(channels, fine, acc, src, q)?;
+            // Rows of a multiple of 8 (the L1 and L2 adds of SLCF-S): 8 voxels per vector;
+            // other large adds: one table lookup per element.
+            if add::add_upsampled(fine, acc, src, q) || add_lut::add_if_large(fine, acc, src, q)
+            {
+                Ok(())
+            } else {
+                reference_i8::add_upsampled(channels, fine, acc, src, q)
+            }
+        }
+
+        fn fusion1x1_i8(&self, shape, a, b, p, out) {
+            fusion::fusion1x1(shape, a, b, p, out)
+        }
+
+        fn class_argmax_i8(&self, shape, input, p, labels) {
+            class::class_argmax(shape, input, p, labels)
+        }
     }
 }
 

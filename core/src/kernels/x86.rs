@@ -40,7 +40,7 @@ use super::checks::{check_add, check_argmax, check_conv_rows, check_fusion_i8};
 use super::direct::ALL_ROWS;
 use super::requant::AddQuant;
 use super::rows::{fill_outside, RowWindow};
-use super::shapes::{Conv2dShape, Conv3dShape, FusionShape, Geom, PointwiseShape};
+use super::shapes::{FusionShape, Geom, PointwiseShape};
 use super::{reference_i8, ConvI8, FusionInput, KernelError, Kernels, REFERENCE};
 use crate::config::Dims3;
 use avx2::Avx2;
@@ -218,75 +218,32 @@ impl Kernels for X86Kernels {
         }
     }
 
-    fn conv2d_i8(
-        &self,
-        shape: &Conv2dShape,
-        input: &[i8],
-        p: &ConvI8<'_>,
-        out: &mut [i8],
-    ) -> Result<(), KernelError> {
-        self.conv_i8(shape.geom(), input, p, out, |o| {
-            reference_i8::conv2d(shape, input, p, o)
-        })
-        .map(|_| ())
-    }
+    crate::kernel_methods! {
+        fn conv2d_i8(&self, shape, input, p, out) {
+            let reference = |o: &mut [i8]| reference_i8::conv2d(shape, input, p, o);
+            self.conv_i8(shape.geom(), input, p, out, reference).map(|_| ())
+        }
 
-    fn conv3d_i8(
-        &self,
-        shape: &Conv3dShape,
-        input: &[i8],
-        p: &ConvI8<'_>,
-        out: &mut [i8],
-    ) -> Result<(), KernelError> {
-        self.conv_i8(shape.geom(), input, p, out, |o| {
-            reference_i8::conv3d(shape, input, p, o)
-        })
-        .map(|_| ())
-    }
+        fn conv3d_i8(&self, shape, input, p, out) {
+            let reference = |o: &mut [i8]| reference_i8::conv3d(shape, input, p, o);
+            self.conv_i8(shape.geom(), input, p, out, reference).map(|_| ())
+        }
 
-    fn conv3d_i8_rows(
-        &self,
-        shape: &Conv3dShape,
-        input: &[i8],
-        p: &ConvI8<'_>,
-        rows: &RowWindow,
-        out: &mut [i8],
-    ) -> Result<(), KernelError> {
-        self.conv_i8_rows(shape.geom(), input, p, rows, out, |o| {
-            reference_i8::conv3d_rows(shape, input, p, rows, o)
-        })
-        .map(|_| ())
-    }
+        fn conv3d_i8_rows(&self, shape, input, p, rows, out) {
+            let reference = |o: &mut [i8]| reference_i8::conv3d_rows(shape, input, p, rows, o);
+            self.conv_i8_rows(shape.geom(), input, p, rows, out, reference).map(|_| ())
+        }
 
-    fn fusion1x1_i8(
-        &self,
-        shape: &FusionShape,
-        a: &[i8],
-        b: FusionInput<'_, i8>,
-        p: &ConvI8<'_>,
-        out: &mut [i8],
-    ) -> Result<(), KernelError> {
-        self.fusion_i8(shape, a, b, p, out).map(|_| ())
-    }
+        fn fusion1x1_i8(&self, shape, a, b, p, out) {
+            self.fusion_i8(shape, a, b, p, out).map(|_| ())
+        }
 
-    fn add_upsampled_i8(
-        &self,
-        channels: usize,
-        fine: Dims3,
-        acc: &mut [i8],
-        src: &[i8],
-        q: &AddQuant,
-    ) -> Result<(), KernelError> {
-        self.add_i8(channels, fine, acc, src, q).map(|_| ())
-    }
+        fn add_upsampled_i8(&self, channels, fine, acc, src, q) {
+            self.add_i8(channels, fine, acc, src, q).map(|_| ())
+        }
 
-    fn class_argmax_i8(
-        &self,
-        shape: &PointwiseShape,
-        input: &[i8],
-        p: &ConvI8<'_>,
-        labels: &mut [u8],
-    ) -> Result<(), KernelError> {
-        self.class_i8(shape, input, p, labels).map(|_| ())
+        fn class_argmax_i8(&self, shape, input, p, labels) {
+            self.class_i8(shape, input, p, labels).map(|_| ())
+        }
     }
 }

@@ -1,5 +1,5 @@
 //! Unit tests of `neon` (a file of their own so the module reads without them).
-use super::super::requant::quantize_multiplier;
+use super::super::requant::{quantize_multiplier, AddQuant};
 use super::super::testutil::{cases, too_big_for_miri, Rng};
 use super::*;
 use crate::config::{Dims2, Dims3};
