@@ -1,11 +1,12 @@
 //! Bare-metal support shared by the two firmware binaries (`target_os = "none"` only):
-//! semihosting calls and files, the defmt global logger, the painted-stack probe and the
-//! panic handler.
+//! semihosting calls and files, the defmt global logger, the painted-stack probe, the board
+//! glue (busy pin, receive buffers, exits) and the panic handler.
 //!
 //! Semihosting is how the emulated boards talk to the outside world here: QEMU runs with
 //! `-semihosting-config enable=on,target=native`, and paths are relative to QEMU's working
 //! directory. On silicon the same [`crate::app`] loop runs over a UART instead.
 
+pub mod board;
 pub mod semihosting;
 pub mod session;
 pub mod stack;

@@ -88,3 +88,69 @@ mod tests {
         assert_eq!(B.len(), 101);
     }
 }
+
+/// Declares a firmware binary's static regions for configuration `cfg`, `#[no_mangle]` so the
+/// budget tools find them by name: `SLCF_ARENA` (exactly `plan::arena_len(cfg)` bytes, no
+/// alignment padding), `SLCF_MODEL` (`model` bytes), `SLCF_IMAGE` and `SLCF_DEPTH` (the
+/// configuration's RGB image, 3 bytes a pixel, and u16 depth image) and `SLCF_POINTS`
+/// (`points` LiDAR points of 16 bytes), the last four each in a link section when `sections`
+/// names them; and `unsafe fn take_regions()`, which hands the five out, in that order, once.
+#[macro_export]
+macro_rules! frame_regions {
+    (
+        cfg: $cfg:expr,
+        model: $model:expr,
+        points: $points:expr
+        $(, sections: [$model_s:literal, $image_s:literal, $depth_s:literal, $points_s:literal])?
+        $(,)?
+    ) => {
+        /// The inference arena: exactly `plan::arena_len` bytes (the budget test reads it).
+        #[no_mangle]
+        static SLCF_ARENA: $crate::region::Region<{ ::slcf_core::plan::arena_len(&$cfg) }, u8> =
+            $crate::region::Region::new();
+        /// The model file.
+        #[no_mangle]
+        $(#[link_section = $model_s])?
+        static SLCF_MODEL: $crate::region::Region<{ $model }> = $crate::region::Region::new();
+        /// The received RGB image.
+        #[no_mangle]
+        $(#[link_section = $image_s])?
+        static SLCF_IMAGE: $crate::region::Region<{ $cfg.image().len() * 3 }> =
+            $crate::region::Region::new();
+        /// The received depth image (u16 a pixel).
+        #[no_mangle]
+        $(#[link_section = $depth_s])?
+        static SLCF_DEPTH: $crate::region::Region<{ $cfg.image().len() * 2 }> =
+            $crate::region::Region::new();
+        /// The received LiDAR scan (4 f32 a point).
+        #[no_mangle]
+        $(#[link_section = $points_s])?
+        static SLCF_POINTS: $crate::region::Region<{ $points * 16 }> =
+            $crate::region::Region::new();
+
+        /// The regions as `(arena, model, image, depth, points)`, zeroed.
+        ///
+        /// # Safety
+        ///
+        /// Called at most once (each region is handed out once).
+        #[allow(clippy::type_complexity)]
+        unsafe fn take_regions() -> (
+            &'static mut [u8],
+            &'static mut [u8],
+            &'static mut [u8],
+            &'static mut [u8],
+            &'static mut [u8],
+        ) {
+            // SAFETY: the caller calls this once, so each region is taken once.
+            unsafe {
+                (
+                    SLCF_ARENA.take(),
+                    SLCF_MODEL.take(),
+                    SLCF_IMAGE.take(),
+                    SLCF_DEPTH.take(),
+                    SLCF_POINTS.take(),
+                )
+            }
+        }
+    };
+}

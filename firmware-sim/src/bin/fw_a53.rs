@@ -29,36 +29,19 @@ fn main() {
 
 #[cfg(target_os = "none")]
 mod fw {
-    use core::convert::Infallible;
     use slcf_core::config::{Config, SLCF_S};
-    use slcf_core::plan::arena_len;
     use slcf_firmware::clock::Monotonic;
-    use slcf_firmware::platform::semihosting;
-    use slcf_firmware::platform::session::{self, Parts, EXIT_EXCEPTION};
+    use slcf_firmware::platform::board::{self, FnPin};
+    use slcf_firmware::platform::session::{self, Parts};
     use slcf_firmware::platform::stack::PaintedStack;
-    use slcf_firmware::region::Region;
-    use slcf_firmware::rx::FrameBuffers;
     use slcf_firmware::wire::TickUnit;
 
     /// The configuration this firmware runs.
     const CFG: Config = SLCF_S;
-    const PIXELS: usize = CFG.image().len();
-    /// Largest LiDAR scan accepted (an HDL-64E scan has about 120k points).
-    const MAX_POINTS: usize = 131_072;
-    /// Model region: SLCF-S int8 with full learned initial states is about 2.7 MB.
-    const MODEL_MAX: usize = 4 << 20;
 
-    /// The inference arena: exactly `plan::arena_len(SLCF-S)` bytes (budget test).
-    #[no_mangle]
-    static SLCF_ARENA: Region<{ arena_len(&CFG) }, u8> = Region::new();
-    #[no_mangle]
-    static SLCF_MODEL: Region<MODEL_MAX> = Region::new();
-    #[no_mangle]
-    static SLCF_IMAGE: Region<{ PIXELS * 3 }> = Region::new();
-    #[no_mangle]
-    static SLCF_DEPTH: Region<{ PIXELS * 2 }> = Region::new();
-    #[no_mangle]
-    static SLCF_POINTS: Region<{ MAX_POINTS * 16 }> = Region::new();
+    // The regions, in .bss: the model (SLCF-S int8 with full learned initial states is about
+    // 2.7 MB) and the largest LiDAR scan accepted (an HDL-64E scan has about 120k points).
+    slcf_firmware::frame_regions!(cfg: CFG, model: 4 << 20, points: 131_072);
 
     core::arch::global_asm!(include_str!("a53_boot.s"));
 
@@ -72,9 +55,7 @@ mod fw {
             elr,
             far
         );
-        slcf_firmware::platform::logger::flush();
-        semihosting::write0(c"fw-a53: CPU exception\n");
-        semihosting::exit(EXIT_EXCEPTION)
+        board::exception_exit(c"fw-a53: CPU exception\n")
     }
 
     /// PMU counters: cycle counter (64 bit) and event counter 0 = INST_RETIRED (32 bit).
@@ -152,41 +133,19 @@ mod fw {
     }
 
     /// GPIO pin `bit` of the PL061 at 0x0903_0000 (QEMU virt) as the busy output.
-    struct Pl061Pin {
-        bit: u32,
+    fn pl061_pin(bit: u32) -> FnPin<impl FnMut(bool)> {
+        let dir = (PL061 + 0x400) as *mut u32;
+        // SAFETY: PL061 GPIODIR register of the virt board (device memory, mapped).
+        unsafe { dir.write_volatile(dir.read_volatile() | (1 << bit)) };
+        FnPin(move |high: bool| {
+            // The data register is addressed through a mask in address bits [9:2].
+            let reg = (PL061 + ((1usize << bit) << 2)) as *mut u32;
+            // SAFETY: masked PL061 GPIODATA write, touches only this pin.
+            unsafe { reg.write_volatile(if high { 1 << bit } else { 0 }) };
+        })
     }
 
     const PL061: usize = 0x0903_0000;
-
-    impl Pl061Pin {
-        fn new(bit: u32) -> Self {
-            let dir = (PL061 + 0x400) as *mut u32;
-            // SAFETY: PL061 GPIODIR register of the virt board (device memory, mapped).
-            unsafe { dir.write_volatile(dir.read_volatile() | (1 << bit)) };
-            Pl061Pin { bit }
-        }
-        fn set(&mut self, high: bool) {
-            // The data register is addressed through a mask in address bits [9:2].
-            let reg = (PL061 + ((1usize << self.bit) << 2)) as *mut u32;
-            // SAFETY: masked PL061 GPIODATA write, touches only this pin.
-            unsafe { reg.write_volatile(if high { 1 << self.bit } else { 0 }) };
-        }
-    }
-
-    impl embedded_hal::digital::ErrorType for Pl061Pin {
-        type Error = Infallible;
-    }
-
-    impl embedded_hal::digital::OutputPin for Pl061Pin {
-        fn set_low(&mut self) -> Result<(), Infallible> {
-            self.set(false);
-            Ok(())
-        }
-        fn set_high(&mut self) -> Result<(), Infallible> {
-            self.set(true);
-            Ok(())
-        }
-    }
 
     extern "C" {
         static __stack_bottom: u8;
@@ -197,22 +156,8 @@ mod fw {
     extern "C" fn a53_main() -> ! {
         let mut pmu = Pmu::start();
         let (c0, i0) = (pmu.now(), pmu.instructions_lo32());
-        // SAFETY: a53_main runs once; each region is taken exactly once here.
-        let (arena, model, image, depth, points) = unsafe {
-            (
-                SLCF_ARENA.take(),
-                SLCF_MODEL.take(),
-                SLCF_IMAGE.take(),
-                SLCF_DEPTH.take(),
-                SLCF_POINTS.take(),
-            )
-        };
-        let (Ok(depth), Ok(points)) = (
-            bytemuck::try_cast_slice_mut::<u8, u16>(depth),
-            bytemuck::try_cast_slice_mut::<u8, f32>(points),
-        ) else {
-            semihosting::exit(session::EXIT_IO)
-        };
+        // SAFETY: a53_main runs once, so the regions are taken once.
+        let (arena, model, image, depth, points) = unsafe { take_regions() };
         // SAFETY: linker-script symbols delimiting the stack region, painted by `_start`.
         let stack = unsafe {
             PaintedStack::new(
@@ -224,12 +169,8 @@ mod fw {
             cfg: CFG,
             model,
             arena,
-            bufs: FrameBuffers {
-                image,
-                depth,
-                points,
-            },
-            busy: Pl061Pin::new(0),
+            bufs: board::frame_buffers(image, depth, points),
+            busy: pl061_pin(0),
             delay: TimerDelay,
             clock: Pmu,
             stack,
@@ -244,7 +185,6 @@ mod fw {
             c1.wrapping_sub(c0),
             i1.wrapping_sub(i0)
         );
-        slcf_firmware::platform::logger::flush();
-        semihosting::exit(code)
+        board::exit(code)
     }
 }

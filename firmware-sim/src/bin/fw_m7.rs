@@ -23,41 +23,26 @@ fn main() {
 
 #[cfg(target_os = "none")]
 mod fw {
-    use core::convert::Infallible;
     use cortex_m_rt::{entry, exception, ExceptionFrame};
     use slcf_core::config::{Config, SLCF_T};
-    use slcf_core::plan::arena_len;
     use slcf_firmware::clock::Monotonic;
-    use slcf_firmware::platform::semihosting;
+    use slcf_firmware::platform::board::{self, FnPin};
     use slcf_firmware::platform::session::{self, Parts, EXIT_EXCEPTION};
     use slcf_firmware::platform::stack::PaintedStack;
-    use slcf_firmware::region::Region;
-    use slcf_firmware::rx::FrameBuffers;
     use slcf_firmware::wire::TickUnit;
 
     /// The configuration this firmware runs.
     const CFG: Config = SLCF_T;
-    const PIXELS: usize = CFG.image().len();
-    /// Largest LiDAR scan accepted (an HDL-64E scan has about 120k points).
-    const MAX_POINTS: usize = 131_072;
-    /// Model region: SLCF-T int8 with per-channel initial states is a few tens of KB.
-    const MODEL_MAX: usize = 512 << 10;
 
-    /// The inference arena, in on-chip RAM: exactly `plan::arena_len(SLCF-T)` bytes.
-    #[no_mangle]
-    static SLCF_ARENA: Region<{ arena_len(&CFG) }, u8> = Region::new();
-    #[no_mangle]
-    #[link_section = ".psram.model"]
-    static SLCF_MODEL: Region<MODEL_MAX> = Region::new();
-    #[no_mangle]
-    #[link_section = ".psram.image"]
-    static SLCF_IMAGE: Region<{ PIXELS * 3 }> = Region::new();
-    #[no_mangle]
-    #[link_section = ".psram.depth"]
-    static SLCF_DEPTH: Region<{ PIXELS * 2 }> = Region::new();
-    #[no_mangle]
-    #[link_section = ".psram.points"]
-    static SLCF_POINTS: Region<{ MAX_POINTS * 16 }> = Region::new();
+    // The regions: the arena in on-chip RAM, the model (SLCF-T int8 with per-channel initial
+    // states is a few tens of KB) and the receive buffers (the largest LiDAR scan accepted: an
+    // HDL-64E scan has about 120k points) in the PSRAM.
+    slcf_firmware::frame_regions!(
+        cfg: CFG,
+        model: 512 << 10,
+        points: 131_072,
+        sections: [".psram.model", ".psram.image", ".psram.depth", ".psram.points"],
+    );
 
     /// CMSDK APB timer 0 of the MPS2 (CTRL, VALUE, RELOAD at +0, +4, +8).
     const TIMER0: usize = 0x4000_0000;
@@ -109,35 +94,18 @@ mod fw {
     }
 
     /// LED 0 of the MPS2 FPGA I/O block (FPGAIO LED register at 0x4002_8000) as the busy pin.
-    struct LedPin;
-
-    const FPGAIO_LED: usize = 0x4002_8000;
-
-    impl LedPin {
-        fn set(&mut self, high: bool) {
+    fn led_pin() -> FnPin<impl FnMut(bool)> {
+        FnPin(|high: bool| {
             let reg = FPGAIO_LED as *mut u32;
             // SAFETY: the FPGAIO LED register (device memory); bit 0 only.
             unsafe {
                 let v = reg.read_volatile();
                 reg.write_volatile(if high { v | 1 } else { v & !1 });
             }
-        }
+        })
     }
 
-    impl embedded_hal::digital::ErrorType for LedPin {
-        type Error = Infallible;
-    }
-
-    impl embedded_hal::digital::OutputPin for LedPin {
-        fn set_low(&mut self) -> Result<(), Infallible> {
-            self.set(false);
-            Ok(())
-        }
-        fn set_high(&mut self) -> Result<(), Infallible> {
-            self.set(true);
-            Ok(())
-        }
-    }
+    const FPGAIO_LED: usize = 0x4002_8000;
 
     extern "C" {
         static _stack_end: u8;
@@ -147,38 +115,21 @@ mod fw {
     #[exception]
     unsafe fn HardFault(ef: &ExceptionFrame) -> ! {
         defmt::error!("hard fault at pc {=u32:#x}", ef.pc());
-        slcf_firmware::platform::logger::flush();
-        semihosting::write0(c"fw-m7: hard fault\n");
-        semihosting::exit(EXIT_EXCEPTION)
+        board::exception_exit(c"fw-m7: hard fault\n")
     }
 
     #[exception]
     unsafe fn DefaultHandler(irq: i16) {
         defmt::error!("unexpected exception {=i16}", irq);
-        slcf_firmware::platform::logger::flush();
-        semihosting::exit(EXIT_EXCEPTION)
+        board::exit(EXIT_EXCEPTION)
     }
 
     #[entry]
     fn main() -> ! {
         let mut clock = Timer0::start();
         let t0 = clock.now();
-        // SAFETY: main runs once; each region is taken exactly once here.
-        let (arena, model, image, depth, points) = unsafe {
-            (
-                SLCF_ARENA.take(),
-                SLCF_MODEL.take(),
-                SLCF_IMAGE.take(),
-                SLCF_DEPTH.take(),
-                SLCF_POINTS.take(),
-            )
-        };
-        let (Ok(depth), Ok(points)) = (
-            bytemuck::try_cast_slice_mut::<u8, u16>(depth),
-            bytemuck::try_cast_slice_mut::<u8, f32>(points),
-        ) else {
-            semihosting::exit(session::EXIT_IO)
-        };
+        // SAFETY: main runs once, so the regions are taken once.
+        let (arena, model, image, depth, points) = unsafe { take_regions() };
         // SAFETY: cortex-m-rt's symbols delimiting the stack, painted by `paint-stack`.
         let stack = unsafe {
             PaintedStack::new(
@@ -190,12 +141,8 @@ mod fw {
             cfg: CFG,
             model,
             arena,
-            bufs: FrameBuffers {
-                image,
-                depth,
-                points,
-            },
-            busy: LedPin,
+            bufs: board::frame_buffers(image, depth, points),
+            busy: led_pin(),
             delay: TimerDelay,
             clock: Timer0,
             stack,
@@ -208,7 +155,6 @@ mod fw {
             code,
             t1.wrapping_sub(t0)
         );
-        slcf_firmware::platform::logger::flush();
-        semihosting::exit(code)
+        board::exit(code)
     }
 }

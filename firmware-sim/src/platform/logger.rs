@@ -80,8 +80,8 @@ struct Logger;
 /// Set while a defmt frame is open (between `acquire` and `release`).
 static IN_FRAME: AtomicBool = AtomicBool::new(false);
 
-// SAFETY (trait contract): acquire/release bracket every write; we take the TAKEN flag for the
-// whole frame, so writes never run concurrently or re-entrantly.
+// SAFETY: (the trait contract) acquire/release bracket every write; we take the TAKEN flag for
+// the whole frame, so writes never run concurrently or re-entrantly.
 unsafe impl defmt::Logger for Logger {
     fn acquire() {
         if TAKEN.swap(true, Ordering::Acquire) {
