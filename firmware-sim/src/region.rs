@@ -69,26 +69,6 @@ impl<const N: usize, A> Default for Region<N, A> {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    static R: Region<100> = Region::new();
-    static B: Region<101, u8> = Region::new();
-
-    #[test]
-    fn sizes_and_alignment() {
-        // SAFETY: taken once in this test only.
-        let a = unsafe { R.take() };
-        assert_eq!(a.len(), 100);
-        assert!(a.iter().all(|&b| b == 0));
-        assert_eq!(a.as_ptr() as usize % 16, 0);
-        assert_eq!(core::mem::size_of::<Region<100>>(), 112);
-        assert_eq!(core::mem::size_of::<Region<101, u8>>(), 101);
-        assert_eq!(B.len(), 101);
-    }
-}
-
 /// Declares a firmware binary's static regions for configuration `cfg`, `#[no_mangle]` so the
 /// budget tools find them by name: `SLCF_ARENA` (exactly `plan::arena_len(cfg)` bytes, no
 /// alignment padding), `SLCF_MODEL` (`model` bytes), `SLCF_IMAGE` and `SLCF_DEPTH` (the
@@ -153,4 +133,24 @@ macro_rules! frame_regions {
             }
         }
     };
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    static R: Region<100> = Region::new();
+    static B: Region<101, u8> = Region::new();
+
+    #[test]
+    fn sizes_and_alignment() {
+        // SAFETY: taken once in this test only.
+        let a = unsafe { R.take() };
+        assert_eq!(a.len(), 100);
+        assert!(a.iter().all(|&b| b == 0));
+        assert_eq!(a.as_ptr() as usize % 16, 0);
+        assert_eq!(core::mem::size_of::<Region<100>>(), 112);
+        assert_eq!(core::mem::size_of::<Region<101, u8>>(), 101);
+        assert_eq!(B.len(), 101);
+    }
 }
