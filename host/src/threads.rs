@@ -92,53 +92,29 @@ trait CoutShape: Sized {
     fn with_cout(&self, cout: usize) -> Result<Self, KernelError>;
 }
 
-impl CoutShape for Conv3dShape {
-    fn cout(&self) -> usize {
-        Conv3dShape::cout(self)
-    }
-    fn output_len(&self) -> usize {
-        Conv3dShape::output_len(self)
-    }
-    fn weights_per_out(&self) -> usize {
-        Conv3dShape::weights_per_out(self)
-    }
-    fn with_cout(&self, cout: usize) -> Result<Self, KernelError> {
-        let s = self;
-        Conv3dShape::new(
-            s.cin(),
-            cout,
-            s.input(),
-            s.k(),
-            s.stride(),
-            s.pad(),
-            s.dil(),
-        )
-    }
+/// [`CoutShape`] of a conv shape type from its own methods (the 2D and 3D shapes have the same
+/// ones).
+macro_rules! cout_shape {
+    ($($shape:ident),*) => {$(
+        impl CoutShape for $shape {
+            fn cout(&self) -> usize {
+                $shape::cout(self)
+            }
+            fn output_len(&self) -> usize {
+                $shape::output_len(self)
+            }
+            fn weights_per_out(&self) -> usize {
+                $shape::weights_per_out(self)
+            }
+            fn with_cout(&self, cout: usize) -> Result<Self, KernelError> {
+                let s = self;
+                $shape::new(s.cin(), cout, s.input(), s.k(), s.stride(), s.pad(), s.dil())
+            }
+        }
+    )*};
 }
 
-impl CoutShape for Conv2dShape {
-    fn cout(&self) -> usize {
-        Conv2dShape::cout(self)
-    }
-    fn output_len(&self) -> usize {
-        Conv2dShape::output_len(self)
-    }
-    fn weights_per_out(&self) -> usize {
-        Conv2dShape::weights_per_out(self)
-    }
-    fn with_cout(&self, cout: usize) -> Result<Self, KernelError> {
-        let s = self;
-        Conv2dShape::new(
-            s.cin(),
-            cout,
-            s.input(),
-            s.k(),
-            s.stride(),
-            s.pad(),
-            s.dil(),
-        )
-    }
-}
+cout_shape!(Conv3dShape, Conv2dShape);
 
 /// Runs `lo` on a scoped helper thread and `hi` on this one; both results, the first error
 /// (a panicking helper counts as [`KernelError::BadShape`]).
