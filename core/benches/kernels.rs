@@ -19,7 +19,7 @@ use std::time::Duration;
 use criterion::measurement::{Measurement, ValueFormatter, WallTime};
 use criterion::{BenchmarkGroup, Criterion, Throughput};
 use slcf_core::config::{Config, LayerId, LAYERS, SLCF_S};
-use slcf_core::kernels::conformance::layer_input;
+use slcf_core::kernels::conformance::{layer_input, layer_lens};
 use slcf_core::kernels::requant::{quantize_multiplier, AddQuant};
 use slcf_core::kernels::upsample::coarse_dims;
 use slcf_core::kernels::{
@@ -108,11 +108,7 @@ struct Rng(u64);
 
 impl Rng {
     fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        slcf_core::kernels::conformance::splitmix64(&mut self.0)
     }
     fn i8s(&mut self, n: usize) -> Vec<i8> {
         (0..n).map(|_| self.next() as i8).collect()
@@ -200,16 +196,7 @@ struct Layer {
 impl Layer {
     fn new(cfg: &Config, id: LayerId, r: &mut Rng) -> Self {
         let spec = cfg.conv(id);
-        let (in_len, out_len) = match layer_input(cfg, id) {
-            Ok(d) => {
-                let s = Conv2dShape::from_spec(&spec, d).unwrap();
-                (s.input_len(), s.output_len())
-            }
-            Err(d) => {
-                let s = Conv3dShape::from_spec(&spec, d).unwrap();
-                (s.input_len(), s.output_len())
-            }
-        };
+        let (in_len, out_len) = layer_lens(cfg, id).unwrap();
         let fusion = matches!(id, LayerId::F1 | LayerId::F2);
         let in_len = if fusion { in_len / 2 } else { in_len };
         let vox = layer_input(cfg, id).err().map_or(0, |d| d.len());

@@ -7,7 +7,7 @@
 use std::fmt;
 
 use slcf_core::config::{SLCF_S, SLCF_T};
-use slcf_core::kernels::conformance::{self, Bufs, Plan, Sink, BIG, HALVES, WEIGHTS, WORDS};
+use slcf_core::kernels::conformance::{self, Bufs, Plan, Sink, RAW_BYTES};
 use slcf_core::kernels::{self, Kernels};
 
 /// Every implementation to check against the reference.
@@ -43,17 +43,7 @@ fn every_implementation_conforms_at_random_and_layer_shapes() {
         layers: &[SLCF_S, SLCF_T],
         ..Plan::FULL
     };
-    let sizes = [
-        BIG,
-        BIG,
-        BIG,
-        BIG,
-        WEIGHTS,
-        4 * WORDS,
-        2 * HALVES,
-        2 * HALVES,
-    ];
-    let mut v: [Vec<u32>; 8] = sizes.map(|n| vec![0u32; n / 4]);
+    let mut v: [Vec<u32>; 8] = RAW_BYTES.map(|n| vec![0u32; n / 4]);
     for k in implementations() {
         let [x, x2, want, got, w, words, ha, hb] = v
             .each_mut()

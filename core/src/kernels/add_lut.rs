@@ -81,14 +81,7 @@ mod tests {
         let mut r = Rng::new(0xadd);
         let mut lut = [0i8; LUT_LEN];
         for _ in 0..cases(40, 2) {
-            let Ok(q) = AddQuant::from_scales(
-                r.f64_in(1e-3, 1.0),
-                r.i32_in(-128, 127),
-                r.f64_in(1e-3, 1.0),
-                r.i32_in(-128, 127),
-                r.f64_in(1e-3, 1.0),
-                r.i32_in(-128, 127),
-            ) else {
+            let Some(q) = r.add_quant((1e-3, 1.0), (1e-3, 1.0), (1e-3, 1.0)) else {
                 continue;
             };
             build(&q, &mut lut);

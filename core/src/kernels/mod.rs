@@ -398,7 +398,7 @@ mod tests {
         }
     }
 
-    use super::conformance::layer_input;
+    use super::conformance::{layer_input, layer_lens};
     use super::testutil::{thread_cpu_seconds, Rng};
     use super::*;
     use crate::config::{Dims3, LayerId, LAYERS, SLCF_S};
@@ -445,16 +445,7 @@ mod tests {
         let (mut t_f, mut t_i) = (0.0, 0.0);
         for id in LAYERS {
             let spec = cfg.conv(id);
-            let (in_len, out_len) = match layer_input(&cfg, id) {
-                Ok(d) => {
-                    let s = Conv2dShape::from_spec(&spec, d).unwrap();
-                    (s.input_len(), s.output_len())
-                }
-                Err(d) => {
-                    let s = Conv3dShape::from_spec(&spec, d).unwrap();
-                    (s.input_len(), s.output_len())
-                }
-            };
+            let (in_len, out_len) = layer_lens(&cfg, id).unwrap();
             let mut xf = vec![0.0f32; in_len];
             r.fill_f32(&mut xf);
             let mut xi = vec![0i8; in_len];

@@ -107,9 +107,54 @@ impl RqVecs {
     }
 }
 
+/// The valid 2-output-channel conv of the parameter-error tests (weights `w`, zero biases,
+/// multiplier 0.5 and shift 3, zero points 0, ReLU): each test varies one field of it.
+pub fn two_channel_conv(w: &[i8]) -> crate::kernels::ConvI8<'_> {
+    crate::kernels::ConvI8 {
+        weights: w,
+        bias: &[0, 0],
+        mult: &[1 << 30, 1 << 30],
+        shift: &[3, 3],
+        zp_in: 0,
+        zp_out: 0,
+        relu: true,
+    }
+}
+
 /// The allocating generators of the unit tests (the `no_std` ones are in
 /// [`super::conformance`]).
 impl Rng {
+    /// A random conv geometry `(kernel, stride, padding, dilation)` from `{1, 2, 3}`, `{1, 2}`,
+    /// `{0, 1, 2}`, `{1, 2}`, drawn in that order.
+    pub fn kspd(&mut self) -> (usize, usize, usize, usize) {
+        (
+            self.pick(&[1, 2, 3]),
+            self.pick(&[1, 2]),
+            self.pick(&[0, 1, 2]),
+            self.pick(&[1, 2]),
+        )
+    }
+
+    /// `AddQuant::from_scales` of random scales in `a`, `b` and `out` (the two inputs' and the
+    /// output's, inclusive ranges) and random zero points, drawn in argument order; `None`
+    /// when the scales are out of the add's range.
+    pub fn add_quant(
+        &mut self,
+        a: (f64, f64),
+        b: (f64, f64),
+        out: (f64, f64),
+    ) -> Option<crate::kernels::AddQuant> {
+        crate::kernels::AddQuant::from_scales(
+            self.f64_in(a.0, a.1),
+            self.i32_in(-128, 127),
+            self.f64_in(b.0, b.1),
+            self.i32_in(-128, 127),
+            self.f64_in(out.0, out.1),
+            self.i32_in(-128, 127),
+        )
+        .ok()
+    }
+
     /// A `[cin][x][y][z]` volume that is `zp` except in up to `boxes` random boxes of random
     /// values (one channel each): the input of the row-window (FoV saving) tests.
     pub fn sparse_i8(

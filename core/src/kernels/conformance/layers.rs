@@ -50,6 +50,20 @@ pub fn layer_input(cfg: &Config, id: LayerId) -> Result<Dims2, Dims3> {
     }
 }
 
+/// The input and output lengths (values) of layer `id` of `cfg` as a plain conv of its spec
+/// (the fusion convs' input counts both halves); `None` when the spec does not fit the grid.
+pub fn layer_lens(cfg: &Config, id: LayerId) -> Option<(usize, usize)> {
+    let spec = cfg.conv(id);
+    match layer_input(cfg, id) {
+        Ok(d) => Conv2dShape::from_spec(&spec, d)
+            .ok()
+            .map(|s| (s.input_len(), s.output_len())),
+        Err(d) => Conv3dShape::from_spec(&spec, d)
+            .ok()
+            .map(|s| (s.input_len(), s.output_len())),
+    }
+}
+
 /// The layer families: conv2d, conv3d, fusion (all three second inputs), class, add.
 pub(super) type LayerTallies = [Tally; 5];
 
@@ -77,11 +91,7 @@ pub(super) fn layer_cases(
                 let Ok(s) = PointwiseShape::new(spec.cin, spec.cout, d.len()) else {
                     continue;
                 };
-                let (Some(x), Some(want), Some(got)) = (
-                    b.x.get_mut(..spec.cin * d.len()),
-                    b.want.get_mut(..d.len()),
-                    b.got.get_mut(..d.len()),
-                ) else {
+                let Some((x, want, got)) = conv_io!(b, spec.cin * d.len(), d.len()) else {
                     continue;
                 };
                 r.fill_i8(x, -128, 127);
@@ -137,11 +147,7 @@ pub(super) fn layer_cases(
                 let Ok(s) = Conv2dShape::from_spec(&spec, d) else {
                     continue;
                 };
-                let (Some(x), Some(want), Some(got)) = (
-                    b.x.get_mut(..s.input_len()),
-                    b.want.get_mut(..s.output_len()),
-                    b.got.get_mut(..s.output_len()),
-                ) else {
+                let Some((x, want, got)) = conv_io!(b, s.input_len(), s.output_len()) else {
                     continue;
                 };
                 r.fill_i8(x, -128, 127);
@@ -152,11 +158,7 @@ pub(super) fn layer_cases(
                 let Ok(s) = Conv3dShape::from_spec(&spec, d) else {
                     continue;
                 };
-                let (Some(x), Some(want), Some(got)) = (
-                    b.x.get_mut(..s.input_len()),
-                    b.want.get_mut(..s.output_len()),
-                    b.got.get_mut(..s.output_len()),
-                ) else {
+                let Some((x, want, got)) = conv_io!(b, s.input_len(), s.output_len()) else {
                     continue;
                 };
                 r.fill_i8(x, -128, 127);

@@ -30,13 +30,29 @@ use super::{
 use crate::config::{Config, Dims2, Dims3, LayerId, LAYERS, SLCF_S};
 use crate::gdp::{self, GdpQuant, NO_PIXEL};
 
+/// The first input (`$input` values) and the reference's and the tested output (`$output`
+/// values each) of a case, borrowed from the fields of the [`Bufs`] `$b` apart (its weights
+/// may be borrowed too): `Some((x, want, got))`, `None` when one is larger than its buffer.
+macro_rules! conv_io {
+    ($b:expr, $input:expr, $output:expr) => {
+        match (
+            $b.x.get_mut(..$input),
+            $b.want.get_mut(..$output),
+            $b.got.get_mut(..$output),
+        ) {
+            (Some(x), Some(want), Some(got)) => Some((x, want, got)),
+            _ => None,
+        }
+    };
+}
+
 mod cases;
 mod layers;
 
 pub use cases::AsmHits;
 use cases::*;
-pub use layers::layer_input;
 use layers::*;
+pub use layers::{layer_input, layer_lens};
 
 /// Bytes of each big activation buffer of [`Bufs`].
 pub const BIG: usize = 4 << 20;
@@ -47,12 +63,35 @@ pub const WORDS: usize = 1 << 18;
 /// u16 entries of each half-word buffer (depth prior + GDP table, voxel depths).
 pub const HALVES: usize = 1 << 19;
 
+/// The byte sizes of the eight regions of [`Raw`], in order (what a host run allocates).
+pub const RAW_BYTES: [usize; 8] = [
+    BIG,
+    BIG,
+    BIG,
+    BIG,
+    WEIGHTS,
+    4 * WORDS,
+    2 * HALVES,
+    2 * HALVES,
+];
+
 /// Largest multiply-accumulate count of one random conv case (the reference runs it too).
 const MAX_MACS: usize = 3_000_000;
 /// Most output channels of a case (the per-channel parameter arrays).
 pub const MAX_CHANNELS: usize = 64;
 /// Mismatches printed in full per family.
 const SHOW: u32 = 3;
+
+/// One step of SplitMix64 (Steele et al. 2014) on `state`: the next 64 random bits. The
+/// generator of [`Rng`], and of the host tests and benches that keep their own helpers
+/// around it.
+pub fn splitmix64(state: &mut u64) -> u64 {
+    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    let mut z = *state;
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
 
 /// SplitMix64: small, seeded, identical on every platform; the one generator of the kernel
 /// tests.
@@ -70,11 +109,7 @@ impl Rng {
     }
     /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        splitmix64(&mut self.0)
     }
     /// Uniform in `0..n` (0 for `n == 0`).
     pub fn below(&mut self, n: u64) -> u64 {
@@ -665,17 +700,7 @@ mod tests {
 
     /// Runs `plan` on `k` with heap buffers; fails on any mismatch or empty family.
     fn conforms(k: &dyn Kernels, plan: &Plan) {
-        let sizes = [
-            BIG,
-            BIG,
-            BIG,
-            BIG,
-            WEIGHTS,
-            4 * WORDS,
-            2 * HALVES,
-            2 * HALVES,
-        ];
-        let mut v: [Vec<u32>; 8] = sizes.map(|n| std::vec![0u32; n / 4]);
+        let mut v: [Vec<u32>; 8] = RAW_BYTES.map(|n| std::vec![0u32; n / 4]);
         let [x, x2, want, got, w, words, ha, hb] = v
             .each_mut()
             .map(|b| bytemuck::cast_slice_mut(b.as_mut_slice()));

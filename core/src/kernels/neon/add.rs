@@ -142,14 +142,7 @@ mod tests {
                 continue;
             }
             // Scale ratios far apart in both directions (left and right shifts).
-            let Ok(mut q) = AddQuant::from_scales(
-                r.f64_in(1e-3, 2.0),
-                r.i32_in(-128, 127),
-                r.f64_in(1e-3, 2.0),
-                r.i32_in(-128, 127),
-                r.f64_in(1e-4, 4.0),
-                r.i32_in(-128, 127),
-            ) else {
+            let Some(mut q) = r.add_quant((1e-3, 2.0), (1e-3, 2.0), (1e-4, 4.0)) else {
                 continue;
             };
             // Every third case, left shifts (the `LEFT` path, saturating large terms).
@@ -180,14 +173,7 @@ mod tests {
         };
         let mut r = Rng::new(0xadd9);
         for _ in 0..cases(8, 1) {
-            let Ok(q) = AddQuant::from_scales(
-                r.f64_in(1e-3, 1.0),
-                r.i32_in(-128, 127),
-                r.f64_in(1e-3, 1.0),
-                r.i32_in(-128, 127),
-                r.f64_in(1e-3, 1.0),
-                r.i32_in(-128, 127),
-            ) else {
+            let Some(q) = r.add_quant((1e-3, 1.0), (1e-3, 1.0), (1e-3, 1.0)) else {
                 continue;
             };
             let mut acc = vec![0i8; fine.len()];

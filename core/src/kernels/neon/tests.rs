@@ -1,6 +1,6 @@
 //! Unit tests of `neon` (a file of their own so the module reads without them).
 use super::super::requant::{quantize_multiplier, AddQuant};
-use super::super::testutil::{cases, too_big_for_miri, Rng};
+use super::super::testutil::{cases, too_big_for_miri, two_channel_conv, Rng};
 use super::*;
 use crate::config::{Dims2, Dims3};
 
@@ -332,15 +332,7 @@ fn neon_conv_errors_are_the_reference_errors() {
     let sh = Conv3dShape::new(2, 2, Dims3 { x: 3, y: 3, z: 3 }, 3, 1, 1, 1).unwrap();
     let x = vec![0i8; 54];
     let w = vec![1i8; 108];
-    let ok = ConvI8 {
-        weights: &w,
-        bias: &[0, 0],
-        mult: &[1 << 30, 1 << 30],
-        shift: &[3, 3],
-        zp_in: 0,
-        zp_out: 0,
-        relu: true,
-    };
+    let ok = two_channel_conv(&w);
     for p in [
         ConvI8 { zp_in: 128, ..ok },
         ConvI8 {

@@ -152,12 +152,7 @@ fn conv3d_matches_naive_on_random_shapes() {
         if case % 25 == 0 {
             n[2] = r.usize_in(120, 300); // rows longer than the accumulator chunk
         }
-        let (k, s, p, d) = (
-            r.pick(&[1, 2, 3]),
-            r.pick(&[1, 2]),
-            r.pick(&[0, 1, 2]),
-            r.pick(&[1, 2]),
-        );
+        let (k, s, p, d) = r.kspd();
         let relu = r.below(2) == 0;
         let dims = Dims3 {
             x: n[0],
@@ -209,12 +204,7 @@ fn conv2d_matches_naive_on_random_shapes() {
         } else {
             r.usize_in(1, 17)
         };
-        let (k, s, p, d) = (
-            r.pick(&[1, 2, 3]),
-            r.pick(&[1, 2]),
-            r.pick(&[0, 1, 2]),
-            r.pick(&[1, 2]),
-        );
+        let (k, s, p, d) = r.kspd();
         let relu = r.below(2) == 0;
         let shape = match Conv2dShape::new(cin, cout, Dims2 { h, w: wd }, k, s, p, d) {
             Ok(sh) => sh,

@@ -1,7 +1,8 @@
 //! Unit tests of `reference_i8` (a file of their own so the module reads without them).
 use super::super::requant::quantize_multiplier;
 use super::super::testutil::{
-    cases, mbqm_exact, report_speed, requant_exact, too_big_for_miri, OwnedConv as Params, Rng,
+    cases, mbqm_exact, report_speed, requant_exact, too_big_for_miri, two_channel_conv,
+    OwnedConv as Params, Rng,
 };
 use super::super::OUTSIDE;
 use super::*;
@@ -40,6 +41,22 @@ fn random_params(r: &mut Rng, cout: usize, per_out: usize) -> Params {
         zp_out: r.i32_in(-128, 127),
         relu: r.below(2) == 0,
     }
+}
+
+/// The input (`input` values) and parameters of a conv case with `output` outputs of `per_out`
+/// weights each, drawn in that order; `None`, drawing nothing, when the case is too big for
+/// Miri.
+fn draw_case(
+    r: &mut Rng,
+    (input, output): (usize, usize),
+    cout: usize,
+    per_out: usize,
+) -> Option<(Vec<i8>, Params)> {
+    if too_big_for_miri(output * per_out) {
+        return None;
+    }
+    let x = rand_i8(r, input);
+    Some((x, random_params(r, cout, per_out)))
 }
 
 fn rand_i8(r: &mut Rng, n: usize) -> Vec<i8> {
@@ -110,12 +127,7 @@ fn conv3d_matches_pure_integer_naive() {
         if case % 25 == 0 {
             n[2] = r.usize_in(120, 300);
         }
-        let (k, s, p, d) = (
-            r.pick(&[1, 2, 3]),
-            r.pick(&[1, 2]),
-            r.pick(&[0, 1, 2]),
-            r.pick(&[1, 2]),
-        );
+        let (k, s, p, d) = r.kspd();
         let dims = Dims3 {
             x: n[0],
             y: n[1],
@@ -125,11 +137,10 @@ fn conv3d_matches_pure_integer_naive() {
             assert!(n.iter().any(|&n| out_size(n, k, s, p, d) == 0));
             continue;
         };
-        if too_big_for_miri(shape.output_len() * shape.weights_per_out()) {
+        let lens = (shape.input_len(), shape.output_len());
+        let Some((x, q)) = draw_case(&mut r, lens, cout, shape.weights_per_out()) else {
             continue;
-        }
-        let x = rand_i8(&mut r, shape.input_len());
-        let q = random_params(&mut r, cout, shape.weights_per_out());
+        };
         let mut out = vec![0i8; shape.output_len()];
         conv3d(&shape, &x, &q.conv(), &mut out).unwrap();
         let want = requant_all(&q, &naive_acc3d((cin, cout), n, (k, s, p, d), &x, &q), cout);
@@ -150,20 +161,14 @@ fn conv2d_matches_pure_integer_naive() {
         } else {
             r.usize_in(1, 15)
         };
-        let (k, s, p, d) = (
-            r.pick(&[1, 2, 3]),
-            r.pick(&[1, 2]),
-            r.pick(&[0, 1, 2]),
-            r.pick(&[1, 2]),
-        );
+        let (k, s, p, d) = r.kspd();
         let Ok(shape) = Conv2dShape::new(cin, cout, Dims2 { h, w: wd }, k, s, p, d) else {
             continue;
         };
-        if too_big_for_miri(shape.output_len() * shape.weights_per_out()) {
+        let lens = (shape.input_len(), shape.output_len());
+        let Some((x, q)) = draw_case(&mut r, lens, cout, shape.weights_per_out()) else {
             continue;
-        }
-        let x = rand_i8(&mut r, shape.input_len());
-        let q = random_params(&mut r, cout, shape.weights_per_out());
+        };
         let mut out = vec![0i8; shape.output_len()];
         conv2d(&shape, &x, &q.conv(), &mut out).unwrap();
         // Naive 2D, written directly.
@@ -625,15 +630,7 @@ fn int8_kernels_reject_bad_parameters() {
     let x = vec![0i8; 54];
     let w = vec![1i8; 108];
     let mut out = vec![0i8; 54];
-    let ok = ConvI8 {
-        weights: &w,
-        bias: &[0, 0],
-        mult: &[1 << 30, 1 << 30],
-        shift: &[3, 3],
-        zp_in: 0,
-        zp_out: 0,
-        relu: true,
-    };
+    let ok = two_channel_conv(&w);
     assert!(conv3d(&shape, &x, &ok, &mut out).is_ok());
     let e = |p: ConvI8<'_>, out: &mut [i8]| conv3d(&shape, &x, &p, out);
     assert_eq!(
