@@ -36,7 +36,7 @@ use super::add_lut;
 use super::checks::{check_add, check_conv, check_conv_rows};
 use super::direct::ALL_ROWS;
 use super::rows::{fill_outside, RowWindow};
-use super::shapes::{Conv2dShape, Conv3dShape, Geom, TapTable};
+use super::shapes::{Conv2dShape, Conv3dShape, ConvCall, Geom, TapTable};
 pub(crate) use super::simd::{lower_clamp, Requant};
 use super::{reference_i8, ConvI8, KernelError, Kernels, MAX_K};
 
@@ -83,7 +83,7 @@ pub fn conv3d_i8_rows(
 ) -> Result<(), KernelError> {
     let g = shape.geom();
     check_conv_rows(g, input, p, rows, out)?;
-    if conv_rows(g, input, p, rows, out) {
+    if conv_rows(&ConvCall { g, input, p, rows }, out) {
         fill_outside(g, rows, out);
         Ok(())
     } else {
@@ -219,22 +219,18 @@ fn block_params(p: &ConvI8<'_>, c0: usize, ncout: usize, lo: i32) -> ([Requant; 
 
 /// The conv over a checked geometry; `false` (nothing written) when not accelerated.
 pub(crate) fn conv(g: &Geom, input: &[i8], p: &ConvI8<'_>, out: &mut [i8]) -> bool {
-    conv_rows(g, input, p, &ALL_ROWS, out)
+    let rows = &ALL_ROWS;
+    conv_rows(&ConvCall { g, input, p, rows }, out)
 }
 
 /// [`conv`] computing only the output rows of `rows` (the others are left as they are).
-pub(crate) fn conv_rows(
-    g: &Geom,
-    input: &[i8],
-    p: &ConvI8<'_>,
-    rows: &RowWindow,
-    out: &mut [i8],
-) -> bool {
-    if chans::fits(g) && chans::conv_chans(g, input, p, rows, out) {
+pub(crate) fn conv_rows(c: &ConvCall<'_>, out: &mut [i8]) -> bool {
+    let ConvCall { g, input, p, rows } = *c;
+    if chans::fits(g) && chans::conv_chans(c, out) {
         return true;
     }
     if pairs::fits(g) {
-        return pairs::conv_pairs(g, input, p, rows, out);
+        return pairs::conv_pairs(c, out);
     }
     let per_out = g.cin * g.kk();
     if per_out > MAX_TAPS {

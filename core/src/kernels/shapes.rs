@@ -79,6 +79,20 @@ impl Axis {
     }
 }
 
+/// One accelerated int8 conv call over a checked geometry: what the SIMD row loops take
+/// besides their output.
+#[derive(Clone, Copy)]
+pub(crate) struct ConvCall<'a> {
+    /// The checked geometry.
+    pub g: &'a Geom,
+    /// The input, `[cin][...]`.
+    pub input: &'a [i8],
+    /// The weights and requantization.
+    pub p: &'a super::ConvI8<'a>,
+    /// The output rows to compute (the others are left as they are).
+    pub rows: &'a super::RowWindow,
+}
+
 /// A conv as the generic 3-axis loop nest sees it (a 2D conv has a trivial axis 0).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) struct Geom {

@@ -40,7 +40,7 @@ use super::checks::{check_add, check_argmax, check_conv_rows, check_fusion_i8};
 use super::direct::ALL_ROWS;
 use super::requant::AddQuant;
 use super::rows::{fill_outside, RowWindow};
-use super::shapes::{FusionShape, Geom, PointwiseShape};
+use super::shapes::{ConvCall, FusionShape, Geom, PointwiseShape};
 use super::{reference_i8, ConvI8, FusionInput, KernelError, Kernels, REFERENCE};
 use crate::config::Dims3;
 use avx2::Avx2;
@@ -136,7 +136,8 @@ impl X86Kernels {
         reference: impl FnOnce(&mut [i8]) -> Result<(), KernelError>,
     ) -> Result<bool, KernelError> {
         check_conv_rows(g, input, p, rows, out)?;
-        let done = on_level!(self.level, isa => driver::conv(isa, g, input, p, rows, out));
+        let c = ConvCall { g, input, p, rows };
+        let done = on_level!(self.level, isa => driver::conv(isa, &c, out));
         if !done {
             reference(out)?;
         } else if !g.is_pointwise() {

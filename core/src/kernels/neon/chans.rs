@@ -34,7 +34,7 @@
 //! no weight is -128) the result is the reference's exact sum, else the kernel declines.
 
 use super::super::rows::RowWindow;
-use super::super::shapes::Geom;
+use super::super::shapes::{ConvCall, Geom};
 use super::super::ConvI8;
 use super::{lanes, lower_clamp, Requant};
 
@@ -94,13 +94,8 @@ fn tile(g: &Geom) -> usize {
 
 /// The conv over a checked geometry, rows of `rows` only; `false` (nothing written) when not
 /// accelerated (shape outside [`fits`], a -128 weight, or sums that could leave i32).
-pub(super) fn conv_chans(
-    g: &Geom,
-    input: &[i8],
-    p: &ConvI8<'_>,
-    rows: &RowWindow,
-    out: &mut [i8],
-) -> bool {
+pub(super) fn conv_chans(c: &ConvCall<'_>, out: &mut [i8]) -> bool {
+    let ConvCall { g, input, p, rows } = *c;
     if !fits(g) {
         return false;
     }

@@ -12,9 +12,7 @@
 //! start, requantization and the bit-exactness argument are those of the general kernel; the
 //! two output rows are adjacent in memory, so one 8-byte store writes both.
 
-use super::super::rows::RowWindow;
-use super::super::shapes::Geom;
-use super::super::ConvI8;
+use super::super::shapes::{ConvCall, Geom};
 use super::{bias_fold_ok, block_params, lanes, lower_clamp, mla8, pack_block, MAX_TAPS, NB};
 
 /// Index vector entry that selects nothing (the lane keeps the zero point).
@@ -29,13 +27,8 @@ pub(super) fn fits(g: &Geom) -> bool {
 
 /// The conv over a checked geometry that [`fits`], rows of `rows` only; `false` (nothing
 /// written) when not accelerated.
-pub(super) fn conv_pairs(
-    g: &Geom,
-    input: &[i8],
-    p: &ConvI8<'_>,
-    rows: &RowWindow,
-    out: &mut [i8],
-) -> bool {
+pub(super) fn conv_pairs(c: &ConvCall<'_>, out: &mut [i8]) -> bool {
+    let ConvCall { g, input, p, rows } = *c;
     let per_out = g.cin * g.kk();
     if !fits(g) || per_out > MAX_TAPS || !bias_fold_ok(p, per_out) {
         return false;
@@ -150,8 +143,8 @@ fn row_padded(input: &[i8], plane: usize, r: Option<usize>, n2: usize, zp: i8) -
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
-    use super::super::super::reference_i8;
     use super::super::super::testutil::{cases, Rng};
+    use super::super::super::{reference_i8, ConvI8, RowWindow};
     use super::*;
     use crate::config::Dims3;
 
@@ -195,7 +188,13 @@ mod tests {
             let mut want = vec![0i8; sh.output_len()];
             reference_i8::conv3d_rows(&sh, &x, &p, &rows, &mut want).unwrap();
             let mut fresh = vec![0x55i8; sh.output_len()];
-            assert!(conv_pairs(sh.geom(), &x, &p, &rows, &mut fresh));
+            let call = ConvCall {
+                g: sh.geom(),
+                input: &x,
+                p: &p,
+                rows: &rows,
+            };
+            assert!(conv_pairs(&call, &mut fresh));
             super::super::super::rows::fill_outside(sh.geom(), &rows, &mut fresh);
             assert_eq!(fresh, want, "{sh:?}");
             ran += 1;

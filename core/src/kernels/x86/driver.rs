@@ -20,7 +20,7 @@
 
 use super::super::requant::{multiply_by_quantized_multiplier, AddQuant, ADD_LEFT_SHIFT};
 use super::super::rows::RowWindow;
-use super::super::shapes::Geom;
+use super::super::shapes::{ConvCall, Geom};
 use super::super::simd::{lower_clamp, Requant};
 use super::super::upsample::coarse_dims;
 use super::super::{reference_i8, ConvI8, MAX_K, OUTSIDE};
@@ -253,14 +253,8 @@ fn any_left(p: &ConvI8<'_>) -> bool {
 /// int8 2D/3D conv over a checked geometry (the caller ran the reference checks). Returns
 /// `false`, writing nothing, when the shape or parameters are outside what the kernel
 /// accelerates (then the caller runs the reference).
-pub(super) fn conv<I: Isa>(
-    isa: I,
-    g: &Geom,
-    input: &[i8],
-    p: &ConvI8<'_>,
-    rows: &RowWindow,
-    out: &mut [i8],
-) -> bool {
+pub(super) fn conv<I: Isa>(isa: I, c: &ConvCall<'_>, out: &mut [i8]) -> bool {
+    let ConvCall { g, input, p, rows } = *c;
     if g.is_pointwise() {
         let ch = Channels {
             a: input,

@@ -5,6 +5,11 @@ use super::*;
 use crate::config::Dims3;
 use crate::kernels::shapes::Conv3dShape;
 
+/// [`conv_chans`] over its arguments.
+fn run_chans(g: &Geom, input: &[i8], p: &ConvI8<'_>, rows: &RowWindow, out: &mut [i8]) -> bool {
+    conv_chans(&ConvCall { g, input, p, rows }, out)
+}
+
 /// Random conv parameters in the kernel's range: weights in -127..=127 (a quarter of the
 /// cases in -3..=3, so that large biases stay within the exactness bound), multipliers of
 /// 2^29 and more, shifts 4 to 14.
@@ -90,7 +95,7 @@ fn interleaved_conv_matches_reference() {
         let mut want = vec![0i8; sh.output_len()];
         reference_i8::conv3d_rows(&sh, &x, &p, &rows, &mut want).unwrap();
         let mut got = vec![0x55i8; sh.output_len()];
-        assert!(conv_chans(&g, &x, &p, &rows, &mut got), "{sh:?}");
+        assert!(run_chans(&g, &x, &p, &rows, &mut got), "{sh:?}");
         fill_outside(&g, &rows, &mut got);
         assert_eq!(got, want, "{sh:?}");
         n += 1;
@@ -132,10 +137,7 @@ fn tiled_rows_match_reference() {
         let mut want = vec![0i8; sh.output_len()];
         reference_i8::conv2d(&sh, &x, &p, &mut want).unwrap();
         let mut got = vec![0x55i8; sh.output_len()];
-        assert!(
-            conv_chans(&g, &x, &p, &RowWindow::all(), &mut got),
-            "{sh:?}"
-        );
+        assert!(run_chans(&g, &x, &p, &RowWindow::all(), &mut got), "{sh:?}");
         assert_eq!(got, want, "{sh:?}");
         n += 1;
     }
@@ -164,7 +166,7 @@ fn declines_outside_its_exact_range() {
             relu: false,
         };
         let mut got = vec![0i8; sh.output_len()];
-        let ran = conv_chans(&g, &x, &p, &RowWindow::all(), &mut got);
+        let ran = run_chans(&g, &x, &p, &RowWindow::all(), &mut got);
         let mut want = vec![0i8; sh.output_len()];
         reference_i8::conv3d(&sh, &x, &p, &mut want).unwrap();
         let mut via = vec![0i8; sh.output_len()];
