@@ -120,8 +120,20 @@ pub(crate) fn check_argmax(
     check_len(Buffer::Labels, shape.voxels(), labels.len())
 }
 
-/// The checks of an int8 upsample-add: the fine and coarse lengths (`Output` for `acc`,
-/// `SecondInput` for `src`), then [`AddQuant::validate`].
+/// The length checks of an upsample-add of either precision: `acc_len` (`Output`) is
+/// `channels` volumes of size `fine`, `src_len` (`SecondInput`) as many of the coarse size.
+pub(crate) fn check_add_lens(
+    channels: usize,
+    fine: Dims3,
+    acc_len: usize,
+    src_len: usize,
+) -> Result<(), KernelError> {
+    let (acc, src) = ((Buffer::Output, acc_len), (Buffer::SecondInput, src_len));
+    check_up(channels, fine, acc, src)
+}
+
+/// The checks of an int8 upsample-add: the fine and coarse lengths ([`check_add_lens`]), then
+/// [`AddQuant::validate`].
 pub(crate) fn check_add(
     channels: usize,
     fine: Dims3,
@@ -129,11 +141,6 @@ pub(crate) fn check_add(
     src: &[i8],
     q: &AddQuant,
 ) -> Result<(), KernelError> {
-    check_up(
-        channels,
-        fine,
-        (Buffer::Output, acc.len()),
-        (Buffer::SecondInput, src.len()),
-    )?;
+    check_add_lens(channels, fine, acc.len(), src.len())?;
     q.validate()
 }

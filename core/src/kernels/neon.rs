@@ -333,14 +333,7 @@ pub(crate) fn conv_rows(c: &ConvCall<'_>, out: &mut [i8]) -> bool {
                             }
                         }
                     }
-                    for (c, ((&lo_c, &hi_c), r)) in acc_lo
-                        .iter()
-                        .zip(acc_hi.iter())
-                        .zip(rq.iter())
-                        .enumerate()
-                        .take(ncout)
-                    {
-                        let b = lanes::narrow(lanes::requant(lo_c, r), lanes::requant(hi_c, r));
+                    for (c, b) in requantized(&acc_lo, &acc_hi, &rq, ncout) {
                         let off = (c0 + c) * chan_len + obase + z0;
                         if let Some(dst) = out.get_mut(off..off + n) {
                             dst.copy_from_slice(b.get(..n).unwrap_or(&[]));
@@ -352,6 +345,24 @@ pub(crate) fn conv_rows(c: &ConvCall<'_>, out: &mut [i8]) -> bool {
         }
     }
     true
+}
+
+/// The int8 outputs of the first `ncout` channels of a block of 8 outputs: `(c, bytes)`, channel
+/// `c`'s two accumulator halves requantized with `rq[c]` and narrowed.
+#[inline(always)]
+fn requantized<'a>(
+    acc_lo: &'a [lanes::A; NB],
+    acc_hi: &'a [lanes::A; NB],
+    rq: &'a [Requant; NB],
+    ncout: usize,
+) -> impl Iterator<Item = (usize, [i8; 8])> + 'a {
+    acc_lo
+        .iter()
+        .zip(acc_hi)
+        .zip(rq)
+        .map(|((&lo, &hi), r)| lanes::narrow(lanes::requant(lo, r), lanes::requant(hi, r)))
+        .enumerate()
+        .take(ncout)
 }
 
 /// Table index that selects nothing (the lane keeps the zero point).

@@ -8,10 +8,10 @@
 
 use core::ops::Range;
 
-use super::checks::check_fusion;
+use super::checks::{check_add_lens, check_fusion};
 use super::direct::{self, nz, sub_mut, Mac};
 use super::shapes::{Conv2dShape, Conv3dShape, FusionShape, Geom, PointwiseShape};
-use super::upsample::{check_up, for_each_up_pair};
+use super::upsample::for_each_up_pair;
 use super::{check_len, Buffer, ConvF32, FusionInput, KernelError, CHUNK};
 use crate::config::Dims3;
 
@@ -163,12 +163,7 @@ pub fn add_upsampled(
     acc: &mut [f32],
     src: &[f32],
 ) -> Result<(), KernelError> {
-    check_up(
-        channels,
-        fine,
-        (Buffer::Output, acc.len()),
-        (Buffer::SecondInput, src.len()),
-    )?;
+    check_add_lens(channels, fine, acc.len(), src.len())?;
     for_each_up_pair(fine, acc, src, |a, s| *a += s);
     Ok(())
 }

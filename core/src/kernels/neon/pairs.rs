@@ -13,7 +13,9 @@
 //! two output rows are adjacent in memory, so one 8-byte store writes both.
 
 use super::super::shapes::{ConvCall, Geom};
-use super::{bias_fold_ok, block_params, lanes, lower_clamp, mla8, pack_block, MAX_TAPS, NB};
+use super::{
+    bias_fold_ok, block_params, lanes, lower_clamp, mla8, pack_block, requantized, MAX_TAPS, NB,
+};
 
 /// Index vector entry that selects nothing (the lane keeps the zero point).
 const NONE: u8 = 0xFF;
@@ -103,14 +105,7 @@ pub(super) fn conv_pairs(c: &ConvCall<'_>, out: &mut [i8]) -> bool {
                         }
                     }
                     let n_rows = if pair { 2 } else { 1 };
-                    for (c, ((&lo_c, &hi_c), r)) in acc_lo
-                        .iter()
-                        .zip(acc_hi.iter())
-                        .zip(rq.iter())
-                        .enumerate()
-                        .take(ncout)
-                    {
-                        let b = lanes::narrow(lanes::requant(lo_c, r), lanes::requant(hi_c, r));
+                    for (c, b) in requantized(&acc_lo, &acc_hi, &rq, ncout) {
                         let base = (c0 + c) * chan_len + (o0 * no1 + o1) * no2;
                         for h in 0..n_rows {
                             let off = base + h * no2;
@@ -143,8 +138,8 @@ fn row_padded(input: &[i8], plane: usize, r: Option<usize>, n2: usize, zp: i8) -
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
-    use super::super::super::testutil::{cases, Rng};
-    use super::super::super::{reference_i8, ConvI8, RowWindow};
+    use super::super::super::testutil::{cases, Rng, RqVecs};
+    use super::super::super::{reference_i8, RowWindow};
     use super::*;
     use crate::config::Dims3;
 
@@ -170,15 +165,8 @@ mod tests {
             let shift: Vec<i32> = (0..cout).map(|_| r.i32_in(6, 12)).collect();
             let any = r.i32_in(-128, 127);
             let zp_in = r.pick(&[-128, 127, any]);
-            let p = ConvI8 {
-                weights: &w,
-                bias: &bias,
-                mult: &mult,
-                shift: &shift,
-                zp_in,
-                zp_out: r.i32_in(-128, 127),
-                relu: r.below(2) == 0,
-            };
+            let rq = RqVecs { bias, mult, shift };
+            let p = rq.conv(&w, zp_in, r.i32_in(-128, 127), r.below(2) == 0);
             let (col, x) = r.column_volume(cin, dims, zp_in as i8, 3);
             let rows = if r.below(2) == 0 {
                 RowWindow::all()

@@ -1,6 +1,6 @@
 //! Unit tests of `neon` (a file of their own so the module reads without them).
 use super::super::requant::{quantize_multiplier, AddQuant};
-use super::super::testutil::{cases, too_big_for_miri, two_channel_conv, Rng};
+use super::super::testutil::{cases, too_big_for_miri, two_channel_conv, Rng, RqVecs};
 use super::*;
 use crate::config::{Dims2, Dims3};
 
@@ -220,15 +220,8 @@ fn neon_row_window_conv_matches_reference() {
         let (cin, cout) = (sh.geom().cin, sh.geom().cout);
         let (w, bias, mult, shift) = params(&mut r, cout, sh.weights_per_out());
         let zp_in = r.i32_in(-128, 127);
-        let p = ConvI8 {
-            weights: &w,
-            bias: &bias,
-            mult: &mult,
-            shift: &shift,
-            zp_in,
-            zp_out: r.i32_in(-128, 127),
-            relu: r.below(2) == 0,
-        };
+        let rq = RqVecs { bias, mult, shift };
+        let p = rq.conv(&w, zp_in, r.i32_in(-128, 127), r.below(2) == 0);
         let (col, x) = r.column_volume(cin, dims, zp_in as i8, 3);
         let rows = RowWindow::active(&sh, &x, &p, &col).unwrap();
         let mut want = vec![0i8; sh.output_len()];

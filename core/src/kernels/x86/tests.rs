@@ -7,7 +7,7 @@
 use super::super::conformance::layer_input;
 use super::super::requant::{quantize_multiplier, AddQuant};
 use super::super::shapes::{Conv2dShape, Conv3dShape, FusionShape, PointwiseShape};
-use super::super::testutil::{cases, too_big_for_miri, OwnedConv as Params, Rng};
+use super::super::testutil::{cases, too_big_for_miri, two_channel_conv, OwnedConv as Params, Rng};
 use super::super::{
     reference_i8, Buffer, Column, ConvI8, FusionInput, KernelError, Kernels, RowWindow, OUTSIDE,
 };
@@ -678,15 +678,7 @@ fn bad_arguments_give_the_reference_errors() {
     let shape = Conv3dShape::new(2, 2, Dims3 { x: 3, y: 3, z: 3 }, 3, 1, 1, 1).unwrap();
     let x = vec![0i8; 54];
     let w = vec![1i8; 108];
-    let ok = ConvI8 {
-        weights: &w,
-        bias: &[0, 0],
-        mult: &[1 << 30, 1 << 30],
-        shift: &[3, 3],
-        zp_in: 0,
-        zp_out: 0,
-        relu: true,
-    };
+    let ok = two_channel_conv(&w);
     let bad = [
         ConvI8 { zp_in: 128, ..ok },
         ConvI8 { zp_out: -129, ..ok },
