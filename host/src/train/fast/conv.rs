@@ -532,9 +532,9 @@ pub fn matmul(
 
 /// Splits `rows` rows of `len` floats in `buf` into per-tile chunks of `tile` floats: entry
 /// `i` holds tile `i`'s chunk of every row, so that tiles can be written in parallel.
-fn tile_chunks(buf: &mut [f32], len: usize, tile: usize) -> Vec<Vec<&mut [f32]>> {
+pub(super) fn tile_chunks<T>(buf: &mut [T], len: usize, tile: usize) -> Vec<Vec<&mut [T]>> {
     let tiles = len.div_ceil(tile);
-    let mut out: Vec<Vec<&mut [f32]>> = (0..tiles).map(|_| Vec::new()).collect();
+    let mut out: Vec<Vec<&mut [T]>> = (0..tiles).map(|_| Vec::new()).collect();
     for row in buf.chunks_mut(len) {
         for (i, ch) in row.chunks_mut(tile).enumerate() {
             out[i].push(ch);

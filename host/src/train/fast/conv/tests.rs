@@ -68,15 +68,24 @@ pub(crate) fn rel(a: &[f32], b: &[f32]) -> f64 {
     (num / den.max(1e-30)).sqrt()
 }
 
-fn geoms() -> Vec<ConvGeom> {
+/// The geometries both the im2col and the shift tests start with: stride 1 and 2, dilation 2,
+/// pointwise.
+pub(crate) fn common_geoms() -> Vec<ConvGeom> {
     vec![
         ConvGeom::new(3, 5, [7, 6, 5], [3; 3], [1; 3], [1; 3], [1; 3]).unwrap(),
         ConvGeom::new(4, 6, [9, 8, 7], [3; 3], [2; 3], [1; 3], [1; 3]).unwrap(),
         ConvGeom::new(2, 3, [9, 9, 6], [3; 3], [1; 3], [2; 3], [2; 3]).unwrap(),
         ConvGeom::new(5, 4, [4, 5, 6], [1; 3], [1; 3], [0; 3], [1; 3]).unwrap(),
+    ]
+}
+
+fn geoms() -> Vec<ConvGeom> {
+    let mut g = common_geoms();
+    g.extend([
         ConvGeom::new(3, 4, [11, 13, 1], [3, 3, 1], [2, 2, 1], [1, 1, 0], [1; 3]).unwrap(),
         ConvGeom::new(2, 2, [8, 7, 9], [2, 3, 1], [3, 2, 2], [0, 2, 1], [2, 1, 1]).unwrap(),
-    ]
+    ]);
+    g
 }
 
 #[test]
