@@ -1,6 +1,7 @@
 //! Unit tests of `chans` (a file of their own so the module reads without them).
 use super::super::super::testutil::{cases, Rng};
 use super::super::super::{reference_i8, rows::fill_outside};
+use super::interleave::transpose8;
 use super::*;
 use crate::config::Dims3;
 use crate::kernels::shapes::Conv3dShape;
