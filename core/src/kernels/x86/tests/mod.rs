@@ -14,6 +14,9 @@ use super::super::{
 use super::{avx2, avx512_vnni, X86Kernels};
 use crate::config::{Dims2, Dims3, LayerId, LAYERS, SLCF_S, SLCF_T};
 
+mod network;
+mod speed;
+
 /// The levels this CPU supports.
 fn levels() -> Vec<&'static X86Kernels> {
     let v: Vec<_> = [avx512_vnni(), avx2()].into_iter().flatten().collect();
@@ -380,71 +383,6 @@ fn row_window_convs_match_the_full_reference() {
     );
 }
 
-/// The row-window conv on every 3D conv shape of SLCF-S and SLCF-T, sparse inputs.
-#[test]
-#[cfg_attr(miri, ignore)]
-fn row_window_network_convs_match_the_full_reference() {
-    let mut r = Rng::new(710);
-    for cfg in [SLCF_S, SLCF_T] {
-        for id in LAYERS {
-            let spec = cfg.conv(id);
-            let Err(d) = layer_input(&cfg, id) else {
-                continue;
-            };
-            if matches!(id, LayerId::F1 | LayerId::F2 | LayerId::Cls) {
-                continue;
-            }
-            let shape = Conv3dShape::from_spec(&spec, d).unwrap();
-            let mut q = random_params(&mut r, spec.cout, spec.weights_per_out(), false);
-            for (m, s) in q.mult.iter_mut().zip(q.shift.iter_mut()) {
-                (*m, *s) = quantize_multiplier(2f64.powf(r.f64_in(-14.0, -6.0))).unwrap();
-            }
-            let (col, x) = r.column_volume(spec.cin, d, q.zp_in as i8, 6);
-            let what = format!("{} {}", cfg.l1_scale, id.name());
-            assert_eq!(
-                check_rows(&shape, &x, &col, &q, &what),
-                levels().len(),
-                "{what}"
-            );
-        }
-    }
-}
-
-/// Every conv layer of SLCF-S and SLCF-T, with realistic parameters, on the SIMD path.
-#[test]
-// Full network layers (10^8 MACs; years interpreted): the random and tiny shapes cover the
-// same kernels under Miri.
-#[cfg_attr(miri, ignore)]
-fn every_network_conv_matches_reference_and_runs_simd() {
-    let mut r = Rng::new(703);
-    for cfg in [SLCF_S, SLCF_T] {
-        for id in LAYERS {
-            let spec = cfg.conv(id);
-            if matches!(id, LayerId::F1 | LayerId::F2 | LayerId::Cls) {
-                continue; // per-voxel kernels: tested below
-            }
-            let mut q = random_params(&mut r, spec.cout, spec.weights_per_out(), false);
-            for (m, s) in q.mult.iter_mut().zip(q.shift.iter_mut()) {
-                (*m, *s) = quantize_multiplier(2f64.powf(r.f64_in(-14.0, -6.0))).unwrap();
-            }
-            let what = format!("{} {}", cfg.l1_scale, id.name());
-            let n = match layer_input(&cfg, id) {
-                Ok(d) => {
-                    let s = Conv2dShape::from_spec(&spec, d).unwrap();
-                    let x = rand_i8(&mut r, s.input_len());
-                    check_conv2d(&s, &x, &q, &what)
-                }
-                Err(d) => {
-                    let s = Conv3dShape::from_spec(&spec, d).unwrap();
-                    let x = rand_i8(&mut r, s.input_len());
-                    check_conv3d(&s, &x, &q, &what)
-                }
-            };
-            assert_eq!(n, levels().len(), "{what} fell back to the reference");
-        }
-    }
-}
-
 #[test]
 fn fusion_matches_reference_for_all_second_inputs() {
     let mut r = Rng::new(704);
@@ -607,73 +545,6 @@ fn add_upsampled_matches_reference() {
 }
 
 #[test]
-// SLCF-S's full 1:2 and 1:4 grids (hours interpreted): the random and tiny shapes cover the
-// same kernels under Miri.
-#[cfg_attr(miri, ignore)]
-fn network_per_voxel_layers_match_reference() {
-    let mut r = Rng::new(707);
-    let cfg = SLCF_S;
-    for level in [0usize, 1] {
-        let d = cfg.grid(level);
-        let c = cfg.ch[level] as usize;
-        let vox = d.len();
-        let shape = FusionShape::new(c, c, c, vox).unwrap();
-        let a = rand_i8(&mut r, c * vox);
-        let src = rand_i8(&mut r, c * vox);
-        let map: Vec<u32> = (0..vox)
-            .map(|v| {
-                if v % 97 < 5 {
-                    OUTSIDE
-                } else {
-                    ((v + 33) % vox) as u32
-                }
-            })
-            .collect();
-        let mut q = random_params(&mut r, c, 2 * c, false);
-        for (m, s) in q.mult.iter_mut().zip(q.shift.iter_mut()) {
-            (*m, *s) = quantize_multiplier(2f64.powf(r.f64_in(-12.0, -7.0))).unwrap();
-        }
-        let b = FusionInput::Gather {
-            src: &src,
-            map: &map,
-        };
-        let mut want = vec![0i8; c * vox];
-        reference_i8::fusion1x1(&shape, &a, b, &q.conv(), &mut want).unwrap();
-        let fine = cfg.grid(level);
-        let coarse = super::super::upsample::coarse_dims(fine);
-        let up_ch = cfg.ch[level] as usize;
-        let aq = AddQuant::from_scales(0.05, -3, 0.08, 10, 0.1, -20).unwrap();
-        let acc0 = rand_i8(&mut r, up_ch * fine.len());
-        let usrc = rand_i8(&mut r, up_ch * coarse.len());
-        let mut want_add = acc0.clone();
-        reference_i8::add_upsampled(up_ch, fine, &mut want_add, &usrc, &aq).unwrap();
-        for k in levels() {
-            let mut got = vec![0i8; c * vox];
-            assert!(k.fusion_i8(&shape, &a, b, &q.conv(), &mut got).unwrap());
-            assert!(got == want, "{} f{}", k.name(), level + 1);
-            let mut got_add = acc0.clone();
-            assert!(k.add_i8(up_ch, fine, &mut got_add, &usrc, &aq).unwrap());
-            assert!(got_add == want_add, "{} add{}", k.name(), level + 1);
-        }
-    }
-    let spec = cfg.conv(LayerId::Cls);
-    let vox = cfg.grid(0).len();
-    let shape = PointwiseShape::new(spec.cin, spec.cout, vox).unwrap();
-    let x = rand_i8(&mut r, spec.cin * vox);
-    let mut q = random_params(&mut r, spec.cout, spec.cin, false);
-    for (m, s) in q.mult.iter_mut().zip(q.shift.iter_mut()) {
-        (*m, *s) = quantize_multiplier(2f64.powf(r.f64_in(-12.0, -9.0))).unwrap();
-    }
-    let mut want = vec![0u8; vox];
-    reference_i8::class_argmax(&shape, &x, &q.conv(), &mut want).unwrap();
-    for k in levels() {
-        let mut got = vec![0u8; vox];
-        assert!(k.class_i8(&shape, &x, &q.conv(), &mut got).unwrap());
-        assert!(got == want, "{} cls", k.name());
-    }
-}
-
-#[test]
 fn bad_arguments_give_the_reference_errors() {
     let shape = Conv3dShape::new(2, 2, Dims3 { x: 3, y: 3, z: 3 }, 3, 1, 1, 1).unwrap();
     let x = vec![0i8; 54];
@@ -782,112 +653,4 @@ fn extreme_biases_fall_back_and_stay_exact() {
             assert_eq!(got, want, "{} {bias} {zp_in}", k.name());
         }
     }
-}
-
-/// Share of the input staging in the VNNI conv time at the SLCF-S 3D layer shapes (the time a
-/// channel-blocked activation layout would save). `cargo test --release -p slcf-core
-/// staging_share -- --ignored --nocapture`.
-#[test]
-#[ignore]
-fn staging_share_of_vnni_conv_time() {
-    let Some(k) = avx512_vnni() else {
-        return;
-    };
-    let cfg = SLCF_S;
-    let mut r = Rng::new(708);
-    for id in [
-        LayerId::E1,
-        LayerId::D1,
-        LayerId::E2,
-        LayerId::U2,
-        LayerId::E3,
-        LayerId::C0,
-        LayerId::C1,
-    ] {
-        let spec = cfg.conv(id);
-        let mut q = random_params(&mut r, spec.cout, spec.weights_per_out(), false);
-        for (m, s) in q.mult.iter_mut().zip(q.shift.iter_mut()) {
-            (*m, *s) = quantize_multiplier(2f64.powf(-10.0)).unwrap();
-        }
-        let (g, x, out_len) = match layer_input(&cfg, id) {
-            Ok(d) => {
-                let s = Conv2dShape::from_spec(&spec, d).unwrap();
-                (*s.geom(), rand_i8(&mut r, s.input_len()), s.output_len())
-            }
-            Err(d) => {
-                let s = Conv3dShape::from_spec(&spec, d).unwrap();
-                (*s.geom(), rand_i8(&mut r, s.input_len()), s.output_len())
-            }
-        };
-        let mut out = vec![0i8; out_len];
-        let time = |f: &mut dyn FnMut()| {
-            f();
-            let t0 = super::super::testutil::thread_cpu_seconds().unwrap_or(0.0);
-            // schedstat advances in scheduler ticks: time enough runs for many ticks.
-            for _ in 0..60 {
-                f();
-            }
-            (super::super::testutil::thread_cpu_seconds().unwrap_or(0.0) - t0) / 60.0
-        };
-        let total = time(&mut || {
-            k.conv_i8(&g, &x, &q.conv(), &mut out, |_| Ok(())).unwrap();
-        });
-        let stage = time(&mut || {
-            super::vnni::stage_only(&g, &x, q.zp_in as i8).unwrap();
-        });
-        println!(
-            "{:>4}: conv {:7.3} ms, staging {:6.3} ms ({:4.1}%), {:6.1} GMAC/s",
-            id.name(),
-            total * 1e3,
-            stage * 1e3,
-            100.0 * stage / total,
-            cfg.layer_macs(id) as f64 / total / 1e9
-        );
-    }
-}
-
-/// The machine's int8 VNNI peak on one core, measured: 24 independent chains of 512-bit
-/// `vpdpbusd` (64 multiply-accumulates each; enough chains to cover its latency on every
-/// port), timed by the thread's CPU time. The reference for "x % of the VNNI peak" in the
-/// speed figures. `cargo test --release -p slcf-core vnni_peak -- --ignored --nocapture`.
-#[test]
-#[ignore]
-fn vnni_peak_gmacs() {
-    if avx512_vnni().is_none() {
-        crate::test_skip("no AVX-512 VNNI on this CPU");
-        return;
-    }
-    const ITERS: u64 = 20_000_000;
-    const CHAINS: u64 = 24;
-    // SAFETY: AVX-512 VNNI is present (checked above).
-    let run = || unsafe { peak_loop(ITERS) };
-    run();
-    let t0 = super::super::testutil::thread_cpu_seconds().unwrap_or(0.0);
-    let sink = run();
-    let dt = super::super::testutil::thread_cpu_seconds().unwrap_or(0.0) - t0;
-    let macs = (ITERS * CHAINS * 64) as f64;
-    println!(
-        "VNNI peak, one core: {:.1} GMAC/s (sink {sink})",
-        macs / dt / 1e9
-    );
-    assert!(dt > 0.0);
-}
-
-#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
-unsafe fn peak_loop(iters: u64) -> i32 {
-    use core::arch::x86_64::*;
-    let a = core::hint::black_box(_mm512_set1_epi8(3));
-    let b = core::hint::black_box(_mm512_set1_epi8(-2));
-    let mut acc = [_mm512_setzero_si512(); 24];
-    for _ in 0..iters {
-        // Independent chains: each accumulator depends only on itself.
-        for r in acc.iter_mut() {
-            *r = _mm512_dpbusd_epi32(*r, a, b);
-        }
-    }
-    let mut s = _mm512_setzero_si512();
-    for r in acc {
-        s = _mm512_add_epi32(s, r);
-    }
-    _mm512_reduce_add_epi32(s)
 }
