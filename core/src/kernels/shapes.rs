@@ -81,6 +81,7 @@ impl Axis {
 
 /// One accelerated int8 conv call over a checked geometry: what the SIMD row loops take
 /// besides their output.
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64", test))]
 #[derive(Clone, Copy)]
 pub(crate) struct ConvCall<'a> {
     /// The checked geometry.
@@ -225,6 +226,72 @@ impl TapTable {
     }
 }
 
+/// The methods the 2D and 3D conv shapes share: `from_spec`, the channel counts, the kernel
+/// size, stride, padding and dilation (the same along every axis: read from axis `$axis` of
+/// the geometry, the first real one) and the buffer lengths; `$vox` and `$taps` name the
+/// input voxels and the kernel taps in the docs.
+macro_rules! conv_shape_common {
+    ($shape:ident, $dims:ty, dims $n:literal, axis $axis:literal, $vox:literal, $taps:literal) => {
+        impl $shape {
+            /// The shape of a layer of the configuration applied to an input of size `input`.
+            pub fn from_spec(spec: &ConvSpec, input: $dims) -> Result<Self, KernelError> {
+                if spec.dims != $n {
+                    return Err(KernelError::WrongDims {
+                        expected: $n,
+                        got: spec.dims,
+                    });
+                }
+                let (k, s, p, d) = (spec.k, spec.stride, spec.pad, spec.dil);
+                Self::new(spec.cin, spec.cout, input, k, s, p, d)
+            }
+
+            pub(crate) fn geom(&self) -> &Geom {
+                &self.g
+            }
+            /// Input channels.
+            pub fn cin(&self) -> usize {
+                self.g.cin
+            }
+            /// Output channels.
+            pub fn cout(&self) -> usize {
+                self.g.cout
+            }
+            /// Kernel size along each axis.
+            pub fn k(&self) -> usize {
+                self.g.ax[$axis].k
+            }
+            /// Stride along each axis.
+            pub fn stride(&self) -> usize {
+                self.g.ax[$axis].stride
+            }
+            /// Zero padding on each side of each axis.
+            pub fn pad(&self) -> usize {
+                self.g.ax[$axis].pad
+            }
+            /// Dilation along each axis.
+            pub fn dil(&self) -> usize {
+                self.g.ax[$axis].dil
+            }
+            #[doc = concat!("Input length in elements (`cin * ", $vox, "`).")]
+            pub fn input_len(&self) -> usize {
+                self.g.cin * self.g.in_vox()
+            }
+            /// Output length in elements.
+            pub fn output_len(&self) -> usize {
+                self.g.cout * self.g.out_vox()
+            }
+            #[doc = concat!("Weights per output channel (`cin * ", $taps, "`).")]
+            pub fn weights_per_out(&self) -> usize {
+                self.g.cin * self.g.kk()
+            }
+            #[doc = concat!("Weight length (`cout * cin * ", $taps, "`).")]
+            pub fn weight_len(&self) -> usize {
+                self.g.cout * self.weights_per_out()
+            }
+        }
+    };
+}
+
 /// A checked 3D conv shape over `[c][x][y][z]` volumes with the same kernel size, stride,
 /// padding and dilation along x, y and z.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -256,36 +323,6 @@ impl Conv3dShape {
         })
     }
 
-    /// The shape of a layer of the configuration applied to an input of size `input`.
-    pub fn from_spec(spec: &ConvSpec, input: Dims3) -> Result<Self, KernelError> {
-        if spec.dims != 3 {
-            return Err(KernelError::WrongDims {
-                expected: 3,
-                got: spec.dims,
-            });
-        }
-        Self::new(
-            spec.cin,
-            spec.cout,
-            input,
-            spec.k,
-            spec.stride,
-            spec.pad,
-            spec.dil,
-        )
-    }
-
-    pub(crate) fn geom(&self) -> &Geom {
-        &self.g
-    }
-    /// Input channels.
-    pub fn cin(&self) -> usize {
-        self.g.cin
-    }
-    /// Output channels.
-    pub fn cout(&self) -> usize {
-        self.g.cout
-    }
     /// Input grid size.
     pub fn input(&self) -> Dims3 {
         let [x, y, z] = self.g.ax;
@@ -304,39 +341,9 @@ impl Conv3dShape {
             z: z.n_out,
         }
     }
-    /// Kernel size along each axis.
-    pub fn k(&self) -> usize {
-        self.g.ax[0].k
-    }
-    /// Stride along each axis.
-    pub fn stride(&self) -> usize {
-        self.g.ax[0].stride
-    }
-    /// Zero padding on each side of each axis.
-    pub fn pad(&self) -> usize {
-        self.g.ax[0].pad
-    }
-    /// Dilation along each axis.
-    pub fn dil(&self) -> usize {
-        self.g.ax[0].dil
-    }
-    /// Input length in elements (`cin * x * y * z`).
-    pub fn input_len(&self) -> usize {
-        self.g.cin * self.g.in_vox()
-    }
-    /// Output length in elements.
-    pub fn output_len(&self) -> usize {
-        self.g.cout * self.g.out_vox()
-    }
-    /// Weights per output channel (`cin * k^3`).
-    pub fn weights_per_out(&self) -> usize {
-        self.g.cin * self.g.kk()
-    }
-    /// Weight length (`cout * cin * k^3`).
-    pub fn weight_len(&self) -> usize {
-        self.g.cout * self.weights_per_out()
-    }
 }
+
+conv_shape_common!(Conv3dShape, Dims3, dims 3, axis 0, "x * y * z", "k^3");
 
 /// A checked 2D conv shape over `[c][row][col]` images with the same kernel size, stride,
 /// padding and dilation along rows and columns.
@@ -368,36 +375,6 @@ impl Conv2dShape {
         })
     }
 
-    /// The shape of a layer of the configuration applied to an input of size `input`.
-    pub fn from_spec(spec: &ConvSpec, input: Dims2) -> Result<Self, KernelError> {
-        if spec.dims != 2 {
-            return Err(KernelError::WrongDims {
-                expected: 2,
-                got: spec.dims,
-            });
-        }
-        Self::new(
-            spec.cin,
-            spec.cout,
-            input,
-            spec.k,
-            spec.stride,
-            spec.pad,
-            spec.dil,
-        )
-    }
-
-    pub(crate) fn geom(&self) -> &Geom {
-        &self.g
-    }
-    /// Input channels.
-    pub fn cin(&self) -> usize {
-        self.g.cin
-    }
-    /// Output channels.
-    pub fn cout(&self) -> usize {
-        self.g.cout
-    }
     /// Input image size.
     pub fn input(&self) -> Dims2 {
         Dims2 {
@@ -412,39 +389,9 @@ impl Conv2dShape {
             w: self.g.ax[2].n_out,
         }
     }
-    /// Kernel size along each axis.
-    pub fn k(&self) -> usize {
-        self.g.ax[1].k
-    }
-    /// Stride along each axis.
-    pub fn stride(&self) -> usize {
-        self.g.ax[1].stride
-    }
-    /// Zero padding on each side of each axis.
-    pub fn pad(&self) -> usize {
-        self.g.ax[1].pad
-    }
-    /// Dilation along each axis.
-    pub fn dil(&self) -> usize {
-        self.g.ax[1].dil
-    }
-    /// Input length in elements (`cin * h * w`).
-    pub fn input_len(&self) -> usize {
-        self.g.cin * self.g.in_vox()
-    }
-    /// Output length in elements.
-    pub fn output_len(&self) -> usize {
-        self.g.cout * self.g.out_vox()
-    }
-    /// Weights per output channel (`cin * k^2`).
-    pub fn weights_per_out(&self) -> usize {
-        self.g.cin * self.g.kk()
-    }
-    /// Weight length (`cout * cin * k^2`).
-    pub fn weight_len(&self) -> usize {
-        self.g.cout * self.weights_per_out()
-    }
 }
+
+conv_shape_common!(Conv2dShape, Dims2, dims 2, axis 1, "h * w", "k^2");
 
 /// A checked per-voxel (1x1x1) conv shape: `cin -> cout` over `voxels` voxels (the class conv).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
