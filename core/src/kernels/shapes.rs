@@ -508,53 +508,33 @@ mod tests {
     #[test]
     fn bad_shapes_are_rejected() {
         let d = Dims3 { x: 4, y: 4, z: 4 };
-        assert_eq!(
-            Conv3dShape::new(0, 1, d, 3, 1, 1, 1),
-            Err(KernelError::BadShape)
-        );
-        assert_eq!(
-            Conv3dShape::new(1, 0, d, 3, 1, 1, 1),
-            Err(KernelError::BadShape)
-        );
-        assert_eq!(
-            Conv3dShape::new(1, 1, d, 0, 1, 1, 1),
-            Err(KernelError::BadShape)
-        );
-        assert_eq!(
-            Conv3dShape::new(1, 1, d, 3, 0, 1, 1),
-            Err(KernelError::BadShape)
-        );
-        assert_eq!(
-            Conv3dShape::new(1, 1, d, 3, 1, 1, 0),
-            Err(KernelError::BadShape)
-        );
-        assert_eq!(
-            Conv3dShape::new(1, 1, d, 8, 1, 1, 1),
-            Err(KernelError::KernelTooLarge)
-        );
-        // Kernel span 5 > 4: empty output.
-        assert_eq!(
-            Conv3dShape::new(1, 1, d, 3, 1, 0, 2),
-            Err(KernelError::BadShape)
-        );
         let z = Dims3 { x: 4, y: 0, z: 4 };
-        assert_eq!(
-            Conv3dShape::new(1, 1, z, 1, 1, 0, 1),
-            Err(KernelError::BadShape)
-        );
-        assert_eq!(
-            Conv3dShape::new(1, 1, d, 3, 1, usize::MAX / 2, 1),
-            Err(KernelError::BadShape)
-        );
         let huge = Dims3 {
             x: usize::MAX / 4,
             y: 8,
             z: 1,
         };
-        assert_eq!(
-            Conv3dShape::new(1, 1, huge, 1, 1, 0, 1),
-            Err(KernelError::BadShape)
-        );
+        // (cin, cout, input, k, stride, pad, dil) and the error.
+        let bad = [
+            ((0, 1, d, 3, 1, 1, 1), KernelError::BadShape),
+            ((1, 0, d, 3, 1, 1, 1), KernelError::BadShape),
+            ((1, 1, d, 0, 1, 1, 1), KernelError::BadShape),
+            ((1, 1, d, 3, 0, 1, 1), KernelError::BadShape),
+            ((1, 1, d, 3, 1, 1, 0), KernelError::BadShape),
+            ((1, 1, d, 8, 1, 1, 1), KernelError::KernelTooLarge),
+            // Kernel span 5 > 4: empty output.
+            ((1, 1, d, 3, 1, 0, 2), KernelError::BadShape),
+            ((1, 1, z, 1, 1, 0, 1), KernelError::BadShape),
+            ((1, 1, d, 3, 1, usize::MAX / 2, 1), KernelError::BadShape),
+            ((1, 1, huge, 1, 1, 0, 1), KernelError::BadShape),
+        ];
+        for ((cin, cout, input, k, st, pad, dil), e) in bad {
+            assert_eq!(
+                Conv3dShape::new(cin, cout, input, k, st, pad, dil),
+                Err(e),
+                "{cin} {cout} {input:?} k {k} s {st} p {pad} d {dil}"
+            );
+        }
         assert_eq!(PointwiseShape::new(2, 3, 0), Err(KernelError::BadShape));
         assert_eq!(
             PointwiseShape::new(2, usize::MAX, 3),
