@@ -119,10 +119,10 @@ pub const SLCF_T: Config = Config {
     precision: Precision::Int8,
 };
 
-/// The smallest valid configuration (1:8 grid, quarter-size image, 2 channels, 3 classes), for
-/// tests that Miri interprets (`cfg!(miri)`): SLCF-T's tensors and grids take minutes there.
-#[cfg(test)]
-pub(crate) const MIRI_TINY: Config = Config {
+/// The smallest valid configuration (1:8 grid, quarter-size image, 2 channels, 3 classes,
+/// per-channel initial states, int8): every stage of the network at the least cost, for tests
+/// and fuzzing (variants change a field or two by struct update).
+pub const TINY: Config = Config {
     img_div: 4,
     l1_scale: 8,
     enc: [2, 2, 2, 2],
@@ -134,6 +134,11 @@ pub(crate) const MIRI_TINY: Config = Config {
     init: InitState::PerChannel,
     precision: Precision::Int8,
 };
+
+/// [`TINY`], for the tests that Miri interprets (`cfg!(miri)`): SLCF-T's tensors and grids take
+/// minutes there.
+#[cfg(test)]
+pub(crate) const MIRI_TINY: Config = TINY;
 
 /// Errors of a configuration that cannot describe a valid network.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -4,7 +4,7 @@
 
 use std::sync::OnceLock;
 
-use slcf_core::config::{Config, InitState, Precision, SLCF_T};
+use slcf_core::config::{Config, Precision, SLCF_T};
 use slcf_core::graph::{Engine, FrameInputs};
 use slcf_core::model::{AlignedBytes, ModelFile};
 use slcf_core::plan::arena_len;
@@ -18,16 +18,9 @@ pub use slcf_host::synth::{kitti_camera, KITTI_P2, KITTI_TR};
 /// The smallest valid configuration: 2 channels everywhere, L1 at 1:8, image at 1:4 (fast
 /// executions of the engine target; SLCF-T covers the real shapes).
 pub const TINY: Config = Config {
-    img_div: 4,
-    l1_scale: 8,
-    enc: [2, 2, 2, 2],
-    lat: 2,
-    ch: [2, 2, 2],
     classes: 20,
-    sigma_m: 3.2,
-    no_prior_weight: 1.0,
-    init: InitState::PerChannel,
     precision: Precision::F32,
+    ..slcf_core::config::TINY
 };
 
 /// The models of the engine target, built once per process.

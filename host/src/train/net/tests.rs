@@ -1,20 +1,16 @@
 //! Unit tests of `net` (a file of their own so the module reads without them).
 use super::*;
-use slcf_core::config::{Precision, SLCF_T};
+use slcf_core::config::Precision;
 use slcf_core::graph::stages::{Op, FRAME};
 
-/// SLCF-T (per-channel initial state) at the smallest grid and image, with different
-/// channel counts at every encoder stage and grid level, so that a layer out of place
+/// The smallest configuration (per-channel initial state, smallest grid and image) in f32, with
+/// different channel counts at every encoder stage and grid level, so that a layer out of place
 /// differs in shape.
 const TINY: Config = Config {
-    img_div: 4,
-    l1_scale: 8,
     enc: [2, 3, 4, 5],
-    lat: 2,
     ch: [2, 3, 4],
-    classes: 3,
     precision: Precision::F32,
-    ..SLCF_T
+    ..slcf_core::config::TINY
 };
 
 /// What the engine's stage list says each conv of a frame is, in order: the layer's weight
