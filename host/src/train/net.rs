@@ -87,96 +87,70 @@ fn init_weight<const D: usize>(
     Param::from_tensor(Tensor::from_data(TensorData::new(v, shape), device))
 }
 
-impl Conv2 {
-    fn new(spec: &ConvSpec, rng: &mut StdRng, device: &Device) -> Self {
-        let w = init_weight(spec, [spec.cout, spec.cin, spec.k, spec.k], rng, device);
-        Conv2 {
-            weight: w,
-            bias: Param::from_tensor(Tensor::zeros([spec.cout], device)),
-            geom: [spec.stride, spec.pad, spec.dil],
-            relu: spec.relu,
-            ops: OpSet::default(),
-        }
-    }
+/// The shared methods of [`Conv2`] and [`Conv3`] (`$d`-dimensional tensors, `$n` spatial axes,
+/// burn's `$conv` as the reference op): `new` from the layer's spec (weights of
+/// `$shape(spec)`), `forward` and `forward_q`.
+macro_rules! conv_layer {
+    ($layer:ident, $d:literal, $n:literal, $conv:path, $shape:expr, $layout:literal) => {
+        impl $layer {
+            fn new(spec: &ConvSpec, rng: &mut StdRng, device: &Device) -> Self {
+                let w = init_weight(spec, $shape(spec), rng, device);
+                $layer {
+                    weight: w,
+                    bias: Param::from_tensor(Tensor::zeros([spec.cout], device)),
+                    geom: [spec.stride, spec.pad, spec.dil],
+                    relu: spec.relu,
+                    ops: OpSet::default(),
+                }
+            }
 
-    /// Applies the conv (and ReLU when configured) to `[1, cin, h, w]`.
-    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        self.forward_q(x, None)
-    }
+            #[doc = concat!("Applies the conv (and ReLU when configured) to `", $layout, "`.")]
+            pub fn forward(&self, x: Tensor<$d>) -> Tensor<$d> {
+                self.forward_q(x, None)
+            }
 
-    /// [`Self::forward`] with the weights on the int8 grid when `q` asks for it (QAT).
-    pub fn forward_q(&self, x: Tensor<4>, q: Option<&FakeQuant>) -> Tensor<4> {
-        #[cfg(test)]
-        trace::applied(&self.weight, self.geom, x.dims().to_vec());
-        let [s, p, d] = self.geom;
-        let w = match q {
-            Some(q) => q.weight(self.weight.val()),
-            None => self.weight.val(),
-        };
-        if self.ops == OpSet::Fast {
-            return conv_op::conv(x, w, self.bias.val(), self.geom, self.relu);
+            /// [`Self::forward`] with the weights on the int8 grid when `q` asks for it (QAT).
+            pub fn forward_q(&self, x: Tensor<$d>, q: Option<&FakeQuant>) -> Tensor<$d> {
+                #[cfg(test)]
+                trace::applied(&self.weight, self.geom, x.dims().to_vec());
+                let [s, p, d] = self.geom;
+                let w = match q {
+                    Some(q) => q.weight(self.weight.val()),
+                    None => self.weight.val(),
+                };
+                if self.ops == OpSet::Fast {
+                    return conv_op::conv(x, w, self.bias.val(), self.geom, self.relu);
+                }
+                let options = ConvOptions::new([s; $n], [p; $n], [d; $n], 1);
+                let y = $conv(x, w, Some(self.bias.val()), options);
+                if self.relu {
+                    relu(y)
+                } else {
+                    y
+                }
+            }
         }
-        let y = conv2d(
-            x,
-            w,
-            Some(self.bias.val()),
-            ConvOptions::new([s; 2], [p; 2], [d; 2], 1),
-        );
-        if self.relu {
-            relu(y)
-        } else {
-            y
-        }
-    }
+    };
 }
 
+conv_layer!(
+    Conv2,
+    4,
+    2,
+    conv2d,
+    |s: &ConvSpec| [s.cout, s.cin, s.k, s.k],
+    "[1, cin, h, w]"
+);
+conv_layer!(
+    Conv3,
+    5,
+    3,
+    conv3d,
+    |s: &ConvSpec| [s.cout, s.cin, s.k, s.k, s.k],
+    "[1, cin, x, y, z]"
+);
+
 impl Conv3 {
-    fn new(spec: &ConvSpec, rng: &mut StdRng, device: &Device) -> Self {
-        let w = init_weight(
-            spec,
-            [spec.cout, spec.cin, spec.k, spec.k, spec.k],
-            rng,
-            device,
-        );
-        Conv3 {
-            weight: w,
-            bias: Param::from_tensor(Tensor::zeros([spec.cout], device)),
-            geom: [spec.stride, spec.pad, spec.dil],
-            relu: spec.relu,
-            ops: OpSet::default(),
-        }
-    }
-
-    /// Applies the conv (and ReLU when configured) to `[1, cin, x, y, z]`.
-    pub fn forward(&self, x: Tensor<5>) -> Tensor<5> {
-        self.forward_q(x, None)
-    }
-
-    /// [`Self::forward`] with the weights on the int8 grid when `q` asks for it (QAT).
-    pub fn forward_q(&self, x: Tensor<5>, q: Option<&FakeQuant>) -> Tensor<5> {
-        #[cfg(test)]
-        trace::applied(&self.weight, self.geom, x.dims().to_vec());
-        let [s, p, d] = self.geom;
-        let w = match q {
-            Some(q) => q.weight(self.weight.val()),
-            None => self.weight.val(),
-        };
-        if self.ops == OpSet::Fast {
-            return conv_op::conv(x, w, self.bias.val(), self.geom, self.relu);
-        }
-        let y = conv3d(
-            x,
-            w,
-            Some(self.bias.val()),
-            ConvOptions::new([s; 3], [p; 3], [d; 3], 1),
-        );
-        if self.relu {
-            relu(y)
-        } else {
-            y
-        }
-    }
-
     /// [`Self::forward_q`] on `cat([a, b], 1)`; the fast op reads `a` and `b` in place.
     pub fn forward_cat_q(&self, a: Tensor<5>, b: Tensor<5>, q: Option<&FakeQuant>) -> Tensor<5> {
         if self.ops != OpSet::Fast {
