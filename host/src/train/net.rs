@@ -397,8 +397,9 @@ impl SlcfNet {
         }
     }
 
-    /// The GDP with burn's operations: three selects, their sum, times the weight.
-    fn gdp_burn(cfg: &Config, lats: [Tensor<4>; 3], f: &FrameTensors) -> Tensor<5> {
+    /// The GDP with burn's operations: three selects, their sum, times the weight (`[1, lat,
+    /// ..L1]`; the op comparison's reference forward reuses it).
+    pub fn gdp_burn(cfg: &Config, lats: [Tensor<4>; 3], f: &FrameTensors) -> Tensor<5> {
         let g1 = cfg.grid(0);
         let mut g: Option<Tensor<2>> = None;
         for (lat, idx) in lats.into_iter().zip(f.lat_index.iter()) {

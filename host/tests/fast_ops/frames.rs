@@ -208,20 +208,7 @@ pub(super) fn forward_after_c0(
         net.lat2.forward(x2),
         net.lat3.forward(x3),
     ];
-    let mut g: Option<Tensor<2>> = None;
-    for (lat, idx) in lats.into_iter().zip(f.lat_index.iter()) {
-        let [_, c, h, w] = lat.dims();
-        let v = lat.reshape([c, h * w]).select(1, idx.clone());
-        g = Some(match g {
-            None => v,
-            Some(acc) => acc + v,
-        });
-    }
-    let lat = cfg.lat as usize;
-    let g = g
-        .unwrap()
-        .mul(f.gdp_weight.clone())
-        .reshape([1, lat, g1.x, g1.y, g1.z]);
+    let g = SlcfNet::gdp_burn(cfg, lats, f);
     let e1 = net.e1.forward(g);
     let d1 = net.d1.forward(e1.clone());
     let e2 = net.e2.forward(d1);
