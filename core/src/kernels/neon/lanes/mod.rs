@@ -1,6 +1,7 @@
 //! The vector operations of the NEON kernels, in two implementations with the same names and
-//! semantics: NEON intrinsics on aarch64, and a portable lane-by-lane emulation used to test
-//! the kernels' algorithm bit for bit on any host (`cfg(test)` on other architectures).
+//! semantics: NEON intrinsics on aarch64 (`aarch64.rs`), and a portable lane-by-lane emulation
+//! used to test the kernels' algorithm bit for bit on any host (`emulated.rs`, `cfg(test)` on
+//! other architectures).
 //! `smull_lo`, `smlal_hi`, `smull_hi`, `sadalp`, `addp`, `ext8` and `ld16n` exist only in
 //! the emulation: on aarch64 the loops that use them are assembly (`chans.rs`), of which the
 //! emulated code is the tested twin.
