@@ -62,6 +62,32 @@ impl OwnedConv {
     }
 }
 
+/// The second input of a fusion conv materialized as a dense `[cb][vox]` tensor, for its
+/// gathered (`src` through `map`, `outside` where the map says
+/// [`OUTSIDE`](crate::kernels::OUTSIDE)) and broadcast (`bc[j]` everywhere in channel `j`)
+/// forms: `(gathered, broadcast)`.
+pub fn materialized<T: Copy>(
+    src: &[T],
+    bc: &[T],
+    map: &[u32],
+    vox: usize,
+    outside: T,
+) -> (Vec<T>, Vec<T>) {
+    let cb = bc.len();
+    let gathered = (0..cb * vox)
+        .map(|i| {
+            let (j, v) = (i / vox, i % vox);
+            if map[v] == crate::kernels::OUTSIDE {
+                outside
+            } else {
+                src[j * vox + map[v] as usize]
+            }
+        })
+        .collect();
+    let broadcast = (0..cb * vox).map(|i| bc[i / vox]).collect();
+    (gathered, broadcast)
+}
+
 /// The owned requantization vectors of one random int8 conv (one entry per output channel).
 pub struct RqVecs {
     /// Folded biases.
@@ -133,6 +159,37 @@ impl Rng {
             self.pick(&[0, 1, 2]),
             self.pick(&[1, 2]),
         )
+    }
+
+    /// The sizes `(ca, cb, cout, voxels)` of a random fusion conv of the reference tests:
+    /// channels in `1..=9`, voxels in `129..=700` every 5th case (the vector paths), else
+    /// `1..=100`; drawn in that order.
+    pub fn fusion_dims(&mut self, case: usize) -> (usize, usize, usize, usize) {
+        let (ca, cb, cout) = (
+            self.usize_in(1, 9),
+            self.usize_in(1, 9),
+            self.usize_in(1, 9),
+        );
+        let vox = if case.is_multiple_of(5) {
+            self.usize_in(129, 700)
+        } else {
+            self.usize_in(1, 100)
+        };
+        (ca, cb, cout, vox)
+    }
+
+    /// A random warp map of `vox` voxels onto a grid of as many: a quarter of the entries
+    /// [`OUTSIDE`](crate::kernels::OUTSIDE), the others any voxel.
+    pub fn gather_map(&mut self, vox: usize) -> Vec<u32> {
+        (0..vox)
+            .map(|_| {
+                if self.below(4) == 0 {
+                    crate::kernels::OUTSIDE
+                } else {
+                    self.below(vox as u64) as u32
+                }
+            })
+            .collect()
     }
 
     /// `AddQuant::from_scales` of random scales in `a`, `b` and `out` (the two inputs' and the

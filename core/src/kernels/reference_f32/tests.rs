@@ -1,5 +1,5 @@
 //! Unit tests of `reference_f32` (a file of their own so the module reads without them).
-use super::super::testutil::{cases, report_speed, too_big_for_miri, Rng};
+use super::super::testutil::{cases, materialized, report_speed, too_big_for_miri, Rng};
 use super::super::OUTSIDE;
 use super::*;
 use crate::config::Dims2;
@@ -273,12 +273,7 @@ fn pointwise_fast_path_is_bit_identical_to_the_generic_nest() {
 fn fusion_matches_naive_for_dense_gathered_and_broadcast_inputs() {
     let mut r = Rng::new(13);
     for case in 0..cases(60, 12) {
-        let (ca, cb, cout) = (r.usize_in(1, 9), r.usize_in(1, 9), r.usize_in(1, 9));
-        let vox = if case % 5 == 0 {
-            r.usize_in(129, 700)
-        } else {
-            r.usize_in(1, 100)
-        };
+        let (ca, cb, cout, vox) = r.fusion_dims(case);
         let shape = FusionShape::new(ca, cb, cout, vox).unwrap();
         if too_big_for_miri(4 * cout * vox * (ca + cb)) {
             continue;
@@ -286,15 +281,7 @@ fn fusion_matches_naive_for_dense_gathered_and_broadcast_inputs() {
         let a = rand_vec(&mut r, ca * vox);
         let src = rand_vec(&mut r, cb * vox);
         let bc = rand_vec(&mut r, cb);
-        let map: Vec<u32> = (0..vox)
-            .map(|_| {
-                if r.below(4) == 0 {
-                    OUTSIDE
-                } else {
-                    r.below(vox as u64) as u32
-                }
-            })
-            .collect();
+        let map = r.gather_map(vox);
         let w = rand_vec(&mut r, shape.weight_len());
         let bias = rand_vec(&mut r, cout);
         let relu = case % 2 == 0;
@@ -304,17 +291,7 @@ fn fusion_matches_naive_for_dense_gathered_and_broadcast_inputs() {
             relu,
         };
         // The three variants of b, materialized.
-        let gathered: Vec<f32> = (0..cb * vox)
-            .map(|i| {
-                let (j, v) = (i / vox, i % vox);
-                if map[v] == OUTSIDE {
-                    0.0
-                } else {
-                    src[j * vox + map[v] as usize]
-                }
-            })
-            .collect();
-        let broadcast: Vec<f32> = (0..cb * vox).map(|i| bc[i / vox]).collect();
+        let (gathered, broadcast) = materialized(&src, &bc, &map, vox, 0.0);
         let variants = [
             (FusionInput::Dense(&src[..]), &src),
             (

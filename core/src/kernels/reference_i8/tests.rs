@@ -1,10 +1,9 @@
 //! Unit tests of `reference_i8` (a file of their own so the module reads without them).
 use super::super::requant::quantize_multiplier;
 use super::super::testutil::{
-    cases, mbqm_exact, report_speed, requant_exact, too_big_for_miri, two_channel_conv,
-    OwnedConv as Params, Rng,
+    cases, materialized, mbqm_exact, report_speed, requant_exact, too_big_for_miri,
+    two_channel_conv, OwnedConv as Params, Rng,
 };
-use super::super::OUTSIDE;
 use super::*;
 use crate::config::Dims2;
 
@@ -387,12 +386,7 @@ fn dequantized_int8_conv_approximates_the_float_conv() {
 fn fusion_matches_naive_for_dense_gathered_and_broadcast_inputs() {
     let mut r = Rng::new(24);
     for case in 0..cases(60, 12) {
-        let (ca, cb, cout) = (r.usize_in(1, 9), r.usize_in(1, 9), r.usize_in(1, 9));
-        let vox = if case % 5 == 0 {
-            r.usize_in(129, 700)
-        } else {
-            r.usize_in(1, 100)
-        };
+        let (ca, cb, cout, vox) = r.fusion_dims(case);
         let shape = FusionShape::new(ca, cb, cout, vox).unwrap();
         if too_big_for_miri(4 * cout * vox * (ca + cb)) {
             continue;
@@ -400,28 +394,10 @@ fn fusion_matches_naive_for_dense_gathered_and_broadcast_inputs() {
         let a = rand_i8(&mut r, ca * vox);
         let src = rand_i8(&mut r, cb * vox);
         let bc = rand_i8(&mut r, cb);
-        let map: Vec<u32> = (0..vox)
-            .map(|_| {
-                if r.below(4) == 0 {
-                    OUTSIDE
-                } else {
-                    r.below(vox as u64) as u32
-                }
-            })
-            .collect();
+        let map = r.gather_map(vox);
         let q = random_params(&mut r, cout, ca + cb);
         let zp = q.zp_in as i8;
-        let gathered: Vec<i8> = (0..cb * vox)
-            .map(|i| {
-                let (j, v) = (i / vox, i % vox);
-                if map[v] == OUTSIDE {
-                    zp
-                } else {
-                    src[j * vox + map[v] as usize]
-                }
-            })
-            .collect();
-        let broadcast: Vec<i8> = (0..cb * vox).map(|i| bc[i / vox]).collect();
+        let (gathered, broadcast) = materialized(&src, &bc, &map, vox, zp);
         let variants = [
             (FusionInput::Dense(&src[..]), &src),
             (
