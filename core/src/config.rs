@@ -119,10 +119,10 @@ pub const SLCF_T: Config = Config {
     precision: Precision::Int8,
 };
 
-/// The smallest valid configuration (1:8 grid, quarter-size image, 2 channels, 3 classes), for
-/// tests that Miri interprets (`cfg!(miri)`): SLCF-T's tensors and grids take minutes there.
-#[cfg(test)]
-pub(crate) const MIRI_TINY: Config = Config {
+/// The smallest valid configuration (1:8 grid, quarter-size image, 2 channels, 3 classes,
+/// per-channel initial states, int8): every stage of the network at the least cost, for tests
+/// and fuzzing (variants change a field or two by struct update).
+pub const TINY: Config = Config {
     img_div: 4,
     l1_scale: 8,
     enc: [2, 2, 2, 2],
@@ -134,6 +134,11 @@ pub(crate) const MIRI_TINY: Config = Config {
     init: InitState::PerChannel,
     precision: Precision::Int8,
 };
+
+/// [`TINY`], for the tests that Miri interprets (`cfg!(miri)`): SLCF-T's tensors and grids take
+/// minutes there.
+#[cfg(test)]
+pub(crate) const MIRI_TINY: Config = TINY;
 
 /// Errors of a configuration that cannot describe a valid network.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -294,6 +299,19 @@ impl LayerId {
     /// Index in [`LAYERS`].
     pub const fn index(self) -> usize {
         self as usize
+    }
+
+    /// The `N` layers of [`LAYERS`] from `self` on, in execution order (a named run of the
+    /// network, such as the 3D encoder, written once). `N` past the last layer fails to
+    /// compile in a `const` and panics elsewhere.
+    pub const fn run<const N: usize>(self) -> [LayerId; N] {
+        let mut out = [self; N];
+        let mut i = 0;
+        while i < N {
+            out[i] = LAYERS[self.index() + i];
+            i += 1;
+        }
+        out
     }
 }
 

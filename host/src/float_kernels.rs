@@ -23,10 +23,8 @@
 //! map with an entry outside the source, is handed to the reference kernel, which returns the
 //! typed error.
 
-use slcf_core::config::Dims3;
 use slcf_core::kernels::{
-    self, reference_f32, AddQuant, Conv2dShape, Conv3dShape, ConvF32, ConvI8, FusionInput,
-    FusionShape, KernelError, Kernels, PointwiseShape, RowWindow, OUTSIDE,
+    self, reference_f32, Conv2dShape, Conv3dShape, ConvF32, FusionInput, Kernels, OUTSIDE,
 };
 
 use crate::train::fast::conv::{forward_parts, matmul, ConvGeom};
@@ -274,188 +272,104 @@ impl Kernels for FastFloat {
         "fast-float"
     }
 
-    fn conv2d_f32(
-        &self,
-        shape: &Conv2dShape,
-        input: &[f32],
-        p: &ConvF32<'_>,
-        out: &mut [f32],
-    ) -> Result<(), KernelError> {
-        match geom2(shape) {
-            Some(g) if fits(&g, input, p, out) => {
-                forward_kernel(&g, input, p.weights, p.bias, p.relu, out);
-                Ok(())
+    slcf_core::kernel_methods! {
+        fn conv2d_f32(&self, shape, input, p, out) {
+            match geom2(shape) {
+                Some(g) if fits(&g, input, p, out) => {
+                    forward_kernel(&g, input, p.weights, p.bias, p.relu, out);
+                    Ok(())
+                }
+                _ => reference_f32::conv2d(shape, input, p, out),
             }
-            _ => reference_f32::conv2d(shape, input, p, out),
         }
-    }
 
-    fn conv3d_f32(
-        &self,
-        shape: &Conv3dShape,
-        input: &[f32],
-        p: &ConvF32<'_>,
-        out: &mut [f32],
-    ) -> Result<(), KernelError> {
-        match geom3(shape) {
-            Some(g) if fits(&g, input, p, out) => {
-                forward_kernel(&g, input, p.weights, p.bias, p.relu, out);
-                Ok(())
+        fn conv3d_f32(&self, shape, input, p, out) {
+            match geom3(shape) {
+                Some(g) if fits(&g, input, p, out) => {
+                    forward_kernel(&g, input, p.weights, p.bias, p.relu, out);
+                    Ok(())
+                }
+                _ => reference_f32::conv3d(shape, input, p, out),
             }
-            _ => reference_f32::conv3d(shape, input, p, out),
         }
-    }
 
-    fn fusion1x1_f32(
-        &self,
-        shape: &FusionShape,
-        a: &[f32],
-        b: FusionInput<'_, f32>,
-        p: &ConvF32<'_>,
-        out: &mut [f32],
-    ) -> Result<(), KernelError> {
-        let (ca, cb, cout, vox) = (shape.ca(), shape.cb(), shape.cout(), shape.voxels());
-        let g = pointwise(ca + cb, cout, vox);
-        let dense = dense_b(&b, cb, vox);
-        match (g, dense) {
-            (Some(g), Some(bd))
-                if a.len() == ca * vox
-                    && p.weights.len() == shape.weight_len()
-                    && p.bias.len() == cout
-                    && out.len() == cout * vox =>
-            {
-                forward_parts(&g, &[a, &bd], p.weights, p.bias, p.relu, out);
-                Ok(())
+        fn fusion1x1_f32(&self, shape, a, b, p, out) {
+            let (ca, cb, cout, vox) = (shape.ca(), shape.cb(), shape.cout(), shape.voxels());
+            let g = pointwise(ca + cb, cout, vox);
+            let dense = dense_b(&b, cb, vox);
+            match (g, dense) {
+                (Some(g), Some(bd))
+                    if a.len() == ca * vox
+                        && p.weights.len() == shape.weight_len()
+                        && p.bias.len() == cout
+                        && out.len() == cout * vox =>
+                {
+                    forward_parts(&g, &[a, &bd], p.weights, p.bias, p.relu, out);
+                    Ok(())
+                }
+                _ => reference_f32::fusion1x1(shape, a, b, p, out),
             }
-            _ => reference_f32::fusion1x1(shape, a, b, p, out),
         }
-    }
 
-    fn class_argmax_f32(
-        &self,
-        shape: &PointwiseShape,
-        input: &[f32],
-        p: &ConvF32<'_>,
-        labels: &mut [u8],
-    ) -> Result<(), KernelError> {
-        let (cin, classes, vox) = (shape.cin(), shape.cout(), shape.voxels());
-        let g = match pointwise(cin, classes, vox) {
-            Some(g)
-                if classes <= 256
-                    && input.len() == cin * vox
-                    && p.weights.len() == classes * cin
-                    && p.bias.len() == classes
-                    && labels.len() == vox =>
-            {
-                g
+        fn class_argmax_f32(&self, shape, input, p, labels) {
+            let (cin, classes, vox) = (shape.cin(), shape.cout(), shape.voxels());
+            match pointwise(cin, classes, vox) {
+                Some(g)
+                    if classes <= 256
+                        && input.len() == cin * vox
+                        && p.weights.len() == classes * cin
+                        && p.bias.len() == classes
+                        && labels.len() == vox =>
+                {
+                    class_argmax_chunks(&g, input, p, labels);
+                    Ok(())
+                }
+                _ => reference_f32::class_argmax(shape, input, p, labels),
             }
-            _ => return reference_f32::class_argmax(shape, input, p, labels),
-        };
-        class_argmax_chunks(&g, input, p, labels);
-        Ok(())
-    }
-
-    fn gdp_f32(
-        &self,
-        cfg: &slcf_core::config::Config,
-        lat: [&[f32]; 3],
-        depth: &[u16],
-        vox_pix: &[u32],
-        vox_depth: &[u16],
-        out: &mut [f32],
-    ) -> Result<(), slcf_core::gdp::GdpError> {
-        match gdp_plan(cfg, lat, depth, vox_pix, vox_depth, out.len()) {
-            Some(plan) => {
-                gdp_run(&plan, lat, out);
-                Ok(())
-            }
-            None => slcf_core::gdp::gdp_f32(cfg, lat, depth, vox_pix, vox_depth, out),
         }
-    }
 
-    // Everything else: the core's best kernels for this CPU.
+        fn gdp_f32(&self, cfg, lat, depth, vox_pix, vox_depth, out) {
+            match gdp_plan(cfg, lat, depth, vox_pix, vox_depth, out.len()) {
+                Some(plan) => {
+                    gdp_run(&plan, lat, out);
+                    Ok(())
+                }
+                None => slcf_core::gdp::gdp_f32(cfg, lat, depth, vox_pix, vox_depth, out),
+            }
+        }
 
-    fn conv2d_i8(
-        &self,
-        shape: &Conv2dShape,
-        input: &[i8],
-        p: &ConvI8<'_>,
-        out: &mut [i8],
-    ) -> Result<(), KernelError> {
-        kernels::select().conv2d_i8(shape, input, p, out)
-    }
+        // Everything else: the core's best kernels for this CPU.
 
-    fn conv3d_i8(
-        &self,
-        shape: &Conv3dShape,
-        input: &[i8],
-        p: &ConvI8<'_>,
-        out: &mut [i8],
-    ) -> Result<(), KernelError> {
-        kernels::select().conv3d_i8(shape, input, p, out)
-    }
+        fn conv2d_i8(&self, shape, input, p, out) {
+            kernels::select().conv2d_i8(shape, input, p, out)
+        }
 
-    fn conv3d_i8_rows(
-        &self,
-        shape: &Conv3dShape,
-        input: &[i8],
-        p: &ConvI8<'_>,
-        rows: &RowWindow,
-        out: &mut [i8],
-    ) -> Result<(), KernelError> {
-        kernels::select().conv3d_i8_rows(shape, input, p, rows, out)
-    }
+        fn conv3d_i8(&self, shape, input, p, out) {
+            kernels::select().conv3d_i8(shape, input, p, out)
+        }
 
-    fn fusion1x1_i8(
-        &self,
-        shape: &FusionShape,
-        a: &[i8],
-        b: FusionInput<'_, i8>,
-        p: &ConvI8<'_>,
-        out: &mut [i8],
-    ) -> Result<(), KernelError> {
-        kernels::select().fusion1x1_i8(shape, a, b, p, out)
-    }
+        fn conv3d_i8_rows(&self, shape, input, p, rows, out) {
+            kernels::select().conv3d_i8_rows(shape, input, p, rows, out)
+        }
 
-    fn add_upsampled_i8(
-        &self,
-        channels: usize,
-        fine: Dims3,
-        acc: &mut [i8],
-        src: &[i8],
-        q: &AddQuant,
-    ) -> Result<(), KernelError> {
-        kernels::select().add_upsampled_i8(channels, fine, acc, src, q)
-    }
+        fn fusion1x1_i8(&self, shape, a, b, p, out) {
+            kernels::select().fusion1x1_i8(shape, a, b, p, out)
+        }
 
-    fn class_argmax_i8(
-        &self,
-        shape: &PointwiseShape,
-        input: &[i8],
-        p: &ConvI8<'_>,
-        labels: &mut [u8],
-    ) -> Result<(), KernelError> {
-        kernels::select().class_argmax_i8(shape, input, p, labels)
-    }
+        fn add_upsampled_i8(&self, channels, fine, acc, src, q) {
+            kernels::select().add_upsampled_i8(channels, fine, acc, src, q)
+        }
 
-    fn gdp_int8(
-        &self,
-        cfg: &slcf_core::config::Config,
-        q: &slcf_core::gdp::GdpQuant<'_>,
-        lat: [&[i8]; 3],
-        depth: &[u16],
-        vox_pix: &[u32],
-        vox_depth: &[u16],
-        out: &mut [i8],
-    ) -> Result<(), slcf_core::gdp::GdpError> {
-        kernels::select().gdp_int8(cfg, q, lat, depth, vox_pix, vox_depth, out)
-    }
+        fn class_argmax_i8(&self, shape, input, p, labels) {
+            kernels::select().class_argmax_i8(shape, input, p, labels)
+        }
 
-    fn warp_map(
-        &self,
-        x: &slcf_core::warp::WarpXform,
-        out: &mut [u32],
-    ) -> Result<usize, slcf_core::warp::WarpError> {
-        kernels::select().warp_map(x, out)
+        fn gdp_int8(&self, cfg, q, lat, depth, vox_pix, vox_depth, out) {
+            kernels::select().gdp_int8(cfg, q, lat, depth, vox_pix, vox_depth, out)
+        }
+
+        fn warp_map(&self, x, out) {
+            kernels::select().warp_map(x, out)
+        }
     }
 }

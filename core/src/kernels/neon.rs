@@ -35,12 +35,10 @@ mod stride2;
 use super::add_lut;
 use super::checks::{check_add, check_conv, check_conv_rows};
 use super::direct::ALL_ROWS;
-use super::requant::AddQuant;
 use super::rows::{fill_outside, RowWindow};
-use super::shapes::{Conv2dShape, Conv3dShape, FusionShape, Geom, PointwiseShape, TapTable};
+use super::shapes::{Conv2dShape, Conv3dShape, ConvCall, Geom, TapTable};
 pub(crate) use super::simd::{lower_clamp, Requant};
-use super::{reference_i8, ConvI8, FusionInput, KernelError, Kernels, MAX_K};
-use crate::config::Dims3;
+use super::{reference_i8, ConvI8, KernelError, Kernels, MAX_K};
 
 /// Most packed weight vectors of one block of 8 output channels (`cin * k^dims`).
 const MAX_TAPS: usize = 1024;
@@ -85,7 +83,7 @@ pub fn conv3d_i8_rows(
 ) -> Result<(), KernelError> {
     let g = shape.geom();
     check_conv_rows(g, input, p, rows, out)?;
-    if conv_rows(g, input, p, rows, out) {
+    if conv_rows(&ConvCall { g, input, p, rows }, out) {
         fill_outside(g, rows, out);
         Ok(())
     } else {
@@ -125,95 +123,46 @@ impl Kernels for NeonKernels {
         "neon"
     }
 
-    fn gdp_int8(
-        &self,
-        cfg: &crate::config::Config,
-        q: &crate::gdp::GdpQuant<'_>,
-        lat: [&[i8]; 3],
-        depth: &[u16],
-        vox_pix: &[u32],
-        vox_depth: &[u16],
-        out: &mut [i8],
-    ) -> Result<(), crate::gdp::GdpError> {
-        crate::gdp::gdp_int8_neon(cfg, q, lat, depth, vox_pix, vox_depth, out)
-    }
-
-    fn warp_map(
-        &self,
-        x: &crate::warp::WarpXform,
-        out: &mut [u32],
-    ) -> Result<usize, crate::warp::WarpError> {
-        crate::warp::warp_map_neon(x, out)
-    }
-
-    fn conv2d_i8(
-        &self,
-        shape: &Conv2dShape,
-        input: &[i8],
-        p: &ConvI8<'_>,
-        out: &mut [i8],
-    ) -> Result<(), KernelError> {
-        conv2d_i8(shape, input, p, out)
-    }
-
-    fn conv3d_i8(
-        &self,
-        shape: &Conv3dShape,
-        input: &[i8],
-        p: &ConvI8<'_>,
-        out: &mut [i8],
-    ) -> Result<(), KernelError> {
-        conv3d_i8(shape, input, p, out)
-    }
-
-    fn conv3d_i8_rows(
-        &self,
-        shape: &Conv3dShape,
-        input: &[i8],
-        p: &ConvI8<'_>,
-        rows: &RowWindow,
-        out: &mut [i8],
-    ) -> Result<(), KernelError> {
-        conv3d_i8_rows(shape, input, p, rows, out)
-    }
-
-    fn add_upsampled_i8(
-        &self,
-        channels: usize,
-        fine: Dims3,
-        acc: &mut [i8],
-        src: &[i8],
-        q: &AddQuant,
-    ) -> Result<(), KernelError> {
-        check_add(channels, fine, acc, src, q)?;
-        // Rows of a multiple of 8 (the L1 and L2 adds of SLCF-S): 8 voxels per vector; other
-        // large adds: one table lookup per element.
-        if add::add_upsampled(fine, acc, src, q) || add_lut::add_if_large(fine, acc, src, q) {
-            Ok(())
-        } else {
-            reference_i8::add_upsampled(channels, fine, acc, src, q)
+    crate::kernel_methods! {
+        fn gdp_int8(&self, cfg, q, lat, depth, vox_pix, vox_depth, out) {
+            crate::gdp::gdp_int8_neon(cfg, q, lat, depth, vox_pix, vox_depth, out)
         }
-    }
 
-    fn fusion1x1_i8(
-        &self,
-        shape: &FusionShape,
-        a: &[i8],
-        b: FusionInput<'_, i8>,
-        p: &ConvI8<'_>,
-        out: &mut [i8],
-    ) -> Result<(), KernelError> {
-        fusion::fusion1x1(shape, a, b, p, out)
-    }
+        fn warp_map(&self, x, out) {
+            crate::warp::warp_map_neon(x, out)
+        }
 
-    fn class_argmax_i8(
-        &self,
-        shape: &PointwiseShape,
-        input: &[i8],
-        p: &ConvI8<'_>,
-        labels: &mut [u8],
-    ) -> Result<(), KernelError> {
-        class::class_argmax(shape, input, p, labels)
+        fn conv2d_i8(&self, shape, input, p, out) {
+            conv2d_i8(shape, input, p, out)
+        }
+
+        fn conv3d_i8(&self, shape, input, p, out) {
+            conv3d_i8(shape, input, p, out)
+        }
+
+        fn conv3d_i8_rows(&self, shape, input, p, rows, out) {
+            conv3d_i8_rows(shape, input, p, rows, out)
+        }
+
+        fn add_upsampled_i8(&self, channels, fine, acc, src, q) {
+            check_add(channels, fine, acc, src, q)?;
+            // Rows of a multiple of 8 (the L1 and L2 adds of SLCF-S): 8 voxels per vector;
+            // other large adds: one table lookup per element.
+            if add::add_upsampled(fine, acc, src, q) || add_lut::add_if_large(fine, acc, src, q)
+            {
+                Ok(())
+            } else {
+                reference_i8::add_upsampled(channels, fine, acc, src, q)
+            }
+        }
+
+        fn fusion1x1_i8(&self, shape, a, b, p, out) {
+            fusion::fusion1x1(shape, a, b, p, out)
+        }
+
+        fn class_argmax_i8(&self, shape, input, p, labels) {
+            class::class_argmax(shape, input, p, labels)
+        }
     }
 }
 
@@ -270,22 +219,18 @@ fn block_params(p: &ConvI8<'_>, c0: usize, ncout: usize, lo: i32) -> ([Requant; 
 
 /// The conv over a checked geometry; `false` (nothing written) when not accelerated.
 pub(crate) fn conv(g: &Geom, input: &[i8], p: &ConvI8<'_>, out: &mut [i8]) -> bool {
-    conv_rows(g, input, p, &ALL_ROWS, out)
+    let rows = &ALL_ROWS;
+    conv_rows(&ConvCall { g, input, p, rows }, out)
 }
 
 /// [`conv`] computing only the output rows of `rows` (the others are left as they are).
-pub(crate) fn conv_rows(
-    g: &Geom,
-    input: &[i8],
-    p: &ConvI8<'_>,
-    rows: &RowWindow,
-    out: &mut [i8],
-) -> bool {
-    if chans::fits(g) && chans::conv_chans(g, input, p, rows, out) {
+pub(crate) fn conv_rows(c: &ConvCall<'_>, out: &mut [i8]) -> bool {
+    let ConvCall { g, input, p, rows } = *c;
+    if chans::fits(g) && chans::conv_chans(c, out) {
         return true;
     }
     if pairs::fits(g) {
-        return pairs::conv_pairs(g, input, p, rows, out);
+        return pairs::conv_pairs(c, out);
     }
     let per_out = g.cin * g.kk();
     if per_out > MAX_TAPS {
@@ -388,14 +333,7 @@ pub(crate) fn conv_rows(
                             }
                         }
                     }
-                    for (c, ((&lo_c, &hi_c), r)) in acc_lo
-                        .iter()
-                        .zip(acc_hi.iter())
-                        .zip(rq.iter())
-                        .enumerate()
-                        .take(ncout)
-                    {
-                        let b = lanes::narrow(lanes::requant(lo_c, r), lanes::requant(hi_c, r));
+                    for (c, b) in requantized(&acc_lo, &acc_hi, &rq, ncout) {
                         let off = (c0 + c) * chan_len + obase + z0;
                         if let Some(dst) = out.get_mut(off..off + n) {
                             dst.copy_from_slice(b.get(..n).unwrap_or(&[]));
@@ -407,6 +345,24 @@ pub(crate) fn conv_rows(
         }
     }
     true
+}
+
+/// The int8 outputs of the first `ncout` channels of a block of 8 outputs: `(c, bytes)`, channel
+/// `c`'s two accumulator halves requantized with `rq[c]` and narrowed.
+#[inline(always)]
+fn requantized<'a>(
+    acc_lo: &'a [lanes::A; NB],
+    acc_hi: &'a [lanes::A; NB],
+    rq: &'a [Requant; NB],
+    ncout: usize,
+) -> impl Iterator<Item = (usize, [i8; 8])> + 'a {
+    acc_lo
+        .iter()
+        .zip(acc_hi)
+        .zip(rq)
+        .map(|((&lo, &hi), r)| lanes::narrow(lanes::requant(lo, r), lanes::requant(hi, r)))
+        .enumerate()
+        .take(ncout)
 }
 
 /// Table index that selects nothing (the lane keeps the zero point).

@@ -24,9 +24,194 @@ pub fn too_big_for_miri(macs: usize) -> bool {
 
 pub use super::conformance::Rng;
 
+/// Owned int8 conv parameters (what a test draws), lent to the kernels by [`Self::conv`].
+pub struct OwnedConv {
+    /// Weights, in the layer's weight layout.
+    pub w: Vec<i8>,
+    /// Folded biases, one per output channel.
+    pub bias: Vec<i32>,
+    /// Q31 multipliers, one per output channel.
+    pub mult: Vec<i32>,
+    /// Right shifts, one per output channel.
+    pub shift: Vec<i32>,
+    /// Input zero point.
+    pub zp_in: i32,
+    /// Output zero point.
+    pub zp_out: i32,
+    /// Whether the conv applies ReLU.
+    pub relu: bool,
+}
+
+impl OwnedConv {
+    /// The borrowed parameters the kernels take.
+    pub fn conv(&self) -> crate::kernels::ConvI8<'_> {
+        crate::kernels::ConvI8 {
+            weights: &self.w,
+            bias: &self.bias,
+            mult: &self.mult,
+            shift: &self.shift,
+            zp_in: self.zp_in,
+            zp_out: self.zp_out,
+            relu: self.relu,
+        }
+    }
+
+    /// The exact requantized output of channel `co` for the accumulator `acc`.
+    pub fn requant(&self, co: usize, acc: i64) -> i8 {
+        requant_exact(acc, self.mult[co], self.shift[co], self.zp_out, self.relu)
+    }
+}
+
+/// The second input of a fusion conv materialized as a dense `[cb][vox]` tensor, for its
+/// gathered (`src` through `map`, `outside` where the map says
+/// [`OUTSIDE`](crate::kernels::OUTSIDE)) and broadcast (`bc[j]` everywhere in channel `j`)
+/// forms: `(gathered, broadcast)`.
+pub fn materialized<T: Copy>(
+    src: &[T],
+    bc: &[T],
+    map: &[u32],
+    vox: usize,
+    outside: T,
+) -> (Vec<T>, Vec<T>) {
+    let cb = bc.len();
+    let gathered = (0..cb * vox)
+        .map(|i| {
+            let (j, v) = (i / vox, i % vox);
+            if map[v] == crate::kernels::OUTSIDE {
+                outside
+            } else {
+                src[j * vox + map[v] as usize]
+            }
+        })
+        .collect();
+    let broadcast = (0..cb * vox).map(|i| bc[i / vox]).collect();
+    (gathered, broadcast)
+}
+
+/// The owned requantization vectors of one random int8 conv (one entry per output channel).
+pub struct RqVecs {
+    /// Folded biases.
+    pub bias: Vec<i32>,
+    /// Q31 multipliers.
+    pub mult: Vec<i32>,
+    /// Right shifts.
+    pub shift: Vec<i32>,
+}
+
+impl RqVecs {
+    /// `cout` biases from `bias`, then `cout` multipliers in `[2^29, i32::MAX]`, then `cout`
+    /// shifts in `shifts` (inclusive): the draw order of the kernel tests that use it.
+    pub fn random(
+        r: &mut Rng,
+        cout: usize,
+        mut bias: impl FnMut(&mut Rng) -> i32,
+        (lo, hi): (i32, i32),
+    ) -> Self {
+        let bias = (0..cout).map(|_| bias(r)).collect();
+        let mult = (0..cout).map(|_| r.i32_in(1 << 29, i32::MAX)).collect();
+        let shift = (0..cout).map(|_| r.i32_in(lo, hi)).collect();
+        Self { bias, mult, shift }
+    }
+
+    /// The conv parameters over `weights` with these vectors.
+    pub fn conv<'a>(
+        &'a self,
+        weights: &'a [i8],
+        zp_in: i32,
+        zp_out: i32,
+        relu: bool,
+    ) -> crate::kernels::ConvI8<'a> {
+        crate::kernels::ConvI8 {
+            weights,
+            bias: &self.bias,
+            mult: &self.mult,
+            shift: &self.shift,
+            zp_in,
+            zp_out,
+            relu,
+        }
+    }
+}
+
+/// The valid 2-output-channel conv of the parameter-error tests (weights `w`, zero biases,
+/// multiplier 0.5 and shift 3, zero points 0, ReLU): each test varies one field of it.
+pub fn two_channel_conv(w: &[i8]) -> crate::kernels::ConvI8<'_> {
+    crate::kernels::ConvI8 {
+        weights: w,
+        bias: &[0, 0],
+        mult: &[1 << 30, 1 << 30],
+        shift: &[3, 3],
+        zp_in: 0,
+        zp_out: 0,
+        relu: true,
+    }
+}
+
 /// The allocating generators of the unit tests (the `no_std` ones are in
 /// [`super::conformance`]).
 impl Rng {
+    /// A random conv geometry `(kernel, stride, padding, dilation)` from `{1, 2, 3}`, `{1, 2}`,
+    /// `{0, 1, 2}`, `{1, 2}`, drawn in that order.
+    pub fn kspd(&mut self) -> (usize, usize, usize, usize) {
+        (
+            self.pick(&[1, 2, 3]),
+            self.pick(&[1, 2]),
+            self.pick(&[0, 1, 2]),
+            self.pick(&[1, 2]),
+        )
+    }
+
+    /// The sizes `(ca, cb, cout, voxels)` of a random fusion conv of the reference tests:
+    /// channels in `1..=9`, voxels in `129..=700` every 5th case (the vector paths), else
+    /// `1..=100`; drawn in that order.
+    pub fn fusion_dims(&mut self, case: usize) -> (usize, usize, usize, usize) {
+        let (ca, cb, cout) = (
+            self.usize_in(1, 9),
+            self.usize_in(1, 9),
+            self.usize_in(1, 9),
+        );
+        let vox = if case.is_multiple_of(5) {
+            self.usize_in(129, 700)
+        } else {
+            self.usize_in(1, 100)
+        };
+        (ca, cb, cout, vox)
+    }
+
+    /// A random warp map of `vox` voxels onto a grid of as many: a quarter of the entries
+    /// [`OUTSIDE`](crate::kernels::OUTSIDE), the others any voxel.
+    pub fn gather_map(&mut self, vox: usize) -> Vec<u32> {
+        (0..vox)
+            .map(|_| {
+                if self.below(4) == 0 {
+                    crate::kernels::OUTSIDE
+                } else {
+                    self.below(vox as u64) as u32
+                }
+            })
+            .collect()
+    }
+
+    /// `AddQuant::from_scales` of random scales in `a`, `b` and `out` (the two inputs' and the
+    /// output's, inclusive ranges) and random zero points, drawn in argument order; `None`
+    /// when the scales are out of the add's range.
+    pub fn add_quant(
+        &mut self,
+        a: (f64, f64),
+        b: (f64, f64),
+        out: (f64, f64),
+    ) -> Option<crate::kernels::AddQuant> {
+        crate::kernels::AddQuant::from_scales(
+            self.f64_in(a.0, a.1),
+            self.i32_in(-128, 127),
+            self.f64_in(b.0, b.1),
+            self.i32_in(-128, 127),
+            self.f64_in(out.0, out.1),
+            self.i32_in(-128, 127),
+        )
+        .ok()
+    }
+
     /// A `[cin][x][y][z]` volume that is `zp` except in up to `boxes` random boxes of random
     /// values (one channel each): the input of the row-window (FoV saving) tests.
     pub fn sparse_i8(

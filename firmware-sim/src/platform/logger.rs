@@ -31,6 +31,22 @@ static STATE: Shared = Shared(UnsafeCell::new(State {
 }));
 
 impl State {
+    /// Runs `f` with the encoder and the buffer its bytes go to (borrowed apart).
+    fn encode(&mut self, f: impl FnOnce(&mut defmt::Encoder, &mut Sink<'_>)) {
+        let State {
+            encoder,
+            buf,
+            len,
+            handle,
+        } = self;
+        let mut st = Sink {
+            buf,
+            len,
+            handle: *handle,
+        };
+        f(encoder, &mut st);
+    }
+
     fn flush(&mut self) {
         if let (Some(h), Some(b)) = (self.handle, self.buf.get(..self.len)) {
             let _ = semihosting::write_handle(h, b);
@@ -64,8 +80,8 @@ struct Logger;
 /// Set while a defmt frame is open (between `acquire` and `release`).
 static IN_FRAME: AtomicBool = AtomicBool::new(false);
 
-// SAFETY (trait contract): acquire/release bracket every write; we take the TAKEN flag for the
-// whole frame, so writes never run concurrently or re-entrantly.
+// SAFETY: (the trait contract) acquire/release bracket every write; we take the TAKEN flag for
+// the whole frame, so writes never run concurrently or re-entrantly.
 unsafe impl defmt::Logger for Logger {
     fn acquire() {
         if TAKEN.swap(true, Ordering::Acquire) {
@@ -74,18 +90,7 @@ unsafe impl defmt::Logger for Logger {
         IN_FRAME.store(true, Ordering::Relaxed);
         // SAFETY: TAKEN is held.
         let s = unsafe { &mut *STATE.0.get() };
-        let State {
-            encoder,
-            buf,
-            len,
-            handle,
-        } = s;
-        let mut st = Sink {
-            buf,
-            len,
-            handle: *handle,
-        };
-        encoder.start_frame(|b| st.push(b));
+        s.encode(|e, st| e.start_frame(|b| st.push(b)));
     }
 
     unsafe fn flush() {}
@@ -96,18 +101,7 @@ unsafe impl defmt::Logger for Logger {
         }
         // SAFETY: TAKEN is held since `acquire`.
         let s = unsafe { &mut *STATE.0.get() };
-        let State {
-            encoder,
-            buf,
-            len,
-            handle,
-        } = s;
-        let mut st = Sink {
-            buf,
-            len,
-            handle: *handle,
-        };
-        encoder.end_frame(|b| st.push(b));
+        s.encode(|e, st| e.end_frame(|b| st.push(b)));
         s.flush();
         TAKEN.store(false, Ordering::Release);
     }
@@ -118,18 +112,7 @@ unsafe impl defmt::Logger for Logger {
         }
         // SAFETY: TAKEN is held since `acquire`.
         let s = unsafe { &mut *STATE.0.get() };
-        let State {
-            encoder,
-            buf,
-            len,
-            handle,
-        } = s;
-        let mut st = Sink {
-            buf,
-            len,
-            handle: *handle,
-        };
-        encoder.write(bytes, |b| st.push(b));
+        s.encode(|e, st| e.write(bytes, |b| st.push(b)));
     }
 }
 

@@ -1,9 +1,9 @@
 //! Unit tests of `reference_i8` (a file of their own so the module reads without them).
 use super::super::requant::quantize_multiplier;
 use super::super::testutil::{
-    cases, mbqm_exact, report_speed, requant_exact, too_big_for_miri, Rng,
+    cases, materialized, mbqm_exact, report_speed, requant_exact, too_big_for_miri,
+    two_channel_conv, OwnedConv as Params, Rng,
 };
-use super::super::OUTSIDE;
 use super::*;
 use crate::config::Dims2;
 
@@ -13,58 +13,49 @@ fn out_size(n: usize, k: usize, s: usize, p: usize, d: usize) -> usize {
         .count()
 }
 
-/// Owned int8 conv parameters.
-struct Params {
-    w: Vec<i8>,
-    bias: Vec<i32>,
-    mult: Vec<i32>,
-    shift: Vec<i32>,
-    zp_in: i32,
-    zp_out: i32,
-    relu: bool,
+/// Random conv parameters: weights in `[-127, 127]`, moderate biases, mostly realistic
+/// multipliers (< 1), some >= 1 (left shifts), a few zero.
+fn random_params(r: &mut Rng, cout: usize, per_out: usize) -> Params {
+    let mut w = vec![0i8; cout * per_out];
+    r.fill_i8(&mut w, -127, 127);
+    let bias = (0..cout).map(|_| r.i32_in(-1 << 20, 1 << 20)).collect();
+    let (mut mult, mut shift) = (vec![], vec![]);
+    for _ in 0..cout {
+        // Mostly realistic multipliers (< 1), some >= 1 (left shifts), a few zero.
+        let real = match r.below(10) {
+            0 => 2f64.powf(r.f64_in(0.0, 2.0)),
+            1 => 0.0,
+            _ => 2f64.powf(r.f64_in(-16.0, -4.0)),
+        };
+        let (m, s) = quantize_multiplier(real).unwrap();
+        mult.push(m);
+        shift.push(s);
+    }
+    Params {
+        w,
+        bias,
+        mult,
+        shift,
+        zp_in: r.i32_in(-128, 127),
+        zp_out: r.i32_in(-128, 127),
+        relu: r.below(2) == 0,
+    }
 }
 
-impl Params {
-    fn random(r: &mut Rng, cout: usize, per_out: usize) -> Self {
-        let mut w = vec![0i8; cout * per_out];
-        r.fill_i8(&mut w, -127, 127);
-        let bias = (0..cout).map(|_| r.i32_in(-1 << 20, 1 << 20)).collect();
-        let (mut mult, mut shift) = (vec![], vec![]);
-        for _ in 0..cout {
-            // Mostly realistic multipliers (< 1), some >= 1 (left shifts), a few zero.
-            let real = match r.below(10) {
-                0 => 2f64.powf(r.f64_in(0.0, 2.0)),
-                1 => 0.0,
-                _ => 2f64.powf(r.f64_in(-16.0, -4.0)),
-            };
-            let (m, s) = quantize_multiplier(real).unwrap();
-            mult.push(m);
-            shift.push(s);
-        }
-        Params {
-            w,
-            bias,
-            mult,
-            shift,
-            zp_in: r.i32_in(-128, 127),
-            zp_out: r.i32_in(-128, 127),
-            relu: r.below(2) == 0,
-        }
+/// The input (`input` values) and parameters of a conv case with `output` outputs of `per_out`
+/// weights each, drawn in that order; `None`, drawing nothing, when the case is too big for
+/// Miri.
+fn draw_case(
+    r: &mut Rng,
+    (input, output): (usize, usize),
+    cout: usize,
+    per_out: usize,
+) -> Option<(Vec<i8>, Params)> {
+    if too_big_for_miri(output * per_out) {
+        return None;
     }
-    fn conv(&self) -> ConvI8<'_> {
-        ConvI8 {
-            weights: &self.w,
-            bias: &self.bias,
-            mult: &self.mult,
-            shift: &self.shift,
-            zp_in: self.zp_in,
-            zp_out: self.zp_out,
-            relu: self.relu,
-        }
-    }
-    fn requant(&self, co: usize, acc: i64) -> i8 {
-        requant_exact(acc, self.mult[co], self.shift[co], self.zp_out, self.relu)
-    }
+    let x = rand_i8(r, input);
+    Some((x, random_params(r, cout, per_out)))
 }
 
 fn rand_i8(r: &mut Rng, n: usize) -> Vec<i8> {
@@ -135,12 +126,7 @@ fn conv3d_matches_pure_integer_naive() {
         if case % 25 == 0 {
             n[2] = r.usize_in(120, 300);
         }
-        let (k, s, p, d) = (
-            r.pick(&[1, 2, 3]),
-            r.pick(&[1, 2]),
-            r.pick(&[0, 1, 2]),
-            r.pick(&[1, 2]),
-        );
+        let (k, s, p, d) = r.kspd();
         let dims = Dims3 {
             x: n[0],
             y: n[1],
@@ -150,11 +136,10 @@ fn conv3d_matches_pure_integer_naive() {
             assert!(n.iter().any(|&n| out_size(n, k, s, p, d) == 0));
             continue;
         };
-        if too_big_for_miri(shape.output_len() * shape.weights_per_out()) {
+        let lens = (shape.input_len(), shape.output_len());
+        let Some((x, q)) = draw_case(&mut r, lens, cout, shape.weights_per_out()) else {
             continue;
-        }
-        let x = rand_i8(&mut r, shape.input_len());
-        let q = Params::random(&mut r, cout, shape.weights_per_out());
+        };
         let mut out = vec![0i8; shape.output_len()];
         conv3d(&shape, &x, &q.conv(), &mut out).unwrap();
         let want = requant_all(&q, &naive_acc3d((cin, cout), n, (k, s, p, d), &x, &q), cout);
@@ -175,20 +160,14 @@ fn conv2d_matches_pure_integer_naive() {
         } else {
             r.usize_in(1, 15)
         };
-        let (k, s, p, d) = (
-            r.pick(&[1, 2, 3]),
-            r.pick(&[1, 2]),
-            r.pick(&[0, 1, 2]),
-            r.pick(&[1, 2]),
-        );
+        let (k, s, p, d) = r.kspd();
         let Ok(shape) = Conv2dShape::new(cin, cout, Dims2 { h, w: wd }, k, s, p, d) else {
             continue;
         };
-        if too_big_for_miri(shape.output_len() * shape.weights_per_out()) {
+        let lens = (shape.input_len(), shape.output_len());
+        let Some((x, q)) = draw_case(&mut r, lens, cout, shape.weights_per_out()) else {
             continue;
-        }
-        let x = rand_i8(&mut r, shape.input_len());
-        let q = Params::random(&mut r, cout, shape.weights_per_out());
+        };
         let mut out = vec![0i8; shape.output_len()];
         conv2d(&shape, &x, &q.conv(), &mut out).unwrap();
         // Naive 2D, written directly.
@@ -241,7 +220,7 @@ fn pointwise_fast_path_is_bit_identical_to_the_generic_nest() {
             continue;
         }
         let x = rand_i8(&mut r, shape.input_len());
-        let q = Params::random(&mut r, cout, cin);
+        let q = random_params(&mut r, cout, cin);
         let m = I8Mac::new(&q.conv());
         let mut fast = vec![0i8; shape.output_len()];
         let mut slow = vec![1i8; shape.output_len()];
@@ -407,12 +386,7 @@ fn dequantized_int8_conv_approximates_the_float_conv() {
 fn fusion_matches_naive_for_dense_gathered_and_broadcast_inputs() {
     let mut r = Rng::new(24);
     for case in 0..cases(60, 12) {
-        let (ca, cb, cout) = (r.usize_in(1, 9), r.usize_in(1, 9), r.usize_in(1, 9));
-        let vox = if case % 5 == 0 {
-            r.usize_in(129, 700)
-        } else {
-            r.usize_in(1, 100)
-        };
+        let (ca, cb, cout, vox) = r.fusion_dims(case);
         let shape = FusionShape::new(ca, cb, cout, vox).unwrap();
         if too_big_for_miri(4 * cout * vox * (ca + cb)) {
             continue;
@@ -420,28 +394,10 @@ fn fusion_matches_naive_for_dense_gathered_and_broadcast_inputs() {
         let a = rand_i8(&mut r, ca * vox);
         let src = rand_i8(&mut r, cb * vox);
         let bc = rand_i8(&mut r, cb);
-        let map: Vec<u32> = (0..vox)
-            .map(|_| {
-                if r.below(4) == 0 {
-                    OUTSIDE
-                } else {
-                    r.below(vox as u64) as u32
-                }
-            })
-            .collect();
-        let q = Params::random(&mut r, cout, ca + cb);
+        let map = r.gather_map(vox);
+        let q = random_params(&mut r, cout, ca + cb);
         let zp = q.zp_in as i8;
-        let gathered: Vec<i8> = (0..cb * vox)
-            .map(|i| {
-                let (j, v) = (i / vox, i % vox);
-                if map[v] == OUTSIDE {
-                    zp
-                } else {
-                    src[j * vox + map[v] as usize]
-                }
-            })
-            .collect();
-        let broadcast: Vec<i8> = (0..cb * vox).map(|i| bc[i / vox]).collect();
+        let (gathered, broadcast) = materialized(&src, &bc, &map, vox, zp);
         let variants = [
             (FusionInput::Dense(&src[..]), &src),
             (
@@ -567,7 +523,7 @@ fn class_argmax_compares_dequantized_logits_exactly() {
             continue;
         }
         let x = rand_i8(&mut r, cin * vox);
-        let mut q = Params::random(&mut r, classes, cin);
+        let mut q = random_params(&mut r, classes, cin);
         if case % 4 == 0 {
             // One shared multiplier: the fast path.
             let (m, s) = (q.mult[0].max(1 << 30), q.shift[0]);
@@ -650,15 +606,7 @@ fn int8_kernels_reject_bad_parameters() {
     let x = vec![0i8; 54];
     let w = vec![1i8; 108];
     let mut out = vec![0i8; 54];
-    let ok = ConvI8 {
-        weights: &w,
-        bias: &[0, 0],
-        mult: &[1 << 30, 1 << 30],
-        shift: &[3, 3],
-        zp_in: 0,
-        zp_out: 0,
-        relu: true,
-    };
+    let ok = two_channel_conv(&w);
     assert!(conv3d(&shape, &x, &ok, &mut out).is_ok());
     let e = |p: ConvI8<'_>, out: &mut [i8]| conv3d(&shape, &x, &p, out);
     assert_eq!(
@@ -795,7 +743,7 @@ fn speed_i8_conv3d_8x8_l1() {
     )
     .unwrap();
     let x = rand_i8(&mut r, shape.input_len());
-    let q = Params::random(&mut r, 8, shape.weights_per_out());
+    let q = random_params(&mut r, 8, shape.weights_per_out());
     let mut out = vec![0i8; shape.output_len()];
     let macs = (shape.output_len() * shape.weights_per_out()) as f64;
     report_speed("i8 conv3d 8->8 3^3 128x128x16", macs, 3, || {
