@@ -8,7 +8,8 @@
 
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
-use slcf_core::config::{Config, Dims2, Dims3, LayerId, LAYERS, SLCF_S, SLCF_T};
+use slcf_core::config::{Dims2, Dims3, LayerId, LAYERS, SLCF_S, SLCF_T};
+use slcf_core::kernels::conformance::layer_input;
 use slcf_core::kernels::{
     Buffer, Conv2dShape, Conv3dShape, ConvF32, FusionInput, FusionShape, KernelError, Kernels,
     PointwiseShape, OUTSIDE, REFERENCE,
@@ -37,52 +38,56 @@ fn rel_l2(a: &[f32], b: &[f32]) -> f64 {
     }
 }
 
-/// Input size of layer `id` of `cfg` (2D: `Ok`, 3D: `Err`).
-fn layer_input(cfg: &Config, id: LayerId) -> Result<Dims2, Dims3> {
-    match id {
-        LayerId::C0 => Ok(cfg.image()),
-        LayerId::C1 => Ok(cfg.enc_dims(0)),
-        LayerId::C2 | LayerId::Lat1 => Ok(cfg.enc_dims(1)),
-        LayerId::C3 | LayerId::Lat2 => Ok(cfg.enc_dims(2)),
-        LayerId::Lat3 => Ok(cfg.enc_dims(3)),
-        LayerId::E1 | LayerId::D1 | LayerId::F1 | LayerId::Hd | LayerId::Cls => Err(cfg.grid(0)),
-        LayerId::E2 | LayerId::D2 | LayerId::F2 | LayerId::U2 => Err(cfg.grid(1)),
-        LayerId::E3 | LayerId::U3 => Err(cfg.grid(2)),
+/// The lengths and the two implementations of one conv shape (2D or 3D).
+trait ConvCase {
+    fn lens(&self) -> (usize, usize, usize, usize);
+    fn run(&self, k: &dyn Kernels, x: &[f32], p: &ConvF32<'_>, out: &mut [f32]);
+}
+
+impl ConvCase for Conv3dShape {
+    fn lens(&self) -> (usize, usize, usize, usize) {
+        (
+            self.input_len(),
+            self.weight_len(),
+            self.cout(),
+            self.output_len(),
+        )
+    }
+    fn run(&self, k: &dyn Kernels, x: &[f32], p: &ConvF32<'_>, out: &mut [f32]) {
+        k.conv3d_f32(self, x, p, out).unwrap();
     }
 }
 
-/// One conv through both implementations; returns the relative L2 error (asserts the bar).
-fn check_conv3d(rng: &mut StdRng, s: &Conv3dShape, relu: bool, what: &str) -> f64 {
-    let x = values(rng, s.input_len(), 1.0);
-    let w = values(rng, s.weight_len(), 0.3);
-    let b = values(rng, s.cout(), 0.5);
-    let p = ConvF32 {
-        weights: &w,
-        bias: &b,
-        relu,
-    };
-    let mut want = vec![0f32; s.output_len()];
-    let mut got = vec![f32::NAN; s.output_len()];
-    REFERENCE.conv3d_f32(s, &x, &p, &mut want).unwrap();
-    FAST_FLOAT.conv3d_f32(s, &x, &p, &mut got).unwrap();
-    let e = rel_l2(&got, &want);
-    assert!(e <= MAX_REL_L2, "{what}: relative L2 {e:e}");
-    e
+impl ConvCase for Conv2dShape {
+    fn lens(&self) -> (usize, usize, usize, usize) {
+        (
+            self.input_len(),
+            self.weight_len(),
+            self.cout(),
+            self.output_len(),
+        )
+    }
+    fn run(&self, k: &dyn Kernels, x: &[f32], p: &ConvF32<'_>, out: &mut [f32]) {
+        k.conv2d_f32(self, x, p, out).unwrap();
+    }
 }
 
-fn check_conv2d(rng: &mut StdRng, s: &Conv2dShape, relu: bool, what: &str) -> f64 {
-    let x = values(rng, s.input_len(), 1.0);
-    let w = values(rng, s.weight_len(), 0.3);
-    let b = values(rng, s.cout(), 0.5);
+/// One conv through both implementations on random data; returns the relative L2 error
+/// (asserts the bar).
+fn check_conv(rng: &mut StdRng, s: &dyn ConvCase, relu: bool, what: &str) -> f64 {
+    let (nx, nw, nb, ny) = s.lens();
+    let x = values(rng, nx, 1.0);
+    let w = values(rng, nw, 0.3);
+    let b = values(rng, nb, 0.5);
     let p = ConvF32 {
         weights: &w,
         bias: &b,
         relu,
     };
-    let mut want = vec![0f32; s.output_len()];
-    let mut got = vec![f32::NAN; s.output_len()];
-    REFERENCE.conv2d_f32(s, &x, &p, &mut want).unwrap();
-    FAST_FLOAT.conv2d_f32(s, &x, &p, &mut got).unwrap();
+    let mut want = vec![0f32; ny];
+    let mut got = vec![f32::NAN; ny];
+    s.run(&REFERENCE, &x, &p, &mut want);
+    s.run(&FAST_FLOAT, &x, &p, &mut got);
     let e = rel_l2(&got, &want);
     assert!(e <= MAX_REL_L2, "{what}: relative L2 {e:e}");
     e
@@ -182,7 +187,7 @@ fn every_slcf_s_and_slcf_t_layer_is_within_the_bar() {
             match (layer_input(&cfg, id), id) {
                 (Ok(d), _) => {
                     let s = Conv2dShape::from_spec(&spec, d).unwrap();
-                    let e = check_conv2d(&mut rng, &s, spec.relu, &what);
+                    let e = check_conv(&mut rng, &s, spec.relu, &what);
                     println!("{what}: relative L2 {e:.2e}");
                 }
                 (Err(d), LayerId::F1 | LayerId::F2) => {
@@ -197,7 +202,7 @@ fn every_slcf_s_and_slcf_t_layer_is_within_the_bar() {
                 }
                 (Err(d), _) => {
                     let s = Conv3dShape::from_spec(&spec, d).unwrap();
-                    let e = check_conv3d(&mut rng, &s, spec.relu, &what);
+                    let e = check_conv(&mut rng, &s, spec.relu, &what);
                     println!("{what}: relative L2 {e:.2e}");
                 }
             }
@@ -227,7 +232,7 @@ fn random_shapes_are_within_the_bar() {
             let Ok(s) = Conv3dShape::new(cin, cout, d, k, stride, pad, dil) else {
                 continue;
             };
-            check_conv3d(&mut rng, &s, relu, &format!("3D {d:?} {what}"));
+            check_conv(&mut rng, &s, relu, &format!("3D {d:?} {what}"));
         } else {
             let d = Dims2 {
                 h: rng.gen_range(1..=17),
@@ -236,7 +241,7 @@ fn random_shapes_are_within_the_bar() {
             let Ok(s) = Conv2dShape::new(cin, cout, d, k, stride, pad, dil) else {
                 continue;
             };
-            check_conv2d(&mut rng, &s, relu, &format!("2D {d:?} {what}"));
+            check_conv(&mut rng, &s, relu, &format!("2D {d:?} {what}"));
         }
         done += 1;
     }
