@@ -57,12 +57,17 @@ pub struct Scores {
     /// Official mIoU: mean over the 19 semantic classes, absent classes counting 0.
     pub miou: f64,
     /// mIoU over the semantic classes present in prediction or ground truth only.
+    // (`default` on this and the next three: older trainer checkpoints stored scores without them.)
+    #[serde(default)]
     pub miou_present: f64,
     /// Number of semantic classes present (the divisor of `miou_present`).
+    #[serde(default)]
     pub present_classes: u32,
     /// IoU of classes 1..=19, in the order of [`Report::class_names`].
+    #[serde(default)]
     pub class_iou: Vec<f64>,
     /// Voxels evaluated.
+    #[serde(default)]
     pub voxels: u64,
     /// The summed confusion matrix `counts[pred][gt]` (aggregates only; absent per frame).
     #[serde(default, skip_serializing_if = "Option::is_none")]

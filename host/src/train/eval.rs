@@ -4,40 +4,14 @@
 //! counts occupied (class != 0) against empty; mIoU is the mean over the 19 semantic classes
 //! of `tp / (tp + fp + fn + 1e-15)`, an absent class counting 0.
 
-use serde::{Deserialize, Serialize};
-use slcf_core::metrics::{ConfusionMatrix, Mask, MetricsError, SscMetrics};
+use slcf_core::metrics::{ConfusionMatrix, Mask, MetricsError};
 
 /// Classes scored (0 = empty).
 pub const CLASSES: usize = slcf_core::config::NUM_CLASSES;
 
-/// Scores of one confusion matrix, as the trainer logs them (`log.jsonl`, `state.json`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Scores {
-    /// Completion IoU (occupied vs empty), 0..1.
-    pub iou: f64,
-    /// Completion precision.
-    pub precision: f64,
-    /// Completion recall.
-    pub recall: f64,
-    /// Mean IoU over classes 1..=19, 0..1.
-    pub miou: f64,
-    /// IoU per class 0..20.
-    pub per_class: Vec<f64>,
-}
-
-impl Scores {
-    /// The official scores of `cm` ([`SscMetrics::from_confusion`]).
-    pub fn of(cm: &ConfusionMatrix) -> Scores {
-        let m = SscMetrics::from_confusion(cm);
-        Scores {
-            iou: m.iou,
-            precision: m.precision,
-            recall: m.recall,
-            miou: m.miou,
-            per_class: m.class_iou.to_vec(),
-        }
-    }
-}
+/// The trainer logs the report's scores (`log.jsonl`, `state.json`): one type for every
+/// score the toolchain writes, computed by [`Scores::from_confusion`] without the matrix.
+pub use crate::report::model::Scores;
 
 /// Confusions of one evaluation: in the camera FoV and on the full grid.
 #[derive(Clone, Debug, Default)]
@@ -62,7 +36,10 @@ impl EvalAcc {
 
     /// The scores `(fov, full)`.
     pub fn scores(&self) -> (Scores, Scores) {
-        (Scores::of(&self.fov), Scores::of(&self.full))
+        (
+            Scores::from_confusion(&self.fov, false),
+            Scores::from_confusion(&self.full, false),
+        )
     }
 }
 
@@ -77,8 +54,9 @@ mod tests {
         a.add(&gt, &gt, &[1; 5]).unwrap();
         let (s, _) = a.scores();
         assert_eq!(s.iou, 1.0);
-        assert!((s.per_class[1] - 1.0).abs() < 1e-12);
-        assert!((s.per_class[2] - 1.0).abs() < 1e-12);
+        // class_iou holds classes 1..=19.
+        assert!((s.class_iou[0] - 1.0).abs() < 1e-12);
+        assert!((s.class_iou[1] - 1.0).abs() < 1e-12);
         assert!((s.miou - 2.0 / 19.0).abs() < 1e-12);
     }
 
