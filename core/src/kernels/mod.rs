@@ -28,6 +28,9 @@
 #[cfg(any(target_arch = "x86_64", target_arch = "aarch64", test))]
 #[forbid(unsafe_code)]
 mod add_lut;
+#[cfg(any(target_arch = "arm", test))]
+#[forbid(unsafe_code)]
+mod add_terms;
 #[forbid(unsafe_code)]
 mod checks;
 #[forbid(unsafe_code)]
@@ -36,6 +39,9 @@ pub mod conformance;
 mod direct;
 #[forbid(unsafe_code)]
 mod methods;
+#[cfg(any(target_arch = "arm", test))]
+#[allow(unsafe_code)]
+pub mod m7;
 #[cfg(any(target_arch = "aarch64", test))]
 #[allow(unsafe_code)]
 pub mod neon;
@@ -367,7 +373,11 @@ pub fn select() -> &'static dyn Kernels {
     {
         neon::best()
     }
-    #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
+    #[cfg(target_arch = "arm")]
+    {
+        m7::best()
+    }
+    #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64", target_arch = "arm")))]
     {
         &REFERENCE
     }
@@ -416,7 +426,9 @@ mod tests {
         assert_eq!(k.name(), x86::best().name());
         #[cfg(target_arch = "aarch64")]
         assert_eq!(k.name(), "neon");
-        #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
+        #[cfg(target_arch = "arm")]
+        assert_eq!(k.name(), "m7-dsp");
+        #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64", target_arch = "arm")))]
         assert_eq!(k.name(), "reference");
         let shape = Conv3dShape::new(1, 1, Dims3 { x: 2, y: 2, z: 2 }, 1, 1, 0, 1).unwrap();
         let input = [1.0f32, -2.0, 3.0, -4.0, 5.0, -6.0, 7.0, -8.0];

@@ -81,7 +81,12 @@ impl Axis {
 
 /// One accelerated int8 conv call over a checked geometry: what the SIMD row loops take
 /// besides their output.
-#[cfg(any(target_arch = "x86_64", target_arch = "aarch64", test))]
+#[cfg(any(
+    target_arch = "x86_64",
+    target_arch = "aarch64",
+    target_arch = "arm",
+    test
+))]
 #[derive(Clone, Copy)]
 pub(crate) struct ConvCall<'a> {
     /// The checked geometry.

@@ -82,6 +82,12 @@ mod fw {
         }
     }
 
+    /// The per-stage profile clock: timer 0 in nanoseconds (one instruction each under
+    /// `-icount shift=0`, at the timer's 40 ns resolution).
+    fn stage_ns() -> u64 {
+        Timer0.now()
+    }
+
     struct TimerDelay;
 
     impl embedded_hal::delay::DelayNs for TimerDelay {
@@ -146,7 +152,7 @@ mod fw {
             delay: TimerDelay,
             clock: Timer0,
             stack,
-            stage_clock: None,
+            stage_clock: Some(stage_ns),
         };
         let code = session::run(parts);
         let t1 = clock.now();

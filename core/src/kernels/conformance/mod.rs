@@ -724,6 +724,28 @@ mod tests {
         conforms(&super::super::neon::NEON, &plan);
     }
 
+    /// The Cortex-M7 DSP kernels through their exact `SMLAD` emulation (half of the target's
+    /// random draws, the layers of both configurations; `kernels-m7` runs the real
+    /// instructions), and the deliberately broken variant, which the suite must catch.
+    #[test]
+    fn m7_emulation_conforms_and_the_broken_variant_fails() {
+        let plan = Plan {
+            gdp: 0,
+            layers: &[SLCF_S, SLCF_T],
+            ..Plan::FULL.divided(if cfg!(miri) { 200 } else { 2 })
+        };
+        conforms(&super::super::m7::M7, &plan);
+        let mut v: [Vec<u32>; 8] = RAW_BYTES.map(|n| std::vec![0u32; n / 4]);
+        let [x, x2, want, got, w, words, ha, hb] = v
+            .each_mut()
+            .map(|b| bytemuck::cast_slice_mut(b.as_mut_slice()));
+        let mut b = Bufs::new((x, x2, want, got, w, words, ha, hb)).unwrap();
+        let mut lines = Lines(String::new());
+        let s = run(&super::super::m7::M7_BROKEN, &mut b, &plan.divided(4), &mut lines);
+        assert!(!s.passed(), "the broken M7 variant passed:\n{}", lines.0);
+        assert!(s.mismatches() > 0);
+    }
+
     /// Every x86 level this CPU has, on the whole suite and the layers of both configurations.
     #[cfg(target_arch = "x86_64")]
     #[test]

@@ -1,0 +1,283 @@
+//! The 1x1(x1) int8 convs on the DSP extension: the laterals (2D pointwise), the fusion convs
+//! `f1`/`f2` (two inputs, the second dense, gathered through the warp map or broadcast) and
+//! the class conv fused with the argmax (`docs/kernels.md`, "Cortex-M7 DSP kernels").
+//!
+//! Per voxel the input channels are widened to i16 with the zero point subtracted and packed
+//! two by two into [`pair`]s (a gathered voxel outside the source volume, a real zero, packs
+//! 0); the weights of each output channel are packed the same way once per call. One `SMLAD`
+//! then adds two channels' products; two voxels share every weight load. The bias is added
+//! saturating and the sum requantized exactly as the reference does, so the bits are the
+//! reference's. The class argmax compares the reference's keys `(acc mult) 2^(S - shift)`
+//! exactly in 64-bit arithmetic ([`key_gt`]) instead of i128.
+
+use super::dsp::{pair, smlad};
+use crate::kernels::reference_i8::uniform_multiplier;
+use crate::kernels::requant::requantize_i8;
+use crate::kernels::{ConvI8, FusionInput, OUTSIDE};
+
+/// Most input-channel pairs of a voxel.
+const MAX_CP: usize = 32;
+/// Words of the packed weights (`cout * ceil(cin / 2)`): 8 KiB on the stack.
+const WPACK: usize = 2048;
+
+/// Where the channels of one voxel come from: the first input `[ca][vox]` and the second.
+#[derive(Clone, Copy)]
+pub(super) struct Inputs<'a> {
+    /// First input `[ca][vox]`.
+    pub a: &'a [i8],
+    /// Its channels.
+    pub ca: usize,
+    /// The second input (`cb` channels; `Dense(&[])` with `cb = 0` for a plain pointwise conv).
+    pub b: FusionInput<'a, i8>,
+    /// Its channels.
+    pub cb: usize,
+    /// Voxels per channel.
+    pub vox: usize,
+    /// The zero point of both inputs.
+    pub zp: i32,
+}
+
+impl Inputs<'_> {
+    /// Channel pairs `[ceil((ca + cb) / 2)]` of voxel `v` into `x` (lengths checked by the
+    /// caller's kernel checks; an index outside a slice reads a real zero).
+    #[inline(always)]
+    fn pairs(&self, v: usize, x: &mut [u32; MAX_CP]) {
+        let zp = self.zp as i16;
+        let n = self.ca + self.cb;
+        let b_val = |j: usize| -> i16 {
+            match self.b {
+                FusionInput::Dense(t) => t.get(j * self.vox + v).map_or(0, |&q| i16::from(q) - zp),
+                FusionInput::Broadcast(t) => t.get(j).map_or(0, |&q| i16::from(q) - zp),
+                FusionInput::Gather { src, map } => match map.get(v) {
+                    Some(&i) if i != OUTSIDE => src
+                        .get(j * self.vox + i as usize)
+                        .map_or(0, |&q| i16::from(q) - zp),
+                    _ => 0,
+                },
+            }
+        };
+        let val = |c: usize| -> i16 {
+            if c < self.ca {
+                self.a.get(c * self.vox + v).map_or(0, |&q| i16::from(q) - zp)
+            } else if c < n {
+                b_val(c - self.ca)
+            } else {
+                0
+            }
+        };
+        for (i, w) in x.iter_mut().enumerate().take(n.div_ceil(2)) {
+            *w = pair(val(2 * i), val(2 * i + 1));
+        }
+    }
+
+    /// Input channels.
+    fn cin(&self) -> usize {
+        self.ca + self.cb
+    }
+}
+
+/// The packed weights `[cout][ceil(cin / 2)]` of `w` (`[cout][cin]`) into `out`; `broken`
+/// swaps the lanes of output channel 0 (the deliberately wrong variant).
+fn pack(w: &[i8], cin: usize, cout: usize, broken: bool, out: &mut [u32]) {
+    let cp = cin.div_ceil(2);
+    let wt = |co: usize, ci: usize| -> i16 {
+        if ci >= cin {
+            return 0;
+        }
+        w.get(co * cin + ci).map_or(0, |&v| i16::from(v))
+    };
+    for (j, o) in out.iter_mut().enumerate().take(cout * cp) {
+        let (co, i) = (j / cp.max(1), j % cp.max(1));
+        *o = if broken && co == 0 {
+            pair(wt(co, 2 * i + 1), wt(co, 2 * i))
+        } else {
+            pair(wt(co, 2 * i), wt(co, 2 * i + 1))
+        };
+    }
+}
+
+/// True when the call fits the stack buffers.
+fn fits(cin: usize, cout: usize) -> bool {
+    let cp = cin.div_ceil(2);
+    cp <= MAX_CP && cout.checked_mul(cp).is_some_and(|n| n <= WPACK)
+}
+
+/// The dot products of two voxels' pairs with one output channel's packed weights.
+#[inline(always)]
+fn dot2(x0: &[u32], x1: &[u32], w: &[u32]) -> (i32, i32) {
+    let (mut a0, mut a1) = (0i32, 0i32);
+    for ((&p0, &p1), &wv) in x0.iter().zip(x1).zip(w) {
+        a0 = smlad(p0, wv, a0);
+        a1 = smlad(p1, wv, a1);
+    }
+    (a0, a1)
+}
+
+/// The voxels two at a time: calls `f(v, acc_of(co) for v, for v + 1)` through `each` with
+/// both voxels' pairs (the second is voxel `v` again at an odd end; `f` ignores it).
+#[inline(always)]
+fn voxel_pairs(inp: &Inputs<'_>, mut each: impl FnMut(usize, &[u32], &[u32])) {
+    let cp = inp.cin().div_ceil(2);
+    let mut x0 = [0u32; MAX_CP];
+    let mut x1 = [0u32; MAX_CP];
+    for v in (0..inp.vox).step_by(2) {
+        inp.pairs(v, &mut x0);
+        inp.pairs(if v + 1 < inp.vox { v + 1 } else { v }, &mut x1);
+        each(
+            v,
+            x0.get(..cp).unwrap_or(&[]),
+            x1.get(..cp).unwrap_or(&[]),
+        );
+    }
+}
+
+/// The pointwise or fusion conv `out[co][v] = requant(bias + sum w (x - zp))` over the
+/// channels of `inp` (arguments checked by the caller); `false` (nothing written) when it
+/// does not fit the buffers.
+pub(super) fn conv(inp: &Inputs<'_>, p: &ConvI8<'_>, broken: bool, out: &mut [i8]) -> bool {
+    let (cin, vox) = (inp.cin(), inp.vox);
+    let cout = p.bias.len();
+    if !fits(cin, cout) {
+        return false;
+    }
+    let cp = cin.div_ceil(2);
+    let mut wpk = [0u32; WPACK];
+    pack(p.weights, cin, cout, broken, &mut wpk);
+    let lo = if p.relu { p.zp_out } else { -128 };
+    voxel_pairs(inp, |v, x0, x1| {
+        for (co, w) in wpk.chunks_exact(cp.max(1)).take(cout).enumerate() {
+            let (s0, s1) = dot2(x0, x1, w);
+            let b = p.bias.get(co).copied().unwrap_or(0);
+            let m = p.mult.get(co).copied().unwrap_or(0);
+            let s = p.shift.get(co).copied().unwrap_or(0);
+            if let Some(o) = out.get_mut(co * vox + v) {
+                *o = requantize_i8(s0.saturating_add(b), m, s, p.zp_out, lo);
+            }
+            if v + 1 < vox {
+                if let Some(o) = out.get_mut(co * vox + v + 1) {
+                    *o = requantize_i8(s1.saturating_add(b), m, s, p.zp_out, lo);
+                }
+            }
+        }
+    });
+    true
+}
+
+/// `p1 2^e1 > p2 2^e2` exactly, for `|p1|, |p2| < 2^62` and `e1, e2 <= 62`: the reference's
+/// i128 key comparison in 64-bit arithmetic.
+#[inline(always)]
+pub(super) fn key_gt(p1: i64, e1: u32, p2: i64, e2: u32) -> bool {
+    if e1 == e2 {
+        return p1 > p2;
+    }
+    // Shift the side with the larger exponent by the difference d; if its magnitude reaches
+    // 2^62 after the shift it dominates (the other side is below 2^62), so its sign decides.
+    let scaled_gt = |p: i64, d: u32, q: i64| -> bool {
+        if p == 0 {
+            return 0 > q;
+        }
+        if d >= 62 || (p.unsigned_abs() >> (62 - d)) != 0 {
+            return p > 0;
+        }
+        (p << d) > q
+    };
+    if e1 > e2 {
+        scaled_gt(p1, e1 - e2, p2)
+    } else {
+        // p1 > p2 2^d  <=>  !(p2 2^d >= p1)  <=>  !(p2 2^d > p1 || p2 2^d == p1)
+        let d = e2 - e1;
+        let p2_scaled_gt = scaled_gt(p2, d, p1);
+        let equal = d < 62 && (p2.unsigned_abs() >> (62 - d)) == 0 && (p2 << d) == p1;
+        !(p2_scaled_gt || equal)
+    }
+}
+
+/// The class conv fused with the argmax (ties to the smallest class, the reference's keys;
+/// arguments checked by the caller); `false` when it does not fit the buffers.
+pub(super) fn class_argmax(inp: &Inputs<'_>, p: &ConvI8<'_>, broken: bool, labels: &mut [u8]) -> bool {
+    let (cin, vox) = (inp.cin(), inp.vox);
+    let cout = p.bias.len();
+    if !fits(cin, cout) || cout > 256 {
+        return false;
+    }
+    let cp = cin.div_ceil(2);
+    let mut wpk = [0u32; WPACK];
+    pack(p.weights, cin, cout, broken, &mut wpk);
+    let uniform = uniform_multiplier(p);
+    let s_max = p.shift.iter().copied().max().unwrap_or(0);
+    let logit = |co: usize, s: i32| -> i32 {
+        let v = s.saturating_add(p.bias.get(co).copied().unwrap_or(0));
+        if p.relu && v < 0 {
+            0
+        } else {
+            v
+        }
+    };
+    voxel_pairs(inp, |v, x0, x1| {
+        // Best (key, exponent, class) of both voxels.
+        let mut best = [(0i64, 0u32, 0u8); 2];
+        for (co, w) in wpk.chunks_exact(cp.max(1)).take(cout).enumerate() {
+            let (s0, s1) = dot2(x0, x1, w);
+            let (l0, l1) = (logit(co, s0), logit(co, s1));
+            let (mult, e) = if uniform {
+                (1i64, 0u32)
+            } else {
+                let m = i64::from(p.mult.get(co).copied().unwrap_or(0));
+                let s = p.shift.get(co).copied().unwrap_or(0);
+                (m, (s_max - s) as u32)
+            };
+            for (b, l) in best.iter_mut().zip([l0, l1]) {
+                let k = i64::from(l) * mult;
+                if co == 0 || key_gt(k, e, b.0, b.1) {
+                    *b = (k, e, co as u8);
+                }
+            }
+        }
+        if let Some(d) = labels.get_mut(v) {
+            *d = best[0].2;
+        }
+        if v + 1 < vox {
+            if let Some(d) = labels.get_mut(v + 1) {
+                *d = best[1].2;
+            }
+        }
+    });
+    true
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::*;
+    use crate::kernels::conformance::Rng;
+
+    fn key(p: i64, e: u32) -> i128 {
+        i128::from(p) << e
+    }
+
+    #[test]
+    fn key_comparison_equals_the_i128_keys() {
+        let mut r = Rng::new(0x6b65);
+        let edges = [0i64, 1, -1, 3, (1 << 61) - 1, -(1 << 61) + 1, (1 << 62) - 1, -(1 << 62) + 1];
+        for i in 0..200_000u32 {
+            let draw = |r: &mut Rng| -> i64 {
+                match r.below(4) {
+                    0 => edges[r.index(edges.len())],
+                    1 => r.i32_any() as i64,
+                    2 => (r.next_u64() as i64) >> (2 + r.below(62) as u32),
+                    _ => r.i32_in(-4, 4) as i64,
+                }
+            };
+            let (p1, p2) = (draw(&mut r), draw(&mut r));
+            let e1 = r.below(63) as u32;
+            let e2 = if i % 3 == 0 { e1 } else { (e1 + r.below(4) as u32).min(62) };
+            let (p2, e2) = if i % 2 == 0 { (p2, e2) } else { (p1 >> 1, (e1 + 1).min(62)) };
+            assert_eq!(
+                key_gt(p1, e1, p2, e2),
+                key(p1, e1) > key(p2, e2),
+                "{p1} {e1} {p2} {e2}"
+            );
+            assert_eq!(key_gt(p2, e2, p1, e1), key(p2, e2) > key(p1, e1), "{p2} {e2} {p1} {e1}");
+        }
+    }
+}
