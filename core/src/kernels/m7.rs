@@ -58,8 +58,7 @@ pub fn best() -> &'static dyn Kernels {
 
 /// True for a 1x1 stride-1 unpadded geometry: a per-voxel matrix product.
 fn is_pointwise(g: &Geom) -> bool {
-    g.ax
-        .iter()
+    g.ax.iter()
         .all(|a| a.k == 1 && a.stride == 1 && a.pad == 0 && a.n_out == a.n_in)
 }
 

@@ -37,11 +37,11 @@ mod checks;
 pub mod conformance;
 #[forbid(unsafe_code)]
 mod direct;
-#[forbid(unsafe_code)]
-mod methods;
 #[cfg(any(target_arch = "arm", test))]
 #[allow(unsafe_code)]
 pub mod m7;
+#[forbid(unsafe_code)]
+mod methods;
 #[cfg(any(target_arch = "aarch64", test))]
 #[allow(unsafe_code)]
 pub mod neon;

@@ -24,17 +24,26 @@ pub fn saturating_rounding_doubling_high_mul(a: i32, b: i32) -> i32 {
     if a == i32::MIN && b == i32::MIN {
         return i32::MAX;
     }
+    // gemmlowp adds the nudge 2^30 (ab >= 0) or 1 - 2^30 (ab < 0) and divides by 2^31
+    // truncating. For ab < 0 truncation is a ceiling, and ceil((ab + 1 - 2^30) / 2^31) =
+    // floor((ab + 2^30) / 2^31): both cases are one arithmetic shift (a few instructions on a
+    // 32-bit core, no 64-bit division). |ab| < 2^62: no overflow, the result fits i32.
     let ab = a as i64 * b as i64;
-    let nudge: i64 = if ab >= 0 { 1 << 30 } else { 1 - (1 << 30) };
-    // |ab| < 2^62, so the sum cannot overflow and the quotient fits in i32.
-    ((ab + nudge) / (1i64 << 31)) as i32
+    ((ab + (1 << 30)) >> 31) as i32
 }
 
 /// `x / 2^exp` rounded to nearest, ties away from zero, gemmlowp's `RoundingDivideByPOT`.
 ///
 /// Exact for every `exp >= 0` (gemmlowp defines `0..=31`; larger exponents give 0, or -1 for
-/// `i32::MIN / 2^32`); a negative `exp` is treated as 0.
+/// `i32::MIN / 2^32`); a negative `exp` is treated as 0. Exponents up to 31 (every validated
+/// shift) take 32-bit arithmetic, larger ones 64-bit: the same values.
 pub fn rounding_divide_by_pot(x: i32, exp: i32) -> i32 {
+    if (0..=31).contains(&exp) {
+        let mask = ((1u32 << exp) - 1) as i32;
+        let remainder = x & mask;
+        let threshold = (mask >> 1) + i32::from(x < 0);
+        return (x >> exp) + i32::from(remainder > threshold);
+    }
     let e = exp.clamp(0, 62) as u32;
     let x = x as i64;
     let mask = (1i64 << e) - 1;

@@ -741,7 +741,12 @@ mod tests {
             .map(|b| bytemuck::cast_slice_mut(b.as_mut_slice()));
         let mut b = Bufs::new((x, x2, want, got, w, words, ha, hb)).unwrap();
         let mut lines = Lines(String::new());
-        let s = run(&super::super::m7::M7_BROKEN, &mut b, &plan.divided(4), &mut lines);
+        let s = run(
+            &super::super::m7::M7_BROKEN,
+            &mut b,
+            &plan.divided(4),
+            &mut lines,
+        );
         assert!(!s.passed(), "the broken M7 variant passed:\n{}", lines.0);
         assert!(s.mismatches() > 0);
     }

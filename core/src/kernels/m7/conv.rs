@@ -37,8 +37,9 @@ pub(super) fn fits(g: &Geom) -> bool {
     plan(g).is_some()
 }
 
-/// The sizes of one call: `(segments of a full band, band entries per segment, output-channel
-/// pairs per weight group)`.
+/// The sizes of one call: `(band entries per segment, outputs per band chunk, output-channel
+/// pairs per weight group)`. A row whose band would not fit is cut into chunks of outputs
+/// along the fast axis (an even count), each with its own band.
 fn plan(g: &Geom) -> Option<(usize, usize, usize)> {
     let [a0, a1, a2] = g.ax;
     if a2.k != 3 || !matches!((a2.stride, a2.dil), (1, 1) | (2, 1) | (1, 2)) {
@@ -49,18 +50,25 @@ fn plan(g: &Geom) -> Option<(usize, usize, usize)> {
     }
     let cp = g.cin.div_ceil(2);
     let segs = a0.k.checked_mul(a1.k)?.checked_mul(cp)?;
-    let t = band_len(&a2);
     let pair_words = segs.checked_mul(6)?;
     let pairs_per_group = WPACK / pair_words.max(1);
-    if segs > MAX_SEG || segs.checked_mul(t)? > BAND || pairs_per_group == 0 {
+    if segs > MAX_SEG || pairs_per_group == 0 {
         return None;
     }
-    Some((segs, t, pairs_per_group))
+    let per_seg = BAND / segs.max(1);
+    // The most outputs (even) whose band fits `per_seg` entries: S (n - 1) + 2 D + 1 <= per_seg.
+    let fit = (per_seg.checked_sub(2 * a2.dil + 1)? / a2.stride + 1) & !1;
+    let chunk = a2.n_out.div_ceil(2).saturating_mul(2).min(fit);
+    if chunk < 2 {
+        return None;
+    }
+    Some((band_len(chunk, &a2), chunk, pairs_per_group))
 }
 
-/// Band entries per segment: the outputs rounded up to a pair, each reading `S o + D k`.
-fn band_len(a2: &Axis) -> usize {
-    let pairs = a2.n_out.div_ceil(2) * 2;
+/// Band entries per segment for a chunk of `n` outputs (rounded up to a pair), each reading
+/// `S o + D k`.
+fn band_len(n: usize, a2: &Axis) -> usize {
+    let pairs = n.div_ceil(2) * 2;
     a2.stride * (pairs - 1) + 2 * a2.dil + 1
 }
 
@@ -77,7 +85,8 @@ fn pack_weights(g: &Geom, w: &[i8], pairs: core::ops::Range<usize>, broken: bool
         if co >= g.cout || ci >= g.cin {
             return 0;
         }
-        w.get(co * per_out + ci * kk + tap).map_or(0, |&v| i16::from(v))
+        w.get(co * per_out + ci * kk + tap)
+            .map_or(0, |&v| i16::from(v))
     };
     let mut words = out.iter_mut();
     for q in pairs {
@@ -104,24 +113,30 @@ fn pack_weights(g: &Geom, w: &[i8], pairs: core::ops::Range<usize>, broken: bool
     }
 }
 
-/// One output row's band: its segments and, per segment, the offset of its weights within
-/// one packed output-channel pair.
+/// One output row's band: every slow-axis tap's segments, in weight order.
 struct Band {
     /// `[segment][entry]` pairs.
     words: [u32; BAND],
-    /// Weight offset (words) of each segment.
-    w_off: [u16; MAX_SEG],
-    /// Segments built.
-    n: usize,
 }
 
 impl Band {
-    /// Builds the band of the output row whose valid slow-axis taps are `v0` x `v1`
-    /// (`(tap, input index)` pairs).
-    fn build(&mut self, g: &Geom, input: &[i8], zp: i32, v0: &[(usize, usize)], v1: &[(usize, usize)]) {
+    /// Builds the band of `t_len` entries per segment, entry 0 at padded input position `t0`
+    /// (`S` times the chunk's first output), of the output row whose slow-axis taps read
+    /// input planes `i0[k0]` and rows `i1[k1]` (`None`: the tap is in the padding, its
+    /// segments are real zeros). Segment order `[k0][k1][channel pair]`, the weights' order.
+    #[allow(clippy::too_many_arguments)]
+    fn build(
+        &mut self,
+        g: &Geom,
+        input: &[i8],
+        zp: i32,
+        i0: &[Option<usize>],
+        i1: &[Option<usize>],
+        t0: usize,
+        t_len: usize,
+    ) {
         let [a0, a1, a2] = g.ax;
         let (n0, n1, n2) = (a0.n_in, a1.n_in, a2.n_in);
-        let t_len = band_len(&a2);
         let cp = g.cin.div_ceil(2);
         let pad = a2.pad;
         let zp16 = zp as i16;
@@ -132,26 +147,29 @@ impl Band {
             let start = ((c * n0 + i0) * n1 + i1) * n2;
             input.get(start..start + n2).unwrap_or(&[])
         };
-        let mut n = 0;
+        // Entries before the row and after it are padding (real zeros); entry `t` is input
+        // position `t0 + t - pad`.
+        let head_n = pad.saturating_sub(t0).min(t_len);
+        let first = t0.saturating_sub(pad);
+        let mid_n = n2.saturating_sub(first).min(t_len - head_n);
         let mut segs = self.words.chunks_exact_mut(t_len.max(1));
-        for &(k0, i0) in v0 {
-            for &(k1, i1) in v1 {
+        for &x0 in i0 {
+            for &x1 in i1 {
                 for i in 0..cp {
-                    let (Some(seg), Some(off)) = (segs.next(), self.w_off.get_mut(n)) else {
+                    let Some(seg) = segs.next() else {
                         return;
                     };
-                    *off = (((k0 * a1.k + k1) * cp + i) * 6) as u16;
-                    n += 1;
-                    self.n = n;
-                    let (r0, r1) = (row(2 * i, i0, i1), row(2 * i + 1, i0, i1));
-                    // Entries before the row and after it are padding (real zeros).
-                    let lo = pad.min(t_len);
-                    let (head, rest) = seg.split_at_mut(lo);
+                    let (Some(x0), Some(x1)) = (x0, x1) else {
+                        seg.fill(0);
+                        continue;
+                    };
+                    let (head, rest) = seg.split_at_mut(head_n);
                     head.fill(0);
-                    let len = n2.min(rest.len());
-                    let (mid, tail) = rest.split_at_mut(len);
+                    let (mid, tail) = rest.split_at_mut(mid_n);
                     tail.fill(0);
-                    if r0.len() != n2 {
+                    let r0 = row(2 * i, x0, x1).get(first..).unwrap_or(&[]);
+                    let r1 = row(2 * i + 1, x0, x1).get(first..).unwrap_or(&[]);
+                    if r0.len() < mid_n {
                         mid.fill(0);
                     } else if r1.is_empty() {
                         for (d, &x) in mid.iter_mut().zip(r0) {
@@ -165,7 +183,18 @@ impl Band {
                 }
             }
         }
-        self.n = n;
+    }
+}
+
+/// The input index of every tap of an axis at output `o` (`None`: padding).
+fn tap_inputs(t: &TapTable, o: usize, out: &mut [Option<usize>; MAX_K]) {
+    let mut v = [(0usize, 0usize); MAX_K];
+    let n = t.valid_at(o, &mut v);
+    *out = [None; MAX_K];
+    for &(kt, i) in v.iter().take(n) {
+        if let Some(slot) = out.get_mut(kt) {
+            *slot = Some(i);
+        }
     }
 }
 
@@ -173,14 +202,14 @@ impl Band {
 /// are); `false` (nothing written) when the shape does not [`fits`].
 pub(super) fn conv_rows(c: &ConvCall<'_>, out: &mut [i8], broken: bool) -> bool {
     let ConvCall { g, input, p, rows } = *c;
-    let Some((_, t_len, pairs_per_group)) = plan(g) else {
+    let Some(sizes) = plan(g) else {
         return false;
     };
     let a2 = g.ax[2];
     match (a2.stride, a2.dil) {
-        (1, 1) => run::<1, 1>(g, input, p, rows, t_len, pairs_per_group, broken, out),
-        (2, 1) => run::<2, 1>(g, input, p, rows, t_len, pairs_per_group, broken, out),
-        _ => run::<1, 2>(g, input, p, rows, t_len, pairs_per_group, broken, out),
+        (1, 1) => run::<1, 1>(g, input, p, rows, sizes, broken, out),
+        (2, 1) => run::<2, 1>(g, input, p, rows, sizes, broken, out),
+        _ => run::<1, 2>(g, input, p, rows, sizes, broken, out),
     }
     true
 }
@@ -192,8 +221,7 @@ fn run<const S: usize, const D: usize>(
     input: &[i8],
     p: &ConvI8<'_>,
     rows: &crate::kernels::RowWindow,
-    t_len: usize,
-    pairs_per_group: usize,
+    (t_len, chunk, pairs_per_group): (usize, usize, usize),
     broken: bool,
     out: &mut [i8],
 ) {
@@ -202,96 +230,149 @@ fn run<const S: usize, const D: usize>(
     let (no0, no1, no2) = (a0.n_out, a1.n_out, a2.n_out);
     let out_vox = no0 * no1 * no2;
     let cp = g.cin.div_ceil(2);
-    let pair_words = a0.k * a1.k * cp * 6;
+    let nseg = a0.k * a1.k * cp;
+    let pair_words = nseg * 6;
     let lo = if p.relu { p.zp_out } else { -128 };
     let n_pairs = g.cout.div_ceil(2);
     let mut wpk = [0u32; WPACK];
-    let mut band = Band {
-        words: [0; BAND],
-        w_off: [0; MAX_SEG],
-        n: 0,
-    };
-    let mut v0 = [(0usize, 0usize); MAX_K];
-    let mut v1 = [(0usize, 0usize); MAX_K];
+    let mut band = Band { words: [0; BAND] };
+    let (mut i0, mut i1) = ([None; MAX_K], [None; MAX_K]);
     for q0 in (0..n_pairs).step_by(pairs_per_group.max(1)) {
         let q1 = (q0 + pairs_per_group).min(n_pairs);
         pack_weights(g, p.weights, q0..q1, broken, &mut wpk);
         for o0 in 0..no0 {
-            let nv0 = t0.valid_at(o0, &mut v0);
-            for o1 in rows
-                .runs(o0, no1)
-                .into_iter()
-                .flat_map(|(lo, hi)| lo..hi)
-            {
-                let nv1 = t1.valid_at(o1, &mut v1);
-                band.build(
-                    g,
-                    input,
-                    p.zp_in,
-                    v0.get(..nv0).unwrap_or(&[]),
-                    v1.get(..nv1).unwrap_or(&[]),
-                );
+            tap_inputs(&t0, o0, &mut i0);
+            for o1 in rows.runs(o0, no1).into_iter().flat_map(|(lo, hi)| lo..hi) {
+                tap_inputs(&t1, o1, &mut i1);
                 let obase = (o0 * no1 + o1) * no2;
-                for q in q0..q1 {
-                    let w_q = wpk
-                        .get((q - q0) * pair_words..(q - q0 + 1) * pair_words)
-                        .unwrap_or(&[]);
-                    row_pair::<S, D>(&band, t_len, w_q, no2, |z, acc| {
-                        for (j, &a) in acc.iter().enumerate() {
-                            let co = 2 * q + j % 2;
-                            let zz = z + j / 2;
-                            if co >= g.cout || zz >= no2 {
-                                continue;
+                for z0 in (0..no2).step_by(chunk.max(1)) {
+                    let n = chunk.min(no2 - z0);
+                    band.build(
+                        g,
+                        input,
+                        p.zp_in,
+                        i0.get(..a0.k).unwrap_or(&[]),
+                        i1.get(..a1.k).unwrap_or(&[]),
+                        S * z0,
+                        t_len,
+                    );
+                    for q in q0..q1 {
+                        let Some(w_q) = wpk.get((q - q0) * pair_words..(q - q0 + 1) * pair_words)
+                        else {
+                            continue;
+                        };
+                        let (ca, cb) = (2 * q, 2 * q + 1);
+                        let rq = |co: usize| {
+                            (
+                                p.bias.get(co).copied().unwrap_or(0),
+                                p.mult.get(co).copied().unwrap_or(0),
+                                p.shift.get(co).copied().unwrap_or(0),
+                            )
+                        };
+                        let (pa, pb) = (rq(ca), rq(cb));
+                        let mut put = |co: usize,
+                                       (b, m, s): (i32, i32, i32),
+                                       z: usize,
+                                       acc: i32| {
+                            if co < g.cout && z < no2 {
+                                if let Some(o) = out.get_mut(co * out_vox + obase + z) {
+                                    *o = requantize_i8(acc.saturating_add(b), m, s, p.zp_out, lo);
+                                }
                             }
-                            let b = p.bias.get(co).copied().unwrap_or(0);
-                            let m = p.mult.get(co).copied().unwrap_or(0);
-                            let s = p.shift.get(co).copied().unwrap_or(0);
-                            if let Some(o) = out.get_mut(co * out_vox + obase + zz) {
-                                *o = requantize_i8(a.saturating_add(b), m, s, p.zp_out, lo);
-                            }
+                        };
+                        for z in (0..n).step_by(2) {
+                            let [x0a, x0b, x1a, x1b] =
+                                dot_2x2::<S, D>(&band.words, S * z, t_len, w_q, nseg);
+                            put(ca, pa, z0 + z, x0a);
+                            put(cb, pb, z0 + z, x0b);
+                            put(ca, pa, z0 + z + 1, x1a);
+                            put(cb, pb, z0 + z + 1, x1b);
                         }
-                    });
+                    }
                 }
             }
         }
     }
 }
 
-/// The sums of one output-channel pair (weights `w_q`) along one output row: calls
-/// `store(z, [acc(z, a), acc(z, a + 1), acc(z + 1, a), acc(z + 1, a + 1)])` for every
-/// even `z < n_out`.
-#[inline(always)]
-fn row_pair<const S: usize, const D: usize>(
-    band: &Band,
+/// The sums `[acc(z, a), acc(z, a + 1), acc(z + 1, a), acc(z + 1, a + 1)]` of one
+/// output-channel pair (packed weights `w`, 6 words per segment) at the output pair whose
+/// first band entry is `x0` (`S z`): over `nseg` segments of `t_len` entries of `band`.
+///
+/// The hot loop of the M7 convs (about one instruction per MAC): 4 accumulators, 2 pointers
+/// and a count in registers. Returns zeros when the slices are shorter than the loop needs
+/// (never, by [`plan`]).
+#[inline(never)]
+fn dot_2x2<const S: usize, const D: usize>(
+    band: &[u32],
+    x0: usize,
     t_len: usize,
-    w_q: &[u32],
-    n_out: usize,
-    mut store: impl FnMut(usize, [i32; 4]),
-) {
-    let segs = band
-        .words
-        .chunks_exact(t_len.max(1))
-        .zip(band.w_off.iter())
-        .take(band.n);
-    for z in (0..n_out).step_by(2) {
-        let mut acc = [0i32; 4];
-        for (seg, &off) in segs.clone() {
-            let off = usize::from(off);
-            let (Some(x), Some(w)) = (
-                seg.get(S * z..S * z + S + 2 * D + 1),
-                w_q.get(off..off + 6),
-            ) else {
-                continue;
-            };
-            for k in 0..3 {
-                let (x0, x1) = (x[D * k], x[S + D * k]);
-                let (wa, wb) = (w[2 * k], w[2 * k + 1]);
-                acc[0] = smlad(x0, wa, acc[0]);
-                acc[1] = smlad(x0, wb, acc[1]);
-                acc[2] = smlad(x1, wa, acc[2]);
-                acc[3] = smlad(x1, wb, acc[3]);
-            }
+    w: &[u32],
+    nseg: usize,
+) -> [i32; 4] {
+    // Last entry read: x0 + (nseg - 1) t_len + S + 2 D; last weight: 6 nseg - 1.
+    let need_x = nseg
+        .checked_sub(1)
+        .and_then(|n| n.checked_mul(t_len))
+        .and_then(|n| n.checked_add(x0 + S + 2 * D));
+    match need_x {
+        Some(last) if last < band.len() && 6 * nseg <= w.len() => {}
+        _ => return [0; 4],
+    }
+    let (mut a0, mut a1, mut a2, mut a3) = (0i32, 0i32, 0i32, 0i32);
+    let mut xp = band.as_ptr().wrapping_add(x0);
+    let mut wp = w.as_ptr();
+    for _ in 0..nseg {
+        // SAFETY: checked above: the segment's entries xp[0..=S + 2 D] and its weights
+        // wp[0..6] lie inside `band` and `w` for every one of the `nseg` segments.
+        unsafe {
+            let (p0, q0) = (*xp, *xp.add(S));
+            let (wa, wb) = (*wp, *wp.add(1));
+            a0 = smlad(p0, wa, a0);
+            a1 = smlad(p0, wb, a1);
+            a2 = smlad(q0, wa, a2);
+            a3 = smlad(q0, wb, a3);
+            let (p1, q1) = (*xp.add(D), *xp.add(S + D));
+            let (wa, wb) = (*wp.add(2), *wp.add(3));
+            a0 = smlad(p1, wa, a0);
+            a1 = smlad(p1, wb, a1);
+            a2 = smlad(q1, wa, a2);
+            a3 = smlad(q1, wb, a3);
+            let (p2, q2) = (*xp.add(2 * D), *xp.add(S + 2 * D));
+            let (wa, wb) = (*wp.add(4), *wp.add(5));
+            a0 = smlad(p2, wa, a0);
+            a1 = smlad(p2, wb, a1);
+            a2 = smlad(q2, wa, a2);
+            a3 = smlad(q2, wb, a3);
         }
-        store(z, acc);
+        xp = xp.wrapping_add(t_len);
+        wp = wp.wrapping_add(6);
+    }
+    [a0, a1, a2, a3]
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::*;
+    use crate::config::{LayerId, LAYERS, SLCF_T};
+    use crate::kernels::conformance::layer_input;
+    use crate::kernels::{Conv2dShape, Conv3dShape};
+
+    /// Every 3-tap layer of SLCF-T (the M7's configuration) takes this kernel.
+    #[test]
+    fn every_slcf_t_three_tap_layer_fits() {
+        for id in LAYERS {
+            let spec = SLCF_T.conv(id);
+            if spec.k != 3 {
+                continue;
+            }
+            let g = match layer_input(&SLCF_T, id) {
+                Ok(d) => *Conv2dShape::from_spec(&spec, d).unwrap().geom(),
+                Err(d) => *Conv3dShape::from_spec(&spec, d).unwrap().geom(),
+            };
+            assert!(fits(&g), "{id:?} {:?} {g:?}", plan(&g));
+            let _ = LayerId::C0;
+        }
     }
 }

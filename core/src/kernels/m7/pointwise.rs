@@ -37,36 +37,62 @@ pub(super) struct Inputs<'a> {
     pub zp: i32,
 }
 
+/// Voxels whose channel pairs are built at once (channel by channel, along the planes).
+const BLOCK: usize = 16;
+
 impl Inputs<'_> {
-    /// Channel pairs `[ceil((ca + cb) / 2)]` of voxel `v` into `x` (lengths checked by the
-    /// caller's kernel checks; an index outside a slice reads a real zero).
-    #[inline(always)]
-    fn pairs(&self, v: usize, x: &mut [u32; MAX_CP]) {
+    /// The pairs of voxels `v0..v0 + n` (`n <= BLOCK`) as `x[j * cp + i]` = channels
+    /// `(2 i, 2 i + 1)` of voxel `v0 + j`, built one input plane at a time (lengths checked by
+    /// the caller's kernel checks; an index outside a slice reads a real zero).
+    fn block(&self, v0: usize, n: usize, x: &mut [u32; BLOCK * MAX_CP]) {
+        let cp = self.cin().div_ceil(2);
         let zp = self.zp as i16;
-        let n = self.ca + self.cb;
-        let b_val = |j: usize| -> i16 {
-            match self.b {
-                FusionInput::Dense(t) => t.get(j * self.vox + v).map_or(0, |&q| i16::from(q) - zp),
-                FusionInput::Broadcast(t) => t.get(j).map_or(0, |&q| i16::from(q) - zp),
-                FusionInput::Gather { src, map } => match map.get(v) {
-                    Some(&i) if i != OUTSIDE => src
-                        .get(j * self.vox + i as usize)
-                        .map_or(0, |&q| i16::from(q) - zp),
-                    _ => 0,
-                },
+        let mut lo = [0i16; BLOCK];
+        let mut hi = [0i16; BLOCK];
+        for i in 0..cp {
+            self.plane(2 * i, v0, n, zp, &mut lo);
+            self.plane(2 * i + 1, v0, n, zp, &mut hi);
+            for (j, (&l, &h)) in lo.iter().zip(hi.iter()).enumerate().take(n) {
+                if let Some(d) = x.get_mut(j * cp + i) {
+                    *d = pair(l, h);
+                }
             }
-        };
-        let val = |c: usize| -> i16 {
-            if c < self.ca {
-                self.a.get(c * self.vox + v).map_or(0, |&q| i16::from(q) - zp)
-            } else if c < n {
-                b_val(c - self.ca)
-            } else {
-                0
+        }
+    }
+
+    /// Channel `c` of voxels `v0..v0 + n`, widened with the zero point subtracted, into `d`.
+    #[inline(always)]
+    fn plane(&self, c: usize, v0: usize, n: usize, zp: i16, d: &mut [i16; BLOCK]) {
+        let dense = |t: &[i8], ch: usize, d: &mut [i16; BLOCK]| match t.get(ch * self.vox + v0..) {
+            Some(src) if src.len() >= n => {
+                for (o, &q) in d.iter_mut().zip(src).take(n) {
+                    *o = i16::from(q) - zp;
+                }
             }
+            _ => d.fill(0),
         };
-        for (i, w) in x.iter_mut().enumerate().take(n.div_ceil(2)) {
-            *w = pair(val(2 * i), val(2 * i + 1));
+        if c < self.ca {
+            return dense(self.a, c, d);
+        }
+        let j = c - self.ca;
+        if j >= self.cb {
+            d.fill(0);
+            return;
+        }
+        match self.b {
+            FusionInput::Dense(t) => dense(t, j, d),
+            FusionInput::Broadcast(t) => d.fill(t.get(j).map_or(0, |&q| i16::from(q) - zp)),
+            FusionInput::Gather { src, map } => {
+                let plane = src.get(j * self.vox..(j + 1) * self.vox).unwrap_or(&[]);
+                let m = map.get(v0..).unwrap_or(&[]);
+                for (o, &i) in d.iter_mut().zip(m).take(n) {
+                    *o = if i == OUTSIDE {
+                        0
+                    } else {
+                        plane.get(i as usize).map_or(0, |&q| i16::from(q) - zp)
+                    };
+                }
+            }
         }
     }
 
@@ -113,21 +139,21 @@ fn dot2(x0: &[u32], x1: &[u32], w: &[u32]) -> (i32, i32) {
     (a0, a1)
 }
 
-/// The voxels two at a time: calls `f(v, acc_of(co) for v, for v + 1)` through `each` with
-/// both voxels' pairs (the second is voxel `v` again at an odd end; `f` ignores it).
+/// The voxels two at a time: calls `each(v, pairs of v, pairs of v + 1)` (the second is
+/// voxel `v` again at an odd end; `each` ignores it).
 #[inline(always)]
 fn voxel_pairs(inp: &Inputs<'_>, mut each: impl FnMut(usize, &[u32], &[u32])) {
     let cp = inp.cin().div_ceil(2);
-    let mut x0 = [0u32; MAX_CP];
-    let mut x1 = [0u32; MAX_CP];
-    for v in (0..inp.vox).step_by(2) {
-        inp.pairs(v, &mut x0);
-        inp.pairs(if v + 1 < inp.vox { v + 1 } else { v }, &mut x1);
-        each(
-            v,
-            x0.get(..cp).unwrap_or(&[]),
-            x1.get(..cp).unwrap_or(&[]),
-        );
+    let mut x = [0u32; BLOCK * MAX_CP];
+    for v0 in (0..inp.vox).step_by(BLOCK) {
+        let n = BLOCK.min(inp.vox - v0);
+        inp.block(v0, n, &mut x);
+        for j in (0..n).step_by(2) {
+            let j1 = if j + 1 < n { j + 1 } else { j };
+            let x0 = x.get(j * cp..(j + 1) * cp).unwrap_or(&[]);
+            let x1 = x.get(j1 * cp..(j1 + 1) * cp).unwrap_or(&[]);
+            each(v0 + j, x0, x1);
+        }
     }
 }
 
@@ -194,7 +220,12 @@ pub(super) fn key_gt(p1: i64, e1: u32, p2: i64, e2: u32) -> bool {
 
 /// The class conv fused with the argmax (ties to the smallest class, the reference's keys;
 /// arguments checked by the caller); `false` when it does not fit the buffers.
-pub(super) fn class_argmax(inp: &Inputs<'_>, p: &ConvI8<'_>, broken: bool, labels: &mut [u8]) -> bool {
+pub(super) fn class_argmax(
+    inp: &Inputs<'_>,
+    p: &ConvI8<'_>,
+    broken: bool,
+    labels: &mut [u8],
+) -> bool {
     let (cin, vox) = (inp.cin(), inp.vox);
     let cout = p.bias.len();
     if !fits(cin, cout) || cout > 256 {
@@ -213,36 +244,77 @@ pub(super) fn class_argmax(inp: &Inputs<'_>, p: &ConvI8<'_>, broken: bool, label
             v
         }
     };
+    // Per class: the key's multiplier and exponent, and the key's scale as an f32
+    // (`mult 2^e`, exact up to the rounding of `mult`) for the fast comparison.
+    let mut me = [(0i64, 0u32); 256];
+    let mut scale = [0f32; 256];
+    for (co, (m_e, sc)) in me.iter_mut().zip(scale.iter_mut()).enumerate().take(cout) {
+        let m = p.mult.get(co).copied().unwrap_or(0);
+        let e = (s_max - p.shift.get(co).copied().unwrap_or(0)).clamp(0, 62) as u32;
+        *m_e = (i64::from(m), e);
+        *sc = m as f32 * f32::from_bits((e + 127) << 23);
+    }
     voxel_pairs(inp, |v, x0, x1| {
-        // Best (key, exponent, class) of both voxels.
-        let mut best = [(0i64, 0u32, 0u8); 2];
-        for (co, w) in wpk.chunks_exact(cp.max(1)).take(cout).enumerate() {
-            let (s0, s1) = dot2(x0, x1, w);
-            let (l0, l1) = (logit(co, s0), logit(co, s1));
-            let (mult, e) = if uniform {
-                (1i64, 0u32)
-            } else {
-                let m = i64::from(p.mult.get(co).copied().unwrap_or(0));
-                let s = p.shift.get(co).copied().unwrap_or(0);
-                (m, (s_max - s) as u32)
-            };
-            for (b, l) in best.iter_mut().zip([l0, l1]) {
-                let k = i64::from(l) * mult;
-                if co == 0 || key_gt(k, e, b.0, b.1) {
-                    *b = (k, e, co as u8);
+        let mut arg = [0u8; 2];
+        if uniform {
+            // The keys order like the logits.
+            let mut best = [i32::MIN; 2];
+            for (co, w) in wpk.chunks_exact(cp.max(1)).take(cout).enumerate() {
+                let (s0, s1) = dot2(x0, x1, w);
+                for ((b, a), l) in best.iter_mut().zip(arg.iter_mut()).zip([s0, s1]) {
+                    let l = logit(co, l);
+                    if co == 0 || l > *b {
+                        *b = l;
+                        *a = co as u8;
+                    }
+                }
+            }
+        } else {
+            // Best (f32 key, exact key, exponent) of both voxels.
+            let mut best = [(0f32, 0i64, 0u32); 2];
+            for (co, w) in wpk.chunks_exact(cp.max(1)).take(cout).enumerate() {
+                let (s0, s1) = dot2(x0, x1, w);
+                let (m, e) = me.get(co).copied().unwrap_or((0, 0));
+                let sc = scale.get(co).copied().unwrap_or(0.0);
+                for ((b, a), l) in best.iter_mut().zip(arg.iter_mut()).zip([s0, s1]) {
+                    let l = logit(co, l);
+                    let (kf, k) = (l as f32 * sc, i64::from(l) * m);
+                    if co == 0 || gt_filtered(kf, k, e, b) {
+                        *b = (kf, k, e);
+                        *a = co as u8;
+                    }
                 }
             }
         }
         if let Some(d) = labels.get_mut(v) {
-            *d = best[0].2;
+            *d = arg[0];
         }
         if v + 1 < vox {
             if let Some(d) = labels.get_mut(v + 1) {
-                *d = best[1].2;
+                *d = arg[1];
             }
         }
     });
     true
+}
+
+/// Whether the key `k 2^e` (f32 approximation `kf`) beats the best `b`: decided in f32 when
+/// the two approximations differ by more than their error bound, else exactly by [`key_gt`].
+///
+/// Each approximation is within a relative `2^-22` of its key (three f32 roundings of at most
+/// `2^-24` each: the logit, the multiplier, the product; `2^e` is exact), so a difference
+/// beyond `2^-18 (|kf| + |b|)` has the sign of the exact difference.
+#[inline(always)]
+fn gt_filtered(kf: f32, k: i64, e: u32, b: &(f32, i64, u32)) -> bool {
+    let d = kf - b.0;
+    let tol = (kf.abs() + b.0.abs()) * (1.0 / 262_144.0);
+    if d > tol {
+        true
+    } else if d < -tol {
+        false
+    } else {
+        key_gt(k, e, b.1, b.2)
+    }
 }
 
 #[cfg(test)]
@@ -258,7 +330,16 @@ mod tests {
     #[test]
     fn key_comparison_equals_the_i128_keys() {
         let mut r = Rng::new(0x6b65);
-        let edges = [0i64, 1, -1, 3, (1 << 61) - 1, -(1 << 61) + 1, (1 << 62) - 1, -(1 << 62) + 1];
+        let edges = [
+            0i64,
+            1,
+            -1,
+            3,
+            (1 << 61) - 1,
+            -(1 << 61) + 1,
+            (1 << 62) - 1,
+            -(1 << 62) + 1,
+        ];
         for i in 0..200_000u32 {
             let draw = |r: &mut Rng| -> i64 {
                 match r.below(4) {
@@ -270,14 +351,26 @@ mod tests {
             };
             let (p1, p2) = (draw(&mut r), draw(&mut r));
             let e1 = r.below(63) as u32;
-            let e2 = if i % 3 == 0 { e1 } else { (e1 + r.below(4) as u32).min(62) };
-            let (p2, e2) = if i % 2 == 0 { (p2, e2) } else { (p1 >> 1, (e1 + 1).min(62)) };
+            let e2 = if i % 3 == 0 {
+                e1
+            } else {
+                (e1 + r.below(4) as u32).min(62)
+            };
+            let (p2, e2) = if i % 2 == 0 {
+                (p2, e2)
+            } else {
+                (p1 >> 1, (e1 + 1).min(62))
+            };
             assert_eq!(
                 key_gt(p1, e1, p2, e2),
                 key(p1, e1) > key(p2, e2),
                 "{p1} {e1} {p2} {e2}"
             );
-            assert_eq!(key_gt(p2, e2, p1, e1), key(p2, e2) > key(p1, e1), "{p2} {e2} {p1} {e1}");
+            assert_eq!(
+                key_gt(p2, e2, p1, e1),
+                key(p2, e2) > key(p1, e1),
+                "{p2} {e2} {p1} {e1}"
+            );
         }
     }
 }
