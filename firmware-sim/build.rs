@@ -36,6 +36,8 @@ fn main() {
             println!("cargo:rustc-link-search={}", out.display());
             println!("cargo:rustc-link-arg-bin=fw-m7=-Tlink.x");
             println!("cargo:rustc-link-arg-bin=fw-m7=-Tdefmt.x");
+            println!("cargo:rustc-link-arg-bin=kernels-m7=-Tlink.x");
+            println!("cargo:rustc-link-arg-bin=kernels-m7=-Tdefmt.x");
         }
         _ => {}
     }
