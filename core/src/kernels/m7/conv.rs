@@ -2,34 +2,38 @@
 //! on the DSP extension: two output channels times two outputs per block, two MACs per
 //! `SMLAD` (`docs/kernels.md`, "Cortex-M7 DSP kernels").
 //!
-//! For each output row (fixed x and y of a volume, fixed row of an image) the kernel first
-//! builds a *band*: for every valid tap along the two slow axes and every pair of input
-//! channels `(2i, 2i + 1)`, the input row of both channels widened to i16 with the zero point
-//! subtracted, one [`pair`] per input position, padded with real zeros (pair 0) on both sides.
-//! Band entry `t` of a segment is input position `t - pad`, so output `o` reads entries
-//! `S o + D k` for its taps `k = 0, 1, 2` (stride `S`, dilation `D`, compile-time constants of
-//! the specialized loops). The weights of two output channels are packed the same way, per
-//! segment and tap: the pair of input channels of output channel `a`, then of `a + 1`. One
-//! `SMLAD` of a band entry and a weight pair then adds `w0 x0 + w1 x1`: the products of two
-//! input channels. Taps along the slow axes that fall in the padding have no segment (they
-//! contribute `w (zp - zp) = 0`); along the fast axis the zero pairs contribute nothing.
+//! The input is first widened into *segments*: the row of two input channels `(2i, 2i + 1)`
+//! along the fastest axis, zero point subtracted, one [`pair`] per input position, with real
+//! zeros (pair 0) for the padding on both sides. Segment entry `t` is input position
+//! `t - pad`, so output `o` reads entries `S o + D k` for its taps `k = 0, 1, 2` (stride `S`,
+//! dilation `D`: compile-time constants of the specialized loops). The weights of two output
+//! channels are packed per segment and tap, channel `a`'s pair then `a + 1`'s, so one `SMLAD`
+//! of an entry and a weight pair adds the products of two input channels.
+//!
+//! A 3D conv builds, per output x-plane, a *slab*: the segments of every padded input row of
+//! the (up to 3) input planes it reads, `[plane tap][padded row][channel pair][entry]`; the
+//! `cp` segments of one (x tap, y tap) are then contiguous, and neighbouring output rows share
+//! the slab. A conv whose slab does not fit (the image convs) builds a *band* per output row
+//! (and chunk of it): every slow-axis tap's segments in weight order, zeros for taps in the
+//! padding. Padding taps along the x axis have no segments at all in the slab path.
 //!
 //! The sum is the reference's exact i32 sum of `w (x - zp)` over the valid taps (no partial
 //! sum can overflow: at most `MAX_I8_TAPS` taps of magnitude `< 2^15`); the bias is then
 //! added saturating and the result requantized by `requant::requantize_i8` itself. Bit-exact
 //! with `reference_i8` by construction; the conformance suite checks it on every shape.
 
-use super::dsp::{pair, smlad};
-use crate::kernels::requant::requantize_i8;
+use super::dsp::{pair, segments_2x2};
 use crate::kernels::shapes::{Axis, ConvCall, Geom, TapTable};
-use crate::kernels::{ConvI8, MAX_K};
+use crate::kernels::{ConvI8, RowWindow, MAX_K};
 
-/// Words (pairs) of the band of one output row: 8 KiB on the stack.
-const BAND: usize = 2048;
+/// Words (pairs) of the slab or band: 16 KiB on the stack.
+const BAND: usize = 4096;
 /// Words of the packed weights of one group of output-channel pairs: 8 KiB on the stack.
 const WPACK: usize = 2048;
-/// Most segments of a band (slow-axis taps times input-channel pairs).
-const MAX_SEG: usize = 512;
+/// Most output pairs of one chunk (the accumulators of a row, 2 KiB on the stack).
+const MAX_PAIRS: usize = 128;
+/// Most (x tap, y tap) groups of one output row.
+const MAX_GROUPS: usize = MAX_K * MAX_K;
 
 /// True when [`conv_rows`] computes this geometry: 3 taps along the fastest axis with
 /// (stride, dilation) (1, 1), (2, 1) or (1, 2), and band and weights within their buffers.
@@ -37,35 +41,67 @@ pub(super) fn fits(g: &Geom) -> bool {
     plan(g).is_some()
 }
 
-/// The sizes of one call: `(band entries per segment, outputs per band chunk, output-channel
-/// pairs per weight group)`. A row whose band would not fit is cut into chunks of outputs
-/// along the fast axis (an even count), each with its own band.
-fn plan(g: &Geom) -> Option<(usize, usize, usize)> {
+/// The sizes of one call.
+#[derive(Clone, Copy, Debug)]
+struct Plan {
+    /// Entries per segment.
+    t_len: usize,
+    /// Outputs per chunk of a row (even; the whole row on the slab path).
+    chunk: usize,
+    /// Output-channel pairs per weight group.
+    pairs_per_group: usize,
+    /// `Some(padded input rows)` on the slab path.
+    slab_rows: Option<usize>,
+}
+
+fn plan(g: &Geom) -> Option<Plan> {
     let [a0, a1, a2] = g.ax;
     if a2.k != 3 || !matches!((a2.stride, a2.dil), (1, 1) | (2, 1) | (1, 2)) {
         return None;
     }
-    if a0.k > MAX_K || a1.k > MAX_K || a2.n_out == 0 {
+    if a0.k > MAX_K || a1.k > MAX_K || a2.n_out == 0 || a1.n_out == 0 {
         return None;
     }
     let cp = g.cin.div_ceil(2);
     let segs = a0.k.checked_mul(a1.k)?.checked_mul(cp)?;
     let pair_words = segs.checked_mul(6)?;
     let pairs_per_group = WPACK / pair_words.max(1);
-    if segs > MAX_SEG || pairs_per_group == 0 {
+    if pairs_per_group == 0 {
         return None;
+    }
+    let full = a2.n_out.div_ceil(2).checked_mul(2)?;
+    // The slab: every padded input row of the plane taps, whole rows. The last row read is
+    // (n_out1 - 1) S1 + (k1 - 1) D1 <= n_in1 + 2 pad1 - 1, so the padded rows cover it.
+    let rows = a1.n_in.checked_add(2 * a1.pad)?;
+    let t_full = band_len(full, &a2);
+    let slab =
+        a0.k.checked_mul(rows)?
+            .checked_mul(cp)?
+            .checked_mul(t_full)?;
+    if a0.k > 1 && slab <= BAND && full / 2 <= MAX_PAIRS {
+        return Some(Plan {
+            t_len: t_full,
+            chunk: full,
+            pairs_per_group,
+            slab_rows: Some(rows),
+        });
     }
     let per_seg = BAND / segs.max(1);
     // The most outputs (even) whose band fits `per_seg` entries: S (n - 1) + 2 D + 1 <= per_seg.
     let fit = (per_seg.checked_sub(2 * a2.dil + 1)? / a2.stride + 1) & !1;
-    let chunk = a2.n_out.div_ceil(2).saturating_mul(2).min(fit);
+    let chunk = full.min(fit).min(2 * MAX_PAIRS);
     if chunk < 2 {
         return None;
     }
-    Some((band_len(chunk, &a2), chunk, pairs_per_group))
+    Some(Plan {
+        t_len: band_len(chunk, &a2),
+        chunk,
+        pairs_per_group,
+        slab_rows: None,
+    })
 }
 
-/// Band entries per segment for a chunk of `n` outputs (rounded up to a pair), each reading
+/// Entries per segment for a chunk of `n` outputs (rounded up to a pair), each reading
 /// `S o + D k`.
 fn band_len(n: usize, a2: &Axis) -> usize {
     let pairs = n.div_ceil(2) * 2;
@@ -113,75 +149,48 @@ fn pack_weights(g: &Geom, w: &[i8], pairs: core::ops::Range<usize>, broken: bool
     }
 }
 
-/// One output row's band: every slow-axis tap's segments, in weight order.
-struct Band {
-    /// `[segment][entry]` pairs.
-    words: [u32; BAND],
-}
-
-impl Band {
-    /// Builds the band of `t_len` entries per segment, entry 0 at padded input position `t0`
-    /// (`S` times the chunk's first output), of the output row whose slow-axis taps read
-    /// input planes `i0[k0]` and rows `i1[k1]` (`None`: the tap is in the padding, its
-    /// segments are real zeros). Segment order `[k0][k1][channel pair]`, the weights' order.
-    #[allow(clippy::too_many_arguments)]
-    fn build(
-        &mut self,
-        g: &Geom,
-        input: &[i8],
-        zp: i32,
-        i0: &[Option<usize>],
-        i1: &[Option<usize>],
-        t0: usize,
-        t_len: usize,
-    ) {
-        let [a0, a1, a2] = g.ax;
-        let (n0, n1, n2) = (a0.n_in, a1.n_in, a2.n_in);
-        let cp = g.cin.div_ceil(2);
-        let pad = a2.pad;
-        let zp16 = zp as i16;
-        let row = |c: usize, i0: usize, i1: usize| -> &[i8] {
-            if c >= g.cin {
-                return &[];
-            }
-            let start = ((c * n0 + i0) * n1 + i1) * n2;
-            input.get(start..start + n2).unwrap_or(&[])
-        };
-        // Entries before the row and after it are padding (real zeros); entry `t` is input
-        // position `t0 + t - pad`.
-        let head_n = pad.saturating_sub(t0).min(t_len);
-        let first = t0.saturating_sub(pad);
-        let mid_n = n2.saturating_sub(first).min(t_len - head_n);
-        let mut segs = self.words.chunks_exact_mut(t_len.max(1));
-        for &x0 in i0 {
-            for &x1 in i1 {
-                for i in 0..cp {
-                    let Some(seg) = segs.next() else {
-                        return;
-                    };
-                    let (Some(x0), Some(x1)) = (x0, x1) else {
-                        seg.fill(0);
-                        continue;
-                    };
-                    let (head, rest) = seg.split_at_mut(head_n);
-                    head.fill(0);
-                    let (mid, tail) = rest.split_at_mut(mid_n);
-                    tail.fill(0);
-                    let r0 = row(2 * i, x0, x1).get(first..).unwrap_or(&[]);
-                    let r1 = row(2 * i + 1, x0, x1).get(first..).unwrap_or(&[]);
-                    if r0.len() < mid_n {
-                        mid.fill(0);
-                    } else if r1.is_empty() {
-                        for (d, &x) in mid.iter_mut().zip(r0) {
-                            *d = pair(i16::from(x) - zp16, 0);
-                        }
-                    } else {
-                        for ((d, &x), &y) in mid.iter_mut().zip(r0).zip(r1) {
-                            *d = pair(i16::from(x) - zp16, i16::from(y) - zp16);
-                        }
-                    }
-                }
-            }
+/// Writes the segment of input channels `(2 i, 2 i + 1)` at plane `i0`, row `i1` into `seg`:
+/// entry `t` is input position `t0 + t - pad` (real zeros outside the row).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn segment(
+    g: &Geom,
+    input: &[i8],
+    zp: i16,
+    i: usize,
+    i0: usize,
+    i1: usize,
+    t0: usize,
+    seg: &mut [u32],
+) {
+    let [a0, a1, a2] = g.ax;
+    let (n0, n1, n2) = (a0.n_in, a1.n_in, a2.n_in);
+    let row = |c: usize| -> &[i8] {
+        if c >= g.cin {
+            return &[];
+        }
+        let start = ((c * n0 + i0) * n1 + i1) * n2;
+        input.get(start..start + n2).unwrap_or(&[])
+    };
+    let t_len = seg.len();
+    let head_n = a2.pad.saturating_sub(t0).min(t_len);
+    let first = t0.saturating_sub(a2.pad);
+    let mid_n = n2.saturating_sub(first).min(t_len - head_n);
+    let (head, rest) = seg.split_at_mut(head_n);
+    head.fill(0);
+    let (mid, tail) = rest.split_at_mut(mid_n);
+    tail.fill(0);
+    let r0 = row(2 * i).get(first..).unwrap_or(&[]);
+    let r1 = row(2 * i + 1).get(first..).unwrap_or(&[]);
+    if r0.len() < mid_n {
+        mid.fill(0);
+    } else if r1.is_empty() {
+        for (d, &x) in mid.iter_mut().zip(r0) {
+            *d = pair(i16::from(x) - zp, 0);
+        }
+    } else {
+        for ((d, &x), &y) in mid.iter_mut().zip(r0).zip(r1) {
+            *d = pair(i16::from(x) - zp, i16::from(y) - zp);
         }
     }
 }
@@ -198,30 +207,32 @@ fn tap_inputs(t: &TapTable, o: usize, out: &mut [Option<usize>; MAX_K]) {
     }
 }
 
+/// `cp`-segment runs the dot loop walks: `(first entry, first weight word, segments)`.
+type Group = (usize, usize, usize);
+
 /// The conv over a checked geometry, only the output rows of `c.rows` (others left as they
 /// are); `false` (nothing written) when the shape does not [`fits`].
 pub(super) fn conv_rows(c: &ConvCall<'_>, out: &mut [i8], broken: bool) -> bool {
     let ConvCall { g, input, p, rows } = *c;
-    let Some(sizes) = plan(g) else {
+    let Some(pl) = plan(g) else {
         return false;
     };
     let a2 = g.ax[2];
     match (a2.stride, a2.dil) {
-        (1, 1) => run::<1, 1>(g, input, p, rows, sizes, broken, out),
-        (2, 1) => run::<2, 1>(g, input, p, rows, sizes, broken, out),
-        _ => run::<1, 2>(g, input, p, rows, sizes, broken, out),
+        (1, 1) => run::<1, 1>(g, input, p, rows, pl, broken, out),
+        (2, 1) => run::<2, 1>(g, input, p, rows, pl, broken, out),
+        _ => run::<1, 2>(g, input, p, rows, pl, broken, out),
     }
     true
 }
 
 /// The loop nest, specialized for the fast axis' stride `S` and dilation `D`.
-#[allow(clippy::too_many_arguments)]
 fn run<const S: usize, const D: usize>(
     g: &Geom,
     input: &[i8],
     p: &ConvI8<'_>,
-    rows: &crate::kernels::RowWindow,
-    (t_len, chunk, pairs_per_group): (usize, usize, usize),
+    rows: &RowWindow,
+    pl: Plan,
     broken: bool,
     out: &mut [i8],
 ) {
@@ -230,64 +241,137 @@ fn run<const S: usize, const D: usize>(
     let (no0, no1, no2) = (a0.n_out, a1.n_out, a2.n_out);
     let out_vox = no0 * no1 * no2;
     let cp = g.cin.div_ceil(2);
-    let nseg = a0.k * a1.k * cp;
-    let pair_words = nseg * 6;
+    let t_len = pl.t_len;
+    let seg_w = cp * 6;
+    let pair_words = a0.k * a1.k * seg_w;
     let lo = if p.relu { p.zp_out } else { -128 };
+    let zp = p.zp_in as i16;
     let n_pairs = g.cout.div_ceil(2);
     let mut wpk = [0u32; WPACK];
-    let mut band = Band { words: [0; BAND] };
+    let mut buf = [0u32; BAND];
+    let mut accs = [[0i32; 4]; MAX_PAIRS];
+    let mut groups: [Group; MAX_GROUPS] = [(0, 0, 0); MAX_GROUPS];
     let (mut i0, mut i1) = ([None; MAX_K], [None; MAX_K]);
-    for q0 in (0..n_pairs).step_by(pairs_per_group.max(1)) {
-        let q1 = (q0 + pairs_per_group).min(n_pairs);
+    let mut dst = RowOut {
+        out,
+        p,
+        cout: g.cout,
+        out_vox,
+        lo,
+    };
+    for q0 in (0..n_pairs).step_by(pl.pairs_per_group.max(1)) {
+        let q1 = (q0 + pl.pairs_per_group).min(n_pairs);
         pack_weights(g, p.weights, q0..q1, broken, &mut wpk);
         for o0 in 0..no0 {
             tap_inputs(&t0, o0, &mut i0);
-            for o1 in rows.runs(o0, no1).into_iter().flat_map(|(lo, hi)| lo..hi) {
-                tap_inputs(&t1, o1, &mut i1);
-                let obase = (o0 * no1 + o1) * no2;
-                for z0 in (0..no2).step_by(chunk.max(1)) {
-                    let n = chunk.min(no2 - z0);
-                    band.build(
-                        g,
-                        input,
-                        p.zp_in,
-                        i0.get(..a0.k).unwrap_or(&[]),
-                        i1.get(..a1.k).unwrap_or(&[]),
-                        S * z0,
-                        t_len,
-                    );
-                    for q in q0..q1 {
-                        let Some(w_q) = wpk.get((q - q0) * pair_words..(q - q0 + 1) * pair_words)
-                        else {
-                            continue;
-                        };
-                        let (ca, cb) = (2 * q, 2 * q + 1);
-                        let rq = |co: usize| {
+            let runs = rows.runs(o0, no1);
+            if let Some(n_rows) = pl.slab_rows {
+                // The padded input rows the computed output rows read.
+                let (r_lo, r_hi) =
+                    runs.iter()
+                        .filter(|r| r.0 < r.1)
+                        .fold((usize::MAX, 0), |(l, h), &(a, b)| {
                             (
-                                p.bias.get(co).copied().unwrap_or(0),
-                                p.mult.get(co).copied().unwrap_or(0),
-                                p.shift.get(co).copied().unwrap_or(0),
+                                l.min(a * a1.stride),
+                                h.max((b - 1) * a1.stride + (a1.k - 1) * a1.dil + 1),
                             )
-                        };
-                        let (pa, pb) = (rq(ca), rq(cb));
-                        let mut put = |co: usize,
-                                       (b, m, s): (i32, i32, i32),
-                                       z: usize,
-                                       acc: i32| {
-                            if co < g.cout && z < no2 {
-                                if let Some(o) = out.get_mut(co * out_vox + obase + z) {
-                                    *o = requantize_i8(acc.saturating_add(b), m, s, p.zp_out, lo);
+                        });
+                if r_lo >= r_hi {
+                    continue;
+                }
+                let plane_words = n_rows * cp * t_len;
+                for (k0, x0) in i0.iter().enumerate().take(a0.k) {
+                    let Some(x0) = *x0 else { continue };
+                    for r in r_lo..r_hi.min(n_rows) {
+                        let base = (k0 * n_rows + r) * cp * t_len;
+                        let y = r.checked_sub(a1.pad).filter(|&y| y < a1.n_in);
+                        for i in 0..cp {
+                            let Some(seg) = buf.get_mut(base + i * t_len..base + (i + 1) * t_len)
+                            else {
+                                continue;
+                            };
+                            match y {
+                                Some(y) => segment(g, input, zp, i, x0, y, 0, seg),
+                                None => seg.fill(0),
+                            }
+                        }
+                    }
+                }
+                for o1 in runs.into_iter().flat_map(|(lo, hi)| lo..hi) {
+                    let mut n: usize = 0;
+                    for (k0, x0) in i0.iter().enumerate().take(a0.k) {
+                        if x0.is_none() {
+                            continue;
+                        }
+                        for k1 in 0..a1.k {
+                            let r = o1 * a1.stride + k1 * a1.dil;
+                            let (x, wo) =
+                                (k0 * plane_words + r * cp * t_len, (k0 * a1.k + k1) * seg_w);
+                            // Extend the previous run when this one follows it in both the
+                            // slab and the weights (consecutive rows: y dilation 1).
+                            match n.checked_sub(1).and_then(|m| groups.get_mut(m)) {
+                                Some(prev)
+                                    if prev.0 + prev.2 * t_len == x
+                                        && prev.1 + prev.2 * 6 == wo =>
+                                {
+                                    prev.2 += cp;
+                                }
+                                _ => {
+                                    if let Some(gr) = groups.get_mut(n) {
+                                        *gr = (x, wo, cp);
+                                        n += 1;
+                                    }
                                 }
                             }
-                        };
-                        for z in (0..n).step_by(2) {
-                            let [x0a, x0b, x1a, x1b] =
-                                dot_2x2::<S, D>(&band.words, S * z, t_len, w_q, nseg);
-                            put(ca, pa, z0 + z, x0a);
-                            put(cb, pb, z0 + z, x0b);
-                            put(ca, pa, z0 + z + 1, x1a);
-                            put(cb, pb, z0 + z + 1, x1b);
                         }
+                    }
+                    let gs = groups.get(..n).unwrap_or(&[]);
+                    let obase = (o0 * no1 + o1) * no2;
+                    compute::<S, D>(
+                        &buf,
+                        gs,
+                        &wpk,
+                        (q0, q1),
+                        pair_words,
+                        t_len,
+                        (obase, no2),
+                        &mut accs,
+                        &mut dst,
+                    );
+                }
+            } else {
+                for o1 in runs.into_iter().flat_map(|(lo, hi)| lo..hi) {
+                    tap_inputs(&t1, o1, &mut i1);
+                    let obase = (o0 * no1 + o1) * no2;
+                    for z0 in (0..no2).step_by(pl.chunk.max(1)) {
+                        let n = pl.chunk.min(no2 - z0);
+                        // The band: every (x tap, y tap, channel pair) segment in weight order.
+                        let mut segs = buf.chunks_exact_mut(t_len.max(1));
+                        for &x0 in i0.iter().take(a0.k) {
+                            for &x1 in i1.iter().take(a1.k) {
+                                for i in 0..cp {
+                                    let Some(seg) = segs.next() else { break };
+                                    match (x0, x1) {
+                                        (Some(x0), Some(x1)) => {
+                                            segment(g, input, zp, i, x0, x1, S * z0, seg)
+                                        }
+                                        _ => seg.fill(0),
+                                    }
+                                }
+                            }
+                        }
+                        let gs = [(0, 0, a0.k * a1.k * cp)];
+                        compute::<S, D>(
+                            &buf,
+                            &gs,
+                            &wpk,
+                            (q0, q1),
+                            pair_words,
+                            t_len,
+                            (obase + z0, n),
+                            &mut accs,
+                            &mut dst,
+                        );
                     }
                 }
             }
@@ -295,60 +379,153 @@ fn run<const S: usize, const D: usize>(
     }
 }
 
-/// The sums `[acc(z, a), acc(z, a + 1), acc(z + 1, a), acc(z + 1, a + 1)]` of one
-/// output-channel pair (packed weights `w`, 6 words per segment) at the output pair whose
-/// first band entry is `x0` (`S z`): over `nseg` segments of `t_len` entries of `band`.
+/// The requantization of one output channel, `requantize_i8(acc + bias, mult, shift, zp,
+/// lo)` of `requant` with its per-channel constants computed once: the left shift, the
+/// right shift's mask and rounding threshold. The same values (the conformance suite checks
+/// every shape): a multiplier is validated `>= 0`, so gemmlowp's one saturating case
+/// (`i32::MIN * i32::MIN`) cannot occur, and the high multiply is the reference's expression.
+#[derive(Clone, Copy)]
+pub(super) struct Rq {
+    bias: i32,
+    mult: i64,
+    left: u32,
+    right: u32,
+    mask: i32,
+    half: i32,
+    zp: i32,
+    lo: i32,
+}
+
+impl Rq {
+    /// The constants of output channel `co` of `p` (`lo`: -128, or `zp_out` with ReLU).
+    pub(super) fn new(p: &ConvI8<'_>, co: usize, lo: i32) -> Self {
+        let shift = p.shift.get(co).copied().unwrap_or(0).clamp(-31, 31);
+        let right = shift.max(0) as u32;
+        let mask = ((1u32 << right) - 1) as i32;
+        Rq {
+            bias: p.bias.get(co).copied().unwrap_or(0),
+            mult: i64::from(p.mult.get(co).copied().unwrap_or(0)),
+            left: (-shift).max(0) as u32,
+            right,
+            mask,
+            half: mask >> 1,
+            zp: p.zp_out,
+            lo,
+        }
+    }
+
+    /// The int8 output of the sum `acc`.
+    #[inline(always)]
+    pub(super) fn apply(&self, acc: i32) -> i8 {
+        let mut v = acc.saturating_add(self.bias);
+        if self.left > 0 {
+            v = (i64::from(v) << self.left).clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32;
+        }
+        let hm = ((i64::from(v) * self.mult + (1 << 30)) >> 31) as i32;
+        let q = (hm >> self.right) + i32::from((hm & self.mask) > self.half + i32::from(hm < 0));
+        q.saturating_add(self.zp).max(self.lo).min(127) as i8
+    }
+}
+
+/// Where one row chunk's outputs go: `out[co][obase + z0 + ..n]` for the output channels.
+struct RowOut<'o, 'p> {
+    out: &'o mut [i8],
+    p: &'p ConvI8<'p>,
+    cout: usize,
+    out_vox: usize,
+    lo: i32,
+}
+
+impl RowOut<'_, '_> {
+    /// Requantizes and writes the sums `acc` of output-channel pair `q` for the outputs
+    /// `start..start + n` (`start = obase + z0`; outputs past `n` and channels past `cout`
+    /// are dropped).
+    fn write(&mut self, q: usize, start: usize, n: usize, acc: &[[i32; 4]]) {
+        for (j, co) in [2 * q, 2 * q + 1].into_iter().enumerate() {
+            if co >= self.cout {
+                continue;
+            }
+            let rq = Rq::new(self.p, co, self.lo);
+            let at = co * self.out_vox + start;
+            let Some(row) = self.out.get_mut(at..at + n) else {
+                continue;
+            };
+            let mut it = row.chunks_mut(2).zip(acc);
+            for (o, a) in &mut it {
+                if let Some(d) = o.first_mut() {
+                    *d = rq.apply(a[j]);
+                }
+                if let Some(d) = o.get_mut(1) {
+                    *d = rq.apply(a[2 + j]);
+                }
+            }
+        }
+    }
+}
+
+/// Runs [`dot_rows`] for every output-channel pair `q0..q1` over the outputs `z0..z0 + n` of
+/// one row (entries of `buf` relative to output `z0`) and writes them through `dst` at
+/// `start = obase + z0`.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn compute<const S: usize, const D: usize>(
+    buf: &[u32],
+    groups: &[Group],
+    wpk: &[u32],
+    (q0, q1): (usize, usize),
+    pair_words: usize,
+    t_len: usize,
+    (start, n): (usize, usize),
+    accs: &mut [[i32; 4]; MAX_PAIRS],
+    dst: &mut RowOut<'_, '_>,
+) {
+    let np = n.div_ceil(2).min(MAX_PAIRS);
+    for q in q0..q1 {
+        let Some(w_q) = wpk.get((q - q0) * pair_words..(q - q0 + 1) * pair_words) else {
+            continue;
+        };
+        let Some(acc) = accs.get_mut(..np) else {
+            continue;
+        };
+        dot_rows::<S, D>(buf, groups, w_q, t_len, acc);
+        dst.write(q, start, n, acc);
+    }
+}
+
+/// The sums of one output-channel pair (packed weights `w`, 6 words per segment) at every
+/// output pair `j` of `acc` (outputs `2 j, 2 j + 1`, first entry `2 S j` of each segment):
+/// `[acc(z, a), acc(z, a + 1), acc(z + 1, a), acc(z + 1, a + 1)]`, over the `groups`
+/// (`(first entry, first weight, segments)`, consecutive segments `t_len` entries apart).
 ///
 /// The hot loop of the M7 convs (about one instruction per MAC): 4 accumulators, 2 pointers
-/// and a count in registers. Returns zeros when the slices are shorter than the loop needs
-/// (never, by [`plan`]).
+/// and a count in registers. Every group's reads are checked against the slices first; a
+/// group that would read outside them (never, by [`plan`]) is left out.
 #[inline(never)]
-fn dot_2x2<const S: usize, const D: usize>(
-    band: &[u32],
-    x0: usize,
-    t_len: usize,
+fn dot_rows<const S: usize, const D: usize>(
+    buf: &[u32],
+    groups: &[Group],
     w: &[u32],
-    nseg: usize,
-) -> [i32; 4] {
-    // Last entry read: x0 + (nseg - 1) t_len + S + 2 D; last weight: 6 nseg - 1.
-    let need_x = nseg
-        .checked_sub(1)
-        .and_then(|n| n.checked_mul(t_len))
-        .and_then(|n| n.checked_add(x0 + S + 2 * D));
-    match need_x {
-        Some(last) if last < band.len() && 6 * nseg <= w.len() => {}
-        _ => return [0; 4],
-    }
-    let (mut a0, mut a1, mut a2, mut a3) = (0i32, 0i32, 0i32, 0i32);
-    let mut xp = band.as_ptr().wrapping_add(x0);
-    let mut wp = w.as_ptr();
-    for _ in 0..nseg {
-        // SAFETY: checked above: the segment's entries xp[0..=S + 2 D] and its weights
-        // wp[0..6] lie inside `band` and `w` for every one of the `nseg` segments.
-        unsafe {
-            let (p0, q0) = (*xp, *xp.add(S));
-            let (wa, wb) = (*wp, *wp.add(1));
-            a0 = smlad(p0, wa, a0);
-            a1 = smlad(p0, wb, a1);
-            a2 = smlad(q0, wa, a2);
-            a3 = smlad(q0, wb, a3);
-            let (p1, q1) = (*xp.add(D), *xp.add(S + D));
-            let (wa, wb) = (*wp.add(2), *wp.add(3));
-            a0 = smlad(p1, wa, a0);
-            a1 = smlad(p1, wb, a1);
-            a2 = smlad(q1, wa, a2);
-            a3 = smlad(q1, wb, a3);
-            let (p2, q2) = (*xp.add(2 * D), *xp.add(S + 2 * D));
-            let (wa, wb) = (*wp.add(4), *wp.add(5));
-            a0 = smlad(p2, wa, a0);
-            a1 = smlad(p2, wb, a1);
-            a2 = smlad(q2, wa, a2);
-            a3 = smlad(q2, wb, a3);
+    t_len: usize,
+    acc: &mut [[i32; 4]],
+) {
+    let np = acc.len();
+    let reach = (S * 2 * np.saturating_sub(1) + S + 2 * D) as isize;
+    let ok = |&(x, wo, n): &Group| -> bool {
+        let last_x = n.checked_sub(1).map(|m| x + m * t_len + reach as usize);
+        n == 0 || (last_x.is_some_and(|l| l < buf.len()) && wo + 6 * n <= w.len())
+    };
+    for (j, a) in acc.iter_mut().enumerate() {
+        let mut sums = [0i32; 4];
+        for &(x, wo, n) in groups.iter().filter(|g| g.2 > 0 && ok(g)) {
+            let xp = buf.as_ptr().wrapping_add(x + 2 * S * j);
+            let wp = w.as_ptr().wrapping_add(wo);
+            // SAFETY: `ok` checked that the group's last segment's entries up to
+            // `2 S j + S + 2 D` (j < np) and its weights up to `wo + 6 n` lie inside `buf`
+            // and `w` (every earlier segment lies before them), and n >= 1.
+            sums = unsafe { segments_2x2::<S, D>(xp, wp, n, t_len, sums) };
         }
-        xp = xp.wrapping_add(t_len);
-        wp = wp.wrapping_add(6);
+        *a = sums;
     }
-    [a0, a1, a2, a3]
 }
 
 #[cfg(test)]

@@ -42,6 +42,109 @@ pub(crate) fn pair(lo: i16, hi: i16) -> u32 {
     u32::from(lo as u16) | (u32::from(hi as u16) << 16)
 }
 
+/// The conv's inner loop: adds to `acc = [acc(z, a), acc(z, b), acc(z + 1, a), acc(z + 1, b)]`
+/// the products of `n` consecutive segments (`t_len` words apart, from `x`) with their packed
+/// weights (6 words each, from `w`): per segment and tap `k`, the entries `x[D k]` (output z)
+/// and `x[S + D k]` (output z + 1) times the weight pairs `w[2 k]` (channel a) and
+/// `w[2 k + 1]` (channel b).
+///
+/// On Armv7E-M this is one loop of inline assembly: 6 `LDR`, 3 `LDRD` (post-indexed), 12
+/// `SMLAD` and 3 loop instructions per segment, about one instruction per MAC, with every
+/// value in a register (the compiler's own code spilled accumulators to the stack).
+///
+/// # Safety
+///
+/// For every segment `s < n`, `x + s t_len + [0, S + 2 D]` and `w + 6 s + [0, 6)` must be
+/// readable `u32`s (aligned), and `n >= 1`.
+#[inline(always)]
+pub(crate) unsafe fn segments_2x2<const S: usize, const D: usize>(
+    x: *const u32,
+    w: *const u32,
+    n: usize,
+    t_len: usize,
+    acc: [i32; 4],
+) -> [i32; 4] {
+    #[cfg(target_arch = "arm")]
+    {
+        let [mut a0, mut a1, mut a2, mut a3] = acc;
+        // SAFETY: the caller guarantees every address read (see above); the loop runs n >= 1
+        // times and writes only the named registers.
+        unsafe {
+            core::arch::asm!(
+                "2:",
+                "ldr {x0}, [{xp}]",
+                "ldr {x1}, [{xp}, #{o_s}]",
+                "ldrd {wa}, {wb}, [{wp}], #8",
+                "smlad {a0}, {x0}, {wa}, {a0}",
+                "smlad {a1}, {x0}, {wb}, {a1}",
+                "smlad {a2}, {x1}, {wa}, {a2}",
+                "smlad {a3}, {x1}, {wb}, {a3}",
+                "ldr {x0}, [{xp}, #{o_d}]",
+                "ldr {x1}, [{xp}, #{o_sd}]",
+                "ldrd {wa}, {wb}, [{wp}], #8",
+                "smlad {a0}, {x0}, {wa}, {a0}",
+                "smlad {a1}, {x0}, {wb}, {a1}",
+                "smlad {a2}, {x1}, {wa}, {a2}",
+                "smlad {a3}, {x1}, {wb}, {a3}",
+                "ldr {x0}, [{xp}, #{o_2d}]",
+                "ldr {x1}, [{xp}, #{o_s2d}]",
+                "ldrd {wa}, {wb}, [{wp}], #8",
+                "smlad {a0}, {x0}, {wa}, {a0}",
+                "smlad {a1}, {x0}, {wb}, {a1}",
+                "smlad {a2}, {x1}, {wa}, {a2}",
+                "smlad {a3}, {x1}, {wb}, {a3}",
+                "add {xp}, {xp}, {ts}",
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                xp = inout(reg) x => _,
+                wp = inout(reg) w => _,
+                n = inout(reg) n => _,
+                ts = in(reg) t_len * 4,
+                a0 = inout(reg) a0,
+                a1 = inout(reg) a1,
+                a2 = inout(reg) a2,
+                a3 = inout(reg) a3,
+                x0 = out(reg) _,
+                x1 = out(reg) _,
+                wa = out(reg) _,
+                wb = out(reg) _,
+                o_s = const 4 * S,
+                o_d = const 4 * D,
+                o_sd = const 4 * (S + D),
+                o_2d = const 8 * D,
+                o_s2d = const 4 * (S + 2 * D),
+                options(nostack, readonly),
+            );
+        }
+        [a0, a1, a2, a3]
+    }
+    #[cfg(not(target_arch = "arm"))]
+    {
+        let [mut a0, mut a1, mut a2, mut a3] = acc;
+        let (mut xp, mut wp) = (x, w);
+        for _ in 0..n {
+            for k in 0..3 {
+                // SAFETY: the caller guarantees these reads (see above).
+                let (p, q, wa, wb) = unsafe {
+                    (
+                        *xp.add(D * k),
+                        *xp.add(S + D * k),
+                        *wp.add(2 * k),
+                        *wp.add(2 * k + 1),
+                    )
+                };
+                a0 = smlad(p, wa, a0);
+                a1 = smlad(p, wb, a1);
+                a2 = smlad(q, wa, a2);
+                a3 = smlad(q, wb, a3);
+            }
+            xp = xp.wrapping_add(t_len);
+            wp = wp.wrapping_add(6);
+        }
+        [a0, a1, a2, a3]
+    }
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {

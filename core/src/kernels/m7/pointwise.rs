@@ -12,7 +12,7 @@
 
 use super::dsp::{pair, smlad};
 use crate::kernels::reference_i8::uniform_multiplier;
-use crate::kernels::requant::requantize_i8;
+use super::conv::Rq;
 use crate::kernels::{ConvI8, FusionInput, OUTSIDE};
 
 /// Most input-channel pairs of a voxel.
@@ -122,10 +122,13 @@ fn pack(w: &[i8], cin: usize, cout: usize, broken: bool, out: &mut [u32]) {
     }
 }
 
+/// Most output channels (classes) of a call: the per-channel constants live on the stack.
+const MAX_COUT: usize = 64;
+
 /// True when the call fits the stack buffers.
 fn fits(cin: usize, cout: usize) -> bool {
     let cp = cin.div_ceil(2);
-    cp <= MAX_CP && cout.checked_mul(cp).is_some_and(|n| n <= WPACK)
+    cp <= MAX_CP && cout <= MAX_COUT && cout.checked_mul(cp).is_some_and(|n| n <= WPACK)
 }
 
 /// The dot products of two voxels' pairs with one output channel's packed weights.
@@ -170,18 +173,20 @@ pub(super) fn conv(inp: &Inputs<'_>, p: &ConvI8<'_>, broken: bool, out: &mut [i8
     let mut wpk = [0u32; WPACK];
     pack(p.weights, cin, cout, broken, &mut wpk);
     let lo = if p.relu { p.zp_out } else { -128 };
+    let mut rq = [Rq::new(p, 0, lo); MAX_COUT];
+    for (co, r) in rq.iter_mut().enumerate().take(cout) {
+        *r = Rq::new(p, co, lo);
+    }
     voxel_pairs(inp, |v, x0, x1| {
-        for (co, w) in wpk.chunks_exact(cp.max(1)).take(cout).enumerate() {
+        for ((co, w), r) in wpk.chunks_exact(cp.max(1)).take(cout).enumerate().zip(&rq) {
             let (s0, s1) = dot2(x0, x1, w);
-            let b = p.bias.get(co).copied().unwrap_or(0);
-            let m = p.mult.get(co).copied().unwrap_or(0);
-            let s = p.shift.get(co).copied().unwrap_or(0);
-            if let Some(o) = out.get_mut(co * vox + v) {
-                *o = requantize_i8(s0.saturating_add(b), m, s, p.zp_out, lo);
-            }
-            if v + 1 < vox {
-                if let Some(o) = out.get_mut(co * vox + v + 1) {
-                    *o = requantize_i8(s1.saturating_add(b), m, s, p.zp_out, lo);
+            if let Some(o) = out.get_mut(co * vox + v..(co * vox + v + 2).min((co + 1) * vox)) {
+                let mut it = o.iter_mut();
+                if let Some(d) = it.next() {
+                    *d = r.apply(s0);
+                }
+                if let Some(d) = it.next() {
+                    *d = r.apply(s1);
                 }
             }
         }
@@ -254,37 +259,25 @@ pub(super) fn class_argmax(
         *m_e = (i64::from(m), e);
         *sc = m as f32 * f32::from_bits((e + 127) << 23);
     }
+    let mut logits = [[0i32; 2]; MAX_COUT];
     voxel_pairs(inp, |v, x0, x1| {
+        for ((co, w), l) in wpk
+            .chunks_exact(cp.max(1))
+            .take(cout)
+            .enumerate()
+            .zip(logits.iter_mut())
+        {
+            let (s0, s1) = dot2(x0, x1, w);
+            *l = [logit(co, s0), logit(co, s1)];
+        }
+        let ls = logits.get(..cout).unwrap_or(&[]);
         let mut arg = [0u8; 2];
-        if uniform {
-            // The keys order like the logits.
-            let mut best = [i32::MIN; 2];
-            for (co, w) in wpk.chunks_exact(cp.max(1)).take(cout).enumerate() {
-                let (s0, s1) = dot2(x0, x1, w);
-                for ((b, a), l) in best.iter_mut().zip(arg.iter_mut()).zip([s0, s1]) {
-                    let l = logit(co, l);
-                    if co == 0 || l > *b {
-                        *b = l;
-                        *a = co as u8;
-                    }
-                }
-            }
-        } else {
-            // Best (f32 key, exact key, exponent) of both voxels.
-            let mut best = [(0f32, 0i64, 0u32); 2];
-            for (co, w) in wpk.chunks_exact(cp.max(1)).take(cout).enumerate() {
-                let (s0, s1) = dot2(x0, x1, w);
-                let (m, e) = me.get(co).copied().unwrap_or((0, 0));
-                let sc = scale.get(co).copied().unwrap_or(0.0);
-                for ((b, a), l) in best.iter_mut().zip(arg.iter_mut()).zip([s0, s1]) {
-                    let l = logit(co, l);
-                    let (kf, k) = (l as f32 * sc, i64::from(l) * m);
-                    if co == 0 || gt_filtered(kf, k, e, b) {
-                        *b = (kf, k, e);
-                        *a = co as u8;
-                    }
-                }
-            }
+        for (j, a) in arg.iter_mut().enumerate() {
+            *a = if uniform {
+                argmax_plain(ls, j)
+            } else {
+                argmax_keys(ls, j, &me, &scale)
+            };
         }
         if let Some(d) = labels.get_mut(v) {
             *d = arg[0];
@@ -298,14 +291,46 @@ pub(super) fn class_argmax(
     true
 }
 
-/// Whether the key `k 2^e` (f32 approximation `kf`) beats the best `b`: decided in f32 when
-/// the two approximations differ by more than their error bound, else exactly by [`key_gt`].
+/// The first class with the largest logit `ls[c][j]` (all classes share one multiplier).
+#[inline(always)]
+fn argmax_plain(ls: &[[i32; 2]], j: usize) -> u8 {
+    let (mut best, mut arg) = (i32::MIN, 0u8);
+    for (c, l) in ls.iter().enumerate() {
+        let l = l[j];
+        if c == 0 || l > best {
+            best = l;
+            arg = c as u8;
+        }
+    }
+    arg
+}
+
+/// The first class with the largest key `ls[c][j] mult[c] 2^e[c]` (`me`), compared in f32
+/// (`scale`) where the estimates are far enough apart and exactly otherwise
+/// ([`gt_filtered`]).
+#[inline(always)]
+fn argmax_keys(ls: &[[i32; 2]], j: usize, me: &[(i64, u32); 256], scale: &[f32; 256]) -> u8 {
+    let mut best = (0f32, 0i32, 0usize);
+    for (c, ((l, &sc), _)) in ls.iter().zip(scale.iter()).zip(me.iter()).enumerate() {
+        let l = l[j];
+        let kf = l as f32 * sc;
+        if c == 0 || gt_filtered(kf, l, c, &best, me) {
+            best = (kf, l, c);
+        }
+    }
+    best.2 as u8
+}
+
+/// Whether the key of logit `l` of class `c` (f32 estimate `kf`) beats the best `(f32
+/// estimate, logit, class)` `b`: decided in f32 when the two estimates differ by more than
+/// their error bound, else exactly by [`key_gt`] on the i64 products (`me`: each class's
+/// multiplier and exponent).
 ///
-/// Each approximation is within a relative `2^-22` of its key (three f32 roundings of at most
+/// Each estimate is within a relative `2^-22` of its key (three f32 roundings of at most
 /// `2^-24` each: the logit, the multiplier, the product; `2^e` is exact), so a difference
 /// beyond `2^-18 (|kf| + |b|)` has the sign of the exact difference.
 #[inline(always)]
-fn gt_filtered(kf: f32, k: i64, e: u32, b: &(f32, i64, u32)) -> bool {
+fn gt_filtered(kf: f32, l: i32, c: usize, b: &(f32, i32, usize), me: &[(i64, u32); 256]) -> bool {
     let d = kf - b.0;
     let tol = (kf.abs() + b.0.abs()) * (1.0 / 262_144.0);
     if d > tol {
@@ -313,7 +338,9 @@ fn gt_filtered(kf: f32, k: i64, e: u32, b: &(f32, i64, u32)) -> bool {
     } else if d < -tol {
         false
     } else {
-        key_gt(k, e, b.1, b.2)
+        let (m1, e1) = me.get(c).copied().unwrap_or((0, 0));
+        let (m2, e2) = me.get(b.2).copied().unwrap_or((0, 0));
+        key_gt(i64::from(l) * m1, e1, i64::from(b.1) * m2, e2)
     }
 }
 
