@@ -2,23 +2,29 @@
 //! `f1`/`f2` (two inputs, the second dense, gathered through the warp map or broadcast) and
 //! the class conv fused with the argmax (`docs/kernels.md`, "Cortex-M7 DSP kernels").
 //!
-//! Per voxel the input channels are widened to i16 with the zero point subtracted and packed
-//! two by two into [`pair`]s (a gathered voxel outside the source volume, a real zero, packs
-//! 0); the weights of each output channel are packed the same way once per call. One `SMLAD`
-//! then adds two channels' products; two voxels share every weight load. The bias is added
-//! saturating and the sum requantized exactly as the reference does, so the bits are the
-//! reference's. The class argmax compares the reference's keys `(acc mult) 2^(S - shift)`
-//! exactly in 64-bit arithmetic ([`key_gt`]) instead of i128.
+//! The input channels of a block of 16 voxels are widened to i16 with the zero point
+//! subtracted and packed two by two into [`pair`]s, plane by plane (a gathered voxel outside
+//! the source volume, a real zero, packs 0); the weights of each output channel are packed the
+//! same way once per call. One `SMLAD` then adds two channels' products. The number of channel
+//! pairs is a compile-time constant of the loops (1, 2, 4, 8, 16 or 32; a count in between is
+//! padded with zero pairs), so the per-voxel dot products are straight-line code. The bias is
+//! added saturating and the sum requantized exactly as the reference does ([`Rq`]), so the
+//! bits are the reference's. The class argmax compares the reference's keys
+//! `(acc mult) 2^(S - shift)`: in f32 when the estimates are far apart, else exactly in 64-bit
+//! arithmetic ([`key_gt`]) instead of i128.
 
+use super::conv::Rq;
 use super::dsp::{pair, smlad};
 use crate::kernels::reference_i8::uniform_multiplier;
-use super::conv::Rq;
 use crate::kernels::{ConvI8, FusionInput, OUTSIDE};
 
-/// Most input-channel pairs of a voxel.
+/// Voxels whose channel pairs are built at once (channel by channel, along the planes).
+const BLOCK: usize = 16;
+/// Most output channels (classes) of a call: the packed weights and per-channel constants
+/// live on the stack.
+const MAX_COUT: usize = 64;
+/// Most input-channel pairs.
 const MAX_CP: usize = 32;
-/// Words of the packed weights (`cout * ceil(cin / 2)`): 8 KiB on the stack.
-const WPACK: usize = 2048;
 
 /// Where the channels of one voxel come from: the first input `[ca][vox]` and the second.
 #[derive(Clone, Copy)]
@@ -37,25 +43,20 @@ pub(super) struct Inputs<'a> {
     pub zp: i32,
 }
 
-/// Voxels whose channel pairs are built at once (channel by channel, along the planes).
-const BLOCK: usize = 16;
-
 impl Inputs<'_> {
-    /// The pairs of voxels `v0..v0 + n` (`n <= BLOCK`) as `x[j * cp + i]` = channels
-    /// `(2 i, 2 i + 1)` of voxel `v0 + j`, built one input plane at a time (lengths checked by
-    /// the caller's kernel checks; an index outside a slice reads a real zero).
-    fn block(&self, v0: usize, n: usize, x: &mut [u32; BLOCK * MAX_CP]) {
-        let cp = self.cin().div_ceil(2);
+    /// The pairs of voxels `v0..v0 + n` (`n <= BLOCK`): `x[j][i]` = channels `(2 i, 2 i + 1)`
+    /// of voxel `v0 + j` (zero pairs past the input channels), built one input plane at a
+    /// time (lengths checked by the caller's kernel checks; an index outside a slice reads a
+    /// real zero).
+    fn block<const CP: usize>(&self, v0: usize, n: usize, x: &mut [[u32; CP]; BLOCK]) {
         let zp = self.zp as i16;
         let mut lo = [0i16; BLOCK];
         let mut hi = [0i16; BLOCK];
-        for i in 0..cp {
+        for i in 0..CP {
             self.plane(2 * i, v0, n, zp, &mut lo);
             self.plane(2 * i + 1, v0, n, zp, &mut hi);
-            for (j, (&l, &h)) in lo.iter().zip(hi.iter()).enumerate().take(n) {
-                if let Some(d) = x.get_mut(j * cp + i) {
-                    *d = pair(l, h);
-                }
+            for ((xj, &l), &h) in x.iter_mut().zip(lo.iter()).zip(hi.iter()).take(n) {
+                xj[i] = pair(l, h);
             }
         }
     }
@@ -102,95 +103,117 @@ impl Inputs<'_> {
     }
 }
 
-/// The packed weights `[cout][ceil(cin / 2)]` of `w` (`[cout][cin]`) into `out`; `broken`
+/// The packed weights `[cout][CP]` of `w` (`[cout][cin]`, zero pairs past `cin`); `broken`
 /// swaps the lanes of output channel 0 (the deliberately wrong variant).
-fn pack(w: &[i8], cin: usize, cout: usize, broken: bool, out: &mut [u32]) {
-    let cp = cin.div_ceil(2);
+fn pack<const CP: usize>(w: &[i8], cin: usize, cout: usize, broken: bool) -> [[u32; CP]; MAX_COUT] {
     let wt = |co: usize, ci: usize| -> i16 {
         if ci >= cin {
             return 0;
         }
         w.get(co * cin + ci).map_or(0, |&v| i16::from(v))
     };
-    for (j, o) in out.iter_mut().enumerate().take(cout * cp) {
-        let (co, i) = (j / cp.max(1), j % cp.max(1));
-        *o = if broken && co == 0 {
-            pair(wt(co, 2 * i + 1), wt(co, 2 * i))
-        } else {
-            pair(wt(co, 2 * i), wt(co, 2 * i + 1))
-        };
-    }
-}
-
-/// Most output channels (classes) of a call: the per-channel constants live on the stack.
-const MAX_COUT: usize = 64;
-
-/// True when the call fits the stack buffers.
-fn fits(cin: usize, cout: usize) -> bool {
-    let cp = cin.div_ceil(2);
-    cp <= MAX_CP && cout <= MAX_COUT && cout.checked_mul(cp).is_some_and(|n| n <= WPACK)
-}
-
-/// The dot products of two voxels' pairs with one output channel's packed weights.
-#[inline(always)]
-fn dot2(x0: &[u32], x1: &[u32], w: &[u32]) -> (i32, i32) {
-    let (mut a0, mut a1) = (0i32, 0i32);
-    for ((&p0, &p1), &wv) in x0.iter().zip(x1).zip(w) {
-        a0 = smlad(p0, wv, a0);
-        a1 = smlad(p1, wv, a1);
-    }
-    (a0, a1)
-}
-
-/// The voxels two at a time: calls `each(v, pairs of v, pairs of v + 1)` (the second is
-/// voxel `v` again at an odd end; `each` ignores it).
-#[inline(always)]
-fn voxel_pairs(inp: &Inputs<'_>, mut each: impl FnMut(usize, &[u32], &[u32])) {
-    let cp = inp.cin().div_ceil(2);
-    let mut x = [0u32; BLOCK * MAX_CP];
-    for v0 in (0..inp.vox).step_by(BLOCK) {
-        let n = BLOCK.min(inp.vox - v0);
-        inp.block(v0, n, &mut x);
-        for j in (0..n).step_by(2) {
-            let j1 = if j + 1 < n { j + 1 } else { j };
-            let x0 = x.get(j * cp..(j + 1) * cp).unwrap_or(&[]);
-            let x1 = x.get(j1 * cp..(j1 + 1) * cp).unwrap_or(&[]);
-            each(v0 + j, x0, x1);
+    let mut out = [[0u32; CP]; MAX_COUT];
+    for (co, row) in out.iter_mut().enumerate().take(cout) {
+        for (i, o) in row.iter_mut().enumerate() {
+            *o = if broken && co == 0 {
+                pair(wt(co, 2 * i + 1), wt(co, 2 * i))
+            } else {
+                pair(wt(co, 2 * i), wt(co, 2 * i + 1))
+            };
         }
     }
+    out
+}
+
+/// The dot product of one voxel's pairs with one output channel's packed weights.
+#[inline(always)]
+fn dot<const CP: usize>(x: &[u32; CP], w: &[u32; CP]) -> i32 {
+    let mut a = 0i32;
+    for i in 0..CP {
+        a = smlad(x[i], w[i], a);
+    }
+    a
+}
+
+/// The integer logit of class `co < MAX_COUT` for one voxel's pairs `x`: `bias + sum w (x -
+/// zp)` (saturating bias add), with ReLU `max(0, .)`.
+#[inline(always)]
+fn class_logit<const CP: usize>(
+    x: &[u32; CP],
+    wpk: &[[u32; CP]; MAX_COUT],
+    bias: &[i32; MAX_COUT],
+    co: usize,
+    relu: bool,
+) -> i32 {
+    let (w, b) = match (wpk.get(co), bias.get(co)) {
+        (Some(w), Some(&b)) => (w, b),
+        _ => return 0,
+    };
+    let v = dot::<CP>(x, w).saturating_add(b);
+    if relu && v < 0 {
+        0
+    } else {
+        v
+    }
+}
+
+/// Runs `body::<CP>` with the smallest supported pair count `CP >= ceil(cin / 2)`; `false`
+/// when `cin` needs more than [`MAX_CP`] pairs or `cout` exceeds [`MAX_COUT`].
+macro_rules! with_cp {
+    ($cin:expr, $cout:expr, $f:ident($($arg:expr),*)) => {{
+        let cp = $cin.div_ceil(2);
+        if $cout > MAX_COUT || cp > MAX_CP {
+            false
+        } else if cp <= 1 {
+            $f::<1>($($arg),*)
+        } else if cp <= 2 {
+            $f::<2>($($arg),*)
+        } else if cp <= 4 {
+            $f::<4>($($arg),*)
+        } else if cp <= 8 {
+            $f::<8>($($arg),*)
+        } else if cp <= 16 {
+            $f::<16>($($arg),*)
+        } else {
+            $f::<32>($($arg),*)
+        }
+    }};
 }
 
 /// The pointwise or fusion conv `out[co][v] = requant(bias + sum w (x - zp))` over the
 /// channels of `inp` (arguments checked by the caller); `false` (nothing written) when it
 /// does not fit the buffers.
 pub(super) fn conv(inp: &Inputs<'_>, p: &ConvI8<'_>, broken: bool, out: &mut [i8]) -> bool {
+    with_cp!(inp.cin(), p.bias.len(), conv_cp(inp, p, broken, out))
+}
+
+fn conv_cp<const CP: usize>(
+    inp: &Inputs<'_>,
+    p: &ConvI8<'_>,
+    broken: bool,
+    out: &mut [i8],
+) -> bool {
     let (cin, vox) = (inp.cin(), inp.vox);
     let cout = p.bias.len();
-    if !fits(cin, cout) {
-        return false;
-    }
-    let cp = cin.div_ceil(2);
-    let mut wpk = [0u32; WPACK];
-    pack(p.weights, cin, cout, broken, &mut wpk);
+    let wpk = pack::<CP>(p.weights, cin, cout, broken);
     let lo = if p.relu { p.zp_out } else { -128 };
     let mut rq = [Rq::new(p, 0, lo); MAX_COUT];
     for (co, r) in rq.iter_mut().enumerate().take(cout) {
         *r = Rq::new(p, co, lo);
     }
-    voxel_pairs(inp, |v, x0, x1| {
-        for ((co, w), r) in wpk.chunks_exact(cp.max(1)).take(cout).enumerate().zip(&rq) {
-            let (s0, s1) = dot2(x0, x1, w);
-            if let Some(o) = out.get_mut(co * vox + v..(co * vox + v + 2).min((co + 1) * vox)) {
-                let mut it = o.iter_mut();
-                if let Some(d) = it.next() {
-                    *d = r.apply(s0);
-                }
-                if let Some(d) = it.next() {
-                    *d = r.apply(s1);
-                }
+    let mut x = [[0u32; CP]; BLOCK];
+    for v0 in (0..vox).step_by(BLOCK) {
+        let n = BLOCK.min(vox - v0);
+        inp.block::<CP>(v0, n, &mut x);
+        for (co, (w, r)) in wpk.iter().zip(rq.iter()).enumerate().take(cout) {
+            let Some(row) = out.get_mut(co * vox + v0..co * vox + v0 + n) else {
+                continue;
+            };
+            for (o, xj) in row.iter_mut().zip(x.iter()) {
+                *o = r.apply(dot::<CP>(xj, w));
             }
         }
-    });
+    }
     true
 }
 
@@ -231,94 +254,110 @@ pub(super) fn class_argmax(
     broken: bool,
     labels: &mut [u8],
 ) -> bool {
+    with_cp!(inp.cin(), p.bias.len(), class_cp(inp, p, broken, labels))
+}
+
+fn class_cp<const CP: usize>(
+    inp: &Inputs<'_>,
+    p: &ConvI8<'_>,
+    broken: bool,
+    labels: &mut [u8],
+) -> bool {
     let (cin, vox) = (inp.cin(), inp.vox);
     let cout = p.bias.len();
-    if !fits(cin, cout) || cout > 256 {
+    if cout == 0 {
         return false;
     }
-    let cp = cin.div_ceil(2);
-    let mut wpk = [0u32; WPACK];
-    pack(p.weights, cin, cout, broken, &mut wpk);
+    let wpk = pack::<CP>(p.weights, cin, cout, broken);
     let uniform = uniform_multiplier(p);
     let s_max = p.shift.iter().copied().max().unwrap_or(0);
-    let logit = |co: usize, s: i32| -> i32 {
-        let v = s.saturating_add(p.bias.get(co).copied().unwrap_or(0));
-        if p.relu && v < 0 {
-            0
-        } else {
-            v
-        }
-    };
-    // Per class: the key's multiplier and exponent, and the key's scale as an f32
+    // Per class: the bias, the key's multiplier and exponent, and the key's scale as an f32
     // (`mult 2^e`, exact up to the rounding of `mult`) for the fast comparison.
-    let mut me = [(0i64, 0u32); 256];
-    let mut scale = [0f32; 256];
-    for (co, (m_e, sc)) in me.iter_mut().zip(scale.iter_mut()).enumerate().take(cout) {
+    let mut bias = [0i32; MAX_COUT];
+    let mut me = [(0i64, 0u32); MAX_COUT];
+    let mut scale = [0f32; MAX_COUT];
+    for (co, ((b, m_e), sc)) in bias
+        .iter_mut()
+        .zip(me.iter_mut())
+        .zip(scale.iter_mut())
+        .enumerate()
+        .take(cout)
+    {
+        *b = p.bias.get(co).copied().unwrap_or(0);
         let m = p.mult.get(co).copied().unwrap_or(0);
         let e = (s_max - p.shift.get(co).copied().unwrap_or(0)).clamp(0, 62) as u32;
         *m_e = (i64::from(m), e);
         *sc = m as f32 * f32::from_bits((e + 127) << 23);
     }
-    let mut logits = [[0i32; 2]; MAX_COUT];
-    voxel_pairs(inp, |v, x0, x1| {
-        for ((co, w), l) in wpk
-            .chunks_exact(cp.max(1))
-            .take(cout)
-            .enumerate()
-            .zip(logits.iter_mut())
-        {
-            let (s0, s1) = dot2(x0, x1, w);
-            *l = [logit(co, s0), logit(co, s1)];
+    let relu = p.relu;
+    // Exact i64 keys when they cannot overflow: the key of class c is `l m_c 2^e_c`, i.e. up
+    // to the common factor `2^e_min` the product `l M_c` with `M_c = m_c 2^(e_c - e_min)`;
+    // with `|l| <= |bias| + 255 sum |w|` (saturation only lowers it) every product below
+    // 2^62 fits, and comparing the products is comparing the keys.
+    let e_min = me.iter().take(cout).map(|&(_, e)| e).min().unwrap_or(0);
+    let mut big = [0i64; MAX_COUT];
+    let mut fits64 = !uniform;
+    for (co, (b, &(m, e))) in big.iter_mut().zip(me.iter()).enumerate().take(cout) {
+        let d = e - e_min;
+        let sum_w: i64 = p
+            .weights
+            .get(co * cin..(co + 1) * cin)
+            .unwrap_or(&[])
+            .iter()
+            .map(|&w| i64::from(w).abs())
+            .sum();
+        let bound = i64::from(bias[co]).abs() + 255 * sum_w;
+        let scaled = if d < 31 { Some(m << d) } else { None };
+        match scaled.and_then(|sm| sm.checked_mul(bound.max(1))) {
+            Some(prod) if prod < (1i64 << 62) => *b = m << d,
+            _ => fits64 = false,
         }
-        let ls = logits.get(..cout).unwrap_or(&[]);
-        let mut arg = [0u8; 2];
-        for (j, a) in arg.iter_mut().enumerate() {
-            *a = if uniform {
-                argmax_plain(ls, j)
+    }
+    let mut x = [[0u32; CP]; BLOCK];
+    for v0 in (0..vox).step_by(BLOCK) {
+        let n = BLOCK.min(vox - v0);
+        inp.block::<CP>(v0, n, &mut x);
+        let Some(lab) = labels.get_mut(v0..v0 + n) else {
+            continue;
+        };
+        for (d, xj) in lab.iter_mut().zip(x.iter()) {
+            // Class 0 starts the search; later classes replace it only when strictly larger.
+            let logit = |co: usize| -> i32 { class_logit::<CP>(xj, &wpk, &bias, co, relu) };
+            let l0 = logit(0);
+            let mut arg = 0usize;
+            if fits64 {
+                let mut best = i64::from(l0) * big[0];
+                for co in 1..cout.min(MAX_COUT) {
+                    let k = i64::from(logit(co)) * big[co];
+                    if k > best {
+                        best = k;
+                        arg = co;
+                    }
+                }
+            } else if uniform {
+                let mut best = l0;
+                for co in 1..cout.min(MAX_COUT) {
+                    let l = logit(co);
+                    if l > best {
+                        best = l;
+                        arg = co;
+                    }
+                }
             } else {
-                argmax_keys(ls, j, &me, &scale)
-            };
-        }
-        if let Some(d) = labels.get_mut(v) {
-            *d = arg[0];
-        }
-        if v + 1 < vox {
-            if let Some(d) = labels.get_mut(v + 1) {
-                *d = arg[1];
+                let mut best = (l0 as f32 * scale[0], l0, 0usize);
+                for co in 1..cout.min(MAX_COUT) {
+                    let l = logit(co);
+                    let kf = l as f32 * scale[co];
+                    if gt_filtered(kf, l, co, &best, &me) {
+                        best = (kf, l, co);
+                    }
+                }
+                arg = best.2;
             }
+            *d = arg as u8;
         }
-    });
+    }
     true
-}
-
-/// The first class with the largest logit `ls[c][j]` (all classes share one multiplier).
-#[inline(always)]
-fn argmax_plain(ls: &[[i32; 2]], j: usize) -> u8 {
-    let (mut best, mut arg) = (i32::MIN, 0u8);
-    for (c, l) in ls.iter().enumerate() {
-        let l = l[j];
-        if c == 0 || l > best {
-            best = l;
-            arg = c as u8;
-        }
-    }
-    arg
-}
-
-/// The first class with the largest key `ls[c][j] mult[c] 2^e[c]` (`me`), compared in f32
-/// (`scale`) where the estimates are far enough apart and exactly otherwise
-/// ([`gt_filtered`]).
-#[inline(always)]
-fn argmax_keys(ls: &[[i32; 2]], j: usize, me: &[(i64, u32); 256], scale: &[f32; 256]) -> u8 {
-    let mut best = (0f32, 0i32, 0usize);
-    for (c, ((l, &sc), _)) in ls.iter().zip(scale.iter()).zip(me.iter()).enumerate() {
-        let l = l[j];
-        let kf = l as f32 * sc;
-        if c == 0 || gt_filtered(kf, l, c, &best, me) {
-            best = (kf, l, c);
-        }
-    }
-    best.2 as u8
 }
 
 /// Whether the key of logit `l` of class `c` (f32 estimate `kf`) beats the best `(f32
@@ -330,7 +369,13 @@ fn argmax_keys(ls: &[[i32; 2]], j: usize, me: &[(i64, u32); 256], scale: &[f32; 
 /// `2^-24` each: the logit, the multiplier, the product; `2^e` is exact), so a difference
 /// beyond `2^-18 (|kf| + |b|)` has the sign of the exact difference.
 #[inline(always)]
-fn gt_filtered(kf: f32, l: i32, c: usize, b: &(f32, i32, usize), me: &[(i64, u32); 256]) -> bool {
+fn gt_filtered(
+    kf: f32,
+    l: i32,
+    c: usize,
+    b: &(f32, i32, usize),
+    me: &[(i64, u32); MAX_COUT],
+) -> bool {
     let d = kf - b.0;
     let tol = (kf.abs() + b.0.abs()) * (1.0 / 262_144.0);
     if d > tol {
