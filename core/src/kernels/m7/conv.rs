@@ -22,7 +22,7 @@
 //! added saturating and the result requantized by `requant::requantize_i8` itself. Bit-exact
 //! with `reference_i8` by construction; the conformance suite checks it on every shape.
 
-use super::dsp::{pair, segments_2x2};
+use super::dsp::{interleave_rows, pair, segments_2x2};
 use crate::kernels::shapes::{Axis, ConvCall, Geom, TapTable};
 use crate::kernels::{ConvI8, RowWindow, MAX_K};
 
@@ -161,6 +161,7 @@ fn segment(
     i0: usize,
     i1: usize,
     t0: usize,
+    clear: bool,
     seg: &mut [u32],
 ) {
     let [a0, a1, a2] = g.ax;
@@ -177,9 +178,11 @@ fn segment(
     let first = t0.saturating_sub(a2.pad);
     let mid_n = n2.saturating_sub(first).min(t_len - head_n);
     let (head, rest) = seg.split_at_mut(head_n);
-    head.fill(0);
     let (mid, tail) = rest.split_at_mut(mid_n);
-    tail.fill(0);
+    if clear {
+        head.fill(0);
+        tail.fill(0);
+    }
     let r0 = row(2 * i).get(first..).unwrap_or(&[]);
     let r1 = row(2 * i + 1).get(first..).unwrap_or(&[]);
     if r0.len() < mid_n {
@@ -189,9 +192,7 @@ fn segment(
             *d = pair(i16::from(x) - zp, 0);
         }
     } else {
-        for ((d, &x), &y) in mid.iter_mut().zip(r0).zip(r1) {
-            *d = pair(i16::from(x) - zp, i16::from(y) - zp);
-        }
+        interleave_rows(mid, r0, r1, zp);
     }
 }
 
@@ -290,9 +291,11 @@ fn run<const S: usize, const D: usize>(
                             else {
                                 continue;
                             };
-                            match y {
-                                Some(y) => segment(g, input, zp, i, x0, y, 0, seg),
-                                None => seg.fill(0),
+                            // The buffer starts zeroed and the slab writes only the input
+                            // entries of real rows, so padding entries and padding rows stay
+                            // real zeros without being cleared again.
+                            if let Some(y) = y {
+                                segment(g, input, zp, i, x0, y, 0, false, seg);
                             }
                         }
                     }
@@ -353,7 +356,7 @@ fn run<const S: usize, const D: usize>(
                                     let Some(seg) = segs.next() else { break };
                                     match (x0, x1) {
                                         (Some(x0), Some(x1)) => {
-                                            segment(g, input, zp, i, x0, x1, S * z0, seg)
+                                            segment(g, input, zp, i, x0, x1, S * z0, true, seg)
                                         }
                                         _ => seg.fill(0),
                                     }
@@ -421,9 +424,38 @@ impl Rq {
         if self.left > 0 {
             v = (i64::from(v) << self.left).clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32;
         }
+        self.finish(v)
+    }
+
+    /// True when [`Self::apply_fast`] gives this channel's values: no left shift and a right
+    /// shift in `1..=22` (every conv of a trained model).
+    fn fast(&self) -> bool {
+        self.left == 0 && (1..=22).contains(&self.right)
+    }
+
+    /// [`Self::apply`] for a [`Self::fast`] channel, with the rounding right shift written as
+    /// gemmlowp's identity `(x + 2^(r-1) - [x < 0]) >> r` (round half away from zero). The
+    /// addition saturates; where it does (`x > 2^31 - 2^(r-1)`), both this and the exact
+    /// quotient are at least `2^(31-r) - 1 >= 511` and clamp to 127 alike.
+    #[inline(always)]
+    fn apply_fast(&self, acc: i32) -> i8 {
+        let v = acc.saturating_add(self.bias);
+        let hm = ((i64::from(v) * self.mult + (1 << 30)) >> 31) as i32;
+        let t = hm.saturating_add(1 << (self.right - 1)) + (hm >> 31);
+        (t >> self.right)
+            .saturating_add(self.zp)
+            .clamp(-128, 127)
+            .max(self.lo) as i8
+    }
+
+    /// The high multiply, the rounding right shift and the clamp of `v` (the bias added).
+    #[inline(always)]
+    fn finish(&self, v: i32) -> i8 {
         let hm = ((i64::from(v) * self.mult + (1 << 30)) >> 31) as i32;
         let q = (hm >> self.right) + i32::from((hm & self.mask) > self.half + i32::from(hm < 0));
-        q.saturating_add(self.zp).max(self.lo).min(127) as i8
+        // Clamping to the int8 range first (one SSAT) then at `lo >= -128` is the reference's
+        // `max(lo).min(127)`.
+        q.saturating_add(self.zp).clamp(-128, 127).max(self.lo) as i8
     }
 }
 
@@ -450,16 +482,30 @@ impl RowOut<'_, '_> {
             let Some(row) = self.out.get_mut(at..at + n) else {
                 continue;
             };
-            let mut it = row.chunks_mut(2).zip(acc);
-            for (o, a) in &mut it {
-                if let Some(d) = o.first_mut() {
-                    *d = rq.apply(a[j]);
-                }
-                if let Some(d) = o.get_mut(1) {
-                    *d = rq.apply(a[2 + j]);
-                }
+            if rq.fast() {
+                write_row(row, acc, j, |a| rq.apply_fast(a));
+            } else {
+                write_row(row, acc, j, |a| rq.apply(a));
             }
         }
+    }
+}
+
+/// `row[2 k] = f(acc[k][j])`, `row[2 k + 1] = f(acc[k][2 + j])`: one output channel's
+/// outputs from the sums of its pair (`j`: 0 for channel a, 1 for b).
+#[inline(always)]
+fn write_row(row: &mut [i8], acc: &[[i32; 4]], j: usize, f: impl Fn(i32) -> i8) {
+    let (j0, j1) = (j & 1, 2 + (j & 1));
+    let mut pairs = row.chunks_exact_mut(2);
+    let mut sums = acc.iter();
+    for (o, a) in (&mut pairs).zip(&mut sums) {
+        if let [o0, o1] = o {
+            *o0 = f(a[j0]);
+            *o1 = f(a[j1]);
+        }
+    }
+    if let (Some(o), Some(a)) = (pairs.into_remainder().first_mut(), sums.next()) {
+        *o = f(a[j0]);
     }
 }
 
@@ -535,6 +581,65 @@ mod tests {
     use crate::config::{LayerId, LAYERS, SLCF_T};
     use crate::kernels::conformance::layer_input;
     use crate::kernels::{Conv2dShape, Conv3dShape};
+
+    /// The fast requantization equals the reference's wherever it is used.
+    #[test]
+    fn fast_requantization_is_the_reference() {
+        use crate::kernels::conformance::Rng;
+        use crate::kernels::requant::requantize_i8;
+        let mut r = Rng::new(0x5eed_f457);
+        let edges = [
+            i32::MIN,
+            i32::MIN + 1,
+            -(1 << 30),
+            -1,
+            0,
+            1,
+            1 << 30,
+            i32::MAX - 1,
+            i32::MAX,
+        ];
+        for i in 0..400_000u32 {
+            let shift = r.i32_in(1, 22);
+            let mult = if i % 7 == 0 {
+                i32::MAX
+            } else {
+                r.i32_in(1 << 30, i32::MAX)
+            };
+            let bias = if i % 5 == 0 {
+                edges[r.index(edges.len())]
+            } else {
+                r.i32_in(-(1 << 20), 1 << 20)
+            };
+            let zp = r.i32_in(-128, 127);
+            let lo = if i % 2 == 0 { -128 } else { zp };
+            let acc = match i % 4 {
+                0 => edges[r.index(edges.len())],
+                1 => r.i32_any(),
+                _ => r.i32_in(-(1 << 22), 1 << 22),
+            };
+            let w = [0i8];
+            let (b, m, s) = ([bias], [mult], [shift]);
+            let p = ConvI8 {
+                weights: &w,
+                bias: &b,
+                mult: &m,
+                shift: &s,
+                zp_in: 0,
+                zp_out: zp,
+                relu: lo == zp,
+            };
+            let rq = Rq::new(&p, 0, lo);
+            assert!(rq.fast());
+            let want = requantize_i8(acc.saturating_add(bias), mult, shift, zp, lo);
+            assert_eq!(
+                rq.apply_fast(acc),
+                want,
+                "acc {acc} bias {bias} m {mult} s {shift} zp {zp} lo {lo}"
+            );
+            assert_eq!(rq.apply(acc), want);
+        }
+    }
 
     /// Every 3-tap layer of SLCF-T (the M7's configuration) takes this kernel.
     #[test]

@@ -145,10 +145,92 @@ pub(crate) unsafe fn segments_2x2<const S: usize, const D: usize>(
     }
 }
 
+/// `d[k] = pair(r0[k] - zp, r1[k] - zp)` for every `k < d.len()` (where `r0` or `r1` is
+/// shorter, the rest of `d` is left as it is): two input rows of int8 widened and interleaved
+/// into the pairs the conv loop reads.
+///
+/// On Armv7E-M four entries take one inline-assembly step: two word loads, four `SXTB16`
+/// (sign-extend bytes 0 and 2, or 1 and 3, to two i16 lanes), four `SSUB16` (the zero point
+/// from both lanes, exact: `|x - zp| <= 255`) and four `PKHBT`/`PKHTB` (one lane from each
+/// row); elsewhere the plain loop.
+pub(crate) fn interleave_rows(d: &mut [u32], r0: &[i8], r1: &[i8], zp: i16) {
+    let n = d.len().min(r0.len()).min(r1.len());
+    let (d, r0, r1) = (&mut d[..n], &r0[..n], &r1[..n]);
+    #[cfg(target_arch = "arm")]
+    let done = {
+        let quads = n / 4;
+        if quads > 0 {
+            let z = pair(zp, zp);
+            // SAFETY: the loop reads `4 quads <= n` bytes of `r0` and `r1` (unaligned word
+            // loads, allowed on Armv7-M normal memory) and writes `4 quads` words of `d`.
+            unsafe {
+                core::arch::asm!(
+                    "2:",
+                    "ldr {a}, [{p0}], #4",
+                    "ldr {b}, [{p1}], #4",
+                    "sxtb16 {ae}, {a}",
+                    "sxtb16 {a}, {a}, ror #8",
+                    "sxtb16 {be}, {b}",
+                    "sxtb16 {b}, {b}, ror #8",
+                    "ssub16 {ae}, {ae}, {z}",
+                    "ssub16 {a}, {a}, {z}",
+                    "ssub16 {be}, {be}, {z}",
+                    "ssub16 {b}, {b}, {z}",
+                    "pkhbt {t}, {ae}, {be}, lsl #16",
+                    "str {t}, [{dp}]",
+                    "pkhbt {t}, {a}, {b}, lsl #16",
+                    "str {t}, [{dp}, #4]",
+                    "pkhtb {t}, {be}, {ae}, asr #16",
+                    "str {t}, [{dp}, #8]",
+                    "pkhtb {t}, {b}, {a}, asr #16",
+                    "str {t}, [{dp}, #12]",
+                    "adds {dp}, #16",
+                    "subs {q}, {q}, #1",
+                    "bne 2b",
+                    p0 = inout(reg) r0.as_ptr() => _,
+                    p1 = inout(reg) r1.as_ptr() => _,
+                    dp = inout(reg) d.as_mut_ptr() => _,
+                    q = inout(reg) quads => _,
+                    z = in(reg) z,
+                    a = out(reg) _,
+                    b = out(reg) _,
+                    ae = out(reg) _,
+                    be = out(reg) _,
+                    t = out(reg) _,
+                    options(nostack),
+                );
+            }
+        }
+        4 * quads
+    };
+    #[cfg(not(target_arch = "arm"))]
+    let done = 0;
+    for ((o, &x), &y) in d.iter_mut().zip(r0).zip(r1).skip(done) {
+        *o = pair(i16::from(x) - zp, i16::from(y) - zp);
+    }
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn interleaved_rows_are_the_widened_pairs() {
+        let r0: Vec<i8> = (0..23).map(|i| (i * 37 % 256) as u8 as i8).collect();
+        let r1: Vec<i8> = (0..23).map(|i| (i * 91 % 256 + 3) as u8 as i8).collect();
+        for zp in [-128i16, -5, 0, 77, 127] {
+            for n in [0usize, 1, 3, 4, 5, 8, 23] {
+                let mut d = vec![0xdead_beefu32; 24];
+                interleave_rows(&mut d[..n], &r0, &r1, zp);
+                for k in 0..n {
+                    let want = pair(i16::from(r0[k]) - zp, i16::from(r1[k]) - zp);
+                    assert_eq!(d[k], want, "zp {zp} n {n} k {k}");
+                }
+                assert!(d[n..].iter().all(|&w| w == 0xdead_beef));
+            }
+        }
+    }
 
     #[test]
     fn smlad_sums_both_lane_products() {
