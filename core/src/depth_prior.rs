@@ -240,8 +240,8 @@ pub fn complete_with(
     }
     if p.close_rx > 0 || p.close_ry > 0 {
         let (rx, ry) = (usize::from(p.close_rx), usize::from(p.close_ry));
-        morph::rect(s, o, w, rx, ry, morph::max_op);
-        morph::rect(s, o, w, rx, ry, morph::min_op);
+        morph::rect(s, o, w, rx, ry, morph::Max);
+        morph::rect(s, o, w, rx, ry, morph::Min);
     }
     if p.fill_r > 0 {
         morph::fill_empty_square_max(s, o, w, usize::from(p.fill_r));

@@ -19,50 +19,76 @@ pub(super) fn copy(d: &mut [u16], s: &[u16]) {
     d.copy_from_slice(s);
 }
 
+/// The two operators of the morphology: max (dilation in inverted-depth space) and min
+/// (erosion). A type per operator, so that each filter is compiled for it and the element-wise
+/// loops can take the Cortex-M7's two-lane `USUB16`/`SEL` form (`kernels::m7::dsp`).
+pub(super) trait MinMax: Copy {
+    /// True for max.
+    const MAX: bool;
+    /// The neutral element (max: 0, min: `u16::MAX`).
+    const NEUTRAL: u16;
+    /// The operator on two values.
+    fn op(a: u16, b: u16) -> u16;
+}
+
+/// The max operator.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Max;
+
+/// The min operator.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Min;
+
+impl MinMax for Max {
+    const MAX: bool = true;
+    const NEUTRAL: u16 = 0;
+    #[inline(always)]
+    fn op(a: u16, b: u16) -> u16 {
+        a.max(b)
+    }
+}
+
+impl MinMax for Min {
+    const MAX: bool = false;
+    const NEUTRAL: u16 = u16::MAX;
+    #[inline(always)]
+    fn op(a: u16, b: u16) -> u16 {
+        a.min(b)
+    }
+}
+
+/// `to[x] = op(a[x], b[x])` over the common length.
+#[inline(always)]
+fn zip_op<O: MinMax>(to: &mut [u16], a: &[u16], b: &[u16]) {
+    #[cfg(target_arch = "arm")]
+    crate::kernels::m7::dsp::minmax_u16(to, a, b, O::MAX);
+    #[cfg(not(target_arch = "arm"))]
+    for ((t, &x), &y) in to.iter_mut().zip(a).zip(b) {
+        *t = O::op(x, y);
+    }
+}
+
+/// `d[x] = op(d[x], s[x])` over the common length.
+#[inline(always)]
+fn combine<O: MinMax>(d: &mut [u16], s: &[u16], _op: O) {
+    #[cfg(target_arch = "arm")]
+    crate::kernels::m7::dsp::minmax_u16_inplace(d, s, O::MAX);
+    #[cfg(not(target_arch = "arm"))]
+    for (dv, &sv) in d.iter_mut().zip(s.iter()) {
+        *dv = O::op(*dv, sv);
+    }
+}
+
 /// `d[x] = op(d[x], s[x + k])` and `d[x] = op(d[x], s[x - k])` wherever both indices exist.
 #[inline(always)]
-fn combine_shifted<F: Fn(u16, u16) -> u16 + Copy>(d: &mut [u16], s: &[u16], k: usize, op: F) {
-    for (dv, &sv) in d.iter_mut().zip(s.iter().skip(k)) {
-        *dv = op(*dv, sv);
-    }
-    for (dv, &sv) in d.iter_mut().skip(k).zip(s.iter()) {
-        *dv = op(*dv, sv);
-    }
-}
-
-/// `d[x] = op(d[x], s[x])` for every `x`.
-#[inline(always)]
-fn combine<F: Fn(u16, u16) -> u16 + Copy>(d: &mut [u16], s: &[u16], op: F) {
-    for (dv, &sv) in d.iter_mut().zip(s.iter()) {
-        *dv = op(*dv, sv);
-    }
-}
-
-/// Maximum of two values (the dilation operator in inverted-depth space).
-#[inline(always)]
-pub(super) fn max_op(a: u16, b: u16) -> u16 {
-    a.max(b)
-}
-
-/// Minimum of two values (the erosion operator).
-#[inline(always)]
-pub(super) fn min_op(a: u16, b: u16) -> u16 {
-    a.min(b)
+fn combine_shifted<O: MinMax>(d: &mut [u16], s: &[u16], k: usize, op: O) {
+    combine(d, s.get(k..).unwrap_or(&[]), op);
+    combine(d.get_mut(k..).unwrap_or(&mut []), s, op);
 }
 
 /// Longest row (plus padding) the doubling row pass and the vector fill take (two and one
 /// stack buffers of this many `u16`).
 const ROW_BUF: usize = 2048;
-
-/// The neutral element of `op` (max: 0, min: `u16::MAX`).
-#[inline(always)]
-fn neutral<F: Fn(u16, u16) -> u16>(op: F) -> u16 {
-    if op(0, u16::MAX) == 0 {
-        u16::MAX
-    } else {
-        0
-    }
-}
 
 /// Horizontal pass: `dst[y][x] = op over |dx| <= r of src[y][x + dx]`.
 ///
@@ -71,13 +97,7 @@ fn neutral<F: Fn(u16, u16) -> u16>(op: F) -> u16 {
 /// the window `2r + 1`), and each output combines the two windows of `P` that cover its own
 /// (`log2 P + 1` passes instead of `2r`; max and min are idempotent, so the overlap changes
 /// nothing). [`rows_shifted`] is the direct form (and the twin the tests compare with).
-pub(super) fn rows<F: Fn(u16, u16) -> u16 + Copy>(
-    src: &[u16],
-    dst: &mut [u16],
-    w: usize,
-    r: usize,
-    op: F,
-) {
+pub(super) fn rows<O: MinMax>(src: &[u16], dst: &mut [u16], w: usize, r: usize, op: O) {
     let r = r.min(w.saturating_sub(1));
     let n = w + 2 * r;
     if r < 2 || n > ROW_BUF {
@@ -86,7 +106,7 @@ pub(super) fn rows<F: Fn(u16, u16) -> u16 + Copy>(
     }
     let l = 2 * r + 1;
     let p = 1usize << (usize::BITS - 1 - l.leading_zeros());
-    let e = neutral(op);
+    let e = O::NEUTRAL;
     let (mut a, mut b) = ([e; ROW_BUF], [e; ROW_BUF]);
     for (s, d) in src.chunks_exact(w).zip(dst.chunks_exact_mut(w)) {
         // a = [e; r] ++ s ++ [e; r] (the padding is never written after the first fill).
@@ -98,9 +118,7 @@ pub(super) fn rows<F: Fn(u16, u16) -> u16 + Copy>(
         while k < p {
             let (from, to) = if in_a { (&a, &mut b) } else { (&b, &mut a) };
             let m = n - k;
-            for ((t, &x), &y) in to[..m].iter_mut().zip(&from[..m]).zip(&from[k..n]) {
-                *t = op(x, y);
-            }
+            zip_op::<O>(&mut to[..m], &from[..m], &from[k..n]);
             // Keep the right padding of the other buffer neutral for the next row.
             for t in to[m..n].iter_mut() {
                 *t = e;
@@ -110,9 +128,7 @@ pub(super) fn rows<F: Fn(u16, u16) -> u16 + Copy>(
         }
         let m = if in_a { &a } else { &b };
         let off = l - p;
-        for ((dv, &x), &y) in d.iter_mut().zip(&m[..w]).zip(&m[off..off + w]) {
-            *dv = op(x, y);
-        }
+        zip_op::<O>(d, &m[..w], &m[off..off + w]);
         // The reduced buffer's left padding was overwritten: restore both paddings.
         a[..r].fill(e);
         b[..r].fill(e);
@@ -120,13 +136,7 @@ pub(super) fn rows<F: Fn(u16, u16) -> u16 + Copy>(
 }
 
 /// [`rows`] by `2r` shifted combines of the whole row.
-pub(super) fn rows_shifted<F: Fn(u16, u16) -> u16 + Copy>(
-    src: &[u16],
-    dst: &mut [u16],
-    w: usize,
-    r: usize,
-    op: F,
-) {
+pub(super) fn rows_shifted<O: MinMax>(src: &[u16], dst: &mut [u16], w: usize, r: usize, op: O) {
     for (s, d) in src.chunks_exact(w).zip(dst.chunks_exact_mut(w)) {
         copy(d, s);
         for k in 1..=r.min(w.saturating_sub(1)) {
@@ -136,13 +146,7 @@ pub(super) fn rows_shifted<F: Fn(u16, u16) -> u16 + Copy>(
 }
 
 /// Vertical pass: `dst[y][x] = op over |dy| <= r of src[y + dy][x]`.
-pub(super) fn cols<F: Fn(u16, u16) -> u16 + Copy>(
-    src: &[u16],
-    dst: &mut [u16],
-    w: usize,
-    r: usize,
-    op: F,
-) {
+pub(super) fn cols<O: MinMax>(src: &[u16], dst: &mut [u16], w: usize, r: usize, op: O) {
     let h = src.len() / w.max(1);
     for (y, d) in dst.chunks_exact_mut(w).enumerate() {
         let lo = y.saturating_sub(r);
@@ -161,13 +165,13 @@ pub(super) fn cols<F: Fn(u16, u16) -> u16 + Copy>(
 
 /// Rectangle `(2rx+1)` wide, `(2ry+1)` high: filter `src -> src` through `tmp` (rows into
 /// `tmp`, columns back).
-pub(super) fn rect<F: Fn(u16, u16) -> u16 + Copy>(
+pub(super) fn rect<O: MinMax>(
     src: &mut [u16],
     tmp: &mut [u16],
     w: usize,
     rx: usize,
     ry: usize,
-    op: F,
+    op: O,
 ) {
     rows(src, tmp, w, rx, op);
     cols(tmp, src, w, ry, op);
@@ -182,9 +186,9 @@ pub(super) fn diamond_max(src: &[u16], dst: &mut [u16], w: usize, r: usize) {
         d.fill(0);
         for (yy, s) in src.chunks_exact(w).enumerate().skip(lo).take(hi + 1 - lo) {
             let rx = r - yy.abs_diff(y);
-            combine(d, s, max_op);
+            combine(d, s, Max);
             for k in 1..=rx.min(w.saturating_sub(1)) {
-                combine_shifted(d, s, k, max_op);
+                combine_shifted(d, s, k, Max);
             }
         }
     }
@@ -197,7 +201,7 @@ pub(super) fn diamond_max(src: &[u16], dst: &mut [u16], w: usize, r: usize) {
 /// of `tmp` rows for the whole row with vector combines, then keeps it where the pixel is
 /// empty; a row with few takes the per-pixel column scan.
 pub(super) fn fill_empty_square_max(img: &mut [u16], tmp: &mut [u16], w: usize, r: usize) {
-    rows(img, tmp, w, r, max_op);
+    rows(img, tmp, w, r, Max);
     let h = img.len() / w.max(1);
     let mut col = [0u16; ROW_BUF];
     for (y, d) in img.chunks_exact_mut(w).enumerate() {
@@ -211,7 +215,7 @@ pub(super) fn fill_empty_square_max(img: &mut [u16], tmp: &mut [u16], w: usize, 
             let m = &mut col[..w];
             m.fill(0);
             for t in tmp.chunks_exact(w).skip(lo).take(hi + 1 - lo) {
-                combine(m, t, max_op);
+                combine(m, t, Max);
             }
             for (dv, &mv) in d.iter_mut().zip(m.iter()) {
                 if *dv == 0 {
@@ -226,7 +230,7 @@ pub(super) fn fill_empty_square_max(img: &mut [u16], tmp: &mut [u16], w: usize, 
             }
             let mut m = 0u16;
             for t in tmp.iter().skip(lo * w + x).step_by(w).take(hi + 1 - lo) {
-                m = m.max(*t);
+                m = Max::op(m, *t);
             }
             *dv = m;
         }
@@ -236,6 +240,14 @@ pub(super) fn fill_empty_square_max(img: &mut [u16], tmp: &mut [u16], w: usize, 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn max_op(a: u16, b: u16) -> u16 {
+        a.max(b)
+    }
+
+    fn min_op(a: u16, b: u16) -> u16 {
+        a.min(b)
+    }
 
     /// Naive reference: op over the window `|dx| <= rx, |dy| <= ry` (or the diamond of radius
     /// `rx`).
@@ -301,14 +313,14 @@ mod tests {
             for rx in [0, 1, r] {
                 let mut a = src.clone();
                 let mut tmp = vec![0; w * h];
-                rect(&mut a, &mut tmp, w, rx, r, max_op);
+                rect(&mut a, &mut tmp, w, rx, r, Max);
                 assert_eq!(
                     a,
                     naive(&src, w, rx, r, false, max_op, 0),
                     "max {w}x{h} r{rx},{r}"
                 );
                 let mut a = src.clone();
-                rect(&mut a, &mut tmp, w, r, rx, min_op);
+                rect(&mut a, &mut tmp, w, r, rx, Min);
                 assert_eq!(
                     a,
                     naive(&src, w, r, rx, false, min_op, u16::MAX),
@@ -364,13 +376,15 @@ mod tests {
                 &[0, 1, 2, 3, 4, 5, 7, 8, 15, 16, 20]
             };
             for &r in radii {
-                for op in [max_op as fn(u16, u16) -> u16, min_op] {
+                fn both<O: MinMax>(src: &[u16], w: usize, h: usize, r: usize, op: O) {
                     let mut want = vec![0; w * h];
-                    rows_shifted(&src, &mut want, w, r, op);
+                    rows_shifted(src, &mut want, w, r, op);
                     let mut got = vec![1; w * h];
-                    rows(&src, &mut got, w, r, op);
+                    rows(src, &mut got, w, r, op);
                     assert_eq!(got, want, "{w}x{h} r{r}");
                 }
+                both(&src, w, h, r, Max);
+                both(&src, w, h, r, Min);
             }
         }
     }

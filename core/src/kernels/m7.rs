@@ -23,7 +23,7 @@
 //! allocates.
 
 mod conv;
-pub(crate) mod dsp;
+pub mod dsp;
 mod pointwise;
 
 use super::add_terms;

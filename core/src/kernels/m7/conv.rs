@@ -22,7 +22,7 @@
 //! added saturating and the result requantized by `requant::requantize_i8` itself. Bit-exact
 //! with `reference_i8` by construction; the conformance suite checks it on every shape.
 
-use super::dsp::{interleave_rows, pair, segments_2x2};
+use super::dsp::{interleave_rows, pair, requant_pairs, segments_2x2, FastRq};
 use crate::kernels::shapes::{Axis, ConvCall, Geom, TapTable};
 use crate::kernels::{ConvI8, RowWindow, MAX_K};
 
@@ -427,25 +427,25 @@ impl Rq {
         self.finish(v)
     }
 
-    /// True when [`Self::apply_fast`] gives this channel's values: no left shift and a right
-    /// shift in `1..=22` (every conv of a trained model).
+    /// True when the fast form ([`FastRq`], [`requant_pairs`]) gives this channel's values:
+    /// no left shift and a right shift in `1..=22` (every conv of a trained model). It writes
+    /// the rounding right shift as gemmlowp's identity `(x + 2^(r-1) - [x < 0]) >> r` (round
+    /// half away from zero) with a saturating addition; where that saturates
+    /// (`x > 2^31 - 2^(r-1)`), both it and the exact quotient are at least
+    /// `2^(31-r) - 1 >= 511` and clamp to 127 alike.
     fn fast(&self) -> bool {
         self.left == 0 && (1..=22).contains(&self.right)
     }
 
-    /// [`Self::apply`] for a [`Self::fast`] channel, with the rounding right shift written as
-    /// gemmlowp's identity `(x + 2^(r-1) - [x < 0]) >> r` (round half away from zero). The
-    /// addition saturates; where it does (`x > 2^31 - 2^(r-1)`), both this and the exact
-    /// quotient are at least `2^(31-r) - 1 >= 511` and clamp to 127 alike.
-    #[inline(always)]
-    fn apply_fast(&self, acc: i32) -> i8 {
-        let v = acc.saturating_add(self.bias);
-        let hm = ((i64::from(v) * self.mult + (1 << 30)) >> 31) as i32;
-        let t = hm.saturating_add(1 << (self.right - 1)) + (hm >> 31);
-        (t >> self.right)
-            .saturating_add(self.zp)
-            .clamp(-128, 127)
-            .max(self.lo) as i8
+    /// The constants of [`requant_pairs`] (for a [`Self::fast`] channel).
+    fn to_fast(&self) -> FastRq {
+        FastRq {
+            bias: self.bias,
+            mult: self.mult as i32,
+            right: self.right,
+            zp: self.zp,
+            lo: self.lo,
+        }
     }
 
     /// The high multiply, the rounding right shift and the clamp of `v` (the bias added).
@@ -483,7 +483,7 @@ impl RowOut<'_, '_> {
                 continue;
             };
             if rq.fast() {
-                write_row(row, acc, j, |a| rq.apply_fast(a));
+                requant_pairs(row, acc, j, &rq.to_fast());
             } else {
                 write_row(row, acc, j, |a| rq.apply(a));
             }
@@ -633,11 +633,16 @@ mod tests {
             assert!(rq.fast());
             let want = requantize_i8(acc.saturating_add(bias), mult, shift, zp, lo);
             assert_eq!(
-                rq.apply_fast(acc),
+                rq.to_fast().apply(acc),
                 want,
                 "acc {acc} bias {bias} m {mult} s {shift} zp {zp} lo {lo}"
             );
             assert_eq!(rq.apply(acc), want);
+            // The row form (the inline assembly on the M7) writes the same values.
+            let sums = [[acc, 0, acc, 0]; 2];
+            let mut row = [0i8; 3];
+            requant_pairs(&mut row, &sums, 0, &rq.to_fast());
+            assert_eq!(row, [want; 3]);
         }
     }
 

@@ -210,6 +210,242 @@ pub(crate) fn interleave_rows(d: &mut [u32], r0: &[i8], r1: &[i8], zp: i16) {
     }
 }
 
+/// `to[x] = max(a[x], b[x])` (`max`) or `min(a[x], b[x])` over the common length: the
+/// element-wise step of the depth prior's morphology, two u16 lanes per instruction on
+/// Armv7E-M (`USUB16` sets a GE flag per lane where `a >= b`, unsigned; `SEL` then picks `a`
+/// or `b` per lane), the plain loop elsewhere.
+pub fn minmax_u16(to: &mut [u16], a: &[u16], b: &[u16], max: bool) {
+    let n = to.len().min(a.len()).min(b.len());
+    let (to, a, b) = (&mut to[..n], &a[..n], &b[..n]);
+    #[cfg(target_arch = "arm")]
+    let done = {
+        let pairs = n / 2;
+        if pairs > 0 {
+            // SAFETY: the loops read `2 pairs <= n` u16 of `a` and `b` and write as many of
+            // `to` (word accesses at 2-byte alignment: unaligned accesses are allowed on
+            // Armv7-M normal memory); only the GE flags and the named registers change.
+            unsafe {
+                if max {
+                    core::arch::asm!(
+                        "2:",
+                        "ldr {x}, [{pa}], #4",
+                        "ldr {y}, [{pb}], #4",
+                        "usub16 {t}, {x}, {y}",
+                        "sel {t}, {x}, {y}",
+                        "str {t}, [{pt}], #4",
+                        "subs {n}, {n}, #1",
+                        "bne 2b",
+                        pa = inout(reg) a.as_ptr() => _,
+                        pb = inout(reg) b.as_ptr() => _,
+                        pt = inout(reg) to.as_mut_ptr() => _,
+                        n = inout(reg) pairs => _,
+                        x = out(reg) _,
+                        y = out(reg) _,
+                        t = out(reg) _,
+                        options(nostack),
+                    );
+                } else {
+                    core::arch::asm!(
+                        "2:",
+                        "ldr {x}, [{pa}], #4",
+                        "ldr {y}, [{pb}], #4",
+                        "usub16 {t}, {x}, {y}",
+                        "sel {t}, {y}, {x}",
+                        "str {t}, [{pt}], #4",
+                        "subs {n}, {n}, #1",
+                        "bne 2b",
+                        pa = inout(reg) a.as_ptr() => _,
+                        pb = inout(reg) b.as_ptr() => _,
+                        pt = inout(reg) to.as_mut_ptr() => _,
+                        n = inout(reg) pairs => _,
+                        x = out(reg) _,
+                        y = out(reg) _,
+                        t = out(reg) _,
+                        options(nostack),
+                    );
+                }
+            }
+        }
+        2 * pairs
+    };
+    #[cfg(not(target_arch = "arm"))]
+    let done = 0;
+    for ((t, &x), &y) in to.iter_mut().zip(a).zip(b).skip(done) {
+        *t = if max { x.max(y) } else { x.min(y) };
+    }
+}
+
+/// [`minmax_u16`] in place: `d[x] = op(d[x], s[x])`.
+pub fn minmax_u16_inplace(d: &mut [u16], s: &[u16], max: bool) {
+    let n = d.len().min(s.len());
+    let (d, s) = (&mut d[..n], &s[..n]);
+    #[cfg(target_arch = "arm")]
+    let done = {
+        let pairs = n / 2;
+        if pairs > 0 {
+            // SAFETY: as in `minmax_u16`, with `d` read and written in place.
+            unsafe {
+                if max {
+                    core::arch::asm!(
+                        "2:",
+                        "ldr {x}, [{pd}]",
+                        "ldr {y}, [{ps}], #4",
+                        "usub16 {t}, {x}, {y}",
+                        "sel {t}, {x}, {y}",
+                        "str {t}, [{pd}], #4",
+                        "subs {n}, {n}, #1",
+                        "bne 2b",
+                        pd = inout(reg) d.as_mut_ptr() => _,
+                        ps = inout(reg) s.as_ptr() => _,
+                        n = inout(reg) pairs => _,
+                        x = out(reg) _,
+                        y = out(reg) _,
+                        t = out(reg) _,
+                        options(nostack),
+                    );
+                } else {
+                    core::arch::asm!(
+                        "2:",
+                        "ldr {x}, [{pd}]",
+                        "ldr {y}, [{ps}], #4",
+                        "usub16 {t}, {x}, {y}",
+                        "sel {t}, {y}, {x}",
+                        "str {t}, [{pd}], #4",
+                        "subs {n}, {n}, #1",
+                        "bne 2b",
+                        pd = inout(reg) d.as_mut_ptr() => _,
+                        ps = inout(reg) s.as_ptr() => _,
+                        n = inout(reg) pairs => _,
+                        x = out(reg) _,
+                        y = out(reg) _,
+                        t = out(reg) _,
+                        options(nostack),
+                    );
+                }
+            }
+        }
+        2 * pairs
+    };
+    #[cfg(not(target_arch = "arm"))]
+    let done = 0;
+    for (t, &y) in d.iter_mut().zip(s).skip(done) {
+        *t = if max { (*t).max(y) } else { (*t).min(y) };
+    }
+}
+
+/// The constants of the fast exact requantization of one output channel (no left shift, a
+/// right shift `r` in `1..=22`): `out = max(clamp(((hm + 2^(r-1) - [hm < 0]) >> r) + zp,
+/// -128, 127), lo)` with `hm = (v m + 2^30) >> 31` and `v = acc + bias`, every addition
+/// saturating (`conv::Rq::apply_fast` states why this is the reference's value).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct FastRq {
+    /// Bias added (saturating) to the sum.
+    pub bias: i32,
+    /// Q31 multiplier (`>= 0`).
+    pub mult: i32,
+    /// Right shift, `1..=22`.
+    pub right: u32,
+    /// Output zero point.
+    pub zp: i32,
+    /// Lower clamp (-128, or `zp` with ReLU).
+    pub lo: i32,
+}
+
+impl FastRq {
+    /// The int8 output of the sum `acc` (the scalar form of [`requant_pairs`]).
+    #[inline(always)]
+    pub(crate) fn apply(&self, acc: i32) -> i8 {
+        let v = acc.saturating_add(self.bias);
+        let hm = ((i64::from(v) * i64::from(self.mult) + (1 << 30)) >> 31) as i32;
+        let t = hm.saturating_add(1 << (self.right - 1)) + (hm >> 31);
+        (t >> self.right)
+            .saturating_add(self.zp)
+            .clamp(-128, 127)
+            .max(self.lo) as i8
+    }
+}
+
+/// `out[2 k] = q.apply(acc[k][j])` and `out[2 k + 1] = q.apply(acc[k][2 + j])` for `k <
+/// out.len() / 2` (and one more even output at an odd length): one output channel's row
+/// from the `[z a, z b, z+1 a, z+1 b]` sums of the conv loop (`j`: 0 for channel a, 1 for
+/// b). On Armv7E-M the pairs of outputs are one inline-assembly loop of 16 instructions per
+/// output (`SMLAL`, `QADD`, `SSAT`), every constant in a register.
+pub(crate) fn requant_pairs(out: &mut [i8], acc: &[[i32; 4]], j: usize, q: &FastRq) {
+    let j = j & 1;
+    let pairs = (out.len() / 2).min(acc.len());
+    #[cfg(target_arch = "arm")]
+    if pairs > 0 {
+        // SAFETY: the loop reads `acc[k][j]` and `acc[k][2 + j]` for `k < pairs <= acc.len()`
+        // and writes `out[..2 pairs]`, `2 pairs <= out.len()`; it changes only the named
+        // registers and the flags.
+        unsafe {
+            core::arch::asm!(
+                "2:",
+                "ldr {v}, [{pa}]",
+                "qadd {v}, {v}, {bias}",
+                "mov {l}, #0x40000000",
+                "mov {h}, #0",
+                "smlal {l}, {h}, {v}, {m}",
+                "lsl {v}, {h}, #1",
+                "orr {v}, {v}, {l}, lsr #31",
+                "qadd {l}, {v}, {c}",
+                "add {l}, {l}, {v}, asr #31",
+                "asr {l}, {l}, {r}",
+                "qadd {l}, {l}, {zp}",
+                "ssat {l}, #8, {l}",
+                "cmp {l}, {lb}",
+                "it lt",
+                "movlt {l}, {lb}",
+                "strb {l}, [{po}], #1",
+                "ldr {v}, [{pa}, #8]",
+                "qadd {v}, {v}, {bias}",
+                "mov {l}, #0x40000000",
+                "mov {h}, #0",
+                "smlal {l}, {h}, {v}, {m}",
+                "lsl {v}, {h}, #1",
+                "orr {v}, {v}, {l}, lsr #31",
+                "qadd {l}, {v}, {c}",
+                "add {l}, {l}, {v}, asr #31",
+                "asr {l}, {l}, {r}",
+                "qadd {l}, {l}, {zp}",
+                "ssat {l}, #8, {l}",
+                "cmp {l}, {lb}",
+                "it lt",
+                "movlt {l}, {lb}",
+                "strb {l}, [{po}], #1",
+                "add {pa}, {pa}, #16",
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                pa = inout(reg) acc.as_ptr().cast::<i32>().wrapping_add(j) => _,
+                po = inout(reg) out.as_mut_ptr() => _,
+                n = inout(reg) pairs => _,
+                bias = in(reg) q.bias,
+                m = in(reg) q.mult,
+                c = in(reg) 1i32 << (q.right - 1),
+                r = in(reg) q.right,
+                zp = in(reg) q.zp,
+                lb = in(reg) q.lo,
+                v = out(reg) _,
+                l = out(reg) _,
+                h = out(reg) _,
+                options(nostack),
+            );
+        }
+    }
+    #[cfg(not(target_arch = "arm"))]
+    for (o, a) in out.chunks_exact_mut(2).zip(acc) {
+        if let [o0, o1] = o {
+            *o0 = q.apply(a[j]);
+            *o1 = q.apply(a[2 + j]);
+        }
+    }
+    if out.len() % 2 == 1 {
+        if let (Some(o), Some(a)) = (out.get_mut(2 * pairs), acc.get(pairs)) {
+            *o = q.apply(a[j]);
+        }
+    }
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {

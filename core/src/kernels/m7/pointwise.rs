@@ -320,21 +320,30 @@ fn class_cp<const CP: usize>(
         let Some(lab) = labels.get_mut(v0..v0 + n) else {
             continue;
         };
+        if fits64 {
+            // Two voxels per pass over the classes: they share every weight, bias and
+            // multiplier load.
+            let mut labs = lab.chunks_exact_mut(2);
+            let mut xs = x.get(..n).unwrap_or(&[]).chunks_exact(2);
+            for (d, xx) in (&mut labs).zip(&mut xs) {
+                if let ([d0, d1], [x0, x1]) = (d, xx) {
+                    let (a0, a1) = argmax2_i64::<CP>(x0, x1, &wpk, &bias, &big, cout, relu);
+                    *d0 = a0;
+                    *d1 = a1;
+                }
+            }
+            if let (Some(d), Some(x0)) = (labs.into_remainder().first_mut(), xs.remainder().first())
+            {
+                *d = argmax2_i64::<CP>(x0, x0, &wpk, &bias, &big, cout, relu).0;
+            }
+            continue;
+        }
         for (d, xj) in lab.iter_mut().zip(x.iter()) {
             // Class 0 starts the search; later classes replace it only when strictly larger.
             let logit = |co: usize| -> i32 { class_logit::<CP>(xj, &wpk, &bias, co, relu) };
             let l0 = logit(0);
             let mut arg = 0usize;
-            if fits64 {
-                let mut best = i64::from(l0) * big[0];
-                for co in 1..cout.min(MAX_COUT) {
-                    let k = i64::from(logit(co)) * big[co];
-                    if k > best {
-                        best = k;
-                        arg = co;
-                    }
-                }
-            } else if uniform {
+            if uniform {
                 let mut best = l0;
                 for co in 1..cout.min(MAX_COUT) {
                     let l = logit(co);
@@ -358,6 +367,54 @@ fn class_cp<const CP: usize>(
         }
     }
     true
+}
+
+/// The argmax labels of two voxels (pairs `x0`, `x1`) over the exact i64 keys `l big[c]`
+/// (first class on ties).
+#[inline(always)]
+fn argmax2_i64<const CP: usize>(
+    x0: &[u32; CP],
+    x1: &[u32; CP],
+    wpk: &[[u32; CP]; MAX_COUT],
+    bias: &[i32; MAX_COUT],
+    big: &[i64; MAX_COUT],
+    cout: usize,
+    relu: bool,
+) -> (u8, u8) {
+    let logit = |x: &[u32; CP], w: &[u32; CP], b: i32| -> i32 {
+        let v = dot::<CP>(x, w).saturating_add(b);
+        if relu && v < 0 {
+            0
+        } else {
+            v
+        }
+    };
+    let (mut b0, mut b1) = (
+        i64::from(logit(x0, &wpk[0], bias[0])) * big[0],
+        i64::from(logit(x1, &wpk[0], bias[0])) * big[0],
+    );
+    let (mut a0, mut a1) = (0u8, 0u8);
+    let n = cout.min(MAX_COUT);
+    for (co, ((w, &b), &m)) in wpk
+        .iter()
+        .zip(bias.iter())
+        .zip(big.iter())
+        .enumerate()
+        .take(n)
+        .skip(1)
+    {
+        let k0 = i64::from(logit(x0, w, b)) * m;
+        let k1 = i64::from(logit(x1, w, b)) * m;
+        if k0 > b0 {
+            b0 = k0;
+            a0 = co as u8;
+        }
+        if k1 > b1 {
+            b1 = k1;
+            a1 = co as u8;
+        }
+    }
+    (a0, a1)
 }
 
 /// Whether the key of logit `l` of class `c` (f32 estimate `kf`) beats the best `(f32
