@@ -29,10 +29,30 @@ fn terms(zp: i32, m: i32, s: i32) -> [i32; 256] {
 pub fn add_upsampled(fine: Dims3, acc: &mut [i8], src: &[i8], q: &AddQuant) {
     let ta = terms(q.zp_a, q.mult_a, q.shift_a);
     let tb = terms(q.zp_b, q.mult_b, q.shift_b);
+    if (1..=22).contains(&q.shift_out) {
+        // The output requantization with gemmlowp's rounding identity (see `fast_requant`).
+        let (m, r, zp) = (i64::from(q.mult_out), q.shift_out, q.zp_out);
+        for_each_up_pair(fine, acc, src, |a, s| {
+            let t = ta[usize::from(*a as u8)].saturating_add(tb[usize::from(s as u8)]);
+            *a = fast_requant(t, m, r, zp);
+        });
+        return;
+    }
     for_each_up_pair(fine, acc, src, |a, s| {
         let t = ta[usize::from(*a as u8)].saturating_add(tb[usize::from(s as u8)]);
         *a = requantize_i8(t, q.mult_out, q.shift_out, q.zp_out, -128);
     });
+}
+
+/// `requantize_i8(t, m, r, zp, -128)` for a right shift `r` in `1..=22`, with the rounding
+/// right shift as `(x + 2^(r-1) - [x < 0]) >> r` (gemmlowp's round half away from zero): where
+/// the saturating addition saturates, both forms are at least `2^(31-r) - 1 >= 511` and clamp
+/// to 127 alike (a test compares it with the reference).
+#[inline(always)]
+fn fast_requant(t: i32, m: i64, r: i32, zp: i32) -> i8 {
+    let hm = ((i64::from(t) * m + (1 << 30)) >> 31) as i32;
+    let x = hm.saturating_add(1 << (r - 1)) + (hm >> 31);
+    (x >> r).saturating_add(zp).clamp(-128, 127) as i8
 }
 
 #[cfg(test)]
@@ -41,6 +61,38 @@ mod tests {
     use super::super::testutil::{cases, Rng};
     use super::super::upsample::coarse_dims;
     use super::*;
+
+    #[test]
+    fn fast_requant_is_the_reference() {
+        let mut r = Rng::new(0xfa57);
+        let edges = [
+            i32::MIN,
+            i32::MIN + 1,
+            -(1 << 30),
+            -1,
+            0,
+            1,
+            1 << 30,
+            i32::MAX,
+        ];
+        for i in 0..200_000u32 {
+            let t = if i % 3 == 0 {
+                edges[(i as usize / 3) % edges.len()]
+            } else {
+                r.i32_any()
+            };
+            let (m, s, zp) = (
+                r.i32_in(1 << 30, i32::MAX),
+                r.i32_in(1, 22),
+                r.i32_in(-128, 127),
+            );
+            assert_eq!(
+                fast_requant(t, i64::from(m), s, zp),
+                requantize_i8(t, m, s, zp, -128),
+                "{t} {m} {s} {zp}"
+            );
+        }
+    }
 
     #[test]
     fn every_pair_is_the_scalar_add() {

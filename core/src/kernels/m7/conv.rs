@@ -433,12 +433,12 @@ impl Rq {
     /// half away from zero) with a saturating addition; where that saturates
     /// (`x > 2^31 - 2^(r-1)`), both it and the exact quotient are at least
     /// `2^(31-r) - 1 >= 511` and clamp to 127 alike.
-    fn fast(&self) -> bool {
+    pub(super) fn fast(&self) -> bool {
         self.left == 0 && (1..=22).contains(&self.right)
     }
 
     /// The constants of [`requant_pairs`] (for a [`Self::fast`] channel).
-    fn to_fast(&self) -> FastRq {
+    pub(super) fn to_fast(&self) -> FastRq {
         FastRq {
             bias: self.bias,
             mult: self.mult as i32,
@@ -555,20 +555,33 @@ fn dot_rows<const S: usize, const D: usize>(
     acc: &mut [[i32; 4]],
 ) {
     let np = acc.len();
-    let reach = (S * 2 * np.saturating_sub(1) + S + 2 * D) as isize;
+    let reach = S * 2 * np.saturating_sub(1) + S + 2 * D;
     let ok = |&(x, wo, n): &Group| -> bool {
-        let last_x = n.checked_sub(1).map(|m| x + m * t_len + reach as usize);
-        n == 0 || (last_x.is_some_and(|l| l < buf.len()) && wo + 6 * n <= w.len())
+        let last_x = n.checked_sub(1).map(|m| x + m * t_len + reach);
+        n > 0 && last_x.is_some_and(|l| l < buf.len()) && wo + 6 * n <= w.len()
     };
+    // The groups that pass the bounds check, once per call: their first entry and weight.
+    let mut starts: [(*const u32, *const u32, usize); MAX_GROUPS] =
+        [(core::ptr::null(), core::ptr::null(), 0); MAX_GROUPS];
+    let mut ng = 0;
+    for g in groups.iter().filter(|g| ok(g)) {
+        if let Some(st) = starts.get_mut(ng) {
+            *st = (
+                buf.as_ptr().wrapping_add(g.0),
+                w.as_ptr().wrapping_add(g.1),
+                g.2,
+            );
+            ng += 1;
+        }
+    }
+    let starts = starts.get(..ng).unwrap_or(&[]);
     for (j, a) in acc.iter_mut().enumerate() {
         let mut sums = [0i32; 4];
-        for &(x, wo, n) in groups.iter().filter(|g| g.2 > 0 && ok(g)) {
-            let xp = buf.as_ptr().wrapping_add(x + 2 * S * j);
-            let wp = w.as_ptr().wrapping_add(wo);
+        for &(xp, wp, n) in starts {
             // SAFETY: `ok` checked that the group's last segment's entries up to
-            // `2 S j + S + 2 D` (j < np) and its weights up to `wo + 6 n` lie inside `buf`
-            // and `w` (every earlier segment lies before them), and n >= 1.
-            sums = unsafe { segments_2x2::<S, D>(xp, wp, n, t_len, sums) };
+            // `2 S j + S + 2 D` (j < np) and its weights up to `6 n` lie inside `buf` and `w`
+            // (every earlier segment lies before them), and n >= 1.
+            sums = unsafe { segments_2x2::<S, D>(xp.wrapping_add(2 * S * j), wp, n, t_len, sums) };
         }
         *a = sums;
     }

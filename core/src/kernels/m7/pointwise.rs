@@ -209,8 +209,15 @@ fn conv_cp<const CP: usize>(
             let Some(row) = out.get_mut(co * vox + v0..co * vox + v0 + n) else {
                 continue;
             };
-            for (o, xj) in row.iter_mut().zip(x.iter()) {
-                *o = r.apply(dot::<CP>(xj, w));
+            if r.fast() {
+                let f = r.to_fast();
+                for (o, xj) in row.iter_mut().zip(x.iter()) {
+                    *o = f.apply(dot::<CP>(xj, w));
+                }
+            } else {
+                for (o, xj) in row.iter_mut().zip(x.iter()) {
+                    *o = r.apply(dot::<CP>(xj, w));
+                }
             }
         }
     }
@@ -295,7 +302,9 @@ fn class_cp<const CP: usize>(
     // with `|l| <= |bias| + 255 sum |w|` (saturation only lowers it) every product below
     // 2^62 fits, and comparing the products is comparing the keys.
     let e_min = me.iter().take(cout).map(|&(_, e)| e).min().unwrap_or(0);
-    let mut big = [0i64; MAX_COUT];
+    // Per class `(m_c, d_c)`: the key is `(l << d_c) m_c`, one 32 x 32 -> 64-bit multiply,
+    // when `|l| 2^d_c` also fits i32.
+    let mut big = [(0i32, 0u32); MAX_COUT];
     let mut fits64 = !uniform;
     for (co, (b, &(m, e))) in big.iter_mut().zip(me.iter()).enumerate().take(cout) {
         let d = e - e_min;
@@ -308,12 +317,14 @@ fn class_cp<const CP: usize>(
             .sum();
         let bound = i64::from(bias[co]).abs() + 255 * sum_w;
         let scaled = if d < 31 { Some(m << d) } else { None };
+        let shifted_ok = d < 31 && (bound << d) < (1i64 << 31);
         match scaled.and_then(|sm| sm.checked_mul(bound.max(1))) {
-            Some(prod) if prod < (1i64 << 62) => *b = m << d,
+            Some(prod) if prod < (1i64 << 62) && shifted_ok => *b = (m as i32, d),
             _ => fits64 = false,
         }
     }
     let mut x = [[0u32; CP]; BLOCK];
+    let (mut l0, mut l1) = ([0i32; MAX_COUT], [0i32; MAX_COUT]);
     for v0 in (0..vox).step_by(BLOCK) {
         let n = BLOCK.min(vox - v0);
         inp.block::<CP>(v0, n, &mut x);
@@ -327,14 +338,23 @@ fn class_cp<const CP: usize>(
             let mut xs = x.get(..n).unwrap_or(&[]).chunks_exact(2);
             for (d, xx) in (&mut labs).zip(&mut xs) {
                 if let ([d0, d1], [x0, x1]) = (d, xx) {
-                    let (a0, a1) = argmax2_i64::<CP>(x0, x1, &wpk, &bias, &big, cout, relu);
+                    let (a0, a1) = argmax2_i64::<CP>(
+                        x0,
+                        x1,
+                        &wpk,
+                        &bias,
+                        &big,
+                        cout,
+                        relu,
+                        (&mut l0, &mut l1),
+                    );
                     *d0 = a0;
                     *d1 = a1;
                 }
             }
             if let (Some(d), Some(x0)) = (labs.into_remainder().first_mut(), xs.remainder().first())
             {
-                *d = argmax2_i64::<CP>(x0, x0, &wpk, &bias, &big, cout, relu).0;
+                *d = argmax2_i64::<CP>(x0, x0, &wpk, &bias, &big, cout, relu, (&mut l0, &mut l1)).0;
             }
             continue;
         }
@@ -369,52 +389,60 @@ fn class_cp<const CP: usize>(
     true
 }
 
-/// The argmax labels of two voxels (pairs `x0`, `x1`) over the exact i64 keys `l big[c]`
-/// (first class on ties).
+/// The argmax labels of two voxels (pairs `x0`, `x1`) over the exact i64 keys
+/// `(l << d[c]) m[c]` (`big[c] = (m[c], d[c])`)
+/// (first class on ties): the logits of both voxels first (one pass over the weights, two
+/// `SMLAD` per pair), then one short compare loop per voxel (`l0`, `l1`: scratch).
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn argmax2_i64<const CP: usize>(
     x0: &[u32; CP],
     x1: &[u32; CP],
     wpk: &[[u32; CP]; MAX_COUT],
     bias: &[i32; MAX_COUT],
-    big: &[i64; MAX_COUT],
+    big: &[(i32, u32); MAX_COUT],
     cout: usize,
     relu: bool,
+    (l0, l1): (&mut [i32; MAX_COUT], &mut [i32; MAX_COUT]),
 ) -> (u8, u8) {
-    let logit = |x: &[u32; CP], w: &[u32; CP], b: i32| -> i32 {
-        let v = dot::<CP>(x, w).saturating_add(b);
-        if relu && v < 0 {
-            0
-        } else {
-            v
-        }
-    };
-    let (mut b0, mut b1) = (
-        i64::from(logit(x0, &wpk[0], bias[0])) * big[0],
-        i64::from(logit(x1, &wpk[0], bias[0])) * big[0],
-    );
-    let (mut a0, mut a1) = (0u8, 0u8);
-    let n = cout.min(MAX_COUT);
-    for (co, ((w, &b), &m)) in wpk
+    let n = cout.clamp(1, MAX_COUT);
+    for ((w, &b), (a0, a1)) in wpk
         .iter()
         .zip(bias.iter())
-        .zip(big.iter())
-        .enumerate()
+        .zip(l0.iter_mut().zip(l1.iter_mut()))
         .take(n)
-        .skip(1)
     {
-        let k0 = i64::from(logit(x0, w, b)) * m;
-        let k1 = i64::from(logit(x1, w, b)) * m;
-        if k0 > b0 {
-            b0 = k0;
-            a0 = co as u8;
+        let (mut s0, mut s1) = (0i32, 0i32);
+        for i in 0..CP {
+            s0 = smlad(x0[i], w[i], s0);
+            s1 = smlad(x1[i], w[i], s1);
         }
-        if k1 > b1 {
-            b1 = k1;
-            a1 = co as u8;
+        *a0 = s0.saturating_add(b);
+        *a1 = s1.saturating_add(b);
+    }
+    if relu {
+        for v in l0.iter_mut().chain(l1.iter_mut()).take(2 * MAX_COUT) {
+            *v = (*v).max(0);
         }
     }
-    (a0, a1)
+    (argmax_i64(l0, big, n), argmax_i64(l1, big, n))
+}
+
+/// The first class `c < n` with the largest key `(l[c] << d[c]) m[c]` (`big[c] = (m[c],
+/// d[c])`; the shifted logit fits i32 by the caller's bound).
+#[inline(always)]
+fn argmax_i64(l: &[i32; MAX_COUT], big: &[(i32, u32); MAX_COUT], n: usize) -> u8 {
+    let key = |v: i32, (m, d): (i32, u32)| i64::from(v << (d & 31)) * i64::from(m);
+    let mut best = key(l[0], big[0]);
+    let mut arg = 0u8;
+    for (c, (&v, &md)) in l.iter().zip(big.iter()).enumerate().take(n).skip(1) {
+        let k = key(v, md);
+        if k > best {
+            best = k;
+            arg = c as u8;
+        }
+    }
+    arg
 }
 
 /// Whether the key of logit `l` of class `c` (f32 estimate `kf`) beats the best `(f32
