@@ -560,28 +560,22 @@ fn dot_rows<const S: usize, const D: usize>(
         let last_x = n.checked_sub(1).map(|m| x + m * t_len + reach);
         n > 0 && last_x.is_some_and(|l| l < buf.len()) && wo + 6 * n <= w.len()
     };
-    // The groups that pass the bounds check, once per call: their first entry and weight.
-    let mut starts: [(*const u32, *const u32, usize); MAX_GROUPS] =
-        [(core::ptr::null(), core::ptr::null(), 0); MAX_GROUPS];
-    let mut ng = 0;
-    for g in groups.iter().filter(|g| ok(g)) {
-        if let Some(st) = starts.get_mut(ng) {
-            *st = (
-                buf.as_ptr().wrapping_add(g.0),
-                w.as_ptr().wrapping_add(g.1),
-                g.2,
-            );
-            ng += 1;
-        }
-    }
-    let starts = starts.get(..ng).unwrap_or(&[]);
+    // The bounds of every group, checked once per call (they always hold, by [`plan`]; a
+    // group that failed would be left out).
+    let all_ok = groups.iter().all(ok);
     for (j, a) in acc.iter_mut().enumerate() {
         let mut sums = [0i32; 4];
-        for &(xp, wp, n) in starts {
+        for g in groups {
+            if !all_ok && !ok(g) {
+                continue;
+            }
+            let (x, wo, n) = *g;
+            let xp = buf.as_ptr().wrapping_add(x + 2 * S * j);
+            let wp = w.as_ptr().wrapping_add(wo);
             // SAFETY: `ok` checked that the group's last segment's entries up to
-            // `2 S j + S + 2 D` (j < np) and its weights up to `6 n` lie inside `buf` and `w`
-            // (every earlier segment lies before them), and n >= 1.
-            sums = unsafe { segments_2x2::<S, D>(xp.wrapping_add(2 * S * j), wp, n, t_len, sums) };
+            // `2 S j + S + 2 D` (j < np) and its weights up to `wo + 6 n` lie inside `buf` and
+            // `w` (every earlier segment lies before them), and n >= 1.
+            sums = unsafe { segments_2x2::<S, D>(xp, wp, n, t_len, sums) };
         }
         *a = sums;
     }
