@@ -260,6 +260,11 @@ fn run<const S: usize, const D: usize>(
         out_vox,
         lo,
     };
+    // The slab's planes as a ring (slot = input plane mod 3) when the 3 plane taps of an
+    // output plane fall in distinct slots (x dilation 1 or 2): consecutive output planes then
+    // share the input planes already widened. Otherwise one slot per plane tap, rebuilt.
+    let ring = a0.k == 3 && a0.dil % 3 != 0;
+    let mut tags = [(0usize, 0usize, 0usize); MAX_K];
     for q0 in (0..n_pairs).step_by(pl.pairs_per_group.max(1)) {
         let q1 = (q0 + pl.pairs_per_group).min(n_pairs);
         pack_weights(g, p.weights, q0..q1, broken, &mut wpk);
@@ -283,8 +288,20 @@ fn run<const S: usize, const D: usize>(
                 let plane_words = n_rows * cp * t_len;
                 for (k0, x0) in i0.iter().enumerate().take(a0.k) {
                     let Some(x0) = *x0 else { continue };
-                    for r in r_lo..r_hi.min(n_rows) {
-                        let base = (k0 * n_rows + r) * cp * t_len;
+                    let slot = if ring { x0 % a0.k } else { k0 };
+                    let Some(tag) = tags.get_mut(slot) else {
+                        continue;
+                    };
+                    // The rows of this input plane already in its slot (`tag`: plane + 1 and
+                    // the built rows; 0 for none): build only what is missing, or all rows
+                    // when the built ones do not touch the needed ones.
+                    let (lo, hi) = if ring && tag.0 == x0 + 1 && tag.1 <= r_hi && r_lo <= tag.2 {
+                        (tag.1, tag.2)
+                    } else {
+                        (0, 0)
+                    };
+                    for r in (r_lo..r_hi.min(n_rows)).filter(|r| !(lo..hi).contains(r)) {
+                        let base = (slot * n_rows + r) * cp * t_len;
                         let y = r.checked_sub(a1.pad).filter(|&y| y < a1.n_in);
                         for i in 0..cp {
                             let Some(seg) = buf.get_mut(base + i * t_len..base + (i + 1) * t_len)
@@ -299,17 +316,23 @@ fn run<const S: usize, const D: usize>(
                             }
                         }
                     }
+                    *tag = if lo < hi {
+                        (x0 + 1, lo.min(r_lo), hi.max(r_hi))
+                    } else {
+                        (x0 + 1, r_lo, r_hi)
+                    };
                 }
                 for o1 in runs.into_iter().flat_map(|(lo, hi)| lo..hi) {
                     let mut n: usize = 0;
                     for (k0, x0) in i0.iter().enumerate().take(a0.k) {
-                        if x0.is_none() {
-                            continue;
-                        }
+                        let Some(x0) = *x0 else { continue };
+                        let slot = if ring { x0 % a0.k } else { k0 };
                         for k1 in 0..a1.k {
                             let r = o1 * a1.stride + k1 * a1.dil;
-                            let (x, wo) =
-                                (k0 * plane_words + r * cp * t_len, (k0 * a1.k + k1) * seg_w);
+                            let (x, wo) = (
+                                slot * plane_words + r * cp * t_len,
+                                (k0 * a1.k + k1) * seg_w,
+                            );
                             // Extend the previous run when this one follows it in both the
                             // slab and the weights (consecutive rows: y dilation 1).
                             match n.checked_sub(1).and_then(|m| groups.get_mut(m)) {
