@@ -29,18 +29,17 @@ fn terms(zp: i32, m: i32, s: i32) -> [i32; 256] {
 pub fn add_upsampled(fine: Dims3, acc: &mut [i8], src: &[i8], q: &AddQuant) {
     let ta = terms(q.zp_a, q.mult_a, q.shift_a);
     let tb = terms(q.zp_b, q.mult_b, q.shift_b);
-    if (1..=22).contains(&q.shift_out) {
-        // The output requantization with gemmlowp's rounding identity (see `fast_requant`).
-        let (m, r, zp) = (i64::from(q.mult_out), q.shift_out, q.zp_out);
-        for_each_up_pair(fine, acc, src, |a, s| {
-            let t = ta[usize::from(*a as u8)].saturating_add(tb[usize::from(s as u8)]);
-            *a = fast_requant(t, m, r, zp);
-        });
-        return;
-    }
+    // The output requantization with gemmlowp's rounding identity (`fast_requant`) for the
+    // usual right shifts, the reference's otherwise (one loop: code size matters on the M7).
+    let fast = (1..=22).contains(&q.shift_out);
+    let m = i64::from(q.mult_out);
     for_each_up_pair(fine, acc, src, |a, s| {
         let t = ta[usize::from(*a as u8)].saturating_add(tb[usize::from(s as u8)]);
-        *a = requantize_i8(t, q.mult_out, q.shift_out, q.zp_out, -128);
+        *a = if fast {
+            fast_requant(t, m, q.shift_out, q.zp_out)
+        } else {
+            requantize_i8(t, q.mult_out, q.shift_out, q.zp_out, -128)
+        };
     });
 }
 

@@ -22,7 +22,8 @@
 //! added saturating and the result requantized by `requant::requantize_i8` itself. Bit-exact
 //! with `reference_i8` by construction; the conformance suite checks it on every shape.
 
-use super::dsp::{interleave_rows, pair, requant_pairs, segments_2x2, FastRq};
+pub(super) use super::dsp::FastRq;
+use super::dsp::{interleave_rows, pair, requant_pairs, segments_2x2};
 use crate::kernels::shapes::{Axis, ConvCall, Geom, TapTable};
 use crate::kernels::{ConvI8, RowWindow, MAX_K};
 
@@ -218,17 +219,23 @@ pub(super) fn conv_rows(c: &ConvCall<'_>, out: &mut [i8], broken: bool) -> bool 
     let Some(pl) = plan(g) else {
         return false;
     };
+    // Every output channel must take the fast requantization (every conv of a trained model
+    // does); otherwise the reference runs the whole call.
+    let lo = if p.relu { p.zp_out } else { -128 };
+    if !(0..g.cout).all(|co| FastRq::new(p, co, lo).is_some()) {
+        return false;
+    }
     let a2 = g.ax[2];
     match (a2.stride, a2.dil) {
-        (1, 1) => run::<1, 1>(g, input, p, rows, pl, broken, out),
-        (2, 1) => run::<2, 1>(g, input, p, rows, pl, broken, out),
-        _ => run::<1, 2>(g, input, p, rows, pl, broken, out),
+        (1, 1) | (2, 1) | (1, 2) => run(g, input, p, rows, pl, broken, out),
+        _ => return false,
     }
     true
 }
 
-/// The loop nest, specialized for the fast axis' stride `S` and dilation `D`.
-fn run<const S: usize, const D: usize>(
+/// The loop nest (one copy: only the dot loop [`dot_rows`] is specialized per stride and
+/// dilation of the fast axis, which keeps the M7 code small).
+fn run(
     g: &Geom,
     input: &[i8],
     p: &ConvI8<'_>,
@@ -254,6 +261,8 @@ fn run<const S: usize, const D: usize>(
     let mut groups: [Group; MAX_GROUPS] = [(0, 0, 0); MAX_GROUPS];
     let (mut i0, mut i1) = ([None; MAX_K], [None; MAX_K]);
     let mut dst = RowOut {
+        s: a2.stride,
+        d: a2.dil,
         out,
         p,
         cout: g.cout,
@@ -353,7 +362,7 @@ fn run<const S: usize, const D: usize>(
                     }
                     let gs = groups.get(..n).unwrap_or(&[]);
                     let obase = (o0 * no1 + o1) * no2;
-                    compute::<S, D>(
+                    compute(
                         &buf,
                         gs,
                         &wpk,
@@ -378,16 +387,24 @@ fn run<const S: usize, const D: usize>(
                                 for i in 0..cp {
                                     let Some(seg) = segs.next() else { break };
                                     match (x0, x1) {
-                                        (Some(x0), Some(x1)) => {
-                                            segment(g, input, zp, i, x0, x1, S * z0, true, seg)
-                                        }
+                                        (Some(x0), Some(x1)) => segment(
+                                            g,
+                                            input,
+                                            zp,
+                                            i,
+                                            x0,
+                                            x1,
+                                            a2.stride * z0,
+                                            true,
+                                            seg,
+                                        ),
                                         _ => seg.fill(0),
                                     }
                                 }
                             }
                         }
                         let gs = [(0, 0, a0.k * a1.k * cp)];
-                        compute::<S, D>(
+                        compute(
                             &buf,
                             &gs,
                             &wpk,
@@ -405,85 +422,11 @@ fn run<const S: usize, const D: usize>(
     }
 }
 
-/// The requantization of one output channel, `requantize_i8(acc + bias, mult, shift, zp,
-/// lo)` of `requant` with its per-channel constants computed once: the left shift, the
-/// right shift's mask and rounding threshold. The same values (the conformance suite checks
-/// every shape): a multiplier is validated `>= 0`, so gemmlowp's one saturating case
-/// (`i32::MIN * i32::MIN`) cannot occur, and the high multiply is the reference's expression.
-#[derive(Clone, Copy)]
-pub(super) struct Rq {
-    bias: i32,
-    mult: i64,
-    left: u32,
-    right: u32,
-    mask: i32,
-    half: i32,
-    zp: i32,
-    lo: i32,
-}
-
-impl Rq {
-    /// The constants of output channel `co` of `p` (`lo`: -128, or `zp_out` with ReLU).
-    pub(super) fn new(p: &ConvI8<'_>, co: usize, lo: i32) -> Self {
-        let shift = p.shift.get(co).copied().unwrap_or(0).clamp(-31, 31);
-        let right = shift.max(0) as u32;
-        let mask = ((1u32 << right) - 1) as i32;
-        Rq {
-            bias: p.bias.get(co).copied().unwrap_or(0),
-            mult: i64::from(p.mult.get(co).copied().unwrap_or(0)),
-            left: (-shift).max(0) as u32,
-            right,
-            mask,
-            half: mask >> 1,
-            zp: p.zp_out,
-            lo,
-        }
-    }
-
-    /// The int8 output of the sum `acc`.
-    #[inline(always)]
-    pub(super) fn apply(&self, acc: i32) -> i8 {
-        let mut v = acc.saturating_add(self.bias);
-        if self.left > 0 {
-            v = (i64::from(v) << self.left).clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32;
-        }
-        self.finish(v)
-    }
-
-    /// True when the fast form ([`FastRq`], [`requant_pairs`]) gives this channel's values:
-    /// no left shift and a right shift in `1..=22` (every conv of a trained model). It writes
-    /// the rounding right shift as gemmlowp's identity `(x + 2^(r-1) - [x < 0]) >> r` (round
-    /// half away from zero) with a saturating addition; where that saturates
-    /// (`x > 2^31 - 2^(r-1)`), both it and the exact quotient are at least
-    /// `2^(31-r) - 1 >= 511` and clamp to 127 alike.
-    pub(super) fn fast(&self) -> bool {
-        self.left == 0 && (1..=22).contains(&self.right)
-    }
-
-    /// The constants of [`requant_pairs`] (for a [`Self::fast`] channel).
-    pub(super) fn to_fast(&self) -> FastRq {
-        FastRq {
-            bias: self.bias,
-            mult: self.mult as i32,
-            right: self.right,
-            zp: self.zp,
-            lo: self.lo,
-        }
-    }
-
-    /// The high multiply, the rounding right shift and the clamp of `v` (the bias added).
-    #[inline(always)]
-    fn finish(&self, v: i32) -> i8 {
-        let hm = ((i64::from(v) * self.mult + (1 << 30)) >> 31) as i32;
-        let q = (hm >> self.right) + i32::from((hm & self.mask) > self.half + i32::from(hm < 0));
-        // Clamping to the int8 range first (one SSAT) then at `lo >= -128` is the reference's
-        // `max(lo).min(127)`.
-        q.saturating_add(self.zp).clamp(-128, 127).max(self.lo) as i8
-    }
-}
-
 /// Where one row chunk's outputs go: `out[co][obase + z0 + ..n]` for the output channels.
 struct RowOut<'o, 'p> {
+    /// Stride and dilation of the fast axis (which [`dot_rows`] to run).
+    s: usize,
+    d: usize,
     out: &'o mut [i8],
     p: &'p ConvI8<'p>,
     cout: usize,
@@ -500,35 +443,15 @@ impl RowOut<'_, '_> {
             if co >= self.cout {
                 continue;
             }
-            let rq = Rq::new(self.p, co, self.lo);
+            let Some(rq) = FastRq::new(self.p, co, self.lo) else {
+                continue;
+            };
             let at = co * self.out_vox + start;
             let Some(row) = self.out.get_mut(at..at + n) else {
                 continue;
             };
-            if rq.fast() {
-                requant_pairs(row, acc, j, &rq.to_fast());
-            } else {
-                write_row(row, acc, j, |a| rq.apply(a));
-            }
+            requant_pairs(row, acc, j, &rq);
         }
-    }
-}
-
-/// `row[2 k] = f(acc[k][j])`, `row[2 k + 1] = f(acc[k][2 + j])`: one output channel's
-/// outputs from the sums of its pair (`j`: 0 for channel a, 1 for b).
-#[inline(always)]
-fn write_row(row: &mut [i8], acc: &[[i32; 4]], j: usize, f: impl Fn(i32) -> i8) {
-    let (j0, j1) = (j & 1, 2 + (j & 1));
-    let mut pairs = row.chunks_exact_mut(2);
-    let mut sums = acc.iter();
-    for (o, a) in (&mut pairs).zip(&mut sums) {
-        if let [o0, o1] = o {
-            *o0 = f(a[j0]);
-            *o1 = f(a[j1]);
-        }
-    }
-    if let (Some(o), Some(a)) = (pairs.into_remainder().first_mut(), sums.next()) {
-        *o = f(a[j0]);
     }
 }
 
@@ -537,7 +460,7 @@ fn write_row(row: &mut [i8], acc: &[[i32; 4]], j: usize, f: impl Fn(i32) -> i8) 
 /// `start = obase + z0`.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn compute<const S: usize, const D: usize>(
+fn compute(
     buf: &[u32],
     groups: &[Group],
     wpk: &[u32],
@@ -556,7 +479,11 @@ fn compute<const S: usize, const D: usize>(
         let Some(acc) = accs.get_mut(..np) else {
             continue;
         };
-        dot_rows::<S, D>(buf, groups, w_q, t_len, acc);
+        match (dst.s, dst.d) {
+            (2, 1) => dot_rows::<2, 1>(buf, groups, w_q, t_len, acc),
+            (1, 2) => dot_rows::<1, 2>(buf, groups, w_q, t_len, acc),
+            _ => dot_rows::<1, 1>(buf, groups, w_q, t_len, acc),
+        }
         dst.write(q, start, n, acc);
     }
 }
@@ -611,70 +538,6 @@ mod tests {
     use crate::config::{LayerId, LAYERS, SLCF_T};
     use crate::kernels::conformance::layer_input;
     use crate::kernels::{Conv2dShape, Conv3dShape};
-
-    /// The fast requantization equals the reference's wherever it is used.
-    #[test]
-    fn fast_requantization_is_the_reference() {
-        use crate::kernels::conformance::Rng;
-        use crate::kernels::requant::requantize_i8;
-        let mut r = Rng::new(0x5eed_f457);
-        let edges = [
-            i32::MIN,
-            i32::MIN + 1,
-            -(1 << 30),
-            -1,
-            0,
-            1,
-            1 << 30,
-            i32::MAX - 1,
-            i32::MAX,
-        ];
-        for i in 0..400_000u32 {
-            let shift = r.i32_in(1, 22);
-            let mult = if i % 7 == 0 {
-                i32::MAX
-            } else {
-                r.i32_in(1 << 30, i32::MAX)
-            };
-            let bias = if i % 5 == 0 {
-                edges[r.index(edges.len())]
-            } else {
-                r.i32_in(-(1 << 20), 1 << 20)
-            };
-            let zp = r.i32_in(-128, 127);
-            let lo = if i % 2 == 0 { -128 } else { zp };
-            let acc = match i % 4 {
-                0 => edges[r.index(edges.len())],
-                1 => r.i32_any(),
-                _ => r.i32_in(-(1 << 22), 1 << 22),
-            };
-            let w = [0i8];
-            let (b, m, s) = ([bias], [mult], [shift]);
-            let p = ConvI8 {
-                weights: &w,
-                bias: &b,
-                mult: &m,
-                shift: &s,
-                zp_in: 0,
-                zp_out: zp,
-                relu: lo == zp,
-            };
-            let rq = Rq::new(&p, 0, lo);
-            assert!(rq.fast());
-            let want = requantize_i8(acc.saturating_add(bias), mult, shift, zp, lo);
-            assert_eq!(
-                rq.to_fast().apply(acc),
-                want,
-                "acc {acc} bias {bias} m {mult} s {shift} zp {zp} lo {lo}"
-            );
-            assert_eq!(rq.apply(acc), want);
-            // The row form (the inline assembly on the M7) writes the same values.
-            let sums = [[acc, 0, acc, 0]; 2];
-            let mut row = [0i8; 3];
-            requant_pairs(&mut row, &sums, 0, &rq.to_fast());
-            assert_eq!(row, [want; 3]);
-        }
-    }
 
     /// Every 3-tap layer of SLCF-T (the M7's configuration) takes this kernel.
     #[test]

@@ -336,7 +336,7 @@ pub fn minmax_u16_inplace(d: &mut [u16], s: &[u16], max: bool) {
 /// The constants of the fast exact requantization of one output channel (no left shift, a
 /// right shift `r` in `1..=22`): `out = max(clamp(((hm + 2^(r-1) - [hm < 0]) >> r) + zp,
 /// -128, 127), lo)` with `hm = (v m + 2^30) >> 31` and `v = acc + bias`, every addition
-/// saturating (`conv::Rq::apply_fast` states why this is the reference's value).
+/// saturating ([`FastRq::new`] states why this is the reference's value).
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct FastRq {
     /// Bias added (saturating) to the sum.
@@ -352,6 +352,30 @@ pub(crate) struct FastRq {
 }
 
 impl FastRq {
+    /// The constants of output channel `co` of `p` (`lo`: -128, or `zp_out` with ReLU), or
+    /// `None` when its shift is outside `1..=22` (a left shift, or a very small multiplier):
+    /// such a channel takes the reference.
+    ///
+    /// Why the form is exact: the high multiply is the reference's expression (a multiplier is
+    /// validated `>= 0`, so gemmlowp's one saturating case `i32::MIN * i32::MIN` cannot occur),
+    /// and the rounding right shift is gemmlowp's identity `(x + 2^(r-1) - [x < 0]) >> r`
+    /// (round half away from zero) with a saturating addition: where that saturates
+    /// (`x > 2^31 - 2^(r-1)`), both it and the exact quotient are at least `2^(31-r) - 1 >=
+    /// 511` and clamp to 127 alike.
+    pub(crate) fn new(p: &crate::kernels::ConvI8<'_>, co: usize, lo: i32) -> Option<Self> {
+        let shift = *p.shift.get(co)?;
+        if !(1..=22).contains(&shift) {
+            return None;
+        }
+        Some(FastRq {
+            bias: *p.bias.get(co)?,
+            mult: *p.mult.get(co)?,
+            right: shift as u32,
+            zp: p.zp_out,
+            lo,
+        })
+    }
+
     /// The int8 output of the sum `acc` (the scalar form of [`requant_pairs`]).
     #[inline(always)]
     pub(crate) fn apply(&self, acc: i32) -> i8 {
@@ -450,6 +474,81 @@ pub(crate) fn requant_pairs(out: &mut [i8], acc: &[[i32; 4]], j: usize, q: &Fast
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
+
+    /// The fast requantization (scalar and row forms) equals the reference's wherever it is
+    /// used (right shifts 1..=22), edges included.
+    #[test]
+    fn fast_requantization_is_the_reference() {
+        use crate::kernels::conformance::Rng;
+        use crate::kernels::requant::requantize_i8;
+        use crate::kernels::ConvI8;
+        let mut r = Rng::new(0x5eed_f457);
+        let edges = [
+            i32::MIN,
+            i32::MIN + 1,
+            -(1 << 30),
+            -1,
+            0,
+            1,
+            1 << 30,
+            i32::MAX - 1,
+            i32::MAX,
+        ];
+        for i in 0..400_000u32 {
+            let shift = r.i32_in(1, 22);
+            let mult = if i % 7 == 0 {
+                i32::MAX
+            } else {
+                r.i32_in(1 << 30, i32::MAX)
+            };
+            let bias = if i % 5 == 0 {
+                edges[r.index(edges.len())]
+            } else {
+                r.i32_in(-(1 << 20), 1 << 20)
+            };
+            let zp = r.i32_in(-128, 127);
+            let lo = if i % 2 == 0 { -128 } else { zp };
+            let acc = match i % 4 {
+                0 => edges[r.index(edges.len())],
+                1 => r.i32_any(),
+                _ => r.i32_in(-(1 << 22), 1 << 22),
+            };
+            let (w, b, m, s) = ([0i8], [bias], [mult], [shift]);
+            let p = ConvI8 {
+                weights: &w,
+                bias: &b,
+                mult: &m,
+                shift: &s,
+                zp_in: 0,
+                zp_out: zp,
+                relu: lo == zp,
+            };
+            let q = FastRq::new(&p, 0, lo).expect("a fast channel");
+            let want = requantize_i8(acc.saturating_add(bias), mult, shift, zp, lo);
+            assert_eq!(
+                q.apply(acc),
+                want,
+                "acc {acc} bias {bias} m {mult} s {shift} zp {zp} lo {lo}"
+            );
+            let sums = [[acc, 0, acc, 0]; 2];
+            let mut row = [0i8; 3];
+            requant_pairs(&mut row, &sums, 0, &q);
+            assert_eq!(row, [want; 3]);
+        }
+        let p = ConvI8 {
+            weights: &[0],
+            bias: &[0],
+            mult: &[1 << 30],
+            shift: &[-1],
+            zp_in: 0,
+            zp_out: 0,
+            relu: false,
+        };
+        assert!(
+            FastRq::new(&p, 0, -128).is_none(),
+            "a left shift is not fast"
+        );
+    }
 
     #[test]
     fn interleaved_rows_are_the_widened_pairs() {

@@ -6,16 +6,21 @@
 //! subtracted and packed two by two into [`pair`]s, plane by plane (a gathered voxel outside
 //! the source volume, a real zero, packs 0); the weights of each output channel are packed the
 //! same way once per call. One `SMLAD` then adds two channels' products. The number of channel
-//! pairs is a compile-time constant of the loops (1, 2, 4, 8, 16 or 32; a count in between is
-//! padded with zero pairs), so the per-voxel dot products are straight-line code. The bias is
-//! added saturating and the sum requantized exactly as the reference does ([`Rq`]), so the
-//! bits are the reference's. The class argmax compares the reference's keys
-//! `(acc mult) 2^(S - shift)`: in f32 when the estimates are far apart, else exactly in 64-bit
-//! arithmetic ([`key_gt`]) instead of i128.
+//! pairs of the dot products is a compile-time constant (2, 4 or 8; a count in between is
+//! padded with zero pairs; more channels take the reference), so they are straight-line code.
+//! The bias is added saturating and the sum requantized exactly as the reference does
+//! ([`FastRq`]; a channel outside its shift range sends the call to the reference), so the
+//! bits are the reference's.
+//!
+//! The class argmax compares the reference's keys `(acc mult_c) 2^(S - shift_c)`. Up to the
+//! common factor `2^e_min` (`e_c = S - shift_c`) a key is `(l_c << d_c) mult_c` with
+//! `d_c = e_c - e_min`: one 32 x 32 -> 64-bit multiply, exact whenever `|l_c| 2^d_c` fits i32
+//! and the product stays below 2^62, which the kernel checks per class from the bound
+//! `|l_c| <= |bias_c| + 255 sum |w_c|` before it starts. A model outside that bound takes
+//! the reference.
 
-use super::conv::Rq;
+use super::conv::FastRq;
 use super::dsp::{pair, smlad};
-use crate::kernels::reference_i8::uniform_multiplier;
 use crate::kernels::{ConvI8, FusionInput, OUTSIDE};
 
 /// Voxels whose channel pairs are built at once (channel by channel, along the planes).
@@ -24,7 +29,7 @@ const BLOCK: usize = 16;
 /// live on the stack.
 const MAX_COUT: usize = 64;
 /// Most input-channel pairs.
-const MAX_CP: usize = 32;
+const MAX_CP: usize = 8;
 
 /// Where the channels of one voxel come from: the first input `[ca][vox]` and the second.
 #[derive(Clone, Copy)]
@@ -44,25 +49,29 @@ pub(super) struct Inputs<'a> {
 }
 
 impl Inputs<'_> {
-    /// The pairs of voxels `v0..v0 + n` (`n <= BLOCK`): `x[j][i]` = channels `(2 i, 2 i + 1)`
-    /// of voxel `v0 + j` (zero pairs past the input channels), built one input plane at a
-    /// time (lengths checked by the caller's kernel checks; an index outside a slice reads a
-    /// real zero).
-    fn block<const CP: usize>(&self, v0: usize, n: usize, x: &mut [[u32; CP]; BLOCK]) {
+    /// The pairs of voxels `v0..v0 + n` (`n <= BLOCK`): `x[j CP + i]` = channels
+    /// `(2 i, 2 i + 1)` of voxel `v0 + j` (zero pairs past the input channels), built one
+    /// input plane at a time (lengths checked by the caller's kernel checks; an index outside
+    /// a slice reads a real zero).
+    fn block<const CP: usize>(&self, v0: usize, n: usize, x: &mut [u32; BLOCK * MAX_CP]) {
         let zp = self.zp as i16;
         let mut lo = [0i16; BLOCK];
         let mut hi = [0i16; BLOCK];
         for i in 0..CP {
             self.plane(2 * i, v0, n, zp, &mut lo);
             self.plane(2 * i + 1, v0, n, zp, &mut hi);
-            for ((xj, &l), &h) in x.iter_mut().zip(lo.iter()).zip(hi.iter()).take(n) {
-                xj[i] = pair(l, h);
+            for (j, (&l, &h)) in lo.iter().zip(hi.iter()).enumerate().take(n.min(BLOCK)) {
+                if let Some(xj) = x.get_mut(j * CP + i) {
+                    *xj = pair(l, h);
+                }
             }
         }
     }
 
     /// Channel `c` of voxels `v0..v0 + n`, widened with the zero point subtracted, into `d`.
-    #[inline(always)]
+    /// One copy for every pair count (called once per channel and block: code size matters
+    /// more than the call on the M7).
+    #[inline(never)]
     fn plane(&self, c: usize, v0: usize, n: usize, zp: i16, d: &mut [i16; BLOCK]) {
         let dense = |t: &[i8], ch: usize, d: &mut [i16; BLOCK]| match t.get(ch * self.vox + v0..) {
             Some(src) if src.len() >= n => {
@@ -103,26 +112,30 @@ impl Inputs<'_> {
     }
 }
 
-/// The packed weights `[cout][CP]` of `w` (`[cout][cin]`, zero pairs past `cin`); `broken`
+/// The packed weights `[cout][cp]` of `w` (`[cout][cin]`, zero pairs past `cin`); `broken`
 /// swaps the lanes of output channel 0 (the deliberately wrong variant).
-fn pack<const CP: usize>(w: &[i8], cin: usize, cout: usize, broken: bool) -> [[u32; CP]; MAX_COUT] {
+fn pack(
+    w: &[i8],
+    cin: usize,
+    cout: usize,
+    cp: usize,
+    broken: bool,
+    out: &mut [u32; MAX_COUT * MAX_CP],
+) {
     let wt = |co: usize, ci: usize| -> i16 {
         if ci >= cin {
             return 0;
         }
         w.get(co * cin + ci).map_or(0, |&v| i16::from(v))
     };
-    let mut out = [[0u32; CP]; MAX_COUT];
-    for (co, row) in out.iter_mut().enumerate().take(cout) {
-        for (i, o) in row.iter_mut().enumerate() {
-            *o = if broken && co == 0 {
-                pair(wt(co, 2 * i + 1), wt(co, 2 * i))
-            } else {
-                pair(wt(co, 2 * i), wt(co, 2 * i + 1))
-            };
-        }
+    for (k, o) in out.iter_mut().enumerate().take(cout * cp) {
+        let (co, i) = (k / cp.max(1), k % cp.max(1));
+        *o = if broken && co == 0 {
+            pair(wt(co, 2 * i + 1), wt(co, 2 * i))
+        } else {
+            pair(wt(co, 2 * i), wt(co, 2 * i + 1))
+        };
     }
-    out
 }
 
 /// The dot product of one voxel's pairs with one output channel's packed weights.
@@ -135,47 +148,27 @@ fn dot<const CP: usize>(x: &[u32; CP], w: &[u32; CP]) -> i32 {
     a
 }
 
-/// The integer logit of class `co < MAX_COUT` for one voxel's pairs `x`: `bias + sum w (x -
-/// zp)` (saturating bias add), with ReLU `max(0, .)`.
+/// The `CP`-pair rows of a flat buffer.
 #[inline(always)]
-fn class_logit<const CP: usize>(
-    x: &[u32; CP],
-    wpk: &[[u32; CP]; MAX_COUT],
-    bias: &[i32; MAX_COUT],
-    co: usize,
-    relu: bool,
-) -> i32 {
-    let (w, b) = match (wpk.get(co), bias.get(co)) {
-        (Some(w), Some(&b)) => (w, b),
-        _ => return 0,
-    };
-    let v = dot::<CP>(x, w).saturating_add(b);
-    if relu && v < 0 {
-        0
-    } else {
-        v
-    }
+fn rows<const CP: usize>(buf: &[u32]) -> impl Iterator<Item = &[u32; CP]> {
+    buf.chunks_exact(CP)
+        .filter_map(|c| <&[u32; CP]>::try_from(c).ok())
 }
 
-/// Runs `body::<CP>` with the smallest supported pair count `CP >= ceil(cin / 2)`; `false`
-/// when `cin` needs more than [`MAX_CP`] pairs or `cout` exceeds [`MAX_COUT`].
+/// Runs `f::<CP>(.., cp)` with the smallest supported pair count `CP >= ceil(cin / 2)`;
+/// `false` (the caller takes the reference) when `cin` needs more than [`MAX_CP`] pairs or
+/// `cout` exceeds [`MAX_COUT`].
 macro_rules! with_cp {
     ($cin:expr, $cout:expr, $f:ident($($arg:expr),*)) => {{
         let cp = $cin.div_ceil(2);
-        if $cout > MAX_COUT || cp > MAX_CP {
+        if $cout > MAX_COUT || $cout == 0 || cp > MAX_CP {
             false
-        } else if cp <= 1 {
-            $f::<1>($($arg),*)
         } else if cp <= 2 {
             $f::<2>($($arg),*)
         } else if cp <= 4 {
             $f::<4>($($arg),*)
-        } else if cp <= 8 {
-            $f::<8>($($arg),*)
-        } else if cp <= 16 {
-            $f::<16>($($arg),*)
         } else {
-            $f::<32>($($arg),*)
+            $f::<8>($($arg),*)
         }
     }};
 }
@@ -195,66 +188,39 @@ fn conv_cp<const CP: usize>(
 ) -> bool {
     let (cin, vox) = (inp.cin(), inp.vox);
     let cout = p.bias.len();
-    let wpk = pack::<CP>(p.weights, cin, cout, broken);
+    let mut wpk = [0u32; MAX_COUT * MAX_CP];
+    pack(p.weights, cin, cout, CP, broken, &mut wpk);
     let lo = if p.relu { p.zp_out } else { -128 };
-    let mut rq = [Rq::new(p, 0, lo); MAX_COUT];
+    // Every output channel must take the fast requantization; otherwise the reference runs.
+    let Some(first) = FastRq::new(p, 0, lo) else {
+        return false;
+    };
+    let mut rq = [first; MAX_COUT];
     for (co, r) in rq.iter_mut().enumerate().take(cout) {
-        *r = Rq::new(p, co, lo);
+        match FastRq::new(p, co, lo) {
+            Some(q) => *r = q,
+            None => return false,
+        }
     }
-    let mut x = [[0u32; CP]; BLOCK];
+    let mut x = [0u32; BLOCK * MAX_CP];
     for v0 in (0..vox).step_by(BLOCK) {
         let n = BLOCK.min(vox - v0);
         inp.block::<CP>(v0, n, &mut x);
-        for (co, (w, r)) in wpk.iter().zip(rq.iter()).enumerate().take(cout) {
+        for (co, (w, r)) in rows::<CP>(&wpk).zip(rq.iter()).enumerate().take(cout) {
             let Some(row) = out.get_mut(co * vox + v0..co * vox + v0 + n) else {
                 continue;
             };
-            if r.fast() {
-                let f = r.to_fast();
-                for (o, xj) in row.iter_mut().zip(x.iter()) {
-                    *o = f.apply(dot::<CP>(xj, w));
-                }
-            } else {
-                for (o, xj) in row.iter_mut().zip(x.iter()) {
-                    *o = r.apply(dot::<CP>(xj, w));
-                }
+            for (o, xj) in row.iter_mut().zip(rows::<CP>(&x)) {
+                *o = r.apply(dot::<CP>(xj, w));
             }
         }
     }
     true
 }
 
-/// `p1 2^e1 > p2 2^e2` exactly, for `|p1|, |p2| < 2^62` and `e1, e2 <= 62`: the reference's
-/// i128 key comparison in 64-bit arithmetic.
-#[inline(always)]
-pub(super) fn key_gt(p1: i64, e1: u32, p2: i64, e2: u32) -> bool {
-    if e1 == e2 {
-        return p1 > p2;
-    }
-    // Shift the side with the larger exponent by the difference d; if its magnitude reaches
-    // 2^62 after the shift it dominates (the other side is below 2^62), so its sign decides.
-    let scaled_gt = |p: i64, d: u32, q: i64| -> bool {
-        if p == 0 {
-            return 0 > q;
-        }
-        if d >= 62 || (p.unsigned_abs() >> (62 - d)) != 0 {
-            return p > 0;
-        }
-        (p << d) > q
-    };
-    if e1 > e2 {
-        scaled_gt(p1, e1 - e2, p2)
-    } else {
-        // p1 > p2 2^d  <=>  !(p2 2^d >= p1)  <=>  !(p2 2^d > p1 || p2 2^d == p1)
-        let d = e2 - e1;
-        let p2_scaled_gt = scaled_gt(p2, d, p1);
-        let equal = d < 62 && (p2.unsigned_abs() >> (62 - d)) == 0 && (p2 << d) == p1;
-        !(p2_scaled_gt || equal)
-    }
-}
-
 /// The class conv fused with the argmax (ties to the smallest class, the reference's keys;
-/// arguments checked by the caller); `false` when it does not fit the buffers.
+/// arguments checked by the caller); `false` when it does not fit the buffers or its keys
+/// could leave the exact 64-bit form (see the module docs).
 pub(super) fn class_argmax(
     inp: &Inputs<'_>,
     p: &ConvI8<'_>,
@@ -262,6 +228,41 @@ pub(super) fn class_argmax(
     labels: &mut [u8],
 ) -> bool {
     with_cp!(inp.cin(), p.bias.len(), class_cp(inp, p, broken, labels))
+}
+
+/// Per class `(m_c, d_c)` and its bias, or `None` when some class's key could leave the
+/// exact form `(l << d_c) m_c` (module docs).
+fn class_keys(
+    p: &ConvI8<'_>,
+    cin: usize,
+    cout: usize,
+) -> Option<([(i32, u32); MAX_COUT], [i32; MAX_COUT])> {
+    let s_max = p.shift.iter().copied().max()?;
+    let e = |co: usize| (s_max - p.shift.get(co).copied().unwrap_or(0)).clamp(0, 62) as u32;
+    let e_min = (0..cout).map(e).min()?;
+    let mut keys = [(0i32, 0u32); MAX_COUT];
+    let mut bias = [0i32; MAX_COUT];
+    for (co, (k, b)) in keys.iter_mut().zip(bias.iter_mut()).enumerate().take(cout) {
+        let m = i64::from(p.mult.get(co).copied().unwrap_or(0));
+        *b = p.bias.get(co).copied().unwrap_or(0);
+        let d = e(co) - e_min;
+        let sum_w: i64 = p
+            .weights
+            .get(co * cin..(co + 1) * cin)
+            .unwrap_or(&[])
+            .iter()
+            .map(|&w| i64::from(w).abs())
+            .sum();
+        let bound = i64::from(*b).abs() + 255 * sum_w;
+        if d >= 31
+            || (bound << d) >= (1i64 << 31)
+            || (m << d).checked_mul(bound.max(1))? >= (1i64 << 62)
+        {
+            return None;
+        }
+        *k = (m as i32, d);
+    }
+    Some((keys, bias))
 }
 
 fn class_cp<const CP: usize>(
@@ -272,58 +273,13 @@ fn class_cp<const CP: usize>(
 ) -> bool {
     let (cin, vox) = (inp.cin(), inp.vox);
     let cout = p.bias.len();
-    if cout == 0 {
+    let Some((keys, bias)) = class_keys(p, cin, cout) else {
         return false;
-    }
-    let wpk = pack::<CP>(p.weights, cin, cout, broken);
-    let uniform = uniform_multiplier(p);
-    let s_max = p.shift.iter().copied().max().unwrap_or(0);
-    // Per class: the bias, the key's multiplier and exponent, and the key's scale as an f32
-    // (`mult 2^e`, exact up to the rounding of `mult`) for the fast comparison.
-    let mut bias = [0i32; MAX_COUT];
-    let mut me = [(0i64, 0u32); MAX_COUT];
-    let mut scale = [0f32; MAX_COUT];
-    for (co, ((b, m_e), sc)) in bias
-        .iter_mut()
-        .zip(me.iter_mut())
-        .zip(scale.iter_mut())
-        .enumerate()
-        .take(cout)
-    {
-        *b = p.bias.get(co).copied().unwrap_or(0);
-        let m = p.mult.get(co).copied().unwrap_or(0);
-        let e = (s_max - p.shift.get(co).copied().unwrap_or(0)).clamp(0, 62) as u32;
-        *m_e = (i64::from(m), e);
-        *sc = m as f32 * f32::from_bits((e + 127) << 23);
-    }
+    };
+    let mut wpk = [0u32; MAX_COUT * MAX_CP];
+    pack(p.weights, cin, cout, CP, broken, &mut wpk);
     let relu = p.relu;
-    // Exact i64 keys when they cannot overflow: the key of class c is `l m_c 2^e_c`, i.e. up
-    // to the common factor `2^e_min` the product `l M_c` with `M_c = m_c 2^(e_c - e_min)`;
-    // with `|l| <= |bias| + 255 sum |w|` (saturation only lowers it) every product below
-    // 2^62 fits, and comparing the products is comparing the keys.
-    let e_min = me.iter().take(cout).map(|&(_, e)| e).min().unwrap_or(0);
-    // Per class `(m_c, d_c)`: the key is `(l << d_c) m_c`, one 32 x 32 -> 64-bit multiply,
-    // when `|l| 2^d_c` also fits i32.
-    let mut big = [(0i32, 0u32); MAX_COUT];
-    let mut fits64 = !uniform;
-    for (co, (b, &(m, e))) in big.iter_mut().zip(me.iter()).enumerate().take(cout) {
-        let d = e - e_min;
-        let sum_w: i64 = p
-            .weights
-            .get(co * cin..(co + 1) * cin)
-            .unwrap_or(&[])
-            .iter()
-            .map(|&w| i64::from(w).abs())
-            .sum();
-        let bound = i64::from(bias[co]).abs() + 255 * sum_w;
-        let scaled = if d < 31 { Some(m << d) } else { None };
-        let shifted_ok = d < 31 && (bound << d) < (1i64 << 31);
-        match scaled.and_then(|sm| sm.checked_mul(bound.max(1))) {
-            Some(prod) if prod < (1i64 << 62) && shifted_ok => *b = (m as i32, d),
-            _ => fits64 = false,
-        }
-    }
-    let mut x = [[0u32; CP]; BLOCK];
+    let mut x = [0u32; BLOCK * MAX_CP];
     let (mut l0, mut l1) = ([0i32; MAX_COUT], [0i32; MAX_COUT]);
     for v0 in (0..vox).step_by(BLOCK) {
         let n = BLOCK.min(vox - v0);
@@ -331,83 +287,45 @@ fn class_cp<const CP: usize>(
         let Some(lab) = labels.get_mut(v0..v0 + n) else {
             continue;
         };
-        if fits64 {
-            // Two voxels per pass over the classes: they share every weight, bias and
-            // multiplier load.
-            let mut labs = lab.chunks_exact_mut(2);
-            let mut xs = x.get(..n).unwrap_or(&[]).chunks_exact(2);
-            for (d, xx) in (&mut labs).zip(&mut xs) {
-                if let ([d0, d1], [x0, x1]) = (d, xx) {
-                    let (a0, a1) = argmax2_i64::<CP>(
-                        x0,
-                        x1,
-                        &wpk,
-                        &bias,
-                        &big,
-                        cout,
-                        relu,
-                        (&mut l0, &mut l1),
-                    );
-                    *d0 = a0;
-                    *d1 = a1;
-                }
+        // Two voxels per pass over the classes: they share every weight and bias load.
+        let mut xs = rows::<CP>(&x).take(n);
+        for d in lab.chunks_mut(2) {
+            let (Some(x0), x1) = (xs.next(), xs.next()) else {
+                break;
+            };
+            let x1 = x1.unwrap_or(x0);
+            let (a0, a1) =
+                argmax2::<CP>(x0, x1, &wpk, &bias, &keys, cout, relu, (&mut l0, &mut l1));
+            let mut it = d.iter_mut();
+            if let Some(o) = it.next() {
+                *o = a0;
             }
-            if let (Some(d), Some(x0)) = (labs.into_remainder().first_mut(), xs.remainder().first())
-            {
-                *d = argmax2_i64::<CP>(x0, x0, &wpk, &bias, &big, cout, relu, (&mut l0, &mut l1)).0;
+            if let Some(o) = it.next() {
+                *o = a1;
             }
-            continue;
-        }
-        for (d, xj) in lab.iter_mut().zip(x.iter()) {
-            // Class 0 starts the search; later classes replace it only when strictly larger.
-            let logit = |co: usize| -> i32 { class_logit::<CP>(xj, &wpk, &bias, co, relu) };
-            let l0 = logit(0);
-            let mut arg = 0usize;
-            if uniform {
-                let mut best = l0;
-                for co in 1..cout.min(MAX_COUT) {
-                    let l = logit(co);
-                    if l > best {
-                        best = l;
-                        arg = co;
-                    }
-                }
-            } else {
-                let mut best = (l0 as f32 * scale[0], l0, 0usize);
-                for co in 1..cout.min(MAX_COUT) {
-                    let l = logit(co);
-                    let kf = l as f32 * scale[co];
-                    if gt_filtered(kf, l, co, &best, &me) {
-                        best = (kf, l, co);
-                    }
-                }
-                arg = best.2;
-            }
-            *d = arg as u8;
         }
     }
     true
 }
 
-/// The argmax labels of two voxels (pairs `x0`, `x1`) over the exact i64 keys
-/// `(l << d[c]) m[c]` (`big[c] = (m[c], d[c])`)
-/// (first class on ties): the logits of both voxels first (one pass over the weights, two
-/// `SMLAD` per pair), then one short compare loop per voxel (`l0`, `l1`: scratch).
+/// The argmax labels of two voxels (pairs `x0`, `x1`) over the keys `(l << d_c) m_c`
+/// (`keys[c] = (m_c, d_c)`; first class on ties): the logits of both voxels first (one pass
+/// over the weights, two `SMLAD` per pair), then one short compare loop per voxel (`l0`,
+/// `l1`: scratch).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn argmax2_i64<const CP: usize>(
+fn argmax2<const CP: usize>(
     x0: &[u32; CP],
     x1: &[u32; CP],
-    wpk: &[[u32; CP]; MAX_COUT],
+    wpk: &[u32; MAX_COUT * MAX_CP],
     bias: &[i32; MAX_COUT],
-    big: &[(i32, u32); MAX_COUT],
+    keys: &[(i32, u32); MAX_COUT],
     cout: usize,
     relu: bool,
     (l0, l1): (&mut [i32; MAX_COUT], &mut [i32; MAX_COUT]),
 ) -> (u8, u8) {
     let n = cout.clamp(1, MAX_COUT);
-    for ((w, &b), (a0, a1)) in wpk
-        .iter()
+    for ((w, &b), (a0, a1)) in rows::<CP>(wpk)
         .zip(bias.iter())
         .zip(l0.iter_mut().zip(l1.iter_mut()))
         .take(n)
@@ -421,21 +339,21 @@ fn argmax2_i64<const CP: usize>(
         *a1 = s1.saturating_add(b);
     }
     if relu {
-        for v in l0.iter_mut().chain(l1.iter_mut()).take(2 * MAX_COUT) {
+        for v in l0.iter_mut().chain(l1.iter_mut()) {
             *v = (*v).max(0);
         }
     }
-    (argmax_i64(l0, big, n), argmax_i64(l1, big, n))
+    (argmax(l0, keys, n), argmax(l1, keys, n))
 }
 
-/// The first class `c < n` with the largest key `(l[c] << d[c]) m[c]` (`big[c] = (m[c],
-/// d[c])`; the shifted logit fits i32 by the caller's bound).
+/// The first class `c < n` with the largest key `(l[c] << d[c]) m[c]` (`keys[c] = (m[c],
+/// d[c])`; the shifted logit fits i32 by [`class_keys`]).
 #[inline(always)]
-fn argmax_i64(l: &[i32; MAX_COUT], big: &[(i32, u32); MAX_COUT], n: usize) -> u8 {
+fn argmax(l: &[i32; MAX_COUT], keys: &[(i32, u32); MAX_COUT], n: usize) -> u8 {
     let key = |v: i32, (m, d): (i32, u32)| i64::from(v << (d & 31)) * i64::from(m);
-    let mut best = key(l[0], big[0]);
+    let mut best = key(l[0], keys[0]);
     let mut arg = 0u8;
-    for (c, (&v, &md)) in l.iter().zip(big.iter()).enumerate().take(n).skip(1) {
+    for (c, (&v, &md)) in l.iter().zip(keys.iter()).enumerate().take(n).skip(1) {
         let k = key(v, md);
         if k > best {
             best = k;
@@ -443,91 +361,4 @@ fn argmax_i64(l: &[i32; MAX_COUT], big: &[(i32, u32); MAX_COUT], n: usize) -> u8
         }
     }
     arg
-}
-
-/// Whether the key of logit `l` of class `c` (f32 estimate `kf`) beats the best `(f32
-/// estimate, logit, class)` `b`: decided in f32 when the two estimates differ by more than
-/// their error bound, else exactly by [`key_gt`] on the i64 products (`me`: each class's
-/// multiplier and exponent).
-///
-/// Each estimate is within a relative `2^-22` of its key (three f32 roundings of at most
-/// `2^-24` each: the logit, the multiplier, the product; `2^e` is exact), so a difference
-/// beyond `2^-18 (|kf| + |b|)` has the sign of the exact difference.
-#[inline(always)]
-fn gt_filtered(
-    kf: f32,
-    l: i32,
-    c: usize,
-    b: &(f32, i32, usize),
-    me: &[(i64, u32); MAX_COUT],
-) -> bool {
-    let d = kf - b.0;
-    let tol = (kf.abs() + b.0.abs()) * (1.0 / 262_144.0);
-    if d > tol {
-        true
-    } else if d < -tol {
-        false
-    } else {
-        let (m1, e1) = me.get(c).copied().unwrap_or((0, 0));
-        let (m2, e2) = me.get(b.2).copied().unwrap_or((0, 0));
-        key_gt(i64::from(l) * m1, e1, i64::from(b.1) * m2, e2)
-    }
-}
-
-#[cfg(test)]
-#[allow(clippy::unwrap_used, clippy::expect_used)]
-mod tests {
-    use super::*;
-    use crate::kernels::conformance::Rng;
-
-    fn key(p: i64, e: u32) -> i128 {
-        i128::from(p) << e
-    }
-
-    #[test]
-    fn key_comparison_equals_the_i128_keys() {
-        let mut r = Rng::new(0x6b65);
-        let edges = [
-            0i64,
-            1,
-            -1,
-            3,
-            (1 << 61) - 1,
-            -(1 << 61) + 1,
-            (1 << 62) - 1,
-            -(1 << 62) + 1,
-        ];
-        for i in 0..200_000u32 {
-            let draw = |r: &mut Rng| -> i64 {
-                match r.below(4) {
-                    0 => edges[r.index(edges.len())],
-                    1 => r.i32_any() as i64,
-                    2 => (r.next_u64() as i64) >> (2 + r.below(62) as u32),
-                    _ => r.i32_in(-4, 4) as i64,
-                }
-            };
-            let (p1, p2) = (draw(&mut r), draw(&mut r));
-            let e1 = r.below(63) as u32;
-            let e2 = if i % 3 == 0 {
-                e1
-            } else {
-                (e1 + r.below(4) as u32).min(62)
-            };
-            let (p2, e2) = if i % 2 == 0 {
-                (p2, e2)
-            } else {
-                (p1 >> 1, (e1 + 1).min(62))
-            };
-            assert_eq!(
-                key_gt(p1, e1, p2, e2),
-                key(p1, e1) > key(p2, e2),
-                "{p1} {e1} {p2} {e2}"
-            );
-            assert_eq!(
-                key_gt(p2, e2, p1, e1),
-                key(p2, e2) > key(p1, e1),
-                "{p2} {e2} {p1} {e1}"
-            );
-        }
-    }
 }
