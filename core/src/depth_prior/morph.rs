@@ -64,7 +64,7 @@ fn zip_op<O: MinMax>(to: &mut [u16], a: &[u16], b: &[u16]) {
     crate::kernels::m7::dsp::minmax_u16(to, a, b, O::MAX);
     #[cfg(not(target_arch = "arm"))]
     for ((t, &x), &y) in to.iter_mut().zip(a).zip(b) {
-        *t = O::op(x, y);
+        *t = if O::MAX { x.max(y) } else { x.min(y) };
     }
 }
 

@@ -556,7 +556,7 @@ mod tests {
         let r1: Vec<i8> = (0..23).map(|i| (i * 91 % 256 + 3) as u8 as i8).collect();
         for zp in [-128i16, -5, 0, 77, 127] {
             for n in [0usize, 1, 3, 4, 5, 8, 23] {
-                let mut d = vec![0xdead_beefu32; 24];
+                let mut d = [0xdead_beefu32; 24];
                 interleave_rows(&mut d[..n], &r0, &r1, zp);
                 for k in 0..n {
                     let want = pair(i16::from(r0[k]) - zp, i16::from(r1[k]) - zp);

@@ -230,13 +230,12 @@ pub(super) fn class_argmax(
     with_cp!(inp.cin(), p.bias.len(), class_cp(inp, p, broken, labels))
 }
 
+/// Per class `(m_c, d_c)`, and per class its bias.
+type ClassKeys = ([(i32, u32); MAX_COUT], [i32; MAX_COUT]);
+
 /// Per class `(m_c, d_c)` and its bias, or `None` when some class's key could leave the
 /// exact form `(l << d_c) m_c` (module docs).
-fn class_keys(
-    p: &ConvI8<'_>,
-    cin: usize,
-    cout: usize,
-) -> Option<([(i32, u32); MAX_COUT], [i32; MAX_COUT])> {
+fn class_keys(p: &ConvI8<'_>, cin: usize, cout: usize) -> Option<ClassKeys> {
     let s_max = p.shift.iter().copied().max()?;
     let e = |co: usize| (s_max - p.shift.get(co).copied().unwrap_or(0)).clamp(0, 62) as u32;
     let e_min = (0..cout).map(e).min()?;
