@@ -97,6 +97,7 @@ mod fw {
             return 1;
         }
         let s = conformance::run(k, b, &plan, c);
+        let minmax_bad = minmax_cases(c);
         s.report("kernels-m7", c);
         let broken: &dyn Kernels = &kernels::m7::M7_BROKEN;
         let mut quiet = Quiet;
@@ -108,7 +109,42 @@ mod fw {
             sb.cases(),
             if caught { "caught" } else { "NOT caught" }
         ));
-        u32::from(!s.passed() || !caught)
+        u32::from(!s.passed() || !caught || minmax_bad > 0)
+    }
+
+    /// The depth prior's two-lane u16 max/min (`kernels::m7::dsp::minmax_u16`, in place and
+    /// not) against the scalar `max`/`min` on random rows of every length 0..70 and offsets
+    /// 0..3 (unaligned word accesses); prints its family line and returns the mismatches.
+    fn minmax_cases(c: &mut Console) -> u32 {
+        use slcf_core::kernels::m7::dsp::{minmax_u16, minmax_u16_inplace};
+        let mut rng = conformance::Rng::new(0x00DE_97A0);
+        let (mut cases, mut bad) = (0u32, 0u32);
+        let mut a = [0u16; 80];
+        let mut b = [0u16; 80];
+        for n in 0..70usize {
+            for off in 0..3usize {
+                for max in [true, false] {
+                    for v in a.iter_mut().chain(b.iter_mut()) {
+                        *v = rng.next_u64() as u16;
+                    }
+                    let (x, y) = (&a[off..off + n], &b[..n]);
+                    let mut out = [0u16; 80];
+                    minmax_u16(&mut out[off..off + n], x, y, max);
+                    let mut inplace = [0u16; 80];
+                    inplace[..n].copy_from_slice(x);
+                    minmax_u16_inplace(&mut inplace[..n], y, max);
+                    let want = |i: usize| if max { x[i].max(y[i]) } else { x[i].min(y[i]) };
+                    cases += 1;
+                    if (0..n).any(|i| out[off + i] != want(i) || inplace[i] != want(i)) {
+                        bad += 1;
+                    }
+                }
+            }
+        }
+        c.line(format_args!(
+            "kernel minmax_u16 (depth prior): {cases} cases, {bad} mismatches"
+        ));
+        bad
     }
 
     /// Drops the broken run's per-case lines (only its totals are printed).
