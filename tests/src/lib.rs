@@ -4,6 +4,8 @@
 
 use std::path::PathBuf;
 
+pub mod kernel_suite;
+
 /// The environment variable naming the skip log: when set (by `cargo xtask test`), every skip
 /// appends one line `GROUP<TAB>REASON` to that file, and xtask prints them as one summary line.
 pub const SKIP_LOG_ENV: &str = "SLCF_SKIP_LOG";

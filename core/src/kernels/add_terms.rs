@@ -8,8 +8,10 @@
 //! same expressions; each element then costs two lookups and one requantization instead of
 //! three fixed-point multiplies. Exact by construction (a test compares every pair).
 
+use super::m7::dsp::FastRq;
 use super::requant::{multiply_by_quantized_multiplier, requantize_i8, AddQuant, ADD_LEFT_SHIFT};
 use super::upsample::for_each_up_pair;
+use super::ConvI8;
 use crate::config::Dims3;
 
 /// The input term of one add operand for every int8 value `v` (at index `v as u8`): the
@@ -29,29 +31,25 @@ fn terms(zp: i32, m: i32, s: i32) -> [i32; 256] {
 pub fn add_upsampled(fine: Dims3, acc: &mut [i8], src: &[i8], q: &AddQuant) {
     let ta = terms(q.zp_a, q.mult_a, q.shift_a);
     let tb = terms(q.zp_b, q.mult_b, q.shift_b);
-    // The output requantization with gemmlowp's rounding identity (`fast_requant`) for the
-    // usual right shifts, the reference's otherwise (one loop: code size matters on the M7).
-    let fast = (1..=22).contains(&q.shift_out);
-    let m = i64::from(q.mult_out);
+    // The output requantization in the M7 kernels' fast exact form for the usual right
+    // shifts (`FastRq`), the reference's otherwise (one loop: code size matters on the M7).
+    let p = ConvI8 {
+        weights: &[],
+        bias: &[0],
+        mult: &[q.mult_out],
+        shift: &[q.shift_out],
+        zp_in: 0,
+        zp_out: q.zp_out,
+        relu: false,
+    };
+    let fast = FastRq::new(&p, 0, -128);
     for_each_up_pair(fine, acc, src, |a, s| {
         let t = ta[usize::from(*a as u8)].saturating_add(tb[usize::from(s as u8)]);
-        *a = if fast {
-            fast_requant(t, m, q.shift_out, q.zp_out)
-        } else {
-            requantize_i8(t, q.mult_out, q.shift_out, q.zp_out, -128)
+        *a = match &fast {
+            Some(f) => f.apply(t),
+            None => requantize_i8(t, q.mult_out, q.shift_out, q.zp_out, -128),
         };
     });
-}
-
-/// `requantize_i8(t, m, r, zp, -128)` for a right shift `r` in `1..=22`, with the rounding
-/// right shift as `(x + 2^(r-1) - [x < 0]) >> r` (gemmlowp's round half away from zero): where
-/// the saturating addition saturates, both forms are at least `2^(31-r) - 1 >= 511` and clamp
-/// to 127 alike (a test compares it with the reference).
-#[inline(always)]
-fn fast_requant(t: i32, m: i64, r: i32, zp: i32) -> i8 {
-    let hm = ((i64::from(t) * m + (1 << 30)) >> 31) as i32;
-    let x = hm.saturating_add(1 << (r - 1)) + (hm >> 31);
-    (x >> r).saturating_add(zp).clamp(-128, 127) as i8
 }
 
 #[cfg(test)]
@@ -60,38 +58,6 @@ mod tests {
     use super::super::testutil::{cases, Rng};
     use super::super::upsample::coarse_dims;
     use super::*;
-
-    #[test]
-    fn fast_requant_is_the_reference() {
-        let mut r = Rng::new(0xfa57);
-        let edges = [
-            i32::MIN,
-            i32::MIN + 1,
-            -(1 << 30),
-            -1,
-            0,
-            1,
-            1 << 30,
-            i32::MAX,
-        ];
-        for i in 0..200_000u32 {
-            let t = if i % 3 == 0 {
-                edges[(i as usize / 3) % edges.len()]
-            } else {
-                r.i32_any()
-            };
-            let (m, s, zp) = (
-                r.i32_in(1 << 30, i32::MAX),
-                r.i32_in(1, 22),
-                r.i32_in(-128, 127),
-            );
-            assert_eq!(
-                fast_requant(t, i64::from(m), s, zp),
-                requantize_i8(t, m, s, zp, -128),
-                "{t} {m} {s} {zp}"
-            );
-        }
-    }
 
     #[test]
     fn every_pair_is_the_scalar_add() {

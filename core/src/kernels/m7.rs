@@ -31,7 +31,7 @@ use super::checks::{check_add, check_argmax, check_conv, check_conv_rows, check_
 use super::direct::ALL_ROWS;
 use super::rows::fill_outside;
 use super::shapes::{ConvCall, Geom};
-use super::{reference_i8, FusionInput, Kernels};
+use super::{reference_i8, ConvI8, FusionInput, KernelError, Kernels};
 use pointwise::Inputs;
 
 /// The Cortex-M7 DSP kernels: int8 convs, fusion, class argmax and upsample-add accelerated,
@@ -79,6 +79,25 @@ impl M7Kernels {
         }
         conv::fits(c.g) && conv::conv_rows(c, out, self.broken)
     }
+
+    /// A whole conv: the reference's checks, then the M7 kernel, or `reference` when no M7
+    /// kernel takes the shape.
+    fn conv_all_rows(
+        &self,
+        g: &Geom,
+        input: &[i8],
+        p: &ConvI8<'_>,
+        out: &mut [i8],
+        reference: impl FnOnce(&mut [i8]) -> Result<(), KernelError>,
+    ) -> Result<(), KernelError> {
+        check_conv(g, input, p, out)?;
+        let rows = &ALL_ROWS;
+        if self.conv(&ConvCall { g, input, p, rows }, out) {
+            Ok(())
+        } else {
+            reference(out)
+        }
+    }
 }
 
 impl Kernels for M7Kernels {
@@ -92,25 +111,15 @@ impl Kernels for M7Kernels {
 
     crate::kernel_methods! {
         fn conv2d_i8(&self, shape, input, p, out) {
-            let g = shape.geom();
-            check_conv(g, input, p, out)?;
-            let rows = &ALL_ROWS;
-            if self.conv(&ConvCall { g, input, p, rows }, out) {
-                Ok(())
-            } else {
+            self.conv_all_rows(shape.geom(), input, p, out, |out| {
                 reference_i8::conv2d(shape, input, p, out)
-            }
+            })
         }
 
         fn conv3d_i8(&self, shape, input, p, out) {
-            let g = shape.geom();
-            check_conv(g, input, p, out)?;
-            let rows = &ALL_ROWS;
-            if self.conv(&ConvCall { g, input, p, rows }, out) {
-                Ok(())
-            } else {
+            self.conv_all_rows(shape.geom(), input, p, out, |out| {
                 reference_i8::conv3d(shape, input, p, out)
-            }
+            })
         }
 
         fn conv3d_i8_rows(&self, shape, input, p, rows, out) {

@@ -698,8 +698,8 @@ mod tests {
         }
     }
 
-    /// Runs `plan` on `k` with heap buffers; fails on any mismatch or empty family.
-    fn conforms(k: &dyn Kernels, plan: &Plan) {
+    /// Runs `plan` on `k` with heap buffers: the summary and the report lines.
+    fn run_on(k: &dyn Kernels, plan: &Plan) -> (Summary, Lines) {
         let mut v: [Vec<u32>; 8] = RAW_BYTES.map(|n| std::vec![0u32; n / 4]);
         let [x, x2, want, got, w, words, ha, hb] = v
             .each_mut()
@@ -707,6 +707,12 @@ mod tests {
         let mut b = Bufs::new((x, x2, want, got, w, words, ha, hb)).unwrap();
         let mut lines = Lines(String::new());
         let s = run(k, &mut b, plan, &mut lines);
+        (s, lines)
+    }
+
+    /// Runs `plan` on `k`; fails on any mismatch or empty family.
+    fn conforms(k: &dyn Kernels, plan: &Plan) {
+        let (s, mut lines) = run_on(k, plan);
         s.report(k.name(), &mut lines);
         std::eprint!("{}", lines.0);
         assert!(s.passed(), "{}", lines.0);
@@ -735,18 +741,7 @@ mod tests {
             ..Plan::FULL.divided(if cfg!(miri) { 200 } else { 2 })
         };
         conforms(&super::super::m7::M7, &plan);
-        let mut v: [Vec<u32>; 8] = RAW_BYTES.map(|n| std::vec![0u32; n / 4]);
-        let [x, x2, want, got, w, words, ha, hb] = v
-            .each_mut()
-            .map(|b| bytemuck::cast_slice_mut(b.as_mut_slice()));
-        let mut b = Bufs::new((x, x2, want, got, w, words, ha, hb)).unwrap();
-        let mut lines = Lines(String::new());
-        let s = run(
-            &super::super::m7::M7_BROKEN,
-            &mut b,
-            &plan.divided(4),
-            &mut lines,
-        );
+        let (s, lines) = run_on(&super::super::m7::M7_BROKEN, &plan.divided(4));
         assert!(!s.passed(), "the broken M7 variant passed:\n{}", lines.0);
         assert!(s.mismatches() > 0);
     }

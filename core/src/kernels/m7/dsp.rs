@@ -217,59 +217,9 @@ pub(crate) fn interleave_rows(d: &mut [u32], r0: &[i8], r1: &[i8], zp: i16) {
 pub fn minmax_u16(to: &mut [u16], a: &[u16], b: &[u16], max: bool) {
     let n = to.len().min(a.len()).min(b.len());
     let (to, a, b) = (&mut to[..n], &a[..n], &b[..n]);
-    #[cfg(target_arch = "arm")]
-    let done = {
-        let pairs = n / 2;
-        if pairs > 0 {
-            // SAFETY: the loops read `2 pairs <= n` u16 of `a` and `b` and write as many of
-            // `to` (word accesses at 2-byte alignment: unaligned accesses are allowed on
-            // Armv7-M normal memory); only the GE flags and the named registers change.
-            unsafe {
-                if max {
-                    core::arch::asm!(
-                        "2:",
-                        "ldr {x}, [{pa}], #4",
-                        "ldr {y}, [{pb}], #4",
-                        "usub16 {t}, {x}, {y}",
-                        "sel {t}, {x}, {y}",
-                        "str {t}, [{pt}], #4",
-                        "subs {n}, {n}, #1",
-                        "bne 2b",
-                        pa = inout(reg) a.as_ptr() => _,
-                        pb = inout(reg) b.as_ptr() => _,
-                        pt = inout(reg) to.as_mut_ptr() => _,
-                        n = inout(reg) pairs => _,
-                        x = out(reg) _,
-                        y = out(reg) _,
-                        t = out(reg) _,
-                        options(nostack),
-                    );
-                } else {
-                    core::arch::asm!(
-                        "2:",
-                        "ldr {x}, [{pa}], #4",
-                        "ldr {y}, [{pb}], #4",
-                        "usub16 {t}, {x}, {y}",
-                        "sel {t}, {y}, {x}",
-                        "str {t}, [{pt}], #4",
-                        "subs {n}, {n}, #1",
-                        "bne 2b",
-                        pa = inout(reg) a.as_ptr() => _,
-                        pb = inout(reg) b.as_ptr() => _,
-                        pt = inout(reg) to.as_mut_ptr() => _,
-                        n = inout(reg) pairs => _,
-                        x = out(reg) _,
-                        y = out(reg) _,
-                        t = out(reg) _,
-                        options(nostack),
-                    );
-                }
-            }
-        }
-        2 * pairs
-    };
-    #[cfg(not(target_arch = "arm"))]
-    let done = 0;
+    // SAFETY: `to`, `a` and `b` have `n` elements each; `to` is exclusive and does not
+    // overlap the other two.
+    let done = unsafe { minmax_pairs(to.as_mut_ptr(), a.as_ptr(), b.as_ptr(), n / 2, max) };
     for ((t, &x), &y) in to.iter_mut().zip(a).zip(b).skip(done) {
         *t = if max { x.max(y) } else { x.min(y) };
     }
@@ -279,57 +229,74 @@ pub fn minmax_u16(to: &mut [u16], a: &[u16], b: &[u16], max: bool) {
 pub fn minmax_u16_inplace(d: &mut [u16], s: &[u16], max: bool) {
     let n = d.len().min(s.len());
     let (d, s) = (&mut d[..n], &s[..n]);
-    #[cfg(target_arch = "arm")]
-    let done = {
-        let pairs = n / 2;
-        if pairs > 0 {
-            // SAFETY: as in `minmax_u16`, with `d` read and written in place.
-            unsafe {
-                if max {
-                    core::arch::asm!(
-                        "2:",
-                        "ldr {x}, [{pd}]",
-                        "ldr {y}, [{ps}], #4",
-                        "usub16 {t}, {x}, {y}",
-                        "sel {t}, {x}, {y}",
-                        "str {t}, [{pd}], #4",
-                        "subs {n}, {n}, #1",
-                        "bne 2b",
-                        pd = inout(reg) d.as_mut_ptr() => _,
-                        ps = inout(reg) s.as_ptr() => _,
-                        n = inout(reg) pairs => _,
-                        x = out(reg) _,
-                        y = out(reg) _,
-                        t = out(reg) _,
-                        options(nostack),
-                    );
-                } else {
-                    core::arch::asm!(
-                        "2:",
-                        "ldr {x}, [{pd}]",
-                        "ldr {y}, [{ps}], #4",
-                        "usub16 {t}, {x}, {y}",
-                        "sel {t}, {y}, {x}",
-                        "str {t}, [{pd}], #4",
-                        "subs {n}, {n}, #1",
-                        "bne 2b",
-                        pd = inout(reg) d.as_mut_ptr() => _,
-                        ps = inout(reg) s.as_ptr() => _,
-                        n = inout(reg) pairs => _,
-                        x = out(reg) _,
-                        y = out(reg) _,
-                        t = out(reg) _,
-                        options(nostack),
-                    );
-                }
-            }
-        }
-        2 * pairs
-    };
-    #[cfg(not(target_arch = "arm"))]
-    let done = 0;
+    let dp = d.as_mut_ptr();
+    // SAFETY: `d` and `s` have `n` elements each; the loop reads each word of `d` before it
+    // writes it (the same address), so reading and writing through `dp` is the in-place form.
+    let done = unsafe { minmax_pairs(dp, dp.cast_const(), s.as_ptr(), n / 2, max) };
     for (t, &y) in d.iter_mut().zip(s).skip(done) {
         *t = if max { (*t).max(y) } else { (*t).min(y) };
+    }
+}
+
+/// The first `2 pairs` elements of [`minmax_u16`] (`to` may equal `a`); returns how many it
+/// wrote (0 off the target: the callers' loops do all of them).
+///
+/// # Safety
+///
+/// `to`, `a`, `b` valid for `2 pairs` u16 each (`to` for writes); `to` may equal `a` but not
+/// otherwise overlap `a` or `b`.
+#[inline(always)]
+unsafe fn minmax_pairs(
+    to: *mut u16,
+    a: *const u16,
+    b: *const u16,
+    pairs: usize,
+    max: bool,
+) -> usize {
+    #[cfg(target_arch = "arm")]
+    {
+        /// The loop, with `SEL`'s operand order choosing max (`x, y`) or min (`y, x`).
+        macro_rules! sel_loop {
+            ($sel:literal) => {
+                // SAFETY: the caller guarantees the `2 pairs` elements of each pointer (word
+                // accesses at 2-byte alignment: unaligned accesses are allowed on Armv7-M
+                // normal memory); only the GE flags and the named registers change.
+                unsafe {
+                    core::arch::asm!(
+                        "2:",
+                        "ldr {x}, [{pa}], #4",
+                        "ldr {y}, [{pb}], #4",
+                        "usub16 {t}, {x}, {y}",
+                        $sel,
+                        "str {t}, [{pt}], #4",
+                        "subs {n}, {n}, #1",
+                        "bne 2b",
+                        pa = inout(reg) a => _,
+                        pb = inout(reg) b => _,
+                        pt = inout(reg) to => _,
+                        n = inout(reg) pairs => _,
+                        x = out(reg) _,
+                        y = out(reg) _,
+                        t = out(reg) _,
+                        options(nostack),
+                    )
+                }
+            };
+        }
+        if pairs == 0 {
+            return 0;
+        }
+        if max {
+            sel_loop!("sel {t}, {x}, {y}");
+        } else {
+            sel_loop!("sel {t}, {y}, {x}");
+        }
+        2 * pairs
+    }
+    #[cfg(not(target_arch = "arm"))]
+    {
+        let _ = (to, a, b, pairs, max);
+        0
     }
 }
 
