@@ -104,8 +104,9 @@
 //! - the engine: [`model`] (file format), [`plan`] (arena), [`graph`] (the recurrent network).
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
 #![deny(missing_docs)]
-// Only the optimized kernels (`kernels::x86`, `kernels::neon`) may use `unsafe`; every other
-// module forbids it, and `clippy::undocumented_unsafe_blocks` is denied (`Cargo.toml`).
+// Only the optimized kernels (`kernels::x86`, `kernels::neon`, `kernels::m7`) may use
+// `unsafe`; every other module forbids it, and `clippy::undocumented_unsafe_blocks` is denied
+// (`Cargo.toml`).
 #![deny(unsafe_code)]
 
 #[forbid(unsafe_code)]

@@ -3,13 +3,13 @@
 //! The design follows tract-linalg: every operation the graph needs is a method of the
 //! [`Kernels`] trait. [`Reference`] implements all of them with the generic scalar kernels of
 //! [`reference_f32`] and [`reference_i8`] (the trait's default methods). An optimized
-//! implementation (x86 AVX2 / AVX-512 VNNI in `x86`, aarch64 NEON in `neon`) overrides only
-//! the methods and shapes it accelerates, falls back to the reference for everything else,
-//! and is tested against the reference bit for bit on the int8 path by the one
-//! [`conformance`] suite. [`select`] returns the best implementation available on the build
+//! implementation (x86 AVX2 / AVX-512 VNNI in `x86`, aarch64 NEON in `neon`, the Armv7E-M DSP
+//! kernels in `m7`) overrides only the methods and shapes it accelerates, falls back to the
+//! reference for everything else, and is tested against the reference bit for bit on the int8
+//! path by the one [`conformance`] suite. [`select`] returns the best implementation available on the build
 //! target. Every int8 implementation runs the same argument checks first (`checks.rs`: same
 //! errors, same order); the SIMD families share their requantization constants (`simd.rs`).
-//! `unsafe` is allowed in `x86` and `neon` only (`docs/kernels.md`).
+//! `unsafe` is allowed in `x86`, `neon` and `m7` only (`docs/kernels.md`).
 //!
 //! Conventions shared by every kernel (see `docs/contracts.md`):
 //!
@@ -23,7 +23,7 @@
 //!   convention everywhere in this crate is a **right** shift (positive = right), which is what
 //!   the model file stores as `L.s` (TFLite's `shift` is the negation of ours).
 
-// `unsafe` only in the two SIMD families (intrinsics, inline assembly; each `unsafe` block
+// `unsafe` only in the SIMD and DSP families (intrinsics, inline assembly; each `unsafe` block
 // with its `// SAFETY:` argument); the scalar kernels, the checks and the suite forbid it.
 #[cfg(any(target_arch = "x86_64", target_arch = "aarch64", test))]
 #[forbid(unsafe_code)]
