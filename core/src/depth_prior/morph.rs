@@ -26,9 +26,16 @@ pub(super) trait MinMax: Copy {
     /// True for max.
     const MAX: bool;
     /// The neutral element (max: 0, min: `u16::MAX`).
-    const NEUTRAL: u16;
+    const NEUTRAL: u16 = if Self::MAX { 0 } else { u16::MAX };
     /// The operator on two values.
-    fn op(a: u16, b: u16) -> u16;
+    #[inline(always)]
+    fn op(a: u16, b: u16) -> u16 {
+        if Self::MAX {
+            a.max(b)
+        } else {
+            a.min(b)
+        }
+    }
 }
 
 /// The max operator.
@@ -41,20 +48,10 @@ pub(super) struct Min;
 
 impl MinMax for Max {
     const MAX: bool = true;
-    const NEUTRAL: u16 = 0;
-    #[inline(always)]
-    fn op(a: u16, b: u16) -> u16 {
-        a.max(b)
-    }
 }
 
 impl MinMax for Min {
     const MAX: bool = false;
-    const NEUTRAL: u16 = u16::MAX;
-    #[inline(always)]
-    fn op(a: u16, b: u16) -> u16 {
-        a.min(b)
-    }
 }
 
 /// `to[x] = op(a[x], b[x])` over the common length.
@@ -64,7 +61,7 @@ fn zip_op<O: MinMax>(to: &mut [u16], a: &[u16], b: &[u16]) {
     crate::kernels::m7::dsp::minmax_u16(to, a, b, O::MAX);
     #[cfg(not(target_arch = "arm"))]
     for ((t, &x), &y) in to.iter_mut().zip(a).zip(b) {
-        *t = if O::MAX { x.max(y) } else { x.min(y) };
+        *t = O::op(x, y);
     }
 }
 
@@ -241,13 +238,8 @@ pub(super) fn fill_empty_square_max(img: &mut [u16], tmp: &mut [u16], w: usize, 
 mod tests {
     use super::*;
 
-    fn max_op(a: u16, b: u16) -> u16 {
-        a.max(b)
-    }
-
-    fn min_op(a: u16, b: u16) -> u16 {
-        a.min(b)
-    }
+    const MAX_OP: fn(u16, u16) -> u16 = <Max as MinMax>::op;
+    const MIN_OP: fn(u16, u16) -> u16 = <Min as MinMax>::op;
 
     /// Naive reference: op over the window `|dx| <= rx, |dy| <= ry` (or the diamond of radius
     /// `rx`).
@@ -316,14 +308,14 @@ mod tests {
                 rect(&mut a, &mut tmp, w, rx, r, Max);
                 assert_eq!(
                     a,
-                    naive(&src, w, rx, r, false, max_op, 0),
+                    naive(&src, w, rx, r, false, MAX_OP, 0),
                     "max {w}x{h} r{rx},{r}"
                 );
                 let mut a = src.clone();
                 rect(&mut a, &mut tmp, w, r, rx, Min);
                 assert_eq!(
                     a,
-                    naive(&src, w, r, rx, false, min_op, u16::MAX),
+                    naive(&src, w, r, rx, false, MIN_OP, u16::MAX),
                     "min {w}x{h} r{r},{rx}"
                 );
             }
@@ -331,7 +323,7 @@ mod tests {
             diamond_max(&src, &mut d, w, r);
             assert_eq!(
                 d,
-                naive(&src, w, r, r, true, max_op, 0),
+                naive(&src, w, r, r, true, MAX_OP, 0),
                 "diamond {w}x{h} r{r}"
             );
         }
@@ -347,7 +339,7 @@ mod tests {
     /// `fill_empty_square_max` of `src` (`w x h`, radius `r`) keeps every valid pixel and fills
     /// every empty one with the naive square max; `what` names the case in a failure.
     fn check_fill_empty(src: &[u16], (w, h): (usize, usize), r: usize, what: &str) {
-        let full = naive(src, w, r, r, false, max_op, 0);
+        let full = naive(src, w, r, r, false, MAX_OP, 0);
         let mut a = src.to_vec();
         let mut tmp = vec![0; w * h];
         fill_empty_square_max(&mut a, &mut tmp, w, r);

@@ -31,7 +31,7 @@ use super::checks::{check_add, check_argmax, check_conv, check_conv_rows, check_
 use super::direct::ALL_ROWS;
 use super::rows::fill_outside;
 use super::shapes::{ConvCall, Geom};
-use super::{reference_i8, ConvI8, FusionInput, KernelError, Kernels};
+use super::{reference_i8, ConvI8, KernelError, Kernels};
 use pointwise::Inputs;
 
 /// The Cortex-M7 DSP kernels: int8 convs, fusion, class argmax and upsample-add accelerated,
@@ -56,28 +56,15 @@ pub fn best() -> &'static dyn Kernels {
     &M7
 }
 
-/// True for a 1x1 stride-1 unpadded geometry: a per-voxel matrix product.
-fn is_pointwise(g: &Geom) -> bool {
-    g.ax.iter()
-        .all(|a| a.k == 1 && a.stride == 1 && a.pad == 0 && a.n_out == a.n_in)
-}
-
 impl M7Kernels {
     /// The conv over a checked geometry (only the rows of `c.rows` for a windowed call);
     /// `false` when no M7 kernel takes the shape.
     fn conv(&self, c: &ConvCall<'_>, out: &mut [i8]) -> bool {
-        if is_pointwise(c.g) {
-            let inp = Inputs {
-                a: c.input,
-                ca: c.g.cin,
-                b: FusionInput::Dense(&[]),
-                cb: 0,
-                vox: c.g.out_vox(),
-                zp: c.p.zp_in,
-            };
+        if c.g.is_pointwise() {
+            let inp = Inputs::single(c.input, c.g.cin, c.g.out_vox(), c.p.zp_in);
             return pointwise::conv(&inp, c.p, self.broken, out);
         }
-        conv::fits(c.g) && conv::conv_rows(c, out, self.broken)
+        conv::conv_rows(c, out, self.broken)
     }
 
     /// A whole conv: the reference's checks, then the M7 kernel, or `reference` when no M7
@@ -125,7 +112,7 @@ impl Kernels for M7Kernels {
         fn conv3d_i8_rows(&self, shape, input, p, rows, out) {
             let g = shape.geom();
             check_conv_rows(g, input, p, rows, out)?;
-            if is_pointwise(g) {
+            if g.is_pointwise() {
                 // A 1x1x1 conv ignores the window (as the reference does).
                 let rows = &ALL_ROWS;
                 if self.conv(&ConvCall { g, input, p, rows }, out) {
@@ -157,14 +144,7 @@ impl Kernels for M7Kernels {
 
         fn class_argmax_i8(&self, shape, input, p, labels) {
             check_argmax(shape, input, p, labels)?;
-            let inp = Inputs {
-                a: input,
-                ca: shape.cin(),
-                b: FusionInput::Dense(&[]),
-                cb: 0,
-                vox: shape.voxels(),
-                zp: p.zp_in,
-            };
+            let inp = Inputs::single(input, shape.cin(), shape.voxels(), p.zp_in);
             if pointwise::class_argmax(&inp, p, self.broken, labels) {
                 Ok(())
             } else {

@@ -6,21 +6,24 @@
 //! along the fastest axis, zero point subtracted, one [`pair`] per input position, with real
 //! zeros (pair 0) for the padding on both sides. Segment entry `t` is input position
 //! `t - pad`, so output `o` reads entries `S o + D k` for its taps `k = 0, 1, 2` (stride `S`,
-//! dilation `D`: compile-time constants of the specialized loops). The weights of two output
+//! dilation `D`: compile-time constants of the dot loop [`dot_rows`], the one part compiled
+//! per stride and dilation, which keeps the M7 code small). The weights of two output
 //! channels are packed per segment and tap, channel `a`'s pair then `a + 1`'s, so one `SMLAD`
 //! of an entry and a weight pair adds the products of two input channels.
 //!
-//! A 3D conv builds, per output x-plane, a *slab*: the segments of every padded input row of
-//! the (up to 3) input planes it reads, `[plane tap][padded row][channel pair][entry]`; the
-//! `cp` segments of one (x tap, y tap) are then contiguous, and neighbouring output rows share
-//! the slab. A conv whose slab does not fit (the image convs) builds a *band* per output row
+//! A 3D conv keeps a *slab*: the segments of the padded input rows of the (up to 3) input
+//! planes an output x-plane reads, `[plane slot][padded row][channel pair][entry]`; the `cp`
+//! segments of one (x tap, y tap) are then contiguous, neighbouring output rows share the slab,
+//! and the plane slots form a ring, so consecutive output planes share the input planes
+//! already widened. A conv whose slab does not fit (the image convs) builds a *band* per output row
 //! (and chunk of it): every slow-axis tap's segments in weight order, zeros for taps in the
 //! padding. Padding taps along the x axis have no segments at all in the slab path.
 //!
 //! The sum is the reference's exact i32 sum of `w (x - zp)` over the valid taps (no partial
 //! sum can overflow: at most `MAX_I8_TAPS` taps of magnitude `< 2^15`); the bias is then
-//! added saturating and the result requantized by `requant::requantize_i8` itself. Bit-exact
-//! with `reference_i8` by construction; the conformance suite checks it on every shape.
+//! added saturating and the result requantized in [`FastRq`]'s exact form (a call with a
+//! channel outside it takes the reference). Bit-exact with `reference_i8` by construction; the
+//! conformance suite checks it on every shape.
 
 pub(super) use super::dsp::FastRq;
 use super::dsp::{interleave_rows, pair, requant_pairs, segments_2x2};
@@ -36,12 +39,6 @@ const MAX_PAIRS: usize = 128;
 /// Most (x tap, y tap) groups of one output row.
 const MAX_GROUPS: usize = MAX_K * MAX_K;
 
-/// True when [`conv_rows`] computes this geometry: 3 taps along the fastest axis with
-/// (stride, dilation) (1, 1), (2, 1) or (1, 2), and band and weights within their buffers.
-pub(super) fn fits(g: &Geom) -> bool {
-    plan(g).is_some()
-}
-
 /// The sizes of one call.
 #[derive(Clone, Copy, Debug)]
 struct Plan {
@@ -55,6 +52,9 @@ struct Plan {
     slab_rows: Option<usize>,
 }
 
+/// The sizes of a call of `g`, or `None` when [`conv_rows`] does not take it: it needs 3 taps
+/// along the fastest axis with (stride, dilation) (1, 1), (2, 1) or (1, 2), and band and
+/// weights within their buffers.
 fn plan(g: &Geom) -> Option<Plan> {
     let [a0, a1, a2] = g.ax;
     if a2.k != 3 || !matches!((a2.stride, a2.dil), (1, 1) | (2, 1) | (1, 2)) {
@@ -213,7 +213,8 @@ fn tap_inputs(t: &TapTable, o: usize, out: &mut [Option<usize>; MAX_K]) {
 type Group = (usize, usize, usize);
 
 /// The conv over a checked geometry, only the output rows of `c.rows` (others left as they
-/// are); `false` (nothing written) when the shape does not [`fits`].
+/// are); `false` (nothing written) when [`plan`] declines the shape or a channel is outside
+/// the fast requantization.
 pub(super) fn conv_rows(c: &ConvCall<'_>, out: &mut [i8], broken: bool) -> bool {
     let ConvCall { g, input, p, rows } = *c;
     let Some(pl) = plan(g) else {
@@ -225,11 +226,7 @@ pub(super) fn conv_rows(c: &ConvCall<'_>, out: &mut [i8], broken: bool) -> bool 
     if !(0..g.cout).all(|co| FastRq::new(p, co, lo).is_some()) {
         return false;
     }
-    let a2 = g.ax[2];
-    match (a2.stride, a2.dil) {
-        (1, 1) | (2, 1) | (1, 2) => run(g, input, p, rows, pl, broken, out),
-        _ => return false,
-    }
+    run(g, input, p, rows, pl, broken, out);
     true
 }
 
@@ -250,8 +247,7 @@ fn run(
     let out_vox = no0 * no1 * no2;
     let cp = g.cin.div_ceil(2);
     let t_len = pl.t_len;
-    let seg_w = cp * 6;
-    let pair_words = a0.k * a1.k * seg_w;
+    let pair_words = a0.k * a1.k * cp * 6;
     let lo = if p.relu { p.zp_out } else { -128 };
     let zp = p.zp_in as i16;
     let n_pairs = g.cout.div_ceil(2);
@@ -269,97 +265,20 @@ fn run(
         out_vox,
         lo,
     };
-    // The slab's planes as a ring (slot = input plane mod 3) when the 3 plane taps of an
-    // output plane fall in distinct slots (x dilation 1 or 2): consecutive output planes then
-    // share the input planes already widened. Otherwise one slot per plane tap, rebuilt.
-    let ring = a0.k == 3 && a0.dil % 3 != 0;
-    let mut tags = [(0usize, 0usize, 0usize); MAX_K];
+    let mut slab = pl.slab_rows.map(|n_rows| Slab::new(&a0, n_rows));
     for q0 in (0..n_pairs).step_by(pl.pairs_per_group.max(1)) {
         let q1 = (q0 + pl.pairs_per_group).min(n_pairs);
         pack_weights(g, p.weights, q0..q1, broken, &mut wpk);
         for o0 in 0..no0 {
             tap_inputs(&t0, o0, &mut i0);
             let runs = rows.runs(o0, no1);
-            if let Some(n_rows) = pl.slab_rows {
-                // The padded input rows the computed output rows read.
-                let (r_lo, r_hi) =
-                    runs.iter()
-                        .filter(|r| r.0 < r.1)
-                        .fold((usize::MAX, 0), |(l, h), &(a, b)| {
-                            (
-                                l.min(a * a1.stride),
-                                h.max((b - 1) * a1.stride + (a1.k - 1) * a1.dil + 1),
-                            )
-                        });
-                if r_lo >= r_hi {
+            if let Some(slab) = slab.as_mut() {
+                let Some(needed) = slab.rows_needed(&a1, &runs) else {
                     continue;
-                }
-                let plane_words = n_rows * cp * t_len;
-                for (k0, x0) in i0.iter().enumerate().take(a0.k) {
-                    let Some(x0) = *x0 else { continue };
-                    let slot = if ring { x0 % a0.k } else { k0 };
-                    let Some(tag) = tags.get_mut(slot) else {
-                        continue;
-                    };
-                    // The rows of this input plane already in its slot (`tag`: plane + 1 and
-                    // the built rows; 0 for none): build only what is missing, or all rows
-                    // when the built ones do not touch the needed ones.
-                    let (lo, hi) = if ring && tag.0 == x0 + 1 && tag.1 <= r_hi && r_lo <= tag.2 {
-                        (tag.1, tag.2)
-                    } else {
-                        (0, 0)
-                    };
-                    for r in (r_lo..r_hi.min(n_rows)).filter(|r| !(lo..hi).contains(r)) {
-                        let base = (slot * n_rows + r) * cp * t_len;
-                        let y = r.checked_sub(a1.pad).filter(|&y| y < a1.n_in);
-                        for i in 0..cp {
-                            let Some(seg) = buf.get_mut(base + i * t_len..base + (i + 1) * t_len)
-                            else {
-                                continue;
-                            };
-                            // The buffer starts zeroed and the slab writes only the input
-                            // entries of real rows, so padding entries and padding rows stay
-                            // real zeros without being cleared again.
-                            if let Some(y) = y {
-                                segment(g, input, zp, i, x0, y, 0, false, seg);
-                            }
-                        }
-                    }
-                    *tag = if lo < hi {
-                        (x0 + 1, lo.min(r_lo), hi.max(r_hi))
-                    } else {
-                        (x0 + 1, r_lo, r_hi)
-                    };
-                }
+                };
+                slab.fill(g, input, zp, &i0, needed, t_len, &mut buf);
                 for o1 in runs.into_iter().flat_map(|(lo, hi)| lo..hi) {
-                    let mut n: usize = 0;
-                    for (k0, x0) in i0.iter().enumerate().take(a0.k) {
-                        let Some(x0) = *x0 else { continue };
-                        let slot = if ring { x0 % a0.k } else { k0 };
-                        for k1 in 0..a1.k {
-                            let r = o1 * a1.stride + k1 * a1.dil;
-                            let (x, wo) = (
-                                slot * plane_words + r * cp * t_len,
-                                (k0 * a1.k + k1) * seg_w,
-                            );
-                            // Extend the previous run when this one follows it in both the
-                            // slab and the weights (consecutive rows: y dilation 1).
-                            match n.checked_sub(1).and_then(|m| groups.get_mut(m)) {
-                                Some(prev)
-                                    if prev.0 + prev.2 * t_len == x
-                                        && prev.1 + prev.2 * 6 == wo =>
-                                {
-                                    prev.2 += cp;
-                                }
-                                _ => {
-                                    if let Some(gr) = groups.get_mut(n) {
-                                        *gr = (x, wo, cp);
-                                        n += 1;
-                                    }
-                                }
-                            }
-                        }
-                    }
+                    let n = slab.groups(g, &i0, o1, t_len, &mut groups);
                     let gs = groups.get(..n).unwrap_or(&[]);
                     let obase = (o0 * no1 + o1) * no2;
                     compute(
@@ -419,6 +338,143 @@ fn run(
                 }
             }
         }
+    }
+}
+
+/// The slab of a 3D conv: `[slot][padded row][channel pair][entry]` in the caller's buffer,
+/// one slot per input plane an output plane reads. The slots are a ring (slot = input plane
+/// mod 3) when the 3 plane taps of an output plane fall in distinct slots (x dilation 1 or 2):
+/// consecutive output planes then share the input planes already widened. Otherwise there is
+/// one slot per plane tap, rebuilt for every output plane.
+struct Slab {
+    /// Slots as a ring.
+    ring: bool,
+    /// Padded input rows of a slot.
+    n_rows: usize,
+    /// Per slot: the input plane it holds plus one (0: none) and the padded rows built.
+    tags: [(usize, usize, usize); MAX_K],
+}
+
+impl Slab {
+    fn new(a0: &Axis, n_rows: usize) -> Self {
+        Slab {
+            ring: a0.k == 3 && !a0.dil.is_multiple_of(3),
+            n_rows,
+            tags: [(0, 0, 0); MAX_K],
+        }
+    }
+
+    /// The slot of plane tap `k0` reading input plane `x0`.
+    fn slot(&self, k0: usize, x0: usize, k: usize) -> usize {
+        if self.ring {
+            x0 % k
+        } else {
+            k0
+        }
+    }
+
+    /// The padded input rows `[lo, hi)` the output rows of `runs` read, or `None` for none.
+    fn rows_needed(&self, a1: &Axis, runs: &[(usize, usize)]) -> Option<(usize, usize)> {
+        let (lo, hi) =
+            runs.iter()
+                .filter(|r| r.0 < r.1)
+                .fold((usize::MAX, 0), |(l, h), &(a, b)| {
+                    (
+                        l.min(a * a1.stride),
+                        h.max((b - 1) * a1.stride + (a1.k - 1) * a1.dil + 1),
+                    )
+                });
+        (lo < hi).then_some((lo, hi.min(self.n_rows)))
+    }
+
+    /// Widens the padded rows `r_lo..r_hi` of the input planes `i0` (per plane tap; `None`:
+    /// padding) into their slots of `buf`, only those a slot does not hold already (all of them
+    /// when the rows it holds do not touch the needed ones).
+    #[allow(clippy::too_many_arguments)]
+    fn fill(
+        &mut self,
+        g: &Geom,
+        input: &[i8],
+        zp: i16,
+        i0: &[Option<usize>; MAX_K],
+        (r_lo, r_hi): (usize, usize),
+        t_len: usize,
+        buf: &mut [u32],
+    ) {
+        let [a0, a1, _] = g.ax;
+        let cp = g.cin.div_ceil(2);
+        for (k0, x0) in i0.iter().enumerate().take(a0.k) {
+            let Some(x0) = *x0 else { continue };
+            let slot = self.slot(k0, x0, a0.k);
+            let (ring, n_rows) = (self.ring, self.n_rows);
+            let Some(tag) = self.tags.get_mut(slot) else {
+                continue;
+            };
+            let (lo, hi) = if ring && tag.0 == x0 + 1 && tag.1 <= r_hi && r_lo <= tag.2 {
+                (tag.1, tag.2)
+            } else {
+                (0, 0)
+            };
+            for r in (r_lo..r_hi).filter(|r| !(lo..hi).contains(r)) {
+                // The buffer starts zeroed and the slab writes only the input entries of real
+                // rows, so padding entries and padding rows stay real zeros without being
+                // cleared again.
+                let Some(y) = r.checked_sub(a1.pad).filter(|&y| y < a1.n_in) else {
+                    continue;
+                };
+                let base = (slot * n_rows + r) * cp * t_len;
+                for i in 0..cp {
+                    if let Some(seg) = buf.get_mut(base + i * t_len..base + (i + 1) * t_len) {
+                        segment(g, input, zp, i, x0, y, 0, false, seg);
+                    }
+                }
+            }
+            *tag = if lo < hi {
+                (x0 + 1, lo.min(r_lo), hi.max(r_hi))
+            } else {
+                (x0 + 1, r_lo, r_hi)
+            };
+        }
+    }
+
+    /// The segment runs of output row `o1` into `groups`; returns how many. Consecutive
+    /// (x tap, y tap) runs that follow each other in both the slab and the weights (y dilation
+    /// 1) are one run.
+    fn groups(
+        &self,
+        g: &Geom,
+        i0: &[Option<usize>; MAX_K],
+        o1: usize,
+        t_len: usize,
+        groups: &mut [Group; MAX_GROUPS],
+    ) -> usize {
+        let [a0, a1, _] = g.ax;
+        let cp = g.cin.div_ceil(2);
+        let plane_words = self.n_rows * cp * t_len;
+        let mut n: usize = 0;
+        for (k0, x0) in i0.iter().enumerate().take(a0.k) {
+            let Some(x0) = *x0 else { continue };
+            let slot = self.slot(k0, x0, a0.k);
+            for k1 in 0..a1.k {
+                let r = o1 * a1.stride + k1 * a1.dil;
+                let (x, wo) = (
+                    slot * plane_words + r * cp * t_len,
+                    (k0 * a1.k + k1) * cp * 6,
+                );
+                match n.checked_sub(1).and_then(|m| groups.get_mut(m)) {
+                    Some(prev) if prev.0 + prev.2 * t_len == x && prev.1 + prev.2 * 6 == wo => {
+                        prev.2 += cp;
+                    }
+                    _ => {
+                        if let Some(gr) = groups.get_mut(n) {
+                            *gr = (x, wo, cp);
+                            n += 1;
+                        }
+                    }
+                }
+            }
+        }
+        n
     }
 }
 
@@ -535,7 +591,7 @@ fn dot_rows<const S: usize, const D: usize>(
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
-    use crate::config::{LayerId, LAYERS, SLCF_T};
+    use crate::config::{LAYERS, SLCF_T};
     use crate::kernels::conformance::layer_input;
     use crate::kernels::{Conv2dShape, Conv3dShape};
 
@@ -551,8 +607,7 @@ mod tests {
                 Ok(d) => *Conv2dShape::from_spec(&spec, d).unwrap().geom(),
                 Err(d) => *Conv3dShape::from_spec(&spec, d).unwrap().geom(),
             };
-            assert!(fits(&g), "{id:?} {:?} {g:?}", plan(&g));
-            let _ = LayerId::C0;
+            assert!(plan(&g).is_some(), "{id:?} {g:?}");
         }
     }
 }

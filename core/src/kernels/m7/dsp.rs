@@ -1,7 +1,9 @@
-//! The two DSP-extension operations the Cortex-M7 kernels are built on, as functions: on
-//! `target_arch = "arm"` (Armv7E-M) one instruction each, in inline assembly (the `core::arch`
-//! intrinsics are not stable); elsewhere an exact emulation, so that the kernels' algorithms
-//! run (and are tested against the reference) on the development host too.
+//! The DSP-extension code of the Cortex-M7 kernels: `SMLAD` and the pair packing they are
+//! built on, and their inline-assembly loops (the conv's segment dot product, the row
+//! widening, the row requantization, the depth prior's two-lane max/min). On
+//! `target_arch = "arm"` (Armv7E-M) they are inline assembly (the `core::arch` intrinsics are
+//! not stable); elsewhere an exact emulation or the plain loop, so that the kernels'
+//! algorithms run (and are tested against the reference) on the development host too.
 //!
 //! A *pair* is a `u32` holding two i16 lanes: bits 0-15 the low lane, bits 16-31 the high one.
 
@@ -304,7 +306,7 @@ unsafe fn minmax_pairs(
 /// right shift `r` in `1..=22`): `out = max(clamp(((hm + 2^(r-1) - [hm < 0]) >> r) + zp,
 /// -128, 127), lo)` with `hm = (v m + 2^30) >> 31` and `v = acc + bias`, every addition
 /// saturating ([`FastRq::new`] states why this is the reference's value).
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, Default)]
 pub(crate) struct FastRq {
     /// Bias added (saturating) to the sum.
     pub bias: i32,

@@ -48,7 +48,19 @@ pub(super) struct Inputs<'a> {
     pub zp: i32,
 }
 
-impl Inputs<'_> {
+impl<'a> Inputs<'a> {
+    /// One input `[c][vox]` (a plain pointwise conv or the class conv).
+    pub(super) fn single(a: &'a [i8], c: usize, vox: usize, zp: i32) -> Self {
+        Inputs {
+            a,
+            ca: c,
+            b: FusionInput::Dense(&[]),
+            cb: 0,
+            vox,
+            zp,
+        }
+    }
+
     /// The pairs of voxels `v0..v0 + n` (`n <= BLOCK`): `x[j CP + i]` = channels
     /// `(2 i, 2 i + 1)` of voxel `v0 + j` (zero pairs past the input channels), built one
     /// input plane at a time (lengths checked by the caller's kernel checks; an index outside
@@ -192,10 +204,7 @@ fn conv_cp<const CP: usize>(
     pack(p.weights, cin, cout, CP, broken, &mut wpk);
     let lo = if p.relu { p.zp_out } else { -128 };
     // Every output channel must take the fast requantization; otherwise the reference runs.
-    let Some(first) = FastRq::new(p, 0, lo) else {
-        return false;
-    };
-    let mut rq = [first; MAX_COUT];
+    let mut rq = [FastRq::default(); MAX_COUT];
     for (co, r) in rq.iter_mut().enumerate().take(cout) {
         match FastRq::new(p, co, lo) {
             Some(q) => *r = q,
